@@ -1,0 +1,152 @@
+"""Base class of our pythonfmu co-simulation slaves: cycle clock, logging, XML.
+
+Time contract (shared by the plant and the controller FMUs)
+-----------------------------------------------------------
+Time is in seconds; one engine cycle lasts ``120 / N_e`` s. Cycle ``k``
+(1-based) of an instance started at ``t0`` ends at ``t0 + k * period``
+(computed, never accumulated). A ``doStep`` over ``[t, t + h]`` completes every
+cycle whose end lies in that interval, so a step of whole cycles runs that many
+cycles and a shorter step (e.g. a Simulink fixed step of 1 ms) holds the
+outputs of the last completed cycle until the next cycle end is reached.
+
+Status contract (what pythonfmu lets a Python FMU return)
+---------------------------------------------------------
+* ``fmi2OK``: normal operation, also after a clamped input (logged as warning).
+* ``fmi2Discard`` (``do_step`` returns False): the step could not be computed
+  from the inputs given (e.g. NaN); the message names the variable and value.
+* ``fmi2Fatal`` (a Python exception): invalid parameters at
+  ``fmi2ExitInitializationMode`` or an internal failure; the message names the
+  variable and value. pythonfmu cannot return ``fmi2Error``/``fmi2Warning``.
+Messages reach the host when it instantiates with ``loggingOn=True``.
+"""
+from __future__ import annotations
+
+import math
+from typing import ClassVar, Dict, Optional
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status
+
+#: FMI 2.0 unit definitions (SI base-unit exponents and factor) of every unit
+#: our FMUs use. CAD = crank-angle degree.
+UNIT_DEFINITIONS: Dict[str, Dict[str, float]] = {
+    "CAD": {"rad": 1, "factor": math.pi / 180.0},
+    "kPa": {"kg": 1, "m": -1, "s": -2, "factor": 1000.0},
+    "K": {"K": 1},
+    "mg": {"kg": 1, "factor": 1e-6},
+    "rpm": {"rad": 1, "s": -1, "factor": 2.0 * math.pi / 60.0},
+    "%": {"factor": 0.01},
+    "s": {"s": 1},
+}
+
+#: Tolerance, in cycles, when deciding whether a cycle end lies inside a step.
+CYCLE_TOLERANCE = 1e-6
+
+
+def is_finite_number(value) -> bool:
+    """True for a finite real number (rejects NaN, +-inf, None, strings)."""
+    try:
+        return math.isfinite(float(value))
+    except (TypeError, ValueError):
+        return False
+
+
+class CycleClock:
+    """Maps communication time [s] to completed engine cycles (see module doc)."""
+
+    def __init__(self, t0: float = 0.0, period: float = 0.12):
+        if not (is_finite_number(period) and period > 0.0):
+            raise ValueError(f"cycle period = {period!r} s: must be a finite number > 0")
+        self.t0 = float(t0)
+        self.period = float(period)
+
+    def cycles_due(self, t_end: float) -> int:
+        """Number of cycles completed at time ``t_end`` [s]."""
+        return max(0, math.floor((t_end - self.t0) / self.period + CYCLE_TOLERANCE))
+
+    def end_time(self, k: int) -> float:
+        """End time [s] of cycle ``k`` (1-based)."""
+        return self.t0 + k * self.period
+
+
+class CycleSlave(Fmi2Slave):
+    """pythonfmu slave with units and a complete, validating modelDescription.
+
+    Subclasses register variables with :meth:`add` (which records units) and
+    implement ``do_step``. Outputs are declared ``initial="approx"``: their
+    start values are the steady operating point at the default parameters; the
+    FMU recomputes them during initialization and lists them as
+    InitialUnknowns depending on :attr:`initial_dependencies` (input names).
+    Outputs declared ``initial="exact"`` (e.g. a cycle counter) are not.
+    During stepping no output depends directly on an input (no feedthrough):
+    outputs change only when a cycle completes inside ``doStep``.
+    """
+
+    #: input names the outputs depend on during initialization
+    initial_dependencies: ClassVar[tuple] = ()
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._units: Dict[str, str] = {}
+        self.start_time = 0.0
+
+    # -- variables -----------------------------------------------------------
+    def add(self, variable, unit: Optional[str] = None) -> None:
+        """Register ``variable``; ``unit`` must be a key of UNIT_DEFINITIONS."""
+        if unit is not None:
+            if unit not in UNIT_DEFINITIONS:
+                raise KeyError(f"unit {unit!r} of {variable.name} has no definition")
+            self._units[variable.name] = unit
+        self.register_variable(variable)
+
+    # -- FMI calls -------------------------------------------------------------
+    def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
+        self.start_time = float(start_time or 0.0)
+
+    # -- logging ---------------------------------------------------------------
+    def log_warning(self, message: str) -> None:
+        self.log(message, Fmi2Status.warning)
+
+    def log_error(self, message: str) -> None:
+        self.log(message, Fmi2Status.error)
+
+    def discard(self, message: str) -> bool:
+        """Log ``message`` as an error and return False (becomes fmi2Discard)."""
+        self.log_error(message)
+        return False
+
+    # -- modelDescription.xml --------------------------------------------------
+    def to_xml(self, model_options: Dict[str, str] = dict()) -> Element:  # noqa: B006 (pythonfmu's signature)
+        root = super().to_xml(model_options)
+        index = {}  # variable name -> 1-based index in ModelVariables
+        for i, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
+            name = sv.get("name")
+            index[name] = i
+            if name in self._units:
+                sv[0].set("unit", self._units[name])
+
+        used = sorted(set(self._units.values()))
+        if used:
+            definitions = Element("UnitDefinitions")
+            for name in used:
+                unit = SubElement(definitions, "Unit", {"name": name})
+                SubElement(unit, "BaseUnit", {k: _xml_number(v) for k, v in UNIT_DEFINITIONS[name].items()})
+            position = list(root).index(root.find("CoSimulation")) + 1
+            root.insert(position, definitions)
+
+        structure = root.find("ModelStructure")
+        outputs = [v.name for v in self.vars.values()
+                   if v.causality == Fmi2Causality.output and v.initial != Fmi2Initial.exact]
+        for unknown in structure.iter("Unknown"):
+            unknown.set("dependencies", "")  # no direct feedthrough while stepping
+        if outputs:
+            deps = " ".join(str(index[name]) for name in self.initial_dependencies)
+            initial = SubElement(structure, "InitialUnknowns")
+            for name in outputs:
+                SubElement(initial, "Unknown", {"index": str(index[name]), "dependencies": deps})
+        return root
+
+
+def _xml_number(value: float) -> str:
+    return str(int(value)) if float(value).is_integer() and abs(value) < 1e15 else repr(float(value))
