@@ -1,0 +1,617 @@
+"""Physics-based, crank-angle-resolved, cycle-by-cycle RCCI engine model.
+
+One call of :meth:`RCCIEngineModel.step` simulates one closed engine cycle
+(IVC -> EVO) of one cylinder of a GM 2.0 L engine run in RCCI mode
+(port-injected iso-octane + direct-injected n-heptane):
+
+1. IVC state: fresh charge mixed with the previous cycle's residual gas
+   (this residual coupling is the cycle-to-cycle dynamics).
+2. Single-zone compression with Woschni wall heat transfer and T-dependent
+   specific-heat ratio, solved on a fixed 1-CAD grid in closed (vectorised) form.
+3. SOC from a modified Livengood-Wu knock integral with an Arrhenius ignition
+   delay whose pre-factor depends on PR, equivalence ratio and SOI.
+4. Wiebe heat release from SOC, burn duration a function of (T_soc, phi).
+5. Expansion to EVO, isentropic blowdown -> residual temperature T_res.
+6. IMEP from the closed-cycle p-dV integral; CA50 from the Wiebe profile.
+
+Every equation and parameter value is documented in ``fmu_plant/MODEL.md``.
+Plain Python + numpy, no FMI code here.
+
+Numerical method (speed): on a fixed grid with per-interval constant gamma the
+first law  dp = (gamma-1)/V dQ - gamma p/V dV  is integrated exactly over each
+interval for a given interval heat input, which gives the linear recurrence
+p[j+1] = a[j] p[j] + b[j].  Its solution is a cumulative product/sum, i.e. a
+handful of numpy array operations.  The state-dependent terms (gamma(T),
+Woschni heat loss) are evaluated on the previous iterate (Picard iteration,
+fixed number of sweeps, so the cycle map is a smooth function of its inputs).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "SOI0", "FQ0", "SOI_LIMITS", "FQ_LIMITS", "CA50_MISFIRE",
+    "OperatingConditions", "Variability", "EngineParameters", "CycleResult",
+    "RCCIEngineModel", "cycle_period",
+]
+
+# ---------------------------------------------------------------------------
+# Public constants
+# ---------------------------------------------------------------------------
+SOI0: float = 40.0          # [CAD bTDC] nominal start of injection (mid-box)
+FQ0: float = 19.0           # [mg/cycle] nominal total fuel quantity
+SOI_LIMITS = (0.0, 90.0)    # [CAD bTDC] validity range of SOI
+FQ_LIMITS = (0.0, 60.0)     # [mg/cycle]; 60 mg ~ phi 2 at PR 20 (physical cap)
+CA50_MISFIRE = 30.0         # [CAD aTDC] CA50 reported for a cycle without SOC
+
+R_GAS = 287.0               # [J/(kg K)] gas constant of the (lean) charge
+AFR_ST_ISO = 15.05          # stoichiometric AFR iso-octane [lit]
+AFR_ST_HEP = 15.13          # stoichiometric AFR n-heptane [lit]
+LHV_ISO = 44.3e6            # [J/kg]
+LHV_HEP = 44.6e6            # [J/kg]
+
+
+def cycle_period(N_e: float) -> float:
+    """Duration of one engine cycle (720 CAD) [s] at engine speed N_e [rpm]."""
+    return 120.0 / N_e
+
+
+def _check_finite(name: str, value: Any, unit: str, *, positive: bool = False,
+                  nonneg: bool = False, lo: float | None = None,
+                  hi: float | None = None) -> None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r}: must be a finite number") from None
+    u = f" {unit}" if unit else ""
+    if not math.isfinite(v):
+        raise ValueError(f"{name} = {value!r}{u}: must be a finite number")
+    if positive and v <= 0.0:
+        raise ValueError(f"{name} = {value!r}{u}: must be a finite number > 0")
+    if nonneg and v < 0.0:
+        raise ValueError(f"{name} = {value!r}{u}: must be a finite number >= 0")
+    if lo is not None and hi is not None and not (lo <= v <= hi):
+        raise ValueError(f"{name} = {value!r}{u}: must be within [{lo}, {hi}]{u}")
+
+
+# ---------------------------------------------------------------------------
+# Configuration dataclasses
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class OperatingConditions:
+    """Slowly varying engine operating conditions."""
+    PR: float = 20.0        # [%] premixed ratio (port iso-octane mass fraction)
+    T_in: float = 333.1     # [K] intake manifold temperature
+    P_in: float = 95.0      # [kPa] intake manifold pressure
+    N_e: float = 1000.0     # [rpm] engine speed
+
+    def validate(self) -> None:
+        _check_finite("PR", self.PR, "%", lo=0.0, hi=100.0)
+        _check_finite("T_in", self.T_in, "K", positive=True)
+        _check_finite("T_in", self.T_in, "K", lo=200.0, hi=600.0)
+        _check_finite("P_in", self.P_in, "kPa", positive=True)
+        _check_finite("P_in", self.P_in, "kPa", lo=20.0, hi=400.0)
+        _check_finite("N_e", self.N_e, "rpm", positive=True)
+        _check_finite("N_e", self.N_e, "rpm", lo=300.0, hi=6000.0)
+
+
+@dataclass(frozen=True)
+class Variability:
+    """Cyclic variability (inside the physics) and measurement noise."""
+    cv_CA50: float = 0.0     # [CAD] target open-loop std dev of CA50_true
+    cv_IMEP: float = 0.0     # [kPa] target open-loop std dev of IMEP_true
+    noise_CA50: float = 0.0  # [CAD] additive measurement-noise std dev
+    noise_IMEP: float = 0.0  # [kPa] additive measurement-noise std dev
+    seed: int = 0
+
+    def validate(self) -> None:
+        _check_finite("cv_CA50", self.cv_CA50, "CAD", nonneg=True)
+        _check_finite("cv_IMEP", self.cv_IMEP, "kPa", nonneg=True)
+        _check_finite("noise_CA50", self.noise_CA50, "CAD", nonneg=True)
+        _check_finite("noise_IMEP", self.noise_IMEP, "kPa", nonneg=True)
+        s = self.seed
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
+            raise ValueError(f"seed = {s!r}: must be an integer >= 0")
+
+
+@dataclass(frozen=True)
+class EngineParameters:
+    """Geometry and sub-model parameters (see MODEL.md for sources)."""
+    # geometry (GM 2.0 L Ecotec LHU-type) [lit] / valve timing [est]
+    bore: float = 0.086          # [m]
+    stroke: float = 0.086        # [m]
+    rod: float = 0.1455          # [m]
+    CR: float = 9.2              # [-] geometric compression ratio
+    theta_ivc: float = -132.0    # [CAD aTDC]
+    theta_evo: float = 132.0     # [CAD aTDC]
+    dtheta: float = 1.0          # [CAD] grid step
+    # gas exchange / residual [est]
+    X_r: float = 0.04            # [-] residual mass fraction
+    P_exh: float = 101.3         # [kPa] exhaust back pressure
+    kappa_exh: float = 0.75      # [-] residual cooling in exhaust stroke:
+    #                              T_res = T_wall + kappa (T_blowdown - T_wall)
+    # gas properties: gamma(T) = g0 - g1 (T - 300)  [lit fit]
+    gamma0: float = 1.38
+    gamma1: float = 7.0e-5       # [1/K]
+    # heat transfer: Woschni (1967) with Chang et al. (2004) C2/6 [lit]
+    T_wall: float = 420.0        # [K]
+    C_wht: float = 1.3           # [-] Woschni multiplier (calibration)
+    # ignition: tau = A P[atm]^-n exp(E/T), A = A0 * f(PR, phi, SOI)
+    A0: float = 3.4e-8           # [s] at PR_ref, phi_ref, SOI_ref
+    n_p: float = 1.0
+    E_ign: float = 10000.0       # [K]
+    PR_ref: float = 20.0         # [%]
+    phi_ref: float = 0.65
+    SOI_ref: float = 40.0        # [CAD bTDC]
+    k_PR: float = 0.02           # [1/%]  d ln A / d PR (more iso-octane, slower)
+    k_phi: float = 0.2           # [-]    A ~ (phi/phi_ref)^-k_phi
+    k_SOI: float = 1.3           # [-] ln A += k_SOI (1 - (SOI_ref+SOI_off)/(SOI+SOI_off))
+    SOI_off: float = 5.0         # [CAD]  (more premixing time -> less reactive)
+    theta_soc_late: float = 20.0  # [CAD aTDC] misfire if no SOC before this
+    # Wiebe combustion
+    wiebe_a: float = 6.908
+    wiebe_m: float = 2.0
+    dur_ref: float = 18.0        # [CAD] total burn duration at T_ref, phi_ref
+    T_dur_ref: float = 740.0     # [K]
+    E_dur: float = 6000.0        # [K]   duration ~ exp(E_dur (1/T_soc - 1/T_ref))
+    k_dur_phi: float = 0.3       # [-]   duration ~ (phi/phi_ref)^-k_dur_phi
+    eta_max: float = 0.86        # [-]   max chemical combustion efficiency
+    phi_eta: float = 0.15        # [-]   eta_c = eta_max phi^2/(phi^2+phi_eta^2)
+    theta_quench: float = 35.0   # [CAD aTDC] CA50 at which half the charge quenches
+    w_quench: float = 3.0        # [CAD] width of the quench transition
+    misfire_bf: float = 0.5      # [-]   misfire if eta_c * bf < misfire_bf * eta_max
+    # variability split: share of CA50 variance caused by T_ivc fluctuations
+    cv_share_Tivc: float = 0.5
+
+
+@dataclass(frozen=True)
+class CycleResult:
+    CA50: float              # [CAD aTDC] reported (with measurement noise)
+    IMEP: float              # [kPa] reported (with measurement noise)
+    CA50_true: float         # [CAD aTDC]
+    IMEP_true: float         # [kPa] gross closed-cycle IMEP (IVC->EVO)
+    T_soc: float             # [K]
+    P_soc: float             # [kPa]
+    SOC: float               # [CAD aTDC]
+    misfire: bool
+    burned_fraction: float   # [-] Wiebe burned fraction at EVO
+    combustion_efficiency: float  # [-] fraction of fuel LHV released
+    Q_released: float        # [J]
+    T_res: float             # [K] residual temperature passed to next cycle
+    T_ivc: float             # [K]
+    P_ivc: float             # [kPa]
+    phi: float               # [-] global equivalence ratio
+    p_max: float             # [kPa]
+    T_max: float             # [K]
+    Q_wall: float            # [J] wall heat loss IVC->EVO
+    burn_duration: float     # [CAD] Wiebe total duration
+    ignited: bool            # SOC reached before theta_soc_late
+    SOI: float               # [CAD bTDC] input used
+    FQ: float                # [mg/cycle] input used
+
+
+# ---------------------------------------------------------------------------
+# Model
+# ---------------------------------------------------------------------------
+class RCCIEngineModel:
+    """Cycle-by-cycle RCCI engine (one representative cylinder)."""
+
+    N_PICARD_MOT = 2   # Picard sweeps for the motored (compression) trace
+    N_PICARD_FIRE = 3  # Picard sweeps for the fired trace
+    MOT_DEG = 8        # Chebyshev degree of the motored-trace table in T_ivc
+
+    def __init__(self, conditions: OperatingConditions = OperatingConditions(),
+                 variability: Variability = Variability(),
+                 params: EngineParameters | None = None) -> None:
+        if not isinstance(conditions, OperatingConditions):
+            raise ValueError(f"conditions = {conditions!r}: must be OperatingConditions")
+        if not isinstance(variability, Variability):
+            raise ValueError(f"variability = {variability!r}: must be Variability")
+        conditions.validate()
+        variability.validate()
+        self.conditions = conditions
+        self.variability = variability
+        self.params = params if params is not None else EngineParameters()
+        self._precompute()
+        # variability amplitudes (std devs of the physical perturbations)
+        self.sigma_Tivc = 0.0   # [K]
+        self.sigma_lnth = 0.0   # [-] ln of knock-integral threshold
+        self.sigma_eta = 0.0    # [-] relative combustion-efficiency perturbation
+        self._calibrate_variability()
+        self.cycle = 0
+        self._rng = np.random.default_rng(variability.seed)
+        self.reset(SOI0, FQ0)
+
+    # ------------------------------------------------------------------ setup
+    def _precompute(self) -> None:
+        p, c = self.params, self.conditions
+        a = p.stroke / 2.0
+        self.A_p = math.pi * p.bore ** 2 / 4.0
+        self.V_d = self.A_p * p.stroke
+        self.V_c = self.V_d / (p.CR - 1.0)
+        n = int(round((p.theta_evo - p.theta_ivc) / p.dtheta))
+        th = p.theta_ivc + p.dtheta * np.arange(n + 1)
+        self.theta = th
+        self.dth = p.dtheta
+
+        def vol(t):
+            r = np.radians(t)
+            s = a * np.cos(r) + np.sqrt(p.rod ** 2 - (a * np.sin(r)) ** 2)
+            return self.V_c + self.A_p * (p.rod + a - s)
+
+        V = vol(th)
+        Vm = vol(0.5 * (th[:-1] + th[1:]))
+        self.V = V
+        self.Vm = Vm
+        self.lnV = np.log(V)
+        self.lnV1 = self.lnV[1:]
+        self.lnVm = np.log(Vm)
+        self.dlnV = self.lnV[:-1] - self.lnV[1:]         # ln(V_j / V_j+1)
+        self.dlnVm1 = self.lnVm - self.lnV1               # ln(Vm_j / V_j+1)
+        self.dV = V[1:] - V[:-1]
+        # wall area at mid-interval: head + piston crown + liner
+        self.Aw = 2.0 * self.A_p + 4.0 * Vm / p.bore
+        self.dt = p.dtheta / (6.0 * c.N_e)                 # [s] per grid step
+        self.Sp = 2.0 * p.stroke * c.N_e / 60.0            # [m/s] mean piston speed
+        self.V_ivc = float(V[0])
+        self.CR_eff = float(V[0] / V.min())
+        self.i_late = int(np.searchsorted(th, p.theta_soc_late))
+        # fuel properties
+        x_p = c.PR / 100.0
+        self.LHV = x_p * LHV_ISO + (1.0 - x_p) * LHV_HEP
+        self.AFR_st = x_p * AFR_ST_ISO + (1.0 - x_p) * AFR_ST_HEP
+        # Woschni constants
+        self.h_pref = p.C_wht * 3.26 * p.bore ** -0.2
+        self.C1 = 2.28
+        self.C2 = 3.24e-3 / 6.0
+        self.P_ivc = c.P_in * 1e3   # [Pa]; no ram/throttling correction [est]
+        wa, wm1 = p.wiebe_a, p.wiebe_m + 1.0
+        self.frac50 = (math.log(2.0) / wa) ** (1.0 / wm1)
+        self._zero = np.zeros(1)
+        self._g1 = p.gamma1
+        self._g300 = p.gamma0 + 300.0 * p.gamma1
+        self.ln_hA = np.log(self.h_pref * 1e-3 ** 0.8 * self.Aw * self.dt)
+        self.P_exh_Pa = p.P_exh * 1e3
+        self.lnA_base = math.log(p.A0) + p.k_PR * (c.PR - p.PR_ref)
+        self.n_p_lnp_fac = p.n_p
+        # ln(6 N) + n ln(101325): converts P[Pa] to atm inside the log
+        self.ln6N_patm = math.log(6.0 * c.N_e) + p.n_p * math.log(101325.0)
+        self._build_motored_table()
+
+    # --------------------------------------------------------------- physics
+    def _gamma(self, T):
+        # linear fit, floored at 1.2 (reached only above ~2900 K)
+        return np.maximum(self._g300 - self._g1 * T, 1.2)
+
+    def _solve_p(self, p0, gam, dQ, j0=0):
+        """Exact per-interval solution of the first law from node j0 for given
+        interval net heat input dQ [J] and per-interval gamma (arrays over the
+        intervals j0..n-1): returns p [Pa] at nodes j0..n.
+
+        p[j+1] = p[j] (V[j]/V[j+1])^g + (g-1) Vm^(g-1) dQ / V[j+1]^g
+        solved as p = P (p0 + cumsum(b/P)), P = cumprod((V[j]/V[j+1])^g)."""
+        lnP = (gam * self.dlnV[j0:]).cumsum()
+        b_over_P = (gam - 1.0) * dQ * np.exp(gam * self.dlnVm1[j0:] - self.lnVm[j0:] - lnP)
+        s = b_over_P.cumsum()
+        s += p0
+        s *= np.exp(lnP)
+        return np.concatenate(((p0,), s))
+
+    def _wall_heat(self, pp, TT, p_mot, T_ivc, j0=0):
+        """Woschni heat loss per interval [J] on a given (p [Pa], T [K]) trace
+        (nodes j0..n); p_mot is the motored pressure on the same nodes."""
+        pm = 0.5 * (pp[:-1] + pp[1:])
+        Tm = 0.5 * (TT[:-1] + TT[1:])
+        pmm = 0.5 * (p_mot[:-1] + p_mot[1:])
+        w = self.C1 * self.Sp + self.C2 * self.V_d * T_ivc / (self.P_ivc * self.V_ivc) \
+            * np.maximum(pm - pmm, 0.0)
+        # h = C B^-0.2 p[kPa]^0.8 T^-0.55 w^0.8, evaluated in log form
+        lnh = 0.8 * np.log(pm * w) - 0.55 * np.log(Tm)
+        return np.exp(lnh + self.ln_hA[j0:]) * (Tm - self.params.T_wall)
+
+    def _ivc_state(self, T_res_prev, dT):
+        p = self.params
+        T_ivc = (1.0 - p.X_r) * self.conditions.T_in + p.X_r * T_res_prev + dT
+        T_ivc = max(T_ivc, 150.0)
+        m = self.P_ivc * self.V_ivc / (R_GAS * T_ivc)
+        return T_ivc, m
+
+    def _motored_direct(self, T_ivc):
+        """Motored closed cycle with Woschni heat loss (Picard sweeps)."""
+        mR = self.P_ivc * self.V_ivc / T_ivc
+        n_int = len(self.dV)
+        p0 = self.P_ivc
+        gam = np.full(n_int, self._gamma(T_ivc) - 0.02)
+        pm = self._solve_p(p0, gam, np.zeros(n_int))
+        Tm = pm * self.V / mR
+        for _ in range(self.N_PICARD_MOT):
+            gam = self._gamma(0.5 * (Tm[:-1] + Tm[1:]))
+            dQw = self._wall_heat(pm, Tm, pm, T_ivc)
+            pm = self._solve_p(p0, gam, -dQw)
+            Tm = pm * self.V / mR
+        return pm, Tm, dQw
+
+    def _build_motored_table(self) -> None:
+        """The motored trace depends (for fixed operating conditions) only on
+        T_ivc.  Tabulate it once per model instance as a Chebyshev polynomial
+        in T_ivc at every crank-angle node (ln p, ln T) / interval (Q_wall)."""
+        p = self.params
+        Tin = self.conditions.T_in
+        lo = (1.0 - p.X_r) * Tin + p.X_r * 250.0 - 80.0
+        hi = (1.0 - p.X_r) * Tin + p.X_r * 2600.0 + 80.0
+        lo = max(lo, 150.0)
+        deg = self.MOT_DEG
+        k = np.arange(deg + 1)
+        xk = np.cos(np.pi * (2 * k + 1) / (2 * (deg + 1)))      # Chebyshev nodes
+        Tk = 0.5 * (lo + hi) + 0.5 * (hi - lo) * xk
+        LP, LT, QW = [], [], []
+        for T in Tk:
+            pm, Tm, dQw = self._motored_direct(float(T))
+            LP.append(np.log(pm)); LT.append(np.log(Tm)); QW.append(dQw)
+        V = np.polynomial.chebyshev.chebvander(xk, deg)        # (deg+1, deg+1)
+        Vinv = np.linalg.inv(V)
+        self._mot_lo, self._mot_hi = lo, hi
+        self._cLP = Vinv @ np.array(LP)    # coefficients, shape (deg+1, n_nodes)
+        self._cLT = Vinv @ np.array(LT)
+        self._cQW = Vinv @ np.array(QW)
+
+    def _motored(self, T_ivc):
+        lo, hi = self._mot_lo, self._mot_hi
+        if not (lo <= T_ivc <= hi):
+            return self._motored_direct(T_ivc)
+        x = (2.0 * T_ivc - lo - hi) / (hi - lo)
+        # Chebyshev basis values (scalars) then one matrix-vector product each
+        t = [1.0, x]
+        for _ in range(self.MOT_DEG - 1):
+            t.append(2.0 * x * t[-1] - t[-2])
+        tv = np.array(t)
+        return np.exp(tv @ self._cLP), np.exp(tv @ self._cLT), tv @ self._cQW
+
+    def _cycle(self, T_res_prev, SOI, FQ, eps=(0.0, 0.0, 0.0), want_trace=False):
+        """Simulate one closed cycle. eps = (dT_ivc [K], ln threshold, rel. eta)."""
+        prm, cond = self.params, self.conditions
+        dT, lnth, deta = eps
+        T_ivc, m = self._ivc_state(T_res_prev, dT)
+        mR = m * R_GAS
+        V = self.V
+        mf = FQ * 1e-6                                   # [kg]
+        m_air = max(m * (1.0 - prm.X_r) - mf * cond.PR / 100.0, 1e-9)
+        phi = mf * self.AFR_st / m_air
+        th = self.theta
+
+        # ---- motored trace with wall heat -----------------------------------
+        p_mot, T_mot, dQw_mot = self._motored(T_ivc)
+
+        # ---- SOC: modified Livengood-Wu knock integral ----------------------
+        lnA = self.lnA_base + prm.k_SOI * (1.0 - (prm.SOI_ref + prm.SOI_off) / (SOI + prm.SOI_off)) \
+            - prm.k_phi * math.log(max(phi, 1e-3) / prm.phi_ref)
+        il = self.i_late + 1
+        # integrand 1/(6 N tau) per CAD, evaluated in log form (no overflow)
+        lnrate = self.n_p_lnp_fac * np.log(p_mot[:il]) - prm.E_ign / T_mot[:il] \
+            - (lnA + self.ln6N_patm)
+        rate = np.exp(np.minimum(lnrate, 50.0))
+        KI = rate.cumsum()
+        KI -= 0.5 * (rate + rate[0])          # trapezoidal cumulative integral
+        KI *= self.dth
+        th_start = max(prm.theta_ivc, -SOI)
+        js = min(int((th_start - prm.theta_ivc) / self.dth), il - 2)
+        fs = (th_start - th[js]) / self.dth
+        KI_start = KI[js] + fs * (KI[js + 1] - KI[js])
+        target = KI_start + math.exp(lnth)
+        ignited = (FQ > 0.0) and (KI[-1] >= target)
+        if ignited:
+            j = int(np.searchsorted(KI, target))
+            j = min(max(j, 1), il - 1)
+            f = (target - KI[j - 1]) / max(KI[j] - KI[j - 1], 1e-300)
+            SOC = float(th[j - 1] + f * self.dth)
+            SOC = max(SOC, th_start)
+        else:
+            SOC = float(prm.theta_soc_late)
+        jf = int((SOC - prm.theta_ivc) / self.dth)
+        fr = (SOC - th[jf]) / self.dth
+        T_soc = float(T_mot[jf] + fr * (T_mot[jf + 1] - T_mot[jf]))
+        P_soc = float(p_mot[jf] + fr * (p_mot[jf + 1] - p_mot[jf])) * 1e-3
+
+        # ---- Wiebe burn -----------------------------------------------------
+        phil = max(phi, 1e-3)
+        dur = prm.dur_ref * math.exp(prm.E_dur * (1.0 / T_soc - 1.0 / prm.T_dur_ref)
+                                     - prm.k_dur_phi * math.log(phil / prm.phi_ref))
+        dur = min(dur, 1000.0)
+        CA50 = SOC + self.frac50 * dur
+        eta_c = prm.eta_max * phi ** 2 / (phi ** 2 + prm.phi_eta ** 2) * (1.0 + deta)
+        if phi > 1.0:
+            eta_c /= phi          # rich: oxygen-limited, at most 1/phi can burn
+        eta_c = min(max(eta_c, 0.0), 1.0)
+        j0 = jf                                  # combustion starts in interval jf
+        if ignited and eta_c > 0.0:
+            z = np.maximum(th[j0:] - SOC, 0.0) * (1.0 / dur)
+            xb = -np.expm1(-prm.wiebe_a * z ** (prm.wiebe_m + 1.0))
+            # late-phasing quench: the burn freezes for very late phasing
+            q = 1.0 / (1.0 + math.exp(min((CA50 - prm.theta_quench) / prm.w_quench, 50.0)))
+            xb *= q
+            bf = float(xb[-1])
+            Qtot = eta_c * mf * self.LHV
+            dQc = Qtot * (xb[1:] - xb[:-1])
+            pmot_s = p_mot[j0:]
+            gam = self._gamma(0.5 * (T_mot[j0:-1] + T_mot[j0 + 1:]))
+            dQw = dQw_mot[j0:]
+            p0 = float(p_mot[j0])
+            Vs = V[j0:]
+            for it in range(self.N_PICARD_FIRE):
+                pp = self._solve_p(p0, gam, dQc - dQw, j0)
+                TT = pp * Vs / mR
+                if it < self.N_PICARD_FIRE - 1:
+                    gam = self._gamma(0.5 * (TT[:-1] + TT[1:]))
+                    dQw = self._wall_heat(pp, TT, pmot_s, T_ivc, j0)
+            Q_rel = Qtot * bf
+            # work: motored part up to node j0 + fired part from j0
+            Wm = float(np.dot(0.5 * (p_mot[:j0] + p_mot[1:j0 + 1]), self.dV[:j0]))
+            Wf = float(np.dot(0.5 * (pp[:-1] + pp[1:]), self.dV[j0:]))
+            W = Wm + Wf
+            Q_wall = float(dQw_mot[:j0].sum() + dQw.sum())
+            p_evo, T_evo, g_e = float(pp[-1]), float(TT[-1]), float(gam[-1])
+            p_max, T_max = float(pp.max()), float(TT.max())
+        else:
+            bf = 0.0
+            Q_rel = 0.0
+            W = float(np.dot(0.5 * (p_mot[:-1] + p_mot[1:]), self.dV))
+            Q_wall = float(dQw_mot.sum())
+            p_evo, T_evo = float(p_mot[-1]), float(T_mot[-1])
+            g_e = float(self._gamma(T_evo))
+            p_max, T_max = float(p_mot.max()), float(T_mot.max())
+        comb_eff = eta_c * bf if ignited else 0.0
+        misfire = (not ignited) or (comb_eff < prm.misfire_bf * prm.eta_max)
+        if not ignited:
+            CA50 = CA50_MISFIRE      # no combustion: documented placeholder
+        CA50 = min(CA50, prm.theta_evo)
+
+        # ---- IMEP, blowdown, residual ---------------------------------------
+        IMEP = W / self.V_d * 1e-3
+        T_bd = T_evo * (self.P_exh_Pa / p_evo) ** ((g_e - 1.0) / g_e)
+        T_res = prm.T_wall + prm.kappa_exh * (T_bd - prm.T_wall)
+
+        res = dict(
+            CA50_true=float(CA50), IMEP_true=float(IMEP), T_soc=T_soc, P_soc=P_soc,
+            SOC=SOC, misfire=bool(misfire), burned_fraction=bf,
+            combustion_efficiency=float(comb_eff), Q_released=float(Q_rel),
+            T_res=float(T_res), T_ivc=float(T_ivc), P_ivc=self.P_ivc * 1e-3,
+            phi=float(phi), p_max=p_max * 1e-3, T_max=T_max,
+            Q_wall=Q_wall, burn_duration=float(dur), ignited=bool(ignited),
+            SOI=float(SOI), FQ=float(FQ))
+        if want_trace:
+            n = len(th)
+            P_full, T_full = p_mot.copy(), T_mot.copy()
+            xb_full = np.zeros(n)
+            dQc_full = np.zeros(n - 1)
+            dQw_full = dQw_mot.copy()
+            g_full = self._gamma(0.5 * (T_mot[:-1] + T_mot[1:]))
+            if ignited and eta_c > 0.0:
+                P_full[j0:], T_full[j0:], xb_full[j0:] = pp, TT, xb
+                dQc_full[j0:], dQw_full[j0:], g_full[j0:] = dQc, dQw, gam
+            res["_trace"] = dict(
+                theta=th.copy(), V=V.copy(), p=P_full * 1e-3, T=T_full, xb=xb_full,
+                Q_cum=np.concatenate(((0.0,), np.cumsum(dQc_full))),
+                Q_wall_cum=np.concatenate(((0.0,), np.cumsum(dQw_full))),
+                gamma=g_full, p_motored=p_mot * 1e-3, T_motored=T_mot.copy(), mass=m)
+        return res
+
+    # ------------------------------------------------------- variability
+    def _draw(self):
+        z = self._rng.standard_normal(5)
+        eps = (self.sigma_Tivc * float(z[0]), self.sigma_lnth * float(z[1]),
+               self.sigma_eta * float(z[2]))
+        return eps, float(z[3]), float(z[4])
+
+    def _calibrate_variability(self) -> None:
+        """Set the physical perturbation amplitudes from the requested open-loop
+        std devs using linearised sensitivities at the nominal point."""
+        v = self.variability
+        if v.cv_CA50 == 0.0 and v.cv_IMEP == 0.0:
+            return
+        ss = self._fixed_point(SOI0, FQ0)
+        Tr = ss["T_res"]
+        d = (1.0, 0.02, 0.01)
+        S = []
+        for i in range(3):
+            e_p = [0.0, 0.0, 0.0]
+            e_m = [0.0, 0.0, 0.0]
+            e_p[i], e_m[i] = d[i], -d[i]
+            rp, rm = self._cycle(Tr, SOI0, FQ0, tuple(e_p)), self._cycle(Tr, SOI0, FQ0, tuple(e_m))
+            S.append(((rp["CA50_true"] - rm["CA50_true"]) / (2 * d[i]),
+                      (rp["IMEP_true"] - rm["IMEP_true"]) / (2 * d[i])))
+        if ss["misfire"] or abs(S[0][0]) < 0.05 or abs(S[1][0]) < 1.0 or abs(S[2][1]) < 50.0:
+            # nominal point misfires under these conditions: use the default-
+            # condition sensitivities (documented in MODEL.md)
+            S = [(-0.53, -0.23), (10.2, 1.05), (0.0, 552.0)]
+        share = self.params.cv_share_Tivc
+        sc_T, sc_th, sc_eta = S
+        self.sigma_Tivc = math.sqrt(share) * v.cv_CA50 / max(abs(sc_T[0]), 1e-9)
+        self.sigma_lnth = math.sqrt(1.0 - share) * v.cv_CA50 / max(abs(sc_th[0]), 1e-9)
+        var_I = (sc_T[1] * self.sigma_Tivc) ** 2 + (sc_th[1] * self.sigma_lnth) ** 2
+        rest = v.cv_IMEP ** 2 - var_I
+        self.sigma_eta = math.sqrt(rest) / max(abs(sc_eta[1]), 1e-9) if rest > 0 else 0.0
+        self._sens = dict(dCA50_dTivc=sc_T[0], dIMEP_dTivc=sc_T[1],
+                          dCA50_dlnth=sc_th[0], dIMEP_dlnth=sc_th[1],
+                          dCA50_deta=sc_eta[0], dIMEP_deta=sc_eta[1])
+
+    # ------------------------------------------------------- public API
+    @staticmethod
+    def _check_inputs(SOI, FQ) -> tuple[float, float]:
+        _check_finite("SOI", SOI, "CAD bTDC", lo=SOI_LIMITS[0], hi=SOI_LIMITS[1])
+        _check_finite("FQ", FQ, "mg/cycle", lo=FQ_LIMITS[0], hi=FQ_LIMITS[1])
+        return float(SOI), float(FQ)
+
+    def _fixed_point(self, SOI, FQ, T_res0=1150.0, tol=1e-7, maxit=200):
+        Tr = T_res0
+        r = None
+        for _ in range(maxit):
+            r = self._cycle(Tr, SOI, FQ)
+            if abs(r["T_res"] - Tr) < tol:
+                break
+            Tr = r["T_res"]
+        return r
+
+    @staticmethod
+    def _result(r, CA50=None, IMEP=None) -> CycleResult:
+        r = {k: v for k, v in r.items() if not k.startswith("_")}
+        return CycleResult(CA50=r["CA50_true"] if CA50 is None else CA50,
+                           IMEP=r["IMEP_true"] if IMEP is None else IMEP, **r)
+
+    def steady_state(self, SOI: float, FQ: float) -> CycleResult:
+        """Noise-free fixed point of the cycle map (model state unchanged)."""
+        SOI, FQ = self._check_inputs(SOI, FQ)
+        return self._result(self._fixed_point(SOI, FQ))
+
+    def reset(self, SOI: float = SOI0, FQ: float = FQ0) -> CycleResult:
+        """Set the residual state to the noise-free steady state at (SOI, FQ),
+        re-seed the RNG and return that steady cycle."""
+        SOI, FQ = self._check_inputs(SOI, FQ)
+        r = self._fixed_point(SOI, FQ)
+        self.T_res = r["T_res"]
+        self._rng = np.random.default_rng(self.variability.seed)
+        self.cycle = 0
+        return self._result(r)
+
+    def step(self, SOI: float, FQ: float) -> CycleResult:
+        """Run one engine cycle with the current residual state."""
+        SOI, FQ = self._check_inputs(SOI, FQ)
+        eps, z_c, z_i = self._draw()
+        r = self._cycle(self.T_res, SOI, FQ, eps)
+        self.T_res = r["T_res"]
+        self.cycle += 1
+        v = self.variability
+        return self._result(r, r["CA50_true"] + v.noise_CA50 * z_c,
+                            r["IMEP_true"] + v.noise_IMEP * z_i)
+
+    def trace(self, SOI: float, FQ: float) -> dict:
+        """Crank-angle trace of the cycle that step(SOI, FQ) would run now
+        (same random draws), without changing any state."""
+        SOI, FQ = self._check_inputs(SOI, FQ)
+        st = self._rng.bit_generator.state
+        eps, _, _ = self._draw()
+        self._rng.bit_generator.state = st
+        r = self._cycle(self.T_res, SOI, FQ, eps, want_trace=True)
+        tr = r.pop("_trace")
+        out = dict(theta=tr["theta"], V=tr["V"], p=tr["p"], T=tr["T"],
+                   burned_fraction=tr["xb"], Q_cum=tr["Q_cum"],
+                   Q_wall_cum=tr["Q_wall_cum"], gamma=tr["gamma"],
+                   p_motored=tr["p_motored"], T_motored=tr["T_motored"])
+        out["mass"] = np.array(tr["mass"])
+        out["result"] = self._result(r)
+        return out
+
+    def get_state(self) -> dict:
+        return {"T_res": float(self.T_res), "cycle": int(self.cycle),
+                "rng": self._rng.bit_generator.state}
+
+    def set_state(self, state: dict) -> None:
+        T = state["T_res"]
+        _check_finite("T_res", T, "K", positive=True)
+        self.T_res = float(T)
+        self.cycle = int(state.get("cycle", 0))
+        if "rng" in state:
+            self._rng.bit_generator.state = state["rng"]
