@@ -1,0 +1,162 @@
+"""FMI 2.0 co-simulation adapter ``RCCIEngine`` over :mod:`fmu_plant.engine`.
+
+Interface contract (names other FMUs and masters rely on):
+
+* inputs ``SOI`` [CAD bTDC], ``FQ`` [mg/cycle]
+* outputs ``CA50`` [CAD aTDC], ``IMEP`` [kPa], ``T_soc`` [K], ``P_soc`` [kPa],
+  ``SOC`` [CAD aTDC], ``misfire`` (Boolean), ``cycle`` (Integer, completed cycles)
+* parameters ``PR`` [%], ``T_in`` [K], ``P_in`` [kPa], ``N_e`` [rpm],
+  ``cv_CA50`` [CAD], ``cv_IMEP`` [kPa], ``noise_CA50`` [CAD], ``noise_IMEP`` [kPa],
+  ``seed``
+
+Timing (see :mod:`fmu_common.slave`): the inputs of a cycle are latched at
+the first ``doStep`` that begins in it; a cycle's outputs appear at its end.
+
+Bad input (documented in the README):
+
+* NaN/inf ``SOI`` or ``FQ`` -> ``fmi2Discard`` with a message naming the input;
+* ``SOI`` outside [0, 90] CAD bTDC or ``FQ`` outside [0, FQ_max] mg -> clamped
+  to the range with a logged warning (the injector's physical window);
+* invalid parameters (NaN, ``N_e <= 0``, ``T_in <= 0``, ``PR`` outside
+  [0, 100], negative standard deviations, ...) -> ``fmi2Fatal`` from
+  ``fmi2ExitInitializationMode`` with a message naming the parameter.
+"""
+from __future__ import annotations
+
+from pythonfmu import Boolean, DefaultExperiment, Integer, Real
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
+
+from fmu_common import CycleClock, CycleSlave, is_finite_number
+from fmu_plant.engine import (
+    FQ0,
+    FQ_LIMITS,
+    SOI0,
+    SOI_LIMITS,
+    OperatingConditions,
+    RCCIEngineModel,
+    Variability,
+    cycle_period,
+)
+
+_OUT = dict(causality=Fmi2Causality.output, variability=Fmi2Variability.discrete, initial=Fmi2Initial.approx)
+_PAR = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
+_IN = dict(causality=Fmi2Causality.input)
+
+#: output name -> CycleResult field, description, unit
+OUTPUTS = {
+    "CA50": ("crank angle of 50 % mass fraction burned (measured) [CAD aTDC]", "CAD"),
+    "IMEP": ("indicated mean effective pressure (measured) [kPa]", "kPa"),
+    "T_soc": ("in-cylinder temperature at start of combustion [K]", "K"),
+    "P_soc": ("in-cylinder pressure at start of combustion [kPa]", "kPa"),
+    "SOC": ("start of combustion [CAD aTDC]", "CAD"),
+}
+
+
+class RCCIEngine(CycleSlave):
+    """Cycle-by-cycle RCCI engine (GM 2.0 L, iso-octane/n-heptane), see MODEL.md."""
+
+    description = "Physics-based cycle-by-cycle RCCI engine model (CA50, IMEP, T_soc, P_soc from SOI, FQ)"
+    author = "rcci-cosim"
+    version = "0.1.0"
+    initial_dependencies = ("SOI", "FQ")
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        conditions, variability = OperatingConditions(), Variability()
+        self.default_experiment = DefaultExperiment(
+            start_time=0.0, stop_time=100 * cycle_period(conditions.N_e), step_size=cycle_period(conditions.N_e)
+        )
+        self.SOI, self.FQ = float(SOI0), float(FQ0)
+        for name in ("PR", "T_in", "P_in", "N_e"):
+            setattr(self, name, float(getattr(conditions, name)))
+        for name in ("cv_CA50", "cv_IMEP", "noise_CA50", "noise_IMEP"):
+            setattr(self, name, float(getattr(variability, name)))
+        self.seed = int(variability.seed)
+        self.cycle = 0
+        self.misfire = False
+        self._model = RCCIEngineModel(conditions, variability)
+        self._publish(self._model.reset(self.SOI, self.FQ))
+        self._clock = CycleClock(0.0, cycle_period(conditions.N_e))
+        self._latched = None
+        self._clamping = set()
+
+        self.add(Real("SOI", description="start of injection of the direct-injected fuel [CAD bTDC]", **_IN), "CAD")
+        self.add(Real("FQ", description="total injected fuel quantity per cycle [mg/cycle]", **_IN), "mg")
+        for name, (text, unit) in OUTPUTS.items():
+            self.add(Real(name, description=text, **_OUT), unit)
+        self.add(Boolean("misfire", description="true if the last completed cycle misfired or burned partially", **_OUT))
+        self.add(Integer("cycle", description="number of completed engine cycles", **{**_OUT, "initial": Fmi2Initial.exact}))
+        self.add(Real("PR", description="premixed ratio: port-injected (iso-octane) share of the fuel mass [%]", **_PAR), "%")
+        self.add(Real("T_in", description="intake manifold temperature [K]", **_PAR), "K")
+        self.add(Real("P_in", description="intake manifold pressure [kPa]", **_PAR), "kPa")
+        self.add(Real("N_e", description="engine speed [rpm]; one cycle lasts 120/N_e s", **_PAR), "rpm")
+        self.add(Real("cv_CA50", description="cyclic variability: open-loop std. dev. of CA50 at the operating point [CAD]", **_PAR), "CAD")
+        self.add(Real("cv_IMEP", description="cyclic variability: open-loop std. dev. of IMEP at the operating point [kPa]", **_PAR), "kPa")
+        self.add(Real("noise_CA50", description="measurement noise std. dev. added to CA50 [CAD]", **_PAR), "CAD")
+        self.add(Real("noise_IMEP", description="measurement noise std. dev. added to IMEP [kPa]", **_PAR), "kPa")
+        self.add(Integer("seed", description="seed of cyclic variability and measurement noise", **_PAR))
+
+    # -- FMI ------------------------------------------------------------------
+    def exit_initialization_mode(self):
+        try:
+            conditions = OperatingConditions(PR=self.PR, T_in=self.T_in, P_in=self.P_in, N_e=self.N_e)
+            variability = Variability(
+                cv_CA50=self.cv_CA50, cv_IMEP=self.cv_IMEP,
+                noise_CA50=self.noise_CA50, noise_IMEP=self.noise_IMEP, seed=int(self.seed),
+            )
+            self._model = RCCIEngineModel(conditions, variability)
+            inputs = self._read_inputs()
+            if inputs is None:
+                raise ValueError("initial inputs must be finite numbers")
+            self._publish(self._model.reset(*inputs))
+        except ValueError as exc:
+            self.log_error(f"RCCIEngine: invalid parameter: {exc}")
+            raise
+        self._clock = CycleClock(self.start_time, cycle_period(conditions.N_e))
+        self.cycle = 0
+        self._latched = None
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        if not (is_finite_number(step_size) and step_size >= 0.0 and is_finite_number(current_time)):
+            return self.discard(f"RCCIEngine: invalid step: t = {current_time!r} s, h = {step_size!r} s")
+        t_end = current_time + step_size
+        if self._latched is None:  # the cycle in progress starts with this step
+            self._latched = self._read_inputs()
+        due = self._clock.cycles_due(t_end)
+        while self.cycle < due:
+            if self._latched is None:
+                return False  # _read_inputs logged which input was bad
+            self._publish(self._model.step(*self._latched))
+            self.cycle += 1
+            self._latched = self._read_inputs()  # the next cycle starts inside this step
+        if abs(t_end - self._clock.end_time(self.cycle)) <= 1e-9 * max(1.0, abs(t_end)):
+            self._latched = None  # the step ended on a cycle boundary: the next step latches
+        return True
+
+    # -- helpers ----------------------------------------------------------------
+    def _read_inputs(self):
+        """Finite inputs clamped to the injector window, or None (logged)."""
+        values = []
+        for name, (low, high) in (("SOI", SOI_LIMITS), ("FQ", FQ_LIMITS)):
+            value = getattr(self, name)
+            if not is_finite_number(value):
+                self.log_error(f"RCCIEngine: input {name} = {value!r} at cycle {self.cycle + 1}: not a finite number")
+                return None
+            value = float(value)
+            clamped = min(max(value, low), high)
+            if clamped != value:
+                if name not in self._clamping:
+                    self.log_warning(
+                        f"RCCIEngine: input {name} = {value:g} outside [{low:g}, {high:g}] at cycle "
+                        f"{self.cycle + 1}: clamped to {clamped:g} (warned once per excursion)"
+                    )
+                self._clamping.add(name)
+            else:
+                self._clamping.discard(name)
+            values.append(clamped)
+        return tuple(values)
+
+    def _publish(self, result) -> None:
+        for name in OUTPUTS:
+            setattr(self, name, float(getattr(result, name)))
+        self.misfire = bool(result.misfire)
