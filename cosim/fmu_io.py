@@ -56,6 +56,7 @@ class FMUInstance:
         self.name = instance_name or self.description.modelName
         self.variables = {v.name: v for v in self.description.modelVariables}
         self.log: List[Tuple[str, str]] = []
+        self.fatal = False  # after fmi2Fatal the FMI 2.0 standard allows no further call
         self._dir = tempfile.mkdtemp(prefix=f"rcci_{self.description.coSimulation.modelIdentifier}_")
         self._slave = None
         try:
@@ -116,7 +117,8 @@ class FMUInstance:
         self._call("fmi2DoStep", self._slave.doStep, t, h)
 
     def close(self) -> None:
-        if self._slave is not None:
+        """Terminate and free the instance (not after fmi2Fatal), remove its files."""
+        if self._slave is not None and not self.fatal:
             for fn in (self._slave.terminate, self._slave.freeInstance):
                 try:
                     fn()
@@ -141,6 +143,7 @@ class FMUInstance:
         try:
             return fn(*args, **kwargs)
         except FMICallException as exc:
+            self.fatal = self.fatal or exc.status == 4
             status = STATUS_LABELS[exc.status] if 0 <= exc.status < len(STATUS_LABELS) else str(exc.status)
             err = FMUError(f"{self.name}: {call} returned {status}{_log_tail(self.log[mark:])}")
             err.status = exc.status

@@ -12,16 +12,23 @@ outputs of the last completed cycle until the next cycle end is reached.
 Status contract (what pythonfmu lets a Python FMU return)
 ---------------------------------------------------------
 * ``fmi2OK``: normal operation, also after a clamped input (logged as warning).
-* ``fmi2Discard`` (``do_step`` returns False): the step could not be computed
-  from the inputs given (e.g. NaN); the message names the variable and value.
-* ``fmi2Fatal`` (a Python exception): invalid parameters at
-  ``fmi2ExitInitializationMode`` or an internal failure; the message names the
-  variable and value. pythonfmu cannot return ``fmi2Error``/``fmi2Warning``.
+* ``fmi2Discard`` (``do_step`` returns False): the step could not be computed:
+  an input is NaN/inf, the step is invalid, the parameters given before
+  initialization are invalid, or the model failed; the message names the
+  variable and value.
+* No Python exception ever leaves our FMUs. pythonfmu 0.7 releases the slave's
+  Python objects once in its exception handler and again in ``freeInstance``,
+  which corrupts the host's heap: the host crashes later (seen at interpreter
+  exit). So invalid parameters are logged as an error at
+  ``fmi2ExitInitializationMode`` (which returns OK) and every later
+  ``fmi2DoStep`` returns ``fmi2Discard`` with that message.
+  pythonfmu cannot return ``fmi2Error``/``fmi2Warning`` either.
 Messages reach the host when it instantiates with ``loggingOn=True``.
 """
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 from typing import ClassVar, Dict, Optional
 from xml.etree.ElementTree import Element, SubElement
 
@@ -90,6 +97,7 @@ class CycleSlave(Fmi2Slave):
         super().__init__(**kwargs)
         self._units: Dict[str, str] = {}
         self.start_time = 0.0
+        self._failure: Optional[str] = None  # why this instance can no longer step
 
     # -- variables -----------------------------------------------------------
     def add(self, variable, unit: Optional[str] = None) -> None:
@@ -100,9 +108,38 @@ class CycleSlave(Fmi2Slave):
             self._units[variable.name] = unit
         self.register_variable(variable)
 
-    # -- FMI calls -------------------------------------------------------------
+    # -- what subclasses implement ------------------------------------------------
+    @abstractmethod
+    def initialize_model(self) -> None:
+        """Build the model from the parameters; raise ValueError naming a bad one."""
+
+    @abstractmethod
+    def advance(self, current_time: float, t_end: float) -> bool:
+        """Advance to ``t_end`` [s]; return False after logging why not."""
+
+    # -- FMI calls (exception-safe, see the module doc) ----------------------------
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
         self.start_time = float(start_time or 0.0)
+
+    def exit_initialization_mode(self):
+        self._failure = None
+        try:
+            self.initialize_model()
+        except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
+            kind = "invalid parameter" if isinstance(exc, ValueError) else f"initialization failed ({type(exc).__name__})"
+            self._failure = f"{self.modelName}: {kind}: {exc}"
+            self.log_error(f"{self._failure}; every fmi2DoStep will return fmi2Discard")
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        if self._failure is not None:
+            return self.discard(self._failure)
+        if not (is_finite_number(step_size) and step_size >= 0.0 and is_finite_number(current_time)):
+            return self.discard(f"{self.modelName}: invalid step: t = {current_time!r} s, h = {step_size!r} s")
+        try:
+            return self.advance(current_time, current_time + step_size)
+        except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
+            self._failure = f"{self.modelName}: internal error at t = {current_time!r} s: {type(exc).__name__}: {exc}"
+            return self.discard(self._failure)
 
     # -- logging ---------------------------------------------------------------
     def log_warning(self, message: str) -> None:

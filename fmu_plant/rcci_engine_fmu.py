@@ -18,8 +18,10 @@ Bad input (documented in the README):
 * ``SOI`` outside [0, 90] CAD bTDC or ``FQ`` outside [0, FQ_max] mg -> clamped
   to the range with a logged warning (the injector's physical window);
 * invalid parameters (NaN, ``N_e <= 0``, ``T_in <= 0``, ``PR`` outside
-  [0, 100], negative standard deviations, ...) -> ``fmi2Fatal`` from
-  ``fmi2ExitInitializationMode`` with a message naming the parameter.
+  [0, 100], negative standard deviations, ...) -> an error naming the
+  parameter is logged at ``fmi2ExitInitializationMode`` and every
+  ``fmi2DoStep`` returns ``fmi2Discard`` with that message (no exception may
+  reach pythonfmu, see :mod:`fmu_common.slave`).
 """
 from __future__ import annotations
 
@@ -96,30 +98,23 @@ class RCCIEngine(CycleSlave):
         self.add(Real("noise_IMEP", description="measurement noise std. dev. added to IMEP [kPa]", **_PAR), "kPa")
         self.add(Integer("seed", description="seed of cyclic variability and measurement noise", **_PAR))
 
-    # -- FMI ------------------------------------------------------------------
-    def exit_initialization_mode(self):
-        try:
-            conditions = OperatingConditions(PR=self.PR, T_in=self.T_in, P_in=self.P_in, N_e=self.N_e)
-            variability = Variability(
-                cv_CA50=self.cv_CA50, cv_IMEP=self.cv_IMEP,
-                noise_CA50=self.noise_CA50, noise_IMEP=self.noise_IMEP, seed=int(self.seed),
-            )
-            self._model = RCCIEngineModel(conditions, variability)
-            inputs = self._read_inputs()
-            if inputs is None:
-                raise ValueError("initial inputs must be finite numbers")
-            self._publish(self._model.reset(*inputs))
-        except ValueError as exc:
-            self.log_error(f"RCCIEngine: invalid parameter: {exc}")
-            raise
+    # -- CycleSlave ---------------------------------------------------------------
+    def initialize_model(self) -> None:
+        conditions = OperatingConditions(PR=self.PR, T_in=self.T_in, P_in=self.P_in, N_e=self.N_e)
+        variability = Variability(
+            cv_CA50=self.cv_CA50, cv_IMEP=self.cv_IMEP,
+            noise_CA50=self.noise_CA50, noise_IMEP=self.noise_IMEP, seed=int(self.seed),
+        )
+        self._model = RCCIEngineModel(conditions, variability)  # validates, naming a bad parameter
+        inputs = self._read_inputs()
+        if inputs is None:
+            raise ValueError("the initial inputs must be finite numbers")
+        self._publish(self._model.reset(*inputs))
         self._clock = CycleClock(self.start_time, cycle_period(conditions.N_e))
         self.cycle = 0
         self._latched = None
 
-    def do_step(self, current_time: float, step_size: float) -> bool:
-        if not (is_finite_number(step_size) and step_size >= 0.0 and is_finite_number(current_time)):
-            return self.discard(f"RCCIEngine: invalid step: t = {current_time!r} s, h = {step_size!r} s")
-        t_end = current_time + step_size
+    def advance(self, current_time: float, t_end: float) -> bool:
         if self._latched is None:  # the cycle in progress starts with this step
             self._latched = self._read_inputs()
         due = self._clock.cycles_due(t_end)

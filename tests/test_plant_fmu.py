@@ -259,13 +259,48 @@ def test_out_of_range_input_is_clamped_with_a_warning(plant_fmu, name, value, cl
     ("N_e", 0.0), ("N_e", -1000.0), ("T_in", -5.0), ("P_in", 0.0), ("PR", 150.0), ("PR", float("nan")),
     ("cv_CA50", -1.0), ("noise_IMEP", float("inf")), ("T_in", float("nan")),
 ])
-def test_invalid_parameter_fails_initialization_naming_it(plant_fmu, name, value):
+def test_invalid_parameter_is_logged_and_every_step_discarded(plant_fmu, name, value):
     with FMUInstance(plant_fmu) as fmu:
-        with pytest.raises(FMUError) as err:
-            fmu.initialize(0.0, {name: value})
-        assert err.value.status == 4  # fmi2Fatal: pythonfmu cannot return fmi2Error
-        assert "fmi2ExitInitializationMode" in str(err.value)
-        assert name in str(err.value)
+        fmu.initialize(0.0, {name: value})  # returns OK: no exception may reach pythonfmu (see fmu_common)
+        assert any(label == "ERROR" and "invalid parameter" in text and name in text for label, text in fmu.log)
+        for k in range(2):
+            with pytest.raises(FMUError) as err:
+                fmu.do_step(k * PERIOD, PERIOD)
+            assert err.value.status == 2  # fmi2Discard
+            assert "fmi2DoStep" in str(err.value) and name in str(err.value)
     with FMUInstance(plant_fmu) as fmu:  # the host survives and can run a new instance
         fmu.initialize()
         fmu.do_step(0.0, PERIOD)
+
+
+def test_invalid_step_is_discarded(plant_fmu):
+    with FMUInstance(plant_fmu) as fmu:
+        fmu.initialize()
+        with pytest.raises(FMUError) as err:
+            fmu.do_step(0.0, -PERIOD)
+        assert err.value.status == 2 and "invalid step" in str(err.value)
+
+
+def test_host_process_exits_cleanly_after_bad_input(plant_fmu):
+    """Regression: an exception inside pythonfmu corrupts the host heap (crash at exit)."""
+    script = textwrap.dedent(f"""
+        from cosim.fmu_io import FMUInstance, FMUError
+        for i in range(12):
+            for bad in ({{"N_e": 0.0}}, {{"PR": float("nan")}}):
+                with FMUInstance({str(plant_fmu)!r}) as f:
+                    f.initialize(0.0, bad)
+                    try:
+                        f.do_step(0.0, 0.12)
+                    except FMUError:
+                        pass
+            with FMUInstance({str(plant_fmu)!r}) as f:
+                f.initialize()
+                f.set({{"SOI": float("nan")}})
+                try:
+                    f.do_step(0.0, 0.12)
+                except FMUError:
+                    pass
+        print("done")
+    """)
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0 and "done" in done.stdout, (done.returncode, done.stderr[-2000:])
