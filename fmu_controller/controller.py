@@ -1,0 +1,537 @@
+"""Per-cycle RCCI controller: Kalman filter + PSSC (or DSMC), used by the FMU adapters.
+
+Timing convention
+-----------------
+``step(CA50, IMEP, CA50_ref, IMEP_ref)`` is called once per engine cycle with
+the measurement of the cycle just completed, i.e. ``y(k) = C x(k)``, and
+returns ``u(k)`` = (SOI, FQ) to apply to the NEXT cycle; in the model
+``x(k+1) = A x(k) + B u(k)``.  Inside one call::
+
+    x(k|k)   = x(k|k-1) + M (y(k) - C x(k|k-1))   filter correction (skipped if y(k) is rejected)
+    u(k)     = law(x(k|k), y_d(k))                PSSC (Eq. 20) or DSMC (Eq. 7), clipped to the box
+    x(k+1|k) = A x(k|k) + B u(k)                  filter prediction with the command actually returned
+
+The first call uses the prior x(0|-1) = operating point.
+
+Status codes (``Status``, a bit set; ``status == 0`` is the normal case)
+------------------------------------------------------------------------
+====  ==================  ===========================================================================
+bit   name                meaning
+====  ==================  ===========================================================================
+0     OK                  law computed normally (PSSC solved to optimality, or DSMC unsaturated)
+1     MEAS_REJECTED       CA50/IMEP NaN, inf or outside ``meas_*_range``: filter correction skipped,
+                          the model prediction is used as the state estimate
+2     REF_REJECTED        CA50_ref/IMEP_ref NaN, inf or outside ``ref_*_range``: last valid reference
+                          held (the operating-point output before any valid one)
+4     FALLBACK_SHIFTED    PSSC infeasible / solver failure: next move of the previous optimal plan used
+8     FALLBACK_DSMC       PSSC failed and no previous plan left: saturated DSMC towards the last
+                          admissible reference (the target if there is none)
+16    SATURATED           the DSMC command (law="dsmc" or fallback) was clipped to the input box
+32    ESTIMATE_RESET      the state estimate became non-finite: filter reset to the operating point,
+                          previous command held
+64    INTERNAL_ERROR      unexpected exception inside step(): previous command held (see message)
+====  ==================  ===========================================================================
+
+Outputs are always finite and inside [SOI_min, SOI_max] x [FQ_min, FQ_max].
+
+Default settings (``ControllerSettings``) and why
+-------------------------------------------------
+* ``N = 5`` cycles (the paper's horizon); ``lam = 0.99`` (terminal-set contraction).
+* ``beta_CA50 = beta_IMEP = -0.5``: under the sliding law ``s(k+1) = -beta s(k)``, so the
+  tracking error halves every cycle, monotonically (positive beta would alternate sign,
+  beta = 0 is dead-beat and amplifies cyclic variability).
+* input box SOI 20-60 CAD bTDC, FQ 15-24 mg/cycle (FQ_min = 15 as in the paper's Fig. 3).
+* output bounds CA50 -5..25 CAD aTDC, IMEP 100..1200 kPa: safety limits wide enough not to
+  bind in normal operation (the input box limits the reachable loads first).
+* ``objective = "qp"`` with ``solver = "daqp"``: see pssc.py (fast, exact active-set solution;
+  same steady states as the exact-norm SOCP).
+* weights: ``xi_weight = (1, 0.1)`` and ``offset_weight = (1, 0.1)`` per (CA50 [CAD], IMEP [kPa]):
+  1 CAD is worth 10 kPa (the paper's identity weights are dominated by the kPa-sized IMEP).
+* Kalman: ``process_std = (0.5 CAD, 5 K, 20 kPa, 5 kPa)`` per cycle on (CA50, T_soc, P_soc, IMEP),
+  ``meas_std = (1 CAD, 10 kPa)`` on (CA50, IMEP); ``dist_std = (0.05 CAD, 1 kPa)`` per-cycle random walk of
+  the output disturbance (offset_free only).  Q = diag(process_std^2), R = diag(meas_std^2).
+* ``offset_free = False`` (as in the paper); True adds the output-disturbance estimate.
+* plausibility windows: measurements and references with CA50 outside -60..90 CAD aTDC or IMEP outside
+  -500..5000 kPa are rejected.
+* all bounds must be finite (NaN/inf bounds raise ValueError); ``lam`` is the paper's lambda
+  (``ControllerSettings.from_dict`` also accepts the key "lambda").
+
+Offset-free mode: the filter estimates an output disturbance d (kalman.py) and the law tracks
+``y_d - d`` with the model; the input box stays exact, the output bounds and the terminal set
+apply to the model output ``C x`` (not shifted by d).  ``CA50_adm``/``IMEP_adm`` are reported in
+measured-output terms (``y~ + d``).
+
+Performance: with ``law="pssc"``, ``objective="qp"``, ``solver="daqp"`` and ``kf_mode="steady"``
+the filter correction and every QP vector are one fused mat-vec (``_build_fast_path``) followed by
+``daqp.Model.update/solve``; the filter prior lives in that product's input vector.  With
+``law="dsmc"`` the filter correction and Eq. 7 are likewise one product.  Any other configuration,
+and every non-nominal cycle (rejected measurement, failed solve), takes the generic path, which
+gives identical results (tested).  Measured medians on the synthetic model: PSSC step ~11-15 us
+vs ~12-19 us for a bare ``daqp.solve`` of the same QP (ratio 0.8-1.0); DSMC step ~8 us.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields, replace
+from enum import IntFlag
+from typing import Any
+
+import numpy as np
+
+from .dsmc import DSMC
+from .kalman import KalmanFilter
+from .linear_model import LinearModel
+from .pssc import PSSC
+from .sliding import SlidingDesign, validate_beta
+from .terminal_set import box_rows, tracking_invariant_set
+
+__all__ = ["Status", "ControllerSettings", "ControllerOutput", "CycleController"]
+
+
+class Status(IntFlag):
+    """Controller status bits (see the module docstring for the table)."""
+
+    OK = 0
+    MEAS_REJECTED = 1
+    REF_REJECTED = 2
+    FALLBACK_SHIFTED = 4
+    FALLBACK_DSMC = 8
+    SATURATED = 16
+    ESTIMATE_RESET = 32
+    INTERNAL_ERROR = 64
+
+
+def _pair(name, v):
+    try:
+        a = tuple(float(x) for x in v)
+    except TypeError:
+        raise ValueError(f"{name} must be a sequence of numbers, got {v!r}") from None
+    return a
+
+
+@dataclass
+class ControllerSettings:
+    """Controller parameters (absolute units).  ``lam`` is the paper's lambda (alias "lambda" in from_dict)."""
+
+    law: str = "pssc"                     # "pssc" | "dsmc"
+    N: int = 5
+    beta_CA50: float = -0.5
+    beta_IMEP: float = -0.5
+    SOI_min: float = 20.0                 # CAD bTDC
+    SOI_max: float = 60.0
+    FQ_min: float = 15.0                  # mg/cycle
+    FQ_max: float = 24.0
+    CA50_min: float = -5.0                # CAD aTDC
+    CA50_max: float = 25.0
+    IMEP_min: float = 100.0               # kPa
+    IMEP_max: float = 1200.0
+    lam: float = 0.99
+    objective: str = "qp"                 # "qp" | "socp"
+    solver: str = "daqp"                  # "daqp" or any qpsolvers backend; "clarabel" for socp
+    offset_free: bool = False
+    xi_weight_CA50: float = 1.0
+    xi_weight_IMEP: float = 0.1
+    offset_weight_CA50: float = 1.0
+    offset_weight_IMEP: float = 0.1
+    reg: float = 1e-8
+    kf_mode: str = "steady"               # "steady" | "time_varying"
+    process_std: tuple = (0.5, 5.0, 20.0, 5.0)   # per model state, in model state order
+    meas_std: tuple = (1.0, 10.0)                # (CA50, IMEP)
+    dist_std: tuple = (0.05, 1.0)                # (CA50, IMEP), offset_free only
+    meas_CA50_range: tuple = (-60.0, 90.0)
+    meas_IMEP_range: tuple = (-500.0, 5000.0)
+    ref_CA50_range: tuple = (-60.0, 90.0)
+    ref_IMEP_range: tuple = (-500.0, 5000.0)
+    solver_options: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ControllerSettings":
+        d = dict(d)
+        if "lambda" in d:
+            d["lam"] = d.pop("lambda")
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown controller setting(s): {sorted(unknown)}")
+        return cls(**d)
+
+    def validate(self) -> None:
+        """Raise ValueError naming the offending parameter and value."""
+        if self.law not in ("pssc", "dsmc"):
+            raise ValueError(f"law must be 'pssc' or 'dsmc', got {self.law!r}")
+        if isinstance(self.N, bool) or not isinstance(self.N, (int, np.integer)) or self.N < 1:
+            raise ValueError(f"N must be an integer >= 1, got N={self.N!r}")
+        scalars = ["beta_CA50", "beta_IMEP", "SOI_min", "SOI_max", "FQ_min", "FQ_max", "CA50_min",
+                   "CA50_max", "IMEP_min", "IMEP_max", "lam", "xi_weight_CA50", "xi_weight_IMEP",
+                   "offset_weight_CA50", "offset_weight_IMEP", "reg"]
+        for nm in scalars:
+            v = getattr(self, nm)
+            try:
+                fv = float(v)
+            except (TypeError, ValueError):
+                raise ValueError(f"{nm} must be a number, got {nm}={v!r}") from None
+            if not math.isfinite(fv):
+                raise ValueError(f"{nm} must be finite, got {nm}={v!r}")
+        for nm in ("beta_CA50", "beta_IMEP"):
+            v = float(getattr(self, nm))
+            if not abs(v) < 1.0:
+                raise ValueError(f"{nm} must be inside the unit circle (|{nm}| < 1), got {nm}={v!r}")
+        for lo, hi in (("SOI_min", "SOI_max"), ("FQ_min", "FQ_max"), ("CA50_min", "CA50_max"),
+                       ("IMEP_min", "IMEP_max")):
+            if not float(getattr(self, lo)) < float(getattr(self, hi)):
+                raise ValueError(f"{lo} must be < {hi}, got {lo}={getattr(self, lo)!r}, {hi}={getattr(self, hi)!r}")
+        if not 0.0 < float(self.lam) < 1.0:
+            raise ValueError(f"lam (lambda) must be in (0, 1), got lam={self.lam!r}")
+        for nm in ("xi_weight_CA50", "xi_weight_IMEP", "offset_weight_CA50", "offset_weight_IMEP"):
+            if not float(getattr(self, nm)) > 0:
+                raise ValueError(f"{nm} must be > 0, got {nm}={getattr(self, nm)!r}")
+        if float(self.reg) < 0:
+            raise ValueError(f"reg must be >= 0, got reg={self.reg!r}")
+        if self.objective not in ("qp", "socp"):
+            raise ValueError(f"objective must be 'qp' or 'socp', got objective={self.objective!r}")
+        if not isinstance(self.solver, str) or not self.solver:
+            raise ValueError(f"solver must be a solver name, got solver={self.solver!r}")
+        if self.kf_mode not in ("steady", "time_varying"):
+            raise ValueError(f"kf_mode must be 'steady' or 'time_varying', got kf_mode={self.kf_mode!r}")
+        for nm in ("process_std", "meas_std", "dist_std"):
+            v = _pair(nm, getattr(self, nm))
+            if not all(math.isfinite(x) and x > 0 for x in v):
+                raise ValueError(f"{nm} must be positive and finite, got {nm}={getattr(self, nm)!r}")
+        if len(_pair("meas_std", self.meas_std)) != 2 or len(_pair("dist_std", self.dist_std)) != 2:
+            raise ValueError(f"meas_std and dist_std need 2 values (CA50, IMEP), got "
+                             f"meas_std={self.meas_std!r}, dist_std={self.dist_std!r}")
+        for nm in ("meas_CA50_range", "meas_IMEP_range", "ref_CA50_range", "ref_IMEP_range"):
+            v = _pair(nm, getattr(self, nm))
+            if len(v) != 2 or not v[0] < v[1] or any(math.isnan(x) for x in v):
+                raise ValueError(f"{nm} must be (low, high) with low < high, got {nm}={getattr(self, nm)!r}")
+
+
+@dataclass(slots=True)
+class ControllerOutput:
+    """One step's result (absolute units)."""
+
+    SOI: float            # CAD bTDC, command for the next cycle
+    FQ: float             # mg/cycle
+    CA50_adm: float       # admissible reference y~_d (PSSC) / target (DSMC), CAD aTDC
+    IMEP_adm: float       # kPa
+    T_soc_est: float      # K
+    P_soc_est: float      # kPa
+    status: int           # Status bits
+    solve_time: float     # s, law computation (QP/SOCP incl. vector update; DSMC evaluation)
+    message: str = ""
+    step_time: float = 0.0  # s, whole step() call
+
+
+class CycleController:
+    """Kalman filter + PSSC/DSMC, one ``step()`` per engine cycle (see module docstring)."""
+
+    def __init__(self, model: LinearModel, settings: ControllerSettings | None = None,
+                 law: str | None = None) -> None:
+        """``law`` ("pssc" | "dsmc"), if given, overrides ``settings.law``."""
+        s = settings if settings is not None else ControllerSettings()
+        if isinstance(s, dict):
+            s = ControllerSettings.from_dict(s)
+        if law is not None:
+            s = replace(s, law=law)
+        s.validate()
+        self.settings = s
+        self.model = model
+        n, m, p = model.n, model.m, model.p
+        if p != m:
+            raise ValueError(f"the controller needs as many outputs as inputs, model has {p} outputs, {m} inputs")
+
+        def idx(kind, name, default):
+            names = {"state": model.states, "input": model.inputs, "output": model.outputs}[kind]
+            return names.index(name) if name in names else default
+
+        self._iy_ca50 = idx("output", "CA50", 0)
+        self._iy_imep = idx("output", "IMEP", 1)
+        self._iu_soi = idx("input", "SOI", 0)
+        self._iu_fq = idx("input", "FQ", 1)
+        self._ix_t = idx("state", "T_soc", 1 if n > 1 else None)
+        self._ix_p = idx("state", "P_soc", 2 if n > 2 else None)
+        if len({self._iy_ca50, self._iy_imep}) != 2 or len({self._iu_soi, self._iu_fq}) != 2:
+            raise ValueError("model outputs must contain CA50 and IMEP, inputs SOI and FQ (or be positional)")
+
+        def out_vec(ca50, imep):
+            v = np.zeros(p)
+            v[self._iy_ca50], v[self._iy_imep] = ca50, imep
+            return v
+
+        def in_vec(soi, fq):
+            v = np.zeros(m)
+            v[self._iu_soi], v[self._iu_fq] = soi, fq
+            return v
+
+        self._out_vec = out_vec
+        self.u_min = in_vec(s.SOI_min, s.FQ_min)
+        self.u_max = in_vec(s.SOI_max, s.FQ_max)
+        self.y_min = out_vec(s.CA50_min, s.IMEP_min)
+        self.y_max = out_vec(s.CA50_max, s.IMEP_max)
+        beta = np.diag(out_vec(s.beta_CA50, s.beta_IMEP))
+        validate_beta(beta, m)
+        self.design = SlidingDesign(model.A, model.B, model.C, beta)
+        self.dsmc = DSMC(model, beta, self.u_min, self.u_max, design=self.design)
+        x0, u0, y0 = model.x0, model.u0, model.y0
+        self._x0, self._u0, self._y0 = x0, u0, y0
+        self._u_lo = self.u_min - u0
+        self._u_hi = self.u_max - u0
+        self.T = None
+        self.pssc = None
+        if s.law == "pssc":
+            Fx, fx = box_rows(self.y_min - y0, self.y_max - y0, model.C)
+            Fu, fu = box_rows(self._u_lo, self._u_hi)
+            self.T = tracking_invariant_set(self.design, Fx, fx, Fu, fu, lam=s.lam)
+            self.pssc = PSSC(self.design, self.T, int(s.N), self._u_lo, self._u_hi, self.y_min - y0,
+                             self.y_max - y0, objective=s.objective, solver=s.solver,
+                             xi_weight=out_vec(s.xi_weight_CA50, s.xi_weight_IMEP),
+                             offset_weight=out_vec(s.offset_weight_CA50, s.offset_weight_IMEP),
+                             reg=s.reg, solver_options=s.solver_options)
+        pstd = np.asarray(_pair("process_std", s.process_std))
+        if pstd.size != n:
+            raise ValueError(f"process_std needs {n} values (one per state {model.states}), got {s.process_std!r}")
+        self.kf = KalmanFilter(model.A, model.B, model.C, Q=pstd ** 2,
+                               R=out_vec(*s.meas_std) ** 2, offset_free=s.offset_free,
+                               Qd=out_vec(*s.dist_std) ** 2, mode=s.kf_mode)
+        self._meas_lo = out_vec(s.meas_CA50_range[0], s.meas_IMEP_range[0])
+        self._meas_hi = out_vec(s.meas_CA50_range[1], s.meas_IMEP_range[1])
+        self._ref_lo = out_vec(s.ref_CA50_range[0], s.ref_IMEP_range[0])
+        self._ref_hi = out_vec(s.ref_CA50_range[1], s.ref_IMEP_range[1])
+        self._y = np.zeros(p)
+        self._n = n
+        self._m = m
+        self._na = self.kf.na
+        self._meas_lims = (float(s.meas_CA50_range[0]), float(s.meas_CA50_range[1]),
+                           float(s.meas_IMEP_range[0]), float(s.meas_IMEP_range[1]))
+        self._ref_lims = (float(s.ref_CA50_range[0]), float(s.ref_CA50_range[1]),
+                          float(s.ref_IMEP_range[0]), float(s.ref_IMEP_range[1]))
+        self._u0f = (float(u0[self._iu_soi]), float(u0[self._iu_fq]))
+        self._y0f = (float(y0[self._iy_ca50]), float(y0[self._iy_imep]))
+        self._x0t = float(x0[self._ix_t]) if self._ix_t is not None else 0.0
+        self._x0p = float(x0[self._ix_p]) if self._ix_p is not None else 0.0
+        self._fast = s.kf_mode == "steady"      # stage 2 may use the fused product (valid measurements)
+        self._build_buffers()
+        self.reset()
+
+    def _build_buffers(self) -> None:
+        """Per-cycle data of step() stage 2, filled by either route:
+
+        buf = [x(k|k) (na); target y_d - y0 - d(k|k) (p); law vectors (PSSC: f, bupper, blower; DSMC: u_eq)]
+
+        The law vectors are the law's own storage (``bind_vectors``), so its solve reads them in place.
+        Fused route (steady filter): buf = Mstack q, ONE product, q = [x(k|k-1) (na); y(k) (p); y_d (p); 1]
+        (absolute y), with the filter prior living inside q.  Separate route: kf.correct/skip_correct,
+        then the law's ``_vectors``.
+        """
+        kf = self.kf
+        law = self.pssc if self.pssc is not None else self.dsmc
+        na, n, p = self._na, self._n, self.model.p
+        nq = na + 2 * p + 1
+        y0 = self._y0
+        M = kf.M_steady
+        Mpost = np.zeros((na, nq))
+        Mpost[:, :na] = np.eye(na) - M @ kf.C
+        Mpost[:, na:na + p] = M
+        Mpost[:, -1] = -M @ y0
+        # law parameter [x(k|k)[:n]; target], target = y_d - y0 - d(k|k)
+        Mp = np.zeros((n + p, nq))
+        Mp[:n] = Mpost[:n]
+        Mp[n:, na + p:na + 2 * p] = np.eye(p)
+        Mp[n:, -1] = -y0
+        if kf.offset_free:
+            Mp[n:] -= Mpost[n:]
+        Mv = law._Mall @ Mp
+        Mv[:, -1] += law._call
+        self._Mstack = np.asfortranarray(np.vstack([Mpost, Mp[n:], Mv]))   # F order: fastest mat-vec here
+        self._buf = np.zeros(self._Mstack.shape[0])
+        self._b_post = self._buf[:na]
+        self._b_tgt = self._buf[na:na + p]
+        law.bind_vectors(self._buf[na + p:])
+        if self.pssc is not None:      # the QP's vectors, as DAQP gets them (read by the benchmarks)
+            self._b_f, self._b_bu, self._b_bl = self.pssc._f, self.pssc._bu, self.pssc._bl
+        self._q = np.zeros(nq)
+        self._q[-1] = 1.0
+        self._q[:na] = kf.x_prior
+        kf.x_prior = self._q[:na]      # kf.predict/reset update it in place
+        self._qy = (na + self._iy_ca50, na + self._iy_imep)
+        self._qr = (na + p + self._iy_ca50, na + p + self._iy_imep)
+        self._nU = self.pssc.nU if self.pssc is not None else 0
+        self._u_lo_l = self._u_lo.tolist()
+        self._u_hi_l = self._u_hi.tolist()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the operating point: estimate x0, command u0 (clipped), no plan."""
+        self.kf.reset()
+        self._u_last = np.clip(self._u0, self.u_min, self.u_max) - self._u0   # deviation
+        self._ref_last = self._y0.copy()
+        self._plan = None
+        self._plan_z = None
+        self._plan_pos = 0
+        self._y_adm_dev = None
+        self.cycle = 0
+
+    def initial_output(self) -> ControllerOutput:
+        """What to publish before the first step(): the operating-point command (clipped to the box),
+        the last valid reference (operating-point output initially) and the current estimate."""
+        ya = self._ref_last - self._y0
+        return self._output(self._u_last, ya, 0, "initial output, no step yet; ", 0.0, time.perf_counter())
+
+    def _current_plan(self):
+        """Last optimal plan (deviation, N x m) or None (step() stores the raw QP solution)."""
+        if self._plan is None and self._plan_z is not None:
+            self._plan = self._plan_z[:self._nU].reshape(-1, self._m).copy()
+            self._plan_z = None
+        return self._plan
+
+    @property
+    def plan(self):
+        """Last optimal input plan (absolute, N x m) or None."""
+        p = self._current_plan()
+        return None if p is None else p + self._u0
+
+    # ------------------------------------------------------------------ step
+    def step(self, CA50: float, IMEP: float, CA50_ref: float, IMEP_ref: float) -> ControllerOutput:
+        """Measurement y(k) of the cycle just completed -> command u(k) for the next cycle."""
+        t0 = time.perf_counter()
+        status = 0
+        msg = ""
+        solve_time = 0.0
+        try:
+            # --- 1. plausibility (chained comparisons are False for NaN; TypeError for non-numbers)
+            a, b, c, d = self._meas_lims
+            try:
+                meas_ok = bool(a <= CA50 <= b and c <= IMEP <= d)
+            except TypeError:
+                meas_ok = False
+            a, b, c, d = self._ref_lims
+            try:
+                ref_ok = bool(a <= CA50_ref <= b and c <= IMEP_ref <= d)
+            except TypeError:
+                ref_ok = False
+            ref = self._ref_last
+            if ref_ok:
+                ref[self._iy_ca50] = CA50_ref
+                ref[self._iy_imep] = IMEP_ref
+            else:
+                status |= 2
+                msg = f"reference rejected (CA50_ref={CA50_ref!r}, IMEP_ref={IMEP_ref!r}): last valid held; "
+            kf, n, pssc = self.kf, self._n, self.pssc
+            post, target = self._b_post, self._b_tgt
+
+            # --- 2. estimate + law vectors into buf = [x(k|k); target; law vectors]
+            if self._fast and meas_ok:    # one fused product; q[:na] is kf.x_prior (a view)
+                q = self._q
+                q[self._qy[0]] = CA50
+                q[self._qy[1]] = IMEP
+                q[self._qr[0]] = ref[self._iy_ca50]
+                q[self._qr[1]] = ref[self._iy_imep]
+                t1 = time.perf_counter()
+                self._Mstack.dot(q, out=self._buf)
+            else:
+                if meas_ok:
+                    y = self._y
+                    y[self._iy_ca50] = CA50
+                    y[self._iy_imep] = IMEP
+                    post[:] = kf.correct(y - self._y0)
+                else:
+                    post[:] = kf.skip_correct()
+                    status |= 1
+                    msg += f"measurement rejected (CA50={CA50!r}, IMEP={IMEP!r}): filter update skipped; "
+                np.subtract(ref, self._y0, out=target)
+                if kf.offset_free:
+                    target -= post[n:]
+                t1 = time.perf_counter()
+                (pssc if pssc is not None else self.dsmc)._vectors(post[:n], target)
+            kf.x_post = post
+            if not math.isfinite(post.dot(post)):
+                kf.reset()
+                self._plan = self._plan_z = None
+                status |= 32
+                msg += "state estimate non-finite: filter reset, command held; "
+                u_dev = self._u_last
+                kf.predict(u_dev)
+                return self._output(u_dev, ref - self._y0, status, msg, solve_time, t0)
+
+            # --- 3. the law's solve from those vectors (DSMC: the vector is the command)
+            if pssc is None:
+                u_dev, y_adm, from_dsmc = self.dsmc._v, target, True
+            else:
+                z, _, why, _ = pssc.solve_vectors(post[:n])
+                if z is not None:
+                    self._plan_z, self._plan, self._plan_pos = z, None, 0
+                    nU = self._nU
+                    u_dev, y_adm, from_dsmc = z[:self._m], z[nU:nU + self._m], False
+                    self._y_adm_dev = y_adm
+                else:
+                    u_dev, y_adm, from_dsmc, bits, note = self._fallback(post[:n], target, why)
+                    status |= bits
+                    msg += note
+            solve_time = time.perf_counter() - t1
+
+            # --- 4. shared tail: clip to the box, predict with the command returned, output
+            lo, hi = self._u_lo_l, self._u_hi_l
+            u_cl = []
+            sat = False
+            for j, v in enumerate(u_dev.tolist()):
+                if v < lo[j]:
+                    v, sat = lo[j], True
+                elif v > hi[j]:
+                    v, sat = hi[j], True
+                elif v != v:
+                    raise FloatingPointError("non-finite command")
+                u_cl.append(v)
+            if sat and from_dsmc:
+                status |= 16
+            self._u_last = u_dev = np.array(u_cl)
+            kf.predict(u_dev)
+            self.cycle += 1
+            if kf.offset_free:
+                y_adm = y_adm + post[n:]
+            return self._output(u_dev, y_adm, status, msg, solve_time, t0)
+        except Exception as exc:  # never crash: hold the last command
+            status |= 64
+            msg += f"internal error {type(exc).__name__}: {exc}; command held"
+            u_dev = self._u_last
+            try:
+                kf = self.kf
+                if not np.all(np.isfinite(kf.x_prior)):
+                    kf.reset()
+                kf.x_post = kf.x_prior.copy()
+                kf.predict(u_dev)
+            except Exception:  # pragma: no cover
+                self.kf.reset()
+            return self._output(u_dev, self._ref_last - self._y0, status, msg, solve_time, t0)
+
+    def _fallback(self, x, target, why):
+        """PSSC failed: the next move of the previous plan, else the (saturated) DSMC towards the last
+        admissible reference (the target if none).  Returns (u, y_adm, from_dsmc, status bits, message)."""
+        msg = f"PSSC failed ({why}); "
+        plan = self._current_plan()
+        if plan is not None and self._plan_pos + 1 < plan.shape[0]:
+            self._plan_pos += 1
+            msg += f"shifted previous plan, move {self._plan_pos}; "
+            return plan[self._plan_pos], self._y_adm_dev, False, 4, msg
+        self._plan = self._plan_z = None
+        y_adm = self._y_adm_dev if self._y_adm_dev is not None else target
+        self.dsmc._vectors(x, y_adm)
+        return self.dsmc._v, y_adm, True, 8, msg + "saturated DSMC; "
+
+    def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0) -> ControllerOutput:
+        iy_c, iy_i = self._iy_ca50, self._iy_imep
+        ca = float(y_adm_dev[iy_c]) + self._y0f[0]
+        im = float(y_adm_dev[iy_i]) + self._y0f[1]
+        if not (math.isfinite(ca) and math.isfinite(im)):
+            ca, im = float(self._ref_last[iy_c]), float(self._ref_last[iy_i])
+        xp = self.kf.x_post
+        t_soc = float(xp[self._ix_t]) + self._x0t if self._ix_t is not None else 0.0
+        p_soc = float(xp[self._ix_p]) + self._x0p if self._ix_p is not None else 0.0
+        if not math.isfinite(t_soc):
+            t_soc = self._x0t
+        if not math.isfinite(p_soc):
+            p_soc = self._x0p
+        return ControllerOutput(float(u_dev[self._iu_soi]) + self._u0f[0], float(u_dev[self._iu_fq]) + self._u0f[1],
+                                ca, im, t_soc, p_soc, status, solve_time,
+                                msg[:-2] if msg else msg, time.perf_counter() - t0)
+

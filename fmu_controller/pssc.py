@@ -1,0 +1,493 @@
+r"""Predictive second-order sliding control (PSSC), paper Eq. 18-20.
+
+Problem solved every cycle (deviation variables of the linear model)::
+
+    min_{U, y~, t}   ||W Xi||_2  (objective="socp")   or   ||W Xi||_2^2  (objective="qp")
+                     + c' t  + eps (||y~ - y_d||^2 + ||t||^2)
+    s.t.  x(i+1) = A x(i) + B u(i)                       (condensed: X = Phi x + Gamma U)
+          u_min <= u(k+i) <= u_max,          i = 0..N-1
+          y_min <= C x(k+i) <= y_max,        i = 1..N-1  (x(k+N) is covered by T ⊆ W_eq)
+          [x(k+N); y~] in T                               (Eq. 17, terminal_set.py)
+          -t <= y~ - y_d <= t                             (exact L1 offset: c't = ||y~ - y_d||_{1,c})
+
+``W`` (``xi_weight``) and ``c`` (``offset_weight``) are diagonal output weights
+(the paper has W = I, c = 1; see controller.py for the defaults).  The tiny
+``eps`` term (``reg``, default 1e-8) makes the Hessian positive definite, so
+DAQP's fast path applies; it is zero at the DSMC solution, does not move
+vertex solutions of the L1 problem and otherwise only breaks ties among
+equally close admissible references (the one nearest in 2-norm wins).
+
+Indexing (why Eq. 20 needs re-indexing)
+---------------------------------------
+``xi(i) = s(i+1) + beta s(i) = (GA + beta G) x(i) + GB u(i) - (I + beta) y~``
+depends on ``x(i)`` and ``u(i)``.  The paper's ``Xi(k+1) = [xi(k+1) ... xi(k+N)]``
+with ``U = [u(k) ... u(k+N-1)]`` needs ``u(k+N)`` for ``xi(k+N)``, which is not a
+decision variable.  Closing it with the terminal law ``u(k+N) = K x(k+N) + L y~``
+makes ``xi(k+N) = 0`` identically, so the paper's cost is
+``||[xi(k+1) ... xi(k+N-1)]||``; for N = 1 that is empty, the cost reduces to
+``||y~ - y_d||_1`` and ``u(k)`` is any input keeping ``[x(k+1); y~]`` in T: the
+claimed "N = 1 without constraints is the DSMC" does NOT hold there.
+This module uses ``Xi(k) = [xi(k) ... xi(k+N-1)]``, every term fixed by ``x(k)``
+and ``U``.  For N = 1 and inactive constraints the cost
+``||xi(k)|| + ||y~ - y_d||_1 >= 0`` is zero exactly at ``y~ = y_d``,
+``u(k) = K x(k) + L y_d = u_eq(k)`` of Eq. 7 (``H(k) = H(k+1) = y_d``), unique
+because ``GB`` is invertible: the PSSC is the DSMC (tested to 1e-6).
+For any N, ``U = DSMC towards y~`` gives ``Xi = 0``, so the PSSC picks the
+admissible ``y~`` closest to ``y_d`` whose DSMC trajectory is feasible and
+deviates from the sliding dynamics only when constraints force it.
+The shifted plan ``[u(k+1) ... u(k+N-1), K x(k+N) + L y~]`` is feasible at
+``k+1`` (T invariant, T ⊆ W_eq) and its cost drops ``xi(k)``: recursive
+feasibility and a non-increasing cost on the nominal model.
+
+Condensed form: ``Xi = Px x + PU U + Py y~``; with ``z = [U; y~; t]`` the QP is
+``min 1/2 z'Hz + f'z, bl <= A z <= bu`` with H, A constant and f, bl, bu affine
+in ``p = [x; y_d]``: all of them are one product ``M p + c`` per cycle.
+
+Objective default: ``"qp"`` (||Xi||^2).  Both variants have the same minimisers
+whenever the DSMC trajectory towards the chosen ``y~`` is feasible (Xi = 0)
+and the same steady states (tested: closed-loop limits agree to ~1e-8); the QP
+is solved by DAQP's dual active-set method to machine precision with warm
+start (working set kept between cycles) in ~6 us median (N = 5, 14 variables,
+10 bounds + 42 rows; whole controller step ~11 us), while the exact-norm SOCP
+needs an interior-point method (Clarabel, no warm start) at ~0.5 ms per cycle,
+~50x slower.  ``"socp"`` is kept for fidelity to Eq. 20.
+
+Solvers: ``solver="daqp"`` calls a persistent ``daqp.Model`` directly (only the
+vectors are updated, the working set is kept = warm start).  Any other name
+is passed to ``qpsolvers.solve_problem`` (e.g. "proxqp", "clarabel", "osqp",
+"highs", "piqp") with the previous solution as ``initvals`` (matrices converted
+to CSC once for the sparse backends; qpsolvers still rebuilds the solver each
+call, so these paths cost 0.4-2 ms).  OSQP (ADMM) struggles with this QP's
+conditioning (~1e11, the y~ direction is only regularised by ``reg``) and may
+hit its iteration limit; that is reported as a failed solve.  The SOCP uses the
+Clarabel Python API directly, built once, ``update(q=, b=)`` per cycle
+(``solver`` "clarabel", or the default "daqp" which is mapped to Clarabel).
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from .sliding import SlidingDesign
+from .terminal_set import TerminalSet
+
+__all__ = ["PSSC", "PSSCResult", "INF"]
+
+INF = 1e30  # DAQP's infinity
+
+
+class PSSCResult:
+    """Outcome of one PSSC solve (deviation variables)."""
+
+    __slots__ = ("ok", "u", "U", "y_tilde", "solver_status", "solve_time", "message", "obj")
+
+    def __init__(self, ok, u, U, y_tilde, solver_status, solve_time, message="", obj=np.nan):
+        self.ok = ok
+        self.u = u
+        self.U = U
+        self.y_tilde = y_tilde
+        self.solver_status = solver_status
+        self.solve_time = solve_time
+        self.message = message
+        self.obj = obj
+
+
+class PSSC:
+    """Condensed PSSC (Eq. 20) with constant matrices built once.
+
+    Parameters
+    ----------
+    design : SlidingDesign (G = C, beta, K, L, A_eq).
+    T : terminal set for w = [x; y~] (tracking_invariant_set with the same design/constraints).
+    N : horizon (>= 1).
+    u_lo, u_hi : input bounds (deviation), finite.
+    y_lo, y_hi : output bounds (deviation), +-inf allowed.
+    objective : "qp" (default, ||W Xi||^2) or "socp" (exact ||W Xi||_2, Clarabel).
+    solver : "daqp" (default, direct API) or any installed qpsolvers backend name (QP only).
+    xi_weight, offset_weight : positive diagonal weights W and c (length m).
+    reg : tie-breaking regularisation eps (>= 0; keep > 0 for DAQP).
+    solver_options : extra keyword settings for the solver.
+    """
+
+    def __init__(self, design: SlidingDesign, T: TerminalSet, N: int, u_lo, u_hi, y_lo, y_hi,
+                 objective: str = "qp", solver: str = "daqp", xi_weight=None, offset_weight=None,
+                 reg: float = 1e-8, solver_options: dict[str, Any] | None = None) -> None:
+        if not isinstance(N, (int, np.integer)) or isinstance(N, bool) or N < 1:
+            raise ValueError(f"N must be an integer >= 1, got {N!r}")
+        if objective not in ("qp", "socp"):
+            raise ValueError(f"objective must be 'qp' or 'socp', got {objective!r}")
+        self.design = design
+        self.T = T
+        self.N = N = int(N)
+        self.objective = objective
+        self.solver = str(solver).lower()
+        self.solver_options = dict(solver_options or {})
+        A, B, C = design.A, design.B, design.G
+        n, m = design.n, design.m
+        self.n, self.m = n, m
+        self.u_lo = np.asarray(u_lo, float).reshape(m)
+        self.u_hi = np.asarray(u_hi, float).reshape(m)
+        self.y_lo = np.asarray(y_lo, float).reshape(m)
+        self.y_hi = np.asarray(y_hi, float).reshape(m)
+        W = np.ones(m) if xi_weight is None else np.asarray(xi_weight, float).reshape(m)
+        c = np.ones(m) if offset_weight is None else np.asarray(offset_weight, float).reshape(m)
+        for nm, v in (("xi_weight", W), ("offset_weight", c)):
+            if not (np.all(np.isfinite(v)) and np.all(v > 0)):
+                raise ValueError(f"{nm} must be positive and finite, got {v.tolist()}")
+        if not (np.isfinite(reg) and reg >= 0):
+            raise ValueError(f"reg must be finite and >= 0, got {reg!r}")
+        self.xi_weight, self.offset_weight, self.reg = W, c, float(reg)
+        if T.dim != n + m:
+            raise ValueError(f"terminal set has dimension {T.dim}, expected n + m = {n + m}")
+
+        # ---------------------------------------------------------- predictions
+        nU = N * m
+        Phi = np.zeros(((N + 1) * n, n))
+        Gam = np.zeros(((N + 1) * n, nU))
+        Ai = np.eye(n)
+        for i in range(N + 1):
+            Phi[i * n:(i + 1) * n] = Ai
+            for j in range(i):
+                Gam[i * n:(i + 1) * n, j * m:(j + 1) * m] = np.linalg.matrix_power(A, i - 1 - j) @ B
+            Ai = A @ Ai
+        self.Phi, self.Gamma = Phi, Gam
+        # Xi = Px x + PU U + Py y~   (xi(k+i), i = 0..N-1)
+        S = design.GA_bG
+        Px = np.zeros((nU, n))
+        PU = np.zeros((nU, nU))
+        Py = np.zeros((nU, m))
+        Ib = np.eye(m) + design.beta
+        for i in range(N):
+            r = slice(i * m, (i + 1) * m)
+            Px[r] = S @ Phi[i * n:(i + 1) * n]
+            PU[r] = S @ Gam[i * n:(i + 1) * n]
+            PU[r, i * m:(i + 1) * m] += design.GB
+            Py[r] = -Ib
+        Wb = np.tile(W, N)
+        self.Px, self.PU, self.Py = Px, PU, Py
+
+        # decision vector z = [U (nU); y~ (m); t (m)]
+        nz = nU + 2 * m
+        self.nz, self.nU = nz, nU
+        iy, it = slice(nU, nU + m), slice(nU + m, nz)
+        E = np.hstack([PU, Py, np.zeros((nU, m))])  # Xi = E z + Px x
+        WE = Wb[:, None] * E
+        WPx = Wb[:, None] * Px
+        self.WE, self.WPx = WE, WPx
+
+        # parameter p = [x (n); y_d (m)]
+        npar = n + m
+
+        # ---------------------------------------------------------- constraints
+        # general rows (two-sided bl <= Ag z <= bu), each bound affine in p: Mb p + cb
+        rows, Mu_, cu_, Ml_, cl_ = [], [], [], [], []
+        Cpad = C
+        for i in range(1, N):   # output constraints on x(k+1) .. x(k+N-1)
+            CG = Cpad @ Gam[i * n:(i + 1) * n]
+            CP = Cpad @ Phi[i * n:(i + 1) * n]
+            for j in range(m):
+                if not (np.isfinite(self.y_lo[j]) or np.isfinite(self.y_hi[j])):
+                    continue
+                row = np.zeros(nz)
+                row[:nU] = CG[j]
+                rows.append(row)
+                Mu_.append(np.concatenate([-CP[j], np.zeros(m)]))
+                Ml_.append(np.concatenate([-CP[j], np.zeros(m)]))
+                cu_.append(self.y_hi[j] if np.isfinite(self.y_hi[j]) else INF)
+                cl_.append(self.y_lo[j] if np.isfinite(self.y_lo[j]) else -INF)
+                if not np.isfinite(self.y_hi[j]):
+                    Mu_[-1] = np.zeros(npar)
+                if not np.isfinite(self.y_lo[j]):
+                    Ml_[-1] = np.zeros(npar)
+        self.n_output_rows = len(rows)
+        # terminal set: Fx (A^N x + Gamma_N U) + Fy y~ <= f
+        Fx, Fy = T.F[:, :n], T.F[:, n:]
+        GN = Gam[N * n:]
+        AN = Phi[N * n:]
+        for j in range(T.n_rows):
+            row = np.zeros(nz)
+            row[:nU] = Fx[j] @ GN
+            row[iy] = Fy[j]
+            rows.append(row)
+            Mu_.append(np.concatenate([-(Fx[j] @ AN), np.zeros(m)]))
+            cu_.append(T.f[j])
+            Ml_.append(np.zeros(npar))
+            cl_.append(-INF)
+        self.n_terminal_rows = T.n_rows
+        # L1 slacks: y~ - t <= y_d  and  y~ + t >= y_d
+        for j in range(m):
+            row = np.zeros(nz)
+            row[nU + j] = 1.0
+            row[nU + m + j] = -1.0
+            rows.append(row)
+            e = np.zeros(npar)
+            e[n + j] = 1.0
+            Mu_.append(e)
+            cu_.append(0.0)
+            Ml_.append(np.zeros(npar))
+            cl_.append(-INF)
+        for j in range(m):
+            row = np.zeros(nz)
+            row[nU + j] = 1.0
+            row[nU + m + j] = 1.0
+            rows.append(row)
+            e = np.zeros(npar)
+            e[n + j] = 1.0
+            Mu_.append(np.zeros(npar))
+            cu_.append(INF)
+            Ml_.append(e)
+            cl_.append(0.0)
+        Ag = np.array(rows)
+        self.Ag = Ag
+        mg = Ag.shape[0]
+        self.n_rows = mg
+
+        # ---------------------------------------------------------- objective
+        D = np.zeros(nz)
+        D[iy] = 1.0
+        D[it] = 1.0
+        if objective == "qp":
+            H = 2.0 * (WE.T @ WE) + 2.0 * self.reg * np.diag(D)
+            H = 0.5 * (H + H.T)
+            # f = 2 WE' WPx x + [0; -2 reg y_d; c]
+            Mf = np.zeros((nz, npar))
+            Mf[:, :n] = 2.0 * WE.T @ WPx
+            Mf[iy, n:] = -2.0 * self.reg * np.eye(m)
+            cf = np.zeros(nz)
+            cf[it] = c
+            self.H = H
+        else:
+            Mf = np.zeros((nz + 1, npar))
+            Mf[iy, n:] = -2.0 * self.reg * np.eye(m)
+            cf = np.zeros(nz + 1)
+            cf[it] = c
+            cf[nz] = 1.0  # tau
+            self.H = None
+
+        # One affine map for all per-cycle vectors: v = Mall p + call = [f; bu_full; bl_full]
+        # bu_full / bl_full = [simple bounds on U (nU); general rows (mg)]
+        nf = Mf.shape[0]
+        nb = nU + mg
+        Mall = np.zeros((nf + 2 * nb, npar))
+        call = np.zeros(nf + 2 * nb)
+        Mall[:nf] = Mf
+        call[:nf] = cf
+        call[nf:nf + nU] = np.tile(self.u_hi, N)
+        Mall[nf + nU:nf + nb] = np.array(Mu_)
+        call[nf + nU:nf + nb] = np.array(cu_)
+        call[nf + nb:nf + nb + nU] = np.tile(self.u_lo, N)
+        Mall[nf + nb + nU:] = np.array(Ml_)
+        call[nf + nb + nU:] = np.array(cl_)
+        self._Mall = np.ascontiguousarray(Mall)
+        self._call = call
+        self._p = np.zeros(npar)
+        self._nf, self._nb = nf, nb
+        self._v = np.zeros(nf + 2 * nb)
+        self.bind_vectors(self._v)
+        self._z_prev: np.ndarray | None = None
+        self._setup_solver()
+
+    # ------------------------------------------------------------------ solvers
+    def _setup_solver(self) -> None:
+        nU = self.nU
+        if self.objective == "qp":
+            if self.solver == "daqp":
+                import daqp
+                self._daqp = daqp.Model()
+                self._vectors(np.zeros(self.n), np.zeros(self.m))
+                ef, _ = self._daqp.setup(self.H, self._f.copy(), self.Ag, self._bu.copy(), self._bl.copy(),
+                                         np.zeros(self._nb, dtype=np.intc))
+                if ef < 0:
+                    raise RuntimeError(f"DAQP setup failed (exitflag {ef})")
+                if self.solver_options:
+                    self._daqp.settings = dict(self.solver_options)
+                self._solve_impl = self._solve_daqp
+            else:
+                import qpsolvers
+                if self.solver not in qpsolvers.available_solvers:
+                    raise ValueError(f"solver {self.solver!r} is not installed; available qpsolvers backends: "
+                                     f"{qpsolvers.available_solvers}")
+                # one-sided stacking of the two-sided general rows (pattern is constant)
+                bu_g = self._call[self._nf + nU:self._nf + self._nb]
+                bl_g = self._call[self._nf + self._nb + nU:]
+                self._up_idx = np.flatnonzero(bu_g < INF / 2)
+                self._lo_idx = np.flatnonzero(bl_g > -INF / 2)
+                self._G = np.vstack([self.Ag[self._up_idx], -self.Ag[self._lo_idx]])
+                self._Hq = self.H
+                self.solver_options = {**_backend_defaults(self.solver), **self.solver_options}
+                if self.solver in qpsolvers.sparse_solvers and self.solver not in qpsolvers.dense_solvers:
+                    import scipy.sparse as sp   # convert once, not on every call
+                    self._G = sp.csc_matrix(self._G)
+                    self._Hq = sp.csc_matrix(self.H)
+                self._solve_impl = self._solve_qpsolvers
+        else:
+            import clarabel
+            import scipy.sparse as sp
+            self._clarabel = clarabel
+            self._sp = sp
+            if self.solver not in ("clarabel", "daqp"):
+                raise ValueError(f"objective 'socp' is solved with Clarabel only, got solver={self.solver!r}")
+            self._build_clarabel()
+            self._solve_impl = self._solve_clarabel
+
+    def bind_vectors(self, v) -> None:
+        """Keep the per-cycle vectors [f; bupper; blower] in ``v`` from now on (e.g. a slice of the
+        controller's fused buffer, which one product fills); the current contents are copied."""
+        v[:] = self._v
+        nf, nb = self._nf, self._nb
+        self._v, self._f, self._bu, self._bl = v, v[:nf], v[nf:nf + nb], v[nf + nb:]
+
+    def _vectors(self, x, y_d) -> None:
+        p = self._p
+        p[:self.n] = x
+        p[self.n:] = y_d
+        np.dot(self._Mall, p, out=self._v)
+        self._v += self._call
+
+    def _build_clarabel(self) -> None:
+        sp, clarabel = self._sp, self._clarabel
+        nz, nU, m = self.nz, self.nU, self.m
+        nzt = nz + 1
+        # nonnegative rows: U <= u_hi, -U <= -u_lo, general rows (finite sides only)
+        bu_g = self._call[self._nf + nU:self._nf + self._nb]
+        bl_g = self._call[self._nf + self._nb + nU:]
+        self._up_idx = np.flatnonzero(bu_g < INF / 2)
+        self._lo_idx = np.flatnonzero(bl_g > -INF / 2)
+        IU = np.hstack([np.eye(nU), np.zeros((nU, nzt - nU))])
+        Agt = np.hstack([self.Ag, np.zeros((self.Ag.shape[0], 1))])
+        A_lin = np.vstack([IU, -IU, Agt[self._up_idx], -Agt[self._lo_idx]])
+        # SOC: s = b - A z = [tau; W Xi] with W Xi = WE z + WPx x
+        A_soc = np.zeros((1 + nU, nzt))
+        A_soc[0, nz] = -1.0
+        A_soc[1:, :nz] = -self.WE
+        self._A_cl = sp.csc_matrix(np.vstack([A_lin, A_soc]))
+        self._n_lin = A_lin.shape[0]
+        P = np.zeros((nzt, nzt))
+        P[nU:nz, nU:nz] = 2.0 * self.reg * np.eye(2 * m)
+        self._P_cl = sp.csc_matrix(np.triu(P))
+        self._cones = [clarabel.NonnegativeConeT(self._n_lin), clarabel.SecondOrderConeT(1 + nU)]
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        st.presolve_enable = False
+        for k, v in self.solver_options.items():
+            setattr(st, k, v)
+        self._cl_settings = st
+        self._vectors(np.zeros(self.n), np.zeros(self.m))
+        q, b = self._clarabel_vectors(np.zeros(self.n))
+        self._cl = clarabel.DefaultSolver(self._P_cl, q, self._A_cl, b, self._cones, st)
+        self._cl_update_ok = hasattr(self._cl, "update")
+
+    def _clarabel_vectors(self, x):
+        nU = self.nU
+        bu = self._bu
+        bl = self._bl
+        b = np.concatenate([bu[:nU], -bl[:nU], bu[nU:][self._up_idx], -bl[nU:][self._lo_idx],
+                            [0.0], self.WPx @ x])
+        return self._f.copy(), b
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, x, y_d) -> PSSCResult:
+        """Solve Eq. 20 for the state estimate ``x`` and the target ``y_d`` (deviation)."""
+        t0 = time.perf_counter()
+        self._vectors(x, y_d)
+        z, status, msg, obj = self.solve_vectors(x)
+        dt = time.perf_counter() - t0
+        if z is None:
+            return PSSCResult(False, None, None, None, status, dt, msg)
+        nU, m = self.nU, self.m
+        return PSSCResult(True, z[:m], z[:nU].reshape(self.N, m), z[nU:nU + m], status, dt, msg, obj)
+
+    def solve_vectors(self, x):
+        """Solve with the per-cycle vectors already in place (``_vectors`` or a product into the buffer
+        given to ``bind_vectors``) for the state ``x``.  Returns ``(z, solver_status, message, obj)``,
+        ``z = [U; y~; t]`` or None if the solve failed or returned non-finite values."""
+        z, status, ok, msg, obj = self._solve_impl(x)
+        if ok and not math.isfinite(z.dot(z)):
+            ok, msg = False, "solver returned non-finite values"
+        if not ok:
+            return None, status, msg, obj
+        self._z_prev = z
+        return z, status, msg, obj
+
+    def _solve_daqp(self, x):
+        d = self._daqp
+        d.update(f=self._f, bupper=self._bu, blower=self._bl)
+        z, fval, ef, info = d.solve()
+        if ef > 0:
+            return z, ef, True, "", fval
+        return None, ef, False, _DAQP_FLAGS.get(ef, f"DAQP exitflag {ef}"), np.nan
+
+    def _solve_qpsolvers(self, x):
+        import qpsolvers
+        nU = self.nU
+        bu, bl = self._bu, self._bl
+        h = np.concatenate([bu[nU:][self._up_idx], -bl[nU:][self._lo_idx]])
+        lb = np.full(self.nz, -np.inf)
+        ub = np.full(self.nz, np.inf)
+        lb[:nU] = bl[:nU]
+        ub[:nU] = bu[:nU]
+        try:
+            sol = qpsolvers.solve_problem(
+                qpsolvers.Problem(self._Hq, self._f.copy(), self._G, h, None, None, lb, ub),
+                solver=self.solver, initvals=self._z_prev, **self.solver_options)
+        except Exception as exc:  # solver-specific failures
+            return None, -1, False, f"{self.solver} raised {type(exc).__name__}: {exc}", np.nan
+        if sol.found and sol.x is not None:
+            return np.asarray(sol.x, float), 1, True, "", float(sol.obj) if sol.obj is not None else np.nan
+        return None, 0, False, f"{self.solver}: no solution found", np.nan
+
+    def _solve_clarabel(self, x):
+        q, b = self._clarabel_vectors(x)
+        if self._cl_update_ok:
+            try:
+                self._cl.update(q=q, b=b)
+            except Exception:
+                self._cl_update_ok = False
+        if not self._cl_update_ok:
+            self._cl = self._clarabel.DefaultSolver(self._P_cl, q, self._A_cl, b, self._cones, self._cl_settings)
+        sol = self._cl.solve()
+        st = sol.status
+        name = str(st).split(".")[-1]
+        if name in ("Solved", "AlmostSolved"):
+            return np.asarray(sol.x, float)[:self.nz], (1 if name == "Solved" else 2), True, \
+                ("" if name == "Solved" else "clarabel: almost solved"), float(sol.obj_val)
+        return None, -1, False, f"clarabel: {name}", np.nan
+
+    # ------------------------------------------------------------------ helpers
+    def predict(self, x, U) -> np.ndarray:
+        """Predicted states x(k) .. x(k+N) ((N+1) x n) for a plan U (N x m)."""
+        X = self.Phi @ np.asarray(x, float) + self.Gamma @ np.asarray(U, float).reshape(-1)
+        return X.reshape(self.N + 1, self.n)
+
+    def xi_sequence(self, x, U, y_tilde) -> np.ndarray:
+        """Xi = [xi(k) ... xi(k+N-1)] (N x m), unweighted."""
+        Xi = self.Px @ np.asarray(x, float) + self.PU @ np.asarray(U, float).reshape(-1) + \
+            self.Py @ np.asarray(y_tilde, float)
+        return Xi.reshape(self.N, self.m)
+
+
+def _backend_defaults(solver: str) -> dict[str, Any]:
+    """Tolerances that make the iterative backends reliable on this QP (user options override)."""
+    if solver == "proxqp":
+        return {"eps_abs": 1e-9}          # default 1e-5 fails on some inadmissible targets
+    if solver == "osqp":
+        try:
+            import osqp
+            polish = "polishing" if int(str(osqp.__version__).split(".")[0]) >= 1 else "polish"
+        except Exception:  # pragma: no cover
+            polish = "polish"
+        return {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000, polish: True}
+    return {}
+
+
+_DAQP_FLAGS = {
+    -1: "DAQP: infeasible",
+    -2: "DAQP: cycling detected",
+    -3: "DAQP: unbounded",
+    -4: "DAQP: iteration limit reached",
+    -5: "DAQP: nonconvex problem",
+    -6: "DAQP: initial working set overdetermined",
+}

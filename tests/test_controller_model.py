@@ -1,0 +1,110 @@
+"""LinearModel (JSON I/O, validation), synthetic model and sliding-mode quantities (Eq. 3-16)."""
+import json
+
+import numpy as np
+import pytest
+
+from fmu_controller.linear_model import LinearModel, synthetic_rcci_model
+from fmu_controller.sliding import SlidingDesign, u_eq, validate_beta
+
+
+@pytest.fixture(scope="module")
+def model():
+    return synthetic_rcci_model()
+
+
+def test_json_roundtrip_keeps_meta(model, tmp_path):
+    p = tmp_path / "m.json"
+    model.meta["fit"] = {"nrmse": [0.1, 0.2]}
+    model.to_json(p)
+    d = json.loads(p.read_text())
+    assert d["states"] == ["CA50", "T_soc", "P_soc", "IMEP"]
+    assert d["fit"] == {"nrmse": [0.1, 0.2]}
+    m2 = LinearModel.from_json(p)
+    for k in ("A", "B", "C", "x0", "u0"):
+        np.testing.assert_array_equal(getattr(m2, k), getattr(model, k))
+    assert m2.units == model.units and m2.meta["fit"] == {"nrmse": [0.1, 0.2]}
+    assert m2.meta["source"] == "synthetic_rcci_model()"
+
+
+@pytest.mark.parametrize("key,value,match", [
+    ("A", [[1.0, 2.0]], "A must be square"),
+    ("B", [[1.0, 2.0]], "B must have 4 rows"),
+    ("C", [[1.0, 0.0]], "C must have 4 columns"),
+    ("x0", [1.0, 2.0], "x0 must have 4 elements"),
+    ("u0", [1.0, float("nan")], "u0 contains NaN"),
+    ("A", [[float("inf")] * 4] * 4, "A contains NaN or inf"),
+    ("states", ["a", "b"], "states must list 4 names"),
+])
+def test_validation_errors(model, tmp_path, key, value, match):
+    d = model.to_dict()
+    d[key] = value
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(d).replace("NaN", "NaN"))
+    with pytest.raises(ValueError, match=match):
+        LinearModel.from_json(p)
+
+
+def test_missing_key_and_bad_json(model, tmp_path):
+    d = model.to_dict()
+    del d["B"]
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="missing key"):
+        LinearModel.from_json(p)
+    p.write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        LinearModel.from_json(p)
+
+
+def test_synthetic_model_is_realistic(model):
+    ev = np.abs(np.linalg.eigvals(model.A))
+    assert np.all((ev > 0.1) & (ev < 0.5))
+    CB = model.C @ model.B
+    np.testing.assert_allclose(CB, [[0.15, -0.3], [-1.5, 33.0]])
+    assert abs(np.linalg.det(CB)) > 1.0
+    np.testing.assert_allclose(model.y0, [7.0, 560.0])
+
+
+def test_sliding_design_eq_7_to_16(model):
+    beta = np.diag([-0.5, -0.3])
+    d = SlidingDesign(model.A, model.B, model.C, beta)
+    np.testing.assert_array_equal(d.G, model.C)
+    np.testing.assert_array_equal(d.H_tilde, np.eye(2))
+    GB = model.C @ model.B
+    np.testing.assert_allclose(d.K, -np.linalg.solve(GB, model.C @ model.A + beta @ model.C))
+    np.testing.assert_allclose(d.L, np.linalg.solve(GB, np.eye(2) + beta))
+    np.testing.assert_allclose(d.A_eq[:4, :4], model.A + model.B @ d.K)
+    np.testing.assert_allclose(d.A_eq[:4, 4:], model.B @ d.L)
+    np.testing.assert_array_equal(d.A_eq[4:], np.hstack([np.zeros((2, 4)), np.eye(2)]))
+    # closed loop: -beta on the sliding variable, the rest are the (stable) transmission zeros
+    ev = np.linalg.eigvals(d.A_cl)
+    for lam in (0.5, 0.3):       # eigenvalues -beta of s(k+1) = -beta s(k)
+        assert np.min(np.abs(ev - lam)) < 1e-8
+    assert d.rho_cl < 1
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x = rng.normal(size=4) * [1, 20, 50, 20]
+        Hk, Hk1 = rng.normal(size=2) * [1, 20], rng.normal(size=2) * [1, 20]
+        u = d.u_eq(x, Hk, Hk1)
+        x1 = model.A @ x + model.B @ u
+        xi = (model.C @ x1 - Hk1) + beta @ (model.C @ x - Hk)          # Eq. 5 with H(k), H(k+1)
+        np.testing.assert_allclose(xi, 0, atol=1e-9)
+        np.testing.assert_allclose(d.u_eq(x, Hk), d.K @ x + d.L @ Hk, atol=1e-12)
+        np.testing.assert_allclose(u_eq(model.A, model.B, model.C, beta, x, Hk, Hk1), u)
+    # steady state of the terminal law tracks y~
+    yt = np.array([1.0, 30.0])
+    np.testing.assert_allclose(model.C @ d.Mx @ yt, yt, atol=1e-9)
+
+
+def test_beta_and_relative_degree_errors(model):
+    with pytest.raises(ValueError, match="unit circle"):
+        validate_beta([1.1, 0.0], 2)
+    with pytest.raises(ValueError, match="unit circle"):
+        SlidingDesign(model.A, model.B, model.C, [[0.0, 2.0], [-2.0, 0.0]])
+    with pytest.raises(ValueError, match="finite"):
+        validate_beta([np.nan, 0.0], 2)
+    B = model.B.copy()
+    B[0] = 0.0       # CA50 row of CB zero -> CB singular (relative degree > 1)
+    with pytest.raises(ValueError, match="relative degree one"):
+        SlidingDesign(model.A, B, model.C, [-0.5, -0.5])
