@@ -1,0 +1,51 @@
+"""`rcci-cosim linearize`: identification through FMI only, reproducible."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from fmu_controller.linear_model import LinearModel
+
+COMMITTED = Path(__file__).resolve().parents[1] / "models" / "rcci_linear.json"
+
+
+def linearize(plant_fmu, out):
+    done = subprocess.run([sys.executable, "-m", "cosim", "linearize", "--plant", str(plant_fmu), "--out", str(out)],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return json.loads(Path(out).read_text()), done.stdout
+
+
+def test_linearize_writes_a_usable_model(plant_fmu, tmp_path):
+    model, stdout = linearize(plant_fmu, tmp_path / "lin.json")
+    assert "eig(A)" in stdout and "cond(CB)" in stdout
+    a = model["analysis"]
+    assert a["rank_CB"] == 2  # relative degree one in both outputs
+    assert a["observability_rank"] == 4  # T_soc, P_soc observable from CA50, IMEP
+    assert a["spectral_radius"] < 1.0  # stable cycle map
+    fit = model["fit"]["free_run_nrmse"]
+    assert fit["CA50"] < 0.25 and fit["IMEP"] < 0.25
+    lm = LinearModel.from_json(tmp_path / "lin.json")  # the controllers' loader accepts it
+    assert lm.A.shape == (4, 4) and lm.B.shape == (4, 2)
+
+
+def test_linearize_is_reproducible_and_matches_the_committed_model(plant_fmu, tmp_path):
+    first, _ = linearize(plant_fmu, tmp_path / "a.json")
+    second, _ = linearize(plant_fmu, tmp_path / "b.json")
+    for key in ("A", "B", "x0", "u0"):
+        assert first[key] == second[key]
+    committed = json.loads(COMMITTED.read_text())
+    for key in ("A", "B", "C", "x0", "u0"):
+        np.testing.assert_allclose(first[key], committed[key], rtol=1e-8, atol=1e-10,
+                                   err_msg=f"{key}: models/rcci_linear.json is stale: re-run `rcci-cosim linearize`")
+
+
+def test_linearize_rejects_a_missing_plant(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "cosim", "linearize", "--plant", str(tmp_path / "nope.fmu"),
+                           "--out", str(tmp_path / "x.json")], capture_output=True, text=True)
+    assert done.returncode != 0
+    assert "no such file" in done.stderr and "Traceback" not in done.stderr
