@@ -6,20 +6,42 @@ the FMI call and the FMU's own log lines.
 """
 from __future__ import annotations
 
+import atexit
 import shutil
 import tempfile
 import zipfile
 from ctypes import byref
 from pathlib import Path
-from typing import Dict, Iterable, List, Mapping, Optional, Tuple
+from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2String, fmi2ValueReference
 from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi1 import calloc, free
 
 STATUS_LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+
+
+_EXTRACTED: Dict[Tuple[str, int, int], str] = {}
+
+
+def extracted(path: Path) -> str:
+    """The folder ``path`` is extracted to, once per file version and process.
+
+    Instances of one FMU share it, and it lives until the process exits: a
+    Python FMU's modules stay cached in ``sys.modules`` with their file paths in
+    this folder, so removing it when one instance closes would break the next.
+    """
+    stat = path.stat()
+    key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+    if key not in _EXTRACTED:
+        folder = tempfile.mkdtemp(prefix=f"rcci_{path.stem}_")
+        atexit.register(shutil.rmtree, folder, True)
+        extract(str(path), folder)
+        _EXTRACTED[key] = folder
+    return _EXTRACTED[key]
 
 
 class FMUError(Exception):
@@ -57,10 +79,9 @@ class FMUInstance:
         self.variables = {v.name: v for v in self.description.modelVariables}
         self.log: List[Tuple[str, str]] = []
         self.fatal = False  # after fmi2Fatal the FMI 2.0 standard allows no further call
-        self._dir = tempfile.mkdtemp(prefix=f"rcci_{self.description.coSimulation.modelIdentifier}_")
         self._slave = None
         try:
-            extract(str(self.path), self._dir)
+            self._dir = extracted(self.path)
             self._callbacks = _callbacks(self._on_log)
             self._slave = FMU2Slave(
                 guid=self.description.guid,
@@ -68,6 +89,7 @@ class FMUInstance:
                 modelIdentifier=self.description.coSimulation.modelIdentifier,
                 instanceName=self.name,
             )
+            self._slave.component = None
             self._call("fmi2Instantiate", self._slave.instantiate, callbacks=self._callbacks, loggingOn=logging_on)
         except BaseException:
             self.close()
@@ -98,6 +120,93 @@ class FMUInstance:
             values.update(zip(group, self._call(f"fmi2Get{kind}", getattr(self._slave, f"get{kind}"), refs)))
         return {n: values[n] for n in names}
 
+    # -- fast path: value references resolved once ------------------------------
+    def reader(self, names: Sequence[str]) -> Callable[[], List[object]]:
+        """A function returning the current values of ``names`` (in that order).
+
+        Value references and ctypes buffers are prepared once, so a call costs
+        one FMI get per variable type and no name lookups (for per-cycle use).
+        """
+        names = list(names)
+        plan = []  # (raw fmi2Get function, name, vr array, value buffer, positions, converter)
+        for kind, group in self._by_type(names).items():
+            fname = f"fmi2Get{kind}"
+            ctype = _CTYPES[kind]
+            vrs = (fmi2ValueReference * len(group))(*[self.variables[n].valueReference for n in group])
+            buf = (ctype * len(group))()
+            conv = _READ[kind]
+            plan.append((self._raw(fname), fname, vrs, buf, [names.index(n) for n in group], conv))
+        n_total = len(names)
+        component = self._slave.component
+        check = self._check
+
+        def read() -> List[object]:
+            out = [None] * n_total
+            for fn, fname, vrs, buf, positions, conv in plan:
+                status = fn(component, vrs, len(vrs), buf)
+                if status > 1:
+                    check(fname, status)
+                for i, v in zip(positions, buf):
+                    out[i] = conv(v)
+            return out
+
+        return read
+
+    def writer(self, names: Sequence[str]) -> Callable[[Sequence[object]], None]:
+        """A function setting ``names`` (in that order) from a sequence of values (see :meth:`reader`)."""
+        names = list(names)
+        plan = []
+        for kind, group in self._by_type(names).items():
+            fname = f"fmi2Set{kind}"
+            vrs = (fmi2ValueReference * len(group))(*[self.variables[n].valueReference for n in group])
+            buf = (_CTYPES[kind] * len(group))()
+            plan.append((self._raw(fname), fname, vrs, buf, [names.index(n) for n in group], kind, group))
+        component = self._slave.component
+        check, fmu = self._check, self.name
+
+        def write(values: Sequence[object]) -> None:
+            for fn, fname, vrs, buf, positions, kind, group in plan:
+                if kind == "Real":
+                    try:
+                        for j, i in enumerate(positions):
+                            buf[j] = values[i]
+                    except TypeError:
+                        for j, i in enumerate(positions):
+                            buf[j] = _convert(kind, values[i], group[j], fmu)
+                else:
+                    for j, i in enumerate(positions):
+                        buf[j] = _to_c(kind, _convert(kind, values[i], group[j], fmu))
+                status = fn(component, vrs, len(vrs), buf)
+                if status > 1:
+                    check(fname, status)
+
+        return write
+
+    def stepper(self) -> Callable[[float, float], None]:
+        """A function ``step(t, h)`` doing fmi2DoStep without per-call overhead."""
+        fn = self._raw("fmi2DoStep")
+        component = self._slave.component
+        check = self._check
+
+        def step(t: float, h: float) -> None:
+            status = fn(component, t, h, 1)
+            if status > 1:
+                check("fmi2DoStep", status)
+
+        return step
+
+    def _raw(self, fname: str):
+        """The shared library's FMI function (ctypes), bypassing fmpy's wrapper."""
+        return self._slave._functions[fname]
+
+    def _check(self, call: str, status: int) -> None:
+        """Raise FMUError for an FMI status worse than warning (as :meth:`_call` does)."""
+        self.fatal = self.fatal or status == 4
+        label = STATUS_LABELS[status] if 0 <= status < len(STATUS_LABELS) else str(status)
+        err = FMUError(f"{self.name}: {call} returned {label}{_log_tail(self.log[-5:])}")
+        err.status = status
+        raise err
+
     def _by_type(self, names: Iterable[str]) -> Dict[str, List[str]]:
         groups: Dict[str, List[str]] = {}
         for name in names:
@@ -117,15 +226,17 @@ class FMUInstance:
         self._call("fmi2DoStep", self._slave.doStep, t, h)
 
     def close(self) -> None:
-        """Terminate and free the instance (not after fmi2Fatal), remove its files."""
+        """Terminate and free the instance (not after fmi2Fatal)."""
         if self._slave is not None and not self.fatal:
-            for fn in (self._slave.terminate, self._slave.freeInstance):
+            # a failed fmi2Instantiate leaves no component: only the library to unload
+            calls = ((self._slave.terminate, self._slave.freeInstance) if self._slave.component
+                     else (self._slave.freeLibrary,))
+            for fn in calls:
                 try:
                     fn()
                 except Exception:
                     pass
-            self._slave = None
-        shutil.rmtree(self._dir, ignore_errors=True)
+        self._slave = None
 
     def __enter__(self):
         return self
@@ -152,6 +263,19 @@ class FMUInstance:
             raise
         except Exception as exc:
             raise FMUError(f"{self.name}: {call} failed: {exc}{_log_tail(self.log[mark:])}") from None
+
+
+_CTYPES = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean, "String": fmi2String}
+_READ = {"Real": float, "Integer": int, "Boolean": bool,
+         "String": lambda v: v.decode("utf-8", "replace") if v else ""}
+
+
+def _to_c(kind: str, value):
+    if kind == "Boolean":
+        return 1 if value else 0
+    if kind == "String":
+        return value.encode("utf-8")
+    return value
 
 
 def _log_tail(lines) -> str:

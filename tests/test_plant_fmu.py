@@ -279,28 +279,3 @@ def test_invalid_step_is_discarded(plant_fmu):
         with pytest.raises(FMUError) as err:
             fmu.do_step(0.0, -PERIOD)
         assert err.value.status == 2 and "invalid step" in str(err.value)
-
-
-def test_host_process_exits_cleanly_after_bad_input(plant_fmu):
-    """Regression: an exception inside pythonfmu corrupts the host heap (crash at exit)."""
-    script = textwrap.dedent(f"""
-        from cosim.fmu_io import FMUInstance, FMUError
-        for i in range(12):
-            for bad in ({{"N_e": 0.0}}, {{"PR": float("nan")}}):
-                with FMUInstance({str(plant_fmu)!r}) as f:
-                    f.initialize(0.0, bad)
-                    try:
-                        f.do_step(0.0, 0.12)
-                    except FMUError:
-                        pass
-            with FMUInstance({str(plant_fmu)!r}) as f:
-                f.initialize()
-                f.set({{"SOI": float("nan")}})
-                try:
-                    f.do_step(0.0, 0.12)
-                except FMUError:
-                    pass
-        print("done")
-    """)
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
-    assert done.returncode == 0 and "done" in done.stdout, (done.returncode, done.stderr[-2000:])

@@ -1,0 +1,154 @@
+"""FMI 2.0 co-simulation adapter shared by the ``PSSC`` and ``DSMC`` FMUs.
+
+One interface contract for both controllers:
+
+* inputs ``CA50`` [CAD aTDC], ``IMEP`` [kPa] (measured), ``CA50_ref``,
+  ``IMEP_ref`` (targets)
+* outputs ``SOI`` [CAD bTDC], ``FQ`` [mg/cycle] (commands for the next cycle),
+  ``CA50_adm``, ``IMEP_adm`` (admissible reference; the DSMC reports its
+  target), ``T_soc_est`` [K], ``P_soc_est`` [kPa], ``status`` (see
+  :class:`fmu_controller.controller.Status`), ``solve_time`` [s]
+* parameters as :class:`fmu_controller.controller.ControllerSettings`, plus
+  ``N_e`` [rpm] for the cycle clock.
+
+The linear design model is bundled as ``fmu_controller/data/rcci_linear.json``
+in the FMU's resources and read from this instance's resources folder. Timing follows the plant (:mod:`fmu_common.slave`):
+when a cycle end lies inside a ``doStep``, the controller reads its inputs
+(the measurement of the cycle just completed) and publishes the commands
+for the next cycle. A step spanning several cycles acts once, with a logged
+warning, because the controller has no measurement of the cycles in between.
+Invalid parameters are logged at ``fmi2ExitInitializationMode``, naming the
+parameter, and every ``fmi2DoStep`` then returns ``fmi2Discard`` (see
+:mod:`fmu_common.slave`). NaN measurements or targets never fail a step:
+the controller reports them in ``status`` and holds a safe command.
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import ClassVar
+
+from pythonfmu import Boolean, DefaultExperiment, Integer, Real, String
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
+
+from fmu_common import CycleClock, CycleSlave, is_finite_number
+from fmu_controller.controller import ControllerSettings, CycleController
+from fmu_controller.linear_model import LinearModel
+
+#: the bundled linear model, relative to the FMU's resources folder (at build
+#: time and at run time alike: pythonfmu passes that folder to the slave)
+MODEL_IN_RESOURCES = Path("fmu_controller") / "data" / "rcci_linear.json"
+N_E_DEFAULT = 1000.0  # rpm, the paper's operating point
+
+_OUT = dict(causality=Fmi2Causality.output, variability=Fmi2Variability.discrete, initial=Fmi2Initial.approx)
+_PAR = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
+_IN = dict(causality=Fmi2Causality.input)
+
+INPUTS = {
+    "CA50": ("measured CA50 of the cycle just completed [CAD aTDC]", "CAD"),
+    "IMEP": ("measured IMEP of the cycle just completed [kPa]", "kPa"),
+    "CA50_ref": ("CA50 target [CAD aTDC]", "CAD"),
+    "IMEP_ref": ("IMEP target [kPa]", "kPa"),
+}
+OUTPUTS = {
+    "SOI": ("start of injection command for the next cycle [CAD bTDC]", "CAD"),
+    "FQ": ("fuel quantity command for the next cycle [mg/cycle]", "mg"),
+    "CA50_adm": ("admissible CA50 reference y~_d (Eq. 20) [CAD aTDC]", "CAD"),
+    "IMEP_adm": ("admissible IMEP reference y~_d (Eq. 20) [kPa]", "kPa"),
+    "T_soc_est": ("Kalman estimate of T_soc [K]", "K"),
+    "P_soc_est": ("Kalman estimate of P_soc [kPa]", "kPa"),
+    "solve_time": ("wall-clock time of the last control computation [s]", "s"),
+}
+#: parameter -> (description, unit); types follow ControllerSettings' defaults
+PARAMETERS = {
+    "N": ("prediction horizon [cycles]", None),
+    "beta_CA50": ("beta of the CA50 sliding variable (Eq. 5), |beta| < 1", None),
+    "beta_IMEP": ("beta of the IMEP sliding variable (Eq. 5), |beta| < 1", None),
+    "SOI_min": ("lower SOI bound [CAD bTDC]", "CAD"),
+    "SOI_max": ("upper SOI bound [CAD bTDC]", "CAD"),
+    "FQ_min": ("lower FQ bound [mg/cycle]", "mg"),
+    "FQ_max": ("upper FQ bound [mg/cycle]", "mg"),
+    "CA50_min": ("lower CA50 bound [CAD aTDC]", "CAD"),
+    "CA50_max": ("upper CA50 bound [CAD aTDC]", "CAD"),
+    "IMEP_min": ("lower IMEP bound [kPa]", "kPa"),
+    "IMEP_max": ("upper IMEP bound [kPa]", "kPa"),
+    "lambda": ("contraction of the steady-state constraints of the terminal set (0 < lambda < 1)", None),
+    "objective": ("PSSC objective: 'socp' (exact ||Xi||_2, clarabel) or 'qp' (||Xi||_2^2)", None),
+    "solver": ("QP solver (a qpsolvers backend name, e.g. daqp)", None),
+    "offset_free": ("disturbance estimate in the filter (off = as in the paper)", None),
+}
+_TYPES = {bool: Boolean, int: Integer, float: Real, str: String}
+
+
+class ControllerSlave(CycleSlave):
+    """Adapter over :class:`CycleController`; subclasses set :attr:`law`."""
+
+    law: ClassVar[str] = ""
+    author = "rcci-cosim"
+    version = "0.1.0"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        # not Path(__file__): a second instance in the same process shares the first
+        # one's cached modules, whose files may live in another (removed) folder
+        self._model = LinearModel.from_json(Path(self.resources) / MODEL_IN_RESOURCES)
+        defaults = ControllerSettings()
+        for name in PARAMETERS:
+            setattr(self, name, getattr(defaults, _field(name)))
+        self.N_e = N_E_DEFAULT
+        period = 120.0 / N_E_DEFAULT
+        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=100 * period, step_size=period)
+        self._controller = CycleController(self._model, self._settings(), law=self.law)
+        y0 = dict(zip(self._model.outputs, self._model.y0))
+        self.CA50 = self.CA50_ref = float(y0["CA50"])
+        self.IMEP = self.IMEP_ref = float(y0["IMEP"])
+        self._publish(self._controller.initial_output())
+        self._clock = CycleClock(0.0, period)
+        self._cycle = 0
+        self._warned_multi = False
+
+        for name, (text, unit) in INPUTS.items():
+            self.add(Real(name, description=text, **_IN), unit)
+        for name, (text, unit) in OUTPUTS.items():
+            self.add(Real(name, description=text, **_OUT), unit)
+        self.add(Integer("status", description="0 = optimal; other codes: see the FMU documentation", **_OUT))
+        for name, (text, unit) in PARAMETERS.items():
+            kind = _TYPES[type(getattr(defaults, _field(name)))]
+            self.add(kind(name, description=text, **_PAR), unit)
+        self.add(Real("N_e", description="engine speed [rpm]; one cycle lasts 120/N_e s", **_PAR), "rpm")
+
+    def _settings(self) -> ControllerSettings:
+        return ControllerSettings(**{_field(name): getattr(self, name) for name in PARAMETERS})
+
+    # -- CycleSlave ---------------------------------------------------------------
+    def initialize_model(self) -> None:
+        if not (is_finite_number(self.N_e) and float(self.N_e) > 0.0):
+            raise ValueError(f"N_e = {self.N_e!r} rpm: must be a finite number > 0")
+        self._controller = CycleController(self._model, self._settings(), law=self.law)
+        self._publish(self._controller.initial_output())
+        self._clock = CycleClock(self.start_time, 120.0 / float(self.N_e))
+        self._cycle = 0
+
+    def advance(self, current_time: float, t_end: float) -> bool:
+        due = self._clock.cycles_due(t_end)
+        if due > self._cycle:
+            if due - self._cycle > 1 and not self._warned_multi:
+                self.log_warning(f"{self.modelName}: a step spans {due - self._cycle} cycles; the controller "
+                                 "acts once per doStep (it has no measurement of the cycles in between)")
+                self._warned_multi = True
+            out = self._controller.step(self.CA50, self.IMEP, self.CA50_ref, self.IMEP_ref)
+            self._publish(out)
+            if out.status != 0 and out.message:
+                self.log_warning(f"{self.modelName}: cycle {due}: status {out.status}: {out.message}")
+            self._cycle = due
+        return True
+
+    def _publish(self, out) -> None:
+        for name in OUTPUTS:
+            setattr(self, name, float(getattr(out, name)))
+        self.status = int(out.status)
+
+
+def _field(parameter: str) -> str:
+    """ControllerSettings field of an FMU parameter ('lambda' is a Python keyword)."""
+    return "lam" if parameter == "lambda" else parameter
