@@ -61,13 +61,18 @@ Offset-free mode: the filter estimates an output disturbance d (kalman.py) and t
 apply to the model output ``C x`` (not shifted by d).  ``CA50_adm``/``IMEP_adm`` are reported in
 measured-output terms (``y~ + d``).
 
-Performance: with ``law="pssc"``, ``objective="qp"``, ``solver="daqp"`` and ``kf_mode="steady"``
-the filter correction and every QP vector are one fused mat-vec (``_build_fast_path``) followed by
-``daqp.Model.update/solve``; the filter prior lives in that product's input vector.  With
-``law="dsmc"`` the filter correction and Eq. 7 are likewise one product.  Any other configuration,
-and every non-nominal cycle (rejected measurement, failed solve), takes the generic path, which
-gives identical results (tested).  Measured medians on the synthetic model: PSSC step ~11-15 us
-vs ~12-19 us for a bare ``daqp.solve`` of the same QP (ratio 0.8-1.0); DSMC step ~8 us.
+Performance / structure of ``step()``: one flow, each stage written once.  (1) plausibility;
+(2) estimate + law vectors into one buffer ``[x(k|k); target; law vectors]`` (PSSC: the QP's f,
+bupper, blower; DSMC: u_eq of Eq. 7): with ``kf_mode="steady"`` and a valid measurement this is ONE
+fused mat-vec (``_build_buffers``; the filter prior lives in its input vector), otherwise
+``kf.correct``/``skip_correct`` followed by the law's own ``_vectors`` -- both routes fill the same
+buffer, which the law reads in place (``bind_vectors``); same results (tested: daqp, DSMC);
+(3) the law's solve from those vectors (``PSSC.solve_vectors``: persistent ``daqp.Model``
+update/solve, a qpsolvers backend or Clarabel; DSMC: the vector is the command); (4) the shared tail:
+fallbacks, clipping with Python floats, SATURATED, ``kf.predict`` with the command returned, plan
+bookkeeping, output.  Measured medians on the identified model (models/rcci_linear.json, busy 2-core
+machine): PSSC QP/daqp step ~20-23 us vs ~24 us for a bare ``daqp.solve`` of the same QP (ratio
+~0.9-1.0); DSMC step ~11 us.
 """
 from __future__ import annotations
 
