@@ -91,7 +91,7 @@ from .pssc import PSSC
 from .sliding import SlidingDesign, validate_beta
 from .terminal_set import box_rows, tracking_invariant_set
 
-__all__ = ["Status", "ControllerSettings", "ControllerOutput", "CycleController"]
+__all__ = ["Status", "ControllerSettings", "ControllerOutput", "CycleController", "operating_point_output"]
 
 
 class Status(IntFlag):
@@ -540,3 +540,20 @@ class CycleController:
                                 ca, im, t_soc, p_soc, status, solve_time,
                                 msg[:-2] if msg else msg, time.perf_counter() - t0)
 
+
+
+def operating_point_output(model: LinearModel, settings: ControllerSettings) -> ControllerOutput:
+    """What a controller publishes before it exists (cheap: no terminal set).
+
+    The operating-point command clipped to the input box, the operating-point
+    output as admissible reference and x0 as the estimate: the values
+    ``CycleController(model, settings).initial_output()`` gives.
+    """
+    u = dict(zip(model.inputs, model.u0))
+    y = dict(zip(model.outputs, model.y0))
+    x = dict(zip(model.states, model.x0))
+    s = settings
+    return ControllerOutput(min(max(float(u["SOI"]), s.SOI_min), s.SOI_max),
+                            min(max(float(u["FQ"]), s.FQ_min), s.FQ_max),
+                            float(y["CA50"]), float(y["IMEP"]), float(x["T_soc"]), float(x["P_soc"]), 0, 0.0,
+                            "initial output, no step yet")

@@ -32,7 +32,7 @@ from pythonfmu import Boolean, DefaultExperiment, Integer, Real, String
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
 
 from fmu_common import CycleClock, CycleSlave, is_finite_number
-from fmu_controller.controller import ControllerSettings, CycleController
+from fmu_controller.controller import ControllerSettings, CycleController, operating_point_output
 from fmu_controller.linear_model import LinearModel
 
 #: the bundled linear model, relative to the FMU's resources folder (at build
@@ -98,11 +98,11 @@ class ControllerSlave(CycleSlave):
         self.N_e = N_E_DEFAULT
         period = 120.0 / N_E_DEFAULT
         self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=100 * period, step_size=period)
-        self._controller = CycleController(self._model, self._settings(), law=self.law)
+        self._controller = None  # built from the parameters in initialize_model
         y0 = dict(zip(self._model.outputs, self._model.y0))
         self.CA50 = self.CA50_ref = float(y0["CA50"])
         self.IMEP = self.IMEP_ref = float(y0["IMEP"])
-        self._publish(self._controller.initial_output())
+        self._publish(operating_point_output(self._model, defaults))
         self._clock = CycleClock(0.0, period)
         self._cycle = 0
         self._warned_multi = False

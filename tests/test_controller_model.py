@@ -108,3 +108,17 @@ def test_beta_and_relative_degree_errors(model):
     B[0] = 0.0       # CA50 row of CB zero -> CB singular (relative degree > 1)
     with pytest.raises(ValueError, match="relative degree one"):
         SlidingDesign(model.A, B, model.C, [-0.5, -0.5])
+
+
+def test_operating_point_output_is_the_fresh_controllers_initial_output():
+    from fmu_controller.controller import ControllerSettings, CycleController, operating_point_output
+    from fmu_controller.linear_model import LinearModel
+    from pathlib import Path
+
+    model = LinearModel.from_json(Path(__file__).resolve().parents[1] / "models" / "rcci_linear.json")
+    for settings in (ControllerSettings(), ControllerSettings(FQ_min=19.5, SOI_max=35.0)):
+        for law in ("pssc", "dsmc"):
+            fresh = CycleController(model, settings, law=law).initial_output()
+            cheap = operating_point_output(model, settings)
+            for name in ("SOI", "FQ", "CA50_adm", "IMEP_adm", "T_soc_est", "P_soc_est", "status"):
+                assert getattr(cheap, name) == pytest.approx(getattr(fresh, name), abs=1e-12), (law, name)
