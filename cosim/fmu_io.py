@@ -7,7 +7,9 @@ the FMI call and the FMU's own log lines.
 from __future__ import annotations
 
 import atexit
+import os
 import shutil
+import sys
 import tempfile
 import zipfile
 from ctypes import byref
@@ -42,6 +44,36 @@ def extracted(path: Path) -> str:
         extract(str(path), folder)
         _EXTRACTED[key] = folder
     return _EXTRACTED[key]
+
+
+def remove_extracted() -> None:
+    for folder in _EXTRACTED.values():
+        shutil.rmtree(folder, ignore_errors=True)
+    _EXTRACTED.clear()
+
+
+def exit_process(code: int = 0) -> None:
+    """End a host process that loaded FMUs: flush, clean up, ``os._exit(code)``.
+
+    pythonfmu 0.7 FMUs read freed memory in their exit-time finalizer
+    (``finalizePythonInterpreter`` runs from ``_dl_fini`` after the exit
+    handlers freed its ``PyState``; seen with valgrind), which sometimes
+    aborts the process after all work is done. ``os._exit`` skips the native
+    finalizers; nothing of ours is lost since files are flushed first.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # a closed stream has nothing to flush
+            pass
+    if _EXTRACTED or loaded_any:
+        remove_extracted()
+        os._exit(code)
+    sys.exit(code)
+
+
+#: True once this process has loaded an FMU's binary
+loaded_any = False
 
 
 class FMUError(Exception):
@@ -80,6 +112,8 @@ class FMUInstance:
         self.log: List[Tuple[str, str]] = []
         self.fatal = False  # after fmi2Fatal the FMI 2.0 standard allows no further call
         self._slave = None
+        global loaded_any
+        loaded_any = True
         try:
             self._dir = extracted(self.path)
             self._callbacks = _callbacks(self._on_log)

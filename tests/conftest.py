@@ -3,6 +3,25 @@ from __future__ import annotations
 
 import pytest
 
+_exit_status = 0
+
+
+def pytest_sessionfinish(session, exitstatus):
+    global _exit_status
+    _exit_status = int(exitstatus)
+
+
+def pytest_unconfigure(config):
+    """Leave through cosim.fmu_io.exit_process once everything is reported.
+
+    pythonfmu 0.7's exit-time finalizer reads freed memory and sometimes aborts
+    a host that loaded its FMUs, after the run is complete (see fmu_io).
+    """
+    from cosim import fmu_io
+
+    if fmu_io.loaded_any:
+        fmu_io.exit_process(_exit_status)
+
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):

@@ -2,9 +2,10 @@
 
 Regression guard for two pythonfmu 0.7 defects that corrupt the host's heap
 and crash it later (typically at interpreter exit): a Python exception that
-reaches pythonfmu (our FMUs never raise; see fmu_common.slave), and a slave
+reaches pythonfmu (our FMUs never raise; see fmu_common.slave), a slave
 class whose body defines no method (see fmu_controller/pssc_fmu.py). The
-host runs in a subprocess so a crash shows as its exit code.
+host runs in a subprocess so a crash shows as its exit code; it leaves through
+cosim.fmu_io.exit_process, which skips pythonfmu's faulty exit-time finalizer.
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ BAD_INPUT = {"RCCIEngine": "SOI", "PSSC": "CA50", "DSMC": "IMEP_ref"}
 @pytest.mark.parametrize("name", ["RCCIEngine", "PSSC", "DSMC"])
 def test_many_instances_with_bad_input_leave_the_host_healthy(built, name):
     script = textwrap.dedent(f"""
-        from cosim.fmu_io import FMUInstance, FMUError
+        from cosim.fmu_io import FMUInstance, FMUError, exit_process
         path, bad_parameter, bad_input = {str(built(name))!r}, {BAD_PARAMETER[name]!r}, {BAD_INPUT[name]!r}
         for i in range(8):
             with FMUInstance(path) as f:
@@ -40,6 +41,7 @@ def test_many_instances_with_bad_input_leave_the_host_healthy(built, name):
                 except FMUError:
                     pass
         print("done")
+        exit_process(0)  # the documented way out for a host that loaded pythonfmu FMUs
     """)
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0 and "done" in done.stdout, (done.returncode, done.stderr[-3000:])

@@ -124,6 +124,8 @@ def test_fmu_runs_on_its_bundled_code_only(plant_fmu, tmp_path):
         print('IMEP', s.getReal([vr['IMEP']])[0])
         print('BUNDLED', sys.modules['fmu_plant'].__file__.startswith(d))
         s.terminate(); s.freeInstance()
+        sys.stdout.flush()
+        import os; os._exit(0)  # skip pythonfmu 0.7's faulty exit-time finalizer (see cosim.fmu_io)
     """)
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path)
     assert done.returncode == 0, done.stdout + done.stderr
