@@ -38,3 +38,59 @@ def plot_cycles(csv_path, panels: Sequence[Tuple[str, ...]], png_path, title: st
     fig.savefig(png_path, dpi=110)
     plt.close(fig)
     return png_path
+
+
+#: (column, reference columns) per panel of the paper's figures
+PAPER_PANELS = (("CA50", "CA50_ref", "CA50_adm"), ("IMEP", "IMEP_ref", "IMEP_adm"), ("SOI",), ("FQ",))
+_COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
+
+
+def plot_runs(csv_paths: Sequence, png_path, title: str = "", labels: Sequence[str] = (),
+              bounds: Dict[str, float] = None) -> Path:
+    """Closed-loop runs overlaid in the paper's layout: CA50, IMEP, SOI, FQ over the engine cycle.
+
+    Each run is one colour; the target (``*_ref``, black dashed, from the first
+    run) and each run's admissible reference (``*_adm``, dotted, where it has
+    one and it differs from the target) are drawn with the outputs; the input
+    panels show the input bounds (grey dash-dot) of ``bounds`` (default: the
+    first run's metadata JSON).
+    """
+    import json
+
+    runs = [read_csv(str(p)) for p in csv_paths]
+    labels = list(labels) or [Path(p).stem for p in csv_paths]
+    if bounds is None:
+        meta = Path(csv_paths[0]).with_suffix(".json")
+        bounds = json.loads(meta.read_text()).get("bounds", {}) if meta.is_file() else {}
+    fig, axes = plt.subplots(4, 1, figsize=(10.5, 9.5), sharex=True)
+    for ax, (column, *refs) in zip(axes, PAPER_PANELS):
+        if refs and refs[0] in runs[0].dtype.names:
+            ax.plot(runs[0]["cycle"], runs[0][refs[0]], "k--", lw=1.2, drawstyle="steps-mid", label="target")
+        for i, (data, label) in enumerate(zip(runs, labels)):
+            color = _COLORS[i % len(_COLORS)]
+            if column in data.dtype.names:
+                ax.plot(data["cycle"], data[column], color=color, lw=max(0.8, 2.0 - 0.6 * i),
+                        drawstyle="steps-mid", label=label)
+            if len(refs) > 1 and refs[1] in data.dtype.names:
+                # row 1 holds the controller's initial output (before any target was seen): skip it
+                adm, ref = data[refs[1]][1:], data[refs[0]][1:]
+                if (abs(adm - ref) > 1e-6).any():
+                    ax.plot(data["cycle"][1:], adm, color=color, ls=":", lw=1.8, drawstyle="steps-mid",
+                            label=f"{label} admissible ref.")
+        for side in ("min", "max"):
+            b = bounds.get(f"{column}_{side}")
+            if b is not None and not refs:
+                ax.axhline(b, color="0.4", ls="-.", lw=1.0, label="input bounds" if side == "min" else None)
+        ax.set_ylabel(LABELS.get(column, column))
+        ax.grid(True, alpha=0.3)
+        ax.margins(y=0.08)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
+    axes[-1].set_xlabel("engine cycle")
+    if title:
+        fig.suptitle(title, fontsize="medium")
+    fig.tight_layout()
+    png_path = Path(png_path)
+    png_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png_path, dpi=110)
+    plt.close(fig)
+    return png_path

@@ -1,0 +1,165 @@
+"""Master tests with small pythonfmu FMUs built here (tests/fmus/, nothing of ours bundled).
+
+The FMU that raises runs in a subprocess: a Python exception inside a
+pythonfmu FMU may corrupt the host's heap (see fmu_common/slave.py).
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv
+
+from cosim import master
+from cosim.cli import main
+from cosim.fmu_io import FMUError
+from cosim.scenario import Scenario, load_map, load_scenario
+
+FMU_SOURCES = Path(__file__).parent / "fmus"
+SCRIPTS = {"identity": "cosimtest_identity_plant.py", "bar": "cosimtest_bar_plant.py",
+           "counter": "cosimtest_counter_ctrl.py"}
+
+
+@pytest.fixture(scope="module")
+def test_fmus(tmp_path_factory):
+    from pythonfmu.builder import FmuBuilder
+
+    out = tmp_path_factory.mktemp("test_fmus")
+    return {key: Path(FmuBuilder.build_FMU(FMU_SOURCES / script, dest=out)) for key, script in SCRIPTS.items()}
+
+
+@pytest.fixture
+def small_scenario(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text("cycles = 8\n[targets]\nCA50 = [[1, 1.0]]\nIMEP = [[1, 600.0], [5, 500.0]]\n")
+    return path
+
+
+@pytest.mark.parametrize("order, expected", [("gauss-seidel", [0, 1, 2, 3, 4, 5, 6, 7]),
+                                             ("jacobi", [0, 1, 1, 2, 2, 3, 3, 4])])
+def test_step_order_loop_delay(test_fmus, small_scenario, tmp_path, order, expected):
+    """Identity plant (CA50 = SOI) + controller SOI = CA50 + 1: SOI grows by one per loop delay."""
+    sc = load_scenario(small_scenario)
+    r = master.run(test_fmus["identity"], test_fmus["counter"], sc, tmp_path, order=order)
+    data = read_csv(str(r.csv))
+    assert list(data["SOI"]) == expected            # u(k+1) = y(k) + 1 vs u(k+1) = y(k-1) + 1
+    assert list(data["CA50"]) == expected            # identity plant: y(k) = u(k)
+    assert list(data["FQ"]) == [0.0] + [600.0] * 3 + [500.0] * 4  # initial output, then the target of its cycle
+    assert np.allclose(data["time"], 0.12 * np.arange(1, 9), rtol=0, atol=1e-15)
+    meta = json.loads(r.meta.read_text())
+    assert meta["order"] == order and meta["loop_delay_cycles"] == master.DELAY[order]
+    assert meta["completed"] and meta["cycles_done"] == 8
+    assert set(meta["fmus"]["plant"]) >= {"path", "sha256", "guid", "generationTool"}
+
+
+def test_connection_map_scale(test_fmus, built, tmp_path):
+    """Third-party names (soi, fuel, ca50, imep_bar [bar]) through a map, in closed loop with our PSSC."""
+    cmap = tmp_path / "map.toml"
+    cmap.write_text('[plant]\nSOI = "soi"\nFQ = "fuel"\nCA50 = "ca50"\nIMEP = { name = "imep_bar", scale = 100.0 }\n')
+    sc = Scenario("mapped", 40, {"CA50": [(1, 7.0)], "IMEP": [(1, 560.0), (21, 650.0)]})
+    r = master.run(test_fmus["bar"], built("PSSC"), sc, tmp_path / "out", cmap=load_map(cmap))
+    data = read_csv(str(r.csv))
+    assert abs(data["IMEP"][19] - 560.0) < 2.0 and abs(data["IMEP"][-1] - 650.0) < 2.0  # kPa, not bar
+    assert abs(data["CA50"][-1] - 7.0) < 0.2
+    assert json.loads(r.meta.read_text())["fmus"]["plant"]["map"]["IMEP"] == {"name": "imep_bar", "scale": 100.0,
+                                                                              "offset": 0.0}
+
+
+def test_map_names_missing_variable(test_fmus, small_scenario, tmp_path, capsys):
+    cmap = tmp_path / "map.toml"
+    cmap.write_text('[plant]\nIMEP = "imep_kpa"\n')
+    with pytest.raises(FMUError, match="imep_kpa.*its variables: CA50, FQ, IMEP, SOI, fail_at, fail_mode"):
+        master.run(test_fmus["identity"], test_fmus["counter"], load_scenario(small_scenario), tmp_path,
+                   cmap=load_map(cmap))
+    assert not (tmp_path / "CosimTestCounterController.csv").exists()  # stopped before the run
+    code = main(["run", str(small_scenario), "--plant", str(test_fmus["identity"]), "--controller",
+                 str(test_fmus["counter"]), "--map", str(cmap), "--out", str(tmp_path)])
+    assert code == 2 and "its variables" in capsys.readouterr().err
+
+
+def test_unknown_parameter_lists_variables(test_fmus, small_scenario, tmp_path):
+    with pytest.raises(FMUError, match="no variable 'cv_CA50'.*its variables"):
+        master.run(test_fmus["identity"], test_fmus["counter"], load_scenario(small_scenario), tmp_path,
+                   overrides={"plant": {"cv_CA50": "2"}, "controller": {}})
+
+
+@pytest.mark.parametrize("fail_at", [1, 5])
+def test_discard_stops_run_keeps_rows(test_fmus, small_scenario, tmp_path, fail_at):
+    """An FMU returning fmi2Discard (pythonfmu cannot return fmi2Error): message names FMU, call, cycle, log."""
+    with pytest.raises(master.CosimError) as info:
+        master.run(test_fmus["identity"], test_fmus["counter"], load_scenario(small_scenario), tmp_path,
+                   overrides={"plant": {"fail_mode": 1, "fail_at": fail_at}})
+    msg = str(info.value)
+    assert "plant FMU CosimTestIdentityPlant.fmu" in msg and "fmi2DoStep returned DISCARD" in msg
+    assert f"cycle {fail_at}" in msg and f"deliberate discard at cycle {fail_at}" in msg
+    lines = info.value.result.csv.read_text().splitlines()
+    assert lines[0].startswith('"time","cycle"') and len(lines) == fail_at  # header + rows before the failure
+    if fail_at > 1:
+        assert list(read_csv(str(info.value.result.csv))["cycle"]) == list(range(1, fail_at))
+    meta = json.loads(info.value.result.meta.read_text())
+    assert meta["completed"] is False and meta["cycles_done"] == fail_at - 1 and "DISCARD" in meta["error"]
+
+
+def test_raising_fmu_in_subprocess(test_fmus, small_scenario, tmp_path):
+    """A pythonfmu FMU whose Python raises returns fmi2Fatal: exit 1, message, rows kept, no crash."""
+    done = subprocess.run([sys.executable, "-m", "cosim", "run", str(small_scenario), "--plant",
+                           str(test_fmus["identity"]), "--controller", str(test_fmus["counter"]),
+                           "--set", "plant.fail_mode=2", "--set", "plant.fail_at=5", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1, done.stderr
+    assert "cycle 5" in done.stderr and "FATAL" in done.stderr and "deliberate exception at cycle 5" in done.stderr
+    assert "Traceback" not in done.stderr.split("FMU log:")[0]
+    data = read_csv(str(tmp_path / "CosimTestCounterController.csv"))
+    assert list(data["cycle"]) == [1, 2, 3, 4]
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["run", "--plant", "/no/such.fmu"], "no such file"),
+    (["run", "--plant", __file__], "not an FMU"),
+    (["run", "nosuch_scenario"], "no scenario 'nosuch_scenario'"),
+    (["run", "--set", "plant.cv_CA50"], "expected plant.NAME=VALUE"),
+])
+def test_unusable_input_one_line(argv, text, capsys, built, tmp_path):
+    argv = argv + ["--controller", str(built("PSSC")), "--out", str(tmp_path)]
+    if "--plant" not in argv:
+        argv += ["--plant", str(built("RCCIEngine"))]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert text in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_same_seed_byte_identical_csv(built, tmp_path):
+    """Cyclic variability and noise on: the same scenario and seed give byte-identical CSVs."""
+    sc = load_scenario("fig5b")
+    a = master.run(built("RCCIEngine"), built("PSSC"), sc, tmp_path / "a", cycles=30)
+    b = master.run(built("RCCIEngine"), built("PSSC"), sc, tmp_path / "b", cycles=30)
+    assert a.csv.read_bytes() == b.csv.read_bytes()
+    data = read_csv(str(a.csv))
+    assert len(data) == 30 and {"CA50", "IMEP", "SOI", "FQ", "CA50_adm", "status", "misfire"} <= set(data.dtype.names)
+    assert np.std(data["IMEP"][5:]) > 5.0  # the variability is really on
+    c = master.run(built("RCCIEngine"), built("PSSC"), sc, tmp_path / "c", cycles=30,
+                   overrides={"plant": {"seed": "7"}, "controller": {}})
+    assert c.csv.read_bytes() != a.csv.read_bytes()
+    assert read_csv(str(a.timing))["solve_time"].size == 30
+
+
+def test_run_cli_default_writes_csv_and_plot(built, tmp_path, capsys):
+    code = main(["run", "fig2", "--plant", str(built("RCCIEngine")), "--controller", str(built("PSSC")),
+                 "--cycles", "20", "--out", str(tmp_path), "--plot", "--set", "controller.N=4"])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "results:" in out and "plot:" in out and (tmp_path / "PSSC.png").is_file()
+    meta = json.loads((tmp_path / "PSSC.json").read_text())
+    assert meta["parameters"]["controller"]["N"] == "4" and meta["seed"] == 2018
+    assert meta["parameters"]["plant"]["N_e"] == 1000.0 and meta["h"] == 0.12
+
+
+def test_progress_bar_quiet_when_not_a_terminal(capsys):
+    bar = master.Progress(100, "x", after=0.0)
+    bar.update(50)
+    bar.close()
+    assert capsys.readouterr().out == ""
