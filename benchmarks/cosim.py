@@ -1,0 +1,103 @@
+"""Closed-loop cycles per second: through the FMUs (the master) vs. the Python classes directly.
+
+    python benchmarks/cosim.py [--cycles 3000] [--repeats 3] [--controller PSSC|DSMC] [--fmus DIR]
+
+Measured in this one run, on this machine, on scenario fig2 (targets held
+after its last segment). FMU path: :func:`cosim.master.run` (Gauss-Seidel,
+pre-resolved value references, every row streamed and flushed to the CSV),
+loop time only (instantiation and the controller's terminal-set computation
+excluded). Direct path: the same loop calling ``RCCIEngineModel.step`` and
+``CycleController.step``, once without output and once writing the same CSV
+rows with the same writer. Reported: medians over repeats. Targets: the
+FMU path at most 1.2x the direct path and over 1,000 cycles per second.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+# this file is called cosim.py: keep its folder off sys.path so `cosim` is the package
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+from cosim.build import build  # noqa: E402
+from cosim.master import _Rows, run
+from cosim.scenario import load_scenario
+from fmu_controller.controller import ControllerSettings, CycleController
+
+from fmu_controller.linear_model import LinearModel
+from fmu_plant.engine import OperatingConditions, RCCIEngineModel, Variability  # noqa: E402
+
+MODEL_FILE = Path(__file__).resolve().parents[1] / "fmu_controller" / "data" / "rcci_linear.json"
+
+COLUMNS = ["cycle", "CA50_ref", "IMEP_ref", "CA50_adm", "IMEP_adm", "CA50", "IMEP", "SOI", "FQ", "T_soc_est",
+           "P_soc_est", "T_soc", "P_soc", "SOC", "status", "misfire"]
+
+
+def direct(scenario, law: str, cycles: int, csv=None) -> float:
+    """Seconds of the loop on the Python classes (setup excluded)."""
+    model = LinearModel.from_json(MODEL_FILE)
+    s = scenario.controller
+    ctl = CycleController(model, ControllerSettings(FQ_min=float(s.get("FQ_min", 15.0))), law=law)
+    eng = RCCIEngineModel(OperatingConditions(), Variability(seed=scenario.seed or 0))
+    targets = scenario.target_table(cycles)
+    r_ca, r_im = targets["CA50"], targets["IMEP"]
+    out = ctl.initial_output()
+    eng.reset(out.SOI, out.FQ)
+    rows = _Rows(csv, COLUMNS) if csv else None
+    timing = _Rows(Path(str(csv) + ".timing"), ["cycle", "solve_time"]) if csv else None
+    t0 = time.perf_counter()
+    for k in range(1, cycles + 1):
+        y = eng.step(out.SOI, out.FQ)
+        nxt = ctl.step(y.CA50, y.IMEP, r_ca[k], r_im[k])
+        if rows is not None:
+            rows.write_seq(k * 0.12, [k, r_ca[k - 1], r_im[k - 1], out.CA50_adm, out.IMEP_adm, y.CA50, y.IMEP,
+                                      out.SOI, out.FQ, out.T_soc_est, out.P_soc_est, y.T_soc, y.P_soc, y.SOC,
+                                      int(out.status), bool(y.misfire)])
+            timing.write_seq(k * 0.12, (k, out.solve_time))
+        out = nxt
+    dt = time.perf_counter() - t0
+    if rows is not None:
+        rows.close()
+        timing.close()
+    return dt
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cycles", type=int, default=3000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--controller", default="PSSC", choices=["PSSC", "DSMC"])
+    ap.add_argument("--fmus", help="folder with RCCIEngine.fmu and the controller FMU (default: build into a temp folder)")
+    args = ap.parse_args(argv)
+    sc = load_scenario("fig2")
+    with tempfile.TemporaryDirectory(prefix="rcci_bench_") as tmp:
+        tmp = Path(tmp)
+        fmus = Path(args.fmus) if args.fmus else tmp / "fmu"
+        if not args.fmus:
+            build(["RCCIEngine", args.controller], fmus)
+        fmu_t, direct_t, direct_csv_t = [], [], []
+        for i in range(args.repeats):
+            r = run(fmus / "RCCIEngine.fmu", fmus / f"{args.controller}.fmu", sc, tmp / f"fmu{i}",
+                    cycles=args.cycles, progress=False)
+            fmu_t.append(r.loop_seconds)
+            direct_t.append(direct(sc, args.controller.lower(), args.cycles))
+            direct_csv_t.append(direct(sc, args.controller.lower(), args.cycles, tmp / f"direct{i}.csv"))
+    n = args.cycles
+    f, d, dc = (statistics.median(x) for x in (fmu_t, direct_t, direct_csv_t))
+    print(f"closed loop RCCIEngine + {args.controller}, {n} cycles x {args.repeats} repeats (medians)")
+    print(f"  through the FMUs (master, CSV streamed)    {n / f:8,.0f} cycles/s  {f / n * 1e6:6.1f} us/cycle")
+    print(f"  Python classes directly, same CSV rows     {n / dc:8,.0f} cycles/s  {dc / n * 1e6:6.1f} us/cycle"
+          f"   FMU/direct {f / dc:.2f}")
+    print(f"  Python classes directly, no output         {n / d:8,.0f} cycles/s  {d / n * 1e6:6.1f} us/cycle"
+          f"   FMU/direct {f / d:.2f}")
+    ok = f / dc <= 1.2 and n / f > 1000
+    print(f"target: FMU path <= 1.2x direct (same rows) and > 1,000 cycles/s: {'meets' if ok else 'MISSES'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
