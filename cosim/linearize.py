@@ -20,7 +20,6 @@ the free-run prediction errors are computed there.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 from typing import Dict, Optional
@@ -49,14 +48,6 @@ def excitation(n: int, u0: np.ndarray, amplitude: np.ndarray, seed: int) -> np.n
             u[k:k + hold, j] = u0[j] + amplitude[j] * rng.uniform(-1.0, 1.0)
             k += hold
     return u
-
-
-def sha256(path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def collect(plant_path, u: np.ndarray, u0: np.ndarray, settle_cycles: int,
