@@ -1,6 +1,6 @@
 """Closed-loop cycles per second: through the FMUs (the master) vs. the Python classes directly.
 
-    python benchmarks/cosim.py [--cycles 3000] [--repeats 3] [--controller PSSC|DSMC] [--fmus DIR]
+    python benchmarks/closed_loop.py [--cycles 3000] [--repeats 3] [--controller PSSC|DSMC] [--fmus DIR]
 
 Measured in this one run, on this machine, on scenario fig2 (targets held
 after its last segment). FMU path: :func:`cosim.master.run` (Gauss-Seidel,
@@ -20,16 +20,13 @@ import tempfile
 import time
 from pathlib import Path
 
-# this file is called cosim.py: keep its folder off sys.path so `cosim` is the package
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-
-from cosim.build import build  # noqa: E402
+from cosim.build import build
 from cosim.master import _Rows, run
 from cosim.scenario import load_scenario
 from fmu_controller.controller import ControllerSettings, CycleController
 
 from fmu_controller.linear_model import LinearModel
-from fmu_plant.engine import OperatingConditions, RCCIEngineModel, Variability  # noqa: E402
+from fmu_plant.engine import OperatingConditions, RCCIEngineModel, Variability
 
 MODEL_FILE = Path(__file__).resolve().parents[1] / "fmu_controller" / "data" / "rcci_linear.json"
 
