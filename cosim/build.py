@@ -5,6 +5,9 @@ An FMU's ``resources/`` holds its pythonfmu script, the packages it imports
 packages (``pythonfmu deploy -f X.fmu`` installs them into the host Python).
 The modelDescription.xml is made complete by :class:`fmu_common.CycleSlave`
 at build time; every build is checked with ``fmpy`` validation afterwards.
+Our FMUs declare ``canGetAndSetFMUstate`` and ``canSerializeFMUstate``
+(:data:`STATE_OPTIONS`): CycleSlave and its subclasses save and restore their
+whole internal state (see "State contract" in :mod:`fmu_common.slave`).
 """
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, List, Optional, Sequence
+from typing import Iterable, List, Mapping, Optional, Sequence
 
 DEFAULT_OUT = Path("models") / "fmu"
 
@@ -29,6 +32,9 @@ class FMUSpec:
     requirements: Sequence[str]  # third-party packages for the host Python
     documentation: Optional[str] = None  # file in ``package`` copied to documentation/
 
+
+#: pythonfmu model options of our FMUs (all implement the state hooks of fmu_common.slave)
+STATE_OPTIONS = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
 
 CONTROLLER_REQUIREMENTS = ("numpy>=1.24", "scipy>=1.11", "qpsolvers>=4.3", "daqp>=0.5", "clarabel>=0.7")
 
@@ -47,8 +53,13 @@ def package_dir(package: str) -> Path:
     return Path(importlib.import_module(package).__file__).parent
 
 
-def build_fmu(spec: FMUSpec, out_dir: Path = DEFAULT_OUT) -> Path:
-    """Build one FMU into ``out_dir``; raise RuntimeError if it does not validate."""
+def build_fmu(spec: FMUSpec, out_dir: Path = DEFAULT_OUT, start_values: Optional[Mapping[str, object]] = None) -> Path:
+    """Build one FMU into ``out_dir``; raise RuntimeError if it does not validate.
+
+    ``start_values`` (variable name -> value) builds a *variant*: the FMU's
+    parameters start at these values instead of the code's defaults (see
+    :func:`build_variant`).
+    """
     from pythonfmu.builder import FmuBuilder
 
     out_dir = Path(out_dir)
@@ -66,14 +77,19 @@ def build_fmu(spec: FMUSpec, out_dir: Path = DEFAULT_OUT) -> Path:
         project_files.append(requirements)
         script = stage / spec.script
         shutil.copy2(package_dir(spec.package) / spec.script, script)
+        if start_values:
+            _append_start_values(script, start_values)
         documentation = None
         if spec.documentation:
             documentation = stage / "documentation"
             documentation.mkdir()
             shutil.copy2(package_dir(spec.package) / spec.documentation, documentation)
         fmu = FmuBuilder.build_FMU(script, dest=out_dir / f"{spec.name}.fmu",
-                                   project_files=project_files, documentation_folder=documentation)
+                                   project_files=project_files, documentation_folder=documentation,
+                                   **STATE_OPTIONS)
     problems = fmpy_problems(fmu)
+    if start_values:
+        problems += _start_value_problems(fmu, start_values)
     if problems:
         raise RuntimeError(f"{fmu} does not validate:\n  " + "\n  ".join(problems))
     return Path(fmu)
@@ -93,3 +109,86 @@ def fmpy_problems(path) -> List[str]:
     from fmpy.validation import validate_fmu
 
     return list(validate_fmu(str(path)))
+
+
+# -- variant builds (other parameter defaults) ------------------------------------
+_VARIANT_MARK = "# -- rcci-cosim variant build (cosim/build.py build_variant)"
+
+
+def build_variant(name: str, out_dir, start_values: Mapping[str, object]) -> Path:
+    """Build our FMU ``name`` into ``out_dir`` with other parameter start values.
+
+    Same model name, identifier and modules as the regular build (a real
+    "second version of the same FMU", e.g. a retuned controller), but its
+    parameters ``start_values`` (name -> bool/int/float/str) start elsewhere:
+    the staged copy of the pythonfmu script gets a few lines appended that set
+    them after the slave's ``__init__`` (so the modelDescription's start values
+    and the run-time defaults agree). A master that sets the parameter still
+    wins. Unknown names, non-parameters or values the FMU did not take raise
+    RuntimeError after the build. Nothing in our FMU sources changes.
+    """
+    if name not in SPECS:
+        raise ValueError(f"unknown FMU {name}; known: {', '.join(SPECS)}")
+    if not start_values:
+        raise ValueError("build_variant: no start values given")
+    return build_fmu(SPECS[name], Path(out_dir), start_values=start_values)
+
+
+def _append_start_values(script: Path, start_values: Mapping[str, object]) -> None:
+    import json
+
+    values = json.loads(json.dumps(dict(start_values)))  # JSON types only, as written into the script
+    for k, v in values.items():
+        if not isinstance(v, (bool, int, float, str)):
+            raise ValueError(f"start value {k} = {v!r}: must be a bool, int, float or str")
+    block = f"""
+
+{_VARIANT_MARK}: parameter start values other than the code's defaults.
+def _rcci_variant(_globals, _values):
+    import pythonfmu as _pf
+
+    def _patch(cls):
+        init = cls.__init__
+
+        def __init__(self, **kwargs):
+            init(self, **kwargs)
+            for _name, _value in _values.items():
+                try:  # nothing may raise into pythonfmu's C++ (checked after the build)
+                    setattr(self, _name, _value)
+                except Exception:
+                    pass
+
+        cls.__init__ = __init__
+
+    for _obj in list(_globals.values()):
+        if (isinstance(_obj, type) and issubclass(_obj, _pf.Fmi2Slave) and _obj.__module__ == _globals["__name__"]):
+            _patch(_obj)
+
+
+_rcci_variant(globals(), {values!r})
+"""
+    with open(script, "a", encoding="utf-8") as f:
+        f.write(block)
+
+
+def _start_value_problems(fmu, start_values: Mapping[str, object]) -> List[str]:
+    """Variant check: every overridden name is a parameter of the FMU and starts at the value given."""
+    from fmpy import read_model_description
+
+    variables = {v.name: v for v in read_model_description(str(fmu), validate=False).modelVariables}
+    problems = []
+    for name, value in start_values.items():
+        v = variables.get(name)
+        if v is None or v.causality not in ("parameter", "input"):
+            problems.append(f"variant start value {name}: not a parameter or input of the FMU")
+            continue
+        start = v.start
+        if v.type == "Real":
+            ok = start is not None and float(start) == float(value)
+        elif v.type == "Boolean":
+            ok = str(start).lower() in ("true", "1") if value else str(start).lower() in ("false", "0")
+        else:
+            ok = str(start) == str(value)
+        if not ok:
+            problems.append(f"variant start value {name} = {value!r}: the built FMU starts at {start!r}")
+    return problems

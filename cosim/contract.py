@@ -41,7 +41,7 @@ CONTROLLER = _ports("input", (
     ("SOI_min", "Real", "CAD"), ("SOI_max", "Real", "CAD"), ("FQ_min", "Real", "mg"), ("FQ_max", "Real", "mg"),
     ("CA50_min", "Real", "CAD"), ("CA50_max", "Real", "CAD"), ("IMEP_min", "Real", "kPa"),
     ("IMEP_max", "Real", "kPa"), ("lambda", "Real"), ("objective", "String"), ("solver", "String"),
-    ("offset_free", "Boolean"), ("N_e", "Real", "rpm"),
+    ("offset_free", "Boolean"), ("N_e", "Real", "rpm"), ("delay_cycles", "Integer"),
 ))
 
 CONTRACTS: Dict[str, Tuple[Port, ...]] = {"plant": PLANT, "controller": CONTROLLER}
@@ -71,3 +71,110 @@ def check(model_description, contract: str) -> List[str]:
         if port.unit is not None and unit != port.unit:
             problems.append(f"{port.name}: unit {unit!r}, expected {port.unit!r}")
     return problems
+
+
+# -- interface check of a candidate FMU (before any run) ---------------------------
+#: what the master cannot run without (the other ports are optional, checked when present)
+REQUIRED: Dict[str, Tuple[str, ...]] = {"plant": ("SOI", "FQ", "CA50", "IMEP"),
+                                        "controller": ("CA50", "IMEP", "CA50_ref", "IMEP_ref", "SOI", "FQ")}
+#: allowed variabilities per causality
+VARIABILITY: Dict[str, Tuple[str, ...]] = {"input": ("continuous", "discrete"), "output": ("continuous", "discrete"),
+                                           "parameter": ("fixed", "tunable")}
+STEP_RTOL = 1e-9  # relative tolerance of a fixed step size against one engine cycle
+
+
+class InterfaceError(ValueError):
+    """A candidate FMU that does not fulfil its contract; ``problems`` lists every mismatch."""
+
+    def __init__(self, role: str, path, problems: List[str]):
+        self.role, self.path, self.problems = role, path, list(problems)
+        super().__init__(f"{role} FMU {path} does not fulfil the {role} interface contract "
+                         f"({len(self.problems)} mismatch(es)):\n" + "\n".join(f"  - {p}" for p in self.problems))
+
+
+def interface_problems(fmu, contract: str, links: Optional[Dict[str, object]] = None,
+                       h: Optional[float] = None) -> List[str]:
+    """Every mismatch of a candidate FMU (path or model description) with ``contract``.
+
+    Checks, through the connection map ``links`` (contract name -> object with
+    ``name``, ``scale``, ``offset``, as :class:`cosim.scenario.Link`): FMI
+    version 2.0, co-simulation support, the step-size capability (variable
+    communication step size, or a default-experiment step equal to one engine
+    cycle ``h`` [s]), and per port its presence (required ports:
+    :data:`REQUIRED`; the contract's other ports are optional but checked when
+    present), causality, variability (:data:`VARIABILITY`), type and unit. A
+    variable without a unit is accepted (unspecified); a port mapped with a
+    scale or offset is not unit-checked (the map converts). An unreadable file
+    raises :class:`cosim.fmu_io.FMUError` (one line).
+    """
+    md = fmu
+    if not hasattr(fmu, "modelVariables"):
+        from cosim.fmu_io import FMUError
+        from pathlib import Path
+        import zipfile
+
+        path = Path(fmu)
+        if not path.is_file():
+            raise FMUError(f"{path}: no such file")
+        if not zipfile.is_zipfile(path):
+            raise FMUError(f"{path}: not an FMU (not a zip archive)")
+        try:
+            from fmpy import read_model_description
+
+            md = read_model_description(str(path), validate=False)
+        except Exception as exc:  # fmpy raises several types for broken archives
+            raise FMUError(f"{path}: not a readable FMU: {exc}") from None
+    links = links or {}
+    problems: List[str] = []
+    if md.fmiVersion != "2.0":
+        problems.append(f"FMI version {md.fmiVersion}, expected 2.0")
+    cs = getattr(md, "coSimulation", None)
+    if cs is None:
+        problems.append("no co-simulation interface (model exchange only); co-simulation is required")
+    elif not cs.canHandleVariableCommunicationStepSize:
+        de = md.defaultExperiment
+        step = float(de.stepSize) if de is not None and de.stepSize is not None else None
+        need = f"one engine cycle ({h:g} s)" if h else "one engine cycle"
+        if step is None:
+            problems.append(f"cannot handle a variable communication step size and declares no fixed step; "
+                            f"the master steps {need}")
+        elif h is not None and abs(step - h) > STEP_RTOL * h:
+            problems.append(f"cannot handle a variable communication step size and its fixed step is {step:g} s; "
+                            f"the master steps {need}")
+    variables = {v.name: v for v in md.modelVariables}
+    missing_names = False
+    for port in CONTRACTS[contract]:
+        link = links.get(port.name)
+        fmu_name = getattr(link, "name", None) or port.name
+        label = port.name if fmu_name == port.name else f"{port.name} (mapped to {fmu_name!r})"
+        v = variables.get(fmu_name)
+        if v is None:
+            if port.name in REQUIRED[contract] or link is not None:
+                problems.append(f"missing {port.causality} {label} ({port.type}"
+                                f"{', ' + port.unit if port.unit else ''})")
+                missing_names = True
+            continue
+        if v.causality != port.causality:
+            problems.append(f"{label}: causality {v.causality!r}, expected {port.causality!r}")
+        variability = v.variability or ("continuous" if v.type == "Real" else "discrete")
+        if v.causality == port.causality and variability not in VARIABILITY[port.causality]:
+            problems.append(f"{label}: variability {variability!r}, expected "
+                            f"{' or '.join(repr(x) for x in VARIABILITY[port.causality])} for an {port.causality}")
+        identity = link is None or (getattr(link, "scale", 1.0) == 1.0 and getattr(link, "offset", 0.0) == 0.0)
+        want_type = port.type if identity else "Real"
+        kind = "Integer" if v.type == "Enumeration" else v.type
+        if kind != want_type:
+            problems.append(f"{label}: type {v.type}, expected {want_type}")
+        unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None)
+        if identity and port.unit is not None and unit is not None and unit != port.unit:
+            problems.append(f"{label}: unit {unit!r}, expected {port.unit!r}")
+    if missing_names:
+        problems.append(f"its variables: {', '.join(sorted(variables))} (use a connection map, --map)")
+    return problems
+
+
+def require_interface(path, role: str, links=None, h: Optional[float] = None) -> None:
+    """Raise :class:`InterfaceError` listing the mismatches if ``path`` does not fulfil the ``role`` contract."""
+    problems = interface_problems(path, role, links, h)
+    if problems:
+        raise InterfaceError(role, path, problems)

@@ -24,12 +24,42 @@ Status contract (what pythonfmu lets a Python FMU return)
   ``fmi2DoStep`` returns ``fmi2Discard`` with that message.
   pythonfmu cannot return ``fmi2Error``/``fmi2Warning`` either.
 Messages reach the host when it instantiates with ``loggingOn=True``.
+
+State contract (fmi2GetFMUstate / fmi2SetFMUstate / serialization)
+-------------------------------------------------------------------
+Our FMUs are built with ``canGetAndSetFMUstate`` and ``canSerializeFMUstate``
+(cosim/build.py). A state is one plain JSON document (a dict): the values of
+all registered variables (parameters, inputs, outputs), the slave's own part
+(start time, failure) and the subclass's internal state from
+:meth:`CycleSlave.model_state` (plant: residual gas, random generator, cycle
+clock, latched inputs; controllers: filter state and covariance, last command,
+pending delayed commands, previous plan and solver warm start, cycle clock).
+It holds only JSON types, so a state restored directly and one that went
+through fmi2SerializeFMUstate/fmi2DeSerializeFMUstate are the same data and
+restore the same, bit for bit. A state can be restored into another instance
+of the same FMU (the model is rebuilt from the state's parameters if they
+differ from the instance's).
+
+pythonfmu turns nothing but a Python exception into an error status for the
+state calls (and an exception corrupts the host's heap, see above), so these
+calls never raise and always return ``fmi2OK``:
+
+* fmi2GetFMUstate that fails (not seen) logs an error and returns a state
+  marked invalid;
+* fmi2SetFMUstate with an invalid, foreign or corrupt state logs an error
+  naming the reason and poisons the instance: every later ``fmi2DoStep``
+  returns ``fmi2Discard`` with that message (the instance may be partly
+  restored, so it must not go on silently);
+* serialization of a state that is not JSON (not seen) yields a state that
+  fails as above when restored; deserialization of bytes that are not one of
+  our states does the same.
 """
 from __future__ import annotations
 
+import json
 import math
 from abc import abstractmethod
-from typing import ClassVar, Dict, Optional
+from typing import Any, ClassVar, Dict, Optional
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Slave
@@ -49,6 +79,9 @@ UNIT_DEFINITIONS: Dict[str, Dict[str, float]] = {
 
 #: Tolerance, in cycles, when deciding whether a cycle end lies inside a step.
 CYCLE_TOLERANCE = 1e-6
+
+#: ``format`` of our FMU states (see "State contract" in the module doc)
+STATE_FORMAT = "rcci-cosim-fmu-state/1"
 
 
 def is_finite_number(value) -> bool:
@@ -75,6 +108,16 @@ class CycleClock:
     def end_time(self, k: int) -> float:
         """End time [s] of cycle ``k`` (1-based)."""
         return self.t0 + k * self.period
+
+    def get_state(self) -> list:
+        return [self.t0, self.period]
+
+    @classmethod
+    def from_state(cls, state) -> "CycleClock":
+        t0, period = state
+        if not is_finite_number(t0):
+            raise ValueError(f"cycle clock t0 = {t0!r} s: must be a finite number")
+        return cls(float(t0), float(period))
 
 
 class CycleSlave(Fmi2Slave):
@@ -117,6 +160,18 @@ class CycleSlave(Fmi2Slave):
     def advance(self, current_time: float, t_end: float) -> bool:
         """Advance to ``t_end`` [s]; return False after logging why not."""
 
+    def model_state(self) -> Dict[str, Any]:
+        """Internal state that the registered variables do not hold, as JSON types only
+        (dict/list/str/float/int/bool/None). Subclasses with internal state override this
+        and :meth:`restore_model_state`; the default has none."""
+        return {}
+
+    def restore_model_state(self, state: Dict[str, Any]) -> None:
+        """Restore :meth:`model_state`'s result (the registered variables, parameters
+        included, are already restored). Raise (ValueError) if ``state`` is unusable."""
+        if state:
+            raise ValueError(f"{type(self).__name__} keeps no internal state, got keys {sorted(state)}")
+
     # -- FMI calls (exception-safe, see the module doc) ----------------------------
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
         self.start_time = float(start_time or 0.0)
@@ -140,6 +195,64 @@ class CycleSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
             self._failure = f"{self.modelName}: internal error at t = {current_time!r} s: {type(exc).__name__}: {exc}"
             return self.discard(self._failure)
+
+    # -- FMU state (exception-safe, see "State contract" in the module doc) ------
+    def _get_fmu_state(self) -> Dict[str, Any]:
+        try:
+            state = {
+                "format": STATE_FORMAT,
+                "model": self.modelName,
+                "variables": {v.name: v.getter() for v in self.vars.values()},
+                "slave": {"start_time": self.start_time, "failure": self._failure},
+                "internal": self.model_state(),
+            }
+            # a deep copy in exactly the types a serialized state comes back with
+            return json.loads(json.dumps(state))
+        except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
+            reason = f"{self.modelName}: fmi2GetFMUstate failed: {type(exc).__name__}: {exc}"
+            self.log_error(f"{reason}; the state returned is marked invalid")
+            return {"format": STATE_FORMAT, "model": self.modelName, "invalid": reason}
+
+    def _set_fmu_state(self, state: Dict[str, Any]) -> None:
+        try:
+            if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+                raise ValueError("not an FMU state of rcci-cosim "
+                                 f"(format {state.get('format') if isinstance(state, dict) else type(state).__name__!r})")
+            if "invalid" in state:
+                raise ValueError(f"the state is invalid: {state['invalid']}")
+            if state.get("model") != self.modelName:
+                raise ValueError(f"the state belongs to FMU {state.get('model')!r}, not {self.modelName!r}")
+            variables = state["variables"]
+            by_name = {v.name: v for v in self.vars.values()}
+            if set(variables) != set(by_name):
+                raise ValueError(f"the state's variables differ from this FMU's: missing "
+                                 f"{sorted(set(by_name) - set(variables))}, unknown {sorted(set(variables) - set(by_name))}")
+            slave = state["slave"]
+            start_time = float(slave["start_time"])
+            failure = slave["failure"]
+            for name, value in variables.items():
+                by_name[name].setter(value)
+            self.start_time = start_time
+            self.restore_model_state(state["internal"])
+            self._failure = None if failure is None else str(failure)
+        except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
+            self._failure = f"{self.modelName}: fmi2SetFMUstate failed: {type(exc).__name__}: {exc}"
+            self.log_error(f"{self._failure}; every fmi2DoStep will return fmi2Discard")
+
+    @staticmethod
+    def _fmu_state_to_bytes(state: Dict[str, Any]) -> bytes:
+        try:
+            return json.dumps(state).encode("utf-8")
+        except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
+            return json.dumps({"format": STATE_FORMAT, "invalid": f"serialization failed: "
+                               f"{type(exc).__name__}: {exc}"}).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(state: bytes) -> Dict[str, Any]:
+        try:
+            return json.loads(bytes(state).decode("utf-8"))
+        except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
+            return {"format": STATE_FORMAT, "invalid": f"deserialization failed: {type(exc).__name__}: {exc}"}
 
     # -- logging ---------------------------------------------------------------
     def log_warning(self, message: str) -> None:

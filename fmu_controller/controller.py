@@ -13,6 +13,44 @@ returns ``u(k)`` = (SOI, FQ) to apply to the NEXT cycle; in the model
 
 The first call uses the prior x(0|-1) = operating point.
 
+Loop delay (``delay_cycles`` = d, default 1)
+--------------------------------------------
+The sequence above assumes that the command returned with y(k) is applied in
+the very next cycle (one cycle of loop delay: a Gauss-Seidel master, plant
+first).  A Jacobi master (Simulink, fmpy.ssp and most FMI tools: every FMU
+steps from one snapshot of the outputs) applies it one cycle later: two
+cycles of loop delay.  With ``delay_cycles = d`` the controller assumes that
+the command returned now is applied d - 1 cycles later than the next cycle,
+i.e. that the d - 1 commands it returned last are still pending (sent, not
+yet applied), and the law acts on the state predicted through them::
+
+    x(k|k)      = x(k|k-1) + M (y(k) - C x(k|k-1))          correction, as above
+    dx(0)       = x(k|k) - x(k-1|k-1)
+    dx(j)       = A dx(j-1) + B (u(k+j-1) - u(k+j-2))        j = 1 .. d-1, u(k) .. u(k+d-2) pending,
+    x(k+d-1|k)  = x(k|k) + dx(1) + ... + dx(d-1)             u(k-1) = the command applied before them
+    u(k+d-1)    = law(x(k+d-1|k), y_d(k))
+    x(k+1|k)    = A x(k|k) + B u(k)                          filter prediction with the command applied
+                                                             in the cycle now running (oldest pending)
+
+On the design model this incremental prediction equals the direct one,
+``A^(d-1) x(k|k) + sum A^(d-2-j) B u(k+j)``.  It is used because the plant is
+not the model: in steady state the direct prediction differs from x(k|k) by
+the model's one-step residual (A - I) x(k|k) + B u, which moves the
+steady-state offset of the loop (no offset-free mode, as in the paper);
+the increments vanish in steady state, so the loop settles where the
+Gauss-Seidel loop with d = 1 does.  Measured on the nonlinear plant, fig4a
+targets: mean |CA50 error| 0.171 CAD (Jacobi, d = 2) vs 0.172 (Gauss-Seidel,
+d = 1); the direct prediction gave 0.151 (steady CA50 offset -0.33 instead
+of -0.40 CAD at 680 kPa) and d = 1 under Jacobi 0.213 (tests/test_delay.py).
+
+The pending commands start as d - 1 copies of the initial output's command
+(what the FMU publishes before its first step), x(-1|-1) = operating point.
+``d = 1`` is the sequence above, bit for bit (no queue; the fused fast route
+of stage 2 below is used only with d = 1).  Use ``d = 2`` under Jacobi
+masters and ``d = 1`` under our Gauss-Seidel master: a loop delay longer
+than assumed makes the law act on stale information (overshoot, slower
+settling, more coupling error).
+
 Status codes (``Status``, a bit set; ``status == 0`` is the normal case)
 ------------------------------------------------------------------------
 ====  ==================  ===========================================================================
@@ -51,6 +89,9 @@ Default settings (``ControllerSettings``) and why
   ``meas_std = (1 CAD, 10 kPa)`` on (CA50, IMEP); ``dist_std = (0.05 CAD, 1 kPa)`` per-cycle random walk of
   the output disturbance (offset_free only).  Q = diag(process_std^2), R = diag(meas_std^2).
 * ``offset_free = False`` (as in the paper); True adds the output-disturbance estimate.
+* ``delay_cycles = 1``: loop delay assumed by the controller, in cycles from a measurement to the
+  application of the command computed from it (1: Gauss-Seidel master; 2: Jacobi masters); an integer
+  from 1 to ``MAX_DELAY_CYCLES`` (see "Loop delay" above).
 * plausibility windows: measurements and references with CA50 outside -60..90 CAD aTDC or IMEP outside
   -500..5000 kPa are rejected.
 * all bounds must be finite (NaN/inf bounds raise ValueError); ``lam`` is the paper's lambda
@@ -69,7 +110,7 @@ fused mat-vec (``_build_buffers``; the filter prior lives in its input vector), 
 buffer, which the law reads in place (``bind_vectors``); same results (tested: daqp, DSMC);
 (3) the law's solve from those vectors (``PSSC.solve_vectors``: persistent ``daqp.Model``
 update/solve, a qpsolvers backend or Clarabel; DSMC: the vector is the command); (4) the shared tail:
-fallbacks, clipping with Python floats, SATURATED, ``kf.predict`` with the command returned, plan
+fallbacks, clipping with Python floats, SATURATED, ``kf.predict`` with the command applied, plan
 bookkeeping, output.  Measured medians on the identified model (models/rcci_linear.json, busy 2-core
 machine): PSSC QP/daqp step ~20-23 us vs ~24 us for a bare ``daqp.solve`` of the same QP (ratio
 ~0.9-1.0); DSMC step ~11 us.
@@ -91,7 +132,11 @@ from .pssc import PSSC
 from .sliding import SlidingDesign, validate_beta
 from .terminal_set import box_rows, tracking_invariant_set
 
-__all__ = ["Status", "ControllerSettings", "ControllerOutput", "CycleController", "operating_point_output"]
+__all__ = ["Status", "ControllerSettings", "ControllerOutput", "CycleController", "operating_point_output",
+           "MAX_DELAY_CYCLES"]
+
+#: largest loop delay [cycles] ``delay_cycles`` accepts (a plausibility bound, not an algorithmic one)
+MAX_DELAY_CYCLES = 10
 
 
 class Status(IntFlag):
@@ -135,6 +180,7 @@ class ControllerSettings:
     objective: str = "qp"                 # "qp" | "socp"
     solver: str = "daqp"                  # "daqp" or any qpsolvers backend; "clarabel" for socp
     offset_free: bool = False
+    delay_cycles: int = 1                 # loop delay assumed [cycles]: 1 Gauss-Seidel, 2 Jacobi masters
     xi_weight_CA50: float = 1.0
     xi_weight_IMEP: float = 0.1
     offset_weight_CA50: float = 1.0
@@ -167,6 +213,9 @@ class ControllerSettings:
             raise ValueError(f"law must be 'pssc' or 'dsmc', got {self.law!r}")
         if isinstance(self.N, bool) or not isinstance(self.N, (int, np.integer)) or self.N < 1:
             raise ValueError(f"N must be an integer >= 1, got N={self.N!r}")
+        d = self.delay_cycles
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or not 1 <= d <= MAX_DELAY_CYCLES:
+            raise ValueError(f"delay_cycles must be an integer from 1 to {MAX_DELAY_CYCLES}, got delay_cycles={d!r}")
         scalars = ["beta_CA50", "beta_IMEP", "SOI_min", "SOI_max", "FQ_min", "FQ_max", "CA50_min",
                    "CA50_max", "IMEP_min", "IMEP_max", "lam", "xi_weight_CA50", "xi_weight_IMEP",
                    "offset_weight_CA50", "offset_weight_IMEP", "reg"]
@@ -315,7 +364,11 @@ class CycleController:
         self._y0f = (float(y0[self._iy_ca50]), float(y0[self._iy_imep]))
         self._x0t = float(x0[self._ix_t]) if self._ix_t is not None else 0.0
         self._x0p = float(x0[self._ix_p]) if self._ix_p is not None else 0.0
-        self._fast = s.kf_mode == "steady"      # stage 2 may use the fused product (valid measurements)
+        self._delay = int(s.delay_cycles)
+        self._Ad = np.ascontiguousarray(model.A, dtype=float)   # prediction through pending commands
+        self._Bd = np.ascontiguousarray(model.B, dtype=float)
+        # stage 2 may use the fused product (valid measurements; law on x(k|k), so d = 1 only)
+        self._fast = s.kf_mode == "steady" and self._delay == 1
         self._build_buffers()
         self.reset()
 
@@ -376,6 +429,109 @@ class CycleController:
         self._plan_pos = 0
         self._y_adm_dev = None
         self.cycle = 0
+        self._reset_delay()
+
+    def _reset_delay(self) -> None:
+        """Delay bookkeeping (delay_cycles = d > 1; all None for d = 1): the d - 1 commands returned but
+        not yet applied (deviation, oldest first), the command applied in the cycle that produced the
+        last measurement and the posterior before the last correction (state part)."""
+        if self._delay == 1:
+            self._pending = self._u_applied = self._x_prev = None
+            return
+        self._pending = [self._u_last.copy() for _ in range(self._delay - 1)]
+        self._u_applied = self._u_last.copy()
+        self._x_prev = np.zeros(self._n)
+
+    def get_state(self) -> dict:
+        """Everything step() carries from cycle to cycle, as plain JSON data: filter prior,
+        posterior and covariance, last command, last valid reference, previous plan and
+        admissible reference, pending delayed commands, cycle count and the law's solver warm
+        start (see :meth:`PSSC.get_state` for DAQP's: saving resets it to a cold start).
+        :meth:`set_state` on a controller built with the same model and settings restores it
+        exactly: the following steps give bit-identical outputs."""
+        plan = self._current_plan()
+        return {
+            "law": self.settings.law,
+            "delay_cycles": self._delay,
+            "sizes": [self._n, self._m, self._na],
+            "kf": self.kf.get_state(),
+            "u_last": self._u_last.tolist(),
+            "ref_last": self._ref_last.tolist(),
+            "plan": None if plan is None else plan.tolist(),
+            "plan_pos": int(self._plan_pos),
+            "y_adm_dev": None if self._y_adm_dev is None else np.asarray(self._y_adm_dev, float).tolist(),
+            "pending": None if self._pending is None else [u.tolist() for u in self._pending],
+            "u_applied": None if self._u_applied is None else self._u_applied.tolist(),
+            "x_prev": None if self._x_prev is None else self._x_prev.tolist(),
+            "cycle": int(self.cycle),
+            "pssc": None if self.pssc is None else self.pssc.get_state(),
+        }
+
+    def set_state(self, state: dict) -> None:
+        """Restore :meth:`get_state`'s result; ValueError (nothing changed) if it does not fit."""
+        n, m, na = self._n, self._m, self._na
+        if state["law"] != self.settings.law or int(state["delay_cycles"]) != self._delay:
+            raise ValueError(f"controller state of law {state['law']!r}, delay_cycles {state['delay_cycles']!r}; "
+                             f"this controller: {self.settings.law!r}, {self._delay}")
+        if list(state["sizes"]) != [n, m, na]:
+            raise ValueError(f"controller state sizes {state['sizes']!r}, expected {[n, m, na]}")
+
+        def vec(name, v, size):
+            a = np.array(v, dtype=float)
+            if a.shape != (size,):
+                raise ValueError(f"controller state {name}: shape {a.shape}, expected ({size},)")
+            return a
+
+        u_last = vec("u_last", state["u_last"], m)
+        ref_last = vec("ref_last", state["ref_last"], self.model.p)
+        plan = None if state["plan"] is None else np.array(state["plan"], dtype=float)
+        if plan is not None and (plan.ndim != 2 or plan.shape[1] != m):
+            raise ValueError(f"controller state plan: shape {plan.shape}, expected (N, {m})")
+        y_adm = None if state["y_adm_dev"] is None else vec("y_adm_dev", state["y_adm_dev"], self.model.p)
+        pending = state["pending"]
+        if (pending is None) != (self._pending is None) or (pending is not None and len(pending) != self._delay - 1):
+            raise ValueError(f"controller state: {pending!r} pending commands for delay_cycles {self._delay}")
+        pending = None if pending is None else [vec("pending", u, m) for u in pending]
+        u_applied = None if pending is None else vec("u_applied", state["u_applied"], m)
+        x_prev = None if pending is None else vec("x_prev", state["x_prev"], n)
+        if (state["pssc"] is None) != (self.pssc is None):
+            raise ValueError("controller state: solver warm start does not match the law")
+        self.kf.check_state(state["kf"])                 # validate everything before changing anything
+        if self.pssc is not None:
+            self.pssc.check_state(state["pssc"])
+        self.kf.set_state(state["kf"])
+        if self.pssc is not None:
+            self.pssc.set_state(state["pssc"])
+        self._u_last, self._ref_last = u_last, ref_last
+        self._plan, self._plan_z, self._plan_pos = plan, None, int(state["plan_pos"])
+        self._y_adm_dev = y_adm
+        self._pending, self._u_applied, self._x_prev = pending, u_applied, x_prev
+        self.cycle = int(state["cycle"])
+
+    def _predict_through_delay(self, x):
+        """x(k+d-1|k) from x(k|k) (deviation, n) through the pending commands, in increments
+        (delay_cycles = d > 1; see "Loop delay" in the module docstring)."""
+        A, B = self._Ad, self._Bd
+        dx = x - self._x_prev
+        x_pred = x.copy()
+        u_before = self._u_applied
+        for u in self._pending:
+            dx = A @ dx + B @ (u - u_before)
+            x_pred += dx
+            u_before = u
+        return x_pred
+
+    def _filter_predict(self, u_new) -> None:
+        """kf.predict with the command applied in the cycle now running: ``u_new`` itself for
+        delay_cycles = 1, else the oldest pending command (``u_new`` joins the queue)."""
+        pending = self._pending
+        if pending is None:
+            self.kf.predict(u_new)
+            return
+        pending.append(np.array(u_new, dtype=float))
+        self._u_applied = pending.pop(0)
+        self._x_prev = self.kf.x_post[:self._n].copy()
+        self.kf.predict(self._u_applied)
 
     def initial_output(self) -> ControllerOutput:
         """What to publish before the first step(): the operating-point command (clipped to the box),
@@ -434,6 +590,7 @@ class CycleController:
                 q[self._qr[1]] = ref[self._iy_imep]
                 t1 = time.perf_counter()
                 self._Mstack.dot(q, out=self._buf)
+                x_law = post[:n]
             else:
                 if meas_ok:
                     y = self._y
@@ -448,7 +605,9 @@ class CycleController:
                 if kf.offset_free:
                     target -= post[n:]
                 t1 = time.perf_counter()
-                (pssc if pssc is not None else self.dsmc)._vectors(post[:n], target)
+                # the law acts on the state the command will meet: x(k|k) for d = 1, else x(k+d-1|k)
+                x_law = post[:n] if self._pending is None else self._predict_through_delay(post[:n])
+                (pssc if pssc is not None else self.dsmc)._vectors(x_law, target)
             kf.x_post = post
             if not math.isfinite(post.dot(post)):
                 kf.reset()
@@ -456,21 +615,21 @@ class CycleController:
                 status |= 32
                 msg += "state estimate non-finite: filter reset, command held; "
                 u_dev = self._u_last
-                kf.predict(u_dev)
+                self._filter_predict(u_dev)
                 return self._output(u_dev, ref - self._y0, status, msg, solve_time, t0)
 
             # --- 3. the law's solve from those vectors (DSMC: the vector is the command)
             if pssc is None:
                 u_dev, y_adm, from_dsmc = self.dsmc._v, target, True
             else:
-                z, _, why, _ = pssc.solve_vectors(post[:n])
+                z, _, why, _ = pssc.solve_vectors(x_law)
                 if z is not None:
                     self._plan_z, self._plan, self._plan_pos = z, None, 0
                     nU = self._nU
                     u_dev, y_adm, from_dsmc = z[:self._m], z[nU:nU + self._m], False
                     self._y_adm_dev = y_adm
                 else:
-                    u_dev, y_adm, from_dsmc, bits, note = self._fallback(post[:n], target, why)
+                    u_dev, y_adm, from_dsmc, bits, note = self._fallback(x_law, target, why)
                     status |= bits
                     msg += note
             solve_time = time.perf_counter() - t1
@@ -490,7 +649,7 @@ class CycleController:
             if sat and from_dsmc:
                 status |= 16
             self._u_last = u_dev = np.array(u_cl)
-            kf.predict(u_dev)
+            self._filter_predict(u_dev)
             self.cycle += 1
             if kf.offset_free:
                 y_adm = y_adm + post[n:]
@@ -504,9 +663,10 @@ class CycleController:
                 if not np.all(np.isfinite(kf.x_prior)):
                     kf.reset()
                 kf.x_post = kf.x_prior.copy()
-                kf.predict(u_dev)
+                self._filter_predict(u_dev)
             except Exception:  # pragma: no cover
                 self.kf.reset()
+                self._reset_delay()
             return self._output(u_dev, self._ref_last - self._y0, status, msg, solve_time, t0)
 
     def _fallback(self, x, target, why):

@@ -9,7 +9,10 @@ One interface contract for both controllers:
   target), ``T_soc_est`` [K], ``P_soc_est`` [kPa], ``status`` (see
   :class:`fmu_controller.controller.Status`), ``solve_time`` [s]
 * parameters as :class:`fmu_controller.controller.ControllerSettings`, plus
-  ``N_e`` [rpm] for the cycle clock.
+  ``N_e`` [rpm] for the cycle clock; ``delay_cycles`` (Integer, default 1)
+  is the loop delay the controller predicts through: 1 under a Gauss-Seidel
+  master (plant first, ours by default), 2 under Jacobi masters (Simulink,
+  fmpy.ssp, most FMI tools), see :mod:`fmu_controller.controller`.
 
 The linear design model is bundled as ``fmu_controller/data/rcci_linear.json``
 in the FMU's resources and read from this instance's resources folder. Timing follows the plant (:mod:`fmu_common.slave`):
@@ -21,6 +24,14 @@ Invalid parameters are logged at ``fmi2ExitInitializationMode``, naming the
 parameter, and every ``fmi2DoStep`` then returns ``fmi2Discard`` (see
 :mod:`fmu_common.slave`). NaN measurements or targets never fail a step:
 the controller reports them in ``status`` and holds a safe command.
+
+FMU state (fmi2GetFMUstate/SetFMUstate, serializable; see
+:mod:`fmu_common.slave`): besides the variables it holds the controller's
+whole state (:meth:`CycleController.get_state`: filter state and covariance,
+last command, pending delayed commands, previous plan, solver warm start,
+cycle count) and the adapter's cycle clock. Saving resets DAQP's internal
+warm start to a cold start, so that restoring is exact (see
+:meth:`fmu_controller.pssc.PSSC.get_state`).
 """
 from __future__ import annotations
 
@@ -77,6 +88,12 @@ PARAMETERS = {
     "solver": ("QP solver (a qpsolvers backend name, e.g. daqp)", None),
     "offset_free": ("disturbance estimate in the filter (off = as in the paper)", None),
 }
+#: parameters registered after N_e (keeps the value references of the older ones)
+LATER_PARAMETERS = {
+    "delay_cycles": ("loop delay assumed [cycles] from a measurement to the application of the command "
+                     "computed from it: 1 = Gauss-Seidel master (plant first), 2 = Jacobi masters "
+                     "(Simulink, fmpy.ssp); the controller predicts through the extra cycles", None),
+}
 _TYPES = {bool: Boolean, int: Integer, float: Real, str: String}
 
 
@@ -93,7 +110,7 @@ class ControllerSlave(CycleSlave):
         # one's cached modules, whose files may live in another (removed) folder
         self._model = LinearModel.from_json(Path(self.resources) / MODEL_IN_RESOURCES)
         defaults = ControllerSettings()
-        for name in PARAMETERS:
+        for name in (*PARAMETERS, *LATER_PARAMETERS):
             setattr(self, name, getattr(defaults, _field(name)))
         self.N_e = N_E_DEFAULT
         period = 120.0 / N_E_DEFAULT
@@ -116,9 +133,12 @@ class ControllerSlave(CycleSlave):
             kind = _TYPES[type(getattr(defaults, _field(name)))]
             self.add(kind(name, description=text, **_PAR), unit)
         self.add(Real("N_e", description="engine speed [rpm]; one cycle lasts 120/N_e s", **_PAR), "rpm")
+        for name, (text, unit) in LATER_PARAMETERS.items():
+            kind = _TYPES[type(getattr(defaults, _field(name)))]
+            self.add(kind(name, description=text, **_PAR), unit)
 
     def _settings(self) -> ControllerSettings:
-        return ControllerSettings(**{_field(name): getattr(self, name) for name in PARAMETERS})
+        return ControllerSettings(**{_field(name): getattr(self, name) for name in (*PARAMETERS, *LATER_PARAMETERS)})
 
     # -- CycleSlave ---------------------------------------------------------------
     def initialize_model(self) -> None:
@@ -142,6 +162,29 @@ class ControllerSlave(CycleSlave):
                 self.log_warning(f"{self.modelName}: cycle {due}: status {out.status}: {out.message}")
             self._cycle = due
         return True
+
+    # -- FMU state ---------------------------------------------------------------
+    def model_state(self) -> dict:
+        return {
+            "controller": None if self._controller is None else self._controller.get_state(),
+            "clock": self._clock.get_state(),
+            "cycle": int(self._cycle),
+            "warned_multi": bool(self._warned_multi),
+        }
+
+    def restore_model_state(self, state: dict) -> None:
+        clock = CycleClock.from_state(state["clock"])
+        cycle, warned = int(state["cycle"]), bool(state["warned_multi"])
+        controller = self._controller
+        if state["controller"] is None:
+            controller = None  # saved before initialization
+        else:
+            # the parameters are already restored: rebuild if they are not the ones it was built with
+            settings = dataclasses.replace(self._settings(), law=self.law)
+            if controller is None or controller.settings != settings:
+                controller = CycleController(self._model, settings)
+            controller.set_state(state["controller"])
+        self._controller, self._clock, self._cycle, self._warned_multi = controller, clock, cycle, warned
 
     def _publish(self, out) -> None:
         for name in OUTPUTS:

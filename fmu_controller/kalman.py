@@ -115,6 +115,29 @@ class KalmanFilter:
         self.x_post = self.x_prior.copy()
         self.P = self._P0.copy() if self.mode == "time_varying" else self.P_steady.copy()
 
+    def get_state(self) -> dict:
+        """Prior x(k+1|k), posterior x(k|k) and covariance P (augmented), as plain lists."""
+        return {"x_prior": self.x_prior.tolist(), "x_post": self.x_post.tolist(), "P": self.P.tolist()}
+
+    def set_state(self, state: dict) -> None:
+        """Restore :meth:`get_state`'s result (ValueError on a wrong size, nothing changed); the
+        prior is written in place (it may be a view into a caller's buffer, see controller.py)."""
+        x_prior, x_post, P = self.check_state(state)
+        self.x_prior[:] = x_prior
+        self.x_post = x_post
+        self.P = P
+
+    def check_state(self, state: dict):
+        """(x_prior, x_post, P) arrays of a :meth:`get_state` result, or ValueError."""
+        na = self.na
+        x_prior = np.array(state["x_prior"], dtype=float)
+        x_post = np.array(state["x_post"], dtype=float)
+        P = np.array(state["P"], dtype=float)
+        if x_prior.shape != (na,) or x_post.shape != (na,) or P.shape != (na, na):
+            raise ValueError(f"Kalman state sizes x_prior {x_prior.shape}, x_post {x_post.shape}, P {P.shape}: "
+                             f"expected ({na},), ({na},), ({na}, {na})")
+        return x_prior, x_post, P
+
     def correct(self, y) -> np.ndarray:
         """Measurement update with y(k) (deviation); returns the posterior x(k|k) (augmented)."""
         if self.mode == "steady":

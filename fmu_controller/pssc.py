@@ -456,6 +456,47 @@ class PSSC:
                 ("" if name == "Solved" else "clarabel: almost solved"), float(sol.obj_val)
         return None, -1, False, f"clarabel: {name}", np.nan
 
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> dict:
+        """Solver warm start as plain data: the previous solution (initial values of the
+        qpsolvers backends) and Clarabel's update flag.
+
+        DAQP's warm start (the working set and its factorization, kept inside its
+        workspace between solves) cannot be read from Python. To make a saved state
+        restore exactly, saving resets it to a cold start (empty working set), here and
+        in :meth:`set_state`: the solve after a save then starts cold in the live
+        instance and in every restored one alike. Consequence: the solve after a save
+        takes a few more DAQP iterations and may differ at rounding level (measured
+        2e-13 in SOI/FQ) from a run in which no state was saved; restoring is exact.
+        """
+        self._cold_start()
+        return {"z_prev": None if self._z_prev is None else self._z_prev.tolist(),
+                "cl_update_ok": bool(getattr(self, "_cl_update_ok", True))}
+
+    def set_state(self, state: dict) -> None:
+        """Restore :meth:`get_state`'s result (ValueError on a wrong size, nothing changed)."""
+        z = self.check_state(state)
+        self._z_prev = z
+        if hasattr(self, "_cl_update_ok"):
+            self._cl_update_ok = bool(state["cl_update_ok"])
+        self._cold_start()
+
+    def check_state(self, state: dict):
+        """The previous solution (array or None) of a :meth:`get_state` result, or ValueError."""
+        z = state["z_prev"]
+        if z is not None:
+            z = np.array(z, dtype=float)
+            if z.shape != (self.nz,):
+                raise ValueError(f"PSSC warm start has {z.shape} values, expected ({self.nz},)")
+        bool(state["cl_update_ok"])
+        return z
+
+    def _cold_start(self) -> None:
+        if getattr(self, "_daqp", None) is not None:
+            ef = self._daqp.update(sense=np.zeros(self._nb, dtype=np.intc))
+            if ef is not None and ef < 0:
+                raise RuntimeError(f"DAQP update (cold start) failed (exitflag {ef})")
+
     # ------------------------------------------------------------------ helpers
     def predict(self, x, U) -> np.ndarray:
         """Predicted states x(k) .. x(k+N) ((N+1) x n) for a plan U (N x m)."""

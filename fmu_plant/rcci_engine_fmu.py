@@ -22,6 +22,12 @@ Bad input (documented in the README):
   parameter is logged at ``fmi2ExitInitializationMode`` and every
   ``fmi2DoStep`` returns ``fmi2Discard`` with that message (no exception may
   reach pythonfmu, see :mod:`fmu_common.slave`).
+
+FMU state (fmi2GetFMUstate/SetFMUstate, serializable; see
+:mod:`fmu_common.slave`): besides the variables it holds the engine model's
+residual-gas temperature, its cycle count and the random generator's state
+(cyclic variability and measurement noise), the cycle clock, the inputs
+latched for the cycle in progress and the clamping-warning bookkeeping.
 """
 from __future__ import annotations
 
@@ -127,6 +133,35 @@ class RCCIEngine(CycleSlave):
         if abs(t_end - self._clock.end_time(self.cycle)) <= 1e-9 * max(1.0, abs(t_end)):
             self._latched = None  # the step ended on a cycle boundary: the next step latches
         return True
+
+    # -- FMU state ---------------------------------------------------------------
+    def model_state(self) -> dict:
+        return {
+            "engine": self._model.get_state(),
+            "clock": self._clock.get_state(),
+            "latched": None if self._latched is None else list(self._latched),
+            "clamping": sorted(self._clamping),
+        }
+
+    def restore_model_state(self, state: dict) -> None:
+        engine, latched = state["engine"], state["latched"]
+        clock = CycleClock.from_state(state["clock"])
+        if latched is not None:
+            latched = tuple(float(v) for v in latched)
+            if len(latched) != 2 or not all(is_finite_number(v) for v in latched):
+                raise ValueError(f"latched inputs {state['latched']!r}: need two finite numbers (SOI, FQ)")
+        clamping = {str(name) for name in state["clamping"]}
+        # the parameters are already restored: rebuild the model if they are not the ones it was built with
+        conditions = OperatingConditions(PR=self.PR, T_in=self.T_in, P_in=self.P_in, N_e=self.N_e)
+        variability = Variability(
+            cv_CA50=self.cv_CA50, cv_IMEP=self.cv_IMEP,
+            noise_CA50=self.noise_CA50, noise_IMEP=self.noise_IMEP, seed=int(self.seed),
+        )
+        model = self._model
+        if model.conditions != conditions or model.variability != variability:
+            model = RCCIEngineModel(conditions, variability)
+        model.set_state(engine)
+        self._model, self._clock, self._latched, self._clamping = model, clock, latched, clamping
 
     # -- helpers ----------------------------------------------------------------
     def _read_inputs(self):
