@@ -85,9 +85,11 @@ def _run(args) -> int:
     controller = _controller_path(args.controller)
     cmap = load_map(args.map) if args.map else None
     out = Path(args.out) if args.out else Path("results") / scenario.name
+    overrides = parse_overrides(args.set)
+    _require_interfaces(plant, controller, cmap, scenario, overrides)
     try:
         result = master.run(plant, controller, scenario, out, order=args.order, cmap=cmap,
-                            overrides=parse_overrides(args.set), cycles=args.cycles)
+                            overrides=overrides, cycles=args.cycles)
     except master.CosimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAIL
@@ -133,6 +135,96 @@ def _plot(args) -> int:
     if len(labels) != len(csvs):
         raise ValueError(f"--labels: {len(labels)} label(s) for {len(csvs)} CSV file(s)")
     print(f"plot: {plot_runs(csvs, png, title=args.title or '', labels=labels)}")
+    return EXIT_OK
+
+
+def _cycle_seconds(scenario, overrides=None) -> Optional[float]:
+    """One engine cycle [s] as the master will step it (plant N_e from --set, scenario or 1000 rpm)."""
+    value = (overrides or {}).get("plant", {}).get("N_e", scenario.plant.get("N_e", scenario.operating.get("N_e", 1000.0)))
+    try:
+        n_e = float(value)
+    except (TypeError, ValueError):
+        return None
+    return 120.0 / n_e if n_e > 0 else None
+
+
+def _require_interfaces(plant: Path, controller: Path, cmap, scenario, overrides=None) -> None:
+    """Refuse (contract.InterfaceError, exit 2) a plant or controller that does not fulfil its contract."""
+    from cosim import contract
+
+    h = _cycle_seconds(scenario, overrides)
+    cmap = cmap or {}
+    contract.require_interface(plant, "plant", cmap.get("plant"), h)
+    contract.require_interface(controller, "controller", cmap.get("controller"), h)
+
+
+def _regress(args) -> int:
+    from cosim import regress
+
+    tolerances = regress.parse_tolerances(args.tolerance)
+    jobs = args.jobs or regress.default_jobs()
+    if bool(args.record) == bool(args.baseline):
+        raise ValueError("give either --record DIR or --baseline DIR")
+    cmap = Path(args.map) if args.map else None
+    if cmap is not None and not cmap.is_file():
+        raise OSError(f"{cmap}: no such file")
+    if args.record:
+        from cosim.scenario import load_map, load_scenario
+
+        fmus = Path(args.fmus) if args.fmus else Path(build_mod.DEFAULT_OUT)
+        plant = Path(args.plant) if args.plant else ensure_fmus(["RCCIEngine"], fmus)[0]
+        if args.controller:
+            from cosim.fmu_io import read_description
+
+            ctrls = {read_description(c).modelName if c not in ("PSSC", "DSMC") else c: _controller_path(c)
+                     for c in args.controller}
+        else:
+            ctrls = dict(zip(regress.DEFAULT_CONTROLLERS, ensure_fmus(list(regress.DEFAULT_CONTROLLERS), fmus)))
+        scenarios = args.scenarios or list(regress.DEFAULT_SCENARIOS)
+        links = load_map(cmap) if cmap else {}
+        for sc in scenarios:
+            _require_interfaces(plant, next(iter(ctrls.values())), links, load_scenario(sc))
+        manifest = regress.record(args.record, plant, ctrls, scenarios, cycles=args.cycles, order=args.order,
+                                  cmap=cmap, tolerances=tolerances, jobs=jobs)
+        print(f"baseline: {Path(args.record) / regress.MANIFEST} ({len(manifest['entries'])} runs)")
+        return EXIT_OK
+    if args.cycles or args.order:
+        raise ValueError("--cycles and --order belong to --record (a comparison reruns the baseline's)")
+    if args.controller and len(args.controller) > 1:
+        raise ValueError("--controller: one candidate controller FMU per comparison")
+    controller = None
+    if args.controller:
+        controller = _controller_path(args.controller[0])
+    report = regress.compare(args.baseline, plant=Path(args.plant) if args.plant else None, controller=controller,
+                             cmap=cmap, scenarios=args.scenarios, tolerances=tolerances, ignore=args.ignore or (),
+                             report_dir=args.report, compare_to=args.compare_to, jobs=jobs, fmus=args.fmus)
+    failed = [c for c in report.comparisons if not c.ok]
+    print(f"{'PASS' if report.ok else 'FAIL'}: {len(report.comparisons) - len(failed)} of "
+          f"{len(report.comparisons)} runs inside their tolerance bands; report: {report.markdown}")
+    return EXIT_OK if report.ok else EXIT_FAIL
+
+
+def _export_ssp(args) -> int:
+    from cosim import ssp
+    from cosim.scenario import load_scenario, parse_overrides
+
+    scenario = load_scenario(args.scenario or "fig4a")
+    plant = Path(args.plant) if args.plant else ensure_fmus(["RCCIEngine"], Path(build_mod.DEFAULT_OUT))[0]
+    controller = _controller_path(args.controller)
+    overrides = parse_overrides(args.set)
+    _require_interfaces(plant, controller, None, scenario, overrides)
+    out = ssp.export(plant, controller, scenario, Path(args.out), cycles=args.cycles, overrides=overrides,
+                     target_cycle=args.target_cycle)
+    problems = ssp.validate(out.path)
+    for note in out.notes:
+        print(f"note: {note}")
+    if problems:
+        for p in problems:
+            print(p, file=sys.stderr)
+        return EXIT_FAIL
+    print(f"wrote {out.path} (SSP 1.0, validates against fmpy's SystemStructureDescription.xsd): "
+          f"{out.cycles} cycles of h = {out.h:g} s, targets CA50 = {out.targets['CA50']:g} CAD, "
+          f"IMEP = {out.targets['IMEP']:g} kPa")
     return EXIT_OK
 
 
@@ -212,6 +304,51 @@ def parser() -> argparse.ArgumentParser:
     pl.add_argument("--labels", nargs="+", help="legend labels, one per CSV (default: folder/file names)")
     pl.add_argument("--title", help="figure title")
     pl.set_defaults(func=_plot)
+
+    rg = sub.add_parser(
+        "regress", help="record reference results, or compare exchanged FMUs against them (exit 1 on a deviation)",
+        description="--record DIR: run the scenarios with our (or the given) FMUs and store CSV + metadata per "
+                    "scenario and controller plus manifest.json. --baseline DIR: rerun them with the exchanged "
+                    "FMU(s), each run in its own process, and compare every signal cycle by cycle within "
+                    "|y - y_ref| <= abs + rel*|y_ref| (defaults in cosim/regress.py); print a table per run, "
+                    "write <report>/report.md and a PNG per failing signal. Exit 0 pass, 1 fail, 2 unusable input.")
+    rg.add_argument("--record", metavar="DIR", help="record a baseline into DIR")
+    rg.add_argument("--baseline", metavar="DIR", help="compare against the baseline in DIR")
+    rg.add_argument("--plant", metavar="FMU", help="(exchanged) engine FMU (default: ours)")
+    rg.add_argument("--controller", metavar="FMU", nargs="+",
+                    help="(exchanged) controller FMU; with --record one or more (PSSC, DSMC or paths; "
+                         "default: PSSC DSMC)")
+    rg.add_argument("--compare-to", metavar="LABEL",
+                    help="baseline controller the candidate controller replaces (default: the one of its model name)")
+    rg.add_argument("--map", metavar="FILE", help="connection map (TOML) for the exchanged FMU(s)")
+    rg.add_argument("--scenarios", nargs="+", metavar="SCENARIO", help="only these scenarios (default: all)")
+    rg.add_argument("--tolerance", action="append", metavar="SIGNAL=ABS,REL", default=[],
+                    help="tolerance band of a signal, e.g. CA50=0.01,1e-4 (repeatable)")
+    rg.add_argument("--ignore", nargs="+", metavar="SIGNAL", help="signals not compared")
+    rg.add_argument("--report", metavar="DIR", help="report folder (default: results/regress)")
+    rg.add_argument("--cycles", type=int, metavar="N", help="--record: cycles per run (default: each scenario's)")
+    rg.add_argument("--order", choices=["gauss-seidel", "jacobi"], help="--record: step order (default: gauss-seidel)")
+    rg.add_argument("--fmus", metavar="DIR", help="folder of our FMUs for the side not exchanged, built there if "
+                    f"missing (default: {build_mod.DEFAULT_OUT})")
+    rg.add_argument("--jobs", type=int, metavar="N", help="runs in parallel (default: CPUs, at most 4)")
+    rg.set_defaults(func=_regress)
+
+    ex = sub.add_parser(
+        "export-ssp", help="write the closed loop as an SSP 1.0 file (SystemStructure.ssd + resources/*.fmu)",
+        description="Export plant + controller in closed loop as SSP 1.0: components, connectors, connections, "
+                    "the scenario's parameters as parameter bindings, the targets as bound start values of the "
+                    "controller inputs (SSP 1.0 has no time tables: the targets of one cycle), default experiment "
+                    "with step = one engine cycle. Validated against fmpy's SSP schema; runs in fmpy.ssp.")
+    ex.add_argument("scenario", nargs="?", help="scenario (default: fig4a)")
+    ex.add_argument("--plant", metavar="FMU", help="engine FMU (default: ours)")
+    ex.add_argument("--controller", metavar="FMU", help="controller FMU, or PSSC / DSMC (default: PSSC)")
+    ex.add_argument("--out", default="loop.ssp", metavar="SSP", help="output file (default: %(default)s)")
+    ex.add_argument("--cycles", type=int, metavar="N", help="cycles of the default experiment (default: the scenario's)")
+    ex.add_argument("--target-cycle", type=int, default=1, metavar="K",
+                    help="take the (constant) targets of this cycle of the scenario (default: 1)")
+    ex.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[],
+                    help="parameter override as for run (repeatable)")
+    ex.set_defaults(func=_export_ssp)
     return p
 
 
