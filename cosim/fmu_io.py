@@ -7,6 +7,7 @@ the FMI call and the FMU's own log lines.
 from __future__ import annotations
 
 import atexit
+import itertools
 import os
 import shutil
 import sys
@@ -116,7 +117,7 @@ class FMUInstance:
         loaded_any = True
         try:
             self._dir = extracted(self.path)
-            self._callbacks = _callbacks(self._on_log)
+            self._callbacks, self._log_id = _callbacks(self._on_log)
             self._slave = FMU2Slave(
                 guid=self.description.guid,
                 unzipDirectory=self._dir,
@@ -271,6 +272,7 @@ class FMUInstance:
                 except Exception:
                     pass
         self._slave = None
+        _LOG_SINKS.pop(getattr(self, "_log_id", None), None)
 
     def __enter__(self):
         return self
@@ -339,18 +341,36 @@ def _convert(kind: str, value, name: str, fmu: str):
         raise FMUError(f"{fmu}: value {value!r} for {kind} variable {name!r}: {exc}") from None
 
 
-def _callbacks(sink) -> fmi2CallbackFunctions:
-    def logger(env, instance_name, status, category, message):
+#: instance id -> log sink. fmpy's native logger proxy (which formats the
+#: printf-style messages ctypes cannot) keeps ONE logger per process, the one
+#: registered last; so every instance registers the same dispatcher and is told
+#: apart by the componentEnvironment pointer the FMU passes back.
+_LOG_SINKS: Dict[int, object] = {}
+_INSTANCE_IDS = itertools.count(1)
+
+
+def _dispatch(env, instance_name, status, category, message):
+    sink = _LOG_SINKS.get(env or 0)
+    if sink is not None:
         sink(int(status), message.decode("utf-8", "replace") if message else "")
 
+
+_LOGGER = fmi2CallbackLoggerTYPE(_dispatch)  # module-level: never freed while FMUs may log
+
+
+def _callbacks(sink) -> Tuple[fmi2CallbackFunctions, int]:
+    """FMI callbacks whose log messages reach ``sink``; returns (callbacks, id)."""
+    instance_id = next(_INSTANCE_IDS)
+    _LOG_SINKS[instance_id] = sink
     callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.logger = _LOGGER
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    try:  # formats printf-style messages before they reach `logger`
+    callbacks.componentEnvironment = instance_id
+    try:  # formats printf-style messages before they reach _dispatch
         from fmpy.logging import addLoggerProxy
 
         addLoggerProxy(byref(callbacks))
     except Exception:
         pass
-    return callbacks
+    return callbacks, instance_id

@@ -70,7 +70,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence
 
-from cosim.fmu_io import FMUError, FMUInstance, _log_tail
+from cosim.fmu_io import FMUError, FMUInstance
 from cosim.results import ResultWriter, _literal
 from cosim.scenario import ConnectionMap, Link, Scenario, merge
 
@@ -260,13 +260,11 @@ class _Side:
                 "map": {k: {"name": v.name, "scale": v.scale, "offset": v.offset} for k, v in self.links.items()}}
 
 
-def _message(exc: Exception, side: _Side, k: int, lines=()) -> str:
+def _message(exc: Exception, side: _Side, k: int) -> str:
     text = str(exc)
     prefix = f"{side.role}: "
     if text.startswith(prefix):
         text = text[len(prefix):]
-    if lines and "; FMU log: " not in text:
-        text += _log_tail(list(lines))
     where = "initialization" if k == 0 else f"cycle {k}"
     return f"{side.role} FMU {side.path.name} ({side.model_name}) at {where}: {text}"
 
@@ -386,9 +384,7 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
         timing = _Rows(result.timing, ["cycle", "solve_time"]) if has_solve else None
         loop_start = time.perf_counter()
         try:
-            p_log, c_log = plant.fmu.log, ctrl.fmu.log
             for k in range(1, n_cycles + 1):
-                marks = (len(p_log), len(c_log))
                 t = t0 + (k - 1) * h
                 if jacobi:
                     side = plant
@@ -427,11 +423,8 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
                 side = ctrl
                 c = c_read()
                 bar.update(k)
-        except FMUError as exc:
-            # pythonfmu FMUs in one process deliver their messages to the logger of the last
-            # instantiated one: collect this cycle's lines of both instances
-            lines = p_log[marks[0]:] + c_log[marks[1]:]
-            result.error = _message(exc, side, result.cycles_done + 1, lines)
+        except FMUError as exc:  # carries the failing FMU's own log lines (cosim.fmu_io)
+            result.error = _message(exc, side, result.cycles_done + 1)
             fail_status = getattr(exc, "status", None) or 3
         finally:
             result.loop_seconds = time.perf_counter() - loop_start

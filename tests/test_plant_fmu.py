@@ -281,3 +281,16 @@ def test_invalid_step_is_discarded(plant_fmu):
         with pytest.raises(FMUError) as err:
             fmu.do_step(0.0, -PERIOD)
         assert err.value.status == 2 and "invalid step" in str(err.value)
+
+
+def test_each_instance_gets_its_own_log_lines(plant_fmu, built):
+    """fmpy's logger proxy is process-wide; our dispatcher routes by instance."""
+    with FMUInstance(plant_fmu, "plant") as plant, FMUInstance(built("DSMC"), "ctrl") as ctrl:
+        plant.initialize()
+        ctrl.initialize()
+        plant.set({"SOI": float("nan")})
+        with pytest.raises(FMUError) as err:
+            plant.do_step(0.0, PERIOD)
+        assert "input SOI = nan" in str(err.value)  # the plant's own message is in its error
+        assert any("input SOI = nan" in text for _, text in plant.log)
+        assert not any("input SOI" in text for _, text in ctrl.log)
