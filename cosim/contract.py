@@ -109,21 +109,9 @@ def interface_problems(fmu, contract: str, links: Optional[Dict[str, object]] = 
     """
     md = fmu
     if not hasattr(fmu, "modelVariables"):
-        from cosim.fmu_io import FMUError
-        from pathlib import Path
-        import zipfile
+        from cosim.fmu_io import parse_description
 
-        path = Path(fmu)
-        if not path.is_file():
-            raise FMUError(f"{path}: no such file")
-        if not zipfile.is_zipfile(path):
-            raise FMUError(f"{path}: not an FMU (not a zip archive)")
-        try:
-            from fmpy import read_model_description
-
-            md = read_model_description(str(path), validate=False)
-        except Exception as exc:  # fmpy raises several types for broken archives
-            raise FMUError(f"{path}: not a readable FMU: {exc}") from None
+        md = parse_description(fmu)
     links = links or {}
     problems: List[str] = []
     if md.fmiVersion != "2.0":

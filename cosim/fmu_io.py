@@ -81,17 +81,23 @@ class FMUError(Exception):
     """A failed FMU: unusable file, unknown variable, or a failing FMI call."""
 
 
-def read_description(path):
-    """Model description of a co-simulation FMI 2.0 FMU, or FMUError (one line)."""
+def parse_description(path):
+    """Model description of any FMU file, or FMUError (one line)."""
     path = Path(path)
     if not path.is_file():
         raise FMUError(f"{path}: no such file")
     if not zipfile.is_zipfile(path):
         raise FMUError(f"{path}: not an FMU (not a zip archive)")
     try:
-        md = read_model_description(str(path), validate=False)
+        return read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises several types for broken archives
         raise FMUError(f"{path}: not a readable FMU: {exc}") from None
+
+
+def read_description(path):
+    """Model description of a co-simulation FMI 2.0 FMU, or FMUError (one line)."""
+    path = Path(path)
+    md = parse_description(path)
     if md.fmiVersion != "2.0":
         raise FMUError(f"{path}: FMI version {md.fmiVersion} is not supported (FMI 2.0 co-simulation only)")
     if md.coSimulation is None:
