@@ -5,6 +5,6 @@ law: the cycle clock (time in seconds, one engine cycle = 120/N_e s), status
 and logging conventions, and a complete modelDescription.xml (units, unit
 definitions, output dependencies, variabilities) written at build time.
 """
-from fmu_common.slave import CycleSlave, CycleClock, is_finite_number
+from fmu_common.slave import INPUT, OUTPUT, PARAMETER, CycleClock, CycleSlave, is_finite_number
 
-__all__ = ["CycleSlave", "CycleClock", "is_finite_number"]
+__all__ = ["CycleSlave", "CycleClock", "is_finite_number", "INPUT", "OUTPUT", "PARAMETER"]

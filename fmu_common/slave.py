@@ -63,7 +63,7 @@ from typing import Any, ClassVar, Dict, Optional
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Slave
-from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 
 #: FMI 2.0 unit definitions (SI base-unit exponents and factor) of every unit
 #: our FMUs use. CAD = crank-angle degree.
@@ -76,6 +76,13 @@ UNIT_DEFINITIONS: Dict[str, Dict[str, float]] = {
     "%": {"factor": 0.01},
     "s": {"s": 1},
 }
+
+#: keyword arguments of pythonfmu variables by role: our FMUs' outputs change
+#: only at cycle ends (discrete) and are recomputed at initialization (approx);
+#: parameters are fixed after initialization
+INPUT = dict(causality=Fmi2Causality.input)
+OUTPUT = dict(causality=Fmi2Causality.output, variability=Fmi2Variability.discrete, initial=Fmi2Initial.approx)
+PARAMETER = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
 
 #: Tolerance, in cycles, when deciding whether a cycle end lies inside a step.
 CYCLE_TOLERANCE = 1e-6

@@ -40,9 +40,8 @@ from pathlib import Path
 from typing import ClassVar
 
 from pythonfmu import Boolean, DefaultExperiment, Integer, Real, String
-from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
 
-from fmu_common import CycleClock, CycleSlave, is_finite_number
+from fmu_common import INPUT, OUTPUT, PARAMETER, CycleClock, CycleSlave, is_finite_number
 from fmu_controller.controller import ControllerSettings, CycleController, operating_point_output
 from fmu_controller.linear_model import LinearModel
 
@@ -50,10 +49,6 @@ from fmu_controller.linear_model import LinearModel
 #: time and at run time alike: pythonfmu passes that folder to the slave)
 MODEL_IN_RESOURCES = Path("fmu_controller") / "data" / "rcci_linear.json"
 N_E_DEFAULT = 1000.0  # rpm, the paper's operating point
-
-_OUT = dict(causality=Fmi2Causality.output, variability=Fmi2Variability.discrete, initial=Fmi2Initial.approx)
-_PAR = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
-_IN = dict(causality=Fmi2Causality.input)
 
 INPUTS = {
     "CA50": ("measured CA50 of the cycle just completed [CAD aTDC]", "CAD"),
@@ -125,17 +120,17 @@ class ControllerSlave(CycleSlave):
         self._warned_multi = False
 
         for name, (text, unit) in INPUTS.items():
-            self.add(Real(name, description=text, **_IN), unit)
+            self.add(Real(name, description=text, **INPUT), unit)
         for name, (text, unit) in OUTPUTS.items():
-            self.add(Real(name, description=text, **_OUT), unit)
-        self.add(Integer("status", description="0 = optimal; other codes: see the FMU documentation", **_OUT))
+            self.add(Real(name, description=text, **OUTPUT), unit)
+        self.add(Integer("status", description="0 = optimal; other codes: see the FMU documentation", **OUTPUT))
         for name, (text, unit) in PARAMETERS.items():
             kind = _TYPES[type(getattr(defaults, _field(name)))]
-            self.add(kind(name, description=text, **_PAR), unit)
-        self.add(Real("N_e", description="engine speed [rpm]; one cycle lasts 120/N_e s", **_PAR), "rpm")
+            self.add(kind(name, description=text, **PARAMETER), unit)
+        self.add(Real("N_e", description="engine speed [rpm]; one cycle lasts 120/N_e s", **PARAMETER), "rpm")
         for name, (text, unit) in LATER_PARAMETERS.items():
             kind = _TYPES[type(getattr(defaults, _field(name)))]
-            self.add(kind(name, description=text, **_PAR), unit)
+            self.add(kind(name, description=text, **PARAMETER), unit)
 
     def _settings(self) -> ControllerSettings:
         return ControllerSettings(**{_field(name): getattr(self, name) for name in (*PARAMETERS, *LATER_PARAMETERS)})

@@ -32,9 +32,9 @@ latched for the cycle in progress and the clamping-warning bookkeeping.
 from __future__ import annotations
 
 from pythonfmu import Boolean, DefaultExperiment, Integer, Real
-from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
+from pythonfmu.enums import Fmi2Initial
 
-from fmu_common import CycleClock, CycleSlave, is_finite_number
+from fmu_common import INPUT, OUTPUT, PARAMETER, CycleClock, CycleSlave, is_finite_number
 from fmu_plant.engine import (
     FQ0,
     FQ_LIMITS,
@@ -45,10 +45,6 @@ from fmu_plant.engine import (
     Variability,
     cycle_period,
 )
-
-_OUT = dict(causality=Fmi2Causality.output, variability=Fmi2Variability.discrete, initial=Fmi2Initial.approx)
-_PAR = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
-_IN = dict(causality=Fmi2Causality.input)
 
 #: output name -> CycleResult field, description, unit
 OUTPUTS = {
@@ -88,21 +84,21 @@ class RCCIEngine(CycleSlave):
         self._latched = None
         self._clamping = set()
 
-        self.add(Real("SOI", description="start of injection of the direct-injected fuel [CAD bTDC]", **_IN), "CAD")
-        self.add(Real("FQ", description="total injected fuel quantity per cycle [mg/cycle]", **_IN), "mg")
+        self.add(Real("SOI", description="start of injection of the direct-injected fuel [CAD bTDC]", **INPUT), "CAD")
+        self.add(Real("FQ", description="total injected fuel quantity per cycle [mg/cycle]", **INPUT), "mg")
         for name, (text, unit) in OUTPUTS.items():
-            self.add(Real(name, description=text, **_OUT), unit)
-        self.add(Boolean("misfire", description="true if the last completed cycle misfired or burned partially", **_OUT))
-        self.add(Integer("cycle", description="number of completed engine cycles", **{**_OUT, "initial": Fmi2Initial.exact}))
-        self.add(Real("PR", description="premixed ratio: port-injected (iso-octane) share of the fuel mass [%]", **_PAR), "%")
-        self.add(Real("T_in", description="intake manifold temperature [K]", **_PAR), "K")
-        self.add(Real("P_in", description="intake manifold pressure [kPa]", **_PAR), "kPa")
-        self.add(Real("N_e", description="engine speed [rpm]; one cycle lasts 120/N_e s", **_PAR), "rpm")
-        self.add(Real("cv_CA50", description="cyclic variability: open-loop std. dev. of CA50 at the operating point [CAD]", **_PAR), "CAD")
-        self.add(Real("cv_IMEP", description="cyclic variability: open-loop std. dev. of IMEP at the operating point [kPa]", **_PAR), "kPa")
-        self.add(Real("noise_CA50", description="measurement noise std. dev. added to CA50 [CAD]", **_PAR), "CAD")
-        self.add(Real("noise_IMEP", description="measurement noise std. dev. added to IMEP [kPa]", **_PAR), "kPa")
-        self.add(Integer("seed", description="seed of cyclic variability and measurement noise", **_PAR))
+            self.add(Real(name, description=text, **OUTPUT), unit)
+        self.add(Boolean("misfire", description="true if the last completed cycle misfired or burned partially", **OUTPUT))
+        self.add(Integer("cycle", description="number of completed engine cycles", **{**OUTPUT, "initial": Fmi2Initial.exact}))
+        self.add(Real("PR", description="premixed ratio: port-injected (iso-octane) share of the fuel mass [%]", **PARAMETER), "%")
+        self.add(Real("T_in", description="intake manifold temperature [K]", **PARAMETER), "K")
+        self.add(Real("P_in", description="intake manifold pressure [kPa]", **PARAMETER), "kPa")
+        self.add(Real("N_e", description="engine speed [rpm]; one cycle lasts 120/N_e s", **PARAMETER), "rpm")
+        self.add(Real("cv_CA50", description="cyclic variability: open-loop std. dev. of CA50 at the operating point [CAD]", **PARAMETER), "CAD")
+        self.add(Real("cv_IMEP", description="cyclic variability: open-loop std. dev. of IMEP at the operating point [kPa]", **PARAMETER), "kPa")
+        self.add(Real("noise_CA50", description="measurement noise std. dev. added to CA50 [CAD]", **PARAMETER), "CAD")
+        self.add(Real("noise_IMEP", description="measurement noise std. dev. added to IMEP [kPa]", **PARAMETER), "kPa")
+        self.add(Integer("seed", description="seed of cyclic variability and measurement noise", **PARAMETER))
 
     # -- CycleSlave ---------------------------------------------------------------
     def initialize_model(self) -> None:
