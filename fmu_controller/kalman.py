@@ -29,19 +29,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from .linear_model import square_matrix
+
 __all__ = ["KalmanFilter"]
 
 
 def _cov(name, v, size):
-    a = np.array(v, dtype=float)
-    if a.ndim == 1:
-        a = np.diag(a)
-    if a.shape != (size, size):
-        raise ValueError(f"{name} must be {size}x{size} or a length-{size} diagonal, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite, got {a.tolist()}")
-    a = 0.5 * (a + a.T)
-    return a
+    """Symmetric (size, size) covariance from a matrix or a length-``size`` diagonal."""
+    a = square_matrix(name, v, size)
+    return 0.5 * (a + a.T)
 
 
 class KalmanFilter:

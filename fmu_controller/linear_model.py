@@ -52,6 +52,22 @@ def _as_matrix(name: str, value: Any, shape: tuple[int, int] | None = None) -> n
     return arr
 
 
+def square_matrix(name: str, value: Any, size: int) -> np.ndarray:
+    """(size, size) float matrix from a matrix or a length-``size`` diagonal;
+    ValueError naming ``name`` if the shape is wrong or an entry is not finite."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} is not a numeric matrix: {value!r} ({exc})") from None
+    if arr.ndim == 1:
+        arr = np.diag(arr)
+    if arr.shape != (size, size):
+        raise ValueError(f"{name} must be {size}x{size} (or a length-{size} diagonal), got shape {arr.shape}: {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
 def _as_vector(name: str, value: Any, size: int) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float).reshape(-1)

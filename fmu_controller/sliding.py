@@ -35,18 +35,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .linear_model import square_matrix
+
 __all__ = ["SlidingDesign", "validate_beta", "u_eq"]
 
 
 def validate_beta(beta, m: int, name: str = "beta") -> np.ndarray:
     """Return beta as an (m, m) float array; ValueError if not finite or not Schur."""
-    b = np.array(beta, dtype=float)
-    if b.ndim == 1:
-        b = np.diag(b)
-    if b.shape != (m, m):
-        raise ValueError(f"{name} must be {m}x{m} (or a length-{m} diagonal), got shape {b.shape}: {beta!r}")
-    if not np.all(np.isfinite(b)):
-        raise ValueError(f"{name} must be finite, got {b.tolist()}")
+    b = square_matrix(name, beta, m)
     rho = float(np.max(np.abs(np.linalg.eigvals(b)))) if m else 0.0
     if not rho < 1.0:
         raise ValueError(
