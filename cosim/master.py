@@ -61,7 +61,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import platform
 import sys
 import time
@@ -72,12 +71,11 @@ from typing import Dict, List, Mapping, Optional, Sequence
 
 from cosim.fmu_io import FMUError, FMUInstance
 from cosim.results import ResultWriter, _literal
-from cosim.scenario import ConnectionMap, Link, Scenario, merge
+from cosim.scenario import ConnectionMap, Link, Scenario, controller_values, engine_speed, merge
 
 ORDERS = ("gauss-seidel", "jacobi")
 #: loop delay in cycles from a measurement to the first command that uses it being applied
 DELAY = {"gauss-seidel": 1, "jacobi": 2}
-DEFAULT_N_E = 1000.0  # rpm, if the plant has no N_e parameter
 
 PLANT_INPUTS = ("SOI", "FQ")
 PLANT_OUTPUTS = ("CA50", "IMEP")
@@ -302,20 +300,13 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
         ignored = sorted(n for n in merge(scenario.operating, seed) if not plant.has(n))
         p_params = merge(plant.parameters(merge(scenario.operating, seed), strict=False),
                          plant.parameters(scenario.plant), plant.parameters(overrides.get("plant", {})))
-        n_e_name = plant.link("N_e").name
-        if n_e_name in p_params:
-            n_e = float(p_params[n_e_name])
-            n_e = plant.link("N_e").to_contract(n_e)
-        elif plant.has("N_e") and plant.start("N_e") is not None:
-            n_e = plant.link("N_e").to_contract(float(plant.start("N_e")))
-        else:
-            n_e = float(scenario.operating.get("N_e", DEFAULT_N_E))
-        if not (math.isfinite(n_e) and n_e > 0):
-            raise ValueError(f"N_e = {n_e!r} rpm: must be a finite number > 0")
+        n_e_link = plant.link("N_e")
+        given = p_params.get(n_e_link.name)
+        start = plant.start("N_e") if plant.has("N_e") else None
+        n_e = engine_speed(None if given is None else n_e_link.to_contract(float(given)),
+                           None if start is None else n_e_link.to_contract(float(start)), scenario)
         h = 120.0 / n_e
-        c_values = dict(scenario.controller)
-        if ctrl.has("N_e") and "N_e" not in c_values and "N_e" not in overrides.get("controller", {}):
-            c_values["N_e"] = n_e  # one cycle clock for both FMUs
+        c_values = controller_values(scenario, overrides, ctrl.has("N_e"), n_e)
         c_params = merge(ctrl.parameters(c_values), ctrl.parameters(overrides.get("controller", {})))
 
         # -- columns

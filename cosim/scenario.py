@@ -237,3 +237,33 @@ def merge(*dicts: Mapping[str, object]) -> Dict[str, object]:
     for d in dicts:
         out.update(d)
     return out
+
+
+DEFAULT_N_E = 1000.0  # rpm, if neither the plant nor the scenario gives an engine speed
+
+
+def engine_speed(given: Optional[float], fmu_start: Optional[float], scenario: "Scenario") -> float:
+    """N_e [rpm] of the cycle clock (one cycle = 120/N_e s).
+
+    The plant parameter set for the run, else the plant FMU's start value, else
+    the scenario's ``[operating] N_e``, else 1000 rpm; ValueError unless > 0.
+    """
+    for value in (given, fmu_start, scenario.operating.get("N_e"), DEFAULT_N_E):
+        if value is not None:
+            n_e = float(value)
+            break
+    if not (math.isfinite(n_e) and n_e > 0):
+        raise ValueError(f"N_e = {n_e!r} rpm: must be a finite number > 0")
+    return n_e
+
+
+def controller_values(scenario: "Scenario", overrides: Mapping[str, Mapping[str, object]], controller_has_n_e: bool,
+                      n_e: float) -> Dict[str, object]:
+    """The scenario's controller parameters, plus ``N_e`` = the plant's when the
+    controller has that parameter and neither the scenario nor an override sets
+    it: one cycle clock for both FMUs."""
+    values = dict(scenario.controller)
+    if controller_has_n_e and "N_e" not in values and "N_e" not in overrides.get("controller", {}):
+        values["N_e"] = n_e
+    return values
+

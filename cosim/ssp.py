@@ -65,7 +65,6 @@ of the cycle it is applied in).
 """
 from __future__ import annotations
 
-import math
 import shutil
 import tempfile
 import zipfile
@@ -132,8 +131,7 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
            t0: float = 0.0) -> Export:
     """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``."""
     from cosim.fmu_io import FMUError, read_description
-    from cosim.master import DEFAULT_N_E
-    from cosim.scenario import merge
+    from cosim.scenario import controller_values, engine_speed, merge
 
     plant, controller, out = Path(plant), Path(controller), Path(out)
     overrides = overrides or {}
@@ -159,18 +157,11 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
     seed = {"seed": scenario.seed} if scenario.seed is not None else {}
     p_params = merge(typed("plant", merge(scenario.operating, seed), strict=False), typed("plant", scenario.plant, True),
                      typed("plant", overrides.get("plant", {}), True))
-    if "N_e" in p_params:
-        n_e = float(p_params["N_e"][1])
-    elif "N_e" in variables["plant"] and variables["plant"]["N_e"].start is not None:
-        n_e = float(variables["plant"]["N_e"].start)
-    else:
-        n_e = float(scenario.operating.get("N_e", DEFAULT_N_E))
-    if not (math.isfinite(n_e) and n_e > 0):
-        raise ValueError(f"N_e = {n_e!r} rpm: must be a finite number > 0")
+    plant_n_e = variables["plant"].get("N_e")
+    n_e = engine_speed(p_params["N_e"][1] if "N_e" in p_params else None,
+                       None if plant_n_e is None else plant_n_e.start, scenario)
     h = 120.0 / n_e
-    c_values = dict(scenario.controller)
-    if "N_e" in variables["controller"] and "N_e" not in c_values and "N_e" not in overrides.get("controller", {}):
-        c_values["N_e"] = n_e
+    c_values = controller_values(scenario, overrides, "N_e" in variables["controller"], n_e)
     n_cycles = int(cycles if cycles is not None else scenario.cycles)
     if n_cycles < 1:
         raise ValueError(f"cycles = {n_cycles}: must be >= 1")
