@@ -29,9 +29,14 @@ def plot_cycles(csv_path, panels: Sequence[Tuple[str, ...]], png_path, title: st
         ax.grid(True, alpha=0.3)
         if len(columns) > 1:
             ax.legend(loc="best", fontsize="small")
-    axes[-1, 0].set_xlabel("engine cycle")
+    return _finish(fig, axes[-1, 0], title, png_path)
+
+
+def _finish(fig, bottom_axis, title: str, png_path) -> Path:
+    """Label the cycle axis, add the title, save as PNG and close the figure."""
+    bottom_axis.set_xlabel("engine cycle")
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, fontsize="medium")
     fig.tight_layout()
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)
@@ -85,12 +90,4 @@ def plot_runs(csv_paths: Sequence, png_path, title: str = "", labels: Sequence[s
         ax.grid(True, alpha=0.3)
         ax.margins(y=0.08)
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
-    axes[-1].set_xlabel("engine cycle")
-    if title:
-        fig.suptitle(title, fontsize="medium")
-    fig.tight_layout()
-    png_path = Path(png_path)
-    png_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png_path, dpi=110)
-    plt.close(fig)
-    return png_path
+    return _finish(fig, axes[-1], title, png_path)
