@@ -294,3 +294,35 @@ def test_each_instance_gets_its_own_log_lines(plant_fmu, built):
         assert "input SOI = nan" in str(err.value)  # the plant's own message is in its error
         assert any("input SOI = nan" in text for _, text in plant.log)
         assert not any("input SOI" in text for _, text in ctrl.log)
+
+
+def test_cli_build_writes_a_valid_fmu(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "cosim", "build", "--only", "RCCIEngine", "--out", str(tmp_path)],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert (tmp_path / "RCCIEngine.fmu").is_file() and "built" in done.stdout
+    assert validate_fmu(str(tmp_path / "RCCIEngine.fmu")) == []
+
+
+def test_cli_demo_writes_csv_and_plot(plant_fmu, tmp_path):
+    from fmpy.util import read_csv
+
+    done = subprocess.run([sys.executable, "-m", "cosim", "demo", "--plant", str(plant_fmu), "--out", str(tmp_path)],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+    csv, png = tmp_path / "openloop.csv", tmp_path / "openloop.png"
+    assert str(csv) in done.stdout and str(png) in done.stdout
+    assert png.stat().st_size > 10_000
+    data = read_csv(str(csv))
+    assert len(data) == 100 and list(data["cycle"][:3]) == [1, 2, 3]
+    soi0, fq0 = operating_point(plant_fmu)
+    assert data["SOI"][0] == soi0 and data["FQ"][0] == fq0  # the demo starts at the operating point
+    assert 2.0 <= data["CA50"][0] <= 12.0 and 450.0 <= data["IMEP"][0] <= 750.0
+    assert data["IMEP"][30] > data["IMEP"][10] + 50.0  # the +3 mg FQ step raises IMEP
+
+
+def test_cli_reports_a_missing_fmu_in_one_line(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "cosim", "validate", str(tmp_path / "missing.fmu")],
+                          capture_output=True, text=True)
+    assert done.returncode == 2
+    assert "no such file" in done.stderr and "Traceback" not in done.stderr
