@@ -119,7 +119,9 @@ def interface_problems(fmu, contract: str, links: Optional[Dict[str, object]] = 
     cs = getattr(md, "coSimulation", None)
     if cs is None:
         problems.append("no co-simulation interface (model exchange only); co-simulation is required")
-    elif not cs.canHandleVariableCommunicationStepSize:
+    if problems:  # the per-port checks below would only list consequences
+        return problems
+    if not cs.canHandleVariableCommunicationStepSize:
         de = md.defaultExperiment
         step = float(de.stepSize) if de is not None and de.stepSize is not None else None
         need = f"one engine cycle ({h:g} s)" if h else "one engine cycle"

@@ -163,3 +163,33 @@ def test_progress_bar_quiet_when_not_a_terminal(capsys):
     bar.update(50)
     bar.close()
     assert capsys.readouterr().out == ""
+
+
+def _fmu_with(path, xml: str):
+    """A zip with only ``xml`` as modelDescription.xml (never instantiated)."""
+    import zipfile
+
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("modelDescription.xml", xml)
+    return path
+
+
+def test_model_exchange_only_and_fmi3_are_refused_clearly(built, tmp_path, capsys):
+    import zipfile
+
+    with zipfile.ZipFile(built("RCCIEngine")) as z:
+        xml = z.read("modelDescription.xml").decode()
+    start = xml.index("<CoSimulation")
+    end = xml.index("/>", start) + 2
+    me_only = _fmu_with(tmp_path / "me_only.fmu", xml[:start] + '<ModelExchange modelIdentifier="RCCIEngine"/>' + xml[end:])
+    fmi3 = _fmu_with(tmp_path / "fmi3.fmu", (
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        '<fmiModelDescription fmiVersion="3.0" modelName="X" instantiationToken="{0}">'
+        '<CoSimulation modelIdentifier="X"/><ModelVariables>'
+        '<Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>'
+        '</ModelVariables><ModelStructure/></fmiModelDescription>'))
+    # the interface check names the one mismatch that matters: a header line and that mismatch
+    for fmu, text in ((me_only, "no co-simulation interface (model exchange only)"), (fmi3, "FMI version 3.0, expected 2.0")):
+        assert main(["run", "--plant", str(fmu), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 2
+        err = capsys.readouterr().err
+        assert text in err and len(err.strip().splitlines()) <= 2 and "Traceback" not in err, err
