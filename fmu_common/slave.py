@@ -16,7 +16,10 @@ Status contract (what pythonfmu lets a Python FMU return)
   an input is NaN/inf, the step is invalid, the parameters given before
   initialization are invalid, or the model failed; the message names the
   variable and value.
-* No Python exception ever leaves our FMUs. pythonfmu 0.7 releases the slave's
+* No Python exception ever leaves our FMUs (nor do pythonfmu's own typed
+  getters/setters, which raise on a value reference of the wrong type: a host
+  error like that is logged and every later ``fmi2DoStep`` returns
+  ``fmi2Discard``). pythonfmu 0.7 releases the slave's
   Python objects once in its exception handler and again in ``freeInstance``,
   which corrupts the host's heap: the host crashes later (seen at interpreter
   exit). So invalid parameters are logged as an error at
@@ -202,6 +205,49 @@ class CycleSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
             self._failure = f"{self.modelName}: internal error at t = {current_time!r} s: {type(exc).__name__}: {exc}"
             return self.discard(self._failure)
+
+    # -- typed get/set (exception-safe): pythonfmu's own versions raise on a value
+    # reference of the wrong type or an unknown one, which would reach its C++
+    def _host_error(self, call: str, exc: Exception) -> None:
+        self._failure = f"{self.modelName}: {call}: {type(exc).__name__}: {exc}"
+        self.log_error(f"{self._failure}; every fmi2DoStep will return fmi2Discard")
+
+    def _get(self, call: str, getter, vrs, default):
+        try:
+            return getter(self, vrs)
+        except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
+            self._host_error(call, exc)
+            return [default] * len(vrs)
+
+    def _set(self, call: str, setter, vrs, values) -> None:
+        try:
+            setter(self, vrs, values)
+        except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
+            self._host_error(call, exc)
+
+    def get_real(self, vrs):
+        return self._get("fmi2GetReal", Fmi2Slave.get_real, vrs, math.nan)
+
+    def get_integer(self, vrs):
+        return self._get("fmi2GetInteger", Fmi2Slave.get_integer, vrs, 0)
+
+    def get_boolean(self, vrs):
+        return self._get("fmi2GetBoolean", Fmi2Slave.get_boolean, vrs, False)
+
+    def get_string(self, vrs):
+        return self._get("fmi2GetString", Fmi2Slave.get_string, vrs, "")
+
+    def set_real(self, vrs, values):
+        self._set("fmi2SetReal", Fmi2Slave.set_real, vrs, values)
+
+    def set_integer(self, vrs, values):
+        self._set("fmi2SetInteger", Fmi2Slave.set_integer, vrs, values)
+
+    def set_boolean(self, vrs, values):
+        self._set("fmi2SetBoolean", Fmi2Slave.set_boolean, vrs, values)
+
+    def set_string(self, vrs, values):
+        self._set("fmi2SetString", Fmi2Slave.set_string, vrs, values)
 
     # -- FMU state (exception-safe, see "State contract" in the module doc) ------
     def _get_fmu_state(self) -> Dict[str, Any]:

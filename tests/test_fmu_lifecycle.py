@@ -45,3 +45,33 @@ def test_many_instances_with_bad_input_leave_the_host_healthy(built, name):
     """)
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0 and "done" in done.stdout, (done.returncode, done.stderr[-3000:])
+
+
+@pytest.mark.parametrize("name, integer_var, real_var", [
+    ("RCCIEngine", "cycle", "IMEP"), ("PSSC", "N", "SOI"), ("DSMC", "status", "FQ"),
+])
+def test_wrong_type_or_unknown_value_references_do_not_corrupt_the_host(built, name, integer_var, real_var):
+    """pythonfmu's own typed getters/setters raise on such references; ours log and poison instead."""
+    script = textwrap.dedent(f"""
+        from cosim.fmu_io import FMUInstance, FMUError, exit_process
+        with FMUInstance({str(built(name))!r}) as f:
+            f.initialize()
+            raw, vr = f._slave, {{n: v.valueReference for n, v in f.variables.items()}}
+            bad = [raw.getReal([vr[{integer_var!r}]]), raw.getInteger([vr[{real_var!r}]]),
+                   raw.getReal([99999]), raw.getBoolean([vr[{real_var!r}]])]
+            raw.setReal([vr[{integer_var!r}]], [1.0])
+            raw.setInteger([99999], [1])
+            errors = [t for label, t in f.log if label == "ERROR"]
+            assert len(errors) == 6, f.log
+            try:
+                f.do_step(0.0, 0.12)
+                print("stepped")
+            except FMUError as exc:
+                assert exc.status == 2 and "fmi2SetInteger" in str(exc), exc
+                print("discarded")
+        print("done")
+        exit_process(0)
+    """)
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "discarded" in done.stdout and "done" in done.stdout, (
+        done.returncode, done.stdout, done.stderr[-3000:])
