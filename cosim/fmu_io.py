@@ -41,16 +41,28 @@ def extracted(path: Path) -> str:
     key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
     if key not in _EXTRACTED:
         folder = tempfile.mkdtemp(prefix=f"rcci_{path.stem}_")
-        atexit.register(shutil.rmtree, folder, True)
         extract(str(path), folder)
         _EXTRACTED[key] = folder
     return _EXTRACTED[key]
 
 
+_REMOVE_AT_EXIT: List[str] = []
+
+
+def remove_at_exit(folder) -> None:
+    """Remove ``folder`` when the process leaves (see :func:`extracted` for why not earlier)."""
+    _REMOVE_AT_EXIT.append(str(folder))
+
+
 def remove_extracted() -> None:
-    for folder in _EXTRACTED.values():
+    """Remove every folder this process extracted FMUs into (at exit)."""
+    for folder in [*_EXTRACTED.values(), *_REMOVE_AT_EXIT]:
         shutil.rmtree(folder, ignore_errors=True)
     _EXTRACTED.clear()
+    _REMOVE_AT_EXIT.clear()
+
+
+atexit.register(remove_extracted)
 
 
 def exit_process(code: int = 0) -> None:
@@ -67,7 +79,7 @@ def exit_process(code: int = 0) -> None:
             stream.flush()
         except Exception:  # a closed stream has nothing to flush
             pass
-    if _EXTRACTED or loaded_any:
+    if _EXTRACTED or _REMOVE_AT_EXIT or loaded_any:
         remove_extracted()
         os._exit(code)
     sys.exit(code)
@@ -149,7 +161,7 @@ class FMUInstance:
         """Set variables by name (type taken from the model description)."""
         for kind, names in self._by_type(values).items():
             refs = [self.variables[n].valueReference for n in names]
-            vals = [_convert(kind, values[n], n, self.name) for n in names]
+            vals = [convert_value(kind, values[n], n, self.name) for n in names]
             self._call(f"fmi2Set{kind}", getattr(self._slave, f"set{kind}"), refs, vals)
 
     def get(self, names: Iterable[str]) -> Dict[str, object]:
@@ -213,10 +225,10 @@ class FMUInstance:
                             buf[j] = values[i]
                     except TypeError:
                         for j, i in enumerate(positions):
-                            buf[j] = _convert(kind, values[i], group[j], fmu)
+                            buf[j] = convert_value(kind, values[i], group[j], fmu)
                 else:
                     for j, i in enumerate(positions):
-                        buf[j] = _to_c(kind, _convert(kind, values[i], group[j], fmu))
+                        buf[j] = _to_c(kind, convert_value(kind, values[i], group[j], fmu))
                 status = fn(component, vrs, len(vrs), buf)
                 if status > 1:
                     check(fname, status)
@@ -326,7 +338,8 @@ def _log_tail(lines) -> str:
     return "; FMU log: " + " | ".join(f"[{s}] {t.strip()}" for s, t in lines[-5:])
 
 
-def _convert(kind: str, value, name: str, fmu: str):
+def convert_value(kind: str, value, name: str, fmu: str):
+    """``value`` as the Python type of an FMI ``kind`` variable, or FMUError (one line)."""
     try:
         if kind == "Real":
             return float(value)

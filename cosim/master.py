@@ -42,8 +42,9 @@ cycle k, the controller's outputs that decided cycle k (admissible reference
 ``status``), the measured ``CA50``, ``IMEP`` of cycle k, the inputs ``SOI``,
 ``FQ`` applied in cycle k, the plant's ``T_soc``, ``P_soc``, ``SOC`` and
 ``misfire`` (optional outputs are written when the FMUs have them). The
-wall-clock ``solve_time`` goes to ``<controller>_timing.csv`` (time, cycle,
-solve_time) so that the same scenario and seed give a byte-identical main
+wall-clock ``solve_time`` of the controller step at the end of cycle ``k``
+(the one that decides ``u(k+1)``) goes to ``<controller>_timing.csv`` (time,
+cycle, solve_time) so that the same scenario and seed give a byte-identical main
 CSV. ``<controller>.json`` records FMU paths and SHA-256, GUIDs, generation
 tools, step order and delay, parameters, seed, bounds, package versions and
 whether the run completed (it is written before the first step and updated at
@@ -69,7 +70,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence
 
-from cosim.fmu_io import FMUError, FMUInstance
+from cosim.fmu_io import FMUError, FMUInstance, convert_value
 from cosim.results import ResultWriter, _literal
 from cosim.scenario import ConnectionMap, Link, Scenario, controller_values, engine_speed, merge
 
@@ -88,9 +89,9 @@ VERSION_PACKAGES = ("rcci-cosim", "fmpy", "pythonfmu", "numpy", "scipy", "qpsolv
 
 
 class CosimError(FMUError):
-    """A run that failed while stepping; ``result`` holds what was written."""
+    """A failing FMU call; ``result`` holds what was written (None if the run had not started)."""
 
-    def __init__(self, message: str, result: "RunResult", status: int = 3):
+    def __init__(self, message: str, result: Optional["RunResult"], status: int = 3):
         super().__init__(message)
         self.result = result
         self.status = status
@@ -226,7 +227,8 @@ class _Side:
                     value = link.to_fmu(value)
                 except (TypeError, ValueError):
                     raise FMUError(f"{self.role}: {name} = {value!r}: a mapped parameter needs a number") from None
-            out[link.name] = value
+            kind = "Integer" if v.type == "Enumeration" else v.type
+            out[link.name] = convert_value(kind, value, link.name, f"{self.role} FMU {self.path.name}")
         return out
 
     def start(self, name: str):
@@ -306,7 +308,8 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
         n_e = engine_speed(None if given is None else n_e_link.to_contract(float(given)),
                            None if start is None else n_e_link.to_contract(float(start)), scenario)
         h = 120.0 / n_e
-        c_values = controller_values(scenario, overrides, ctrl.has("N_e"), n_e)
+        c_values = controller_values(scenario, overrides, ctrl.has("N_e"), n_e,
+                                     controller_has_delay=ctrl.has("delay_cycles"), loop_delay=DELAY[order])
         c_params = merge(ctrl.parameters(c_values), ctrl.parameters(overrides.get("controller", {})))
 
         # -- columns
@@ -327,7 +330,7 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
 
         # -- initialization: controller first, the plant starts at the controller's initial command
         side, k = ctrl, 0
-        ctrl.fmu.initialize(t0, c_params)
+        _initialize(ctrl, t0, c_params)
         c_names = list(CTRL_OUTPUTS) + adm + est + (["status"] if has_status else []) + \
             (["solve_time"] if has_solve else [])
         c_read = ctrl.reader(c_names)
@@ -336,7 +339,7 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
         result.bounds = dict(zip(bound_names, (float(v) for v in ctrl.reader(bound_names)()))) if bound_names else {}
         side = plant
         init_inputs = plant.parameters(dict(zip(PLANT_INPUTS, c[:2])))
-        plant.fmu.initialize(t0, merge(p_params, init_inputs))
+        _initialize(plant, t0, merge(p_params, init_inputs))
         p_names = list(PLANT_OUTPUTS) + p_opt + (["misfire"] if has_misfire else [])
         p_read = plant.reader(p_names)
         y = p_read()
@@ -408,11 +411,11 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
                 if has_misfire:
                     row.append(bool(y[-1]))
                 rows.write_seq(tk, row)
-                if timing is not None:
-                    timing.write_seq(tk, (k, c[i_solve]))
                 result.cycles_done = k
                 side = ctrl
                 c = c_read()
+                if timing is not None:  # the controller step at the end of cycle k
+                    timing.write_seq(tk, (k, c[i_solve]))
                 bar.update(k)
         except FMUError as exc:  # carries the failing FMU's own log lines (cosim.fmu_io)
             result.error = _message(exc, side, result.cycles_done + 1)
@@ -434,8 +437,8 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
     except CosimError:
         raise
     except FMUError as exc:
-        if side_failed(exc) and side is not None:
-            raise CosimError(_message(exc, side, 0), None, exc.status) from None  # type: ignore[arg-type]
+        if getattr(exc, "status", None) is not None and side is not None:  # a failing FMI call
+            raise CosimError(_message(exc, side, 0), None, exc.status) from None
         raise
     finally:
         for s in (plant, ctrl):
@@ -443,9 +446,14 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
                 s.fmu.close()
 
 
-def side_failed(exc: FMUError) -> bool:
-    """True for a failing FMI call (it has a status), False for unusable input."""
-    return getattr(exc, "status", None) is not None
+def _initialize(side: "_Side", t0: float, parameters) -> None:
+    """Initialize one FMU; an error it logs while doing so stops the run before it
+    starts, as unusable input (our FMUs report invalid parameters that way)."""
+    mark = len(side.fmu.log)
+    side.fmu.initialize(t0, parameters)
+    errors = [text.strip() for label, text in side.fmu.log[mark:] if label in ("ERROR", "FATAL")]
+    if errors:
+        raise FMUError(f"{side.role} FMU {side.path.name}: initialization failed: {errors[-1]}")
 
 
 def _jsonable(v):

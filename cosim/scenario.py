@@ -200,6 +200,8 @@ def load_map(path) -> ConnectionMap:
         raise ScenarioError(f"{path}: unknown table(s) {', '.join(sorted(unknown))}; use [plant] and [controller]")
     out: ConnectionMap = {}
     for role, table in data.items():
+        if not isinstance(table, dict):
+            raise ScenarioError(f"{path}: {role} = {table!r}: must be a table [{role}] of contract name = FMU name")
         links = {}
         for contract_name, spec in table.items():
             if isinstance(spec, str):
@@ -250,20 +252,26 @@ def engine_speed(given: Optional[float], fmu_start: Optional[float], scenario: "
     """
     for value in (given, fmu_start, scenario.operating.get("N_e"), DEFAULT_N_E):
         if value is not None:
-            n_e = float(value)
             break
+    try:
+        n_e = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"N_e = {value!r} rpm: must be a number") from None
     if not (math.isfinite(n_e) and n_e > 0):
         raise ValueError(f"N_e = {n_e!r} rpm: must be a finite number > 0")
     return n_e
 
 
 def controller_values(scenario: "Scenario", overrides: Mapping[str, Mapping[str, object]], controller_has_n_e: bool,
-                      n_e: float) -> Dict[str, object]:
-    """The scenario's controller parameters, plus ``N_e`` = the plant's when the
-    controller has that parameter and neither the scenario nor an override sets
-    it: one cycle clock for both FMUs."""
+                      n_e: float, *, controller_has_delay: bool = False, loop_delay: int = 1) -> Dict[str, object]:
+    """The scenario's controller parameters, completed where neither the scenario
+    nor an override sets them: ``N_e`` = the plant's (one cycle clock for both
+    FMUs) and ``delay_cycles`` = the master's loop delay in cycles (1 for
+    Gauss-Seidel, 2 for Jacobi), for a controller that has those parameters."""
     values = dict(scenario.controller)
-    if controller_has_n_e and "N_e" not in values and "N_e" not in overrides.get("controller", {}):
+    given = overrides.get("controller", {})
+    if controller_has_n_e and "N_e" not in values and "N_e" not in given:
         values["N_e"] = n_e
+    if controller_has_delay and "delay_cycles" not in values and "delay_cycles" not in given:
+        values["delay_cycles"] = int(loop_delay)
     return values
-

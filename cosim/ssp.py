@@ -65,7 +65,6 @@ of the cycle it is applied in).
 """
 from __future__ import annotations
 
-import shutil
 import tempfile
 import zipfile
 from dataclasses import dataclass, field
@@ -161,7 +160,9 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
     n_e = engine_speed(p_params["N_e"][1] if "N_e" in p_params else None,
                        None if plant_n_e is None else plant_n_e.start, scenario)
     h = 120.0 / n_e
-    c_values = controller_values(scenario, overrides, "N_e" in variables["controller"], n_e)
+    # fmpy.ssp and cosim.ssp.simulate step Jacobi: two cycles of loop delay
+    c_values = controller_values(scenario, overrides, "N_e" in variables["controller"], n_e,
+                                 controller_has_delay="delay_cycles" in variables["controller"], loop_delay=2)
     n_cycles = int(cycles if cycles is not None else scenario.cycles)
     if n_cycles < 1:
         raise ValueError(f"cycles = {n_cycles}: must be >= 1")
@@ -340,7 +341,6 @@ def parameter_set(ssd):
 
 def simulate(path, cycles: Optional[int] = None):
     """Run the SSP with fmpy.ssp's parser and step functions (see the module doc); a structured array."""
-    import atexit
 
     import numpy as np
     from fmpy import extract
@@ -359,7 +359,7 @@ def simulate(path, cycles: Optional[int] = None):
     connections = get_connections(ssd.system)
     params = parameter_set(ssd)
     unzip = extract(str(path))
-    atexit.register(shutil.rmtree, unzip, True)
+    fmu_io.remove_at_exit(unzip)
     fmu_io.loaded_any = True  # pythonfmu FMUs: leave through fmu_io.exit_process
     feeding = {id(end): start for start, end in connections}
     done: List = []
@@ -372,6 +372,8 @@ def simulate(path, cycles: Optional[int] = None):
                 if c.kind == "input" and start is not None and any(start.parent is d for d in done):
                     own.parameters.append(_param(f"{comp.name}.{c.name}", start.value))
             instantiate_fmu(comp, unzip, t0, t0 + n * h, own)
+            if getattr(comp, "unzipdir", None):  # fmpy extracted the component's FMU here
+                fmu_io.remove_at_exit(comp.unzipdir)
             for c in comp.connectors:
                 if c.kind == "output":
                     c.value = get_value(comp, c.name)

@@ -154,7 +154,7 @@ def test_run_cli_default_writes_csv_and_plot(built, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "results:" in out and "plot:" in out and (tmp_path / "PSSC.png").is_file()
     meta = json.loads((tmp_path / "PSSC.json").read_text())
-    assert meta["parameters"]["controller"]["N"] == "4" and meta["seed"] == 2018
+    assert meta["parameters"]["controller"]["N"] == 4 and meta["seed"] == 2018
     assert meta["parameters"]["plant"]["N_e"] == 1000.0 and meta["h"] == 0.12
 
 
@@ -193,3 +193,38 @@ def test_model_exchange_only_and_fmi3_are_refused_clearly(built, tmp_path, capsy
         assert main(["run", "--plant", str(fmu), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 2
         err = capsys.readouterr().err
         assert text in err and len(err.strip().splitlines()) <= 2 and "Traceback" not in err, err
+
+
+def test_timing_csv_has_every_controller_solve(built, tmp_path):
+    from fmpy.util import read_csv
+
+    assert main(["run", "fig2", "--cycles", "12", "--plant", str(built("RCCIEngine")),
+                 "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 0
+    timing = read_csv(str(tmp_path / "PSSC_timing.csv"))
+    assert list(timing["cycle"]) == list(range(1, 13))
+    assert (timing["solve_time"] > 0.0).all()  # the step at the end of each cycle, no initial 0
+
+
+@pytest.mark.parametrize("setting, name", [("controller.N=0", "N"), ("controller.objective=foo", "objective"),
+                                           ("plant.seed=-1", "seed")])
+def test_parameter_an_fmu_rejects_at_initialization_is_unusable_input(built, tmp_path, capsys, setting, name):
+    code = main(["run", "fig2", "--plant", str(built("RCCIEngine")), "--controller", str(built("PSSC")),
+                 "--set", setting, "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "initialization failed" in err and name in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("kind, content, text", [
+    ("map", 'plant = "x"\n', "must be a table [plant]"),
+    ("scenario", 'name = "bad"\ncycles = 5\n[targets]\nCA50 = [[1, 6.0]]\nIMEP = [[1, 600.0]]\n[plant]\nN_e = [1]\n',
+     "value [1] for Real variable 'N_e'"),
+])
+def test_malformed_input_files_are_unusable_input(built, tmp_path, capsys, kind, content, text):
+    path = tmp_path / f"bad_{kind}.toml"
+    path.write_text(content)
+    argv = ["run", "--plant", str(built("RCCIEngine")), "--controller", str(built("PSSC")), "--out", str(tmp_path)]
+    argv += ["--map", str(path)] if kind == "map" else [str(path)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert text in err and "Traceback" not in err, err
