@@ -1,11 +1,42 @@
 """``python -m cosim`` and the ``rcci-cosim`` console script."""
-from cosim.cli import main
+import sys
+import traceback
+
+from cosim.cli import EXIT_FAIL, main
 from cosim.fmu_io import exit_process
+
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports Ctrl-C
+
+
+def _exit_code(exc: SystemExit) -> int:
+    """The status ``sys.exit(x)`` would give: None -> 0, an int as is, anything else printed -> 1."""
+    if exc.code is None:
+        return 0
+    if isinstance(exc.code, int) and not isinstance(exc.code, bool):
+        return exc.code
+    print(exc.code, file=sys.stderr)
+    return EXIT_FAIL
 
 
 def entry() -> None:
-    """Run the CLI, then leave through exit_process (see cosim.fmu_io)."""
-    exit_process(main())
+    """Run the CLI and leave through exit_process (see cosim.fmu_io) on every path.
+
+    Once FMUs were loaded, a normal interpreter exit runs pythonfmu's
+    exit-time finalizer, which reads freed memory; so not only a normal return
+    but also ``SystemExit`` (argparse), ``KeyboardInterrupt`` (exit 130) and an
+    unexpected exception (traceback on stderr, exit 1) end through it.
+    """
+    try:
+        code = main()
+    except SystemExit as exc:
+        code = _exit_code(exc)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        code = EXIT_INTERRUPTED
+    except BaseException:  # an internal error: show it, then leave the safe way
+        traceback.print_exc()
+        code = EXIT_FAIL
+    exit_process(0 if code is None else code if isinstance(code, int) else EXIT_FAIL)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import Dict, List, Optional, Sequence
 
 from cosim import build as build_mod
 from cosim.fmu_io import FMUError
@@ -20,15 +20,18 @@ def _build(args) -> int:
 
 def _validate(args) -> int:
     from cosim import contract
-    from cosim.fmu_io import read_description
+    from cosim.fmu_io import parse_description
+    from cosim.scenario import load_map
 
-    md = read_description(args.fmu)
-    kind = contract.guess_contract(md) if args.contract == "auto" else args.contract
+    md = parse_description(args.fmu)  # unreadable: exit 2; a wrong FMI version is a problem below
+    cmap = load_map(args.map) if args.map else {}
+    kind = contract.guess_contract(md, cmap) if args.contract == "auto" else args.contract
     problems = [f"fmpy: {p}" for p in build_mod.fmpy_problems(args.fmu)]
-    problems += [f"{kind} contract: {p}" for p in contract.check(md, kind)]
+    problems += [f"{kind} contract: {p}" for p in contract.interface_problems(md, kind, cmap.get(kind))]
     for p in problems:
         print(p)
-    print(f"{args.fmu}: {len(problems)} problem(s) (fmpy validation + {kind} interface contract)")
+    via = f", through {args.map}" if args.map else ""
+    print(f"{args.fmu}: {len(problems)} problem(s) (fmpy validation + {kind} interface contract{via})")
     return EXIT_FAIL if problems else EXIT_OK
 
 
@@ -86,7 +89,7 @@ def _run(args) -> int:
     cmap = load_map(args.map) if args.map else None
     out = Path(args.out) if args.out else Path("results") / scenario.name
     overrides = parse_overrides(args.set)
-    _require_interfaces(plant, controller, cmap, scenario, overrides)
+    _require_interfaces(plant, [controller], cmap, scenario, overrides)
     try:
         result = master.run(plant, controller, scenario, out, order=args.order, cmap=cmap,
                             overrides=overrides, cycles=args.cycles)
@@ -138,24 +141,64 @@ def _plot(args) -> int:
     return EXIT_OK
 
 
-def _cycle_seconds(scenario, overrides=None) -> Optional[float]:
-    """One engine cycle [s] as the master will step it (plant N_e from --set, scenario or 1000 rpm)."""
-    value = (overrides or {}).get("plant", {}).get("N_e", scenario.plant.get("N_e", scenario.operating.get("N_e", 1000.0)))
+def cycle_seconds(plant, scenario, overrides=None, links=None) -> Optional[float]:
+    """One engine cycle [s] as the master will step it, for the interface check before a run.
+
+    The same rule as :func:`cosim.master.run`: :func:`cosim.scenario.engine_speed`
+    of the plant's ``N_e`` as the run sets it (``--set``, the scenario's
+    ``[plant]``, its ``[operating]``), else the plant FMU's start value, else the
+    scenario's ``[operating] N_e``, else 1000 rpm; all through the map link of
+    ``N_e`` (``links``: contract name -> :class:`cosim.scenario.Link`). None if
+    a given value is not a number (the run reports it); ValueError unless the
+    speed is finite and > 0.
+    """
+    from cosim.fmu_io import parse_description
+    from cosim.scenario import Link, engine_speed
+
+    links = links or {}
+    variables = {v.name: v for v in parse_description(plant).modelVariables}
+    n_e = links.get("N_e", Link("N_e"))
+    given = start = None
+    if n_e.name in variables:
+        start = variables[n_e.name].start
+        for values in (scenario.operating, scenario.plant, (overrides or {}).get("plant", {})):  # later wins
+            for name, value in values.items():
+                link = links.get(name, Link(name))
+                if link.name == n_e.name:  # contract name or FMU name: the value in the FMU's units
+                    given = (value, link)
     try:
-        n_e = float(value)
+        given = None if given is None else n_e.to_contract(float(given[1].to_fmu(given[0])))
+        start = None if start is None else n_e.to_contract(float(start))
     except (TypeError, ValueError):
         return None
-    return 120.0 / n_e if n_e > 0 else None
+    return 120.0 / engine_speed(given, start, scenario)
 
 
-def _require_interfaces(plant: Path, controller: Path, cmap, scenario, overrides=None) -> None:
-    """Refuse (contract.InterfaceError, exit 2) a plant or controller that does not fulfil its contract."""
+def _require_interfaces(plant: Path, controllers: Sequence[Path], cmap, scenario, overrides=None) -> None:
+    """Refuse (contract.InterfaceError, exit 2) a plant or a controller that does not fulfil its contract."""
     from cosim import contract
 
-    h = _cycle_seconds(scenario, overrides)
     cmap = cmap or {}
+    h = cycle_seconds(plant, scenario, overrides, cmap.get("plant"))
     contract.require_interface(plant, "plant", cmap.get("plant"), h)
-    contract.require_interface(controller, "controller", cmap.get("controller"), h)
+    for controller in dict.fromkeys(controllers):
+        contract.require_interface(controller, "controller", cmap.get("controller"), h)
+
+
+def _controller_labels(values: Sequence[str]) -> Dict[str, str]:
+    """--record --controller values -> label (our name, else the FMU's modelName); ValueError on a duplicate."""
+    from cosim.fmu_io import read_description
+
+    labels: Dict[str, List[str]] = {}
+    for value in values:
+        label = value if value in ("PSSC", "DSMC") else read_description(value).modelName
+        labels.setdefault(label, []).append(value)
+    dup = {label: given for label, given in labels.items() if len(given) > 1}
+    if dup:
+        raise ValueError("--controller: the baseline labels each controller by its model name, and "
+                         + "; ".join(f"{', '.join(given)} share the label {label!r}" for label, given in dup.items())
+                         + ": give each model once")
+    return {given[0]: label for label, given in labels.items()}
 
 
 def _regress(args) -> int:
@@ -174,16 +217,13 @@ def _regress(args) -> int:
         fmus = Path(args.fmus) if args.fmus else Path(build_mod.DEFAULT_OUT)
         plant = Path(args.plant) if args.plant else ensure_fmus(["RCCIEngine"], fmus)[0]
         if args.controller:
-            from cosim.fmu_io import read_description
-
-            ctrls = {read_description(c).modelName if c not in ("PSSC", "DSMC") else c: _controller_path(c)
-                     for c in args.controller}
+            ctrls = {label: _controller_path(c) for c, label in _controller_labels(args.controller).items()}
         else:
             ctrls = dict(zip(regress.DEFAULT_CONTROLLERS, ensure_fmus(list(regress.DEFAULT_CONTROLLERS), fmus)))
         scenarios = args.scenarios or list(regress.DEFAULT_SCENARIOS)
         links = load_map(cmap) if cmap else {}
         for sc in scenarios:
-            _require_interfaces(plant, next(iter(ctrls.values())), links, load_scenario(sc))
+            _require_interfaces(plant, list(ctrls.values()), links, load_scenario(sc))
         manifest = regress.record(args.record, plant, ctrls, scenarios, cycles=args.cycles, order=args.order,
                                   cmap=cmap, tolerances=tolerances, jobs=jobs)
         print(f"baseline: {Path(args.record) / regress.MANIFEST} ({len(manifest['entries'])} runs)")
@@ -212,7 +252,7 @@ def _export_ssp(args) -> int:
     plant = Path(args.plant) if args.plant else ensure_fmus(["RCCIEngine"], Path(build_mod.DEFAULT_OUT))[0]
     controller = _controller_path(args.controller)
     overrides = parse_overrides(args.set)
-    _require_interfaces(plant, controller, None, scenario, overrides)
+    _require_interfaces(plant, [controller], None, scenario, overrides)
     out = ssp.export(plant, controller, scenario, Path(args.out), cycles=args.cycles, overrides=overrides,
                      target_cycle=args.target_cycle)
     problems = ssp.validate(out.path)
@@ -244,7 +284,9 @@ def parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="fmpy validation plus the interface-contract check; exit 1 on any problem")
     v.add_argument("fmu", help="path of the .fmu")
     v.add_argument("--contract", choices=["auto", "plant", "controller"], default="auto",
-                   help="contract to check against (default: guessed from the inputs)")
+                   help="contract to check against (default: guessed from the inputs, through the map)")
+    v.add_argument("--map", metavar="FILE", help="connection map (TOML) from contract names to the FMU's names, "
+                   "as for run")
     v.set_defaults(func=_validate)
 
     d = sub.add_parser("demo", help="open-loop input steps on the engine FMU: writes a CSV and a plot")
@@ -257,8 +299,9 @@ def parser() -> argparse.ArgumentParser:
     li.add_argument("--out", default="models/rcci_linear.json", help="output JSON (default: %(default)s)")
     li.add_argument("--soi", type=float, help="operating-point SOI [CAD bTDC] (default: the FMU's start value)")
     li.add_argument("--fq", type=float, help="operating-point FQ [mg/cycle] (default: the FMU's start value)")
-    li.add_argument("--cycles", type=int, default=1500, help="excitation cycles (default: %(default)s)")
-    li.add_argument("--seed", type=int, default=2018, help="excitation seed (default: %(default)s)")
+    li.add_argument("--cycles", type=int, default=1500,
+                    help="excitation cycles, at least 100 (a third is held out; default: %(default)s)")
+    li.add_argument("--seed", type=int, default=2018, help="excitation seed, an integer >= 0 (default: %(default)s)")
     li.set_defaults(func=_linearize)
 
     r = sub.add_parser(

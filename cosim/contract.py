@@ -1,13 +1,15 @@
 """Interface contracts of an engine FMU and a controller FMU (FMI level only).
 
-A third-party FMU fulfils a contract if it has these variables with this
-causality, type and unit. Names may be mapped later by the master; this module
-checks a model description as it is.
+A third-party FMU fulfils a contract if it has these variables (under these
+names or through a connection map) with this causality, variability, type and
+unit. :func:`interface_problems` is the one check: ``rcci-cosim validate``
+reports its list, ``run``, ``regress`` and ``export-ssp`` refuse an FMU it
+finds a mismatch in (:func:`require_interface`).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, List, Mapping, Optional, Tuple
 
 
 @dataclass(frozen=True)
@@ -47,30 +49,18 @@ CONTROLLER = _ports("input", (
 CONTRACTS: Dict[str, Tuple[Port, ...]] = {"plant": PLANT, "controller": CONTROLLER}
 
 
-def guess_contract(model_description) -> str:
-    """'plant' or 'controller', whichever the FMU's inputs resemble more."""
+def guess_contract(model_description, cmap: Optional[Mapping[str, Mapping[str, object]]] = None) -> str:
+    """'plant' or 'controller', whichever the FMU's inputs resemble more (through the map ``cmap``,
+    role -> contract name -> link with ``name``, as :func:`cosim.scenario.load_map` returns)."""
     names = {v.name for v in model_description.modelVariables if v.causality == "input"}
-    score = {k: len(names & {p.name for p in ports if p.causality == "input"}) for k, ports in CONTRACTS.items()}
+    cmap = cmap or {}
+
+    def fmu_name(role: str, port: str) -> str:
+        return getattr(cmap.get(role, {}).get(port), "name", None) or port
+
+    score = {k: len(names & {fmu_name(k, p.name) for p in ports if p.causality == "input"})
+             for k, ports in CONTRACTS.items()}
     return max(score, key=score.get)
-
-
-def check(model_description, contract: str) -> List[str]:
-    """Mismatches between the FMU's variables and the contract (empty = fulfilled)."""
-    variables = {v.name: v for v in model_description.modelVariables}
-    problems = []
-    for port in CONTRACTS[contract]:
-        v = variables.get(port.name)
-        if v is None:
-            problems.append(f"missing {port.causality} {port.name!r} ({port.type}{', ' + port.unit if port.unit else ''})")
-            continue
-        if v.causality != port.causality:
-            problems.append(f"{port.name}: causality {v.causality!r}, expected {port.causality!r}")
-        if v.type != port.type:
-            problems.append(f"{port.name}: type {v.type}, expected {port.type}")
-        unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None)
-        if port.unit is not None and unit != port.unit:
-            problems.append(f"{port.name}: unit {unit!r}, expected {port.unit!r}")
-    return problems
 
 
 # -- interface check of a candidate FMU (before any run) ---------------------------

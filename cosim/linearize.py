@@ -16,7 +16,10 @@ defaults (off), is first settled at u0. It is then driven by a seeded
 multi-level excitation: each input holds a random level in its amplitude band
 for 1 to 4 cycles. [A B] comes from least squares on states scaled by their
 standard deviation. The last third of the data is held out: the one-step and
-the free-run prediction errors are computed there.
+the free-run prediction errors are computed there. At least
+:data:`MIN_CYCLES` excitation cycles are required, so that both parts hold
+enough cycles for a fit and a meaningful error; the seed is an integer >= 0.
+:func:`write_model` refuses a model with a non-finite number (strict JSON).
 """
 from __future__ import annotations
 
@@ -33,6 +36,10 @@ INPUTS = ("SOI", "FQ")
 OUTPUTS = ("CA50", "IMEP")
 UNITS = {"CA50": "CAD aTDC", "T_soc": "K", "P_soc": "kPa", "IMEP": "kPa", "SOI": "CAD bTDC", "FQ": "mg/cycle"}
 C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+#: fewest excitation cycles :func:`identify` accepts (two thirds train the 24 coefficients of [A B], a third
+#: is held out)
+MIN_CYCLES = 100
 
 DEFAULTS = dict(cycles=1500, amplitude_SOI=6.0, amplitude_FQ=2.0, seed=2018, settle_cycles=40, holdout=1 / 3)
 
@@ -89,11 +96,36 @@ def rms(e: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(e ** 2, axis=0))
 
 
+def _is_int(value) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _check_settings(cycles, seed, settle_cycles, holdout, amplitude_SOI, amplitude_FQ) -> None:
+    if not _is_int(cycles) or cycles < MIN_CYCLES:
+        raise ValueError(f"cycles = {cycles!r}: need an integer >= {MIN_CYCLES} (a third of the excitation is "
+                         f"held out to measure the prediction error; default {DEFAULTS['cycles']})")
+    if not _is_int(seed) or seed < 0:
+        raise ValueError(f"seed = {seed!r}: need an integer >= 0")
+    if not _is_int(settle_cycles) or settle_cycles < 1:
+        raise ValueError(f"settle_cycles = {settle_cycles!r}: need an integer >= 1")
+    if not (isinstance(holdout, (int, float)) and 0.0 < holdout < 1.0):
+        raise ValueError(f"holdout = {holdout!r}: need a fraction strictly between 0 and 1")
+    for name, value in (("amplitude_SOI", amplitude_SOI), ("amplitude_FQ", amplitude_FQ)):
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} = {value!r}: need a finite number > 0")
+
+
 def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAULTS["amplitude_SOI"],
              amplitude_FQ=DEFAULTS["amplitude_FQ"], seed=DEFAULTS["seed"],
              settle_cycles=DEFAULTS["settle_cycles"], holdout=DEFAULTS["holdout"],
              parameters: Optional[Dict[str, object]] = None) -> dict:
-    """Identify (A, B) from the FMU; returns the JSON-ready model dictionary."""
+    """Identify (A, B) from the FMU; returns the JSON-ready model dictionary.
+
+    ValueError, before the FMU is loaded, for fewer than :data:`MIN_CYCLES`
+    cycles, a seed that is not an integer >= 0, fewer than one settle cycle, a
+    hold-out fraction outside (0, 1) or an amplitude that is not a number > 0.
+    """
+    _check_settings(cycles, seed, settle_cycles, holdout, amplitude_SOI, amplitude_FQ)
     start = {v.name: v.start for v in read_description(plant_path).modelVariables}
     u0 = np.array([float(start[n]) for n in INPUTS] if u0 is None else u0, dtype=float)
     amplitude = np.array([amplitude_SOI, amplitude_FQ])
@@ -155,9 +187,15 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
 
 
 def write_model(model: dict, path) -> Path:
+    """Write ``model`` as strict JSON; ValueError (nothing written) if it holds NaN or inf."""
     path = Path(path)
+    try:
+        text = json.dumps(model, indent=2, allow_nan=False) + "\n"
+    except ValueError as exc:
+        raise ValueError(f"{path}: not written: the model holds a non-finite number, which strict JSON cannot "
+                         f"represent ({exc})") from None
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(model, indent=2) + "\n")
+    path.write_text(text)
     return path
 
 

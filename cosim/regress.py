@@ -437,13 +437,13 @@ def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path
     plant_path = Path(plant) if plant is not None else _resolve_ours(manifest["plant"]["modelName"], fmus)
     ctrl_paths = {lab: Path(controller) if controller is not None
                   else _resolve_ours(manifest["controllers"][lab]["modelName"], fmus) for lab in labels}
-    # interface check of the candidates before any run (h of the first scenario)
-    for e in entries[:1]:
-        sc = load_scenario(baseline / e["scenario_file"])
-        n_e = float(sc.plant.get("N_e", sc.operating.get("N_e", 1000.0)))
-        h = 120.0 / n_e if n_e > 0 else None
+    # interface check of the candidates before any run, with each scenario's engine cycle as the master steps it
+    from cosim.cli import cycle_seconds
+
+    for scenario_file in dict.fromkeys(e["scenario_file"] for e in entries):
+        h = cycle_seconds(plant_path, load_scenario(baseline / scenario_file), links=links.get("plant"))
         contract.require_interface(plant_path, "plant", links.get("plant"), h)
-        for p in {str(p) for p in ctrl_paths.values()}:
+        for p in dict.fromkeys(str(p) for p in ctrl_paths.values()):
             contract.require_interface(Path(p), "controller", links.get("controller"), h)
     for role, path, ref in [("plant", plant_path, manifest["plant"])] + \
             [("controller", ctrl_paths[lab], manifest["controllers"][lab]) for lab in labels]:

@@ -102,11 +102,7 @@ class RCCIEngine(CycleSlave):
 
     # -- CycleSlave ---------------------------------------------------------------
     def initialize_model(self) -> None:
-        conditions = OperatingConditions(PR=self.PR, T_in=self.T_in, P_in=self.P_in, N_e=self.N_e)
-        variability = Variability(
-            cv_CA50=self.cv_CA50, cv_IMEP=self.cv_IMEP,
-            noise_CA50=self.noise_CA50, noise_IMEP=self.noise_IMEP, seed=int(self.seed),
-        )
+        conditions, variability = self._settings()
         self._model = RCCIEngineModel(conditions, variability)  # validates, naming a bad parameter
         inputs = self._read_inputs()
         if inputs is None:
@@ -148,11 +144,7 @@ class RCCIEngine(CycleSlave):
                 raise ValueError(f"latched inputs {state['latched']!r}: need two finite numbers (SOI, FQ)")
         clamping = {str(name) for name in state["clamping"]}
         # the parameters are already restored: rebuild the model if they are not the ones it was built with
-        conditions = OperatingConditions(PR=self.PR, T_in=self.T_in, P_in=self.P_in, N_e=self.N_e)
-        variability = Variability(
-            cv_CA50=self.cv_CA50, cv_IMEP=self.cv_IMEP,
-            noise_CA50=self.noise_CA50, noise_IMEP=self.noise_IMEP, seed=int(self.seed),
-        )
+        conditions, variability = self._settings()
         model = self._model
         if model.conditions != conditions or model.variability != variability:
             model = RCCIEngineModel(conditions, variability)
@@ -160,6 +152,15 @@ class RCCIEngine(CycleSlave):
         self._model, self._clock, self._latched, self._clamping = model, clock, latched, clamping
 
     # -- helpers ----------------------------------------------------------------
+    def _settings(self):
+        """(OperatingConditions, Variability) of the current parameter values (not yet validated)."""
+        conditions = OperatingConditions(PR=self.PR, T_in=self.T_in, P_in=self.P_in, N_e=self.N_e)
+        variability = Variability(
+            cv_CA50=self.cv_CA50, cv_IMEP=self.cv_IMEP,
+            noise_CA50=self.noise_CA50, noise_IMEP=self.noise_IMEP, seed=int(self.seed),
+        )
+        return conditions, variability
+
     def _read_inputs(self):
         """Finite inputs clamped to the injector window, or None (logged)."""
         values = []

@@ -4,6 +4,9 @@ cycles and prints CA50 and IMEP; the values must equal what fmpy reads for the s
 
 Run with the setup of docs/other-tools.md ("Non-Python hosts on Linux"): LD_PRELOAD = this
 interpreter's shared libpython, PYTHONHOME = its base prefix, PYTHONPATH = its site-packages (numpy).
+
+Without a C compiler or a shared libpython the tests skip, naming what is missing. Where the C host
+is expected to run (e.g. CI), set RCCI_REQUIRE_C_HOST=1: a missing precondition then fails instead.
 """
 from __future__ import annotations
 
@@ -31,6 +34,18 @@ PARAMETERS = {"cv_CA50": 1.0, "cv_IMEP": 10.0}
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
                                 reason="the C host uses dlopen and LD_PRELOAD: Linux only")
+
+#: "1" where the C-host test must run: a missing precondition fails instead of skipping
+REQUIRE_ENV = "RCCI_REQUIRE_C_HOST"
+NO_SHARED_LIBPYTHON = ("this Python has no shared libpython (Py_ENABLE_SHARED=0 and none mapped): a non-Python "
+                       "host cannot load pythonfmu FMUs with it; use a --enable-shared build (see docs/other-tools.md)")
+
+
+def unavailable(reason: str):
+    """Skip for ``reason``, or fail with it where the C host is required (RCCI_REQUIRE_C_HOST=1)."""
+    if os.environ.get(REQUIRE_ENV) == "1":
+        pytest.fail(f"{REQUIRE_ENV}=1 but {reason}", pytrace=False)
+    pytest.skip(reason)
 
 
 def shared_libpython() -> Path | None:
@@ -69,7 +84,7 @@ def host_environment(libpython: Path) -> dict:
 def host(tmp_path_factory):
     compiler = shutil.which("cc")
     if compiler is None:
-        pytest.skip("no system C compiler: `cc` is not on PATH")
+        unavailable("no system C compiler: `cc` is not on PATH")
     import fmpy
 
     headers = Path(fmpy.__file__).parent / "c-code"
@@ -82,20 +97,38 @@ def host(tmp_path_factory):
     return exe
 
 
+def require_shared_libpython() -> Path:
+    """This interpreter's shared libpython, else :func:`unavailable` (skip, or fail if required)."""
+    libpython = shared_libpython()
+    if libpython is None:
+        unavailable(NO_SHARED_LIBPYTHON)
+    return libpython
+
+
 def test_libpython_is_shared():
-    """The precondition of LD_PRELOAD, stated separately so a static interpreter fails clearly."""
+    """The precondition of LD_PRELOAD, stated separately: with a static interpreter this test skips,
+    naming the cause, and fails with that message where RCCI_REQUIRE_C_HOST=1."""
     print(f"\nPy_ENABLE_SHARED={sysconfig.get_config_var('Py_ENABLE_SHARED')} "
           f"LDLIBRARY={sysconfig.get_config_var('LDLIBRARY')} LIBDIR={sysconfig.get_config_var('LIBDIR')} "
           f"-> {shared_libpython()}")
-    if shared_libpython() is None:
-        pytest.skip("this Python has no shared libpython (Py_ENABLE_SHARED=0 and none mapped): a non-Python "
-                    "host cannot load pythonfmu FMUs with it; use a --enable-shared build (see docs/other-tools.md)")
+    assert require_shared_libpython().is_file()
+
+
+@pytest.mark.parametrize("required, outcome", [(None, pytest.skip.Exception), ("1", pytest.fail.Exception)])
+def test_a_static_interpreter_skips_or_fails_as_stated(monkeypatch, required, outcome):
+    monkeypatch.setattr(sys.modules[__name__], "shared_libpython", lambda: None)
+    if required is None:
+        monkeypatch.delenv(REQUIRE_ENV, raising=False)
+    else:
+        monkeypatch.setenv(REQUIRE_ENV, required)
+    with pytest.raises(outcome) as info:
+        require_shared_libpython()
+    assert "no shared libpython" in str(info.value)
+    assert (REQUIRE_ENV in str(info.value)) == (required == "1")
 
 
 def test_c_host_reads_the_values_fmpy_reads(host, plant_fmu, tmp_path):
-    libpython = shared_libpython()
-    if libpython is None:
-        pytest.skip("no shared libpython for LD_PRELOAD (Py_ENABLE_SHARED=0): see test_libpython_is_shared")
+    libpython = require_shared_libpython()
     md = read_model_description(str(plant_fmu))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     unzipped = tmp_path / "RCCIEngine"

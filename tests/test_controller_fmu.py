@@ -64,7 +64,7 @@ def column(rows, name):
 def test_controller_fmus_validate(controller_fmu):
     assert validate_fmu(str(controller_fmu)) == []
     md = read_model_description(str(controller_fmu))
-    assert contract.check(md, "controller") == []
+    assert contract.interface_problems(md, "controller") == []
     done = subprocess.run([sys.executable, "-m", "cosim", "validate", str(controller_fmu)], capture_output=True, text=True)
     assert done.returncode == 0 and "0 problem(s)" in done.stdout, done.stdout + done.stderr
 

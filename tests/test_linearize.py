@@ -2,12 +2,15 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+from cosim import linearize as lin
 from fmu_controller.linear_model import LinearModel
 
 COMMITTED = Path(__file__).resolve().parents[1] / "models" / "rcci_linear.json"
@@ -49,3 +52,40 @@ def test_linearize_rejects_a_missing_plant(tmp_path):
                            "--out", str(tmp_path / "x.json")], capture_output=True, text=True)
     assert done.returncode != 0
     assert "no such file" in done.stderr and "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("kwargs, text", [
+    ({"cycles": 0}, "cycles = 0: need an integer >= 100"),
+    ({"cycles": 3}, "cycles = 3: need an integer >= 100"),
+    ({"cycles": 99}, "cycles = 99"),
+    ({"cycles": 150.0}, "cycles = 150.0"),
+    ({"seed": -1}, "seed = -1: need an integer >= 0"),
+    ({"seed": 1.5}, "seed = 1.5"),
+    ({"seed": True}, "seed = True"),
+    ({"settle_cycles": 0}, "settle_cycles = 0"),
+    ({"holdout": 1.0}, "holdout = 1.0"),
+    ({"amplitude_FQ": float("nan")}, "amplitude_FQ = nan"),
+])
+def test_identify_rejects_unusable_settings_before_loading_the_fmu(tmp_path, kwargs, text):
+    with pytest.raises(ValueError, match=re.escape(text)):
+        lin.identify(tmp_path / "never_read.fmu", **kwargs)  # refused before the file is even looked at
+
+
+def test_write_model_refuses_non_finite_numbers(tmp_path):
+    out = tmp_path / "m.json"
+    with pytest.raises(ValueError, match="non-finite"):
+        lin.write_model({"fit": {"free_run_nrmse": {"CA50": float("inf")}}}, out)
+    assert not out.exists()
+    lin.write_model({"fit": {"free_run_nrmse": {"CA50": 0.1}}}, out)
+    assert json.loads(out.read_text(), parse_constant=lambda c: pytest.fail(f"non-strict JSON: {c}"))
+
+
+@pytest.mark.parametrize("args, text", [(["--cycles", "3"], "cycles = 3: need an integer >= 100"),
+                                        (["--cycles", "0"], "cycles = 0"), (["--seed", "-1"], "seed = -1")])
+def test_linearize_cli_refuses_unusable_settings_with_exit_2(plant_fmu, tmp_path, args, text):
+    out = tmp_path / "lin.json"
+    done = subprocess.run([sys.executable, "-m", "cosim", "linearize", "--plant", str(plant_fmu), "--out", str(out),
+                           *args], capture_output=True, text=True)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert text in done.stderr and "Traceback" not in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and not out.exists()

@@ -62,7 +62,7 @@ def test_cli_validate_passes_and_checks_contract(plant_fmu):
     assert done.returncode == 0, done.stdout + done.stderr
     assert "0 problem(s)" in done.stdout
     md = read_model_description(str(plant_fmu))
-    assert contract.check(md, "plant") == []
+    assert contract.interface_problems(md, "plant") == []
     assert contract.guess_contract(md) == "plant"
 
 
@@ -70,7 +70,7 @@ def test_cli_validate_fails_on_contract_mismatch(plant_fmu):
     done = subprocess.run([sys.executable, "-m", "cosim", "validate", str(plant_fmu), "--contract", "controller"],
                           capture_output=True, text=True)
     assert done.returncode == 1
-    assert "missing input 'CA50_ref'" in done.stdout
+    assert "controller contract: missing input CA50_ref (Real, CAD)" in done.stdout
 
 
 def test_units_and_variabilities_in_model_description(plant_fmu):
@@ -326,3 +326,23 @@ def test_cli_reports_a_missing_fmu_in_one_line(tmp_path):
                           capture_output=True, text=True)
     assert done.returncode == 2
     assert "no such file" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_initialization_and_state_restore_build_the_model_from_the_same_settings():
+    """One place turns the parameters into the engine model's settings (the slave class, no FMU binary)."""
+    from fmu_plant.engine import OperatingConditions, Variability
+    from fmu_plant.rcci_engine_fmu import RCCIEngine
+
+    slave = RCCIEngine(instance_name="t")
+    slave.PR, slave.N_e, slave.cv_CA50, slave.seed = 30.0, 1500.0, 1.0, 7
+    conditions, variability = slave._settings()
+    assert conditions == OperatingConditions(PR=30.0, T_in=slave.T_in, P_in=slave.P_in, N_e=1500.0)
+    assert variability == Variability(cv_CA50=1.0, cv_IMEP=slave.cv_IMEP, noise_CA50=slave.noise_CA50,
+                                      noise_IMEP=slave.noise_IMEP, seed=7)
+    slave.initialize_model()
+    assert (slave._model.conditions, slave._model.variability) == (conditions, variability)
+    state = slave.model_state()
+    slave.N_e, slave.seed = 2000.0, 8  # as if the parameters of another instance were restored
+    slave.restore_model_state(state)
+    assert (slave._model.conditions, slave._model.variability) == slave._settings()
+    assert slave._model.conditions.N_e == 2000.0 and slave._model.variability.seed == 8
