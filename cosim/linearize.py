@@ -30,6 +30,7 @@ from typing import Dict, Optional
 import numpy as np
 
 from cosim.fmu_io import FMUInstance, read_description
+from cosim.openloop import cycle_period
 
 STATES = ("CA50", "T_soc", "P_soc", "IMEP")
 INPUTS = ("SOI", "FQ")
@@ -65,7 +66,7 @@ def collect(plant_path, u: np.ndarray, u0: np.ndarray, settle_cycles: int,
     """
     parameters = dict(parameters or {})
     with FMUInstance(plant_path, "plant") as plant:
-        period = 120.0 / float(parameters.get("N_e", plant.variable("N_e").start))
+        period = cycle_period(plant, parameters)
         plant.set(dict(zip(INPUTS, u0)))
         plant.initialize(0.0, parameters)
         k = 0

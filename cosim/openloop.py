@@ -10,6 +10,7 @@ from typing import Mapping, Optional, Sequence, Tuple
 
 from cosim.fmu_io import FMUInstance
 from cosim.results import ResultWriter
+from cosim.scenario import engine_speed
 
 PLANT_OUTPUTS = ("CA50", "IMEP", "T_soc", "P_soc", "SOC", "misfire", "cycle")
 
@@ -22,8 +23,10 @@ def start_value(fmu: FMUInstance, name: str) -> float:
 
 
 def cycle_period(fmu: FMUInstance, parameters: Mapping[str, object]) -> float:
-    """Engine-cycle length [s] = 120 / N_e."""
-    return 120.0 / float(parameters.get("N_e", start_value(fmu, "N_e")))
+    """Engine-cycle length [s] = 120 / N_e: the N_e given, else the FMU's start value
+    (the master's rule, :func:`cosim.scenario.engine_speed`; ValueError unless N_e > 0)."""
+    start = fmu.variables["N_e"].start if "N_e" in fmu.variables else None
+    return 120.0 / engine_speed(parameters.get("N_e"), start)
 
 
 def run_openloop(plant_path, csv_path, schedule: Sequence[Tuple[int, float, float]] = DEMO_SCHEDULE,

@@ -244,13 +244,14 @@ def merge(*dicts: Mapping[str, object]) -> Dict[str, object]:
 DEFAULT_N_E = 1000.0  # rpm, if neither the plant nor the scenario gives an engine speed
 
 
-def engine_speed(given: Optional[float], fmu_start: Optional[float], scenario: "Scenario") -> float:
+def engine_speed(given: Optional[float], fmu_start: Optional[float], scenario: Optional["Scenario"] = None) -> float:
     """N_e [rpm] of the cycle clock (one cycle = 120/N_e s).
 
     The plant parameter set for the run, else the plant FMU's start value, else
     the scenario's ``[operating] N_e``, else 1000 rpm; ValueError unless > 0.
     """
-    for value in (given, fmu_start, scenario.operating.get("N_e"), DEFAULT_N_E):
+    operating = scenario.operating.get("N_e") if scenario is not None else None
+    for value in (given, fmu_start, operating, DEFAULT_N_E):
         if value is not None:
             break
     try:
