@@ -49,6 +49,32 @@ SPECS = {
 }
 
 
+#: our controller FMUs, selectable by name wherever a controller FMU is accepted
+OUR_CONTROLLERS = ("PSSC", "DSMC")
+
+
+def ensure_fmus(names, out_dir: Path = DEFAULT_OUT, echo=print) -> List[Path]:
+    """Paths of our FMUs in ``out_dir``, building those that are missing."""
+    out_dir = Path(out_dir)
+    missing = [n for n in names if not (out_dir / f"{n}.fmu").is_file()]
+    if missing:
+        echo(f"building {', '.join(missing)} into {out_dir} ...")
+        build(missing, out_dir)
+    return [out_dir / f"{n}.fmu" for n in names]
+
+
+def plant_fmu(value: Optional[str] = None, fmus: Optional[Path] = None) -> Path:
+    """--plant: a path, or (None) our engine FMU in ``fmus`` (default models/fmu/), built if missing."""
+    return Path(value) if value else ensure_fmus(["RCCIEngine"], Path(fmus or DEFAULT_OUT))[0]
+
+
+def controller_fmu(value: Optional[str] = None, fmus: Optional[Path] = None) -> Path:
+    """--controller: a path, or the name of one of our controller FMUs (default PSSC), built if missing."""
+    if value is None or value in OUR_CONTROLLERS:
+        return ensure_fmus([value or OUR_CONTROLLERS[0]], Path(fmus or DEFAULT_OUT))[0]
+    return Path(value)
+
+
 def package_dir(package: str) -> Path:
     return Path(importlib.import_module(package).__file__).parent
 

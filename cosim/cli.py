@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import List, Optional
 
 from cosim import build as build_mod
 from cosim.fmu_io import FMUError
@@ -35,20 +35,11 @@ def _validate(args) -> int:
     return EXIT_FAIL if problems else EXIT_OK
 
 
-def ensure_fmus(names, out_dir: Path) -> List[Path]:
-    """Paths of our FMUs in ``out_dir``, building those that are missing."""
-    missing = [n for n in names if not (out_dir / f"{n}.fmu").is_file()]
-    if missing:
-        print(f"building {', '.join(missing)} into {out_dir} ...")
-        build_mod.build(missing, out_dir)
-    return [out_dir / f"{n}.fmu" for n in names]
-
-
 def _demo(args) -> int:
     from cosim.openloop import run_openloop
     from cosim.plotting import plot_cycles
 
-    plant = Path(args.plant) if args.plant else ensure_fmus(["RCCIEngine"], Path(build_mod.DEFAULT_OUT))[0]
+    plant = build_mod.plant_fmu(args.plant)
     out = Path(args.out)
     csv = run_openloop(plant, out / "openloop.csv")
     png = plot_cycles(csv, [("CA50",), ("IMEP",), ("T_soc",), ("P_soc",), ("SOI",), ("FQ",)], out / "openloop.png",
@@ -60,7 +51,7 @@ def _demo(args) -> int:
 def _linearize(args) -> int:
     from cosim import linearize as lin
 
-    plant = Path(args.plant) if args.plant else ensure_fmus(["RCCIEngine"], Path(build_mod.DEFAULT_OUT))[0]
+    plant = build_mod.plant_fmu(args.plant)
     u0 = None if args.soi is None and args.fq is None else [args.soi, args.fq]
     if u0 is not None and None in u0:
         raise ValueError("give both --soi and --fq, or neither")
@@ -71,28 +62,22 @@ def _linearize(args) -> int:
     return EXIT_OK
 
 
-def _controller_path(value: Optional[str]) -> Path:
-    """--controller: a path, or the name of one of our controller FMUs (PSSC, DSMC)."""
-    if value is None or value in ("PSSC", "DSMC"):
-        return ensure_fmus([value or "PSSC"], Path(build_mod.DEFAULT_OUT))[0]
-    return Path(value)
-
-
 def _run(args) -> int:
-    from cosim import master, metrics
+    from cosim import master, metrics, plan
     from cosim.plotting import plot_runs
     from cosim.scenario import load_map, load_scenario, parse_overrides
 
     scenario = load_scenario(args.scenario or "fig2")
-    plant = Path(args.plant) if args.plant else ensure_fmus(["RCCIEngine"], Path(build_mod.DEFAULT_OUT))[0]
-    controller = _controller_path(args.controller)
+    plant = build_mod.plant_fmu(args.plant)
+    controller = build_mod.controller_fmu(args.controller)
     cmap = load_map(args.map) if args.map else None
     out = Path(args.out) if args.out else Path("results") / scenario.name
     overrides = parse_overrides(args.set)
-    _require_interfaces(plant, [controller], cmap, scenario, overrides)
+    plan.require_interfaces(plant, [controller], scenario, cmap, overrides)
+    run_plan = plan.make_plan(plant, controller, scenario, order=args.order, cmap=cmap, overrides=overrides,
+                              cycles=args.cycles)
     try:
-        result = master.run(plant, controller, scenario, out, order=args.order, cmap=cmap,
-                            overrides=overrides, cycles=args.cycles)
+        result = master.execute(run_plan, out)
     except master.CosimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAIL
@@ -112,8 +97,8 @@ def _paper(args) -> int:
 
     out = Path(args.out)
     fmus = Path(args.fmus)
-    plant = Path(args.plant) if args.plant else ensure_fmus(["RCCIEngine"], fmus)[0]
-    ctrls = dict(zip(paper.CONTROLLERS, ensure_fmus(list(paper.CONTROLLERS), fmus)))
+    plant = build_mod.plant_fmu(args.plant, fmus)
+    ctrls = dict(zip(paper.CONTROLLERS, build_mod.ensure_fmus(list(paper.CONTROLLERS), fmus)))
     results = paper.run_all(plant, ctrls, out, scenarios=args.only or paper.SCENARIOS, cycles=args.cycles,
                             order=args.order)
     summary = paper.write_summary(results, out, header=f"Plant `{plant}`, controllers "
@@ -141,66 +126,6 @@ def _plot(args) -> int:
     return EXIT_OK
 
 
-def cycle_seconds(plant, scenario, overrides=None, links=None) -> Optional[float]:
-    """One engine cycle [s] as the master will step it, for the interface check before a run.
-
-    The same rule as :func:`cosim.master.run`: :func:`cosim.scenario.engine_speed`
-    of the plant's ``N_e`` as the run sets it (``--set``, the scenario's
-    ``[plant]``, its ``[operating]``), else the plant FMU's start value, else the
-    scenario's ``[operating] N_e``, else 1000 rpm; all through the map link of
-    ``N_e`` (``links``: contract name -> :class:`cosim.scenario.Link`). None if
-    a given value is not a number (the run reports it); ValueError unless the
-    speed is finite and > 0.
-    """
-    from cosim.fmu_io import parse_description
-    from cosim.scenario import Link, engine_speed
-
-    links = links or {}
-    variables = {v.name: v for v in parse_description(plant).modelVariables}
-    n_e = links.get("N_e", Link("N_e"))
-    given = start = None
-    if n_e.name in variables:
-        start = variables[n_e.name].start
-        for values in (scenario.operating, scenario.plant, (overrides or {}).get("plant", {})):  # later wins
-            for name, value in values.items():
-                link = links.get(name, Link(name))
-                if link.name == n_e.name:  # contract name or FMU name: the value in the FMU's units
-                    given = (value, link)
-    try:
-        given = None if given is None else n_e.to_contract(float(given[1].to_fmu(given[0])))
-        start = None if start is None else n_e.to_contract(float(start))
-    except (TypeError, ValueError):
-        return None
-    return 120.0 / engine_speed(given, start, scenario)
-
-
-def _require_interfaces(plant: Path, controllers: Sequence[Path], cmap, scenario, overrides=None) -> None:
-    """Refuse (contract.InterfaceError, exit 2) a plant or a controller that does not fulfil its contract."""
-    from cosim import contract
-
-    cmap = cmap or {}
-    h = cycle_seconds(plant, scenario, overrides, cmap.get("plant"))
-    contract.require_interface(plant, "plant", cmap.get("plant"), h)
-    for controller in dict.fromkeys(controllers):
-        contract.require_interface(controller, "controller", cmap.get("controller"), h)
-
-
-def _controller_labels(values: Sequence[str]) -> Dict[str, str]:
-    """--record --controller values -> label (our name, else the FMU's modelName); ValueError on a duplicate."""
-    from cosim.fmu_io import read_description
-
-    labels: Dict[str, List[str]] = {}
-    for value in values:
-        label = value if value in ("PSSC", "DSMC") else read_description(value).modelName
-        labels.setdefault(label, []).append(value)
-    dup = {label: given for label, given in labels.items() if len(given) > 1}
-    if dup:
-        raise ValueError("--controller: the baseline labels each controller by its model name, and "
-                         + "; ".join(f"{', '.join(given)} share the label {label!r}" for label, given in dup.items())
-                         + ": give each model once")
-    return {given[0]: label for label, given in labels.items()}
-
-
 def _regress(args) -> int:
     from cosim import regress
 
@@ -212,18 +137,19 @@ def _regress(args) -> int:
     if cmap is not None and not cmap.is_file():
         raise OSError(f"{cmap}: no such file")
     if args.record:
+        from cosim.plan import require_interfaces
         from cosim.scenario import load_map, load_scenario
 
         fmus = Path(args.fmus) if args.fmus else Path(build_mod.DEFAULT_OUT)
-        plant = Path(args.plant) if args.plant else ensure_fmus(["RCCIEngine"], fmus)[0]
+        plant = build_mod.plant_fmu(args.plant, fmus)
         if args.controller:
-            ctrls = {label: _controller_path(c) for c, label in _controller_labels(args.controller).items()}
+            ctrls = {label: build_mod.controller_fmu(c) for c, label in regress.controller_labels(args.controller).items()}
         else:
-            ctrls = dict(zip(regress.DEFAULT_CONTROLLERS, ensure_fmus(list(regress.DEFAULT_CONTROLLERS), fmus)))
+            ctrls = dict(zip(regress.DEFAULT_CONTROLLERS, build_mod.ensure_fmus(list(regress.DEFAULT_CONTROLLERS), fmus)))
         scenarios = args.scenarios or list(regress.DEFAULT_SCENARIOS)
         links = load_map(cmap) if cmap else {}
         for sc in scenarios:
-            _require_interfaces(plant, list(ctrls.values()), links, load_scenario(sc))
+            require_interfaces(plant, list(ctrls.values()), load_scenario(sc), links)
         manifest = regress.record(args.record, plant, ctrls, scenarios, cycles=args.cycles, order=args.order,
                                   cmap=cmap, tolerances=tolerances, jobs=jobs)
         print(f"baseline: {Path(args.record) / regress.MANIFEST} ({len(manifest['entries'])} runs)")
@@ -234,7 +160,7 @@ def _regress(args) -> int:
         raise ValueError("--controller: one candidate controller FMU per comparison")
     controller = None
     if args.controller:
-        controller = _controller_path(args.controller[0])
+        controller = build_mod.controller_fmu(args.controller[0])
     report = regress.compare(args.baseline, plant=Path(args.plant) if args.plant else None, controller=controller,
                              cmap=cmap, scenarios=args.scenarios, tolerances=tolerances, ignore=args.ignore or (),
                              report_dir=args.report, compare_to=args.compare_to, jobs=jobs, fmus=args.fmus)
@@ -246,13 +172,14 @@ def _regress(args) -> int:
 
 def _export_ssp(args) -> int:
     from cosim import ssp
+    from cosim.plan import require_interfaces
     from cosim.scenario import load_scenario, parse_overrides
 
     scenario = load_scenario(args.scenario or "fig4a")
-    plant = Path(args.plant) if args.plant else ensure_fmus(["RCCIEngine"], Path(build_mod.DEFAULT_OUT))[0]
-    controller = _controller_path(args.controller)
+    plant = build_mod.plant_fmu(args.plant)
+    controller = build_mod.controller_fmu(args.controller)
     overrides = parse_overrides(args.set)
-    _require_interfaces(plant, [controller], None, scenario, overrides)
+    require_interfaces(plant, [controller], scenario, None, overrides)
     out = ssp.export(plant, controller, scenario, Path(args.out), cycles=args.cycles, overrides=overrides,
                      target_cycle=args.target_cycle)
     problems = ssp.validate(out.path)

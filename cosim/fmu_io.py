@@ -7,6 +7,7 @@ the FMI call and the FMU's own log lines.
 from __future__ import annotations
 
 import atexit
+import hashlib
 import itertools
 import os
 import shutil
@@ -91,6 +92,15 @@ loaded_any = False
 
 class FMUError(Exception):
     """A failed FMU: unusable file, unknown variable, or a failing FMI call."""
+
+
+def sha256(path) -> str:
+    """SHA-256 of a file (an FMU, a scenario), hex."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def parse_description(path):

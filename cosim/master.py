@@ -1,5 +1,10 @@
 """Co-simulation master: one engine (plant) FMU in closed loop with one controller FMU.
 
+:func:`execute` runs a :class:`cosim.plan.RunPlan`, which :func:`cosim.plan.make_plan`
+resolved once from the scenario, the map and the overrides; :func:`run` does both.
+The stages of a run (:class:`_Run`): open the FMUs, initialize them, write the
+metadata, step the cycles, complete the metadata.
+
 The master knows FMI only (through :class:`cosim.fmu_io.FMUInstance`); any
 plant and controller that fulfil the interface contracts of
 :mod:`cosim.contract`, possibly through a connection map
@@ -60,7 +65,6 @@ so far stay in the CSV. Map or parameter names an FMU lacks raise
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import platform
 import sys
@@ -70,21 +74,13 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence
 
-from cosim.fmu_io import FMUError, FMUInstance, convert_value
+from cosim.fmu_io import FMUError, FMUInstance, sha256
+from cosim.plan import DELAY, ORDERS, PLANT_INPUTS, CTRL_INPUTS, RunPlan, SidePlan, make_plan
 from cosim.results import ResultWriter, _literal
-from cosim.scenario import ConnectionMap, Link, Scenario, controller_values, engine_speed, merge
+from cosim.scenario import ConnectionMap, Scenario, merge
 
-ORDERS = ("gauss-seidel", "jacobi")
-#: loop delay in cycles from a measurement to the first command that uses it being applied
-DELAY = {"gauss-seidel": 1, "jacobi": 2}
+__all__ = ["run", "execute", "CosimError", "RunResult", "DELAY", "ORDERS", "package_versions"]
 
-PLANT_INPUTS = ("SOI", "FQ")
-PLANT_OUTPUTS = ("CA50", "IMEP")
-PLANT_OPTIONAL = ("T_soc", "P_soc", "SOC")
-CTRL_INPUTS = ("CA50", "IMEP", "CA50_ref", "IMEP_ref")
-CTRL_OUTPUTS = ("SOI", "FQ")
-CTRL_OPTIONAL = ("CA50_adm", "IMEP_adm", "T_soc_est", "P_soc_est")
-BOUND_NAMES = ("SOI_min", "SOI_max", "FQ_min", "FQ_max", "CA50_min", "CA50_max", "IMEP_min", "IMEP_max")
 VERSION_PACKAGES = ("rcci-cosim", "fmpy", "pythonfmu", "numpy", "scipy", "qpsolvers", "daqp", "clarabel", "matplotlib")
 
 
@@ -157,14 +153,6 @@ class Progress:
             self.stream.flush()
 
 
-def sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def package_versions() -> Dict[str, Optional[str]]:
     from importlib import metadata
 
@@ -178,66 +166,14 @@ def package_versions() -> Dict[str, Optional[str]]:
 
 
 class _Side:
-    """One FMU with its connection-map links (contract name -> FMU variable)."""
+    """One instantiated FMU of a plan: reads and writes contract names in contract units."""
 
-    def __init__(self, role: str, path, links: Mapping[str, Link]):
-        self.role, self.path = role, Path(path)
-        self.links = dict(links or {})
-        self.fmu = FMUInstance(self.path, role)
-        md = self.fmu.description
-        missing = sorted({link.name for link in self.links.values()} - set(self.fmu.variables))
-        if missing:
-            self.fmu.close()
-            raise FMUError(f"{role} FMU {self.path}: the connection map names variable(s) {', '.join(missing)} "
-                           f"it does not have; its variables: {', '.join(sorted(self.fmu.variables))}")
-        self.model_name = md.modelName
-
-    def link(self, name: str) -> Link:
-        return self.links.get(name, Link(name))
-
-    def has(self, name: str) -> bool:
-        return self.link(name).name in self.fmu.variables
-
-    def require(self, names: Sequence[str], causality: str) -> None:
-        for name in names:
-            link = self.link(name)
-            v = self.fmu.variables.get(link.name)
-            if v is None:
-                via = f" (mapped to {link.name!r})" if link.name != name else ""
-                raise FMUError(f"{self.role} FMU {self.path}: has no {causality} {name!r}{via}; its variables: "
-                               f"{', '.join(sorted(self.fmu.variables))} (use a connection map, --map)")
-            if v.causality != causality:
-                raise FMUError(f"{self.role} FMU {self.path}: {link.name!r} has causality {v.causality!r}, "
-                               f"the master needs an {causality} for {name!r}")
-
-    def parameters(self, values: Mapping[str, object], strict: bool = True) -> Dict[str, object]:
-        """Contract/FMU names -> FMU names with converted values; unknown names raise (or are dropped)."""
-        out: Dict[str, object] = {}
-        for name, value in values.items():
-            link = self.link(name)
-            v = self.fmu.variables.get(link.name)
-            if v is None:
-                if strict:
-                    self.fmu.variable(link.name)  # raises, listing the FMU's variables
-                continue
-            if v.causality not in ("parameter", "input"):
-                raise FMUError(f"{self.role} FMU {self.path}: {link.name!r} is an {v.causality}, not a parameter")
-            if not link.identity:
-                try:
-                    value = link.to_fmu(value)
-                except (TypeError, ValueError):
-                    raise FMUError(f"{self.role}: {name} = {value!r}: a mapped parameter needs a number") from None
-            kind = "Integer" if v.type == "Enumeration" else v.type
-            out[link.name] = convert_value(kind, value, link.name, f"{self.role} FMU {self.path.name}")
-        return out
-
-    def start(self, name: str):
-        v = self.fmu.variables.get(self.link(name).name)
-        return None if v is None or v.start is None else v.start
+    def __init__(self, plan: SidePlan):
+        self.plan, self.role, self.path, self.model_name = plan, plan.role, plan.path, plan.model_name
+        self.fmu = FMUInstance(self.path, self.role)
 
     def reader(self, names: Sequence[str]):
-        """Read contract names (values in contract units)."""
-        links = [self.link(n) for n in names]
+        links = [self.plan.link(n) for n in names]
         raw = self.fmu.reader([link.name for link in links])
         if all(link.identity for link in links):
             return raw
@@ -245,19 +181,21 @@ class _Side:
         return lambda: [f(v) for f, v in zip(conv, raw())]
 
     def writer(self, names: Sequence[str]):
-        """Write contract names (values in contract units)."""
-        links = [self.link(n) for n in names]
+        links = [self.plan.link(n) for n in names]
         raw = self.fmu.writer([link.name for link in links])
         if all(link.identity for link in links):
             return raw
         conv = [link.to_fmu for link in links]
         return lambda values: raw([f(v) for f, v in zip(conv, values)])
 
-    def describe(self) -> dict:
-        md = self.fmu.description
-        return {"path": str(self.path), "sha256": sha256(self.path), "guid": md.guid, "modelName": md.modelName,
-                "generationTool": md.generationTool, "fmiVersion": md.fmiVersion,
-                "map": {k: {"name": v.name, "scale": v.scale, "offset": v.offset} for k, v in self.links.items()}}
+    def initialize(self, t0: float, parameters) -> None:
+        """Initialize; an error the FMU logs while doing so stops the run before it starts, as unusable
+        input (our FMUs report invalid parameters that way)."""
+        mark = len(self.fmu.log)
+        self.fmu.initialize(t0, parameters)
+        errors = [text.strip() for label, text in self.fmu.log[mark:] if label in ("ERROR", "FATAL")]
+        if errors:
+            raise FMUError(f"{self.role} FMU {self.path.name}: initialization failed: {errors[-1]}")
 
 
 def _message(exc: Exception, side: _Side, k: int) -> str:
@@ -273,130 +211,106 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
         cmap: Optional[ConnectionMap] = None, overrides: Optional[Mapping[str, Mapping[str, object]]] = None,
         cycles: Optional[int] = None, t0: float = 0.0, stem: Optional[str] = None,
         progress: Optional[bool] = None) -> RunResult:
-    """Co-simulate ``scenario``; write CSV, timing CSV and metadata into ``out_dir``.
+    """Co-simulate ``scenario``: :func:`cosim.plan.make_plan`, then :func:`execute`."""
+    plan = make_plan(plant_path, controller_path, scenario, order=order, cmap=cmap, overrides=overrides,
+                     cycles=cycles, t0=t0)
+    return execute(plan, out_dir, stem=stem, progress=progress)
 
-    Returns the :class:`RunResult`; raises :class:`CosimError` (with ``.result``)
-    if an FMU fails while stepping, :class:`FMUError`/``ValueError`` for unusable input.
-    """
-    order = order or scenario.order or "gauss-seidel"
-    if order not in ORDERS:
-        raise ValueError(f"step order {order!r}: use one of {', '.join(ORDERS)}")
-    n_cycles = int(cycles if cycles is not None else scenario.cycles)
-    if n_cycles < 1:
-        raise ValueError(f"cycles = {n_cycles}: must be >= 1")
-    cmap = cmap or {}
-    overrides = overrides or {}
-    started = time.perf_counter()
 
-    plant = ctrl = side = None
-    try:
-        plant = _Side("plant", plant_path, cmap.get("plant", {}))
-        ctrl = _Side("controller", controller_path, cmap.get("controller", {}))
-        plant.require(PLANT_INPUTS, "input")
-        plant.require(PLANT_OUTPUTS, "output")
-        ctrl.require(CTRL_INPUTS, "input")
-        ctrl.require(CTRL_OUTPUTS, "output")
+class _Run:
+    """The stages of executing one plan: open, initialize, record the metadata, step, finish."""
 
-        # -- parameters: operating (if present) < seed < scenario section < --set
-        seed = {"seed": scenario.seed} if scenario.seed is not None else {}
-        ignored = sorted(n for n in merge(scenario.operating, seed) if not plant.has(n))
-        p_params = merge(plant.parameters(merge(scenario.operating, seed), strict=False),
-                         plant.parameters(scenario.plant), plant.parameters(overrides.get("plant", {})))
-        n_e_link = plant.link("N_e")
-        given = p_params.get(n_e_link.name)
-        start = plant.start("N_e") if plant.has("N_e") else None
-        n_e = engine_speed(None if given is None else n_e_link.to_contract(float(given)),
-                           None if start is None else n_e_link.to_contract(float(start)), scenario)
-        h = 120.0 / n_e
-        c_values = controller_values(scenario, overrides, ctrl.has("N_e"), n_e,
-                                     controller_has_delay=ctrl.has("delay_cycles"), loop_delay=DELAY[order])
-        c_params = merge(ctrl.parameters(c_values), ctrl.parameters(overrides.get("controller", {})))
-
-        # -- columns
-        p_opt = [n for n in PLANT_OPTIONAL if plant.has(n)]
-        has_misfire = plant.has("misfire")
-        c_opt = [n for n in CTRL_OPTIONAL if ctrl.has(n)]
-        has_status, has_solve = ctrl.has("status"), ctrl.has("solve_time")
-        adm = [n for n in ("CA50_adm", "IMEP_adm") if n in c_opt]
-        est = [n for n in c_opt if n not in adm]
-        columns = (["cycle", "CA50_ref", "IMEP_ref"] + adm + ["CA50", "IMEP", "SOI", "FQ"] + est + p_opt
-                   + (["status"] if has_status else []) + (["misfire"] if has_misfire else []))
+    def __init__(self, plan: RunPlan, out_dir, stem: Optional[str]):
+        self.plan = plan
+        self.started = time.perf_counter()
         out_dir = Path(out_dir)
-        stem = stem or ctrl.model_name
-        result = RunResult(csv=out_dir / f"{stem}.csv", meta=out_dir / f"{stem}.json",
-                           timing=out_dir / f"{stem}_timing.csv" if has_solve else None, cycles=n_cycles,
-                           columns=columns, scenario=scenario.name, controller=ctrl.model_name,
-                           plant=plant.model_name, order=order)
+        stem = stem or plan.controller.model_name
+        self.result = RunResult(
+            csv=out_dir / f"{stem}.csv", meta=out_dir / f"{stem}.json",
+            timing=out_dir / f"{stem}_timing.csv" if plan.has_solve_time else None, cycles=plan.cycles,
+            columns=plan.columns, scenario=plan.scenario.name, controller=plan.controller.model_name,
+            plant=plan.plant.model_name, order=plan.order)
+        self.plant: Optional[_Side] = None
+        self.ctrl: Optional[_Side] = None
+        self.side: Optional[_Side] = None  # the FMU being called (for error messages)
+        self.meta: dict = {}
 
-        # -- initialization: controller first, the plant starts at the controller's initial command
-        side, k = ctrl, 0
-        _initialize(ctrl, t0, c_params)
-        c_names = list(CTRL_OUTPUTS) + adm + est + (["status"] if has_status else []) + \
-            (["solve_time"] if has_solve else [])
-        c_read = ctrl.reader(c_names)
-        c = c_read()
-        bound_names = [n for n in BOUND_NAMES if ctrl.has(n)]
-        result.bounds = dict(zip(bound_names, (float(v) for v in ctrl.reader(bound_names)()))) if bound_names else {}
-        side = plant
-        init_inputs = plant.parameters(dict(zip(PLANT_INPUTS, c[:2])))
-        _initialize(plant, t0, merge(p_params, init_inputs))
-        p_names = list(PLANT_OUTPUTS) + p_opt + (["misfire"] if has_misfire else [])
-        p_read = plant.reader(p_names)
-        y = p_read()
+    def open(self) -> None:
+        self.plant = _Side(self.plan.plant)
+        self.ctrl = _Side(self.plan.controller)
 
-        meta = {
-            "scenario": {"name": scenario.name, "path": str(scenario.path) if scenario.path else None,
-                         "sha256": sha256(scenario.path) if scenario.path else None,
-                         "description": scenario.description, "targets": scenario.targets},
-            "order": order, "loop_delay_cycles": DELAY[order], "t0": t0, "h": h, "N_e": n_e,
-            "cycles": n_cycles, "cycles_done": 0, "completed": False, "error": None, "seed": scenario.seed,
-            "fmus": {"plant": plant.describe(), "controller": ctrl.describe()},
-            "parameters": {"plant": {k_: _jsonable(v) for k_, v in p_params.items()},
-                           "controller": {k_: _jsonable(v) for k_, v in c_params.items()}},
-            "operating_not_applied": ignored,
-            "initial": {"plant_inputs": dict(zip(PLANT_INPUTS, c[:2])), "plant_outputs": dict(zip(p_names, y))},
-            "bounds": result.bounds, "columns": ["time"] + columns,
-            "files": {"csv": result.csv.name, "timing": result.timing.name if result.timing else None},
+    def initialize(self):
+        """Controller first; the plant starts at the controller's initial command. Returns (c, y)."""
+        plan, ctrl, plant = self.plan, self.ctrl, self.plant
+        self.side = ctrl
+        ctrl.initialize(plan.t0, plan.controller_parameters)
+        c = ctrl.reader(plan.controller_outputs)()
+        if plan.bounds:
+            self.result.bounds = dict(zip(plan.bounds, (float(v) for v in ctrl.reader(plan.bounds)())))
+        self.side = plant
+        init_inputs = plan.plant.parameters(dict(zip(PLANT_INPUTS, c[:2])))
+        plant.initialize(plan.t0, merge(plan.plant_parameters, init_inputs))
+        y = plant.reader(plan.plant_outputs)()
+        return c, y
+
+    def write_metadata(self, c, y) -> None:
+        plan, sc = self.plan, self.plan.scenario
+        self.meta = {
+            "scenario": {"name": sc.name, "path": str(sc.path) if sc.path else None,
+                         "sha256": sha256(sc.path) if sc.path else None,
+                         "description": sc.description, "targets": sc.targets},
+            "order": plan.order, "loop_delay_cycles": plan.loop_delay, "t0": plan.t0, "h": plan.h, "N_e": plan.n_e,
+            "cycles": plan.cycles, "cycles_done": 0, "completed": False, "error": None, "seed": sc.seed,
+            "fmus": {"plant": plan.plant.describe(), "controller": plan.controller.describe()},
+            "parameters": {"plant": {k: _jsonable(v) for k, v in plan.plant_parameters.items()},
+                           "controller": {k: _jsonable(v) for k, v in plan.controller_parameters.items()}},
+            "operating_not_applied": plan.operating_not_applied,
+            "initial": {"plant_inputs": dict(zip(PLANT_INPUTS, c[:2])),
+                        "plant_outputs": dict(zip(plan.plant_outputs, y))},
+            "bounds": self.result.bounds, "columns": ["time"] + plan.columns,
+            "files": {"csv": self.result.csv.name, "timing": self.result.timing.name if self.result.timing else None},
             "versions": package_versions(), "platform": platform.platform(),
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         }
-        _write_meta(result.meta, meta)
+        _write_meta(self.result.meta, self.meta)
 
-        # -- the loop (pre-resolved value references, no per-cycle dicts)
-        targets = scenario.target_table(n_cycles)
-        r_ca, r_im = targets["CA50"], targets["IMEP"]
-        p_write = plant.writer(PLANT_INPUTS)
-        c_write = ctrl.writer(CTRL_INPUTS)
+    def step(self, c, y, progress: Optional[bool]) -> None:
+        """The cycle loop (pre-resolved value references, no per-cycle dicts); rows streamed as they come."""
+        plan, plant, ctrl, result = self.plan, self.plant, self.ctrl, self.result
+        t0, h, n_cycles = plan.t0, plan.h, plan.cycles
+        r_ca, r_im = plan.targets["CA50"], plan.targets["IMEP"]
+        p_read, c_read = plant.reader(plan.plant_outputs), ctrl.reader(plan.controller_outputs)
+        p_write, c_write = plant.writer(PLANT_INPUTS), ctrl.writer(CTRL_INPUTS)
         p_step, c_step = plant.fmu.stepper(), ctrl.fmu.stepper()
-        n_adm, n_est, n_popt = len(adm), len(est), len(p_opt)
-        i_est = 2 + n_adm
-        i_status = i_est + n_est
-        i_solve = i_status + (1 if has_status else 0)
-        bar = Progress(n_cycles, f"{scenario.name}/{ctrl.model_name}", enabled=progress)
-        jacobi = order == "jacobi"
-        rows = _Rows(result.csv, columns)
-        timing = _Rows(result.timing, ["cycle", "solve_time"]) if has_solve else None
+        i_est = 2 + len(plan.admissible)
+        i_status = i_est + len(plan.estimates)
+        i_solve = i_status + (1 if plan.has_status else 0)
+        n_popt, has_status, has_misfire = len(plan.plant_optional), plan.has_status, plan.has_misfire
+        bar = Progress(n_cycles, f"{plan.scenario.name}/{ctrl.model_name}", enabled=progress)
+        jacobi = plan.order == "jacobi"
+        rows = _Rows(result.csv, plan.columns)
+        timing = _Rows(result.timing, ["cycle", "solve_time"]) if plan.has_solve_time else None
         loop_start = time.perf_counter()
         try:
             for k in range(1, n_cycles + 1):
                 t = t0 + (k - 1) * h
                 if jacobi:
-                    side = plant
+                    self.side = plant
                     p_write(c[:2])
-                    side = ctrl
+                    self.side = ctrl
                     c_write((y[0], y[1], r_ca[k], r_im[k]))
-                    side = plant
+                    self.side = plant
                     p_step(t, h)
-                    side = ctrl
+                    self.side = ctrl
                     c_step(t, h)
-                    side = plant
+                    self.side = plant
                     y = p_read()
                 else:
-                    side = plant
+                    self.side = plant
                     p_write(c[:2])
                     p_step(t, h)
                     y = p_read()
-                    side = ctrl
+                    self.side = ctrl
                     c_write((y[0], y[1], r_ca[k], r_im[k]))
                     c_step(t, h)
                 tk = t0 + k * h
@@ -412,48 +326,63 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
                     row.append(bool(y[-1]))
                 rows.write_seq(tk, row)
                 result.cycles_done = k
-                side = ctrl
+                self.side = ctrl
                 c = c_read()
                 if timing is not None:  # the controller step at the end of cycle k
                     timing.write_seq(tk, (k, c[i_solve]))
                 bar.update(k)
-        except FMUError as exc:  # carries the failing FMU's own log lines (cosim.fmu_io)
-            result.error = _message(exc, side, result.cycles_done + 1)
-            fail_status = getattr(exc, "status", None) or 3
         finally:
             result.loop_seconds = time.perf_counter() - loop_start
             bar.close()
             rows.close()
             if timing is not None:
                 timing.close()
-            result.seconds = time.perf_counter() - started
-            meta.update(cycles_done=result.cycles_done, completed=result.error is None, error=result.error,
-                        seconds=round(result.seconds, 3))
-            _write_meta(result.meta, meta)
-        if result.error is not None:
-            raise CosimError(result.error + f"; results up to cycle {result.cycles_done} kept in {result.csv}",
-                             result, fail_status)
-        return result
-    except CosimError:
-        raise
-    except FMUError as exc:
-        if getattr(exc, "status", None) is not None and side is not None:  # a failing FMI call
-            raise CosimError(_message(exc, side, 0), None, exc.status) from None
-        raise
-    finally:
-        for s in (plant, ctrl):
+
+    def finish(self) -> None:
+        """Complete the metadata (also after a failure)."""
+        result = self.result
+        result.seconds = time.perf_counter() - self.started
+        self.meta.update(cycles_done=result.cycles_done, completed=result.error is None, error=result.error,
+                         seconds=round(result.seconds, 3))
+        _write_meta(result.meta, self.meta)
+
+    def close(self) -> None:
+        for s in (self.plant, self.ctrl):
             if s is not None:
                 s.fmu.close()
 
 
-def _initialize(side: "_Side", t0: float, parameters) -> None:
-    """Initialize one FMU; an error it logs while doing so stops the run before it
-    starts, as unusable input (our FMUs report invalid parameters that way)."""
-    mark = len(side.fmu.log)
-    side.fmu.initialize(t0, parameters)
-    errors = [text.strip() for label, text in side.fmu.log[mark:] if label in ("ERROR", "FATAL")]
-    if errors:
-        raise FMUError(f"{side.role} FMU {side.path.name}: initialization failed: {errors[-1]}")
+def execute(plan: RunPlan, out_dir, *, stem: Optional[str] = None, progress: Optional[bool] = None) -> RunResult:
+    """Execute ``plan``; write CSV, timing CSV and metadata into ``out_dir``.
+
+    Returns the :class:`RunResult`; raises :class:`CosimError` (with ``.result``)
+    if an FMU fails, :class:`FMUError` for unusable input (e.g. an FMU that logs
+    an error while it initializes).
+    """
+    r = _Run(plan, out_dir, stem)
+    try:
+        r.open()
+        c, y = r.initialize()
+        r.write_metadata(c, y)
+        try:
+            r.step(c, y, progress)
+        except FMUError as exc:  # carries the failing FMU's own log lines (cosim.fmu_io)
+            r.result.error = _message(exc, r.side, r.result.cycles_done + 1)
+            fail_status = getattr(exc, "status", None) or 3
+        finally:
+            r.finish()
+        if r.result.error is not None:
+            raise CosimError(r.result.error + f"; results up to cycle {r.result.cycles_done} kept in {r.result.csv}",
+                             r.result, fail_status)
+        return r.result
+    except CosimError:
+        raise
+    except FMUError as exc:
+        if getattr(exc, "status", None) is not None and r.side is not None:  # a failing FMI call
+            raise CosimError(_message(exc, r.side, 0), None, exc.status) from None
+        raise
+    finally:
+        r.close()
 
 
 def _jsonable(v):

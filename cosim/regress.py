@@ -168,10 +168,26 @@ def default_jobs() -> int:
     return max(1, min(4, os.cpu_count() or 1))
 
 
+def controller_labels(values: Sequence[str]) -> Dict[str, str]:
+    """--record --controller values -> label (our name, else the FMU's modelName); RegressError on a duplicate."""
+    from cosim.build import OUR_CONTROLLERS
+    from cosim.fmu_io import read_description
+
+    labels: Dict[str, List[str]] = {}
+    for value in values:
+        label = value if value in OUR_CONTROLLERS else read_description(value).modelName
+        labels.setdefault(label, []).append(value)
+    dup = {label: given for label, given in labels.items() if len(given) > 1}
+    if dup:
+        raise RegressError("--controller: the baseline labels each controller by its model name, and "
+                         + "; ".join(f"{', '.join(given)} share the label {label!r}" for label, given in dup.items())
+                         + ": give each model once")
+    return {given[0]: label for label, given in labels.items()}
+
+
 # -- record -----------------------------------------------------------------------------
 def _fmu_info(path: Path) -> dict:
-    from cosim.fmu_io import read_description
-    from cosim.master import sha256
+    from cosim.fmu_io import read_description, sha256
 
     md = read_description(path)
     return {"path": str(path), "sha256": sha256(path), "modelName": md.modelName, "guid": md.guid,
@@ -392,12 +408,11 @@ class Report:
 
 def _resolve_ours(name: str, fmus=None) -> Path:
     from cosim import build as build_mod
-    from cosim.cli import ensure_fmus
 
     if name not in build_mod.SPECS:
         raise RegressError(f"the baseline's FMU {name!r} is not one of ours ({', '.join(build_mod.SPECS)}): "
                            f"give it with --plant/--controller")
-    return ensure_fmus([name], Path(fmus) if fmus else Path(build_mod.DEFAULT_OUT))[0]
+    return build_mod.ensure_fmus([name], Path(fmus) if fmus else Path(build_mod.DEFAULT_OUT))[0]
 
 
 def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path] = None,
@@ -405,8 +420,8 @@ def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path
             tolerances: Optional[Mapping[str, Tuple[float, float]]] = None, ignore: Sequence[str] = (),
             report_dir=None, compare_to: Optional[str] = None, jobs: int = 1, fmus=None, echo=print) -> Report:
     """Rerun the baseline's runs with the exchanged FMU(s) and compare (see the module doc)."""
-    from cosim import contract
-    from cosim.fmu_io import read_description
+    from cosim.fmu_io import read_description, sha256
+    from cosim.plan import require_interfaces
     from cosim.scenario import load_map, load_scenario
 
     baseline = Path(baseline)
@@ -438,17 +453,10 @@ def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path
     ctrl_paths = {lab: Path(controller) if controller is not None
                   else _resolve_ours(manifest["controllers"][lab]["modelName"], fmus) for lab in labels}
     # interface check of the candidates before any run, with each scenario's engine cycle as the master steps it
-    from cosim.cli import cycle_seconds
-
     for scenario_file in dict.fromkeys(e["scenario_file"] for e in entries):
-        h = cycle_seconds(plant_path, load_scenario(baseline / scenario_file), links=links.get("plant"))
-        contract.require_interface(plant_path, "plant", links.get("plant"), h)
-        for p in dict.fromkeys(str(p) for p in ctrl_paths.values()):
-            contract.require_interface(Path(p), "controller", links.get("controller"), h)
+        require_interfaces(plant_path, list(ctrl_paths.values()), load_scenario(baseline / scenario_file), links)
     for role, path, ref in [("plant", plant_path, manifest["plant"])] + \
             [("controller", ctrl_paths[lab], manifest["controllers"][lab]) for lab in labels]:
-        from cosim.master import sha256
-
         digest = sha256(path)
         same = "the baseline's FMU" if digest == ref.get("sha256") else f"baseline had sha256 {ref.get('sha256', '?')[:12]}"
         notes.append(f"{role}: {path} (sha256 {digest[:12]}; {same})")

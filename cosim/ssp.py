@@ -65,7 +65,6 @@ of the cycle it is applied in).
 """
 from __future__ import annotations
 
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -129,45 +128,18 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
            overrides: Optional[Mapping[str, Mapping[str, object]]] = None, target_cycle: int = 1,
            t0: float = 0.0) -> Export:
     """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``."""
-    from cosim.fmu_io import FMUError, read_description
-    from cosim.scenario import controller_values, engine_speed, merge
+    from cosim.fmu_io import FMUError
+    from cosim.plan import make_plan
 
     plant, controller, out = Path(plant), Path(controller), Path(out)
-    overrides = overrides or {}
-    mds = {"plant": read_description(plant), "controller": read_description(controller)}
-    variables = {role: {v.name: v for v in md.modelVariables} for role, md in mds.items()}
-    notes: List[str] = []
-
-    def typed(role: str, values: Mapping[str, object], strict: bool) -> Dict[str, Tuple[str, str]]:
-        res = {}
-        for name, value in values.items():
-            v = variables[role].get(name)
-            if v is None:
-                if strict:
-                    raise FMUError(f"{role} FMU {[plant, controller][role == 'controller']}: has no variable "
-                                   f"{name!r}; its variables: {', '.join(sorted(variables[role]))}")
-                continue
-            try:
-                res[name] = (v.type, _literal(v.type, value))
-            except (TypeError, ValueError) as exc:
-                raise FMUError(f"{role}.{name} = {value!r}: {exc}") from None
-        return res
-
-    seed = {"seed": scenario.seed} if scenario.seed is not None else {}
-    p_params = merge(typed("plant", merge(scenario.operating, seed), strict=False), typed("plant", scenario.plant, True),
-                     typed("plant", overrides.get("plant", {}), True))
-    plant_n_e = variables["plant"].get("N_e")
-    n_e = engine_speed(p_params["N_e"][1] if "N_e" in p_params else None,
-                       None if plant_n_e is None else plant_n_e.start, scenario)
-    h = 120.0 / n_e
-    # fmpy.ssp and cosim.ssp.simulate step Jacobi: two cycles of loop delay
-    c_values = controller_values(scenario, overrides, "N_e" in variables["controller"], n_e,
-                                 controller_has_delay="delay_cycles" in variables["controller"], loop_delay=2)
-    n_cycles = int(cycles if cycles is not None else scenario.cycles)
-    if n_cycles < 1:
-        raise ValueError(f"cycles = {n_cycles}: must be >= 1")
     if target_cycle < 1:
         raise ValueError(f"--target-cycle {target_cycle}: must be >= 1")
+    # fmpy.ssp and cosim.ssp.simulate step Jacobi: two cycles of loop delay
+    plan = make_plan(plant, controller, scenario, order="jacobi", overrides=overrides, cycles=cycles, t0=t0)
+    mds = {"plant": plan.plant.description, "controller": plan.controller.description}
+    variables = {"plant": plan.plant.variables, "controller": plan.controller.variables}
+    h, n_cycles = plan.h, plan.cycles
+    notes: List[str] = []
     # the master gives the controller the target of the cycle its command is for (k+1)
     targets = {name: scenario.target(name, target_cycle) for name in ("CA50", "IMEP")}
     varying = [n for n in ("CA50", "IMEP") if len({v for _, v in scenario.targets[n]}) > 1]
@@ -175,8 +147,13 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
         notes.append(f"scenario {scenario.name}: target(s) {', '.join(varying)} vary; SSP 1.0 has no time tables, "
                      f"so the loop is exported with the constant targets of cycle {target_cycle} "
                      f"(CA50 = {targets['CA50']:g} CAD, IMEP = {targets['IMEP']:g} kPa)")
-    c_params = merge(typed("controller", c_values, True), typed("controller", overrides.get("controller", {}), True),
-                     typed("controller", {f"{n}_ref": v for n, v in targets.items()}, True))
+
+    def typed(side, values: Mapping[str, object]) -> Dict[str, Tuple[str, str]]:
+        return {name: (side.kind(name), _literal(side.kind(name), value)) for name, value in values.items()}
+
+    p_params = typed(plan.plant, plan.plant_parameters)
+    c_params = typed(plan.controller, {**plan.controller_parameters,
+                                       **plan.controller.parameters({f"{n}_ref": v for n, v in targets.items()})})
 
     # -- SystemStructure.ssd
     root = Element(_q("ssd", "SystemStructureDescription"),

@@ -128,7 +128,7 @@ def _scenario(tmp_path, operating: str = "", plant: str = "") -> "object":
 
 
 def test_cycle_seconds_follows_the_master(built, tmp_path):
-    from cosim.cli import cycle_seconds
+    from cosim.plan import cycle_seconds
 
     fast = _patched(built("RCCIEngine"), tmp_path / "Fast.fmu", [(r'(name="N_e".*?start=)"1000"', r'\1"1500"')])
     assert cycle_seconds(fast, _scenario(tmp_path)) == pytest.approx(0.08)  # the FMU's start value

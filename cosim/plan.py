@@ -1,0 +1,237 @@
+"""The plan of one co-simulation run, resolved once before any FMU is instantiated.
+
+:func:`make_plan` reads the two FMUs' model descriptions (FMI only, no
+instance) and resolves everything a run needs from the scenario, the
+connection map and the ``--set`` overrides:
+
+* the step order and its loop delay;
+* the cycle clock ``h = 120 / N_e`` s (:func:`cosim.scenario.engine_speed` of
+  the plant's ``N_e`` as the run sets it, else its start value, else the
+  scenario's ``[operating] N_e``, else 1000 rpm; all through the map);
+* the typed parameters of each FMU, by FMU variable name, in the order
+  operating (where the plant has them) < seed < scenario section < ``--set``;
+  the controller's ``N_e`` and ``delay_cycles`` completed where neither the
+  scenario nor an override sets them (:func:`cosim.scenario.controller_values`);
+* the per-cycle target table and the CSV columns.
+
+The master (:func:`cosim.master.execute`) only executes a plan; the interface
+check before a run (:func:`require_interfaces`) and the SSP export use the same
+plan, so all of them agree on names, units, parameters and the cycle clock.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional, Sequence
+
+from cosim.fmu_io import FMUError, convert_value, parse_description, read_description, sha256
+from cosim.scenario import ConnectionMap, Link, Scenario, controller_values, engine_speed, merge
+
+ORDERS = ("gauss-seidel", "jacobi")
+#: loop delay in cycles from a measurement to the first command that uses it being applied
+DELAY = {"gauss-seidel": 1, "jacobi": 2}
+
+PLANT_INPUTS = ("SOI", "FQ")
+PLANT_OUTPUTS = ("CA50", "IMEP")
+PLANT_OPTIONAL = ("T_soc", "P_soc", "SOC")
+CTRL_INPUTS = ("CA50", "IMEP", "CA50_ref", "IMEP_ref")
+CTRL_OUTPUTS = ("SOI", "FQ")
+CTRL_ADMISSIBLE = ("CA50_adm", "IMEP_adm")
+CTRL_ESTIMATES = ("T_soc_est", "P_soc_est")
+BOUND_NAMES = ("SOI_min", "SOI_max", "FQ_min", "FQ_max", "CA50_min", "CA50_max", "IMEP_min", "IMEP_max")
+
+
+class SidePlan:
+    """One FMU of the loop as its model description shows it, with its map links (contract name -> Link)."""
+
+    def __init__(self, role: str, path, links: Optional[Mapping[str, Link]] = None, description=None):
+        self.role, self.path = role, Path(path)
+        self.links = dict(links or {})
+        self.description = description if description is not None else read_description(self.path)
+        self.variables = {v.name: v for v in self.description.modelVariables}
+        self.model_name = self.description.modelName
+        missing = sorted({link.name for link in self.links.values()} - set(self.variables))
+        if missing:
+            raise FMUError(f"{role} FMU {self.path}: the connection map names variable(s) {', '.join(missing)} "
+                           f"it does not have; its variables: {', '.join(sorted(self.variables))}")
+
+    def link(self, name: str) -> Link:
+        return self.links.get(name, Link(name))
+
+    def has(self, name: str) -> bool:
+        return self.link(name).name in self.variables
+
+    def require(self, names: Sequence[str], causality: str) -> None:
+        for name in names:
+            link = self.link(name)
+            v = self.variables.get(link.name)
+            if v is None:
+                via = f" (mapped to {link.name!r})" if link.name != name else ""
+                raise FMUError(f"{self.role} FMU {self.path}: has no {causality} {name!r}{via}; its variables: "
+                               f"{', '.join(sorted(self.variables))} (use a connection map, --map)")
+            if v.causality != causality:
+                raise FMUError(f"{self.role} FMU {self.path}: {link.name!r} has causality {v.causality!r}, "
+                               f"the master needs an {causality} for {name!r}")
+
+    def parameters(self, values: Mapping[str, object], strict: bool = True) -> Dict[str, object]:
+        """Contract/FMU names -> FMU names with typed values in FMU units; unknown names raise (or are dropped)."""
+        out: Dict[str, object] = {}
+        for name, value in values.items():
+            link = self.link(name)
+            v = self.variables.get(link.name)
+            if v is None:
+                if strict:
+                    raise FMUError(f"{self.role} FMU {self.path.name}: has no variable {link.name!r}; its "
+                                   f"variables: {', '.join(sorted(self.variables))}")
+                continue
+            if v.causality not in ("parameter", "input"):
+                raise FMUError(f"{self.role} FMU {self.path}: {link.name!r} is an {v.causality}, not a parameter")
+            if not link.identity:
+                try:
+                    value = link.to_fmu(value)
+                except (TypeError, ValueError):
+                    raise FMUError(f"{self.role}: {name} = {value!r}: a mapped parameter needs a number") from None
+            out[link.name] = convert_value(self.kind(link.name), value, link.name,
+                                           f"{self.role} FMU {self.path.name}")
+        return out
+
+    def kind(self, fmu_name: str) -> str:
+        """FMI type of an FMU variable (Enumeration as Integer)."""
+        t = self.variables[fmu_name].type
+        return "Integer" if t == "Enumeration" else t
+
+    def start(self, name: str):
+        v = self.variables.get(self.link(name).name)
+        return None if v is None or v.start is None else v.start
+
+    def contract_value(self, name: str, fmu_value) -> Optional[float]:
+        """An FMU value of contract port ``name`` in contract units (None stays None)."""
+        return None if fmu_value is None else self.link(name).to_contract(float(fmu_value))
+
+    def describe(self) -> dict:
+        md = self.description
+        return {"path": str(self.path), "sha256": sha256(self.path), "guid": md.guid, "modelName": md.modelName,
+                "generationTool": md.generationTool, "fmiVersion": md.fmiVersion,
+                "map": {k: {"name": v.name, "scale": v.scale, "offset": v.offset} for k, v in self.links.items()}}
+
+
+@dataclass
+class RunPlan:
+    """Everything the master executes (see the module doc); values are in FMU names and types."""
+
+    scenario: Scenario
+    plant: SidePlan
+    controller: SidePlan
+    order: str
+    cycles: int
+    t0: float
+    n_e: float  # rpm
+    h: float  # s, one engine cycle
+    plant_parameters: Dict[str, object]
+    controller_parameters: Dict[str, object]
+    operating_not_applied: List[str]
+    targets: Dict[str, List[float]]  # contract target name -> values of cycles 1 .. cycles + 1
+    plant_optional: List[str] = field(default_factory=list)  # optional plant outputs the plant has
+    admissible: List[str] = field(default_factory=list)  # CA50_adm/IMEP_adm the controller has
+    estimates: List[str] = field(default_factory=list)  # T_soc_est/P_soc_est the controller has
+    bounds: List[str] = field(default_factory=list)  # bound parameters the controller has
+    has_status: bool = False
+    has_solve_time: bool = False
+    has_misfire: bool = False
+
+    @property
+    def loop_delay(self) -> int:
+        return DELAY[self.order]
+
+    @property
+    def columns(self) -> List[str]:
+        """CSV columns after ``time``: one row per cycle (see :mod:`cosim.master`)."""
+        return (["cycle", "CA50_ref", "IMEP_ref"] + self.admissible + ["CA50", "IMEP", "SOI", "FQ"] + self.estimates
+                + self.plant_optional + (["status"] if self.has_status else [])
+                + (["misfire"] if self.has_misfire else []))
+
+    @property
+    def controller_outputs(self) -> List[str]:
+        """What the master reads from the controller each cycle, in this order."""
+        return (list(CTRL_OUTPUTS) + self.admissible + self.estimates + (["status"] if self.has_status else [])
+                + (["solve_time"] if self.has_solve_time else []))
+
+    @property
+    def plant_outputs(self) -> List[str]:
+        """What the master reads from the plant each cycle, in this order."""
+        return list(PLANT_OUTPUTS) + self.plant_optional + (["misfire"] if self.has_misfire else [])
+
+
+def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optional[str] = None,
+              cmap: Optional[ConnectionMap] = None, overrides: Optional[Mapping[str, Mapping[str, object]]] = None,
+              cycles: Optional[int] = None, t0: float = 0.0) -> RunPlan:
+    """Resolve one run (see the module doc); FMUError/ValueError for unusable input."""
+    order = order or scenario.order or "gauss-seidel"
+    if order not in ORDERS:
+        raise ValueError(f"step order {order!r}: use one of {', '.join(ORDERS)}")
+    n_cycles = int(cycles if cycles is not None else scenario.cycles)
+    if n_cycles < 1:
+        raise ValueError(f"cycles = {n_cycles}: must be >= 1")
+    cmap = cmap or {}
+    overrides = overrides or {}
+    plant = SidePlan("plant", plant_path, cmap.get("plant", {}))
+    ctrl = SidePlan("controller", controller_path, cmap.get("controller", {}))
+    plant.require(PLANT_INPUTS, "input")
+    plant.require(PLANT_OUTPUTS, "output")
+    ctrl.require(CTRL_INPUTS, "input")
+    ctrl.require(CTRL_OUTPUTS, "output")
+
+    p_params, ignored = _plant_parameters(plant, scenario, overrides, strict=True)
+    n_e = _engine_speed(plant, p_params, scenario)
+    c_values = controller_values(scenario, overrides, ctrl.has("N_e"), n_e,
+                                 controller_has_delay=ctrl.has("delay_cycles"), loop_delay=DELAY[order])
+    c_params = merge(ctrl.parameters(c_values), ctrl.parameters(overrides.get("controller", {})))
+    return RunPlan(
+        scenario=scenario, plant=plant, controller=ctrl, order=order, cycles=n_cycles, t0=float(t0), n_e=n_e,
+        h=120.0 / n_e, plant_parameters=p_params, controller_parameters=c_params, operating_not_applied=ignored,
+        targets=scenario.target_table(n_cycles),
+        plant_optional=[n for n in PLANT_OPTIONAL if plant.has(n)],
+        admissible=[n for n in CTRL_ADMISSIBLE if ctrl.has(n)],
+        estimates=[n for n in CTRL_ESTIMATES if ctrl.has(n)],
+        bounds=[n for n in BOUND_NAMES if ctrl.has(n)],
+        has_status=ctrl.has("status"), has_solve_time=ctrl.has("solve_time"), has_misfire=plant.has("misfire"))
+
+
+def cycle_seconds(plant_path, scenario: Scenario, overrides=None, links: Optional[Mapping[str, Link]] = None) -> float:
+    """One engine cycle [s] as :func:`make_plan` resolves it, from the plant alone (no controller needed).
+
+    ValueError unless the speed is finite and > 0; FMUError for a value the plant cannot take.
+    """
+    plant = SidePlan("plant", plant_path, links, description=parse_description(plant_path))
+    p_params, _ = _plant_parameters(plant, scenario, overrides or {}, strict=False)
+    return 120.0 / _engine_speed(plant, p_params, scenario)
+
+
+def _plant_parameters(plant: SidePlan, scenario: Scenario, overrides, strict: bool):
+    """The plant's typed parameters: operating (where the plant has them) < seed < [plant] < --set;
+    returns (parameters, operating names not applied). ``strict``: unknown [plant]/--set names raise."""
+    seed = {"seed": scenario.seed} if scenario.seed is not None else {}
+    ignored = sorted(n for n in merge(scenario.operating, seed) if not plant.has(n))
+    params = merge(plant.parameters(merge(scenario.operating, seed), strict=False),
+                   plant.parameters(scenario.plant, strict), plant.parameters(overrides.get("plant", {}), strict))
+    return params, ignored
+
+
+def _engine_speed(plant: SidePlan, params: Mapping[str, object], scenario: Scenario) -> float:
+    """N_e [rpm] of the cycle clock (:func:`cosim.scenario.engine_speed`), through the plant's map link."""
+    given = params.get(plant.link("N_e").name)
+    start = plant.start("N_e") if plant.has("N_e") else None
+    return engine_speed(plant.contract_value("N_e", given), plant.contract_value("N_e", start), scenario)
+
+
+def require_interfaces(plant_path, controller_paths: Sequence, scenario: Scenario, cmap: Optional[ConnectionMap] = None,
+                       overrides=None) -> None:
+    """Refuse (:class:`cosim.contract.InterfaceError`, exit 2) a plant or controller that does not fulfil its
+    contract, with the engine cycle the master will step (:func:`cycle_seconds`)."""
+    from cosim import contract
+
+    cmap = cmap or {}
+    h = cycle_seconds(plant_path, scenario, overrides, cmap.get("plant"))
+    contract.require_interface(plant_path, "plant", cmap.get("plant"), h)
+    for controller in dict.fromkeys(Path(c) for c in controller_paths):
+        contract.require_interface(controller, "controller", cmap.get("controller"), h)
