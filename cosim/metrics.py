@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 import numpy as np
-from fmpy.util import read_csv
+from cosim.results import read_results
 
 OUTPUTS = ("CA50", "IMEP")
 SETTLE_ABS = {"CA50": 0.25, "IMEP": 5.0}  # CAD, kPa
@@ -94,7 +94,7 @@ def load_meta(csv_path) -> dict:
 def compute(csv_path, bounds: Optional[Dict[str, float]] = None) -> dict:
     """Metrics of the run in ``csv_path`` (bounds and timing file found through its metadata JSON)."""
     csv_path = Path(csv_path)
-    data = read_csv(str(csv_path))
+    data = read_results(csv_path)
     meta = load_meta(csv_path)
     bounds = dict(meta.get("bounds", {}) if bounds is None else bounds)
     res: dict = {"csv": str(csv_path), "cycles": int(len(data)), "order": meta.get("order"),
@@ -120,7 +120,7 @@ def compute(csv_path, bounds: Optional[Dict[str, float]] = None) -> dict:
     timing = meta.get("files", {}).get("timing")
     tpath = csv_path.parent / timing if timing else None
     if tpath is not None and tpath.is_file():
-        st = np.asarray(read_csv(str(tpath))["solve_time"], float)
+        st = np.asarray(read_results(tpath)["solve_time"], float)
         if st.size:
             res["solve_time"] = {"mean": float(st.mean()), "median": float(np.median(st)),
                                  "p95": float(np.percentile(st, 95)), "max": float(st.max())}

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 import numpy as np
-from fmpy.util import read_csv
+from cosim.results import read_results
 
 from cosim import metrics as met
 from cosim.master import run
@@ -62,7 +62,7 @@ def _segment(m: dict, output: str, cycle: int) -> dict:
 
 
 def _window(csv: str, column: str, first: int, last: int) -> np.ndarray:
-    data = read_csv(csv)
+    data = read_results(csv)
     sel = (data["cycle"] >= first) & (data["cycle"] <= last)
     return np.asarray(data[column], float)[sel]
 

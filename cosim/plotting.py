@@ -8,7 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-from fmpy.util import read_csv  # noqa: E402
+from cosim.results import read_results  # noqa: E402
 
 #: column -> axis label with unit
 LABELS: Dict[str, str] = {
@@ -19,7 +19,7 @@ LABELS: Dict[str, str] = {
 
 def plot_cycles(csv_path, panels: Sequence[Tuple[str, ...]], png_path, title: str = "") -> Path:
     """One panel per tuple of columns, over the cycle number (column ``cycle``)."""
-    data = read_csv(str(csv_path))
+    data = read_results(csv_path)
     cycles = data["cycle"] if "cycle" in data.dtype.names else range(1, len(data) + 1)
     fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.2 * len(panels)), sharex=True, squeeze=False)
     for ax, columns in zip(axes[:, 0], panels):
@@ -62,7 +62,7 @@ def plot_runs(csv_paths: Sequence, png_path, title: str = "", labels: Sequence[s
     """
     import json
 
-    runs = [read_csv(str(p)) for p in csv_paths]
+    runs = [read_results(p) for p in csv_paths]
     labels = list(labels) or [Path(p).stem for p in csv_paths]
     if bounds is None:
         meta = Path(csv_paths[0]).with_suffix(".json")
