@@ -242,7 +242,8 @@ def test_non_finite_input_discards_the_step_naming_the_input(plant_fmu, name, va
         assert f"input {name} = {value!r}" in str(err.value)
 
 
-@pytest.mark.parametrize("name, value, clamped", [("FQ", -3.0, 0.0), ("SOI", 120.0, 90.0), ("SOI", -10.0, 0.0)])
+@pytest.mark.parametrize("name, value, clamped", [("FQ", -3.0, 0.0), ("FQ", 75.0, 60.0), ("SOI", 120.0, 90.0),
+                                                   ("SOI", -10.0, 0.0)])
 def test_out_of_range_input_is_clamped_with_a_warning(plant_fmu, name, value, clamped):
     soi0, fq0 = operating_point(plant_fmu)
     reference = {"SOI": soi0, "FQ": fq0, name: clamped}
@@ -275,12 +276,16 @@ def test_invalid_parameter_is_logged_and_every_step_discarded(plant_fmu, name, v
         fmu.do_step(0.0, PERIOD)
 
 
-def test_invalid_step_is_discarded(plant_fmu):
+@pytest.mark.parametrize("t, h", [(0.0, -PERIOD), (float("nan"), PERIOD), (0.0, float("nan"))],
+                         ids=["negative-step", "nan-time", "nan-step"])
+def test_invalid_step_is_discarded(plant_fmu, t, h):
     with FMUInstance(plant_fmu) as fmu:
         fmu.initialize()
         with pytest.raises(FMUError) as err:
-            fmu.do_step(0.0, -PERIOD)
+            fmu.do_step(t, h)
         assert err.value.status == 2 and "invalid step" in str(err.value)
+        fmu.do_step(0.0, PERIOD)  # the instance is still usable: a valid step after the discarded one runs
+        assert fmu.get(["cycle"])["cycle"] == 1
 
 
 def test_each_instance_gets_its_own_log_lines(plant_fmu, built):
