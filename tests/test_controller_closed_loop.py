@@ -1,5 +1,7 @@
 """Closed loop on the linear model: 1,000 cycles feasible, inputs in bounds, convergence to the
 (closest) admissible target computed independently by an LP."""
+import zlib
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog
@@ -82,7 +84,7 @@ def test_closed_loop_1000_cycles(model, controllers, target):
     ctrl = controllers["qp"]
     yd = TARGETS[target]
     y_star, cost_star = closest_admissible(model, yd)
-    rng = np.random.default_rng(hash(target) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(target.encode()))  # hash(str) differs per process
     for x_init in feasible_initial_states(ctrl, rng, 2):
         ctrl.reset()
         x, o, st, worst_u = run(ctrl, model, x_init, yd)

@@ -155,3 +155,28 @@ def test_law_keyword_and_initial_output(model):
     assert (o.CA50_adm, o.IMEP_adm) == pytest.approx(tuple(model.y0))
     with pytest.raises(ValueError, match="law"):
         CycleController(model, law="mpc")
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.parametrize("law", ["pssc", "dsmc"])
+@pytest.mark.parametrize("prior", [1e200, float("nan")], ids=["overflow", "nan"])
+@pytest.mark.parametrize("measured", [(7.0, 560.0), (float("nan"), 560.0)], ids=["fused-route", "skip-correct"])
+def test_non_finite_estimate_resets_the_filter_with_status_32(model, law, prior, measured):
+    """A diverged estimate (1e200 K: x'x overflows to inf; or NaN) is caught after the filter update,
+    on the fused route (plausible measurement) and on the skip-correct one: status bit 32, the last
+    command held, the filter back at the operating point; the next cycle is normal again."""
+    ctrl = CycleController(model, ControllerSettings(law=law))
+    for _ in range(5):
+        last = ctrl.step(7.0, 560.0, 8.0, 600.0)
+    ctrl.kf.x_prior[:] = [0.0, prior, 0.0, 0.0]
+    o = ctrl.step(*measured, 8.0, 600.0)
+    check_output(o)
+    assert o.status & Status.ESTIMATE_RESET and "filter reset" in o.message, o
+    assert not o.status & Status.INTERNAL_ERROR
+    assert (o.SOI, o.FQ) == (last.SOI, last.FQ)                       # command held
+    np.testing.assert_array_equal(ctrl.kf.x_post, np.zeros(ctrl.kf.na))  # reset to the operating point
+    assert (o.T_soc_est, o.P_soc_est) == pytest.approx(tuple(model.x0[1:3]))
+    assert np.all(np.isfinite(ctrl.kf.x_prior))
+    o = ctrl.step(7.0, 560.0, 8.0, 600.0)
+    check_output(o)
+    assert not o.status & (Status.ESTIMATE_RESET | Status.INTERNAL_ERROR), o

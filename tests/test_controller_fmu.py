@@ -166,3 +166,34 @@ def test_invalid_parameter_is_logged_and_steps_discarded(controller_fmu, name, v
         assert err.value.status == 2
         shown = "lam" if name == "lambda" else name
         assert shown in str(err.value)
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+def test_diverged_estimate_in_a_restored_state_gives_status_32(controller_fmu):
+    """Through FMI: a serialized FMU state whose filter prior is 1e200 K (a diverged estimate) is
+    restored; the next doStep reports status 32 (filter reset) with a finite command inside the box,
+    publishes the operating-point estimate, and the cycle after it is normal again."""
+    import json
+
+    with FMUInstance(controller_fmu, "controller") as ctrl:
+        ctrl.initialize(0.0)
+        ref = {"CA50": 7.0, "IMEP": 560.0, "CA50_ref": 8.0, "IMEP_ref": 600.0}
+        for k in range(3):
+            ctrl.set(ref)
+            ctrl.do_step(k * PERIOD, PERIOD)
+        held = ctrl.get(["SOI", "FQ"])
+        x0 = ctrl.get(["T_soc_est", "P_soc_est"])
+        state = json.loads(bytes(ctrl._slave.serializeFMUstate(ctrl._slave.getFMUstate())).decode())
+        state["internal"]["controller"]["kf"]["x_prior"][1] = 1e200
+        ctrl._slave.setFMUstate(ctrl._slave.deSerializeFMUstate(json.dumps(state).encode()))
+        ctrl.set(ref)
+        ctrl.do_step(3 * PERIOD, PERIOD)
+        out = ctrl.get(CONTROLLER_OUT)
+        assert out["status"] & 32 and not out["status"] & 64, out
+        assert (out["SOI"], out["FQ"]) == (held["SOI"], held["FQ"])       # command held
+        op = read_model_description(str(controller_fmu))
+        start = {v.name: float(v.start) for v in op.modelVariables if v.name in ("T_soc_est", "P_soc_est")}
+        assert out["T_soc_est"] == pytest.approx(start["T_soc_est"]) != x0["T_soc_est"]
+        ctrl.set(ref)
+        ctrl.do_step(4 * PERIOD, PERIOD)
+        assert not ctrl.get(["status"])["status"] & 32
