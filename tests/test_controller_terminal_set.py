@@ -117,3 +117,63 @@ def test_remove_redundant_lp_fallback_matches_daqp():
     F2, f2 = remove_redundant(F, f, use_daqp=False)
     key = lambda A, b: sorted(map(tuple, np.round(np.c_[A, b], 8)))
     assert key(F1, f1) == key(F2, f2)
+
+
+def test_maximal_as_the_review_did(setup):
+    """Maximality: sample O_0 = W_eq ∩ S_lam (the admissible start points of the terminal law), simulate
+    w+ = A_eq w for 300 steps; the points whose trajectory stays in W_eq are exactly those in T.
+    Non-triviality: a good share of O_0 is in T, and a good share is not (the test can tell)."""
+    _, design, _, T, _ = setup
+    n = design.n
+    S = T.steady_state
+    F0 = np.vstack([T.W_eq.F, np.hstack([np.zeros((S.n_rows, n)), S.F])])
+    f0 = np.r_[T.W_eq.f, S.f]
+    # as the review: states near the steady state of a random y~ (scales of CA50 [CAD], T_soc [K],
+    # P_soc [kPa], IMEP [kPa]), kept when in O_0; O_0 itself is very long in T_soc and P_soc
+    rng = np.random.default_rng(4)
+    Y = rng.uniform([-8.0, -160.0], [6.0, 280.0], size=(20_000, design.m))
+    X = Y @ design.Mx.T + rng.normal(size=(20_000, n)) * [10.0, 2000.0, 20_000.0, 200.0]
+    W = np.hstack([X, Y])
+    W = W[np.all(W @ F0.T <= f0, axis=1)].T
+    assert W.shape[1] >= 200
+    in_T = T.max_violation(W)
+    clear = np.abs(in_T) > 1e-6                   # leave out points on T's boundary (float ties)
+    stays = np.ones(W.shape[1], bool)
+    Wk = W.copy()
+    for _ in range(300):
+        stays &= T.W_eq.max_violation(Wk) <= 1e-9
+        Wk = design.A_eq @ Wk
+    inside = in_T <= 0
+    print(f"\nmaximality: {int(stays.sum())} of {W.shape[1]} samples of W_eq ∩ S_lam stay admissible for "
+          f"300 steps, {int(inside.sum())} are in T, {int((~clear).sum())} on the boundary")
+    assert clear.sum() >= 0.95 * W.shape[1]
+    np.testing.assert_array_equal(stays[clear], inside[clear])
+    assert 0.2 * W.shape[1] < inside.sum() < 0.95 * W.shape[1]
+
+
+def test_every_lambda_contracted_steady_state_is_in_T(setup):
+    """Non-triviality: for any y~ of the lam-contracted steady-state set, the steady state the terminal
+    law reaches, [Mx y~; y~], is in T (a merely invariant, tiny set around the origin would fail)."""
+    _, design, _, T, _ = setup
+    S = T.steady_state
+    Y = hit_and_run(S.F, S.f, 300, np.random.default_rng(5)).T
+    Ws = np.vstack([design.Mx @ Y, Y])
+    assert np.max(T.max_violation(Ws)) <= 1e-9
+    # the extreme ones reach S's boundary: the y~ extent of T is all of S (not a shrunken copy)
+    to_y = np.hstack([np.zeros((design.m, design.n)), np.eye(design.m)])
+    for i in range(S.n_rows):
+        over_T = linprog(-S.F[i] @ to_y, A_ub=T.F, b_ub=T.f, bounds=(None, None), method="highs")
+        over_S = linprog(-S.F[i], A_ub=S.F, b_ub=S.f, bounds=(None, None), method="highs")
+        assert over_T.fun == pytest.approx(over_S.fun, abs=1e-7)
+
+
+def test_smaller_lambda_gives_a_subset(setup):
+    """T(0.9) ⊆ T(0.99): every row of T(0.99) holds on all of T(0.9) (one LP per row), and T(0.9) is
+    strictly smaller (some y~ of T(0.99) is not in T(0.9))."""
+    _, design, (Fx, fx, Fu, fu), T, _ = setup
+    T9 = tracking_invariant_set(design, Fx, fx, Fu, fu, lam=0.9)
+    worst = max(-linprog(-T.F[j], A_ub=T9.F, b_ub=T9.f, bounds=(None, None), method="highs").fun - T.f[j]
+                for j in range(T.n_rows))
+    assert worst <= 1e-7
+    W = hit_and_run(T.F, T.f, 300, np.random.default_rng(6)).T
+    assert np.any(T9.max_violation(W) > 1e-6)
