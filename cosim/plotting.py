@@ -50,6 +50,19 @@ PAPER_PANELS = (("CA50", "CA50_ref", "CA50_adm"), ("IMEP", "IMEP_ref", "IMEP_adm
 _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
 
 
+def _read_run(path):
+    """A result CSV of ``run``: ValueError (one line, naming the file) for anything else."""
+    try:
+        data = read_csv(str(path))
+    except (IndexError, ValueError) as exc:  # fmpy: IndexError for an empty file, ValueError for bad rows
+        raise ValueError(f"{path}: not a result CSV ({type(exc).__name__}: {exc})") from None
+    names = data.dtype.names or ()
+    if "cycle" not in names or not any(panel[0] in names for panel in PAPER_PANELS):
+        raise ValueError(f"{path}: not a result CSV: it needs a cycle column and one of "
+                         f"{', '.join(p[0] for p in PAPER_PANELS)} (it has {', '.join(names) or 'no columns'})")
+    return data
+
+
 def plot_runs(csv_paths: Sequence, png_path, title: str = "", labels: Sequence[str] = (),
               bounds: Dict[str, float] = None) -> Path:
     """Closed-loop runs overlaid in the paper's layout: CA50, IMEP, SOI, FQ over the engine cycle.
@@ -62,7 +75,7 @@ def plot_runs(csv_paths: Sequence, png_path, title: str = "", labels: Sequence[s
     """
     import json
 
-    runs = [read_csv(str(p)) for p in csv_paths]
+    runs = [_read_run(p) for p in csv_paths]
     labels = list(labels) or [Path(p).stem for p in csv_paths]
     if bounds is None:
         meta = Path(csv_paths[0]).with_suffix(".json")

@@ -1,0 +1,89 @@
+"""The CLI as a user types it: `rcci-cosim plot`, and the documented exit codes of each command
+(0 success, 1 a failed check or a failing FMU, 2 unusable input, with one line on stderr)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from cosim.cli import main
+
+REFERENCE = Path(__file__).resolve().parents[1] / "models" / "reference"
+PSSC_CSV, DSMC_CSV = REFERENCE / "fig2" / "PSSC" / "PSSC.csv", REFERENCE / "fig2" / "DSMC" / "DSMC.csv"
+
+
+def cosim(*argv, cwd=None):
+    return subprocess.run([sys.executable, "-m", "cosim", *map(str, argv)], capture_output=True, text=True, cwd=cwd)
+
+
+def ink(png: Path) -> float:
+    """Share of pixels that are not white."""
+    img = imread(str(png))[..., :3]
+    return float(np.mean(np.any(img < 0.99, axis=-1)))
+
+
+def test_plot_overlays_runs_into_one_png(tmp_path):
+    out = tmp_path / "fig" / "overlay.png"
+    done = cosim("plot", PSSC_CSV, DSMC_CSV, "--out", out, "--labels", "PSSC", "DSMC", "--title", "fig2")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == f"plot: {out}" and out.is_file()
+    one = tmp_path / "one.png"
+    assert main(["plot", str(PSSC_CSV), "--out", str(one)]) == 0
+    # two runs draw more than one: the second run's curves are on the figure
+    assert ink(out) > ink(one) > 0.02
+    h, w = imread(str(out)).shape[:2]
+    assert h > 800 and w > 800    # the paper's layout: four panels above each other
+
+
+def test_plot_default_output_paths(tmp_path):
+    a, b = tmp_path / "a" / "PSSC.csv", tmp_path / "b" / "DSMC.csv"
+    for src, dst in ((PSSC_CSV, a), (DSMC_CSV, b)):
+        dst.parent.mkdir()
+        dst.write_bytes(src.read_bytes())
+    assert main(["plot", str(a)]) == 0 and a.with_suffix(".png").is_file()          # one CSV: beside it
+    assert main(["plot", str(a), str(b)]) == 0 and (tmp_path / "a" / "overlay.png").is_file()
+
+
+@pytest.mark.parametrize("content, text", [
+    ("", "not a result CSV"),
+    ('"a","b"\n1,2\n', "not a result CSV"),
+    (None, "no such file"),
+], ids=["empty", "other-columns", "missing"])
+def test_plot_refuses_what_is_not_a_result_csv_with_exit_2(tmp_path, content, text):
+    csv = tmp_path / "x.csv"
+    if content is not None:
+        csv.write_text(content)
+    done = cosim("plot", csv, "--out", tmp_path / "x.png")
+    assert done.returncode == 2, done.stderr
+    assert text in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert not (tmp_path / "x.png").exists()
+
+
+@pytest.mark.parametrize("argv, text", [
+    (["plot", str(PSSC_CSV), "--labels", "a", "b"], "2 label(s) for 1 CSV"),
+    (["run", "nosuch_scenario"], "nosuch_scenario"),
+    (["run", "--set", "cv_CA50=2"], "expected plant.NAME=VALUE"),
+    (["demo", "--plant", "/no/such.fmu"], "no such file"),
+    (["validate", "/no/such.fmu"], "no such file"),
+    (["export-ssp", "nosuch_scenario"], "nosuch_scenario"),
+    (["paper", "--only", "nosuch_scenario"], "nosuch_scenario"),
+    (["regress"], "give either --record DIR or --baseline DIR"),
+])
+def test_unusable_input_exits_2_with_one_line(argv, text, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)          # nothing may be written into the project
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert text in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("argv", [[], ["run", "--no-such-option"], ["run", "--order", "sideways"],
+                                  ["build", "--only", "NoSuchFMU"]],
+                         ids=["no-command", "unknown-option", "bad-choice", "unknown-fmu"])
+def test_usage_errors_exit_2(argv):
+    done = cosim(*argv)
+    assert done.returncode == 2, done.stderr
+    assert "usage:" in done.stdout + done.stderr and "Traceback" not in done.stderr
