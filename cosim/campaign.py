@@ -229,8 +229,9 @@ class Job:
         return args + ["--out", str(out_dir)]
 
     def keys(self) -> Dict[str, object]:
+        """job, scenario, controller, seed, point (label) and one column per grid key."""
         return {"job": self.id, "scenario": self.scenario, "controller": self.controller, "seed": self.seed,
-                "point": self.point_label}
+                "point": self.point_label, **dict(self.point)}
 
 
 def job_id(spec: Mapping[str, object]) -> str:
@@ -328,7 +329,7 @@ def is_done(out: Path, job: Job) -> bool:
 def write_job_file(out: Path, job: Job) -> None:
     d = job_dir(out, job)
     d.mkdir(parents=True, exist_ok=True)
-    (d / JOB).write_text(json.dumps({**job.keys(), "point": dict(job.point),
+    (d / JOB).write_text(json.dumps({**job.keys(), "grid": dict(job.point),
                                      "run_args": job.run_args(d)}, indent=2) + "\n", encoding="utf-8")
 
 
@@ -409,14 +410,15 @@ def job_row(out: Path, job: Job) -> Dict[str, object]:
 def write_table(out: Path, jobs: Sequence[Job]) -> Tuple[Path, List[Dict[str, object]]]:
     """DIR/campaign.csv: one row per job; metric columns are the union over all jobs."""
     rows = [job_row(out, j) for j in jobs]
+    keys = list(KEY_COLUMNS) + list(dict.fromkeys(k for j in jobs for k, _ in j.point))
     metric_cols: List[str] = []
-    seen = set(KEY_COLUMNS) | set(STATUS_COLUMNS)
+    seen = set(keys) | set(STATUS_COLUMNS)
     for r in rows:
         for k in r:
             if k not in seen:
                 seen.add(k)
                 metric_cols.append(k)
-    cols = list(KEY_COLUMNS) + metric_cols + list(STATUS_COLUMNS)
+    cols = keys + metric_cols + list(STATUS_COLUMNS)
     path = Path(out) / "campaign.csv"
     tmp = path.with_suffix(".csv.tmp")
     with open(tmp, "w", newline="", encoding="utf-8") as f:
@@ -482,6 +484,17 @@ def paired(rows: Sequence[Mapping[str, object]], a: str, b: str, scenario: str, 
             and isinstance(by[(a, s)], (int, float)) and isinstance(by[(b, s)], (int, float))]
 
 
+#: |difference| up to this is rounding (fig5a: PSSC and DSMC agree to 1e-14 where no constraint binds)
+TIE = 1e-9
+
+
+def tally(diffs: Sequence[float]) -> str:
+    """``smaller/equal/larger``: seeds where the first controller's metric is below, within TIE of,
+    or above the second's."""
+    smaller, larger = sum(d < -TIE for d in diffs), sum(d > TIE for d in diffs)
+    return f"{smaller}/{len(diffs) - smaller - larger}/{larger}"
+
+
 def write_summary(out: Path, camp: Campaign, rows: Sequence[Mapping[str, object]],
                   pngs: Sequence[Path] = ()) -> Path:
     """DIR/summary.md: per group the statistics of every metric; paired differences per seed."""
@@ -501,8 +514,9 @@ def write_summary(out: Path, camp: Campaign, rows: Sequence[Mapping[str, object]
     if len(ctrls) >= 2:
         lines += ["## Paired differences per seed", "",
                   "For each seed, metric(first) - metric(second) on the same noise realisation; negative means "
-                  "the first controller has the smaller error. `wins` = seeds where the first is smaller.", "",
-                  "| scenario | grid point | difference | metric | n | mean | std | p5 | p50 | p95 | wins |",
+                  "the first controller has the smaller error. `smaller/equal/larger`: seeds where the first "
+                  f"controller's value is below, within {TIE:g} of (rounding), or above the second's.", "",
+                  "| scenario | grid point | difference | metric | n | mean | std | p5 | p50 | p95 | smaller/equal/larger |",
                   "|---|---|---|---|---|---|---|---|---|---|---|"]
         for s, p in scen_points:
             for a, b in itertools.combinations(ctrls, 2):
@@ -512,7 +526,7 @@ def write_summary(out: Path, camp: Campaign, rows: Sequence[Mapping[str, object]
                     if st["n"]:
                         lines.append(f"| {s} | {p or '-'} | {a} - {b} | {m} | {st['n']} | "
                                      + " | ".join(_fmt(st[k]) for k in STATS[1:])
-                                     + f" | {sum(x < 0 for x in d)}/{len(d)} |")
+                                     + f" | {tally(d)} |")
         lines.append("")
     lines += ["## Main metrics", "",
               "| scenario | grid point | controller | metric | " + " | ".join(STATS) + " |",
@@ -551,7 +565,7 @@ def _safe(text: str) -> str:
 
 def plot_boxes(out: Path, rows: Sequence[Mapping[str, object]]) -> Optional[Path]:
     """DIR/boxplots.png: one panel per main metric, one box per scenario/point/controller."""
-    from cosim.plotting import _finish, plt
+    from cosim.plotting import plt, save_figure
 
     g = {k: v for k, v in groups(rows).items() if v}
     if not g:
@@ -567,8 +581,8 @@ def plot_boxes(out: Path, rows: Sequence[Mapping[str, object]]) -> Optional[Path
         ax.set_xticklabels(labels, fontsize=7)
         ax.set_ylabel(m, fontsize=8)
         ax.grid(alpha=0.3)
-    return _finish(fig, axes[-1, 0], "Per-seed metrics (box: p25-p75, line: median, whiskers: p5-p95)",
-                   Path(out) / "boxplots.png")
+    return save_figure(fig, "Per-seed metrics (box: p25-p75, line: median, whiskers: p5-p95)",
+                       Path(out) / "boxplots.png")
 
 
 def plot_traces(out: Path, jobs: Sequence[Job]) -> List[Path]:
@@ -666,3 +680,146 @@ class Bar:
         if self.tty:
             self.stream.write("\n")
             self.stream.flush()
+
+
+# -- executors ----------------------------------------------------------------------------------
+#: on_result(job, record): record = {"status": "ok"|..., "exit_code", "error", "csv", "cycles_done", "wall_s"}
+OnResult = Callable[[Job, Dict[str, object]], None]
+
+
+def _worker_cache() -> Path:
+    """The folder where a Dask worker keeps the FMUs and files it was sent, by SHA-256."""
+    import os
+    import tempfile
+
+    return Path(os.environ.get("RCCI_COSIM_CACHE") or Path(tempfile.gettempdir()) / f"rcci-cosim-cache-{os.getuid()}")
+
+
+def _materialize(sha: str, name: str, data: bytes) -> Path:
+    """``data`` as ``<cache>/<sha>/<name>`` (written once per worker machine; checked against ``sha``)."""
+    import os
+
+    path = _worker_cache() / sha / name
+    if not path.is_file():
+        if hashlib.sha256(data).hexdigest() != sha:
+            raise ValueError(f"{name}: the bytes received do not have SHA-256 {sha}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{name}.{os.getpid()}.tmp")
+        tmp.write_bytes(data)
+        tmp.replace(path)
+    return path
+
+
+def _dask_files(jobs: Sequence[Job]) -> Dict[Path, Tuple[str, str]]:
+    """Every file the jobs need on a worker: local path -> (SHA-256, file name)."""
+    files: Dict[Path, Tuple[str, str]] = {}
+    for j in jobs:
+        for p in (j.scenario_path, j.plant_path, j.controller_path, j.map_path):
+            if p is not None and p not in files:
+                files[p] = (sha256_file(p), p.name)
+    return files
+
+
+def _dask_task(job: Job, files: Mapping[str, Tuple[str, str, bytes]]) -> Tuple[Dict[str, object], Dict[str, bytes]]:
+    """Run one job on a Dask worker: the files it was sent are cached there by SHA-256, the job
+    runs in the worker's isolated child process (:mod:`cosim.jobs`) into a scratch folder, and
+    the record and every file the run wrote come back to the client."""
+    import dataclasses
+    import tempfile
+
+    local = {role: _materialize(*spec) for role, spec in files.items()}
+    job = dataclasses.replace(job, scenario_path=local["scenario"], plant_path=local["plant"],
+                              controller_path=local["controller"], map_path=local.get("map"))
+    with tempfile.TemporaryDirectory(prefix=f"rcci-{job.id}-") as tmp:
+        record = _execute_here(job, Path(tmp))
+        written = {p.name: p.read_bytes() for p in Path(tmp).iterdir() if p.is_file()}
+    return record, written
+
+
+def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[int], on_result: OnResult) -> None:
+    """Every job as one Dask task (``address``: a scheduler, or ``local`` for a LocalCluster of
+    ``workers`` processes with one thread each). The FMUs, scenario and map files are
+    scattered once and reach the workers through Dask, never through a shared path."""
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise RuntimeError("--dask needs the distributed package: pip install 'rcci-cosim[dask]'") from None
+    cluster = None
+    if address == "local":
+        cluster = LocalCluster(n_workers=workers or _cpus(), threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+    client = Client(cluster or address)
+    try:
+        blobs = {p: (sha, name, client.scatter(p.read_bytes(), hash=False))
+                 for p, (sha, name) in _dask_files(todo).items()}
+        futures = {}
+        for j in todo:
+            roles = {"scenario": j.scenario_path, "plant": j.plant_path, "controller": j.controller_path,
+                     "map": j.map_path}
+            futures[client.submit(_dask_task, j, {r: blobs[p] for r, p in roles.items() if p is not None},
+                                  key=f"rcci-cosim-job-{j.id}", pure=False, retries=0)] = j
+        for fut in as_completed(futures):
+            job = futures[fut]
+            try:
+                record, written = fut.result()
+            except Exception as exc:  # the worker died or the task raised: recorded, never fatal
+                record, written = {"status": "failed", "exit_code": None, "error": f"dask: {exc!r}",
+                                   "cycles_done": 0, "wall_s": None, "csv": None}, {}
+            d = job_dir(out, job)
+            d.mkdir(parents=True, exist_ok=True)
+            for name, data in written.items():
+                (d / name).write_bytes(data)
+            on_result(job, record)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _cpus() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = None, dask: Optional[str] = None,
+                 fmus_dir: Optional[Path] = None, figures: bool = True, stream=None) -> int:
+    """Load, expand, run what is not done, write the tables; the exit status (0 all completed, 1 not)."""
+    camp = load_campaign(path)
+    jobs = expand(camp, fmus_dir)
+    out = Path(out) if out else Path("results") / "campaigns" / camp.name
+    out.mkdir(parents=True, exist_ok=True)
+    stream = stream if stream is not None else sys.stderr
+    todo = [j for j in jobs if not is_done(out, j)]
+    for j in todo:
+        write_job_file(out, j)
+    where = f"Dask {dask}" if dask else f"{workers or _cpus()} local worker(s)"
+    print(f"campaign {camp.name}: {len(jobs)} jobs, {len(jobs) - len(todo)} already done, "
+          f"{len(todo)} to run on {where}; results in {out}", file=stream)
+    bar = Bar(len(jobs), len(jobs) - len(todo), stream)
+
+    def on_result(job: Job, record: Dict[str, object]) -> None:
+        write_result(out, job, record)
+        bar.update(record.get("status") == "ok")
+
+    interrupted = False
+    started = time.perf_counter()
+    try:
+        if todo:
+            if dask:
+                _run_dask(todo, out, dask, workers, on_result)
+            else:
+                _run_local(todo, out, workers, on_result)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    table, md, failed = write_reports(out, camp, jobs, figures)
+    ran = bar.done + bar.failed
+    print(f"{ran} job(s) run in {time.perf_counter() - started:.1f} s: {bar.done} completed, {bar.failed} failed; "
+          f"{len(jobs) - failed} of {len(jobs)} complete", file=stream)
+    if interrupted:
+        print(f"interrupted: the {ran} finished job(s) are kept; rerun the same command to run the rest",
+              file=stream)
+    print(f"table:   {table}\nsummary: {md}", file=stream)
+    return 0 if failed == 0 and not interrupted else 1

@@ -35,6 +35,11 @@ def plot_cycles(csv_path, panels: Sequence[Tuple[str, ...]], png_path, title: st
 def _finish(fig, bottom_axis, title: str, png_path) -> Path:
     """Label the cycle axis, add the title, save as PNG and close the figure."""
     bottom_axis.set_xlabel("engine cycle")
+    return save_figure(fig, title, png_path)
+
+
+def save_figure(fig, title: str, png_path) -> Path:
+    """Add the title, save as PNG and close the figure."""
     if title:
         fig.suptitle(title, fontsize="medium")
     fig.tight_layout()

@@ -88,4 +88,5 @@ def test_stats_and_paired_differences():
     rows = [{"status": "ok", "scenario": "s", "point": "", "controller": c, "seed": seed, "CA50_rms": v}
             for c, seed, v in [("PSSC", 1, 1.0), ("DSMC", 1, 1.5), ("PSSC", 2, 2.0), ("DSMC", 2, 1.0),
                                ("PSSC", 3, 9.0)]]  # seed 3 has no DSMC partner
-    assert campaign.paired(rows, "PSSC", "DSMC", "s", "", "CA50_rms") == [-0.5, 1.0]
+    d = campaign.paired(rows, "PSSC", "DSMC", "s", "", "CA50_rms")
+    assert d == [-0.5, 1.0] and campaign.tally(d + [1e-14]) == "1/1/1"

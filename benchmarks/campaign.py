@@ -1,0 +1,104 @@
+"""Campaign throughput: jobs/s with 1 and 2 local workers and with ``--dask local`` (2 workers).
+
+    python benchmarks/campaign.py [--seeds 10] [--cycles 100] [--fmus DIR]
+
+The same jobs (fig5a, fig5b x PSSC, DSMC x SEEDS seeds, CYCLES cycles each) run
+in one invocation, each executor into a fresh folder, so nothing is skipped.
+Reported per executor: wall time, jobs/s, and the speed-up over one local
+worker. The per-job overhead is split into
+
+* the co-simulation itself: the master's own wall time per job (``seconds``
+  of the run's metadata JSON: FMU instantiation, initialization, the cycles);
+* the rest of a job's time in a worker (wall time of the job in the runner's
+  record minus the co-simulation): handing the job over, reading results;
+* a fresh process: ``python -m cosim run`` of one job as a new process (wall
+  time of the command minus its co-simulation time) = interpreter start,
+  imports and the first FMU load, which a reusing worker pays once, not per job.
+
+Measured on this machine in this run; on a shared machine the numbers move
+with the load of other processes.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from cosim import campaign
+
+
+def _campaign_file(folder: Path, seeds: int, cycles: int) -> Path:
+    p = folder / "bench.toml"
+    p.write_text(f'name = "bench"\nscenarios = ["fig5a", "fig5b"]\ncontrollers = ["PSSC", "DSMC"]\n'
+                 f'seeds = {{ from = 1, count = {seeds} }}\ncycles = {cycles}\n')
+    return p
+
+
+def _cosim_seconds(out: Path, jobs) -> list:
+    secs = []
+    for j in jobs:
+        csv = campaign.job_csv(out, j)
+        if csv is not None:
+            secs.append(json.loads(csv.with_suffix(".json").read_text())["seconds"])
+    return secs
+
+
+def _job_seconds(out: Path, jobs) -> list:
+    return [r["wall_s"] for r in (campaign.read_result(out, j) for j in jobs) if r and r.get("wall_s") is not None]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--cycles", type=int, default=100)
+    ap.add_argument("--fmus", type=Path, help="folder of our FMUs (default models/fmu/, built if missing)")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="rcci-bench-campaign-") as tmp:
+        tmp = Path(tmp)
+        path = _campaign_file(tmp, args.seeds, args.cycles)
+        jobs = campaign.expand(campaign.load_campaign(path), args.fmus)
+        print(f"{len(jobs)} jobs (fig5a, fig5b x PSSC, DSMC x {args.seeds} seeds), {args.cycles} cycles each")
+        rows = []
+        for label, kw in (("local, 1 worker", {"workers": 1}), ("local, 2 workers", {"workers": 2}),
+                          ("dask local, 2 workers", {"workers": 2, "dask": "local"})):
+            out = tmp / label.replace(" ", "_").replace(",", "")
+            with open(out.with_suffix(".log"), "w") as log:
+                t = time.perf_counter()
+                code = campaign.run_campaign(path, out, figures=False, fmus_dir=args.fmus, stream=log, **kw)
+                wall = time.perf_counter() - t
+            if code != 0:
+                print(f"{label}: exit {code}; see {out.with_suffix('.log')}")
+                return 1
+            cos, job = _cosim_seconds(out, jobs), _job_seconds(out, jobs)
+            rows.append((label, wall, len(jobs) / wall, statistics.median(cos), statistics.median(job)))
+        # one job as a fresh process, as `rcci-cosim run` would be
+        fresh = []
+        for j in jobs[:3]:
+            out = tmp / "fresh" / j.id
+            t = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "cosim"] + j.run_args(out), check=True, capture_output=True)
+            wall = time.perf_counter() - t
+            fresh.append(wall - json.loads(next(out.glob("*.json")).read_text())["seconds"])
+    base = rows[0][2]
+    print(f"\n| executor | wall [s] | jobs/s | speed-up vs 1 worker | co-simulation per job [s] (median) | "
+          f"job in worker [s] (median) | overhead per job in worker [s] |")
+    print("|---|---|---|---|---|---|---|")
+    for label, wall, rate, cos, job in rows:
+        print(f"| {label} | {wall:.1f} | {rate:.2f} | {rate / base:.2f}x | {cos:.3f} | {job:.3f} | {job - cos:.3f} |")
+    local2, dask2 = rows[1][2], rows[2][2]
+    print(f"\nDask overhead over the local pool (2 workers): {1 / dask2 - 1 / local2:+.3f} s per job "
+          f"({(local2 / dask2 - 1) * 100:+.0f} % wall time), including the cluster's start.")
+    print(f"A fresh process per job (`python -m cosim run`): {statistics.median(fresh):.2f} s of process start, "
+          f"imports and FMU load on top of the co-simulation (median of {len(fresh)}).")
+    return 0
+
+
+if __name__ == "__main__":
+    from cosim.fmu_io import exit_process
+
+    exit_process(main())
