@@ -1,15 +1,22 @@
-"""One co-simulation FMU instance driven through fmpy, by variable name.
+"""One co-simulation FMU instance (FMI 2.0 or 3.0) driven through fmpy, by variable name.
 
 This module knows FMI only: it treats our FMUs exactly like a third-party one.
+It is the one FMU access layer: FMI 2.0 through ``fmpy.fmi2.FMU2Slave``, FMI
+3.0 through ``fmpy.fmi3.FMU3Slave`` (Float64/Int32/Boolean/... functions,
+``fmi3DoStep`` with its event flags), a platform check before anything is
+loaded, and source FMUs compiled once into a cache (:func:`binary_info`).
 Errors become :class:`FMUError` with a one-line message that names the FMU,
 the FMI call and the FMU's own log lines.
 """
 from __future__ import annotations
 
 import atexit
+import ctypes
+import hashlib
 import itertools
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import zipfile
@@ -17,12 +24,14 @@ from ctypes import byref
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
+import fmpy
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2String, fmi2ValueReference
+from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2String
 from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi1 import calloc, free
+from fmpy.fmi3 import FMU3Slave
 
 STATUS_LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
@@ -106,44 +115,214 @@ def parse_description(path):
         raise FMUError(f"{path}: not a readable FMU: {exc}") from None
 
 
+#: FMI versions this master runs (co-simulation)
+FMI_VERSIONS = ("2.0", "3.0")
+
+
+def fmi_major(md) -> str:
+    """'2' or '3' (or the version text for anything else)."""
+    version = str(md.fmiVersion)
+    return version[0] if version[:1] in ("2", "3") else version
+
+
 def read_description(path):
-    """Model description of a co-simulation FMI 2.0 FMU, or FMUError (one line)."""
+    """Model description of a co-simulation FMI 2.0 or 3.0 FMU, or FMUError (one line)."""
     path = Path(path)
     md = parse_description(path)
-    if md.fmiVersion != "2.0":
-        raise FMUError(f"{path}: FMI version {md.fmiVersion} is not supported (FMI 2.0 co-simulation only)")
+    if fmi_major(md) not in ("2", "3"):
+        raise FMUError(f"{path}: FMI version {md.fmiVersion} is not supported (FMI 2.0 or 3.0 co-simulation)")
     if md.coSimulation is None:
         raise FMUError(f"{path}: model-exchange-only FMU; a co-simulation FMU is required")
     return md
 
 
-class FMUInstance:
-    """An instantiated co-simulation FMU, addressed by variable names.
+# -- types: one family name per FMI 2.0/3.0 type ------------------------------------
+#: FMI 2.0 / 3.0 variable type -> contract type family
+FAMILY = {"Real": "Real", "Float64": "Real", "Float32": "Real",
+          "Integer": "Integer", "Enumeration": "Integer", **{t: "Integer" for t in (
+              "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64")},
+          "Boolean": "Boolean", "String": "String"}
 
-    ``log`` collects the FMU's messages as ``(status label, text)``.
+
+def type_family(kind: str) -> str:
+    """'Real', 'Integer', 'Boolean' or 'String' for an FMI 2.0/3.0 type name (Binary, Clock: unchanged)."""
+    return FAMILY.get(kind, kind)
+
+
+#: FMI type -> (get/set function suffix, ctypes type) per FMI major version
+_API = {
+    "2": {"Real": ("Real", fmi2Real), "Integer": ("Integer", fmi2Integer), "Enumeration": ("Integer", fmi2Integer),
+          "Boolean": ("Boolean", fmi2Boolean), "String": ("String", fmi2String)},
+    "3": {"Float64": ("Float64", ctypes.c_double), "Float32": ("Float32", ctypes.c_float),
+          "Int8": ("Int8", ctypes.c_int8), "UInt8": ("UInt8", ctypes.c_uint8), "Int16": ("Int16", ctypes.c_int16),
+          "UInt16": ("UInt16", ctypes.c_uint16), "Int32": ("Int32", ctypes.c_int32),
+          "UInt32": ("UInt32", ctypes.c_uint32), "Int64": ("Int64", ctypes.c_int64),
+          "UInt64": ("UInt64", ctypes.c_uint64), "Enumeration": ("Int64", ctypes.c_int64),
+          "Boolean": ("Boolean", ctypes.c_bool), "String": ("String", ctypes.c_char_p)},
+}
+
+
+# -- platforms and source FMUs ---------------------------------------------------------
+#: compiled source FMUs, one folder per FMU SHA-256 (``RCCI_COSIM_CACHE`` overrides ``~/.cache/rcci-cosim``)
+def cache_dir() -> Path:
+    root = os.environ.get("RCCI_COSIM_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "rcci-cosim")
+    return Path(root) / "compiled"
+
+
+def this_platform(md) -> str:
+    """The binaries/ folder an FMU needs for this machine (FMI 2.0 ``linux64``, FMI 3.0 ``x86_64-linux``)."""
+    return fmpy.platform if fmi_major(md) == "2" else fmpy.platform_tuple
+
+
+def binary_platforms(names: Sequence[str]) -> List[str]:
+    """Platform folders under binaries/ that hold a file."""
+    return sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2
+                   and not n.endswith("/")})
+
+
+def c_compiler() -> Optional[str]:
+    """Path of the C compiler fmpy's build would use (``$CC``, else cc/gcc/clang), or None."""
+    given = os.environ.get("CC")
+    if given:
+        return shutil.which(given)
+    return next((p for p in map(shutil.which, ("cc", "gcc", "clang")) if p), None)
+
+
+def _sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def binary_info(path, md=None) -> dict:
+    """How this machine runs the FMU, or FMUError (one line, no status: unusable input).
+
+    ``{"platform": P, "platforms": [...], "compiled_from_sources": False}`` if
+    it ships a binary for P; for an FMU with ``sources/`` and no binary for P
+    the binary is compiled once per FMU file (SHA-256) into
+    :func:`cache_dir` (:func:`_compile_sources`), and ``compiled_from_sources``
+    is True with ``cache`` (the folder) and ``compiled_now``. An FMU with neither, or with sources
+    but no compiler, is refused naming the platforms it has.
+    """
+    path = Path(path)
+    md = md if md is not None else read_description(path)
+    with zipfile.ZipFile(path) as z:
+        names = z.namelist()
+    plat = this_platform(md)
+    ident = md.coSimulation.modelIdentifier
+    platforms = binary_platforms(names)
+    info = {"platform": plat, "platforms": platforms, "compiled_from_sources": False}
+    if f"binaries/{plat}/{ident}{fmpy.sharedLibraryExtension}" in names:
+        return info
+    has = ", ".join(platforms) or "none"
+    sources = any(n.startswith("sources/") and n.endswith((".c", ".cpp", ".cc")) for n in names)
+    if not sources:
+        raise FMUError(f"{path}: no binary for this platform ({plat}); it has binaries for: {has}, and no "
+                       "sources/ to compile")
+    folder = cache_dir() / _sha256(path)
+    info.update(compiled_from_sources=True, cache=str(folder), compiled_now=False)
+    if (folder / "binaries" / plat / f"{ident}{fmpy.sharedLibraryExtension}").is_file():
+        return info
+    cc = c_compiler()
+    if cc is None:
+        raise FMUError(f"{path}: no binary for this platform ({plat}); it has binaries for: {has}; it ships "
+                       "sources/, but no C compiler (cc, gcc, clang or $CC) was found to compile them")
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f"{folder.name[:12]}_", dir=folder.parent))
+    try:
+        extract(str(path), str(work))
+        _compile_sources(work, cc, plat, ident)
+        try:
+            work.rename(folder)  # atomic: another process may have finished first
+        except OSError:
+            shutil.rmtree(work, ignore_errors=True)
+    except Exception as exc:  # compiler errors, unreadable build descriptions
+        shutil.rmtree(work, ignore_errors=True)
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise FMUError(f"{path}: no binary for this platform ({plat}); compiling its sources/ failed: {first}") from None
+    info["compiled_now"] = True
+    return info
+
+
+def _compile_sources(unzipdir: Path, cc: str, plat: str, ident: str) -> None:
+    """Compile an extracted source FMU's C files into ``binaries/<plat>/<ident>.so``.
+
+    The sources, preprocessor definitions and include folders are fmpy's
+    reading of the build description (FMI 2.0 ``<SourceFiles>``, FMI 3.0
+    ``sources/buildDescription.xml``); the FMI headers are fmpy's
+    (``fmpy/c-code``), as in ``fmpy.build.build_platform_binary``. That
+    function itself is not used: it needs cmake and refuses a model
+    description that does not validate (undefined units, say), which vendor
+    FMUs often have.
+    """
+    md = read_model_description(str(unzipdir), validate=False)
+    configs = getattr(md, "buildConfigurations", None) or []
+    source_dir = unzipdir / "sources"
+    if configs and configs[0].sourceFileSets:
+        sets = configs[0].sourceFileSets
+    else:  # no build description: every C file in sources/
+        sets = [type("S", (), {"sourceFiles": sorted(p.name for p in source_dir.glob("*.c")),
+                               "preprocessorDefinitions": [], "includeDirectories": []})()]
+    args = [cc, "-shared", "-fPIC", "-O2", "-I", str(source_dir), "-I", str(Path(fmpy.__file__).parent / "c-code")]
+    files = []
+    for fs in sets:
+        args += [f"-I{source_dir / d}" for d in (fs.includeDirectories or [])]
+        args += [f"-D{d.name}" + (f"={d.value}" if d.value is not None else "") for d in fs.preprocessorDefinitions]
+        files += [str(source_dir / f) for f in fs.sourceFiles]
+    if not files:
+        raise RuntimeError("sources/ lists no C file to compile")
+    target = unzipdir / "binaries" / plat
+    target.mkdir(parents=True, exist_ok=True)
+    done = subprocess.run(args + ["-o", str(target / f"{ident}{fmpy.sharedLibraryExtension}")] + files + ["-lm"],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"{Path(cc).name} exited {done.returncode}: "
+                           + " ".join((done.stderr or done.stdout).split())[:300])
+
+
+class FMUInstance:
+    """An instantiated co-simulation FMU (FMI 2.0 or 3.0), addressed by variable names.
+
+    ``log`` collects the FMU's messages as ``(status label, text)``;
+    ``binary`` says how it runs here (:func:`binary_info`); ``fmi`` is '2' or
+    '3'. FMI 3.0: instantiated without event mode and early return, so
+    ``fmi3DoStep``'s event flags need no handling; its ``terminateSimulation``
+    flag ends the run like an error status. Function names in messages are
+    the FMU's (``fmi2DoStep``/``fmi3DoStep``). Picklable arguments only: a
+    child process builds its own instance from the path.
     """
 
     def __init__(self, path, instance_name: Optional[str] = None, logging_on: bool = True):
         self.path = Path(path)
         self.description = read_description(self.path)
+        self.fmi = fmi_major(self.description)
         self.name = instance_name or self.description.modelName
         self.variables = {v.name: v for v in self.description.modelVariables}
         self.log: List[Tuple[str, str]] = []
-        self.fatal = False  # after fmi2Fatal the FMI 2.0 standard allows no further call
+        self.fatal = False  # after a fatal status the standard allows no further call
         self._slave = None
+        self._api = _API[self.fmi]
+        self._pre = f"fmi{self.fmi}"
+        self.binary = binary_info(self.path, self.description)
         global loaded_any
         loaded_any = True
         try:
-            self._dir = extracted(self.path)
-            self._callbacks, self._log_id = _callbacks(self._on_log)
-            self._slave = FMU2Slave(
-                guid=self.description.guid,
-                unzipDirectory=self._dir,
-                modelIdentifier=self.description.coSimulation.modelIdentifier,
-                instanceName=self.name,
-            )
-            self._slave.component = None
-            self._call("fmi2Instantiate", self._slave.instantiate, callbacks=self._callbacks, loggingOn=logging_on)
+            self._dir = self.binary["cache"] if self.binary["compiled_from_sources"] else extracted(self.path)
+            kwargs = dict(guid=self.description.guid, unzipDirectory=self._dir,
+                          modelIdentifier=self.description.coSimulation.modelIdentifier, instanceName=self.name)
+            if self.fmi == "2":
+                self._callbacks, self._log_id = _callbacks(self._on_log)
+                self._slave = FMU2Slave(**kwargs)
+                self._slave.component = None
+                self._call("fmi2Instantiate", self._slave.instantiate, callbacks=self._callbacks,
+                           loggingOn=logging_on)
+            else:
+                self._slave = FMU3Slave(**kwargs)
+                self._slave.component = None
+                self._call("fmi3InstantiateCoSimulation", self._slave.instantiate, loggingOn=logging_on,
+                           logMessage=self._on_log3)
         except BaseException:
             self.close()
             raise
@@ -162,7 +341,7 @@ class FMUInstance:
         for kind, names in self._by_type(values).items():
             refs = [self.variables[n].valueReference for n in names]
             vals = [convert_value(kind, values[n], n, self.name) for n in names]
-            self._call(f"fmi2Set{kind}", getattr(self._slave, f"set{kind}"), refs, vals)
+            self._call(f"{self._pre}Set{kind}", getattr(self._slave, f"set{kind}"), refs, vals)
 
     def get(self, names: Iterable[str]) -> Dict[str, object]:
         """Values of the named variables, in the order given."""
@@ -170,10 +349,21 @@ class FMUInstance:
         values: Dict[str, object] = {}
         for kind, group in self._by_type(names).items():
             refs = [self.variables[n].valueReference for n in group]
-            values.update(zip(group, self._call(f"fmi2Get{kind}", getattr(self._slave, f"get{kind}"), refs)))
+            got = self._call(f"{self._pre}Get{kind}", getattr(self._slave, f"get{kind}"), refs)
+            values.update(zip(group, (_READ[type_family(kind)](v) for v in got)))
         return {n: values[n] for n in names}
 
     # -- fast path: value references resolved once ------------------------------
+    def _plan(self, names: List[str], op: str):
+        """Per FMI type: (raw function, its name, vr array, value buffer, positions, type, names)."""
+        plan = []
+        for kind, group in self._by_type(names).items():
+            fname = f"{self._pre}{op}{kind}"
+            vrs = (ctypes.c_uint * len(group))(*[self.variables[n].valueReference for n in group])
+            buf = (self._ctype(kind) * len(group))()
+            plan.append((self._raw(fname), fname, vrs, buf, [names.index(n) for n in group], kind, group))
+        return plan
+
     def reader(self, names: Sequence[str]) -> Callable[[], List[object]]:
         """A function returning the current values of ``names`` (in that order).
 
@@ -181,22 +371,17 @@ class FMUInstance:
         one FMI get per variable type and no name lookups (for per-cycle use).
         """
         names = list(names)
-        plan = []  # (raw fmi2Get function, name, vr array, value buffer, positions, converter)
-        for kind, group in self._by_type(names).items():
-            fname = f"fmi2Get{kind}"
-            ctype = _CTYPES[kind]
-            vrs = (fmi2ValueReference * len(group))(*[self.variables[n].valueReference for n in group])
-            buf = (ctype * len(group))()
-            conv = _READ[kind]
-            plan.append((self._raw(fname), fname, vrs, buf, [names.index(n) for n in group], conv))
+        plan = [(fn, fname, vrs, buf, pos, _READ[type_family(kind)])
+                for fn, fname, vrs, buf, pos, kind, _ in self._plan(names, "Get")]
         n_total = len(names)
         component = self._slave.component
         check = self._check
+        fmi3 = self.fmi == "3"
 
         def read() -> List[object]:
             out = [None] * n_total
             for fn, fname, vrs, buf, positions, conv in plan:
-                status = fn(component, vrs, len(vrs), buf)
+                status = fn(component, vrs, len(vrs), buf, len(buf)) if fmi3 else fn(component, vrs, len(vrs), buf)
                 if status > 1:
                     check(fname, status)
                 for i, v in zip(positions, buf):
@@ -208,49 +393,63 @@ class FMUInstance:
     def writer(self, names: Sequence[str]) -> Callable[[Sequence[object]], None]:
         """A function setting ``names`` (in that order) from a sequence of values (see :meth:`reader`)."""
         names = list(names)
-        plan = []
-        for kind, group in self._by_type(names).items():
-            fname = f"fmi2Set{kind}"
-            vrs = (fmi2ValueReference * len(group))(*[self.variables[n].valueReference for n in group])
-            buf = (_CTYPES[kind] * len(group))()
-            plan.append((self._raw(fname), fname, vrs, buf, [names.index(n) for n in group], kind, group))
+        plan = [(fn, fname, vrs, buf, pos, type_family(kind), group)
+                for fn, fname, vrs, buf, pos, kind, group in self._plan(names, "Set")]
         component = self._slave.component
         check, fmu = self._check, self.name
+        fmi3 = self.fmi == "3"
 
         def write(values: Sequence[object]) -> None:
-            for fn, fname, vrs, buf, positions, kind, group in plan:
-                if kind == "Real":
+            for fn, fname, vrs, buf, positions, family, group in plan:
+                if family == "Real":
                     try:
                         for j, i in enumerate(positions):
                             buf[j] = values[i]
                     except TypeError:
                         for j, i in enumerate(positions):
-                            buf[j] = convert_value(kind, values[i], group[j], fmu)
+                            buf[j] = convert_value(family, values[i], group[j], fmu)
                 else:
                     for j, i in enumerate(positions):
-                        buf[j] = _to_c(kind, convert_value(kind, values[i], group[j], fmu))
-                status = fn(component, vrs, len(vrs), buf)
+                        buf[j] = _to_c(family, convert_value(family, values[i], group[j], fmu))
+                status = fn(component, vrs, len(vrs), buf, len(buf)) if fmi3 else fn(component, vrs, len(vrs), buf)
                 if status > 1:
                     check(fname, status)
 
         return write
 
     def stepper(self) -> Callable[[float, float], None]:
-        """A function ``step(t, h)`` doing fmi2DoStep without per-call overhead."""
-        fn = self._raw("fmi2DoStep")
+        """A function ``step(t, h)`` doing one doStep without per-call overhead."""
         component = self._slave.component
         check = self._check
+        if self.fmi == "2":
+            fn = self._raw("fmi2DoStep")
 
-        def step(t: float, h: float) -> None:
-            status = fn(component, t, h, 1)
+            def step(t: float, h: float) -> None:
+                status = fn(component, t, h, 1)
+                if status > 1:
+                    check("fmi2DoStep", status)
+
+            return step
+        fn = self._raw("fmi3DoStep")
+        flags = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool()]
+        last = ctypes.c_double()
+        refs = [byref(f) for f in flags] + [byref(last)]
+
+        def step3(t: float, h: float) -> None:
+            status = fn(component, t, h, True, *refs)
             if status > 1:
-                check("fmi2DoStep", status)
+                check("fmi3DoStep", status)
+            if flags[1].value:  # terminateSimulation
+                check("fmi3DoStep (terminateSimulation = true)", 2)
 
-        return step
+        return step3
 
     def _raw(self, fname: str):
         """The shared library's FMI function (ctypes), bypassing fmpy's wrapper."""
         return self._slave._functions[fname]
+
+    def _ctype(self, kind: str):
+        return self._api[kind][1]
 
     def _check(self, call: str, status: int) -> None:
         """Raise FMUError for an FMI status worse than warning (as :meth:`_call` does)."""
@@ -261,27 +460,36 @@ class FMUInstance:
         raise err
 
     def _by_type(self, names: Iterable[str]) -> Dict[str, List[str]]:
+        """Names grouped by the get/set function suffix of their type (Real, Float64, Int32, ...)."""
         groups: Dict[str, List[str]] = {}
         for name in names:
-            kind = self.variable(name).type
-            groups.setdefault("Integer" if kind == "Enumeration" else kind, []).append(name)
+            v = self.variable(name)
+            if v.type not in self._api:
+                raise FMUError(f"{self.name}: variable {name!r} has type {v.type}, which the master does not "
+                               "exchange")
+            groups.setdefault(self._api[v.type][0], []).append(name)
         return groups
 
     # -- life cycle ---------------------------------------------------------------
     def initialize(self, start_time: float = 0.0, parameters: Optional[Mapping[str, object]] = None) -> None:
-        self._call("fmi2SetupExperiment", self._slave.setupExperiment, startTime=start_time)
-        self._call("fmi2EnterInitializationMode", self._slave.enterInitializationMode)
+        if self.fmi == "2":
+            self._call("fmi2SetupExperiment", self._slave.setupExperiment, startTime=start_time)
+            self._call("fmi2EnterInitializationMode", self._slave.enterInitializationMode)
+        else:
+            self._call("fmi3EnterInitializationMode", self._slave.enterInitializationMode, startTime=start_time)
         if parameters:
             self.set(parameters)
-        self._call("fmi2ExitInitializationMode", self._slave.exitInitializationMode)
+        self._call(f"{self._pre}ExitInitializationMode", self._slave.exitInitializationMode)
 
     def do_step(self, t: float, h: float) -> None:
-        self._call("fmi2DoStep", self._slave.doStep, t, h)
+        result = self._call(f"{self._pre}DoStep", self._slave.doStep, t, h)
+        if self.fmi == "3" and result[1]:
+            self._check("fmi3DoStep (terminateSimulation = true)", 2)
 
     def close(self) -> None:
-        """Terminate and free the instance (not after fmi2Fatal)."""
+        """Terminate and free the instance (not after a fatal status)."""
         if self._slave is not None and not self.fatal:
-            # a failed fmi2Instantiate leaves no component: only the library to unload
+            # a failed instantiation leaves no component: only the library to unload
             calls = ((self._slave.terminate, self._slave.freeInstance) if self._slave.component
                      else (self._slave.freeLibrary,))
             for fn in calls:
@@ -303,6 +511,14 @@ class FMUInstance:
         label = STATUS_LABELS[status] if 0 <= status < len(STATUS_LABELS) else str(status)
         self.log.append((label, text))
 
+    def _on_log3(self, env, status, category, message) -> None:
+        """fmi3LogMessageCallback (called from C: must not raise)."""
+        try:
+            text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message or "")
+            self._on_log(int(status), text)
+        except Exception:
+            pass
+
     def _call(self, call: str, fn, *args, **kwargs):
         mark = len(self.log)
         try:
@@ -319,9 +535,8 @@ class FMUInstance:
             raise FMUError(f"{self.name}: {call} failed: {exc}{_log_tail(self.log[mark:])}") from None
 
 
-_CTYPES = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean, "String": fmi2String}
 _READ = {"Real": float, "Integer": int, "Boolean": bool,
-         "String": lambda v: v.decode("utf-8", "replace") if v else ""}
+         "String": lambda v: v.decode("utf-8", "replace") if isinstance(v, bytes) else (v or "")}
 
 
 def _to_c(kind: str, value):
@@ -339,7 +554,8 @@ def _log_tail(lines) -> str:
 
 
 def convert_value(kind: str, value, name: str, fmu: str):
-    """``value`` as the Python type of an FMI ``kind`` variable, or FMUError (one line)."""
+    """``value`` as the Python type of an FMI ``kind`` variable (FMI 2.0 or 3.0 type), or FMUError (one line)."""
+    kind = type_family(kind)
     try:
         if kind == "Real":
             return float(value)
