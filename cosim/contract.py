@@ -1,8 +1,9 @@
 """Interface contracts of an engine FMU and a controller FMU (FMI level only).
 
-A third-party FMU fulfils a contract if it has these variables (under these
-names or through a connection map) with this causality, variability, type and
-unit. :func:`interface_problems` is the one check: ``rcci-cosim validate``
+A third-party FMU (FMI 2.0 or 3.0 co-simulation) fulfils a contract if it
+has these variables (under these names or through a connection map) with this
+causality, variability, type family and a unit of the same meaning
+(:mod:`cosim.units`: ``deg`` for ``CAD``, ``bar`` for ``kPa`` x100, ...). :func:`interface_problems` is the one check: ``rcci-cosim validate``
 reports its list, ``run``, ``regress`` and ``export-ssp`` refuse an FMU it
 finds a mismatch in (:func:`require_interface`).
 """
@@ -10,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Dict, List, Mapping, Optional, Tuple
+
+from cosim.units import Conversion, UnitError, link_conversion
 
 
 @dataclass(frozen=True)
@@ -88,24 +91,25 @@ def interface_problems(fmu, contract: str, links: Optional[Dict[str, object]] = 
 
     Checks, through the connection map ``links`` (contract name -> object with
     ``name``, ``scale``, ``offset``, as :class:`cosim.scenario.Link`): FMI
-    version 2.0, co-simulation support, the step-size capability (variable
-    communication step size, or a default-experiment step equal to one engine
-    cycle ``h`` [s]), and per port its presence (required ports:
+    version 2.0 or 3.0, co-simulation support, the step-size capability
+    (variable communication step size, or a default-experiment step equal to
+    one engine cycle ``h`` [s]), and per port its presence (required ports:
     :data:`REQUIRED`; the contract's other ports are optional but checked when
-    present), causality, variability (:data:`VARIABILITY`), type and unit. A
-    variable without a unit is accepted (unspecified); a port mapped with a
-    scale or offset is not unit-checked (the map converts). An unreadable file
-    raises :class:`cosim.fmu_io.FMUError` (one line).
+    present), causality, variability (:data:`VARIABILITY`), type family
+    (FMI 3.0 Float64/Float32 are Real, Int32 etc. Integer) and unit by meaning
+    (:func:`port_conversion`: a compatible unit is converted, an incompatible
+    one is a problem that says what to write into the map). A variable
+    without a unit is accepted (unspecified); a port mapped with an explicit
+    scale or offset is not unit-checked (the map converts). An unreadable
+    file raises :class:`cosim.fmu_io.FMUError` (one line).
     """
-    md = fmu
-    if not hasattr(fmu, "modelVariables"):
-        from cosim.fmu_io import parse_description
+    from cosim.fmu_io import fmi_major, parse_description, type_family
 
-        md = parse_description(fmu)
+    md = fmu if hasattr(fmu, "modelVariables") else parse_description(fmu)
     links = links or {}
     problems: List[str] = []
-    if md.fmiVersion != "2.0":
-        problems.append(f"FMI version {md.fmiVersion}, expected 2.0")
+    if fmi_major(md) not in ("2", "3"):
+        problems.append(f"FMI version {md.fmiVersion}, expected 2.0 or 3.0")
     cs = getattr(md, "coSimulation", None)
     if cs is None:
         problems.append("no co-simulation interface (model exchange only); co-simulation is required")
@@ -140,21 +144,57 @@ def interface_problems(fmu, contract: str, links: Optional[Dict[str, object]] = 
         if v.causality == port.causality and variability not in VARIABILITY[port.causality]:
             problems.append(f"{label}: variability {variability!r}, expected "
                             f"{' or '.join(repr(x) for x in VARIABILITY[port.causality])} for an {port.causality}")
-        identity = link is None or (getattr(link, "scale", 1.0) == 1.0 and getattr(link, "offset", 0.0) == 0.0)
+        identity = explicit_conversion(link) is None
         want_type = port.type if identity else "Real"
-        kind = "Integer" if v.type == "Enumeration" else v.type
-        if kind != want_type:
+        if type_family(v.type) != want_type:
             problems.append(f"{label}: type {v.type}, expected {want_type}")
-        unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None)
-        if identity and port.unit is not None and unit is not None and unit != port.unit:
-            problems.append(f"{label}: unit {unit!r}, expected {port.unit!r}")
+        if want_type == "Real":
+            try:
+                port_conversion(md, v, port, link)
+            except UnitError as exc:
+                problems.append(f"{label}: {exc}")
     if missing_names:
         problems.append(f"its variables: {', '.join(sorted(variables))} (use a connection map, --map)")
     return problems
 
 
+def explicit_conversion(link) -> Optional[Tuple[float, float]]:
+    """The map's own ``(scale, offset)`` for a link that gives one (``link.explicit``, else a non-identity link)."""
+    if link is None:
+        return None
+    scale, offset = float(getattr(link, "scale", 1.0)), float(getattr(link, "offset", 0.0))
+    explicit = getattr(link, "explicit", None)
+    if explicit is None:
+        explicit = (scale, offset) != (1.0, 0.0)
+    return (scale, offset) if explicit else None
+
+
+def port_conversion(md, variable, port: Port, link=None) -> Conversion:
+    """The conversion ``contract = scale * FMU + offset`` of one port (:func:`cosim.units.link_conversion`:
+    the map's explicit scale/offset, else by unit meaning); :class:`cosim.units.UnitError` if incompatible."""
+    return link_conversion(md, variable, port.unit, port.name, explicit_conversion(link))
+
+
+def conversions(md, contract: str, links: Optional[Mapping[str, object]] = None) -> Dict[str, Conversion]:
+    """Contract name -> :class:`cosim.units.Conversion` for every Real port of ``contract`` the FMU has
+    (through ``links``): what the master applies. UnitError for an incompatible unit."""
+    variables = {v.name: v for v in md.modelVariables}
+    out: Dict[str, Conversion] = {}
+    for port in CONTRACTS[contract]:
+        link = (links or {}).get(port.name)
+        v = variables.get(getattr(link, "name", None) or port.name)
+        if v is not None and port.type == "Real":
+            out[port.name] = port_conversion(md, v, port, link)
+    return out
+
+
 def require_interface(path, role: str, links=None, h: Optional[float] = None) -> None:
-    """Raise :class:`InterfaceError` listing the mismatches if ``path`` does not fulfil the ``role`` contract."""
+    """Raise :class:`InterfaceError` listing the mismatches if ``path`` does not fulfil the ``role`` contract,
+    :class:`cosim.fmu_io.FMUError` (one line) if this machine cannot run it (:func:`cosim.fmu_io.binary_info`)."""
+    from cosim.fmu_io import binary_info, read_description
+
     problems = interface_problems(path, role, links, h)
+    if not problems:
+        binary_info(path, read_description(path))
     if problems:
         raise InterfaceError(role, path, problems)

@@ -34,9 +34,9 @@ def _patched(src: Path, dst: Path, edits) -> Path:
 
 @pytest.fixture(scope="module")
 def bad_plant(built, tmp_path_factory):
-    """Wrong unit (IMEP in bar), missing variable (CA50 renamed), wrong causality (SOI a parameter)."""
+    """Wrong unit (IMEP in kg: not a pressure), missing variable (CA50 renamed), wrong causality (SOI a parameter)."""
     return _patched(built("RCCIEngine"), tmp_path_factory.mktemp("bad") / "BadEngine.fmu", [
-        (r'(name="IMEP".*?unit=)"kPa"', r'\1"bar"'),
+        (r'(name="IMEP".*?unit=)"kPa"', r'\1"kg"'),
         (r'name="CA50"', 'name="ca50_deg"'),
         (r'(name="SOI"[^>]*causality=)"input"', r'\1"parameter" variability="fixed"'),
     ])
@@ -50,7 +50,7 @@ def test_our_fmus_fulfil_their_contracts(built):
 def test_mismatch_list(bad_plant):
     problems = contract.interface_problems(bad_plant, "plant", h=0.12)
     text = "\n".join(problems)
-    assert "IMEP: unit 'bar', expected 'kPa'" in text
+    assert "IMEP: unit 'kg' (kg) is not compatible with 'kPa' (kg m^-1 s^-2)" in text
     assert "missing output CA50 (Real, CAD)" in text
     assert "SOI: causality 'parameter', expected 'input'" in text
     assert text.splitlines()[-1].startswith("its variables: ") and "ca50_deg" in text
@@ -67,7 +67,7 @@ def test_run_and_regress_refuse_with_exit_2(command, bad_plant, built, tmp_path,
     assert main(argv + ["--plant", str(bad_plant)]) == 2
     err = capsys.readouterr().err
     assert "does not fulfil the plant interface contract (4 mismatch(es))" in err
-    assert "- IMEP: unit 'bar', expected 'kPa'" in err and "- missing output CA50" in err
+    assert "- IMEP: unit 'kg' (kg) is not compatible with 'kPa'" in err and "- missing output CA50" in err
     assert not list(tmp_path.glob("*.csv")) and not (tmp_path / "runs").exists()  # refused before any run
 
 
@@ -167,14 +167,14 @@ def test_fixed_step_plant_at_its_own_speed_passes_the_check(built, tmp_path, cap
 
 # -- regress --record: every controller is checked, labels are unique ----------------------
 def test_record_checks_every_controller(built, tmp_path, capsys):
-    bad = _patched(built("DSMC"), tmp_path / "BadDSMC.fmu", [(r'(name="FQ".*?unit=)"mg"', r'\1"g"')])
+    bad = _patched(built("DSMC"), tmp_path / "BadDSMC.fmu", [(r'(name="FQ".*?unit=)"mg"', r'\1"s"')])
     rec = tmp_path / "rec"
     code = main(["regress", "--record", str(rec), "--plant", str(built("RCCIEngine")),
                  "--controller", str(built("PSSC")), str(bad), "--scenarios", "fig2", "--cycles", "2"])
     err = capsys.readouterr().err
     assert code == 2, err
     assert f"controller FMU {bad} does not fulfil the controller interface contract" in err
-    assert "- FQ: unit 'g', expected 'mg'" in err and "Traceback" not in err
+    assert "- FQ: unit 's' (s) is not compatible with 'mg' (kg)" in err and "Traceback" not in err
     assert not (rec / "fig2").exists()  # refused before any run
 
 
