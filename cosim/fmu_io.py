@@ -102,6 +102,15 @@ class FMUError(Exception):
     """A failed FMU: unusable file, unknown variable, or a failing FMI call."""
 
 
+def sha256(path) -> str:
+    """SHA-256 of a file (an FMU, a scenario), hex."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 def parse_description(path):
     """Model description of any FMU file, or FMUError (one line)."""
     path = Path(path)
@@ -188,14 +197,6 @@ def c_compiler() -> Optional[str]:
     return next((p for p in map(shutil.which, ("cc", "gcc", "clang")) if p), None)
 
 
-def _sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def binary_info(path, md=None) -> dict:
     """How this machine runs the FMU, or FMUError (one line, no status: unusable input).
 
@@ -221,7 +222,7 @@ def binary_info(path, md=None) -> dict:
     if not sources:
         raise FMUError(f"{path}: no binary for this platform ({plat}); it has binaries for: {has}, and no "
                        "sources/ to compile")
-    folder = cache_dir() / _sha256(path)
+    folder = cache_dir() / sha256(path)
     info.update(compiled_from_sources=True, cache=str(folder), compiled_now=False)
     if (folder / "binaries" / plat / f"{ident}{fmpy.sharedLibraryExtension}").is_file():
         return info
