@@ -44,7 +44,7 @@ SPECS = {
         FMUSpec("RCCIEngine", "fmu_plant", "rcci_engine_fmu.py", ("fmu_common", "fmu_plant"),
                 ("numpy>=1.24",), "MODEL.md"),
         *(FMUSpec(name, "fmu_controller", script, ("fmu_common", "fmu_controller"), CONTROLLER_REQUIREMENTS)
-          for name, script in (("PSSC", "pssc_fmu.py"), ("DSMC", "dsmc_fmu.py"))),
+          for name, script in (("PSSC", "pssc_fmu.py"), ("DSMC", "dsmc_fmu.py"), ("PSSCplus", "psscplus_fmu.py"))),
     )
 }
 

@@ -133,10 +133,13 @@ from .sliding import SlidingDesign, validate_beta
 from .terminal_set import box_rows, tracking_invariant_set
 
 __all__ = ["Status", "ControllerSettings", "ControllerOutput", "CycleController", "operating_point_output",
-           "MAX_DELAY_CYCLES"]
+           "MAX_DELAY_CYCLES", "MAX_PREVIEW"]
 
 #: largest loop delay [cycles] ``delay_cycles`` accepts (a plausibility bound, not an algorithmic one)
 MAX_DELAY_CYCLES = 10
+#: preview targets beyond the command's target the FMUs take (inputs ``*_ref_preview[1..MAX_PREVIEW]``);
+#: the PSSC uses N - 1 of them (horizon N <= MAX_PREVIEW + 1), the DSMC none (Eq. 7 needs H(k), H(k+1))
+MAX_PREVIEW = 10
 
 
 class Status(IntFlag):
@@ -185,11 +188,18 @@ class ControllerSettings:
     xi_weight_IMEP: float = 0.1
     offset_weight_CA50: float = 1.0
     offset_weight_IMEP: float = 0.1
+    track_weight_CA50: float = 0.0        # PSSC+ tracking-error weight [1/CAD], 0 = Eq. 20
+    track_weight_IMEP: float = 0.0        # [1/kPa]
+    preview: int = 0                      # preview targets used beyond the command's (0 = constant targets)
     reg: float = 1e-8
     kf_mode: str = "steady"               # "steady" | "time_varying"
-    process_std: tuple = (0.5, 5.0, 20.0, 5.0)   # per model state, in model state order
-    meas_std: tuple = (1.0, 10.0)                # (CA50, IMEP)
-    dist_std: tuple = (0.05, 1.0)                # (CA50, IMEP), offset_free only
+    process_std_CA50: float = 0.5         # CAD per cycle, process noise entering through the output CA50
+    process_std_IMEP: float = 5.0         # kPa per cycle, ... through IMEP
+    meas_std_CA50: float = 1.0            # CAD, measurement noise
+    meas_std_IMEP: float = 10.0           # kPa
+    dist_std_CA50: float = 0.05           # CAD per cycle, random walk of the output disturbance (offset_free)
+    dist_std_IMEP: float = 1.0            # kPa per cycle
+    process_std: tuple = (0.0, 5.0, 20.0, 0.0)   # per model state (state order), added to the output part
     meas_CA50_range: tuple = (-60.0, 90.0)
     meas_IMEP_range: tuple = (-500.0, 5000.0)
     ref_CA50_range: tuple = (-60.0, 90.0)
@@ -216,9 +226,16 @@ class ControllerSettings:
         d = self.delay_cycles
         if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or not 1 <= d <= MAX_DELAY_CYCLES:
             raise ValueError(f"delay_cycles must be an integer from 1 to {MAX_DELAY_CYCLES}, got delay_cycles={d!r}")
+        pv = self.preview
+        if isinstance(pv, bool) or not isinstance(pv, (int, np.integer)) or not 0 <= pv <= MAX_PREVIEW:
+            raise ValueError(f"preview must be an integer from 0 to {MAX_PREVIEW}, got preview={pv!r}")
+        if self.N > MAX_PREVIEW + 1:
+            raise ValueError(f"N must be <= {MAX_PREVIEW + 1} (the preview inputs cover N - 1 cycles), got N={self.N!r}")
         scalars = ["beta_CA50", "beta_IMEP", "SOI_min", "SOI_max", "FQ_min", "FQ_max", "CA50_min",
                    "CA50_max", "IMEP_min", "IMEP_max", "lam", "xi_weight_CA50", "xi_weight_IMEP",
-                   "offset_weight_CA50", "offset_weight_IMEP", "reg"]
+                   "offset_weight_CA50", "offset_weight_IMEP", "track_weight_CA50", "track_weight_IMEP", "reg",
+                   "process_std_CA50", "process_std_IMEP", "meas_std_CA50", "meas_std_IMEP", "dist_std_CA50",
+                   "dist_std_IMEP"]
         for nm in scalars:
             v = getattr(self, nm)
             try:
@@ -237,9 +254,14 @@ class ControllerSettings:
                 raise ValueError(f"{lo} must be < {hi}, got {lo}={getattr(self, lo)!r}, {hi}={getattr(self, hi)!r}")
         if not 0.0 < float(self.lam) < 1.0:
             raise ValueError(f"lam (lambda) must be in (0, 1), got lam={self.lam!r}")
-        for nm in ("xi_weight_CA50", "xi_weight_IMEP", "offset_weight_CA50", "offset_weight_IMEP"):
+        for nm in ("xi_weight_CA50", "xi_weight_IMEP", "offset_weight_CA50", "offset_weight_IMEP",
+                   "process_std_CA50", "process_std_IMEP", "meas_std_CA50", "meas_std_IMEP", "dist_std_CA50",
+                   "dist_std_IMEP"):
             if not float(getattr(self, nm)) > 0:
                 raise ValueError(f"{nm} must be > 0, got {nm}={getattr(self, nm)!r}")
+        for nm in ("track_weight_CA50", "track_weight_IMEP"):
+            if not float(getattr(self, nm)) >= 0:
+                raise ValueError(f"{nm} must be >= 0, got {nm}={getattr(self, nm)!r}")
         if float(self.reg) < 0:
             raise ValueError(f"reg must be >= 0, got reg={self.reg!r}")
         if self.objective not in ("qp", "socp"):
@@ -248,13 +270,8 @@ class ControllerSettings:
             raise ValueError(f"solver must be a solver name, got solver={self.solver!r}")
         if self.kf_mode not in ("steady", "time_varying"):
             raise ValueError(f"kf_mode must be 'steady' or 'time_varying', got kf_mode={self.kf_mode!r}")
-        for nm in ("process_std", "meas_std", "dist_std"):
-            v = _pair(nm, getattr(self, nm))
-            if not all(math.isfinite(x) and x > 0 for x in v):
-                raise ValueError(f"{nm} must be positive and finite, got {nm}={getattr(self, nm)!r}")
-        if len(_pair("meas_std", self.meas_std)) != 2 or len(_pair("dist_std", self.dist_std)) != 2:
-            raise ValueError(f"meas_std and dist_std need 2 values (CA50, IMEP), got "
-                             f"meas_std={self.meas_std!r}, dist_std={self.dist_std!r}")
+        if not all(math.isfinite(x) and x >= 0 for x in _pair("process_std", self.process_std)):
+            raise ValueError(f"process_std must be finite and >= 0, got process_std={self.process_std!r}")
         for nm in ("meas_CA50_range", "meas_IMEP_range", "ref_CA50_range", "ref_IMEP_range"):
             v = _pair(nm, getattr(self, nm))
             if len(v) != 2 or not v[0] < v[1] or any(math.isnan(x) for x in v):
@@ -341,13 +358,20 @@ class CycleController:
                              self.y_max - y0, objective=s.objective, solver=s.solver,
                              xi_weight=out_vec(s.xi_weight_CA50, s.xi_weight_IMEP),
                              offset_weight=out_vec(s.offset_weight_CA50, s.offset_weight_IMEP),
-                             reg=s.reg, solver_options=s.solver_options)
+                             reg=s.reg, solver_options=s.solver_options,
+                             track_weight=out_vec(s.track_weight_CA50, s.track_weight_IMEP))
         pstd = np.asarray(_pair("process_std", s.process_std))
         if pstd.size != n:
             raise ValueError(f"process_std needs {n} values (one per state {model.states}), got {s.process_std!r}")
-        self.kf = KalmanFilter(model.A, model.B, model.C, Q=pstd ** 2,
-                               R=out_vec(*s.meas_std) ** 2, offset_free=s.offset_free,
-                               Qd=out_vec(*s.dist_std) ** 2, mode=s.kf_mode)
+        self.kf = KalmanFilter(model.A, model.B, model.C, Q=process_covariance(model.C, pstd, out_vec(
+                                   s.process_std_CA50, s.process_std_IMEP)),
+                               R=out_vec(s.meas_std_CA50, s.meas_std_IMEP) ** 2, offset_free=s.offset_free,
+                               Qd=out_vec(s.dist_std_CA50, s.dist_std_IMEP) ** 2, mode=s.kf_mode)
+        # preview: the law's horizon Nl (targets y_d(k) .. y_d(k+Nl) enter), previewed cycles used
+        self._Nl = int(s.N) if self.pssc is not None else 1
+        self._npv = int(s.preview)
+        self._pv_used = min(self._npv, self._Nl - 1)
+        self._traj = np.zeros((self._Nl + 1, p))
         self._meas_lo = out_vec(s.meas_CA50_range[0], s.meas_IMEP_range[0])
         self._meas_hi = out_vec(s.meas_CA50_range[1], s.meas_IMEP_range[1])
         self._ref_lo = out_vec(s.ref_CA50_range[0], s.ref_IMEP_range[0])
@@ -553,8 +577,12 @@ class CycleController:
         return None if p is None else p + self._u0
 
     # ------------------------------------------------------------------ step
-    def step(self, CA50: float, IMEP: float, CA50_ref: float, IMEP_ref: float) -> ControllerOutput:
-        """Measurement y(k) of the cycle just completed -> command u(k) for the next cycle."""
+    def step(self, CA50: float, IMEP: float, CA50_ref: float, IMEP_ref: float,
+             CA50_preview=(), IMEP_preview=()) -> ControllerOutput:
+        """Measurement y(k) of the cycle just completed -> command u(k) for the next cycle.
+
+        ``CA50_ref``/``IMEP_ref`` are the targets of the cycle the command is for, y_d(k+1);
+        ``*_preview[j-1]`` those of cycle k+1+j (used for j <= ``preview``, see "Preview")."""
         t0 = time.perf_counter()
         status = 0
         msg = ""
@@ -572,6 +600,9 @@ class CycleController:
             except TypeError:
                 ref_ok = False
             ref = self._ref_last
+            npv = self._npv
+            if npv:
+                ref_prev = ref.copy()      # y_d(k): the target of the cycle just measured
             if ref_ok:
                 ref[self._iy_ca50] = CA50_ref
                 ref[self._iy_imep] = IMEP_ref
@@ -580,14 +611,20 @@ class CycleController:
                 msg = f"reference rejected (CA50_ref={CA50_ref!r}, IMEP_ref={IMEP_ref!r}): last valid held; "
             kf, n, pssc = self.kf, self._n, self.pssc
             post, target = self._b_post, self._b_tgt
+            anchor, delta = ref, None
+            if npv:
+                anchor, delta, bad = self._trajectory(ref_prev, ref, CA50_preview, IMEP_preview)
+                if bad:
+                    status |= 2
+                    msg += f"preview target(s) {bad} rejected: previous target held; "
 
             # --- 2. estimate + law vectors into buf = [x(k|k); target; law vectors]
             if self._fast and meas_ok:    # one fused product; q[:na] is kf.x_prior (a view)
                 q = self._q
                 q[self._qy[0]] = CA50
                 q[self._qy[1]] = IMEP
-                q[self._qr[0]] = ref[self._iy_ca50]
-                q[self._qr[1]] = ref[self._iy_imep]
+                q[self._qr[0]] = anchor[self._iy_ca50]
+                q[self._qr[1]] = anchor[self._iy_imep]
                 t1 = time.perf_counter()
                 self._Mstack.dot(q, out=self._buf)
                 x_law = post[:n]
@@ -601,13 +638,15 @@ class CycleController:
                     post[:] = kf.skip_correct()
                     status |= 1
                     msg += f"measurement rejected (CA50={CA50!r}, IMEP={IMEP!r}): filter update skipped; "
-                np.subtract(ref, self._y0, out=target)
+                np.subtract(anchor, self._y0, out=target)
                 if kf.offset_free:
                     target -= post[n:]
                 t1 = time.perf_counter()
                 # the law acts on the state the command will meet: x(k|k) for d = 1, else x(k+d-1|k)
                 x_law = post[:n] if self._pending is None else self._predict_through_delay(post[:n])
                 (pssc if pssc is not None else self.dsmc)._vectors(x_law, target)
+            if delta is not None:
+                (pssc if pssc is not None else self.dsmc).add_preview(delta)
             kf.x_post = post
             if not math.isfinite(post.dot(post)):
                 kf.reset()
@@ -669,6 +708,39 @@ class CycleController:
                 self._reset_delay()
             return self._output(u_dev, self._ref_last - self._y0, status, msg, solve_time, t0)
 
+    def _trajectory(self, ref_prev, ref, CA50_preview, IMEP_preview):
+        """Targets y_d(k) .. y_d(k+Nl) (absolute) -> (anchor y_d(k+Nl), delta or None, rejected indices).
+
+        y_d(k) = ``ref_prev``, y_d(k+1) = ``ref``, y_d(k+1+j) = preview j for j <= min(preview, Nl - 1),
+        then held; a missing or implausible preview value holds the target before it.  ``delta`` =
+        [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if all zero (constant
+        targets: bit for bit the law without preview)."""
+        traj = self._traj
+        traj[0] = ref_prev
+        traj[1] = ref
+        a, b, c, d = self._ref_lims
+        ic, ii = self._iy_ca50, self._iy_imep
+        bad = []
+        for j in range(1, self._Nl):
+            row = traj[j + 1]
+            row[:] = traj[j]
+            if j <= self._pv_used:
+                try:
+                    ca, im = CA50_preview[j - 1], IMEP_preview[j - 1]
+                except (IndexError, TypeError):
+                    continue
+                try:
+                    ok = bool(a <= ca <= b and c <= im <= d)
+                except TypeError:
+                    ok = False
+                if ok:
+                    row[ic], row[ii] = ca, im
+                else:
+                    bad.append(j)
+        anchor = traj[self._Nl]
+        dl = traj[:self._Nl] - anchor
+        return anchor, (dl.ravel() if dl.any() else None), bad
+
     def _fallback(self, x, target, why):
         """PSSC failed: the next move of the previous plan, else the (saturated) DSMC towards the last
         admissible reference (the target if none).  Returns (u, y_adm, from_dsmc, status bits, message)."""
@@ -700,6 +772,14 @@ class CycleController:
                                 ca, im, t_soc, p_soc, status, solve_time,
                                 msg[:-2] if msg else msg, time.perf_counter() - t0)
 
+
+
+def process_covariance(C, state_std, output_std) -> np.ndarray:
+    """Q = diag(state_std^2) + C' diag(output_std^2) C: process noise per state plus noise entering
+    through each output (cyclic variability of CA50 and IMEP; with C a state selection this is
+    the variance of those states)."""
+    C = np.asarray(C, float)
+    return np.diag(np.asarray(state_std, float) ** 2) + C.T @ np.diag(np.asarray(output_std, float) ** 2) @ C
 
 
 def operating_point_output(model: LinearModel, settings: ControllerSettings) -> ControllerOutput:

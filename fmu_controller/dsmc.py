@@ -4,6 +4,18 @@
 
 with ``u_eq`` of Eq. 7 (``sliding.SlidingDesign.u_eq``), ``H(k) = y_d(k)`` for
 relative degree one, and ``y0 = C x0`` the output at the operating point.
+
+Timing (controller.py): the command ``u(k)`` computed with the measurement
+``y(k)`` decides ``y(k+1)``, so ``H(k+1) = y_d(k+1)`` is the target the
+command is for and ``H(k) = y_d(k)`` the target of the cycle just measured.
+Without preview (``preview = 0``) both are taken as ``y_d(k+1)``: the error
+is measured against the new target, ``e(k+1) = -beta (y(k) - y_d(k+1))``, and
+a target step is approached at the sliding rate.  With preview (``>= 1``)
+Eq. 7 is used as printed: ``H(k) = y_d(k)``, so ``e(k+1) = -beta e(k)`` on
+the model, a step in ``y_d`` is followed in the cycle it happens (dead-beat
+in the step, the sliding rate only for the error already present).  The
+per-cycle vector is ``u_eq = K x + (GB)^-1 (I + beta) y_d(k+1) + (GB)^-1
+beta delta``, ``delta = y_d(k) - y_d(k+1)`` (:meth:`DSMC.add_preview`).
 Saturation is a plain clip to the input box: the DSMC itself ignores
 constraints (that is what the PSSC adds).
 """
@@ -49,6 +61,8 @@ class DSMC:
         # form the controller fuses with the filter correction (as PSSC._Mall/_call)
         self._Mall = np.hstack([self._K, self._Gk + self._Gk1])
         self._call = np.zeros(m)
+        self._Md = self._Gk                       # preview part: delta = H(k) - H(k+1)
+        self.nd = m
         self._v = np.zeros(m)
 
     def bind_vectors(self, v) -> None:
@@ -57,9 +71,16 @@ class DSMC:
         v[:] = self._v
         self._v = v
 
-    def _vectors(self, x_dev, y_d_dev) -> None:
-        """Per-cycle vector (the counterpart of PSSC._vectors): unsaturated u_eq towards y_d into ``_v``."""
+    def _vectors(self, x_dev, y_d_dev, delta=None) -> None:
+        """Per-cycle vector (the counterpart of PSSC._vectors): unsaturated u_eq towards y_d = H(k+1)
+        into ``_v``; ``delta`` = H(k) - H(k+1) (None: H(k) = H(k+1))."""
         self._v[:] = self.u_eq_dev(x_dev, y_d_dev)
+        if delta is not None:
+            self.add_preview(delta)
+
+    def add_preview(self, delta) -> None:
+        """Add Eq. 7's H(k) part, ``(GB)^-1 beta (H(k) - H(k+1))``, to the vector in place."""
+        self._v += self._Md @ delta
 
     def u_eq_dev(self, x_dev, H_k_dev, H_k1_dev=None) -> np.ndarray:
         """Unsaturated Eq. 7 in deviation variables."""

@@ -3,7 +3,11 @@
 One interface contract for both controllers:
 
 * inputs ``CA50`` [CAD aTDC], ``IMEP`` [kPa] (measured), ``CA50_ref``,
-  ``IMEP_ref`` (targets)
+  ``IMEP_ref`` (targets of the cycle the command is for) and the preview
+  ``CA50_ref_preview[j]``, ``IMEP_ref_preview[j]``, j = 1 .. MAX_PREVIEW (10):
+  the targets j cycles later (structured naming; used for j <= ``preview``,
+  see :mod:`fmu_controller.controller` "Preview"; a master that connects
+  none of them leaves ``preview = 0``)
 * outputs ``SOI`` [CAD bTDC], ``FQ`` [mg/cycle] (commands for the next cycle),
   ``CA50_adm``, ``IMEP_adm`` (admissible reference; the DSMC reports its
   target), ``T_soc_est`` [K], ``P_soc_est`` [kPa], ``status`` (see
@@ -12,7 +16,10 @@ One interface contract for both controllers:
   ``N_e`` [rpm] for the cycle clock; ``delay_cycles`` (Integer, default 1)
   is the loop delay the controller predicts through: 1 under a Gauss-Seidel
   master (plant first, ours by default), 2 under Jacobi masters (Simulink,
-  fmpy.ssp, most FMI tools), see :mod:`fmu_controller.controller`.
+  fmpy.ssp, most FMI tools), see :mod:`fmu_controller.controller`;
+  ``preview`` (Integer, default 0), the weights ``xi_weight_*``,
+  ``offset_weight_*`` (Eq. 20's W, c) and ``track_weight_*`` (PSSC+), the
+  filter's ``process_std_*``, ``meas_std_*``, ``dist_std_*`` per output.
 
 The linear design model is bundled as ``fmu_controller/data/rcci_linear.json``
 in the FMU's resources and read from this instance's resources folder. Timing follows the plant (:mod:`fmu_common.slave`):
@@ -42,7 +49,7 @@ from typing import ClassVar
 from pythonfmu import Boolean, DefaultExperiment, Integer, Real, String
 
 from fmu_common import INPUT, OUTPUT, PARAMETER, CycleClock, CycleSlave, is_finite_number
-from fmu_controller.controller import ControllerSettings, CycleController, operating_point_output
+from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleController, operating_point_output
 from fmu_controller.linear_model import LinearModel
 
 #: the bundled linear model, relative to the FMU's resources folder (at build
@@ -88,7 +95,36 @@ LATER_PARAMETERS = {
     "delay_cycles": ("loop delay assumed [cycles] from a measurement to the application of the command "
                      "computed from it: 1 = Gauss-Seidel master (plant first), 2 = Jacobi masters "
                      "(Simulink, fmpy.ssp); the controller predicts through the extra cycles", None),
+    "preview": (f"preview targets used beyond the command's target (0 .. {MAX_PREVIEW}; 0 = constant targets, "
+                "as without preview inputs): the PSSC uses min(preview, N - 1), the DSMC takes Eq. 7's "
+                "H(k) from the previous target if preview >= 1", None),
+    "xi_weight_CA50": ("weight W of the CA50 sliding variables in Eq. 20's ||W Xi|| [1/CAD] (paper: 1)", None),
+    "xi_weight_IMEP": ("weight W of the IMEP sliding variables in Eq. 20's ||W Xi|| [1/kPa] (paper: 1)", None),
+    "offset_weight_CA50": ("weight c of |CA50~ - CA50_ref| in Eq. 20's offset cost [1/CAD] (paper: 1)", None),
+    "offset_weight_IMEP": ("weight c of |IMEP~ - IMEP_ref| in Eq. 20's offset cost [1/kPa] (paper: 1)", None),
+    "track_weight_CA50": ("PSSC+: weight of the CA50 tracking errors y - y_d over the horizon [1/CAD] "
+                          "(0 = Eq. 20)", None),
+    "track_weight_IMEP": ("PSSC+: weight of the IMEP tracking errors y - y_d over the horizon [1/kPa] "
+                          "(0 = Eq. 20)", None),
+    "process_std_CA50": ("Kalman filter: process noise std. dev. entering through CA50 per cycle [CAD]", "CAD"),
+    "process_std_IMEP": ("Kalman filter: process noise std. dev. entering through IMEP per cycle [kPa]", "kPa"),
+    "meas_std_CA50": ("Kalman filter: CA50 measurement noise std. dev. [CAD]", "CAD"),
+    "meas_std_IMEP": ("Kalman filter: IMEP measurement noise std. dev. [kPa]", "kPa"),
+    "dist_std_CA50": ("Kalman filter: per-cycle random walk of the CA50 output disturbance [CAD] "
+                      "(offset_free only)", "CAD"),
+    "dist_std_IMEP": ("Kalman filter: per-cycle random walk of the IMEP output disturbance [kPa] "
+                      "(offset_free only)", "kPa"),
 }
+#: preview inputs, registered last: name pattern -> (description, unit); j = 1 .. MAX_PREVIEW
+PREVIEW_INPUTS = {
+    "CA50_ref_preview": ("CA50 target {j} cycle(s) after CA50_ref's cycle [CAD aTDC]", "CAD"),
+    "IMEP_ref_preview": ("IMEP target {j} cycle(s) after IMEP_ref's cycle [kPa]", "kPa"),
+}
+
+
+def preview_names(base: str) -> list:
+    """Structured names of one target's preview inputs: ``base[1]`` .. ``base[MAX_PREVIEW]``."""
+    return [f"{base}[{j}]" for j in range(1, MAX_PREVIEW + 1)]
 _TYPES = {bool: Boolean, int: Integer, float: Real, str: String}
 
 
@@ -114,6 +150,8 @@ class ControllerSlave(CycleSlave):
         y0 = dict(zip(self._model.outputs, self._model.y0))
         self.CA50 = self.CA50_ref = float(y0["CA50"])
         self.IMEP = self.IMEP_ref = float(y0["IMEP"])
+        self._preview = {"CA50_ref_preview": [self.CA50_ref] * MAX_PREVIEW,
+                         "IMEP_ref_preview": [self.IMEP_ref] * MAX_PREVIEW}
         self._publish(operating_point_output(self._model, defaults))
         self._clock = CycleClock(0.0, period)
         self._cycle = 0
@@ -131,6 +169,16 @@ class ControllerSlave(CycleSlave):
         for name, (text, unit) in LATER_PARAMETERS.items():
             kind = _TYPES[type(getattr(defaults, _field(name)))]
             self.add(kind(name, description=text, **PARAMETER), unit)
+        for base, (text, unit) in PREVIEW_INPUTS.items():
+            values = self._preview[base]
+            for j, name in enumerate(preview_names(base)):
+                self.add(Real(name, description=text.format(j=j + 1), getter=_item_getter(values, j),
+                              setter=_item_setter(values, j), **INPUT), unit)
+
+    def to_xml(self, model_options=dict()):  # noqa: B006 (pythonfmu's signature)
+        root = super().to_xml(model_options)
+        root.set("variableNamingConvention", "structured")   # CA50_ref_preview[j] are array elements
+        return root
 
     def _settings(self) -> ControllerSettings:
         return ControllerSettings(**{_field(name): getattr(self, name) for name in (*PARAMETERS, *LATER_PARAMETERS)})
@@ -151,7 +199,9 @@ class ControllerSlave(CycleSlave):
                 self.log_warning(f"{self.modelName}: a step spans {due - self._cycle} cycles; the controller "
                                  "acts once per doStep (it has no measurement of the cycles in between)")
                 self._warned_multi = True
-            out = self._controller.step(self.CA50, self.IMEP, self.CA50_ref, self.IMEP_ref)
+            pv = self._preview
+            out = self._controller.step(self.CA50, self.IMEP, self.CA50_ref, self.IMEP_ref,
+                                        pv["CA50_ref_preview"], pv["IMEP_ref_preview"])
             self._publish(out)
             if out.status != 0 and out.message:
                 self.log_warning(f"{self.modelName}: cycle {due}: status {out.status}: {out.message}")
@@ -185,6 +235,16 @@ class ControllerSlave(CycleSlave):
         for name in OUTPUTS:
             setattr(self, name, float(getattr(out, name)))
         self.status = int(out.status)
+
+
+def _item_getter(values: list, j: int):
+    return lambda: values[j]
+
+
+def _item_setter(values: list, j: int):
+    def set_item(v):
+        values[j] = v
+    return set_item
 
 
 def _field(parameter: str) -> str:

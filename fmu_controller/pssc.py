@@ -114,7 +114,7 @@ class PSSC:
 
     def __init__(self, design: SlidingDesign, T: TerminalSet, N: int, u_lo, u_hi, y_lo, y_hi,
                  objective: str = "qp", solver: str = "daqp", xi_weight=None, offset_weight=None,
-                 reg: float = 1e-8, solver_options: dict[str, Any] | None = None) -> None:
+                 reg: float = 1e-8, solver_options: dict[str, Any] | None = None, track_weight=None) -> None:
         if not isinstance(N, (int, np.integer)) or isinstance(N, bool) or N < 1:
             raise ValueError(f"N must be an integer >= 1, got {N!r}")
         if objective not in ("qp", "socp"):
@@ -134,9 +134,13 @@ class PSSC:
         self.y_hi = np.asarray(y_hi, float).reshape(m)
         W = np.ones(m) if xi_weight is None else np.asarray(xi_weight, float).reshape(m)
         c = np.ones(m) if offset_weight is None else np.asarray(offset_weight, float).reshape(m)
+        Wt = np.zeros(m) if track_weight is None else np.asarray(track_weight, float).reshape(m)
         for nm, v in (("xi_weight", W), ("offset_weight", c)):
             if not (np.all(np.isfinite(v)) and np.all(v > 0)):
                 raise ValueError(f"{nm} must be positive and finite, got {v.tolist()}")
+        if not (np.all(np.isfinite(Wt)) and np.all(Wt >= 0)):
+            raise ValueError(f"track_weight must be finite and >= 0, got {Wt.tolist()}")
+        self.track_weight = Wt
         if not (np.isfinite(reg) and reg >= 0):
             raise ValueError(f"reg must be finite and >= 0, got {reg!r}")
         self.xi_weight, self.offset_weight, self.reg = W, c, float(reg)
@@ -178,8 +182,36 @@ class PSSC:
         WPx = Wb[:, None] * Px
         self.WE, self.WPx = WE, WPx
 
-        # parameter p = [x (n); y_d (m)]
+        # parameter p = [x (n); y_d (m)]; preview delta = [y_d(k+i) - y_d, i = 0..N-1] (N m), y_d = y_d(k+N)
         npar = n + m
+        nd = N * m
+        self.nd = nd
+        # cost rows R = Rz z + Rp p + Rd delta: weighted Xi (Eq. 18) and, if any track weight > 0, the
+        # weighted tracking errors e(k+i) = C x(k+i) - y_d(k+i), i = 1..N (PSSC+)
+        Rd = np.zeros((nU, nd))
+        for i in range(N):
+            r = slice(i * m, (i + 1) * m)
+            Rd[r, i * m:(i + 1) * m] = -design.beta      # -(r(i+1) + beta r(i)), r = y~ + delta
+            if i + 1 < N:
+                Rd[r, (i + 1) * m:(i + 2) * m] = -np.eye(m)
+        Rz, Rp, Rd = WE, np.hstack([WPx, np.zeros((nU, m))]), Wb[:, None] * Rd
+        if np.any(Wt > 0):
+            Wtb = np.tile(Wt, N)
+            Tz = np.zeros((nU, nz))
+            Tp = np.zeros((nU, npar))
+            Td = np.zeros((nU, nd))
+            for i in range(1, N + 1):
+                r = slice((i - 1) * m, i * m)
+                Tz[r, :nU] = C @ Gam[i * n:(i + 1) * n]
+                Tp[r, :n] = C @ Phi[i * n:(i + 1) * n]
+                Tp[r, n:] = -np.eye(m)
+                if i < N:
+                    Td[r, i * m:(i + 1) * m] = -np.eye(m)
+            Rz = np.vstack([Rz, Wtb[:, None] * Tz])
+            Rp = np.vstack([Rp, Wtb[:, None] * Tp])
+            Rd = np.vstack([Rd, Wtb[:, None] * Td])
+        self.Rz, self.Rp, self.Rd = Rz, Rp, Rd
+        self.n_cost_rows = Rz.shape[0]
 
         # ---------------------------------------------------------- constraints
         # general rows (two-sided bl <= Ag z <= bu), each bound affine in p: Mb p + cb
@@ -249,16 +281,23 @@ class PSSC:
         D = np.zeros(nz)
         D[iy] = 1.0
         D[it] = 1.0
+        tracking = Rz.shape[0] > nU
         if objective == "qp":
             H = 2.0 * (WE.T @ WE) + 2.0 * self.reg * np.diag(D)
+            if tracking:
+                H += 2.0 * (Rz[nU:].T @ Rz[nU:])
             H = 0.5 * (H + H.T)
-            # f = 2 WE' WPx x + [0; -2 reg y_d; c]
+            # f = 2 Rz' (Rp p + Rd delta) + [0; -2 reg y_d; c]
             Mf = np.zeros((nz, npar))
             Mf[:, :n] = 2.0 * WE.T @ WPx
             Mf[iy, n:] = -2.0 * self.reg * np.eye(m)
+            if tracking:
+                Mf += 2.0 * Rz[nU:].T @ Rp[nU:]
             cf = np.zeros(nz)
             cf[it] = c
             self.H = H
+            Md = 2.0 * Rz.T @ Rd          # f's preview part
+            Ms, ns = np.zeros((0, npar)), 0
         else:
             Mf = np.zeros((nz + 1, npar))
             Mf[iy, n:] = -2.0 * self.reg * np.eye(m)
@@ -266,26 +305,33 @@ class PSSC:
             cf[it] = c
             cf[nz] = 1.0  # tau
             self.H = None
+            Md = None
+            Ms, ns = Rp, Rp.shape[0]     # the cone's affine part Rp p (+ Rd delta)
 
         # One affine map for all per-cycle vectors: v = Mall p + call = [f; bu_full; bl_full]
         # bu_full / bl_full = [simple bounds on U (nU); general rows (mg)]
+        # SOCP: [f; bupper; blower; cone offset Rp p]
         nf = Mf.shape[0]
         nb = nU + mg
-        Mall = np.zeros((nf + 2 * nb, npar))
-        call = np.zeros(nf + 2 * nb)
+        nv = nf + 2 * nb + ns
+        Mall = np.zeros((nv, npar))
+        call = np.zeros(nv)
         Mall[:nf] = Mf
         call[:nf] = cf
         call[nf:nf + nU] = np.tile(self.u_hi, N)
         Mall[nf + nU:nf + nb] = np.array(Mu_)
         call[nf + nU:nf + nb] = np.array(cu_)
         call[nf + nb:nf + nb + nU] = np.tile(self.u_lo, N)
-        Mall[nf + nb + nU:] = np.array(Ml_)
-        call[nf + nb + nU:] = np.array(cl_)
+        Mall[nf + nb + nU:nf + 2 * nb] = np.array(Ml_)
+        call[nf + nb + nU:nf + 2 * nb] = np.array(cl_)
+        Mall[nf + 2 * nb:] = Ms
         self._Mall = np.ascontiguousarray(Mall)
         self._call = call
+        # preview: the vectors' delta part (f for the QP, the cone offset for the SOCP)
+        self._Md = np.ascontiguousarray(Md if Md is not None else Rd)
         self._p = np.zeros(npar)
-        self._nf, self._nb = nf, nb
-        self._v = np.zeros(nf + 2 * nb)
+        self._nf, self._nb, self._ns = nf, nb, ns
+        self._v = np.zeros(nv)
         self.bind_vectors(self._v)
         self._z_prev: np.ndarray | None = None
         self._setup_solver()
@@ -312,7 +358,7 @@ class PSSC:
                                      f"{qpsolvers.available_solvers}")
                 # one-sided stacking of the two-sided general rows (pattern is constant)
                 bu_g = self._call[self._nf + nU:self._nf + self._nb]
-                bl_g = self._call[self._nf + self._nb + nU:]
+                bl_g = self._call[self._nf + self._nb + nU:self._nf + 2 * self._nb]
                 self._up_idx = np.flatnonzero(bu_g < INF / 2)
                 self._lo_idx = np.flatnonzero(bl_g > -INF / 2)
                 self._G = np.vstack([self.Ag[self._up_idx], -self.Ag[self._lo_idx]])
@@ -338,14 +384,24 @@ class PSSC:
         controller's fused buffer, which one product fills); the current contents are copied."""
         v[:] = self._v
         nf, nb = self._nf, self._nb
-        self._v, self._f, self._bu, self._bl = v, v[:nf], v[nf:nf + nb], v[nf + nb:]
+        self._v, self._f, self._bu, self._bl = v, v[:nf], v[nf:nf + nb], v[nf + nb:nf + 2 * nb]
+        self._sb = v[nf + 2 * nb:]
+        self._dv = self._f if self.objective == "qp" else self._sb   # what the preview moves
 
-    def _vectors(self, x, y_d) -> None:
+    def _vectors(self, x, y_d, delta=None) -> None:
         p = self._p
         p[:self.n] = x
         p[self.n:] = y_d
         np.dot(self._Mall, p, out=self._v)
         self._v += self._call
+        if delta is not None:
+            self.add_preview(delta)
+
+    def add_preview(self, delta) -> None:
+        """Add the preview part to the per-cycle vectors in place: ``delta`` = [y_d(k+i) - y_d(k+N),
+        i = 0..N-1] (N m, deviation differences; see "Preview" in the module docstring).  A zero
+        ``delta`` leaves the vectors bit for bit as without preview."""
+        self._dv += self._Md @ delta
 
     def _build_clarabel(self) -> None:
         sp, clarabel = self._sp, self._clarabel
@@ -353,22 +409,23 @@ class PSSC:
         nzt = nz + 1
         # nonnegative rows: U <= u_hi, -U <= -u_lo, general rows (finite sides only)
         bu_g = self._call[self._nf + nU:self._nf + self._nb]
-        bl_g = self._call[self._nf + self._nb + nU:]
+        bl_g = self._call[self._nf + self._nb + nU:self._nf + 2 * self._nb]
         self._up_idx = np.flatnonzero(bu_g < INF / 2)
         self._lo_idx = np.flatnonzero(bl_g > -INF / 2)
         IU = np.hstack([np.eye(nU), np.zeros((nU, nzt - nU))])
         Agt = np.hstack([self.Ag, np.zeros((self.Ag.shape[0], 1))])
         A_lin = np.vstack([IU, -IU, Agt[self._up_idx], -Agt[self._lo_idx]])
-        # SOC: s = b - A z = [tau; W Xi] with W Xi = WE z + WPx x
-        A_soc = np.zeros((1 + nU, nzt))
+        # SOC: s = b - A z = [tau; R] with R = Rz z + Rp p + Rd delta (W Xi and the tracking rows)
+        nr = self.n_cost_rows
+        A_soc = np.zeros((1 + nr, nzt))
         A_soc[0, nz] = -1.0
-        A_soc[1:, :nz] = -self.WE
+        A_soc[1:, :nz] = -self.Rz
         self._A_cl = sp.csc_matrix(np.vstack([A_lin, A_soc]))
         self._n_lin = A_lin.shape[0]
         P = np.zeros((nzt, nzt))
         P[nU:nz, nU:nz] = 2.0 * self.reg * np.eye(2 * m)
         self._P_cl = sp.csc_matrix(np.triu(P))
-        self._cones = [clarabel.NonnegativeConeT(self._n_lin), clarabel.SecondOrderConeT(1 + nU)]
+        self._cones = [clarabel.NonnegativeConeT(self._n_lin), clarabel.SecondOrderConeT(1 + nr)]
         st = clarabel.DefaultSettings()
         st.verbose = False
         st.presolve_enable = False
@@ -385,14 +442,15 @@ class PSSC:
         bu = self._bu
         bl = self._bl
         b = np.concatenate([bu[:nU], -bl[:nU], bu[nU:][self._up_idx], -bl[nU:][self._lo_idx],
-                            [0.0], self.WPx @ x])
+                            [0.0], self._sb])
         return self._f.copy(), b
 
     # ------------------------------------------------------------------ solve
-    def solve(self, x, y_d) -> PSSCResult:
-        """Solve Eq. 20 for the state estimate ``x`` and the target ``y_d`` (deviation)."""
+    def solve(self, x, y_d, delta=None) -> PSSCResult:
+        """Solve Eq. 20 for the state estimate ``x`` and the target ``y_d`` = y_d(k+N) (deviation), with
+        the previewed targets ``y_d(k+i) = y_d + delta[i]`` (i = 0..N-1; None: constant targets)."""
         t0 = time.perf_counter()
-        self._vectors(x, y_d)
+        self._vectors(x, y_d, delta)
         z, status, msg, obj = self.solve_vectors(x)
         dt = time.perf_counter() - t0
         if z is None:
@@ -503,10 +561,13 @@ class PSSC:
         X = self.Phi @ np.asarray(x, float) + self.Gamma @ np.asarray(U, float).reshape(-1)
         return X.reshape(self.N + 1, self.n)
 
-    def xi_sequence(self, x, U, y_tilde) -> np.ndarray:
-        """Xi = [xi(k) ... xi(k+N-1)] (N x m), unweighted."""
+    def xi_sequence(self, x, U, y_tilde, delta=None) -> np.ndarray:
+        """Xi = [xi(k) ... xi(k+N-1)] (N x m), unweighted; sliding variables on the reference
+        trajectory r(k+i) = y~ + delta[i] (delta[N] = 0; None: constant r = y~)."""
         Xi = self.Px @ np.asarray(x, float) + self.PU @ np.asarray(U, float).reshape(-1) + \
             self.Py @ np.asarray(y_tilde, float)
+        if delta is not None:
+            Xi = Xi + (self.Rd[:self.nU] / np.tile(self.xi_weight, self.N)[:, None]) @ np.asarray(delta, float)
         return Xi.reshape(self.N, self.m)
 
 

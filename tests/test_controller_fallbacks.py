@@ -129,7 +129,7 @@ def test_internal_error_is_caught(model):
     (dict(lam=1.0), "lam", "1.0"),
     (dict(objective="lp"), "objective", "lp"),
     (dict(law="pid"), "law", "pid"),
-    (dict(meas_std=(0.0, 1.0)), "meas_std", "0.0"),
+    (dict(meas_std_CA50=0.0), "meas_std_CA50", "0.0"),
 ])
 def test_bad_settings(model, kw, name, value):
     with pytest.raises(ValueError) as ei:
