@@ -174,7 +174,7 @@ def _fmu_with(path, xml: str):
     return path
 
 
-def test_model_exchange_only_and_fmi3_are_refused_clearly(built, tmp_path, capsys):
+def test_model_exchange_only_and_an_unfit_fmi3_are_refused_clearly(built, tmp_path, capsys):
     import zipfile
 
     with zipfile.ZipFile(built("RCCIEngine")) as z:
@@ -188,11 +188,13 @@ def test_model_exchange_only_and_fmi3_are_refused_clearly(built, tmp_path, capsy
         '<CoSimulation modelIdentifier="X"/><ModelVariables>'
         '<Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>'
         '</ModelVariables><ModelStructure/></fmiModelDescription>'))
-    # the interface check names the one mismatch that matters: a header line and that mismatch
-    for fmu, text in ((me_only, "no co-simulation interface (model exchange only)"), (fmi3, "FMI version 3.0, expected 2.0")):
+    # the interface check names the mismatch that matters: model exchange only stops it at once; FMI 3.0 is
+    # accepted (issue 8), so an FMI 3.0 FMU without the contract's ports gets the list of what it lacks
+    for fmu, text, lines in ((me_only, "no co-simulation interface (model exchange only)", 2),
+                             (fmi3, "missing output CA50 (Real, CAD)", 8)):
         assert main(["run", "--plant", str(fmu), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 2
         err = capsys.readouterr().err
-        assert text in err and len(err.strip().splitlines()) <= 2 and "Traceback" not in err, err
+        assert text in err and len(err.strip().splitlines()) <= lines and "Traceback" not in err, err
 
 
 def test_timing_csv_has_every_controller_solve(built, tmp_path):
