@@ -252,6 +252,23 @@ class FMUInstance:
         """The shared library's FMI function (ctypes), bypassing fmpy's wrapper."""
         return self._slave._functions[fname]
 
+    # -- raw access, for tools that probe an FMU with any call in any state (cosim.fuzz)
+    @property
+    def component(self):
+        """The fmi2Component of this instance (None once freed)."""
+        return self._slave.component if self._slave is not None else None
+
+    def function(self, fname: str):
+        """The FMU's C function ``fname`` (ctypes): returns the raw status, never raises."""
+        return self._raw(fname)
+
+    def free_instance(self) -> None:
+        """fmi2FreeInstance as it is (no fmi2Terminate first, unlike :meth:`close`), then unload."""
+        if self._slave is not None and self._slave.component:
+            self._slave.freeInstance()
+        self._slave = None
+        _LOG_SINKS.pop(getattr(self, "_log_id", None), None)
+
     def _check(self, call: str, status: int) -> None:
         """Raise FMUError for an FMI status worse than warning (as :meth:`_call` does)."""
         self.fatal = self.fatal or status == 4
