@@ -55,7 +55,8 @@ from fmi2DoStep), terminated, error, fatal. The worker follows that machine
 initial exact or inputs; stepComplete: inputs and tunable parameters only),
 section 4.2.2 (fmi2DoStep: communicationStepSize > 0 and
 currentCommunicationPoint the FMU's current time, unless a state was just
-restored) and section 2.1.7 (a value reference of the type of the function).
+restored) and the model description (a value reference the FMU has, of the
+type of the function).
 
 * **host crash**: the child died (a signal, or an exit) inside an FMI call.
   Legal or not, a call must not take the master down: FMI 2.0 lets an FMU
@@ -106,13 +107,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
+from fmu_common.fmi2 import (ERROR, FATAL, INITIALIZATION as INIT, INSTANTIATED, STEP_COMPLETE, STEP_FAILED,
+                             TERMINATED, may_set, same_time)
+
 CLASSES = ("lifecycle", "steps", "order", "refs", "state")
 TYPES = ("Real", "Integer", "Boolean", "String")
 
 # -- FMI 2.0 co-simulation state machine (FMI 2.0 section 4.2.4) -----------------
-INSTANTIATED, INIT, STEP_COMPLETE, STEP_FAILED, TERMINATED, ERROR, FATAL, FREED, PENDING = (
-    "instantiated", "initializationMode", "stepComplete", "stepFailed", "terminated", "error", "fatal", "freed",
-    "stepInProgress")
+FREED, PENDING = "freed", "stepInProgress"
 _ANY = {INSTANTIATED, INIT, STEP_COMPLETE, STEP_FAILED, TERMINATED, ERROR}
 #: call -> states in which the standard allows it
 ALLOWED = {
@@ -124,8 +126,6 @@ ALLOWED = {
     "getstate": _ANY, "setstate": _ANY, "freestate": _ANY, "serialize": _ANY, "deserialize": _ANY,
 }
 STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
-#: relative tolerance on "currentCommunicationPoint equals the FMU's time"
-TIME_TOL = 1e-9
 
 REAL_SPECIAL = [math.nan, math.inf, -math.inf, 1.7976931348623157e308, -1.7976931348623157e308, 1e300, -1e300,
                 1e-300, 2.2250738585072014e-308, 5e-324, -5e-324, 0.0, -0.0, 1e15, -1e15]
@@ -170,25 +170,8 @@ def _kind(type_name: str) -> str:
 
 
 def settable(v, state: str) -> bool:
-    """May ``v`` be set in ``state``? (FMI 2.0 section 4.2.4, table, conditions on fmi2SetXXX)."""
-    if v.variability == "constant" or v.causality == "independent":
-        return False
-    if state == INSTANTIATED:
-        return v.causality == "input" or (v.initial or _default_initial(v)) in ("exact", "approx")
-    if state == INIT:
-        return v.causality == "input" or (v.initial or _default_initial(v)) == "exact"
-    if state == STEP_COMPLETE:
-        return v.causality == "input" or (v.causality == "parameter" and v.variability == "tunable")
-    return False
-
-
-def _default_initial(v) -> str:
-    """FMI 2.0 section 2.2.7: initial when the attribute is absent."""
-    if v.causality == "parameter" or v.variability == "constant":
-        return "exact"
-    if v.causality == "input":
-        return ""
-    return "calculated"
+    """May ``v`` (an fmpy model variable) be set in ``state``? (FMI 2.0 section 4.2.4, table)."""
+    return may_set(v.causality, v.variability, v.initial, state)
 
 
 # -- sequence generation ---------------------------------------------------------------
@@ -502,7 +485,7 @@ class Machine:
             t, h = call[1], call[2]
             if not (math.isfinite(t) and math.isfinite(h) and h > 0):
                 return False
-            return self.time is None or abs(t - self.time) <= TIME_TOL * max(1.0, abs(t))
+            return self.time is None or same_time(t, self.time)
         if op == "deserialize":
             return call[1] >= 0
         return True
@@ -952,13 +935,17 @@ def _save(out_dir: Path, fmu: Path, sha: str, seed: int, f: Finding, calls) -> P
     return path
 
 
-def replay(fmu, sequence_file, timeout: float = 30.0, stream=None) -> str:
-    """Run one saved sequence alone in a fresh child, printing every call; returns the outcome."""
+def replay(fmu, sequence_file, timeout: float = 30.0, stream=None, log_path=None) -> str:
+    """Run one saved sequence alone in a fresh child, printing every call.
+
+    Returns the outcome: "done", "crash", "hang" or "nonfinite". The child's own
+    output goes to ``log_path`` (default: beside the sequence file).
+    """
     stream = stream or sys.stdout
     data = json.loads(Path(sequence_file).read_text())
     calls = data["calls"]
     fmu = Path(fmu)
-    log_path = Path(sequence_file).with_suffix(".worker.log")
+    log_path = Path(log_path) if log_path else Path(sequence_file).with_suffix(".worker.log")
     child = _Child(fmu, log_path)
 
     def show(msg):

@@ -65,8 +65,10 @@ from abc import abstractmethod
 from typing import Any, ClassVar, Dict, Optional
 from xml.etree.ElementTree import Element, SubElement
 
-from pythonfmu import Fmi2Slave
+from pythonfmu import Fmi2Slave, Real
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
+
+from fmu_common.fmi2 import INITIALIZATION, INSTANTIATED, STEP_COMPLETE, TERMINATED, may_set, same_time
 
 #: FMI 2.0 unit definitions (SI base-unit exponents and factor) of every unit
 #: our FMUs use. CAD = crank-angle degree.
@@ -151,6 +153,8 @@ class CycleSlave(Fmi2Slave):
         self._units: Dict[str, str] = {}
         self.start_time = 0.0
         self._failure: Optional[str] = None  # why this instance can no longer step
+        self._fmi_state = INSTANTIATED  # FMI 2.0 section 4.2.4; pythonfmu's fmi2Reset makes a new slave
+        self._time: Optional[float] = None  # where the next fmi2DoStep must start [s]
 
     # -- variables -----------------------------------------------------------
     def add(self, variable, unit: Optional[str] = None) -> None:
@@ -183,10 +187,29 @@ class CycleSlave(Fmi2Slave):
             raise ValueError(f"{type(self).__name__} keeps no internal state, got keys {sorted(state)}")
 
     # -- FMI calls (exception-safe, see the module doc) ----------------------------
+    def _illegal(self, call: str) -> None:
+        """Log a call the FMI 2.0 state machine does not allow now (it is ignored)."""
+        self.log_error(f"{self.modelName}: {call} is not allowed in state {self._fmi_state} "
+                       "(FMI 2.0 section 4.2.4); ignored")
+
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
+        if self._fmi_state != INSTANTIATED:
+            return self._illegal("fmi2SetupExperiment")
+        if not is_finite_number(start_time or 0.0):
+            self.log_error(f"{self.modelName}: fmi2SetupExperiment: start time {start_time!r} s is not finite; "
+                           "0 s is used")
+            start_time = 0.0
         self.start_time = float(start_time or 0.0)
 
+    def enter_initialization_mode(self):
+        if self._fmi_state != INSTANTIATED:
+            return self._illegal("fmi2EnterInitializationMode")
+        self._fmi_state = INITIALIZATION
+
     def exit_initialization_mode(self):
+        if self._fmi_state != INITIALIZATION:
+            return self._illegal("fmi2ExitInitializationMode")
+        self._fmi_state, self._time = STEP_COMPLETE, self.start_time
         self._failure = None
         try:
             self.initialize_model()
@@ -195,16 +218,37 @@ class CycleSlave(Fmi2Slave):
             self._failure = f"{self.modelName}: {kind}: {exc}"
             self.log_error(f"{self._failure}; every fmi2DoStep will return fmi2Discard")
 
+    def terminate(self):
+        if self._fmi_state != STEP_COMPLETE:
+            return self._illegal("fmi2Terminate")
+        self._fmi_state = TERMINATED
+
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if self._fmi_state != STEP_COMPLETE:
+            return self.discard(f"{self.modelName}: fmi2DoStep is not allowed in state {self._fmi_state} "
+                                "(FMI 2.0 section 4.2.4: only between fmi2ExitInitializationMode and fmi2Terminate)")
         if self._failure is not None:
             return self.discard(self._failure)
         if not (is_finite_number(step_size) and step_size >= 0.0 and is_finite_number(current_time)):
             return self.discard(f"{self.modelName}: invalid step: t = {current_time!r} s, h = {step_size!r} s")
+        if self._time is not None and not same_time(current_time, self._time):
+            return self.discard(f"{self.modelName}: fmi2DoStep at t = {current_time!r} s, but the FMU is at "
+                                f"t = {self._time!r} s (FMI 2.0: a step starts where the last one ended; "
+                                "go back with fmi2SetFMUstate)")
         try:
-            return self.advance(current_time, current_time + step_size)
+            if not self.advance(current_time, current_time + step_size):
+                return False
         except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
             self._failure = f"{self.modelName}: internal error at t = {current_time!r} s: {type(exc).__name__}: {exc}"
             return self.discard(self._failure)
+        self._time = current_time + step_size
+        bad = [v.name for v in self.vars.values() if isinstance(v, Real) and v.causality == Fmi2Causality.output
+               and not is_finite_number(v.getter())]
+        if bad:
+            self._failure = (f"{self.modelName}: non-finite output {', '.join(bad)} at t = {self._time!r} s "
+                             "(parameters or inputs outside what the model can compute)")
+            return self.discard(self._failure)
+        return True
 
     # -- typed get/set (exception-safe): pythonfmu's own versions raise on a value
     # reference of the wrong type or an unknown one, which would reach its C++
@@ -221,9 +265,22 @@ class CycleSlave(Fmi2Slave):
 
     def _set(self, call: str, setter, vrs, values) -> None:
         try:
+            vrs, values = list(vrs), list(values)
+            allowed = [self._may_set(vr) for vr in vrs]
+            if not all(allowed):
+                names = [self.vars[vr].name for vr, ok in zip(vrs, allowed) if not ok]
+                self.log_error(f"{self.modelName}: {call}: {', '.join(names)} may not be set in state "
+                               f"{self._fmi_state} (FMI 2.0 section 4.2.4); ignored")
+                vrs = [vr for vr, ok in zip(vrs, allowed) if ok]
+                values = [x for x, ok in zip(values, allowed) if ok]
             setter(self, vrs, values)
         except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
             self._host_error(call, exc)
+
+    def _may_set(self, vr) -> bool:
+        v = self.vars[vr]  # KeyError for an unknown value reference: a host error (see _set)
+        return may_set(getattr(v.causality, "name", "local"), getattr(v.variability, "name", "continuous"),
+                       getattr(v.initial, "name", None), self._fmi_state)
 
     def get_real(self, vrs):
         return self._get("fmi2GetReal", Fmi2Slave.get_real, vrs, math.nan)
@@ -256,7 +313,8 @@ class CycleSlave(Fmi2Slave):
                 "format": STATE_FORMAT,
                 "model": self.modelName,
                 "variables": {v.name: v.getter() for v in self.vars.values()},
-                "slave": {"start_time": self.start_time, "failure": self._failure},
+                "slave": {"start_time": self.start_time, "failure": self._failure,
+                          "fmi_state": self._fmi_state, "time": self._time},
                 "internal": self.model_state(),
             }
             # a deep copy in exactly the types a serialized state comes back with
@@ -283,11 +341,17 @@ class CycleSlave(Fmi2Slave):
             slave = state["slave"]
             start_time = float(slave["start_time"])
             failure = slave["failure"]
+            fmi_state = slave.get("fmi_state", STEP_COMPLETE)
+            if fmi_state not in (INSTANTIATED, INITIALIZATION, STEP_COMPLETE, TERMINATED):
+                raise ValueError(f"unknown FMI state {fmi_state!r}")
+            t = slave.get("time")
+            t = None if t is None else float(t)
             for name, value in variables.items():
                 by_name[name].setter(value)
             self.start_time = start_time
             self.restore_model_state(state["internal"])
             self._failure = None if failure is None else str(failure)
+            self._fmi_state, self._time = fmi_state, t
         except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
             self._failure = f"{self.modelName}: fmi2SetFMUstate failed: {type(exc).__name__}: {exc}"
             self.log_error(f"{self._failure}; every fmi2DoStep will return fmi2Discard")

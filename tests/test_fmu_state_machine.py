@@ -1,0 +1,112 @@
+"""Our FMUs follow the FMI 2.0 calling sequence (fmu_common/slave.py), found by rcci-cosim fuzz.
+
+Each test is a fix of a fuzz finding or of an illegal call our FMUs used to
+answer silently; tests/fuzz_regressions/ holds the saved sequences that found
+the first two, replayed here against the FMUs as built now.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from cosim import fuzz
+from cosim.fmu_io import FMUError, FMUInstance
+
+REGRESSIONS = Path(__file__).parent / "fuzz_regressions"
+NAMES = ["RCCIEngine", "PSSC", "DSMC"]
+
+
+def _errors(fmu, mark=0):
+    return [text for label, text in fmu.log[mark:] if label == "ERROR"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_do_step_away_from_the_fmus_time_is_discarded_at_once(built, name):
+    """Fuzz finding (hang): doStep(t = 120000 s) right after initialization ran a million cycles (minutes)."""
+    with FMUInstance(built(name)) as f:
+        f.initialize()
+        f.do_step(0.0, 0.12)
+        t0 = time.perf_counter()
+        with pytest.raises(FMUError, match="DISCARD") as info:
+            f.do_step(120000.0, 0.12)
+        assert time.perf_counter() - t0 < 1.0
+        assert "but the FMU is at t = 0.12 s" in str(info.value)
+        f.do_step(0.12, 0.12)  # the right time still works
+        f.do_step(0.12 + 0.12, 0.12)
+
+
+def test_non_finite_plant_outputs_are_discarded(built):
+    """Fuzz finding (non-finite output after OK): cv_CA50 = 1e15 CAD made IMEP, T_soc, P_soc NaN."""
+    with FMUInstance(built("RCCIEngine")) as f:
+        f.initialize(0.0, {"cv_CA50": 1e15})
+        with pytest.raises(FMUError, match="DISCARD") as info:
+            f.do_step(0.0, 0.12)
+        assert "non-finite output" in str(info.value)
+        with pytest.raises(FMUError, match="non-finite output"):  # and it stays failed
+            f.do_step(0.0, 0.12)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_do_step_outside_step_mode_is_discarded(built, name):
+    with FMUInstance(built(name)) as f:
+        with pytest.raises(FMUError, match="not allowed in state instantiated"):
+            f.do_step(0.0, 0.12)
+        f.initialize()
+        f.do_step(0.0, 0.12)
+        f._call("fmi2Terminate", f._slave.terminate)
+        with pytest.raises(FMUError, match="not allowed in state terminated"):
+            f.do_step(0.12, 0.12)
+
+
+def test_illegal_sets_and_mode_changes_are_logged_and_ignored(built):
+    with FMUInstance(built("RCCIEngine")) as f:
+        f.initialize()
+        f.do_step(0.0, 0.12)
+        f.do_step(0.12, 0.12)
+        mark = len(f.log)
+        f.set({"N_e": 2000.0, "CA50": 99.0})  # a fixed parameter and an output while stepping
+        f._call("fmi2ExitInitializationMode", f._slave.exitInitializationMode)  # would reinitialize the model
+        errors = _errors(f, mark)
+        assert any("N_e, CA50 may not be set in state stepComplete" in e for e in errors), errors
+        assert any("fmi2ExitInitializationMode is not allowed in state stepComplete" in e for e in errors), errors
+        assert f.get(["N_e", "cycle"]) == {"N_e": 1000.0, "cycle": 2}
+        assert f.get(["CA50"])["CA50"] != 99.0
+        f.do_step(0.24, 0.12)  # an ignored call does not poison the instance
+        assert f.get(["cycle"])["cycle"] == 3
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_restored_state_carries_its_time_and_mode(built, name):
+    with FMUInstance(built(name)) as f:
+        f.initialize()
+        f.do_step(0.0, 0.12)
+        f.do_step(0.12, 0.12)
+        saved = f._slave.getFMUstate()
+        f.do_step(0.24, 0.12)
+        f._slave.setFMUstate(saved)
+        with pytest.raises(FMUError, match="but the FMU is at t = 0.24 s"):
+            f.do_step(0.36, 0.12)
+        f.do_step(0.24, 0.12)
+        f._slave.freeFMUstate(saved)
+    with FMUInstance(built(name)) as fresh, FMUInstance(built(name)) as donor:
+        before_init = donor._slave.serializeFMUstate(donor._slave.getFMUstate())
+        donor.initialize()
+        donor.do_step(0.0, 0.12)
+        stepping = donor._slave.serializeFMUstate(donor._slave.getFMUstate())
+        fresh._slave.setFMUstate(fresh._slave.deSerializeFMUstate(stepping))  # a fresh instance steps on
+        fresh.do_step(0.12, 0.12)
+        fresh._slave.setFMUstate(fresh._slave.deSerializeFMUstate(before_init))  # back before initialization
+        with pytest.raises(FMUError, match="not allowed in state instantiated"):
+            fresh.do_step(0.24, 0.12)
+        fresh.initialize()
+        fresh.do_step(0.0, 0.12)
+        assert not _errors(fresh)[1:], fresh.log  # only the discarded step above logged an error
+
+
+@pytest.mark.parametrize("sequence", sorted(p.name for p in REGRESSIONS.glob("*.json")))
+def test_saved_fuzz_findings_no_longer_fail(built, sequence, capsys, tmp_path):
+    fmu = built(sequence.split("-")[0])
+    outcome = fuzz.replay(fmu, REGRESSIONS / sequence, timeout=30, log_path=tmp_path / "worker.log")
+    assert outcome == "done", capsys.readouterr().out
