@@ -116,3 +116,28 @@ def test_jacobi_with_delay_cycles_2_tracks_like_gauss_seidel_on_fig4a(built, tmp
           f"jacobi/d=2 {j2.round(4)}, jacobi/d=1 {j1.round(4)}; ratio jacobi/d=2 : gauss-seidel {(j2 / gs).round(3)}")
     np.testing.assert_allclose(j2, gs, rtol=0.10)  # the issue's criterion: within 10 %
     assert j1[0] > 1.1 * j2[0]  # without the prediction, Jacobi's extra cycle of delay costs CA50 accuracy
+
+
+def test_jacobi_master_sets_delay_cycles_2_by_default(built, tmp_path):
+    """Unless the scenario or --set gives delay_cycles, the Jacobi master sets 2 (its loop delay) and
+    Gauss-Seidel 1: recorded in the metadata, and the Jacobi run is the one with delay_cycles = 2 set."""
+    import json
+
+    from fmpy.util import read_csv
+
+    from cosim.master import run
+    from cosim.scenario import load_scenario
+
+    plant_fmu, pssc_fmu = built("RCCIEngine"), built("PSSC")
+    sc = load_scenario("fig4a")
+    runs = {}
+    for key, order, over in (("jacobi", "jacobi", {}), ("jacobi-2", "jacobi", {"delay_cycles": 2}),
+                             ("gauss-seidel", "gauss-seidel", {})):
+        r = run(plant_fmu, pssc_fmu, sc, tmp_path / key, order=order, cycles=30,
+                overrides={"controller": over}, progress=False)
+        assert r.ok, r.error
+        runs[key] = (json.loads(r.meta.read_text())["parameters"]["controller"], read_csv(str(r.csv)))
+    assert runs["jacobi"][0]["delay_cycles"] == 2 and runs["gauss-seidel"][0]["delay_cycles"] == 1
+    for name in ("CA50", "IMEP", "SOI", "FQ"):
+        assert np.array_equal(runs["jacobi"][1][name], runs["jacobi-2"][1][name]), name
+    assert np.max(np.abs(runs["jacobi"][1]["SOI"] - runs["gauss-seidel"][1]["SOI"])) > 0.01

@@ -43,6 +43,7 @@ def test_ssp_layout_and_schema(loop):
     assert ssp.experiment(exp.path) == {"startTime": 0.0, "stopTime": CYCLES * 0.12, "stepSize": 0.12,
                                         "cycles": CYCLES}
     assert exp.parameters["controller"]["CA50_ref"] == "7.0" and exp.parameters["plant"]["seed"] == "2018"
+    assert exp.parameters["controller"]["delay_cycles"] == "2"  # the SSP loop is Jacobi: 2 cycles of delay
 
 
 def test_fmpy_ssp_equals_our_jacobi_master(loop):
