@@ -1,5 +1,7 @@
-"""Shared fixtures: our FMUs, built once per test session into a temp folder."""
+"""Shared fixtures: our FMUs and the small test FMUs of tests/fmus/, built once per test session."""
 from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 
@@ -46,3 +48,17 @@ def built(fmu_dir):
 @pytest.fixture(scope="session")
 def plant_fmu(built):
     return built("RCCIEngine")
+
+
+TEST_FMU_SCRIPTS = {"identity": "cosimtest_identity_plant.py", "bar": "cosimtest_bar_plant.py",
+                    "counter": "cosimtest_counter_ctrl.py"}
+
+
+@pytest.fixture(scope="session")
+def test_fmus(tmp_path_factory):
+    """key -> path of the test FMUs (tests/fmus/, nothing of ours bundled)."""
+    from pythonfmu.builder import FmuBuilder
+
+    out = tmp_path_factory.mktemp("test_fmus")
+    src = Path(__file__).parent / "fmus"
+    return {key: Path(FmuBuilder.build_FMU(src / script, dest=out)) for key, script in TEST_FMU_SCRIPTS.items()}

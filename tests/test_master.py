@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,19 +17,6 @@ from cosim import master
 from cosim.cli import main
 from cosim.fmu_io import FMUError
 from cosim.scenario import Scenario, load_map, load_scenario
-
-FMU_SOURCES = Path(__file__).parent / "fmus"
-SCRIPTS = {"identity": "cosimtest_identity_plant.py", "bar": "cosimtest_bar_plant.py",
-           "counter": "cosimtest_counter_ctrl.py"}
-
-
-@pytest.fixture(scope="module")
-def test_fmus(tmp_path_factory):
-    from pythonfmu.builder import FmuBuilder
-
-    out = tmp_path_factory.mktemp("test_fmus")
-    return {key: Path(FmuBuilder.build_FMU(FMU_SOURCES / script, dest=out)) for key, script in SCRIPTS.items()}
-
 
 @pytest.fixture
 def small_scenario(tmp_path):

@@ -106,3 +106,38 @@ def test_compare_csv_band_and_cycle(tmp_path):
     res = {s.name: s for s in regress.compare_csv(tmp_path / "a.csv", tmp_path / "b.csv", {"CA50": (0.5, 0)},
                                                   ignore=["status"])[0]}
     assert res["CA50"].ok and "status" not in res
+
+
+def test_compare_to_picks_the_baseline_controller(ours, tmp_path, capsys):
+    """Our DSMC compared with --compare-to PSSC replaces the baseline's PSSC runs; on fig3 (FQ_min
+    binds) it deviates from them (on fig2 nothing binds and the two laws agree to 1e-13); a label the
+    baseline lacks is unusable input."""
+    argv = ["regress", "--baseline", str(REFERENCE), "--fmus", str(ours), "--controller", str(ours / "DSMC.fmu"),
+            "--scenarios", "fig3", "--report", str(tmp_path)]
+    assert main(argv + ["--compare-to", "PSSC"]) == 1
+    out = capsys.readouterr().out
+    assert "fig3 / PSSC: FAIL" in out and "fig3 / DSMC" not in out
+    assert _rows(out, "SOI")[0][0] == "FAIL"
+    assert main(argv + ["--compare-to", "MPC"]) == 2
+    assert "choose one with --compare-to" in capsys.readouterr().err
+
+
+def test_a_failing_candidate_run_fails_even_where_its_rows_match(test_fmus, tmp_path, capsys):
+    """Exit 1 for a run that fails, not only for one that deviates: the baseline has 8 cycles of the
+    identity plant; the rerun's scenario asks for 9 and the plant discards cycle 9, so the 8 rows it
+    wrote match the baseline exactly and only the failed run makes the comparison fail."""
+    scenario = tmp_path / "small.toml"
+    scenario.write_text("cycles = 8\n[targets]\nCA50 = [[1, 1.0]]\nIMEP = [[1, 600.0], [5, 500.0]]\n")
+    base = tmp_path / "base"
+    fmus = ["--plant", str(test_fmus["identity"]), "--controller", str(test_fmus["counter"])]
+    assert main(["regress", "--record", str(base), "--scenarios", str(scenario)] + fmus) == 0
+    compare = ["regress", "--baseline", str(base), "--report", str(tmp_path / "report")] + fmus
+    assert main(compare) == 0
+    copy = base / "scenarios" / "small.toml"
+    copy.write_text(copy.read_text().replace("cycles = 8", "cycles = 9") + "[plant]\nfail_mode = 1\nfail_at = 9\n")
+    capsys.readouterr()
+    assert main(compare) == 1
+    out = capsys.readouterr().out
+    assert "the candidate run failed (exit 1)" in out and "deliberate discard at cycle 9" in out
+    assert "FAIL: 0 of 1 runs" in out
+    assert {r[0] for r in _rows(out, "CA50") + _rows(out, "SOI") + _rows(out, "IMEP")} == {"pass"}
