@@ -1,0 +1,112 @@
+"""cosim.metrics on small result CSVs whose metrics are worked out by hand."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cosim import metrics
+
+HEAD = "time,cycle,CA50_ref,IMEP_ref,CA50_adm,IMEP_adm,CA50,IMEP,SOI,FQ,status,misfire"
+
+
+def write_run(path, rows, meta=None, timing=None):
+    """rows: (CA50_ref, IMEP_ref, CA50_adm, IMEP_adm, CA50, IMEP, SOI, FQ, status, misfire) per cycle."""
+    lines = [HEAD] + [",".join(map(str, (0.12 * (k + 1), k + 1) + tuple(r))) for k, r in enumerate(rows)]
+    path.write_text("\n".join(lines) + "\n")
+    if meta is not None:
+        path.with_suffix(".json").write_text(json.dumps(meta))
+    if timing is not None:
+        (path.parent / "t.csv").write_text("cycle,solve_time\n" + "".join(f"{k + 1},{t}\n" for k, t in enumerate(timing)))
+    return path
+
+
+# CA50: target 5 for 4 cycles, then a step to 9 (from 5 = +4 CAD) for 6 cycles.
+CA50_REF = [5.0] * 4 + [9.0] * 6
+CA50 = [5.0, 5.0, 5.0, 5.0, 7.0, 9.8, 9.4, 9.1, 9.0, 9.0]
+IMEP_REF = [600.0] * 10
+IMEP = [550.0, 580.0, 596.0, 601.0, 600.0, 600.0, 600.0, 600.0, 600.0, 600.0]
+
+
+@pytest.fixture
+def run_csv(tmp_path):
+    rows = [(CA50_REF[k], IMEP_REF[k], CA50_REF[k], 590.0 if k < 2 else 600.0, CA50[k], IMEP[k],
+             20.0 if k in (3, 4) else 35.0, 24.0 if k == 4 else 18.0, 4 if k == 2 else 0, int(k == 7))
+            for k in range(10)]
+    meta = {"order": "jacobi", "scenario": {"name": "hand"}, "fmus": {"controller": {"modelName": "PSSC"}},
+            "bounds": {"SOI_min": 20.0, "SOI_max": 60.0, "FQ_min": 15.0, "FQ_max": 24.0},
+            "files": {"timing": "t.csv"}}
+    return write_run(tmp_path / "run.csv", rows, meta, timing=[1e-4, 2e-4, 3e-4, 4e-4, 1e-3])
+
+
+def test_errors_steps_and_segments(run_csv):
+    m = metrics.compute(run_csv)
+    assert (m["cycles"], m["order"], m["scenario"], m["controller"]) == (10, "jacobi", "hand", "PSSC")
+    c = m["outputs"]["CA50"]
+    e = np.array(CA50) - np.array(CA50_REF)
+    assert c["mae"] == pytest.approx(np.mean(np.abs(e))) and c["rms"] == pytest.approx(np.sqrt(np.mean(e ** 2)))
+    assert c["max_abs"] == pytest.approx(2.0)
+    assert c["mae_adm"] == pytest.approx(c["mae"])            # CA50_adm = target
+    # one step (the first segment starts where y starts): 5 -> 9 at cycle 5, overshoot 0.8 of 4 CAD = 20 %,
+    # band max(5 % of 4, 0.25) = 0.25: outside at cycles 5, 6, 7 (9.4 - 9 = 0.4), inside from cycle 8
+    assert [(s["cycle"], s["from"], s["to"]) for s in c["steps"]] == [(5, 5.0, 9.0)]
+    assert c["steps"][0]["overshoot_pct"] == pytest.approx(20.0) and c["max_overshoot_pct"] == pytest.approx(20.0)
+    assert c["steps"][0]["settling_cycles"] == 3 and c["steps"][0]["band"] == pytest.approx(0.25)
+    # segments: steady-state error over the last third (at least one cycle, at most 10)
+    s0, s1 = c["segments"]
+    assert (s0["cycle"], s0["end_cycle"], s1["cycle"], s1["end_cycle"]) == (1, 4, 5, 10)
+    assert s0["ss_error"] == pytest.approx(0.0) and s1["ss_error"] == pytest.approx(0.0)  # last 2 of 6 cycles
+    assert s1["mae"] == pytest.approx(np.mean(np.abs(e[4:])))
+    # IMEP: the first measured value (550) is 50 kPa off the first target: a step from 550 to 600
+    i = m["outputs"]["IMEP"]
+    assert [(s["cycle"], s["from"], s["to"]) for s in i["steps"]] == [(1, 550.0, 600.0)]
+    assert i["steps"][0]["overshoot_pct"] == pytest.approx(2.0)  # 601 is 1 kPa beyond, 2 % of 50
+    assert i["steps"][0]["settling_cycles"] == 2                  # band 5 kPa: inside from cycle 3 (596)
+    assert i["segments"][0]["ss_error"] == pytest.approx(0.0)      # last 3 of 10 cycles
+    assert i["segments"][0]["adm_end"] == 600.0
+    assert i["mae_adm"] == pytest.approx(np.mean(np.abs(np.array(IMEP) - ([590.0] * 2 + [600.0] * 8))))
+
+
+def test_saturation_status_misfires_and_solve_time(run_csv):
+    m = metrics.compute(run_csv)
+    assert m["saturated_cycles"] == {"SOI": 2, "FQ": 1, "any": 2}  # SOI at 20 in cycles 4, 5; FQ at 24 in 5
+    assert m["status_counts"] == {"0": 9, "4": 1} and m["misfires"] == 1
+    st = m["solve_time"]
+    assert (st["mean"], st["median"], st["max"]) == pytest.approx((4e-4, 3e-4, 1e-3))
+    assert st["p95"] == pytest.approx(np.percentile([1e-4, 2e-4, 3e-4, 4e-4, 1e-3], 95))
+    # bounds given explicitly win over the metadata's; no bound, no saturation
+    assert metrics.compute(run_csv, bounds={"FQ_max": 18.0})["saturated_cycles"] == {"SOI": 0, "FQ": 9, "any": 9}
+    text = metrics.format_table(m)
+    assert "CA50  MAE" in text and "1 of 1 steps settled (slowest 3 cycles)" in text
+    assert "saturated inputs: SOI 2, FQ 1 cycles" in text and "solve time: median 300 us" in text
+
+
+def test_without_metadata_or_optional_columns(tmp_path):
+    csv = tmp_path / "bare.csv"
+    csv.write_text("time,cycle,CA50_ref,IMEP_ref,CA50,IMEP,SOI,FQ\n"
+                   + "".join(f"{0.12 * k},{k},7.0,600.0,7.0,{600.0 + (3.0 if k == 2 else 0.0)},20.0,15.0\n"
+                             for k in range(1, 7)))
+    m = metrics.compute(csv)
+    assert m["order"] is None and m["controller"] is None and "solve_time" not in m
+    assert "status_counts" not in m and "misfires" not in m and "mae_adm" not in m["outputs"]["CA50"]
+    assert m["saturated_cycles"] == {"SOI": 0, "FQ": 0, "any": 0}
+    assert m["outputs"]["CA50"]["steps"] == [] and m["outputs"]["CA50"]["max_overshoot_pct"] == 0.0
+    assert m["outputs"]["IMEP"]["max_abs"] == 3.0 and m["outputs"]["IMEP"]["steps"] == []  # 600 = first target
+
+
+def test_a_step_that_never_settles_and_a_step_down(tmp_path):
+    # IMEP steps down 600 -> 500 at cycle 3 and ends outside the band; overshoot counts below the target
+    imep = [600.0, 600.0, 560.0, 490.0, 520.0, 512.0]
+    csv = tmp_path / "r.csv"
+    csv.write_text("time,cycle,CA50_ref,IMEP_ref,CA50,IMEP,SOI,FQ\n" + "".join(
+        f"{0.12 * k},{k},7.0,{600.0 if k < 3 else 500.0},7.0,{imep[k - 1]},30.0,18.0\n" for k in range(1, 7)))
+    (step,) = metrics.compute(csv)["outputs"]["IMEP"]["steps"]
+    assert (step["cycle"], step["from"], step["to"]) == (3, 600.0, 500.0)
+    assert step["overshoot_pct"] == pytest.approx(10.0) and step["settling_cycles"] is None
+    assert step["band"] == pytest.approx(5.0)
+
+
+def test_segments_of_a_target():
+    assert metrics.segments(np.array([1.0, 1.0, 2.0, 2.0, 2.0, 1.0])) == [(0, 2), (2, 5), (5, 6)]
+    assert metrics.segments(np.array([3.0])) == [(0, 1)]
