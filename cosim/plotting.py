@@ -8,7 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-from fmpy.util import read_csv  # noqa: E402
+from cosim.results import read_results  # noqa: E402
 
 #: column -> axis label with unit
 LABELS: Dict[str, str] = {
@@ -19,7 +19,7 @@ LABELS: Dict[str, str] = {
 
 def plot_cycles(csv_path, panels: Sequence[Tuple[str, ...]], png_path, title: str = "") -> Path:
     """One panel per tuple of columns, over the cycle number (column ``cycle``)."""
-    data = read_csv(str(csv_path))
+    data = read_results(csv_path)
     cycles = data["cycle"] if "cycle" in data.dtype.names else range(1, len(data) + 1)
     fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.2 * len(panels)), sharex=True, squeeze=False)
     for ax, columns in zip(axes[:, 0], panels):
@@ -35,6 +35,11 @@ def plot_cycles(csv_path, panels: Sequence[Tuple[str, ...]], png_path, title: st
 def _finish(fig, bottom_axis, title: str, png_path) -> Path:
     """Label the cycle axis, add the title, save as PNG and close the figure."""
     bottom_axis.set_xlabel("engine cycle")
+    return save_figure(fig, title, png_path)
+
+
+def save_figure(fig, title: str, png_path) -> Path:
+    """Add the title, save as PNG and close the figure."""
     if title:
         fig.suptitle(title, fontsize="medium")
     fig.tight_layout()
@@ -53,8 +58,8 @@ _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:
 def _read_run(path):
     """A result CSV of ``run``: ValueError (one line, naming the file) for anything else."""
     try:
-        data = read_csv(str(path))
-    except (IndexError, ValueError) as exc:  # fmpy: IndexError for an empty file, ValueError for bad rows
+        data = read_results(path)
+    except (IndexError, ValueError) as exc:  # a field that is not a number, ragged rows
         raise ValueError(f"{path}: not a result CSV ({type(exc).__name__}: {exc})") from None
     names = data.dtype.names or ()
     if "cycle" not in names or not any(panel[0] in names for panel in PAPER_PANELS):
