@@ -71,13 +71,18 @@ class ScenarioError(ValueError):
     """An unusable scenario or map file (one line, names the file)."""
 
 
+def _names(keys) -> str:
+    """Keys of a file for a one-line message (a key with a line break or other control shown quoted)."""
+    return ", ".join(k if k.isprintable() else repr(k) for k in sorted(keys))
+
+
 def _load_toml(path: Path) -> dict:
     if not path.is_file():
         raise ScenarioError(f"{path}: no such file")
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
 
 
@@ -131,12 +136,14 @@ def load_scenario(name_or_path) -> Scenario:
     data = _load_toml(path)
     unknown = set(data) - _KEYS
     if unknown:
-        raise ScenarioError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}; known: {', '.join(sorted(_KEYS))}")
+        raise ScenarioError(f"{path}: unknown key(s) {_names(unknown)}; known: {', '.join(sorted(_KEYS))}")
     cycles = data.get("cycles")
     if isinstance(cycles, bool) or not isinstance(cycles, int) or cycles < 1:
         raise ScenarioError(f"{path}: cycles = {cycles!r}: must be an integer >= 1")
     targets = {}
     raw = data.get("targets", {})
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{path}: targets = {raw!r}: must be a table [targets] of NAME = [[from_cycle, value], ...]")
     for name in TARGET_NAMES:
         if name not in raw:
             raise ScenarioError(f"{path}: [targets] needs {name} = [[from_cycle, value], ...]")
@@ -156,7 +163,7 @@ def load_scenario(name_or_path) -> Scenario:
         targets[name] = segs
     extra = set(raw) - set(TARGET_NAMES)
     if extra:
-        raise ScenarioError(f"{path}: unknown target(s) {', '.join(sorted(extra))}; known: {', '.join(TARGET_NAMES)}")
+        raise ScenarioError(f"{path}: unknown target(s) {_names(extra)}; known: {', '.join(TARGET_NAMES)}")
     seed = data.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         raise ScenarioError(f"{path}: seed = {seed!r}: must be an integer >= 0")
@@ -197,25 +204,26 @@ def load_map(path) -> ConnectionMap:
     data = _load_toml(path)
     unknown = set(data) - {"plant", "controller"}
     if unknown:
-        raise ScenarioError(f"{path}: unknown table(s) {', '.join(sorted(unknown))}; use [plant] and [controller]")
+        raise ScenarioError(f"{path}: unknown table(s) {_names(unknown)}; use [plant] and [controller]")
     out: ConnectionMap = {}
     for role, table in data.items():
         if not isinstance(table, dict):
             raise ScenarioError(f"{path}: {role} = {table!r}: must be a table [{role}] of contract name = FMU name")
         links = {}
         for contract_name, spec in table.items():
+            where = f"{path}: {role}.{_names([contract_name])}"
             if isinstance(spec, str):
                 links[contract_name] = Link(spec)
                 continue
             if not isinstance(spec, dict) or "name" not in spec or set(spec) - {"name", "scale", "offset"}:
-                raise ScenarioError(f"{path}: {role}.{contract_name} = {spec!r}: must be a variable name or "
+                raise ScenarioError(f"{where} = {spec!r}: must be a variable name or "
                                     "{ name = \"...\", scale = 1.0, offset = 0.0 }")
             try:
                 scale, offset = float(spec.get("scale", 1.0)), float(spec.get("offset", 0.0))
             except (TypeError, ValueError):
-                raise ScenarioError(f"{path}: {role}.{contract_name}: scale and offset must be numbers") from None
+                raise ScenarioError(f"{where}: scale and offset must be numbers") from None
             if not (math.isfinite(scale) and math.isfinite(offset)) or scale == 0.0:
-                raise ScenarioError(f"{path}: {role}.{contract_name}: scale must be finite and non-zero, "
+                raise ScenarioError(f"{where}: scale must be finite and non-zero, "
                                     "offset finite")
             links[contract_name] = Link(str(spec["name"]), scale, offset)
         out[role] = links

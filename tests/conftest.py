@@ -1,9 +1,20 @@
 """Shared fixtures: our FMUs and the small test FMUs of tests/fmus/, built once per test session."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+# Property-based tests (tests/test_properties.py): "ci" is the default, small and derandomized (the same
+# examples on every run, so CI is reproducible and fast); HYPOTHESIS_PROFILE=thorough draws many more.
+_NO_FIXTURE_CHECK = [HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+settings.register_profile("ci", max_examples=25, derandomize=True, deadline=None,
+                          suppress_health_check=_NO_FIXTURE_CHECK, print_blob=True)
+settings.register_profile("thorough", max_examples=1000, deadline=None,
+                          suppress_health_check=_NO_FIXTURE_CHECK, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 _exit_status = 0
 
