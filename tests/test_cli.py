@@ -53,13 +53,13 @@ def test_plot_default_output_paths(tmp_path):
     ('"a","b"\n1,2\n', "not a result CSV"),
     (None, "no such file"),
 ], ids=["empty", "other-columns", "missing"])
-def test_plot_refuses_what_is_not_a_result_csv_with_exit_2(tmp_path, content, text):
+def test_plot_refuses_what_is_not_a_result_csv_with_exit_2(tmp_path, capsys, content, text):
     csv = tmp_path / "x.csv"
     if content is not None:
         csv.write_text(content)
-    done = cosim("plot", csv, "--out", tmp_path / "x.png")
-    assert done.returncode == 2, done.stderr
-    assert text in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert main(["plot", str(csv), "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert text in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "x.png").exists()
 
 
