@@ -2,7 +2,10 @@
 
 This module knows FMI only: it treats our FMUs exactly like a third-party one.
 Errors become :class:`FMUError` with a one-line message that names the FMU,
-the FMI call and the FMU's own log lines.
+the FMI call and the FMU's own log lines. Every FMI call publishes which FMU
+(by role: the instance name) and which call it is in through
+:mod:`cosim.heartbeat`, so a supervisor can name the call a crash or hang
+happened in (:mod:`cosim.isolation`).
 """
 from __future__ import annotations
 
@@ -24,6 +27,8 @@ from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2String, fmi2ValueReference
 from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi1 import calloc, free
+
+from cosim import heartbeat
 
 STATUS_LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
@@ -141,17 +146,22 @@ class FMUInstance:
         self.log: List[Tuple[str, str]] = []
         self.fatal = False  # after fmi2Fatal the FMI 2.0 standard allows no further call
         self._slave = None
+        self._beat = heartbeat.current
         global loaded_any
         loaded_any = True
         try:
             self._dir = extracted(self.path)
             self._callbacks, self._log_id = _callbacks(self._on_log)
-            self._slave = FMU2Slave(
-                guid=self.description.guid,
-                unzipDirectory=self._dir,
-                modelIdentifier=self.description.coSimulation.modelIdentifier,
-                instanceName=self.name,
-            )
+            self._enter("fmi2Instantiate")  # loading the library is part of it
+            try:
+                self._slave = FMU2Slave(
+                    guid=self.description.guid,
+                    unzipDirectory=self._dir,
+                    modelIdentifier=self.description.coSimulation.modelIdentifier,
+                    instanceName=self.name,
+                )
+            finally:
+                self._beat.seq += 1
             self._slave.component = None
             self._call("fmi2Instantiate", self._slave.instantiate, callbacks=self._callbacks, loggingOn=logging_on)
         except BaseException:
@@ -201,12 +211,16 @@ class FMUInstance:
             plan.append((self._raw(fname), fname, vrs, buf, [names.index(n) for n in group], conv))
         n_total = len(names)
         component = self._slave.component
-        check = self._check
+        check, beat = self._check, self._beat
+        plan = [p + (heartbeat.code(self.name, p[1]),) for p in plan]
 
         def read() -> List[object]:
             out = [None] * n_total
-            for fn, fname, vrs, buf, positions, conv in plan:
+            for fn, fname, vrs, buf, positions, conv, where in plan:
+                beat.where = where
+                beat.seq += 1
                 status = fn(component, vrs, len(vrs), buf)
+                beat.seq += 1
                 if status > 1:
                     check(fname, status)
                 for i, v in zip(positions, buf):
@@ -225,10 +239,11 @@ class FMUInstance:
             buf = (_CTYPES[kind] * len(group))()
             plan.append((self._raw(fname), fname, vrs, buf, [names.index(n) for n in group], kind, group))
         component = self._slave.component
-        check, fmu = self._check, self.name
+        check, fmu, beat = self._check, self.name, self._beat
+        plan = [p + (heartbeat.code(self.name, p[1]),) for p in plan]
 
         def write(values: Sequence[object]) -> None:
-            for fn, fname, vrs, buf, positions, kind, group in plan:
+            for fn, fname, vrs, buf, positions, kind, group, where in plan:
                 if kind == "Real":
                     try:
                         for j, i in enumerate(positions):
@@ -239,7 +254,10 @@ class FMUInstance:
                 else:
                     for j, i in enumerate(positions):
                         buf[j] = _to_c(kind, convert_value(kind, values[i], group[j], fmu))
+                beat.where = where
+                beat.seq += 1
                 status = fn(component, vrs, len(vrs), buf)
+                beat.seq += 1
                 if status > 1:
                     check(fname, status)
 
@@ -249,10 +267,14 @@ class FMUInstance:
         """A function ``step(t, h)`` doing fmi2DoStep without per-call overhead."""
         fn = self._raw("fmi2DoStep")
         component = self._slave.component
-        check = self._check
+        check, beat = self._check, self._beat
+        where = heartbeat.code(self.name, "fmi2DoStep")
 
         def step(t: float, h: float) -> None:
+            beat.where = where
+            beat.seq += 1
             status = fn(component, t, h, 1)
+            beat.seq += 1
             if status > 1:
                 check("fmi2DoStep", status)
 
@@ -292,13 +314,16 @@ class FMUInstance:
         """Terminate and free the instance (not after fmi2Fatal)."""
         if self._slave is not None and not self.fatal:
             # a failed fmi2Instantiate leaves no component: only the library to unload
-            calls = ((self._slave.terminate, self._slave.freeInstance) if self._slave.component
-                     else (self._slave.freeLibrary,))
-            for fn in calls:
+            calls = ((("fmi2Terminate", self._slave.terminate), ("fmi2FreeInstance", self._slave.freeInstance))
+                     if self._slave.component else (("fmi2FreeInstance", self._slave.freeLibrary),))
+            for call, fn in calls:
+                self._enter(call)
                 try:
                     fn()
                 except Exception:
                     pass
+                finally:
+                    self._beat.seq += 1
         self._slave = None
         _LOG_SINKS.pop(getattr(self, "_log_id", None), None)
 
@@ -313,8 +338,14 @@ class FMUInstance:
         label = STATUS_LABELS[status] if 0 <= status < len(STATUS_LABELS) else str(status)
         self.log.append((label, text))
 
+    def _enter(self, call: str) -> None:
+        """Publish (heartbeat) that this FMU is entering FMI call ``call``; the caller adds 1 to ``seq`` after it."""
+        self._beat.where = heartbeat.code(self.name, call)
+        self._beat.seq += 1
+
     def _call(self, call: str, fn, *args, **kwargs):
         mark = len(self.log)
+        self._enter(call)
         try:
             return fn(*args, **kwargs)
         except FMICallException as exc:
@@ -327,6 +358,8 @@ class FMUInstance:
             raise
         except Exception as exc:
             raise FMUError(f"{self.name}: {call} failed: {exc}{_log_tail(self.log[mark:])}") from None
+        finally:
+            self._beat.seq += 1
 
 
 _CTYPES = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean, "String": fmi2String}

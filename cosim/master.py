@@ -66,6 +66,7 @@ so far stay in the CSV. Map or parameter names an FMU lacks raise
 from __future__ import annotations
 
 import json
+import math
 import platform
 import sys
 import time
@@ -74,6 +75,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence
 
+from cosim import heartbeat
 from cosim.fmu_io import FMUError, FMUInstance, sha256
 from cosim.plan import DELAY, ORDERS, PLANT_INPUTS, CTRL_INPUTS, RunPlan, SidePlan, make_plan
 from cosim.results import ResultWriter, _literal
@@ -245,12 +247,14 @@ class _Run:
         self.side = ctrl
         ctrl.initialize(plan.t0, plan.controller_parameters)
         c = ctrl.reader(plan.controller_outputs)()
+        _require_finite(c, plan.controller_outputs[:2])
         if plan.bounds:
             self.result.bounds = dict(zip(plan.bounds, (float(v) for v in ctrl.reader(plan.bounds)())))
         self.side = plant
         init_inputs = plan.plant.parameters(dict(zip(PLANT_INPUTS, c[:2])))
         plant.initialize(plan.t0, merge(plan.plant_parameters, init_inputs))
         y = plant.reader(plan.plant_outputs)()
+        _require_finite(y, plan.plant_outputs[:2])
         return c, y
 
     def write_metadata(self, c, y) -> None:
@@ -260,7 +264,8 @@ class _Run:
                          "sha256": sha256(sc.path) if sc.path else None,
                          "description": sc.description, "targets": sc.targets},
             "order": plan.order, "loop_delay_cycles": plan.loop_delay, "t0": plan.t0, "h": plan.h, "N_e": plan.n_e,
-            "cycles": plan.cycles, "cycles_done": 0, "completed": False, "error": None, "seed": sc.seed,
+            "cycles": plan.cycles, "cycles_done": 0, "completed": False, "error": None, "signal": None,
+            "seed": sc.seed,
             "fmus": {"plant": plan.plant.describe(), "controller": plan.controller.describe()},
             "parameters": {"plant": {k: _jsonable(v) for k, v in plan.plant_parameters.items()},
                            "controller": {k: _jsonable(v) for k, v in plan.controller_parameters.items()}},
@@ -275,7 +280,12 @@ class _Run:
         _write_meta(self.result.meta, self.meta)
 
     def step(self, c, y, progress: Optional[bool]) -> None:
-        """The cycle loop (pre-resolved value references, no per-cycle dicts); rows streamed as they come."""
+        """The cycle loop (pre-resolved value references, no per-cycle dicts); rows streamed as they come.
+
+        The coupled signals (CA50, IMEP from the plant; SOI, FQ from the
+        controller) must be finite: a NaN or inf stops the run as a failing FMU.
+        The heartbeat (:mod:`cosim.heartbeat`) gets the cycle in progress and the
+        last cycle written (two stores per cycle)."""
         plan, plant, ctrl, result = self.plan, self.plant, self.ctrl, self.result
         t0, h, n_cycles = plan.t0, plan.h, plan.cycles
         r_ca, r_im = plan.targets["CA50"], plan.targets["IMEP"]
@@ -290,6 +300,8 @@ class _Run:
         jacobi = plan.order == "jacobi"
         rows = _Rows(result.csv, plan.columns)
         timing = _Rows(result.timing, ["cycle", "solve_time"]) if plan.has_solve_time else None
+        isfinite, beat = math.isfinite, heartbeat.current
+        beat.cycle = 1
         loop_start = time.perf_counter()
         try:
             for k in range(1, n_cycles + 1):
@@ -305,11 +317,15 @@ class _Run:
                     c_step(t, h)
                     self.side = plant
                     y = p_read()
+                    if not (isfinite(y[0]) and isfinite(y[1])):
+                        _require_finite(y, plan.plant_outputs[:2])
                 else:
                     self.side = plant
                     p_write(c[:2])
                     p_step(t, h)
                     y = p_read()
+                    if not (isfinite(y[0]) and isfinite(y[1])):
+                        _require_finite(y, plan.plant_outputs[:2])
                     self.side = ctrl
                     c_write((y[0], y[1], r_ca[k], r_im[k]))
                     c_step(t, h)
@@ -325,9 +341,12 @@ class _Run:
                 if has_misfire:
                     row.append(bool(y[-1]))
                 rows.write_seq(tk, row)
-                result.cycles_done = k
+                result.cycles_done = beat.done = k
+                beat.cycle = k + 1  # the controller's next read is the command of cycle k + 1
                 self.side = ctrl
                 c = c_read()
+                if not (isfinite(c[0]) and isfinite(c[1])):
+                    _require_finite(c, plan.controller_outputs[:2])
                 if timing is not None:  # the controller step at the end of cycle k
                     timing.write_seq(tk, (k, c[i_solve]))
                 bar.update(k)
@@ -342,7 +361,7 @@ class _Run:
         """Complete the metadata (also after a failure)."""
         result = self.result
         result.seconds = time.perf_counter() - self.started
-        self.meta.update(cycles_done=result.cycles_done, completed=result.error is None, error=result.error,
+        self.meta.update(cycles_done=result.cycles_done, completed=result.ok, error=result.error,
                          seconds=round(result.seconds, 3))
         _write_meta(result.meta, self.meta)
 
@@ -383,6 +402,15 @@ def execute(plan: RunPlan, out_dir, *, stem: Optional[str] = None, progress: Opt
         raise
     finally:
         r.close()
+
+
+def _require_finite(values, names) -> None:
+    """FMUError (a failing FMU, exit 1) naming the first of ``names`` whose value is NaN or inf."""
+    for name, v in zip(names, values):
+        if not math.isfinite(v):
+            err = FMUError(f"fmi2GetReal returned a non-finite output {name} = {v!r}")
+            err.status = 3
+            raise err
 
 
 def _jsonable(v):

@@ -1,0 +1,58 @@
+"""Where a process that steps FMUs is: which FMU, which FMI call, which cycle.
+
+A process publishes this in a :class:`Heartbeat`, a small C struct. In a
+supervised worker (:mod:`cosim.isolation`) the struct lives in memory shared
+with the supervising parent, which reads it when the worker dies or stops
+answering: no per-call message crosses a pipe. Elsewhere it is a private struct
+and costs the same few stores.
+
+Writers (:class:`cosim.fmu_io.FMUInstance`, around every FMI call, and the
+master, per cycle): before a call ``where = code(role, call)`` and
+``seq += 1`` (odd: inside the call); after it ``seq += 1`` (even). ``cycle``
+is the master step in progress (0: initialization), ``done`` the last cycle
+whose row is written, ``job`` the number of the job running (0: idle).
+"""
+from __future__ import annotations
+
+import ctypes
+from typing import Tuple
+
+#: roles an FMU instance can have in a job (its instance name); 0 is any other
+ROLES = ("FMU", "plant", "controller")
+#: FMI 2.0 calls, numbered for the heartbeat (0: none yet)
+CALLS = ("", "fmi2Instantiate", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
+         "fmi2ExitInitializationMode", "fmi2DoStep", "fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean",
+         "fmi2GetString", "fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString", "fmi2Terminate",
+         "fmi2FreeInstance", "fmi2Reset", "fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate",
+         "fmi2SerializedFMUstateSize", "fmi2SerializeFMUstate", "fmi2DeSerializeFMUstate", "fmi2CancelStep")
+_CALL_INDEX = {name: i for i, name in enumerate(CALLS)}
+_STRIDE = 64  # code = role * _STRIDE + call index
+
+
+class Heartbeat(ctypes.Structure):
+    _fields_ = [("seq", ctypes.c_uint64), ("where", ctypes.c_int64), ("cycle", ctypes.c_int64),
+                ("done", ctypes.c_int64), ("job", ctypes.c_int64)]
+
+
+SIZE = ctypes.sizeof(Heartbeat)
+
+
+def code(role: str, call: str) -> int:
+    """The ``where`` value of FMI call ``call`` (a name of :data:`CALLS`) of the FMU in ``role``."""
+    return (ROLES.index(role) if role in ROLES else 0) * _STRIDE + _CALL_INDEX.get(call, 0)
+
+
+def decode(where: int) -> Tuple[str, str]:
+    """(role, call) of a ``where`` value."""
+    role, call = divmod(int(where), _STRIDE)
+    return (ROLES[role] if 0 <= role < len(ROLES) else "FMU"), (CALLS[call] if 0 <= call < len(CALLS) else "")
+
+
+#: this process's heartbeat: private until :func:`install` shares one
+current = Heartbeat()
+
+
+def install(beat: Heartbeat) -> None:
+    """Publish through ``beat`` from now on (FMU instances created later write into it)."""
+    global current
+    current = beat

@@ -1,0 +1,557 @@
+"""Fault isolation: FMUs run in a supervised worker process, never in the process that reports.
+
+Every command that steps FMUs (``run``, ``paper``, ``regress``, ``campaign``,
+``linearize``, ``demo``) hands the stepping to a :class:`Worker`: a child
+process (``python -m cosim.isolation``) that imports our code, loads the FMU
+binaries and runs :class:`Task` s one after another. The parent never loads an
+FMU binary, so whatever an FMU does (segfault, abort, hang, heap corruption)
+ends at most the worker, and the parent reports it:
+
+- a **crash** (the worker dies): ``controller FMU VendorX.fmu crashed (SIGSEGV)
+  in fmi2DoStep at cycle 30; results up to cycle 29 kept in …``;
+- a **hang**: an FMI call that does not return within ``step_timeout`` seconds
+  (``--step-timeout``, default 60, 0 = no limit; any FMI call, instantiation
+  included): the worker is killed and the message names the FMU, the call and
+  the cycle;
+- **Ctrl-C**: the parent asks the worker to stop (SIGTERM, which the worker
+  turns into ``KeyboardInterrupt``, so the master closes its files and writes
+  its metadata), waits :data:`INTERRUPT_GRACE` s, else kills it; every row
+  written is kept and the command exits 130.
+
+The worker publishes where it is in a :class:`cosim.heartbeat.Heartbeat` in
+shared memory (a mapped temporary file): the FMU (by role), the FMI call,
+the cycle in progress and the last cycle written; the parent reads it only
+when it has to (each ``POLL`` interval for the hang check, and after a death).
+No per-call message crosses a pipe: one JSON line carries each task to the
+worker and one its outcome back. After a crash or hang the parent completes
+the job's metadata JSON (``completed: false``, ``error``, ``signal``,
+``cycles_done``, ``fault``).
+
+Reuse. A worker keeps what it loaded (the extracted FMUs of
+:func:`cosim.fmu_io.extracted`, imported modules) for the next task, which
+gets fresh FMU instances. A pythonfmu FMU runs inside the worker's Python,
+and two FMUs that bundle a module of one name share the first one imported
+(``sys.modules``). So :meth:`Worker.can_run` refuses a task that needs a
+different version of an FMU the worker loaded (same model identifier,
+another SHA-256) or an FMU bundling a Python module of a name the worker
+already imported from different files; such a task gets a fresh worker. A
+worker whose task did not complete is replaced too (an FMU that failed may
+have corrupted the process).
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import mmap
+import os
+import select
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+import zipfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Dict, FrozenSet, Mapping, Optional, Sequence, Tuple
+
+from cosim import heartbeat
+
+#: seconds an FMI call may take before the worker counts as hung (``--step-timeout``); 0 = no limit
+DEFAULT_STEP_TIMEOUT = 60.0
+#: seconds a worker gets to close its files after Ctrl-C before it is killed
+INTERRUPT_GRACE = 5.0
+#: seconds between two looks at the heartbeat of a busy worker (at most; shorter for short timeouts)
+POLL = 0.25
+#: exit status per outcome (the CLI's: 0 ok, 1 failing FMU, 2 unusable input, 130 Ctrl-C)
+EXIT_CODES = {"completed": 0, "failed": 1, "crashed": 1, "timeout": 1, "unusable": 2, "interrupted": 130}
+#: one BLAS/OpenMP thread per worker: deterministic results, no oversubscription of the cores
+CHILD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: modules a new worker imports while the parent prepares (the master job's, see cosim.jobs)
+PRELOAD = ("cosim.jobs",)
+
+
+@dataclass
+class Task:
+    """One unit of work: ``function`` ("module:name") called in the worker with keyword arguments ``kwargs``.
+
+    ``kwargs`` and the return value must be JSON-able. ``fmus`` (role -> FMU
+    path) names the FMUs for fault messages and decides worker reuse; ``csv``
+    is the result file the task streams and ``meta`` the metadata JSON the
+    parent completes if the worker dies.
+    """
+
+    function: str
+    kwargs: Dict[str, Any] = field(default_factory=dict)
+    fmus: Dict[str, str] = field(default_factory=dict)
+    csv: Optional[str] = None
+    meta: Optional[str] = None
+    step_timeout: float = DEFAULT_STEP_TIMEOUT
+
+
+@dataclass
+class Outcome:
+    """What became of a task. ``status``: completed, failed (an FMU call failed, or an internal error),
+    unusable (bad input), crashed, timeout, interrupted; ``exit_code`` as :data:`EXIT_CODES`."""
+
+    status: str
+    exit_code: int
+    value: Any = None  # the function's return value (completed)
+    error: Optional[str] = None
+    signal: Optional[str] = None  # crashed: the signal that ended the worker, e.g. "SIGSEGV"
+    fmu: Optional[str] = None  # crashed/timeout: role of the FMU in the call (plant, controller)
+    call: Optional[str] = None  # crashed/timeout: the FMI call
+    cycle: Optional[int] = None  # crashed/timeout: the cycle in progress (0: initialization)
+    cycles_done: Optional[int] = None  # crashed/timeout/interrupted: the last cycle written
+    seconds: float = 0.0
+    stderr: str = ""  # the worker's stderr during the task, when captured (tail)
+    worker: Optional[int] = None  # process id of the worker that ran it
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "completed"
+
+
+class TaskError(Exception):
+    """A task that did not complete (:func:`run_task` with ``check``); ``outcome`` says how."""
+
+    def __init__(self, outcome: Outcome):
+        super().__init__(outcome.error or outcome.status)
+        self.outcome = outcome
+
+
+# -- which FMU versions a worker may share ----------------------------------------------------
+@dataclass(frozen=True)
+class FMUVersion:
+    """What a worker loads with an FMU: its identity and the Python modules it bundles."""
+
+    path: str
+    sha256: str
+    model_identifier: str
+    modules: FrozenSet[Tuple[str, Tuple[Tuple[str, int, int], ...]]]  # (name, ((file, crc32, size), ...))
+
+    def conflicts(self, other: "FMUVersion") -> Optional[str]:
+        """Why ``other`` must not share a process with this FMU, or None: another version of one model
+        identifier, or a bundled Python module of the same name with a file of the same name that differs."""
+        if self.sha256 == other.sha256:
+            return None
+        if self.model_identifier == other.model_identifier:
+            return f"another version of {self.model_identifier} ({Path(self.path).name})"
+        mine = {name: {f: (crc, size) for f, crc, size in files} for name, files in self.modules}
+        clash = sorted(name for name, files in other.modules if name in mine
+                       and any(mine[name].get(f, (crc, size)) != (crc, size) for f, crc, size in files))
+        if clash:
+            return f"Python module(s) {', '.join(clash)} of other content than {Path(self.path).name}'s"
+        return None
+
+
+_VERSIONS: Dict[Tuple[str, int, int], FMUVersion] = {}
+
+
+def fmu_version(path) -> FMUVersion:
+    """The :class:`FMUVersion` of an FMU file (cached per file version; reads the zip, loads nothing)."""
+    path = Path(path)
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    if key not in _VERSIONS:
+        digest = hashlib.sha256()
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                digest.update(chunk)
+        from cosim.fmu_io import parse_description
+
+        md = parse_description(path)
+        ident = (md.coSimulation.modelIdentifier if md.coSimulation is not None else md.modelName) or md.modelName
+        modules: Dict[str, list] = {}
+        with zipfile.ZipFile(path) as z:
+            for info in z.infolist():
+                rest = info.filename[len("resources/"):] if info.filename.startswith("resources/") else None
+                if not rest or info.is_dir() or "__pycache__" in rest:
+                    continue
+                top, _, sub = rest.partition("/")
+                name = top[:-3] if not sub and top.endswith(".py") else top if sub else None
+                if name is not None:
+                    modules.setdefault(name, []).append((rest, info.CRC, info.file_size))
+        py = {n: tuple(sorted(files)) for n, files in modules.items() if any(f.endswith(".py") for f, _, _ in files)}
+        _VERSIONS[key] = FMUVersion(str(path), digest.hexdigest(), ident, frozenset(py.items()))
+    return _VERSIONS[key]
+
+
+# -- the parent's side ---------------------------------------------------------------------
+class Worker:
+    """A supervised worker process (see the module doc). ``capture``: keep its stderr out of the terminal
+    (each outcome carries the task's part); else the worker writes to this process's stderr."""
+
+    def __init__(self, *, capture: bool = False, preload: Sequence[str] = PRELOAD):
+        self._hb_file = tempfile.TemporaryFile(prefix="rcci_heartbeat_")
+        self._hb_file.truncate(heartbeat.SIZE)
+        self._mm = mmap.mmap(self._hb_file.fileno(), heartbeat.SIZE)
+        self.beat = heartbeat.Heartbeat.from_buffer(self._mm)
+        self._err = tempfile.TemporaryFile(prefix="rcci_worker_err_") if capture else None
+        self._err_pos = 0
+        package_root = str(Path(__file__).resolve().parents[1])
+        env = dict(os.environ, **CHILD_ENV)
+        env["PYTHONPATH"] = os.pathsep.join([package_root] + [p for p in [env.get("PYTHONPATH")] if p])
+        fd = self._hb_file.fileno()
+        self.proc = subprocess.Popen([sys.executable, "-m", "cosim.isolation", str(fd), *preload],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._err,
+                                     pass_fds=(fd,), start_new_session=True, env=env)
+        self.loaded: Dict[str, FMUVersion] = {}  # sha256 -> version
+        self.task: Optional[Task] = None
+        self.jobs_done = 0
+        self._job = 0
+        self._buf = b""
+        self._started = self._since = 0.0
+        self._seq = 0
+        self._stopping = False
+        self.last_interrupted: Optional[Outcome] = None  # set by wait() on Ctrl-C
+
+    # -- reuse ----------------------------------------------------------------------------
+    def conflict(self, task: Task) -> Optional[str]:
+        """Why this worker cannot run ``task`` (an FMU version clash), or None."""
+        for path in task.fmus.values():
+            try:
+                new = fmu_version(path)
+            except (OSError, ValueError, zipfile.BadZipFile, Exception):  # the task itself reports the file
+                continue
+            for old in self.loaded.values():
+                why = old.conflicts(new)
+                if why:
+                    return why
+        return None
+
+    def can_run(self, task: Task) -> bool:
+        return self.alive and self.task is None and self.conflict(task) is None
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    @property
+    def busy(self) -> bool:
+        return self.task is not None
+
+    # -- one task -------------------------------------------------------------------------
+    def submit(self, task: Task) -> None:
+        """Start ``task`` (the worker must be idle); :meth:`poll` or :meth:`wait` for its outcome."""
+        if self.task is not None:
+            raise RuntimeError("worker is busy")
+        self._job += 1
+        self.task = task
+        self._started = self._since = time.monotonic()
+        self._seq = self.beat.seq
+        line = json.dumps({"job": self._job, "function": task.function, "kwargs": task.kwargs}) + "\n"
+        try:
+            self.proc.stdin.write(line.encode())
+            self.proc.stdin.flush()
+        except (BrokenPipeError, OSError):
+            pass  # died before the task: poll() reports it
+
+    def fileno(self) -> int:
+        """The pipe the outcome arrives on (for select over several workers)."""
+        return self.proc.stdout.fileno()
+
+    def poll(self, timeout: float = 0.0) -> Optional[Outcome]:
+        """The task's outcome if it ended (waiting up to ``timeout`` s), else None; kills a hung worker."""
+        if self.task is None:
+            return None
+        ready, _, _ = select.select([self.proc.stdout], [], [], max(0.0, timeout))
+        if ready:
+            chunk = os.read(self.fileno(), 1 << 16)
+            self._buf += chunk
+            if b"\n" in self._buf:
+                line, _, self._buf = self._buf.partition(b"\n")
+                return self._finish(self._reply(json.loads(line)))
+            if not chunk:  # EOF: the worker died
+                return self._finish(self._death())
+        if self.proc.poll() is not None:
+            return self._finish(self._death())
+        now = time.monotonic()
+        seq = self.beat.seq
+        if seq != self._seq:
+            self._seq, self._since = seq, now
+        elif seq & 1 and self.task.step_timeout and now - self._since > self.task.step_timeout:
+            self._kill()
+            return self._finish(self._fault("timeout"))
+        return None
+
+    def wait(self) -> Outcome:
+        """Block until the task ends (Ctrl-C: :meth:`interrupt`, then KeyboardInterrupt propagates)."""
+        try:
+            while True:
+                outcome = self.poll(self._poll_interval())
+                if outcome is not None:
+                    return outcome
+        except KeyboardInterrupt:
+            self.last_interrupted = self.interrupt()
+            raise
+
+    def stop(self) -> None:
+        """Ask the running task to stop (once: a second SIGTERM could cut the master's clean-up short)."""
+        if self.task is not None and not self._stopping and self.alive:
+            self._stopping = True
+            try:
+                self.proc.send_signal(signal.SIGTERM)
+            except OSError:
+                pass
+
+    def interrupt(self, grace: float = INTERRUPT_GRACE) -> Optional[Outcome]:
+        """Stop the running task, keeping what it wrote, and end the worker (see the module doc).
+
+        Waits up to ``grace`` s for the worker to close its files, then kills it;
+        returns the task's outcome (None if idle)."""
+        self.stop()
+        deadline = time.monotonic() + grace
+        outcome = None
+        while self.task is not None and outcome is None and time.monotonic() < deadline:
+            try:
+                outcome = self.poll(0.05)
+            except KeyboardInterrupt:  # a second Ctrl-C: stop waiting
+                break
+        if self.task is not None and outcome is None:
+            self._kill()
+            outcome = self._finish(self._fault("interrupted"))
+        self.close()
+        return outcome
+
+    def _poll_interval(self) -> float:
+        t = self.task.step_timeout if self.task is not None else 0
+        return min(POLL, t / 10) if t else POLL
+
+    # -- outcomes -------------------------------------------------------------------------
+    def _reply(self, msg: Mapping[str, Any]) -> Outcome:
+        status = msg.get("status", "failed")
+        out = Outcome(status, EXIT_CODES.get(status, 1), value=msg.get("value"), error=msg.get("error"))
+        if status == "interrupted":
+            out.cycles_done = int(self.beat.done)
+            out.error = out.error or self._interrupted_message(out.cycles_done)
+            self._complete_meta(out)
+        return out
+
+    def _death(self) -> Outcome:
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self._kill()
+        return self._fault("crashed")
+
+    def _fault(self, status: str) -> Outcome:
+        """Outcome of a task whose worker crashed, hung or was killed on Ctrl-C, read from the heartbeat."""
+        task = self.task
+        rc = self.proc.returncode
+        role, call = heartbeat.decode(self.beat.where)
+        in_call = bool(self.beat.seq & 1) and bool(call)
+        cycle, done = int(self.beat.cycle), int(self.beat.done)
+        path = task.fmus.get(role)
+        fmu = f"{role} FMU {Path(path).name}" if path else f"{role} FMU"
+        at = f"at cycle {cycle}" if cycle > 0 else "at initialization"
+        sig = None
+        if status == "interrupted":
+            out = Outcome(status, EXIT_CODES[status], error=self._interrupted_message(done))
+        elif status == "timeout":
+            out = Outcome(status, EXIT_CODES[status],
+                          error=f"{fmu} did not return from {call} within {task.step_timeout:g} s {at} "
+                                f"(--step-timeout); the worker was killed")
+        else:
+            if rc is not None and rc < 0:
+                try:
+                    sig = signal.Signals(-rc).name
+                except ValueError:
+                    sig = f"signal {-rc}"
+            how = f"crashed ({sig})" if sig else f"ended the process (exit status {rc})"
+            if in_call:
+                error = f"{fmu} {how} in {call} {at}"
+            elif call:
+                error = f"the worker process {how.replace('ended the process', 'ended')} {at}, after {fmu} " \
+                        f"returned from {call}"
+            else:
+                error = f"the worker process {how.replace('ended the process', 'ended')} before any FMI call"
+            out = Outcome(status, EXIT_CODES[status], error=error, signal=sig)
+        if status != "interrupted":
+            out.fmu, out.call, out.cycle = (role if path else None), (call or None), cycle
+        out.cycles_done = done
+        out.error += self._kept(done)
+        self._complete_meta(out)
+        return out
+
+    def _interrupted_message(self, done: int) -> str:
+        return "interrupted (Ctrl-C)" + self._kept(done)
+
+    def _kept(self, done: int) -> str:
+        csv = self.task.csv
+        if not csv:
+            return ""
+        return f"; results up to cycle {done} kept in {csv}" if done > 0 else f"; no cycle completed ({csv})"
+
+    def _complete_meta(self, out: Outcome) -> None:
+        """Record in the task's metadata JSON what the worker could not (it died, hung or was interrupted)."""
+        path = self.task.meta
+        if not path:
+            return
+        path = Path(path)
+        try:
+            meta = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            meta = {"fmus": {role: {"path": p} for role, p in self.task.fmus.items()}}
+        fault = {k: getattr(out, k) for k in ("fmu", "call", "cycle")} if out.status != "interrupted" else None
+        if fault and out.fmu:
+            fault["path"] = self.task.fmus.get(out.fmu)
+        meta.update(completed=False, status=out.status, error=out.error, signal=out.signal,
+                    cycles_done=out.cycles_done, fault=fault)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+        tmp.replace(path)
+
+    def _finish(self, out: Outcome) -> Outcome:
+        task, self.task = self.task, None
+        out.seconds = time.monotonic() - self._started
+        out.worker = self.proc.pid
+        out.stderr = self._stderr_tail()
+        if out.status == "completed":
+            self.jobs_done += 1
+            for p in task.fmus.values():
+                try:
+                    v = fmu_version(p)
+                    self.loaded[v.sha256] = v
+                except Exception:  # an unreadable file: nothing loaded from it
+                    pass
+        else:  # a failed FMU may have corrupted the process: never reuse it
+            self.close()
+        return out
+
+    def _stderr_tail(self, limit: int = 4000) -> str:
+        if self._err is None:
+            return ""
+        self._err.seek(self._err_pos)
+        data = self._err.read()
+        self._err_pos += len(data)
+        return data[-limit:].decode("utf-8", "replace")
+
+    def _kill(self) -> None:
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)  # the worker leads its own session
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pass
+
+    def close(self) -> None:
+        """End the worker (idle: it exits when its input closes; busy: killed)."""
+        if self.proc.poll() is None:
+            if self.task is not None:
+                self._kill()
+            else:
+                try:
+                    self.proc.stdin.close()
+                except OSError:
+                    pass
+                try:
+                    self.proc.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    self._kill()
+        for f in (self.proc.stdin, self.proc.stdout):
+            try:
+                f.close()
+            except OSError:
+                pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def run_task(task: Task, *, capture: bool = False, check: bool = False) -> Outcome:
+    """Run one task in a fresh worker and return its :class:`Outcome` (``check``: raise TaskError unless
+    it completed). Ctrl-C stops the worker (see :meth:`Worker.interrupt`) and re-raises KeyboardInterrupt."""
+    with Worker(capture=capture) as worker:
+        worker.submit(task)
+        outcome = worker.wait()
+    if check and not outcome.ok:
+        raise TaskError(outcome)
+    return outcome
+
+
+def call(function: str, fmus: Mapping[str, object], step_timeout: float = DEFAULT_STEP_TIMEOUT, **kwargs) -> Any:
+    """``function(**kwargs)`` in a fresh worker; its return value, or TaskError (see :func:`run_task`)."""
+    task = Task(function, {k: _jsonable(v) for k, v in kwargs.items()},
+                {role: str(p) for role, p in fmus.items()}, step_timeout=step_timeout)
+    return run_task(task, check=True).value
+
+
+def _jsonable(v):
+    if isinstance(v, Path):
+        return str(v)
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    return v
+
+
+# -- the worker's side ---------------------------------------------------------------------
+def _classify(exc: BaseException) -> Tuple[str, str]:
+    """(status, message) of an exception a task raised, as the CLI maps exceptions to exit codes."""
+    from cosim.fmu_io import FMUError
+
+    if isinstance(exc, FMUError):  # a failing FMI call has a status; an unusable file or name has none
+        return ("failed" if getattr(exc, "status", None) is not None else "unusable"), str(exc)
+    if isinstance(exc, (ValueError, RuntimeError, OSError)):
+        return "unusable", str(exc)
+    return "failed", f"internal error: {type(exc).__name__}: {exc}"
+
+
+def _on_sigterm(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _worker_main(argv: Sequence[str]) -> None:
+    """``python -m cosim.isolation HEARTBEAT_FD [MODULE ...]``: run tasks read from stdin (one JSON line each)."""
+    from cosim import fmu_io
+
+    mm = mmap.mmap(int(argv[0]), heartbeat.SIZE)
+    beat = heartbeat.Heartbeat.from_buffer(mm)
+    heartbeat.install(beat)
+    replies = os.fdopen(os.dup(1), "w", encoding="utf-8")
+    os.dup2(2, 1)  # what FMUs print goes to stderr, never into the replies
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides (SIGTERM)
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        for module in argv[1:]:  # only to be quicker: a task importing it reports a failure
+            try:
+                importlib.import_module(module)
+            except ImportError:
+                pass
+        for line in sys.stdin:
+            msg = json.loads(line)
+            beat.cycle = beat.done = 0
+            beat.job = int(msg["job"])
+            try:
+                module, _, name = msg["function"].partition(":")
+                fn = getattr(importlib.import_module(module), name)
+                reply = {"status": "completed", "value": fn(**msg["kwargs"])}
+            except KeyboardInterrupt:
+                reply = {"status": "interrupted"}
+            except BaseException as exc:  # reported to the parent, never raised in the worker
+                status, error = _classify(exc)
+                reply = {"status": status, "error": error}
+                if status == "failed" and error.startswith("internal error"):
+                    traceback.print_exc()
+            beat.job = 0
+            replies.write(json.dumps(reply) + "\n")
+            replies.flush()
+            if reply["status"] == "interrupted":
+                break
+    except KeyboardInterrupt:  # between tasks
+        pass
+    fmu_io.exit_process(0)
+
+
+if __name__ == "__main__":
+    _worker_main(sys.argv[1:])
