@@ -8,6 +8,7 @@ from typing import List, Optional
 
 from cosim import build as build_mod
 from cosim.fmu_io import FMUError
+from cosim.isolation import DEFAULT_STEP_TIMEOUT
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
@@ -63,7 +64,7 @@ def _linearize(args) -> int:
 
 
 def _run(args) -> int:
-    from cosim import master, metrics, plan
+    from cosim import jobs, metrics, plan
     from cosim.plotting import plot_runs
     from cosim.scenario import load_map, load_scenario, parse_overrides
 
@@ -73,23 +74,33 @@ def _run(args) -> int:
     cmap = load_map(args.map) if args.map else None
     out = Path(args.out) if args.out else Path("results") / scenario.name
     overrides = parse_overrides(args.set)
+    _step_timeout(args.step_timeout)
     plan.require_interfaces(plant, [controller], scenario, cmap, overrides)
-    run_plan = plan.make_plan(plant, controller, scenario, order=args.order, cmap=cmap, overrides=overrides,
-                              cycles=args.cycles)
-    try:
-        result = master.execute(run_plan, out)
-    except master.CosimError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_FAIL
-    print(f"{scenario.name}: {result.cycles_done} cycles of {result.plant} + {result.controller} "
-          f"({result.order}, loop delay {master.DELAY[result.order]} cycle(s)) in {result.seconds:.1f} s")
+    # resolved here too, so that unusable input is refused before a worker starts
+    plan.make_plan(plant, controller, scenario, order=args.order, cmap=cmap, overrides=overrides, cycles=args.cycles)
+    spec = jobs.JobSpec(str(scenario.path), str(plant), str(controller), str(out), order=args.order,
+                        cycles=args.cycles, map=args.map, set=args.set, step_timeout=args.step_timeout)
+    result = jobs.run_job(spec)
+    if not result.ok:
+        print(f"error: {result.error}", file=sys.stderr)
+        return result.exit_code
+    r = result.run
+    print(f"{scenario.name}: {r['cycles_done']} cycles of {r['plant']} + {r['controller']} "
+          f"({r['order']}, loop delay {plan.DELAY[r['order']]} cycle(s)) in {r['seconds']:.1f} s")
     print(metrics.format_table(metrics.compute(result.csv)))
     print(f"results:  {result.csv}\nmetadata: {result.meta}")
     if args.plot:
-        png = plot_runs([result.csv], result.csv.with_suffix(".png"), labels=[result.controller],
+        png = plot_runs([result.csv], Path(result.csv).with_suffix(".png"), labels=[r["controller"]],
                         title=f"{scenario.name}: {scenario.description or ''}".strip(": "))
         print(f"plot:     {png}")
     return EXIT_OK
+
+
+def _step_timeout(value: float) -> float:
+    """--step-timeout: seconds >= 0 (0 = no limit), else ValueError (exit 2)."""
+    if not value >= 0 or value == float("inf"):
+        raise ValueError(f"--step-timeout {value:g}: give seconds >= 0 (0 = no limit)")
+    return value
 
 
 def _paper(args) -> int:
@@ -251,6 +262,9 @@ def parser() -> argparse.ArgumentParser:
                    help="parameter override, e.g. --set plant.cv_CA50=2 --set controller.FQ_min=19 (repeatable)")
     r.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>)")
     r.add_argument("--plot", action="store_true", help="also write <out>/<controller>.png")
+    r.add_argument("--step-timeout", type=float, default=DEFAULT_STEP_TIMEOUT, metavar="SECONDS",
+                   help="end the run if an FMU does not return from one FMI call within this time "
+                        "(default: %(default)g; 0 = no limit)")
     r.set_defaults(func=_run)
 
     pa = sub.add_parser(

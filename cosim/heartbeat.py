@@ -11,6 +11,11 @@ master, per cycle): before a call ``where = code(role, call)`` and
 ``seq += 1`` (odd: inside the call); after it ``seq += 1`` (even). ``cycle``
 is the master step in progress (0: initialization), ``done`` the last cycle
 whose row is written, ``job`` the number of the job running (0: idle).
+
+The one field the supervisor writes is ``stop``: set, it asks the master to
+end the run at the next cycle boundary as if Ctrl-C had been pressed there
+(outside every FMU call: an exception raised inside a pythonfmu FMU's Python,
+as a signal handler would, makes it return fmi2Fatal and corrupts the heap).
 """
 from __future__ import annotations
 
@@ -31,7 +36,7 @@ _STRIDE = 64  # code = role * _STRIDE + call index
 
 class Heartbeat(ctypes.Structure):
     _fields_ = [("seq", ctypes.c_uint64), ("where", ctypes.c_int64), ("cycle", ctypes.c_int64),
-                ("done", ctypes.c_int64), ("job", ctypes.c_int64)]
+                ("done", ctypes.c_int64), ("job", ctypes.c_int64), ("stop", ctypes.c_int64)]
 
 
 SIZE = ctypes.sizeof(Heartbeat)

@@ -13,10 +13,12 @@ ends at most the worker, and the parent reports it:
   (``--step-timeout``, default 60, 0 = no limit; any FMI call, instantiation
   included): the worker is killed and the message names the FMU, the call and
   the cycle;
-- **Ctrl-C**: the parent asks the worker to stop (SIGTERM, which the worker
-  turns into ``KeyboardInterrupt``, so the master closes its files and writes
-  its metadata), waits :data:`INTERRUPT_GRACE` s, else kills it; every row
-  written is kept and the command exits 130.
+- **Ctrl-C** (SIGINT reaches only the parent: the worker has its own
+  session): the parent sets the heartbeat's ``stop`` flag; the master ends
+  the run at the next cycle boundary, closes its files and writes its
+  metadata. A worker that does not answer within :data:`INTERRUPT_GRACE` s
+  (a hung call, or a task without cycles) is killed. Every row written is
+  kept and the command exits 130.
 
 The worker publishes where it is in a :class:`cosim.heartbeat.Heartbeat` in
 shared memory (a mapped temporary file): the FMU (by role), the FMI call,
@@ -205,7 +207,6 @@ class Worker:
         self._buf = b""
         self._started = self._since = 0.0
         self._seq = 0
-        self._stopping = False
         self.last_interrupted: Optional[Outcome] = None  # set by wait() on Ctrl-C
 
     # -- reuse ----------------------------------------------------------------------------
@@ -239,6 +240,7 @@ class Worker:
         if self.task is not None:
             raise RuntimeError("worker is busy")
         self._job += 1
+        self.beat.stop = 0
         self.task = task
         self._started = self._since = time.monotonic()
         self._seq = self.beat.seq
@@ -289,13 +291,9 @@ class Worker:
             raise
 
     def stop(self) -> None:
-        """Ask the running task to stop (once: a second SIGTERM could cut the master's clean-up short)."""
-        if self.task is not None and not self._stopping and self.alive:
-            self._stopping = True
-            try:
-                self.proc.send_signal(signal.SIGTERM)
-            except OSError:
-                pass
+        """Ask the running task to stop at the next cycle boundary (the heartbeat's ``stop`` flag)."""
+        if self.task is not None:
+            self.beat.stop = 1
 
     def interrupt(self, grace: float = INTERRUPT_GRACE) -> Optional[Outcome]:
         """Stop the running task, keeping what it wrote, and end the worker (see the module doc).
@@ -507,10 +505,6 @@ def _classify(exc: BaseException) -> Tuple[str, str]:
     return "failed", f"internal error: {type(exc).__name__}: {exc}"
 
 
-def _on_sigterm(signum, frame):
-    raise KeyboardInterrupt
-
-
 def _worker_main(argv: Sequence[str]) -> None:
     """``python -m cosim.isolation HEARTBEAT_FD [MODULE ...]``: run tasks read from stdin (one JSON line each)."""
     from cosim import fmu_io
@@ -520,8 +514,7 @@ def _worker_main(argv: Sequence[str]) -> None:
     heartbeat.install(beat)
     replies = os.fdopen(os.dup(1), "w", encoding="utf-8")
     os.dup2(2, 1)  # what FMUs print goes to stderr, never into the replies
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides (SIGTERM)
-    signal.signal(signal.SIGTERM, _on_sigterm)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides (heartbeat.stop)
     try:
         for module in argv[1:]:  # only to be quicker: a task importing it reports a failure
             try:
@@ -530,7 +523,7 @@ def _worker_main(argv: Sequence[str]) -> None:
                 pass
         for line in sys.stdin:
             msg = json.loads(line)
-            beat.cycle = beat.done = 0
+            beat.cycle = beat.done = 0  # stop belongs to the parent (reset before it sends a task)
             beat.job = int(msg["job"])
             try:
                 module, _, name = msg["function"].partition(":")

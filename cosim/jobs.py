@@ -117,6 +117,7 @@ def execute(**spec) -> Dict[str, Any]:
     error and the rows kept. Unusable input raises (the worker reports it).
     """
     from cosim import master
+    from cosim.plan import make_plan
     from cosim.scenario import load_map, load_scenario, parse_overrides
 
     job = JobSpec.from_dict(spec)
@@ -124,9 +125,10 @@ def execute(**spec) -> Dict[str, Any]:
     if job.seed is not None:
         scenario.seed = int(job.seed)
     cmap = load_map(job.map) if job.map else None
+    run_plan = make_plan(job.plant, job.controller, scenario, order=job.order, cmap=cmap,
+                         overrides=parse_overrides(job.set), cycles=job.cycles)
     try:
-        r = master.run(job.plant, job.controller, scenario, job.out, order=job.order, cmap=cmap,
-                       overrides=parse_overrides(job.set), cycles=job.cycles, stem=job.stem, progress=job.progress)
+        r = master.execute(run_plan, job.out, stem=job.stem, progress=job.progress)
     except master.CosimError as exc:
         r = exc.result
         return {"failed": str(exc), "cycles_done": r.cycles_done if r else 0,
@@ -163,9 +165,15 @@ def result_of(spec: JobSpec, outcome: Outcome, task: Optional[Task] = None) -> J
 
 
 def run_job(spec: JobSpec, *, capture: bool = False) -> JobResult:
-    """One job in a fresh worker (``rcci-cosim run``). Ctrl-C: the worker stops, keeping every row,
-    and KeyboardInterrupt propagates."""
-    return run_jobs([spec], workers=1, capture=capture)[0]
+    """One job in a fresh worker (``rcci-cosim run``). Ctrl-C stops the worker, keeping every row, and
+    returns the result with status interrupted (exit code 130)."""
+    done: List[JobResult] = []
+    try:
+        return run_jobs([spec], workers=1, capture=capture, on_result=done.append)[0]
+    except KeyboardInterrupt:
+        if done:
+            return done[0]
+        raise
 
 
 def run_jobs(specs: Sequence[JobSpec], *, workers: int = 1, on_result: Optional[Callable[[JobResult], None]] = None,

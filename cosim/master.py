@@ -285,7 +285,8 @@ class _Run:
         The coupled signals (CA50, IMEP from the plant; SOI, FQ from the
         controller) must be finite: a NaN or inf stops the run as a failing FMU.
         The heartbeat (:mod:`cosim.heartbeat`) gets the cycle in progress and the
-        last cycle written (two stores per cycle)."""
+        last cycle written (two stores per cycle); its ``stop`` flag, read once per
+        cycle, ends the run between two cycles with KeyboardInterrupt."""
         plan, plant, ctrl, result = self.plan, self.plant, self.ctrl, self.result
         t0, h, n_cycles = plan.t0, plan.h, plan.cycles
         r_ca, r_im = plan.targets["CA50"], plan.targets["IMEP"]
@@ -305,6 +306,8 @@ class _Run:
         loop_start = time.perf_counter()
         try:
             for k in range(1, n_cycles + 1):
+                if beat.stop:
+                    raise KeyboardInterrupt
                 t = t0 + (k - 1) * h
                 if jacobi:
                     self.side = plant
