@@ -27,9 +27,12 @@ them, ``--tolerance SIGNAL=ABS,REL`` overrides both). Before any run the
 candidates are checked against the interface contracts
 (:func:`cosim.contract.interface_problems`, through the map).
 
-Each run is a separate ``python -m cosim run`` process: pythonfmu FMUs of one
-model share their Python modules inside a process (``sys.modules``), so two
-versions of the same FMU in one process would both run the first one's code.
+Each run is a job of :func:`cosim.jobs.run_jobs` (the runner ``campaign``
+uses too: a regression is a campaign compared against a baseline), in an
+isolated worker process: a candidate that crashes or hangs is a failing run,
+not the end of the regression. pythonfmu FMUs of one model share their Python
+modules inside a process (``sys.modules``), so a worker is reused only for the
+same FMU versions (:mod:`cosim.isolation`).
 
 Exit codes: 0 every signal of every run inside its band; 1 a signal outside
 its band, a missing signal or cycle, or a failing candidate run; 2 unusable
@@ -44,15 +47,14 @@ import math
 import os
 import platform
 import shutil
-import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
+
+from cosim.jobs import JobResult, JobSpec, run_jobs
 
 FORMAT = "rcci-cosim-regress/1"
 MANIFEST = "manifest.json"
@@ -78,8 +80,6 @@ DEFAULT_TOLERANCES: Dict[str, Tuple[float, float]] = {
 }
 #: any other column
 FALLBACK_TOLERANCE = (1e-6, 1e-6)
-#: threads for the child processes (deterministic, no oversubscription)
-_CHILD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 class RegressError(ValueError):
@@ -110,58 +110,13 @@ def tolerance_for(name: str, tolerances: Mapping[str, Tuple[float, float]]) -> T
     return tuple(tolerances.get(name, DEFAULT_TOLERANCES.get(name, FALLBACK_TOLERANCE)))  # type: ignore[return-value]
 
 
-# -- one run in its own process ---------------------------------------------------------
-@dataclass
-class RunOutcome:
-    out_dir: Path
-    code: int
-    stderr: str
-    csv: Optional[Path] = None
-
-    @property
-    def message(self) -> str:
-        lines = [ln for ln in self.stderr.strip().splitlines() if ln.strip()]
-        return lines[-1] if lines else f"exit code {self.code}"
-
-
-def run_subprocess(scenario: Path, plant: Path, controller: Path, out_dir: Path, *, cycles: Optional[int] = None,
-                   order: Optional[str] = None, cmap: Optional[Path] = None, timeout: float = 1800) -> RunOutcome:
-    """``python -m cosim run`` in a fresh process (one FMU version per process)."""
-    out_dir = Path(out_dir)
-    if out_dir.exists():
-        shutil.rmtree(out_dir)
-    argv = [sys.executable, "-m", "cosim", "run", str(scenario), "--plant", str(plant),
-            "--controller", str(controller), "--out", str(out_dir)]
-    if cycles is not None:
-        argv += ["--cycles", str(int(cycles))]
-    if order:
-        argv += ["--order", order]
-    if cmap is not None:
-        argv += ["--map", str(cmap)]
-    env = dict(os.environ, **_CHILD_ENV)
-    try:
-        done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, env=env)
-        code, err = done.returncode, done.stderr
-    except subprocess.TimeoutExpired:
-        code, err = 1, f"run timed out after {timeout:g} s"
-    outcome = RunOutcome(out_dir, code, err)
-    metas = sorted(out_dir.glob("*.json")) if out_dir.is_dir() else []
-    for meta in metas:
-        try:
-            csv = out_dir / json.loads(meta.read_text())["files"]["csv"]
-        except (ValueError, KeyError, TypeError):
-            continue
-        if csv.is_file():
-            outcome.csv = csv
-            break
-    return outcome
-
-
-def _parallel(fn, jobs: List[tuple], n: int) -> List:
-    if n <= 1 or len(jobs) <= 1:
-        return [fn(*j) for j in jobs]
-    with ThreadPoolExecutor(max_workers=n) as pool:
-        return list(pool.map(lambda j: fn(*j), jobs))
+# -- the runs ------------------------------------------------------------------------------
+def _run_all(specs: List[JobSpec], workers: int) -> List[JobResult]:
+    """Run the jobs on the shared runner (:func:`cosim.jobs.run_jobs`), each into an emptied folder."""
+    for spec in specs:
+        if Path(spec.out).exists():
+            shutil.rmtree(spec.out)
+    return run_jobs(specs, workers=workers)
 
 
 def default_jobs() -> int:
@@ -214,16 +169,16 @@ def record(out_dir, plant: Path, controllers: Mapping[str, Path], scenarios: Seq
             rel = f"{sc.name}/{label}"
             entries.append({"scenario": sc.name, "controller": label, "dir": rel,
                             "scenario_file": f"scenarios/{sc.name}.toml"})
-            jobs_list.append((copy, plant, ctrl, out_dir / rel))
-    outcomes = _parallel(lambda s, p, c, o: run_subprocess(s, p, c, o, cycles=cycles, order=order, cmap=cmap),
-                         jobs_list, jobs)
-    for entry, outcome in zip(entries, outcomes):
-        if outcome.code != 0 or outcome.csv is None:
-            raise RegressError(f"recording {entry['dir']} failed: {outcome.message}")
-        for timing in outcome.out_dir.glob("*_timing.csv"):
+            jobs_list.append(JobSpec(str(copy), str(plant), str(ctrl), str(out_dir / rel), order=order, cycles=cycles,
+                                     map=str(cmap) if cmap else None))
+    for entry, outcome in zip(entries, _run_all(jobs_list, jobs)):
+        if not outcome.ok:
+            raise RegressError(f"recording {entry['dir']} failed: {outcome.error}")
+        for timing in Path(outcome.spec.out).glob("*_timing.csv"):
             timing.unlink()
-        meta = json.loads(outcome.csv.with_suffix(".json").read_text())
-        entry["csv"] = str(outcome.csv.relative_to(out_dir))
+        csv = Path(outcome.csv)
+        meta = json.loads(csv.with_suffix(".json").read_text())
+        entry["csv"] = str(csv.relative_to(out_dir))
         entry["cycles"] = meta["cycles_done"]
         entry["order"] = meta["order"]
         echo(f"recorded {entry['dir']}: {meta['cycles_done']} cycles ({meta['order']})")
@@ -467,22 +422,22 @@ def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path
     report_dir.mkdir(parents=True, exist_ok=True)
     runs = report_dir / "runs"
     order = manifest.get("order")
-    jobs_list = [(baseline / e["scenario_file"], plant_path, ctrl_paths[e["controller"]],
-                  runs / e["scenario"] / e["controller"]) for e in entries]
-    outcomes = _parallel(lambda s, p, c, o: run_subprocess(s, p, c, o, cycles=manifest.get("cycles"), order=order,
-                                                           cmap=cmap), jobs_list, jobs)
+    specs = [JobSpec(str(baseline / e["scenario_file"]), str(plant_path), str(ctrl_paths[e["controller"]]),
+                     str(runs / e["scenario"] / e["controller"]), order=order, cycles=manifest.get("cycles"),
+                     map=str(cmap) if cmap else None) for e in entries]
     comparisons = []
-    for e, outcome in zip(entries, outcomes):
-        if outcome.code == 2:
-            raise RegressError(f"rerun of {e['dir']}: {outcome.message}")
+    for e, outcome in zip(entries, _run_all(specs, jobs)):
+        if outcome.status == "unusable":
+            raise RegressError(f"rerun of {e['dir']}: {outcome.error}")
         ref_csv = baseline / e["csv"]
         if not ref_csv.is_file():
             raise RegressError(f"{ref_csv}: no such file (baseline incomplete)")
-        signals, problems = compare_csv(ref_csv, outcome.csv, tol, ignore)
-        if outcome.code != 0:
-            problems.insert(0, f"the candidate run failed (exit {outcome.code}): {outcome.message}")
+        cand_csv = Path(outcome.csv) if outcome.csv else None
+        signals, problems = compare_csv(ref_csv, cand_csv, tol, ignore)
+        if not outcome.ok:
+            problems.insert(0, f"the candidate run {outcome.status} (exit {outcome.exit_code}): {outcome.error}")
         c = RunComparison(e["scenario"], e["controller"], not problems and all(s.ok for s in signals),
-                          signals, problems, ref_csv, outcome.csv)
+                          signals, problems, ref_csv, cand_csv)
         for s in signals:
             if not s.ok:
                 png = _plot_signal(c, s, report_dir / f"{c.scenario}_{c.controller}_{s.name}.png")
