@@ -139,9 +139,10 @@ def _plot(args) -> int:
 
 def _regress(args) -> int:
     from cosim import regress
+    from cosim.jobs import default_workers
 
     tolerances = regress.parse_tolerances(args.tolerance)
-    jobs = args.jobs or regress.default_jobs()
+    jobs = args.jobs or default_workers()
     if bool(args.record) == bool(args.baseline):
         raise ValueError("give either --record DIR or --baseline DIR")
     cmap = Path(args.map) if args.map else None

@@ -17,7 +17,7 @@ import numpy as np
 from cosim.results import read_results
 
 from cosim import metrics as met
-from cosim.master import run
+from cosim.jobs import JobSpec, default_workers, require_completed, run_jobs
 from cosim.plotting import plot_runs
 from cosim.scenario import load_scenario
 
@@ -34,19 +34,27 @@ TITLES = {
 
 
 def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, cycles: Optional[int] = None,
-            order: Optional[str] = None, progress: Optional[bool] = None, echo=print) -> dict:
-    """Run every scenario with every controller; returns {scenario: {controller: metrics}}."""
+            order: Optional[str] = None, workers: Optional[int] = None, echo=print) -> dict:
+    """Run every scenario with every controller as jobs of :func:`cosim.jobs.run_jobs` (isolated workers);
+    returns {scenario: {controller: metrics}}. A run that does not complete stops the command
+    (:func:`cosim.jobs.require_completed`) once every run has ended."""
     out_dir = Path(out_dir)
+    loaded = {name: load_scenario(name) for name in scenarios}
+    specs = [JobSpec(str(sc.path), str(plant), str(fmu), str(out_dir / name), order=order, cycles=cycles,
+                     stem=label) for name, sc in loaded.items() for label, fmu in controllers.items()]
+    done = run_jobs(specs, workers=workers or default_workers())
+    for r in done:
+        require_completed(r)
+    runs = iter(done)
     results: Dict[str, Dict[str, dict]] = {}
-    for name in scenarios:
-        sc = load_scenario(name)
+    for name, sc in loaded.items():
         csvs = []
         results[name] = {}
-        for label, fmu in controllers.items():
-            r = run(plant, fmu, sc, out_dir / name, order=order, cycles=cycles, stem=label, progress=progress)
+        for label in controllers:
+            r = next(runs)
             results[name][label] = met.compute(r.csv)
             csvs.append(r.csv)
-            echo(f"{name:6s} {label}: {r.cycles_done} cycles in {r.seconds:.1f} s -> {r.csv}")
+            echo(f"{name:6s} {label}: {r.cycles_done} cycles in {r.run['seconds']:.1f} s -> {r.csv}")
         png = plot_runs(csvs, out_dir / f"{name}.png", title=f"{TITLES.get(name, name)}\n({sc.description})"
                         if name not in TITLES else TITLES[name], labels=list(controllers))
         results[name]["_png"] = str(png)

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import platform
 import shutil
 from dataclasses import dataclass, field
@@ -117,10 +116,6 @@ def _run_all(specs: List[JobSpec], workers: int) -> List[JobResult]:
         if Path(spec.out).exists():
             shutil.rmtree(spec.out)
     return run_jobs(specs, workers=workers)
-
-
-def default_jobs() -> int:
-    return max(1, min(4, os.cpu_count() or 1))
 
 
 def controller_labels(values: Sequence[str]) -> Dict[str, str]:
