@@ -37,12 +37,13 @@ def _validate(args) -> int:
 
 
 def _demo(args) -> int:
-    from cosim.openloop import run_openloop
+    from cosim import isolation
     from cosim.plotting import plot_cycles
 
     plant = build_mod.plant_fmu(args.plant)
     out = Path(args.out)
-    csv = run_openloop(plant, out / "openloop.csv")
+    csv = out / "openloop.csv"
+    isolation.call("cosim.openloop:run_openloop", {"plant_path": plant, "csv_path": csv}, {"plant": plant}, csv=csv)
     png = plot_cycles(csv, [("CA50",), ("IMEP",), ("T_soc",), ("P_soc",), ("SOI",), ("FQ",)], out / "openloop.png",
                       title=f"Open-loop steps around the operating point ({plant.name})")
     print(f"results: {csv}\nplot:    {png}")
@@ -50,13 +51,15 @@ def _demo(args) -> int:
 
 
 def _linearize(args) -> int:
+    from cosim import isolation
     from cosim import linearize as lin
 
     plant = build_mod.plant_fmu(args.plant)
     u0 = None if args.soi is None and args.fq is None else [args.soi, args.fq]
     if u0 is not None and None in u0:
         raise ValueError("give both --soi and --fq, or neither")
-    model = lin.identify(plant, u0=u0, cycles=args.cycles, seed=args.seed)
+    model = isolation.call("cosim.linearize:identify", {"plant_path": plant, "u0": u0, "cycles": args.cycles,
+                                                        "seed": args.seed}, {"plant": plant})
     path = lin.write_model(model, args.out)
     print(lin.summary(model))
     print(f"wrote {path}")

@@ -60,6 +60,7 @@ from pathlib import Path
 from typing import Any, Dict, FrozenSet, Mapping, Optional, Sequence, Tuple
 
 from cosim import heartbeat
+from cosim.fmu_io import FMUError
 
 #: seconds an FMI call may take before the worker counts as hung (``--step-timeout``); 0 = no limit
 DEFAULT_STEP_TIMEOUT = 60.0
@@ -116,12 +117,26 @@ class Outcome:
         return self.status == "completed"
 
 
-class TaskError(Exception):
-    """A task that did not complete (:func:`run_task` with ``check``); ``outcome`` says how."""
+class TaskError(FMUError):
+    """A task or job that did not complete (exit 1: a failing FMU); ``outcome`` says how."""
 
-    def __init__(self, outcome: Outcome):
+    def __init__(self, outcome):
         super().__init__(outcome.error or outcome.status)
         self.outcome = outcome
+        self.status = 3
+
+
+def require_completed(outcome):
+    """``outcome`` (an :class:`Outcome` or a :class:`cosim.jobs.JobResult`) if it completed; else the
+    exception the CLI maps to its exit status: ValueError for unusable input (2), KeyboardInterrupt
+    (130), :class:`TaskError` (1)."""
+    if outcome.status == "completed":
+        return outcome
+    if outcome.status == "unusable":
+        raise ValueError(outcome.error)
+    if outcome.status == "interrupted":
+        raise KeyboardInterrupt
+    raise TaskError(outcome)
 
 
 # -- which FMU versions a worker may share ----------------------------------------------------
@@ -344,13 +359,13 @@ class Worker:
         cycle, done = int(self.beat.cycle), int(self.beat.done)
         path = task.fmus.get(role)
         fmu = f"{role} FMU {Path(path).name}" if path else f"{role} FMU"
-        at = f"at cycle {cycle}" if cycle > 0 else "at initialization"
+        at = f" at cycle {cycle}" if cycle > 0 else " at initialization" if cycle == 0 else ""
         sig = None
         if status == "interrupted":
             out = Outcome(status, EXIT_CODES[status], error=self._interrupted_message(done))
         elif status == "timeout":
             out = Outcome(status, EXIT_CODES[status],
-                          error=f"{fmu} did not return from {call} within {task.step_timeout:g} s {at} "
+                          error=f"{fmu} did not return from {call} within {task.step_timeout:g} s{at} "
                                 f"(--step-timeout); the worker was killed")
         else:
             if rc is not None and rc < 0:
@@ -360,15 +375,15 @@ class Worker:
                     sig = f"signal {-rc}"
             how = f"crashed ({sig})" if sig else f"ended the process (exit status {rc})"
             if in_call:
-                error = f"{fmu} {how} in {call} {at}"
+                error = f"{fmu} {how} in {call}{at}"
             elif call:
-                error = f"the worker process {how.replace('ended the process', 'ended')} {at}, after {fmu} " \
+                error = f"the worker process {how.replace('ended the process', 'ended')}{at}, after {fmu} " \
                         f"returned from {call}"
             else:
                 error = f"the worker process {how.replace('ended the process', 'ended')} before any FMI call"
             out = Outcome(status, EXIT_CODES[status], error=error, signal=sig)
         if status != "interrupted":
-            out.fmu, out.call, out.cycle = (role if path else None), (call or None), cycle
+            out.fmu, out.call, out.cycle = (role if path else None), (call or None), (cycle if cycle >= 0 else None)
         out.cycles_done = done
         out.error += self._kept(done)
         self._complete_meta(out)
@@ -465,22 +480,23 @@ class Worker:
         self.close()
 
 
-def run_task(task: Task, *, capture: bool = False, check: bool = False) -> Outcome:
-    """Run one task in a fresh worker and return its :class:`Outcome` (``check``: raise TaskError unless
-    it completed). Ctrl-C stops the worker (see :meth:`Worker.interrupt`) and re-raises KeyboardInterrupt."""
+def run_task(task: Task, *, capture: bool = False) -> Outcome:
+    """Run one task in a fresh worker and return its :class:`Outcome`. Ctrl-C stops the worker
+    (see :meth:`Worker.interrupt`) and re-raises KeyboardInterrupt."""
     with Worker(capture=capture) as worker:
         worker.submit(task)
-        outcome = worker.wait()
-    if check and not outcome.ok:
-        raise TaskError(outcome)
-    return outcome
+        return worker.wait()
 
 
-def call(function: str, fmus: Mapping[str, object], step_timeout: float = DEFAULT_STEP_TIMEOUT, **kwargs) -> Any:
-    """``function(**kwargs)`` in a fresh worker; its return value, or TaskError (see :func:`run_task`)."""
+def call(function: str, kwargs: Mapping[str, Any], fmus: Mapping[str, object], *, csv=None,
+         step_timeout: float = DEFAULT_STEP_TIMEOUT) -> Any:
+    """``function(**kwargs)`` in a fresh worker: its (JSON) return value, else :func:`require_completed`'s
+    exception. For commands other than closed-loop runs that step FMUs (``linearize``, ``demo``);
+    ``fmus`` (role -> path) and ``csv`` (the file it streams) as for :class:`Task`."""
     task = Task(function, {k: _jsonable(v) for k, v in kwargs.items()},
-                {role: str(p) for role, p in fmus.items()}, step_timeout=step_timeout)
-    return run_task(task, check=True).value
+                {role: str(p) for role, p in fmus.items()}, csv=str(csv) if csv else None,
+                step_timeout=step_timeout)
+    return require_completed(run_task(task)).value
 
 
 def _jsonable(v):
@@ -523,7 +539,7 @@ def _worker_main(argv: Sequence[str]) -> None:
                 pass
         for line in sys.stdin:
             msg = json.loads(line)
-            beat.cycle = beat.done = 0  # stop belongs to the parent (reset before it sends a task)
+            beat.cycle, beat.done = -1, 0  # cycle -1: not published (yet); stop is the parent's to reset
             beat.job = int(msg["job"])
             try:
                 module, _, name = msg["function"].partition(":")
@@ -537,7 +553,7 @@ def _worker_main(argv: Sequence[str]) -> None:
                 if status == "failed" and error.startswith("internal error"):
                     traceback.print_exc()
             beat.job = 0
-            replies.write(json.dumps(reply) + "\n")
+            replies.write(json.dumps(reply, default=str) + "\n")
             replies.flush()
             if reply["status"] == "interrupted":
                 break

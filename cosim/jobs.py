@@ -24,7 +24,6 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
-from cosim.fmu_io import FMUError
 from cosim.isolation import DEFAULT_STEP_TIMEOUT, EXIT_CODES, INTERRUPT_GRACE, Outcome, Task, Worker
 
 #: result statuses (see :class:`JobResult`)
@@ -169,26 +168,6 @@ def result_of(spec: JobSpec, outcome: Outcome, task: Optional[Task] = None) -> J
 def default_workers() -> int:
     """Local pool size when none is given: the cores, at most 4."""
     return max(1, min(4, os.cpu_count() or 1))
-
-
-class JobError(FMUError):
-    """A job that did not complete, for commands that stop on it (exit 1; ``result`` says how)."""
-
-    def __init__(self, result: "JobResult"):
-        super().__init__(result.error or result.status)
-        self.result = result
-        self.status = 3
-
-
-def require_completed(result: JobResult) -> JobResult:
-    """``result`` if it completed; else ValueError (unusable input, exit 2) or :class:`JobError` (exit 1)."""
-    if result.ok:
-        return result
-    if result.status == "unusable":
-        raise ValueError(result.error)
-    if result.status == "interrupted":
-        raise KeyboardInterrupt
-    raise JobError(result)
 
 
 def run_job(spec: JobSpec, *, capture: bool = False) -> JobResult:

@@ -29,6 +29,7 @@ from typing import Dict, Optional
 
 import numpy as np
 
+from cosim import heartbeat
 from cosim.fmu_io import FMUInstance, read_description
 from cosim.openloop import cycle_period
 
@@ -73,6 +74,7 @@ def collect(plant_path, u: np.ndarray, u0: np.ndarray, settle_cycles: int,
 
         def cycle(inputs):
             nonlocal k
+            heartbeat.current.cycle = k + 1
             plant.set(dict(zip(INPUTS, inputs)))
             plant.do_step(k * period, period)
             k += 1

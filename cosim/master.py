@@ -238,6 +238,7 @@ class _Run:
         self.meta: dict = {}
 
     def open(self) -> None:
+        heartbeat.current.cycle = 0  # initialization
         self.plant = _Side(self.plan.plant)
         self.ctrl = _Side(self.plan.controller)
 

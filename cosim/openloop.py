@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping, Optional, Sequence, Tuple
 
+from cosim import heartbeat
 from cosim.fmu_io import FMUInstance
 from cosim.results import ResultWriter
 from cosim.scenario import engine_speed
@@ -39,12 +40,14 @@ def run_openloop(plant_path, csv_path, schedule: Sequence[Tuple[int, float, floa
         plant.initialize(0.0, parameters)
         columns = ["SOI", "FQ"] + list(PLANT_OUTPUTS)
         with ResultWriter(csv_path, columns) as out:
-            k = 0
+            k, beat = 0, heartbeat.current
             for n_cycles, d_soi, d_fq in schedule:
                 inputs = {"SOI": soi0 + d_soi, "FQ": fq0 + d_fq}
                 for _ in range(n_cycles):
+                    beat.cycle = k + 1
                     plant.set(inputs)
                     plant.do_step(k * h, h)
                     k += 1
                     out.write(k * h, {**inputs, **plant.get(PLANT_OUTPUTS)})
+                    beat.done = k
     return Path(csv_path)

@@ -17,7 +17,8 @@ import numpy as np
 from cosim.results import read_results
 
 from cosim import metrics as met
-from cosim.jobs import JobSpec, default_workers, require_completed, run_jobs
+from cosim.isolation import require_completed
+from cosim.jobs import JobSpec, default_workers, run_jobs
 from cosim.plotting import plot_runs
 from cosim.scenario import load_scenario
 
@@ -37,7 +38,7 @@ def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, c
             order: Optional[str] = None, workers: Optional[int] = None, echo=print) -> dict:
     """Run every scenario with every controller as jobs of :func:`cosim.jobs.run_jobs` (isolated workers);
     returns {scenario: {controller: metrics}}. A run that does not complete stops the command
-    (:func:`cosim.jobs.require_completed`) once every run has ended."""
+    (:func:`cosim.isolation.require_completed`) once every run has ended."""
     out_dir = Path(out_dir)
     loaded = {name: load_scenario(name) for name in scenarios}
     specs = [JobSpec(str(sc.path), str(plant), str(fmu), str(out_dir / name), order=order, cycles=cycles,
