@@ -8,8 +8,14 @@ pre-resolved value references, every row streamed and flushed to the CSV),
 loop time only (instantiation and the controller's terminal-set computation
 excluded). Direct path: the same loop calling ``RCCIEngineModel.step`` and
 ``CycleController.step``, once without output and once writing the same CSV
-rows with the same writer. Reported: medians over repeats. Targets: the
-FMU path at most 1.2x the direct path and over 1,000 cycles per second.
+rows with the same writer. Isolated path: the same job through
+:func:`cosim.jobs.run_job`, i.e. in a fresh supervised worker process
+(:mod:`cosim.isolation`) with the heartbeat in shared memory; its loop time is
+measured in the worker, its wall time from the parent (process start,
+imports and FMU loading included). Reported: medians over repeats, and the
+cost of the heartbeat stores of one cycle (timeit). Targets: the FMU path at
+most 1.2x the direct path and over 1,000 cycles per second; the isolated loop
+at most 10 % slower than the in-process loop and never below 1,000 cycles/s.
 """
 from __future__ import annotations
 
@@ -18,9 +24,12 @@ import statistics
 import sys
 import tempfile
 import time
+import timeit
 from pathlib import Path
 
+from cosim import heartbeat
 from cosim.build import build
+from cosim.jobs import JobSpec, run_job
 from cosim.master import _Rows, run
 from cosim.scenario import load_scenario
 from fmu_controller.controller import ControllerSettings, CycleController
@@ -76,11 +85,19 @@ def main(argv=None) -> int:
         fmus = Path(args.fmus) if args.fmus else tmp / "fmu"
         if not args.fmus:
             build(["RCCIEngine", args.controller], fmus)
-        fmu_t, direct_t, direct_csv_t = [], [], []
+        fmu_t, direct_t, direct_csv_t, iso_t, wall_t, iso_wall_t = [], [], [], [], [], []
         for i in range(args.repeats):
             r = run(fmus / "RCCIEngine.fmu", fmus / f"{args.controller}.fmu", sc, tmp / f"fmu{i}",
                     cycles=args.cycles, progress=False)
             fmu_t.append(r.loop_seconds)
+            wall_t.append(r.seconds)
+            job = run_job(JobSpec(str(sc.path), str(fmus / "RCCIEngine.fmu"), str(fmus / f"{args.controller}.fmu"),
+                                  str(tmp / f"iso{i}"), cycles=args.cycles, progress=False))
+            if not job.ok:
+                print(f"isolated run failed: {job.error}", file=sys.stderr)
+                return 1
+            iso_t.append(job.run["loop_seconds"])
+            iso_wall_t.append(job.wall_seconds)
             direct_t.append(direct(sc, args.controller.lower(), args.cycles))
             direct_csv_t.append(direct(sc, args.controller.lower(), args.cycles, tmp / f"direct{i}.csv"))
     n = args.cycles
@@ -93,6 +110,19 @@ def main(argv=None) -> int:
           f"   FMU/direct {f / d:.2f}")
     ok = f / dc <= 1.2 and n / f > 1000
     print(f"target: FMU path <= 1.2x direct (same rows) and > 1,000 cycles/s: {'meets' if ok else 'MISSES'}")
+    iso, wall, iso_wall = (statistics.median(x) for x in (iso_t, wall_t, iso_wall_t))
+    print(f"  isolated worker (cosim.jobs.run_job), loop  {n / iso:8,.0f} cycles/s  {iso / n * 1e6:6.1f} us/cycle"
+          f"   isolated/in-process {iso / f:.3f}")
+    print(f"  whole run, wall: in this process {wall:.2f} s, isolated {iso_wall:.2f} s "
+          f"(+{iso_wall - wall:.2f} s: worker start, imports, FMU loading)")
+    beat = heartbeat.Heartbeat()
+    per_call = min(timeit.repeat("b.where = 5; b.seq += 1; b.seq += 1", globals={"b": beat}, number=100_000,
+                                 repeat=5)) / 100_000
+    calls = 6  # set, doStep, get per FMU and cycle
+    print(f"  heartbeat: {per_call * 1e9:.0f} ns per FMI call, {calls} calls + 3 stores per cycle "
+          f"~ {(calls + 1.5) * per_call * 1e6:.2f} us/cycle")
+    ok = iso / f <= 1.10 and n / iso >= 1000
+    print(f"target: isolated loop <= 1.10x in-process and >= 1,000 cycles/s: {'meets' if ok else 'MISSES'}")
     return 0
 
 

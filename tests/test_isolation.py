@@ -134,3 +134,16 @@ def test_step_timeout_must_be_seconds(plant_fmu, tmp_path):
     p = cli("run", "fig2", "--plant", plant_fmu, "--step-timeout", "-1", "--out", tmp_path)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 2 and "--step-timeout" in err
+
+
+def test_regress_reports_a_crashing_candidate_as_a_failing_run(fault_fmus, built, tmp_path):
+    reference = Path(__file__).resolve().parents[1] / "models" / "reference"
+    ours = built("RCCIEngine").parent
+    built("PSSC")
+    p = cli("regress", "--baseline", reference, "--fmus", ours, "--controller", fault_fmus["segfault"],
+            "--compare-to", "PSSC", "--scenarios", "fig2", "fig3", "--report", tmp_path)
+    out, err = p.communicate(timeout=180)
+    assert p.returncode == 1, err
+    assert out.count("the candidate run crashed (exit 1): controller FMU FaultController.fmu crashed (SIGSEGV) "
+                     "in fmi2DoStep at cycle 12") == 2, out  # both runs ended, each with its message
+    assert "FAIL: 0 of 2 runs" in out
