@@ -35,7 +35,7 @@ Results (``DIR``, default ``results/campaigns/<name>``)::
     DIR/boxplots.png                  box plots of the main metrics
     DIR/traces_<scenario>[_<point>].png   all seeds' CA50/IMEP traces, the per-cycle median bold
 
-Resumable: a job whose ``result.json`` says ``ok`` is skipped; a job that
+Resumable: a job whose ``result.json`` says ``completed`` is skipped; a job that
 failed or never finished is run again. Ctrl-C stops the executor; every
 finished job stays and the tables are written for what is there. A failed
 job is recorded (status, error) and never stops the campaign. Exit status: 0
@@ -62,6 +62,8 @@ _KEYS = {"name", "scenarios", "controllers", "plant", "seeds", "order", "cycles"
 MAIN_METRICS = ("CA50_rms", "IMEP_rms", "CA50_mae", "IMEP_mae", "CA50_max_overshoot_pct",
                 "IMEP_max_overshoot_pct")
 KEY_COLUMNS = ("job", "scenario", "controller", "seed", "point")
+#: the job runner's status of a job that ran to its end (cosim.jobs.JobResult.status)
+DONE = "completed"
 STATUS_COLUMNS = ("status", "exit_code", "cycles_done", "wall_s", "error")
 
 
@@ -321,7 +323,7 @@ def job_dir(out: Path, job: Job) -> Path:
 def is_done(out: Path, job: Job) -> bool:
     """True if the job's result record says it completed."""
     try:
-        return json.loads((job_dir(out, job) / RESULT).read_text())["status"] == "ok"
+        return json.loads((job_dir(out, job) / RESULT).read_text())["status"] == DONE
     except (OSError, ValueError, KeyError, TypeError):
         return False
 
@@ -399,7 +401,7 @@ def job_row(out: Path, job: Job) -> Dict[str, object]:
     row.update(status=rec.get("status"), exit_code=rec.get("exit_code"), cycles_done=rec.get("cycles_done"),
                wall_s=rec.get("wall_s"), error=rec.get("error") or "")
     path = job_csv(out, job)
-    if rec.get("status") == "ok" and path is not None:
+    if rec.get("status") == DONE and path is not None:
         try:
             row.update(flat_metrics(metrics.compute(path)))
         except (OSError, ValueError, KeyError) as exc:  # an unreadable CSV: recorded, never fatal
@@ -468,7 +470,7 @@ def groups(rows: Sequence[Mapping[str, object]]) -> Dict[Tuple[str, str, str], L
     out: Dict[Tuple[str, str, str], List[Mapping[str, object]]] = {}
     for r in rows:
         out.setdefault((r["scenario"], r["point"], r["controller"]), [])
-        if r["status"] == "ok":
+        if r["status"] == DONE:
             out[(r["scenario"], r["point"], r["controller"])].append(r)
     return out
 
@@ -478,7 +480,7 @@ def paired(rows: Sequence[Mapping[str, object]], a: str, b: str, scenario: str, 
     """metric(a) - metric(b) for every seed where both completed."""
     by = {}
     for r in rows:
-        if r["status"] == "ok" and r["scenario"] == scenario and r["point"] == point and metric in r:
+        if r["status"] == DONE and r["scenario"] == scenario and r["point"] == point and metric in r:
             by[(r["controller"], r["seed"])] = r[metric]
     return [by[(a, s)] - by[(b, s)] for (c, s) in list(by) if c == a and (b, s) in by
             and isinstance(by[(a, s)], (int, float)) and isinstance(by[(b, s)], (int, float))]
@@ -499,8 +501,8 @@ def write_summary(out: Path, camp: Campaign, rows: Sequence[Mapping[str, object]
                   pngs: Sequence[Path] = ()) -> Path:
     """DIR/summary.md: per group the statistics of every metric; paired differences per seed."""
     g = groups(rows)
-    n_ok = sum(r["status"] == "ok" for r in rows)
-    failed = [r for r in rows if r["status"] not in ("ok",)]
+    n_ok = sum(r["status"] == DONE for r in rows)
+    failed = [r for r in rows if r["status"] != DONE]
     lines = [f"# Campaign `{camp.name}`", "",
              f"{len(rows)} jobs ({len(camp.scenarios)} scenario(s) x {len(camp.controllers)} controller(s) x "
              f"{len(camp.seeds)} seed(s) x {max(1, math.prod(len(v) for v in camp.grid.values()))} grid point(s)): "
@@ -633,7 +635,7 @@ def write_reports(out: Path, camp: Campaign, jobs: Sequence[Job], figures: bool 
         box = plot_boxes(out, rows)
         pngs = ([box] if box else []) + plot_traces(out, jobs)
     md = write_summary(out, camp, rows, pngs)
-    return table, md, sum(r["status"] != "ok" for r in rows)
+    return table, md, sum(r["status"] != DONE for r in rows)
 
 
 # -- progress -------------------------------------------------------------------------------------
@@ -683,7 +685,7 @@ class Bar:
 
 
 # -- executors ----------------------------------------------------------------------------------
-#: on_result(job, record): record = {"status": "ok"|..., "exit_code", "error", "csv", "cycles_done", "wall_s"}
+#: on_result(job, record): the job's result record (:func:`record_of`)
 OnResult = Callable[[Job, Dict[str, object]], None]
 
 
@@ -720,7 +722,8 @@ def _dask_files(jobs: Sequence[Job]) -> Dict[Path, Tuple[str, str]]:
     return files
 
 
-def _dask_task(job: Job, files: Mapping[str, Tuple[str, str, bytes]]) -> Tuple[Dict[str, object], Dict[str, bytes]]:
+def _dask_task(job: Job, files: Mapping[str, Tuple[str, str, bytes]],
+               step_timeout: Optional[float] = None) -> Tuple[Dict[str, object], Dict[str, bytes]]:
     """Run one job on a Dask worker: the files it was sent are cached there by SHA-256, the job
     runs in the worker's isolated child process (:mod:`cosim.jobs`) into a scratch folder, and
     the record and every file the run wrote come back to the client."""
@@ -731,12 +734,13 @@ def _dask_task(job: Job, files: Mapping[str, Tuple[str, str, bytes]]) -> Tuple[D
     job = dataclasses.replace(job, scenario_path=local["scenario"], plant_path=local["plant"],
                               controller_path=local["controller"], map_path=local.get("map"))
     with tempfile.TemporaryDirectory(prefix=f"rcci-{job.id}-") as tmp:
-        record = _execute_here(job, Path(tmp))
+        record = _execute_here(job, Path(tmp), step_timeout)
         written = {p.name: p.read_bytes() for p in Path(tmp).iterdir() if p.is_file()}
     return record, written
 
 
-def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[int], on_result: OnResult) -> None:
+def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[int], on_result: OnResult,
+              step_timeout: Optional[float] = None) -> None:
     """Every job as one Dask task (``address``: a scheduler, or ``local`` for a LocalCluster of
     ``workers`` processes with one thread each). The FMUs, scenario and map files are
     scattered once and reach the workers through Dask, never through a shared path."""
@@ -757,13 +761,13 @@ def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[in
             roles = {"scenario": j.scenario_path, "plant": j.plant_path, "controller": j.controller_path,
                      "map": j.map_path}
             futures[client.submit(_dask_task, j, {r: blobs[p] for r, p in roles.items() if p is not None},
-                                  key=f"rcci-cosim-job-{j.id}", pure=False, retries=0)] = j
+                                  step_timeout, key=f"rcci-cosim-job-{j.id}", pure=False, retries=0)] = j
         for fut in as_completed(futures):
             job = futures[fut]
             try:
                 record, written = fut.result()
             except Exception as exc:  # the worker died or the task raised: recorded, never fatal
-                record, written = {"status": "failed", "exit_code": None, "error": f"dask: {exc!r}",
+                record, written = {"status": "failed", "exit_code": 1, "error": f"Dask task: {exc!r}",
                                    "cycles_done": 0, "wall_s": None, "csv": None}, {}
             d = job_dir(out, job)
             d.mkdir(parents=True, exist_ok=True)
@@ -776,6 +780,60 @@ def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[in
             cluster.close()
 
 
+def job_spec(job: Job, out_dir: Path, step_timeout: Optional[float] = None):
+    """The job as the job runner's :class:`cosim.jobs.JobSpec` (the same run as :meth:`Job.run_args`)."""
+    from cosim.jobs import JobSpec
+
+    spec = JobSpec(scenario=str(job.scenario_path), plant=str(job.plant_path), controller=str(job.controller_path),
+                   out=str(out_dir), order=job.order, cycles=job.cycles,
+                   map=str(job.map_path) if job.map_path else None, set=list(job.sets), progress=False)
+    if step_timeout is not None:
+        spec.step_timeout = float(step_timeout)
+    return spec
+
+
+def record_of(result) -> Dict[str, object]:
+    """A job's ``result.json`` from the runner's :class:`cosim.jobs.JobResult`: status, exit code,
+    error, signal, result CSV (file name), cycles done, wall time of the job in its worker
+    [s] and of the co-simulation itself (``cosim_s``: instantiation, initialization, cycles)."""
+    return {"status": result.status, "exit_code": result.exit_code, "error": result.error, "signal": result.signal,
+            "csv": Path(result.csv).name if result.csv else None, "cycles_done": result.cycles_done,
+            "wall_s": round(result.wall_seconds, 4), "cosim_s": result.run.get("seconds")}
+
+
+def _run_local(todo: Sequence[Job], out: Path, workers: Optional[int], on_result: OnResult,
+               step_timeout: Optional[float] = None) -> None:
+    """The local pool of the job runner (:func:`cosim.jobs.run_jobs`), ``workers`` isolated processes."""
+    from cosim.jobs import run_jobs
+
+    specs = [job_spec(j, job_dir(out, j), step_timeout) for j in todo]
+    by_out = {s.out: j for s, j in zip(specs, todo)}
+    run_jobs(specs, workers=workers or _cpus(), on_result=lambda r: on_result(by_out[r.spec.out], record_of(r)))
+
+
+#: the isolated worker process a Dask worker process keeps for its jobs (cosim.isolation.Worker)
+_ISOLATED = None
+
+
+def _execute_here(job: Job, out_dir: Path, step_timeout: Optional[float] = None) -> Dict[str, object]:
+    """Run one job in this process's isolated worker (:class:`cosim.isolation.Worker`), reused for
+    the next job while it is alive and holds no other version of the job's FMUs (the runner's
+    rule, :meth:`~cosim.isolation.Worker.can_run`); a fresh one otherwise. A crashing or hanging
+    FMU ends only that worker and comes back as the job's record."""
+    global _ISOLATED
+    from cosim.isolation import Worker
+    from cosim.jobs import result_of, task_for
+
+    spec = job_spec(job, out_dir, step_timeout)
+    task = task_for(spec)
+    if _ISOLATED is None or not _ISOLATED.can_run(task):
+        if _ISOLATED is not None:
+            _ISOLATED.close()
+        _ISOLATED = Worker(capture=True)
+    _ISOLATED.submit(task)
+    return record_of(result_of(spec, _ISOLATED.wait(), task))
+
+
 def _cpus() -> int:
     import os
 
@@ -783,9 +841,13 @@ def _cpus() -> int:
 
 
 def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = None, dask: Optional[str] = None,
-                 fmus_dir: Optional[Path] = None, figures: bool = True, stream=None) -> int:
-    """Load, expand, run what is not done, write the tables; the exit status (0 all completed, 1 not)."""
+                 map_path=None, fmus_dir: Optional[Path] = None, figures: bool = True,
+                 step_timeout: Optional[float] = None, stream=None) -> int:
+    """Load, expand, run what is not done, write the tables; the exit status (0 all completed, 1 not).
+    ``map_path`` replaces the campaign file's ``map``."""
     camp = load_campaign(path)
+    if map_path is not None:
+        camp.map = str(Path(map_path).resolve())
     jobs = expand(camp, fmus_dir)
     out = Path(out) if out else Path("results") / "campaigns" / camp.name
     out.mkdir(parents=True, exist_ok=True)
@@ -800,16 +862,16 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
 
     def on_result(job: Job, record: Dict[str, object]) -> None:
         write_result(out, job, record)
-        bar.update(record.get("status") == "ok")
+        bar.update(record.get("status") == DONE)
 
     interrupted = False
     started = time.perf_counter()
     try:
         if todo:
             if dask:
-                _run_dask(todo, out, dask, workers, on_result)
+                _run_dask(todo, out, dask, workers, on_result, step_timeout)
             else:
-                _run_local(todo, out, workers, on_result)
+                _run_local(todo, out, workers, on_result, step_timeout)
     except KeyboardInterrupt:
         interrupted = True
     finally:
