@@ -60,7 +60,7 @@ ROLES = ("plant", "controller")
 _KEYS = {"name", "scenarios", "controllers", "plant", "seeds", "order", "cycles", "map", "set", "grid"}
 #: metrics of the box plots and the paired comparison (columns of campaign.csv)
 MAIN_METRICS = ("CA50_rms", "IMEP_rms", "CA50_mae", "IMEP_mae", "CA50_max_overshoot_pct",
-                "IMEP_max_overshoot_pct")
+                "IMEP_max_overshoot_pct", "saturated_any", "misfires")
 KEY_COLUMNS = ("job", "scenario", "controller", "seed", "point")
 #: the job runner's status of a job that ran to its end (cosim.jobs.JobResult.status)
 DONE = "completed"
@@ -391,8 +391,6 @@ def job_csv(out: Path, job: Job) -> Optional[Path]:
 
 def job_row(out: Path, job: Job) -> Dict[str, object]:
     """The campaign.csv row of one job (keys, metrics of what it computed, status)."""
-    from cosim import metrics
-
     rec = read_result(out, job)
     row: Dict[str, object] = dict(job.keys())
     if rec is None:
@@ -400,13 +398,28 @@ def job_row(out: Path, job: Job) -> Dict[str, object]:
         return row
     row.update(status=rec.get("status"), exit_code=rec.get("exit_code"), cycles_done=rec.get("cycles_done"),
                wall_s=rec.get("wall_s"), error=rec.get("error") or "")
-    path = job_csv(out, job)
-    if rec.get("status") == DONE and path is not None:
-        try:
-            row.update(flat_metrics(metrics.compute(path)))
-        except (OSError, ValueError, KeyError) as exc:  # an unreadable CSV: recorded, never fatal
-            row["error"] = f"metrics: {exc}"
+    if rec.get("status") == DONE:
+        found = rec.get("metrics")
+        if found is None:
+            found = job_metrics(out, job)
+        if isinstance(found, str):
+            row["error"] = found
+        else:
+            row.update(found)
     return row
+
+
+def job_metrics(out: Path, job: Job):
+    """:func:`flat_metrics` of the job's CSV, or the one-line reason it has none."""
+    from cosim import metrics
+
+    path = job_csv(out, job)
+    if path is None:
+        return "metrics: no result CSV"
+    try:
+        return flat_metrics(metrics.compute(path))
+    except (OSError, ValueError, KeyError) as exc:  # an unreadable CSV: recorded, never fatal
+        return f"metrics: {exc}"
 
 
 def write_table(out: Path, jobs: Sequence[Job]) -> Tuple[Path, List[Dict[str, object]]]:
@@ -834,6 +847,15 @@ def _execute_here(job: Job, out_dir: Path, step_timeout: Optional[float] = None)
     return record_of(result_of(spec, _ISOLATED.wait(), task))
 
 
+def _reports_current(out: Path, jobs: Sequence[Job]) -> bool:
+    """campaign.csv and summary.md exist and are newer than every job's result record."""
+    try:
+        written = min((out / "campaign.csv").stat().st_mtime, (out / "summary.md").stat().st_mtime)
+        return all((job_dir(out, j) / RESULT).stat().st_mtime <= written for j in jobs)
+    except OSError:
+        return False
+
+
 def _cpus() -> int:
     import os
 
@@ -861,6 +883,8 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
     bar = Bar(len(jobs), len(jobs) - len(todo), stream)
 
     def on_result(job: Job, record: Dict[str, object]) -> None:
+        if record.get("status") == DONE:  # kept in the record: a rerun's tables need not read the CSVs again
+            record = {**record, "metrics": job_metrics(out, job)}
         write_result(out, job, record)
         bar.update(record.get("status") == DONE)
 
@@ -876,8 +900,12 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
         interrupted = True
     finally:
         bar.close()
-    table, md, failed = write_reports(out, camp, jobs, figures)
     ran = bar.done + bar.failed
+    if ran or not _reports_current(out, jobs):
+        table, md, failed = write_reports(out, camp, jobs, figures)
+    else:  # nothing ran and the reports are newer than every result: they stand
+        table, md = out / "campaign.csv", out / "summary.md"
+        failed = sum(not is_done(out, j) for j in jobs)
     print(f"{ran} job(s) run in {time.perf_counter() - started:.1f} s: {bar.done} completed, {bar.failed} failed; "
           f"{len(jobs) - failed} of {len(jobs)} complete", file=stream)
     if interrupted:
