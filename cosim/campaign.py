@@ -188,14 +188,6 @@ def load_campaign(path) -> Campaign:
 
 
 # -- jobs -------------------------------------------------------------------------------
-def sha256_file(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 @dataclass(frozen=True)
 class Job:
     """One co-simulation of a campaign: ``rcci-cosim run`` with these arguments."""
@@ -252,6 +244,7 @@ def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
     our FMUs built into ``fmus_dir`` (default models/fmu/) if missing; CampaignError or
     ScenarioError (one line) for a missing file."""
     from cosim import build as build_mod
+    from cosim.fmu_io import sha256
     from cosim.scenario import find_scenario, load_scenario
 
     base = camp.path.parent
@@ -288,7 +281,7 @@ def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
 
     def sha(p: Path) -> str:
         if p not in digest:
-            digest[p] = sha256_file(p)
+            digest[p] = sha256(p)
         return digest[p]
 
     fixed = [f"{k}={v}" for k, v in camp.set.items()]
@@ -727,11 +720,13 @@ def _materialize(sha: str, name: str, data: bytes) -> Path:
 
 def _dask_files(jobs: Sequence[Job]) -> Dict[Path, Tuple[str, str]]:
     """Every file the jobs need on a worker: local path -> (SHA-256, file name)."""
+    from cosim.fmu_io import sha256
+
     files: Dict[Path, Tuple[str, str]] = {}
     for j in jobs:
         for p in (j.scenario_path, j.plant_path, j.controller_path, j.map_path):
             if p is not None and p not in files:
-                files[p] = (sha256_file(p), p.name)
+                files[p] = (sha256(p), p.name)
     return files
 
 

@@ -6,8 +6,6 @@ Few cycles per job keep the time small.
 """
 from __future__ import annotations
 
-import json
-import os
 import signal
 import subprocess
 import sys
@@ -104,9 +102,10 @@ def test_rerun_of_a_completed_campaign_runs_nothing_quickly(grid_campaign, fmus,
     assert again < 0.1 * first, (again, first)
 
 
-def test_interrupted_campaign_keeps_finished_jobs_and_resume_runs_only_the_rest(fmus, tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "kill"])
+def test_stopped_campaign_keeps_finished_jobs_and_resume_runs_only_the_rest(fmus, tmp_path, sig):
     path = _file(tmp_path, fmus, f'scenarios = ["fig5a"]\ncontrollers = ["{fmus / "PSSC.fmu"}"]\n'
-                                 f'seeds = {{ from = 1, count = 8 }}\ncycles = {CYCLES}\n')
+                                 f'seeds = {{ from = 1, count = 7 }}\ncycles = {CYCLES}\n')
     out = tmp_path / "out"
     jobs = _jobs(path, fmus)
     cmd = [sys.executable, "-m", "cosim", "campaign", str(path), "--out", str(out), "--workers", "1",
@@ -115,9 +114,10 @@ def test_interrupted_campaign_keeps_finished_jobs_and_resume_runs_only_the_rest(
     deadline = time.monotonic() + 120
     while sum(s == "completed" for s in _status(out, jobs)) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)  # Ctrl-C
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 1 and "interrupted" in err, err
+    if sig == signal.SIGINT:  # Ctrl-C: the finished jobs are kept and the tables written
+        assert proc.returncode == 1 and "interrupted" in err and (out / "campaign.csv").is_file(), err
     finished = [j for j, s in zip(jobs, _status(out, jobs)) if s == "completed"]
     assert 2 <= len(finished) < len(jobs)
     stamps = {j.id: (campaign.job_dir(out, j) / "result.json").stat().st_mtime_ns for j in finished}
@@ -126,26 +126,7 @@ def test_interrupted_campaign_keeps_finished_jobs_and_resume_runs_only_the_rest(
     assert f"{len(finished)} already done, {len(jobs) - len(finished)} to run" in done.stderr
     assert _status(out, jobs) == ["completed"] * len(jobs)
     assert {j.id: (campaign.job_dir(out, j) / "result.json").stat().st_mtime_ns for j in finished} == stamps
-
-
-def test_killed_campaign_resumes_with_the_missing_jobs(fmus, tmp_path):
-    path = _file(tmp_path, fmus, f'scenarios = ["fig5b"]\ncontrollers = ["{fmus / "DSMC.fmu"}"]\n'
-                                 f'seeds = [1, 2, 3, 4, 5, 6]\ncycles = {CYCLES}\n')
-    out = tmp_path / "out"
-    jobs = _jobs(path, fmus)
-    cmd = [sys.executable, "-m", "cosim", "campaign", str(path), "--out", str(out), "--workers", "1",
-           "--fmus", str(fmus)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    while sum(s == "completed" for s in _status(out, jobs)) < 2 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
-    n = sum(s == "completed" for s in _status(out, jobs))
-    assert 2 <= n < len(jobs)
-    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0 and f"{n} already done, {len(jobs) - n} to run" in done.stderr, done.stderr
-    assert _status(out, jobs) == ["completed"] * len(jobs)
+    assert all(len(campaign.job_csv(out, j).read_text().splitlines()) == CYCLES + 1 for j in jobs)
 
 
 def test_a_failing_controller_fmu_fails_its_jobs_only(fmus, tmp_path, capsys):

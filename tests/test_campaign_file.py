@@ -85,7 +85,7 @@ def test_stats_and_paired_differences():
     st = campaign.stats([1.0, 2.0, 3.0, 4.0, float("nan")])
     assert st["n"] == 4 and st["mean"] == 2.5 and st["p50"] == 2.5
     assert abs(st["std"] - 1.2909944487358056) < 1e-12 and abs(st["p5"] - 1.15) < 1e-12
-    rows = [{"status": "ok", "scenario": "s", "point": "", "controller": c, "seed": seed, "CA50_rms": v}
+    rows = [{"status": "completed", "scenario": "s", "point": "", "controller": c, "seed": seed, "CA50_rms": v}
             for c, seed, v in [("PSSC", 1, 1.0), ("DSMC", 1, 1.5), ("PSSC", 2, 2.0), ("DSMC", 2, 1.0),
                                ("PSSC", 3, 9.0)]]  # seed 3 has no DSMC partner
     d = campaign.paired(rows, "PSSC", "DSMC", "s", "", "CA50_rms")
