@@ -129,14 +129,20 @@ def test_stopped_campaign_keeps_finished_jobs_and_resume_runs_only_the_rest(fmus
     assert all(len(campaign.job_csv(out, j).read_text().splitlines()) == CYCLES + 1 for j in jobs)
 
 
-def test_a_failing_controller_fmu_fails_its_jobs_only(fmus, tmp_path, capsys):
+@pytest.mark.parametrize("executor", [[], ["--dask", "local"]], ids=["local", "dask"])
+def test_a_failing_controller_fmu_fails_its_jobs_only(fmus, tmp_path, capsys, executor):
+    """fmi2Error at cycle 3 and a segfault at cycle 3: those jobs fail with their error, the others complete;
+    on Dask the crash ends the job's isolated process, not the Dask worker."""
     from fault_fmu import build_fault_fmu
+
+    if executor:
+        pytest.importorskip("distributed")
 
     fault = build_fault_fmu(tmp_path / "fault", "none", cycle=3)
     path = _file(tmp_path, fmus, f'scenarios = ["fig5a"]\ncontrollers = ["{fault}"]\nseeds = [1, 2]\n'
                                  f'cycles = {CYCLES}\n[grid]\n"controller.fault" = [0, 3, 1]\n')
     out = tmp_path / "out"
-    assert main(["campaign", str(path), "--out", str(out), "--workers", "2", "--fmus", str(fmus)]) == 1
+    assert main(["campaign", str(path), "--out", str(out), "--workers", "2", "--fmus", str(fmus)] + executor) == 1
     jobs = _jobs(path, fmus)
     recs = {(j.seed, dict(j.point)["controller.fault"]): campaign.read_result(out, j) for j in jobs}
     for seed in (1, 2):
