@@ -15,7 +15,8 @@ Campaign file (TOML)::
     [grid]                                # optional: every combination of these values
     "controller.N" = [3, 5, 10]
 
-Relative paths are relative to the campaign file. One job is one scenario x
+A relative path is taken from the working folder if it exists there, else
+from the campaign file's folder. One job is one scenario x
 controller x seed x grid point (:func:`expand`); it is exactly
 ``rcci-cosim run SCENARIO --plant P --controller C [--order O] [--cycles N]
 [--map M] --set plant.seed=S --set ... --out DIR/runs/<job-id>``
@@ -39,7 +40,14 @@ Resumable: a job whose ``result.json`` says ``completed`` is skipped; a job that
 failed or never finished is run again. Ctrl-C stops the executor; every
 finished job stays and the tables are written for what is there. A failed
 job is recorded (status, error) and never stops the campaign. Exit status: 0
-every job completed, 1 some job failed, 2 unusable input (one line).
+every job completed, 1 some job failed or the campaign was interrupted,
+2 unusable input (one line).
+
+Executors (:func:`run_campaign`): the job runner's local pool
+(:func:`cosim.jobs.run_jobs`), or Dask (:func:`_run_dask`: one task per job;
+the files travel as scattered bytes and are cached on each worker by SHA-256;
+the task runs the job in the Dask worker's own isolated worker process,
+:func:`_execute_here`). Either way no job runs in the CLI's process.
 """
 from __future__ import annotations
 
