@@ -57,6 +57,7 @@ import itertools
 import json
 import math
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -827,27 +828,28 @@ def _run_local(todo: Sequence[Job], out: Path, workers: Optional[int], on_result
     run_jobs(specs, workers=workers or _cpus(), on_result=lambda r: on_result(by_out[r.spec.out], record_of(r)))
 
 
-#: the isolated worker process a Dask worker process keeps for its jobs (cosim.isolation.Worker)
-_ISOLATED = None
+#: per thread of a Dask worker, the isolated worker process it keeps for its jobs (``.worker``)
+_ISOLATED = threading.local()
 
 
 def _execute_here(job: Job, out_dir: Path, step_timeout: Optional[float] = None) -> Dict[str, object]:
     """Run one job in this process's isolated worker (:class:`cosim.isolation.Worker`), reused for
     the next job while it is alive and holds no other version of the job's FMUs (the runner's
-    rule, :meth:`~cosim.isolation.Worker.can_run`); a fresh one otherwise. A crashing or hanging
+    rule, :meth:`~cosim.isolation.Worker.can_run`); a fresh one otherwise. One per thread, so a
+    Dask worker with several threads runs one job per thread. A crashing or hanging
     FMU ends only that worker and comes back as the job's record."""
-    global _ISOLATED
     from cosim.isolation import Worker
     from cosim.jobs import result_of, task_for
 
     spec = job_spec(job, out_dir, step_timeout)
     task = task_for(spec)
-    if _ISOLATED is None or not _ISOLATED.can_run(task):
-        if _ISOLATED is not None:
-            _ISOLATED.close()
-        _ISOLATED = Worker(capture=True)
-    _ISOLATED.submit(task)
-    return record_of(result_of(spec, _ISOLATED.wait(), task))
+    worker = getattr(_ISOLATED, "worker", None)
+    if worker is None or not worker.can_run(task):
+        if worker is not None:
+            worker.close()
+        worker = _ISOLATED.worker = Worker(capture=True)
+    worker.submit(task)
+    return record_of(result_of(spec, worker.wait(), task))
 
 
 def _reports_current(out: Path, jobs: Sequence[Job]) -> bool:
