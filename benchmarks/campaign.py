@@ -5,12 +5,16 @@
 The same jobs (fig5a, fig5b x PSSC, DSMC x SEEDS seeds, CYCLES cycles each) run
 in one invocation, each executor into a fresh folder, so nothing is skipped.
 Reported per executor: wall time, jobs/s, and the speed-up over one local
-worker. The per-job overhead is split into
+worker. Per-job times are means (the PSSC's jobs take about four times the
+DSMC's, so a median would jump between the two). The per-job overhead is split into
 
 * the co-simulation itself: the master's own wall time per job (``seconds``
   of the run's metadata JSON: FMU instantiation, initialization, the cycles);
 * the rest of a job's time in a worker (wall time of the job in the runner's
   record minus the co-simulation): handing the job over, reading results;
+* the first job of a new worker against the later ones (1-worker run, where
+  the jobs run in their order): the worker's start, imports and the first
+  load of the FMUs, paid once per worker;
 * a fresh process: ``python -m cosim run`` of one job as a new process (wall
   time of the command minus its co-simulation time) = interpreter start,
   imports and the first FMU load, which a reusing worker pays once, not per job.
@@ -75,7 +79,11 @@ def main(argv=None) -> int:
                 print(f"{label}: exit {code}; see {out.with_suffix('.log')}")
                 return 1
             cos, job = _cosim_seconds(out, jobs), _job_seconds(out, jobs)
-            rows.append((label, wall, len(jobs) / wall, statistics.median(cos), statistics.median(job)))
+            rows.append((label, wall, len(jobs) / wall, statistics.mean(cos), statistics.mean(job)))
+            if len(rows) == 1:  # one worker runs the jobs in their order: the first one loads the FMUs
+                same = [i for i, j in enumerate(jobs[1:], 1) if (j.scenario, j.controller) == (jobs[0].scenario,
+                                                                                               jobs[0].controller)]
+                first = (job[0], cos[0], statistics.mean(job[i] for i in same), statistics.mean(cos[i] for i in same))
         # one job as a fresh process, as `rcci-cosim run` would be
         fresh = []
         for j in jobs[:3]:
@@ -85,14 +93,17 @@ def main(argv=None) -> int:
             wall = time.perf_counter() - t
             fresh.append(wall - json.loads(next(out.glob("*.json")).read_text())["seconds"])
     base = rows[0][2]
-    print(f"\n| executor | wall [s] | jobs/s | speed-up vs 1 worker | co-simulation per job [s] (median) | "
-          f"job in worker [s] (median) | overhead per job in worker [s] |")
+    print(f"\n| executor | wall [s] | jobs/s | speed-up vs 1 worker | co-simulation per job [s] (mean) | "
+          f"job in worker [s] (mean) | overhead per job in worker [s] |")
     print("|---|---|---|---|---|---|---|")
     for label, wall, rate, cos, job in rows:
         print(f"| {label} | {wall:.1f} | {rate:.2f} | {rate / base:.2f}x | {cos:.3f} | {job:.3f} | {job - cos:.3f} |")
     local2, dask2 = rows[1][2], rows[2][2]
     print(f"\nDask overhead over the local pool (2 workers): {1 / dask2 - 1 / local2:+.3f} s per job "
           f"({(local2 / dask2 - 1) * 100:+.0f} % wall time), including the cluster's start.")
+    print(f"First job of a new worker (1-worker run): {first[0]:.2f} s in the worker, of which {first[1]:.2f} s "
+          f"co-simulation; the later jobs of that scenario and controller {first[2]:.3f} s and {first[3]:.3f} s (means): "
+          f"the worker's start, imports and the first FMU load cost {first[0] - first[2]:.2f} s once per worker.")
     print(f"A fresh process per job (`python -m cosim run`): {statistics.median(fresh):.2f} s of process start, "
           f"imports and FMU load on top of the co-simulation (median of {len(fresh)}).")
     return 0
