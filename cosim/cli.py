@@ -75,7 +75,9 @@ def _run(args) -> int:
     overrides = parse_overrides(args.set)
     plan.require_interfaces(plant, [controller], scenario, cmap, overrides)
     run_plan = plan.make_plan(plant, controller, scenario, order=args.order, cmap=cmap, overrides=overrides,
-                              cycles=args.cycles)
+                              cycles=args.cycles, strict=args.strict)
+    for line in run_plan.warnings:
+        print(line, file=sys.stderr)
     try:
         result = master.execute(run_plan, out)
     except master.CosimError as exc:
@@ -249,6 +251,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--cycles", type=int, metavar="N", help="cycles to run (default: the scenario's)")
     r.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[],
                    help="parameter override, e.g. --set plant.cv_CA50=2 --set controller.FQ_min=19 (repeatable)")
+    r.add_argument("--strict", action="store_true",
+                   help="a scenario [plant]/[controller] key the FMU lacks is an error (exit 2), not a warning")
     r.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>)")
     r.add_argument("--plot", action="store_true", help="also write <out>/<controller>.png")
     r.set_defaults(func=_run)

@@ -51,8 +51,10 @@ wall-clock ``solve_time`` of the controller step at the end of cycle ``k``
 (the one that decides ``u(k+1)``) goes to ``<controller>_timing.csv`` (time,
 cycle, solve_time) so that the same scenario and seed give a byte-identical main
 CSV. ``<controller>.json`` records FMU paths and SHA-256, GUIDs, generation
-tools, step order and delay, parameters, seed, bounds, package versions and
-whether the run completed (it is written before the first step and updated at
+tools, FMI versions, each unit conversion (``fmus.<role>.unit_conversions``)
+and how the binary runs here (``fmus.<role>.binary``, e.g. compiled from
+sources), step order and delay, parameters, scenario keys not applied, seed,
+bounds, package versions and whether the run completed (it is written before the first step and updated at
 the end, also after a failure).
 
 Errors
@@ -265,6 +267,7 @@ class _Run:
             "parameters": {"plant": {k: _jsonable(v) for k, v in plan.plant_parameters.items()},
                            "controller": {k: _jsonable(v) for k, v in plan.controller_parameters.items()}},
             "operating_not_applied": plan.operating_not_applied,
+            "scenario_keys_not_applied": plan.not_applied,
             "initial": {"plant_inputs": dict(zip(PLANT_INPUTS, c[:2])),
                         "plant_outputs": dict(zip(plan.plant_outputs, y))},
             "bounds": self.result.bounds, "columns": ["time"] + plan.columns,

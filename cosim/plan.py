@@ -24,7 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence
 
-from cosim.fmu_io import FMUError, convert_value, parse_description, read_description, sha256
+from cosim.fmu_io import FMUError, binary_info, convert_value, parse_description, read_description, sha256
+from cosim.units import describe as describe_conversions
 from cosim.scenario import ConnectionMap, Link, Scenario, controller_values, engine_speed, merge
 
 ORDERS = ("gauss-seidel", "jacobi")
@@ -54,8 +55,37 @@ class SidePlan:
         if missing:
             raise FMUError(f"{role} FMU {self.path}: the connection map names variable(s) {', '.join(missing)} "
                            f"it does not have; its variables: {', '.join(sorted(self.variables))}")
+        #: contract port -> :class:`cosim.units.Conversion` (the one unit check, cosim.contract.port_conversion)
+        self.conversions, self.unit_errors = {}, {}
+        self._effective: Dict[str, Link] = {}
+        self._resolve_units()
+
+    def _resolve_units(self) -> None:
+        from cosim import contract
+        from cosim.units import UnitError
+
+        for port in contract.CONTRACTS[self.role]:
+            link = self.links.get(port.name)
+            v = self.variables.get(link.name if link is not None else port.name)
+            if v is None or port.type != "Real":
+                continue
+            try:
+                c = contract.port_conversion(self.description, v, port, link)
+            except UnitError as exc:
+                self.unit_errors[port.name] = f"{self.role} FMU {self.path}: {port.name}: {exc}"
+                continue
+            self.conversions[port.name] = c
+            if c.source != "identity":
+                self._effective[port.name] = Link(v.name, c.scale, c.offset, explicit=True)
 
     def link(self, name: str) -> Link:
+        """The FMU variable of contract name ``name`` with its conversion (the map's, else by unit meaning);
+        FMUError for a port whose unit cannot be converted."""
+        if name in self.unit_errors:
+            raise FMUError(self.unit_errors[name])
+        found = self._effective.get(name)
+        if found is not None:
+            return found
         return self.links.get(name, Link(name))
 
     def has(self, name: str) -> bool:
@@ -73,8 +103,10 @@ class SidePlan:
                 raise FMUError(f"{self.role} FMU {self.path}: {link.name!r} has causality {v.causality!r}, "
                                f"the master needs an {causality} for {name!r}")
 
-    def parameters(self, values: Mapping[str, object], strict: bool = True) -> Dict[str, object]:
-        """Contract/FMU names -> FMU names with typed values in FMU units; unknown names raise (or are dropped)."""
+    def parameters(self, values: Mapping[str, object], strict: bool = True,
+                   skipped: Optional[List[str]] = None) -> Dict[str, object]:
+        """Contract/FMU names -> FMU names with typed values in FMU units; unknown names raise
+        (``strict``) or are dropped (and appended to ``skipped`` if given)."""
         out: Dict[str, object] = {}
         for name, value in values.items():
             link = self.link(name)
@@ -83,6 +115,8 @@ class SidePlan:
                 if strict:
                     raise FMUError(f"{self.role} FMU {self.path.name}: has no variable {link.name!r}; its "
                                    f"variables: {', '.join(sorted(self.variables))}")
+                if skipped is not None:
+                    skipped.append(name)
                 continue
             if v.causality not in ("parameter", "input"):
                 raise FMUError(f"{self.role} FMU {self.path}: {link.name!r} is an {v.causality}, not a parameter")
@@ -112,7 +146,9 @@ class SidePlan:
         md = self.description
         return {"path": str(self.path), "sha256": sha256(self.path), "guid": md.guid, "modelName": md.modelName,
                 "generationTool": md.generationTool, "fmiVersion": md.fmiVersion,
-                "map": {k: {"name": v.name, "scale": v.scale, "offset": v.offset} for k, v in self.links.items()}}
+                "map": {k: {"name": v.name, "scale": v.scale, "offset": v.offset} for k, v in self.links.items()},
+                "unit_conversions": describe_conversions(self.conversions),
+                "binary": binary_info(self.path, md)}
 
 
 @dataclass
@@ -131,6 +167,8 @@ class RunPlan:
     controller_parameters: Dict[str, object]
     operating_not_applied: List[str]
     targets: Dict[str, List[float]]  # contract target name -> values of cycles 1 .. cycles + 1
+    #: scenario [plant]/[controller] keys the FMU lacks (skipped; make_plan(strict=True) raises instead)
+    not_applied: Dict[str, List[str]] = field(default_factory=dict)
     plant_optional: List[str] = field(default_factory=list)  # optional plant outputs the plant has
     admissible: List[str] = field(default_factory=list)  # CA50_adm/IMEP_adm the controller has
     estimates: List[str] = field(default_factory=list)  # T_soc_est/P_soc_est the controller has
@@ -142,6 +180,14 @@ class RunPlan:
     @property
     def loop_delay(self) -> int:
         return DELAY[self.order]
+
+    @property
+    def warnings(self) -> List[str]:
+        """One line per scenario key not applied (for the user; also in the run metadata)."""
+        sides = {"plant": self.plant, "controller": self.controller}
+        return [f"warning: scenario {self.scenario.name}: [{role}] {key} not applied: {role} FMU "
+                f"{sides[role].path.name} ({sides[role].model_name}) has no such variable (--strict: an error)"
+                for role, keys in self.not_applied.items() for key in keys]
 
     @property
     def columns(self) -> List[str]:
@@ -164,8 +210,14 @@ class RunPlan:
 
 def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optional[str] = None,
               cmap: Optional[ConnectionMap] = None, overrides: Optional[Mapping[str, Mapping[str, object]]] = None,
-              cycles: Optional[int] = None, t0: float = 0.0) -> RunPlan:
-    """Resolve one run (see the module doc); FMUError/ValueError for unusable input."""
+              cycles: Optional[int] = None, t0: float = 0.0, strict: bool = False) -> RunPlan:
+    """Resolve one run (see the module doc); FMUError/ValueError for unusable input.
+
+    A scenario ``[plant]``/``[controller]`` key the FMU lacks (a third-party
+    FMU without our ``FQ_min``, say) is skipped and listed in
+    ``RunPlan.not_applied`` (:attr:`RunPlan.warnings`); ``strict`` makes it
+    an FMUError (exit 2). ``--set`` names are always strict.
+    """
     order = order or scenario.order or "gauss-seidel"
     if order not in ORDERS:
         raise ValueError(f"step order {order!r}: use one of {', '.join(ORDERS)}")
@@ -181,15 +233,20 @@ def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optiona
     ctrl.require(CTRL_INPUTS, "input")
     ctrl.require(CTRL_OUTPUTS, "output")
 
-    p_params, ignored = _plant_parameters(plant, scenario, overrides, strict=True)
+    not_applied: Dict[str, List[str]] = {"plant": [], "controller": []}
+    p_params, ignored = _plant_parameters(plant, scenario, overrides, strict, not_applied["plant"])
     n_e = _engine_speed(plant, p_params, scenario)
     c_values = controller_values(scenario, overrides, ctrl.has("N_e"), n_e,
                                  controller_has_delay=ctrl.has("delay_cycles"), loop_delay=DELAY[order])
-    c_params = merge(ctrl.parameters(c_values), ctrl.parameters(overrides.get("controller", {})))
+    c_params = merge(ctrl.parameters(c_values, strict, not_applied["controller"]),
+                     ctrl.parameters(overrides.get("controller", {})))
+    for side in (plant, ctrl):
+        if side.unit_errors:
+            raise FMUError(next(iter(side.unit_errors.values())))
     return RunPlan(
         scenario=scenario, plant=plant, controller=ctrl, order=order, cycles=n_cycles, t0=float(t0), n_e=n_e,
         h=120.0 / n_e, plant_parameters=p_params, controller_parameters=c_params, operating_not_applied=ignored,
-        targets=scenario.target_table(n_cycles),
+        targets=scenario.target_table(n_cycles), not_applied={k: v for k, v in not_applied.items() if v},
         plant_optional=[n for n in PLANT_OPTIONAL if plant.has(n)],
         admissible=[n for n in CTRL_ADMISSIBLE if ctrl.has(n)],
         estimates=[n for n in CTRL_ESTIMATES if ctrl.has(n)],
@@ -203,17 +260,20 @@ def cycle_seconds(plant_path, scenario: Scenario, overrides=None, links: Optiona
     ValueError unless the speed is finite and > 0; FMUError for a value the plant cannot take.
     """
     plant = SidePlan("plant", plant_path, links, description=parse_description(plant_path))
-    p_params, _ = _plant_parameters(plant, scenario, overrides or {}, strict=False)
+    p_params, _ = _plant_parameters(plant, scenario, overrides or {}, strict=False, set_strict=False)
     return 120.0 / _engine_speed(plant, p_params, scenario)
 
 
-def _plant_parameters(plant: SidePlan, scenario: Scenario, overrides, strict: bool):
+def _plant_parameters(plant: SidePlan, scenario: Scenario, overrides, strict: bool,
+                      skipped: Optional[List[str]] = None, set_strict: bool = True):
     """The plant's typed parameters: operating (where the plant has them) < seed < [plant] < --set;
-    returns (parameters, operating names not applied). ``strict``: unknown [plant]/--set names raise."""
+    returns (parameters, operating names not applied). ``strict``: unknown [plant] names raise (else they
+    go to ``skipped``); ``set_strict``: unknown --set names raise (else they are dropped)."""
     seed = {"seed": scenario.seed} if scenario.seed is not None else {}
     ignored = sorted(n for n in merge(scenario.operating, seed) if not plant.has(n))
     params = merge(plant.parameters(merge(scenario.operating, seed), strict=False),
-                   plant.parameters(scenario.plant, strict), plant.parameters(overrides.get("plant", {}), strict))
+                   plant.parameters(scenario.plant, strict, skipped),
+                   plant.parameters(overrides.get("plant", {}), set_strict))
     return params, ignored
 
 

@@ -20,10 +20,10 @@ Scenario file
     CA50 = [[1, 8.0], [26, 4.0]]
     IMEP = [[1, 650.0]]
 
-    [plant]                       # plant parameters (must exist in the plant FMU)
+    [plant]                       # plant parameters; a key the plant lacks: warning, not applied
     cv_CA50 = 2.0
 
-    [controller]                  # controller parameters (must exist in the controller FMU)
+    [controller]                  # controller parameters; likewise (run --strict: an error)
     FQ_min = 19.0
 
 Connection map
@@ -41,7 +41,9 @@ third-party FMU's variable names, with an optional linear conversion::
 
 For every entry, ``contract value = scale * FMU value + offset`` (outputs
 are converted this way; inputs and parameters the other way round). Names
-not in the map are the contract's names.
+not in the map are the contract's names. A plain rename converts units by
+meaning (:mod:`cosim.units`: ``deg`` for ``CAD`` as is, ``bar`` for ``kPa``
+x100); a ``scale`` or ``offset`` written in the map overrides that, unchecked.
 """
 from __future__ import annotations
 
@@ -177,6 +179,9 @@ class Link:
     name: str
     scale: float = 1.0
     offset: float = 0.0
+    #: True if the map writes scale or offset (it then overrides the unit conversion, unchecked); None:
+    #: explicit iff not the identity (links built in code)
+    explicit: Optional[bool] = None
 
     @property
     def identity(self) -> bool:
@@ -217,7 +222,7 @@ def load_map(path) -> ConnectionMap:
             if not (math.isfinite(scale) and math.isfinite(offset)) or scale == 0.0:
                 raise ScenarioError(f"{path}: {role}.{contract_name}: scale must be finite and non-zero, "
                                     "offset finite")
-            links[contract_name] = Link(str(spec["name"]), scale, offset)
+            links[contract_name] = Link(str(spec["name"]), scale, offset, explicit=bool({"scale", "offset"} & set(spec)))
         out[role] = links
     return out
 

@@ -174,7 +174,7 @@ def _fmu_with(path, xml: str):
     return path
 
 
-def test_model_exchange_only_and_fmi3_are_refused_clearly(built, tmp_path, capsys):
+def test_model_exchange_only_is_refused_clearly_fmi3_is_checked(built, tmp_path, capsys):
     import zipfile
 
     with zipfile.ZipFile(built("RCCIEngine")) as z:
@@ -189,10 +189,14 @@ def test_model_exchange_only_and_fmi3_are_refused_clearly(built, tmp_path, capsy
         '<Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>'
         '</ModelVariables><ModelStructure/></fmiModelDescription>'))
     # the interface check names the one mismatch that matters: a header line and that mismatch
-    for fmu, text in ((me_only, "no co-simulation interface (model exchange only)"), (fmi3, "FMI version 3.0, expected 2.0")):
-        assert main(["run", "--plant", str(fmu), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 2
-        err = capsys.readouterr().err
-        assert text in err and len(err.strip().splitlines()) <= 2 and "Traceback" not in err, err
+    assert main(["run", "--plant", str(me_only), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "no co-simulation interface (model exchange only)" in err and len(err.strip().splitlines()) <= 2 \
+        and "Traceback" not in err, err
+    # FMI 3.0 is accepted (issue 8): this one is refused for what it lacks, not for its version
+    assert main(["run", "--plant", str(fmi3), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "- missing input SOI (Real, CAD)" in err and "FMI version" not in err and "Traceback" not in err, err
 
 
 def test_timing_csv_has_every_controller_solve(built, tmp_path):
