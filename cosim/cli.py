@@ -55,7 +55,12 @@ def _linearize(args) -> int:
     u0 = None if args.soi is None and args.fq is None else [args.soi, args.fq]
     if u0 is not None and None in u0:
         raise ValueError("give both --soi and --fq, or neither")
-    model = lin.identify(plant, u0=u0, cycles=args.cycles, seed=args.seed)
+    links = None
+    if args.map:
+        from cosim.scenario import load_map
+
+        links = load_map(args.map).get("plant", {})
+    model = lin.identify(plant, u0=u0, cycles=args.cycles, seed=args.seed, links=links)
     path = lin.write_model(model, args.out)
     print(lin.summary(model))
     print(f"wrote {path}")
@@ -226,6 +231,8 @@ def parser() -> argparse.ArgumentParser:
     li = sub.add_parser("linearize", help="identify the linear design model x(k+1) = A x(k) + B u(k) from an engine FMU")
     li.add_argument("--plant", help="engine FMU (default: ours, built if missing)")
     li.add_argument("--out", default="models/rcci_linear.json", help="output JSON (default: %(default)s)")
+    li.add_argument("--map", metavar="FILE", help="connection map (TOML, its [plant] table) from contract names to "
+                    "the engine FMU's names, as for run; units are converted by meaning")
     li.add_argument("--soi", type=float, help="operating-point SOI [CAD bTDC] (default: the FMU's start value)")
     li.add_argument("--fq", type=float, help="operating-point FQ [mg/cycle] (default: the FMU's start value)")
     li.add_argument("--cycles", type=int, default=1500,

@@ -20,6 +20,31 @@ the free-run prediction errors are computed there. At least
 :data:`MIN_CYCLES` excitation cycles are required, so that both parts hold
 enough cycles for a fit and a meaningful error; the seed is an integer >= 0.
 :func:`write_model` refuses a model with a non-finite number (strict JSON).
+
+Any engine, through FMI only: the plant is read through a connection map
+(``links``, contract name -> :class:`cosim.scenario.Link`) with the run
+plan's unit conversion (:class:`cosim.plan.SidePlan`), so the model is in
+contract units (CAD, kPa, mg) whatever the FMU's names and units. The
+operating point is the FMU's start values of SOI and FQ (converted) or the
+one given. The model records the plant FMU's path, GUID, SHA-256, FMI
+version, the map, the unit conversions and the fit errors.
+
+Engines exposing only CA50 and IMEP (no T_soc, P_soc) get a black-box model
+(:func:`identify_arx`): an ARX model
+
+    y(k+1) = sum_{i=1..na} A_i y(k+1-i) + sum_{j=1..nb} B_j u(k+1-j)
+
+(deviation variables, the indexing above), orders na, nb in 1..3 chosen on
+a validation part of the training data (the smallest order whose free-run
+error is within :data:`ORDER_TOLERANCE` of the best), realised in the
+state x(k) = [y(k), ..., y(k-na+1), u(k-1), ..., u(k-nb+1)] with C = [I 0].
+Then CB = B_1, the one-cycle input gain: relative degree one exactly when
+B_1 is invertible (checked: ``analysis.rank_CB``), as the sliding design
+needs. The states are lagged outputs and inputs, not T_soc and P_soc
+(``physical_states`` false): the controller's T_soc_est/P_soc_est outputs
+are NaN then. Its Kalman filter gets ``process_std`` from the model: the
+RCCI model's defaults for the CA50/IMEP blocks (0.5 CAD, 5 kPa), 1e-3 of
+them for the input-lag states (known exactly).
 """
 from __future__ import annotations
 
@@ -29,8 +54,7 @@ from typing import Dict, Optional
 
 import numpy as np
 
-from cosim.fmu_io import FMUInstance, read_description
-from cosim.openloop import cycle_period
+from cosim.fmu_io import read_description, sha256
 
 STATES = ("CA50", "T_soc", "P_soc", "IMEP")
 INPUTS = ("SOI", "FQ")
@@ -58,30 +82,58 @@ def excitation(n: int, u0: np.ndarray, amplitude: np.ndarray, seed: int) -> np.n
     return u
 
 
-def collect(plant_path, u: np.ndarray, u0: np.ndarray, settle_cycles: int,
-            parameters: Optional[Dict[str, object]] = None):
-    """Run the FMU: settle at u0, then apply ``u`` row by row (one row a cycle).
+def plant_side(plant_path, links=None):
+    """The plant as the master sees it (names and unit conversions resolved once: :class:`cosim.plan.SidePlan`)."""
+    from cosim.plan import SidePlan
 
-    Returns (x_ss at u0, states per cycle), the state rows aligned with ``u``.
+    side = SidePlan("plant", plant_path, links)
+    side.require(INPUTS, "input")
+    side.require(OUTPUTS, "output")
+    for port, message in side.unit_errors.items():
+        if port in (*INPUTS, *STATES):
+            from cosim.fmu_io import FMUError
+
+            raise FMUError(message)
+    return side
+
+
+def physical(side) -> bool:
+    """True if the plant exposes T_soc and P_soc (as outputs): the 4-state physical model applies."""
+    return all(side.has(n) and side.variables[side.link(n).name].causality == "output" for n in ("T_soc", "P_soc"))
+
+
+def collect(side, u: np.ndarray, u0: np.ndarray, settle_cycles: int,
+            parameters: Optional[Dict[str, object]] = None, names=STATES):
+    """Run the FMU: settle at u0, then apply ``u`` row by row (one row a cycle); contract names and units.
+
+    Returns (``names`` settled at u0, ``names`` per cycle), the rows aligned with ``u``.
     """
-    parameters = dict(parameters or {})
-    with FMUInstance(plant_path, "plant") as plant:
-        period = cycle_period(plant, parameters)
-        plant.set(dict(zip(INPUTS, u0)))
-        plant.initialize(0.0, parameters)
+    from cosim.master import _Side
+    from cosim.plan import plant_engine_speed
+
+    fmu_params = side.parameters(dict(parameters or {}))
+    period = 120.0 / plant_engine_speed(side, fmu_params, None)
+    plant = _Side(side)
+    try:
+        write, read = plant.writer(INPUTS), plant.reader(list(names))
+        write(list(u0))
+        plant.initialize(0.0, fmu_params)
+        step = plant.fmu.stepper()
         k = 0
 
         def cycle(inputs):
             nonlocal k
-            plant.set(dict(zip(INPUTS, inputs)))
-            plant.do_step(k * period, period)
+            write(list(inputs))
+            step(k * period, period)
             k += 1
-            return list(plant.get(STATES).values())
+            return read()
 
         for _ in range(settle_cycles):
             x_ss = cycle(u0)
-        x = np.array([cycle(row) for row in u])
-        return np.array(x_ss), x, plant.description
+        x = np.array([cycle(row) for row in u], dtype=float)
+        return np.array(x_ss, dtype=float), x
+    finally:
+        plant.fmu.close()
 
 
 def fit(x_prev: np.ndarray, u: np.ndarray, x_next: np.ndarray, scale: np.ndarray):
@@ -119,19 +171,83 @@ def _check_settings(cycles, seed, settle_cycles, holdout, amplitude_SOI, amplitu
 def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAULTS["amplitude_SOI"],
              amplitude_FQ=DEFAULTS["amplitude_FQ"], seed=DEFAULTS["seed"],
              settle_cycles=DEFAULTS["settle_cycles"], holdout=DEFAULTS["holdout"],
-             parameters: Optional[Dict[str, object]] = None) -> dict:
-    """Identify (A, B) from the FMU; returns the JSON-ready model dictionary.
+             parameters: Optional[Dict[str, object]] = None, links=None) -> dict:
+    """Identify the design model from the FMU; returns the JSON-ready model dictionary.
 
-    ValueError, before the FMU is loaded, for fewer than :data:`MIN_CYCLES`
-    cycles, a seed that is not an integer >= 0, fewer than one settle cycle, a
-    hold-out fraction outside (0, 1) or an amplitude that is not a number > 0.
+    ``links``: the plant's connection map (contract name -> Link). The
+    physical 4-state model if the plant has T_soc and P_soc outputs, else
+    the black-box ARX model (:func:`identify_arx`). ValueError, before the FMU
+    is loaded, for fewer than :data:`MIN_CYCLES` cycles, a seed that is not an
+    integer >= 0, fewer than one settle cycle, a hold-out fraction outside
+    (0, 1) or an amplitude that is not a number > 0.
     """
     _check_settings(cycles, seed, settle_cycles, holdout, amplitude_SOI, amplitude_FQ)
-    start = {v.name: v.start for v in read_description(plant_path).modelVariables}
-    u0 = np.array([float(start[n]) for n in INPUTS] if u0 is None else u0, dtype=float)
+    side = plant_side(plant_path, links)
+    if u0 is None:
+        u0 = [side.contract_value(n, side.start(n)) for n in INPUTS]
+        if None in u0:
+            raise ValueError(f"the plant FMU gives no start value for {INPUTS[u0.index(None)]}: give --soi and --fq")
+    u0 = np.array(u0, dtype=float)
     amplitude = np.array([amplitude_SOI, amplitude_FQ])
     u = excitation(cycles, u0, amplitude, seed)
-    x0, x, description = collect(plant_path, u, u0, settle_cycles, parameters)
+    settings = {"cycles": cycles, "settle_cycles": settle_cycles, "seed": seed,
+                "amplitude": {"SOI": amplitude_SOI, "FQ": amplitude_FQ}}
+    if physical(side):
+        x0, x = collect(side, u, u0, settle_cycles, parameters, STATES)
+        model = _identify_physical(x0, x, u0, u, holdout, settings)
+    else:
+        y0, y = collect(side, u, u0, settle_cycles, parameters, OUTPUTS)
+        model = identify_arx(y0, y, u0, u, holdout, settings)
+    md = side.description
+    model["plant"] = {"model_name": md.modelName, "guid": md.guid, "generation_tool": md.generationTool,
+                      "fmi_version": md.fmiVersion, "path": str(side.path), "sha256": sha256(side.path),
+                      "parameters": dict(parameters or {}),
+                      "map": {k: {"name": v.name, "scale": v.scale, "offset": v.offset} for k, v in side.links.items()},
+                      "unit_conversions": {k: c.record() for k, c in side.conversions.items()
+                                           if c.source != "identity"}}
+    box = {n: [float(max(0.0, u0[i] - BOX_FACTOR * amplitude[i])) if n == "FQ" else
+               float(u0[i] - BOX_FACTOR * amplitude[i]), float(u0[i] + BOX_FACTOR * amplitude[i])]
+           for i, n in enumerate(INPUTS)}
+    model["design"] = {"input_box": box, "note": f"input box for a controller built on this model (rcci-cosim build "
+                                                 f"--model): the operating point +- {BOX_FACTOR:g} x the excitation "
+                                                 "amplitude"}
+    return model
+
+
+#: input box of a controller built on the model: u0 +- BOX_FACTOR x the excitation amplitude
+BOX_FACTOR = 2.0
+
+
+def _held_out(A, B, test_prev, test_u, test_next):
+    """One-step and free-run prediction errors on held-out data (rows: cycles)."""
+    one_step = test_next - (test_prev @ A.T + test_u @ B.T)
+    sim = np.empty_like(test_next)
+    state = test_prev[0]
+    for i in range(len(test_u)):
+        state = A @ state + B @ test_u[i]
+        sim[i] = state
+    return one_step, test_next - sim
+
+
+def _analysis(A, B, C) -> dict:
+    eig = np.linalg.eigvals(A)
+    CB = C @ B
+    obs = np.vstack([C @ np.linalg.matrix_power(A, i) for i in range(A.shape[0])])
+    return {"eig_A": [[float(e.real), float(e.imag)] for e in eig], "spectral_radius": float(max(abs(eig))),
+            "rank_CB": int(np.linalg.matrix_rank(CB)), "cond_CB": float(np.linalg.cond(CB)),
+            "observability_rank": int(np.linalg.matrix_rank(obs))}
+
+
+def _fit_record(names, one_step, free_run, spread) -> dict:
+    def per(values):
+        return {n: float(v) for n, v in zip(names, values)}
+
+    return {"one_step_rmse": per(rms(one_step)), "free_run_rmse": per(rms(free_run)),
+            "free_run_nrmse": per(rms(free_run) / np.where(spread > 0, spread, 1.0)), "held_out_std": per(spread)}
+
+
+def _identify_physical(x0, x, u0, u, holdout, settings) -> dict:
+    """The 4-state model x = [CA50, T_soc, P_soc, IMEP] by least squares (module doc)."""
     dx, du = x - x0, u - u0
     # x(k) = dx[k] pairs with u(k) = du[k + 1], the input of the cycle producing x(k+1)
     x_prev, u_k, x_next = dx[:-1], du[1:], dx[1:]
@@ -139,23 +255,7 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
     scale = dx[:split].std(axis=0)
     scale[scale == 0.0] = 1.0
     A, B = fit(x_prev[:split], u_k[:split], x_next[:split], scale)
-
-    test_prev, test_u, test_next = x_prev[split:], u_k[split:], x_next[split:]
-    one_step = test_next - (test_prev @ A.T + test_u @ B.T)
-    sim = np.empty_like(test_next)
-    state = test_prev[0]
-    for i in range(len(test_u)):
-        state = A @ state + B @ test_u[i]
-        sim[i] = state
-    free_run = test_next - sim
-    spread = test_next.std(axis=0)
-
-    def per_state(values):
-        return {n: float(v) for n, v in zip(STATES, values)}
-
-    eig = np.linalg.eigvals(A)
-    CB = C @ B
-    obs = np.vstack([C @ np.linalg.matrix_power(A, i) for i in range(A.shape[0])])
+    one_step, free_run = _held_out(A, B, x_prev[split:], u_k[split:], x_next[split:])
     return {
         "description": "Linear design model x(k+1) = A x(k) + B u(k), y = C x, in deviation variables "
                        "x - x0, u - u0; identified from the engine FMU by `rcci-cosim linearize`.",
@@ -163,27 +263,148 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
         "A": A.tolist(), "B": B.tolist(), "C": C.tolist(),
         "x0": x0.tolist(), "u0": u0.tolist(),
         "timing": "x(k): outputs of engine cycle k; u(k): inputs applied in cycle k+1 (one cycle of loop delay)",
-        "plant": {"model_name": description.modelName, "guid": description.guid,
-                  "generation_tool": description.generationTool, "parameters": dict(parameters or {})},
         "identification": {
             "method": "least squares on std-scaled states, seeded multi-level excitation (levels held 1-4 cycles)",
-            "cycles": cycles, "settle_cycles": settle_cycles, "seed": seed,
-            "amplitude": {"SOI": amplitude_SOI, "FQ": amplitude_FQ},
-            "training_cycles": split, "held_out_cycles": len(test_u),
+            **settings, "training_cycles": split, "held_out_cycles": len(u_k) - split,
         },
-        "fit": {
-            "one_step_rmse": per_state(rms(one_step)),
-            "free_run_rmse": per_state(rms(free_run)),
-            "free_run_nrmse": per_state(rms(free_run) / spread),
-            "held_out_std": per_state(spread),
+        "fit": _fit_record(STATES, one_step, free_run, x_next[split:].std(axis=0)),
+        "analysis": _analysis(A, B, C),
+    }
+
+
+# -- black-box ARX identification (engines exposing only CA50 and IMEP) ----------------
+ARX_ORDERS = (1, 2, 3)
+#: order selection: the smallest (na + nb) whose validation free-run error is within this factor of the best
+ORDER_TOLERANCE = 1.05
+#: Kalman process noise per cycle of the output blocks (CA50 [CAD], IMEP [kPa]): the RCCI model's defaults
+ARX_PROCESS_STD = (0.5, 5.0)
+#: relative process noise of the input-lag states (known exactly; nonzero keeps the filter Riccati well posed)
+ARX_INPUT_STATE_STD = 1e-3
+
+
+def arx_regressors(dy: np.ndarray, du: np.ndarray, na: int, nb: int):
+    """Rows k (from max(na, nb) - 1 on): phi(k) = [dy[k], .., dy[k-na+1], du[k+1], .., du[k+2-nb]], target dy[k+1]."""
+    start = max(na, nb) - 1
+    rows = range(start, len(dy) - 1)
+    phi = np.array([np.concatenate([dy[k - i] for i in range(na)] + [du[k + 1 - j] for j in range(nb)]) for k in rows])
+    return phi, dy[start + 1:], start
+
+
+def arx_fit(dy, du, na: int, nb: int):
+    """Least-squares ARX coefficients: (A_1..A_na, B_1..B_nb), each 2x2, on std-scaled signals."""
+    phi, target, _ = arx_regressors(dy, du, na, nb)
+    p, m = dy.shape[1], du.shape[1]
+    sy = dy.std(axis=0)
+    sy[sy == 0.0] = 1.0
+    su = du.std(axis=0)
+    su[su == 0.0] = 1.0
+    col = np.concatenate([sy] * na + [su] * nb)
+    theta, *_ = np.linalg.lstsq(phi / col, target / sy, rcond=None)
+    theta = (theta / col[:, None]) * sy[None, :]  # back to physical units: target = phi @ theta
+    blocks = theta.T  # (p, na*p + nb*m)
+    A = [blocks[:, i * p:(i + 1) * p] for i in range(na)]
+    B = [blocks[:, na * p + j * m: na * p + (j + 1) * m] for j in range(nb)]
+    return A, B
+
+
+def arx_realisation(A_blocks, B_blocks):
+    """(A, B, C) of the ARX model in x(k) = [y(k), .., y(k-na+1), u(k-1), .., u(k-nb+1)], C = [I 0]."""
+    na, nb = len(A_blocks), len(B_blocks)
+    p, m = B_blocks[0].shape
+    n = na * p + (nb - 1) * m
+    A = np.zeros((n, n))
+    B = np.zeros((n, m))
+    A[:p, :na * p] = np.hstack(A_blocks)
+    if nb > 1:
+        A[:p, na * p:] = np.hstack(B_blocks[1:])
+    B[:p] = B_blocks[0]
+    for i in range(1, na):  # y(k-i) <- y(k-i+1)
+        A[i * p:(i + 1) * p, (i - 1) * p:i * p] = np.eye(p)
+    if nb > 1:
+        off = na * p
+        B[off:off + m] = np.eye(m)  # u(k-1) of the next state is u(k)
+        for j in range(1, nb - 1):
+            A[off + j * m:off + (j + 1) * m, off + (j - 1) * m:off + j * m] = np.eye(m)
+    C = np.zeros((p, n))
+    C[:, :p] = np.eye(p)
+    return A, B, C
+
+
+def _arx_state_rows(dy, du, na, nb):
+    """The realisation's state x(k) and its input u(k) = du[k+1] for k = start .. len-2, plus x(k+1)."""
+    start = max(na, nb) - 1
+    xs = np.array([np.concatenate([dy[k - i] for i in range(na)] + [du[k - j] for j in range(nb - 1)])
+                   for k in range(start, len(dy))])
+    return xs[:-1], du[start + 1:], xs[1:]
+
+
+def _free_run(A, B, C, x_first, u_rows):
+    state, out = x_first, np.empty((len(u_rows), C.shape[0]))
+    for i, row in enumerate(u_rows):
+        state = A @ state + B @ row
+        out[i] = C @ state
+    return out
+
+
+def identify_arx(y0, y, u0, u, holdout, settings) -> dict:
+    """Black-box model from the inputs and the two outputs (module doc): ARX with order selection."""
+    dy, du = y - y0, u - u0
+    n_rows = len(dy)
+    split = int(round((n_rows - 1) * (1.0 - holdout)))
+    est = int(round(split * 0.7))  # order selection: estimate on the first 70 % of the training part
+    candidates = []
+    for na in ARX_ORDERS:
+        for nb in ARX_ORDERS:
+            Ab, Bb = arx_fit(dy[:est + 1], du[:est + 1], na, nb)
+            A, B, C = arx_realisation(Ab, Bb)
+            xp, uk, xn = _arx_state_rows(dy[est - 3:split + 1], du[est - 3:split + 1], na, nb)
+            sim = _free_run(A, B, C, xp[0], uk)
+            spread = (xn @ C.T).std(axis=0)
+            err = float(np.mean(rms(xn @ C.T - sim) / np.where(spread > 0, spread, 1.0)))
+            stable = max(abs(np.linalg.eigvals(A))) < 1.0
+            rank = int(np.linalg.matrix_rank(C @ B))
+            candidates.append({"na": na, "nb": nb, "validation_free_run_nrmse": err, "stable": bool(stable),
+                               "rank_CB": rank})
+    usable = [c for c in candidates if c["stable"] and c["rank_CB"] == C.shape[0] and np.isfinite(c["validation_free_run_nrmse"])]
+    if not usable:
+        raise ValueError("no ARX order (na, nb in 1..3) gives a stable model with an invertible one-cycle gain CB; "
+                         "the engine may not respond to SOI and FQ within one cycle around this operating point")
+    best = min(c["validation_free_run_nrmse"] for c in usable)
+    chosen = min((c for c in usable if c["validation_free_run_nrmse"] <= ORDER_TOLERANCE * best),
+                 key=lambda c: (c["na"] + c["nb"], c["validation_free_run_nrmse"]))
+    na, nb = chosen["na"], chosen["nb"]
+    Ab, Bb = arx_fit(dy[:split + 1], du[:split + 1], na, nb)
+    A, B, C = arx_realisation(Ab, Bb)
+    # held out: cycles split .. end, the state started from measured lags
+    first = max(na, nb) - 1
+    xp, uk, xn = _arx_state_rows(dy[split - first:], du[split - first:], na, nb)
+    one_step, free_run = _held_out(A, B, xp, uk, xn)
+    one_step, free_run = one_step[:, :C.shape[0]], free_run[:, :C.shape[0]]
+    spread = xn[:, :C.shape[0]].std(axis=0)
+    states = [*OUTPUTS, *(f"{n}[k-{i}]" for i in range(1, na) for n in OUTPUTS),
+              *(f"{n}[k-{j}]" for j in range(1, nb) for n in INPUTS)]
+    units = {**{n: UNITS[n] for n in (*OUTPUTS, *INPUTS)},
+             **{s: UNITS[s.split("[")[0]] for s in states if "[" in s}}
+    x0 = np.concatenate([y0] * na + [u0] * (nb - 1))
+    scale_u = np.abs(np.array(ARX_PROCESS_STD))  # per output
+    process_std = list(ARX_PROCESS_STD) * na + [ARX_INPUT_STATE_STD * float(s) for s in scale_u] * (nb - 1)
+    return {
+        "description": f"Black-box design model (ARX, na = {na}, nb = {nb}) x(k+1) = A x(k) + B u(k), y = C x, in "
+                       "deviation variables; states are lagged outputs and inputs, not T_soc/P_soc; identified from "
+                       "the engine FMU's inputs and its CA50 and IMEP by `rcci-cosim linearize`.",
+        "states": states, "inputs": list(INPUTS), "outputs": list(OUTPUTS), "units": units,
+        "A": A.tolist(), "B": B.tolist(), "C": C.tolist(), "x0": x0.tolist(), "u0": u0.tolist(),
+        "physical_states": False, "process_std": process_std,
+        "timing": "x(k): outputs of engine cycle k; u(k): inputs applied in cycle k+1 (one cycle of loop delay)",
+        "identification": {
+            "method": "ARX least squares on std-scaled signals, orders na, nb in 1..3 chosen on a validation part "
+                      f"(last 30 % of the training cycles; smallest na + nb within {ORDER_TOLERANCE:g} x the best "
+                      "free-run error), realised with C = [I 0] so that CB = B_1",
+            **settings, "training_cycles": split, "held_out_cycles": len(uk),
+            "orders": {"na": na, "nb": nb}, "order_selection": candidates,
         },
-        "analysis": {
-            "eig_A": [[float(e.real), float(e.imag)] for e in eig],
-            "spectral_radius": float(max(abs(eig))),
-            "rank_CB": int(np.linalg.matrix_rank(CB)),
-            "cond_CB": float(np.linalg.cond(CB)),
-            "observability_rank": int(np.linalg.matrix_rank(obs)),
-        },
+        "fit": _fit_record(OUTPUTS, one_step, free_run, spread),
+        "analysis": _analysis(A, B, C),
     }
 
 
@@ -203,13 +424,19 @@ def write_model(model: dict, path) -> Path:
 def summary(model: dict) -> str:
     a, f = model["analysis"], model["fit"]
     eig = ", ".join(f"{re:.3f}{im:+.3f}j" if im else f"{re:.3f}" for re, im in a["eig_A"])
-    lines = [
+    p = len(model["outputs"])
+    ident = model.get("identification", {})
+    lines = []
+    if "orders" in ident:
+        lines.append(f"black-box ARX model, na = {ident['orders']['na']}, nb = {ident['orders']['nb']} "
+                     f"({len(model['states'])} states: {', '.join(model['states'])}); T_soc/P_soc not identified")
+    lines += [
         f"eig(A): {eig}  (spectral radius {a['spectral_radius']:.3f})",
-        f"rank(CB) = {a['rank_CB']} (relative degree one: {a['rank_CB'] == 2}), cond(CB) = {a['cond_CB']:.1f}",
+        f"rank(CB) = {a['rank_CB']} (relative degree one: {a['rank_CB'] == p}), cond(CB) = {a['cond_CB']:.1f}",
         f"observability rank of (A, C) = {a['observability_rank']} of {len(model['states'])}",
         "held-out prediction error (RMSE; free run also as fraction of the signal std):",
     ]
-    for n in model["states"]:
+    for n in f["one_step_rmse"]:
         lines.append(f"  {n:6s} one-step {f['one_step_rmse'][n]:9.4g}   free-run {f['free_run_rmse'][n]:9.4g}"
                      f"   ({f['free_run_nrmse'][n]:.3f} of std {f['held_out_std'][n]:.4g}) {UNITS[n]}")
     return "\n".join(lines)

@@ -235,7 +235,7 @@ def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optiona
 
     not_applied: Dict[str, List[str]] = {"plant": [], "controller": []}
     p_params, ignored = _plant_parameters(plant, scenario, overrides, strict, not_applied["plant"])
-    n_e = _engine_speed(plant, p_params, scenario)
+    n_e = plant_engine_speed(plant, p_params, scenario)
     c_values = controller_values(scenario, overrides, ctrl.has("N_e"), n_e,
                                  controller_has_delay=ctrl.has("delay_cycles"), loop_delay=DELAY[order])
     c_params = merge(ctrl.parameters(c_values, strict, not_applied["controller"]),
@@ -261,7 +261,7 @@ def cycle_seconds(plant_path, scenario: Scenario, overrides=None, links: Optiona
     """
     plant = SidePlan("plant", plant_path, links, description=parse_description(plant_path))
     p_params, _ = _plant_parameters(plant, scenario, overrides or {}, strict=False, set_strict=False)
-    return 120.0 / _engine_speed(plant, p_params, scenario)
+    return 120.0 / plant_engine_speed(plant, p_params, scenario)
 
 
 def _plant_parameters(plant: SidePlan, scenario: Scenario, overrides, strict: bool,
@@ -277,7 +277,7 @@ def _plant_parameters(plant: SidePlan, scenario: Scenario, overrides, strict: bo
     return params, ignored
 
 
-def _engine_speed(plant: SidePlan, params: Mapping[str, object], scenario: Scenario) -> float:
+def plant_engine_speed(plant: SidePlan, params: Mapping[str, object], scenario: Scenario) -> float:
     """N_e [rpm] of the cycle clock (:func:`cosim.scenario.engine_speed`), through the plant's map link."""
     given = params.get(plant.link("N_e").name)
     start = plant.start("N_e") if plant.has("N_e") else None

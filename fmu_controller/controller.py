@@ -88,6 +88,10 @@ Default settings (``ControllerSettings``) and why
 * Kalman: ``process_std = (0.5 CAD, 5 K, 20 kPa, 5 kPa)`` per cycle on (CA50, T_soc, P_soc, IMEP),
   ``meas_std = (1 CAD, 10 kPa)`` on (CA50, IMEP); ``dist_std = (0.05 CAD, 1 kPa)`` per-cycle random walk of
   the output disturbance (offset_free only).  Q = diag(process_std^2), R = diag(meas_std^2).
+  A model whose states are not these four (a black-box model, ``cosim.linearize.identify_arx``)
+  carries its own ``process_std`` (JSON key), used when the setting's length does not fit.
+* ``T_soc_est``/``P_soc_est`` come from the states named ``T_soc``/``P_soc``; a model without them
+  (black-box, no physical states) gives NaN there: no estimate, rather than a number that means nothing.
 * ``offset_free = False`` (as in the paper); True adds the output-disturbance estimate.
 * ``delay_cycles = 1``: loop delay assumed by the controller, in cycles from a measurement to the
   application of the command computed from it (1: Gauss-Seidel master; 2: Jacobi masters); an integer
@@ -269,8 +273,8 @@ class ControllerOutput:
     FQ: float             # mg/cycle
     CA50_adm: float       # admissible reference y~_d (PSSC) / target (DSMC), CAD aTDC
     IMEP_adm: float       # kPa
-    T_soc_est: float      # K
-    P_soc_est: float      # kPa
+    T_soc_est: float      # K (NaN: the model has no T_soc state)
+    P_soc_est: float      # kPa (NaN: the model has no P_soc state)
     status: int           # Status bits
     solve_time: float     # s, law computation (QP/SOCP incl. vector update; DSMC evaluation)
     message: str = ""
@@ -303,8 +307,9 @@ class CycleController:
         self._iy_imep = idx("output", "IMEP", 1)
         self._iu_soi = idx("input", "SOI", 0)
         self._iu_fq = idx("input", "FQ", 1)
-        self._ix_t = idx("state", "T_soc", 1 if n > 1 else None)
-        self._ix_p = idx("state", "P_soc", 2 if n > 2 else None)
+        # physical estimates only from states named so (a black-box model has none: NaN outputs)
+        self._ix_t = idx("state", "T_soc", None)
+        self._ix_p = idx("state", "P_soc", None)
         if len({self._iy_ca50, self._iy_imep}) != 2 or len({self._iu_soi, self._iu_fq}) != 2:
             raise ValueError("model outputs must contain CA50 and IMEP, inputs SOI and FQ (or be positional)")
 
@@ -343,6 +348,8 @@ class CycleController:
                              offset_weight=out_vec(s.offset_weight_CA50, s.offset_weight_IMEP),
                              reg=s.reg, solver_options=s.solver_options)
         pstd = np.asarray(_pair("process_std", s.process_std))
+        if pstd.size != n and "process_std" in model.meta:  # a model with other states carries its own
+            pstd = np.asarray(_pair("process_std", model.meta["process_std"]))
         if pstd.size != n:
             raise ValueError(f"process_std needs {n} values (one per state {model.states}), got {s.process_std!r}")
         self.kf = KalmanFilter(model.A, model.B, model.C, Q=pstd ** 2,
@@ -362,8 +369,8 @@ class CycleController:
                           float(s.ref_IMEP_range[0]), float(s.ref_IMEP_range[1]))
         self._u0f = (float(u0[self._iu_soi]), float(u0[self._iu_fq]))
         self._y0f = (float(y0[self._iy_ca50]), float(y0[self._iy_imep]))
-        self._x0t = float(x0[self._ix_t]) if self._ix_t is not None else 0.0
-        self._x0p = float(x0[self._ix_p]) if self._ix_p is not None else 0.0
+        self._x0t = float(x0[self._ix_t]) if self._ix_t is not None else math.nan
+        self._x0p = float(x0[self._ix_p]) if self._ix_p is not None else math.nan
         self._delay = int(s.delay_cycles)
         self._Ad = np.ascontiguousarray(model.A, dtype=float)   # prediction through pending commands
         self._Bd = np.ascontiguousarray(model.B, dtype=float)
@@ -690,8 +697,8 @@ class CycleController:
         if not (math.isfinite(ca) and math.isfinite(im)):
             ca, im = float(self._ref_last[iy_c]), float(self._ref_last[iy_i])
         xp = self.kf.x_post
-        t_soc = float(xp[self._ix_t]) + self._x0t if self._ix_t is not None else 0.0
-        p_soc = float(xp[self._ix_p]) + self._x0p if self._ix_p is not None else 0.0
+        t_soc = float(xp[self._ix_t]) + self._x0t if self._ix_t is not None else math.nan
+        p_soc = float(xp[self._ix_p]) + self._x0p if self._ix_p is not None else math.nan
         if not math.isfinite(t_soc):
             t_soc = self._x0t
         if not math.isfinite(p_soc):
@@ -711,7 +718,7 @@ def operating_point_output(model: LinearModel, settings: ControllerSettings) -> 
     """
     u = dict(zip(model.inputs, model.u0))
     y = dict(zip(model.outputs, model.y0))
-    x = dict(zip(model.states, model.x0))
+    x = {"T_soc": math.nan, "P_soc": math.nan, **dict(zip(model.states, model.x0))}
     s = settings
     return ControllerOutput(min(max(float(u["SOI"]), s.SOI_min), s.SOI_max),
                             min(max(float(u["FQ"]), s.FQ_min), s.FQ_max),
