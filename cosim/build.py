@@ -12,6 +12,7 @@ whole internal state (see "State contract" in :mod:`fmu_common.slave`).
 from __future__ import annotations
 
 import importlib
+import json
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -79,12 +80,15 @@ def package_dir(package: str) -> Path:
     return Path(importlib.import_module(package).__file__).parent
 
 
-def build_fmu(spec: FMUSpec, out_dir: Path = DEFAULT_OUT, start_values: Optional[Mapping[str, object]] = None) -> Path:
+def build_fmu(spec: FMUSpec, out_dir: Path = DEFAULT_OUT, start_values: Optional[Mapping[str, object]] = None,
+              model: Optional[Mapping[str, object]] = None) -> Path:
     """Build one FMU into ``out_dir``; raise RuntimeError if it does not validate.
 
     ``start_values`` (variable name -> value) builds a *variant*: the FMU's
     parameters start at these values instead of the code's defaults (see
-    :func:`build_variant`).
+    :func:`build_variant`). ``model`` (a controller's design model, JSON
+    dict) is bundled instead of ``models/rcci_linear.json`` (see
+    :func:`build_for_model`).
     """
     from pythonfmu.builder import FmuBuilder
 
@@ -97,6 +101,10 @@ def build_fmu(spec: FMUSpec, out_dir: Path = DEFAULT_OUT, start_values: Optional
             target = stage / "bundle" / package
             shutil.copytree(package_dir(package), target,
                             ignore=shutil.ignore_patterns("__pycache__", "*.pyc", spec.script))
+            if model is not None and package == "fmu_controller":
+                from fmu_controller.fmu_adapter import MODEL_IN_RESOURCES
+
+                (stage / "bundle" / MODEL_IN_RESOURCES).write_text(json.dumps(model, indent=2) + "\n")
             project_files.append(target)
         requirements = stage / "bundle" / "requirements.txt"
         requirements.write_text("".join(f"{r}\n" for r in spec.requirements))
@@ -128,6 +136,57 @@ def build(names: Optional[Iterable[str]] = None, out_dir: Path = DEFAULT_OUT) ->
     if unknown:
         raise ValueError(f"unknown FMU {', '.join(unknown)}; known: {', '.join(SPECS)}")
     return [build_fmu(SPECS[n], out_dir) for n in names]
+
+
+def design_start_values(model: Mapping[str, object]) -> dict:
+    """Controller parameter start values that follow a design model: its ``design`` input box and output
+    bounds (written by ``rcci-cosim linearize``); none for a model without them (our defaults apply)."""
+    design = model.get("design") or {}
+    values = {}
+    for port, key in (("SOI", "input_box"), ("FQ", "input_box"), ("CA50", "output_box"), ("IMEP", "output_box")):
+        box = (design.get(key) or {}).get(port)
+        if box is not None:
+            values[f"{port}_min"], values[f"{port}_max"] = float(box[0]), float(box[1])
+    return values
+
+
+def build_for_model(model_path, out_dir: Optional[Path] = None, names: Sequence[str] = OUR_CONTROLLERS) -> List[Path]:
+    """``rcci-cosim build --model MODEL.json``: our PSSC and DSMC FMUs designed on that model.
+
+    The model is checked first (it loads, and a PSSC and a DSMC with its
+    bounds can be built on it: relative degree one, a terminal set), then
+    bundled with its source recorded (``design_source``: file name and
+    SHA-256); the FMUs' operating point, output start values and terminal
+    set follow it, their bound parameters start at :func:`design_start_values`,
+    and their description names the model and its engine. Default folder:
+    ``models/fmu/<model stem>/``. ValueError for an unusable model.
+    """
+    import dataclasses
+
+    import numpy as np
+
+    from cosim.fmu_io import sha256
+    from fmu_controller.controller import ControllerSettings, CycleController
+    from fmu_controller.linear_model import LinearModel
+
+    model_path = Path(model_path)
+    if not model_path.is_file():
+        raise OSError(f"{model_path}: no such file")
+    try:
+        data = json.loads(model_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{model_path}: not valid JSON: {exc}") from None
+    lm = LinearModel.from_dict(data)
+    start = design_start_values(data)
+    settings = dataclasses.replace(ControllerSettings(), **start)
+    for law in ("pssc", "dsmc"):
+        try:
+            CycleController(lm, settings, law=law)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise ValueError(f"{model_path}: no {law.upper()} can be designed on this model: {exc}") from None
+    data = dict(data, design_source={"file": model_path.name, "sha256": sha256(model_path)})
+    out_dir = Path(out_dir) if out_dir is not None else DEFAULT_OUT / model_path.stem
+    return [build_fmu(SPECS[n], out_dir, start_values=start or None, model=data) for n in names]
 
 
 def fmpy_problems(path) -> List[str]:

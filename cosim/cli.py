@@ -13,7 +13,12 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
 
 def _build(args) -> int:
-    for path in build_mod.build(args.only, Path(args.out)):
+    if args.model:
+        paths = build_mod.build_for_model(args.model, Path(args.out) if args.out else None,
+                                          args.only or build_mod.OUR_CONTROLLERS)
+    else:
+        paths = build_mod.build(args.only, Path(args.out or build_mod.DEFAULT_OUT))
+    for path in paths:
         print(f"built {path}")
     return EXIT_OK
 
@@ -209,10 +214,15 @@ def parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    b = sub.add_parser("build", help="build our FMUs (default into models/fmu/)")
-    b.add_argument("--out", default=str(build_mod.DEFAULT_OUT), help="output folder (default: %(default)s)")
+    b = sub.add_parser("build", help="build our FMUs (default into models/fmu/); --model: PSSC and DSMC designed "
+                       "on another engine's model")
+    b.add_argument("--out", help=f"output folder (default: {build_mod.DEFAULT_OUT}, with --model "
+                   f"{build_mod.DEFAULT_OUT}/<model stem>)")
     b.add_argument("--only", nargs="+", metavar="NAME", choices=list(build_mod.SPECS),
-                   help=f"build only these ({', '.join(build_mod.SPECS)})")
+                   help=f"build only these ({', '.join(build_mod.SPECS)}; with --model: PSSC, DSMC)")
+    b.add_argument("--model", metavar="MODEL.json",
+                   help="design model (from `rcci-cosim linearize`): build the PSSC and DSMC FMUs on it, with its "
+                        "operating point, bounds and terminal set; the FMU description names the model and engine")
     b.set_defaults(func=_build)
 
     v = sub.add_parser("validate", help="fmpy validation plus the interface-contract check; exit 1 on any problem")

@@ -208,14 +208,22 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
     box = {n: [float(max(0.0, u0[i] - BOX_FACTOR * amplitude[i])) if n == "FQ" else
                float(u0[i] - BOX_FACTOR * amplitude[i]), float(u0[i] + BOX_FACTOR * amplitude[i])]
            for i, n in enumerate(INPUTS)}
-    model["design"] = {"input_box": box, "note": f"input box for a controller built on this model (rcci-cosim build "
-                                                 f"--model): the operating point +- {BOX_FACTOR:g} x the excitation "
-                                                 "amplitude"}
+    y0 = np.array(model["C"]) @ np.array(model["x0"])
+    model["design"] = {
+        "input_box": box,
+        "output_box": {"CA50": [float(y0[0] - CA50_MARGIN), float(y0[0] + CA50_MARGIN)],
+                       "IMEP": [float(IMEP_RANGE[0] * y0[1]), float(IMEP_RANGE[1] * y0[1])]},
+        "note": f"bounds of a controller built on this model (rcci-cosim build --model): inputs u0 +- {BOX_FACTOR:g} "
+                f"x the excitation amplitude (FQ >= 0), CA50 y0 +- {CA50_MARGIN:g} CAD, IMEP {IMEP_RANGE[0]:g}..."
+                f"{IMEP_RANGE[1]:g} x y0 (safety limits that do not bind in normal operation)"}
     return model
 
 
 #: input box of a controller built on the model: u0 +- BOX_FACTOR x the excitation amplitude
 BOX_FACTOR = 2.0
+#: its output bounds: CA50 y0 +- CA50_MARGIN [CAD], IMEP IMEP_RANGE x y0 (as wide as our defaults around our y0)
+CA50_MARGIN = 20.0
+IMEP_RANGE = (0.2, 2.0)
 
 
 def _held_out(A, B, test_prev, test_u, test_next):

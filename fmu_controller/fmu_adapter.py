@@ -22,7 +22,11 @@ One interface contract for both controllers:
   filter's ``process_std_*``, ``meas_std_*``, ``dist_std_*`` per output.
 
 The linear design model is bundled as ``fmu_controller/data/rcci_linear.json``
-in the FMU's resources and read from this instance's resources folder. Timing follows the plant (:mod:`fmu_common.slave`):
+in the FMU's resources and read from this instance's resources folder
+(``rcci-cosim build --model M.json`` bundles another model under that name;
+the FMU's description names the model and the engine it was identified
+from). A model without T_soc/P_soc states (black-box) gives NaN
+``T_soc_est``/``P_soc_est``: no estimate. Timing follows the plant (:mod:`fmu_common.slave`):
 when a cycle end lies inside a ``doStep``, the controller reads its inputs
 (the measurement of the cycle just completed) and publishes the commands
 for the next cycle. A step spanning several cycles acts once, with a logged
@@ -68,8 +72,8 @@ OUTPUTS = {
     "FQ": ("fuel quantity command for the next cycle [mg/cycle]", "mg"),
     "CA50_adm": ("admissible CA50 reference y~_d (Eq. 20) [CAD aTDC]", "CAD"),
     "IMEP_adm": ("admissible IMEP reference y~_d (Eq. 20) [kPa]", "kPa"),
-    "T_soc_est": ("Kalman estimate of T_soc [K]", "K"),
-    "P_soc_est": ("Kalman estimate of P_soc [kPa]", "kPa"),
+    "T_soc_est": ("Kalman estimate of T_soc [K]; NaN if the design model has no T_soc state", "K"),
+    "P_soc_est": ("Kalman estimate of P_soc [kPa]; NaN if the design model has no P_soc state", "kPa"),
     "solve_time": ("wall-clock time of the last control computation [s]", "s"),
 }
 #: parameter -> (description, unit); types follow ControllerSettings' defaults
@@ -140,6 +144,10 @@ class ControllerSlave(CycleSlave):
         # not Path(__file__): a second instance in the same process shares the first
         # one's cached modules, whose files may live in another (removed) folder
         self._model = LinearModel.from_json(Path(self.resources) / MODEL_IN_RESOURCES)
+        cls = type(self)  # pythonfmu writes the class attribute into modelDescription.xml
+        if "_law_description" not in cls.__dict__:
+            cls._law_description = cls.description
+        cls.description = design_description(cls._law_description, self._model)
         defaults = ControllerSettings()
         for name in (*PARAMETERS, *LATER_PARAMETERS):
             setattr(self, name, getattr(defaults, _field(name)))
@@ -231,6 +239,17 @@ class ControllerSlave(CycleSlave):
             controller.set_state(state["controller"])
         self._controller, self._clock, self._cycle, self._warned_multi = controller, clock, cycle, warned
 
+    def to_xml(self, model_options=dict()):  # noqa: B006 (pythonfmu's signature)
+        """As CycleSlave's, but an output starting at NaN (no estimate: a black-box design model) is
+        ``initial="calculated"`` without a start value (XML has no NaN; FMI 2.0 allows no start there)."""
+        root = super().to_xml(model_options)
+        for sv in root.find("ModelVariables").findall("ScalarVariable"):
+            real = sv.find("Real")
+            if sv.get("causality") == "output" and real is not None and real.get("start", "").lower() == "nan":
+                del real.attrib["start"]
+                sv.set("initial", "calculated")
+        return root
+
     def _publish(self, out) -> None:
         for name in OUTPUTS:
             setattr(self, name, float(getattr(out, name)))
@@ -245,6 +264,20 @@ def _item_setter(values: list, j: int):
     def set_item(v):
         values[j] = v
     return set_item
+
+
+def design_description(law: str, model: LinearModel) -> str:
+    """The FMU's description: the law, the bundled design model and the engine it was identified from."""
+    source = model.meta.get("design_source") or {}
+    plant = model.meta.get("plant") or {}
+    text = f"{law}; design model {source.get('file', MODEL_IN_RESOURCES.name)}"
+    if plant.get("model_name"):
+        text += f" identified from the engine FMU {plant['model_name']}"
+        if plant.get("guid"):
+            text += f" (GUID {plant['guid']})"
+    if model.meta.get("physical_states") is False:
+        text += "; black-box states: T_soc_est and P_soc_est are NaN"
+    return text
 
 
 def _field(parameter: str) -> str:
