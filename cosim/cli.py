@@ -25,16 +25,29 @@ def _build(args) -> int:
 
 def _validate(args) -> int:
     from cosim import contract
-    from cosim.fmu_io import parse_description
+    from cosim.fmu_io import binary_info, fmi_major, parse_description
     from cosim.scenario import load_map
+    from cosim.units import undefined_common_unit
 
     md = parse_description(args.fmu)  # unreadable: exit 2; a wrong FMI version is a problem below
     cmap = load_map(args.map) if args.map else {}
     kind = contract.guess_contract(md, cmap) if args.contract == "auto" else args.contract
-    problems = [f"fmpy: {p}" for p in build_mod.fmpy_problems(args.fmu)]
+    fmpy_found = build_mod.fmpy_problems(args.fmu)
+    notes = [f"note: fmpy: {p} (read as the common unit {undefined_common_unit(p)!r}, see cosim/units.py)"
+             for p in fmpy_found if undefined_common_unit(p)]
+    problems = [f"fmpy: {p}" for p in fmpy_found if not undefined_common_unit(p)]
     problems += [f"{kind} contract: {p}" for p in contract.interface_problems(md, kind, cmap.get(kind))]
-    for p in problems:
-        print(p)
+    if md.coSimulation is not None and fmi_major(md) in ("2", "3"):
+        info = binary_info(args.fmu, md)  # no binary for this platform and no way to compile one: exit 2
+        if info["compiled_from_sources"]:
+            notes.append(f"note: no {info['platform']} binary shipped; compiled from its sources/ into {info['cache']}")
+    if not problems:
+        for port, c in contract.conversions(md, kind, cmap.get(kind)).items():
+            if c.source != "identity":
+                notes.append(f"unit conversion: {port} [{c.contract_unit}] = {c.scale:g} * FMU [{c.fmu_unit}]"
+                             + (f" + {c.offset:g}" if c.offset else "") + f" ({'from the map' if c.source == 'map' else 'by unit meaning'})")
+    for line in notes + problems:
+        print(line)
     via = f", through {args.map}" if args.map else ""
     print(f"{args.fmu}: {len(problems)} problem(s) (fmpy validation + {kind} interface contract{via})")
     return EXIT_FAIL if problems else EXIT_OK

@@ -22,6 +22,11 @@ first) and ``plant``, and:
   engine cycle, ``h = 120/N_e`` s) and the cycle count in an annotation
   (``type="org.rcci-cosim.experiment"``): SSP 1.0 has no step-size attribute.
 
+FMI 3.0: refused with a one-line error (exit 2). The SSD schema would take
+an FMI 3.0 component (its type is a MIME string), but fmpy.ssp 0.3.32, which
+runs the file, instantiates FMI 1.0 and 2.0 components only, and SSP 1.0
+predates FMI 3.0.
+
 Targets: SSP 1.0 has no time tables, so the exported loop runs with constant
 targets: those of one cycle of the scenario (``--target-cycle``, default 1).
 They are start values of the controller inputs and not connectors, so a
@@ -128,7 +133,7 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
            overrides: Optional[Mapping[str, Mapping[str, object]]] = None, target_cycle: int = 1,
            t0: float = 0.0) -> Export:
     """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``."""
-    from cosim.fmu_io import FMUError
+    from cosim.fmu_io import FMUError, fmi_major
     from cosim.plan import make_plan
 
     plant, controller, out = Path(plant), Path(controller), Path(out)
@@ -137,6 +142,12 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
     # fmpy.ssp and cosim.ssp.simulate step Jacobi: two cycles of loop delay
     plan = make_plan(plant, controller, scenario, order="jacobi", overrides=overrides, cycles=cycles, t0=t0)
     mds = {"plant": plan.plant.description, "controller": plan.controller.description}
+    for role, md in mds.items():
+        if fmi_major(md) != "2":
+            raise ValueError(f"{role} FMU {getattr(plan, role).path}: FMI {md.fmiVersion}: the SSP 1.0 export takes "
+                             "FMI 2.0 components only (SSP 1.0 is of the FMI 2.0 era, and fmpy.ssp 0.3.32, which "
+                             "runs and checks the exported file, instantiates FMI 1.0/2.0 components only); "
+                             "co-simulate it with `rcci-cosim run` instead")
     variables = {"plant": plan.plant.variables, "controller": plan.controller.variables}
     h, n_cycles = plan.h, plan.cycles
     notes: List[str] = []

@@ -31,6 +31,7 @@ Common engine units used for undefined units (angles in ``rad`` exponents,
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Dict, Mapping, Optional, Tuple
 
@@ -157,3 +158,13 @@ def link_conversion(model_description, variable, contract_unit: Optional[str], p
 def describe(conversions: Mapping[str, Conversion]) -> Dict[str, dict]:
     """The non-trivial conversions of a side, JSON-ready (for the run metadata)."""
     return {k: c.record() for k, c in conversions.items() if c.source != "identity"}
+
+
+_UNDEFINED = re.compile(r'The unit "(?P<unit>[^"]+)" of variable "[^"]+" \(line \d+\) is not defined')
+
+
+def undefined_common_unit(fmpy_problem: str) -> Optional[str]:
+    """The unit of an fmpy validation problem "The unit X of variable Y is not defined" if X is in
+    :data:`COMMON` (the master reads it by meaning: a note, not a problem), else None."""
+    found = _UNDEFINED.search(fmpy_problem)
+    return found.group("unit") if found and found.group("unit") in COMMON else None

@@ -17,6 +17,7 @@ IMEP. The same source builds as FMI 2.0 and FMI 3.0 (:func:`build`).
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from tests.cfmu import Var, build_fmu
@@ -51,9 +52,16 @@ N_e = "speed"
 """
 
 
-def build(out_dir, fmi_version: str = "2.0", **kwargs) -> Path:
-    """``out_dir/ForeignEngine.fmu`` (pass ``binaries=()`` and ``sources=True`` for a source-only FMU)."""
-    return build_fmu(out_dir, NAME, VARIABLES, init=INIT, step=STEP, fmi_version=fmi_version, extra_slots=2,
+#: the contract names of the map's renames (for a twin that needs no map)
+CONTRACT_NAMES = {"soi_deg": "SOI", "fuel_mg": "FQ", "ca50_deg": "CA50", "imep_bar": "IMEP", "speed": "N_e"}
+
+
+def build(out_dir, fmi_version: str = "2.0", contract_names: bool = False, **kwargs) -> Path:
+    """``out_dir/ForeignEngine.fmu`` (pass ``binaries=()`` and ``sources=True`` for a source-only FMU);
+    ``contract_names``: the same engine under the contract's names (units still deg, bar, 1/min)."""
+    variables = [replace(v, name=CONTRACT_NAMES.get(v.name, v.name)) for v in VARIABLES] if contract_names \
+        else VARIABLES
+    return build_fmu(out_dir, NAME, variables, init=INIT, step=STEP, fmi_version=fmi_version, extra_slots=2,
                      step_size=120.0 / 1500.0, **kwargs)
 
 
