@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from tests.cfmu import Var, build_fmu
+from cfmu import Var, build_fmu
 
 NAME = "ForeignEngine"
 VARIABLES = [

@@ -1,0 +1,219 @@
+"""Bring your own engine (issue 8): a C engine FMU, not ours, through the CLI as a user types it.
+
+The engine (tests/foreign_engine.py) has its own names, units deg and bar
+without UnitDefinitions, another operating point and gains, cycle-to-cycle
+coupling and only CA50/IMEP as outputs. With a map of plain renames:
+validate -> linearize (black-box ARX) -> build --model -> run, FMI 2.0 and
+its FMI 3.0 twin; platform and source-FMU handling; scenario keys a
+third-party controller lacks.
+"""
+from __future__ import annotations
+
+import json
+import math
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy.util import read_csv
+
+import foreign_engine as fe
+from cfmu import Var, build_fmu, compiler
+from cosim.cli import main
+
+pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler")
+
+# a step scenario inside the engine's reachable range (the built PSSC's box: SOI 13-37 deg, FQ 26-34 mg)
+STEP = """name = "foreign_step"
+cycles = 60
+[operating]
+N_e = 1500.0
+[targets]
+CA50 = [[1, 12.0], [16, 10.0], [31, 13.0], [46, 11.0]]
+IMEP = [[1, 800.0], [16, 850.0], [31, 760.0], [46, 820.0]]
+"""
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    d = tmp_path_factory.mktemp("foreign")
+    (d / "step.toml").write_text(STEP)
+    fe.write_map(d)
+    return d
+
+
+@pytest.fixture(scope="module")
+def engines(work):
+    return {v: fe.build(work / f"fmi{v[0]}", v) for v in ("2.0", "3.0")}
+
+
+@pytest.fixture(scope="module")
+def designed(work, engines):
+    """linearize --map, then build --model (the acceptance chain), once for the module."""
+    model = work / "foreign.json"
+    assert main(["linearize", "--plant", str(engines["2.0"]), "--map", str(work / "foreign_map.toml"),
+                 "--out", str(model)]) == 0
+    assert main(["build", "--model", str(model), "--out", str(work / "ctl")]) == 0
+    return model, work / "ctl" / "PSSC.fmu", work / "ctl" / "DSMC.fmu"
+
+
+def _run(work, plant, controller, out, *extra):
+    args = ["run", str(work / "step.toml"), "--plant", str(plant), "--map", str(work / "foreign_map.toml"),
+            "--out", str(out), *extra]
+    if controller is not None:
+        args += ["--controller", str(controller)]
+    assert main(args) == 0
+    return read_csv(str(next(out.glob("*.csv")) if controller is None else out / "PSSC.csv")), \
+        json.loads((out / "PSSC.json").read_text())
+
+
+def _errors(rows):
+    return (float(np.mean(np.abs(rows["CA50"] - rows["CA50_ref"]))),
+            float(np.mean(np.abs(rows["IMEP"] - rows["IMEP_ref"]))))
+
+
+def test_validate_with_a_map_of_plain_renames_passes(work, engines, capsys):
+    for fmu in engines.values():
+        assert main(["validate", str(fmu), "--map", str(work / "foreign_map.toml")]) == 0
+        out = capsys.readouterr().out
+        assert "0 problem(s)" in out and "unit conversion: IMEP [kPa] = 100 * FMU [bar] (by unit meaning)" in out
+        assert 'note: fmpy: The unit "deg" of variable "soi_deg"' in out  # undefined, read by meaning
+
+
+def test_linearize_identifies_a_black_box_model(designed, engines):
+    model = json.loads(designed[0].read_text())
+    assert model["physical_states"] is False and model["states"][:2] == ["CA50", "IMEP"]
+    assert model["analysis"]["rank_CB"] == 2 and model["analysis"]["spectral_radius"] < 1.0
+    plant = model["plant"]
+    assert plant["model_name"] == "ForeignEngine" and plant["fmi_version"] == "2.0"
+    assert plant["guid"] and len(plant["sha256"]) == 64 and plant["map"]["IMEP"]["name"] == "imep_bar"
+    assert plant["unit_conversions"]["IMEP"]["scale"] == 100.0
+    assert model["u0"] == [25.0, 30.0] and np.allclose(np.array(model["C"]) @ model["x0"], [12.0, 800.0])
+    fit = model["fit"]
+    assert fit["free_run_nrmse"]["CA50"] < 0.05 and fit["free_run_nrmse"]["IMEP"] < 0.05, fit
+    assert len(model["identification"]["order_selection"]) == 9
+
+
+def test_identified_model_reproduces_the_plant_on_fresh_excitation(designed, engines, work):
+    """Fed with new excitation data (another seed), the model's free run matches the plant to the accuracy
+    linearize reported on its held-out data."""
+    from cosim import linearize as lin
+    from fmu_controller.linear_model import LinearModel
+    from cosim.scenario import load_map
+
+    lm = LinearModel.from_json(designed[0])
+    side = lin.plant_side(engines["2.0"], load_map(work / "foreign_map.toml")["plant"])
+    u = lin.excitation(400, lm.u0, np.array([6.0, 2.0]), seed=7)
+    y0, y = lin.collect(side, u, lm.u0, 40, None, lin.OUTPUTS)
+    x = lm.x0 - lm.x0  # settled: every lag at the operating point
+    sim = []
+    for row in u:  # the row applied in the next cycle produces that cycle's outputs
+        x = lm.A @ x + lm.B @ (row - lm.u0)
+        sim.append(lm.C @ x + lm.y0)
+    err = np.sqrt(np.mean((y - np.array(sim)) ** 2, axis=0))
+    print(f"fresh excitation (seed 7, 400 cycles): free-run RMSE CA50 {err[0]:.3g} CAD, IMEP {err[1]:.3g} kPa")
+    reported = json.loads(designed[0].read_text())["fit"]["free_run_rmse"]
+    assert err[0] <= 2 * reported["CA50"] + 1e-6 and err[1] <= 2 * reported["IMEP"] + 0.2, (err, reported)
+
+
+def test_build_model_pssc_tracks_the_foreign_engine(designed, engines, work, capsys):
+    _, pssc, dsmc = designed
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+
+    for fmu in (pssc, dsmc):
+        assert validate_fmu(str(fmu)) == []
+        md = read_model_description(str(fmu))
+        assert "design model foreign.json identified from the engine FMU ForeignEngine" in md.description
+    rows, meta = _run(work, engines["2.0"], pssc, work / "built")
+    ca50, imep = _errors(rows)
+    print(f"built PSSC on the foreign engine: CA50 mean |error| {ca50:.3f} CAD, IMEP {imep:.2f} kPa")
+    assert ca50 < 0.5 and imep < 15.0, (ca50, imep)
+    assert all(int(s) & (4 | 8 | 64) == 0 for s in rows["status"])  # no solver failure / fallback
+    assert rows["SOI"].min() >= 13.0 and rows["SOI"].max() <= 37.0
+    assert rows["FQ"].min() >= 26.0 and rows["FQ"].max() <= 34.0
+    assert np.isnan(rows["T_soc_est"]).all() and np.isnan(rows["P_soc_est"]).all()  # no physical estimate
+    conv = meta["fmus"]["plant"]["unit_conversions"]
+    assert conv["IMEP"] == {"fmu_unit": "bar", "contract_unit": "kPa", "scale": 100.0, "offset": 0.0, "by": "units"}
+    assert meta["h"] == pytest.approx(0.08) and meta["fmus"]["plant"]["binary"]["compiled_from_sources"] is False
+    # our PSSC (designed on models/rcci_linear.json) on the same engine and scenario: worse
+    ours, _ = _run(work, engines["2.0"], None, work / "ours")
+    o_ca50, o_imep = _errors(ours)
+    print(f"our rcci_linear.json PSSC on the foreign engine: CA50 {o_ca50:.3f} CAD, IMEP {o_imep:.2f} kPa")
+    assert o_ca50 > 2 * ca50 and o_imep > 2 * imep
+
+
+def test_fmi3_twin_gives_the_fmi2_trajectory(designed, engines, work):
+    a, _ = _run(work, engines["2.0"], designed[1], work / "twin2")
+    b, meta = _run(work, engines["3.0"], designed[1], work / "twin3")
+    assert meta["fmus"]["plant"]["fmiVersion"] == "3.0"
+    for name in a.dtype.names:
+        x, y = a[name].astype(float), b[name].astype(float)
+        assert np.array_equal(np.isnan(x), np.isnan(y)), name
+        ok = ~np.isnan(x)
+        assert np.max(np.abs(x[ok] - y[ok]), initial=0.0) <= 1e-9, name
+
+
+def test_fmi3_twin_with_contract_names_runs_with_our_pssc(work, capsys):
+    """No map at all: an FMI 3.0 engine named like the contract, units deg/bar converted by meaning."""
+    fmu = fe.build(work / "named3", "3.0", contract_names=True)
+    assert main(["run", str(work / "step.toml"), "--plant", str(fmu), "--out", str(work / "named3" / "run"),
+                 "--cycles", "5"]) == 0
+    meta = json.loads((work / "named3" / "run" / "PSSC.json").read_text())
+    assert meta["fmus"]["plant"]["unit_conversions"]["IMEP"]["scale"] == 100.0
+    assert main(["export-ssp", str(work / "step.toml"), "--plant", str(fmu), "--out", str(work / "x.ssp")]) == 2
+    err = capsys.readouterr().err
+    assert "FMI 3.0: the SSP 1.0 export takes FMI 2.0 components only" in err and "Traceback" not in err
+
+
+def _one_line_exit_2(argv, capsys, *texts):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    for text in texts:
+        assert text in err, err
+
+
+def test_windows_only_fmu_is_refused_naming_its_platforms(work, capsys):
+    fmu = fe.build(work / "win", "2.0", binaries=("win64",))
+    argv = ["run", str(work / "step.toml"), "--plant", str(fmu), "--map", str(work / "foreign_map.toml"),
+            "--out", str(work / "win" / "run")]
+    _one_line_exit_2(argv, capsys, "no binary for this platform (linux64); it has binaries for: win64")
+    _one_line_exit_2(["validate", str(fmu), "--map", str(work / "foreign_map.toml")], capsys, "win64")
+    _one_line_exit_2(["linearize", "--plant", str(fmu), "--map", str(work / "foreign_map.toml"),
+                      "--out", str(work / "win" / "m.json")], capsys, "win64")
+
+
+def test_source_fmu_compiles_once_or_is_refused_without_a_compiler(work, capsys, monkeypatch, tmp_path):
+    fmu = fe.build(work / "src", "3.0", binaries=("x86_64-windows",), sources=True)
+    monkeypatch.setenv("RCCI_COSIM_CACHE", str(tmp_path / "cache"))
+    argv = ["run", str(work / "step.toml"), "--plant", str(fmu), "--map", str(work / "foreign_map.toml"),
+            "--out", str(work / "src" / "run"), "--cycles", "5"]
+    monkeypatch.setenv("CC", "no-such-compiler")
+    _one_line_exit_2(argv, capsys, "no binary for this platform (x86_64-linux)", "x86_64-windows",
+                     "ships sources/, but no C compiler")
+    monkeypatch.delenv("CC")
+    assert main(argv) == 0
+    binary = json.loads((work / "src" / "run" / "PSSC.json").read_text())["fmus"]["plant"]["binary"]
+    assert binary["compiled_from_sources"] is True and binary["cache"].startswith(str(tmp_path / "cache"))
+    assert len(list((tmp_path / "cache" / "compiled").iterdir())) == 1  # once, by SHA-256
+    monkeypatch.setenv("CC", "no-such-compiler")  # the cache needs no compiler any more
+    assert main(argv) == 0
+
+
+def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path, capsys):
+    """fig2's [controller] FQ_min with a C controller without that parameter: one warning, recorded; --strict: 2."""
+    variables = [Var("CA50", "input", start=5.6, unit="CAD"), Var("IMEP", "input", start=599.0, unit="kPa"),
+                 Var("CA50_ref", "input", start=5.6, unit="CAD"), Var("IMEP_ref", "input", start=599.0, unit="kPa"),
+                 Var("SOI", "output", start=40.0, unit="CAD"), Var("FQ", "output", start=18.0, unit="mg")]
+    step = ("v[4] += 0.5 * (v[2] - v[0]); v[5] += 0.01 * (v[3] - v[1]);"
+            "v[4] = fmin(60, fmax(20, v[4])); v[5] = fmin(24, fmax(15, v[5])); return 0;")
+    ctrl = build_fmu(tmp_path, "IntegralCtrl", variables, step=step)
+    argv = ["run", "fig2", "--plant", str(built("RCCIEngine")), "--controller", str(ctrl), "--cycles", "5",
+            "--out", str(tmp_path / "run")]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "warning: scenario fig2: [controller] FQ_min not applied: controller FMU IntegralCtrl.fmu" in err
+    meta = json.loads((tmp_path / "run" / "IntegralCtrl.json").read_text())
+    assert meta["scenario_keys_not_applied"] == {"controller": ["FQ_min"]} and meta["completed"]
+    _one_line_exit_2(argv + ["--strict"], capsys, "IntegralCtrl.fmu: has no variable 'FQ_min'")
