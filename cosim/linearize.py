@@ -36,7 +36,8 @@ Engines exposing only CA50 and IMEP (no T_soc, P_soc) get a black-box model
 
 (deviation variables, the indexing above), orders na, nb in 1..3 chosen on
 a validation part of the training data (the smallest order whose free-run
-error is within :data:`ORDER_TOLERANCE` of the best), realised in the
+error is within :data:`ORDER_TOLERANCE` x, or :data:`ORDER_FLOOR` of, the
+best), realised in the
 state x(k) = [y(k), ..., y(k-na+1), u(k-1), ..., u(k-nb+1)] with C = [I 0].
 Then CB = B_1, the one-cycle input gain: relative degree one exactly when
 B_1 is invertible (checked: ``analysis.rank_CB``), as the sliding design
@@ -284,6 +285,8 @@ def _identify_physical(x0, x, u0, u, holdout, settings) -> dict:
 ARX_ORDERS = (1, 2, 3)
 #: order selection: the smallest (na + nb) whose validation free-run error is within this factor of the best
 ORDER_TOLERANCE = 1.05
+#: ... or within this absolute free-run NRMSE of it (exact data: every order above the true one fits to round-off)
+ORDER_FLOOR = 1e-3
 #: Kalman process noise per cycle of the output blocks (CA50 [CAD], IMEP [kPa]): the RCCI model's defaults
 ARX_PROCESS_STD = (0.5, 5.0)
 #: relative process noise of the input-lag states (known exactly; nonzero keeps the filter Riccati well posed)
@@ -378,7 +381,7 @@ def identify_arx(y0, y, u0, u, holdout, settings) -> dict:
         raise ValueError("no ARX order (na, nb in 1..3) gives a stable model with an invertible one-cycle gain CB; "
                          "the engine may not respond to SOI and FQ within one cycle around this operating point")
     best = min(c["validation_free_run_nrmse"] for c in usable)
-    chosen = min((c for c in usable if c["validation_free_run_nrmse"] <= ORDER_TOLERANCE * best),
+    chosen = min((c for c in usable if c["validation_free_run_nrmse"] <= ORDER_TOLERANCE * best + ORDER_FLOOR),
                  key=lambda c: (c["na"] + c["nb"], c["validation_free_run_nrmse"]))
     na, nb = chosen["na"], chosen["nb"]
     Ab, Bb = arx_fit(dy[:split + 1], du[:split + 1], na, nb)
@@ -407,7 +410,7 @@ def identify_arx(y0, y, u0, u, holdout, settings) -> dict:
         "identification": {
             "method": "ARX least squares on std-scaled signals, orders na, nb in 1..3 chosen on a validation part "
                       f"(last 30 % of the training cycles; smallest na + nb within {ORDER_TOLERANCE:g} x the best "
-                      "free-run error), realised with C = [I 0] so that CB = B_1",
+                      f"free-run NRMSE + {ORDER_FLOOR:g}), realised with C = [I 0] so that CB = B_1",
             **settings, "training_cycles": split, "held_out_cycles": len(uk),
             "orders": {"na": na, "nb": nb}, "order_selection": candidates,
         },

@@ -1,0 +1,70 @@
+"""Black-box identification (cosim.linearize.identify_arx): orders, realisation with CB = B_1, and a
+controller that runs on the non-physical states and says it has no T_soc/P_soc estimate."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cosim import linearize as lin
+from fmu_controller.controller import ControllerSettings, CycleController
+from fmu_controller.linear_model import LinearModel
+
+A1 = np.array([[0.4, 0.002], [-1.0, 0.2]])
+A2 = np.array([[0.1, 0.0], [0.5, -0.1]])
+B1 = np.array([[-0.3, 0.1], [2.0, 25.0]])
+B2 = np.array([[0.05, -0.02], [1.0, 3.0]])
+Y0, U0 = np.array([12.0, 800.0]), np.array([25.0, 30.0])
+
+
+def _simulate(u, noise=0.0, seed=0):
+    """A known ARX(2, 2) plant in the module's indexing: row k of u produces y[k]."""
+    rng = np.random.default_rng(seed)
+    du = u - U0
+    dy = np.zeros((len(u), 2))
+    for k in range(len(u)):
+        prev = dy[k - 1] if k >= 1 else 0 * Y0
+        prev2 = dy[k - 2] if k >= 2 else 0 * Y0
+        uprev = du[k - 1] if k >= 1 else 0 * U0
+        dy[k] = A1 @ prev + A2 @ prev2 + B1 @ du[k] + B2 @ uprev + noise * rng.standard_normal(2)
+    return Y0 + dy
+
+
+def _identify(noise=0.0):
+    u = lin.excitation(1500, U0, np.array([6.0, 2.0]), seed=3)
+    return lin.identify_arx(Y0, _simulate(u, noise), U0, u, 1 / 3, {"cycles": 1500})
+
+
+def test_recovers_a_known_arx_model_with_cb_equal_b1():
+    model = _identify()
+    assert model["identification"]["orders"] == {"na": 2, "nb": 2}
+    A, B, C = (np.array(model[k]) for k in ("A", "B", "C"))
+    np.testing.assert_allclose(C @ B, B1, atol=1e-9)
+    np.testing.assert_allclose(A[:2, :2], A1, atol=1e-9)
+    np.testing.assert_allclose(A[:2, 2:4], A2, atol=1e-9)
+    np.testing.assert_allclose(A[:2, 4:6], B2, atol=1e-9)
+    assert model["analysis"]["rank_CB"] == 2
+    assert max(model["fit"]["free_run_rmse"].values()) < 1e-8
+    assert model["states"] == ["CA50", "IMEP", "CA50[k-1]", "IMEP[k-1]", "SOI[k-1]", "FQ[k-1]"]
+    assert len(model["process_std"]) == 6
+
+
+def test_noisy_data_still_gives_a_usable_model_and_reports_its_error():
+    model = _identify(noise=0.3)
+    assert model["analysis"]["rank_CB"] == 2 and model["analysis"]["spectral_radius"] < 1
+    np.testing.assert_allclose(np.array(model["C"]) @ np.array(model["B"]), B1, rtol=0.05, atol=0.05)
+    assert 0.2 < model["fit"]["one_step_rmse"]["CA50"] < 0.45  # the noise level, on held-out data
+
+
+def test_controller_runs_on_the_black_box_model_without_physical_estimates():
+    model = _identify()
+    lm = LinearModel.from_dict(model)
+    s = ControllerSettings(SOI_min=13, SOI_max=37, FQ_min=26, FQ_max=34, IMEP_min=160, IMEP_max=1600,
+                           CA50_min=-8, CA50_max=32)
+    for law in ("pssc", "dsmc"):
+        c = CycleController(lm, s, law=law)
+        first = c.initial_output()
+        assert math.isnan(first.T_soc_est) and math.isnan(first.P_soc_est)
+        out = c.step(12.0, 800.0, 10.0, 850.0)
+        assert out.status == 0 and math.isnan(out.T_soc_est) and math.isnan(out.P_soc_est)
+        assert 13 <= out.SOI <= 37 and 26 <= out.FQ <= 34
