@@ -116,7 +116,7 @@ def test_identified_model_reproduces_the_plant_on_fresh_excitation(designed, eng
     assert err[0] <= 2 * reported["CA50"] + 1e-6 and err[1] <= 2 * reported["IMEP"] + 0.2, (err, reported)
 
 
-def test_build_model_pssc_tracks_the_foreign_engine(designed, engines, work, capsys):
+def test_build_model_pssc_tracks_the_foreign_engine(designed, engines, work, built, capsys):
     _, pssc, dsmc = designed
     from fmpy import read_model_description
     from fmpy.validation import validate_fmu
@@ -136,9 +136,17 @@ def test_build_model_pssc_tracks_the_foreign_engine(designed, engines, work, cap
     conv = meta["fmus"]["plant"]["unit_conversions"]
     assert conv["IMEP"] == {"fmu_unit": "bar", "contract_unit": "kPa", "scale": 100.0, "offset": 0.0, "by": "units"}
     assert meta["h"] == pytest.approx(0.08) and meta["fmus"]["plant"]["binary"]["compiled_from_sources"] is False
-    # our PSSC (designed on models/rcci_linear.json) on the same engine and scenario: worse
-    ours, _ = _run(work, engines["2.0"], None, work / "ours")
-    o_ca50, o_imep = _errors(ours)
+    # our PSSC (designed on models/rcci_linear.json) on the same engine and scenario: worse. In its own
+    # process: pythonfmu FMUs sharing a script name share its first-loaded module (README, fmi-notes)
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "cosim", "run", str(work / "step.toml"), "--plant",
+                           str(engines["2.0"]), "--map", str(work / "foreign_map.toml"), "--controller", str(built("PSSC")),
+                           "--out", str(work / "ours")],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    o_ca50, o_imep = _errors(read_csv(str(work / "ours" / "PSSC.csv")))
     print(f"our rcci_linear.json PSSC on the foreign engine: CA50 {o_ca50:.3f} CAD, IMEP {o_imep:.2f} kPa")
     assert o_ca50 > 2 * ca50 and o_imep > 2 * imep
 
