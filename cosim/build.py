@@ -138,18 +138,6 @@ def build(names: Optional[Iterable[str]] = None, out_dir: Path = DEFAULT_OUT) ->
     return [build_fmu(SPECS[n], out_dir) for n in names]
 
 
-def design_start_values(model: Mapping[str, object]) -> dict:
-    """Controller parameter start values that follow a design model: its ``design`` input box and output
-    bounds (written by ``rcci-cosim linearize``); none for a model without them (our defaults apply)."""
-    design = model.get("design") or {}
-    values = {}
-    for port, key in (("SOI", "input_box"), ("FQ", "input_box"), ("CA50", "output_box"), ("IMEP", "output_box")):
-        box = (design.get(key) or {}).get(port)
-        if box is not None:
-            values[f"{port}_min"], values[f"{port}_max"] = float(box[0]), float(box[1])
-    return values
-
-
 def build_for_model(model_path, out_dir: Optional[Path] = None, names: Sequence[str] = OUR_CONTROLLERS) -> List[Path]:
     """``rcci-cosim build --model MODEL.json``: our PSSC and DSMC FMUs designed on that model.
 
@@ -157,9 +145,11 @@ def build_for_model(model_path, out_dir: Optional[Path] = None, names: Sequence[
     bounds can be built on it: relative degree one, a terminal set), then
     bundled with its source recorded (``design_source``: file name and
     SHA-256); the FMUs' operating point, output start values and terminal
-    set follow it, their bound parameters start at :func:`design_start_values`,
-    and their description names the model and its engine. Default folder:
-    ``models/fmu/<model stem>/``. ValueError for an unusable model.
+    set follow it, their bound parameters start at the model's design box
+    (:meth:`fmu_controller.linear_model.LinearModel.design_bounds`, read by
+    the adapter from the bundled model), and their description names the
+    model and its engine. Default folder: ``models/fmu/<model stem>/``.
+    ValueError for an unusable model.
     """
     import dataclasses
 
@@ -177,7 +167,7 @@ def build_for_model(model_path, out_dir: Optional[Path] = None, names: Sequence[
     except json.JSONDecodeError as exc:
         raise ValueError(f"{model_path}: not valid JSON: {exc}") from None
     lm = LinearModel.from_dict(data)
-    start = design_start_values(data)
+    start = lm.design_bounds()
     settings = dataclasses.replace(ControllerSettings(), **start)
     for law in ("pssc", "dsmc"):
         try:
@@ -186,7 +176,11 @@ def build_for_model(model_path, out_dir: Optional[Path] = None, names: Sequence[
             raise ValueError(f"{model_path}: no {law.upper()} can be designed on this model: {exc}") from None
     data = dict(data, design_source={"file": model_path.name, "sha256": sha256(model_path)})
     out_dir = Path(out_dir) if out_dir is not None else DEFAULT_OUT / model_path.stem
-    return [build_fmu(SPECS[n], out_dir, start_values=start or None, model=data) for n in names]
+    paths = [build_fmu(SPECS[n], out_dir, model=data) for n in names]
+    problems = [p for path in paths for p in _start_value_problems(path, start)] if start else []
+    if problems:
+        raise RuntimeError("the built FMUs do not start at the model's design bounds:\n  " + "\n  ".join(problems))
+    return paths
 
 
 def fmpy_problems(path) -> List[str]:

@@ -25,7 +25,9 @@ The linear design model is bundled as ``fmu_controller/data/rcci_linear.json``
 in the FMU's resources and read from this instance's resources folder
 (``rcci-cosim build --model M.json`` bundles another model under that name;
 the FMU's description names the model and the engine it was identified
-from). A model without T_soc/P_soc states (black-box) gives NaN
+from, and the bound parameters start at the model's design box,
+:meth:`LinearModel.design_bounds`: read per instance from its resources, so
+two controllers on different models can share one process). A model without T_soc/P_soc states (black-box) gives NaN
 ``T_soc_est``/``P_soc_est``: no estimate. Timing follows the plant (:mod:`fmu_common.slave`):
 when a cycle end lies inside a ``doStep``, the controller reads its inputs
 (the measurement of the cycle just completed) and publishes the commands
@@ -148,7 +150,8 @@ class ControllerSlave(CycleSlave):
         if "_law_description" not in cls.__dict__:
             cls._law_description = cls.description
         cls.description = design_description(cls._law_description, self._model)
-        defaults = ControllerSettings()
+        # bounds follow the model's design box (a model from `linearize`; ours has none: the defaults)
+        defaults = dataclasses.replace(ControllerSettings(), **self._model.design_bounds())
         for name in (*PARAMETERS, *LATER_PARAMETERS):
             setattr(self, name, getattr(defaults, _field(name)))
         self.N_e = N_E_DEFAULT

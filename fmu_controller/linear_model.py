@@ -156,6 +156,20 @@ class LinearModel:
         except ValueError:
             raise KeyError(f"LinearModel has no {kind} named {name!r} (has {names})") from None
 
+    def design_bounds(self) -> dict[str, float]:
+        """Controller bound settings from the model's ``design`` key (written by ``rcci-cosim linearize``):
+        ``{"SOI_min": .., "SOI_max": .., "FQ_min": .., ..., "IMEP_max": ..}`` for the boxes it gives, else {}."""
+        design = self.meta.get("design") or {}
+        out: dict[str, float] = {}
+        for name, key in (("SOI", "input_box"), ("FQ", "input_box"), ("CA50", "output_box"), ("IMEP", "output_box")):
+            box = (design.get(key) or {}).get(name)
+            if box is not None:
+                lo, hi = (float(v) for v in box)
+                if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+                    raise ValueError(f"LinearModel: design.{key}.{name} = {box!r}: must be [low, high], low < high")
+                out[f"{name}_min"], out[f"{name}_max"] = lo, hi
+        return out
+
     def dc_gain(self) -> np.ndarray:
         """Steady-state gain dy/du = C (I - A)^-1 B (raises if A has an eigenvalue at 1)."""
         return self.C @ np.linalg.solve(np.eye(self.n) - self.A, self.B)

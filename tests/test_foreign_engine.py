@@ -209,14 +209,16 @@ def test_source_fmu_compiles_once_or_is_refused_without_a_compiler(work, capsys,
     assert main(argv) == 0
 
 
-def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path, capsys):
-    """fig2's [controller] FQ_min with a C controller without that parameter: one warning, recorded; --strict: 2."""
+@pytest.mark.parametrize("version", ["2.0", "3.0"])
+def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path, capsys, version):
+    """fig2's [controller] FQ_min with a C controller (FMI 2.0 and 3.0) without that parameter: one warning,
+    recorded; --strict: 2."""
     variables = [Var("CA50", "input", start=5.6, unit="CAD"), Var("IMEP", "input", start=599.0, unit="kPa"),
                  Var("CA50_ref", "input", start=5.6, unit="CAD"), Var("IMEP_ref", "input", start=599.0, unit="kPa"),
                  Var("SOI", "output", start=40.0, unit="CAD"), Var("FQ", "output", start=18.0, unit="mg")]
     step = ("v[4] += 0.5 * (v[2] - v[0]); v[5] += 0.01 * (v[3] - v[1]);"
             "v[4] = fmin(60, fmax(20, v[4])); v[5] = fmin(24, fmax(15, v[5])); return 0;")
-    ctrl = build_fmu(tmp_path, "IntegralCtrl", variables, step=step)
+    ctrl = build_fmu(tmp_path, "IntegralCtrl", variables, step=step, fmi_version=version)
     argv = ["run", "fig2", "--plant", str(built("RCCIEngine")), "--controller", str(ctrl), "--cycles", "5",
             "--out", str(tmp_path / "run")]
     assert main(argv) == 0
@@ -224,4 +226,5 @@ def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path
     assert "warning: scenario fig2: [controller] FQ_min not applied: controller FMU IntegralCtrl.fmu" in err
     meta = json.loads((tmp_path / "run" / "IntegralCtrl.json").read_text())
     assert meta["scenario_keys_not_applied"] == {"controller": ["FQ_min"]} and meta["completed"]
+    assert meta["fmus"]["controller"]["fmiVersion"] == version
     _one_line_exit_2(argv + ["--strict"], capsys, "IntegralCtrl.fmu: has no variable 'FQ_min'")
