@@ -14,23 +14,41 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
 
 def _build(args) -> int:
-    for path in build_mod.build(args.only, Path(args.out)):
+    if args.model:
+        paths = build_mod.build_for_model(args.model, Path(args.out) if args.out else None,
+                                          args.only or build_mod.OUR_CONTROLLERS)
+    else:
+        paths = build_mod.build(args.only, Path(args.out or build_mod.DEFAULT_OUT))
+    for path in paths:
         print(f"built {path}")
     return EXIT_OK
 
 
 def _validate(args) -> int:
     from cosim import contract
-    from cosim.fmu_io import parse_description
+    from cosim.fmu_io import binary_info, fmi_major, parse_description
     from cosim.scenario import load_map
+    from cosim.units import undefined_common_unit
 
     md = parse_description(args.fmu)  # unreadable: exit 2; a wrong FMI version is a problem below
     cmap = load_map(args.map) if args.map else {}
     kind = contract.guess_contract(md, cmap) if args.contract == "auto" else args.contract
-    problems = [f"fmpy: {p}" for p in build_mod.fmpy_problems(args.fmu)]
+    fmpy_found = build_mod.fmpy_problems(args.fmu)
+    notes = [f"note: fmpy: {p} (read as the common unit {undefined_common_unit(p)!r}, see cosim/units.py)"
+             for p in fmpy_found if undefined_common_unit(p)]
+    problems = [f"fmpy: {p}" for p in fmpy_found if not undefined_common_unit(p)]
     problems += [f"{kind} contract: {p}" for p in contract.interface_problems(md, kind, cmap.get(kind))]
-    for p in problems:
-        print(p)
+    if md.coSimulation is not None and fmi_major(md) in ("2", "3"):
+        info = binary_info(args.fmu, md)  # no binary for this platform and no way to compile one: exit 2
+        if info["compiled_from_sources"]:
+            notes.append(f"note: no {info['platform']} binary shipped; compiled from its sources/ into {info['cache']}")
+    if not problems:
+        for port, c in contract.conversions(md, kind, cmap.get(kind)).items():
+            if c.source != "identity":
+                notes.append(f"unit conversion: {port} [{c.contract_unit}] = {c.scale:g} * FMU [{c.fmu_unit}]"
+                             + (f" + {c.offset:g}" if c.offset else "") + f" ({'from the map' if c.source == 'map' else 'by unit meaning'})")
+    for line in notes + problems:
+        print(line)
     via = f", through {args.map}" if args.map else ""
     print(f"{args.fmu}: {len(problems)} problem(s) (fmpy validation + {kind} interface contract{via})")
     return EXIT_FAIL if problems else EXIT_OK
@@ -58,8 +76,12 @@ def _linearize(args) -> int:
     u0 = None if args.soi is None and args.fq is None else [args.soi, args.fq]
     if u0 is not None and None in u0:
         raise ValueError("give both --soi and --fq, or neither")
+    if args.map:
+        from cosim.scenario import load_map
+
+        load_map(args.map)  # an unusable map: exit 2 before a worker starts
     model = isolation.call("cosim.linearize:identify", {"plant_path": plant, "u0": u0, "cycles": args.cycles,
-                                                        "seed": args.seed}, {"plant": plant})
+                                                        "seed": args.seed, "map_file": args.map}, {"plant": plant})
     path = lin.write_model(model, args.out)
     print(lin.summary(model))
     print(f"wrote {path}")
@@ -80,9 +102,13 @@ def _run(args) -> int:
     _step_timeout(args.step_timeout)
     plan.require_interfaces(plant, [controller], scenario, cmap, overrides)
     # resolved here too, so that unusable input is refused before a worker starts
-    plan.make_plan(plant, controller, scenario, order=args.order, cmap=cmap, overrides=overrides, cycles=args.cycles)
+    run_plan = plan.make_plan(plant, controller, scenario, order=args.order, cmap=cmap, overrides=overrides,
+                              cycles=args.cycles, strict=args.strict)
+    for line in run_plan.warnings:
+        print(line, file=sys.stderr)
     spec = jobs.JobSpec(str(scenario.path), str(plant), str(controller), str(out), order=args.order,
-                        cycles=args.cycles, map=args.map, set=args.set, step_timeout=args.step_timeout)
+                        cycles=args.cycles, map=args.map, set=args.set, step_timeout=args.step_timeout,
+                        strict=args.strict)
     result = jobs.run_job(spec)
     if not result.ok:
         print(f"error: {result.error}", file=sys.stderr)
@@ -227,10 +253,15 @@ def parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    b = sub.add_parser("build", help="build our FMUs (default into models/fmu/)")
-    b.add_argument("--out", default=str(build_mod.DEFAULT_OUT), help="output folder (default: %(default)s)")
+    b = sub.add_parser("build", help="build our FMUs (default into models/fmu/); --model: PSSC and DSMC designed "
+                       "on another engine's model")
+    b.add_argument("--out", help=f"output folder (default: {build_mod.DEFAULT_OUT}, with --model "
+                   f"{build_mod.DEFAULT_OUT}/<model stem>)")
     b.add_argument("--only", nargs="+", metavar="NAME", choices=list(build_mod.SPECS),
-                   help=f"build only these ({', '.join(build_mod.SPECS)})")
+                   help=f"build only these ({', '.join(build_mod.SPECS)}; with --model: PSSC, DSMC)")
+    b.add_argument("--model", metavar="MODEL.json",
+                   help="design model (from `rcci-cosim linearize`): build the PSSC and DSMC FMUs on it, with its "
+                        "operating point, bounds and terminal set; the FMU description names the model and engine")
     b.set_defaults(func=_build)
 
     v = sub.add_parser("validate", help="fmpy validation plus the interface-contract check; exit 1 on any problem")
@@ -249,6 +280,8 @@ def parser() -> argparse.ArgumentParser:
     li = sub.add_parser("linearize", help="identify the linear design model x(k+1) = A x(k) + B u(k) from an engine FMU")
     li.add_argument("--plant", help="engine FMU (default: ours, built if missing)")
     li.add_argument("--out", default="models/rcci_linear.json", help="output JSON (default: %(default)s)")
+    li.add_argument("--map", metavar="FILE", help="connection map (TOML, its [plant] table) from contract names to "
+                    "the engine FMU's names, as for run; units are converted by meaning")
     li.add_argument("--soi", type=float, help="operating-point SOI [CAD bTDC] (default: the FMU's start value)")
     li.add_argument("--fq", type=float, help="operating-point FQ [mg/cycle] (default: the FMU's start value)")
     li.add_argument("--cycles", type=int, default=1500,
@@ -274,6 +307,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--cycles", type=int, metavar="N", help="cycles to run (default: the scenario's)")
     r.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[],
                    help="parameter override, e.g. --set plant.cv_CA50=2 --set controller.FQ_min=19 (repeatable)")
+    r.add_argument("--strict", action="store_true",
+                   help="a scenario [plant]/[controller] key the FMU lacks is an error (exit 2), not a warning")
     r.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>)")
     r.add_argument("--plot", action="store_true", help="also write <out>/<controller>.png")
     r.add_argument("--step-timeout", type=float, default=DEFAULT_STEP_TIMEOUT, metavar="SECONDS",
