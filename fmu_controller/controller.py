@@ -690,6 +690,8 @@ class CycleController:
             self._u_last = u_dev = np.array(u_cl)
             self._filter_predict(u_dev)
             self.cycle += 1
+            if delta is not None and not from_dsmc and self._Nl > 1:
+                y_adm = y_adm + delta[self._m:2 * self._m]   # reported for the command's cycle: y~ + delta[1]
             if kf.offset_free:
                 y_adm = y_adm + post[n:]
             return self._output(u_dev, y_adm, status, msg, solve_time, t0)
@@ -711,12 +713,12 @@ class CycleController:
     def _trajectory(self, ref_prev, ref, CA50_preview, IMEP_preview):
         """Targets y_d(k) .. y_d(k+Nl) (absolute) -> (anchor y_d(k+Nl), delta or None, rejected indices).
 
-        y_d(k) = ``ref_prev``, y_d(k+1) = ``ref``, y_d(k+1+j) = preview j for j <= min(preview, Nl - 1),
+        y_d(k) = ``ref_prev`` (``ref`` at the first step), y_d(k+1) = ``ref``, y_d(k+1+j) = preview j for j <= min(preview, Nl - 1),
         then held; a missing or implausible preview value holds the target before it.  ``delta`` =
         [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if all zero (constant
         targets: bit for bit the law without preview)."""
         traj = self._traj
-        traj[0] = ref_prev
+        traj[0] = ref_prev if self.cycle else ref    # no past target before the first step
         traj[1] = ref
         a, b, c, d = self._ref_lims
         ic, ii = self._iy_ca50, self._iy_imep
