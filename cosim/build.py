@@ -49,13 +49,15 @@ SPECS = {
 }
 
 
-#: our controller FMUs, selectable by name wherever a controller FMU is accepted
-OUR_CONTROLLERS = ("PSSC", "DSMC")
+#: our controller FMUs, selectable by name wherever a controller FMU is accepted: name -> FMU (SPECS)
+#: ("PSSC+" is the PSSCplus FMU: the PSSC with the PSSC+ preset, fmu_controller/psscplus_fmu.py)
+OUR_CONTROLLERS = {"PSSC": "PSSC", "DSMC": "DSMC", "PSSC+": "PSSCplus"}
 
 
 def ensure_fmus(names, out_dir: Path = DEFAULT_OUT, echo=print) -> List[Path]:
-    """Paths of our FMUs in ``out_dir``, building those that are missing."""
+    """Paths of our FMUs in ``out_dir`` (FMU names or OUR_CONTROLLERS names), building those that are missing."""
     out_dir = Path(out_dir)
+    names = [OUR_CONTROLLERS.get(n, n) for n in names]
     missing = [n for n in names if not (out_dir / f"{n}.fmu").is_file()]
     if missing:
         echo(f"building {', '.join(missing)} into {out_dir} ...")
@@ -69,9 +71,10 @@ def plant_fmu(value: Optional[str] = None, fmus: Optional[Path] = None) -> Path:
 
 
 def controller_fmu(value: Optional[str] = None, fmus: Optional[Path] = None) -> Path:
-    """--controller: a path, or the name of one of our controller FMUs (default PSSC), built if missing."""
+    """--controller: a path, or the name of one of our controller FMUs (PSSC, DSMC, PSSC+; default PSSC),
+    built if missing."""
     if value is None or value in OUR_CONTROLLERS:
-        return ensure_fmus([value or OUR_CONTROLLERS[0]], Path(fmus or DEFAULT_OUT))[0]
+        return ensure_fmus([value or "PSSC"], Path(fmus or DEFAULT_OUT))[0]
     return Path(value)
 
 

@@ -54,8 +54,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
+from cosim.build import OUR_CONTROLLERS
+
 FORMAT = "rcci-cosim-campaign/1"
-OURS = ("PSSC", "DSMC")
+OURS = tuple(OUR_CONTROLLERS)   # PSSC, DSMC, PSSC+
 ROLES = ("plant", "controller")
 _KEYS = {"name", "scenarios", "controllers", "plant", "seeds", "order", "cycles", "map", "set", "grid"}
 #: metrics of the box plots and the paired comparison (columns of campaign.csv)
@@ -256,11 +258,7 @@ def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
     fmus_dir = Path(fmus_dir or build_mod.DEFAULT_OUT)
 
     def ours(name: str) -> Path:
-        p = fmus_dir / f"{name}.fmu"
-        if not p.is_file():
-            print(f"building {name} into {fmus_dir} ...", file=sys.stderr)
-            build_mod.build([name], fmus_dir)
-        return p
+        return build_mod.ensure_fmus([name], fmus_dir, echo=lambda text: print(text, file=sys.stderr))[0]
 
     def existing(value: str, what: str) -> Path:
         p = _resolve(base, value)

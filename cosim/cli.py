@@ -75,7 +75,7 @@ def _run(args) -> int:
     overrides = parse_overrides(args.set)
     plan.require_interfaces(plant, [controller], scenario, cmap, overrides)
     run_plan = plan.make_plan(plant, controller, scenario, order=args.order, cmap=cmap, overrides=overrides,
-                              cycles=args.cycles)
+                              cycles=args.cycles, preview=args.preview)
     try:
         result = master.execute(run_plan, out)
     except master.CosimError as exc:
@@ -100,7 +100,7 @@ def _paper(args) -> int:
     plant = build_mod.plant_fmu(args.plant, fmus)
     ctrls = dict(zip(paper.CONTROLLERS, build_mod.ensure_fmus(list(paper.CONTROLLERS), fmus)))
     results = paper.run_all(plant, ctrls, out, scenarios=args.only or paper.SCENARIOS, cycles=args.cycles,
-                            order=args.order)
+                            order=args.order, preview=args.preview)
     summary = paper.write_summary(results, out, header=f"Plant `{plant}`, controllers "
                                   + ", ".join(f"`{p}`" for p in ctrls.values())
                                   + f", step order {args.order or 'gauss-seidel'}.")
@@ -195,6 +195,10 @@ def _export_ssp(args) -> int:
     return EXIT_OK
 
 
+PREVIEW_HELP = ("preview targets the controller uses, 0 .. 10 (its parameter 'preview'; default: its horizon N, "
+                "for a controller with preview inputs)")
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rcci-cosim",
@@ -240,7 +244,7 @@ def parser() -> argparse.ArgumentParser:
                     "(results so far are kept), 2 for unusable input.")
     r.add_argument("scenario", nargs="?", help="scenario name in models/scenarios/ or a .toml path (default: fig2)")
     r.add_argument("--plant", help="engine FMU (default: ours, models/fmu/RCCIEngine.fmu)")
-    r.add_argument("--controller", help="controller FMU path, or PSSC / DSMC for ours (default: PSSC)")
+    r.add_argument("--controller", help="controller FMU path, or PSSC / DSMC / PSSC+ for ours (default: PSSC)")
     r.add_argument("--map", metavar="FILE", help="connection map (TOML) from contract names to the FMUs' names, "
                    "with optional scale and offset (see cosim/scenario.py)")
     r.add_argument("--order", choices=["gauss-seidel", "jacobi"],
@@ -249,22 +253,25 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--cycles", type=int, metavar="N", help="cycles to run (default: the scenario's)")
     r.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[],
                    help="parameter override, e.g. --set plant.cv_CA50=2 --set controller.FQ_min=19 (repeatable)")
+    r.add_argument("--preview", type=int, metavar="K", help=PREVIEW_HELP)
     r.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>)")
     r.add_argument("--plot", action="store_true", help="also write <out>/<controller>.png")
     r.set_defaults(func=_run)
 
     pa = sub.add_parser(
-        "paper", help="every scenario with PSSC and DSMC: figures and results/paper/summary.md",
-        description="Run fig2, fig3, fig4a, fig4b, fig5a, fig5b with our PSSC and DSMC FMUs; write the runs, "
+        "paper", help="every scenario with PSSC, DSMC and PSSC+: figures and results/paper/summary.md",
+        description="Run fig2, fig3, fig4a, fig4b, fig5a, fig5b with our PSSC, DSMC and PSSC+ FMUs; write the runs, "
                     "one PNG per scenario in the paper's layout (CA50, IMEP, SOI, FQ) and summary.md with our "
                     "metrics beside the paper's claims.")
     pa.add_argument("--plant", help="engine FMU (default: ours)")
     pa.add_argument("--fmus", default=str(build_mod.DEFAULT_OUT), metavar="DIR",
-                    help="folder of our RCCIEngine, PSSC and DSMC FMUs, built there if missing (default: %(default)s)")
+                    help="folder of our RCCIEngine, PSSC, DSMC and PSSCplus FMUs, built there if missing "
+                         "(default: %(default)s)")
     pa.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
     pa.add_argument("--only", nargs="+", metavar="SCENARIO", help="run only these scenarios")
     pa.add_argument("--cycles", type=int, metavar="N", help="cycles per run (default: each scenario's)")
     pa.add_argument("--order", choices=["gauss-seidel", "jacobi"], help="step order (default: gauss-seidel)")
+    pa.add_argument("--preview", type=int, metavar="K", help=PREVIEW_HELP)
     pa.set_defaults(func=_paper)
 
     pl = sub.add_parser("plot", help="overlay result CSVs in the paper's layout (CA50, IMEP, SOI, FQ)",
@@ -286,7 +293,7 @@ def parser() -> argparse.ArgumentParser:
     rg.add_argument("--baseline", metavar="DIR", help="compare against the baseline in DIR")
     rg.add_argument("--plant", metavar="FMU", help="(exchanged) engine FMU (default: ours)")
     rg.add_argument("--controller", metavar="FMU", nargs="+",
-                    help="(exchanged) controller FMU; with --record one or more (PSSC, DSMC or paths; "
+                    help="(exchanged) controller FMU; with --record one or more (PSSC, DSMC, PSSC+ or paths; "
                          "default: PSSC DSMC)")
     rg.add_argument("--compare-to", metavar="LABEL",
                     help="baseline controller the candidate controller replaces (default: the one of its model name)")
@@ -311,7 +318,7 @@ def parser() -> argparse.ArgumentParser:
                     "with step = one engine cycle. Validated against fmpy's SSP schema; runs in fmpy.ssp.")
     ex.add_argument("scenario", nargs="?", help="scenario (default: fig4a)")
     ex.add_argument("--plant", metavar="FMU", help="engine FMU (default: ours)")
-    ex.add_argument("--controller", metavar="FMU", help="controller FMU, or PSSC / DSMC (default: PSSC)")
+    ex.add_argument("--controller", metavar="FMU", help="controller FMU, or PSSC / DSMC / PSSC+ (default: PSSC)")
     ex.add_argument("--out", default="loop.ssp", metavar="SSP", help="output file (default: %(default)s)")
     ex.add_argument("--cycles", type=int, metavar="N", help="cycles of the default experiment (default: the scenario's)")
     ex.add_argument("--target-cycle", type=int, default=1, metavar="K",

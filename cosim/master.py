@@ -210,10 +210,10 @@ def _message(exc: Exception, side: _Side, k: int) -> str:
 def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Optional[str] = None,
         cmap: Optional[ConnectionMap] = None, overrides: Optional[Mapping[str, Mapping[str, object]]] = None,
         cycles: Optional[int] = None, t0: float = 0.0, stem: Optional[str] = None,
-        progress: Optional[bool] = None) -> RunResult:
+        progress: Optional[bool] = None, preview: Optional[int] = None) -> RunResult:
     """Co-simulate ``scenario``: :func:`cosim.plan.make_plan`, then :func:`execute`."""
     plan = make_plan(plant_path, controller_path, scenario, order=order, cmap=cmap, overrides=overrides,
-                     cycles=cycles, t0=t0)
+                     cycles=cycles, t0=t0, preview=preview)
     return execute(plan, out_dir, stem=stem, progress=progress)
 
 
@@ -280,7 +280,8 @@ class _Run:
         t0, h, n_cycles = plan.t0, plan.h, plan.cycles
         r_ca, r_im = plan.targets["CA50"], plan.targets["IMEP"]
         p_read, c_read = plant.reader(plan.plant_outputs), ctrl.reader(plan.controller_outputs)
-        p_write, c_write = plant.writer(PLANT_INPUTS), ctrl.writer(CTRL_INPUTS)
+        p_write, c_write = plant.writer(PLANT_INPUTS), ctrl.writer(list(CTRL_INPUTS) + plan.preview_inputs)
+        n_pv = plan.preview_cycles
         p_step, c_step = plant.fmu.stepper(), ctrl.fmu.stepper()
         i_est = 2 + len(plan.admissible)
         i_status = i_est + len(plan.estimates)
@@ -298,7 +299,7 @@ class _Run:
                     self.side = plant
                     p_write(c[:2])
                     self.side = ctrl
-                    c_write((y[0], y[1], r_ca[k], r_im[k]))
+                    c_write([y[0], y[1], r_ca[k], r_im[k], *r_ca[k + 1:k + 1 + n_pv], *r_im[k + 1:k + 1 + n_pv]])
                     self.side = plant
                     p_step(t, h)
                     self.side = ctrl
@@ -311,7 +312,7 @@ class _Run:
                     p_step(t, h)
                     y = p_read()
                     self.side = ctrl
-                    c_write((y[0], y[1], r_ca[k], r_im[k]))
+                    c_write([y[0], y[1], r_ca[k], r_im[k], *r_ca[k + 1:k + 1 + n_pv], *r_im[k + 1:k + 1 + n_pv]])
                     c_step(t, h)
                 tk = t0 + k * h
                 row = [k, r_ca[k - 1], r_im[k - 1]]

@@ -22,7 +22,7 @@ from cosim.plotting import plot_runs
 from cosim.scenario import load_scenario
 
 SCENARIOS = ("fig2", "fig3", "fig4a", "fig4b", "fig5a", "fig5b")
-CONTROLLERS = ("PSSC", "DSMC")
+CONTROLLERS = ("PSSC", "DSMC", "PSSC+")
 TITLES = {
     "fig2": "Fig. 2: CA50 and IMEP tracking, FQ_min = 15 mg/cycle",
     "fig3": "Fig. 3: the same targets with FQ_min = 19 mg/cycle (low IMEP unreachable)",
@@ -34,7 +34,8 @@ TITLES = {
 
 
 def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, cycles: Optional[int] = None,
-            order: Optional[str] = None, progress: Optional[bool] = None, echo=print) -> dict:
+            order: Optional[str] = None, progress: Optional[bool] = None, echo=print,
+            preview: Optional[int] = None) -> dict:
     """Run every scenario with every controller; returns {scenario: {controller: metrics}}."""
     out_dir = Path(out_dir)
     results: Dict[str, Dict[str, dict]] = {}
@@ -43,7 +44,8 @@ def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, c
         csvs = []
         results[name] = {}
         for label, fmu in controllers.items():
-            r = run(plant, fmu, sc, out_dir / name, order=order, cycles=cycles, stem=label, progress=progress)
+            r = run(plant, fmu, sc, out_dir / name, order=order, cycles=cycles, stem=label, progress=progress,
+                    preview=preview)
             results[name][label] = met.compute(r.csv)
             csvs.append(r.csv)
             echo(f"{name:6s} {label}: {r.cycles_done} cycles in {r.seconds:.1f} s -> {r.csv}")

@@ -12,7 +12,12 @@ connection map and the ``--set`` overrides:
   operating (where the plant has them) < seed < scenario section < ``--set``;
   the controller's ``N_e`` and ``delay_cycles`` completed where neither the
   scenario nor an override sets them (:func:`cosim.scenario.controller_values`);
-* the per-cycle target table and the CSV columns.
+* the per-cycle target table and the CSV columns;
+* the reference preview: the controller's inputs ``CA50_ref_preview[j]``,
+  ``IMEP_ref_preview[j]`` it has (j = 1 .. P, optional in the contract), filled
+  each cycle with the targets j cycles after the command's (the last target
+  held past the end), and its ``preview`` parameter set to its horizon ``N``
+  (at most P) unless the scenario or an override sets it.
 
 The master (:func:`cosim.master.execute`) only executes a plan; the interface
 check before a run (:func:`require_interfaces`) and the SSP export use the same
@@ -38,6 +43,9 @@ CTRL_INPUTS = ("CA50", "IMEP", "CA50_ref", "IMEP_ref")
 CTRL_OUTPUTS = ("SOI", "FQ")
 CTRL_ADMISSIBLE = ("CA50_adm", "IMEP_adm")
 CTRL_ESTIMATES = ("T_soc_est", "P_soc_est")
+#: the controller's optional preview inputs: ``<base>[j]``, j = 1 .. MAX_PREVIEW, one base per target
+PREVIEW_BASES = ("CA50_ref_preview", "IMEP_ref_preview")
+MAX_PREVIEW = 10
 BOUND_NAMES = ("SOI_min", "SOI_max", "FQ_min", "FQ_max", "CA50_min", "CA50_max", "IMEP_min", "IMEP_max")
 
 
@@ -138,6 +146,12 @@ class RunPlan:
     has_status: bool = False
     has_solve_time: bool = False
     has_misfire: bool = False
+    preview_cycles: int = 0  # P: preview inputs j = 1 .. P the controller has (for both targets)
+
+    @property
+    def preview_inputs(self) -> List[str]:
+        """Contract names of the preview inputs the master writes each cycle: CA50's, then IMEP's."""
+        return [f"{base}[{j}]" for base in PREVIEW_BASES for j in range(1, self.preview_cycles + 1)]
 
     @property
     def loop_delay(self) -> int:
@@ -164,8 +178,11 @@ class RunPlan:
 
 def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optional[str] = None,
               cmap: Optional[ConnectionMap] = None, overrides: Optional[Mapping[str, Mapping[str, object]]] = None,
-              cycles: Optional[int] = None, t0: float = 0.0) -> RunPlan:
-    """Resolve one run (see the module doc); FMUError/ValueError for unusable input."""
+              cycles: Optional[int] = None, t0: float = 0.0, preview: Optional[int] = None) -> RunPlan:
+    """Resolve one run (see the module doc); FMUError/ValueError for unusable input.
+
+    ``preview`` (``--preview K``) sets the controller's ``preview`` parameter, before the scenario's
+    and ``--set``'s (both at once is an error); the controller must have it."""
     order = order or scenario.order or "gauss-seidel"
     if order not in ORDERS:
         raise ValueError(f"step order {order!r}: use one of {', '.join(ORDERS)}")
@@ -186,15 +203,35 @@ def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optiona
     c_values = controller_values(scenario, overrides, ctrl.has("N_e"), n_e,
                                  controller_has_delay=ctrl.has("delay_cycles"), loop_delay=DELAY[order])
     c_params = merge(ctrl.parameters(c_values), ctrl.parameters(overrides.get("controller", {})))
+    n_preview = _preview_cycles(ctrl)
+    name = ctrl.link("preview").name
+    if preview is not None:
+        if not ctrl.has("preview"):
+            raise FMUError(f"controller FMU {ctrl.path.name}: --preview {preview}: it has no parameter 'preview'")
+        if "preview" in overrides.get("controller", {}):
+            raise ValueError("--preview and --set controller.preview both given: use one")
+        c_params[name] = convert_value(ctrl.kind(name), preview, name, f"controller FMU {ctrl.path.name}")
+    elif n_preview and ctrl.has("preview") and name not in c_params:
+        horizon = c_params.get(ctrl.link("N").name, ctrl.start("N")) if ctrl.has("N") else None
+        value = n_preview if horizon is None else min(int(horizon), n_preview)
+        c_params[name] = convert_value(ctrl.kind(name), value, name, f"controller FMU {ctrl.path.name}")
     return RunPlan(
         scenario=scenario, plant=plant, controller=ctrl, order=order, cycles=n_cycles, t0=float(t0), n_e=n_e,
         h=120.0 / n_e, plant_parameters=p_params, controller_parameters=c_params, operating_not_applied=ignored,
-        targets=scenario.target_table(n_cycles),
+        targets=scenario.target_table(n_cycles + n_preview), preview_cycles=n_preview,
         plant_optional=[n for n in PLANT_OPTIONAL if plant.has(n)],
         admissible=[n for n in CTRL_ADMISSIBLE if ctrl.has(n)],
         estimates=[n for n in CTRL_ESTIMATES if ctrl.has(n)],
         bounds=[n for n in BOUND_NAMES if ctrl.has(n)],
         has_status=ctrl.has("status"), has_solve_time=ctrl.has("solve_time"), has_misfire=plant.has("misfire"))
+
+
+def _preview_cycles(ctrl: SidePlan) -> int:
+    """P: the largest j such that the controller has both targets' preview inputs 1 .. j (0: none)."""
+    p = 0
+    while p < MAX_PREVIEW and all(ctrl.has(f"{base}[{p + 1}]") for base in PREVIEW_BASES):
+        p += 1
+    return p
 
 
 def cycle_seconds(plant_path, scenario: Scenario, overrides=None, links: Optional[Mapping[str, Link]] = None) -> float:
