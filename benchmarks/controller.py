@@ -1,9 +1,10 @@
 """Cost of one PSSC cycle: Python object, FMU, bare DAQP, cvxpy; on the identified model.
 
-    python benchmarks/controller.py [--cycles 3000] [--repeats 5] [--fmu models/fmu/PSSC.fmu]
+    python benchmarks/controller.py [--cycles 3000] [--repeats 5] [--preview 5] [--fmu models/fmu/PSSC.fmu]
 
 Everything is measured in this one run, on this machine, with the default controller settings
-(PSSC of Eq. 20, N = 5, QP objective, persistent daqp.Model) and the linear design model
+(PSSC of Eq. 20, N = 5, QP objective, persistent daqp.Model) and ``preview`` = --preview (default 5,
+what our master sets: the targets of the next cycles are given every step) and the linear design model
 fmu_controller/data/rcci_linear.json (== models/rcci_linear.json) unless --model is given.
 
 Sequence: one closed loop on the linear model with process and measurement noise and a target
@@ -50,6 +51,11 @@ MODEL_FILE = Path(fmu_controller.__file__).parent / "data" / "rcci_linear.json" 
 FMU_OUT = ["SOI", "FQ", "CA50_adm", "IMEP_adm", "status", "solve_time"]
 
 
+def target(model, k):
+    """Target of step k (absolute CA50, IMEP)."""
+    return model.y0 + OFFSETS[(k // 50) % len(OFFSETS)]
+
+
 def closed_loop(ctrl, model, cycles, seed=0):
     """Closed loop on the linear model; returns the replayable inputs and the per-cycle QP data."""
     rng = np.random.default_rng(seed)
@@ -57,15 +63,17 @@ def closed_loop(ctrl, model, cycles, seed=0):
     y0 = model.y0
     meas, qps, z, p, u_out = [], [], [], [], []
     for k in range(cycles):
-        ref = y0 + OFFSETS[(k // 50) % len(OFFSETS)]
+        ref = target(model, k)
+        fut = [target(model, k + j) for j in range(1, 11)]
         y = model.C @ x + y0 + rng.normal(size=model.p) * [0.5, 5.0]
-        meas.append((float(y[0]), float(y[1]), float(ref[0]), float(ref[1])))
+        meas.append((float(y[0]), float(y[1]), float(ref[0]), float(ref[1]), [float(f[0]) for f in fut],
+                     [float(f[1]) for f in fut]))
         o = ctrl.step(*meas[-1])
         if o.status != 0:
             raise RuntimeError(f"cycle {k}: status {o.status}: {o.message}")
         qps.append((ctrl._b_f.copy(), ctrl._b_bu.copy(), ctrl._b_bl.copy()))   # what DAQP was given
         z.append(ctrl._plan_z.copy())
-        p.append((ctrl.kf.x_post[:model.n].copy(), ref - y0))                 # PSSC parameters x, y_d
+        p.append((ctrl.kf.x_post[:model.n].copy(), ref - y0))                 # PSSC parameters x, y_d (preview 0)
         u_out.append((o.SOI, o.FQ))
         x = model.A @ x + model.B @ (np.array([o.SOI, o.FQ]) - model.u0) + rng.normal(size=model.n) * [
             0.2, 2.0, 8.0, 2.0]
@@ -127,6 +135,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cycles", type=int, default=3000)
     ap.add_argument("--N", type=int, default=5, help="horizon (also set in the FMU)")
+    ap.add_argument("--preview", type=int, default=5, help="preview targets used (also set in the FMU; the cvxpy "
+                    "rows compare against Eq. 20 without preview, so they need --preview 0)")
     ap.add_argument("--repeats", type=int, default=5, help="replays of the sequence for the fast paths")
     ap.add_argument("--model", default=str(MODEL_FILE), help="LinearModel JSON (the one bundled in the FMU)")
     ap.add_argument("--fmu", help="PSSC FMU (default: build ours into a temp folder)")
@@ -142,7 +152,7 @@ def main(argv=None) -> int:
     import daqp
 
     model = LinearModel.from_json(args.model)
-    ctrl = CycleController(model, ControllerSettings(N=args.N))
+    ctrl = CycleController(model, ControllerSettings(N=args.N, preview=args.preview))
     P, T = ctrl.pssc, ctrl.T
     assert ctrl._fast and P.solver == "daqp", "default settings are expected to use the fused DAQP path"
     meas, qps, z, par, u_cl = closed_loop(ctrl, model, args.cycles)
@@ -151,7 +161,7 @@ def main(argv=None) -> int:
     n_bind = sum(any(i < P.nU + P.n_rows - 2 * P.m for i in a) for a in act)   # not counting the L1 slack rows
     if Path(args.model).resolve() != MODEL_FILE.resolve() and not args.fmu:
         print(f"note: the FMU bundles {MODEL_FILE.name}, not {args.model}: its commands will differ")
-    print(f"model {Path(args.model).name}, N = {args.N}; terminal set {T.n_rows} rows ({T.iterations} Gilbert-Tan "
+    print(f"model {Path(args.model).name}, N = {args.N}, preview = {args.preview}; terminal set {T.n_rows} rows ({T.iterations} Gilbert-Tan "
           f"iterations, {T.compute_time * 1e3:.0f} ms); QP {P.nz} variables, {P.nU} bounds + {P.n_rows} rows")
     print(f"sequence: {args.cycles} closed-loop cycles, target changes every 50; input/output/terminal "
           f"constraints active in {n_bind} cycles; {len(set(act))} distinct active sets (incl. L1 slack rows), "
@@ -173,14 +183,15 @@ def main(argv=None) -> int:
     # passes > 0 start from the end state of the previous one instead of a reset: only the first
     # cycles of those passes see slightly different QPs.  Pass 0 starts fresh and checks the commands.
     fmu = FMUInstance(fmu_path, logging_on=False)
-    fmu.initialize(parameters={"N": args.N})
+    fmu.initialize(parameters={"N": args.N, "preview": args.preview})
     clock = [0]
+    pv_names = [f"CA50_ref_preview[{j}]" for j in range(1, 11)] + [f"IMEP_ref_preview[{j}]" for j in range(1, 11)]
 
     def fmu_pass():
         dt, st, u = [], [], []
-        for ca, im, car, imr in meas:
+        for ca, im, car, imr, pca, pim in meas:
             t0 = time.perf_counter()
-            fmu.set({"CA50": ca, "IMEP": im, "CA50_ref": car, "IMEP_ref": imr})
+            fmu.set({"CA50": ca, "IMEP": im, "CA50_ref": car, "IMEP_ref": imr, **dict(zip(pv_names, pca + pim))})
             fmu.do_step(clock[0] * h, h)
             o = fmu.get(FMU_OUT)
             dt.append(time.perf_counter() - t0)
@@ -236,7 +247,9 @@ def main(argv=None) -> int:
     except ImportError:
         cp = None
         print("cvxpy is not installed (pip install cvxpy, or the [bench] extra): cvxpy rows skipped")
-    if cp is not None:
+    if cp is not None and args.preview:
+        print("--preview > 0: cvxpy rows skipped (they formulate Eq. 20 without preview)")
+    elif cp is not None:
         prob, xp, ydp, U, yt, tv = cvxpy_problem(P)
         nU = P.nU
         for solver in [s.strip().upper() for s in args.cvxpy_solvers.split(",") if s.strip()]:
@@ -279,7 +292,7 @@ def main(argv=None) -> int:
     for label, s in [("PSSC SOCP/clarabel step (exact ||Xi||_2)", dict(objective="socp", solver="clarabel"))] + \
             [(f"PSSC QP/{b} step (qpsolvers)", dict(solver=b)) for b in ("proxqp", "osqp", "clarabel")
              if b in qpsolvers.available_solvers] + [("DSMC step (filter + Eq. 7)", dict(law="dsmc"))]:
-        c = CycleController(model, ControllerSettings(N=args.N, **s))
+        c = CycleController(model, ControllerSettings(N=args.N, preview=args.preview, **s))
         replay(c, ref[:50])
         res = replay(c, ref)
         note = f", status != 0 in {res[3]} (saturated or fallback)" if res[3] else ""

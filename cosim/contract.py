@@ -47,7 +47,13 @@ CONTROLLER = _ports("input", (
     ("CA50_min", "Real", "CAD"), ("CA50_max", "Real", "CAD"), ("IMEP_min", "Real", "kPa"),
     ("IMEP_max", "Real", "kPa"), ("lambda", "Real"), ("objective", "String"), ("solver", "String"),
     ("offset_free", "Boolean"), ("N_e", "Real", "rpm"), ("delay_cycles", "Integer"),
-))
+    ("preview", "Integer"), ("xi_weight_CA50", "Real"), ("xi_weight_IMEP", "Real"), ("offset_weight_CA50", "Real"),
+    ("offset_weight_IMEP", "Real"), ("track_weight_CA50", "Real"), ("track_weight_IMEP", "Real"),
+    ("process_std_CA50", "Real", "CAD"), ("process_std_IMEP", "Real", "kPa"), ("meas_std_CA50", "Real", "CAD"),
+    ("meas_std_IMEP", "Real", "kPa"), ("dist_std_CA50", "Real", "CAD"), ("dist_std_IMEP", "Real", "kPa"),
+)) + _ports("input", tuple(  # optional reference preview (cosim.plan.PREVIEW_BASES), j = 1 .. 10
+    (f"{base}[{j}]", "Real", unit) for base, unit in (("CA50_ref_preview", "CAD"), ("IMEP_ref_preview", "kPa"))
+    for j in range(1, 11)))
 
 CONTRACTS: Dict[str, Tuple[Port, ...]] = {"plant": PLANT, "controller": CONTROLLER}
 

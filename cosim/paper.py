@@ -1,11 +1,19 @@
-"""``rcci-cosim paper``: every scenario with the PSSC and the DSMC FMU, figures and a summary.
+"""``rcci-cosim paper``: every scenario with the PSSC, the DSMC and the PSSC+ FMU, figures and a summary.
+
+Our master gives each controller the reference preview and sets its
+``preview`` to its horizon (cosim/plan.py): the DSMC then uses Eq. 7 as
+printed, the PSSC Eq. 20 along the previewed targets, the PSSC+ its preset
+(fmu_controller/psscplus_fmu.py). ``--preview K`` sets it for all three.
 
 Writes ``<out>/<scenario>/<controller>.csv`` (+ ``.json``, ``_timing.csv``),
 ``<out>/<scenario>.png`` (the paper's layout: CA50, IMEP, SOI, FQ over the
 engine cycle with target, admissible reference and input bounds) and
 ``<out>/summary.md``: our metrics per run and the paper's claims beside our
 numbers (:func:`claims`). FMI only: the "lowest reachable IMEP" of Fig. 3 is
-the IMEP the plant gives with FQ held at FQ_min (the DSMC run, saturated).
+the IMEP the plant gives with FQ held at FQ_min (the DSMC run, saturated);
+the "ideal open loop" of Fig. 5 holds, in each segment, the steady inputs that
+give its target (the noise-free PSSC+ run's inputs at the segment's end) on
+the plant with the same variability and seed (:func:`ideal_open_loop`).
 """
 from __future__ import annotations
 
@@ -18,6 +26,8 @@ from cosim.results import read_results
 
 from cosim import metrics as met
 from cosim.master import run
+from cosim.fmu_io import read_description
+from cosim.openloop import run_openloop
 from cosim.plotting import plot_runs
 from cosim.scenario import load_scenario
 
@@ -52,7 +62,46 @@ def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, c
         png = plot_runs(csvs, out_dir / f"{name}.png", title=f"{TITLES.get(name, name)}\n({sc.description})"
                         if name not in TITLES else TITLES[name], labels=list(controllers))
         results[name]["_png"] = str(png)
+        if sc.plant and PLUS in controllers:
+            results[name]["_ideal"] = ideal_open_loop(plant, controllers[PLUS], sc, out_dir / name, cycles, preview)
     return results
+
+
+PLUS = "PSSC+"
+NOISE = ("cv_CA50", "cv_IMEP", "noise_CA50", "noise_IMEP")
+
+
+def ideal_open_loop(plant, controller, sc, out_dir, cycles=None, preview=None) -> dict:
+    """Fig. 5's reference: the steady inputs that give each target, held open loop with the same seed.
+
+    The inputs: the mean over the last 5 cycles of each segment of a run of ``controller`` (PSSC+,
+    offset-free) with the plant's variability and noise off (to < 0.05 CAD of each reachable target).
+    Returns the open-loop run's metrics (``cosim.metrics``) and the inputs per segment."""
+    out_dir = Path(out_dir)
+    quiet = {"plant": {k: 0.0 for k in NOISE if k in sc.plant}}
+    r = run(plant, controller, sc, out_dir / "noise_free", cycles=cycles, stem=PLUS, overrides=quiet,
+            progress=False, preview=preview)
+    data = read_results(r.csv)
+    ref = {o: np.asarray(data[f"{o}_ref"], float) for o in ("CA50", "IMEP")}
+    change = np.flatnonzero((np.diff(ref["CA50"]) != 0) | (np.diff(ref["IMEP"]) != 0)) + 1
+    bounds = [0, *change.tolist(), len(ref["CA50"])]
+    schedule, inputs = [], []
+    soi = np.asarray(data["SOI"], float)
+    fq = np.asarray(data["FQ"], float)
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        u = (float(soi[b - 5:b].mean()), float(fq[b - 5:b].mean()))
+        inputs.append(u)
+        schedule.append((b - a, u[0], u[1]))
+    params = {**sc.operating, **({"seed": sc.seed} if sc.seed is not None else {}), **sc.plant}
+    start = {v.name: float(v.start) for v in read_description(plant).modelVariables if v.name in ("SOI", "FQ")}
+    schedule = [(n, soi - start["SOI"], fq - start["FQ"]) for n, soi, fq in schedule]   # offsets, as openloop takes
+    csv = run_openloop(plant, out_dir / "ideal_open_loop.csv", schedule, params)
+    ol = read_results(csv)
+    n = len(ol["CA50"])
+    out = {"inputs": inputs, "csv": str(csv)}
+    for o in ("CA50", "IMEP"):
+        out[o] = {"mae": float(np.mean(np.abs(np.asarray(ol[o], float) - ref[o][:n])))}
+    return out
 
 
 def _segment(m: dict, output: str, cycle: int) -> dict:
@@ -73,22 +122,30 @@ def _low_imep_segments(m: dict, limit: float = 595.0) -> List[dict]:
     return [s for s in m["outputs"]["IMEP"]["segments"] if s["target"] < limit]
 
 
+EQUAL = ("PSSC = DSMC: with preview, where nothing binds, Eq. 20's optimum is the DSMC law with preview "
+         "(cost 0 on its trajectory; fmu_controller/pssc.py), so Eq. 20's cost alone cannot react earlier")
+
+
 def claims(results: dict) -> List[dict]:
-    """The paper's claims with our numbers: rows of figure, quantity, PSSC, DSMC, paper, holds, note."""
+    """The paper's claims with our numbers: rows of figure, quantity, PSSC, DSMC, PSSC+ (None if not run),
+    paper, holds, note."""
     rows: List[dict] = []
 
-    def add(fig, quantity, pssc, dsmc, paper, holds, note=""):
-        rows.append(dict(figure=fig, quantity=quantity, PSSC=pssc, DSMC=dsmc, paper=paper, holds=bool(holds),
-                         note=note))
+    def add(fig, quantity, pssc, dsmc, paper, holds, note="", plus=None):
+        rows.append(dict(figure=fig, quantity=quantity, PSSC=pssc, DSMC=dsmc, PSSCplus=plus, paper=paper,
+                         holds=bool(holds), note=note))
+
+    def plus_of(fig, key=None):
+        m = results[fig].get(PLUS)
+        return None if m is None else (m if key is None else key(m))
 
     if "fig2" in results:
         p, d = results["fig2"]["PSSC"], results["fig2"]["DSMC"]
         for o in ("CA50", "IMEP"):
             po, do = p["outputs"][o]["max_overshoot_pct"], d["outputs"][o]["max_overshoot_pct"]
             add("2", f"max overshoot of {o} [% of step]", po, do, "PSSC 0, DSMC > 0 (first 10 cycles)",
-                po <= 1.0 and po < do,
-                "PSSC = DSMC: with admissible targets and no input at a bound the PSSC's optimum is the DSMC "
-                "law (no reference preview in our FMUs)" if abs(po - do) < 0.5 else "")
+                po <= 1.0 and po < do, EQUAL if abs(po - do) < 0.5 else "",
+                plus_of("fig2", lambda m: m["outputs"][o]["max_overshoot_pct"]))
     if "fig3" in results:
         p, d = results["fig3"]["PSSC"], results["fig3"]["DSMC"]
         low = _low_imep_segments(d)
@@ -112,7 +169,7 @@ def claims(results: dict) -> List[dict]:
         p, d = results["fig4a"]["PSSC"], results["fig4a"]["DSMC"]
         pm, dm = p["outputs"]["CA50"]["mae"], d["outputs"]["CA50"]["mae"]
         add("4a", "mean |CA50 error| [CAD]", pm, dm, "PSSC 0.5, DSMC 2", pm < dm,
-            "PSSC = DSMC: no constraint is active" if abs(pm - dm) < 0.01 else "")
+            EQUAL if abs(pm - dm) < 0.01 else "", plus_of("fig4a", lambda m: m["outputs"]["CA50"]["mae"]))
     if "fig4b" in results:
         p, d = results["fig4b"]["PSSC"], results["fig4b"]["DSMC"]
         pw = _window(p["csv"], "IMEP", 41, 60)
@@ -123,15 +180,109 @@ def claims(results: dict) -> List[dict]:
             "not disturb IMEP" if de < 10.0 else "")
         add("4b", "min IMEP over cycles 41-60 [kPa]", float(pw.min()), float(dw.min()), "DSMC drops, PSSC ~600",
             pw.min() > 590.0)
+    rows += plus_claims(results)
     for fig in ("fig5a", "fig5b"):
         if fig in results:
             p, d = results[fig]["PSSC"], results[fig]["DSMC"]
             add(fig[3:], "mean |IMEP error| [kPa]", p["outputs"]["IMEP"]["mae"], d["outputs"]["IMEP"]["mae"],
                 "PSSC 11.4" if fig == "fig5b" else "-", fig != "fig5b" or p["outputs"]["IMEP"]["mae"] <= 11.4 * 1.5,
                 "our cyclic variability is 25 kPa open loop (as the paper's) plus 5 kPa sensor noise; a "
-                "per-cycle feedback cannot remove it")
+                "per-cycle feedback cannot remove it", plus_of(fig, lambda m: m["outputs"]["IMEP"]["mae"]))
             add(fig[3:], "mean |CA50 error| [CAD]", p["outputs"]["CA50"]["mae"], d["outputs"]["CA50"]["mae"],
-                "PSSC 0.4" if fig == "fig5b" else "-", fig != "fig5b" or p["outputs"]["CA50"]["mae"] <= 0.4 * 1.5)
+                "PSSC 0.4" if fig == "fig5b" else "-", fig != "fig5b" or p["outputs"]["CA50"]["mae"] <= 0.4 * 1.5,
+                "", plus_of(fig, lambda m: m["outputs"]["CA50"]["mae"]))
+    return rows
+
+
+def first_input_move(csv, step_cycle: int, tol: float = 1e-3) -> int:
+    """When the inputs start moving for the target step of ``step_cycle``: the earliest cycle c such that
+    SOI or FQ changes by more than ``tol`` from each cycle to the next on c-1 .. step_cycle-1
+    (``step_cycle`` itself: the inputs first move in the step's own cycle, no anticipation)."""
+    data = read_results(csv)
+    cyc = np.asarray(data["cycle"], int).tolist()
+    u = np.column_stack([np.asarray(data["SOI"], float), np.asarray(data["FQ"], float)])
+    move = {c: float(np.max(np.abs(u[i] - u[i - 1]))) > tol for i, c in enumerate(cyc) if i > 0}
+    c = step_cycle
+    while c - 1 in move and move[c - 1] and c > step_cycle - 10:
+        c -= 1
+    return c
+
+
+def reachable_segments(m: dict) -> List[dict]:
+    """Segments (of both outputs at once) of run ``m`` with the mean error over their last 5 cycles (the
+    steady state issue 9 measures); ``reachable``: the run's admissible reference equals the target
+    there (within 0.01 CAD, 0.1 kPa) and no input is at a bound."""
+    data = read_results(m["csv"])
+    b = met.load_meta(m["csv"]).get("bounds", {})
+    ref = {o: np.asarray(data[f"{o}_ref"], float) for o in ("CA50", "IMEP")}
+    change = np.flatnonzero((np.diff(ref["CA50"]) != 0) | (np.diff(ref["IMEP"]) != 0)) + 1
+    edges = [0, *change.tolist(), len(ref["CA50"])]
+    out = []
+    for a, e in zip(edges[:-1], edges[1:]):
+        tail = slice(e - 5, e)
+        at_bound = False
+        for u in ("SOI", "FQ"):
+            v = np.asarray(data[u], float)[tail]
+            lo, hi = b.get(f"{u}_min"), b.get(f"{u}_max")
+            at_bound |= bool((lo is not None and np.any(v <= lo + 1e-6)) or (hi is not None and np.any(v >= hi - 1e-6)))
+        errs = {o: float(np.mean(np.asarray(data[o], float)[tail] - ref[o][tail])) for o in ("CA50", "IMEP")}
+        names = data.dtype.names
+        off = [float(np.max(np.abs(np.asarray(data[f"{o}_adm"], float)[tail] - ref[o][tail]))) > tol
+               for o, tol in (("CA50", 0.01), ("IMEP", 0.1)) if f"{o}_adm" in names]
+        out.append({"cycle": a + 1, "end_cycle": e, "reachable": not at_bound and not any(off), **errs})
+    return out
+
+
+def plus_claims(results: dict) -> List[dict]:
+    """Issue 9's measurements of the PSSC+ (beyond the paper), as claim rows."""
+    rows: List[dict] = []
+    figs = [f for f in ("fig2", "fig4a") if f in results and PLUS in results[f]]
+    for fig in figs:
+        p, d, q = results[fig]["PSSC"], results[fig]["DSMC"], results[fig][PLUS]
+        e = {o: (p["outputs"][o]["mae"], d["outputs"][o]["mae"], q["outputs"][o]["mae"]) for o in ("CA50", "IMEP")}
+        gain = max(1.0 - e[o][2] / e[o][1] for o in e)
+        ok = all(e[o][2] <= e[o][1] for o in e) and gain >= 0.10
+        for o in ("CA50", "IMEP"):
+            rows.append(dict(figure=fig[3:], quantity=f"mean |{o} error| [{'CAD' if o == 'CA50' else 'kPa'}], "
+                             "all with preview", PSSC=e[o][0], DSMC=e[o][1], PSSCplus=e[o][2],
+                             paper="PSSC+ <= DSMC, >= 10 % smaller on one", holds=ok,
+                             note=f"PSSC+ {100 * (1 - e[o][2] / e[o][1]):.0f} % below the DSMC with preview"))
+        over = {o: (p["outputs"][o]["max_overshoot_pct"], d["outputs"][o]["max_overshoot_pct"],
+                    q["outputs"][o]["max_overshoot_pct"]) for o in ("CA50", "IMEP")}
+        rows.append(dict(figure=fig[3:], quantity="max overshoot CA50 / IMEP [%]", PSSC=[*over["CA50"][:1], *over["IMEP"][:1]],
+                         DSMC=[over["CA50"][1], over["IMEP"][1]], PSSCplus=[over["CA50"][2], over["IMEP"][2]],
+                         paper="PSSC+ no larger than the DSMC", holds=all(over[o][2] <= over[o][1] + 1e-9 for o in over),
+                         note=""))
+    for fig in ("fig2", "fig4a", "fig4b"):
+        if fig in results and PLUS in results[fig]:
+            segs = reachable_segments(results[fig][PLUS])
+            reach = [s for s in segs if s["reachable"]]
+            worst = (max(abs(s["CA50"]) for s in reach), max(abs(s["IMEP"]) for s in reach)) if reach else (0.0, 0.0)
+            rows.append(dict(figure=fig[3:], quantity="PSSC+ steady-state error, reachable segments "
+                             "(max |mean of last 5 cycles|) CA50 [CAD] / IMEP [kPa]", PSSC=None, DSMC=None,
+                             PSSCplus=[worst[0], worst[1]], paper="< 0.05 CAD, < 1 kPa",
+                             holds=worst[0] < 0.05 and worst[1] < 1.0,
+                             note=f"{len(reach)} of {len(segs)} segments reachable (admissible reference = "
+                                  "target, no input at a bound)"))
+            moves = {c: first_input_move(results[fig][c]["csv"], s["cycle"])
+                     for c in ("PSSC", "DSMC", PLUS) for s in segs[1:2]}
+            if len(segs) > 1:
+                rows.append(dict(figure=fig[3:], quantity=f"first input move before the step at cycle "
+                                 f"{segs[1]['cycle']} (cycle)", PSSC=moves["PSSC"], DSMC=moves["DSMC"],
+                                 PSSCplus=moves[PLUS], paper="PSSC reacts to upcoming changes faster",
+                                 holds=moves[PLUS] < segs[1]["cycle"],
+                                 note="a relative-degree-one loop follows a reachable step in the cycle it happens "
+                                      "(Eq. 7 with preview): moving earlier pays only where the box binds"))
+    for fig in ("fig5a", "fig5b"):
+        ideal = results.get(fig, {}).get("_ideal")
+        if ideal is None:
+            continue
+        r = {c: [results[fig][c]["outputs"][o]["mae"] / ideal[o]["mae"] for o in ("CA50", "IMEP")]
+             for c in ("PSSC", "DSMC", PLUS)}
+        rows.append(dict(figure=fig[3:], quantity="mean |error| / ideal open loop's, CA50 / IMEP", PSSC=r["PSSC"],
+                         DSMC=r["DSMC"], PSSCplus=r[PLUS], paper="PSSC+ <= 1.1", holds=max(r[PLUS]) <= 1.1,
+                         note=f"ideal open loop: {ideal['CA50']['mae']:.3g} CAD, {ideal['IMEP']['mae']:.3g} kPa "
+                              "(steady inputs of each target, same seed)"))
     return rows
 
 
@@ -149,10 +300,13 @@ def summary_markdown(results: dict, rows: List[dict], header: str = "") -> str:
     lines = ["# rcci-cosim paper: our runs beside the paper's claims", ""]
     if header:
         lines += [header, ""]
-    lines += ["## Claims", "", "| Fig. | quantity | PSSC | DSMC | paper | holds | note |", "|---|---|---|---|---|---|---|"]
+    lines += ["## Claims", "", "PSSC and DSMC: the paper's laws, both with the reference preview (Eq. 7's H(k+1); "
+              "Eq. 20 along the previewed targets). PSSC+: beyond the paper (preview, tracking cost, offset-free "
+              "filter; README \"PSSC+\"). " + EQUAL + ".", "",
+              "| Fig. | quantity | PSSC | DSMC | PSSC+ | paper | holds | note |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['figure']} | {r['quantity']} | {_fmt(r['PSSC'])} | {_fmt(r['DSMC'])} | {r['paper']} | "
-                     f"{'yes' if r['holds'] else '**no**'} | {r['note']} |")
+        lines.append(f"| {r['figure']} | {r['quantity']} | {_fmt(r['PSSC'])} | {_fmt(r['DSMC'])} | "
+                     f"{_fmt(r.get('PSSCplus'))} | {r['paper']} | {'yes' if r['holds'] else '**no**'} | {r['note']} |")
     lines += ["", "## Metrics per run", "",
               "| scenario | controller | CA50 MAE [CAD] | CA50 RMS | CA50 max overshoot [%] | IMEP MAE [kPa] | "
               "IMEP RMS | IMEP max overshoot [%] | saturated SOI / FQ [cycles] | status counts | "

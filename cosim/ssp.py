@@ -17,7 +17,9 @@ first) and ``plant``, and:
   scenario's operating conditions, seed and ``[plant]`` parameters, its
   ``[controller]`` parameters with ``N_e``, and ``--set`` overrides, as the
   master would apply them; and the targets as bound start values of the
-  controller inputs ``CA50_ref``, ``IMEP_ref``;
+  controller inputs ``CA50_ref``, ``IMEP_ref`` and of its preview inputs
+  ``CA50_ref_preview[j]``, ``IMEP_ref_preview[j]`` (those it has: the same
+  constant targets, so ``preview`` changes nothing);
 * ``DefaultExperiment`` start and stop time, with the communication step (one
   engine cycle, ``h = 120/N_e`` s) and the cycle count in an annotation
   (``type="org.rcci-cosim.experiment"``): SSP 1.0 has no step-size attribute.
@@ -152,8 +154,10 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
         return {name: (side.kind(name), _literal(side.kind(name), value)) for name, value in values.items()}
 
     p_params = typed(plan.plant, plan.plant_parameters)
-    c_params = typed(plan.controller, {**plan.controller_parameters,
-                                       **plan.controller.parameters({f"{n}_ref": v for n, v in targets.items()})})
+    # the preview inputs (if the controller has them) get the same constant targets
+    bound = {f"{n}_ref": v for n, v in targets.items()}
+    bound.update({pv: targets[pv.split("_", 1)[0]] for pv in plan.preview_inputs})
+    c_params = typed(plan.controller, {**plan.controller_parameters, **plan.controller.parameters(bound)})
 
     # -- SystemStructure.ssd
     root = Element(_q("ssd", "SystemStructureDescription"),

@@ -13,6 +13,41 @@ returns ``u(k)`` = (SOI, FQ) to apply to the NEXT cycle; in the model
 
 The first call uses the prior x(0|-1) = operating point.
 
+Preview (``preview`` = P, default 0; ``MAX_PREVIEW`` = 10)
+----------------------------------------------------------
+``step(..., CA50_preview, IMEP_preview)``: element j-1 is the target of cycle
+k+1+j (j cycles after the command's target ``*_ref`` = y_d(k+1)).  With
+P >= 1 the law gets the target trajectory::
+
+    y_d(k)      = the target of the previous step (the cycle just measured; y_d(k+1) at the first step)
+    y_d(k+1)    = CA50_ref/IMEP_ref
+    y_d(k+1+j)  = preview j for j <= min(P, Nl - 1), then held     (Nl: PSSC N, DSMC 1)
+
+(a preview value NaN or outside ``ref_*_range`` holds the target before it,
+status bit 2).  The DSMC uses Eq. 7 as printed (H(k) = y_d(k), H(k+1) =
+y_d(k+1), dsmc.py), the PSSC the sliding variables along the trajectory and
+the offset against y_d(k+N) (pssc.py "Preview"; where nothing binds its
+command is the DSMC's).  P = 0, or constant targets, is bit for bit the law
+without preview: H(k) = H(k+1) = y_d(k+1) over the whole horizon.
+``CA50_adm``/``IMEP_adm`` report y~ shifted to the command's cycle, y~ +
+y_d(k+1) - y_d(k+N).
+
+Filter noise (``process_std_*``, ``meas_std_*``, ``dist_std_*``) from the plant's
+----------------------------------------------------------------------------------
+``Q = diag(process_std^2) + C' diag(process_std_CA50^2, process_std_IMEP^2) C``
+(process noise per state plus noise entering through each output),
+``R = diag(meas_std_CA50^2, meas_std_IMEP^2)``, ``Qd = diag(dist_std_*^2)``.
+Choosing them from the engine FMU's parameters: its cyclic variability
+(``cv_*``, std. dev. of the output from cycle to cycle at constant inputs)
+is, to this model, mostly white (the residual gas carries little of it to the
+next cycle), so it belongs in R with the sensor noise:
+``meas_std = sqrt(cv^2 + noise^2)``.  ``process_std_*`` and ``dist_std_*``
+then state how fast the estimate may follow a real change: small values give
+commands that do not chase the noise (the ideal open loop holds the steady
+input), large ones a fast response to model error (with ``offset_free``) on a
+quiet plant.  The defaults (0.5 CAD, 5 kPa; 1 CAD, 10 kPa; 0.05 CAD, 1 kPa)
+are the values the controllers had before these were parameters.
+
 Loop delay (``delay_cycles`` = d, default 1)
 --------------------------------------------
 The sequence above assumes that the command returned with y(k) is applied in
@@ -85,9 +120,12 @@ Default settings (``ControllerSettings``) and why
   same steady states as the exact-norm SOCP).
 * weights: ``xi_weight = (1, 0.1)`` and ``offset_weight = (1, 0.1)`` per (CA50 [CAD], IMEP [kPa]):
   1 CAD is worth 10 kPa (the paper's identity weights are dominated by the kPa-sized IMEP).
-* Kalman: ``process_std = (0.5 CAD, 5 K, 20 kPa, 5 kPa)`` per cycle on (CA50, T_soc, P_soc, IMEP),
-  ``meas_std = (1 CAD, 10 kPa)`` on (CA50, IMEP); ``dist_std = (0.05 CAD, 1 kPa)`` per-cycle random walk of
-  the output disturbance (offset_free only).  Q = diag(process_std^2), R = diag(meas_std^2).
+* Kalman: ``process_std_CA50 = 0.5 CAD``, ``process_std_IMEP = 5 kPa`` per cycle through the outputs,
+  ``process_std = (0, 5 K, 20 kPa, 0)`` on the states (CA50, T_soc, P_soc, IMEP), ``meas_std_CA50 = 1 CAD``,
+  ``meas_std_IMEP = 10 kPa``; ``dist_std_CA50 = 0.05 CAD``, ``dist_std_IMEP = 1 kPa`` per-cycle random walk of
+  the output disturbance (offset_free only); see "Filter noise" above.
+* ``preview = 0``, ``track_weight_CA50 = track_weight_IMEP = 0`` (Eq. 20; the PSSC+ preset of
+  psscplus_fmu.py sets them).
 * ``offset_free = False`` (as in the paper); True adds the output-disturbance estimate.
 * ``delay_cycles = 1``: loop delay assumed by the controller, in cycles from a measurement to the
   application of the command computed from it (1: Gauss-Seidel master; 2: Jacobi masters); an integer
@@ -602,7 +640,7 @@ class CycleController:
             ref = self._ref_last
             npv = self._npv
             if npv:
-                ref_prev = ref.copy()      # y_d(k): the target of the cycle just measured
+                prev = (ref[self._iy_ca50], ref[self._iy_imep])   # y_d(k): the target of the cycle just measured
             if ref_ok:
                 ref[self._iy_ca50] = CA50_ref
                 ref[self._iy_imep] = IMEP_ref
@@ -613,7 +651,7 @@ class CycleController:
             post, target = self._b_post, self._b_tgt
             anchor, delta = ref, None
             if npv:
-                anchor, delta, bad = self._trajectory(ref_prev, ref, CA50_preview, IMEP_preview)
+                anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview)
                 if bad:
                     status |= 2
                     msg += f"preview target(s) {bad} rejected: previous target held; "
@@ -710,25 +748,32 @@ class CycleController:
                 self._reset_delay()
             return self._output(u_dev, self._ref_last - self._y0, status, msg, solve_time, t0)
 
-    def _trajectory(self, ref_prev, ref, CA50_preview, IMEP_preview):
+    def _trajectory(self, prev, ref, CA50_preview, IMEP_preview):
         """Targets y_d(k) .. y_d(k+Nl) (absolute) -> (anchor y_d(k+Nl), delta or None, rejected indices).
 
-        y_d(k) = ``ref_prev`` (``ref`` at the first step), y_d(k+1) = ``ref``, y_d(k+1+j) = preview j for j <= min(preview, Nl - 1),
-        then held; a missing or implausible preview value holds the target before it.  ``delta`` =
-        [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if all zero (constant
-        targets: bit for bit the law without preview)."""
+        y_d(k) = ``prev`` (CA50, IMEP; ``ref`` at the first step), y_d(k+1) = ``ref``, y_d(k+1+j) = preview
+        j for j <= min(preview, Nl - 1), then held; a missing or implausible preview value holds the target
+        before it.  ``delta`` = [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if
+        all zero (constant targets: bit for bit the law without preview)."""
+        ic, ii = self._iy_ca50, self._iy_imep
+        c1, i1 = ref[ic], ref[ii]
+        c0, i0 = prev if self.cycle else (c1, i1)    # no past target before the first step
+        P = self._pv_used
+        pc, pi = CA50_preview[:P], IMEP_preview[:P]
+        if c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
+                and all(v == i1 for v in pi):
+            return ref, None, []                     # constant over the horizon (the common case)
         traj = self._traj
-        traj[0] = ref_prev if self.cycle else ref    # no past target before the first step
+        traj[0, ic], traj[0, ii] = c0, i0
         traj[1] = ref
         a, b, c, d = self._ref_lims
-        ic, ii = self._iy_ca50, self._iy_imep
         bad = []
         for j in range(1, self._Nl):
             row = traj[j + 1]
             row[:] = traj[j]
-            if j <= self._pv_used:
+            if j <= P:
                 try:
-                    ca, im = CA50_preview[j - 1], IMEP_preview[j - 1]
+                    ca, im = pc[j - 1], pi[j - 1]
                 except (IndexError, TypeError):
                     continue
                 try:
@@ -740,7 +785,17 @@ class CycleController:
                 else:
                     bad.append(j)
         anchor = traj[self._Nl]
-        dl = traj[:self._Nl] - anchor
+        if self.pssc is None:
+            dl = traj[:self._Nl] - anchor
+        else:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
+            shift = self._y0 + self.kf.x_prior[self._n:] if self.kf.offset_free else self._y0
+            proj = {}
+            for i in range(self._Nl + 1):
+                key = (traj[i, 0], traj[i, 1])
+                if key not in proj:
+                    proj[key] = self.pssc.admissible_target(traj[i] - shift)
+            adm = np.array([proj[(traj[i, 0], traj[i, 1])] for i in range(self._Nl + 1)])
+            dl = adm[:self._Nl] - adm[self._Nl]
         return anchor, (dl.ravel() if dl.any() else None), bad
 
     def _fallback(self, x, target, why):

@@ -3,7 +3,7 @@ r"""Predictive second-order sliding control (PSSC), paper Eq. 18-20.
 Problem solved every cycle (deviation variables of the linear model)::
 
     min_{U, y~, t}   ||W Xi||_2  (objective="socp")   or   ||W Xi||_2^2  (objective="qp")
-                     + c' t  + eps (||y~ - y_d||^2 + ||t||^2)
+                     + c' t  + eps (||y~ - y_d||^2 + ||t||^2)      (+ the tracking rows Wt E, below)
     s.t.  x(i+1) = A x(i) + B u(i)                       (condensed: X = Phi x + Gamma U)
           u_min <= u(k+i) <= u_max,          i = 0..N-1
           y_min <= C x(k+i) <= y_max,        i = 1..N-1  (x(k+N) is covered by T ⊆ W_eq)
@@ -11,7 +11,10 @@ Problem solved every cycle (deviation variables of the linear model)::
           -t <= y~ - y_d <= t                             (exact L1 offset: c't = ||y~ - y_d||_{1,c})
 
 ``W`` (``xi_weight``) and ``c`` (``offset_weight``) are diagonal output weights
-(the paper has W = I, c = 1; see controller.py for the defaults).  The tiny
+(the paper has W = I, c = 1; see controller.py for the defaults). Eq. 20 as
+printed is ``objective="socp"`` with ``W = c = 1`` (FMU parameters
+``objective``, ``xi_weight_*``, ``offset_weight_*``; tested against an
+independent Clarabel formulation of Eq. 20).  The tiny
 ``eps`` term (``reg``, default 1e-8) makes the Hessian positive definite, so
 DAQP's fast path applies; it is zero at the DSMC solution, does not move
 vertex solutions of the L1 problem and otherwise only breaks ties among
@@ -38,6 +41,54 @@ deviates from the sliding dynamics only when constraints force it.
 The shifted plan ``[u(k+1) ... u(k+N-1), K x(k+N) + L y~]`` is feasible at
 ``k+1`` (T invariant, T ⊆ W_eq) and its cost drops ``xi(k)``: recursive
 feasibility and a non-increasing cost on the nominal model.
+
+Preview (``delta``; controller.py ``preview`` >= 1)
+---------------------------------------------------
+Given the targets ``y_d(k) .. y_d(k+N)`` (``y_d(k)``: the target of the cycle
+just measured, ``y_d(k+1)``: the command's, then the previewed ones), the
+sliding variables follow them, shifted onto the admissible reference::
+
+    r(k+i) = y~ + delta(i),   delta(i) = y_d(k+i) - y_d(k+N),  i = 0..N   (delta(N) = 0)
+    s(i)   = C x(i) - r(i),   xi(i) = s(i+1) + beta s(i)
+           = (GA + beta G) x(i) + GB u(i) - (I + beta) y~ - (delta(i+1) + beta delta(i))
+    offset cost  c' |y~ - y_d(k+N)|,   [x(k+N); y~] in T   (unchanged)
+
+So ``p = [x; y_d(k+N)]`` as before and the preview only adds the constant map
+``Rd delta`` to the cost rows (``add_preview``: to f for the QP, to the cone's
+offset for the SOCP).  Constant targets give ``delta = 0``: the problem, and
+every bit of its vectors, is the one without preview.  The constraints do not
+contain ``delta``: feasibility, the shifted-plan argument above and the
+fallbacks are untouched; an inadmissible target is reached only as far as the
+admissible ``y~`` (the whole previewed trajectory is shifted onto it, ending
+at ``y~``).
+
+Where nothing binds, the optimum is the DSMC with preview.  The plan
+``u(k+i) = Eq. 7 with H(k+i) = r(k+i), H(k+i+1) = r(k+i+1)`` and
+``y~ = y_d(k+N)`` makes every ``xi(k+i) = 0`` and the offset zero: cost 0,
+the minimum of a sum of norms; it is unique (GB invertible fixes each
+``u(k+i)`` from ``xi(k+i) = 0`` once ``y~`` is fixed, and any other ``y~``
+pays ``c'|y~ - y_d(k+N)| > 0``).  Its first move is Eq. 7 with
+``H(k) = y_d(k)``, ``H(k+1) = y_d(k+1)``: exactly what the DSMC with preview
+(dsmc.py) commands.  Hence Eq. 20's cost, with or without preview, cannot make
+the PSSC react to an upcoming step earlier than the DSMC: the paper's "reacts
+faster ... takes into account the future information" can only come from
+constraints that bind (tested: tests/test_controller_preview.py, PSSC = DSMC
+to 1e-5 along random previewed targets, N = 1, 3, 5, QP and SOCP; closed loop
+to 1e-8).
+
+Tracking cost (PSSC+, ``track_weight`` = Wt > 0; 0 = Eq. 20)
+------------------------------------------------------------
+The cost rows ``R`` get the weighted tracking errors over the horizon::
+
+    ||W Xi||^2 + ||Wt E||^2  (qp)   or   ||[W Xi; Wt E]||_2  (socp),
+    E = [e(k+1) .. e(k+N)],  e(k+i) = C x(k+i) - y_d(k+i)   (the previewed targets themselves)
+
+``E = 0`` and ``Xi = 0`` coincide on the DSMC trajectory when ``y(k)`` is on
+target and nothing binds, so the tracking term changes nothing there; it pays
+where the DSMC trajectory is infeasible or the current error is not zero:
+it pulls each predicted output to its own target (not to the shifted ``r``),
+e.g. it moves the inputs ahead of a step whose target the box makes
+unreachable in one cycle.
 
 Condensed form: ``Xi = Px x + PU U + Py y~``; with ``z = [U; y~; t]`` the QP is
 ``min 1/2 z'Hz + f'z, bl <= A z <= bu`` with H, A constant and f, bl, bu affine
@@ -177,6 +228,7 @@ class PSSC:
         nz = nU + 2 * m
         self.nz, self.nU = nz, nU
         iy, it = slice(nU, nU + m), slice(nU + m, nz)
+        self._iy = iy
         E = np.hstack([PU, Py, np.zeros((nU, m))])  # Xi = E z + Px x
         WE = Wb[:, None] * E
         WPx = Wb[:, None] * Px
@@ -187,7 +239,7 @@ class PSSC:
         nd = N * m
         self.nd = nd
         # cost rows R = Rz z + Rp p + Rd delta: weighted Xi (Eq. 18) and, if any track weight > 0, the
-        # weighted tracking errors e(k+i) = C x(k+i) - y_d(k+i), i = 1..N (PSSC+)
+        # weighted tracking errors e(k+i) = C x(k+i) - r(k+i), r = y~ + delta, i = 1..N (PSSC+)
         Rd = np.zeros((nU, nd))
         for i in range(N):
             r = slice(i * m, (i + 1) * m)
@@ -203,8 +255,8 @@ class PSSC:
             for i in range(1, N + 1):
                 r = slice((i - 1) * m, i * m)
                 Tz[r, :nU] = C @ Gam[i * n:(i + 1) * n]
+                Tz[r, iy] = -np.eye(m)
                 Tp[r, :n] = C @ Phi[i * n:(i + 1) * n]
-                Tp[r, n:] = -np.eye(m)
                 if i < N:
                     Td[r, i * m:(i + 1) * m] = -np.eye(m)
             Rz = np.vstack([Rz, Wtb[:, None] * Tz])
@@ -334,6 +386,7 @@ class PSSC:
         self._v = np.zeros(nv)
         self.bind_vectors(self._v)
         self._z_prev: np.ndarray | None = None
+        self._Y_rows = self._Y_vertices = None   # admissible steady outputs (admissible_target)
         self._setup_solver()
 
     # ------------------------------------------------------------------ solvers
@@ -554,6 +607,66 @@ class PSSC:
             ef = self._daqp.update(sense=np.zeros(self._nb, dtype=np.intc))
             if ef is not None and ef < 0:
                 raise RuntimeError(f"DAQP update (cold start) failed (exitflag {ef})")
+
+    # ------------------------------------------------------------------ admissible targets
+    def admissible_target(self, y_d) -> np.ndarray:
+        """The admissible steady output closest to ``y_d`` (deviation) in ``c``-weighted L1: ``y_d``
+        itself if ``[Mx y_d; y_d]`` is in T, else the minimiser of ``c'|y - y_d|`` over the polygon
+        Y = {y : [Mx y; y] in T} (m = 2), the L1 analogue of the offset cost's choice of y~.
+
+        Exact and cheap: the optimum of a weighted L1 distance over a convex polygon lies at a vertex
+        or where an edge crosses the horizontal or vertical line through ``y_d``; all those candidates
+        are compared.  The polygon's vertices are computed once (first call)."""
+        y = np.asarray(y_d, float)
+        if self._Y_rows is None:
+            self._admissible_polygon()
+        F, f = self._Y_rows
+        if np.all(F @ y <= f + 1e-9):
+            return y
+        V = self._Y_vertices
+        if V is None:                     # no polygon (m != 2 or an empty set): leave the target
+            return y
+        W, invW = self._Y_edges           # edges V[i] -> V[i+1] and 1/their components (nan if 0)
+        cands = [V]
+        for ax in range(2):               # edge points with coordinate ax equal to y[ax]
+            s = (y[ax] - V[:, ax]) * invW[:, ax]
+            ok = (s >= 0.0) & (s <= 1.0)  # False for nan
+            cands.append(V[ok] + s[ok, None] * W[ok])
+        C = np.vstack(cands)
+        cost = np.abs(C - y) @ self.offset_weight
+        return C[int(np.argmin(cost))].copy()
+
+    def _admissible_polygon(self) -> None:
+        """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""
+        n = self.n
+        F = self.T.F[:, :n] @ self.design.Mx + self.T.F[:, n:]
+        f = self.T.f
+        self._Y_rows = (F, f)
+        self._Y_vertices = None
+        if self.m != 2:
+            return
+        try:
+            from scipy.optimize import linprog
+            from scipy.spatial import HalfspaceIntersection
+            # Chebyshev centre: max r s.t. F y + r ||F_i|| <= f
+            norms = np.linalg.norm(F, axis=1)
+            res = linprog(np.r_[0.0, 0.0, -1.0], A_ub=np.hstack([F, norms[:, None]]), b_ub=f,
+                          bounds=[(None, None), (None, None), (0, None)], method="highs")
+            if res.status != 0 or res.x[2] <= 1e-9:
+                return
+            hs = HalfspaceIntersection(np.hstack([F, -f[:, None]]), res.x[:2])
+            V = hs.intersections
+            ang = np.arctan2(V[:, 1] - res.x[1], V[:, 0] - res.x[0])
+            V = V[np.argsort(ang)]
+            keep = np.r_[True, np.linalg.norm(np.diff(V, axis=0), axis=1) > 1e-9]
+            V = V[keep]
+            W = np.roll(V, -1, axis=0) - V
+            invW = np.full_like(W, np.nan)
+            nz_ = np.abs(W) > 1e-12
+            invW[nz_] = 1.0 / W[nz_]
+            self._Y_vertices, self._Y_edges = V, (W, invW)
+        except Exception:                 # scipy's qhull failing leaves the targets as they are
+            self._Y_vertices = None
 
     # ------------------------------------------------------------------ helpers
     def predict(self, x, U) -> np.ndarray:

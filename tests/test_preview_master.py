@@ -93,3 +93,14 @@ def test_preview_changes_a_run_with_steps_and_cli_flag(built, plant_fmu, tmp_pat
     assert main(["run", "fig4a", "--controller", "DSMC", "--cycles", "3", "--preview", "11",
                  "--out", str(tmp_path / "bad")]) == 2
     assert "preview" in capsys.readouterr().err
+
+
+def test_export_ssp_binds_the_preview_inputs_to_the_constant_targets(built, plant_fmu, tmp_path):
+    import zipfile
+
+    from cosim import ssp
+
+    out = ssp.export(plant_fmu, built("PSSC"), load_scenario("fig4a"), tmp_path / "loop.ssp", cycles=5)
+    ssd = zipfile.ZipFile(out.path if hasattr(out, "path") else tmp_path / "loop.ssp").read("SystemStructure.ssd").decode()
+    assert 'name="IMEP_ref_preview[10]"' in ssd and 'name="CA50_ref_preview[1]"' in ssd
+    assert 'name="preview"' in ssd
