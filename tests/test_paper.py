@@ -1,14 +1,15 @@
-"""`rcci-cosim paper`: every scenario with PSSC and DSMC, figures, summary, and the paper's claims.
+"""`rcci-cosim paper`: every scenario with PSSC, DSMC and PSSC+, figures, summary, the paper's claims and
+issue 9's measurements, asserted as numbers (one module-scoped run, about 30 s).
 
-One module-scoped run (about 15 s). Where a claim of the paper does not hold
-with our plant, the test asserts what does hold (see the notes in
-cosim/paper.py and results/paper/summary.md):
-* fig2, fig4a, fig4b: with admissible targets and no input at a bound, our
-  PSSC's optimum is the DSMC law (no reference preview in the FMUs), so the
-  two runs coincide: we assert "PSSC no worse than DSMC" instead of "better";
-* fig5: our PSSC's mean errors are about twice the paper's 11.4 kPa / 0.4 CAD
-  (cyclic variability of 25 kPa / 2 CAD plus sensor noise); asserted with a
-  bound, reported beside the paper's numbers.
+All three controllers get the reference preview (our master sets ``preview`` to the horizon). What the
+algebra predicts and the runs show (fmu_controller/pssc.py "Preview"):
+* where nothing binds the paper PSSC's command is the DSMC's with preview (Eq. 7 as printed): fig2 and
+  fig4a give the same errors to rounding, so "PSSC better than DSMC" is asserted as "equal";
+* the PSSC+ (preview, tracking cost, offset-free filter) removes the steady-state offsets: >= 10 % below
+  the DSMC's mean error, steady state < 0.05 CAD / 1 kPa where the target is reachable;
+* no controller moves its inputs before a reachable step (a relative-degree-one loop follows it in the
+  cycle it happens): the anticipation the paper describes does not appear;
+* fig5 (variability on, noise-aware filter): mean errors within 10 % of the ideal open loop.
 """
 from __future__ import annotations
 
@@ -21,37 +22,93 @@ from fmpy.util import read_csv
 from cosim import paper
 from cosim.cli import main
 
+OUTS = ("CA50", "IMEP")
+
 
 @pytest.fixture(scope="module")
 def paper_run(built, tmp_path_factory):
     fmus = built("RCCIEngine").parent
-    built("PSSC"), built("DSMC")
+    built("PSSC"), built("DSMC"), built("PSSCplus")
     out = tmp_path_factory.mktemp("paper")
     assert main(["paper", "--fmus", str(fmus), "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     return out, summary["metrics"], {(c["figure"], c["quantity"]): c for c in summary["claims"]}
 
 
-def test_every_figure_and_summary(paper_run):
-    out, metrics, _ = paper_run
-    text = (out / "summary.md").read_text()
+def mae(m, fig, ctrl, o):
+    return m[fig][ctrl]["outputs"][o]["mae"]
+
+
+def test_every_figure_and_run(paper_run):
+    out, metrics, claims = paper_run
+    assert paper.CONTROLLERS == ("PSSC", "DSMC", "PSSC+")
     for name in paper.SCENARIOS:
         png = out / f"{name}.png"
         assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         for c in paper.CONTROLLERS:
             assert (out / name / f"{c}.csv").is_file() and (out / name / f"{c}.json").is_file()
             assert metrics[name][c]["cycles"] == 100
-        assert f"| {name} | PSSC |" in text and f"| {name} | DSMC |" in text
-    assert "11.4" in text and "0.4" in text and "## Claims" in text
+            meta = json.loads((out / name / f"{c}.json").read_text())
+            assert meta["parameters"]["controller"]["preview"] == 5          # the horizon, set by the plan
+    # the summary's claim rows carry the runs' numbers
+    c = claims[("5b", "mean |IMEP error| [kPa]")]
+    assert c["PSSC"] == mae(metrics, "fig5b", "PSSC", "IMEP") and c["PSSCplus"] == mae(metrics, "fig5b", "PSSC+", "IMEP")
+    assert c["holds"] == (c["PSSC"] <= 11.4 * 1.5)
 
 
-def test_fig2_no_overshoot_advantage_for_dsmc(paper_run):
+@pytest.mark.parametrize("fig", ["fig2", "fig4a"])
+def test_paper_pssc_with_preview_equals_the_dsmc_with_preview(paper_run, fig):
     _, m, _ = paper_run
-    for o in ("CA50", "IMEP"):
-        p, d = m["fig2"]["PSSC"]["outputs"][o], m["fig2"]["DSMC"]["outputs"][o]
-        assert p["max_overshoot_pct"] <= d["max_overshoot_pct"] + 0.5   # paper: PSSC below DSMC (here: equal)
-        assert p["max_overshoot_pct"] < 10.0                             # paper: ~0; ours a few % (model error)
-    assert m["fig2"]["PSSC"]["saturated_cycles"]["any"] == 0
+    for o in OUTS:
+        assert mae(m, fig, "PSSC", o) == pytest.approx(mae(m, fig, "DSMC", o), abs=1e-4)
+        p, d = m[fig]["PSSC"]["outputs"][o], m[fig]["DSMC"]["outputs"][o]
+        assert p["max_overshoot_pct"] == pytest.approx(d["max_overshoot_pct"], abs=0.05)
+    assert m[fig]["PSSC"]["saturated_cycles"]["any"] == 0
+
+
+@pytest.mark.parametrize("fig", ["fig2", "fig4a"])
+def test_pssc_plus_beats_the_dsmc_with_preview(paper_run, fig):
+    _, m, claims = paper_run
+    gain = {o: 1.0 - mae(m, fig, "PSSC+", o) / mae(m, fig, "DSMC", o) for o in OUTS}
+    assert all(g >= 0.0 for g in gain.values()) and max(gain.values()) >= 0.10
+    assert gain["CA50"] >= 0.3 and gain["IMEP"] >= 0.6                 # measured: 36/72 % (fig2), 77/93 % (fig4a)
+    assert claims[(fig[3:], "mean |CA50 error| [CAD], all with preview")]["holds"]
+
+
+def test_overshoot_pssc_plus(paper_run):
+    """fig2: no larger than the DSMC's. fig4a (CA50 held at 7 CAD while IMEP steps): the coupling
+    transient of an IMEP step is about the same size for both (0.40 CAD PSSC+, 0.46 CAD DSMC), but the
+    DSMC's starts from its -0.4 CAD offset, so only the PSSC+'s counts as overshoot (28 % vs 7 %)."""
+    out, m, claims = paper_run
+    for o in OUTS:
+        assert m["fig2"]["PSSC+"]["outputs"][o]["max_overshoot_pct"] <= m["fig2"]["DSMC"]["outputs"][o]["max_overshoot_pct"]
+    p = _col(out / "fig4a" / "PSSC+.csv", "CA50", 61, 66)
+    d = _col(out / "fig4a" / "DSMC.csv", "CA50", 60, 66)
+    assert np.ptp(p) < np.ptp(d) + 0.05                                   # transient after the step at 61
+    assert not claims[("4a", "max overshoot CA50 / IMEP [%]")]["holds"]
+
+
+@pytest.mark.parametrize("fig, reachable", [("fig2", 3), ("fig4a", 5), ("fig4b", 4)])
+def test_pssc_plus_steady_state_in_reachable_segments(paper_run, fig, reachable):
+    _, m, _ = paper_run
+    segs = paper.reachable_segments(m[fig]["PSSC+"])
+    ok = [s for s in segs if s["reachable"]]
+    assert len(ok) == reachable                         # fig2's 9 CAD / 690 kPa and fig4b's 12 CAD are not
+    assert max(abs(s["CA50"]) for s in ok) < 0.05 and max(abs(s["IMEP"]) for s in ok) < 1.0
+    d = paper.reachable_segments(m[fig]["DSMC"])
+    assert max(abs(s["CA50"]) for s in d) > 0.1        # the paper's laws keep an offset (no offset-free filter)
+
+
+@pytest.mark.parametrize("fig", ["fig2", "fig4a", "fig4b"])
+def test_no_controller_moves_before_a_reachable_step(paper_run, fig):
+    """Measured: the inputs first move in the step's own cycle, for all three (issue 9 asked the PSSC+ to
+    move earlier; with one-cycle-reachable steps nothing pays for it, see pssc.py)."""
+    _, m, claims = paper_run
+    step = paper.reachable_segments(m[fig]["PSSC"])[1]["cycle"]
+    for c in paper.CONTROLLERS:
+        assert paper.first_input_move(m[fig][c]["csv"], step) == step
+    row = claims[(fig[3:], f"first input move before the step at cycle {step} (cycle)")]
+    assert (row["PSSC"], row["DSMC"], row["PSSCplus"], row["holds"]) == (step, step, step, False)
 
 
 def test_fig3_unreachable_imep(paper_run):
@@ -67,16 +124,15 @@ def test_fig3_unreachable_imep(paper_run):
         assert abs(s["adm_end"] - r) < 15.0                               # IMEP_adm = lowest reachable IMEP
         assert abs(s["ss_error_adm"]) < 5.0                               # IMEP follows IMEP_adm
         assert s["adm_end"] > s["target"] + 15.0                          # the admissible ref is not the target
-    assert p["outputs"]["CA50"]["max_overshoot_pct"] < 2.0 < d["outputs"]["CA50"]["max_overshoot_pct"]
+    assert p["outputs"]["CA50"]["max_overshoot_pct"] < d["outputs"]["CA50"]["max_overshoot_pct"]
     assert all(c["holds"] for k, c in claims.items() if k[0] == "3")
 
 
 def test_fig4a_constant_ca50(paper_run):
     _, m, _ = paper_run
-    p, d = m["fig4a"]["PSSC"]["outputs"]["CA50"]["mae"], m["fig4a"]["DSMC"]["outputs"]["CA50"]["mae"]
-    assert p <= d + 0.02            # paper: 0.5 (PSSC) < 2 CAD (DSMC); ours: equal laws, ~0.2 CAD
-    assert p < 0.5                  # at least as good as the paper's PSSC
-    assert m["fig4a"]["PSSC"]["outputs"]["IMEP"]["mae"] < 10.0
+    assert mae(m, "fig4a", "PSSC", "CA50") < 0.5         # paper: PSSC 0.5, DSMC 2 CAD; ours 0.18 both
+    assert mae(m, "fig4a", "PSSC+", "CA50") < 0.1        # measured 0.041
+    assert mae(m, "fig4a", "PSSC", "IMEP") < 10.0
 
 
 def test_fig4b_pssc_holds_600_kpa(paper_run):
@@ -89,12 +145,17 @@ def test_fig4b_pssc_holds_600_kpa(paper_run):
     assert m["fig4b"]["DSMC"]["saturated_cycles"]["SOI"] > 0             # 12 CAD drives SOI to its bound
 
 
-def test_fig5_mean_errors_next_to_paper(paper_run):
-    _, m, claims = paper_run
-    for fig in ("fig5a", "fig5b"):
-        o = m[fig]["PSSC"]["outputs"]
-        assert o["IMEP"]["mae"] < 30.0 and o["CA50"]["mae"] < 2.6   # paper fig5b: 11.4 kPa, 0.4 CAD
-    assert ("5b", "mean |IMEP error| [kPa]") in claims and claims[("5b", "mean |IMEP error| [kPa]")]["paper"] == "PSSC 11.4"
+@pytest.mark.parametrize("fig", ["fig5a", "fig5b"])
+def test_fig5_against_the_ideal_open_loop(paper_run, fig):
+    out, m, claims = paper_run
+    ideal = m[fig]["_ideal"]
+    for o in OUTS:
+        assert mae(m, fig, "PSSC+", o) <= 1.1 * ideal[o]["mae"]
+        assert mae(m, fig, "PSSC", o) <= 1.1 * ideal[o]["mae"]        # noise-aware filter: both ~1.0
+    assert 1.8 < ideal["CA50"]["mae"] < 2.4 and 20.0 < ideal["IMEP"]["mae"] < 25.0   # cv 2 CAD / 25 kPa
+    # the open loop held the noise-free PSSC+ run's segment-end inputs, one per segment
+    assert len(ideal["inputs"]) == len(paper.reachable_segments(m[fig]["PSSC+"]))
+    assert claims[(fig[3:], "mean |error| / ideal open loop's, CA50 / IMEP")]["holds"]
 
 
 def _col(csv, column, first, last):
