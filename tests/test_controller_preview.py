@@ -242,3 +242,38 @@ def test_eq20_as_printed_with_unit_weights_matches_an_independent_formulation(ba
         assert obj == pytest.approx(obj_ref, rel=1e-5, abs=1e-6)
         np.testing.assert_allclose(r.y_tilde, y_ref, atol=1e-3)
         np.testing.assert_allclose(r.u, u_ref, atol=1e-3)
+
+
+def test_admissible_target_is_the_weighted_l1_projection_onto_the_steady_states_of_T(base):
+    """Against an LP over the steady states: min c'|y - y_d| s.t. [Mx y; y] in T."""
+    from scipy.optimize import linprog
+    model, design, T, make = base
+    P = make(N=5)
+    F = T.F[:, :4] @ design.Mx + T.F[:, 4:]
+    c = P.offset_weight
+    rng = np.random.default_rng(11)
+    outside = 0
+    for _ in range(40):
+        yd = rng.uniform([-6.0, -250.0], [12.0, 350.0])
+        y = P.admissible_target(yd)
+        res = linprog(np.r_[0.0, 0.0, c], A_ub=np.block([[F, np.zeros((len(F), 2))], [np.eye(2), -np.eye(2)],
+                                                          [-np.eye(2), -np.eye(2)]]),
+                      b_ub=np.r_[T.f, yd, -yd], bounds=[(None, None)] * 2 + [(0, None)] * 2, method="highs")
+        assert res.status == 0
+        assert c @ np.abs(y - yd) == pytest.approx(res.fun, rel=1e-9, abs=1e-9)
+        assert np.all(F @ y <= T.f + 1e-7)
+        outside += res.fun > 1e-9
+        if res.fun <= 1e-12:
+            assert np.array_equal(y, yd)                  # admissible targets are left exactly as they are
+    assert 8 <= outside <= 32
+
+
+def test_filter_noise_parameters_set_q_and_r(base):
+    model = base[0]
+    c = CycleController(model, ControllerSettings(process_std_CA50=0.3, meas_std_IMEP=25.0))
+    Q = np.diag([0.0, 5.0, 20.0, 0.0]) ** 2 + model.C.T @ np.diag([0.3 ** 2, 5.0 ** 2]) @ model.C
+    np.testing.assert_array_equal(c.kf.Q, Q)
+    np.testing.assert_array_equal(c.kf.R, np.diag([1.0, 25.0 ** 2]))
+    d = CycleController(model, ControllerSettings())
+    np.testing.assert_array_equal(d.kf.Q, np.diag([0.5, 5.0, 20.0, 5.0]) ** 2)   # today's values, bit for bit
+    assert not np.allclose(c.kf.M_steady, d.kf.M_steady)

@@ -104,3 +104,49 @@ def test_export_ssp_binds_the_preview_inputs_to_the_constant_targets(built, plan
     ssd = zipfile.ZipFile(out.path if hasattr(out, "path") else tmp_path / "loop.ssp").read("SystemStructure.ssd").decode()
     assert 'name="IMEP_ref_preview[10]"' in ssd and 'name="CA50_ref_preview[1]"' in ssd
     assert 'name="preview"' in ssd
+
+
+def test_controller_fmus_declare_preview_weights_filter_and_the_pssc_plus_preset(built):
+    from fmpy import read_model_description
+
+    from fmu_controller.psscplus_fmu import PSSC_PLUS
+
+    for name in ("PSSC", "DSMC", "PSSCplus"):
+        md = read_model_description(str(built(name)))
+        assert md.variableNamingConvention == "structured"
+        v = {x.name: x for x in md.modelVariables}
+        for j in (1, 10):
+            assert v[f"CA50_ref_preview[{j}]"].causality == "input" and v[f"CA50_ref_preview[{j}]"].unit == "CAD"
+            assert v[f"IMEP_ref_preview[{j}]"].unit == "kPa"
+        assert "CA50_ref_preview[11]" not in v
+        for p in ("xi_weight_CA50", "offset_weight_IMEP", "track_weight_CA50", "meas_std_IMEP", "process_std_CA50",
+                  "dist_std_IMEP", "preview"):
+            assert v[p].causality == "parameter"
+        expected = PSSC_PLUS if name == "PSSCplus" else {"preview": 0, "track_weight_CA50": 0.0, "offset_free": False}
+        for p, value in expected.items():
+            start = v[p].start
+            assert (str(start).lower() == str(value).lower()) if isinstance(value, bool) else float(start) == value
+
+
+def test_eq20_as_printed_is_selectable_through_the_fmu(built, plant_fmu, tmp_path):
+    """objective = socp with unit weights through FMU parameters: the FMU's commands are the algorithm's
+    with those settings (the algorithm is checked against an independent Eq. 20 in test_controller_preview)."""
+    import numpy as np
+
+    from fmu_controller.controller import ControllerSettings, CycleController
+    from fmu_controller.linear_model import LinearModel
+    from cosim.results import read_results
+
+    unit = {"objective": "socp", "solver": "clarabel", "xi_weight_CA50": 1.0, "xi_weight_IMEP": 1.0,
+            "offset_weight_CA50": 1.0, "offset_weight_IMEP": 1.0}
+    sc = load_scenario("fig3")
+    r = master.run(plant_fmu, built("PSSC"), sc, tmp_path, cycles=12, overrides={"controller": unit}, preview=0)
+    data = read_results(r.csv)
+    model = LinearModel.from_json(Path(__file__).resolve().parents[1] / "fmu_controller" / "data" / "rcci_linear.json")
+    ctrl = CycleController(model, ControllerSettings(FQ_min=19.0, **unit))
+    targets = sc.target_table(12)
+    for k in range(11):   # the command for cycle k+2 from the measurement of cycle k+1
+        o = ctrl.step(data["CA50"][k], data["IMEP"][k], targets["CA50"][k + 1], targets["IMEP"][k + 1])
+        assert abs(o.SOI - data["SOI"][k + 1]) < 1e-6 and abs(o.FQ - data["FQ"][k + 1]) < 1e-6
+    default = master.run(plant_fmu, built("PSSC"), sc, tmp_path / "d", cycles=12, preview=0)
+    assert not np.array_equal(read_results(default.csv)["FQ"], data["FQ"])       # the weights matter here
