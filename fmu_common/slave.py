@@ -147,6 +147,9 @@ class CycleSlave(Fmi2Slave):
 
     #: input names the outputs depend on during initialization
     initial_dependencies: ClassVar[tuple] = ()
+    #: Real outputs that are NaN by design and documented so (a controller on a black-box model has
+    #: no T_soc/P_soc estimate); every other non-finite Real output fails the step
+    nan_outputs: frozenset = frozenset()
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -243,7 +246,7 @@ class CycleSlave(Fmi2Slave):
             return self.discard(self._failure)
         self._time = current_time + step_size
         bad = [v.name for v in self.vars.values() if isinstance(v, Real) and v.causality == Fmi2Causality.output
-               and not is_finite_number(v.getter())]
+               and v.name not in self.nan_outputs and not is_finite_number(v.getter())]
         if bad:
             self._failure = (f"{self.modelName}: non-finite output {', '.join(bad)} at t = {self._time!r} s "
                              "(parameters or inputs outside what the model can compute)")

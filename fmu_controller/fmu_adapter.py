@@ -146,6 +146,8 @@ class ControllerSlave(CycleSlave):
         # not Path(__file__): a second instance in the same process shares the first
         # one's cached modules, whose files may live in another (removed) folder
         self._model = LinearModel.from_json(Path(self.resources) / MODEL_IN_RESOURCES)
+        # no state T_soc/P_soc (a black-box model): those estimates are NaN, documented as "no estimate"
+        self.nan_outputs = frozenset(f"{x}_est" for x in ("T_soc", "P_soc") if x not in self._model.states)
         cls = type(self)  # pythonfmu writes the class attribute into modelDescription.xml
         if "_law_description" not in cls.__dict__:
             cls._law_description = cls.description
@@ -185,11 +187,6 @@ class ControllerSlave(CycleSlave):
             for j, name in enumerate(preview_names(base)):
                 self.add(Real(name, description=text.format(j=j + 1), getter=_item_getter(values, j),
                               setter=_item_setter(values, j), **INPUT), unit)
-
-    def to_xml(self, model_options=dict()):  # noqa: B006 (pythonfmu's signature)
-        root = super().to_xml(model_options)
-        root.set("variableNamingConvention", "structured")   # CA50_ref_preview[j] are array elements
-        return root
 
     def _settings(self) -> ControllerSettings:
         return ControllerSettings(**{_field(name): getattr(self, name) for name in (*PARAMETERS, *LATER_PARAMETERS)})
@@ -243,9 +240,11 @@ class ControllerSlave(CycleSlave):
         self._controller, self._clock, self._cycle, self._warned_multi = controller, clock, cycle, warned
 
     def to_xml(self, model_options=dict()):  # noqa: B006 (pythonfmu's signature)
-        """As CycleSlave's, but an output starting at NaN (no estimate: a black-box design model) is
-        ``initial="calculated"`` without a start value (XML has no NaN; FMI 2.0 allows no start there)."""
+        """As CycleSlave's, with structured variable names (``CA50_ref_preview[j]`` are array elements),
+        and an output starting at NaN (no estimate: a black-box design model) is ``initial="calculated"``
+        without a start value (XML has no NaN; FMI 2.0 allows no start there)."""
         root = super().to_xml(model_options)
+        root.set("variableNamingConvention", "structured")
         for sv in root.find("ModelVariables").findall("ScalarVariable"):
             real = sv.find("Real")
             if sv.get("causality") == "output" and real is not None and real.get("start", "").lower() == "nan":
