@@ -148,12 +148,13 @@ def test_link_scale_offset_round_trip(scale, offset, value):
 
 @given(scale=scales, offset=finite)
 def test_map_file_round_trip(tmp_path_factory, scale, offset):
-    """A map file's {name, scale, offset} comes back as the Link written."""
+    """A map file's {name, scale, offset} comes back as the Link written (explicit: it overrides the unit
+    conversion); a plain rename is a Link that leaves the conversion to the units."""
     path = tmp_path_factory.mktemp("map") / "map.toml"
     path.write_text(f'[plant]\nIMEP = {{ name = "imep_bar", scale = {scale!r}, offset = {offset!r} }}\n'
                     '[controller]\nSOI = "soi_cmd"\n')
     links = load_map(path)
-    assert links["plant"]["IMEP"] == Link("imep_bar", scale, offset)
+    assert links["plant"]["IMEP"] == Link("imep_bar", scale, offset, explicit=True)
     assert links["controller"]["SOI"] == Link("soi_cmd")
 
 
