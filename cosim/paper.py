@@ -190,7 +190,9 @@ def claims(results: dict) -> List[dict]:
                 "per-cycle feedback cannot remove it", plus_of(fig, lambda m: m["outputs"]["IMEP"]["mae"]))
             add(fig[3:], "mean |CA50 error| [CAD]", p["outputs"]["CA50"]["mae"], d["outputs"]["CA50"]["mae"],
                 "PSSC 0.4" if fig == "fig5b" else "-", fig != "fig5b" or p["outputs"]["CA50"]["mae"] <= 0.4 * 1.5,
-                "", plus_of(fig, lambda m: m["outputs"]["CA50"]["mae"]))
+                "our CA50 varies by 2 CAD from cycle to cycle at constant inputs (the paper's value) plus 0.5 CAD "
+                "sensor noise: the ideal open loop's mean |error| is about 2 CAD, a per-cycle feedback cannot "
+                "predict white variability", plus_of(fig, lambda m: m["outputs"]["CA50"]["mae"]))
     return rows
 
 
@@ -252,7 +254,9 @@ def plus_claims(results: dict) -> List[dict]:
         rows.append(dict(figure=fig[3:], quantity="max overshoot CA50 / IMEP [%]", PSSC=[*over["CA50"][:1], *over["IMEP"][:1]],
                          DSMC=[over["CA50"][1], over["IMEP"][1]], PSSCplus=[over["CA50"][2], over["IMEP"][2]],
                          paper="PSSC+ no larger than the DSMC", holds=all(over[o][2] <= over[o][1] + 1e-9 for o in over),
-                         note=""))
+                         note="" if all(over[o][2] <= over[o][1] + 1e-9 for o in over) else
+                         "overshoot counts only excursions beyond the target: the PSSC+ has no steady offset, so its "
+                         "coupling transient at an IMEP step counts in full, the DSMC's starts from its offset"))
     for fig in ("fig2", "fig4a", "fig4b"):
         if fig in results and PLUS in results[fig]:
             segs = reachable_segments(results[fig][PLUS])

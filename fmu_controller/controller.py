@@ -176,7 +176,7 @@ __all__ = ["Status", "ControllerSettings", "ControllerOutput", "CycleController"
 #: largest loop delay [cycles] ``delay_cycles`` accepts (a plausibility bound, not an algorithmic one)
 MAX_DELAY_CYCLES = 10
 #: preview targets beyond the command's target the FMUs take (inputs ``*_ref_preview[1..MAX_PREVIEW]``);
-#: the PSSC uses N - 1 of them (horizon N <= MAX_PREVIEW + 1), the DSMC none (Eq. 7 needs H(k), H(k+1))
+#: the PSSC uses up to N - 1 of them (the last one held beyond), the DSMC none (Eq. 7 needs H(k), H(k+1))
 MAX_PREVIEW = 10
 
 
@@ -267,8 +267,6 @@ class ControllerSettings:
         pv = self.preview
         if isinstance(pv, bool) or not isinstance(pv, (int, np.integer)) or not 0 <= pv <= MAX_PREVIEW:
             raise ValueError(f"preview must be an integer from 0 to {MAX_PREVIEW}, got preview={pv!r}")
-        if self.N > MAX_PREVIEW + 1:
-            raise ValueError(f"N must be <= {MAX_PREVIEW + 1} (the preview inputs cover N - 1 cycles), got N={self.N!r}")
         scalars = ["beta_CA50", "beta_IMEP", "SOI_min", "SOI_max", "FQ_min", "FQ_max", "CA50_min",
                    "CA50_max", "IMEP_min", "IMEP_max", "lam", "xi_weight_CA50", "xi_weight_IMEP",
                    "offset_weight_CA50", "offset_weight_IMEP", "track_weight_CA50", "track_weight_IMEP", "reg",

@@ -7,29 +7,9 @@ import scipy.sparse as sp
 
 from fmu_controller.controller import ControllerSettings, CycleController, Status
 from fmu_controller.dsmc import DSMC
-from fmu_controller.linear_model import synthetic_rcci_model
 from fmu_controller.pssc import PSSC
-from fmu_controller.sliding import SlidingDesign
-from fmu_controller.terminal_set import box_rows, tracking_invariant_set
 
-Y_LO, Y_HI = np.array([-5.0, 100.0]), np.array([25.0, 1200.0])
-U_LO, U_HI = np.array([20.0, 15.0]), np.array([60.0, 24.0])
-
-
-@pytest.fixture(scope="module")
-def base():
-    model = synthetic_rcci_model()
-    design = SlidingDesign(model.A, model.B, model.C, [-0.5, -0.5])
-    ylo, yhi = Y_LO - model.y0, Y_HI - model.y0
-    ulo, uhi = U_LO - model.u0, U_HI - model.u0
-    Fx, fx = box_rows(ylo, yhi, model.C)
-    Fu, fu = box_rows(ulo, uhi)
-    T = tracking_invariant_set(design, Fx, fx, Fu, fu, lam=0.99)
-
-    def make(N=5, objective="qp", solver="daqp", w_xi=(1.0, 0.1), w_off=(1.0, 0.1), **kw):
-        return PSSC(design, T, N, ulo, uhi, ylo, yhi, objective=objective, solver=solver,
-                    xi_weight=w_xi, offset_weight=w_off, **kw)
-    return model, design, T, make
+from test_controller_pssc import U_HI, U_LO, Y_HI, Y_LO, base  # noqa: F401 (the shared fixture)
 
 
 def dsmc_rollout(model, design, x, traj):
@@ -227,9 +207,10 @@ def _eq20_clarabel(model, design, T, N, x, yd, ylo, yhi, ulo, uhi):
 def test_eq20_as_printed_with_unit_weights_matches_an_independent_formulation(base):
     """objective = socp, xi_weight = offset_weight = 1 (the paper's W = I, c = 1) is Eq. 20."""
     model, design, T, make = base
-    P = make(N=5, objective="socp", solver="clarabel", w_xi=(1.0, 1.0), w_off=(1.0, 1.0))
     ylo, yhi = Y_LO - model.y0, Y_HI - model.y0
     ulo, uhi = U_LO - model.u0, U_HI - model.u0
+    P = PSSC(design, T, 5, ulo, uhi, ylo, yhi, objective="socp", solver="clarabel", xi_weight=(1.0, 1.0),
+             offset_weight=(1.0, 1.0))
     rng = np.random.default_rng(20)
     cases = [(rng.normal(size=4) * [1.0, 5.0, 20.0, 10.0], rng.uniform([-3, -80], [3, 80])) for _ in range(3)]
     cases.append((np.zeros(4), np.array([0.0, 600.0])))          # IMEP far beyond the box's reach
