@@ -25,9 +25,10 @@ import numpy as np
 from cosim.results import read_results
 
 from cosim import metrics as met
-from cosim.master import run
+from cosim import isolation
 from cosim.fmu_io import read_description
-from cosim.openloop import run_openloop
+from cosim.isolation import require_completed
+from cosim.jobs import JobSpec, default_workers, run_job, run_jobs
 from cosim.plotting import plot_runs
 from cosim.scenario import load_scenario
 
@@ -44,21 +45,28 @@ TITLES = {
 
 
 def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, cycles: Optional[int] = None,
-            order: Optional[str] = None, progress: Optional[bool] = None, echo=print,
+            order: Optional[str] = None, workers: Optional[int] = None, echo=print,
             preview: Optional[int] = None) -> dict:
-    """Run every scenario with every controller; returns {scenario: {controller: metrics}}."""
+    """Run every scenario with every controller as jobs of :func:`cosim.jobs.run_jobs` (isolated workers);
+    returns {scenario: {controller: metrics}}. A run that does not complete stops the command
+    (:func:`cosim.isolation.require_completed`) once every run has ended."""
     out_dir = Path(out_dir)
+    loaded = {name: load_scenario(name) for name in scenarios}
+    specs = [JobSpec(str(sc.path), str(plant), str(fmu), str(out_dir / name), order=order, cycles=cycles,
+                     stem=label, preview=preview) for name, sc in loaded.items() for label, fmu in controllers.items()]
+    done = run_jobs(specs, workers=workers or default_workers())
+    for r in done:
+        require_completed(r)
+    runs = iter(done)
     results: Dict[str, Dict[str, dict]] = {}
-    for name in scenarios:
-        sc = load_scenario(name)
+    for name, sc in loaded.items():
         csvs = []
         results[name] = {}
-        for label, fmu in controllers.items():
-            r = run(plant, fmu, sc, out_dir / name, order=order, cycles=cycles, stem=label, progress=progress,
-                    preview=preview)
+        for label in controllers:
+            r = next(runs)
             results[name][label] = met.compute(r.csv)
             csvs.append(r.csv)
-            echo(f"{name:6s} {label}: {r.cycles_done} cycles in {r.seconds:.1f} s -> {r.csv}")
+            echo(f"{name:6s} {label}: {r.cycles_done} cycles in {r.run['seconds']:.1f} s -> {r.csv}")
         png = plot_runs(csvs, out_dir / f"{name}.png", title=f"{TITLES.get(name, name)}\n({sc.description})"
                         if name not in TITLES else TITLES[name], labels=list(controllers))
         results[name]["_png"] = str(png)
@@ -78,9 +86,9 @@ def ideal_open_loop(plant, controller, sc, out_dir, cycles=None, preview=None) -
     offset-free) with the plant's variability and noise off (to < 0.05 CAD of each reachable target).
     Returns the open-loop run's metrics (``cosim.metrics``) and the inputs per segment."""
     out_dir = Path(out_dir)
-    quiet = {"plant": {k: 0.0 for k in NOISE if k in sc.plant}}
-    r = run(plant, controller, sc, out_dir / "noise_free", cycles=cycles, stem=PLUS, overrides=quiet,
-            progress=False, preview=preview)
+    quiet = [f"plant.{k}=0.0" for k in NOISE if k in sc.plant]
+    r = require_completed(run_job(JobSpec(str(sc.path), str(plant), str(controller), str(out_dir / "noise_free"),
+                                          cycles=cycles, stem=PLUS, set=quiet, preview=preview, progress=False)))
     data = read_results(r.csv)
     ref = {o: np.asarray(data[f"{o}_ref"], float) for o in ("CA50", "IMEP")}
     change = np.flatnonzero((np.diff(ref["CA50"]) != 0) | (np.diff(ref["IMEP"]) != 0)) + 1
@@ -95,7 +103,9 @@ def ideal_open_loop(plant, controller, sc, out_dir, cycles=None, preview=None) -
     params = {**sc.operating, **({"seed": sc.seed} if sc.seed is not None else {}), **sc.plant}
     start = {v.name: float(v.start) for v in read_description(plant).modelVariables if v.name in ("SOI", "FQ")}
     schedule = [(n, soi - start["SOI"], fq - start["FQ"]) for n, soi, fq in schedule]   # offsets, as openloop takes
-    csv = run_openloop(plant, out_dir / "ideal_open_loop.csv", schedule, params)
+    csv = out_dir / "ideal_open_loop.csv"
+    isolation.call("cosim.openloop:run_openloop", {"plant_path": plant, "csv_path": csv, "schedule": schedule,
+                                                   "parameters": params}, {"plant": plant}, csv=csv)
     ol = read_results(csv)
     n = len(ol["CA50"])
     out = {"inputs": inputs, "csv": str(csv)}
