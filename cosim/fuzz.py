@@ -525,10 +525,8 @@ class Worker:
     """Runs sequences on one FMU file in this process; reports each call to ``emit``."""
 
     def __init__(self, path, emit):
-        from cosim.fmu_io import read_description
-
         self.path = Path(path)
-        self.target = Target(read_description(self.path))
+        self.target = Target(read_fmi2(self.path))
         self.emit = emit
 
     def run(self, calls: Sequence[list]) -> None:
@@ -815,11 +813,24 @@ def run_sequence(child: _Child, calls, timeout: float, on_report=None):
             on_report(msg)
 
 
-def load_cycle(path: Path, cmap=None) -> Optional[float]:
-    """One engine cycle [s] = 120 / N_e for an FMU with an engine-speed parameter (through the map)."""
-    from cosim.fmu_io import read_description
+def read_fmi2(path):
+    """Model description of an FMI 2.0 co-simulation FMU, or FMUError (one line).
+
+    The sequences and the state machine are FMI 2.0's; FMI 3.0 FMUs (which
+    ``rcci-cosim run`` accepts) are refused here rather than fuzzed with the
+    wrong rules.
+    """
+    from cosim.fmu_io import FMUError, fmi_major, read_description
 
     md = read_description(path)
+    if fmi_major(md) != "2":
+        raise FMUError(f"{path}: FMI {md.fmiVersion}: rcci-cosim fuzz covers FMI 2.0 co-simulation FMUs only")
+    return md
+
+
+def load_cycle(path: Path, cmap=None) -> Optional[float]:
+    """One engine cycle [s] = 120 / N_e for an FMU with an engine-speed parameter (through the map)."""
+    md = read_fmi2(path)
     names = {v.name: v for v in md.modelVariables}
     for role in ("plant", "controller"):
         link = (cmap or {}).get(role, {}).get("N_e")
@@ -834,10 +845,8 @@ def load_cycle(path: Path, cmap=None) -> Optional[float]:
 def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, out_dir="results/fuzz",
          cmap=None, classes: Sequence[str] = CLASSES, progress=None) -> FuzzReport:
     """Run ``sequences`` sequences (round robin over ``classes``) against ``fmu``; see the module doc."""
-    from cosim.fmu_io import read_description
-
     fmu = Path(fmu)
-    target = Target(read_description(fmu), load_cycle(fmu, cmap))
+    target = Target(read_fmi2(fmu), load_cycle(fmu, cmap))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     sha = hashlib.sha256(fmu.read_bytes()).hexdigest()
@@ -1020,11 +1029,11 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 
 def command(args) -> int:
     """``rcci-cosim fuzz``: exit 0 no finding, 1 a crash, hang or non-finite output, 2 unusable input."""
-    from cosim.fmu_io import FMUError, read_description
+    from cosim.fmu_io import FMUError
     from cosim.scenario import ScenarioError, load_map
 
     try:
-        read_description(args.fmu)
+        read_fmi2(args.fmu)
         cmap = load_map(args.map) if args.map else None
     except (FMUError, ScenarioError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
