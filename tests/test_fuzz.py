@@ -1,32 +1,34 @@
 """rcci-cosim fuzz: seeded FMI call sequences in child processes (cosim/fuzz.py).
 
 The CI fuzz of our three FMUs is small and seeded (a larger run on demand:
-``rcci-cosim fuzz models/fmu/PSSC.fmu --sequences 2000``). A fault-injection
-FMU (tests/fmus/cosimtest_faulty.py) shows that a crash, a hang and a NaN
-output are found, saved and replayed.
+``rcci-cosim fuzz models/fmu/PSSC.fmu --sequences 2000``). The C fault FMU of
+tests/fault_fmu.py shows that a crash, a hang and a NaN output are found,
+saved and replayed.
 """
 from __future__ import annotations
 
 import json
-from pathlib import Path
+import subprocess
+import sys
 
 import pytest
+from cfmu import Var, build_fmu, compiler
+from fault_fmu import build_fault_fmu
 
 from cosim import fuzz
 from cosim.fmu_io import read_description
-
-FMU_SOURCES = Path(__file__).parent / "fmus"
 
 #: sequences per FMU in CI; PSSC initializes slowly (terminal set, ~0.3 s), so it gets fewer
 CI_SEQUENCES = {"RCCIEngine": 100, "DSMC": 100, "PSSC": 25}
 
 
 @pytest.fixture(scope="module")
-def faulty_fmu(tmp_path_factory):
-    from pythonfmu.builder import FmuBuilder
-
-    out = tmp_path_factory.mktemp("faulty")
-    return Path(FmuBuilder.build_FMU(FMU_SOURCES / "cosimtest_faulty.py", dest=out))
+def fault_fmus(tmp_path_factory):
+    """The C fault-injection controller FMU (tests/fault_fmu.py), faulting in its third fmi2DoStep."""
+    if compiler() is None:
+        pytest.skip("no C compiler")
+    out = tmp_path_factory.mktemp("fault")
+    return {fault: build_fault_fmu(out / fault, fault, cycle=3) for fault in ("none", "segfault", "hang", "nan")}
 
 
 @pytest.mark.parametrize("name", sorted(CI_SEQUENCES))
@@ -74,32 +76,56 @@ def test_state_machine_follows_fmi2(built):
     assert not m.legal(["step", 0.12, 0.12]) and m.legal(["get", "Real", [2]]) and m.legal(["terminate"])
 
 
-@pytest.mark.parametrize("fault, kind", [("segv", "crash"), ("hang", "hang"), ("nan", "nonfinite")])
-def test_fuzz_finds_saves_and_replays_a_fault(faulty_fmu, tmp_path, monkeypatch, capsys, fault, kind):
-    monkeypatch.setenv("COSIMTEST_FAULT", fault)
-    r = fuzz.fuzz(faulty_fmu, sequences=6, seed=1, timeout=3, out_dir=tmp_path, classes=("lifecycle",))
-    assert r.failed and {f.kind for f in r.findings} == {kind}
+def test_fuzz_command_reports_the_crash_of_the_crashing_fmu_and_exits_1(fault_fmus, tmp_path):
+    """The acceptance command, as a user types it, on the C FMU that segfaults."""
+    fmu = fault_fmus["segfault"]
+    done = subprocess.run([sys.executable, "-m", "cosim", "fuzz", str(fmu), "--sequences", "3", "--seed", "0",
+                           "--timeout", "10", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 1, (done.stdout, done.stderr)
+    assert "FINDING crash" in done.stdout and "killed by SIGSEGV in fmi2DoStep" in done.stdout, done.stdout
+    saved = sorted(tmp_path.glob("FaultController-*-0-*.json"))
+    assert saved and json.loads((tmp_path / "fuzz.json").read_text())["findings"]
+    replayed = subprocess.run([sys.executable, "-m", "cosim", "fuzz", str(fmu), "--replay", str(saved[0])],
+                              capture_output=True, text=True, timeout=120)
+    assert replayed.returncode == 1 and "CRASH: the host killed by SIGSEGV in fmi2DoStep" in replayed.stdout
+
+
+@pytest.mark.parametrize("fault, kind", [("segfault", "crash"), ("hang", "hang"), ("nan", "nonfinite")])
+def test_fuzz_finds_saves_and_replays_a_fault(fault_fmus, tmp_path, capsys, fault, kind):
+    fmu = fault_fmus[fault]
+    r = fuzz.fuzz(fmu, sequences={"crash": 3, "hang": 2}.get(kind, 6), seed=1, timeout=3, out_dir=tmp_path,
+                  classes=("lifecycle",))
+    assert r.failed and {f.kind for f in r.findings} == {kind}, fuzz.format_report(r)
     f = r.findings[0]
     assert f.call[0] == ("get" if kind == "nonfinite" else "step") and f.file.is_file()
-    if kind == "nonfinite":
-        assert f.detail.startswith("non-finite y after legal calls")
     if kind == "crash":
         assert "SIGSEGV" in f.detail and "fmi2DoStep" in f.detail
         assert len(r.findings) <= r.children <= len(r.findings) + 1  # a new child after each crash
     if kind == "hang":
         assert "fmi2DoStep did not return within 3 s" in f.detail
+    if kind == "nonfinite":
+        assert f.detail.startswith("non-finite SOI after legal calls")
     saved = json.loads(f.file.read_text())
-    assert saved["finding"]["kind"] == kind and saved["calls"] == fuzz.generate(
-        fuzz.Target(read_description(faulty_fmu)), "lifecycle", 1, f.index)
+    regenerated = fuzz.generate(fuzz.Target(read_description(fmu)), "lifecycle", 1, f.index)
+    assert saved["finding"]["kind"] == kind and json.dumps(saved["calls"]) == json.dumps(regenerated)
     capsys.readouterr()
-    assert fuzz.replay(faulty_fmu, f.file, timeout=3) == kind
+    assert fuzz.replay(fmu, f.file, timeout=3) == kind
     out = capsys.readouterr().out
     assert "fmi2DoStep" in out and f"outcome: {kind}" in out
 
 
-def test_fuzz_without_fault_has_no_finding(faulty_fmu, tmp_path, monkeypatch):
-    monkeypatch.delenv("COSIMTEST_FAULT", raising=False)
-    r = fuzz.fuzz(faulty_fmu, sequences=10, seed=1, timeout=10, out_dir=tmp_path)
+def test_fuzz_without_fault_has_no_finding(fault_fmus, tmp_path):
+    r = fuzz.fuzz(fault_fmus["none"], sequences=10, seed=1, timeout=10, out_dir=tmp_path)
     assert not r.findings, fuzz.format_report(r)
     assert r.children == 1 and all(s.calls > 0 for s in r.stats.values())
-    assert not list(tmp_path.glob("CosimTestFaulty-*-1-*.json"))
+    assert not list(tmp_path.glob("FaultController-*-1-*.json"))
+
+
+def test_fuzz_refuses_an_fmi3_fmu(tmp_path):
+    if compiler() is None:
+        pytest.skip("no C compiler")
+    fmu = build_fmu(tmp_path, "Gain3", [Var("u", "input", start=1.0), Var("y", "output", start=2.0)],
+                    init="v[1] = 2 * v[0];", step="v[1] = 2 * v[0]; return 0;", fmi_version="3.0")
+    done = subprocess.run([sys.executable, "-m", "cosim", "fuzz", str(fmu), "--sequences", "2"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "covers FMI 2.0 co-simulation FMUs only" in done.stderr
