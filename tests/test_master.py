@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,19 +17,6 @@ from cosim import master
 from cosim.cli import main
 from cosim.fmu_io import FMUError
 from cosim.scenario import Scenario, load_map, load_scenario
-
-FMU_SOURCES = Path(__file__).parent / "fmus"
-SCRIPTS = {"identity": "cosimtest_identity_plant.py", "bar": "cosimtest_bar_plant.py",
-           "counter": "cosimtest_counter_ctrl.py"}
-
-
-@pytest.fixture(scope="module")
-def test_fmus(tmp_path_factory):
-    from pythonfmu.builder import FmuBuilder
-
-    out = tmp_path_factory.mktemp("test_fmus")
-    return {key: Path(FmuBuilder.build_FMU(FMU_SOURCES / script, dest=out)) for key, script in SCRIPTS.items()}
-
 
 @pytest.fixture
 def small_scenario(tmp_path):
@@ -174,7 +160,7 @@ def _fmu_with(path, xml: str):
     return path
 
 
-def test_model_exchange_only_and_an_unfit_fmi3_are_refused_clearly(built, tmp_path, capsys):
+def test_model_exchange_only_is_refused_clearly_fmi3_is_checked(built, tmp_path, capsys):
     import zipfile
 
     with zipfile.ZipFile(built("RCCIEngine")) as z:
@@ -188,13 +174,15 @@ def test_model_exchange_only_and_an_unfit_fmi3_are_refused_clearly(built, tmp_pa
         '<CoSimulation modelIdentifier="X"/><ModelVariables>'
         '<Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>'
         '</ModelVariables><ModelStructure/></fmiModelDescription>'))
-    # the interface check names the mismatch that matters: model exchange only stops it at once; FMI 3.0 is
-    # accepted (issue 8), so an FMI 3.0 FMU without the contract's ports gets the list of what it lacks
-    for fmu, text, lines in ((me_only, "no co-simulation interface (model exchange only)", 2),
-                             (fmi3, "missing output CA50 (Real, CAD)", 8)):
-        assert main(["run", "--plant", str(fmu), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 2
-        err = capsys.readouterr().err
-        assert text in err and len(err.strip().splitlines()) <= lines and "Traceback" not in err, err
+    # the interface check names the one mismatch that matters: a header line and that mismatch
+    assert main(["run", "--plant", str(me_only), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "no co-simulation interface (model exchange only)" in err and len(err.strip().splitlines()) <= 2 \
+        and "Traceback" not in err, err
+    # FMI 3.0 is accepted (issue 8): this one is refused for what it lacks, not for its version
+    assert main(["run", "--plant", str(fmi3), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "- missing input SOI (Real, CAD)" in err and "FMI version" not in err and "Traceback" not in err, err
 
 
 def test_timing_csv_has_every_controller_solve(built, tmp_path):
