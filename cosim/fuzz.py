@@ -107,8 +107,29 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
-from fmu_common.fmi2 import (ERROR, FATAL, INITIALIZATION as INIT, INSTANTIATED, STEP_COMPLETE, STEP_FAILED,
-                             TERMINATED, may_set, same_time)
+
+
+def _fmi2_rules():
+    """``fmu_common/fmi2.py`` (the FMI 2.0 rules our FMUs apply too), loaded under a private name.
+
+    Importing the package ``fmu_common`` here would put it into ``sys.modules``,
+    and every pythonfmu FMU the worker then loads would run this checkout's
+    ``fmu_common`` instead of the one it bundles (modules are shared by name).
+    """
+    import importlib.util
+
+    package = importlib.util.find_spec("fmu_common")  # locates the package without importing it
+    path = Path(next(iter(package.submodule_search_locations))) / "fmi2.py"
+    spec = importlib.util.spec_from_file_location("cosim._fmi2_rules", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_RULES = _fmi2_rules()
+ERROR, FATAL, INIT, INSTANTIATED = _RULES.ERROR, _RULES.FATAL, _RULES.INITIALIZATION, _RULES.INSTANTIATED
+STEP_COMPLETE, STEP_FAILED, TERMINATED = _RULES.STEP_COMPLETE, _RULES.STEP_FAILED, _RULES.TERMINATED
+may_set, same_time = _RULES.may_set, _RULES.same_time
 
 CLASSES = ("lifecycle", "steps", "order", "refs", "state")
 TYPES = ("Real", "Integer", "Boolean", "String")
@@ -886,11 +907,11 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
                 call = current["call"] if current else ["start"]
                 if outcome == "crash":
                     st.crashes += 1
-                    detail = f"the host {_death(child.wait())} in {_fmi_name(call)}"
+                    detail = f"the host {_death(child.wait())} in {_show(call)}"
                 else:
                     st.hangs += 1
                     child.kill()
-                    detail = f"{_fmi_name(call)} did not return within {timeout:g} s"
+                    detail = f"{_fmi_name(call)} did not return within {timeout:g} s: {_show(call)}"
                 child = None
                 report.findings.append(Finding(outcome, cls, index, current["i"] if current else -1, call, detail))
             for f in report.findings:

@@ -129,3 +129,12 @@ def test_fuzz_refuses_an_fmi3_fmu(tmp_path):
     done = subprocess.run([sys.executable, "-m", "cosim", "fuzz", str(fmu), "--sequences", "2"],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "covers FMI 2.0 co-simulation FMUs only" in done.stderr
+
+
+def test_the_worker_leaves_our_fmus_their_bundled_modules():
+    """The fuzz (parent and worker) imports nothing of fmu_*: a pythonfmu FMU of an older build loaded in the
+    worker would otherwise run this checkout's modules of the same name instead of its own."""
+    done = subprocess.run([sys.executable, "-c", "import sys, cosim.fuzz, cosim.cli; "
+                           "print(sorted(m for m in sys.modules if m.startswith('fmu_')))"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and done.stdout.strip() == "[]", (done.stdout, done.stderr)
