@@ -604,7 +604,7 @@ def plot_traces(out: Path, jobs: Sequence[Job]) -> List[Path]:
     """One PNG per scenario (x grid point): CA50 and IMEP of every seed, thin; the per-cycle
     median over the seeds bold; the target dashed; one column per controller."""
     import numpy as np
-    from fmpy.util import read_csv
+    from cosim.results import read_results
 
     from cosim.plotting import LABELS, _finish, plt
 
@@ -618,7 +618,7 @@ def plot_traces(out: Path, jobs: Sequence[Job]) -> List[Path]:
     for (scen, point), ctrls in by.items():
         fig, axes = plt.subplots(2, len(ctrls), figsize=(5.0 * len(ctrls), 6.0), squeeze=False, sharey="row")
         for col, (ctrl, paths) in enumerate(ctrls.items()):
-            data = [read_csv(str(p)) for p in paths]
+            data = [read_results(p) for p in paths]
             n = min(len(d) for d in data)
             for row, y in enumerate(("CA50", "IMEP")):
                 ax = axes[row, col]
