@@ -122,3 +122,37 @@ def test_operating_point_output_is_the_fresh_controllers_initial_output():
             cheap = operating_point_output(model, settings)
             for name in ("SOI", "FQ", "CA50_adm", "IMEP_adm", "T_soc_est", "P_soc_est", "status"):
                 assert getattr(cheap, name) == pytest.approx(getattr(fresh, name), abs=1e-12), (law, name)
+
+
+def test_beta_on_the_unit_circle_is_rejected_and_errors_name_it():
+    """Schur means strictly inside: |eig| = 1 (dead-beat's opposite, a sliding variable that never
+    decays) is rejected; the message names the parameter as given, default "beta"."""
+    for on_circle in ([-1.0, 0.5], [0.0, 1.0], [[0.0, 1.0], [-1.0, 0.0]]):
+        with pytest.raises(ValueError, match=r"^beta must have all eigenvalues strictly inside the unit circle"):
+            validate_beta(on_circle, 2)
+    with pytest.raises(ValueError, match=r"^beta must be 2x2"):
+        validate_beta([[0.1, 0.2, 0.3]], 2)
+    with pytest.raises(ValueError, match=r"^beta_CA50 must be finite"):
+        validate_beta([np.inf], 1, name="beta_CA50")
+    np.testing.assert_array_equal(validate_beta([-0.999, 0.0], 2), np.diag([-0.999, 0.0]))
+    assert validate_beta(np.zeros((0, 0)), 0).shape == (0, 0)  # no outputs: nothing to check
+
+
+def test_sliding_variables_and_the_functional_u_eq_on_a_non_minimum_phase_model():
+    """s = G x - y~ (Eq. 8) and xi = s(k+1) + beta s(k) (Eq. 12), checked by hand on a 2-state model
+    whose transmission zero (2) lies outside the unit circle: SlidingDesign refuses it unless told, and
+    the functional u_eq (Eq. 7) still computes the law, which makes xi vanish."""
+    A = np.array([[0.5, 0.0], [0.0, 0.2]])
+    B = np.array([[1.0], [1.0]])
+    C = np.array([[1.0, -1.2]])          # G(z) = 1/(z-0.5) - 1.2/(z-0.2): zero at z = 2
+    with pytest.raises(ValueError, match="not minimum"):
+        SlidingDesign(A, B, C, [-0.5])
+    d = SlidingDesign(A, B, C, [-0.5], require_stable_zero_dynamics=False)
+    assert d.rho_cl > 1.0
+    x, yt, u = np.array([2.0, 1.0]), np.array([0.5]), np.array([0.25])
+    np.testing.assert_allclose(d.s(x, yt), [2.0 - 1.2 - 0.5])
+    x1 = A @ x + B @ u
+    np.testing.assert_allclose(d.xi(x, u, yt), (C @ x1 - yt) - 0.5 * (C @ x - yt))
+    ue = u_eq(A, B, C, [-0.5], x, yt)
+    np.testing.assert_allclose(ue, d.u_eq(x, yt))
+    np.testing.assert_allclose(d.xi(x, ue, yt), 0.0, atol=1e-12)
