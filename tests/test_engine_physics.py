@@ -348,3 +348,79 @@ def test_invalid_conditions_and_variability():
 def test_cycle_period():
     assert cycle_period(1000.0) == pytest.approx(0.12)
     assert cycle_period(2000.0) == pytest.approx(0.06)
+
+
+# ------------------------------------------- input and state handling (the boundaries are the spec)
+def test_input_box_limits_are_inclusive_and_messages_exact():
+    m = RCCIEngineModel()
+    for soi, fq in ((SOI_LIMITS[0], FQ_LIMITS[0]), (SOI_LIMITS[1], FQ_LIMITS[1]), (40, 19)):
+        r = m.step(soi, fq)
+        assert (r.SOI, r.FQ) == (float(soi), float(fq)) and type(r.SOI) is float and type(r.FQ) is float
+    for soi, fq, text in ((float(np.nextafter(90.0, 91.0)), 19.0, "SOI = 90.00000000000001 CAD bTDC: must be within "
+                           "[0.0, 90.0] CAD bTDC"),
+                          (-1e-12, 19.0, "SOI = -1e-12 CAD bTDC: must be within [0.0, 90.0] CAD bTDC"),
+                          (40.0, float(np.nextafter(60.0, 61.0)), "FQ = 60.00000000000001 mg/cycle: must be within "
+                           "[0.0, 60.0] mg/cycle"),
+                          (None, 19.0, "SOI = None: must be a finite number"),
+                          (40.0, float("nan"), "FQ = nan mg/cycle: must be a finite number")):
+        with pytest.raises(ValueError) as err:
+            m.step(soi, fq)
+        assert str(err.value) == text
+
+
+@pytest.mark.parametrize("name, ok, bad, text", [
+    ("PR", (0.0, 100.0), (-1e-9, 100.000001), "must be within [0.0, 100.0] %"),
+    ("T_in", (200.0, 600.0), (199.99, 600.01), "must be within [200.0, 600.0] K"),
+    ("P_in", (20.0, 400.0), (19.99, 400.01), "must be within [20.0, 400.0] kPa"),
+    ("N_e", (300.0, 6000.0), (299.9, 6000.1), "must be within [300.0, 6000.0] rpm"),
+])
+def test_operating_condition_ranges_are_inclusive(name, ok, bad, text):
+    for v in ok:
+        OperatingConditions(**{name: v}).validate()
+    for v in bad:
+        with pytest.raises(ValueError) as err:
+            OperatingConditions(**{name: v}).validate()
+        assert str(err.value).startswith(f"{name} = {v!r}") and str(err.value).endswith(text)
+    for v, why in ((0.0, "> 0"), (-1.0, "> 0")) if name != "PR" else ():
+        with pytest.raises(ValueError, match=f"^{name} = {v!r} .*must be a finite number {why}$"):
+            OperatingConditions(**{name: v}).validate()
+
+
+def test_variability_limits_and_seed_type():
+    Variability(cv_CA50=0.0, cv_IMEP=0.0, noise_CA50=0.0, noise_IMEP=0.0, seed=0).validate()
+    Variability(seed=np.int64(3)).validate()
+    for kw, text in ((dict(cv_CA50=-1e-12), "cv_CA50 = -1e-12 CAD: must be a finite number >= 0"),
+                     (dict(noise_IMEP=-0.5), "noise_IMEP = -0.5 kPa: must be a finite number >= 0"),
+                     (dict(cv_IMEP="a"), "cv_IMEP = 'a': must be a finite number"),
+                     (dict(seed=True), "seed = True: must be an integer >= 0"),
+                     (dict(seed=1.0), "seed = 1.0: must be an integer >= 0"),
+                     (dict(seed=-1), "seed = -1: must be an integer >= 0")):
+        with pytest.raises(ValueError) as err:
+            Variability(**kw).validate()
+        assert str(err.value) == text
+    with pytest.raises(ValueError, match="must be OperatingConditions"):
+        RCCIEngineModel(conditions={"PR": 20.0})
+    with pytest.raises(ValueError, match="must be Variability"):
+        RCCIEngineModel(variability=None)
+
+
+def test_reset_step_and_state_restore():
+    v = Variability(cv_CA50=2.0, cv_IMEP=25.0, seed=4)
+    m = RCCIEngineModel(variability=v)
+    first = [m.step(30.0, 21.0).CA50 for _ in range(3)]
+    assert m.cycle == 3
+    r = m.reset(SOI0, FQ0)                                       # the constructor's start
+    assert m.cycle == 0 and m.T_res == r.T_res                   # reset: steady residual, cycle 0,
+    assert [m.step(30.0, 21.0).CA50 for _ in range(3)] == first  # and the generator re-seeded
+    state = m.get_state()
+    assert set(state) == {"T_res", "cycle", "rng"} and state["cycle"] == 3
+    ahead = m.step(30.0, 21.0)
+    m.set_state(state)
+    assert m.cycle == 3 and m.step(30.0, 21.0) == ahead
+    # a state without the generator keeps the current one; the cycle defaults to 0
+    m.set_state({"T_res": state["T_res"]})
+    assert m.cycle == 0 and m.T_res == state["T_res"]
+    for bad in (float("nan"), -1.0, 0.0, "hot"):
+        with pytest.raises(ValueError, match="T_res"):
+            m.set_state({"T_res": bad, "cycle": 1})
+    assert m.T_res == state["T_res"]                             # a refused state changes nothing
