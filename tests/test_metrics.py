@@ -110,3 +110,21 @@ def test_a_step_that_never_settles_and_a_step_down(tmp_path):
 def test_segments_of_a_target():
     assert metrics.segments(np.array([1.0, 1.0, 2.0, 2.0, 2.0, 1.0])) == [(0, 2), (2, 5), (5, 6)]
     assert metrics.segments(np.array([3.0])) == [(0, 1)]
+
+
+def test_format_table_exact_text():
+    """The terminal summary, character for character: units per output, settled steps, the slowest,
+    saturation and status counts, solve times in us (values chosen so that every digit counts)."""
+    def out(mae, rms, over, settles):
+        return {"mae": mae, "rms": rms, "max_overshoot_pct": over,
+                "steps": [{"settling_cycles": c} for c in settles]}
+    m = {"outputs": {"CA50": out(0.1234, 0.5, 12.34, [3, None, 7]), "IMEP": out(5.0, 6.25, 0.0, [None])},
+         "saturated_cycles": {"SOI": 2, "FQ": 11, "any": 12}, "status_counts": {"0": 90, "4": 10},
+         "solve_time": {"median": 0.9, "p95": 1.8, "max": 2.0, "mean": 1.0}}
+    assert metrics.format_table(m) == (
+        "  CA50  MAE 0.123 CAD, RMS 0.5 CAD, max overshoot 12.3 % of the step, 2 of 3 steps settled (slowest 7 cycles)\n"
+        "  IMEP  MAE 5 kPa, RMS 6.25 kPa, max overshoot 0.0 % of the step, 0 of 1 steps settled (slowest - cycles)\n"
+        "  saturated inputs: SOI 2, FQ 11 cycles; status counts {'0': 90, '4': 10}\n"
+        "  solve time: median 900000 us, p95 1800000 us, max 2000000 us")
+    del m["solve_time"], m["status_counts"]
+    assert metrics.format_table(m).splitlines()[-1] == "  saturated inputs: SOI 2, FQ 11 cycles; status counts {}"
