@@ -128,3 +128,80 @@ def test_format_table_exact_text():
         "  solve time: median 900000 us, p95 1800000 us, max 2000000 us")
     del m["solve_time"], m["status_counts"]
     assert metrics.format_table(m).splitlines()[-1] == "  saturated inputs: SOI 2, FQ 11 cycles; status counts {}"
+
+
+def write_columns(path, **cols):
+    """A result CSV from named columns of equal length (a cycle column 1..n added)."""
+    n = len(next(iter(cols.values())))
+    cols = {"cycle": list(range(1, n + 1)), **cols}
+    path.write_text(",".join(cols) + "\n" + "".join(",".join(repr(float(c[k])) for c in cols.values()) + "\n"
+                                                    for k in range(n)))
+    return path
+
+
+def test_step_edges_band_and_settling(tmp_path):
+    """Edges of the step metrics: the band is 5 % of a large step, |y - target| = band counts as inside,
+    a step that is inside from its first cycle settles in 0 cycles, a step of exactly 1 keeps its
+    overshoot, and a step is measured within its own segment only."""
+    # CA50: 5 (2 cycles) -> 15 (+10 CAD: band 0.5, y exactly 0.5 off at the end: settled) ->
+    #       16 (+1 CAD, 20 % overshoot) -> 16.1 (inside from the start: 0 cycles) ; IMEP constant
+    ca50_ref = [5, 5, 15, 15, 15, 16, 16, 16, 16.1, 16.1]
+    ca50 = [5, 5, 12, 15.6, 15.5, 16.2, 16, 16, 16.1, 16.1]
+    csv = write_columns(tmp_path / "r.csv", CA50_ref=ca50_ref, IMEP_ref=[600] * 10, CA50=ca50, IMEP=[600] * 10,
+                        SOI=[30] * 10, FQ=[18] * 10)
+    steps = metrics.compute(csv)["outputs"]["CA50"]["steps"]
+    assert [(s["cycle"], s["from"], s["to"]) for s in steps] == [(3, 5.0, 15.0), (6, 15.0, 16.0), (9, 16.0, 16.1)]
+    big, one, tiny = steps
+    assert big["band"] == pytest.approx(0.5) and big["settling_cycles"] == 2 and big["overshoot_pct"] == pytest.approx(6.0)
+    assert one["overshoot_pct"] == pytest.approx(20.0) and one["settling_cycles"] == 0
+    assert tiny["settling_cycles"] == 0 and tiny["overshoot_pct"] == 0.0 and tiny["band"] == 0.25
+
+
+def test_step_that_leaves_the_band_in_its_last_cycle_is_not_settled(tmp_path):
+    csv = write_columns(tmp_path / "r.csv", CA50_ref=[5, 9, 9, 9, 9, 7, 7], IMEP_ref=[600] * 7,
+                        CA50=[5, 9, 9, 9, 10, 7, 7], IMEP=[600] * 7, SOI=[30] * 7, FQ=[18] * 7)
+    first = metrics.compute(csv)["outputs"]["CA50"]["steps"][0]
+    assert first["cycle"] == 2 and first["settling_cycles"] is None  # the segment ends outside the band
+
+
+def test_first_segment_and_previous_targets(tmp_path):
+    """The first segment is a step only if the first measured value is MORE than the settling band
+    (0.25 CAD) off; later steps start at the previous segment's target, even after a 1-cycle segment,
+    and even when smaller than the band."""
+    ca50_ref = [7, 7, 8, 9, 9, 9.1, 9.1]
+    ca50 = [6.75, 7, 8, 9, 9, 9.1, 9.1]     # 6.75: exactly 0.25 off
+    csv = write_columns(tmp_path / "r.csv", CA50_ref=ca50_ref, IMEP_ref=[600] * 7, CA50=ca50, IMEP=[600] * 7,
+                        SOI=[30] * 7, FQ=[18] * 7)
+    steps = metrics.compute(csv)["outputs"]["CA50"]["steps"]
+    assert [(s["cycle"], s["from"], s["to"]) for s in steps] == [(3, 7.0, 8.0), (4, 8.0, 9.0), (6, 9.0, 9.1)]
+
+
+def test_segment_tails_and_admissible_metrics(tmp_path):
+    """ss_error: the mean over the last third of a segment, at least 1 and at most 10 cycles; the same
+    against the admissible reference; adm_end is its last value; rms_adm."""
+    n = 2 + 6 + 36
+    ref = [10.0] * 2 + [20.0] * 6 + [30.0] * 36
+    y = ([10.0, 13.0] + [20.0] * 4 + [22.0, 26.0] + [30.0] * 25 + [35.0] + [31.0] * 10)
+    adm = [10.0] * 2 + [20.0] * 5 + [21.0] + [29.0] * 36
+    csv = write_columns(tmp_path / "r.csv", CA50_ref=[7] * n, IMEP_ref=ref, IMEP_adm=adm, CA50=[7] * n, IMEP=y,
+                        SOI=[30] * n, FQ=[18] * n)
+    o = metrics.compute(csv)["outputs"]["IMEP"]
+    s0, s1, s2 = o["segments"]
+    assert [s["target"] for s in o["segments"]] == [10.0, 20.0, 30.0]
+    assert s0["ss_error"] == pytest.approx(3.0)                  # 2 cycles: the last one only
+    assert s1["ss_error"] == pytest.approx((2.0 + 6.0) / 2)       # 6 cycles: the last 2
+    assert s2["ss_error"] == pytest.approx(1.0)                   # 36 cycles: the last 10 (35 is 11th)
+    assert (s0["adm_end"], s1["adm_end"], s2["adm_end"]) == (10.0, 21.0, 29.0)
+    assert s1["ss_error_adm"] == pytest.approx((2.0 + 5.0) / 2) and s2["ss_error_adm"] == pytest.approx(2.0)
+    ea = np.array(y) - np.array(adm)
+    assert o["rms_adm"] == pytest.approx(np.sqrt(np.mean(ea ** 2)))
+    assert o["mae_adm"] == pytest.approx(np.mean(np.abs(ea)))
+
+
+def test_csv_path_saturation_at_the_tolerance_and_misfire_count(tmp_path):
+    csv = write_columns(tmp_path / "r.csv", CA50_ref=[7] * 4, IMEP_ref=[600] * 4, CA50=[7] * 4, IMEP=[600] * 4,
+                        SOI=[1e-6, 2e-6, 30, 30], FQ=[18] * 4, status=[0, 0, 8, 8], misfire=[1, 0, 1, 0])
+    m = metrics.compute(csv, bounds={"SOI_min": 0.0})
+    assert m["csv"] == str(csv) and m["cycles"] == 4
+    assert m["saturated_cycles"] == {"SOI": 1, "FQ": 0, "any": 1}   # |SOI - 0| = 1e-6 is at the bound
+    assert m["status_counts"] == {"0": 2, "8": 2} and m["misfires"] == 2
