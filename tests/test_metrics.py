@@ -174,6 +174,10 @@ def test_first_segment_and_previous_targets(tmp_path):
                         SOI=[30] * 7, FQ=[18] * 7)
     steps = metrics.compute(csv)["outputs"]["CA50"]["steps"]
     assert [(s["cycle"], s["from"], s["to"]) for s in steps] == [(3, 7.0, 8.0), (4, 8.0, 9.0), (6, 9.0, 9.1)]
+    csv = write_columns(tmp_path / "small.csv", CA50_ref=[7, 7, 7.1, 7.1], IMEP_ref=[600] * 4, CA50=[7, 7, 7.1, 7.1],
+                        IMEP=[600] * 4, SOI=[30] * 4, FQ=[18] * 4)
+    steps = metrics.compute(csv)["outputs"]["CA50"]["steps"]      # the second segment's 0.1 CAD step
+    assert [(s["cycle"], s["from"], s["to"]) for s in steps] == [(3, 7.0, 7.1)]
 
 
 def test_segment_tails_and_admissible_metrics(tmp_path):
