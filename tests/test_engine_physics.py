@@ -424,3 +424,34 @@ def test_reset_step_and_state_restore():
         with pytest.raises(ValueError, match="T_res"):
             m.set_state({"T_res": bad, "cycle": 1})
     assert m.T_res == state["T_res"]                             # a refused state changes nothing
+
+
+def test_measurement_noise_is_the_seeded_normal_draw_added():
+    """MODEL.md: CA50 = CA50_true + noise_CA50 z4, IMEP = IMEP_true + noise_IMEP z5, with z the cycle's
+    five standard normal draws of numpy's default_rng(seed)."""
+    m = RCCIEngineModel(variability=Variability(noise_CA50=0.5, noise_IMEP=7.0, seed=21))
+    rng = np.random.default_rng(21)
+    for _ in range(5):
+        z = rng.standard_normal(5)
+        r = m.step(35.0, 20.0)
+        assert r.CA50 - r.CA50_true == pytest.approx(0.5 * z[3], abs=1e-12)
+        assert r.IMEP - r.IMEP_true == pytest.approx(7.0 * z[4], abs=1e-9)
+
+
+@pytest.mark.parametrize("name, unit", [("cv_CA50", "CAD"), ("cv_IMEP", "kPa"), ("noise_CA50", "CAD"),
+                                        ("noise_IMEP", "kPa")])
+def test_each_std_dev_must_be_non_negative(name, unit):
+    Variability(**{name: 0.0}).validate()
+    with pytest.raises(ValueError) as err:
+        Variability(**{name: -1.0}).validate()
+    assert str(err.value) == f"{name} = -1.0 {unit}: must be a finite number >= 0"
+
+
+def test_set_state_messages_are_exact():
+    m = RCCIEngineModel()
+    for bad, text in ((float("nan"), "T_res = nan K: must be a finite number"),
+                      (-1.0, "T_res = -1.0 K: must be a finite number > 0"),
+                      ("hot", "T_res = 'hot': must be a finite number")):
+        with pytest.raises(ValueError) as err:
+            m.set_state({"T_res": bad})
+        assert str(err.value) == text
