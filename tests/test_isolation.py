@@ -147,3 +147,12 @@ def test_regress_reports_a_crashing_candidate_as_a_failing_run(fault_fmus, built
     assert out.count("the candidate run crashed (exit 1): controller FMU FaultController.fmu crashed (SIGSEGV) "
                      "in fmi2DoStep at cycle 12") == 2, out  # both runs ended, each with its message
     assert "FAIL: 0 of 2 runs" in out
+
+
+def test_an_fmi3_fmu_that_crashes_is_named_with_its_fmi3_call(plant_fmu, tmp_path):
+    fmu = build_fault_fmu(tmp_path / "fmu", "segfault", 7, fmi_version="3.0")
+    p = cli("run", "fig2", "--plant", plant_fmu, "--controller", fmu, "--out", tmp_path / "out")
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 1
+    assert "controller FMU FaultController.fmu crashed (SIGSEGV) in fmi3DoStep at cycle 7; results up to cycle 6" \
+        in err
