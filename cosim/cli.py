@@ -251,8 +251,9 @@ def parser() -> argparse.ArgumentParser:
         description="Co-simulate a scenario cycle by cycle (one doStep = one engine cycle, h = 120/N_e s) and "
                     "write <out>/<controller>.csv (FMI cross-check CSV), <controller>.json (metadata) and "
                     "<controller>_timing.csv (solve times). Without arguments: scenario fig2 with our PSSC "
-                    "and engine FMUs, built first if missing. Exit 1 if an FMU fails during the run "
-                    "(results so far are kept), 2 for unusable input.")
+                    "and engine FMUs, built first if missing. The FMUs run in an isolated worker process. "
+                    "Exit 1 if an FMU fails, crashes or hangs during the run (results so far are kept), "
+                    "2 for unusable input, 130 on Ctrl-C (results so far are kept).")
     r.add_argument("scenario", nargs="?", help="scenario name in models/scenarios/ or a .toml path (default: fig2)")
     r.add_argument("--plant", help="engine FMU (default: ours, models/fmu/RCCIEngine.fmu)")
     r.add_argument("--controller", help="controller FMU path, or PSSC / DSMC for ours (default: PSSC)")

@@ -55,7 +55,7 @@ import tempfile
 import time
 import traceback
 import zipfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, FrozenSet, Mapping, Optional, Sequence, Tuple
 
@@ -222,7 +222,6 @@ class Worker:
         self._buf = b""
         self._started = self._since = 0.0
         self._seq = 0
-        self.last_interrupted: Optional[Outcome] = None  # set by wait() on Ctrl-C
 
     # -- reuse ----------------------------------------------------------------------------
     def conflict(self, task: Task) -> Optional[str]:
@@ -302,7 +301,7 @@ class Worker:
                 if outcome is not None:
                     return outcome
         except KeyboardInterrupt:
-            self.last_interrupted = self.interrupt()
+            self.interrupt()
             raise
 
     def stop(self) -> None:

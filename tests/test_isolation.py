@@ -5,7 +5,6 @@ the metadata holds the error. Ctrl-C keeps every row and exits 130, even with a 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
 import subprocess
