@@ -13,7 +13,9 @@ rows with the same writer. Isolated path: the same job through
 (:mod:`cosim.isolation`) with the heartbeat in shared memory; its loop time is
 measured in the worker, its wall time from the parent (process start,
 imports and FMU loading included). Reported: medians over repeats, and the
-cost of the heartbeat stores of one cycle (timeit). Targets: the FMU path at
+cost of the heartbeat stores of one cycle (timeit). Per-job overhead: 6 jobs
+of 100 cycles on one reused worker (:func:`cosim.jobs.run_jobs`) against a
+fresh worker for each (:func:`cosim.jobs.run_job`). Targets: the FMU path at
 most 1.2x the direct path and over 1,000 cycles per second; the isolated loop
 at most 10 % slower than the in-process loop and never below 1,000 cycles/s.
 """
@@ -29,7 +31,7 @@ from pathlib import Path
 
 from cosim import heartbeat
 from cosim.build import build
-from cosim.jobs import JobSpec, run_job
+from cosim.jobs import JobSpec, run_job, run_jobs
 from cosim.master import _Rows, run
 from cosim.scenario import load_scenario
 from fmu_controller.controller import ControllerSettings, CycleController
@@ -123,6 +125,20 @@ def main(argv=None) -> int:
           f"~ {(calls + 1.5) * per_call * 1e6:.2f} us/cycle")
     ok = iso / f <= 1.10 and n / iso >= 1000
     print(f"target: isolated loop <= 1.10x in-process and >= 1,000 cycles/s: {'meets' if ok else 'MISSES'}")
+    with tempfile.TemporaryDirectory(prefix="rcci_bench_jobs_") as tmp:
+        specs = [JobSpec(str(sc.path), str(fmus / "RCCIEngine.fmu"), str(fmus / f"{args.controller}.fmu"),
+                         str(Path(tmp) / f"j{i}"), cycles=100, progress=False) for i in range(6)]
+        t = time.perf_counter()
+        reused = run_jobs(specs, workers=1)
+        t_reused = time.perf_counter() - t
+        t = time.perf_counter()
+        fresh = [run_job(s) for s in specs]
+        t_fresh = time.perf_counter() - t
+    loop = statistics.median(r.run["seconds"] for r in reused)
+    print(f"  6 jobs of 100 cycles: one reused worker {t_reused:.2f} s ({len({r.worker for r in reused})} process), "
+          f"a fresh worker each {t_fresh:.2f} s ({len({r.worker for r in fresh})} processes): "
+          f"{(t_fresh - t_reused) / 5:.2f} s per worker start; a job's own run (instantiation included) "
+          f"{loop:.2f} s")
     return 0
 
 
