@@ -39,6 +39,9 @@ another SHA-256) or an FMU bundling a Python module of a name the worker
 already imported from different files; such a task gets a fresh worker. A
 worker whose task did not complete is replaced too (an FMU that failed may
 have corrupted the process).
+
+POSIX only (Linux, macOS): the worker inherits the heartbeat's file
+descriptor, leads its own session and is watched with ``select`` on pipes.
 """
 from __future__ import annotations
 
@@ -395,7 +398,9 @@ class Worker:
         csv = self.task.csv
         if not csv:
             return ""
-        return f"; results up to cycle {done} kept in {csv}" if done > 0 else f"; no cycle completed ({csv})"
+        if done > 0:
+            return f"; results up to cycle {done} kept in {csv}"
+        return f"; no cycle completed ({csv} holds only its header)" if Path(csv).is_file() else "; no results written"
 
     def _complete_meta(self, out: Outcome) -> None:
         """Record in the task's metadata JSON what the worker could not (it died, hung or was interrupted)."""
