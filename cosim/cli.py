@@ -106,6 +106,12 @@ def _step_timeout(value: float) -> float:
     return value
 
 
+def _add_step_timeout(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--step-timeout", type=float, default=DEFAULT_STEP_TIMEOUT, metavar="SECONDS",
+                   help="a run ends (as a failing FMU) if an FMU does not return from one FMI call within this "
+                        "time (default: %(default)g; 0 = no limit)")
+
+
 def _paper(args) -> int:
     from cosim import paper
 
@@ -114,7 +120,7 @@ def _paper(args) -> int:
     plant = build_mod.plant_fmu(args.plant, fmus)
     ctrls = dict(zip(paper.CONTROLLERS, build_mod.ensure_fmus(list(paper.CONTROLLERS), fmus)))
     results = paper.run_all(plant, ctrls, out, scenarios=args.only or paper.SCENARIOS, cycles=args.cycles,
-                            order=args.order)
+                            order=args.order, step_timeout=_step_timeout(args.step_timeout))
     summary = paper.write_summary(results, out, header=f"Plant `{plant}`, controllers "
                                   + ", ".join(f"`{p}`" for p in ctrls.values())
                                   + f", step order {args.order or 'gauss-seidel'}.")
@@ -146,6 +152,7 @@ def _regress(args) -> int:
 
     tolerances = regress.parse_tolerances(args.tolerance)
     jobs = args.jobs or default_workers()
+    step_timeout = _step_timeout(args.step_timeout)
     if bool(args.record) == bool(args.baseline):
         raise ValueError("give either --record DIR or --baseline DIR")
     cmap = Path(args.map) if args.map else None
@@ -166,7 +173,7 @@ def _regress(args) -> int:
         for sc in scenarios:
             require_interfaces(plant, list(ctrls.values()), load_scenario(sc), links)
         manifest = regress.record(args.record, plant, ctrls, scenarios, cycles=args.cycles, order=args.order,
-                                  cmap=cmap, tolerances=tolerances, jobs=jobs)
+                                  cmap=cmap, tolerances=tolerances, jobs=jobs, step_timeout=step_timeout)
         print(f"baseline: {Path(args.record) / regress.MANIFEST} ({len(manifest['entries'])} runs)")
         return EXIT_OK
     if args.cycles or args.order:
@@ -178,7 +185,8 @@ def _regress(args) -> int:
         controller = build_mod.controller_fmu(args.controller[0])
     report = regress.compare(args.baseline, plant=Path(args.plant) if args.plant else None, controller=controller,
                              cmap=cmap, scenarios=args.scenarios, tolerances=tolerances, ignore=args.ignore or (),
-                             report_dir=args.report, compare_to=args.compare_to, jobs=jobs, fmus=args.fmus)
+                             report_dir=args.report, compare_to=args.compare_to, jobs=jobs, fmus=args.fmus,
+                             step_timeout=step_timeout)
     failed = [c for c in report.comparisons if not c.ok]
     print(f"{'PASS' if report.ok else 'FAIL'}: {len(report.comparisons) - len(failed)} of "
           f"{len(report.comparisons)} runs inside their tolerance bands; report: {report.markdown}")
@@ -267,9 +275,7 @@ def parser() -> argparse.ArgumentParser:
                    help="parameter override, e.g. --set plant.cv_CA50=2 --set controller.FQ_min=19 (repeatable)")
     r.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>)")
     r.add_argument("--plot", action="store_true", help="also write <out>/<controller>.png")
-    r.add_argument("--step-timeout", type=float, default=DEFAULT_STEP_TIMEOUT, metavar="SECONDS",
-                   help="end the run if an FMU does not return from one FMI call within this time "
-                        "(default: %(default)g; 0 = no limit)")
+    _add_step_timeout(r)
     r.set_defaults(func=_run)
 
     pa = sub.add_parser(
@@ -284,6 +290,7 @@ def parser() -> argparse.ArgumentParser:
     pa.add_argument("--only", nargs="+", metavar="SCENARIO", help="run only these scenarios")
     pa.add_argument("--cycles", type=int, metavar="N", help="cycles per run (default: each scenario's)")
     pa.add_argument("--order", choices=["gauss-seidel", "jacobi"], help="step order (default: gauss-seidel)")
+    _add_step_timeout(pa)
     pa.set_defaults(func=_paper)
 
     pl = sub.add_parser("plot", help="overlay result CSVs in the paper's layout (CA50, IMEP, SOI, FQ)",
@@ -320,6 +327,7 @@ def parser() -> argparse.ArgumentParser:
     rg.add_argument("--fmus", metavar="DIR", help="folder of our FMUs for the side not exchanged, built there if "
                     f"missing (default: {build_mod.DEFAULT_OUT})")
     rg.add_argument("--jobs", type=int, metavar="N", help="runs in parallel (default: CPUs, at most 4)")
+    _add_step_timeout(rg)
     rg.set_defaults(func=_regress)
 
     ex = sub.add_parser(

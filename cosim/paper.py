@@ -17,7 +17,7 @@ import numpy as np
 from cosim.results import read_results
 
 from cosim import metrics as met
-from cosim.isolation import require_completed
+from cosim.isolation import DEFAULT_STEP_TIMEOUT, require_completed
 from cosim.jobs import JobSpec, default_workers, run_jobs
 from cosim.plotting import plot_runs
 from cosim.scenario import load_scenario
@@ -35,14 +35,16 @@ TITLES = {
 
 
 def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, cycles: Optional[int] = None,
-            order: Optional[str] = None, workers: Optional[int] = None, echo=print) -> dict:
+            order: Optional[str] = None, workers: Optional[int] = None,
+            step_timeout: float = DEFAULT_STEP_TIMEOUT, echo=print) -> dict:
     """Run every scenario with every controller as jobs of :func:`cosim.jobs.run_jobs` (isolated workers);
     returns {scenario: {controller: metrics}}. A run that does not complete stops the command
     (:func:`cosim.isolation.require_completed`) once every run has ended."""
     out_dir = Path(out_dir)
     loaded = {name: load_scenario(name) for name in scenarios}
     specs = [JobSpec(str(sc.path), str(plant), str(fmu), str(out_dir / name), order=order, cycles=cycles,
-                     stem=label) for name, sc in loaded.items() for label, fmu in controllers.items()]
+                     stem=label, step_timeout=step_timeout)
+             for name, sc in loaded.items() for label, fmu in controllers.items()]
     done = run_jobs(specs, workers=workers or default_workers())
     for r in done:
         require_completed(r)

@@ -53,6 +53,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from cosim.isolation import DEFAULT_STEP_TIMEOUT
 from cosim.jobs import JobResult, JobSpec, run_jobs
 
 FORMAT = "rcci-cosim-regress/1"
@@ -146,7 +147,8 @@ def _fmu_info(path: Path) -> dict:
 
 def record(out_dir, plant: Path, controllers: Mapping[str, Path], scenarios: Sequence[str], *,
            cycles: Optional[int] = None, order: Optional[str] = None, cmap: Optional[Path] = None,
-           tolerances: Optional[Mapping[str, Tuple[float, float]]] = None, jobs: int = 1, echo=print) -> dict:
+           tolerances: Optional[Mapping[str, Tuple[float, float]]] = None, jobs: int = 1,
+           step_timeout: float = DEFAULT_STEP_TIMEOUT, echo=print) -> dict:
     """Record the baseline (see the module doc); returns the manifest. Raises RegressError on a failed run."""
     from cosim.master import package_versions
     from cosim.scenario import find_scenario, load_scenario
@@ -165,7 +167,7 @@ def record(out_dir, plant: Path, controllers: Mapping[str, Path], scenarios: Seq
             entries.append({"scenario": sc.name, "controller": label, "dir": rel,
                             "scenario_file": f"scenarios/{sc.name}.toml"})
             jobs_list.append(JobSpec(str(copy), str(plant), str(ctrl), str(out_dir / rel), order=order, cycles=cycles,
-                                     map=str(cmap) if cmap else None))
+                                     map=str(cmap) if cmap else None, step_timeout=step_timeout))
     for entry, outcome in zip(entries, _run_all(jobs_list, jobs)):
         if not outcome.ok:
             raise RegressError(f"recording {entry['dir']} failed: {outcome.error}")
@@ -368,7 +370,8 @@ def _resolve_ours(name: str, fmus=None) -> Path:
 def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path] = None,
             cmap: Optional[Path] = None, scenarios: Optional[Sequence[str]] = None,
             tolerances: Optional[Mapping[str, Tuple[float, float]]] = None, ignore: Sequence[str] = (),
-            report_dir=None, compare_to: Optional[str] = None, jobs: int = 1, fmus=None, echo=print) -> Report:
+            report_dir=None, compare_to: Optional[str] = None, jobs: int = 1, fmus=None,
+            step_timeout: float = DEFAULT_STEP_TIMEOUT, echo=print) -> Report:
     """Rerun the baseline's runs with the exchanged FMU(s) and compare (see the module doc)."""
     from cosim.fmu_io import read_description, sha256
     from cosim.plan import require_interfaces
@@ -419,7 +422,7 @@ def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path
     order = manifest.get("order")
     specs = [JobSpec(str(baseline / e["scenario_file"]), str(plant_path), str(ctrl_paths[e["controller"]]),
                      str(runs / e["scenario"] / e["controller"]), order=order, cycles=manifest.get("cycles"),
-                     map=str(cmap) if cmap else None) for e in entries]
+                     map=str(cmap) if cmap else None, step_timeout=step_timeout) for e in entries]
     comparisons = []
     for e, outcome in zip(entries, _run_all(specs, jobs)):
         if outcome.status == "unusable":
@@ -430,7 +433,8 @@ def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path
         cand_csv = Path(outcome.csv) if outcome.csv else None
         signals, problems = compare_csv(ref_csv, cand_csv, tol, ignore)
         if not outcome.ok:
-            problems.insert(0, f"the candidate run {outcome.status} (exit {outcome.exit_code}): {outcome.error}")
+            how = {"timeout": "hung", "interrupted": "was interrupted"}.get(outcome.status, outcome.status)
+            problems.insert(0, f"the candidate run {how} (exit {outcome.exit_code}): {outcome.error}")
         c = RunComparison(e["scenario"], e["controller"], not problems and all(s.ok for s in signals),
                           signals, problems, ref_csv, cand_csv)
         for s in signals:

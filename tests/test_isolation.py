@@ -155,3 +155,14 @@ def test_an_fmi3_fmu_that_crashes_is_named_with_its_fmi3_call(plant_fmu, tmp_pat
     assert p.returncode == 1
     assert "controller FMU FaultController.fmu crashed (SIGSEGV) in fmi3DoStep at cycle 7; results up to cycle 6" \
         in err
+
+
+def test_regress_step_timeout_ends_a_hanging_candidate_run(fault_fmus, built, tmp_path):
+    reference = Path(__file__).resolve().parents[1] / "models" / "reference"
+    p = cli("regress", "--baseline", reference, "--fmus", built("RCCIEngine").parent, "--controller",
+            fault_fmus["hang"], "--compare-to", "PSSC", "--scenarios", "fig2", "--report", tmp_path,
+            "--step-timeout", 1.5)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 1, err
+    assert "the candidate run hung (exit 1): controller FMU FaultController.fmu did not return from fmi2DoStep " \
+           "within 1.5 s at cycle 12" in out
