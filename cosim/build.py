@@ -12,6 +12,7 @@ whole internal state (see "State contract" in :mod:`fmu_common.slave`).
 from __future__ import annotations
 
 import importlib
+import json
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -49,13 +50,15 @@ SPECS = {
 }
 
 
-#: our controller FMUs, selectable by name wherever a controller FMU is accepted
-OUR_CONTROLLERS = ("PSSC", "DSMC")
+#: our controller FMUs, selectable by name wherever a controller FMU is accepted: name -> FMU (SPECS)
+#: ("PSSC+" is the PSSCplus FMU: the PSSC with the PSSC+ preset, fmu_controller/psscplus_fmu.py)
+OUR_CONTROLLERS = {"PSSC": "PSSC", "DSMC": "DSMC", "PSSC+": "PSSCplus"}
 
 
 def ensure_fmus(names, out_dir: Path = DEFAULT_OUT, echo=print) -> List[Path]:
-    """Paths of our FMUs in ``out_dir``, building those that are missing."""
+    """Paths of our FMUs in ``out_dir`` (FMU names or OUR_CONTROLLERS names), building those that are missing."""
     out_dir = Path(out_dir)
+    names = [OUR_CONTROLLERS.get(n, n) for n in names]
     missing = [n for n in names if not (out_dir / f"{n}.fmu").is_file()]
     if missing:
         echo(f"building {', '.join(missing)} into {out_dir} ...")
@@ -69,9 +72,10 @@ def plant_fmu(value: Optional[str] = None, fmus: Optional[Path] = None) -> Path:
 
 
 def controller_fmu(value: Optional[str] = None, fmus: Optional[Path] = None) -> Path:
-    """--controller: a path, or the name of one of our controller FMUs (default PSSC), built if missing."""
+    """--controller: a path, or the name of one of our controller FMUs (PSSC, DSMC, PSSC+; default PSSC),
+    built if missing."""
     if value is None or value in OUR_CONTROLLERS:
-        return ensure_fmus([value or OUR_CONTROLLERS[0]], Path(fmus or DEFAULT_OUT))[0]
+        return ensure_fmus([value or "PSSC"], Path(fmus or DEFAULT_OUT))[0]
     return Path(value)
 
 
@@ -79,12 +83,15 @@ def package_dir(package: str) -> Path:
     return Path(importlib.import_module(package).__file__).parent
 
 
-def build_fmu(spec: FMUSpec, out_dir: Path = DEFAULT_OUT, start_values: Optional[Mapping[str, object]] = None) -> Path:
+def build_fmu(spec: FMUSpec, out_dir: Path = DEFAULT_OUT, start_values: Optional[Mapping[str, object]] = None,
+              model: Optional[Mapping[str, object]] = None) -> Path:
     """Build one FMU into ``out_dir``; raise RuntimeError if it does not validate.
 
     ``start_values`` (variable name -> value) builds a *variant*: the FMU's
     parameters start at these values instead of the code's defaults (see
-    :func:`build_variant`).
+    :func:`build_variant`). ``model`` (a controller's design model, JSON
+    dict) is bundled instead of ``models/rcci_linear.json`` (see
+    :func:`build_for_model`).
     """
     from pythonfmu.builder import FmuBuilder
 
@@ -97,6 +104,10 @@ def build_fmu(spec: FMUSpec, out_dir: Path = DEFAULT_OUT, start_values: Optional
             target = stage / "bundle" / package
             shutil.copytree(package_dir(package), target,
                             ignore=shutil.ignore_patterns("__pycache__", "*.pyc", spec.script))
+            if model is not None and package == "fmu_controller":
+                from fmu_controller.fmu_adapter import MODEL_IN_RESOURCES
+
+                (stage / "bundle" / MODEL_IN_RESOURCES).write_text(json.dumps(model, indent=2) + "\n")
             project_files.append(target)
         requirements = stage / "bundle" / "requirements.txt"
         requirements.write_text("".join(f"{r}\n" for r in spec.requirements))
@@ -128,6 +139,52 @@ def build(names: Optional[Iterable[str]] = None, out_dir: Path = DEFAULT_OUT) ->
     if unknown:
         raise ValueError(f"unknown FMU {', '.join(unknown)}; known: {', '.join(SPECS)}")
     return [build_fmu(SPECS[n], out_dir) for n in names]
+
+
+def build_for_model(model_path, out_dir: Optional[Path] = None,
+                    names: Sequence[str] = tuple(OUR_CONTROLLERS.values())) -> List[Path]:
+    """``rcci-cosim build --model MODEL.json``: our controller FMUs (PSSC, DSMC, PSSCplus) designed on that model.
+
+    The model is checked first (it loads, and a PSSC and a DSMC with its
+    bounds can be built on it: relative degree one, a terminal set), then
+    bundled with its source recorded (``design_source``: file name and
+    SHA-256); the FMUs' operating point, output start values and terminal
+    set follow it, their bound parameters start at the model's design box
+    (:meth:`fmu_controller.linear_model.LinearModel.design_bounds`, read by
+    the adapter from the bundled model), and their description names the
+    model and its engine. Default folder: ``models/fmu/<model stem>/``.
+    ValueError for an unusable model.
+    """
+    import dataclasses
+
+    import numpy as np
+
+    from cosim.fmu_io import sha256
+    from fmu_controller.controller import ControllerSettings, CycleController
+    from fmu_controller.linear_model import LinearModel
+
+    model_path = Path(model_path)
+    if not model_path.is_file():
+        raise OSError(f"{model_path}: no such file")
+    try:
+        data = json.loads(model_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{model_path}: not valid JSON: {exc}") from None
+    lm = LinearModel.from_dict(data)
+    start = lm.design_bounds()
+    settings = dataclasses.replace(ControllerSettings(), **start)
+    for law in ("pssc", "dsmc"):
+        try:
+            CycleController(lm, settings, law=law)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise ValueError(f"{model_path}: no {law.upper()} can be designed on this model: {exc}") from None
+    data = dict(data, design_source={"file": model_path.name, "sha256": sha256(model_path)})
+    out_dir = Path(out_dir) if out_dir is not None else DEFAULT_OUT / model_path.stem
+    paths = [build_fmu(SPECS[OUR_CONTROLLERS.get(n, n)], out_dir, model=data) for n in names]
+    problems = [p for path in paths for p in _start_value_problems(path, start)] if start else []
+    if problems:
+        raise RuntimeError("the built FMUs do not start at the model's design bounds:\n  " + "\n  ".join(problems))
+    return paths
 
 
 def fmpy_problems(path) -> List[str]:

@@ -14,23 +14,41 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
 
 def _build(args) -> int:
-    for path in build_mod.build(args.only, Path(args.out)):
+    if args.model:
+        paths = build_mod.build_for_model(args.model, Path(args.out) if args.out else None,
+                                          args.only or build_mod.OUR_CONTROLLERS)
+    else:
+        paths = build_mod.build(args.only, Path(args.out or build_mod.DEFAULT_OUT))
+    for path in paths:
         print(f"built {path}")
     return EXIT_OK
 
 
 def _validate(args) -> int:
     from cosim import contract
-    from cosim.fmu_io import parse_description
+    from cosim.fmu_io import binary_info, fmi_major, parse_description
     from cosim.scenario import load_map
+    from cosim.units import undefined_common_unit
 
     md = parse_description(args.fmu)  # unreadable: exit 2; a wrong FMI version is a problem below
     cmap = load_map(args.map) if args.map else {}
     kind = contract.guess_contract(md, cmap) if args.contract == "auto" else args.contract
-    problems = [f"fmpy: {p}" for p in build_mod.fmpy_problems(args.fmu)]
+    fmpy_found = build_mod.fmpy_problems(args.fmu)
+    notes = [f"note: fmpy: {p} (read as the common unit {undefined_common_unit(p)!r}, see cosim/units.py)"
+             for p in fmpy_found if undefined_common_unit(p)]
+    problems = [f"fmpy: {p}" for p in fmpy_found if not undefined_common_unit(p)]
     problems += [f"{kind} contract: {p}" for p in contract.interface_problems(md, kind, cmap.get(kind))]
-    for p in problems:
-        print(p)
+    if md.coSimulation is not None and fmi_major(md) in ("2", "3"):
+        info = binary_info(args.fmu, md)  # no binary for this platform and no way to compile one: exit 2
+        if info["compiled_from_sources"]:
+            notes.append(f"note: no {info['platform']} binary shipped; compiled from its sources/ into {info['cache']}")
+    if not problems:
+        for port, c in contract.conversions(md, kind, cmap.get(kind)).items():
+            if c.source != "identity":
+                notes.append(f"unit conversion: {port} [{c.contract_unit}] = {c.scale:g} * FMU [{c.fmu_unit}]"
+                             + (f" + {c.offset:g}" if c.offset else "") + f" ({'from the map' if c.source == 'map' else 'by unit meaning'})")
+    for line in notes + problems:
+        print(line)
     via = f", through {args.map}" if args.map else ""
     print(f"{args.fmu}: {len(problems)} problem(s) (fmpy validation + {kind} interface contract{via})")
     return EXIT_FAIL if problems else EXIT_OK
@@ -58,8 +76,12 @@ def _linearize(args) -> int:
     u0 = None if args.soi is None and args.fq is None else [args.soi, args.fq]
     if u0 is not None and None in u0:
         raise ValueError("give both --soi and --fq, or neither")
+    if args.map:
+        from cosim.scenario import load_map
+
+        load_map(args.map)  # an unusable map: exit 2 before a worker starts
     model = isolation.call("cosim.linearize:identify", {"plant_path": plant, "u0": u0, "cycles": args.cycles,
-                                                        "seed": args.seed}, {"plant": plant})
+                                                        "seed": args.seed, "map_file": args.map}, {"plant": plant})
     path = lin.write_model(model, args.out)
     print(lin.summary(model))
     print(f"wrote {path}")
@@ -80,9 +102,13 @@ def _run(args) -> int:
     _step_timeout(args.step_timeout)
     plan.require_interfaces(plant, [controller], scenario, cmap, overrides)
     # resolved here too, so that unusable input is refused before a worker starts
-    plan.make_plan(plant, controller, scenario, order=args.order, cmap=cmap, overrides=overrides, cycles=args.cycles)
+    run_plan = plan.make_plan(plant, controller, scenario, order=args.order, cmap=cmap, overrides=overrides,
+                              cycles=args.cycles, strict=args.strict, preview=args.preview)
+    for line in run_plan.warnings:
+        print(line, file=sys.stderr)
     spec = jobs.JobSpec(str(scenario.path), str(plant), str(controller), str(out), order=args.order,
-                        cycles=args.cycles, map=args.map, set=args.set, step_timeout=args.step_timeout)
+                        cycles=args.cycles, map=args.map, set=args.set, step_timeout=args.step_timeout,
+                        strict=args.strict, preview=args.preview)
     result = jobs.run_job(spec)
     if not result.ok:
         print(f"error: {result.error}", file=sys.stderr)
@@ -120,7 +146,7 @@ def _paper(args) -> int:
     plant = build_mod.plant_fmu(args.plant, fmus)
     ctrls = dict(zip(paper.CONTROLLERS, build_mod.ensure_fmus(list(paper.CONTROLLERS), fmus)))
     results = paper.run_all(plant, ctrls, out, scenarios=args.only or paper.SCENARIOS, cycles=args.cycles,
-                            order=args.order, step_timeout=_step_timeout(args.step_timeout))
+                            order=args.order, preview=args.preview, step_timeout=_step_timeout(args.step_timeout))
     summary = paper.write_summary(results, out, header=f"Plant `{plant}`, controllers "
                                   + ", ".join(f"`{p}`" for p in ctrls.values())
                                   + f", step order {args.order or 'gauss-seidel'}.")
@@ -144,6 +170,16 @@ def _plot(args) -> int:
         raise ValueError(f"--labels: {len(labels)} label(s) for {len(csvs)} CSV file(s)")
     print(f"plot: {plot_runs(csvs, png, title=args.title or '', labels=labels)}")
     return EXIT_OK
+
+
+def _campaign(args) -> int:
+    from cosim.campaign import run_campaign
+
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: must be >= 1")
+    return run_campaign(args.file, Path(args.out) if args.out else None, workers=args.workers, dask=args.dask,
+                        map_path=args.map, fmus_dir=Path(args.fmus) if args.fmus else None,
+                        step_timeout=args.step_timeout)
 
 
 def _regress(args) -> int:
@@ -218,6 +254,10 @@ def _export_ssp(args) -> int:
     return EXIT_OK
 
 
+PREVIEW_HELP = ("preview targets the controller uses, 0 .. 10 (its parameter 'preview'; default: its horizon N, "
+                "for a controller with preview inputs)")
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rcci-cosim",
@@ -225,10 +265,15 @@ def parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    b = sub.add_parser("build", help="build our FMUs (default into models/fmu/)")
-    b.add_argument("--out", default=str(build_mod.DEFAULT_OUT), help="output folder (default: %(default)s)")
+    b = sub.add_parser("build", help="build our FMUs (default into models/fmu/); --model: PSSC and DSMC designed "
+                       "on another engine's model")
+    b.add_argument("--out", help=f"output folder (default: {build_mod.DEFAULT_OUT}, with --model "
+                   f"{build_mod.DEFAULT_OUT}/<model stem>)")
     b.add_argument("--only", nargs="+", metavar="NAME", choices=list(build_mod.SPECS),
-                   help=f"build only these ({', '.join(build_mod.SPECS)})")
+                   help=f"build only these ({', '.join(build_mod.SPECS)}; with --model: PSSC, DSMC)")
+    b.add_argument("--model", metavar="MODEL.json",
+                   help="design model (from `rcci-cosim linearize`): build the PSSC and DSMC FMUs on it, with its "
+                        "operating point, bounds and terminal set; the FMU description names the model and engine")
     b.set_defaults(func=_build)
 
     v = sub.add_parser("validate", help="fmpy validation plus the interface-contract check; exit 1 on any problem")
@@ -247,6 +292,8 @@ def parser() -> argparse.ArgumentParser:
     li = sub.add_parser("linearize", help="identify the linear design model x(k+1) = A x(k) + B u(k) from an engine FMU")
     li.add_argument("--plant", help="engine FMU (default: ours, built if missing)")
     li.add_argument("--out", default="models/rcci_linear.json", help="output JSON (default: %(default)s)")
+    li.add_argument("--map", metavar="FILE", help="connection map (TOML, its [plant] table) from contract names to "
+                    "the engine FMU's names, as for run; units are converted by meaning")
     li.add_argument("--soi", type=float, help="operating-point SOI [CAD bTDC] (default: the FMU's start value)")
     li.add_argument("--fq", type=float, help="operating-point FQ [mg/cycle] (default: the FMU's start value)")
     li.add_argument("--cycles", type=int, default=1500,
@@ -264,7 +311,7 @@ def parser() -> argparse.ArgumentParser:
                     "2 for unusable input, 130 on Ctrl-C (results so far are kept).")
     r.add_argument("scenario", nargs="?", help="scenario name in models/scenarios/ or a .toml path (default: fig2)")
     r.add_argument("--plant", help="engine FMU (default: ours, models/fmu/RCCIEngine.fmu)")
-    r.add_argument("--controller", help="controller FMU path, or PSSC / DSMC for ours (default: PSSC)")
+    r.add_argument("--controller", help="controller FMU path, or PSSC / DSMC / PSSC+ for ours (default: PSSC)")
     r.add_argument("--map", metavar="FILE", help="connection map (TOML) from contract names to the FMUs' names, "
                    "with optional scale and offset (see cosim/scenario.py)")
     r.add_argument("--order", choices=["gauss-seidel", "jacobi"],
@@ -273,23 +320,28 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--cycles", type=int, metavar="N", help="cycles to run (default: the scenario's)")
     r.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[],
                    help="parameter override, e.g. --set plant.cv_CA50=2 --set controller.FQ_min=19 (repeatable)")
+    r.add_argument("--strict", action="store_true",
+                   help="a scenario [plant]/[controller] key the FMU lacks is an error (exit 2), not a warning")
+    r.add_argument("--preview", type=int, metavar="K", help=PREVIEW_HELP)
     r.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>)")
     r.add_argument("--plot", action="store_true", help="also write <out>/<controller>.png")
     _add_step_timeout(r)
     r.set_defaults(func=_run)
 
     pa = sub.add_parser(
-        "paper", help="every scenario with PSSC and DSMC: figures and results/paper/summary.md",
-        description="Run fig2, fig3, fig4a, fig4b, fig5a, fig5b with our PSSC and DSMC FMUs; write the runs, "
+        "paper", help="every scenario with PSSC, DSMC and PSSC+: figures and results/paper/summary.md",
+        description="Run fig2, fig3, fig4a, fig4b, fig5a, fig5b with our PSSC, DSMC and PSSC+ FMUs; write the runs, "
                     "one PNG per scenario in the paper's layout (CA50, IMEP, SOI, FQ) and summary.md with our "
                     "metrics beside the paper's claims.")
     pa.add_argument("--plant", help="engine FMU (default: ours)")
     pa.add_argument("--fmus", default=str(build_mod.DEFAULT_OUT), metavar="DIR",
-                    help="folder of our RCCIEngine, PSSC and DSMC FMUs, built there if missing (default: %(default)s)")
+                    help="folder of our RCCIEngine, PSSC, DSMC and PSSCplus FMUs, built there if missing "
+                         "(default: %(default)s)")
     pa.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
     pa.add_argument("--only", nargs="+", metavar="SCENARIO", help="run only these scenarios")
     pa.add_argument("--cycles", type=int, metavar="N", help="cycles per run (default: each scenario's)")
     pa.add_argument("--order", choices=["gauss-seidel", "jacobi"], help="step order (default: gauss-seidel)")
+    pa.add_argument("--preview", type=int, metavar="K", help=PREVIEW_HELP)
     _add_step_timeout(pa)
     pa.set_defaults(func=_paper)
 
@@ -312,7 +364,7 @@ def parser() -> argparse.ArgumentParser:
     rg.add_argument("--baseline", metavar="DIR", help="compare against the baseline in DIR")
     rg.add_argument("--plant", metavar="FMU", help="(exchanged) engine FMU (default: ours)")
     rg.add_argument("--controller", metavar="FMU", nargs="+",
-                    help="(exchanged) controller FMU; with --record one or more (PSSC, DSMC or paths; "
+                    help="(exchanged) controller FMU; with --record one or more (PSSC, DSMC, PSSC+ or paths; "
                          "default: PSSC DSMC)")
     rg.add_argument("--compare-to", metavar="LABEL",
                     help="baseline controller the candidate controller replaces (default: the one of its model name)")
@@ -330,6 +382,27 @@ def parser() -> argparse.ArgumentParser:
     _add_step_timeout(rg)
     rg.set_defaults(func=_regress)
 
+    ca = sub.add_parser(
+        "campaign", help="run scenarios x controllers x seeds x parameter grids; statistics per group",
+        description="Expand a campaign file (models/campaigns/*.toml; see cosim/campaign.py) into jobs (one "
+                    "`run` each), run those not done yet on a local pool of isolated worker processes or on a "
+                    "Dask cluster, and write <out>/runs/<job-id>/, campaign.csv, summary.md and PNGs. A failed "
+                    "job is recorded and the others go on; rerunning skips completed jobs. Exit 0 if every job "
+                    "completed, 1 otherwise, 2 for an unusable campaign file.")
+    ca.add_argument("file", help="campaign file (TOML)")
+    ca.add_argument("--out", metavar="DIR", help="results folder (default: results/campaigns/<name>)")
+    ca.add_argument("--workers", type=int, metavar="N",
+                    help="local worker processes (default: the cores); with --dask local: Dask workers")
+    ca.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS (tcp://host:8786), or "
+                    "'local' for a LocalCluster of --workers processes (needs pip install 'rcci-cosim[dask]')")
+    ca.add_argument("--map", metavar="FILE", help="connection map (TOML), instead of the campaign file's `map`")
+    ca.add_argument("--fmus", metavar="DIR", help=f"folder of our FMUs, built there if missing "
+                    f"(default: {build_mod.DEFAULT_OUT})")
+    ca.add_argument("--step-timeout", type=float, metavar="SECONDS",
+                    help="end a job whose FMU does not return from one FMI call within this time (default: the "
+                         "job runner's; 0 = no limit)")
+    ca.set_defaults(func=_campaign)
+
     ex = sub.add_parser(
         "export-ssp", help="write the closed loop as an SSP 1.0 file (SystemStructure.ssd + resources/*.fmu)",
         description="Export plant + controller in closed loop as SSP 1.0: components, connectors, connections, "
@@ -338,7 +411,7 @@ def parser() -> argparse.ArgumentParser:
                     "with step = one engine cycle. Validated against fmpy's SSP schema; runs in fmpy.ssp.")
     ex.add_argument("scenario", nargs="?", help="scenario (default: fig4a)")
     ex.add_argument("--plant", metavar="FMU", help="engine FMU (default: ours)")
-    ex.add_argument("--controller", metavar="FMU", help="controller FMU, or PSSC / DSMC (default: PSSC)")
+    ex.add_argument("--controller", metavar="FMU", help="controller FMU, or PSSC / DSMC / PSSC+ (default: PSSC)")
     ex.add_argument("--out", default="loop.ssp", metavar="SSP", help="output file (default: %(default)s)")
     ex.add_argument("--cycles", type=int, metavar="N", help="cycles of the default experiment (default: the scenario's)")
     ex.add_argument("--target-cycle", type=int, default=1, metavar="K",

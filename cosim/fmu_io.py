@@ -311,28 +311,26 @@ class FMUInstance:
         self._slave = None
         self._api = _API[self.fmi]
         self._pre = f"fmi{self.fmi}"
-        self.binary = binary_info(self.path, self.description)
         self._beat = heartbeat.current
+        self.binary = binary_info(self.path, self.description)
         global loaded_any
         loaded_any = True
         try:
             self._dir = self.binary["cache"] if self.binary["compiled_from_sources"] else extracted(self.path)
             kwargs = dict(guid=self.description.guid, unzipDirectory=self._dir,
                           modelIdentifier=self.description.coSimulation.modelIdentifier, instanceName=self.name)
-            self._enter("fmi2Instantiate" if self.fmi == "2" else "fmi3InstantiateCoSimulation")  # loading too
+            instantiate = "fmi2Instantiate" if self.fmi == "2" else "fmi3InstantiateCoSimulation"
+            self._enter(instantiate)  # loading the library is part of it
             try:
-                slave = (FMU2Slave if self.fmi == "2" else FMU3Slave)(**kwargs)
+                self._slave = (FMU2Slave if self.fmi == "2" else FMU3Slave)(**kwargs)
             finally:
                 self._beat.seq += 1
+            self._slave.component = None
             if self.fmi == "2":
                 self._callbacks, self._log_id = _callbacks(self._on_log)
-                self._slave = slave
-                self._slave.component = None
                 self._call("fmi2Instantiate", self._slave.instantiate, callbacks=self._callbacks,
                            loggingOn=logging_on)
             else:
-                self._slave = slave
-                self._slave.component = None
                 self._call("fmi3InstantiateCoSimulation", self._slave.instantiate, loggingOn=logging_on,
                            logMessage=self._on_log3)
         except BaseException:
@@ -441,7 +439,7 @@ class FMUInstance:
         """A function ``step(t, h)`` doing one doStep without per-call overhead."""
         component = self._slave.component
         check, beat = self._check, self._beat
-        where = heartbeat.code(self.name, f"{self._pre}DoStep")
+        where = heartbeat.code(self.name, f"fmi{self.fmi}DoStep")
         if self.fmi == "2":
             fn = self._raw("fmi2DoStep")
 
@@ -477,6 +475,23 @@ class FMUInstance:
 
     def _ctype(self, kind: str):
         return self._api[kind][1]
+
+    # -- raw access, for tools that probe an FMU with any call in any state (cosim.fuzz)
+    @property
+    def component(self):
+        """The fmi2Component of this instance (None once freed)."""
+        return self._slave.component if self._slave is not None else None
+
+    def function(self, fname: str):
+        """The FMU's C function ``fname`` (ctypes): returns the raw status, never raises."""
+        return self._raw(fname)
+
+    def free_instance(self) -> None:
+        """fmi2FreeInstance as it is (no fmi2Terminate first, unlike :meth:`close`), then unload."""
+        if self._slave is not None and self._slave.component:
+            self._slave.freeInstance()
+        self._slave = None
+        _LOG_SINKS.pop(getattr(self, "_log_id", None), None)
 
     def _check(self, call: str, status: int) -> None:
         """Raise FMUError for an FMI status worse than warning (as :meth:`_call` does)."""

@@ -44,6 +44,8 @@ class JobSpec:
     set: List[str] = field(default_factory=list)  # --set FMU.NAME=VALUE overrides
     seed: Optional[int] = None  # overrides the scenario's seed
     step_timeout: float = DEFAULT_STEP_TIMEOUT  # s per FMI call, 0 = no limit
+    strict: bool = False  # a scenario [plant]/[controller] key the FMU lacks is an error, not a warning
+    preview: Optional[int] = None  # --preview K: the controller's preview cycles (default: its horizon)
     stem: Optional[str] = None  # file stem of the results (default: the controller's model name)
     progress: Optional[bool] = None  # progress bar (default: on a terminal, after 2 s)
 
@@ -127,7 +129,8 @@ def execute(**spec) -> Dict[str, Any]:
         scenario.seed = int(job.seed)
     cmap = load_map(job.map) if job.map else None
     run_plan = make_plan(job.plant, job.controller, scenario, order=job.order, cmap=cmap,
-                         overrides=parse_overrides(job.set), cycles=job.cycles)
+                         overrides=parse_overrides(job.set), cycles=job.cycles, strict=job.strict,
+                         preview=job.preview)
     try:
         r = master.execute(run_plan, job.out, stem=job.stem, progress=job.progress)
     except master.CosimError as exc:

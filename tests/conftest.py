@@ -1,7 +1,20 @@
-"""Shared fixtures: our FMUs, built once per test session into a temp folder."""
+"""Shared fixtures: our FMUs and the small test FMUs of tests/fmus/, built once per test session."""
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import pytest
+from hypothesis import HealthCheck, settings
+
+# Property-based tests (tests/test_properties.py): "ci" is the default, small and derandomized (the same
+# examples on every run, so CI is reproducible and fast); HYPOTHESIS_PROFILE=thorough draws many more.
+_NO_FIXTURE_CHECK = [HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+settings.register_profile("ci", max_examples=25, derandomize=True, deadline=None,
+                          suppress_health_check=_NO_FIXTURE_CHECK, print_blob=True)
+settings.register_profile("thorough", max_examples=1000, deadline=None,
+                          suppress_health_check=_NO_FIXTURE_CHECK, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 _exit_status = 0
 
@@ -46,3 +59,17 @@ def built(fmu_dir):
 @pytest.fixture(scope="session")
 def plant_fmu(built):
     return built("RCCIEngine")
+
+
+TEST_FMU_SCRIPTS = {"identity": "cosimtest_identity_plant.py", "bar": "cosimtest_bar_plant.py",
+                    "counter": "cosimtest_counter_ctrl.py"}
+
+
+@pytest.fixture(scope="session")
+def test_fmus(tmp_path_factory):
+    """key -> path of the test FMUs (tests/fmus/, nothing of ours bundled)."""
+    from pythonfmu.builder import FmuBuilder
+
+    out = tmp_path_factory.mktemp("test_fmus")
+    src = Path(__file__).parent / "fmus"
+    return {key: Path(FmuBuilder.build_FMU(src / script, dest=out)) for key, script in TEST_FMU_SCRIPTS.items()}
