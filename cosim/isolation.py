@@ -51,12 +51,14 @@ import json
 import mmap
 import os
 import select
+import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import time
 import traceback
+import weakref
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -211,8 +213,11 @@ class Worker:
         self.beat = heartbeat.Heartbeat.from_buffer(self._mm)
         self._err = tempfile.TemporaryFile(prefix="rcci_worker_err_") if capture else None
         self._err_pos = 0
+        # the worker's temporary files (extracted FMUs) live here and go with it, even if it was killed
+        self.tmp = tempfile.mkdtemp(prefix="rcci_worker_")
+        self._cleanup = weakref.finalize(self, shutil.rmtree, self.tmp, True)
         package_root = str(Path(__file__).resolve().parents[1])
-        env = dict(os.environ, **CHILD_ENV)
+        env = dict(os.environ, **CHILD_ENV, TMPDIR=self.tmp)
         env["PYTHONPATH"] = os.pathsep.join([package_root] + [p for p in [env.get("PYTHONPATH")] if p])
         fd = self._hb_file.fileno()
         self.proc = subprocess.Popen([sys.executable, "-m", "cosim.isolation", str(fd), *preload],
@@ -476,6 +481,8 @@ class Worker:
                 f.close()
             except OSError:
                 pass
+        if self.proc.poll() is not None:
+            self._cleanup()
 
     def __enter__(self):
         return self

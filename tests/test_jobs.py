@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
+from pathlib import Path
 
 import pytest
 
@@ -100,3 +101,14 @@ def test_an_unusable_job_is_exit_2_and_the_next_job_runs(plant_fmu, built, tmp_p
     assert (bad.status, bad.exit_code) == ("unusable", 2) and "no_such" in bad.error
     assert good.ok and good.cycles_done == 5
     assert time.monotonic() - t < 60
+
+
+def test_a_killed_worker_leaves_no_extracted_fmus_behind(plant_fmu, faults, tmp_path):
+    from cosim.isolation import Worker
+    from cosim.jobs import task_for
+
+    worker = Worker()
+    worker.submit(task_for(_spec(plant_fmu, faults["segfault"], tmp_path / "segv")))
+    outcome = worker.wait()
+    assert outcome.status == "crashed"
+    assert not Path(worker.tmp).exists()  # the plant FMU was extracted there
