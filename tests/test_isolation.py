@@ -166,3 +166,13 @@ def test_regress_step_timeout_ends_a_hanging_candidate_run(fault_fmus, built, tm
     assert p.returncode == 1, err
     assert "the candidate run hung (exit 1): controller FMU FaultController.fmu did not return from fmi2DoStep " \
            "within 1.5 s at cycle 12" in out
+
+
+def test_the_fault_fmus_pass_fmpy_validate_and_the_interface_checks(fault_fmus, tmp_path):
+    from cosim import contract
+    from cosim.build import fmpy_problems
+
+    plant = build_fault_fmu(tmp_path, "nan", 5, role="plant")
+    for fmu, role in [(fault_fmus["segfault"], "controller"), (plant, "plant")]:
+        assert fmpy_problems(fmu) == []
+        assert contract.interface_problems(fmu, role, h=0.12) == []
