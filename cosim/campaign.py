@@ -763,9 +763,11 @@ def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[in
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
         raise RuntimeError("--dask needs the distributed package: pip install 'rcci-cosim[dask]'") from None
+    from cosim.jobs import default_workers
+
     cluster = None
     if address == "local":
-        cluster = LocalCluster(n_workers=workers or _cpus(), threads_per_worker=1, processes=True,
+        cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
                                dashboard_address=None)
     client = Client(cluster or address)
     try:
@@ -819,11 +821,12 @@ def record_of(result) -> Dict[str, object]:
 def _run_local(todo: Sequence[Job], out: Path, workers: Optional[int], on_result: OnResult,
                step_timeout: Optional[float] = None) -> None:
     """The local pool of the job runner (:func:`cosim.jobs.run_jobs`), ``workers`` isolated processes."""
-    from cosim.jobs import run_jobs
+    from cosim.jobs import default_workers, run_jobs
 
     specs = [job_spec(j, job_dir(out, j), step_timeout) for j in todo]
     by_out = {s.out: j for s, j in zip(specs, todo)}
-    run_jobs(specs, workers=workers or _cpus(), on_result=lambda r: on_result(by_out[r.spec.out], record_of(r)))
+    run_jobs(specs, workers=workers or default_workers(),
+             on_result=lambda r: on_result(by_out[r.spec.out], record_of(r)))
 
 
 #: per thread of a Dask worker, the isolated worker process it keeps for its jobs (``.worker``)
@@ -859,12 +862,6 @@ def _reports_current(out: Path, jobs: Sequence[Job]) -> bool:
         return False
 
 
-def _cpus() -> int:
-    import os
-
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
 def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = None, dask: Optional[str] = None,
                  map_path=None, fmus_dir: Optional[Path] = None, figures: bool = True,
                  step_timeout: Optional[float] = None, stream=None) -> int:
@@ -880,7 +877,9 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
     todo = [j for j in jobs if not is_done(out, j)]
     for j in todo:
         write_job_file(out, j)
-    where = f"Dask {dask}" if dask else f"{workers or _cpus()} local worker(s)"
+    from cosim.jobs import default_workers
+
+    where = f"Dask {dask}" if dask else f"{workers or default_workers()} local worker(s)"
     print(f"campaign {camp.name}: {len(jobs)} jobs, {len(jobs) - len(todo)} already done, "
           f"{len(todo)} to run on {where}; results in {out}", file=stream)
     bar = Bar(len(jobs), len(jobs) - len(todo), stream)

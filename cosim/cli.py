@@ -383,7 +383,7 @@ def parser() -> argparse.ArgumentParser:
     ca.add_argument("file", help="campaign file (TOML)")
     ca.add_argument("--out", metavar="DIR", help="results folder (default: results/campaigns/<name>)")
     ca.add_argument("--workers", type=int, metavar="N",
-                    help="local worker processes (default: the cores); with --dask local: Dask workers")
+                    help="local worker processes (default: the cores, at most 4); with --dask local: Dask workers")
     ca.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS (tcp://host:8786), or "
                     "'local' for a LocalCluster of --workers processes (needs pip install 'rcci-cosim[dask]')")
     ca.add_argument("--map", metavar="FILE", help="connection map (TOML), instead of the campaign file's `map`")
