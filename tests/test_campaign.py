@@ -6,6 +6,7 @@ Few cycles per job keep the time small.
 """
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -81,6 +82,13 @@ def test_dask_local_and_a_fresh_run_give_byte_identical_csvs(grid_campaign, fmus
     for j in jobs:
         a, b = campaign.job_csv(local, j), campaign.job_csv(dask, j)
         assert a.name == b.name and a.read_bytes() == b.read_bytes(), j.id
+    # the Dask workers ran the FMUs they were sent (cached by SHA-256), not the client's files
+    meta = json.loads(campaign.job_csv(dask, jobs[0]).with_suffix(".json").read_text())
+    cache = campaign._worker_cache()
+    for role, path_ in (("plant", jobs[0].plant_path), ("controller", jobs[0].controller_path)):
+        used = Path(meta["fmus"][role]["path"])
+        assert used.parent.parent == cache and used.parent.name == meta["fmus"][role]["sha256"] != "", used
+        assert used.read_bytes() == path_.read_bytes()
     # the same job as `rcci-cosim run` in a fresh process
     for j in (jobs[0], jobs[-1]):
         fresh = tmp_path / "fresh" / j.id
