@@ -112,8 +112,9 @@ def test_rerun_of_a_completed_campaign_runs_nothing_quickly(grid_campaign, fmus,
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "kill"])
 def test_stopped_campaign_keeps_finished_jobs_and_resume_runs_only_the_rest(fmus, tmp_path, sig):
+    # jobs long enough (200 cycles) that the signal comes while jobs remain, even on a loaded machine
     path = _file(tmp_path, fmus, f'scenarios = ["fig5a"]\ncontrollers = ["{fmus / "PSSC.fmu"}"]\n'
-                                 f'seeds = {{ from = 1, count = 7 }}\ncycles = {CYCLES}\n')
+                                 'seeds = { from = 1, count = 7 }\ncycles = 200\n')
     out = tmp_path / "out"
     jobs = _jobs(path, fmus)
     cmd = [sys.executable, "-m", "cosim", "campaign", str(path), "--out", str(out), "--workers", "1",
@@ -134,7 +135,7 @@ def test_stopped_campaign_keeps_finished_jobs_and_resume_runs_only_the_rest(fmus
     assert f"{len(finished)} already done, {len(jobs) - len(finished)} to run" in done.stderr
     assert _status(out, jobs) == ["completed"] * len(jobs)
     assert {j.id: (campaign.job_dir(out, j) / "result.json").stat().st_mtime_ns for j in finished} == stamps
-    assert all(len(campaign.job_csv(out, j).read_text().splitlines()) == CYCLES + 1 for j in jobs)
+    assert all(len(campaign.job_csv(out, j).read_text().splitlines()) == 200 + 1 for j in jobs)
 
 
 @pytest.mark.parametrize("executor", [[], ["--dask", "local"]], ids=["local", "dask"])
