@@ -119,7 +119,9 @@ def test_stopped_campaign_keeps_finished_jobs_and_resume_runs_only_the_rest(fmus
     jobs = _jobs(path, fmus)
     cmd = [sys.executable, "-m", "cosim", "campaign", str(path), "--out", str(out), "--workers", "1",
            "--fmus", str(fmus)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # SIGINT as on a terminal, even when pytest runs in the background (where the shell ignores SIGINT)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while sum(s == "completed" for s in _status(out, jobs)) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
