@@ -6,6 +6,7 @@ Few cycles per job keep the time small.
 """
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -81,6 +82,13 @@ def test_dask_local_and_a_fresh_run_give_byte_identical_csvs(grid_campaign, fmus
     for j in jobs:
         a, b = campaign.job_csv(local, j), campaign.job_csv(dask, j)
         assert a.name == b.name and a.read_bytes() == b.read_bytes(), j.id
+    # the Dask workers ran the FMUs they were sent (cached by SHA-256), not the client's files
+    meta = json.loads(campaign.job_csv(dask, jobs[0]).with_suffix(".json").read_text())
+    cache = campaign._worker_cache()
+    for role, path_ in (("plant", jobs[0].plant_path), ("controller", jobs[0].controller_path)):
+        used = Path(meta["fmus"][role]["path"])
+        assert used.parent.parent == cache and used.parent.name == meta["fmus"][role]["sha256"] != "", used
+        assert used.read_bytes() == path_.read_bytes()
     # the same job as `rcci-cosim run` in a fresh process
     for j in (jobs[0], jobs[-1]):
         fresh = tmp_path / "fresh" / j.id
@@ -104,13 +112,16 @@ def test_rerun_of_a_completed_campaign_runs_nothing_quickly(grid_campaign, fmus,
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "kill"])
 def test_stopped_campaign_keeps_finished_jobs_and_resume_runs_only_the_rest(fmus, tmp_path, sig):
+    # jobs long enough (200 cycles) that the signal comes while jobs remain, even on a loaded machine
     path = _file(tmp_path, fmus, f'scenarios = ["fig5a"]\ncontrollers = ["{fmus / "PSSC.fmu"}"]\n'
-                                 f'seeds = {{ from = 1, count = 7 }}\ncycles = {CYCLES}\n')
+                                 'seeds = { from = 1, count = 7 }\ncycles = 200\n')
     out = tmp_path / "out"
     jobs = _jobs(path, fmus)
     cmd = [sys.executable, "-m", "cosim", "campaign", str(path), "--out", str(out), "--workers", "1",
            "--fmus", str(fmus)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # SIGINT as on a terminal, even when pytest runs in the background (where the shell ignores SIGINT)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while sum(s == "completed" for s in _status(out, jobs)) < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -126,7 +137,7 @@ def test_stopped_campaign_keeps_finished_jobs_and_resume_runs_only_the_rest(fmus
     assert f"{len(finished)} already done, {len(jobs) - len(finished)} to run" in done.stderr
     assert _status(out, jobs) == ["completed"] * len(jobs)
     assert {j.id: (campaign.job_dir(out, j) / "result.json").stat().st_mtime_ns for j in finished} == stamps
-    assert all(len(campaign.job_csv(out, j).read_text().splitlines()) == CYCLES + 1 for j in jobs)
+    assert all(len(campaign.job_csv(out, j).read_text().splitlines()) == 200 + 1 for j in jobs)
 
 
 @pytest.mark.parametrize("executor", [[], ["--dask", "local"]], ids=["local", "dask"])
