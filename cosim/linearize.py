@@ -44,8 +44,8 @@ B_1 is invertible (checked: ``analysis.rank_CB``), as the sliding design
 needs. The states are lagged outputs and inputs, not T_soc and P_soc
 (``physical_states`` false): the controller's T_soc_est/P_soc_est outputs
 are NaN then. Its Kalman filter gets ``process_std`` from the model: the
-RCCI model's defaults for the CA50/IMEP blocks (0.5 CAD, 5 kPa), 1e-3 of
-them for the input-lag states (known exactly).
+RCCI model's defaults for the CA50/IMEP blocks (0.5 CAD, 5 kPa), 1e-3
+(CAD, mg) for the input-lag states (known exactly).
 """
 from __future__ import annotations
 
@@ -289,7 +289,7 @@ ORDER_TOLERANCE = 1.05
 ORDER_FLOOR = 1e-3
 #: Kalman process noise per cycle of the output blocks (CA50 [CAD], IMEP [kPa]): the RCCI model's defaults
 ARX_PROCESS_STD = (0.5, 5.0)
-#: relative process noise of the input-lag states (known exactly; nonzero keeps the filter Riccati well posed)
+#: process noise of the input-lag states [CAD, mg] (known exactly; nonzero keeps the filter Riccati well posed)
 ARX_INPUT_STATE_STD = 1e-3
 
 
@@ -397,8 +397,7 @@ def identify_arx(y0, y, u0, u, holdout, settings) -> dict:
     units = {**{n: UNITS[n] for n in (*OUTPUTS, *INPUTS)},
              **{s: UNITS[s.split("[")[0]] for s in states if "[" in s}}
     x0 = np.concatenate([y0] * na + [u0] * (nb - 1))
-    scale_u = np.abs(np.array(ARX_PROCESS_STD))  # per output
-    process_std = list(ARX_PROCESS_STD) * na + [ARX_INPUT_STATE_STD * float(s) for s in scale_u] * (nb - 1)
+    process_std = list(ARX_PROCESS_STD) * na + [ARX_INPUT_STATE_STD] * (len(INPUTS) * (nb - 1))
     return {
         "description": f"Black-box design model (ARX, na = {na}, nb = {nb}) x(k+1) = A x(k) + B u(k), y = C x, in "
                        "deviation variables; states are lagged outputs and inputs, not T_soc/P_soc; identified from "
