@@ -78,7 +78,9 @@ def _linearize(args) -> int:
         from cosim.scenario import load_map
 
         links = load_map(args.map).get("plant", {})
-    model = lin.identify(plant, u0=u0, cycles=args.cycles, seed=args.seed, links=links)
+    amplitudes = {k: v for k, v in (("amplitude_SOI", args.amplitude_soi), ("amplitude_FQ", args.amplitude_fq))
+                  if v is not None}
+    model = lin.identify(plant, u0=u0, cycles=args.cycles, seed=args.seed, links=links, **amplitudes)
     path = lin.write_model(model, args.out)
     print(lin.summary(model))
     print(f"wrote {path}")
@@ -260,6 +262,11 @@ def parser() -> argparse.ArgumentParser:
     li.add_argument("--fq", type=float, help="operating-point FQ [mg/cycle] (default: the FMU's start value)")
     li.add_argument("--cycles", type=int, default=1500,
                     help="excitation cycles, at least 100 (a third is held out; default: %(default)s)")
+    li.add_argument("--amplitude-soi", type=float, metavar="CAD",
+                    help="excitation amplitude of SOI around the operating point (default: 6 CAD)")
+    li.add_argument("--amplitude-fq", type=float, metavar="MG",
+                    help="excitation amplitude of FQ (default: 2 mg); a controller built on the model gets the "
+                         "input box u0 +- 3 x the amplitudes")
     li.add_argument("--seed", type=int, default=2018, help="excitation seed, an integer >= 0 (default: %(default)s)")
     li.set_defaults(func=_linearize)
 

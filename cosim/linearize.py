@@ -221,7 +221,7 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
 
 
 #: input box of a controller built on the model: u0 +- BOX_FACTOR x the excitation amplitude
-BOX_FACTOR = 2.0
+BOX_FACTOR = 3.0
 #: its output bounds: CA50 y0 +- CA50_MARGIN [CAD], IMEP IMEP_RANGE x y0 (as wide as our defaults around our y0)
 CA50_MARGIN = 20.0
 IMEP_RANGE = (0.2, 2.0)

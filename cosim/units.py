@@ -17,14 +17,17 @@ and a unit string that neither the FMU defines nor :data:`COMMON` knows only
 matches the same string.
 
 Common engine units used for undefined units (angles in ``rad`` exponents,
-``deg`` = pi/180 rad; revolutions per minute as 1/60 s^-1)::
+``deg`` = pi/180 rad; revolutions per minute as 1/60 s^-1). Crank-angle
+units with a reference (``deg bTDC``, ``deg aTDC``) are deliberately not in
+the table: SOI counts before and CA50 after top dead centre, and a wrong
+sign is worse than an error that asks for the map's scale::
 
     angle        CAD, deg, degCA, deg CA, °        (crank angle degree = deg)
                  rad
-    pressure     Pa, hPa, kPa, bar, mbar, MPa
-    mass         mg, g, kg
-    speed        rpm, 1/min, rev/min; 1/s, Hz
-    temperature  K, degC (offset 273.15)
+    pressure     Pa, hPa, kPa, bar, mbar, MPa, psi
+    mass         mg, g, kg; mg/cycle, mg/cyc, mg/stroke (fuel per cycle: as mg)
+    speed        rpm, 1/min, rev/min, min-1; 1/s, Hz
+    temperature  K, degC, °C (offset 273.15), degF
     time         s, ms, us
     ratio        1, % (0.01), - (dimensionless)
 """
@@ -65,10 +68,12 @@ COMMON: Dict[str, UnitDef] = {u.name: u for u in (
     _u("°", _DEG, rad=1), _u("rad", rad=1),
     _u("Pa", **_PA), _u("hPa", 1e2, **_PA), _u("kPa", 1e3, **_PA), _u("bar", 1e5, **_PA),
     _u("mbar", 1e2, **_PA), _u("MPa", 1e6, **_PA),
+    _u("psi", 6894.757293168, **_PA),
     _u("mg", 1e-6, kg=1), _u("g", 1e-3, kg=1), _u("kg", kg=1),
-    _u("rpm", 1 / 60, s=-1), _u("1/min", 1 / 60, s=-1), _u("rev/min", 1 / 60, s=-1),
+    _u("mg/cycle", 1e-6, kg=1), _u("mg/cyc", 1e-6, kg=1), _u("mg/stroke", 1e-6, kg=1),
+    _u("rpm", 1 / 60, s=-1), _u("1/min", 1 / 60, s=-1), _u("rev/min", 1 / 60, s=-1), _u("min-1", 1 / 60, s=-1),
     _u("1/s", s=-1), _u("Hz", s=-1),
-    _u("K", K=1), _u("degC", 1.0, 273.15, K=1),
+    _u("K", K=1), _u("degC", 1.0, 273.15, K=1), _u("°C", 1.0, 273.15, K=1), _u("degF", 5 / 9, 273.15 - 32 * 5 / 9, K=1),
     _u("s", s=1), _u("ms", 1e-3, s=1), _u("us", 1e-6, s=1),
     _u("1"), _u("-"), _u("%", 0.01),
 )}

@@ -23,7 +23,7 @@ from cosim.cli import main
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler")
 
-# a step scenario inside the engine's reachable range (the built PSSC's box: SOI 13-37 deg, FQ 26-34 mg)
+# a step scenario inside the engine's reachable range (the built PSSC's box: SOI 7-43 deg, FQ 24-36 mg)
 STEP = """name = "foreign_step"
 cycles = 60
 [operating]
@@ -130,8 +130,10 @@ def test_build_model_pssc_tracks_the_foreign_engine(designed, engines, work, bui
     print(f"built PSSC on the foreign engine: CA50 mean |error| {ca50:.3f} CAD, IMEP {imep:.2f} kPa")
     assert ca50 < 0.5 and imep < 15.0, (ca50, imep)
     assert all(int(s) & (4 | 8 | 64) == 0 for s in rows["status"])  # no solver failure / fallback
-    assert rows["SOI"].min() >= 13.0 and rows["SOI"].max() <= 37.0
-    assert rows["FQ"].min() >= 26.0 and rows["FQ"].max() <= 34.0
+    box = json.loads(designed[0].read_text())["design"]["input_box"]
+    assert box == {"SOI": [7.0, 43.0], "FQ": [24.0, 36.0]}  # u0 +- 3 x the excitation amplitude
+    assert rows["SOI"].min() >= box["SOI"][0] and rows["SOI"].max() <= box["SOI"][1]
+    assert rows["FQ"].min() >= box["FQ"][0] and rows["FQ"].max() <= box["FQ"][1]
     assert np.isnan(rows["T_soc_est"]).all() and np.isnan(rows["P_soc_est"]).all()  # no physical estimate
     conv = meta["fmus"]["plant"]["unit_conversions"]
     assert conv["IMEP"] == {"fmu_unit": "bar", "contract_unit": "kPa", "scale": 100.0, "offset": 0.0, "by": "units"}
