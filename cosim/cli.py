@@ -8,6 +8,7 @@ from typing import List, Optional
 
 from cosim import build as build_mod
 from cosim.fmu_io import FMUError
+from cosim.isolation import DEFAULT_STEP_TIMEOUT
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
@@ -54,12 +55,13 @@ def _validate(args) -> int:
 
 
 def _demo(args) -> int:
-    from cosim.openloop import run_openloop
+    from cosim import isolation
     from cosim.plotting import plot_cycles
 
     plant = build_mod.plant_fmu(args.plant)
     out = Path(args.out)
-    csv = run_openloop(plant, out / "openloop.csv")
+    csv = out / "openloop.csv"
+    isolation.call("cosim.openloop:run_openloop", {"plant_path": plant, "csv_path": csv}, {"plant": plant}, csv=csv)
     png = plot_cycles(csv, [("CA50",), ("IMEP",), ("T_soc",), ("P_soc",), ("SOI",), ("FQ",)], out / "openloop.png",
                       title=f"Open-loop steps around the operating point ({plant.name})")
     print(f"results: {csv}\nplot:    {png}")
@@ -67,20 +69,22 @@ def _demo(args) -> int:
 
 
 def _linearize(args) -> int:
+    from cosim import isolation
     from cosim import linearize as lin
 
     plant = build_mod.plant_fmu(args.plant)
     u0 = None if args.soi is None and args.fq is None else [args.soi, args.fq]
     if u0 is not None and None in u0:
         raise ValueError("give both --soi and --fq, or neither")
-    links = None
     if args.map:
         from cosim.scenario import load_map
 
-        links = load_map(args.map).get("plant", {})
+        load_map(args.map)  # an unusable map: exit 2 before a worker starts
     amplitudes = {k: v for k, v in (("amplitude_SOI", args.amplitude_soi), ("amplitude_FQ", args.amplitude_fq))
                   if v is not None}
-    model = lin.identify(plant, u0=u0, cycles=args.cycles, seed=args.seed, links=links, **amplitudes)
+    model = isolation.call("cosim.linearize:identify", {"plant_path": plant, "u0": u0, "cycles": args.cycles,
+                                                        "seed": args.seed, "map_file": args.map, **amplitudes},
+                           {"plant": plant})
     path = lin.write_model(model, args.out)
     print(lin.summary(model))
     print(f"wrote {path}")
@@ -88,7 +92,7 @@ def _linearize(args) -> int:
 
 
 def _run(args) -> int:
-    from cosim import master, metrics, plan
+    from cosim import jobs, metrics, plan
     from cosim.plotting import plot_runs
     from cosim.scenario import load_map, load_scenario, parse_overrides
 
@@ -98,25 +102,37 @@ def _run(args) -> int:
     cmap = load_map(args.map) if args.map else None
     out = Path(args.out) if args.out else Path("results") / scenario.name
     overrides = parse_overrides(args.set)
+    _step_timeout(args.step_timeout)
     plan.require_interfaces(plant, [controller], scenario, cmap, overrides)
+    # resolved here too, so that unusable input is refused before a worker starts
     run_plan = plan.make_plan(plant, controller, scenario, order=args.order, cmap=cmap, overrides=overrides,
-                              cycles=args.cycles, strict=args.strict)
+                              cycles=args.cycles, strict=args.strict, preview=args.preview)
     for line in run_plan.warnings:
         print(line, file=sys.stderr)
-    try:
-        result = master.execute(run_plan, out)
-    except master.CosimError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_FAIL
-    print(f"{scenario.name}: {result.cycles_done} cycles of {result.plant} + {result.controller} "
-          f"({result.order}, loop delay {master.DELAY[result.order]} cycle(s)) in {result.seconds:.1f} s")
+    spec = jobs.JobSpec(str(scenario.path), str(plant), str(controller), str(out), order=args.order,
+                        cycles=args.cycles, map=args.map, set=args.set, step_timeout=args.step_timeout,
+                        strict=args.strict, preview=args.preview)
+    result = jobs.run_job(spec)
+    if not result.ok:
+        print(f"error: {result.error}", file=sys.stderr)
+        return result.exit_code
+    r = result.run
+    print(f"{scenario.name}: {r['cycles_done']} cycles of {r['plant']} + {r['controller']} "
+          f"({r['order']}, loop delay {plan.DELAY[r['order']]} cycle(s)) in {r['seconds']:.1f} s")
     print(metrics.format_table(metrics.compute(result.csv)))
     print(f"results:  {result.csv}\nmetadata: {result.meta}")
     if args.plot:
-        png = plot_runs([result.csv], result.csv.with_suffix(".png"), labels=[result.controller],
+        png = plot_runs([result.csv], Path(result.csv).with_suffix(".png"), labels=[r["controller"]],
                         title=f"{scenario.name}: {scenario.description or ''}".strip(": "))
         print(f"plot:     {png}")
     return EXIT_OK
+
+
+def _step_timeout(value: float) -> float:
+    """--step-timeout: seconds >= 0 (0 = no limit), else ValueError (exit 2)."""
+    if not value >= 0 or value == float("inf"):
+        raise ValueError(f"--step-timeout {value:g}: give seconds >= 0 (0 = no limit)")
+    return value
 
 
 def _paper(args) -> int:
@@ -127,7 +143,7 @@ def _paper(args) -> int:
     plant = build_mod.plant_fmu(args.plant, fmus)
     ctrls = dict(zip(paper.CONTROLLERS, build_mod.ensure_fmus(list(paper.CONTROLLERS), fmus)))
     results = paper.run_all(plant, ctrls, out, scenarios=args.only or paper.SCENARIOS, cycles=args.cycles,
-                            order=args.order)
+                            order=args.order, preview=args.preview)
     summary = paper.write_summary(results, out, header=f"Plant `{plant}`, controllers "
                                   + ", ".join(f"`{p}`" for p in ctrls.values())
                                   + f", step order {args.order or 'gauss-seidel'}.")
@@ -153,11 +169,22 @@ def _plot(args) -> int:
     return EXIT_OK
 
 
+def _campaign(args) -> int:
+    from cosim.campaign import run_campaign
+
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: must be >= 1")
+    return run_campaign(args.file, Path(args.out) if args.out else None, workers=args.workers, dask=args.dask,
+                        map_path=args.map, fmus_dir=Path(args.fmus) if args.fmus else None,
+                        step_timeout=args.step_timeout)
+
+
 def _regress(args) -> int:
     from cosim import regress
+    from cosim.jobs import default_workers
 
     tolerances = regress.parse_tolerances(args.tolerance)
-    jobs = args.jobs or regress.default_jobs()
+    jobs = args.jobs or default_workers()
     if bool(args.record) == bool(args.baseline):
         raise ValueError("give either --record DIR or --baseline DIR")
     cmap = Path(args.map) if args.map else None
@@ -222,6 +249,10 @@ def _export_ssp(args) -> int:
     return EXIT_OK
 
 
+PREVIEW_HELP = ("preview targets the controller uses, 0 .. 10 (its parameter 'preview'; default: its horizon N, "
+                "for a controller with preview inputs)")
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rcci-cosim",
@@ -279,7 +310,7 @@ def parser() -> argparse.ArgumentParser:
                     "(results so far are kept), 2 for unusable input.")
     r.add_argument("scenario", nargs="?", help="scenario name in models/scenarios/ or a .toml path (default: fig2)")
     r.add_argument("--plant", help="engine FMU (default: ours, models/fmu/RCCIEngine.fmu)")
-    r.add_argument("--controller", help="controller FMU path, or PSSC / DSMC for ours (default: PSSC)")
+    r.add_argument("--controller", help="controller FMU path, or PSSC / DSMC / PSSC+ for ours (default: PSSC)")
     r.add_argument("--map", metavar="FILE", help="connection map (TOML) from contract names to the FMUs' names, "
                    "with optional scale and offset (see cosim/scenario.py)")
     r.add_argument("--order", choices=["gauss-seidel", "jacobi"],
@@ -290,22 +321,28 @@ def parser() -> argparse.ArgumentParser:
                    help="parameter override, e.g. --set plant.cv_CA50=2 --set controller.FQ_min=19 (repeatable)")
     r.add_argument("--strict", action="store_true",
                    help="a scenario [plant]/[controller] key the FMU lacks is an error (exit 2), not a warning")
+    r.add_argument("--preview", type=int, metavar="K", help=PREVIEW_HELP)
     r.add_argument("--out", metavar="DIR", help="output folder (default: results/<scenario>)")
     r.add_argument("--plot", action="store_true", help="also write <out>/<controller>.png")
+    r.add_argument("--step-timeout", type=float, default=DEFAULT_STEP_TIMEOUT, metavar="SECONDS",
+                   help="end the run if an FMU does not return from one FMI call within this time "
+                        "(default: %(default)g; 0 = no limit)")
     r.set_defaults(func=_run)
 
     pa = sub.add_parser(
-        "paper", help="every scenario with PSSC and DSMC: figures and results/paper/summary.md",
-        description="Run fig2, fig3, fig4a, fig4b, fig5a, fig5b with our PSSC and DSMC FMUs; write the runs, "
+        "paper", help="every scenario with PSSC, DSMC and PSSC+: figures and results/paper/summary.md",
+        description="Run fig2, fig3, fig4a, fig4b, fig5a, fig5b with our PSSC, DSMC and PSSC+ FMUs; write the runs, "
                     "one PNG per scenario in the paper's layout (CA50, IMEP, SOI, FQ) and summary.md with our "
                     "metrics beside the paper's claims.")
     pa.add_argument("--plant", help="engine FMU (default: ours)")
     pa.add_argument("--fmus", default=str(build_mod.DEFAULT_OUT), metavar="DIR",
-                    help="folder of our RCCIEngine, PSSC and DSMC FMUs, built there if missing (default: %(default)s)")
+                    help="folder of our RCCIEngine, PSSC, DSMC and PSSCplus FMUs, built there if missing "
+                         "(default: %(default)s)")
     pa.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
     pa.add_argument("--only", nargs="+", metavar="SCENARIO", help="run only these scenarios")
     pa.add_argument("--cycles", type=int, metavar="N", help="cycles per run (default: each scenario's)")
     pa.add_argument("--order", choices=["gauss-seidel", "jacobi"], help="step order (default: gauss-seidel)")
+    pa.add_argument("--preview", type=int, metavar="K", help=PREVIEW_HELP)
     pa.set_defaults(func=_paper)
 
     pl = sub.add_parser("plot", help="overlay result CSVs in the paper's layout (CA50, IMEP, SOI, FQ)",
@@ -327,7 +364,7 @@ def parser() -> argparse.ArgumentParser:
     rg.add_argument("--baseline", metavar="DIR", help="compare against the baseline in DIR")
     rg.add_argument("--plant", metavar="FMU", help="(exchanged) engine FMU (default: ours)")
     rg.add_argument("--controller", metavar="FMU", nargs="+",
-                    help="(exchanged) controller FMU; with --record one or more (PSSC, DSMC or paths; "
+                    help="(exchanged) controller FMU; with --record one or more (PSSC, DSMC, PSSC+ or paths; "
                          "default: PSSC DSMC)")
     rg.add_argument("--compare-to", metavar="LABEL",
                     help="baseline controller the candidate controller replaces (default: the one of its model name)")
@@ -344,6 +381,27 @@ def parser() -> argparse.ArgumentParser:
     rg.add_argument("--jobs", type=int, metavar="N", help="runs in parallel (default: CPUs, at most 4)")
     rg.set_defaults(func=_regress)
 
+    ca = sub.add_parser(
+        "campaign", help="run scenarios x controllers x seeds x parameter grids; statistics per group",
+        description="Expand a campaign file (models/campaigns/*.toml; see cosim/campaign.py) into jobs (one "
+                    "`run` each), run those not done yet on a local pool of isolated worker processes or on a "
+                    "Dask cluster, and write <out>/runs/<job-id>/, campaign.csv, summary.md and PNGs. A failed "
+                    "job is recorded and the others go on; rerunning skips completed jobs. Exit 0 if every job "
+                    "completed, 1 otherwise, 2 for an unusable campaign file.")
+    ca.add_argument("file", help="campaign file (TOML)")
+    ca.add_argument("--out", metavar="DIR", help="results folder (default: results/campaigns/<name>)")
+    ca.add_argument("--workers", type=int, metavar="N",
+                    help="local worker processes (default: the cores); with --dask local: Dask workers")
+    ca.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS (tcp://host:8786), or "
+                    "'local' for a LocalCluster of --workers processes (needs pip install 'rcci-cosim[dask]')")
+    ca.add_argument("--map", metavar="FILE", help="connection map (TOML), instead of the campaign file's `map`")
+    ca.add_argument("--fmus", metavar="DIR", help=f"folder of our FMUs, built there if missing "
+                    f"(default: {build_mod.DEFAULT_OUT})")
+    ca.add_argument("--step-timeout", type=float, metavar="SECONDS",
+                    help="end a job whose FMU does not return from one FMI call within this time (default: the "
+                         "job runner's; 0 = no limit)")
+    ca.set_defaults(func=_campaign)
+
     ex = sub.add_parser(
         "export-ssp", help="write the closed loop as an SSP 1.0 file (SystemStructure.ssd + resources/*.fmu)",
         description="Export plant + controller in closed loop as SSP 1.0: components, connectors, connections, "
@@ -352,7 +410,7 @@ def parser() -> argparse.ArgumentParser:
                     "with step = one engine cycle. Validated against fmpy's SSP schema; runs in fmpy.ssp.")
     ex.add_argument("scenario", nargs="?", help="scenario (default: fig4a)")
     ex.add_argument("--plant", metavar="FMU", help="engine FMU (default: ours)")
-    ex.add_argument("--controller", metavar="FMU", help="controller FMU, or PSSC / DSMC (default: PSSC)")
+    ex.add_argument("--controller", metavar="FMU", help="controller FMU, or PSSC / DSMC / PSSC+ (default: PSSC)")
     ex.add_argument("--out", default="loop.ssp", metavar="SSP", help="output file (default: %(default)s)")
     ex.add_argument("--cycles", type=int, metavar="N", help="cycles of the default experiment (default: the scenario's)")
     ex.add_argument("--target-cycle", type=int, default=1, metavar="K",

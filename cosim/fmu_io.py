@@ -6,7 +6,10 @@ It is the one FMU access layer: FMI 2.0 through ``fmpy.fmi2.FMU2Slave``, FMI
 ``fmi3DoStep`` with its event flags), a platform check before anything is
 loaded, and source FMUs compiled once into a cache (:func:`binary_info`).
 Errors become :class:`FMUError` with a one-line message that names the FMU,
-the FMI call and the FMU's own log lines.
+the FMI call and the FMU's own log lines. Every FMI call publishes which FMU
+(by role: the instance name) and which call it is in through
+:mod:`cosim.heartbeat`, so a supervisor can name the call a crash or hang
+happened in (:mod:`cosim.isolation`).
 """
 from __future__ import annotations
 
@@ -32,6 +35,8 @@ from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2String
 from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi1 import calloc, free
 from fmpy.fmi3 import FMU3Slave
+
+from cosim import heartbeat
 
 STATUS_LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
@@ -306,6 +311,7 @@ class FMUInstance:
         self._slave = None
         self._api = _API[self.fmi]
         self._pre = f"fmi{self.fmi}"
+        self._beat = heartbeat.current
         self.binary = binary_info(self.path, self.description)
         global loaded_any
         loaded_any = True
@@ -313,15 +319,18 @@ class FMUInstance:
             self._dir = self.binary["cache"] if self.binary["compiled_from_sources"] else extracted(self.path)
             kwargs = dict(guid=self.description.guid, unzipDirectory=self._dir,
                           modelIdentifier=self.description.coSimulation.modelIdentifier, instanceName=self.name)
+            instantiate = "fmi2Instantiate" if self.fmi == "2" else "fmi3InstantiateCoSimulation"
+            self._enter(instantiate)  # loading the library is part of it
+            try:
+                self._slave = (FMU2Slave if self.fmi == "2" else FMU3Slave)(**kwargs)
+            finally:
+                self._beat.seq += 1
+            self._slave.component = None
             if self.fmi == "2":
                 self._callbacks, self._log_id = _callbacks(self._on_log)
-                self._slave = FMU2Slave(**kwargs)
-                self._slave.component = None
                 self._call("fmi2Instantiate", self._slave.instantiate, callbacks=self._callbacks,
                            loggingOn=logging_on)
             else:
-                self._slave = FMU3Slave(**kwargs)
-                self._slave.component = None
                 self._call("fmi3InstantiateCoSimulation", self._slave.instantiate, loggingOn=logging_on,
                            logMessage=self._on_log3)
         except BaseException:
@@ -376,13 +385,17 @@ class FMUInstance:
                 for fn, fname, vrs, buf, pos, kind, _ in self._plan(names, "Get")]
         n_total = len(names)
         component = self._slave.component
-        check = self._check
+        check, beat = self._check, self._beat
         fmi3 = self.fmi == "3"
+        plan = [p + (heartbeat.code(self.name, p[1]),) for p in plan]
 
         def read() -> List[object]:
             out = [None] * n_total
-            for fn, fname, vrs, buf, positions, conv in plan:
+            for fn, fname, vrs, buf, positions, conv, where in plan:
+                beat.where = where
+                beat.seq += 1
                 status = fn(component, vrs, len(vrs), buf, len(buf)) if fmi3 else fn(component, vrs, len(vrs), buf)
+                beat.seq += 1
                 if status > 1:
                     check(fname, status)
                 for i, v in zip(positions, buf):
@@ -397,11 +410,12 @@ class FMUInstance:
         plan = [(fn, fname, vrs, buf, pos, type_family(kind), group)
                 for fn, fname, vrs, buf, pos, kind, group in self._plan(names, "Set")]
         component = self._slave.component
-        check, fmu = self._check, self.name
+        check, fmu, beat = self._check, self.name, self._beat
         fmi3 = self.fmi == "3"
+        plan = [p + (heartbeat.code(self.name, p[1]),) for p in plan]
 
         def write(values: Sequence[object]) -> None:
-            for fn, fname, vrs, buf, positions, family, group in plan:
+            for fn, fname, vrs, buf, positions, family, group, where in plan:
                 if family == "Real":
                     try:
                         for j, i in enumerate(positions):
@@ -412,7 +426,10 @@ class FMUInstance:
                 else:
                     for j, i in enumerate(positions):
                         buf[j] = _to_c(family, convert_value(family, values[i], group[j], fmu))
+                beat.where = where
+                beat.seq += 1
                 status = fn(component, vrs, len(vrs), buf, len(buf)) if fmi3 else fn(component, vrs, len(vrs), buf)
+                beat.seq += 1
                 if status > 1:
                     check(fname, status)
 
@@ -421,12 +438,16 @@ class FMUInstance:
     def stepper(self) -> Callable[[float, float], None]:
         """A function ``step(t, h)`` doing one doStep without per-call overhead."""
         component = self._slave.component
-        check = self._check
+        check, beat = self._check, self._beat
+        where = heartbeat.code(self.name, f"fmi{self.fmi}DoStep")
         if self.fmi == "2":
             fn = self._raw("fmi2DoStep")
 
             def step(t: float, h: float) -> None:
+                beat.where = where
+                beat.seq += 1
                 status = fn(component, t, h, 1)
+                beat.seq += 1
                 if status > 1:
                     check("fmi2DoStep", status)
 
@@ -437,7 +458,10 @@ class FMUInstance:
         refs = [byref(f) for f in flags] + [byref(last)]
 
         def step3(t: float, h: float) -> None:
+            beat.where = where
+            beat.seq += 1
             status = fn(component, t, h, True, *refs)
+            beat.seq += 1
             if status > 1:
                 check("fmi3DoStep", status)
             if flags[1].value:  # terminateSimulation
@@ -451,6 +475,23 @@ class FMUInstance:
 
     def _ctype(self, kind: str):
         return self._api[kind][1]
+
+    # -- raw access, for tools that probe an FMU with any call in any state (cosim.fuzz)
+    @property
+    def component(self):
+        """The fmi2Component of this instance (None once freed)."""
+        return self._slave.component if self._slave is not None else None
+
+    def function(self, fname: str):
+        """The FMU's C function ``fname`` (ctypes): returns the raw status, never raises."""
+        return self._raw(fname)
+
+    def free_instance(self) -> None:
+        """fmi2FreeInstance as it is (no fmi2Terminate first, unlike :meth:`close`), then unload."""
+        if self._slave is not None and self._slave.component:
+            self._slave.freeInstance()
+        self._slave = None
+        _LOG_SINKS.pop(getattr(self, "_log_id", None), None)
 
     def _check(self, call: str, status: int) -> None:
         """Raise FMUError for an FMI status worse than warning (as :meth:`_call` does)."""
@@ -491,13 +532,17 @@ class FMUInstance:
         """Terminate and free the instance (not after a fatal status)."""
         if self._slave is not None and not self.fatal:
             # a failed instantiation leaves no component: only the library to unload
-            calls = ((self._slave.terminate, self._slave.freeInstance) if self._slave.component
-                     else (self._slave.freeLibrary,))
-            for fn in calls:
+            pre = self._pre
+            calls = (((f"{pre}Terminate", self._slave.terminate), (f"{pre}FreeInstance", self._slave.freeInstance))
+                     if self._slave.component else ((f"{pre}FreeInstance", self._slave.freeLibrary),))
+            for call, fn in calls:
+                self._enter(call)
                 try:
                     fn()
                 except Exception:
                     pass
+                finally:
+                    self._beat.seq += 1
         self._slave = None
         _LOG_SINKS.pop(getattr(self, "_log_id", None), None)
 
@@ -520,8 +565,14 @@ class FMUInstance:
         except Exception:
             pass
 
+    def _enter(self, call: str) -> None:
+        """Publish (heartbeat) that this FMU is entering FMI call ``call``; the caller adds 1 to ``seq`` after it."""
+        self._beat.where = heartbeat.code(self.name, call)
+        self._beat.seq += 1
+
     def _call(self, call: str, fn, *args, **kwargs):
         mark = len(self.log)
+        self._enter(call)
         try:
             return fn(*args, **kwargs)
         except FMICallException as exc:
@@ -534,6 +585,8 @@ class FMUInstance:
             raise
         except Exception as exc:
             raise FMUError(f"{self.name}: {call} failed: {exc}{_log_tail(self.log[mark:])}") from None
+        finally:
+            self._beat.seq += 1
 
 
 _READ = {"Real": float, "Integer": int, "Boolean": bool,

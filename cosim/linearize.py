@@ -55,7 +55,8 @@ from typing import Dict, Optional
 
 import numpy as np
 
-from cosim.fmu_io import read_description, sha256
+from cosim import heartbeat
+from cosim.fmu_io import sha256
 
 STATES = ("CA50", "T_soc", "P_soc", "IMEP")
 INPUTS = ("SOI", "FQ")
@@ -124,6 +125,7 @@ def collect(side, u: np.ndarray, u0: np.ndarray, settle_cycles: int,
 
         def cycle(inputs):
             nonlocal k
+            heartbeat.current.cycle = k + 1
             write(list(inputs))
             step(k * period, period)
             k += 1
@@ -172,10 +174,12 @@ def _check_settings(cycles, seed, settle_cycles, holdout, amplitude_SOI, amplitu
 def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAULTS["amplitude_SOI"],
              amplitude_FQ=DEFAULTS["amplitude_FQ"], seed=DEFAULTS["seed"],
              settle_cycles=DEFAULTS["settle_cycles"], holdout=DEFAULTS["holdout"],
-             parameters: Optional[Dict[str, object]] = None, links=None) -> dict:
+             parameters: Optional[Dict[str, object]] = None, links=None, map_file=None) -> dict:
     """Identify the design model from the FMU; returns the JSON-ready model dictionary.
 
-    ``links``: the plant's connection map (contract name -> Link). The
+    ``links``: the plant's connection map (contract name -> Link), or ``map_file``
+    a connection map file whose ``[plant]`` table is used (from the CLI, which runs
+    this in an isolated worker, :func:`cosim.isolation.call`). The
     physical 4-state model if the plant has T_soc and P_soc outputs, else
     the black-box ARX model (:func:`identify_arx`). ValueError, before the FMU
     is loaded, for fewer than :data:`MIN_CYCLES` cycles, a seed that is not an
@@ -183,6 +187,10 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
     (0, 1) or an amplitude that is not a number > 0.
     """
     _check_settings(cycles, seed, settle_cycles, holdout, amplitude_SOI, amplitude_FQ)
+    if map_file is not None:
+        from cosim.scenario import load_map
+
+        links = load_map(map_file).get("plant", {})
     side = plant_side(plant_path, links)
     if u0 is None:
         u0 = [side.contract_value(n, side.start(n)) for n in INPUTS]
