@@ -141,8 +141,9 @@ def build(names: Optional[Iterable[str]] = None, out_dir: Path = DEFAULT_OUT) ->
     return [build_fmu(SPECS[n], out_dir) for n in names]
 
 
-def build_for_model(model_path, out_dir: Optional[Path] = None, names: Sequence[str] = OUR_CONTROLLERS) -> List[Path]:
-    """``rcci-cosim build --model MODEL.json``: our PSSC and DSMC FMUs designed on that model.
+def build_for_model(model_path, out_dir: Optional[Path] = None, names: Sequence[str] = tuple(OUR_CONTROLLERS)
+                    ) -> List[Path]:
+    """``rcci-cosim build --model MODEL.json``: our controller FMUs (PSSC, DSMC, PSSC+) designed on that model.
 
     The model is checked first (it loads, and a PSSC and a DSMC with its
     bounds can be built on it: relative degree one, a terminal set), then
@@ -179,7 +180,10 @@ def build_for_model(model_path, out_dir: Optional[Path] = None, names: Sequence[
             raise ValueError(f"{model_path}: no {law.upper()} can be designed on this model: {exc}") from None
     data = dict(data, design_source={"file": model_path.name, "sha256": sha256(model_path)})
     out_dir = Path(out_dir) if out_dir is not None else DEFAULT_OUT / model_path.stem
-    paths = [build_fmu(SPECS[n], out_dir, model=data) for n in names]
+    specs = [SPECS[OUR_CONTROLLERS.get(n, n)] for n in names]
+    if any(spec.package != "fmu_controller" for spec in specs):
+        raise ValueError(f"build --model builds controllers only: {', '.join(OUR_CONTROLLERS)}")
+    paths = [build_fmu(spec, out_dir, model=data) for spec in specs]
     problems = [p for path in paths for p in _start_value_problems(path, start)] if start else []
     if problems:
         raise RuntimeError("the built FMUs do not start at the model's design bounds:\n  " + "\n  ".join(problems))

@@ -16,7 +16,7 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 def _build(args) -> int:
     if args.model:
         paths = build_mod.build_for_model(args.model, Path(args.out) if args.out else None,
-                                          args.only or build_mod.OUR_CONTROLLERS)
+                                          args.only or tuple(build_mod.OUR_CONTROLLERS))
     else:
         paths = build_mod.build(args.only, Path(args.out or build_mod.DEFAULT_OUT))
     for path in paths:

@@ -147,6 +147,9 @@ class CycleSlave(Fmi2Slave):
 
     #: input names the outputs depend on during initialization
     initial_dependencies: ClassVar[tuple] = ()
+    #: outputs documented to carry NaN for "no value" (e.g. a controller's estimates of states its model lacks):
+    #: exempt from the finite-output check after each step
+    may_be_nan: tuple = ()
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -243,7 +246,7 @@ class CycleSlave(Fmi2Slave):
             return self.discard(self._failure)
         self._time = current_time + step_size
         bad = [v.name for v in self.vars.values() if isinstance(v, Real) and v.causality == Fmi2Causality.output
-               and not is_finite_number(v.getter())]
+               and v.name not in self.may_be_nan and not is_finite_number(v.getter())]
         if bad:
             self._failure = (f"{self.modelName}: non-finite output {', '.join(bad)} at t = {self._time!r} s "
                              "(parameters or inputs outside what the model can compute)")

@@ -150,6 +150,8 @@ class ControllerSlave(CycleSlave):
         if "_law_description" not in cls.__dict__:
             cls._law_description = cls.description
         cls.description = design_description(cls._law_description, self._model)
+        # estimates of states the model lacks are NaN by design (no estimate), not a failure
+        self.may_be_nan = tuple(f"{n}_est" for n in ("T_soc", "P_soc") if n not in self._model.states)
         # bounds follow the model's design box (a model from `linearize`; ours has none: the defaults)
         defaults = dataclasses.replace(ControllerSettings(), **self._model.design_bounds())
         for name in (*PARAMETERS, *LATER_PARAMETERS):
