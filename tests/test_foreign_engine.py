@@ -125,6 +125,11 @@ def test_build_model_pssc_tracks_the_foreign_engine(designed, engines, work, bui
         assert validate_fmu(str(fmu)) == []
         md = read_model_description(str(fmu))
         assert "design model foreign.json identified from the engine FMU ForeignEngine" in md.description
+    # feedback alone (no target preview), then as run does by default (preview = the horizon)
+    blind, _ = _run(work, engines["2.0"], pssc, work / "built_blind", "--preview", "0")
+    b_ca50, b_imep = _errors(blind)
+    print(f"built PSSC on the foreign engine, no preview: CA50 mean |error| {b_ca50:.3f} CAD, IMEP {b_imep:.2f} kPa")
+    assert b_ca50 < 0.5 and b_imep < 15.0, (b_ca50, b_imep)
     rows, meta = _run(work, engines["2.0"], pssc, work / "built")
     ca50, imep = _errors(rows)
     print(f"built PSSC on the foreign engine: CA50 mean |error| {ca50:.3f} CAD, IMEP {imep:.2f} kPa")
@@ -150,7 +155,7 @@ def test_build_model_pssc_tracks_the_foreign_engine(designed, engines, work, bui
     assert done.returncode == 0, done.stderr
     o_ca50, o_imep = _errors(read_csv(str(work / "ours" / "PSSC.csv")))
     print(f"our rcci_linear.json PSSC on the foreign engine: CA50 {o_ca50:.3f} CAD, IMEP {o_imep:.2f} kPa")
-    assert o_ca50 > 2 * ca50 and o_imep > 2 * imep
+    assert o_ca50 > 2 * b_ca50 and o_imep > 2 * b_imep
 
 
 def test_fmi3_twin_gives_the_fmi2_trajectory(designed, engines, work):
