@@ -188,7 +188,7 @@ class Link:
     offset: float = 0.0
     #: True if the map writes scale or offset (it then overrides the unit conversion, unchecked); None:
     #: explicit iff not the identity (links built in code)
-    explicit: Optional[bool] = None
+    explicit: Optional[bool] = field(default=None, compare=False)
 
     @property
     def identity(self) -> bool:
