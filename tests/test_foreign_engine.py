@@ -235,3 +235,21 @@ def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path
     assert meta["scenario_keys_not_applied"] == {"controller": ["FQ_min"]} and meta["completed"]
     assert meta["fmus"]["controller"]["fmiVersion"] == version
     _one_line_exit_2(argv + ["--strict"], capsys, "IntegralCtrl.fmu: has no variable 'FQ_min'")
+
+
+def test_fmi3_twin_linearizes_and_regresses_like_the_fmi2_engine(designed, engines, work, capsys):
+    """linearize and regress take the FMI 3.0 engine as well: the same model; a baseline recorded with the
+    FMI 2.0 engine passes with the FMI 3.0 one."""
+    m3 = work / "foreign3.json"
+    assert main(["linearize", "--plant", str(engines["3.0"]), "--map", str(work / "foreign_map.toml"),
+                 "--out", str(m3)]) == 0
+    a, b = json.loads(designed[0].read_text()), json.loads(m3.read_text())
+    assert b["plant"]["fmi_version"] == "3.0"
+    for key in ("A", "B", "C", "x0", "u0"):
+        assert a[key] == b[key], key
+    base = work / "base"
+    assert main(["regress", "--record", str(base), "--plant", str(engines["2.0"]), "--controller", str(designed[1]),
+                 "--map", str(work / "foreign_map.toml"), "--scenarios", str(work / "step.toml")]) == 0
+    assert main(["regress", "--baseline", str(base), "--plant", str(engines["3.0"]), "--controller",
+                 str(designed[1]), "--map", str(work / "foreign_map.toml"), "--report", str(work / "report")]) == 0
+    assert "PASS: 1 of 1 runs" in capsys.readouterr().out
