@@ -16,7 +16,7 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 def _build(args) -> int:
     if args.model:
         paths = build_mod.build_for_model(args.model, Path(args.out) if args.out else None,
-                                          args.only or build_mod.OUR_CONTROLLERS)
+                                          args.only or tuple(build_mod.OUR_CONTROLLERS))
     else:
         paths = build_mod.build(args.only, Path(args.out or build_mod.DEFAULT_OUT))
     for path in paths:
@@ -80,8 +80,11 @@ def _linearize(args) -> int:
         from cosim.scenario import load_map
 
         load_map(args.map)  # an unusable map: exit 2 before a worker starts
+    amplitudes = {k: v for k, v in (("amplitude_SOI", args.amplitude_soi), ("amplitude_FQ", args.amplitude_fq))
+                  if v is not None}
     model = isolation.call("cosim.linearize:identify", {"plant_path": plant, "u0": u0, "cycles": args.cycles,
-                                                        "seed": args.seed, "map_file": args.map}, {"plant": plant})
+                                                        "seed": args.seed, "map_file": args.map, **amplitudes},
+                           {"plant": plant})
     path = lin.write_model(model, args.out)
     print(lin.summary(model))
     print(f"wrote {path}")
@@ -298,6 +301,11 @@ def parser() -> argparse.ArgumentParser:
     li.add_argument("--fq", type=float, help="operating-point FQ [mg/cycle] (default: the FMU's start value)")
     li.add_argument("--cycles", type=int, default=1500,
                     help="excitation cycles, at least 100 (a third is held out; default: %(default)s)")
+    li.add_argument("--amplitude-soi", type=float, metavar="CAD",
+                    help="excitation amplitude of SOI around the operating point (default: 6 CAD)")
+    li.add_argument("--amplitude-fq", type=float, metavar="MG",
+                    help="excitation amplitude of FQ (default: 2 mg); a controller built on the model gets the "
+                         "input box u0 +- 3 x the amplitudes")
     li.add_argument("--seed", type=int, default=2018, help="excitation seed, an integer >= 0 (default: %(default)s)")
     li.set_defaults(func=_linearize)
 
