@@ -51,6 +51,7 @@ CONTROLLER = _ports("input", (
     ("offset_weight_IMEP", "Real"), ("track_weight_CA50", "Real"), ("track_weight_IMEP", "Real"),
     ("process_std_CA50", "Real", "CAD"), ("process_std_IMEP", "Real", "kPa"), ("meas_std_CA50", "Real", "CAD"),
     ("meas_std_IMEP", "Real", "kPa"), ("dist_std_CA50", "Real", "CAD"), ("dist_std_IMEP", "Real", "kPa"),
+    ("move_weight_SOI", "Real"), ("move_weight_FQ", "Real"),
 )) + _ports("input", tuple(  # optional reference preview (cosim.plan.PREVIEW_BASES), j = 1 .. 10
     (f"{base}[{j}]", "Real", unit) for base, unit in (("CA50_ref_preview", "CAD"), ("IMEP_ref_preview", "kPa"))
     for j in range(1, 11)))

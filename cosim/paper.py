@@ -72,7 +72,7 @@ def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, c
                         if name not in TITLES else TITLES[name], labels=list(controllers))
         results[name]["_png"] = str(png)
         if sc.plant and PLUS in controllers:
-            results[name]["_ideal"] = ideal_open_loop(plant, controllers[PLUS], sc, out_dir / name, cycles, preview)
+            results[name]["_ideal"] = ideal_open_loop(plant, controllers[PLUS], sc, out_dir / name, cycles)
     return results
 
 
@@ -80,16 +80,17 @@ PLUS = "PSSC+"
 NOISE = ("cv_CA50", "cv_IMEP", "noise_CA50", "noise_IMEP")
 
 
-def ideal_open_loop(plant, controller, sc, out_dir, cycles=None, preview=None) -> dict:
+def ideal_open_loop(plant, controller, sc, out_dir, cycles=None) -> dict:
     """Fig. 5's reference: the steady inputs that give each target, held open loop with the same seed.
 
     The inputs: the mean over the last 5 cycles of each segment of a run of ``controller`` (PSSC+,
-    offset-free) with the plant's variability and noise off (to < 0.05 CAD of each reachable target).
+    offset-free) with the plant's variability and noise off (to < 0.05 CAD of each reachable target) and
+    ``preview`` 0 (with preview its move cost starts the next step within those 5 cycles).
     Returns the open-loop run's metrics (``cosim.metrics``) and the inputs per segment."""
     out_dir = Path(out_dir)
     quiet = [f"plant.{k}=0.0" for k in NOISE if k in sc.plant]
     r = require_completed(run_job(JobSpec(str(sc.path), str(plant), str(controller), str(out_dir / "noise_free"),
-                                          cycles=cycles, stem=PLUS, set=quiet, preview=preview, progress=False)))
+                                          cycles=cycles, stem=PLUS, set=quiet, preview=0, progress=False)))
     data = read_results(r.csv)
     ref = {o: np.asarray(data[f"{o}_ref"], float) for o in ("CA50", "IMEP")}
     change = np.flatnonzero((np.diff(ref["CA50"]) != 0) | (np.diff(ref["IMEP"]) != 0)) + 1
@@ -221,6 +222,23 @@ def first_input_move(csv, step_cycle: int, tol: float = 1e-3) -> int:
     return c
 
 
+def share_before_step(csv, step_cycle: int, first: int, end_cycle: int) -> float:
+    """How much of its input change a run makes before a target step: the largest, over SOI and FQ, of
+    |u(step_cycle - 1) - u(first - 1)| / |u(end_cycle) - u(first - 1)| (0 if it does not anticipate;
+    ``first`` from :func:`first_input_move`, ``end_cycle`` the last cycle of the step's segment)."""
+    if first >= step_cycle:
+        return 0.0
+    data = read_results(csv)
+    row = {c: i for i, c in enumerate(np.asarray(data["cycle"], int).tolist())}
+    share = 0.0
+    for u in ("SOI", "FQ"):
+        v = np.asarray(data[u], float)
+        total = v[row[end_cycle]] - v[row[first - 1]]
+        if abs(total) > 1e-9:
+            share = max(share, abs(v[row[step_cycle - 1]] - v[row[first - 1]]) / abs(total))
+    return float(share)
+
+
 def reachable_segments(m: dict) -> List[dict]:
     """Segments (of both outputs at once) of run ``m`` with the mean error over their last 5 cycles (the
     steady state issue 9 measures); ``reachable``: the run's admissible reference equals the target
@@ -267,7 +285,8 @@ def plus_claims(results: dict) -> List[dict]:
                          paper="PSSC+ no larger than the DSMC", holds=all(over[o][2] <= over[o][1] + 1e-9 for o in over),
                          note="" if all(over[o][2] <= over[o][1] + 1e-9 for o in over) else
                          "overshoot counts only excursions beyond the target: the PSSC+ has no steady offset, so its "
-                         "coupling transient at an IMEP step counts in full, the DSMC's starts from its offset"))
+                         "coupling transient at an IMEP step (the linear model's error at the new load, seen after "
+                         "the step) counts in full, the DSMC's starts from its offset"))
     for fig in ("fig2", "fig4a", "fig4b"):
         if fig in results and PLUS in results[fig]:
             segs = reachable_segments(results[fig][PLUS])
@@ -282,12 +301,16 @@ def plus_claims(results: dict) -> List[dict]:
             moves = {c: first_input_move(results[fig][c]["csv"], s["cycle"])
                      for c in ("PSSC", "DSMC", PLUS) for s in segs[1:2]}
             if len(segs) > 1:
+                step = segs[1]["cycle"]
+                share = share_before_step(results[fig][PLUS]["csv"], step, moves[PLUS], segs[1]["end_cycle"])
                 rows.append(dict(figure=fig[3:], quantity=f"first input move before the step at cycle "
-                                 f"{segs[1]['cycle']} (cycle)", PSSC=moves["PSSC"], DSMC=moves["DSMC"],
+                                 f"{step} (cycle)", PSSC=moves["PSSC"], DSMC=moves["DSMC"],
                                  PSSCplus=moves[PLUS], paper="PSSC reacts to upcoming changes faster",
-                                 holds=moves[PLUS] < segs[1]["cycle"],
-                                 note="a relative-degree-one loop follows a reachable step in the cycle it happens "
-                                      "(Eq. 7 with preview): moving earlier pays only where the box binds"))
+                                 holds=moves[PLUS] < step,
+                                 note="PSSC, DSMC: a relative-degree-one loop follows a reachable step in the cycle "
+                                      "it happens (Eq. 7 with preview), moving earlier pays only where the box binds; "
+                                      f"PSSC+: its input-move cost spreads the step, {100 * share:.1f} % of its "
+                                      "input change comes before the step"))
     for fig in ("fig5a", "fig5b"):
         ideal = results.get(fig, {}).get("_ideal")
         if ideal is None:
@@ -316,8 +339,8 @@ def summary_markdown(results: dict, rows: List[dict], header: str = "") -> str:
     if header:
         lines += [header, ""]
     lines += ["## Claims", "", "PSSC and DSMC: the paper's laws, both with the reference preview (Eq. 7's H(k+1); "
-              "Eq. 20 along the previewed targets). PSSC+: beyond the paper (preview, tracking cost, offset-free "
-              "filter; README \"PSSC+\"). " + EQUAL + ".", "",
+              "Eq. 20 along the previewed targets). PSSC+: beyond the paper (preview, tracking and input-move "
+              "cost, offset-free filter; README \"PSSC+\"). " + EQUAL + ".", "",
               "| Fig. | quantity | PSSC | DSMC | PSSC+ | paper | holds | note |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['figure']} | {r['quantity']} | {_fmt(r['PSSC'])} | {_fmt(r['DSMC'])} | "

@@ -128,8 +128,9 @@ Default settings (``ControllerSettings``) and why
   carries its own ``process_std`` (JSON key), used when the setting's length does not fit.
 * ``T_soc_est``/``P_soc_est`` come from the states named ``T_soc``/``P_soc``; a model without them
   (black-box, no physical states) gives NaN there: no estimate, rather than a number that means nothing.
-* ``preview = 0``, ``track_weight_CA50 = track_weight_IMEP = 0`` (Eq. 20; the PSSC+ preset of
-  psscplus_fmu.py sets them).
+* ``preview = 0``, ``track_weight_CA50 = track_weight_IMEP = 0``, ``move_weight_SOI = move_weight_FQ = 0``
+  (Eq. 20; the PSSC+ preset of psscplus_fmu.py sets them; the move cost gets u(k-1) = the last command
+  returned, pssc.py "Tracking and move cost").
 * ``offset_free = False`` (as in the paper); True adds the output-disturbance estimate.
 * ``delay_cycles = 1``: loop delay assumed by the controller, in cycles from a measurement to the
   application of the command computed from it (1: Gauss-Seidel master; 2: Jacobi masters); an integer
@@ -232,6 +233,8 @@ class ControllerSettings:
     offset_weight_IMEP: float = 0.1
     track_weight_CA50: float = 0.0        # PSSC+ tracking-error weight [1/CAD], 0 = Eq. 20
     track_weight_IMEP: float = 0.0        # [1/kPa]
+    move_weight_SOI: float = 0.0          # PSSC+ input-move weight [1/CAD], 0 = Eq. 20
+    move_weight_FQ: float = 0.0           # [1/mg]
     preview: int = 0                      # preview targets used beyond the command's (0 = constant targets)
     reg: float = 1e-8
     kf_mode: str = "steady"               # "steady" | "time_varying"
@@ -273,7 +276,8 @@ class ControllerSettings:
             raise ValueError(f"preview must be an integer from 0 to {MAX_PREVIEW}, got preview={pv!r}")
         scalars = ["beta_CA50", "beta_IMEP", "SOI_min", "SOI_max", "FQ_min", "FQ_max", "CA50_min",
                    "CA50_max", "IMEP_min", "IMEP_max", "lam", "xi_weight_CA50", "xi_weight_IMEP",
-                   "offset_weight_CA50", "offset_weight_IMEP", "track_weight_CA50", "track_weight_IMEP", "reg",
+                   "offset_weight_CA50", "offset_weight_IMEP", "track_weight_CA50", "track_weight_IMEP",
+                   "move_weight_SOI", "move_weight_FQ", "reg",
                    "process_std_CA50", "process_std_IMEP", "meas_std_CA50", "meas_std_IMEP", "dist_std_CA50",
                    "dist_std_IMEP"]
         for nm in scalars:
@@ -299,7 +303,7 @@ class ControllerSettings:
                    "dist_std_IMEP"):
             if not float(getattr(self, nm)) > 0:
                 raise ValueError(f"{nm} must be > 0, got {nm}={getattr(self, nm)!r}")
-        for nm in ("track_weight_CA50", "track_weight_IMEP"):
+        for nm in ("track_weight_CA50", "track_weight_IMEP", "move_weight_SOI", "move_weight_FQ"):
             if not float(getattr(self, nm)) >= 0:
                 raise ValueError(f"{nm} must be >= 0, got {nm}={getattr(self, nm)!r}")
         if float(self.reg) < 0:
@@ -400,7 +404,8 @@ class CycleController:
                              xi_weight=out_vec(s.xi_weight_CA50, s.xi_weight_IMEP),
                              offset_weight=out_vec(s.offset_weight_CA50, s.offset_weight_IMEP),
                              reg=s.reg, solver_options=s.solver_options,
-                             track_weight=out_vec(s.track_weight_CA50, s.track_weight_IMEP))
+                             track_weight=out_vec(s.track_weight_CA50, s.track_weight_IMEP),
+                             move_weight=in_vec(s.move_weight_SOI, s.move_weight_FQ))
         pstd = np.asarray(_pair("process_std", s.process_std))
         if pstd.size != n and "process_std" in model.meta:  # a model with other states carries its own
             pstd = np.asarray(_pair("process_std", model.meta["process_std"]))
@@ -690,6 +695,8 @@ class CycleController:
                 (pssc if pssc is not None else self.dsmc)._vectors(x_law, target)
             if delta is not None:
                 (pssc if pssc is not None else self.dsmc).add_preview(delta)
+            if pssc is not None and pssc.uses_last_input:
+                pssc.add_last_input(self._u_last)   # u(k-1): the last command returned (PSSC+ move cost)
             kf.x_post = post
             if not math.isfinite(post.dot(post)):
                 kf.reset()

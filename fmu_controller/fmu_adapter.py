@@ -120,6 +120,10 @@ LATER_PARAMETERS = {
                       "(offset_free only)", "CAD"),
     "dist_std_IMEP": ("Kalman filter: per-cycle random walk of the IMEP output disturbance [kPa] "
                       "(offset_free only)", "kPa"),
+    "move_weight_SOI": ("PSSC+: weight of the SOI moves u(k+i) - u(k+i-1) over the horizon [1/CAD] "
+                        "(0 = Eq. 20)", None),
+    "move_weight_FQ": ("PSSC+: weight of the FQ moves u(k+i) - u(k+i-1) over the horizon [1/mg] "
+                       "(0 = Eq. 20)", None),
 }
 #: preview inputs, registered last: name pattern -> (description, unit); j = 1 .. MAX_PREVIEW
 PREVIEW_INPUTS = {

@@ -3,7 +3,7 @@ r"""Predictive second-order sliding control (PSSC), paper Eq. 18-20.
 Problem solved every cycle (deviation variables of the linear model)::
 
     min_{U, y~, t}   ||W Xi||_2  (objective="socp")   or   ||W Xi||_2^2  (objective="qp")
-                     + c' t  + eps (||y~ - y_d||^2 + ||t||^2)      (+ the tracking rows Wt E, below)
+                     + c' t  + eps (||y~ - y_d||^2 + ||t||^2)      (+ PSSC+'s rows Wt E, Wm dU, below)
     s.t.  x(i+1) = A x(i) + B u(i)                       (condensed: X = Phi x + Gamma U)
           u_min <= u(k+i) <= u_max,          i = 0..N-1
           y_min <= C x(k+i) <= y_max,        i = 1..N-1  (x(k+N) is covered by T ⊆ W_eq)
@@ -76,19 +76,41 @@ constraints that bind (tested: tests/test_controller_preview.py, PSSC = DSMC
 to 1e-5 along random previewed targets, N = 1, 3, 5, QP and SOCP; closed loop
 to 1e-8).
 
-Tracking cost (PSSC+, ``track_weight`` = Wt > 0; 0 = Eq. 20)
-------------------------------------------------------------
-The cost rows ``R`` get the weighted tracking errors over the horizon::
+Tracking and move cost (PSSC+: ``track_weight`` = Wt, ``move_weight`` = Wm; 0 = Eq. 20)
+-----------------------------------------------------------------------------------------
+The cost rows ``R`` get the weighted tracking errors and input moves over the horizon::
 
-    ||W Xi||^2 + ||Wt E||^2  (qp)   or   ||[W Xi; Wt E]||_2  (socp),
-    E = [e(k+1) .. e(k+N)],  e(k+i) = C x(k+i) - y_d(k+i)   (the previewed targets themselves)
+    ||W Xi||^2 + ||Wt E||^2 + ||Wm dU||^2  (qp)   or   ||[W Xi; Wt E; Wm dU]||_2  (socp),   + c't
+    E  = [e(k+1) .. e(k+N)],   e(k+i) = C x(k+i) - r(k+i),   r(k+i) = y~ + delta(i)
+    dU = [u(k) - u(k-1), u(k+1) - u(k), .., u(k+N-1) - u(k+N-2)]
+
+``r(k+i)`` is the previewed target ``y_d(k+i)`` itself where the target is
+admissible (``y~ = y_d(k+N)``), else the trajectory shifted onto ``y~``.
+``u(k-1)`` is the last command (deviation; the controller passes it,
+``add_last_input``), so the move rows are ``Dz z + Du u(k-1)``: a constant
+Hessian addition ``2 Dz' Wm^2 Dz`` on the U block and a linear term
+``-2 Wm^2 u(k-1)`` on f's first move (the SOCP: an offset in the cone).
+Weights 0 add no rows: the problem, bit for bit, is Eq. 20's.
 
 ``E = 0`` and ``Xi = 0`` coincide on the DSMC trajectory when ``y(k)`` is on
-target and nothing binds, so the tracking term changes nothing there; it pays
-where the DSMC trajectory is infeasible or the current error is not zero:
-it pulls each predicted output to its own target (not to the shifted ``r``),
-e.g. it moves the inputs ahead of a step whose target the box makes
-unreachable in one cycle.
+target and nothing binds: the tracking term alone changes nothing there (on
+our plant every reachable step can be followed in one cycle, relative degree
+one, so it does not anticipate).  The move term is what pays for moving
+early: following a step in one cycle costs ``Wm^2 |du|^2``, splitting the
+move over cycles before and after the step costs less and only adds
+tracking error, so the optimum starts moving as soon as the step enters the
+preview (N - 1 cycles ahead).  It trades tracking error for smaller moves,
+never the other way round: on a relative-degree-one loop no anticipation can
+make the tracking error smaller than the one-cycle response.  In steady state
+(constant targets) ``dU = 0``: steady states and offsets are unchanged.
+PSSC+ preset (psscplus_fmu.py; chosen by measuring fig2, fig4a, fig4b, see
+the README "PSSC+"): ``Wt = (1/CAD, 0.1/kPa)`` (scaled as ``W``),
+``Wm = (0.05/CAD SOI, 0.2/mg FQ)``: the largest move weights with which every
+reachable segment's last 5 cycles stay within 0.05 CAD of the target although
+the next step has begun there (0.018 CAD on fig2; 0.07/CAD SOI gives 0.035,
+0.1/CAD 0.070).  The constraints do not contain either term: feasibility, the
+shifted plan and the fallbacks are Eq. 20's (the non-increasing cost argued
+above holds for Eq. 20's cost only).
 
 Condensed form: ``Xi = Px x + PU U + Py y~``; with ``z = [U; y~; t]`` the QP is
 ``min 1/2 z'Hz + f'z, bl <= A z <= bu`` with H, A constant and f, bl, bu affine
@@ -159,13 +181,16 @@ class PSSC:
     objective : "qp" (default, ||W Xi||^2) or "socp" (exact ||W Xi||_2, Clarabel).
     solver : "daqp" (default, direct API) or any installed qpsolvers backend name (QP only).
     xi_weight, offset_weight : positive diagonal weights W and c (length m).
+    track_weight, move_weight : PSSC+'s Wt (length m, per output) and Wm (length m, per input), >= 0;
+        None or 0: Eq. 20.  With a move weight > 0 (``uses_last_input``) call ``add_last_input``.
     reg : tie-breaking regularisation eps (>= 0; keep > 0 for DAQP).
     solver_options : extra keyword settings for the solver.
     """
 
     def __init__(self, design: SlidingDesign, T: TerminalSet, N: int, u_lo, u_hi, y_lo, y_hi,
                  objective: str = "qp", solver: str = "daqp", xi_weight=None, offset_weight=None,
-                 reg: float = 1e-8, solver_options: dict[str, Any] | None = None, track_weight=None) -> None:
+                 reg: float = 1e-8, solver_options: dict[str, Any] | None = None, track_weight=None,
+                 move_weight=None) -> None:
         if not isinstance(N, (int, np.integer)) or isinstance(N, bool) or N < 1:
             raise ValueError(f"N must be an integer >= 1, got {N!r}")
         if objective not in ("qp", "socp"):
@@ -191,7 +216,10 @@ class PSSC:
                 raise ValueError(f"{nm} must be positive and finite, got {v.tolist()}")
         if not (np.all(np.isfinite(Wt)) and np.all(Wt >= 0)):
             raise ValueError(f"track_weight must be finite and >= 0, got {Wt.tolist()}")
-        self.track_weight = Wt
+        Wm = np.zeros(m) if move_weight is None else np.asarray(move_weight, float).reshape(m)
+        if not (np.all(np.isfinite(Wm)) and np.all(Wm >= 0)):
+            raise ValueError(f"move_weight must be finite and >= 0, got {Wm.tolist()}")
+        self.track_weight, self.move_weight = Wt, Wm
         if not (np.isfinite(reg) and reg >= 0):
             raise ValueError(f"reg must be finite and >= 0, got {reg!r}")
         self.xi_weight, self.offset_weight, self.reg = W, c, float(reg)
@@ -262,8 +290,22 @@ class PSSC:
             Rz = np.vstack([Rz, Wtb[:, None] * Tz])
             Rp = np.vstack([Rp, Wtb[:, None] * Tp])
             Rd = np.vstack([Rd, Wtb[:, None] * Td])
-        self.Rz, self.Rp, self.Rd = Rz, Rp, Rd
+        # and, if any move weight > 0, the weighted input moves u(k+i) - u(k+i-1), i = 0..N-1, with
+        # u(k-1) = the last command (``add_last_input``): rows Dz z + Du u(k-1) (PSSC+)
+        Ru = np.zeros((Rz.shape[0], m))
+        if np.any(Wm > 0):
+            Wmb = np.tile(Wm, N)[:, None]
+            Dz = np.zeros((nU, nz))
+            Dz[:, :nU] = np.eye(nU) - np.eye(nU, k=-m)
+            Du = np.zeros((nU, m))
+            Du[:m] = -np.eye(m)
+            Rz = np.vstack([Rz, Wmb * Dz])
+            Rp = np.vstack([Rp, np.zeros((nU, npar))])
+            Rd = np.vstack([Rd, np.zeros((nU, nd))])
+            Ru = np.vstack([Ru, Wmb * Du])
+        self.Rz, self.Rp, self.Rd, self.Ru = Rz, Rp, Rd, Ru
         self.n_cost_rows = Rz.shape[0]
+        self.uses_last_input = bool(np.any(Wm > 0))
 
         # ---------------------------------------------------------- constraints
         # general rows (two-sided bl <= Ag z <= bu), each bound affine in p: Mb p + cb
@@ -333,22 +375,23 @@ class PSSC:
         D = np.zeros(nz)
         D[iy] = 1.0
         D[it] = 1.0
-        tracking = Rz.shape[0] > nU
+        extra = Rz.shape[0] > nU          # tracking and move rows (PSSC+)
         if objective == "qp":
             H = 2.0 * (WE.T @ WE) + 2.0 * self.reg * np.diag(D)
-            if tracking:
+            if extra:
                 H += 2.0 * (Rz[nU:].T @ Rz[nU:])
             H = 0.5 * (H + H.T)
             # f = 2 Rz' (Rp p + Rd delta) + [0; -2 reg y_d; c]
             Mf = np.zeros((nz, npar))
             Mf[:, :n] = 2.0 * WE.T @ WPx
             Mf[iy, n:] = -2.0 * self.reg * np.eye(m)
-            if tracking:
+            if extra:
                 Mf += 2.0 * Rz[nU:].T @ Rp[nU:]
             cf = np.zeros(nz)
             cf[it] = c
             self.H = H
             Md = 2.0 * Rz.T @ Rd          # f's preview part
+            Mu = 2.0 * Rz.T @ Ru          # f's part in u(k-1)
             Ms, ns = np.zeros((0, npar)), 0
         else:
             Mf = np.zeros((nz + 1, npar))
@@ -357,7 +400,7 @@ class PSSC:
             cf[it] = c
             cf[nz] = 1.0  # tau
             self.H = None
-            Md = None
+            Md = Mu = None
             Ms, ns = Rp, Rp.shape[0]     # the cone's affine part Rp p (+ Rd delta)
 
         # One affine map for all per-cycle vectors: v = Mall p + call = [f; bu_full; bl_full]
@@ -381,6 +424,7 @@ class PSSC:
         self._call = call
         # preview: the vectors' delta part (f for the QP, the cone offset for the SOCP)
         self._Md = np.ascontiguousarray(Md if Md is not None else Rd)
+        self._Mu = np.ascontiguousarray(Mu if Mu is not None else Ru)   # ... and their u(k-1) part
         self._p = np.zeros(npar)
         self._nf, self._nb, self._ns = nf, nb, ns
         self._v = np.zeros(nv)
@@ -456,6 +500,12 @@ class PSSC:
         ``delta`` leaves the vectors bit for bit as without preview."""
         self._dv += self._Md @ delta
 
+    def add_last_input(self, u_prev) -> None:
+        """Add the input-move part to the per-cycle vectors in place: ``u_prev`` = u(k-1), the command
+        applied before u(k) (deviation; the last one returned).  Needed only if ``uses_last_input``
+        (a move weight > 0); the vectors are otherwise independent of it."""
+        self._dv += self._Mu @ u_prev
+
     def _build_clarabel(self) -> None:
         sp, clarabel = self._sp, self._clarabel
         nz, nU, m = self.nz, self.nU, self.m
@@ -468,7 +518,7 @@ class PSSC:
         IU = np.hstack([np.eye(nU), np.zeros((nU, nzt - nU))])
         Agt = np.hstack([self.Ag, np.zeros((self.Ag.shape[0], 1))])
         A_lin = np.vstack([IU, -IU, Agt[self._up_idx], -Agt[self._lo_idx]])
-        # SOC: s = b - A z = [tau; R] with R = Rz z + Rp p + Rd delta (W Xi and the tracking rows)
+        # SOC: s = b - A z = [tau; R] with R = Rz z + Rp p + Rd delta + Ru u(k-1) (W Xi, tracking, move rows)
         nr = self.n_cost_rows
         A_soc = np.zeros((1 + nr, nzt))
         A_soc[0, nz] = -1.0
@@ -499,11 +549,14 @@ class PSSC:
         return self._f.copy(), b
 
     # ------------------------------------------------------------------ solve
-    def solve(self, x, y_d, delta=None) -> PSSCResult:
+    def solve(self, x, y_d, delta=None, u_prev=None) -> PSSCResult:
         """Solve Eq. 20 for the state estimate ``x`` and the target ``y_d`` = y_d(k+N) (deviation), with
-        the previewed targets ``y_d(k+i) = y_d + delta[i]`` (i = 0..N-1; None: constant targets)."""
+        the previewed targets ``y_d(k+i) = y_d + delta[i]`` (i = 0..N-1; None: constant targets) and the
+        last command ``u_prev`` = u(k-1) (deviation; used with a move weight, None: the operating point)."""
         t0 = time.perf_counter()
         self._vectors(x, y_d, delta)
+        if self.uses_last_input and u_prev is not None:
+            self.add_last_input(u_prev)
         z, status, msg, obj = self.solve_vectors(x)
         dt = time.perf_counter() - t0
         if z is None:

@@ -8,6 +8,7 @@ import scipy.sparse as sp
 from fmu_controller.controller import ControllerSettings, CycleController, Status
 from fmu_controller.dsmc import DSMC
 from fmu_controller.pssc import PSSC
+from fmu_controller.psscplus_fmu import PSSC_PLUS
 
 from test_controller_pssc import U_HI, U_LO, Y_HI, Y_LO, base  # noqa: F401 (the shared fixture)
 
@@ -101,7 +102,7 @@ def test_preview_at_a_step_pssc_equals_dsmc_and_does_not_anticipate(base):
     np.testing.assert_allclose(runs["pssc", 5][:, :2], runs["dsmc", 5][:, :2], rtol=0, atol=1e-8)
 
 
-PLUS = dict(preview=10, track_weight_CA50=1.0, track_weight_IMEP=0.1, offset_free=True)
+PLUS = dict(PSSC_PLUS)      # the PSSC+ preset: preview, tracking and move cost, offset-free filter
 
 
 @pytest.mark.parametrize("extra", [{}, PLUS], ids=["pssc", "pssc+"])
@@ -258,3 +259,88 @@ def test_filter_noise_parameters_set_q_and_r(base):
     d = CycleController(model, ControllerSettings())
     np.testing.assert_array_equal(d.kf.Q, np.diag([0.5, 5.0, 20.0, 5.0]) ** 2)   # today's values, bit for bit
     assert not np.allclose(c.kf.M_steady, d.kf.M_steady)
+
+
+def _cost_rows_by_simulation(model, design, x, u_prev, traj, W, Wt, Wm):
+    """PSSC+'s cost rows for the plan U with y~ = traj[N], written independently of pssc.py by simulating
+    the model: [W xi(k+i); Wt (C x(k+i+1) - traj[i+1]); Wm (u(k+i) - u(k+i-1))], i = 0..N-1, as an affine
+    map of U: returns (A_ls, b_ls) with rows = A_ls U - b_ls."""
+    n, m = model.n, model.m
+    N = len(traj) - 1
+    S = design.G @ model.A + design.beta @ design.G
+
+    def rows(U):
+        xs, out_xi, out_e, out_du = np.asarray(x, float), [], [], []
+        prev = np.asarray(u_prev, float)
+        for i in range(N):
+            u = U[i * m:(i + 1) * m]
+            out_xi.append(W * (S @ xs + design.G @ model.B @ u - traj[i + 1] - design.beta @ traj[i]))
+            xs = model.A @ xs + model.B @ u
+            out_e.append(Wt * (model.C @ xs - traj[i + 1]))
+            out_du.append(Wm * (u - prev))
+            prev = u
+        return np.concatenate(out_xi + out_e + out_du)
+    b = -rows(np.zeros(N * m))
+    A = np.column_stack([rows(np.eye(N * m)[j]) + b for j in range(N * m)])
+    return A, b
+
+
+@pytest.mark.parametrize("objective,solver", [("qp", "daqp"), ("socp", "clarabel")])
+def test_move_cost_optimum_is_the_least_squares_plan_where_nothing_binds(base, objective, solver):
+    """PSSC+ cost ||W Xi||^2 + ||Wt E||^2 + ||Wm dU||^2 (socp: its norm) along a previewed step, with
+    u(k-1) given: where nothing binds and y~ = y_d(k+N), the plan is the least-squares minimiser of
+    those rows (an independent simulation), and it moves u(k) although the step comes at k+2."""
+    model, design, T, make = base
+    W, Wt, Wm = np.array([1.0, 0.1]), np.array([1.0, 0.1]), np.array([0.05, 0.5])
+    P = make(N=5, objective=objective, solver=solver, track_weight=Wt, move_weight=Wm)
+    assert P.uses_last_input and not make(N=5).uses_last_input
+    rng = np.random.default_rng(11)
+    checked = 0
+    for _ in range(20):
+        y0 = rng.uniform([-1.0, -30.0], [1.0, 30.0])
+        y1 = y0 + rng.uniform([-0.8, -30.0], [0.8, 30.0])
+        traj = [y0, y0, y1, y1, y1, y1]                      # y_d(k) .. y_d(k+5): a step at cycle k+2
+        x = design.Mx @ y0
+        u_prev = design.Mu @ y0                              # the steady input of y0
+        A, b = _cost_rows_by_simulation(model, design, x, u_prev, traj, W, Wt, Wm)
+        U = np.linalg.lstsq(A, b, rcond=None)[0].reshape(5, 2)
+        xN = P.predict(x, U)[-1]
+        if not (T.contains(np.r_[xN, y1], tol=-1e-6) and np.all(U > U_LO - model.u0) and np.all(U < U_HI - model.u0)):
+            continue
+        delta = np.concatenate([t - y1 for t in traj[:5]])
+        r = P.solve(x, y1, delta, u_prev)
+        assert r.ok, r.message
+        np.testing.assert_allclose(r.y_tilde, y1, atol=1e-5)
+        np.testing.assert_allclose(r.U, U, atol=1e-4, rtol=0)
+        assert np.max(np.abs(U[0] - u_prev)) > 1e-4          # the first move precedes the step
+        checked += 1
+    assert checked >= 10
+
+
+def test_move_weight_zero_is_eq20_bit_for_bit(base):
+    """move_weight 0 adds no cost rows: the PSSC and its closed loop are Eq. 20's, bit for bit."""
+    model, design, T, make = base
+    a, b = make(N=5, move_weight=[0.0, 0.0]), make(N=5)
+    assert a.n_cost_rows == b.n_cost_rows and np.array_equal(a.H, b.H) and np.array_equal(a._Mall, b._Mall)
+    targets = [(6.0, 600.0)] * 10 + [(7.0, 640.0)] * 10
+    s = dict(preview=5, track_weight_CA50=1.0, track_weight_IMEP=0.1)
+    assert _settled_run(model, ControllerSettings(**s), targets, True) == \
+        _settled_run(model, ControllerSettings(**s, move_weight_SOI=0.0, move_weight_FQ=0.0), targets, True)
+
+
+def test_move_weight_moves_the_inputs_before_a_previewed_step(base):
+    """Closed loop on the model, PSSC+ weights (psscplus_fmu.PSSC_PLUS): with a move weight the inputs
+    start moving before a reachable step (preview), without one they move in the step's cycle."""
+    model = base[0]
+    targets = [(6.0, 600.0)] * 30 + [(7.0, 640.0)] * 12     # out[k]: the command with target targets[k]
+    plus = {k: v for k, v in PSSC_PLUS.items() if not k.startswith(("meas_", "dist_", "offset_free"))}
+    assert plus["move_weight_SOI"] > 0 and plus["move_weight_FQ"] > 0
+    for mw, first in ((True, None), (False, 30)):
+        s = plus if mw else {**plus, "move_weight_SOI": 0.0, "move_weight_FQ": 0.0}
+        u = np.array(_settled_run(model, ControllerSettings(**s), targets, True))[:, :2]
+        moved = np.flatnonzero(np.max(np.abs(np.diff(u, axis=0)), axis=1) > 1e-3) + 1   # u[k] != u[k-1]
+        before = [k for k in moved if 20 <= k < 30]
+        if mw:
+            assert before, "no input move before the step"
+        else:
+            assert not before and moved[moved >= 20][0] == first

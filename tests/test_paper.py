@@ -5,10 +5,11 @@ All three controllers get the reference preview (our master sets ``preview`` to 
 algebra predicts and the runs show (fmu_controller/pssc.py "Preview"):
 * where nothing binds the paper PSSC's command is the DSMC's with preview (Eq. 7 as printed): fig2 and
   fig4a give the same errors to rounding, so "PSSC better than DSMC" is asserted as "equal";
-* the PSSC+ (preview, tracking cost, offset-free filter) removes the steady-state offsets: >= 10 % below
-  the DSMC's mean error, steady state < 0.05 CAD / 1 kPa where the target is reachable;
-* no controller moves its inputs before a reachable step (a relative-degree-one loop follows it in the
-  cycle it happens): the anticipation the paper describes does not appear;
+* the PSSC+ (preview, tracking and input-move cost, offset-free filter) removes the steady-state offsets:
+  >= 10 % below the DSMC's mean error, steady state < 0.05 CAD / 1 kPa where the target is reachable;
+* the paper's laws do not move their inputs before a reachable step (a relative-degree-one loop follows
+  it in the cycle it happens); the PSSC+'s input-move cost makes it start N - 1 = 4 cycles early (a small
+  share of its input change: 0.2-1 %), its overshoot on fig4a stays larger than the DSMC's;
 * fig5 (variability on, noise-aware filter): mean errors within 10 % of the ideal open loop.
 """
 from __future__ import annotations
@@ -71,17 +72,20 @@ def test_pssc_plus_beats_the_dsmc_with_preview(paper_run, fig):
     _, m, claims = paper_run
     gain = {o: 1.0 - mae(m, fig, "PSSC+", o) / mae(m, fig, "DSMC", o) for o in OUTS}
     assert all(g >= 0.0 for g in gain.values()) and max(gain.values()) >= 0.10
-    assert gain["CA50"] >= 0.3 and gain["IMEP"] >= 0.6                 # measured: 36/72 % (fig2), 77/93 % (fig4a)
+    assert gain["CA50"] >= 0.3 and gain["IMEP"] >= 0.6                 # measured: 35/71 % (fig2), 76/92 % (fig4a)
     assert claims[(fig[3:], "mean |CA50 error| [CAD], all with preview")]["holds"]
 
 
 def test_overshoot_pssc_plus(paper_run):
-    """fig2: no larger than the DSMC's. fig4a (CA50 held at 7 CAD while IMEP steps): the coupling
-    transient of an IMEP step is about the same size for both (0.40 CAD PSSC+, 0.46 CAD DSMC), but the
-    DSMC's starts from its -0.4 CAD offset, so only the PSSC+'s counts as overshoot (28 % vs 7 %)."""
+    """fig2: no larger than the DSMC's (the move cost lowers the PSSC+'s CA50 overshoot from 4.4 to
+    3.4 %). fig4a (CA50 held at 7 CAD while IMEP steps): the coupling transient of an IMEP step is about
+    the same size for both (0.41 CAD PSSC+, 0.46 CAD DSMC), but the DSMC's starts from its -0.4 CAD
+    offset, so only the PSSC+'s counts as overshoot (30 % vs 7 % of the 1.4 CAD first step): the issue's
+    "no larger" fails there (README "PSSC+": why neither the move cost nor the filter removes it)."""
     out, m, claims = paper_run
     for o in OUTS:
         assert m["fig2"]["PSSC+"]["outputs"][o]["max_overshoot_pct"] <= m["fig2"]["DSMC"]["outputs"][o]["max_overshoot_pct"]
+    assert m["fig2"]["PSSC+"]["outputs"]["CA50"]["max_overshoot_pct"] < 4.0              # 4.4 without move cost
     p = _col(out / "fig4a" / "PSSC+.csv", "CA50", 61, 66)
     d = _col(out / "fig4a" / "DSMC.csv", "CA50", 60, 66)
     assert np.ptp(p) < np.ptp(d) + 0.05                                   # transient after the step at 61
@@ -100,15 +104,21 @@ def test_pssc_plus_steady_state_in_reachable_segments(paper_run, fig, reachable)
 
 
 @pytest.mark.parametrize("fig", ["fig2", "fig4a", "fig4b"])
-def test_no_controller_moves_before_a_reachable_step(paper_run, fig):
-    """Measured: the inputs first move in the step's own cycle, for all three (issue 9 asked the PSSC+ to
-    move earlier; with one-cycle-reachable steps nothing pays for it, see pssc.py)."""
+def test_pssc_plus_moves_its_inputs_before_a_reachable_step(paper_run, fig):
+    """Measured: the paper's PSSC and the DSMC first move their inputs in the step's own cycle (nothing in
+    Eq. 20 or Eq. 7 pays for moving earlier); the PSSC+'s move cost starts it 3-4 cycles before (the step
+    enters its preview N - 1 = 4 cycles ahead; moves above 1e-3 from 4 cycles on fig2/fig4b, 3 on fig4a)."""
     _, m, claims = paper_run
-    step = paper.reachable_segments(m[fig]["PSSC"])[1]["cycle"]
-    for c in paper.CONTROLLERS:
+    seg = paper.reachable_segments(m[fig]["PSSC"])[1]
+    step = seg["cycle"]
+    for c in ("PSSC", "DSMC"):
         assert paper.first_input_move(m[fig][c]["csv"], step) == step
+    first = paper.first_input_move(m[fig]["PSSC+"]["csv"], step)
+    assert step - 4 <= first <= step - 3                                # the step enters the preview N - 1 = 4 ahead
+    share = paper.share_before_step(m[fig]["PSSC+"]["csv"], step, first, seg["end_cycle"])
+    assert 0.001 < share < 0.05                                         # measured 0.2 % (fig4a) .. 1 %
     row = claims[(fig[3:], f"first input move before the step at cycle {step} (cycle)")]
-    assert (row["PSSC"], row["DSMC"], row["PSSCplus"], row["holds"]) == (step, step, step, False)
+    assert (row["PSSC"], row["DSMC"], row["PSSCplus"], row["holds"]) == (step, step, first, True)
 
 
 def test_fig3_unreachable_imep(paper_run):
@@ -131,7 +141,7 @@ def test_fig3_unreachable_imep(paper_run):
 def test_fig4a_constant_ca50(paper_run):
     _, m, _ = paper_run
     assert mae(m, "fig4a", "PSSC", "CA50") < 0.5         # paper: PSSC 0.5, DSMC 2 CAD; ours 0.18 both
-    assert mae(m, "fig4a", "PSSC+", "CA50") < 0.1        # measured 0.041
+    assert mae(m, "fig4a", "PSSC+", "CA50") < 0.1        # measured 0.043
     assert mae(m, "fig4a", "PSSC", "IMEP") < 10.0
 
 

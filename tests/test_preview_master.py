@@ -120,9 +120,10 @@ def test_controller_fmus_declare_preview_weights_filter_and_the_pssc_plus_preset
             assert v[f"IMEP_ref_preview[{j}]"].unit == "kPa"
         assert "CA50_ref_preview[11]" not in v
         for p in ("xi_weight_CA50", "offset_weight_IMEP", "track_weight_CA50", "meas_std_IMEP", "process_std_CA50",
-                  "dist_std_IMEP", "preview"):
+                  "dist_std_IMEP", "preview", "move_weight_SOI", "move_weight_FQ"):
             assert v[p].causality == "parameter"
-        expected = PSSC_PLUS if name == "PSSCplus" else {"preview": 0, "track_weight_CA50": 0.0, "offset_free": False}
+        expected = PSSC_PLUS if name == "PSSCplus" else {"preview": 0, "track_weight_CA50": 0.0, "move_weight_SOI": 0.0,
+                                                      "move_weight_FQ": 0.0, "offset_free": False}
         for p, value in expected.items():
             start = v[p].start
             assert (str(start).lower() == str(value).lower()) if isinstance(value, bool) else float(start) == value
