@@ -25,7 +25,8 @@ compared in a ratio are timed interleaved, so a change of machine load hits both
   with each requested QP solver (the PSSC's tolerances for OSQP) on the first --cvxpy-cycles
   cycles; its plan and objective are checked against the PSSC's; the PSSC step is timed again
   right before and after, for the ratio. cvxpy is optional (``pip install cvxpy``, extra [bench]);
-* for reference: the SOCP variant (exact ||Xi||_2, Clarabel), qpsolvers backends, the DSMC.
+* for reference: the SOCP variant (exact ||Xi||_2, Clarabel), qpsolvers backends, the DSMC and the
+  PSSC+ preset (psscplus_fmu.PSSC_PLUS with --preview).
 
 Targets: PSSC step / bare cold daqp.solve < 1.5; cvxpy / PSSC step >= 10.
 """
@@ -44,6 +45,7 @@ import fmu_controller
 from fmu_controller.controller import ControllerSettings, CycleController
 from fmu_controller.linear_model import LinearModel
 from fmu_controller.pssc import _backend_defaults
+from fmu_controller.psscplus_fmu import PSSC_PLUS
 
 #: target offsets from the operating point (CA50 [CAD], IMEP [kPa]); some outside the reachable set
 OFFSETS = ((2.0, 90.0), (-1.0, 220.0), (4.0, -160.0), (0.0, 0.0), (9.0, 40.0), (1.0, 140.0), (-6.0, -80.0))
@@ -291,7 +293,9 @@ def main(argv=None) -> int:
     ref = meas[:args.ref_cycles]
     for label, s in [("PSSC SOCP/clarabel step (exact ||Xi||_2)", dict(objective="socp", solver="clarabel"))] + \
             [(f"PSSC QP/{b} step (qpsolvers)", dict(solver=b)) for b in ("proxqp", "osqp", "clarabel")
-             if b in qpsolvers.available_solvers] + [("DSMC step (filter + Eq. 7)", dict(law="dsmc"))]:
+             if b in qpsolvers.available_solvers] + [("DSMC step (filter + Eq. 7)", dict(law="dsmc")),
+             ("PSSC+ step (PSSC_PLUS preset)",
+              {k: v for k, v in PSSC_PLUS.items() if k != "preview"})]:
         c = CycleController(model, ControllerSettings(N=args.N, preview=args.preview, **s))
         replay(c, ref[:50])
         res = replay(c, ref)
