@@ -225,7 +225,6 @@ class Worker:
                                      pass_fds=(fd,), start_new_session=True, env=env)
         self.loaded: Dict[str, FMUVersion] = {}  # sha256 -> version
         self.task: Optional[Task] = None
-        self.jobs_done = 0
         self._job = 0
         self._buf = b""
         self._started = self._since = 0.0
@@ -237,7 +236,7 @@ class Worker:
         for path in task.fmus.values():
             try:
                 new = fmu_version(path)
-            except (OSError, ValueError, zipfile.BadZipFile, Exception):  # the task itself reports the file
+            except Exception:  # an unreadable file: the task itself reports it
                 continue
             for old in self.loaded.values():
                 why = old.conflicts(new)
@@ -251,10 +250,6 @@ class Worker:
     @property
     def alive(self) -> bool:
         return self.proc.poll() is None
-
-    @property
-    def busy(self) -> bool:
-        return self.task is not None
 
     # -- one task -------------------------------------------------------------------------
     def submit(self, task: Task) -> None:
@@ -305,7 +300,7 @@ class Worker:
         """Block until the task ends (Ctrl-C: :meth:`interrupt`, then KeyboardInterrupt propagates)."""
         try:
             while True:
-                outcome = self.poll(self._poll_interval())
+                outcome = self.poll(self.poll_interval())
                 if outcome is not None:
                     return outcome
         except KeyboardInterrupt:
@@ -336,7 +331,8 @@ class Worker:
         self.close()
         return outcome
 
-    def _poll_interval(self) -> float:
+    def poll_interval(self) -> float:
+        """How long to wait between two :meth:`poll` calls (a tenth of the step timeout, at most POLL)."""
         t = self.task.step_timeout if self.task is not None else 0
         return min(POLL, t / 10) if t else POLL
 
@@ -433,7 +429,6 @@ class Worker:
         out.worker = self.proc.pid
         out.stderr = self._stderr_tail()
         if out.status == "completed":
-            self.jobs_done += 1
             for p in task.fmus.values():
                 try:
                     v = fmu_version(p)

@@ -222,7 +222,7 @@ def run_jobs(specs: Sequence[JobSpec], *, workers: int = 1, on_result: Optional[
             for slot in range(len(slots)):
                 if slot not in running and pending:
                     start(slot)
-            interval = min((slots[s]._poll_interval() for s in running), default=0.25)
+            interval = min((slots[s].poll_interval() for s in running), default=0.25)
             _wait_any([slots[s] for s in running], interval)
             for slot in list(running):
                 outcome = slots[slot].poll(0)
