@@ -16,7 +16,7 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 def _build(args) -> int:
     if args.model:
         paths = build_mod.build_for_model(args.model, Path(args.out) if args.out else None,
-                                          args.only or build_mod.OUR_CONTROLLERS)
+                                          args.only or tuple(build_mod.OUR_CONTROLLERS))
     else:
         paths = build_mod.build(args.only, Path(args.out or build_mod.DEFAULT_OUT))
     for path in paths:
@@ -80,8 +80,11 @@ def _linearize(args) -> int:
         from cosim.scenario import load_map
 
         load_map(args.map)  # an unusable map: exit 2 before a worker starts
+    amplitudes = {k: v for k, v in (("amplitude_SOI", args.amplitude_soi), ("amplitude_FQ", args.amplitude_fq))
+                  if v is not None}
     model = isolation.call("cosim.linearize:identify", {"plant_path": plant, "u0": u0, "cycles": args.cycles,
-                                                        "seed": args.seed, "map_file": args.map}, {"plant": plant})
+                                                        "seed": args.seed, "map_file": args.map, **amplitudes},
+                           {"plant": plant})
     path = lin.write_model(model, args.out)
     print(lin.summary(model))
     print(f"wrote {path}")
@@ -298,6 +301,11 @@ def parser() -> argparse.ArgumentParser:
     li.add_argument("--fq", type=float, help="operating-point FQ [mg/cycle] (default: the FMU's start value)")
     li.add_argument("--cycles", type=int, default=1500,
                     help="excitation cycles, at least 100 (a third is held out; default: %(default)s)")
+    li.add_argument("--amplitude-soi", type=float, metavar="CAD",
+                    help="excitation amplitude of SOI around the operating point (default: 6 CAD)")
+    li.add_argument("--amplitude-fq", type=float, metavar="MG",
+                    help="excitation amplitude of FQ (default: 2 mg); a controller built on the model gets the "
+                         "input box u0 +- 3 x the amplitudes")
     li.add_argument("--seed", type=int, default=2018, help="excitation seed, an integer >= 0 (default: %(default)s)")
     li.set_defaults(func=_linearize)
 
@@ -392,7 +400,7 @@ def parser() -> argparse.ArgumentParser:
     ca.add_argument("file", help="campaign file (TOML)")
     ca.add_argument("--out", metavar="DIR", help="results folder (default: results/campaigns/<name>)")
     ca.add_argument("--workers", type=int, metavar="N",
-                    help="local worker processes (default: the cores); with --dask local: Dask workers")
+                    help="local worker processes (default: the cores, at most 4); with --dask local: Dask workers")
     ca.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS (tcp://host:8786), or "
                     "'local' for a LocalCluster of --workers processes (needs pip install 'rcci-cosim[dask]')")
     ca.add_argument("--map", metavar="FILE", help="connection map (TOML), instead of the campaign file's `map`")
@@ -419,6 +427,18 @@ def parser() -> argparse.ArgumentParser:
     ex.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[],
                     help="parameter override as for run (repeatable)")
     ex.set_defaults(func=_export_ssp)
+
+    from cosim import fuzz
+
+    fz = sub.add_parser(
+        "fuzz", help="seeded random FMI 2.0 call sequences against an FMU; exit 1 on a crash, hang or NaN",
+        description="Robustness check of any FMI 2.0 co-simulation FMU: legal life cycles with special values, "
+                    "odd step sizes, out-of-order calls, unknown value references and wrong types, FMU state at "
+                    "odd times, in child processes. Reports per class; saves every failing sequence for "
+                    "--replay. Exit 0: no finding; 1: a crash, a hang or a non-finite output after legal "
+                    "calls; 2: unusable input.")
+    fuzz.add_arguments(fz)
+    fz.set_defaults(func=fuzz.command)
     return p
 
 

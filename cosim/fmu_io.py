@@ -479,7 +479,7 @@ class FMUInstance:
     # -- raw access, for tools that probe an FMU with any call in any state (cosim.fuzz)
     @property
     def component(self):
-        """The fmi2Component of this instance (None once freed)."""
+        """The fmi2Component / fmi3Instance of this instance (None once freed)."""
         return self._slave.component if self._slave is not None else None
 
     def function(self, fname: str):
@@ -487,7 +487,7 @@ class FMUInstance:
         return self._raw(fname)
 
     def free_instance(self) -> None:
-        """fmi2FreeInstance as it is (no fmi2Terminate first, unlike :meth:`close`), then unload."""
+        """FreeInstance as it is (no Terminate first, unlike :meth:`close`), then unload."""
         if self._slave is not None and self._slave.component:
             self._slave.freeInstance()
         self._slave = None

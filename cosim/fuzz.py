@@ -107,8 +107,29 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
-from fmu_common.fmi2 import (ERROR, FATAL, INITIALIZATION as INIT, INSTANTIATED, STEP_COMPLETE, STEP_FAILED,
-                             TERMINATED, may_set, same_time)
+
+
+def _fmi2_rules():
+    """``fmu_common/fmi2.py`` (the FMI 2.0 rules our FMUs apply too), loaded under a private name.
+
+    Importing the package ``fmu_common`` here would put it into ``sys.modules``,
+    and every pythonfmu FMU the worker then loads would run this checkout's
+    ``fmu_common`` instead of the one it bundles (modules are shared by name).
+    """
+    import importlib.util
+
+    package = importlib.util.find_spec("fmu_common")  # locates the package without importing it
+    path = Path(next(iter(package.submodule_search_locations))) / "fmi2.py"
+    spec = importlib.util.spec_from_file_location("cosim._fmi2_rules", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_RULES = _fmi2_rules()
+ERROR, FATAL, INIT, INSTANTIATED = _RULES.ERROR, _RULES.FATAL, _RULES.INITIALIZATION, _RULES.INSTANTIATED
+STEP_COMPLETE, STEP_FAILED, TERMINATED = _RULES.STEP_COMPLETE, _RULES.STEP_FAILED, _RULES.TERMINATED
+may_set, same_time = _RULES.may_set, _RULES.same_time
 
 CLASSES = ("lifecycle", "steps", "order", "refs", "state")
 TYPES = ("Real", "Integer", "Boolean", "String")
@@ -525,10 +546,8 @@ class Worker:
     """Runs sequences on one FMU file in this process; reports each call to ``emit``."""
 
     def __init__(self, path, emit):
-        from cosim.fmu_io import read_description
-
         self.path = Path(path)
-        self.target = Target(read_description(self.path))
+        self.target = Target(read_fmi2(self.path))
         self.emit = emit
 
     def run(self, calls: Sequence[list]) -> None:
@@ -815,11 +834,24 @@ def run_sequence(child: _Child, calls, timeout: float, on_report=None):
             on_report(msg)
 
 
-def load_cycle(path: Path, cmap=None) -> Optional[float]:
-    """One engine cycle [s] = 120 / N_e for an FMU with an engine-speed parameter (through the map)."""
-    from cosim.fmu_io import read_description
+def read_fmi2(path):
+    """Model description of an FMI 2.0 co-simulation FMU, or FMUError (one line).
+
+    The sequences and the state machine are FMI 2.0's; FMI 3.0 FMUs (which
+    ``rcci-cosim run`` accepts) are refused here rather than fuzzed with the
+    wrong rules.
+    """
+    from cosim.fmu_io import FMUError, fmi_major, read_description
 
     md = read_description(path)
+    if fmi_major(md) != "2":
+        raise FMUError(f"{path}: FMI {md.fmiVersion}: rcci-cosim fuzz covers FMI 2.0 co-simulation FMUs only")
+    return md
+
+
+def load_cycle(path: Path, cmap=None) -> Optional[float]:
+    """One engine cycle [s] = 120 / N_e for an FMU with an engine-speed parameter (through the map)."""
+    md = read_fmi2(path)
     names = {v.name: v for v in md.modelVariables}
     for role in ("plant", "controller"):
         link = (cmap or {}).get(role, {}).get("N_e")
@@ -834,10 +866,8 @@ def load_cycle(path: Path, cmap=None) -> Optional[float]:
 def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, out_dir="results/fuzz",
          cmap=None, classes: Sequence[str] = CLASSES, progress=None) -> FuzzReport:
     """Run ``sequences`` sequences (round robin over ``classes``) against ``fmu``; see the module doc."""
-    from cosim.fmu_io import read_description
-
     fmu = Path(fmu)
-    target = Target(read_description(fmu), load_cycle(fmu, cmap))
+    target = Target(read_fmi2(fmu), load_cycle(fmu, cmap))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     sha = hashlib.sha256(fmu.read_bytes()).hexdigest()
@@ -877,11 +907,11 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
                 call = current["call"] if current else ["start"]
                 if outcome == "crash":
                     st.crashes += 1
-                    detail = f"the host {_death(child.wait())} in {_fmi_name(call)}"
+                    detail = f"the host {_death(child.wait())} in {_show(call)}"
                 else:
                     st.hangs += 1
                     child.kill()
-                    detail = f"{_fmi_name(call)} did not return within {timeout:g} s"
+                    detail = f"{_fmi_name(call)} did not return within {timeout:g} s: {_show(call)}"
                 child = None
                 report.findings.append(Finding(outcome, cls, index, current["i"] if current else -1, call, detail))
             for f in report.findings:
@@ -1020,11 +1050,11 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 
 def command(args) -> int:
     """``rcci-cosim fuzz``: exit 0 no finding, 1 a crash, hang or non-finite output, 2 unusable input."""
-    from cosim.fmu_io import FMUError, read_description
+    from cosim.fmu_io import FMUError
     from cosim.scenario import ScenarioError, load_map
 
     try:
-        read_description(args.fmu)
+        read_fmi2(args.fmu)
         cmap = load_map(args.map) if args.map else None
     except (FMUError, ScenarioError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -243,10 +243,10 @@ def _column(data, name) -> np.ndarray:
 def compare_csv(ref_csv, cand_csv, tolerances: Mapping[str, Tuple[float, float]] = {},  # noqa: B006
                 ignore: Sequence[str] = ()) -> Tuple[List[SignalResult], List[str]]:
     """Per-signal comparison of two result CSVs (see the module doc); also whole-run problems."""
-    from fmpy.util import read_csv
+    from cosim.results import read_results
 
-    ref = read_csv(str(ref_csv))
-    cand = read_csv(str(cand_csv)) if cand_csv is not None and Path(cand_csv).is_file() else None
+    ref = read_results(ref_csv)
+    cand = read_results(cand_csv) if cand_csv is not None and Path(cand_csv).is_file() else None
     problems: List[str] = []
     n_ref = len(ref)
     n_cand = 0 if cand is None else len(cand)
@@ -306,7 +306,7 @@ def format_table(c: RunComparison) -> str:
 
 
 def _plot_signal(c: RunComparison, s: SignalResult, png: Path) -> Optional[Path]:
-    from fmpy.util import read_csv
+    from cosim.results import read_results
 
     import matplotlib
 
@@ -315,8 +315,8 @@ def _plot_signal(c: RunComparison, s: SignalResult, png: Path) -> Optional[Path]
 
     from cosim.plotting import LABELS
 
-    ref = read_csv(str(c.ref_csv))
-    cand = read_csv(str(c.cand_csv)) if c.cand_csv is not None and c.cand_csv.is_file() else None
+    ref = read_results(c.ref_csv)
+    cand = read_results(c.cand_csv) if c.cand_csv is not None and c.cand_csv.is_file() else None
     if cand is None or s.name not in cand.dtype.names:
         return None
     n = min(len(ref), len(cand))
