@@ -713,6 +713,7 @@ class ClassStats:
     illegal: int = 0
     illegal_ok: int = 0
     illegal_ok_logged: int = 0  # of those, the FMU logged an error (pythonfmu FMUs cannot return one)
+    slowest: float = 0.0  # [s] the longest call that returned
 
 
 @dataclass
@@ -889,6 +890,7 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
             for r in reports:
                 if "status" in r:
                     st.calls += 1
+                    st.slowest = max(st.slowest, r.get("s", 0.0))
                     if not r["legal"]:
                         st.illegal += 1
                         if r["status"] == 0:
@@ -1010,10 +1012,10 @@ def format_report(r: FuzzReport) -> str:
     lines = [f"fuzz {r.fmu.name}: {r.sequences} sequences, seed {r.seed}, {r.seconds:.0f} s, "
              f"{r.children} child process(es)",
              f"  {'class':<10} {'sequences':>9} {'calls':>7} {'crashes':>7} {'hangs':>5} {'non-finite':>10} "
-             f"{'illegal':>7} {'illegal->OK':>11} {'(error logged)':>14}"]
+             f"{'illegal':>7} {'illegal->OK':>11} {'(error logged)':>14} {'slowest':>8}"]
     for cls, s in r.stats.items():
         lines.append(f"  {cls:<10} {s.sequences:>9} {s.calls:>7} {s.crashes:>7} {s.hangs:>5} {s.nonfinite:>10} "
-                     f"{s.illegal:>7} {s.illegal_ok:>11} {s.illegal_ok_logged:>14}")
+                     f"{s.illegal:>7} {s.illegal_ok:>11} {s.illegal_ok_logged:>14} {s.slowest:>7.2f}s")
     for cls, example in r.illegal_ok_examples.items():
         lines.append(f"  illegal call answered OK, no error logged ({cls}), e.g. {example}")
     for f in r.findings:
