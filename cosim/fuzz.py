@@ -737,6 +737,8 @@ class FuzzReport:
     illegal_ok_examples: Dict[str, str] = field(default_factory=dict)
     children: int = 0
     seconds: float = 0.0
+    done: int = 0  # sequences run (fewer than ``sequences`` if interrupted)
+    interrupted: bool = False
 
     @property
     def failed(self) -> bool:
@@ -866,7 +868,12 @@ def load_cycle(path: Path, cmap=None) -> Optional[float]:
 
 def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, out_dir="results/fuzz",
          cmap=None, classes: Sequence[str] = CLASSES, progress=None) -> FuzzReport:
-    """Run ``sequences`` sequences (round robin over ``classes``) against ``fmu``; see the module doc."""
+    """Run ``sequences`` sequences (round robin over ``classes``) against ``fmu``; see the module doc.
+
+    ``<out_dir>/fuzz.json`` is rewritten every 20 sequences and at the end; a
+    KeyboardInterrupt stops the run between sequences and returns what ran
+    (``report.interrupted``).
+    """
     fmu = Path(fmu)
     target = Target(read_fmi2(fmu), load_cycle(fmu, cmap))
     out_dir = Path(out_dir)
@@ -919,12 +926,22 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
             for f in report.findings:
                 if f.index == index and f.file is None:
                     f.file = _save(out_dir, fmu, sha, seed, f, calls)
+            report.done = index + 1
             if progress is not None:
                 progress(index + 1, sequences)
+            if report.done % 20 == 0:
+                report.seconds = time.perf_counter() - started
+                write_summary(report, out_dir / "fuzz.json")
+    except KeyboardInterrupt:
+        report.interrupted = True
+        if child is not None:
+            child.kill()
+            child = None
     finally:
         if child is not None:
             child.close()
     report.seconds = time.perf_counter() - started
+    write_summary(report, out_dir / "fuzz.json")
     return report
 
 
@@ -1009,8 +1026,8 @@ def replay(fmu, sequence_file, timeout: float = 30.0, stream=None, log_path=None
 
 
 def format_report(r: FuzzReport) -> str:
-    lines = [f"fuzz {r.fmu.name}: {r.sequences} sequences, seed {r.seed}, {r.seconds:.0f} s, "
-             f"{r.children} child process(es)",
+    ran = f"{r.done} of {r.sequences} sequences (interrupted)" if r.interrupted else f"{r.done} sequences"
+    lines = [f"fuzz {r.fmu.name}: {ran}, seed {r.seed}, {r.seconds:.0f} s, {r.children} child process(es)",
              f"  {'class':<10} {'sequences':>9} {'calls':>7} {'crashes':>7} {'hangs':>5} {'non-finite':>10} "
              f"{'illegal':>7} {'illegal->OK':>11} {'(error logged)':>14} {'slowest':>8}"]
     for cls, s in r.stats.items():
@@ -1028,7 +1045,8 @@ def format_report(r: FuzzReport) -> str:
 
 def write_summary(r: FuzzReport, path: Path) -> Path:
     path.write_text(json.dumps({
-        "fmu": str(r.fmu), "seed": r.seed, "sequences": r.sequences, "seconds": round(r.seconds, 1),
+        "fmu": str(r.fmu), "seed": r.seed, "sequences": r.sequences, "done": r.done,
+        "interrupted": r.interrupted, "seconds": round(r.seconds, 1),
         "children": r.children, "classes": {c: vars(s) for c, s in r.stats.items()},
         "illegal_ok_examples": r.illegal_ok_examples,
         "findings": [{"kind": f.kind, "class": f.cls, "index": f.index, "call_index": f.call_index,
@@ -1072,12 +1090,20 @@ def command(args) -> int:
         return 1 if replay(args.fmu, args.replay, args.timeout) != "done" else 0
     out = Path(args.out) if args.out else Path("results") / "fuzz" / Path(args.fmu).stem
     bar = _progress_bar(f"fuzz {Path(args.fmu).name}")
-    r = fuzz(args.fmu, sequences=args.sequences, seed=args.seed, timeout=args.timeout, out_dir=out, cmap=cmap,
-             progress=bar)
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        r = fuzz(args.fmu, sequences=args.sequences, seed=args.seed, timeout=args.timeout, out_dir=out, cmap=cmap,
+                 progress=bar)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     bar(None, None)
     print(format_report(r))
-    print(f"summary:  {write_summary(r, out / 'fuzz.json')}")
-    return 1 if r.failed else 0
+    print(f"summary:  {out / 'fuzz.json'}")
+    return 1 if r.failed else (130 if r.interrupted else 0)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def _progress_bar(label: str, stream=None):
