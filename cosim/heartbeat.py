@@ -24,14 +24,22 @@ from typing import Tuple
 
 #: roles an FMU instance can have in a job (its instance name); 0 is any other
 ROLES = ("FMU", "plant", "controller")
-#: FMI 2.0 calls, numbered for the heartbeat (0: none yet)
+_FMI3_TYPES = ("Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64",
+               "Boolean", "String", "Binary", "Clock")
+#: FMI 2.0 and 3.0 calls, numbered for the heartbeat (0: none yet)
 CALLS = ("", "fmi2Instantiate", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
          "fmi2ExitInitializationMode", "fmi2DoStep", "fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean",
          "fmi2GetString", "fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString", "fmi2Terminate",
          "fmi2FreeInstance", "fmi2Reset", "fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate",
-         "fmi2SerializedFMUstateSize", "fmi2SerializeFMUstate", "fmi2DeSerializeFMUstate", "fmi2CancelStep")
+         "fmi2SerializedFMUstateSize", "fmi2SerializeFMUstate", "fmi2DeSerializeFMUstate", "fmi2CancelStep",
+         "fmi3InstantiateCoSimulation", "fmi3EnterInitializationMode", "fmi3ExitInitializationMode",
+         "fmi3EnterStepMode", "fmi3EnterEventMode", "fmi3UpdateDiscreteStates", "fmi3DoStep", "fmi3Terminate",
+         "fmi3FreeInstance", "fmi3Reset", "fmi3GetFMUState", "fmi3SetFMUState", "fmi3FreeFMUState",
+         "fmi3SerializedFMUStateSize", "fmi3SerializeFMUState", "fmi3DeserializeFMUState")
+CALLS += tuple(f"fmi3{op}{t}" for t in _FMI3_TYPES for op in ("Get", "Set"))
 _CALL_INDEX = {name: i for i, name in enumerate(CALLS)}
-_STRIDE = 64  # code = role * _STRIDE + call index
+_STRIDE = 128  # code = role * _STRIDE + call index
+assert len(CALLS) <= _STRIDE
 
 
 class Heartbeat(ctypes.Structure):

@@ -39,6 +39,9 @@ another SHA-256) or an FMU bundling a Python module of a name the worker
 already imported from different files; such a task gets a fresh worker. A
 worker whose task did not complete is replaced too (an FMU that failed may
 have corrupted the process).
+
+POSIX only (Linux, macOS): the worker inherits the heartbeat's file
+descriptor, leads its own session and is watched with ``select`` on pipes.
 """
 from __future__ import annotations
 
@@ -48,14 +51,16 @@ import json
 import mmap
 import os
 import select
+import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import time
 import traceback
+import weakref
 import zipfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, FrozenSet, Mapping, Optional, Sequence, Tuple
 
@@ -208,8 +213,11 @@ class Worker:
         self.beat = heartbeat.Heartbeat.from_buffer(self._mm)
         self._err = tempfile.TemporaryFile(prefix="rcci_worker_err_") if capture else None
         self._err_pos = 0
+        # the worker's temporary files (extracted FMUs) live here and go with it, even if it was killed
+        self.tmp = tempfile.mkdtemp(prefix="rcci_worker_")
+        self._cleanup = weakref.finalize(self, shutil.rmtree, self.tmp, True)
         package_root = str(Path(__file__).resolve().parents[1])
-        env = dict(os.environ, **CHILD_ENV)
+        env = dict(os.environ, **CHILD_ENV, TMPDIR=self.tmp)
         env["PYTHONPATH"] = os.pathsep.join([package_root] + [p for p in [env.get("PYTHONPATH")] if p])
         fd = self._hb_file.fileno()
         self.proc = subprocess.Popen([sys.executable, "-m", "cosim.isolation", str(fd), *preload],
@@ -222,7 +230,6 @@ class Worker:
         self._buf = b""
         self._started = self._since = 0.0
         self._seq = 0
-        self.last_interrupted: Optional[Outcome] = None  # set by wait() on Ctrl-C
 
     # -- reuse ----------------------------------------------------------------------------
     def conflict(self, task: Task) -> Optional[str]:
@@ -302,7 +309,7 @@ class Worker:
                 if outcome is not None:
                     return outcome
         except KeyboardInterrupt:
-            self.last_interrupted = self.interrupt()
+            self.interrupt()
             raise
 
     def stop(self) -> None:
@@ -396,7 +403,9 @@ class Worker:
         csv = self.task.csv
         if not csv:
             return ""
-        return f"; results up to cycle {done} kept in {csv}" if done > 0 else f"; no cycle completed ({csv})"
+        if done > 0:
+            return f"; results up to cycle {done} kept in {csv}"
+        return f"; no cycle completed ({csv} holds only its header)" if Path(csv).is_file() else "; no results written"
 
     def _complete_meta(self, out: Outcome) -> None:
         """Record in the task's metadata JSON what the worker could not (it died, hung or was interrupted)."""
@@ -472,6 +481,8 @@ class Worker:
                 f.close()
             except OSError:
                 pass
+        if self.proc.poll() is not None:
+            self._cleanup()
 
     def __enter__(self):
         return self

@@ -27,7 +27,7 @@ from cosim.results import read_results
 from cosim import metrics as met
 from cosim import isolation
 from cosim.fmu_io import read_description
-from cosim.isolation import require_completed
+from cosim.isolation import DEFAULT_STEP_TIMEOUT, require_completed
 from cosim.jobs import JobSpec, default_workers, run_job, run_jobs
 from cosim.plotting import plot_runs
 from cosim.scenario import load_scenario
@@ -46,14 +46,15 @@ TITLES = {
 
 def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, cycles: Optional[int] = None,
             order: Optional[str] = None, workers: Optional[int] = None, echo=print,
-            preview: Optional[int] = None) -> dict:
+            preview: Optional[int] = None, step_timeout: float = DEFAULT_STEP_TIMEOUT) -> dict:
     """Run every scenario with every controller as jobs of :func:`cosim.jobs.run_jobs` (isolated workers);
     returns {scenario: {controller: metrics}}. A run that does not complete stops the command
     (:func:`cosim.isolation.require_completed`) once every run has ended."""
     out_dir = Path(out_dir)
     loaded = {name: load_scenario(name) for name in scenarios}
     specs = [JobSpec(str(sc.path), str(plant), str(fmu), str(out_dir / name), order=order, cycles=cycles,
-                     stem=label, preview=preview) for name, sc in loaded.items() for label, fmu in controllers.items()]
+                     stem=label, preview=preview, step_timeout=step_timeout)
+             for name, sc in loaded.items() for label, fmu in controllers.items()]
     done = run_jobs(specs, workers=workers or default_workers())
     for r in done:
         require_completed(r)
@@ -200,7 +201,9 @@ def claims(results: dict) -> List[dict]:
                 "per-cycle feedback cannot remove it", plus_of(fig, lambda m: m["outputs"]["IMEP"]["mae"]))
             add(fig[3:], "mean |CA50 error| [CAD]", p["outputs"]["CA50"]["mae"], d["outputs"]["CA50"]["mae"],
                 "PSSC 0.4" if fig == "fig5b" else "-", fig != "fig5b" or p["outputs"]["CA50"]["mae"] <= 0.4 * 1.5,
-                "", plus_of(fig, lambda m: m["outputs"]["CA50"]["mae"]))
+                "our CA50 varies by 2 CAD from cycle to cycle at constant inputs (the paper's value) plus 0.5 CAD "
+                "sensor noise: the ideal open loop's mean |error| is about 2 CAD, a per-cycle feedback cannot "
+                "predict white variability", plus_of(fig, lambda m: m["outputs"]["CA50"]["mae"]))
     return rows
 
 
@@ -262,7 +265,9 @@ def plus_claims(results: dict) -> List[dict]:
         rows.append(dict(figure=fig[3:], quantity="max overshoot CA50 / IMEP [%]", PSSC=[*over["CA50"][:1], *over["IMEP"][:1]],
                          DSMC=[over["CA50"][1], over["IMEP"][1]], PSSCplus=[over["CA50"][2], over["IMEP"][2]],
                          paper="PSSC+ no larger than the DSMC", holds=all(over[o][2] <= over[o][1] + 1e-9 for o in over),
-                         note=""))
+                         note="" if all(over[o][2] <= over[o][1] + 1e-9 for o in over) else
+                         "overshoot counts only excursions beyond the target: the PSSC+ has no steady offset, so its "
+                         "coupling transient at an IMEP step counts in full, the DSMC's starts from its offset"))
     for fig in ("fig2", "fig4a", "fig4b"):
         if fig in results and PLUS in results[fig]:
             segs = reachable_segments(results[fig][PLUS])

@@ -23,7 +23,7 @@ from cosim.cli import main
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler")
 
-# a step scenario inside the engine's reachable range (the built PSSC's box: SOI 13-37 deg, FQ 26-34 mg)
+# a step scenario inside the engine's reachable range (the built PSSC's box: SOI 7-43 deg, FQ 24-36 mg)
 STEP = """name = "foreign_step"
 cycles = 60
 [operating]
@@ -125,13 +125,20 @@ def test_build_model_pssc_tracks_the_foreign_engine(designed, engines, work, bui
         assert validate_fmu(str(fmu)) == []
         md = read_model_description(str(fmu))
         assert "design model foreign.json identified from the engine FMU ForeignEngine" in md.description
+    # feedback alone (no target preview), then as run does by default (preview = the horizon)
+    blind, _ = _run(work, engines["2.0"], pssc, work / "built_blind", "--preview", "0")
+    b_ca50, b_imep = _errors(blind)
+    print(f"built PSSC on the foreign engine, no preview: CA50 mean |error| {b_ca50:.3f} CAD, IMEP {b_imep:.2f} kPa")
+    assert b_ca50 < 0.5 and b_imep < 15.0, (b_ca50, b_imep)
     rows, meta = _run(work, engines["2.0"], pssc, work / "built")
     ca50, imep = _errors(rows)
     print(f"built PSSC on the foreign engine: CA50 mean |error| {ca50:.3f} CAD, IMEP {imep:.2f} kPa")
     assert ca50 < 0.5 and imep < 15.0, (ca50, imep)
     assert all(int(s) & (4 | 8 | 64) == 0 for s in rows["status"])  # no solver failure / fallback
-    assert rows["SOI"].min() >= 13.0 and rows["SOI"].max() <= 37.0
-    assert rows["FQ"].min() >= 26.0 and rows["FQ"].max() <= 34.0
+    box = json.loads(designed[0].read_text())["design"]["input_box"]
+    assert box == {"SOI": [7.0, 43.0], "FQ": [24.0, 36.0]}  # u0 +- 3 x the excitation amplitude
+    assert rows["SOI"].min() >= box["SOI"][0] and rows["SOI"].max() <= box["SOI"][1]
+    assert rows["FQ"].min() >= box["FQ"][0] and rows["FQ"].max() <= box["FQ"][1]
     assert np.isnan(rows["T_soc_est"]).all() and np.isnan(rows["P_soc_est"]).all()  # no physical estimate
     conv = meta["fmus"]["plant"]["unit_conversions"]
     assert conv["IMEP"] == {"fmu_unit": "bar", "contract_unit": "kPa", "scale": 100.0, "offset": 0.0, "by": "units"}
@@ -148,7 +155,7 @@ def test_build_model_pssc_tracks_the_foreign_engine(designed, engines, work, bui
     assert done.returncode == 0, done.stderr
     o_ca50, o_imep = _errors(read_csv(str(work / "ours" / "PSSC.csv")))
     print(f"our rcci_linear.json PSSC on the foreign engine: CA50 {o_ca50:.3f} CAD, IMEP {o_imep:.2f} kPa")
-    assert o_ca50 > 2 * ca50 and o_imep > 2 * imep
+    assert o_ca50 > 2 * b_ca50 and o_imep > 2 * b_imep
 
 
 def test_fmi3_twin_gives_the_fmi2_trajectory(designed, engines, work):
@@ -228,3 +235,21 @@ def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path
     assert meta["scenario_keys_not_applied"] == {"controller": ["FQ_min"]} and meta["completed"]
     assert meta["fmus"]["controller"]["fmiVersion"] == version
     _one_line_exit_2(argv + ["--strict"], capsys, "IntegralCtrl.fmu: has no variable 'FQ_min'")
+
+
+def test_fmi3_twin_linearizes_and_regresses_like_the_fmi2_engine(designed, engines, work, capsys):
+    """linearize and regress take the FMI 3.0 engine as well: the same model; a baseline recorded with the
+    FMI 2.0 engine passes with the FMI 3.0 one."""
+    m3 = work / "foreign3.json"
+    assert main(["linearize", "--plant", str(engines["3.0"]), "--map", str(work / "foreign_map.toml"),
+                 "--out", str(m3)]) == 0
+    a, b = json.loads(designed[0].read_text()), json.loads(m3.read_text())
+    assert b["plant"]["fmi_version"] == "3.0"
+    for key in ("A", "B", "C", "x0", "u0"):
+        assert a[key] == b[key], key
+    base = work / "base"
+    assert main(["regress", "--record", str(base), "--plant", str(engines["2.0"]), "--controller", str(designed[1]),
+                 "--map", str(work / "foreign_map.toml"), "--scenarios", str(work / "step.toml")]) == 0
+    assert main(["regress", "--baseline", str(base), "--plant", str(engines["3.0"]), "--controller",
+                 str(designed[1]), "--map", str(work / "foreign_map.toml"), "--report", str(work / "report")]) == 0
+    assert "PASS: 1 of 1 runs" in capsys.readouterr().out

@@ -5,7 +5,6 @@ the metadata holds the error. Ctrl-C keeps every row and exits 130, even with a 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -147,3 +146,33 @@ def test_regress_reports_a_crashing_candidate_as_a_failing_run(fault_fmus, built
     assert out.count("the candidate run crashed (exit 1): controller FMU FaultController.fmu crashed (SIGSEGV) "
                      "in fmi2DoStep at cycle 12") == 2, out  # both runs ended, each with its message
     assert "FAIL: 0 of 2 runs" in out
+
+
+def test_an_fmi3_fmu_that_crashes_is_named_with_its_fmi3_call(plant_fmu, tmp_path):
+    fmu = build_fault_fmu(tmp_path / "fmu", "segfault", 7, fmi_version="3.0")
+    p = cli("run", "fig2", "--plant", plant_fmu, "--controller", fmu, "--out", tmp_path / "out")
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 1
+    assert "controller FMU FaultController.fmu crashed (SIGSEGV) in fmi3DoStep at cycle 7; results up to cycle 6" \
+        in err
+
+
+def test_regress_step_timeout_ends_a_hanging_candidate_run(fault_fmus, built, tmp_path):
+    reference = Path(__file__).resolve().parents[1] / "models" / "reference"
+    p = cli("regress", "--baseline", reference, "--fmus", built("RCCIEngine").parent, "--controller",
+            fault_fmus["hang"], "--compare-to", "PSSC", "--scenarios", "fig2", "--report", tmp_path,
+            "--step-timeout", 1.5)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 1, err
+    assert "the candidate run hung (exit 1): controller FMU FaultController.fmu did not return from fmi2DoStep " \
+           "within 1.5 s at cycle 12" in out
+
+
+def test_the_fault_fmus_pass_fmpy_validate_and_the_interface_checks(fault_fmus, tmp_path):
+    from cosim import contract
+    from cosim.build import fmpy_problems
+
+    plant = build_fault_fmu(tmp_path, "nan", 5, role="plant")
+    for fmu, role in [(fault_fmus["segfault"], "controller"), (plant, "plant")]:
+        assert fmpy_problems(fmu) == []
+        assert contract.interface_problems(fmu, role, h=0.12) == []
