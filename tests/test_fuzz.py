@@ -24,11 +24,17 @@ CI_SEQUENCES = {"RCCIEngine": 100, "DSMC": 100, "PSSC": 25}
 
 @pytest.fixture(scope="module")
 def fault_fmus(tmp_path_factory):
-    """The C fault-injection controller FMU (tests/fault_fmu.py), faulting in its third fmi2DoStep."""
+    """The C fault-injection controller FMU (tests/fault_fmu.py), faulting in its third fmi2DoStep; a gain."""
     if compiler() is None:
         pytest.skip("no C compiler")
     out = tmp_path_factory.mktemp("fault")
-    return {fault: build_fault_fmu(out / fault, fault, cycle=3) for fault in ("none", "segfault", "hang", "nan")}
+    fmus = {fault: build_fault_fmu(out / fault, fault, cycle=3) for fault in ("segfault", "hang", "nan")}
+    # no fault at all (the fault FMU's tunable `fault` parameter is one the fuzz may set)
+    fmus["none"] = build_fmu(out / "none", "Gain", [Var("u", "input", start=1.0), Var("k", "parameter", start=2.0),
+                                                    Var("y", "output", start=2.0)],
+                             init="v[2] = isfinite(v[1] * v[0]) ? v[1] * v[0] : 0.0;",
+                             step="v[2] = isfinite(v[1] * v[0]) ? v[1] * v[0] : 0.0; return 0;")
+    return fmus
 
 
 @pytest.mark.parametrize("name", sorted(CI_SEQUENCES))
@@ -118,7 +124,7 @@ def test_fuzz_without_fault_has_no_finding(fault_fmus, tmp_path):
     r = fuzz.fuzz(fault_fmus["none"], sequences=10, seed=1, timeout=10, out_dir=tmp_path)
     assert not r.findings, fuzz.format_report(r)
     assert r.children == 1 and all(s.calls > 0 for s in r.stats.values())
-    assert not list(tmp_path.glob("FaultController-*-1-*.json"))
+    assert not list(tmp_path.glob("Gain-*-1-*.json"))
 
 
 def test_fuzz_refuses_an_fmi3_fmu(tmp_path):
@@ -138,3 +144,22 @@ def test_the_worker_leaves_our_fmus_their_bundled_modules():
                            "print(sorted(m for m in sys.modules if m.startswith('fmu_')))"],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and done.stdout.strip() == "[]", (done.stdout, done.stderr)
+
+
+def test_an_interrupted_fuzz_keeps_its_table_and_exits_130(fault_fmus, tmp_path):
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "cosim", "fuzz", str(fault_fmus["none"]), "--sequences", "100000",
+                             "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    summary = tmp_path / "fuzz.json"
+    deadline = time.monotonic() + 120
+    while not summary.is_file() and time.monotonic() < deadline:  # written after the first 20 sequences
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)
+    data = json.loads(summary.read_text())
+    assert data["interrupted"] and 20 <= data["done"] < 100000
+    assert f"{data['done']} of 100000 sequences (interrupted)" in out
+    assert sum(c["sequences"] for c in data["classes"].values()) == data["done"]
