@@ -1,8 +1,10 @@
 """Our FMUs follow the FMI 2.0 calling sequence (fmu_common/slave.py), found by rcci-cosim fuzz.
 
 Each test is a fix of a fuzz finding or of an illegal call our FMUs used to
-answer silently; tests/fuzz_regressions/ holds the saved sequences that found
-the first two, replayed here against the FMUs as built now.
+answer silently; tests/fuzz_regressions/ holds saved sequences that found them
+(a hang from a time jump, one from a state restored into initialization mode,
+NaN outputs from huge cv_CA50 and noise_CA50), replayed here against the FMUs
+as built now.
 """
 from __future__ import annotations
 
