@@ -381,9 +381,15 @@ def test_operating_condition_ranges_are_inclusive(name, ok, bad, text):
         with pytest.raises(ValueError) as err:
             OperatingConditions(**{name: v}).validate()
         assert str(err.value).startswith(f"{name} = {v!r}") and str(err.value).endswith(text)
-    for v, why in ((0.0, "> 0"), (-1.0, "> 0")) if name != "PR" else ():
-        with pytest.raises(ValueError, match=f"^{name} = {v!r} .*must be a finite number {why}$"):
+    unit = text.rsplit(" ", 1)[1]
+    for v in ((0.0, -1.0) if name != "PR" else ()):
+        with pytest.raises(ValueError) as err:
             OperatingConditions(**{name: v}).validate()
+        assert str(err.value) == f"{name} = {v!r} {unit}: must be a finite number > 0"
+    if name != "PR":                 # positive but below the range: the range is what is reported
+        with pytest.raises(ValueError) as err:
+            OperatingConditions(**{name: 0.5}).validate()
+        assert str(err.value) == f"{name} = 0.5 {unit}: {text}"
 
 
 def test_variability_limits_and_seed_type():
@@ -449,9 +455,22 @@ def test_each_std_dev_must_be_non_negative(name, unit):
 
 def test_set_state_messages_are_exact():
     m = RCCIEngineModel()
+    m.set_state({"T_res": 0.5})                # any T_res > 0 K is a state (no range beyond that)
+    assert m.T_res == 0.5
     for bad, text in ((float("nan"), "T_res = nan K: must be a finite number"),
                       (-1.0, "T_res = -1.0 K: must be a finite number > 0"),
                       ("hot", "T_res = 'hot': must be a finite number")):
         with pytest.raises(ValueError) as err:
             m.set_state({"T_res": bad})
         assert str(err.value) == text
+
+
+def test_check_finite_without_a_unit():
+    from fmu_plant.engine import _check_finite
+
+    with pytest.raises(ValueError) as err:
+        _check_finite("x", -2.0, "", positive=True)
+    assert str(err.value) == "x = -2.0: must be a finite number > 0"
+    with pytest.raises(ValueError) as err:
+        _check_finite("x", 3.0, "", lo=0.0, hi=1.0)
+    assert str(err.value) == "x = 3.0: must be within [0.0, 1.0]"
