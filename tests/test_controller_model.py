@@ -156,3 +156,13 @@ def test_sliding_variables_and_the_functional_u_eq_on_a_non_minimum_phase_model(
     ue = u_eq(A, B, C, [-0.5], x, yt)
     np.testing.assert_allclose(ue, d.u_eq(x, yt))
     np.testing.assert_allclose(d.xi(x, ue, yt), 0.0, atol=1e-12)
+
+
+def test_design_refuses_non_square_io_and_an_ill_conditioned_CB(model):
+    with pytest.raises(ValueError, match=r"as many outputs as inputs: C has shape \(1, 4\), expected \(2, 4\)"):
+        SlidingDesign(model.A, model.B, model.C[:1], [-0.5])
+    B = model.B.copy()
+    B[0] *= 1e-14    # CB finite but cond ~1e14 > 1e12: numerically relative degree > 1 in CA50
+    assert np.isfinite(np.linalg.cond(model.C @ B)) and np.linalg.cond(model.C @ B) > 1e12
+    with pytest.raises(ValueError, match="relative degree one required"):
+        SlidingDesign(model.A, B, model.C, [-0.5, -0.5])
