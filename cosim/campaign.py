@@ -812,10 +812,12 @@ def job_spec(job: Job, out_dir: Path, step_timeout: Optional[float] = None):
 def record_of(result) -> Dict[str, object]:
     """A job's ``result.json`` from the runner's :class:`cosim.jobs.JobResult`: status, exit code,
     error, signal, result CSV (file name), cycles done, wall time of the job in its worker
-    [s] and of the co-simulation itself (``cosim_s``: instantiation, initialization, cycles)."""
+    [s], of the co-simulation itself (``cosim_s``: instantiation, initialization, cycles) and
+    of its cycle loop alone (``loop_s``)."""
     return {"status": result.status, "exit_code": result.exit_code, "error": result.error, "signal": result.signal,
             "csv": Path(result.csv).name if result.csv else None, "cycles_done": result.cycles_done,
-            "wall_s": round(result.wall_seconds, 4), "cosim_s": result.run.get("seconds")}
+            "wall_s": round(result.wall_seconds, 4), "cosim_s": result.run.get("seconds"),
+            "loop_s": result.run.get("loop_seconds")}
 
 
 def _run_local(todo: Sequence[Job], out: Path, workers: Optional[int], on_result: OnResult,
