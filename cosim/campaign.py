@@ -767,8 +767,10 @@ def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[in
 
     cluster = None
     if address == "local":
+        import logging
+
         cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=None, silence_logs=logging.ERROR)
     client = Client(cluster or address)
     try:
         blobs = {p: (sha, name, client.scatter(p.read_bytes(), hash=False))
@@ -881,7 +883,9 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
         write_job_file(out, j)
     from cosim.jobs import default_workers
 
-    where = f"Dask {dask}" if dask else f"{workers or default_workers()} local worker(s)"
+    n = workers or default_workers()
+    where = f"Dask {dask}" + (f" ({n} worker processes)" if dask == "local" else "") if dask else \
+        f"{n} local worker(s)"
     print(f"campaign {camp.name}: {len(jobs)} jobs, {len(jobs) - len(todo)} already done, "
           f"{len(todo)} to run on {where}; results in {out}", file=stream)
     bar = Bar(len(jobs), len(jobs) - len(todo), stream)
