@@ -166,3 +166,28 @@ def test_a_failing_controller_fmu_fails_its_jobs_only(fmus, tmp_path, capsys, ex
     md = (out / "summary.md").read_text()
     assert "2 completed, 4 not" in md and "## Jobs that did not complete" in md and "SIGSEGV" in md
     assert "failed 4" in capsys.readouterr().err
+
+
+def test_two_versions_of_one_controller_fmu_keep_their_own_results(fmus, tmp_path):
+    """Our PSSC and a retuned build of it (same model name and modules, other beta) alternate on one
+    worker: each job gets a process without the other version, and gives what a fresh `run` gives."""
+    import shutil
+
+    from cosim.build import build_variant
+
+    variant = build_variant("PSSC", tmp_path / "variant", {"beta_CA50": -0.2})
+    retuned = shutil.copy(variant, tmp_path / "PSSC_beta02.fmu")
+    path = _file(tmp_path, fmus, f'scenarios = ["fig2"]\ncontrollers = ["{fmus / "PSSC.fmu"}", "{retuned}"]\n'
+                                 'seeds = [1, 2]\ncycles = 12\n')
+    out = tmp_path / "out"
+    assert main(["campaign", str(path), "--out", str(out), "--workers", "1", "--fmus", str(fmus)]) == 0
+    jobs = {(j.controller, j.seed): j for j in _jobs(path, fmus)}
+    for seed in (1, 2):
+        ours, other = (campaign.job_csv(out, jobs[(c, seed)]).read_bytes() for c in ("PSSC", "PSSC_beta02"))
+        assert ours != other
+    j = jobs[("PSSC_beta02", 1)]
+    fresh = tmp_path / "fresh"
+    done = subprocess.run([sys.executable, "-m", "cosim"] + j.run_args(fresh), capture_output=True, text=True,
+                          cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    assert (fresh / "PSSC.csv").read_bytes() == campaign.job_csv(out, j).read_bytes()
