@@ -4,7 +4,7 @@ Campaign file (TOML)::
 
     name = "fig5-seeds"
     scenarios = ["fig5a", "fig5b"]        # names in models/scenarios/ or .toml paths
-    controllers = ["PSSC", "DSMC"]        # ours (built if missing), or controller FMU paths
+    controllers = ["PSSC", "DSMC"]        # ours (PSSC, DSMC, PSSC+; built if missing) or FMU paths
     plant = "models/fmu/RCCIEngine.fmu"   # optional, default ours
     seeds = { from = 1, count = 100 }     # or a list [1, 5, 9]; sets the plant's `seed`
     order = "gauss-seidel"                # optional, else each scenario's
@@ -66,7 +66,6 @@ from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence, 
 from cosim.build import OUR_CONTROLLERS
 
 FORMAT = "rcci-cosim-campaign/1"
-OURS = tuple(OUR_CONTROLLERS)   # PSSC, DSMC, PSSC+
 ROLES = ("plant", "controller")
 _KEYS = {"name", "scenarios", "controllers", "plant", "seeds", "order", "cycles", "map", "set", "grid"}
 #: metrics of the box plots and the paired comparison (columns of campaign.csv)
@@ -245,6 +244,11 @@ def job_id(spec: Mapping[str, object]) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
+def _labels(camp: Campaign) -> List[str]:
+    """The controllers' labels: our name (PSSC, DSMC, PSSC+), else the FMU file's stem."""
+    return [c if c in OUR_CONTROLLERS else Path(c).stem for c in camp.controllers]
+
+
 def _resolve(base: Path, value: str) -> Path:
     p = Path(value).expanduser()
     return p if p.is_absolute() or p.exists() else (base / p)
@@ -252,17 +256,13 @@ def _resolve(base: Path, value: str) -> Path:
 
 def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
     """Every job of the campaign (scenario, controller, seed, grid point in that nesting),
-    our FMUs built into ``fmus_dir`` (default models/fmu/) if missing; CampaignError or
-    ScenarioError (one line) for a missing file."""
+    our FMUs (PSSC, DSMC, PSSC+, RCCIEngine) built into ``fmus_dir`` (default models/fmu/) if
+    missing; CampaignError or ScenarioError (one line) for a missing file."""
     from cosim import build as build_mod
     from cosim.fmu_io import sha256
     from cosim.scenario import find_scenario, load_scenario
 
     base = camp.path.parent
-    fmus_dir = Path(fmus_dir or build_mod.DEFAULT_OUT)
-
-    def ours(name: str) -> Path:
-        return build_mod.ensure_fmus([name], fmus_dir, echo=lambda text: print(text, file=sys.stderr))[0]
 
     def existing(value: str, what: str) -> Path:
         p = _resolve(base, value)
@@ -270,9 +270,13 @@ def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
             raise CampaignError(f"{camp.path}: {what} {value!r}: no such file")
         return p
 
+    def ours(name: str) -> Path:  # built if missing; the message on stderr, with the progress
+        return build_mod.ensure_fmus([name], Path(fmus_dir or build_mod.DEFAULT_OUT),
+                                     echo=lambda text: print(text, file=sys.stderr))[0]
+
     plant = existing(camp.plant, "plant") if camp.plant else ours("RCCIEngine")
-    controllers = {c: ours(c) if c in OURS else existing(c, "controller") for c in camp.controllers}
-    labels = [c if c in OURS else Path(c).stem for c in camp.controllers]
+    controllers = {c: ours(c) if c in OUR_CONTROLLERS else existing(c, "controller") for c in camp.controllers}
+    labels = _labels(camp)
     if len(set(labels)) != len(labels):
         raise CampaignError(f"{camp.path}: controllers {camp.controllers!r}: two share the label (file stem)")
     cmap = existing(camp.map, "map") if camp.map else None
@@ -309,6 +313,30 @@ def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
                                     controller_path=cpath.resolve(), sets=sets, order=camp.order,
                                     cycles=camp.cycles, map_path=cmap.resolve() if cmap else None))
     return jobs
+
+
+def check(jobs: Sequence[Job]) -> None:
+    """Refuse unusable input before any job runs, as ``run`` does: each plant/controller pair
+    against its interface contract, and the run plan (parameter names and values of
+    ``[set]``, ``[grid]`` and the scenario, map, cycle clock) of every scenario x controller x
+    grid point. Model descriptions only, no FMU is loaded here; FMUError/ValueError (exit 2)."""
+    from cosim import plan
+    from cosim.scenario import load_map, load_scenario, parse_overrides
+
+    seen_pairs, seen_plans = set(), set()
+    for j in jobs:
+        key = (j.scenario_path, j.plant_path, j.controller_path, j.map_path, j.point)
+        if key in seen_plans:
+            continue
+        seen_plans.add(key)
+        scenario = load_scenario(j.scenario_path)
+        cmap = load_map(j.map_path) if j.map_path else None
+        overrides = parse_overrides(j.sets)
+        if key[:4] not in seen_pairs:
+            seen_pairs.add(key[:4])
+            plan.require_interfaces(j.plant_path, [j.controller_path], scenario, cmap, overrides)
+        plan.make_plan(j.plant_path, j.controller_path, scenario, order=j.order, cmap=cmap, overrides=overrides,
+                       cycles=j.cycles)
 
 
 # -- results of one job -------------------------------------------------------------------
@@ -524,7 +552,7 @@ def write_summary(out: Path, camp: Campaign, rows: Sequence[Mapping[str, object]
              "every job's values are in `campaign.csv`.", ""]
     if camp.set:
         lines += ["Fixed overrides: " + ", ".join(f"`{k}={v}`" for k, v in camp.set.items()) + ".", ""]
-    ctrls = [c if c in OURS else Path(c).stem for c in camp.controllers]
+    ctrls = _labels(camp)
     scen_points = list(dict.fromkeys((s, p) for s, p, _ in g))
     if len(ctrls) >= 2:
         lines += ["## Paired differences per seed", "",
@@ -875,6 +903,7 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
     if map_path is not None:
         camp.map = str(Path(map_path).resolve())
     jobs = expand(camp, fmus_dir)
+    check(jobs)
     out = Path(out) if out else Path("results") / "campaigns" / camp.name
     out.mkdir(parents=True, exist_ok=True)
     stream = stream if stream is not None else sys.stderr

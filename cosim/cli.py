@@ -182,7 +182,7 @@ def _campaign(args) -> int:
         raise ValueError(f"--workers {args.workers}: must be >= 1")
     return run_campaign(args.file, Path(args.out) if args.out else None, workers=args.workers, dask=args.dask,
                         map_path=args.map, fmus_dir=Path(args.fmus) if args.fmus else None,
-                        step_timeout=args.step_timeout)
+                        step_timeout=_step_timeout(args.step_timeout))
 
 
 def _regress(args) -> int:
@@ -406,9 +406,7 @@ def parser() -> argparse.ArgumentParser:
     ca.add_argument("--map", metavar="FILE", help="connection map (TOML), instead of the campaign file's `map`")
     ca.add_argument("--fmus", metavar="DIR", help=f"folder of our FMUs, built there if missing "
                     f"(default: {build_mod.DEFAULT_OUT})")
-    ca.add_argument("--step-timeout", type=float, metavar="SECONDS",
-                    help="end a job whose FMU does not return from one FMI call within this time (default: the "
-                         "job runner's; 0 = no limit)")
+    _add_step_timeout(ca)
     ca.set_defaults(func=_campaign)
 
     ex = sub.add_parser(

@@ -90,3 +90,16 @@ def test_stats_and_paired_differences():
                                ("PSSC", 3, 9.0)]]  # seed 3 has no DSMC partner
     d = campaign.paired(rows, "PSSC", "DSMC", "s", "", "CA50_rms")
     assert d == [-0.5, 1.0] and campaign.tally(d + [1e-14]) == "1/1/1"
+
+
+def test_unknown_parameter_is_refused_before_any_job_runs(tmp_path, built, capsys):
+    from cosim.cli import main
+
+    fmus = built("RCCIEngine").parent
+    built("DSMC")
+    p = _write(tmp_path, 'scenarios = ["fig2"]\ncontrollers = ["DSMC"]\nseeds = [1, 2]\n'
+                         '[grid]\n"controller.horizon" = [3, 5]\n')
+    assert main(["campaign", str(p), "--out", str(tmp_path / "out"), "--fmus", str(fmus)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "horizon" in err[0] and not (tmp_path / "out" / "runs").exists(), err
+    assert main(["campaign", str(p), "--fmus", str(fmus), "--step-timeout", "-1"]) == 2
