@@ -8,6 +8,7 @@ as built now.
 """
 from __future__ import annotations
 
+import re
 import time
 from pathlib import Path
 
@@ -111,4 +112,8 @@ def test_a_restored_state_carries_its_time_and_mode(built, name):
 def test_saved_fuzz_findings_no_longer_fail(built, sequence, capsys, tmp_path):
     fmu = built(sequence.split("-")[0])
     outcome = fuzz.replay(fmu, REGRESSIONS / sequence, timeout=30, log_path=tmp_path / "worker.log")
-    assert outcome == "done", capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert outcome == "done", out
+    # the former hangs computed thousands of cycles in one doStep; now every call after fmi2Instantiate is quick
+    ms = [float(x) for x in re.findall(r"-> \w+ \(([0-9.]+) ms\)", out)[1:]]
+    assert ms and max(ms) < 1000.0, max(ms)
