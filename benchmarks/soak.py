@@ -17,7 +17,7 @@ tracemalloc makes the loop several times slower; use fewer cycles with it.
 
 The RSS probe replaces the master's progress bar (``cosim.master.Progress``),
 which ``run`` calls once per completed cycle; nothing else of the run changes.
-On demand only, not in CI (1,000,000 cycles take about 10 minutes here).
+On demand only, not in CI (1,000,000 cycles took 14 minutes here, at 1,210 cycles/s).
 """
 from __future__ import annotations
 
