@@ -56,6 +56,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import traceback
 import weakref
@@ -218,6 +219,7 @@ class Worker:
         self._cleanup = weakref.finalize(self, shutil.rmtree, self.tmp, True)
         package_root = str(Path(__file__).resolve().parents[1])
         env = dict(os.environ, **CHILD_ENV, TMPDIR=self.tmp)
+        env[PARENT_ENV] = str(os.getpid())  # the worker ends when this process dies (_end_with_parent)
         env["PYTHONPATH"] = os.pathsep.join([package_root] + [p for p in [env.get("PYTHONPATH")] if p])
         fd = self._hb_file.fileno()
         self.proc = subprocess.Popen([sys.executable, "-m", "cosim.isolation", str(fd), *preload],
@@ -527,9 +529,35 @@ def _classify(exc: BaseException) -> Tuple[str, str]:
     return "failed", f"internal error: {type(exc).__name__}: {exc}"
 
 
+#: environment variable that tells a worker the process id of the process that started it
+PARENT_ENV = "RCCI_WORKER_PARENT"
+#: seconds between two looks of a worker at whether the process that started it still lives
+PARENT_WATCH = 0.5
+
+
+def _end_with_parent(parent: int, interval: float = PARENT_WATCH) -> None:
+    """End this worker (``os._exit``) once ``parent`` has died, even while an FMU call hangs.
+
+    A killed campaign or CLI must not leave a worker behind that goes on writing
+    into a job's folder (a resumed campaign would then have two writers on one
+    CSV). A daemon thread watches ``os.getppid()``: it changes only when the
+    parent process dies (unlike Linux's parent-death signal, which follows the
+    parent *thread*, and Dask starts workers from threads). ctypes releases the
+    GIL during an FMU's C call, so the thread runs while the call hangs.
+    """
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(interval)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="end-with-parent", daemon=True).start()
+
+
 def _worker_main(argv: Sequence[str]) -> None:
     """``python -m cosim.isolation HEARTBEAT_FD [MODULE ...]``: run tasks read from stdin (one JSON line each)."""
     from cosim import fmu_io
+
+    _end_with_parent(int(os.environ.get(PARENT_ENV, os.getppid())))
 
     mm = mmap.mmap(int(argv[0]), heartbeat.SIZE)
     beat = heartbeat.Heartbeat.from_buffer(mm)

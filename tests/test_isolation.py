@@ -33,8 +33,24 @@ EXPECTED = {
 
 
 def cli(*args, **kw):
+    """The CLI as a user starts it; SIGINT restored to its default, as in a terminal (a shell that runs
+    pytest in the background makes its children ignore it, and then Ctrl-C would never arrive)."""
     return subprocess.Popen([sys.executable, "-m", "cosim", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kw)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), **kw)
+
+
+def _children(pid: int):
+    """Process ids whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
 
 
 def rows(csv: Path) -> int:
@@ -109,6 +125,27 @@ def test_ctrl_c_keeps_every_row_and_exits_130(fault_fmus, plant_fmu, tmp_path):
     n = rows(tmp_path / "FaultController.csv")
     assert n >= seen and meta["cycles_done"] == n and meta["completed"] is False
     assert meta["status"] == "interrupted" and f"results up to cycle {n} kept" in err
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="finds the worker through /proc")
+def test_a_worker_ends_when_the_cli_is_killed_even_inside_a_hung_call(fault_fmus, plant_fmu, tmp_path):
+    """kill -9 of the CLI (or of a campaign) must not leave its worker writing into the job's folder."""
+    p = cli("run", "fig2", "--plant", plant_fmu, "--controller", fault_fmus["hang"], "--out", tmp_path,
+            "--step-timeout", 0)
+    csv = tmp_path / "FaultController.csv"
+    deadline = time.monotonic() + 60
+    while not (csv.is_file() and rows(csv) == FAULT_CYCLE - 1) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    workers = _children(p.pid)
+    assert workers, "the run's worker process was not found"
+    p.kill()
+    p.communicate(timeout=30)
+    deadline = time.monotonic() + 10
+    while any(Path(f"/proc/{w}").exists() for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    alive = [w for w in workers if Path(f"/proc/{w}").exists()
+             and Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"]
+    assert not alive, f"worker(s) {alive} outlived the killed CLI"
 
 
 def test_ctrl_c_during_a_hung_call_without_timeout_still_exits_130(fault_fmus, plant_fmu, tmp_path):
