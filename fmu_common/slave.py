@@ -390,11 +390,15 @@ class CycleSlave(Fmi2Slave):
     def to_xml(self, model_options: Dict[str, str] = dict()) -> Element:  # noqa: B006 (pythonfmu's signature)
         root = super().to_xml(model_options)
         index = {}  # variable name -> 1-based index in ModelVariables
+        by_name = {v.name: v for v in self.vars.values()}
         for i, sv in enumerate(root.find("ModelVariables").findall("ScalarVariable"), start=1):
             name = sv.get("name")
             index[name] = i
             if name in self._units:
                 sv[0].set("unit", self._units[name])
+            if sv[0].tag == "Real" and sv[0].get("start") is not None:
+                # pythonfmu writes "%.16g", which does not always give back the float the FMU starts at
+                sv[0].set("start", _xml_real(by_name[name].start, sv[0].get("start")))
 
         used = sorted(set(self._units.values()))
         if used:
@@ -416,6 +420,11 @@ class CycleSlave(Fmi2Slave):
             for name in outputs:
                 SubElement(initial, "Unknown", {"index": str(index[name]), "dependencies": deps})
         return root
+
+
+def _xml_real(value, written: str) -> str:
+    """A Real start value as XML: pythonfmu's text if it reads back as ``value``, else the shortest exact one."""
+    return written if float(written) == float(value) else repr(float(value))
 
 
 def _xml_number(value: float) -> str:

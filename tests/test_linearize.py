@@ -89,3 +89,21 @@ def test_linearize_cli_refuses_unusable_settings_with_exit_2(plant_fmu, tmp_path
     assert done.returncode == 2, done.stdout + done.stderr
     assert text in done.stderr and "Traceback" not in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_build_model_with_bounds_that_need_17_digits(tmp_path):
+    """`build --model` on a model whose design box needs 17 significant digits (as `linearize --cycles 200`
+    writes it): pythonfmu's "%.16g" start values made the build refuse its own FMUs (exit 2)."""
+    from fmpy import read_model_description
+
+    data = json.loads(COMMITTED.read_text())
+    imep = [119.80776739737695, 1198.0776739737694]  # measured: linearize --cycles 200 on our engine
+    assert float(f"{imep[0]:.16g}") != imep[0]
+    data["design"] = {"input_box": {"SOI": [22.0, 58.0], "FQ": [13.0, 25.0]},
+                      "output_box": {"CA50": [-14.40038348884908, 25.59961651115092], "IMEP": imep}}
+    (tmp_path / "m.json").write_text(json.dumps(data))
+    done = subprocess.run([sys.executable, "-m", "cosim", "build", "--model", str(tmp_path / "m.json"),
+                           "--out", str(tmp_path / "fmus")], capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+    starts = {v.name: v.start for v in read_model_description(str(tmp_path / "fmus" / "DSMC.fmu")).modelVariables}
+    assert float(starts["IMEP_min"]) == imep[0] and float(starts["IMEP_max"]) == imep[1]
