@@ -40,8 +40,8 @@ Resumable: a job whose ``result.json`` says ``completed`` is skipped; a job that
 failed or never finished is run again. Ctrl-C stops the executor; every
 finished job stays and the tables are written for what is there. A failed
 job is recorded (status, error) and never stops the campaign. Exit status: 0
-every job completed, 1 some job failed or the campaign was interrupted,
-2 unusable input (one line).
+every job completed, 1 some job failed, 2 unusable input (one line), 130
+interrupted (Ctrl-C), as every command.
 
 Executors (:func:`run_campaign`): the job runner's local pool
 (:func:`cosim.jobs.run_jobs`), or Dask (:func:`_run_dask`: one task per job;
@@ -897,7 +897,8 @@ def _reports_current(out: Path, jobs: Sequence[Job]) -> bool:
 def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = None, dask: Optional[str] = None,
                  map_path=None, fmus_dir: Optional[Path] = None, figures: bool = True,
                  step_timeout: Optional[float] = None, stream=None) -> int:
-    """Load, expand, run what is not done, write the tables; the exit status (0 all completed, 1 not).
+    """Load, expand, run what is not done, write the tables; the exit status (0 all completed, 1 not,
+    130 interrupted).
     ``map_path`` replaces the campaign file's ``map``."""
     camp = load_campaign(path)
     if map_path is not None:
@@ -923,7 +924,8 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
         if record.get("status") == DONE:  # kept in the record: a rerun's tables need not read the CSVs again
             record = {**record, "metrics": job_metrics(out, job)}
         write_result(out, job, record)
-        bar.update(record.get("status") == DONE)
+        if record.get("status") != "interrupted":  # a job stopped by Ctrl-C did not fail: it runs again
+            bar.update(record.get("status") == DONE)
 
     interrupted = False
     started = time.perf_counter()
@@ -949,4 +951,6 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
         print(f"interrupted: the {ran} finished job(s) are kept; rerun the same command to run the rest",
               file=stream)
     print(f"table:   {table}\nsummary: {md}", file=stream)
-    return 0 if failed == 0 and not interrupted else 1
+    from cosim.isolation import EXIT_CODES
+
+    return EXIT_CODES["interrupted"] if interrupted else 0 if failed == 0 else 1

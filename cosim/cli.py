@@ -396,7 +396,7 @@ def parser() -> argparse.ArgumentParser:
                     "`run` each), run those not done yet on a local pool of isolated worker processes or on a "
                     "Dask cluster, and write <out>/runs/<job-id>/, campaign.csv, summary.md and PNGs. A failed "
                     "job is recorded and the others go on; rerunning skips completed jobs. Exit 0 if every job "
-                    "completed, 1 otherwise, 2 for an unusable campaign file.")
+                    "completed, 1 otherwise, 2 for an unusable campaign file, 130 on Ctrl-C.")
     ca.add_argument("file", help="campaign file (TOML)")
     ca.add_argument("--out", metavar="DIR", help="results folder (default: results/campaigns/<name>)")
     ca.add_argument("--workers", type=int, metavar="N",

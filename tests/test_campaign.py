@@ -128,7 +128,9 @@ def test_stopped_campaign_keeps_finished_jobs_and_resume_runs_only_the_rest(fmus
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     if sig == signal.SIGINT:  # Ctrl-C: the finished jobs are kept and the tables written
-        assert proc.returncode == 1 and "interrupted" in err and (out / "campaign.csv").is_file(), err
+        # exit 130 as every command; the job stopped mid-run is not counted as failed (it runs again)
+        assert proc.returncode == 130 and "interrupted" in err and (out / "campaign.csv").is_file(), err
+        assert " completed, 0 failed;" in err, err
     finished = [j for j, s in zip(jobs, _status(out, jobs)) if s == "completed"]
     assert 2 <= len(finished) < len(jobs)
     stamps = {j.id: (campaign.job_dir(out, j) / "result.json").stat().st_mtime_ns for j in finished}
