@@ -268,8 +268,8 @@ def parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    b = sub.add_parser("build", help="build our FMUs (default into models/fmu/); --model: PSSC and DSMC designed "
-                       "on another engine's model")
+    b = sub.add_parser("build", help="build our FMUs (default into models/fmu/); --model: PSSC, DSMC and PSSC+ "
+                       "designed on another engine's model")
     b.add_argument("--out", help=f"output folder (default: {build_mod.DEFAULT_OUT}, with --model "
                    f"{build_mod.DEFAULT_OUT}/<model stem>)")
     b.add_argument("--only", nargs="+", metavar="NAME", choices=list(build_mod.SPECS),
