@@ -607,16 +607,39 @@ def _log_tail(lines) -> str:
     return "; FMU log: " + " | ".join(f"[{s}] {t.strip()}" for s, t in lines[-5:])
 
 
+#: value range of the FMI integer types (an out-of-range value would wrap silently in ctypes)
+_INT_RANGE = {"Integer": 32, "Int32": 32, "Int8": 8, "Int16": 16, "Int64": 64, "UInt8": -8, "UInt16": -16,
+              "UInt32": -32, "UInt64": -64}
+
+
 def convert_value(kind: str, value, name: str, fmu: str):
     """``value`` as the Python type of an FMI ``kind`` variable (FMI 2.0 or 3.0 type), or FMUError (one line)."""
+    bits = _INT_RANGE.get(kind)
     kind = type_family(kind)
+    given = value
     try:
         if kind == "Real":
-            return float(value)
+            try:
+                return float(value)
+            except (TypeError, ValueError):
+                raise ValueError("not a number") from None
         if kind == "Integer":
+            if isinstance(value, str):  # "5" and "5.0" as a user types them; "2.5", "abc" not
+                try:
+                    value = int(value.strip())
+                except ValueError:
+                    try:
+                        value = float(value.strip())
+                    except ValueError:
+                        raise ValueError("not an integer") from None
             if isinstance(value, float) and not value.is_integer():
                 raise ValueError("not a whole number")
-            return int(value)
+            value = int(value)
+            if bits is not None:
+                lo, hi = (-2 ** (bits - 1), 2 ** (bits - 1) - 1) if bits > 0 else (0, 2 ** -bits - 1)
+                if not lo <= value <= hi:
+                    raise ValueError(f"outside the range of its type, {lo} .. {hi}")
+            return value
         if kind == "Boolean":
             if isinstance(value, str):
                 if value.lower() in ("true", "1"):
@@ -627,7 +650,7 @@ def convert_value(kind: str, value, name: str, fmu: str):
             return bool(value)
         return str(value)
     except (TypeError, ValueError) as exc:
-        raise FMUError(f"{fmu}: value {value!r} for {kind} variable {name!r}: {exc}") from None
+        raise FMUError(f"{fmu}: value {given!r} for {kind} variable {name!r}: {exc}") from None
 
 
 #: instance id -> log sink. fmpy's native logger proxy (which formats the

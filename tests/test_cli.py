@@ -118,3 +118,26 @@ def test_readme_command_list_names_every_option_of_every_command():
             if long and not any(re.search(re.escape(o) + r"\b", lines) for o in long):
                 missing.append(f"{name} {long[0]}")
     assert not missing, f"README's command list lacks: {', '.join(missing)}"
+
+
+@pytest.mark.parametrize("setting, text", [
+    ("controller.N=abc", "value 'abc' for Integer variable 'N': not an integer"),
+    ("plant.PR=abc", "value 'abc' for Real variable 'PR': not a number"),
+    # fmi2Integer is 32 bits: ctypes wrapped 2**32 + 1 into seed 1 while the metadata recorded 4294967297
+    ("plant.seed=4294967297", "value '4294967297' for Integer variable 'seed': outside the range of its type, "
+                              "-2147483648 .. 2147483647"),
+])
+def test_set_value_the_fmu_type_cannot_hold_exits_2_with_one_line(setting, text, plant_fmu, built, tmp_path):
+    done = cosim("run", "fig2", "--plant", plant_fmu, "--controller", built("PSSC"), "--cycles", 2,
+                 "--out", tmp_path, "--set", setting)
+    assert done.returncode == 2 and done.stderr.strip().endswith(text), done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and not (tmp_path / "PSSC.csv").exists(), done.stderr
+
+
+def test_set_integer_accepts_a_whole_number_as_typed(plant_fmu, built, tmp_path):
+    done = cosim("run", "fig2", "--plant", plant_fmu, "--controller", built("PSSC"), "--cycles", 2,
+                 "--out", tmp_path, "--set", "controller.N=4.0", "--set", "plant.seed=2147483647")
+    assert done.returncode == 0, done.stderr
+    import json
+    params = json.loads((tmp_path / "PSSC.json").read_text())["parameters"]
+    assert params["controller"]["N"] == 4 and params["plant"]["seed"] == 2147483647
