@@ -235,9 +235,10 @@ def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optiona
 
     ``preview`` (``--preview K``) sets the controller's ``preview`` parameter, before the scenario's
     and ``--set``'s (both at once is an error); the controller must have it."""
+    where = "step order " if order else f"{scenario.path or scenario.name}: order = "  # the scenario file's
     order = order or scenario.order or "gauss-seidel"
     if order not in ORDERS:
-        raise ValueError(f"step order {order!r}: use one of {', '.join(ORDERS)}")
+        raise ValueError(f"{where}{order!r}: use one of {', '.join(ORDERS)}")
     n_cycles = int(cycles if cycles is not None else scenario.cycles)
     if n_cycles < 1:
         raise ValueError(f"cycles = {n_cycles}: must be >= 1")

@@ -141,3 +141,11 @@ def test_set_integer_accepts_a_whole_number_as_typed(plant_fmu, built, tmp_path)
     import json
     params = json.loads((tmp_path / "PSSC.json").read_text())["parameters"]
     assert params["controller"]["N"] == 4 and params["plant"]["seed"] == 2147483647
+
+
+def test_a_bad_order_in_a_scenario_file_names_the_file(plant_fmu, built, tmp_path):
+    scenario = tmp_path / "sideways.toml"
+    scenario.write_text('cycles = 3\norder = "sideways"\n[targets]\nCA50 = [[1, 8.0]]\nIMEP = [[1, 600.0]]\n')
+    done = cosim("run", scenario, "--plant", plant_fmu, "--controller", built("DSMC"), "--out", tmp_path)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip() == f"error: {scenario}: order = 'sideways': use one of gauss-seidel, jacobi"
