@@ -190,6 +190,8 @@ def _regress(args) -> int:
     from cosim.jobs import default_workers
 
     tolerances = regress.parse_tolerances(args.tolerance)
+    if args.jobs is not None and args.jobs < 1:
+        raise ValueError(f"--jobs {args.jobs}: must be >= 1")
     jobs = args.jobs or default_workers()
     step_timeout = _step_timeout(args.step_timeout)
     if bool(args.record) == bool(args.baseline):

@@ -42,6 +42,7 @@ list).
 """
 from __future__ import annotations
 
+import csv
 import json
 import math
 import platform
@@ -367,6 +368,24 @@ def _resolve_ours(name: str, fmus=None) -> Path:
     return build_mod.ensure_fmus([name], Path(fmus) if fmus else Path(build_mod.DEFAULT_OUT))[0]
 
 
+def _require_signals(baseline: Path, entries, names: Sequence[str]) -> None:
+    """RegressError unless every signal ``--tolerance``/``--ignore`` names is a column of the baseline's CSVs
+    (a misspelt name would silently leave the default band in place)."""
+    if not names:
+        return
+    columns: Dict[str, None] = {}
+    for e in entries:
+        try:
+            with open(baseline / e["csv"], encoding="utf-8", newline="") as f:
+                columns.update(dict.fromkeys(next(csv.reader(f), [])))
+        except OSError:
+            continue  # reported where the run is compared
+    unknown = [n for n in dict.fromkeys(names) if n not in columns]
+    if unknown:
+        raise RegressError(f"--tolerance/--ignore: signal(s) {', '.join(unknown)} not in the baseline {baseline} "
+                           f"(its signals: {', '.join(columns)})")
+
+
 def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path] = None,
             cmap: Optional[Path] = None, scenarios: Optional[Sequence[str]] = None,
             tolerances: Optional[Mapping[str, Tuple[float, float]]] = None, ignore: Sequence[str] = (),
@@ -389,6 +408,7 @@ def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path
             raise RegressError(f"scenario(s) {', '.join(unknown)} not in the baseline {baseline} "
                                f"(it has {', '.join(known_sc)})")
         entries = [e for e in entries if e["scenario"] in scenarios]
+    _require_signals(baseline, entries, [*(tolerances or {}), *ignore])
     labels = sorted({e["controller"] for e in entries}, key=[e["controller"] for e in entries].index)
     links = load_map(cmap) if cmap else {}
     notes: List[str] = []

@@ -87,6 +87,12 @@ def test_other_beta_controller_fails_and_versions_stay_apart(ours, built, tmp_pa
     (["--baseline", str(REFERENCE), "--tolerance", "CA50=0.1"], "expected SIGNAL=ABS,REL"),
     (["--baseline", str(REFERENCE), "--plant", "/no/such.fmu"], "no such file"),
     (["--baseline", str(REFERENCE), "--scenarios", "nosuch"], "not in the baseline"),
+    # a misspelt signal left the default band in place (or compared what was to be ignored), silently
+    (["--baseline", str(REFERENCE), "--scenarios", "fig2", "--tolerance", "CA5O=0.1,0"],
+     "signal(s) CA5O not in the baseline"),
+    (["--baseline", str(REFERENCE), "--scenarios", "fig2", "--ignore", "misfires"],
+     "signal(s) misfires not in the baseline"),
+    (["--baseline", str(REFERENCE), "--scenarios", "fig2", "--jobs", "0"], "--jobs 0: must be >= 1"),
 ])
 def test_unusable_input_exit_2_one_line(argv, text, capsys, tmp_path):
     assert main(["regress"] + argv + ["--report", str(tmp_path)]) == 2
