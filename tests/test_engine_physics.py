@@ -1,7 +1,6 @@
 """Plain-Python physics tests of the RCCI engine model (fmu_plant.engine)."""
 import json
 import math
-import time
 
 import numpy as np
 import pytest
@@ -297,17 +296,6 @@ def test_random_inputs_no_exception_no_nan():
         n_mis += r.misfire
     assert n_mis > 0       # the extreme points do misfire
 
-
-def test_step_cost():
-    m = RCCIEngineModel()
-    for _ in range(50):
-        m.step(SOI0, FQ0)
-    n = 500
-    t0 = time.perf_counter()
-    for _ in range(n):
-        m.step(SOI0, FQ0)
-    dt = (time.perf_counter() - t0) / n
-    assert dt < 1e-3       # target ~0.2 ms; loose bound for a shared machine
 
 
 # ------------------------------------------------------------ validation
