@@ -991,8 +991,13 @@ def replay(fmu, sequence_file, timeout: float = 30.0, stream=None, log_path=None
     output goes to ``log_path`` (default: beside the sequence file).
     """
     stream = stream or sys.stdout
-    data = json.loads(Path(sequence_file).read_text())
-    calls = data["calls"]
+    try:
+        calls = json.loads(Path(sequence_file).read_text())["calls"]
+        if not isinstance(calls, list):
+            raise TypeError
+    except (ValueError, KeyError, TypeError):  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise ValueError(f"{sequence_file}: not a saved fuzz sequence (a JSON file with \"calls\", "
+                         "as <out>/<FMU>-<class>-<seed>-<index>.json)") from None
     fmu = Path(fmu)
     log_path = Path(log_path) if log_path else Path(sequence_file).with_suffix(".worker.log")
     child = _Child(fmu, log_path)

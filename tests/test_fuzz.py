@@ -163,3 +163,15 @@ def test_an_interrupted_fuzz_keeps_its_table_and_exits_130(fault_fmus, tmp_path)
     assert data["interrupted"] and 20 <= data["done"] < 100000
     assert f"{data['done']} of 100000 sequences (interrupted)" in out
     assert sum(c["sequences"] for c in data["classes"].values()) == data["done"]
+
+
+@pytest.mark.parametrize("content", ['{"fmu": "x.fmu", "sequences": 3}', "not json"], ids=["summary", "text"])
+def test_replay_of_a_file_that_is_no_sequence_exits_2_with_one_line(plant_fmu, tmp_path, content):
+    """--replay of fuzz.json (the table, not a sequence) was a KeyError traceback with exit 1."""
+    bad = tmp_path / "fuzz.json"
+    bad.write_text(content)
+    done = subprocess.run([sys.executable, "-m", "cosim", "fuzz", str(plant_fmu), "--replay", str(bad)],
+                          capture_output=True, text=True)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip() == f"error: {bad}: not a saved fuzz sequence (a JSON file with \"calls\", " \
+                                  "as <out>/<FMU>-<class>-<seed>-<index>.json)", done.stderr
