@@ -156,3 +156,26 @@ def test_sliding_variables_and_the_functional_u_eq_on_a_non_minimum_phase_model(
     ue = u_eq(A, B, C, [-0.5], x, yt)
     np.testing.assert_allclose(ue, d.u_eq(x, yt))
     np.testing.assert_allclose(d.xi(x, ue, yt), 0.0, atol=1e-12)
+
+
+def test_design_refuses_non_square_io_and_an_ill_conditioned_CB(model):
+    with pytest.raises(ValueError, match=r"as many outputs as inputs: C has shape \(1, 4\), expected \(2, 4\)"):
+        SlidingDesign(model.A, model.B, model.C[:1], [-0.5])
+    B = model.B.copy()
+    B[0] *= 1e-14    # CB finite but cond ~1e14 > 1e12: numerically relative degree > 1 in CA50
+    assert np.isfinite(np.linalg.cond(model.C @ B)) and np.linalg.cond(model.C @ B) > 1e12
+    with pytest.raises(ValueError, match="relative degree one required: G B = C B is singular"):
+        SlidingDesign(model.A, B, model.C, [-0.5, -0.5])
+    # the threshold itself: cond(CB) = 1e12 exactly is accepted, 1e12 + 0.5 is not
+    A = 0.5 * np.eye(2)
+    SlidingDesign(A, np.diag([1.0, 1e-12]), np.eye(2), [-0.5, -0.5])
+    with pytest.raises(ValueError, match="relative degree one required"):
+        SlidingDesign(A, np.diag([1.0, 1.0 / (1e12 + 0.5)]), np.eye(2), [-0.5, -0.5])
+
+
+def test_zero_dynamics_between_1_and_2_are_unstable():
+    """A transmission zero at 1.5 (spectral radius of A + BK = 1.5): not minimum phase."""
+    A, B, C = np.array([[0.5, 0.0], [0.0, 0.2]]), np.array([[1.0], [1.0]]), np.array([[1.0, -1.3]])
+    with pytest.raises(ValueError, match=r"not stable \(spectral radius 1.5\)"):
+        SlidingDesign(A, B, C, [-0.5])
+    assert SlidingDesign(A, B, C, [-0.5], require_stable_zero_dynamics=False).rho_cl == pytest.approx(1.5)
