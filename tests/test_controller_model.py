@@ -162,9 +162,9 @@ def test_design_refuses_non_square_io_and_an_ill_conditioned_CB(model):
     with pytest.raises(ValueError, match=r"as many outputs as inputs: C has shape \(1, 4\), expected \(2, 4\)"):
         SlidingDesign(model.A, model.B, model.C[:1], [-0.5])
     B = model.B.copy()
-    B[0] *= 1e-14    # CB finite but cond ~1e14 > 1e12: numerically relative degree > 1 in CA50
+    B[0] *= 1e-14    # CB finite but cond ~2e16 > 1e12: numerically relative degree > 1 in CA50
     assert np.isfinite(np.linalg.cond(model.C @ B)) and np.linalg.cond(model.C @ B) > 1e12
-    with pytest.raises(ValueError, match="relative degree one required: G B = C B is singular"):
+    with pytest.raises(ValueError, match=r"^relative degree one required: G B = C B is singular \(cond = "):
         SlidingDesign(model.A, B, model.C, [-0.5, -0.5])
     # the threshold itself: cond(CB) = 1e12 exactly is accepted, 1e12 + 0.5 is not
     A = 0.5 * np.eye(2)
@@ -176,6 +176,8 @@ def test_design_refuses_non_square_io_and_an_ill_conditioned_CB(model):
 def test_zero_dynamics_between_1_and_2_are_unstable():
     """A transmission zero at 1.5 (spectral radius of A + BK = 1.5): not minimum phase."""
     A, B, C = np.array([[0.5, 0.0], [0.0, 0.2]]), np.array([[1.0], [1.0]]), np.array([[1.0, -1.3]])
-    with pytest.raises(ValueError, match=r"not stable \(spectral radius 1.5\)"):
+    with pytest.raises(ValueError) as err:
         SlidingDesign(A, B, C, [-0.5])
+    assert str(err.value) == ("A + B K is not stable (spectral radius 1.5): the model is not minimum phase, "
+                              "the DSMC/PSSC terminal law would be unstable")
     assert SlidingDesign(A, B, C, [-0.5], require_stable_zero_dynamics=False).rho_cl == pytest.approx(1.5)
