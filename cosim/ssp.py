@@ -17,10 +17,17 @@ first) and ``plant``, and:
   scenario's operating conditions, seed and ``[plant]`` parameters, its
   ``[controller]`` parameters with ``N_e``, and ``--set`` overrides, as the
   master would apply them; and the targets as bound start values of the
-  controller inputs ``CA50_ref``, ``IMEP_ref``;
+  controller inputs ``CA50_ref``, ``IMEP_ref`` and of its preview inputs
+  ``CA50_ref_preview[j]``, ``IMEP_ref_preview[j]`` (those it has: the same
+  constant targets, so ``preview`` changes nothing);
 * ``DefaultExperiment`` start and stop time, with the communication step (one
   engine cycle, ``h = 120/N_e`` s) and the cycle count in an annotation
   (``type="org.rcci-cosim.experiment"``): SSP 1.0 has no step-size attribute.
+
+FMI 3.0: refused with a one-line error (exit 2). The SSD schema would take
+an FMI 3.0 component (its type is a MIME string), but fmpy.ssp 0.3.32, which
+runs the file, instantiates FMI 1.0 and 2.0 components only, and SSP 1.0
+predates FMI 3.0.
 
 Targets: SSP 1.0 has no time tables, so the exported loop runs with constant
 targets: those of one cycle of the scenario (``--target-cycle``, default 1).
@@ -128,7 +135,7 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
            overrides: Optional[Mapping[str, Mapping[str, object]]] = None, target_cycle: int = 1,
            t0: float = 0.0) -> Export:
     """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``."""
-    from cosim.fmu_io import FMUError
+    from cosim.fmu_io import FMUError, fmi_major
     from cosim.plan import make_plan
 
     plant, controller, out = Path(plant), Path(controller), Path(out)
@@ -137,6 +144,12 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
     # fmpy.ssp and cosim.ssp.simulate step Jacobi: two cycles of loop delay
     plan = make_plan(plant, controller, scenario, order="jacobi", overrides=overrides, cycles=cycles, t0=t0)
     mds = {"plant": plan.plant.description, "controller": plan.controller.description}
+    for role, md in mds.items():
+        if fmi_major(md) != "2":
+            raise ValueError(f"{role} FMU {getattr(plan, role).path}: FMI {md.fmiVersion}: the SSP 1.0 export takes "
+                             "FMI 2.0 components only (SSP 1.0 is of the FMI 2.0 era, and fmpy.ssp 0.3.32, which "
+                             "runs and checks the exported file, instantiates FMI 1.0/2.0 components only); "
+                             "co-simulate it with `rcci-cosim run` instead")
     variables = {"plant": plan.plant.variables, "controller": plan.controller.variables}
     h, n_cycles = plan.h, plan.cycles
     notes: List[str] = []
@@ -152,8 +165,10 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
         return {name: (side.kind(name), _literal(side.kind(name), value)) for name, value in values.items()}
 
     p_params = typed(plan.plant, plan.plant_parameters)
-    c_params = typed(plan.controller, {**plan.controller_parameters,
-                                       **plan.controller.parameters({f"{n}_ref": v for n, v in targets.items()})})
+    # the preview inputs (if the controller has them) get the same constant targets
+    bound = {f"{n}_ref": v for n, v in targets.items()}
+    bound.update({pv: targets[pv.split("_", 1)[0]] for pv in plan.preview_inputs})
+    c_params = typed(plan.controller, {**plan.controller_parameters, **plan.controller.parameters(bound)})
 
     # -- SystemStructure.ssd
     root = Element(_q("ssd", "SystemStructureDescription"),

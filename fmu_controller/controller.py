@@ -13,6 +13,41 @@ returns ``u(k)`` = (SOI, FQ) to apply to the NEXT cycle; in the model
 
 The first call uses the prior x(0|-1) = operating point.
 
+Preview (``preview`` = P, default 0; ``MAX_PREVIEW`` = 10)
+----------------------------------------------------------
+``step(..., CA50_preview, IMEP_preview)``: element j-1 is the target of cycle
+k+1+j (j cycles after the command's target ``*_ref`` = y_d(k+1)).  With
+P >= 1 the law gets the target trajectory::
+
+    y_d(k)      = the target of the previous step (the cycle just measured; y_d(k+1) at the first step)
+    y_d(k+1)    = CA50_ref/IMEP_ref
+    y_d(k+1+j)  = preview j for j <= min(P, Nl - 1), then held     (Nl: PSSC N, DSMC 1)
+
+(a preview value NaN or outside ``ref_*_range`` holds the target before it,
+status bit 2).  The DSMC uses Eq. 7 as printed (H(k) = y_d(k), H(k+1) =
+y_d(k+1), dsmc.py), the PSSC the sliding variables along the trajectory and
+the offset against y_d(k+N) (pssc.py "Preview"; where nothing binds its
+command is the DSMC's).  P = 0, or constant targets, is bit for bit the law
+without preview: H(k) = H(k+1) = y_d(k+1) over the whole horizon.
+``CA50_adm``/``IMEP_adm`` report y~ shifted to the command's cycle, y~ +
+y_d(k+1) - y_d(k+N).
+
+Filter noise (``process_std_*``, ``meas_std_*``, ``dist_std_*``) from the plant's
+----------------------------------------------------------------------------------
+``Q = diag(process_std^2) + C' diag(process_std_CA50^2, process_std_IMEP^2) C``
+(process noise per state plus noise entering through each output),
+``R = diag(meas_std_CA50^2, meas_std_IMEP^2)``, ``Qd = diag(dist_std_*^2)``.
+Choosing them from the engine FMU's parameters: its cyclic variability
+(``cv_*``, std. dev. of the output from cycle to cycle at constant inputs)
+is, to this model, mostly white (the residual gas carries little of it to the
+next cycle), so it belongs in R with the sensor noise:
+``meas_std = sqrt(cv^2 + noise^2)``.  ``process_std_*`` and ``dist_std_*``
+then state how fast the estimate may follow a real change: small values give
+commands that do not chase the noise (the ideal open loop holds the steady
+input), large ones a fast response to model error (with ``offset_free``) on a
+quiet plant.  The defaults (0.5 CAD, 5 kPa; 1 CAD, 10 kPa; 0.05 CAD, 1 kPa)
+are the values the controllers had before these were parameters.
+
 Loop delay (``delay_cycles`` = d, default 1)
 --------------------------------------------
 The sequence above assumes that the command returned with y(k) is applied in
@@ -85,9 +120,17 @@ Default settings (``ControllerSettings``) and why
   same steady states as the exact-norm SOCP).
 * weights: ``xi_weight = (1, 0.1)`` and ``offset_weight = (1, 0.1)`` per (CA50 [CAD], IMEP [kPa]):
   1 CAD is worth 10 kPa (the paper's identity weights are dominated by the kPa-sized IMEP).
-* Kalman: ``process_std = (0.5 CAD, 5 K, 20 kPa, 5 kPa)`` per cycle on (CA50, T_soc, P_soc, IMEP),
-  ``meas_std = (1 CAD, 10 kPa)`` on (CA50, IMEP); ``dist_std = (0.05 CAD, 1 kPa)`` per-cycle random walk of
-  the output disturbance (offset_free only).  Q = diag(process_std^2), R = diag(meas_std^2).
+* Kalman: ``process_std_CA50 = 0.5 CAD``, ``process_std_IMEP = 5 kPa`` per cycle through the outputs,
+  ``process_std = (0, 5 K, 20 kPa, 0)`` on the states (CA50, T_soc, P_soc, IMEP), ``meas_std_CA50 = 1 CAD``,
+  ``meas_std_IMEP = 10 kPa``; ``dist_std_CA50 = 0.05 CAD``, ``dist_std_IMEP = 1 kPa`` per-cycle random walk of
+  the output disturbance (offset_free only); see "Filter noise" above.
+  A model whose states are not these four (a black-box model, ``cosim.linearize.identify_arx``)
+  carries its own ``process_std`` (JSON key), used when the setting's length does not fit.
+* ``T_soc_est``/``P_soc_est`` come from the states named ``T_soc``/``P_soc``; a model without them
+  (black-box, no physical states) gives NaN there: no estimate, rather than a number that means nothing.
+* ``preview = 0``, ``track_weight_CA50 = track_weight_IMEP = 0``, ``move_weight_SOI = move_weight_FQ = 0``
+  (Eq. 20; the PSSC+ preset of psscplus_fmu.py sets them; the move cost gets u(k-1) = the last command
+  returned, pssc.py "Tracking and move cost").
 * ``offset_free = False`` (as in the paper); True adds the output-disturbance estimate.
 * ``delay_cycles = 1``: loop delay assumed by the controller, in cycles from a measurement to the
   application of the command computed from it (1: Gauss-Seidel master; 2: Jacobi masters); an integer
@@ -138,7 +181,7 @@ __all__ = ["Status", "ControllerSettings", "ControllerOutput", "CycleController"
 #: largest loop delay [cycles] ``delay_cycles`` accepts (a plausibility bound, not an algorithmic one)
 MAX_DELAY_CYCLES = 10
 #: preview targets beyond the command's target the FMUs take (inputs ``*_ref_preview[1..MAX_PREVIEW]``);
-#: the PSSC uses N - 1 of them (horizon N <= MAX_PREVIEW + 1), the DSMC none (Eq. 7 needs H(k), H(k+1))
+#: the PSSC uses up to N - 1 of them (the last one held beyond), the DSMC none (Eq. 7 needs H(k), H(k+1))
 MAX_PREVIEW = 10
 
 
@@ -190,6 +233,8 @@ class ControllerSettings:
     offset_weight_IMEP: float = 0.1
     track_weight_CA50: float = 0.0        # PSSC+ tracking-error weight [1/CAD], 0 = Eq. 20
     track_weight_IMEP: float = 0.0        # [1/kPa]
+    move_weight_SOI: float = 0.0          # PSSC+ input-move weight [1/CAD], 0 = Eq. 20
+    move_weight_FQ: float = 0.0           # [1/mg]
     preview: int = 0                      # preview targets used beyond the command's (0 = constant targets)
     reg: float = 1e-8
     kf_mode: str = "steady"               # "steady" | "time_varying"
@@ -229,11 +274,10 @@ class ControllerSettings:
         pv = self.preview
         if isinstance(pv, bool) or not isinstance(pv, (int, np.integer)) or not 0 <= pv <= MAX_PREVIEW:
             raise ValueError(f"preview must be an integer from 0 to {MAX_PREVIEW}, got preview={pv!r}")
-        if self.N > MAX_PREVIEW + 1:
-            raise ValueError(f"N must be <= {MAX_PREVIEW + 1} (the preview inputs cover N - 1 cycles), got N={self.N!r}")
         scalars = ["beta_CA50", "beta_IMEP", "SOI_min", "SOI_max", "FQ_min", "FQ_max", "CA50_min",
                    "CA50_max", "IMEP_min", "IMEP_max", "lam", "xi_weight_CA50", "xi_weight_IMEP",
-                   "offset_weight_CA50", "offset_weight_IMEP", "track_weight_CA50", "track_weight_IMEP", "reg",
+                   "offset_weight_CA50", "offset_weight_IMEP", "track_weight_CA50", "track_weight_IMEP",
+                   "move_weight_SOI", "move_weight_FQ", "reg",
                    "process_std_CA50", "process_std_IMEP", "meas_std_CA50", "meas_std_IMEP", "dist_std_CA50",
                    "dist_std_IMEP"]
         for nm in scalars:
@@ -259,7 +303,7 @@ class ControllerSettings:
                    "dist_std_IMEP"):
             if not float(getattr(self, nm)) > 0:
                 raise ValueError(f"{nm} must be > 0, got {nm}={getattr(self, nm)!r}")
-        for nm in ("track_weight_CA50", "track_weight_IMEP"):
+        for nm in ("track_weight_CA50", "track_weight_IMEP", "move_weight_SOI", "move_weight_FQ"):
             if not float(getattr(self, nm)) >= 0:
                 raise ValueError(f"{nm} must be >= 0, got {nm}={getattr(self, nm)!r}")
         if float(self.reg) < 0:
@@ -286,8 +330,8 @@ class ControllerOutput:
     FQ: float             # mg/cycle
     CA50_adm: float       # admissible reference y~_d (PSSC) / target (DSMC), CAD aTDC
     IMEP_adm: float       # kPa
-    T_soc_est: float      # K
-    P_soc_est: float      # kPa
+    T_soc_est: float      # K (NaN: the model has no T_soc state)
+    P_soc_est: float      # kPa (NaN: the model has no P_soc state)
     status: int           # Status bits
     solve_time: float     # s, law computation (QP/SOCP incl. vector update; DSMC evaluation)
     message: str = ""
@@ -320,8 +364,9 @@ class CycleController:
         self._iy_imep = idx("output", "IMEP", 1)
         self._iu_soi = idx("input", "SOI", 0)
         self._iu_fq = idx("input", "FQ", 1)
-        self._ix_t = idx("state", "T_soc", 1 if n > 1 else None)
-        self._ix_p = idx("state", "P_soc", 2 if n > 2 else None)
+        # physical estimates only from states named so (a black-box model has none: NaN outputs)
+        self._ix_t = idx("state", "T_soc", None)
+        self._ix_p = idx("state", "P_soc", None)
         if len({self._iy_ca50, self._iy_imep}) != 2 or len({self._iu_soi, self._iu_fq}) != 2:
             raise ValueError("model outputs must contain CA50 and IMEP, inputs SOI and FQ (or be positional)")
 
@@ -359,8 +404,11 @@ class CycleController:
                              xi_weight=out_vec(s.xi_weight_CA50, s.xi_weight_IMEP),
                              offset_weight=out_vec(s.offset_weight_CA50, s.offset_weight_IMEP),
                              reg=s.reg, solver_options=s.solver_options,
-                             track_weight=out_vec(s.track_weight_CA50, s.track_weight_IMEP))
+                             track_weight=out_vec(s.track_weight_CA50, s.track_weight_IMEP),
+                             move_weight=in_vec(s.move_weight_SOI, s.move_weight_FQ))
         pstd = np.asarray(_pair("process_std", s.process_std))
+        if pstd.size != n and "process_std" in model.meta:  # a model with other states carries its own
+            pstd = np.asarray(_pair("process_std", model.meta["process_std"]))
         if pstd.size != n:
             raise ValueError(f"process_std needs {n} values (one per state {model.states}), got {s.process_std!r}")
         self.kf = KalmanFilter(model.A, model.B, model.C, Q=process_covariance(model.C, pstd, out_vec(
@@ -386,8 +434,8 @@ class CycleController:
                           float(s.ref_IMEP_range[0]), float(s.ref_IMEP_range[1]))
         self._u0f = (float(u0[self._iu_soi]), float(u0[self._iu_fq]))
         self._y0f = (float(y0[self._iy_ca50]), float(y0[self._iy_imep]))
-        self._x0t = float(x0[self._ix_t]) if self._ix_t is not None else 0.0
-        self._x0p = float(x0[self._ix_p]) if self._ix_p is not None else 0.0
+        self._x0t = float(x0[self._ix_t]) if self._ix_t is not None else math.nan
+        self._x0p = float(x0[self._ix_p]) if self._ix_p is not None else math.nan
         self._delay = int(s.delay_cycles)
         self._Ad = np.ascontiguousarray(model.A, dtype=float)   # prediction through pending commands
         self._Bd = np.ascontiguousarray(model.B, dtype=float)
@@ -602,7 +650,7 @@ class CycleController:
             ref = self._ref_last
             npv = self._npv
             if npv:
-                ref_prev = ref.copy()      # y_d(k): the target of the cycle just measured
+                prev = (ref[self._iy_ca50], ref[self._iy_imep])   # y_d(k): the target of the cycle just measured
             if ref_ok:
                 ref[self._iy_ca50] = CA50_ref
                 ref[self._iy_imep] = IMEP_ref
@@ -613,7 +661,7 @@ class CycleController:
             post, target = self._b_post, self._b_tgt
             anchor, delta = ref, None
             if npv:
-                anchor, delta, bad = self._trajectory(ref_prev, ref, CA50_preview, IMEP_preview)
+                anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview)
                 if bad:
                     status |= 2
                     msg += f"preview target(s) {bad} rejected: previous target held; "
@@ -647,6 +695,8 @@ class CycleController:
                 (pssc if pssc is not None else self.dsmc)._vectors(x_law, target)
             if delta is not None:
                 (pssc if pssc is not None else self.dsmc).add_preview(delta)
+            if pssc is not None and pssc.uses_last_input:
+                pssc.add_last_input(self._u_last)   # u(k-1): the last command returned (PSSC+ move cost)
             kf.x_post = post
             if not math.isfinite(post.dot(post)):
                 kf.reset()
@@ -690,6 +740,8 @@ class CycleController:
             self._u_last = u_dev = np.array(u_cl)
             self._filter_predict(u_dev)
             self.cycle += 1
+            if delta is not None and not from_dsmc and self._Nl > 1:
+                y_adm = y_adm + delta[self._m:2 * self._m]   # reported for the command's cycle: y~ + delta[1]
             if kf.offset_free:
                 y_adm = y_adm + post[n:]
             return self._output(u_dev, y_adm, status, msg, solve_time, t0)
@@ -708,25 +760,32 @@ class CycleController:
                 self._reset_delay()
             return self._output(u_dev, self._ref_last - self._y0, status, msg, solve_time, t0)
 
-    def _trajectory(self, ref_prev, ref, CA50_preview, IMEP_preview):
+    def _trajectory(self, prev, ref, CA50_preview, IMEP_preview):
         """Targets y_d(k) .. y_d(k+Nl) (absolute) -> (anchor y_d(k+Nl), delta or None, rejected indices).
 
-        y_d(k) = ``ref_prev``, y_d(k+1) = ``ref``, y_d(k+1+j) = preview j for j <= min(preview, Nl - 1),
-        then held; a missing or implausible preview value holds the target before it.  ``delta`` =
-        [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if all zero (constant
-        targets: bit for bit the law without preview)."""
+        y_d(k) = ``prev`` (CA50, IMEP; ``ref`` at the first step), y_d(k+1) = ``ref``, y_d(k+1+j) = preview
+        j for j <= min(preview, Nl - 1), then held; a missing or implausible preview value holds the target
+        before it.  ``delta`` = [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if
+        all zero (constant targets: bit for bit the law without preview)."""
+        ic, ii = self._iy_ca50, self._iy_imep
+        c1, i1 = ref[ic], ref[ii]
+        c0, i0 = prev if self.cycle else (c1, i1)    # no past target before the first step
+        P = self._pv_used
+        pc, pi = CA50_preview[:P], IMEP_preview[:P]
+        if c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
+                and all(v == i1 for v in pi):
+            return ref, None, []                     # constant over the horizon (the common case)
         traj = self._traj
-        traj[0] = ref_prev
+        traj[0, ic], traj[0, ii] = c0, i0
         traj[1] = ref
         a, b, c, d = self._ref_lims
-        ic, ii = self._iy_ca50, self._iy_imep
         bad = []
         for j in range(1, self._Nl):
             row = traj[j + 1]
             row[:] = traj[j]
-            if j <= self._pv_used:
+            if j <= P:
                 try:
-                    ca, im = CA50_preview[j - 1], IMEP_preview[j - 1]
+                    ca, im = pc[j - 1], pi[j - 1]
                 except (IndexError, TypeError):
                     continue
                 try:
@@ -738,7 +797,17 @@ class CycleController:
                 else:
                     bad.append(j)
         anchor = traj[self._Nl]
-        dl = traj[:self._Nl] - anchor
+        if self.pssc is None:
+            dl = traj[:self._Nl] - anchor
+        else:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
+            shift = self._y0 + self.kf.x_prior[self._n:] if self.kf.offset_free else self._y0
+            proj = {}
+            for i in range(self._Nl + 1):
+                key = (traj[i, 0], traj[i, 1])
+                if key not in proj:
+                    proj[key] = self.pssc.admissible_target(traj[i] - shift)
+            adm = np.array([proj[(traj[i, 0], traj[i, 1])] for i in range(self._Nl + 1)])
+            dl = adm[:self._Nl] - adm[self._Nl]
         return anchor, (dl.ravel() if dl.any() else None), bad
 
     def _fallback(self, x, target, why):
@@ -762,8 +831,8 @@ class CycleController:
         if not (math.isfinite(ca) and math.isfinite(im)):
             ca, im = float(self._ref_last[iy_c]), float(self._ref_last[iy_i])
         xp = self.kf.x_post
-        t_soc = float(xp[self._ix_t]) + self._x0t if self._ix_t is not None else 0.0
-        p_soc = float(xp[self._ix_p]) + self._x0p if self._ix_p is not None else 0.0
+        t_soc = float(xp[self._ix_t]) + self._x0t if self._ix_t is not None else math.nan
+        p_soc = float(xp[self._ix_p]) + self._x0p if self._ix_p is not None else math.nan
         if not math.isfinite(t_soc):
             t_soc = self._x0t
         if not math.isfinite(p_soc):
@@ -791,7 +860,7 @@ def operating_point_output(model: LinearModel, settings: ControllerSettings) -> 
     """
     u = dict(zip(model.inputs, model.u0))
     y = dict(zip(model.outputs, model.y0))
-    x = dict(zip(model.states, model.x0))
+    x = {"T_soc": math.nan, "P_soc": math.nan, **dict(zip(model.states, model.x0))}
     s = settings
     return ControllerOutput(min(max(float(u["SOI"]), s.SOI_min), s.SOI_max),
                             min(max(float(u["FQ"]), s.FQ_min), s.FQ_max),

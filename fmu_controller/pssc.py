@@ -3,7 +3,7 @@ r"""Predictive second-order sliding control (PSSC), paper Eq. 18-20.
 Problem solved every cycle (deviation variables of the linear model)::
 
     min_{U, y~, t}   ||W Xi||_2  (objective="socp")   or   ||W Xi||_2^2  (objective="qp")
-                     + c' t  + eps (||y~ - y_d||^2 + ||t||^2)
+                     + c' t  + eps (||y~ - y_d||^2 + ||t||^2)      (+ PSSC+'s rows Wt E, Wm dU, below)
     s.t.  x(i+1) = A x(i) + B u(i)                       (condensed: X = Phi x + Gamma U)
           u_min <= u(k+i) <= u_max,          i = 0..N-1
           y_min <= C x(k+i) <= y_max,        i = 1..N-1  (x(k+N) is covered by T ⊆ W_eq)
@@ -11,7 +11,10 @@ Problem solved every cycle (deviation variables of the linear model)::
           -t <= y~ - y_d <= t                             (exact L1 offset: c't = ||y~ - y_d||_{1,c})
 
 ``W`` (``xi_weight``) and ``c`` (``offset_weight``) are diagonal output weights
-(the paper has W = I, c = 1; see controller.py for the defaults).  The tiny
+(the paper has W = I, c = 1; see controller.py for the defaults). Eq. 20 as
+printed is ``objective="socp"`` with ``W = c = 1`` (FMU parameters
+``objective``, ``xi_weight_*``, ``offset_weight_*``; tested against an
+independent Clarabel formulation of Eq. 20).  The tiny
 ``eps`` term (``reg``, default 1e-8) makes the Hessian positive definite, so
 DAQP's fast path applies; it is zero at the DSMC solution, does not move
 vertex solutions of the L1 problem and otherwise only breaks ties among
@@ -38,6 +41,76 @@ deviates from the sliding dynamics only when constraints force it.
 The shifted plan ``[u(k+1) ... u(k+N-1), K x(k+N) + L y~]`` is feasible at
 ``k+1`` (T invariant, T ⊆ W_eq) and its cost drops ``xi(k)``: recursive
 feasibility and a non-increasing cost on the nominal model.
+
+Preview (``delta``; controller.py ``preview`` >= 1)
+---------------------------------------------------
+Given the targets ``y_d(k) .. y_d(k+N)`` (``y_d(k)``: the target of the cycle
+just measured, ``y_d(k+1)``: the command's, then the previewed ones), the
+sliding variables follow them, shifted onto the admissible reference::
+
+    r(k+i) = y~ + delta(i),   delta(i) = y_d(k+i) - y_d(k+N),  i = 0..N   (delta(N) = 0)
+    s(i)   = C x(i) - r(i),   xi(i) = s(i+1) + beta s(i)
+           = (GA + beta G) x(i) + GB u(i) - (I + beta) y~ - (delta(i+1) + beta delta(i))
+    offset cost  c' |y~ - y_d(k+N)|,   [x(k+N); y~] in T   (unchanged)
+
+So ``p = [x; y_d(k+N)]`` as before and the preview only adds the constant map
+``Rd delta`` to the cost rows (``add_preview``: to f for the QP, to the cone's
+offset for the SOCP).  Constant targets give ``delta = 0``: the problem, and
+every bit of its vectors, is the one without preview.  The constraints do not
+contain ``delta``: feasibility, the shifted-plan argument above and the
+fallbacks are untouched; an inadmissible target is reached only as far as the
+admissible ``y~`` (the whole previewed trajectory is shifted onto it, ending
+at ``y~``).
+
+Where nothing binds, the optimum is the DSMC with preview.  The plan
+``u(k+i) = Eq. 7 with H(k+i) = r(k+i), H(k+i+1) = r(k+i+1)`` and
+``y~ = y_d(k+N)`` makes every ``xi(k+i) = 0`` and the offset zero: cost 0,
+the minimum of a sum of norms; it is unique (GB invertible fixes each
+``u(k+i)`` from ``xi(k+i) = 0`` once ``y~`` is fixed, and any other ``y~``
+pays ``c'|y~ - y_d(k+N)| > 0``).  Its first move is Eq. 7 with
+``H(k) = y_d(k)``, ``H(k+1) = y_d(k+1)``: exactly what the DSMC with preview
+(dsmc.py) commands.  Hence Eq. 20's cost, with or without preview, cannot make
+the PSSC react to an upcoming step earlier than the DSMC: the paper's "reacts
+faster ... takes into account the future information" can only come from
+constraints that bind (tested: tests/test_controller_preview.py, PSSC = DSMC
+to 1e-5 along random previewed targets, N = 1, 3, 5, QP and SOCP; closed loop
+to 1e-8).
+
+Tracking and move cost (PSSC+: ``track_weight`` = Wt, ``move_weight`` = Wm; 0 = Eq. 20)
+-----------------------------------------------------------------------------------------
+The cost rows ``R`` get the weighted tracking errors and input moves over the horizon::
+
+    ||W Xi||^2 + ||Wt E||^2 + ||Wm dU||^2  (qp)   or   ||[W Xi; Wt E; Wm dU]||_2  (socp),   + c't
+    E  = [e(k+1) .. e(k+N)],   e(k+i) = C x(k+i) - r(k+i),   r(k+i) = y~ + delta(i)
+    dU = [u(k) - u(k-1), u(k+1) - u(k), .., u(k+N-1) - u(k+N-2)]
+
+``r(k+i)`` is the previewed target ``y_d(k+i)`` itself where the target is
+admissible (``y~ = y_d(k+N)``), else the trajectory shifted onto ``y~``.
+``u(k-1)`` is the last command (deviation; the controller passes it,
+``add_last_input``), so the move rows are ``Dz z + Du u(k-1)``: a constant
+Hessian addition ``2 Dz' Wm^2 Dz`` on the U block and a linear term
+``-2 Wm^2 u(k-1)`` on f's first move (the SOCP: an offset in the cone).
+Weights 0 add no rows: the problem, bit for bit, is Eq. 20's.
+
+``E = 0`` and ``Xi = 0`` coincide on the DSMC trajectory when ``y(k)`` is on
+target and nothing binds: the tracking term alone changes nothing there (on
+our plant every reachable step can be followed in one cycle, relative degree
+one, so it does not anticipate).  The move term is what pays for moving
+early: following a step in one cycle costs ``Wm^2 |du|^2``, splitting the
+move over cycles before and after the step costs less and only adds
+tracking error, so the optimum starts moving as soon as the step enters the
+preview (N - 1 cycles ahead).  It trades tracking error for smaller moves,
+never the other way round: on a relative-degree-one loop no anticipation can
+make the tracking error smaller than the one-cycle response.  In steady state
+(constant targets) ``dU = 0``: steady states and offsets are unchanged.
+PSSC+ preset (psscplus_fmu.py; chosen by measuring fig2, fig4a, fig4b, see
+the README "PSSC+"): ``Wt = (1/CAD, 0.1/kPa)`` (scaled as ``W``),
+``Wm = (0.05/CAD SOI, 0.2/mg FQ)``: the largest move weights with which every
+reachable segment's last 5 cycles stay within 0.05 CAD of the target although
+the next step has begun there (0.018 CAD on fig2; 0.07/CAD SOI gives 0.035,
+0.1/CAD 0.070).  The constraints do not contain either term: feasibility, the
+shifted plan and the fallbacks are Eq. 20's (the non-increasing cost argued
+above holds for Eq. 20's cost only).
 
 Condensed form: ``Xi = Px x + PU U + Py y~``; with ``z = [U; y~; t]`` the QP is
 ``min 1/2 z'Hz + f'z, bl <= A z <= bu`` with H, A constant and f, bl, bu affine
@@ -108,13 +181,16 @@ class PSSC:
     objective : "qp" (default, ||W Xi||^2) or "socp" (exact ||W Xi||_2, Clarabel).
     solver : "daqp" (default, direct API) or any installed qpsolvers backend name (QP only).
     xi_weight, offset_weight : positive diagonal weights W and c (length m).
+    track_weight, move_weight : PSSC+'s Wt (length m, per output) and Wm (length m, per input), >= 0;
+        None or 0: Eq. 20.  With a move weight > 0 (``uses_last_input``) call ``add_last_input``.
     reg : tie-breaking regularisation eps (>= 0; keep > 0 for DAQP).
     solver_options : extra keyword settings for the solver.
     """
 
     def __init__(self, design: SlidingDesign, T: TerminalSet, N: int, u_lo, u_hi, y_lo, y_hi,
                  objective: str = "qp", solver: str = "daqp", xi_weight=None, offset_weight=None,
-                 reg: float = 1e-8, solver_options: dict[str, Any] | None = None, track_weight=None) -> None:
+                 reg: float = 1e-8, solver_options: dict[str, Any] | None = None, track_weight=None,
+                 move_weight=None) -> None:
         if not isinstance(N, (int, np.integer)) or isinstance(N, bool) or N < 1:
             raise ValueError(f"N must be an integer >= 1, got {N!r}")
         if objective not in ("qp", "socp"):
@@ -140,7 +216,10 @@ class PSSC:
                 raise ValueError(f"{nm} must be positive and finite, got {v.tolist()}")
         if not (np.all(np.isfinite(Wt)) and np.all(Wt >= 0)):
             raise ValueError(f"track_weight must be finite and >= 0, got {Wt.tolist()}")
-        self.track_weight = Wt
+        Wm = np.zeros(m) if move_weight is None else np.asarray(move_weight, float).reshape(m)
+        if not (np.all(np.isfinite(Wm)) and np.all(Wm >= 0)):
+            raise ValueError(f"move_weight must be finite and >= 0, got {Wm.tolist()}")
+        self.track_weight, self.move_weight = Wt, Wm
         if not (np.isfinite(reg) and reg >= 0):
             raise ValueError(f"reg must be finite and >= 0, got {reg!r}")
         self.xi_weight, self.offset_weight, self.reg = W, c, float(reg)
@@ -177,6 +256,7 @@ class PSSC:
         nz = nU + 2 * m
         self.nz, self.nU = nz, nU
         iy, it = slice(nU, nU + m), slice(nU + m, nz)
+        self._iy = iy
         E = np.hstack([PU, Py, np.zeros((nU, m))])  # Xi = E z + Px x
         WE = Wb[:, None] * E
         WPx = Wb[:, None] * Px
@@ -187,7 +267,7 @@ class PSSC:
         nd = N * m
         self.nd = nd
         # cost rows R = Rz z + Rp p + Rd delta: weighted Xi (Eq. 18) and, if any track weight > 0, the
-        # weighted tracking errors e(k+i) = C x(k+i) - y_d(k+i), i = 1..N (PSSC+)
+        # weighted tracking errors e(k+i) = C x(k+i) - r(k+i), r = y~ + delta, i = 1..N (PSSC+)
         Rd = np.zeros((nU, nd))
         for i in range(N):
             r = slice(i * m, (i + 1) * m)
@@ -203,15 +283,29 @@ class PSSC:
             for i in range(1, N + 1):
                 r = slice((i - 1) * m, i * m)
                 Tz[r, :nU] = C @ Gam[i * n:(i + 1) * n]
+                Tz[r, iy] = -np.eye(m)
                 Tp[r, :n] = C @ Phi[i * n:(i + 1) * n]
-                Tp[r, n:] = -np.eye(m)
                 if i < N:
                     Td[r, i * m:(i + 1) * m] = -np.eye(m)
             Rz = np.vstack([Rz, Wtb[:, None] * Tz])
             Rp = np.vstack([Rp, Wtb[:, None] * Tp])
             Rd = np.vstack([Rd, Wtb[:, None] * Td])
-        self.Rz, self.Rp, self.Rd = Rz, Rp, Rd
+        # and, if any move weight > 0, the weighted input moves u(k+i) - u(k+i-1), i = 0..N-1, with
+        # u(k-1) = the last command (``add_last_input``): rows Dz z + Du u(k-1) (PSSC+)
+        Ru = np.zeros((Rz.shape[0], m))
+        if np.any(Wm > 0):
+            Wmb = np.tile(Wm, N)[:, None]
+            Dz = np.zeros((nU, nz))
+            Dz[:, :nU] = np.eye(nU) - np.eye(nU, k=-m)
+            Du = np.zeros((nU, m))
+            Du[:m] = -np.eye(m)
+            Rz = np.vstack([Rz, Wmb * Dz])
+            Rp = np.vstack([Rp, np.zeros((nU, npar))])
+            Rd = np.vstack([Rd, np.zeros((nU, nd))])
+            Ru = np.vstack([Ru, Wmb * Du])
+        self.Rz, self.Rp, self.Rd, self.Ru = Rz, Rp, Rd, Ru
         self.n_cost_rows = Rz.shape[0]
+        self.uses_last_input = bool(np.any(Wm > 0))
 
         # ---------------------------------------------------------- constraints
         # general rows (two-sided bl <= Ag z <= bu), each bound affine in p: Mb p + cb
@@ -281,22 +375,23 @@ class PSSC:
         D = np.zeros(nz)
         D[iy] = 1.0
         D[it] = 1.0
-        tracking = Rz.shape[0] > nU
+        extra = Rz.shape[0] > nU          # tracking and move rows (PSSC+)
         if objective == "qp":
             H = 2.0 * (WE.T @ WE) + 2.0 * self.reg * np.diag(D)
-            if tracking:
+            if extra:
                 H += 2.0 * (Rz[nU:].T @ Rz[nU:])
             H = 0.5 * (H + H.T)
             # f = 2 Rz' (Rp p + Rd delta) + [0; -2 reg y_d; c]
             Mf = np.zeros((nz, npar))
             Mf[:, :n] = 2.0 * WE.T @ WPx
             Mf[iy, n:] = -2.0 * self.reg * np.eye(m)
-            if tracking:
+            if extra:
                 Mf += 2.0 * Rz[nU:].T @ Rp[nU:]
             cf = np.zeros(nz)
             cf[it] = c
             self.H = H
             Md = 2.0 * Rz.T @ Rd          # f's preview part
+            Mu = 2.0 * Rz.T @ Ru          # f's part in u(k-1)
             Ms, ns = np.zeros((0, npar)), 0
         else:
             Mf = np.zeros((nz + 1, npar))
@@ -305,7 +400,7 @@ class PSSC:
             cf[it] = c
             cf[nz] = 1.0  # tau
             self.H = None
-            Md = None
+            Md = Mu = None
             Ms, ns = Rp, Rp.shape[0]     # the cone's affine part Rp p (+ Rd delta)
 
         # One affine map for all per-cycle vectors: v = Mall p + call = [f; bu_full; bl_full]
@@ -329,11 +424,13 @@ class PSSC:
         self._call = call
         # preview: the vectors' delta part (f for the QP, the cone offset for the SOCP)
         self._Md = np.ascontiguousarray(Md if Md is not None else Rd)
+        self._Mu = np.ascontiguousarray(Mu if Mu is not None else Ru)   # ... and their u(k-1) part
         self._p = np.zeros(npar)
         self._nf, self._nb, self._ns = nf, nb, ns
         self._v = np.zeros(nv)
         self.bind_vectors(self._v)
         self._z_prev: np.ndarray | None = None
+        self._Y_rows = self._Y_vertices = None   # admissible steady outputs (admissible_target)
         self._setup_solver()
 
     # ------------------------------------------------------------------ solvers
@@ -403,6 +500,12 @@ class PSSC:
         ``delta`` leaves the vectors bit for bit as without preview."""
         self._dv += self._Md @ delta
 
+    def add_last_input(self, u_prev) -> None:
+        """Add the input-move part to the per-cycle vectors in place: ``u_prev`` = u(k-1), the command
+        applied before u(k) (deviation; the last one returned).  Needed only if ``uses_last_input``
+        (a move weight > 0); the vectors are otherwise independent of it."""
+        self._dv += self._Mu @ u_prev
+
     def _build_clarabel(self) -> None:
         sp, clarabel = self._sp, self._clarabel
         nz, nU, m = self.nz, self.nU, self.m
@@ -415,7 +518,7 @@ class PSSC:
         IU = np.hstack([np.eye(nU), np.zeros((nU, nzt - nU))])
         Agt = np.hstack([self.Ag, np.zeros((self.Ag.shape[0], 1))])
         A_lin = np.vstack([IU, -IU, Agt[self._up_idx], -Agt[self._lo_idx]])
-        # SOC: s = b - A z = [tau; R] with R = Rz z + Rp p + Rd delta (W Xi and the tracking rows)
+        # SOC: s = b - A z = [tau; R] with R = Rz z + Rp p + Rd delta + Ru u(k-1) (W Xi, tracking, move rows)
         nr = self.n_cost_rows
         A_soc = np.zeros((1 + nr, nzt))
         A_soc[0, nz] = -1.0
@@ -446,11 +549,14 @@ class PSSC:
         return self._f.copy(), b
 
     # ------------------------------------------------------------------ solve
-    def solve(self, x, y_d, delta=None) -> PSSCResult:
+    def solve(self, x, y_d, delta=None, u_prev=None) -> PSSCResult:
         """Solve Eq. 20 for the state estimate ``x`` and the target ``y_d`` = y_d(k+N) (deviation), with
-        the previewed targets ``y_d(k+i) = y_d + delta[i]`` (i = 0..N-1; None: constant targets)."""
+        the previewed targets ``y_d(k+i) = y_d + delta[i]`` (i = 0..N-1; None: constant targets) and the
+        last command ``u_prev`` = u(k-1) (deviation; used with a move weight, None: the operating point)."""
         t0 = time.perf_counter()
         self._vectors(x, y_d, delta)
+        if self.uses_last_input and u_prev is not None:
+            self.add_last_input(u_prev)
         z, status, msg, obj = self.solve_vectors(x)
         dt = time.perf_counter() - t0
         if z is None:
@@ -554,6 +660,66 @@ class PSSC:
             ef = self._daqp.update(sense=np.zeros(self._nb, dtype=np.intc))
             if ef is not None and ef < 0:
                 raise RuntimeError(f"DAQP update (cold start) failed (exitflag {ef})")
+
+    # ------------------------------------------------------------------ admissible targets
+    def admissible_target(self, y_d) -> np.ndarray:
+        """The admissible steady output closest to ``y_d`` (deviation) in ``c``-weighted L1: ``y_d``
+        itself if ``[Mx y_d; y_d]`` is in T, else the minimiser of ``c'|y - y_d|`` over the polygon
+        Y = {y : [Mx y; y] in T} (m = 2), the L1 analogue of the offset cost's choice of y~.
+
+        Exact and cheap: the optimum of a weighted L1 distance over a convex polygon lies at a vertex
+        or where an edge crosses the horizontal or vertical line through ``y_d``; all those candidates
+        are compared.  The polygon's vertices are computed once (first call)."""
+        y = np.asarray(y_d, float)
+        if self._Y_rows is None:
+            self._admissible_polygon()
+        F, f = self._Y_rows
+        if np.all(F @ y <= f + 1e-9):
+            return y
+        V = self._Y_vertices
+        if V is None:                     # no polygon (m != 2 or an empty set): leave the target
+            return y
+        W, invW = self._Y_edges           # edges V[i] -> V[i+1] and 1/their components (nan if 0)
+        cands = [V]
+        for ax in range(2):               # edge points with coordinate ax equal to y[ax]
+            s = (y[ax] - V[:, ax]) * invW[:, ax]
+            ok = (s >= 0.0) & (s <= 1.0)  # False for nan
+            cands.append(V[ok] + s[ok, None] * W[ok])
+        C = np.vstack(cands)
+        cost = np.abs(C - y) @ self.offset_weight
+        return C[int(np.argmin(cost))].copy()
+
+    def _admissible_polygon(self) -> None:
+        """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""
+        n = self.n
+        F = self.T.F[:, :n] @ self.design.Mx + self.T.F[:, n:]
+        f = self.T.f
+        self._Y_rows = (F, f)
+        self._Y_vertices = None
+        if self.m != 2:
+            return
+        try:
+            from scipy.optimize import linprog
+            from scipy.spatial import HalfspaceIntersection
+            # Chebyshev centre: max r s.t. F y + r ||F_i|| <= f
+            norms = np.linalg.norm(F, axis=1)
+            res = linprog(np.r_[0.0, 0.0, -1.0], A_ub=np.hstack([F, norms[:, None]]), b_ub=f,
+                          bounds=[(None, None), (None, None), (0, None)], method="highs")
+            if res.status != 0 or res.x[2] <= 1e-9:
+                return
+            hs = HalfspaceIntersection(np.hstack([F, -f[:, None]]), res.x[:2])
+            V = hs.intersections
+            ang = np.arctan2(V[:, 1] - res.x[1], V[:, 0] - res.x[0])
+            V = V[np.argsort(ang)]
+            keep = np.r_[True, np.linalg.norm(np.diff(V, axis=0), axis=1) > 1e-9]
+            V = V[keep]
+            W = np.roll(V, -1, axis=0) - V
+            invW = np.full_like(W, np.nan)
+            nz_ = np.abs(W) > 1e-12
+            invW[nz_] = 1.0 / W[nz_]
+            self._Y_vertices, self._Y_edges = V, (W, invW)
+        except Exception:                 # scipy's qhull failing leaves the targets as they are
+            self._Y_vertices = None
 
     # ------------------------------------------------------------------ helpers
     def predict(self, x, U) -> np.ndarray:

@@ -69,8 +69,9 @@ def _plant():
 
 
 def build_fault_fmu(out_dir, fault: str = "none", cycle: int = 30, *, role: str = "controller",
-                    name: str | None = None) -> Path:
-    """Build ``out_dir/<name>.fmu`` (default name FaultController / FaultPlant) faulting as ``fault`` at ``cycle``."""
+                    name: str | None = None, fmi_version: str = "2.0") -> Path:
+    """Build ``out_dir/<name>.fmu`` (default name FaultController / FaultPlant; FMI 2.0 or 3.0)
+    faulting as ``fault`` at ``cycle``."""
     if fault not in FAULTS:
         raise ValueError(f"fault {fault!r}: one of {', '.join(FAULTS)}")
     variables, update, first_output = {"controller": _controller, "plant": _plant}[role]()
@@ -80,4 +81,4 @@ def build_fault_fmu(out_dir, fault: str = "none", cycle: int = 30, *, role: str 
     defines = (f"enum {{ FAULT = {n - 2}, FAULT_CYCLE = {n - 1}, COUNT = {n}, FIRST_OUTPUT = {first_output} }};")
     step = defines + (_STEP % {"update": update})
     return build_fmu(Path(out_dir), name or f"Fault{role.capitalize()}", variables, init=update, step=step,
-                     extra_slots=1, units=UNITS)
+                     extra_slots=1, units=UNITS, fmi_version=fmi_version)

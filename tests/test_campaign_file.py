@@ -85,8 +85,21 @@ def test_stats_and_paired_differences():
     st = campaign.stats([1.0, 2.0, 3.0, 4.0, float("nan")])
     assert st["n"] == 4 and st["mean"] == 2.5 and st["p50"] == 2.5
     assert abs(st["std"] - 1.2909944487358056) < 1e-12 and abs(st["p5"] - 1.15) < 1e-12
-    rows = [{"status": "ok", "scenario": "s", "point": "", "controller": c, "seed": seed, "CA50_rms": v}
+    rows = [{"status": "completed", "scenario": "s", "point": "", "controller": c, "seed": seed, "CA50_rms": v}
             for c, seed, v in [("PSSC", 1, 1.0), ("DSMC", 1, 1.5), ("PSSC", 2, 2.0), ("DSMC", 2, 1.0),
                                ("PSSC", 3, 9.0)]]  # seed 3 has no DSMC partner
     d = campaign.paired(rows, "PSSC", "DSMC", "s", "", "CA50_rms")
     assert d == [-0.5, 1.0] and campaign.tally(d + [1e-14]) == "1/1/1"
+
+
+def test_unknown_parameter_is_refused_before_any_job_runs(tmp_path, built, capsys):
+    from cosim.cli import main
+
+    fmus = built("RCCIEngine").parent
+    built("DSMC")
+    p = _write(tmp_path, 'scenarios = ["fig2"]\ncontrollers = ["DSMC"]\nseeds = [1, 2]\n'
+                         '[grid]\n"controller.horizon" = [3, 5]\n')
+    assert main(["campaign", str(p), "--out", str(tmp_path / "out"), "--fmus", str(fmus)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "horizon" in err[0] and not (tmp_path / "out" / "runs").exists(), err
+    assert main(["campaign", str(p), "--fmus", str(fmus), "--step-timeout", "-1"]) == 2
