@@ -181,3 +181,35 @@ def test_zero_dynamics_between_1_and_2_are_unstable():
     assert str(err.value) == ("A + B K is not stable (spectral radius 1.5): the model is not minimum phase, "
                               "the DSMC/PSSC terminal law would be unstable")
     assert SlidingDesign(A, B, C, [-0.5], require_stable_zero_dynamics=False).rho_cl == pytest.approx(1.5)
+
+
+def test_dsmc_control_is_eq_7_clipped_in_absolute_units(model):
+    """DSMC built from the model alone (its own SlidingDesign): control(x, y_d, y_d_next) is Eq. 7 in
+    absolute units, clipped to [u_min, u_max] with the saturation flag; the per-cycle vector and the
+    preview term (GB)^-1 beta (H(k) - H(k+1)) agree with it; bounds are validated."""
+    from fmu_controller.dsmc import DSMC
+
+    beta = [-0.5, -0.3]
+    d = DSMC(model, beta, [0.0, 0.0], [100.0, 100.0])
+    ref = SlidingDesign(model.A, model.B, model.C, beta)
+    assert d.model is model and np.allclose(d.design.K, ref.K)
+    x = model.x0 + np.array([0.5, 10.0, -30.0, 5.0])
+    yd, yn = model.y0 + [1.0, 20.0], model.y0 + [2.0, -10.0]
+    u, sat = d.control(x, yd, yn)
+    np.testing.assert_allclose(u, model.u0 + ref.u_eq(x - model.x0, yd - model.y0, yn - model.y0), atol=1e-12)
+    assert not sat
+    np.testing.assert_allclose(d.control(x, yd)[0], model.u0 + ref.u_eq(x - model.x0, yd - model.y0), atol=1e-12)
+    v = np.zeros(2)
+    d.bind_vectors(v)
+    d._vectors(x - model.x0, yn - model.y0, delta=(yd - model.y0) - (yn - model.y0))
+    np.testing.assert_allclose(v, u - model.u0, atol=1e-12)       # the bound buffer holds the command
+    # bounds that cut the command: the first input above its max, the second below its min
+    tight = DSMC(model, beta, [u[0] - 2.0, u[1] + 1.0], [u[0] - 1.0, u[1] + 2.0])
+    uc, sat = tight.control(x, yd, yn)
+    np.testing.assert_allclose(uc, [u[0] - 1.0, u[1] + 1.0])
+    assert sat
+    with pytest.raises(ValueError, match=r"^DSMC input bounds must be finite"):
+        DSMC(model, beta, [0.0, -np.inf], [1.0, 1.0])
+    with pytest.raises(ValueError, match=r"^DSMC: u_min > u_max"):
+        DSMC(model, beta, [2.0, 0.0], [1.0, 1.0])
+    DSMC(model, beta, [1.0, 1.0], [1.0, 1.0])                      # equal bounds: a fixed command
