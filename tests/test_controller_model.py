@@ -162,9 +162,9 @@ def test_design_refuses_non_square_io_and_an_ill_conditioned_CB(model):
     with pytest.raises(ValueError, match=r"as many outputs as inputs: C has shape \(1, 4\), expected \(2, 4\)"):
         SlidingDesign(model.A, model.B, model.C[:1], [-0.5])
     B = model.B.copy()
-    B[0] *= 1e-14    # CB finite but cond ~1e14 > 1e12: numerically relative degree > 1 in CA50
+    B[0] *= 1e-14    # CB finite but cond ~2e16 > 1e12: numerically relative degree > 1 in CA50
     assert np.isfinite(np.linalg.cond(model.C @ B)) and np.linalg.cond(model.C @ B) > 1e12
-    with pytest.raises(ValueError, match="relative degree one required: G B = C B is singular"):
+    with pytest.raises(ValueError, match=r"^relative degree one required: G B = C B is singular \(cond = "):
         SlidingDesign(model.A, B, model.C, [-0.5, -0.5])
     # the threshold itself: cond(CB) = 1e12 exactly is accepted, 1e12 + 0.5 is not
     A = 0.5 * np.eye(2)
@@ -176,6 +176,40 @@ def test_design_refuses_non_square_io_and_an_ill_conditioned_CB(model):
 def test_zero_dynamics_between_1_and_2_are_unstable():
     """A transmission zero at 1.5 (spectral radius of A + BK = 1.5): not minimum phase."""
     A, B, C = np.array([[0.5, 0.0], [0.0, 0.2]]), np.array([[1.0], [1.0]]), np.array([[1.0, -1.3]])
-    with pytest.raises(ValueError, match=r"not stable \(spectral radius 1.5\)"):
+    with pytest.raises(ValueError) as err:
         SlidingDesign(A, B, C, [-0.5])
+    assert str(err.value) == ("A + B K is not stable (spectral radius 1.5): the model is not minimum phase, "
+                              "the DSMC/PSSC terminal law would be unstable")
     assert SlidingDesign(A, B, C, [-0.5], require_stable_zero_dynamics=False).rho_cl == pytest.approx(1.5)
+
+
+def test_dsmc_control_is_eq_7_clipped_in_absolute_units(model):
+    """DSMC built from the model alone (its own SlidingDesign): control(x, y_d, y_d_next) is Eq. 7 in
+    absolute units, clipped to [u_min, u_max] with the saturation flag; the per-cycle vector and the
+    preview term (GB)^-1 beta (H(k) - H(k+1)) agree with it; bounds are validated."""
+    from fmu_controller.dsmc import DSMC
+
+    beta = [-0.5, -0.3]
+    d = DSMC(model, beta, [0.0, 0.0], [100.0, 100.0])
+    ref = SlidingDesign(model.A, model.B, model.C, beta)
+    assert d.model is model and np.allclose(d.design.K, ref.K)
+    x = model.x0 + np.array([0.5, 10.0, -30.0, 5.0])
+    yd, yn = model.y0 + [1.0, 20.0], model.y0 + [2.0, -10.0]
+    u, sat = d.control(x, yd, yn)
+    np.testing.assert_allclose(u, model.u0 + ref.u_eq(x - model.x0, yd - model.y0, yn - model.y0), atol=1e-12)
+    assert not sat
+    np.testing.assert_allclose(d.control(x, yd)[0], model.u0 + ref.u_eq(x - model.x0, yd - model.y0), atol=1e-12)
+    v = np.zeros(2)
+    d.bind_vectors(v)
+    d._vectors(x - model.x0, yn - model.y0, delta=(yd - model.y0) - (yn - model.y0))
+    np.testing.assert_allclose(v, u - model.u0, atol=1e-12)       # the bound buffer holds the command
+    # bounds that cut the command: the first input above its max, the second below its min
+    tight = DSMC(model, beta, [u[0] - 2.0, u[1] + 1.0], [u[0] - 1.0, u[1] + 2.0])
+    uc, sat = tight.control(x, yd, yn)
+    np.testing.assert_allclose(uc, [u[0] - 1.0, u[1] + 1.0])
+    assert sat
+    with pytest.raises(ValueError, match=r"^DSMC input bounds must be finite"):
+        DSMC(model, beta, [0.0, -np.inf], [1.0, 1.0])
+    with pytest.raises(ValueError, match=r"^DSMC: u_min > u_max"):
+        DSMC(model, beta, [2.0, 0.0], [1.0, 1.0])
+    DSMC(model, beta, [1.0, 1.0], [1.0, 1.0])                      # equal bounds: a fixed command
