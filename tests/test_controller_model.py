@@ -199,10 +199,20 @@ def test_dsmc_control_is_eq_7_clipped_in_absolute_units(model):
     np.testing.assert_allclose(u, model.u0 + ref.u_eq(x - model.x0, yd - model.y0, yn - model.y0), atol=1e-12)
     assert not sat
     np.testing.assert_allclose(d.control(x, yd)[0], model.u0 + ref.u_eq(x - model.x0, yd - model.y0), atol=1e-12)
-    v = np.zeros(2)
-    d.bind_vectors(v)
+    assert d.nd == model.m                                          # preview length: one H(k) per output
     d._vectors(x - model.x0, yn - model.y0, delta=(yd - model.y0) - (yn - model.y0))
-    np.testing.assert_allclose(v, u - model.u0, atol=1e-12)       # the bound buffer holds the command
+    v = np.full(2, np.nan)
+    d.bind_vectors(v)                                               # binding copies the current vector
+    np.testing.assert_allclose(v, u - model.u0, atol=1e-12)
+    v[:] = 0.0
+    d._vectors(x - model.x0, yn - model.y0, delta=(yd - model.y0) - (yn - model.y0))
+    np.testing.assert_allclose(v, u - model.u0, atol=1e-12)       # and later vectors go into it
+    # bounds given as (1, m) rows are read as vectors; a design passed in is used as is
+    u_row, _ = DSMC(model, beta, [[0.0, 0.0]], [[100.0, 100.0]]).control(x, yd, yn)
+    assert u_row.shape == (2,)
+    other = SlidingDesign(model.A, model.B, model.C, [-0.1, -0.1])
+    np.testing.assert_allclose(DSMC(model, beta, [0.0, 0.0], [100.0, 100.0], design=other).control(x, yd)[0],
+                               model.u0 + other.u_eq(x - model.x0, yd - model.y0), atol=1e-12)
     # bounds that cut the command: the first input above its max, the second below its min
     tight = DSMC(model, beta, [u[0] - 2.0, u[1] + 1.0], [u[0] - 1.0, u[1] + 2.0])
     uc, sat = tight.control(x, yd, yn)
