@@ -76,6 +76,9 @@ def controller_fmu(value: Optional[str] = None, fmus: Optional[Path] = None) -> 
     built if missing."""
     if value is None or value in OUR_CONTROLLERS:
         return ensure_fmus([value or "PSSC"], Path(fmus or DEFAULT_OUT))[0]
+    if not Path(value).exists() and Path(value).suffix.lower() != ".fmu":  # a misspelt name, say "PSSc"
+        raise OSError(f"{value}: no such file; a controller is an FMU path or one of ours: "
+                      f"{', '.join(OUR_CONTROLLERS)}")
     return Path(value)
 
 

@@ -67,6 +67,7 @@ def test_plot_refuses_what_is_not_a_result_csv_with_exit_2(tmp_path, capsys, con
     (["plot", str(PSSC_CSV), "--labels", "a", "b"], "2 label(s) for 1 CSV"),
     (["run", "nosuch_scenario"], "nosuch_scenario"),
     (["run", "--set", "cv_CA50=2"], "expected plant.NAME=VALUE"),
+    (["run", "--controller", "PSSc"], "PSSc: no such file; a controller is an FMU path or one of ours: PSSC, DSMC, PSSC+"),
     (["demo", "--plant", "/no/such.fmu"], "no such file"),
     (["validate", "/no/such.fmu"], "no such file"),
     (["export-ssp", "nosuch_scenario"], "nosuch_scenario"),
