@@ -992,7 +992,8 @@ def replay(fmu, sequence_file, timeout: float = 30.0, stream=None, log_path=None
     """
     stream = stream or sys.stdout
     try:
-        calls = json.loads(Path(sequence_file).read_text())["calls"]
+        data = json.loads(Path(sequence_file).read_text())
+        calls = data["calls"]
         if not isinstance(calls, list):
             raise TypeError
     except (ValueError, KeyError, TypeError):  # JSONDecodeError and UnicodeDecodeError are ValueErrors
