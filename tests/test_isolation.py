@@ -127,15 +127,22 @@ def test_ctrl_c_keeps_every_row_and_exits_130(fault_fmus, plant_fmu, tmp_path):
     assert meta["status"] == "interrupted" and f"results up to cycle {n} kept" in err
 
 
-@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="finds the worker through /proc")
-def test_a_worker_ends_when_the_cli_is_killed_even_inside_a_hung_call(fault_fmus, plant_fmu, tmp_path):
-    """kill -9 of the CLI (or of a campaign) must not leave its worker writing into the job's folder."""
+def _run_into_the_hung_call(fault_fmus, plant_fmu, tmp_path):
+    """``rcci-cosim run`` with the hanging controller and no step timeout, once it has written the rows
+    before the hung cycle (the worker is then inside, or about to enter, the hung fmi2DoStep)."""
     p = cli("run", "fig2", "--plant", plant_fmu, "--controller", fault_fmus["hang"], "--out", tmp_path,
             "--step-timeout", 0)
     csv = tmp_path / "FaultController.csv"
     deadline = time.monotonic() + 60
     while not (csv.is_file() and rows(csv) == FAULT_CYCLE - 1) and time.monotonic() < deadline:
         time.sleep(0.1)
+    return p
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="finds the worker through /proc")
+def test_a_worker_ends_when_the_cli_is_killed_even_inside_a_hung_call(fault_fmus, plant_fmu, tmp_path):
+    """kill -9 of the CLI (or of a campaign) must not leave its worker writing into the job's folder."""
+    p = _run_into_the_hung_call(fault_fmus, plant_fmu, tmp_path)
     workers = _children(p.pid)
     assert workers, "the run's worker process was not found"
     p.kill()
@@ -149,19 +156,14 @@ def test_a_worker_ends_when_the_cli_is_killed_even_inside_a_hung_call(fault_fmus
 
 
 def test_ctrl_c_during_a_hung_call_without_timeout_still_exits_130(fault_fmus, plant_fmu, tmp_path):
-    p = cli("run", "fig2", "--plant", plant_fmu, "--controller", fault_fmus["hang"], "--out", tmp_path,
-            "--step-timeout", 0)
-    csv = tmp_path / "FaultController.csv"
-    deadline = time.monotonic() + 60
-    while not (csv.is_file() and rows(csv) == FAULT_CYCLE - 1) and time.monotonic() < deadline:
-        time.sleep(0.1)
+    p = _run_into_the_hung_call(fault_fmus, plant_fmu, tmp_path)
     time.sleep(0.5)  # inside the hung doStep now
     p.send_signal(signal.SIGINT)
     start = time.monotonic()
     _, err = p.communicate(timeout=30)
     assert p.returncode == 130, err
     assert time.monotonic() - start < 15
-    assert rows(csv) == FAULT_CYCLE - 1
+    assert rows(tmp_path / "FaultController.csv") == FAULT_CYCLE - 1
     meta = json.loads((tmp_path / "FaultController.json").read_text())
     assert meta["status"] == "interrupted" and meta["cycles_done"] == FAULT_CYCLE - 1
 
