@@ -65,6 +65,8 @@ def _read_run(path):
     if "cycle" not in names or not any(panel[0] in names for panel in PAPER_PANELS):
         raise ValueError(f"{path}: not a result CSV: it needs a cycle column and one of "
                          f"{', '.join(p[0] for p in PAPER_PANELS)} (it has {', '.join(names) or 'no columns'})")
+    if len(data) == 0:
+        raise ValueError(f"{path}: a result CSV without rows (its run stopped before the first cycle): nothing to plot")
     return data
 
 

@@ -51,8 +51,9 @@ def test_plot_default_output_paths(tmp_path):
 @pytest.mark.parametrize("content, text", [
     ("", "not a result CSV"),
     ('"a","b"\n1,2\n', "not a result CSV"),
+    ('"time","cycle","CA50","IMEP","SOI","FQ"\n', "without rows"),
     (None, "no such file"),
-], ids=["empty", "other-columns", "missing"])
+], ids=["empty", "other-columns", "header-only", "missing"])
 def test_plot_refuses_what_is_not_a_result_csv_with_exit_2(tmp_path, capsys, content, text):
     csv = tmp_path / "x.csv"
     if content is not None:
