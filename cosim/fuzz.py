@@ -934,6 +934,9 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
                 write_summary(report, out_dir / "fuzz.json")
     except KeyboardInterrupt:
         report.interrupted = True
+        # Ctrl-C may land between counting a sequence in its class and in ``done``: the sequences that
+        # ran are the ones counted per class, so the summary's counts always add up
+        report.done = sum(st.sequences for st in report.stats.values())
         if child is not None:
             child.kill()
             child = None
