@@ -108,8 +108,9 @@ def model_description(fmi_version: str, name: str, variables: Sequence[Var], gui
     for bar) or None, written as ``<UnitDefinitions>``; without it units stay undefined (which fmpy's
     validation reports, as for many vendor FMUs)."""
     outputs = [i for i, v in enumerate(variables) if v.causality == "output"]
+    fmi2 = fmi_version == "2.0"
     lines = ['<?xml version="1.0" encoding="UTF-8"?>']
-    if fmi_version == "2.0":
+    if fmi2:
         lines.append(f'<fmiModelDescription fmiVersion="2.0" modelName="{name}" guid="{guid}" '
                      'generationTool="rcci-cosim tests/cfmu.py" variableNamingConvention="flat" '
                      'numberOfEventIndicators="0">')
@@ -117,42 +118,31 @@ def model_description(fmi_version: str, name: str, variables: Sequence[Var], gui
         if sources:
             lines.append(f'    <SourceFiles><File name="{sources}"/></SourceFiles>')
         lines.append('  </CoSimulation>')
-        lines += _unit_definitions(units)
-        lines.append(f'  <DefaultExperiment startTime="0" stopTime="{100 * step_size!r}" stepSize="{step_size!r}"/>')
-        lines.append('  <ModelVariables>')
-        for vr, v in enumerate(variables):
-            initial = ' initial="exact"' if v.causality in ("output", "local") else ""
-            unit = f' unit={quoteattr(v.unit)}' if v.unit and v.type == "Real" else ""
-            lines.append(f'    <ScalarVariable name={quoteattr(v.name)} valueReference="{vr}" '
-                         f'causality="{v.causality}" variability="{_variability(v)}"{initial}>'
-                         f'<{v.type} start="{_literal(v)}"{unit}/></ScalarVariable>')
-        lines.append('  </ModelVariables>')
-        lines.append('  <ModelStructure>')
-        if outputs:
-            lines.append('    <Outputs>' + "".join(f'<Unknown index="{i + 1}" dependencies=""/>' for i in outputs)
-                         + '</Outputs>')
-        lines.append('  </ModelStructure>')
     else:
         lines.append(f'<fmiModelDescription fmiVersion="3.0" modelName="{name}" instantiationToken="{guid}" '
                      'generationTool="rcci-cosim tests/cfmu.py" variableNamingConvention="flat">')
         lines.append(f'  <CoSimulation modelIdentifier="{name}" canHandleVariableCommunicationStepSize="true"/>')
-        lines += _unit_definitions(units)
-        lines.append(f'  <DefaultExperiment startTime="0" stopTime="{100 * step_size!r}" stepSize="{step_size!r}"/>')
-        lines.append('  <ModelVariables>')
-        kinds = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
-        for vr, v in enumerate(variables):
-            initial = ' initial="exact"' if v.causality in ("output", "local") else ""
-            unit = f' unit={quoteattr(v.unit)}' if v.unit and v.type == "Real" else ""
-            lines.append(f'    <{kinds[v.type]} name={quoteattr(v.name)} valueReference="{vr + 1}" '
-                         f'causality="{v.causality}" variability="{_variability(v)}"{initial} '
-                         f'start="{_literal(v)}"{unit}/>')
+    lines += _unit_definitions(units)
+    lines.append(f'  <DefaultExperiment startTime="0" stopTime="{100 * step_size!r}" stepSize="{step_size!r}"/>')
+    lines.append('  <ModelVariables>')
+    kinds = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
+    for vr, v in enumerate(variables):
+        attrs = (f'name={quoteattr(v.name)} valueReference="{vr if fmi2 else vr + 1}" causality="{v.causality}" '
+                 f'variability="{_variability(v)}"' + (' initial="exact"' if v.causality in ("output", "local") else ""))
+        value = f'start="{_literal(v)}"' + (f' unit={quoteattr(v.unit)}' if v.unit and v.type == "Real" else "")
+        lines.append(f'    <ScalarVariable {attrs}><{v.type} {value}/></ScalarVariable>' if fmi2
+                     else f'    <{kinds[v.type]} {attrs} {value}/>')
+    if not fmi2:
         lines.append(f'    <Float64 name="time" valueReference="{len(variables) + 1}" causality="independent" '
                      'variability="continuous"/>')
-        lines.append('  </ModelVariables>')
-        lines.append('  <ModelStructure>')
-        for i in outputs:
-            lines.append(f'    <Output valueReference="{i + 1}" dependencies=""/>')
-        lines.append('  </ModelStructure>')
+    lines.append('  </ModelVariables>')
+    lines.append('  <ModelStructure>')
+    if fmi2 and outputs:
+        lines.append('    <Outputs>' + "".join(f'<Unknown index="{i + 1}" dependencies=""/>' for i in outputs)
+                     + '</Outputs>')
+    elif not fmi2:
+        lines += [f'    <Output valueReference="{i + 1}" dependencies=""/>' for i in outputs]
+    lines.append('  </ModelStructure>')
     lines.append('</fmiModelDescription>')
     return "\n".join(lines) + "\n"
 
