@@ -198,6 +198,11 @@ class Status(IntFlag):
     INTERNAL_ERROR = 64
 
 
+def _index(names, name, default):
+    """Position of the variable ``name`` in ``names``, else ``default`` (positional models)."""
+    return names.index(name) if name in names else default
+
+
 def _pair(name, v):
     try:
         a = tuple(float(x) for x in v)
@@ -356,17 +361,13 @@ class CycleController:
         if p != m:
             raise ValueError(f"the controller needs as many outputs as inputs, model has {p} outputs, {m} inputs")
 
-        def idx(kind, name, default):
-            names = {"state": model.states, "input": model.inputs, "output": model.outputs}[kind]
-            return names.index(name) if name in names else default
-
-        self._iy_ca50 = idx("output", "CA50", 0)
-        self._iy_imep = idx("output", "IMEP", 1)
-        self._iu_soi = idx("input", "SOI", 0)
-        self._iu_fq = idx("input", "FQ", 1)
+        self._iy_ca50 = _index(model.outputs, "CA50", 0)
+        self._iy_imep = _index(model.outputs, "IMEP", 1)
+        self._iu_soi = _index(model.inputs, "SOI", 0)
+        self._iu_fq = _index(model.inputs, "FQ", 1)
         # physical estimates only from states named so (a black-box model has none: NaN outputs)
-        self._ix_t = idx("state", "T_soc", None)
-        self._ix_p = idx("state", "P_soc", None)
+        self._ix_t = _index(model.states, "T_soc", None)
+        self._ix_p = _index(model.states, "P_soc", None)
         if len({self._iy_ca50, self._iy_imep}) != 2 or len({self._iu_soi, self._iu_fq}) != 2:
             raise ValueError("model outputs must contain CA50 and IMEP, inputs SOI and FQ (or be positional)")
 
@@ -747,7 +748,7 @@ class CycleController:
             return self._output(u_dev, y_adm, status, msg, solve_time, t0)
         except Exception as exc:  # never crash: hold the last command
             status |= 64
-            msg += f"internal error {type(exc).__name__}: {exc}; command held"
+            msg += f"internal error {type(exc).__name__}: {exc}; command held; "
             u_dev = self._u_last
             try:
                 kf = self.kf
@@ -858,11 +859,11 @@ def operating_point_output(model: LinearModel, settings: ControllerSettings) -> 
     output as admissible reference and x0 as the estimate: the values
     ``CycleController(model, settings).initial_output()`` gives.
     """
-    u = dict(zip(model.inputs, model.u0))
-    y = dict(zip(model.outputs, model.y0))
-    x = {"T_soc": math.nan, "P_soc": math.nan, **dict(zip(model.states, model.x0))}
+    u, y, x = model.u0, model.y0, model.x0
+    it, ip = _index(model.states, "T_soc", None), _index(model.states, "P_soc", None)
     s = settings
-    return ControllerOutput(min(max(float(u["SOI"]), s.SOI_min), s.SOI_max),
-                            min(max(float(u["FQ"]), s.FQ_min), s.FQ_max),
-                            float(y["CA50"]), float(y["IMEP"]), float(x["T_soc"]), float(x["P_soc"]), 0, 0.0,
-                            "initial output, no step yet")
+    return ControllerOutput(min(max(float(u[_index(model.inputs, "SOI", 0)]), s.SOI_min), s.SOI_max),
+                            min(max(float(u[_index(model.inputs, "FQ", 1)]), s.FQ_min), s.FQ_max),
+                            float(y[_index(model.outputs, "CA50", 0)]), float(y[_index(model.outputs, "IMEP", 1)]),
+                            math.nan if it is None else float(x[it]), math.nan if ip is None else float(x[ip]), 0,
+                            0.0, "initial output, no step yet")
