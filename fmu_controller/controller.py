@@ -541,7 +541,9 @@ class CycleController:
         }
 
     def set_state(self, state: dict) -> None:
-        """Restore :meth:`get_state`'s result; ValueError (nothing changed) if it does not fit."""
+        """Restore :meth:`get_state`'s result; ValueError (nothing changed) if it does not fit or holds a
+        non-finite command, reference, plan or delay entry (the filter's own state may have diverged:
+        step() then resets it, status 32)."""
         n, m, na = self._n, self._m, self._na
         if state["law"] != self.settings.law or int(state["delay_cycles"]) != self._delay:
             raise ValueError(f"controller state of law {state['law']!r}, delay_cycles {state['delay_cycles']!r}; "
@@ -549,17 +551,24 @@ class CycleController:
         if list(state["sizes"]) != [n, m, na]:
             raise ValueError(f"controller state sizes {state['sizes']!r}, expected {[n, m, na]}")
 
+        def finite(name, a):    # the outputs stay finite only if what the law starts from is
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"controller state {name}: not finite, {a.tolist()}")
+            return a
+
         def vec(name, v, size):
             a = np.array(v, dtype=float)
             if a.shape != (size,):
                 raise ValueError(f"controller state {name}: shape {a.shape}, expected ({size},)")
-            return a
+            return finite(name, a)
 
         u_last = vec("u_last", state["u_last"], m)
         ref_last = vec("ref_last", state["ref_last"], self.model.p)
         plan = None if state["plan"] is None else np.array(state["plan"], dtype=float)
         if plan is not None and (plan.ndim != 2 or plan.shape[1] != m):
             raise ValueError(f"controller state plan: shape {plan.shape}, expected (N, {m})")
+        if plan is not None:
+            finite("plan", plan)
         y_adm = None if state["y_adm_dev"] is None else vec("y_adm_dev", state["y_adm_dev"], self.model.p)
         pending = state["pending"]
         if (pending is None) != (self._pending is None) or (pending is not None and len(pending) != self._delay - 1):
