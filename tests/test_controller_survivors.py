@@ -67,3 +67,54 @@ def test_a_state_with_integer_entries_is_restored_as_floats():
     o = d.step(7.0, 560.0, 8.5, 600.5)
     assert (o.CA50_adm, o.IMEP_adm) == (8.5, 600.5)
     assert d.step(7.0, 560.0, math.nan, 600.5).CA50_adm == 8.5
+
+
+@pytest.mark.parametrize("new", [(9.0, 600.0), (8.0, 650.0)], ids=["CA50-step", "IMEP-step"])
+def test_a_step_of_one_target_alone_is_eq_7_with_the_old_target_as_H_k(new):
+    """With preview on, the DSMC's command at a step of CA50 (or IMEP) alone is Eq. 7 with H(k) = y_d(k),
+    the target before the step (_trajectory mutants: the constant-target shortcut taken at a step)."""
+    c, d = _dsmc(preview=1)
+    for _ in range(3):
+        c.step(7.5, 590.0, 8.0, 600.0, [8.0], [600.0])
+    o = c.step(7.8, 595.0, *new, [new[0]], [new[1]])
+    u = SYN.u0 + d.u_eq_dev(c.kf.x_post, np.array([8.0, 600.0]) - SYN.y0, np.array(new) - SYN.y0)
+    np.testing.assert_allclose([o.SOI, o.FQ], u, rtol=0, atol=1e-9)
+    flat = SYN.u0 + d.u_eq_dev(c.kf.x_post, np.array(new) - SYN.y0)
+    assert np.abs(u - flat).max() > 0.5
+
+
+def _dsmc(**kw):
+    from fmu_controller.dsmc import DSMC
+    c = CycleController(SYN, ControllerSettings(law="dsmc", **kw))
+    return c, DSMC(SYN, np.diag([-0.5, -0.5]), [20.0, 15.0], [60.0, 24.0])
+
+
+def test_a_shifted_plan_reports_the_admissible_reference_of_its_plan_at_the_commands_cycle():
+    """Preview on, the target ahead differs from the command's: the shifted previous plan reports the
+    admissible reference as the solve that made the plan did (y~ moved to the command's cycle), not y~
+    of cycle k+N (_fallback mutant: the shifted plan treated as a DSMC command)."""
+    c = CycleController(SYN, ControllerSettings(N=3, preview=2))
+    for _ in range(4):
+        ok = c.step(7.5, 590.0, 8.0, 600.0, [9.0, 9.0], [650.0, 650.0])
+    assert ok.status == 0 and (ok.CA50_adm, ok.IMEP_adm) == pytest.approx((8.0, 600.0), abs=1e-6)
+    c.kf.x_prior[:] = [0.0, 50000.0, 0.0, 0.0]
+    o = c.step(7.5, 590.0, 8.0, 600.0, [9.0, 9.0], [650.0, 650.0])
+    assert o.status == 4
+    assert (o.CA50_adm, o.IMEP_adm) == pytest.approx((ok.CA50_adm, ok.IMEP_adm), abs=1e-9)
+
+
+def test_the_dsmc_fallback_aims_at_the_last_admissible_reference_not_the_target():
+    """Target (6 CAD, 1100 kPa) is not admissible: after the plan runs out the fallback DSMC goes for
+    the PSSC's last y~, and reports it (_fallback mutant: always the target)."""
+    c = CycleController(SYN, ControllerSettings(N=2))
+    for _ in range(3):
+        first = c.step(7.0, 560.0, 6.0, 1100.0)
+    assert first.IMEP_adm < 1000.0
+    for _ in range(2):
+        c.kf.x_prior[:] = [0.0, 50000.0, 0.0, 0.0]
+        o = c.step(7.0, 560.0, 6.0, 1100.0)
+    assert o.status & 8
+    _, d = _dsmc()
+    u, _ = d.control(c.kf.x_post + SYN.x0, (first.CA50_adm, first.IMEP_adm))
+    np.testing.assert_allclose([o.SOI, o.FQ], u, atol=1e-9)
+    assert (o.CA50_adm, o.IMEP_adm) == pytest.approx((first.CA50_adm, first.IMEP_adm), abs=1e-12)
