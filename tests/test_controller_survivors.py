@@ -118,3 +118,16 @@ def test_the_dsmc_fallback_aims_at_the_last_admissible_reference_not_the_target(
     u, _ = d.control(c.kf.x_post + SYN.x0, (first.CA50_adm, first.IMEP_adm))
     np.testing.assert_allclose([o.SOI, o.FQ], u, atol=1e-9)
     assert (o.CA50_adm, o.IMEP_adm) == pytest.approx((first.CA50_adm, first.IMEP_adm), abs=1e-12)
+
+
+@pytest.mark.parametrize("ahead", [((9.0, 9.0), (600.0, 600.0)), ((8.0, 8.0), (650.0, 650.0))],
+                         ids=["CA50-ahead", "IMEP-ahead"])
+def test_a_previewed_step_of_one_target_alone_reaches_the_plan(ahead):
+    """Constant target now, a step of CA50 (or IMEP) alone previewed: the PSSC plan's later moves follow
+    the previewed targets (_trajectory mutants: the constant-target shortcut taken when the preview differs)."""
+    flat, prev = (CycleController(SYN, ControllerSettings(N=3, preview=2)) for _ in range(2))
+    for _ in range(3):
+        a = flat.step(7.5, 590.0, 8.0, 600.0, [8.0, 8.0], [600.0, 600.0])
+        b = prev.step(7.5, 590.0, 8.0, 600.0, *ahead)
+        assert np.abs(prev.plan[1:] - flat.plan[1:]).max() > 0.1
+        assert b.status == a.status == 0
