@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from fmu_controller.controller import ControllerSettings, CycleController, operating_point_output
+from fmu_controller.controller import ControllerSettings, CycleController, Status, operating_point_output
 
 from test_controller_cycle import SYN, model_from, vals
 
@@ -131,3 +131,30 @@ def test_a_previewed_step_of_one_target_alone_reaches_the_plan(ahead):
         b = prev.step(7.5, 590.0, 8.0, 600.0, *ahead)
         assert np.abs(prev.plan[1:] - flat.plan[1:]).max() > 0.1
         assert b.status == a.status == 0
+
+
+def test_a_rejected_preview_target_holds_the_one_before_with_status_2():
+    """NaN, implausible or non-numeric preview values are rejected one by one (status bit 2, their
+    indices in the message) and the target before them is held; a missing one is held silently;
+    values beyond ``preview`` and, for the DSMC, all previews are not looked at (_trajectory mutants)."""
+    s = ControllerSettings(N=4, preview=3)
+    c, held, short = (CycleController(SYN, s) for _ in range(3))
+    for _ in range(2):
+        o = c.step(7.5, 590.0, 8.0, 600.0, [9.0, math.nan, 10.0], [650.0, 650.0, 1e7])
+        h = held.step(7.5, 590.0, 8.0, 600.0, [9.0, 9.0, 9.0], [650.0, 650.0, 650.0])
+        assert o.status == Status.REF_REJECTED and h.status == 0
+        assert o.message == "preview target(s) [2, 3] rejected: previous target held"
+        assert vals(o)[:6] == vals(h)[:6]
+        np.testing.assert_array_equal(c.plan, held.plan)
+        s_ = short.step(7.5, 590.0, 8.0, 600.0, [9.0], [650.0])
+        assert s_.status == 0 and s_.message == "" and vals(s_) == vals(h)
+    o = c.step(7.5, 590.0, 8.0, 600.0, [9.0, "x", 9.0], [650.0, 650.0, 650.0])
+    assert o.status == Status.REF_REJECTED and o.message == "preview target(s) [2] rejected: previous target held"
+    o = c.step(math.nan, 590.0, math.nan, 600.0, [9.0, 9.0, 9.0], [650.0, math.inf, 650.0])
+    assert o.message == ("reference rejected (CA50_ref=nan, IMEP_ref=600.0): last valid held; preview target(s) "
+                         "[2] rejected: previous target held; measurement rejected (CA50=nan, IMEP=590.0): "
+                         "filter update skipped")
+    one = CycleController(SYN, ControllerSettings(N=4, preview=1))
+    assert one.step(7.5, 590.0, 8.0, 600.0, [9.0, math.nan], [650.0, math.nan]).status == 0
+    d = CycleController(SYN, ControllerSettings(law="dsmc", preview=3))
+    assert d.step(7.5, 590.0, 8.0, 600.0, [math.nan] * 3, [math.nan] * 3).status == 0
