@@ -158,3 +158,19 @@ def test_a_rejected_preview_target_holds_the_one_before_with_status_2():
     assert one.step(7.5, 590.0, 8.0, 600.0, [9.0, math.nan], [650.0, math.nan]).status == 0
     d = CycleController(SYN, ControllerSettings(law="dsmc", preview=3))
     assert d.step(7.5, 590.0, 8.0, 600.0, [math.nan] * 3, [math.nan] * 3).status == 0
+
+
+@pytest.mark.parametrize("law", ["pssc", "dsmc"])
+def test_solve_time_is_part_of_the_step_time(law):
+    """0 <= solve_time <= step_time on every path; 0 where nothing was solved (estimate reset, internal
+    error)."""
+    c = CycleController(SYN, ControllerSettings(law=law))
+    for step in [(7.0, 560.0, 8.0, 600.0), (math.nan, 560.0, 6.0, 1100.0), (7.0, 560.0, math.nan, 600.0)]:
+        o = c.step(*step)
+        assert 0.0 < o.solve_time <= o.step_time < 1.0, o
+    c.kf.x_prior[0] = math.nan
+    o = c.step(7.0, 560.0, 8.0, 600.0)
+    assert o.status == Status.ESTIMATE_RESET and o.solve_time == 0.0 and 0.0 < o.step_time < 1.0
+    c._fast, c.pssc, c.dsmc = False, None, None
+    o = c.step(7.0, 560.0, 8.0, 600.0)
+    assert o.status == Status.INTERNAL_ERROR and o.solve_time == 0.0 and 0.0 < o.step_time < 1.0
