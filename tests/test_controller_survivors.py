@@ -174,3 +174,15 @@ def test_solve_time_is_part_of_the_step_time(law):
     c._fast, c.pssc, c.dsmc = False, None, None
     o = c.step(7.0, 560.0, 8.0, 600.0)
     assert o.status == Status.INTERNAL_ERROR and o.solve_time == 0.0 and 0.0 < o.step_time < 1.0
+
+
+def test_a_restored_diverged_estimate_publishes_the_operating_point_estimate():
+    """The filter's restored posterior may have diverged (a state is restored as it was saved): the
+    published T_soc/P_soc estimates are then the operating point's, finite (_output mutants)."""
+    c = CycleController(SYN, ControllerSettings(law="dsmc"))
+    state = c.get_state()
+    for t, p in ((math.nan, 10.0), (5.0, math.inf)):
+        c.set_state({**state, "kf": {**state["kf"], "x_post": [0.0, t, p, 0.0]}})
+        o = c.initial_output()
+        assert (o.T_soc_est, o.P_soc_est) == (900.0 if t != t else 905.0, 2500.0 if p == math.inf else 2510.0)
+        assert (o.SOI, o.FQ, o.CA50_adm, o.IMEP_adm) == (40.0, 18.0, 7.0, 560.0)
