@@ -10,7 +10,7 @@ import pytest
 
 from fmu_controller.controller import ControllerSettings, CycleController, Status, operating_point_output
 
-from test_controller_cycle import SYN, model_from, vals
+from test_controller_cycle import SYN, independent_pssc, model_from, vals
 
 
 def test_operating_point_output_finds_the_variables_by_name():
@@ -186,3 +186,35 @@ def test_a_restored_diverged_estimate_publishes_the_operating_point_estimate():
         o = c.initial_output()
         assert (o.T_soc_est, o.P_soc_est) == (900.0 if t != t else 905.0, 2500.0 if p == math.inf else 2510.0)
         assert (o.SOI, o.FQ, o.CA50_adm, o.IMEP_adm) == (40.0, 18.0, 7.0, 560.0)
+
+
+@pytest.mark.parametrize("offset_free", [False, True])
+def test_the_previewed_law_is_the_pssc_solved_along_the_projected_trajectory(offset_free):
+    """Preview (pssc.py "Preview"): each target y_d(k) .. y_d(k+N) replaced by its admissible steady
+    output (model terms, prior disturbance estimate), the QP solved for x(k|k) towards y_d(k+N) with the
+    differences as delta, y~ reported at the command's cycle (+ d): as an independent PSSC does it."""
+    s = ControllerSettings(N=3, preview=2, offset_free=offset_free, move_weight_SOI=0.2, track_weight_IMEP=0.01)
+    c = CycleController(SYN, s)
+    ref = independent_pssc(SYN, s)
+    T = [(8.0, 600.0)] * 3 + [(9.0, 650.0)] * 2 + [(6.0, 1100.0)] * 3 + [(12.0, 300.0)] * 2 + [(8.0, 600.0)] * 6
+    x = np.zeros(4)
+    y_dk = None
+    seen_delta = 0
+    for k in range(len(T) - 3):
+        y = SYN.C @ x + SYN.y0 + [0.5, 10.0]
+        traj = np.array([T[k + 1] if y_dk is None else y_dk, T[k + 1], T[k + 2], T[k + 3]])
+        d_prior = c.kf.x_prior[4:].copy() if offset_free else np.zeros(2)
+        u_prev = c._u_last.copy()
+        o = c.step(*y, *T[k + 1], [T[k + 2][0], T[k + 3][0]], [T[k + 2][1], T[k + 3][1]])
+        adm = np.array([ref.admissible_target(t - SYN.y0 - d_prior) for t in traj])
+        delta = (adm[:3] - adm[3]).ravel()
+        d_post = c.kf.x_post[4:] if offset_free else np.zeros(2)
+        r = ref.solve(c.kf.x_post[:4], traj[3] - SYN.y0 - d_post, delta=delta if delta.any() else None,
+                      u_prev=u_prev)
+        assert r.ok and o.status == 0
+        np.testing.assert_allclose([o.SOI, o.FQ], r.u + SYN.u0, atol=1e-6)
+        np.testing.assert_allclose([o.CA50_adm, o.IMEP_adm], r.y_tilde + delta[2:4] + d_post + SYN.y0, atol=1e-6)
+        seen_delta += bool(delta.any())
+        y_dk = T[k + 1]
+        x = SYN.A @ x + SYN.B @ (np.array([o.SOI, o.FQ]) - SYN.u0)
+    assert seen_delta >= 6
