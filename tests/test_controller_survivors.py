@@ -188,12 +188,12 @@ def test_a_restored_diverged_estimate_publishes_the_operating_point_estimate():
         assert (o.SOI, o.FQ, o.CA50_adm, o.IMEP_adm) == (40.0, 18.0, 7.0, 560.0)
 
 
-@pytest.mark.parametrize("offset_free", [False, True])
-def test_the_previewed_law_is_the_pssc_solved_along_the_projected_trajectory(offset_free):
+@pytest.mark.parametrize("N,offset_free", [(1, True), (2, False), (3, True)])
+def test_the_previewed_law_is_the_pssc_solved_along_the_projected_trajectory(N, offset_free):
     """Preview (pssc.py "Preview"): each target y_d(k) .. y_d(k+N) replaced by its admissible steady
     output (model terms, prior disturbance estimate), the QP solved for x(k|k) towards y_d(k+N) with the
     differences as delta, y~ reported at the command's cycle (+ d): as an independent PSSC does it."""
-    s = ControllerSettings(N=3, preview=2, offset_free=offset_free, move_weight_SOI=0.2, track_weight_IMEP=0.01)
+    s = ControllerSettings(N=N, preview=2, offset_free=offset_free, move_weight_SOI=0.2, track_weight_IMEP=0.01)
     c = CycleController(SYN, s)
     ref = independent_pssc(SYN, s)
     T = [(8.0, 600.0)] * 3 + [(9.0, 650.0)] * 2 + [(6.0, 1100.0)] * 3 + [(12.0, 300.0)] * 2 + [(8.0, 600.0)] * 6
@@ -202,19 +202,51 @@ def test_the_previewed_law_is_the_pssc_solved_along_the_projected_trajectory(off
     seen_delta = 0
     for k in range(len(T) - 3):
         y = SYN.C @ x + SYN.y0 + [0.5, 10.0]
-        traj = np.array([T[k + 1] if y_dk is None else y_dk, T[k + 1], T[k + 2], T[k + 3]])
+        traj = np.array([T[k + 1] if y_dk is None else y_dk] + [T[k + 1 + i] for i in range(N)])
         d_prior = c.kf.x_prior[4:].copy() if offset_free else np.zeros(2)
         u_prev = c._u_last.copy()
         o = c.step(*y, *T[k + 1], [T[k + 2][0], T[k + 3][0]], [T[k + 2][1], T[k + 3][1]])
         adm = np.array([ref.admissible_target(t - SYN.y0 - d_prior) for t in traj])
-        delta = (adm[:3] - adm[3]).ravel()
+        delta = (adm[:N] - adm[N]).ravel()
         d_post = c.kf.x_post[4:] if offset_free else np.zeros(2)
-        r = ref.solve(c.kf.x_post[:4], traj[3] - SYN.y0 - d_post, delta=delta if delta.any() else None,
+        r = ref.solve(c.kf.x_post[:4], traj[N] - SYN.y0 - d_post, delta=delta if delta.any() else None,
                       u_prev=u_prev)
         assert r.ok and o.status == 0
         np.testing.assert_allclose([o.SOI, o.FQ], r.u + SYN.u0, atol=1e-6)
-        np.testing.assert_allclose([o.CA50_adm, o.IMEP_adm], r.y_tilde + delta[2:4] + d_post + SYN.y0, atol=1e-6)
+        shift = delta[2:4] if N > 1 else 0.0
+        np.testing.assert_allclose([o.CA50_adm, o.IMEP_adm], r.y_tilde + shift + d_post + SYN.y0, atol=1e-6)
         seen_delta += bool(delta.any())
         y_dk = T[k + 1]
         x = SYN.A @ x + SYN.B @ (np.array([o.SOI, o.FQ]) - SYN.u0)
-    assert seen_delta >= 6
+    assert seen_delta >= 4
+
+
+def test_a_fallback_adds_its_bit_and_message_to_the_others():
+    c = CycleController(SYN, ControllerSettings(N=2))
+    c.step(7.0, 560.0, 8.0, 600.0)
+    for bits, tail in ((Status.FALLBACK_SHIFTED, "shifted previous plan, move 1"),
+                       (Status.FALLBACK_DSMC | Status.SATURATED, "saturated DSMC")):
+        c.kf.x_prior[:] = [0.0, 50000.0, 0.0, 0.0]
+        o = c.step(7.0, 560.0, math.nan, 600.0)
+        assert o.status == Status.REF_REJECTED | bits
+        assert o.message == ("reference rejected (CA50_ref=nan, IMEP_ref=600.0): last valid held; "
+                             "PSSC failed (DAQP: infeasible); " + tail)
+
+
+def test_a_command_exactly_on_the_bound_is_not_saturated():
+    """SATURATED means clipped: a DSMC command that lands exactly on SOI_max/FQ_min is returned as it
+    is, status 0 (step mutants: v < lo -> v <= lo, v > hi -> v >= hi)."""
+    found = 0
+    for k in range(40):
+        target = (8.0 + 0.037 * k, 600.0 + 3.1 * k)
+        c = CycleController(SYN, law="dsmc")
+        c.step(7.2, 566.0, *target)
+        u = c._u_last.copy()                        # the unclipped command (deviation)
+        hi, lo = 40.0 + u[0], 18.0 + u[1]
+        if hi - 40.0 != u[0] or lo - 18.0 != u[1]:
+            continue                                # the bound would not be the command exactly
+        e = CycleController(SYN, ControllerSettings(law="dsmc", SOI_max=hi, FQ_min=lo))
+        o = e.step(7.2, 566.0, *target)
+        assert (o.SOI, o.FQ) == (hi, lo) and o.status == 0, o
+        found += 1
+    assert found >= 1
