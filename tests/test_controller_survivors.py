@@ -250,3 +250,22 @@ def test_a_command_exactly_on_the_bound_is_not_saturated():
         assert (o.SOI, o.FQ) == (hi, lo) and o.status == 0, o
         found += 1
     assert found >= 1
+
+
+def test_reg_and_solver_options_reach_the_solver():
+    """``reg`` is the QP's regularisation (a large one pulls y~ visibly) and ``solver_options`` go to
+    the backend (Clarabel with max_iter = 1 fails: DSMC fallback naming it) (__init__ mutants: the
+    keyword dropped, so the PSSC's default is used)."""
+    s = ControllerSettings(N=2, reg=0.05)
+    c, plain = CycleController(SYN, s), CycleController(SYN, ControllerSettings(N=2))
+    ref = independent_pssc(SYN, s)
+    o = c.step(7.0, 560.0, 6.0, 1100.0)
+    r = ref.solve(c.kf.x_post, np.array([6.0, 1100.0]) - SYN.y0)
+    np.testing.assert_allclose([o.SOI, o.FQ, o.CA50_adm, o.IMEP_adm], [*(r.u + SYN.u0), *(r.y_tilde + SYN.y0)],
+                               atol=1e-9)
+    p = plain.step(7.0, 560.0, 6.0, 1100.0)
+    assert abs(p.IMEP_adm - o.IMEP_adm) > 1.0
+    c = CycleController(SYN, ControllerSettings(N=2, objective="socp", solver="clarabel",
+                                                solver_options={"max_iter": 1}))
+    o = c.step(7.0, 560.0, 8.0, 600.0)
+    assert o.status == 8 and o.message == "PSSC failed (clarabel: MaxIterations); saturated DSMC"
