@@ -269,3 +269,29 @@ def test_reg_and_solver_options_reach_the_solver():
                                                 solver_options={"max_iter": 1}))
     o = c.step(7.0, 560.0, 8.0, 600.0)
     assert o.status == 8 and o.message == "PSSC failed (clarabel: MaxIterations); saturated DSMC"
+
+
+def test_preview_targets_on_the_plausibility_bounds_are_accepted():
+    """The preview's plausibility window is closed like the reference's (_trajectory mutants: <= -> <)."""
+    s = ControllerSettings(N=2, preview=1, ref_CA50_range=(1.0, 11.0), ref_IMEP_range=(510.0, 690.0))
+    c = CycleController(SYN, s)
+    for ca, im, ok in ((1.0, 510.0, True), (11.0, 690.0, True), (0.99, 600.0, False), (11.01, 600.0, False),
+                       (8.0, 509.0, False), (8.0, 691.0, False)):
+        o = c.step(7.5, 590.0, 8.0, 600.0, [ca], [im])
+        assert (o.status == Status.REF_REJECTED) != ok and (o.status in (0, 2)), (ca, im, o)
+
+
+@pytest.mark.parametrize("law", ["pssc", "dsmc"])
+def test_reset_forgets_the_plan_and_the_fallback_position(law):
+    """After reset() the saved state is a fresh controller's (solver warm start aside)."""
+    c = CycleController(SYN, ControllerSettings(law=law, N=3))
+    c.step(7.0, 560.0, 6.0, 1100.0)
+    if law == "pssc":
+        c.kf.x_prior[:] = [0.0, 50000.0, 0.0, 0.0]
+        assert c.step(7.0, 560.0, 6.0, 1100.0).status == Status.FALLBACK_SHIFTED
+    c.reset()
+    fresh = CycleController(SYN, ControllerSettings(law=law, N=3)).get_state()
+    got = c.get_state()
+    assert {k: v for k, v in got.items() if k != "pssc"} == {k: v for k, v in fresh.items() if k != "pssc"}
+    assert (got["plan"], got["plan_pos"], got["y_adm_dev"], got["cycle"]) == (None, 0, None, 0)
+    assert (got["u_last"], got["ref_last"], got["kf"]["x_post"]) == ([0.0, 0.0], [7.0, 560.0], [0.0] * 4)
