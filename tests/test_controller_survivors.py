@@ -295,3 +295,15 @@ def test_reset_forgets_the_plan_and_the_fallback_position(law):
     assert {k: v for k, v in got.items() if k != "pssc"} == {k: v for k, v in fresh.items() if k != "pssc"}
     assert (got["plan"], got["plan_pos"], got["y_adm_dev"], got["cycle"]) == (None, 0, None, 0)
     assert (got["u_last"], got["ref_last"], got["kf"]["x_post"]) == ([0.0, 0.0], [7.0, 560.0], [0.0] * 4)
+
+
+def test_the_estimate_reset_message_adds_to_the_rejections():
+    """Bit 32's message follows the rejections of the same step (step mutant: msg = ... replaced it)."""
+    c = CycleController(SYN, ControllerSettings(law="dsmc"))
+    c.step(7.0, 560.0, 8.0, 600.0)
+    c.kf.x_prior[1] = math.nan
+    o = c.step(math.nan, 560.0, 8.0, math.inf)
+    assert o.status == Status.MEAS_REJECTED | Status.REF_REJECTED | Status.ESTIMATE_RESET
+    assert o.message == ("reference rejected (CA50_ref=8.0, IMEP_ref=inf): last valid held; measurement rejected "
+                         "(CA50=nan, IMEP=560.0): filter update skipped; state estimate non-finite: filter reset, "
+                         "command held")
