@@ -307,3 +307,14 @@ def test_the_estimate_reset_message_adds_to_the_rejections():
     assert o.message == ("reference rejected (CA50_ref=8.0, IMEP_ref=inf): last valid held; measurement rejected "
                          "(CA50=nan, IMEP=560.0): filter update skipped; state estimate non-finite: filter reset, "
                          "command held")
+
+
+def test_the_internal_error_message_adds_to_the_rejections():
+    """Bit 64's message follows the rejections of the same step (step mutant: msg = ... replaced it)."""
+    c = CycleController(SYN, ControllerSettings(law="dsmc"))
+    c.step(7.0, 560.0, 8.0, 600.0)
+    c.dsmc, c._fast = None, False
+    o = c.step(math.nan, 560.0, 8.0, 600.0)
+    assert o.status == Status.MEAS_REJECTED | Status.INTERNAL_ERROR
+    assert o.message == ("measurement rejected (CA50=nan, IMEP=560.0): filter update skipped; internal error "
+                         "AttributeError: 'NoneType' object has no attribute '_vectors'; command held")
