@@ -119,6 +119,8 @@ def sha256(path) -> str:
 def parse_description(path):
     """Model description of any FMU file, or FMUError (one line)."""
     path = Path(path)
+    if path.is_dir():
+        raise FMUError(f"{path}: a directory, not an FMU file (.fmu)")
     if not path.is_file():
         raise FMUError(f"{path}: no such file")
     if not zipfile.is_zipfile(path):

@@ -71,6 +71,7 @@ def test_plot_refuses_what_is_not_a_result_csv_with_exit_2(tmp_path, capsys, con
     (["run", "--controller", "PSSc"], "PSSc: no such file; a controller is an FMU path or one of ours: PSSC, DSMC, PSSC+"),
     (["demo", "--plant", "/no/such.fmu"], "no such file"),
     (["validate", "/no/such.fmu"], "no such file"),
+    (["validate", "."], ".: a directory, not an FMU file"),
     (["export-ssp", "nosuch_scenario"], "nosuch_scenario"),
     (["paper", "--only", "nosuch_scenario"], "nosuch_scenario"),
     (["regress"], "give either --record DIR or --baseline DIR"),
