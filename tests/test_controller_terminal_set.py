@@ -177,3 +177,205 @@ def test_smaller_lambda_gives_a_subset(setup):
     assert worst <= 1e-7
     W = hit_and_run(T.F, T.f, 300, np.random.default_rng(6)).T
     assert np.any(T9.max_violation(W) > 1e-6)
+
+
+# -- building blocks and error paths (fast unit checks; they also kill terminal_set.py's mutants) ----
+def test_polytope_basics():
+    from fmu_controller.terminal_set import Polytope
+    P = Polytope([[1, 0], [0, 1], [-1, -1]], [1, 2, 0])           # ints are taken as floats
+    assert P.F.dtype == float and P.f.dtype == float
+    assert P.n_rows == 3 and P.dim == 2
+    assert P.contains([1.0, 1.0]) and P.contains([1.0 + 1e-10, 1.0])    # default tol 1e-9
+    assert not P.contains([1.0 + 1e-8, 1.0]) and P.contains([1.0 + 1e-8, 1.0], tol=1e-7)
+    assert not P.contains([1.0, -1.5])
+    assert P.max_violation([1.5, 0.0]) == pytest.approx(0.5)
+    np.testing.assert_allclose(P.max_violation(np.array([[1.5, 0.0], [0.0, 3.0]]).T), [0.5, 1.0])
+    assert Polytope([1.0, 2.0], [3.0]).F.shape == (1, 2)                   # one row
+    with pytest.raises(ValueError, match="Polytope: F has 3 rows but f has 2"):
+        Polytope(np.eye(3), [1.0, 1.0])
+
+
+def test_chebyshev_center():
+    from fmu_controller.terminal_set import Polytope
+    c, r = Polytope(*box_rows([-1.0, 2.0], [3.0, 4.0])).chebyshev_center()   # 4 x 2 box
+    assert 0.0 - 1e-9 <= c[0] <= 2.0 + 1e-9 and c[1] == pytest.approx(3.0)   # (x not unique)
+    assert r == pytest.approx(1.0)
+    c, r = Polytope([[2.0, 0.0], [0.0, 3.0], [-1.0, -1.0]], [2.0, 3.0, 0.0]).chebyshev_center()
+    assert r == pytest.approx(2.0 - np.sqrt(2.0))          # in-radius of the triangle, rows unnormalised
+    _, r = Polytope([[1.0, 0.0]], [0.0]).chebyshev_center()                # unbounded: radius capped
+    assert r == pytest.approx(1e6)
+    _, r = Polytope([[1.0, 0.0], [-1.0, 0.0]], [0.0, -1.0]).chebyshev_center()   # empty: 1 <= x <= 0
+    assert r == pytest.approx(-0.5)
+    c, r = Polytope([[1.0, 0.0], [0.0, 0.0]], [1.0, -1.0]).chebyshev_center()    # 0 <= -1: LP infeasible
+    assert r == -np.inf and np.all(np.isnan(c)) and c.shape == (2,)
+
+
+def test_box_rows():
+    F, f = box_rows([-1.0, -np.inf], [2.0, 3.0])
+    np.testing.assert_array_equal(F, [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]])
+    np.testing.assert_array_equal(f, [2.0, 1.0, 3.0])
+    F, f = box_rows([-np.inf], [np.inf], [[1.0, 2.0]])
+    assert F.shape == (0, 2) and f.shape == (0,)
+    F, f = box_rows(0.0, 1.0, [2.0, 3.0])                                   # lo <= 2 v0 + 3 v1 <= 1
+    np.testing.assert_array_equal(F, [[2.0, 3.0], [-2.0, -3.0]])
+    np.testing.assert_array_equal(f, [1.0, -0.0])
+
+
+def test_normalise_rows():
+    from fmu_controller.terminal_set import normalise_rows
+    F, f = normalise_rows([[3.0, 4.0], [0.0, 0.0], [0.0, 1e-13], [0.0, 2e-12]], [10.0, 1.0, -1e-10, 1.0])
+    np.testing.assert_allclose(F, [[0.6, 0.8], [0.0, 1.0]])
+    np.testing.assert_allclose(f, [2.0, 0.5e12])
+    F, f = normalise_rows([[0.0, 0.0]], [-1e-10])                        # a zero row 0 <= -1e-10: rounding
+    assert F.shape == (0, 2)
+    with pytest.raises(ValueError, match="constraint set is empty: a zero row has a negative right-hand side"):
+        normalise_rows([[1.0, 0.0], [0.0, 0.0]], [1.0, -1e-8])
+    F, f = normalise_rows([[1.0, 0.0], [1e-3, 0.0]], [1.0, 1.0], zero_tol=1e-2)
+    assert F.shape == (1, 2)
+
+
+def test_lp_max_statuses(monkeypatch):
+    from types import SimpleNamespace
+
+    from fmu_controller import terminal_set as ts
+    val, st = ts._lp_max(np.array([1.0, 1.0]), np.eye(2), np.array([1.0, 2.0]))
+    assert st == 0 and val == pytest.approx(3.0)
+    assert ts._lp_max(np.array([1.0, 0.0]), np.array([[0.0, 1.0]]), np.array([1.0])) == (np.inf, 3)
+    assert ts._lp_max(np.array([1.0, 0.0]), np.array([[1.0, 0.0], [-1.0, 0.0]]),
+                      np.array([0.0, -1.0])) == (-np.inf, 2)
+    monkeypatch.setattr(ts, "linprog", lambda *a, **k: SimpleNamespace(status=1, message="iteration limit"))
+    with pytest.raises(RuntimeError, match="HiGHS LP failed: iteration limit"):
+        ts._lp_max(np.array([1.0, 0.0]), np.eye(2), np.ones(2))
+
+
+def lp_redundant_rows(F, f):
+    """Indices of rows implied by the others (one LP each)."""
+    out = []
+    for i in range(F.shape[0]):
+        keep = np.arange(F.shape[0]) != i
+        res = linprog(-F[i], A_ub=np.vstack([F[keep], F[i]]), b_ub=np.r_[f[keep], f[i] + 1.0],
+                      bounds=(None, None), method="highs")
+        if -res.fun <= f[i] + 1e-9:
+            out.append(i)
+    return out
+
+
+def test_remove_redundant_keeps_exactly_the_facets(monkeypatch):
+    """A square with redundant and duplicate rows reduces to its 4 facets, on both paths; rows that
+    minrep wrongly calls redundant are kept (each drop is confirmed by an LP); an unbounded set (no
+    bounding box for minrep) and an empty input go through the LP path."""
+    from fmu_controller import terminal_set as ts
+    F = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 1.0], [2.0, 0.0], [1.0, 0.0],
+                  [0.0, 0.0], [1.0, 1e-11]])
+    f = np.array([1.0, 1.0, 1.0, 1.0, 3.0, 2.0, 1.5, 0.5, 1.0])
+    key = lambda A, b: sorted(map(tuple, np.round(np.c_[A, b], 8)))
+    square = key([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], [1.0, 1.0, 1.0, 1.0])
+    for use_daqp in (True, False):
+        F1, f1 = remove_redundant(F, f, use_daqp=use_daqp)
+        assert key(F1, f1) == square
+        assert remove_redundant(F, f, use_daqp=use_daqp, tol=0.6)[0].shape[0] == 4
+    # the tightest of duplicate rows is kept, whatever their order
+    F1, f1 = remove_redundant(F[[6, 5, 0, 1, 2, 3]], f[[6, 5, 0, 1, 2, 3]])
+    assert key(F1, f1) == square
+    # a faulty minrep (every row "redundant"): the LP confirmation keeps the facets (the set is the same)
+    monkeypatch.setattr(ts, "_daqp_minrep", lambda A, b: np.ones(A.shape[0], int))
+    F1, f1 = remove_redundant(F, f)
+    assert set(square) <= set(key(F1, f1)) and F1.shape[0] < 7
+    np.testing.assert_allclose(np.linalg.norm(F1, axis=1), 1.0)
+    # unbounded (a half-strip): the same result as the LP path
+    Fu, fu = F[[0, 2, 3, 4]], f[[0, 2, 3, 4]]
+    F1, f1 = remove_redundant(Fu, fu)
+    assert key(F1, f1) == key(*remove_redundant(Fu, fu, use_daqp=False)) == key(Fu[:3], fu[:3])
+    F0, f0 = remove_redundant(np.zeros((2, 3)), [1.0, 1.0])
+    assert F0.shape == (0, 3) and f0.shape == (0,)
+
+
+def test_tolerance_of_the_redundancy_lp(monkeypatch):
+    """A row that cuts less than tol * max(1, |f_i|) (normalised rows) off the set of the others is
+    dropped as redundant, one that cuts more is kept: on the LP path and in the LP that confirms a
+    row minrep drops (here a minrep that drops the corner row x + y <= f)."""
+    from fmu_controller import terminal_set as ts
+    F = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 1.0]])
+    corner = lambda A, b: np.all(np.abs(A) > 1e-9, axis=1).astype(int)
+    for scale in (0.1, 1.0, 10.0):
+        f = scale * np.array([1.0, 1.0, 1.0, 1.0, 2.0 - 1e-3])    # cuts 1e-3 * scale off the corner
+        cut = 1e-3 * scale / np.sqrt(2)                             # in the normalised row's units
+        rel = cut / max(1.0, f[4] / np.sqrt(2))
+        for faulty in (False, True):
+            with monkeypatch.context() as mp:
+                if faulty:
+                    mp.setattr(ts, "_daqp_minrep", corner)
+                assert remove_redundant(F, f, use_daqp=faulty, tol=0.9 * rel)[0].shape[0] == 5
+                assert remove_redundant(F, f, use_daqp=faulty, tol=1.1 * rel)[0].shape[0] == 4
+
+
+def test_construction_errors(setup):
+    from fmu_controller.sliding import SlidingDesign as SD
+    model, design, (Fx, fx, Fu, fu), _, _ = setup
+    for lam in (0.0, 1.0, -0.5, float("nan")):
+        with pytest.raises(ValueError, match=r"lam \(lambda\) must be in \(0, 1\), got "):
+            tracking_invariant_set(design, Fx, fx, Fu, fu, lam=lam)
+    # a non-minimum-phase model: zero of (z - 1.3) / ..., A + B K has spectral radius 1.3
+    nmp = SD(np.diag([0.5, 0.9]), [[1.0], [1.0]], [[1.0, -0.5]], [0.0], require_stable_zero_dynamics=False)
+    with pytest.raises(ValueError, match=r"A \+ B K is not stable \(spectral radius 1.3\); the invariant set "
+                                         "is not finitely determined"):
+        tracking_invariant_set(nmp, [[1.0], [-1.0]], [1.0, 1.0], [[1.0], [-1.0]], [1.0, 1.0])
+    with pytest.raises(ValueError, match=r"fx must be finite, got \[.*nan"):
+        tracking_invariant_set(design, Fx, np.r_[fx[:-1], np.nan], Fu, fu)
+    with pytest.raises(ValueError, match=r"fu must be finite, got \[.*inf"):
+        tracking_invariant_set(design, Fx, fx, Fu, np.r_[fu[:-1], np.inf])
+    # CA50 in [op + 1, op - 1] (deviation): no steady state at all
+    Fe, fe = box_rows([1.0, -100.0], [-1.0, 100.0], model.C)
+    with pytest.raises(ValueError, match="no admissible steady state: the steady-state constraint set is "
+                                         "empty or flat"):
+        tracking_invariant_set(design, Fe, fe, Fu, fu)
+    with pytest.raises(RuntimeError, match=r"Gilbert-Tan did not converge within max_iter=2 iterations "
+                                           r"\(\d+ rows\); try a smaller lam"):
+        tracking_invariant_set(design, Fx, fx, Fu, fu, lam=0.99, max_iter=2)
+    # the check: with a negative tolerance the (exact) set fails it, saying by how much
+    with pytest.raises(RuntimeError, match=r"terminal set check failed: A_eq T ⊆ T violated by .*, "
+                                           r"T ⊆ W_eq violated by "):
+        tracking_invariant_set(design, Fx, fx, Fu, fu, check_tol=-1.0)
+
+
+def test_statistics_and_steady_state_rows(setup):
+    """The set records its construction; its steady-state rows are S contracted by lam around the
+    operating point (Fx Mx y <= lam fx, Fu Mu y <= lam fu); W_eq is Eq. 15's rows normalised."""
+    model, design, (Fx, fx, Fu, fu), T, _ = setup
+    assert T.lam == 0.99 and isinstance(T.lam, float)
+    assert T.A_eq is design.A_eq
+    assert T.rows_before_reduction > T.n_rows and 1 <= T.iterations < 100
+    assert 0.0 < T.compute_time < 5.0
+    Sy = np.vstack([Fx @ design.Mx, Fu @ design.Mu])
+    norms = np.linalg.norm(Sy, axis=1)
+    np.testing.assert_allclose(T.steady_state.F, Sy / norms[:, None], rtol=1e-12)
+    np.testing.assert_allclose(T.steady_state.f, 0.99 * np.r_[fx, fu] / norms, rtol=1e-12)
+    H0 = np.vstack([np.hstack([Fx, np.zeros((Fx.shape[0], 2))]), np.hstack([Fu @ design.K, Fu @ design.L])])
+    hn = np.linalg.norm(H0, axis=1)
+    np.testing.assert_allclose(T.W_eq.F, H0 / hn[:, None], rtol=1e-12)
+    np.testing.assert_allclose(T.W_eq.f, np.r_[fx, fu] / hn, rtol=1e-12)
+    T0 = tracking_invariant_set(design, Fx, fx, Fu, fu, check=False)
+    assert np.isnan(T0.invariance_violation) and np.isnan(T0.admissibility_violation)
+    np.testing.assert_array_equal(T0.F, T.F)
+    np.testing.assert_array_equal(T0.f, T.f)
+    # nested lists are taken as the arrays (flat ones reshaped to rows of length n and m)
+    T1 = tracking_invariant_set(design, Fx.ravel().tolist(), fx.tolist(), Fu.ravel().tolist(), fu.tolist())
+    np.testing.assert_allclose(T1.F, T.F, rtol=1e-12)
+    np.testing.assert_allclose(T1.f, T.f, rtol=1e-12)
+
+
+def test_operating_point_on_the_boundary_contracts_to_the_chebyshev_centre(setup):
+    """CA50 >= its operating-point value (deviation 0 on the boundary): the steady-state rows are
+    contracted around the Chebyshev centre y_c of the steady-state set, not the origin:
+    S_lam = {y : S y <= lam s + (1 - lam) S y_c}, and T is still invariant and admissible."""
+    from fmu_controller.terminal_set import Polytope, normalise_rows
+    model, design, (_, _, Fu, fu), _, _ = setup
+    Fx, fx = box_rows(np.array([0.0, Y_LO[1]]) - [0.0, model.y0[1]], Y_HI - model.y0, model.C)
+    T = tracking_invariant_set(design, Fx, fx, Fu, fu, lam=0.9)
+    Sy, sy = normalise_rows(np.vstack([Fx @ design.Mx, Fu @ design.Mu]), np.r_[fx, fu])
+    yc, r = Polytope(Sy, sy).chebyshev_center()
+    assert r > 1.0 and yc[0] > 1.0                  # strictly inside, CA50 away from the boundary
+    np.testing.assert_allclose(T.steady_state.F, Sy, rtol=1e-12)
+    np.testing.assert_allclose(T.steady_state.f, 0.9 * sy + 0.1 * Sy @ yc, rtol=1e-9, atol=1e-9)
+    assert T.steady_state.contains(yc) and not T.steady_state.contains(np.zeros(2))
+    assert T.invariance_violation < 1e-7 and T.admissibility_violation < 1e-7
