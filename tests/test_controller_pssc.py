@@ -163,3 +163,204 @@ def test_bad_arguments(base):
         make(solver="no_such_solver")
     with pytest.raises(ValueError, match="xi_weight"):
         PSSC(base[1], base[2], 5, U_LO, U_HI, Y_LO, Y_HI, xi_weight=[1.0, -1.0])
+
+
+# -- the condensed problem, stated independently (fast unit checks; they also kill pssc.py's mutants) --
+def simulate_rows(model, design, x, U, y_tilde, delta, u_prev, W, Wt, Wm):
+    """[W xi(k+i); Wt e(k+i+1); Wm du(k+i)], i = 0..N-1, by simulating the model along the reference
+    r(k+i) = y~ + delta(i) (delta(N) = 0), with xi(i) = s(i+1) + beta s(i), s = C x - r (Eq. 5, 18)."""
+    N, m = U.shape
+    r = [y_tilde + delta[i * m:(i + 1) * m] for i in range(N)] + [y_tilde]
+    xs, prev, xi, e, du = np.asarray(x, float), u_prev, [], [], []
+    for i in range(N):
+        x1 = model.A @ xs + model.B @ U[i]
+        xi.append(W * ((model.C @ x1 - r[i + 1]) + design.beta @ (model.C @ xs - r[i])))
+        e.append(Wt * (model.C @ x1 - r[i + 1]))
+        du.append(Wm * (U[i] - prev))
+        xs, prev = x1, U[i]
+    return np.concatenate(xi), np.concatenate(e), np.concatenate(du)
+
+
+@pytest.mark.parametrize("objective,solver", [("qp", "daqp"), ("socp", "clarabel")])
+@pytest.mark.parametrize("plus", [False, True], ids=["eq20", "pssc+"])
+def test_objective_value_is_the_cost_of_the_returned_plan(base, objective, solver, plus):
+    """The solver's objective at the returned (U, y~) is Eq. 20's cost of that plan computed by simulation
+    (qp: squared norm; socp: the norm) + c'|y~ - y_d| + reg (|y~ - y_d|^2 + |t|^2), less the cost's
+    constant (qp) - whether or not constraints bind; with preview and, for PSSC+, tracking and move rows."""
+    model, design, T, make = base
+    W, c = np.array(W_XI), np.array(W_OFF)
+    Wt, Wm = (np.array([1.0, 0.1]), np.array([0.05, 0.2])) if plus else (np.zeros(2), np.zeros(2))
+    reg = 1e-3                                              # large enough to be seen in the objective
+    P = make(N=4, objective=objective, solver=solver, reg=reg, track_weight=Wt if plus else None,
+             move_weight=Wm if plus else None)
+    assert P.n_cost_rows == 4 * 2 * (3 if plus else 1) and P.uses_last_input == plus
+    rng = np.random.default_rng(3)
+    for k, (x, yd) in enumerate(scenarios(model, design)[:8]):
+        delta = np.zeros(8) if k % 2 else rng.normal(size=8) * np.tile([0.5, 20.0], 4)
+        u_prev = rng.normal(size=2) * [2.0, 0.5]
+        r = P.solve(x, yd, delta, u_prev)
+        assert r.ok, r.message
+        t = np.abs(r.y_tilde - yd)
+        xi, e, du = simulate_rows(model, design, x, r.U, r.y_tilde, delta, u_prev if plus else np.zeros(2),
+                                  W, Wt, Wm)
+        rows = np.concatenate([xi, e, du])
+        extra = c @ t + reg * (2 * t @ t) - reg * yd @ yd
+        if objective == "qp":
+            xi0, e0, du0 = simulate_rows(model, design, x, np.zeros((4, 2)), np.zeros(2), delta,
+                                         u_prev if plus else np.zeros(2), W, Wt, Wm)
+            expected = rows @ rows - np.concatenate([xi0, e0, du0]) @ np.concatenate([xi0, e0, du0]) + extra
+        else:
+            expected = np.linalg.norm(rows) + extra
+        assert r.obj == pytest.approx(expected, rel=1e-6, abs=1e-6), (k, r.obj, expected)
+        np.testing.assert_allclose(P.xi_sequence(x, r.U, r.y_tilde, delta).ravel(), xi / np.tile(W, 4),
+                                   rtol=1e-9, atol=1e-9)
+        assert r.U.shape == (4, 2) and np.array_equal(r.u, r.U[0]) and r.solve_time > 0
+        assert r.solver_status == 1 and r.message == ""
+
+
+def test_predictions_and_constraint_rows(base):
+    """predict is the model's rollout; the general rows are C x(k+i) for i = 1..N-1 between the output
+    bounds (a side that is infinite: no bound, both: no row), [x(k+N); y~] in T and -t <= y~ - y_d <= t."""
+    from fmu_controller.pssc import INF
+    model, design, T, make = base
+    ylo, yhi = Y_LO - model.y0, Y_HI - model.y0
+    ulo, uhi = U_LO - model.u0, U_HI - model.u0
+    rng = np.random.default_rng(8)
+    for N, lo, hi in ((3, ylo, yhi), (4, [-np.inf, ylo[1]], [yhi[0], np.inf]), (2, [-np.inf, ylo[1]], [np.inf, yhi[1]])):
+        P = PSSC(design, T, N, ulo, uhi, lo, hi)
+        n_out = (N - 1) * int(np.sum(np.isfinite(lo) | np.isfinite(hi)))
+        assert P.n_output_rows == n_out and P.n_terminal_rows == T.n_rows and P.n_rows == n_out + T.n_rows + 4
+        assert P.nz == P.nU + 4 == 2 * N + 4
+        x, yd = rng.normal(size=4) * [1.0, 10.0, 30.0, 10.0], rng.normal(size=2) * [1.0, 30.0]
+        U, yt, t = rng.normal(size=(N, 2)), rng.normal(size=2), rng.normal(size=2)
+        X = [x]
+        for i in range(N):
+            X.append(model.A @ X[-1] + model.B @ U[i])
+        np.testing.assert_allclose(P.predict(x, U), np.array(X), rtol=1e-12, atol=1e-9)
+        P._vectors(x, yd)
+        z = np.r_[U.ravel(), yt, t]
+        Az = P.Ag @ z
+        bu, bl = P._bu[P.nU:], P._bl[P.nU:]
+        np.testing.assert_array_equal(P._bu[:P.nU], np.tile(uhi, N))
+        np.testing.assert_array_equal(P._bl[:P.nU], np.tile(ulo, N))
+        j = 0
+        for i in range(1, N):
+            for o in range(2):
+                if not (np.isfinite(lo[o]) or np.isfinite(hi[o])):
+                    continue
+                y = model.C[o] @ X[i]
+                assert (Az[j] - bu[j] == pytest.approx(y - hi[o], abs=1e-9)) if np.isfinite(hi[o]) else bu[j] == INF
+                assert (Az[j] - bl[j] == pytest.approx(y - lo[o], abs=1e-9)) if np.isfinite(lo[o]) else bl[j] == -INF
+                j += 1
+        np.testing.assert_allclose(Az[j:j + T.n_rows] - bu[j:j + T.n_rows], T.F @ np.r_[X[N], yt] - T.f,
+                                   rtol=1e-9, atol=1e-9)
+        assert np.all(bl[j:j + T.n_rows] == -INF)
+        j += T.n_rows
+        np.testing.assert_allclose(Az[j:j + 2] - bu[j:j + 2], yt - t - yd, atol=1e-12)
+        np.testing.assert_allclose(Az[j + 2:j + 4] - bl[j + 2:j + 4], yt + t - yd, atol=1e-12)
+        assert np.all(bl[j:j + 2] == -INF) and np.all(bu[j + 2:] == INF)
+
+
+def test_constructor_validation(base):
+    from fmu_controller.terminal_set import TerminalSet
+    model, design, T, make = base
+    for N in (0, -1, True, 2.0):
+        with pytest.raises(ValueError, match=r"^N must be an integer >= 1, got %s$" % repr(N)):
+            make(N=N)
+    assert make(N=np.int64(2)).N == 2 and isinstance(make(N=np.int64(2)).N, int)
+    with pytest.raises(ValueError, match=r"^objective must be 'qp' or 'socp', got 'lp'$"):
+        make(objective="lp")
+    for name in ("xi_weight", "offset_weight"):
+        for bad in ([1.0, 0.0], [1.0, -1.0], [np.nan, 1.0], [np.inf, 1.0]):
+            with pytest.raises(ValueError, match=r"^%s must be positive and finite, got \[" % name):
+                PSSC(design, T, 2, U_LO, U_HI, Y_LO, Y_HI, **{name: bad})
+    for name in ("track_weight", "move_weight"):
+        for bad in ([-1e-3, 0.0], [np.inf, 0.0], [0.0, np.nan]):
+            with pytest.raises(ValueError, match=r"^%s must be finite and >= 0, got \[" % name):
+                make(N=2, **{name: bad})
+        P = make(N=2, **{name: [0.0, 0.0]})                   # 0: no rows
+        assert P.n_cost_rows == 4 and not P.uses_last_input
+    for bad in (-1e-9, np.nan, np.inf):
+        with pytest.raises(ValueError, match=r"^reg must be finite and >= 0, got "):
+            make(N=2, reg=bad)
+    assert make(N=2, objective="socp", solver="clarabel", reg=0.0).reg == 0.0
+    with pytest.raises(ValueError, match=r"^terminal set has dimension 5, expected n \+ m = 6$"):
+        PSSC(design, TerminalSet(F=np.eye(5), f=np.ones(5)), 2, U_LO, U_HI, Y_LO, Y_HI)
+    with pytest.raises(ValueError, match=r"^objective 'socp' is solved with Clarabel only, got solver='proxqp'$"):
+        make(objective="socp", solver="proxqp")
+    with pytest.raises(ValueError, match=r"^solver 'no_such_solver' is not installed; available qpsolvers "
+                                         r"backends: \[.*'proxqp'"):
+        make(solver="No_Such_Solver")
+    # defaults: unit weights, no PSSC+ rows; the solver name is case-insensitive
+    P = PSSC(design, T, 2, U_LO, U_HI, Y_LO, Y_HI, solver="DAQP")
+    assert P.solver == "daqp" and P.objective == "qp" and P.reg == 1e-8
+    for v in (P.xi_weight, P.offset_weight):
+        np.testing.assert_array_equal(v, [1.0, 1.0])
+    for v in (P.track_weight, P.move_weight):
+        np.testing.assert_array_equal(v, [0.0, 0.0])
+    np.testing.assert_array_equal(P.u_lo, U_LO)
+    np.testing.assert_array_equal(P.y_hi, Y_HI)
+
+
+def test_backend_defaults_and_options(base):
+    """Iterative backends get tolerances that make them reliable here, which user options override;
+    options reach DAQP (an iteration limit of 1 fails a solve whose constraints bind)."""
+    model, design, T, make = base
+    assert make(solver="proxqp").solver_options == {"eps_abs": 1e-9}
+    assert make(solver="proxqp", solver_options={"eps_abs": 1e-6}).solver_options == {"eps_abs": 1e-6}
+    osqp = make(solver="osqp").solver_options
+    assert osqp["eps_abs"] == 1e-7 and osqp["eps_rel"] == 1e-7 and osqp["max_iter"] == 20000
+    assert osqp.get("polishing", osqp.get("polish")) is True
+    assert make(solver="clarabel").solver_options == {}
+    P, failed = make(solver_options={"iter_limit": 1}), 0
+    assert P._daqp.settings["iter_limit"] == 1
+    for x, yd in scenarios(model, design)[:6]:
+        r = P.solve(x, yd)
+        if not r.ok:
+            assert r.message == "DAQP: iteration limit reached" and r.solver_status == -4
+            assert r.u is None and r.U is None and r.y_tilde is None and np.isnan(r.obj)
+            failed += 1
+    assert failed >= 3
+
+
+@pytest.mark.parametrize("objective,solver", [("qp", "daqp"), ("qp", "proxqp"), ("socp", "clarabel")])
+def test_infeasible_state_is_reported(base, objective, solver):
+    """A state no input can bring into T in N steps: not ok, a message naming the solver's verdict."""
+    model, design, T, make = base
+    P = make(N=2, objective=objective, solver=solver)
+    r = P.solve(np.array([0.0, 50000.0, 0.0, 0.0]), np.zeros(2))      # T_soc 50,000 K off
+    assert not r.ok and r.u is None
+    assert {"daqp": "DAQP: infeasible", "proxqp": "proxqp: no solution found",
+            "clarabel": "clarabel: PrimalInfeasible"}[solver] == r.message
+    r = P.solve(np.zeros(4), np.zeros(2))                      # and it recovers
+    assert r.ok and np.allclose(r.u, 0.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("objective,solver", [("qp", "daqp"), ("qp", "clarabel"), ("socp", "clarabel")])
+def test_state_round_trip_restores_exactly(base, objective, solver):
+    model, design, T, make = base
+    P = make(N=3, objective=objective, solver=solver)
+    assert P.get_state() == {"z_prev": None, "cl_update_ok": True}
+    sc = scenarios(model, design)
+    P.solve(*sc[0])
+    st = P.get_state()
+    assert len(st["z_prev"]) == P.nz and st["cl_update_ok"] is True
+    np.testing.assert_array_equal(P.check_state(st), st["z_prev"])
+    assert P.check_state({"z_prev": None, "cl_update_ok": 1}) is None
+    Q = make(N=3, objective=objective, solver=solver)
+    Q.set_state(st)
+    np.testing.assert_array_equal(Q._z_prev, st["z_prev"])
+    for x, yd in sc[1:5]:
+        a, b = P.solve(x, yd), Q.solve(x, yd)
+        np.testing.assert_array_equal(a.U, b.U)
+        np.testing.assert_array_equal(a.y_tilde, b.y_tilde)
+    with pytest.raises(ValueError, match=r"^PSSC warm start has \(3,\) values, expected \(10,\)$"):
+        Q.set_state({"z_prev": [0.0, 1.0, 2.0], "cl_update_ok": True})
+    with pytest.raises(KeyError):
+        Q.set_state({"z_prev": None})
+    if objective == "socp":                                    # Clarabel rebuilt instead of updated
+        Q.set_state({**st, "cl_update_ok": False})
+        assert Q.get_state()["cl_update_ok"] is False
+        x, yd = sc[6]
+        a, b = P.solve(x, yd), Q.solve(x, yd)
+        np.testing.assert_allclose(a.U, b.U, atol=1e-7)
