@@ -364,3 +364,93 @@ def test_state_round_trip_restores_exactly(base, objective, solver):
         x, yd = sc[6]
         a, b = P.solve(x, yd), Q.solve(x, yd)
         np.testing.assert_allclose(a.U, b.U, atol=1e-7)
+
+
+def test_solver_failures_are_results_not_exceptions(base, monkeypatch):
+    """A backend that raises, finds nothing, or returns non-finite values gives ok = False with a message
+    (the controller then falls back); Clarabel that cannot update is rebuilt, with the same solution."""
+    from types import SimpleNamespace
+    model, design, T, make = base
+    x, yd = scenarios(model, design)[2]
+    P = make(N=3, solver="proxqp")
+    ref = P.solve(x, yd)
+    assert ref.ok and ref.solver_status == 1
+
+    def boom(*a, **k):
+        raise RuntimeError("boom")
+    monkeypatch.setattr(qpsolvers, "solve_problem", boom)
+    r = P.solve(x, yd)
+    assert not r.ok and r.message == "proxqp raised RuntimeError: boom" and r.solver_status == -1
+    for sol, msg in ((SimpleNamespace(found=False, x=None, obj=None), "proxqp: no solution found"),
+                     (SimpleNamespace(found=True, x=None, obj=None), "proxqp: no solution found"),
+                     (SimpleNamespace(found=True, x=np.full(P.nz, np.nan), obj=0.0),
+                      "solver returned non-finite values")):
+        monkeypatch.setattr(qpsolvers, "solve_problem", lambda *a, _s=sol, **k: _s)
+        r = P.solve(x, yd)
+        assert not r.ok and r.message == msg and r.u is None
+    z = ref.U.ravel().tolist() + [0.0] * 4
+    for obj in (None, 2.5):
+        monkeypatch.setattr(qpsolvers, "solve_problem", lambda *a, _o=obj, **k: SimpleNamespace(found=True, x=z, obj=_o))
+        r = P.solve(x, yd)
+        assert r.ok and r.U.dtype == float and (np.isnan(r.obj) if obj is None else r.obj == 2.5)
+    np.testing.assert_array_equal(P.get_state()["z_prev"], z)
+    monkeypatch.undo()
+    # the previous solution is passed as the initial values (warm start of the backends)
+    seen = []
+    real = qpsolvers.solve_problem
+    monkeypatch.setattr(qpsolvers, "solve_problem", lambda *a, **k: seen.append(k["initvals"]) or real(*a, **k))
+    P.solve(x, yd)
+    P.solve(x, yd)
+    assert seen[0] is not None and seen[1] is not None
+    np.testing.assert_allclose(seen[1][:P.nU], ref.U.ravel(), atol=1e-6)
+    monkeypatch.undo()
+    # Clarabel without a working update: rebuilt every solve, same answer
+    S = make(N=3, objective="socp", solver="clarabel")
+    a = S.solve(x, yd)
+
+    class NoUpdate:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def update(self, **kw):
+            raise AttributeError("no update")
+
+        def solve(self):
+            return self.inner.solve()
+    S._cl = NoUpdate(S._cl)
+    b = S.solve(x, yd)
+    assert b.ok and S.get_state()["cl_update_ok"] is False and not isinstance(S._cl, NoUpdate)
+    np.testing.assert_allclose(b.U, a.U, atol=1e-7)
+    c = S.solve(*scenarios(model, design)[3])
+    assert c.ok
+
+
+def test_vectors_are_affine_in_the_parameters_and_bindable(base):
+    """The per-cycle vectors are one affine map of p = [x; y_d] (+ the preview and u(k-1) parts);
+    a zero preview leaves them bit for bit; bind_vectors moves them into the caller's buffer."""
+    model, design, T, make = base
+    P = make(N=3, track_weight=[1.0, 0.1], move_weight=[0.1, 0.1])
+    rng = np.random.default_rng(2)
+    x, yd = rng.normal(size=4), rng.normal(size=2)
+    P._vectors(x, yd)
+    v0 = P._v.copy()
+    P._vectors(x, yd, np.zeros(6))
+    np.testing.assert_array_equal(P._v, v0)
+    d = rng.normal(size=6)
+    P._vectors(x, yd, d)
+    np.testing.assert_allclose(P._v - v0, np.r_[P._Md @ d, np.zeros(P._v.size - P._f.size)], atol=1e-12)
+    P._vectors(x, yd)
+    u = rng.normal(size=2)
+    P.add_last_input(u)
+    np.testing.assert_allclose(P._f - v0[:P._nf], P._Mu @ u, atol=1e-12)
+    buf = np.full(P._v.size + 3, 7.0)
+    view = buf[1:-2]
+    P._vectors(x, yd)
+    P.bind_vectors(view)
+    np.testing.assert_array_equal(view, v0)
+    assert buf[0] == 7.0 and np.all(buf[-2:] == 7.0)
+    P._vectors(2 * x, 2 * yd)
+    np.testing.assert_allclose(view, 2 * v0 - P._call, rtol=1e-12, atol=1e-9)   # affine: M (2p) + c
+    r1 = P.solve(x, yd)
+    r2 = make(N=3, track_weight=[1.0, 0.1], move_weight=[0.1, 0.1]).solve(x, yd)
+    np.testing.assert_array_equal(r1.U, r2.U)
