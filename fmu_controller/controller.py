@@ -198,6 +198,11 @@ class Status(IntFlag):
     INTERNAL_ERROR = 64
 
 
+def _index(names, name, default):
+    """Position of the variable ``name`` in ``names``, else ``default`` (positional models)."""
+    return names.index(name) if name in names else default
+
+
 def _pair(name, v):
     try:
         a = tuple(float(x) for x in v)
@@ -356,17 +361,13 @@ class CycleController:
         if p != m:
             raise ValueError(f"the controller needs as many outputs as inputs, model has {p} outputs, {m} inputs")
 
-        def idx(kind, name, default):
-            names = {"state": model.states, "input": model.inputs, "output": model.outputs}[kind]
-            return names.index(name) if name in names else default
-
-        self._iy_ca50 = idx("output", "CA50", 0)
-        self._iy_imep = idx("output", "IMEP", 1)
-        self._iu_soi = idx("input", "SOI", 0)
-        self._iu_fq = idx("input", "FQ", 1)
+        self._iy_ca50 = _index(model.outputs, "CA50", 0)
+        self._iy_imep = _index(model.outputs, "IMEP", 1)
+        self._iu_soi = _index(model.inputs, "SOI", 0)
+        self._iu_fq = _index(model.inputs, "FQ", 1)
         # physical estimates only from states named so (a black-box model has none: NaN outputs)
-        self._ix_t = idx("state", "T_soc", None)
-        self._ix_p = idx("state", "P_soc", None)
+        self._ix_t = _index(model.states, "T_soc", None)
+        self._ix_p = _index(model.states, "P_soc", None)
         if len({self._iy_ca50, self._iy_imep}) != 2 or len({self._iu_soi, self._iu_fq}) != 2:
             raise ValueError("model outputs must contain CA50 and IMEP, inputs SOI and FQ (or be positional)")
 
@@ -540,7 +541,9 @@ class CycleController:
         }
 
     def set_state(self, state: dict) -> None:
-        """Restore :meth:`get_state`'s result; ValueError (nothing changed) if it does not fit."""
+        """Restore :meth:`get_state`'s result; ValueError (nothing changed) if it does not fit or holds a
+        non-finite command, reference, plan or delay entry (the filter's own state may have diverged:
+        step() then resets it, status 32)."""
         n, m, na = self._n, self._m, self._na
         if state["law"] != self.settings.law or int(state["delay_cycles"]) != self._delay:
             raise ValueError(f"controller state of law {state['law']!r}, delay_cycles {state['delay_cycles']!r}; "
@@ -548,17 +551,24 @@ class CycleController:
         if list(state["sizes"]) != [n, m, na]:
             raise ValueError(f"controller state sizes {state['sizes']!r}, expected {[n, m, na]}")
 
+        def finite(name, a):    # the outputs stay finite only if what the law starts from is
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"controller state {name}: not finite, {a.tolist()}")
+            return a
+
         def vec(name, v, size):
             a = np.array(v, dtype=float)
             if a.shape != (size,):
                 raise ValueError(f"controller state {name}: shape {a.shape}, expected ({size},)")
-            return a
+            return finite(name, a)
 
         u_last = vec("u_last", state["u_last"], m)
         ref_last = vec("ref_last", state["ref_last"], self.model.p)
         plan = None if state["plan"] is None else np.array(state["plan"], dtype=float)
         if plan is not None and (plan.ndim != 2 or plan.shape[1] != m):
             raise ValueError(f"controller state plan: shape {plan.shape}, expected (N, {m})")
+        if plan is not None:
+            finite("plan", plan)
         y_adm = None if state["y_adm_dev"] is None else vec("y_adm_dev", state["y_adm_dev"], self.model.p)
         pending = state["pending"]
         if (pending is None) != (self._pending is None) or (pending is not None and len(pending) != self._delay - 1):
@@ -747,7 +757,7 @@ class CycleController:
             return self._output(u_dev, y_adm, status, msg, solve_time, t0)
         except Exception as exc:  # never crash: hold the last command
             status |= 64
-            msg += f"internal error {type(exc).__name__}: {exc}; command held"
+            msg += f"internal error {type(exc).__name__}: {exc}; command held; "
             u_dev = self._u_last
             try:
                 kf = self.kf
@@ -858,11 +868,11 @@ def operating_point_output(model: LinearModel, settings: ControllerSettings) -> 
     output as admissible reference and x0 as the estimate: the values
     ``CycleController(model, settings).initial_output()`` gives.
     """
-    u = dict(zip(model.inputs, model.u0))
-    y = dict(zip(model.outputs, model.y0))
-    x = {"T_soc": math.nan, "P_soc": math.nan, **dict(zip(model.states, model.x0))}
+    u, y, x = model.u0, model.y0, model.x0
+    it, ip = _index(model.states, "T_soc", None), _index(model.states, "P_soc", None)
     s = settings
-    return ControllerOutput(min(max(float(u["SOI"]), s.SOI_min), s.SOI_max),
-                            min(max(float(u["FQ"]), s.FQ_min), s.FQ_max),
-                            float(y["CA50"]), float(y["IMEP"]), float(x["T_soc"]), float(x["P_soc"]), 0, 0.0,
-                            "initial output, no step yet")
+    return ControllerOutput(min(max(float(u[_index(model.inputs, "SOI", 0)]), s.SOI_min), s.SOI_max),
+                            min(max(float(u[_index(model.inputs, "FQ", 1)]), s.FQ_min), s.FQ_max),
+                            float(y[_index(model.outputs, "CA50", 0)]), float(y[_index(model.outputs, "IMEP", 1)]),
+                            math.nan if it is None else float(x[it]), math.nan if ip is None else float(x[ip]), 0,
+                            0.0, "initial output, no step yet")
