@@ -29,10 +29,13 @@ def pytest_unconfigure(config):
 
     pythonfmu 0.7's exit-time finalizer reads freed memory and sometimes aborts
     a host that loaded its FMUs, after the run is complete (see fmu_io).
+    Not under mutmut (``MUTANT_UNDER_TEST`` set): it runs pytest inside its own
+    process (stats, clean run) and ends each forked mutant run with ``os._exit``
+    itself; the selection's FMUs are C FMUs (tests/test_master_loop.py).
     """
     from cosim import fmu_io
 
-    if fmu_io.loaded_any:
+    if fmu_io.loaded_any and "MUTANT_UNDER_TEST" not in os.environ:
         fmu_io.exit_process(_exit_status)
 
 

@@ -1,0 +1,404 @@
+"""The master's cycle loop row by row (cosim/master.py), with two small C FMUs (tests/cfmu.py, built once).
+
+``LoopPlant`` and ``LoopCtrl`` have every optional port of the contracts
+(plant: T_soc, P_soc, SOC, misfire; controller: the admissible references,
+the estimates, status, solve_time and three cycles of reference preview) and
+simple arithmetic in which every input shows in some output, so the master's
+CSV can be compared with the loop written out here by hand (:func:`_reference`),
+for both step orders, through a map that scales and offsets. ``fail_at`` and
+``fail_mode`` make either FMU fail at a cycle (1: discard, 2: NaN, 3: inf on
+a coupled output) or at initialization (4: an error logged, 5: a NaN output).
+The minimal twins have only the required ports. Few cycles: the whole file
+runs in well under two seconds once the FMUs are built.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+
+import pytest
+
+from cfmu import Var, build_fmu, compiler
+from cosim import heartbeat, master
+from cosim.fmu_io import FMUError
+from cosim.scenario import Link, Scenario
+
+pytestmark = pytest.mark.skipif(compiler() is None, reason="needs a C compiler (tests/cfmu.py)")
+
+P = 3  # preview cycles the controller has
+PLANT_VARS = [
+    Var("SOI", "input", start=30.0, unit="CAD"), Var("FQ", "input", start=18.0, unit="mg"),
+    Var("CA50", "output", unit="CAD"), Var("IMEP", "output", unit="kPa"), Var("T_soc", "output", unit="K"),
+    Var("P_soc", "output", unit="kPa"), Var("SOC", "output", unit="CAD"), Var("misfire", "output", "Boolean"),
+    Var("N_e", "parameter", start=1000.0, unit="rpm", variability="fixed"),
+    Var("fail_at", "parameter", "Integer"), Var("fail_mode", "parameter", "Integer"),
+]
+# v[11]: the cycle counter
+PLANT_OUT = """
+    v[2] = 0.5 * v[0] - 5.0 + 0.1 * v[11]; v[3] = 30.0 * v[1] + v[11]; v[4] = 400.0 + v[0];
+    v[5] = 1000.0 + v[1]; v[6] = -v[0] / 10.0; v[7] = v[1] < 17.0;
+"""
+PLANT_INIT = PLANT_OUT + """
+    if (v[10] == 4) log_error(inst, "fail_mode 4 refused");
+    if (v[10] == 5) v[2] = NAN;
+"""
+PLANT_STEP = """
+    v[11] += 1.0;
+    if (v[11] == v[9] && v[10] == 1) { log_error(inst, "plant refuses this cycle"); return 2; }
+""" + PLANT_OUT + """
+    if (v[11] == v[9] && v[10] == 2) v[2] = NAN;
+    if (v[11] == v[9] && v[10] == 3) v[3] = INFINITY;
+    return 0;
+"""
+CTRL_VARS = (
+    [Var(n, "input", unit=u) for n, u in (("CA50", "CAD"), ("IMEP", "kPa"), ("CA50_ref", "CAD"), ("IMEP_ref", "kPa"))]
+    + [Var(f"{base}[{j}]", "input", unit=u) for base, u in (("CA50_ref_preview", "CAD"), ("IMEP_ref_preview", "kPa"))
+       for j in range(1, P + 1)]
+    + [Var("SOI", "output", start=30.0, unit="CAD"), Var("FQ", "output", start=18.0, unit="mg"),
+       Var("CA50_adm", "output", unit="CAD"), Var("IMEP_adm", "output", unit="kPa"),
+       Var("T_soc_est", "output", unit="K"), Var("P_soc_est", "output", unit="kPa"),
+       Var("status", "output", "Integer"), Var("solve_time", "output", unit="s"),
+       Var("fail_at", "parameter", "Integer"), Var("fail_mode", "parameter", "Integer"),
+       Var("SOI_min", "parameter", start=20.0, unit="CAD"), Var("FQ_max", "parameter", start=24.0, unit="mg")]
+)
+# v[0..3] CA50, IMEP, CA50_ref, IMEP_ref; v[4..6], v[7..9] the previews; v[10..17] the outputs; v[22]: counter
+CTRL_INIT = """
+    v[12] = 1.5; v[13] = 500.0; v[14] = 1.0; v[15] = 2.0; v[16] = 0.0; v[17] = 0.0;
+    if (v[19] == 4) log_error(inst, "fail_mode 4 refused");
+    if (v[19] == 5) v[10] = NAN;
+"""
+CTRL_STEP = """
+    v[22] += 1.0;
+    if (v[22] == v[18] && v[19] == 1) { log_error(inst, "controller refuses this cycle"); return 2; }
+    v[10] = 20.0 + 0.5 * v[0] + v[2]; v[11] = v[3] / 40.0 + v[1] / 1000.0;
+    v[12] = v[2] + 0.1 * v[4] + 0.01 * v[5] + 0.001 * v[6]; v[13] = v[3] + 0.1 * v[7] + 0.01 * v[8] + 0.001 * v[9];
+    v[14] = v[0] + 1000.0 * v[22]; v[15] = 2.0 * v[1]; v[16] = fmod(v[22], 7.0); v[17] = 0.25 * v[22];
+    if (v[22] == v[18] && v[19] == 2) v[10] = NAN;
+    if (v[22] == v[18] && v[19] == 3) v[11] = INFINITY;
+    return 0;
+"""
+MIN_PLANT_STEP = "v[2] = 0.5 * v[0] - 5.0; v[3] = 30.0 * v[1]; return 0;"
+MIN_CTRL_STEP = "v[4] = 20.0 + 0.5 * v[0] + v[2]; v[5] = v[3] / 40.0 + v[1] / 1000.0; return 0;"
+# targets change every cycle (so that a target of the wrong cycle shows), the last held from cycle 5
+SCENARIO = Scenario("loop", 6, {"CA50": [(1, 1.0), (2, 2.0), (3, 3.0), (4, 4.0), (5, 6.0)],
+                                "IMEP": [(1, 600.0), (2, 620.0), (3, 650.0), (4, 690.0), (5, 700.0)]})
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    out = tmp_path_factory.mktemp("loop_fmus")
+    return {
+        "plant": build_fmu(out, "LoopPlant", PLANT_VARS, init=PLANT_INIT, step=PLANT_STEP, extra_slots=1),
+        "ctrl": build_fmu(out, "LoopCtrl", CTRL_VARS, init=CTRL_INIT, step=CTRL_STEP, extra_slots=1),
+        "min_plant": build_fmu(out, "MinPlant", PLANT_VARS[:4], step=MIN_PLANT_STEP),
+        "min_ctrl": build_fmu(out, "MinCtrl", CTRL_VARS[:4] + CTRL_VARS[4 + 2 * P:6 + 2 * P], step=MIN_CTRL_STEP),
+    }
+
+
+def _identity(name):
+    return Link(name)
+
+
+def _reference(order: str, cycles: int, plant_links=None, ctrl_links=None):
+    """The loop of cosim/master.py's docstring written out for LoopPlant and LoopCtrl: (rows, solve times).
+
+    Rows in contract units: cycle, CA50_ref, IMEP_ref, CA50_adm, IMEP_adm, CA50, IMEP, SOI, FQ, T_soc_est,
+    P_soc_est, T_soc, P_soc, SOC, status, misfire. ``*_links``: contract name -> Link (a map's scale, offset)."""
+    pl, cl = plant_links or {}, ctrl_links or {}
+
+    def to_fmu(links, name, x):
+        return links.get(name, Link(name)).to_fmu(x)
+
+    def to_contract(links, name, x):
+        return links.get(name, Link(name)).to_contract(x)
+
+    r = {n: [SCENARIO.target(n, k) for k in range(1, cycles + P + 2)] for n in ("CA50", "IMEP")}
+    k_plant = k_ctrl = 0
+
+    def plant(soi, fq):  # FMU units in and out
+        return [0.5 * soi - 5.0 + 0.1 * k_plant, 30.0 * fq + k_plant, 400.0 + soi, 1000.0 + fq, -soi / 10.0,
+                fq < 17.0]
+
+    def read_plant(fmu_y):
+        names = ("CA50", "IMEP", "T_soc", "P_soc", "SOC")
+        return [to_contract(pl, n, v) for n, v in zip(names, fmu_y)] + [fmu_y[5]]
+
+    def ctrl(ins):  # FMU units: CA50, IMEP, CA50_ref, IMEP_ref, 3 + 3 previews
+        ca, im, rca, rim, p1, p2, p3, q1, q2, q3 = ins
+        return [20.0 + 0.5 * ca + rca, rim / 40.0 + im / 1000.0, rca + 0.1 * p1 + 0.01 * p2 + 0.001 * p3,
+                rim + 0.1 * q1 + 0.01 * q2 + 0.001 * q3, ca + 1000.0 * k_ctrl, 2.0 * im, math.fmod(k_ctrl, 7.0),
+                0.25 * k_ctrl]
+
+    def read_ctrl(fmu_c):
+        names = ("SOI", "FQ", "CA50_adm", "IMEP_adm", "T_soc_est", "P_soc_est")
+        return [to_contract(cl, n, v) for n, v in zip(names, fmu_c)] + fmu_c[6:]
+
+    def ctrl_inputs(y, k):
+        names = ["CA50", "IMEP", "CA50_ref", "IMEP_ref"] + [f"{b}[{j}]" for b in ("CA50_ref_preview",
+                                                                                  "IMEP_ref_preview")
+                                                            for j in range(1, P + 1)]
+        values = [y[0], y[1], r["CA50"][k], r["IMEP"][k]] + r["CA50"][k + 1:k + 1 + P] + r["IMEP"][k + 1:k + 1 + P]
+        return [to_fmu(cl, n, x) for n, x in zip(names, values)]
+
+    c = read_ctrl([30.0, 18.0, 1.5, 500.0, 1.0, 2.0, 0.0, 0.0])
+    u = [to_fmu(pl, "SOI", c[0]), to_fmu(pl, "FQ", c[1])]
+    y = read_plant(plant(*u))
+    rows, solve = [], []
+    for k in range(1, cycles + 1):
+        u = [to_fmu(pl, "SOI", c[0]), to_fmu(pl, "FQ", c[1])]
+        if order == "jacobi":
+            ins = ctrl_inputs(y, k)
+            k_plant += 1
+            y = read_plant(plant(*u))
+            k_ctrl += 1
+            c_next = read_ctrl(ctrl(ins))
+        else:
+            k_plant += 1
+            y = read_plant(plant(*u))
+            k_ctrl += 1
+            c_next = read_ctrl(ctrl(ctrl_inputs(y, k)))
+        rows.append([k, r["CA50"][k - 1], r["IMEP"][k - 1], c[2], c[3], y[0], y[1], c[0], c[1], c[4], c[5],
+                     y[2], y[3], y[4], int(c[6]), bool(y[5])])
+        c = c_next
+        solve.append(c[7])
+    return rows, solve
+
+
+COLUMNS = ["time", "cycle", "CA50_ref", "IMEP_ref", "CA50_adm", "IMEP_adm", "CA50", "IMEP", "SOI", "FQ",
+           "T_soc_est", "P_soc_est", "T_soc", "P_soc", "SOC", "status", "misfire"]
+
+
+def _csv(path):
+    with open(path, newline="") as f:
+        header, *rows = list(csv.reader(f))
+    return header, rows
+
+
+def _check_rows(path, expected, h=0.12):
+    header, rows = _csv(path)
+    assert header == COLUMNS
+    assert len(rows) == len(expected)
+    for k, (row, want) in enumerate(zip(rows, expected), start=1):
+        assert float(row[0]) == pytest.approx(k * h, rel=1e-15)
+        assert row[1] == str(k) and row[15] == str(want[14]) and row[16] == ("1" if want[15] else "0"), row
+        assert [float(x) for x in row[2:15]] == pytest.approx(want[1:14], rel=1e-12), (k, row)
+
+
+@pytest.mark.parametrize("order", ["gauss-seidel", "jacobi"])
+def test_rows_are_the_loop_of_the_step_order(fmus, tmp_path, order):
+    r = master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, order=order, progress=False)
+    expected, solve = _reference(order, 6)
+    _check_rows(r.csv, expected)
+    assert r.ok and r.cycles_done == 6 and r.error is None and r.order == order
+    assert r.columns == COLUMNS[1:] and r.scenario == "loop" and r.controller == "LoopCtrl" and r.plant == "LoopPlant"
+    assert r.csv == tmp_path / "LoopCtrl.csv" and r.meta == tmp_path / "LoopCtrl.json"
+    header, rows = _csv(tmp_path / "LoopCtrl_timing.csv")
+    assert r.timing == tmp_path / "LoopCtrl_timing.csv"
+    assert header == ["time", "cycle", "solve_time"] and [row[1] for row in rows] == ["1", "2", "3", "4", "5", "6"]
+    assert [float(row[2]) for row in rows] == solve and [float(row[0]) for row in rows] == \
+        pytest.approx([0.12 * k for k in range(1, 7)], rel=1e-15)
+    assert 0 < r.loop_seconds <= r.seconds
+
+
+def test_rows_through_a_map_that_scales_and_offsets(fmus, tmp_path):
+    """Each coupled signal through a linear map, both directions: the rows are the same loop in contract units."""
+    pl = {"SOI": Link("SOI", 2.0, 1.0), "FQ": Link("FQ", 0.5), "CA50": Link("CA50", 4.0, -1.0),
+          "IMEP": Link("IMEP", 0.1, 3.0), "T_soc": Link("T_soc", 1.0, 10.0)}
+    cl = {"CA50": Link("CA50", 0.25), "IMEP_ref": Link("IMEP_ref", 2.0, 5.0), "SOI": Link("SOI", 1.0, 2.0),
+          "FQ": Link("FQ", 3.0), "CA50_adm": Link("CA50_adm", 1.0, -4.0),
+          "CA50_ref_preview[2]": Link("CA50_ref_preview[2]", 10.0)}
+    for order in ("gauss-seidel", "jacobi"):
+        r = master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path / order, order=order,
+                       cmap={"plant": pl, "controller": cl}, cycles=4)
+        _check_rows(r.csv, _reference(order, 4, pl, cl)[0])
+        meta = json.loads(r.meta.read_text())
+        assert meta["initial"]["plant_inputs"] == {"SOI": 32.0, "FQ": 54.0}  # contract units: 30 + 2, 3 * 18
+
+
+def test_minimal_fmus_give_the_required_columns_only(fmus, tmp_path):
+    r = master.run(fmus["min_plant"], fmus["min_ctrl"], SCENARIO, tmp_path, stem="minimal")
+    header, rows = _csv(tmp_path / "minimal.csv")
+    assert header == ["time", "cycle", "CA50_ref", "IMEP_ref", "CA50", "IMEP", "SOI", "FQ"]
+    assert r.timing is None and not (tmp_path / "minimal_timing.csv").exists()
+    soi, fq, want = 30.0, 18.0, []
+    for k in range(1, 7):
+        ca, im = 0.5 * soi - 5.0, 30.0 * fq
+        want.append([k, SCENARIO.target("CA50", k), SCENARIO.target("IMEP", k), ca, im, soi, fq])
+        soi, fq = 20.0 + 0.5 * ca + SCENARIO.target("CA50", k + 1), SCENARIO.target("IMEP", k + 1) / 40.0 + im / 1000.0
+    assert [float(x) for row in rows for x in row[1:]] == pytest.approx([x for row in want for x in row], rel=1e-12)
+    meta = json.loads(r.meta.read_text())
+    assert meta["bounds"] == {} and meta["files"] == {"csv": "minimal.csv", "timing": None}
+    assert meta["initial"]["plant_outputs"] == {"CA50": 0.0, "IMEP": 0.0}  # no init code: the start values
+
+
+def test_metadata(fmus, tmp_path):
+    sc_file = tmp_path / "loop.toml"
+    sc_file.write_text('name = "loop"\ndescription = "  the loop  "\ncycles = 3\nseed = 7\n[targets]\n'
+                       'CA50 = [[1, 1.0], [3, 2.0]]\nIMEP = [[1, 600.0]]\n[plant]\nno_such = 1\n'
+                       '[operating]\nPR = 20.0\nN_e = 1500.0\n')
+    from cosim.scenario import load_scenario
+
+    sc = load_scenario(sc_file)
+    r = master.run(fmus["plant"], fmus["ctrl"], sc, tmp_path / "out", overrides={"plant": {"fail_at": "9"},
+                                                                                  "controller": {"SOI_min": "21.5"}})
+    meta = json.loads(r.meta.read_text())
+    assert list(meta) == ["scenario", "order", "loop_delay_cycles", "t0", "h", "N_e", "cycles", "cycles_done",
+                          "completed", "error", "signal", "seed", "fmus", "parameters", "operating_not_applied",
+                          "scenario_keys_not_applied", "initial", "bounds", "columns", "files", "versions",
+                          "platform", "created", "seconds"]
+    from cosim.fmu_io import sha256
+
+    assert meta["scenario"] == {"name": "loop", "path": str(sc_file), "sha256": sha256(sc_file),
+                                "description": "the loop", "targets": {"CA50": [[1, 1.0], [3, 2.0]],
+                                                                       "IMEP": [[1, 600.0]]}}
+    assert (meta["order"], meta["loop_delay_cycles"], meta["t0"], meta["N_e"], meta["cycles"]) == \
+        ("gauss-seidel", 1, 0.0, 1500.0, 3)
+    assert meta["h"] == pytest.approx(0.08, rel=1e-15)
+    assert (meta["cycles_done"], meta["completed"], meta["error"], meta["signal"], meta["seed"]) == \
+        (3, True, None, None, 7)
+    assert meta["fmus"]["plant"]["path"] == str(fmus["plant"]) and meta["fmus"]["controller"]["modelName"] == "LoopCtrl"
+    assert meta["parameters"] == {"plant": {"N_e": 1500.0, "fail_at": 9},
+                                  "controller": {"SOI_min": 21.5}}
+    assert meta["operating_not_applied"] == ["PR", "seed"]
+    assert meta["scenario_keys_not_applied"] == {"plant": ["no_such"]}
+    assert meta["initial"] == {"plant_inputs": {"SOI": 30.0, "FQ": 18.0},
+                               "plant_outputs": {"CA50": 10.0, "IMEP": 540.0, "T_soc": 430.0, "P_soc": 1018.0,
+                                                 "SOC": -3.0, "misfire": False}}
+    assert meta["bounds"] == {"SOI_min": 21.5, "FQ_max": 24.0}
+    assert meta["columns"] == COLUMNS
+    assert meta["files"] == {"csv": "LoopCtrl.csv", "timing": "LoopCtrl_timing.csv"}
+    assert meta["versions"] == master.package_versions() and meta["platform"]
+    assert meta["created"].endswith("+00:00") and 0 < meta["seconds"] == round(meta["seconds"], 3)
+    assert not list((tmp_path / "out").glob("*.tmp"))
+    # the first rows use the scenario's targets and h of 1500 rpm
+    header, rows = _csv(r.csv)
+    assert [row[2] for row in rows] == ["1.0", "1.0", "2.0"] and float(rows[2][0]) == pytest.approx(0.24)
+
+
+@pytest.mark.parametrize("role, mode, cycle, text", [
+    ("plant", 1, 3, "plant refuses this cycle"),
+    ("plant", 2, 2, "fmi2GetReal returned a non-finite output CA50 = nan"),
+    ("plant", 3, 4, "fmi2GetReal returned a non-finite output IMEP = inf"),
+    ("controller", 1, 2, "controller refuses this cycle"),
+    ("controller", 2, 3, "fmi2GetReal returned a non-finite output SOI = nan"),
+    ("controller", 3, 1, "fmi2GetReal returned a non-finite output FQ = inf"),
+])
+@pytest.mark.parametrize("order", ["gauss-seidel", "jacobi"])
+def test_a_failing_fmu_stops_the_run_and_keeps_the_rows(fmus, tmp_path, role, mode, cycle, text, order):
+    """The message names the FMU, the cycle and the cause; the rows before it stay; the metadata says so."""
+    overrides = {"plant": {}, "controller": {}}
+    overrides[role] = {"fail_at": str(cycle), "fail_mode": str(mode)}
+    with pytest.raises(master.CosimError) as info:
+        master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, order=order, overrides=overrides)
+    err = info.value
+    # a controller output read at the end of cycle k is the command of cycle k + 1
+    failed = cycle + 1 if role == "controller" and mode != 1 else cycle
+    name = {"plant": "LoopPlant", "controller": "LoopCtrl"}[role]
+    message = str(err)
+    assert message.startswith(f"{role} FMU {name}.fmu ({name}) at cycle {failed}: ") and text in message, message
+    assert message.endswith(f"; results up to cycle {failed - 1} kept in {tmp_path / 'LoopCtrl.csv'}"), message
+    assert err.status == (2 if mode == 1 else 3)
+    assert err.result.cycles_done == failed - 1 and not err.result.ok
+    assert err.result.error == message.split("; results up to")[0]
+    _check_rows(err.result.csv, _reference(order, failed - 1)[0])
+    meta = json.loads(err.result.meta.read_text())
+    assert (meta["cycles_done"], meta["completed"], meta["error"]) == (failed - 1, False, err.result.error)
+
+
+@pytest.mark.parametrize("role", ["plant", "controller"])
+def test_failures_at_initialization(fmus, tmp_path, role):
+    name = {"plant": "LoopPlant", "controller": "LoopCtrl"}[role]
+    overrides = {"plant": {}, "controller": {}, role: {"fail_mode": "4"}}
+    with pytest.raises(FMUError) as info:
+        master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, overrides=overrides)
+    assert not isinstance(info.value, master.CosimError)  # unusable input (exit 2), not a failing FMU
+    assert str(info.value) == f"{role} FMU {name}.fmu: initialization failed: fail_mode 4 refused"
+    overrides[role] = {"fail_mode": "5"}
+    with pytest.raises(master.CosimError) as info:
+        master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, overrides=overrides)
+    port = {"plant": "CA50", "controller": "SOI"}[role]
+    assert str(info.value) == (f"{role} FMU {name}.fmu ({name}) at initialization: fmi2GetReal returned a "
+                               f"non-finite output {port} = nan")
+    assert info.value.result is None and info.value.status == 3
+    assert not (tmp_path / "LoopCtrl.csv").exists()
+
+
+def test_stop_request_ends_the_run_between_cycles(fmus, tmp_path, monkeypatch):
+    beat = heartbeat.current
+    seen = []
+    real = master._Rows.write_seq
+
+    def write_seq(self, time_, values):
+        real(self, time_, values)
+        if self.path.name == "LoopCtrl.csv":
+            seen.append((beat.cycle, beat.done))
+            if values[0] == 2:
+                beat.stop = 1
+
+    monkeypatch.setattr(master._Rows, "write_seq", write_seq)
+    beat.cycle, beat.done = -1, 0  # as cosim.isolation's worker starts a job
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path)
+    finally:
+        beat.stop = 0
+    assert seen == [(1, 0), (2, 1)]  # cycle in progress, last one done, as each row is written
+    assert (beat.cycle, beat.done) == (3, 2)
+    assert len(_csv(tmp_path / "LoopCtrl.csv")[1]) == 2
+    meta = json.loads((tmp_path / "LoopCtrl.json").read_text())
+    assert meta["cycles_done"] == 2 and meta["completed"] is False
+
+
+def test_progress_bar():
+    out = io.StringIO()
+    bar = master.Progress(4, "fig2/PSSC", stream=out, after=0.0, enabled=True)
+    bar.update(1)
+    bar.update(2)  # within 0.1 s of the last: not redrawn
+    bar._next = 0.0
+    bar.update(2)
+    bar.close()
+    text = out.getvalue()
+    assert text.startswith("\rfig2/PSSC [" + "#" * 7 + " " * 23 + "] 1/4 cycles, ") and text.endswith("/s\n")
+    assert text.count("\r") == 2 and "] 2/4 cycles, " in text and "#" * 15 + " " * 15 + "]" in text
+    quiet = io.StringIO()
+    late = master.Progress(0, "x", stream=quiet, after=60.0, enabled=True)
+    assert late.total == 1
+    late.update(1)
+    late.close()
+    off = master.Progress(3, "x", stream=quiet, after=0.0, enabled=False)
+    off.update(3)
+    off.close()
+    assert quiet.getvalue() == "" and not off.shown and not late.shown
+    assert master.Progress(3, stream=quiet).enabled is False  # not a terminal
+    assert master.Progress(3).stream is master.sys.stdout
+
+
+def test_package_versions(monkeypatch):
+    from importlib import metadata
+
+    versions = master.package_versions()
+    assert list(versions) == ["python"] + list(master.VERSION_PACKAGES)
+    assert versions["python"] == master.platform.python_version()
+    assert versions["fmpy"] == metadata.version("fmpy") and versions["numpy"] == metadata.version("numpy")
+    monkeypatch.setattr(master, "VERSION_PACKAGES", ("no-such-package-xyz",))
+    assert master.package_versions()["no-such-package-xyz"] is None
+
+
+def test_small_parts(tmp_path):
+    assert [master._jsonable(v) for v in (True, 2, 1.5, "s", None)] == [True, 2, 1.5, "s", None]
+    assert master._jsonable(tmp_path) == str(tmp_path) and master._jsonable([1]) == "[1]"
+    path = tmp_path / "a" / "m.json"
+    master._write_meta(path, {"x": [1, 2], "y": "é"})
+    assert path.read_text(encoding="utf-8") == '{\n  "x": [\n    1,\n    2\n  ],\n  "y": "\\u00e9"\n}\n'
+    assert sorted(p.name for p in path.parent.iterdir()) == ["m.json"]
+    ok = master.RunResult(path, path, None, cycles=3, cycles_done=3)
+    assert ok.ok and not master.RunResult(path, path, None, cycles=3, cycles_done=2).ok
+    assert not master.RunResult(path, path, None, cycles=3, cycles_done=3, error="x").ok
+    err = master.CosimError("boom", ok, 2)
+    assert str(err) == "boom" and err.result is ok and err.status == 2 and master.CosimError("b", None).status == 3
+    with pytest.raises(FMUError, match=r"^fmi2GetReal returned a non-finite output b = inf$") as info:
+        master._require_finite([1.0, math.inf, math.nan], ["a", "b", "c"])
+    assert info.value.status == 3
+    master._require_finite([1.0, 2.0], ["a", "b"])
