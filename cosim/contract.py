@@ -54,7 +54,7 @@ CONTROLLER = _ports("input", (
     ("move_weight_SOI", "Real"), ("move_weight_FQ", "Real"),
 )) + _ports("input", tuple(  # optional reference preview (cosim.plan.PREVIEW_BASES), j = 1 .. 10
     (f"{base}[{j}]", "Real", unit) for base, unit in (("CA50_ref_preview", "CAD"), ("IMEP_ref_preview", "kPa"))
-    for j in range(1, 11)))
+    for j in range(1, 11))) + _ports("parameter", (("steady_map", "Boolean"),))
 
 CONTRACTS: Dict[str, Tuple[Port, ...]] = {"plant": PLANT, "controller": CONTROLLER}
 

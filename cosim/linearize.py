@@ -57,6 +57,7 @@ import numpy as np
 
 from cosim import heartbeat
 from cosim.fmu_io import sha256
+from fmu_controller.steady_map import MAP_KEY
 
 STATES = ("CA50", "T_soc", "P_soc", "IMEP")
 INPUTS = ("SOI", "FQ")
@@ -207,6 +208,7 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
     else:
         y0, y = collect(side, u, u0, settle_cycles, parameters, OUTPUTS)
         model = identify_arx(y0, y, u0, u, holdout, settings)
+    model[MAP_KEY] = steady_state_map(side, u0, amplitude, parameters)
     md = side.description
     model["plant"] = {"model_name": md.modelName, "guid": md.guid, "generation_tool": md.generationTool,
                       "fmi_version": md.fmiVersion, "path": str(side.path), "sha256": sha256(side.path),
@@ -230,6 +232,41 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
 
 #: input box of a controller built on the model: u0 +- BOX_FACTOR x the excitation amplitude
 BOX_FACTOR = 3.0
+#: steady-state map (:func:`steady_state_map`): grid u0 +- MAP_FACTOR x the amplitude (FQ >= 0), MAP_STEPS
+#: intervals per input, each node held MAP_HOLD cycles, the mean of its last MAP_AVERAGE cycles recorded
+MAP_FACTOR, MAP_STEPS, MAP_HOLD, MAP_AVERAGE = 3.5, 21, 30, 5
+
+
+def steady_state_map(side, u0: np.ndarray, amplitude: np.ndarray, parameters=None) -> dict:
+    """The plant's steady outputs on an input grid (model key ``steady_state_map``,
+    :mod:`fmu_controller.steady_map`): u0 +- MAP_FACTOR x the excitation amplitude (FQ >= 0, a little
+    wider than the design box), every node held MAP_HOLD cycles in one run (snake order, so each move
+    is one grid step), the mean of the last MAP_AVERAGE cycles recorded, and how much the output still
+    moved over those cycles (``settled``: the largest change, per output).  A plant that misfires or
+    gives a non-finite output at a node gets no map (``None``, the reason printed): the PSSC+ then runs
+    without the feed-forward, as on a model from before the map."""
+    grid = [np.linspace(max(0.0, u0[i] - MAP_FACTOR * amplitude[i]) if n == "FQ" else u0[i] - MAP_FACTOR * amplitude[i],
+                        u0[i] + MAP_FACTOR * amplitude[i], MAP_STEPS + 1) for i, n in enumerate(INPUTS)]
+    nodes = [(i, j) for i in range(len(grid[0]))
+             for j in (range(len(grid[1])) if i % 2 == 0 else reversed(range(len(grid[1]))))]
+    rows = np.repeat([[grid[0][i], grid[1][j]] for i, j in nodes], MAP_HOLD, axis=0)
+    names = list(OUTPUTS) + (["misfire"] if side.has("misfire") else [])
+    _, y = collect(side, rows, u0, MAP_HOLD, parameters, names)
+    y = y.reshape(len(nodes), MAP_HOLD, len(names))[:, -MAP_AVERAGE:]
+    if not np.all(np.isfinite(y)) or ("misfire" in names and np.any(y[..., -1] != 0)):
+        print(f"steady-state map: not recorded (the plant misfires or gives non-finite outputs somewhere on "
+              f"the grid {INPUTS[0]} {grid[0][0]:g}..{grid[0][-1]:g}, {INPUTS[1]} {grid[1][0]:g}..{grid[1][-1]:g})")
+        return None
+    values = np.empty((len(grid[0]), len(grid[1]), len(OUTPUTS)))
+    for (i, j), block in zip(nodes, y):
+        values[i, j] = block[:, :len(OUTPUTS)].mean(axis=0)
+    moved = np.abs(np.diff(y[..., :len(OUTPUTS)], axis=1)).max(axis=(0, 1))
+    return {"inputs": list(INPUTS), "outputs": list(OUTPUTS),
+            "grid": {n: g.tolist() for n, g in zip(INPUTS, grid)},
+            "values": {n: values[..., k].tolist() for k, n in enumerate(OUTPUTS)},
+            "method": f"each node held {MAP_HOLD} cycles in one run (snake order), mean of the last "
+                      f"{MAP_AVERAGE}; grid u0 +- {MAP_FACTOR:g} x the excitation amplitude, {MAP_STEPS} steps",
+            "settled": {n: float(v) for n, v in zip(OUTPUTS, moved)}}
 #: its output bounds: CA50 y0 +- CA50_MARGIN [CAD], IMEP IMEP_RANGE x y0 (as wide as our defaults around our y0)
 CA50_MARGIN = 20.0
 IMEP_RANGE = (0.2, 2.0)

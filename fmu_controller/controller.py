@@ -173,6 +173,7 @@ from .kalman import KalmanFilter
 from .linear_model import LinearModel
 from .pssc import PSSC
 from .sliding import SlidingDesign, validate_beta
+from .steady_map import SteadyStateMap
 from .terminal_set import box_rows, tracking_invariant_set
 
 __all__ = ["Status", "ControllerSettings", "ControllerOutput", "CycleController", "operating_point_output",
@@ -236,6 +237,7 @@ class ControllerSettings:
     move_weight_SOI: float = 0.0          # PSSC+ input-move weight [1/CAD], 0 = Eq. 20
     move_weight_FQ: float = 0.0           # [1/mg]
     preview: int = 0                      # preview targets used beyond the command's (0 = constant targets)
+    steady_map: bool = False              # PSSC+: correct the model by its steady-state map (steady_map.py)
     reg: float = 1e-8
     kf_mode: str = "steady"               # "steady" | "time_varying"
     process_std_CA50: float = 0.5         # CAD per cycle, process noise entering through the output CA50
@@ -308,6 +310,8 @@ class ControllerSettings:
                 raise ValueError(f"{nm} must be >= 0, got {nm}={getattr(self, nm)!r}")
         if float(self.reg) < 0:
             raise ValueError(f"reg must be >= 0, got reg={self.reg!r}")
+        if not isinstance(self.steady_map, (bool, np.bool_)):
+            raise ValueError(f"steady_map must be true or false, got steady_map={self.steady_map!r}")
         if self.objective not in ("qp", "socp"):
             raise ValueError(f"objective must be 'qp' or 'socp', got objective={self.objective!r}")
         if not isinstance(self.solver, str) or not self.solver:
@@ -420,6 +424,8 @@ class CycleController:
         self._npv = int(s.preview)
         self._pv_used = min(self._npv, self._Nl - 1)
         self._traj = np.zeros((self._Nl + 1, p))
+        # steady-state map (PSSC+): the model's error e(u) at the inputs producing y(k) .. y(k+Nl)
+        self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
         self._meas_lo = out_vec(s.meas_CA50_range[0], s.meas_IMEP_range[0])
         self._meas_hi = out_vec(s.meas_CA50_range[1], s.meas_IMEP_range[1])
         self._ref_lo = out_vec(s.ref_CA50_range[0], s.ref_IMEP_range[0])
@@ -660,8 +666,16 @@ class CycleController:
             kf, n, pssc = self.kf, self._n, self.pssc
             post, target = self._b_post, self._b_tgt
             anchor, delta = ref, None
-            if npv:
-                anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview)
+            E = None
+            if self._ssm is not None:
+                e_meas, E = self._map_errors()
+                if meas_ok:                        # the filter sees y - e(u(k-1)) = C x + d
+                    CA50 = CA50 - float(e_meas[self._iy_ca50])
+                    IMEP = IMEP - float(e_meas[self._iy_imep])
+                if not npv:                        # constant targets over the horizon, as without preview
+                    prev = (ref[self._iy_ca50], ref[self._iy_imep])
+            if npv or E is not None:
+                anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview, E)
                 if bad:
                     status |= 2
                     msg += f"preview target(s) {bad} rejected: previous target held; "
@@ -742,6 +756,8 @@ class CycleController:
             self.cycle += 1
             if delta is not None and not from_dsmc and self._Nl > 1:
                 y_adm = y_adm + delta[self._m:2 * self._m]   # reported for the command's cycle: y~ + delta[1]
+            if E is not None:                                # ... in plant terms: + e(u(k))
+                y_adm = y_adm + E[1 if not from_dsmc and self._Nl > 1 else self._Nl]
             if kf.offset_free:
                 y_adm = y_adm + post[n:]
             return self._output(u_dev, y_adm, status, msg, solve_time, t0)
@@ -760,19 +776,40 @@ class CycleController:
                 self._reset_delay()
             return self._output(u_dev, self._ref_last - self._y0, status, msg, solve_time, t0)
 
-    def _trajectory(self, prev, ref, CA50_preview, IMEP_preview):
+    def _map_errors(self):
+        """Steady-state map (``steady_map``): the model's error e(u) (steady_map.py) at the input that produced
+        the measurement, and E[i] at the inputs producing y(k+i), i = 0..Nl, of the law's horizon: the last
+        command for i = 0, then the previous optimal plan shifted by one cycle (its last move held; the last
+        command where there is no plan).  Returns (e_meas, E), deviation outputs."""
+        u_meas = self._u_last if self._pending is None else self._u_applied
+        plan = self._current_plan()
+        Nl = self._Nl
+        U = np.empty((Nl + 2, self._m))
+        U[0] = u_meas
+        U[1] = self._u_last
+        if plan is None:
+            U[2:] = self._u_last
+        else:
+            rows = np.minimum(np.arange(1, Nl + 1) + self._plan_pos, plan.shape[0] - 1)
+            U[2:] = plan[rows]
+        e = self._ssm.error(U + self._u0)
+        return e[0], e[1:]
+
+    def _trajectory(self, prev, ref, CA50_preview, IMEP_preview, E=None):
         """Targets y_d(k) .. y_d(k+Nl) (absolute) -> (anchor y_d(k+Nl), delta or None, rejected indices).
 
         y_d(k) = ``prev`` (CA50, IMEP; ``ref`` at the first step), y_d(k+1) = ``ref``, y_d(k+1+j) = preview
         j for j <= min(preview, Nl - 1), then held; a missing or implausible preview value holds the target
         before it.  ``delta`` = [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if
-        all zero (constant targets: bit for bit the law without preview)."""
+        all zero (constant targets: bit for bit the law without preview).  With the steady-state map's
+        errors ``E`` (rows i = 0..Nl, ``_map_errors``) the targets are the model's, y_d(k+i) - E[i]: the
+        anchor is y_d(k+Nl) - E[Nl] and each is projected onto the admissible set as it is."""
         ic, ii = self._iy_ca50, self._iy_imep
         c1, i1 = ref[ic], ref[ii]
         c0, i0 = prev if self.cycle else (c1, i1)    # no past target before the first step
         P = self._pv_used
         pc, pi = CA50_preview[:P], IMEP_preview[:P]
-        if c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
+        if E is None and c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
                 and all(v == i1 for v in pi):
             return ref, None, []                     # constant over the horizon (the common case)
         traj = self._traj
@@ -797,6 +834,9 @@ class CycleController:
                 else:
                     bad.append(j)
         anchor = traj[self._Nl]
+        if E is not None:
+            traj = traj - E
+            anchor = traj[self._Nl]
         if self.pssc is None:
             dl = traj[:self._Nl] - anchor
         else:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)

@@ -131,6 +131,14 @@ PREVIEW_INPUTS = {
     "IMEP_ref_preview": ("IMEP target {j} cycle(s) after IMEP_ref's cycle [kPa]", "kPa"),
 }
 
+#: parameters registered after the preview inputs (keeps the value references of everything before)
+LAST_PARAMETERS = {
+    "steady_map": ("PSSC+: correct the design model's output by the plant's steady-state map in the model "
+                   "(key steady_state_map, from rcci-cosim linearize): the filter and the targets along the "
+                   "horizon allow for the model's error at each input (off = the model alone; no effect with a "
+                   "model without a map)", None),
+}
+
 
 def preview_names(base: str) -> list:
     """Structured names of one target's preview inputs: ``base[1]`` .. ``base[MAX_PREVIEW]``."""
@@ -158,7 +166,7 @@ class ControllerSlave(CycleSlave):
         cls.description = design_description(cls._law_description, self._model)
         # bounds follow the model's design box (a model from `linearize`; ours has none: the defaults)
         defaults = dataclasses.replace(ControllerSettings(), **self._model.design_bounds())
-        for name in (*PARAMETERS, *LATER_PARAMETERS):
+        for name in (*PARAMETERS, *LATER_PARAMETERS, *LAST_PARAMETERS):
             setattr(self, name, getattr(defaults, _field(name)))
         self.N_e = N_E_DEFAULT
         period = 120.0 / N_E_DEFAULT
@@ -191,9 +199,13 @@ class ControllerSlave(CycleSlave):
             for j, name in enumerate(preview_names(base)):
                 self.add(Real(name, description=text.format(j=j + 1), getter=_item_getter(values, j),
                               setter=_item_setter(values, j), **INPUT), unit)
+        for name, (text, unit) in LAST_PARAMETERS.items():
+            kind = _TYPES[type(getattr(defaults, _field(name)))]
+            self.add(kind(name, description=text, **PARAMETER), unit)
 
     def _settings(self) -> ControllerSettings:
-        return ControllerSettings(**{_field(name): getattr(self, name) for name in (*PARAMETERS, *LATER_PARAMETERS)})
+        return ControllerSettings(**{_field(name): getattr(self, name)
+                                     for name in (*PARAMETERS, *LATER_PARAMETERS, *LAST_PARAMETERS)})
 
     # -- CycleSlave ---------------------------------------------------------------
     def initialize_model(self) -> None:

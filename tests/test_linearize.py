@@ -34,6 +34,10 @@ def test_linearize_writes_a_usable_model(plant_fmu, tmp_path):
     assert fit["CA50"] < 0.25 and fit["IMEP"] < 0.25
     lm = LinearModel.from_json(tmp_path / "lin.json")  # the controllers' loader accepts it
     assert lm.A.shape == (4, 4) and lm.B.shape == (4, 2)
+    from fmu_controller.steady_map import SteadyStateMap   # the plant's steady-state map (PSSC+ steady_map)
+    ssm = SteadyStateMap.from_model(lm)
+    assert ssm is not None and max(model["steady_state_map"]["settled"].values()) < 1e-6
+    assert np.all(np.abs(ssm.error(lm.u0[None])) < [0.02, 0.3])        # the map agrees with the model at u0
 
 
 def test_linearize_is_reproducible_and_matches_the_committed_model(plant_fmu, tmp_path):
@@ -45,6 +49,10 @@ def test_linearize_is_reproducible_and_matches_the_committed_model(plant_fmu, tm
     for key in ("A", "B", "C", "x0", "u0"):
         np.testing.assert_allclose(first[key], committed[key], rtol=1e-8, atol=1e-10,
                                    err_msg=f"{key}: models/rcci_linear.json is stale: re-run `rcci-cosim linearize`")
+    assert first["steady_state_map"] == second["steady_state_map"]
+    for name in ("CA50", "IMEP"):
+        np.testing.assert_allclose(first["steady_state_map"]["values"][name],
+                                   committed["steady_state_map"]["values"][name], rtol=1e-9, atol=1e-9)
 
 
 def test_linearize_rejects_a_missing_plant(tmp_path):

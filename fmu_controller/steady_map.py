@@ -1,0 +1,99 @@
+"""The plant's steady-state map and the design model's error on it (PSSC+ ``steady_map``).
+
+The linear design model (linear_model.py) is exact only near its operating
+point: its steady output for a constant input u is ``y0 + K (u - u0)``,
+``K = C (I - A)^-1 B``.  Identified at one load, it is wrong at another
+(our plant: 0.5 CAD of CA50 between 560 and 680 kPa), so an offset-free
+filter that has learnt the disturbance at one load predicts the wrong
+disturbance after a load step, and CA50 moves by that much until the filter
+has learnt again (the README "PSSC+").  The map removes that part of the
+error before the filter sees it:
+
+    Y_ss(u)  steady plant output at constant input u (measured through FMI on a grid,
+             ``rcci-cosim linearize``; bilinear in between, inputs clipped to the grid)
+    e(u)   = Y_ss(u) - y0 - K (u - u0)              the model's steady-state error at u
+    y(k)   = C x(k) + d(k) + e(u(k-1))              the output model of the controller
+
+``u(k-1)`` is the input applied in the cycle that produced ``y(k)``.  On our
+plant CA50 depends on the inputs of its own cycle far more than on the
+residual gas, so a static correction of the output is the Hammerstein part
+that matters.  The controller (controller.py "Steady-state map") subtracts
+``e`` from the measurement before the filter and from every target along the
+horizon, with the inputs of the previous plan as the inputs ahead: the
+optimum then meets each target on the map's prediction of the output at the
+inputs it plans, and the filter's d(k) is only what the map misses.  In
+steady state at constant targets the planned and the applied inputs agree,
+so the offset-free loop settles on the target exactly, as without the map.
+
+JSON (key ``steady_state_map`` of the model file; files without it load as before)::
+
+    {"inputs": ["SOI", "FQ"], "outputs": ["CA50", "IMEP"],
+     "grid": {"SOI": [...], "FQ": [...]},            increasing values, absolute units
+     "values": {"CA50": [[...]], "IMEP": [[...]]},   values[y][i][j] at (grid[in0][i], grid[in1][j])
+     ...}                                             (identification settings, kept as they are)
+"""
+from __future__ import annotations
+
+from typing import Any, Optional
+
+import numpy as np
+
+__all__ = ["SteadyStateMap", "MAP_KEY"]
+
+#: the model file's key holding the map
+MAP_KEY = "steady_state_map"
+
+
+class SteadyStateMap:
+    """Bilinear interpolant of the design model's steady-state error ``e(u)`` (two inputs).
+
+    ``grids``: the grid values of each model input (increasing, absolute units); ``E``: the error
+    ``e`` at the grid nodes, shape (len(grids[0]), len(grids[1]), p), model output order.
+    """
+
+    def __init__(self, grids, E) -> None:
+        self.grids = [np.asarray(g, float) for g in grids]
+        self.E = np.asarray(E, float)
+        if len(self.grids) != 2 or self.E.shape[:2] != tuple(len(g) for g in self.grids):
+            raise ValueError(f"steady-state map: a grid of two inputs with values at every node, got grids of "
+                             f"{[len(g) for g in self.grids]} points and values of shape {self.E.shape}")
+        for g in self.grids:
+            if len(g) < 2 or not np.all(np.diff(g) > 0) or not np.all(np.isfinite(g)):
+                raise ValueError(f"steady-state map: grid values must be finite and increasing, got {g.tolist()}")
+        if not np.all(np.isfinite(self.E)):
+            raise ValueError("steady-state map: values must be finite")
+        self._lo = np.array([g[0] for g in self.grids])
+        self._hi = np.array([g[-1] for g in self.grids])
+
+    @classmethod
+    def from_model(cls, model) -> Optional["SteadyStateMap"]:
+        """The map of ``model`` (a LinearModel) as its error ``e``, or None if the model has no map.
+        ValueError if the map does not fit the model (other inputs or outputs, bad grid)."""
+        d: Any = model.meta.get(MAP_KEY)
+        if d is None:
+            return None
+        try:
+            grids = [d["grid"][name] for name in model.inputs]
+            values = np.stack([np.asarray(d["values"][name], float) for name in model.outputs], axis=-1)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{MAP_KEY}: needs grid values of the inputs {model.inputs} and values of the "
+                             f"outputs {model.outputs} ({type(exc).__name__}: {exc})") from None
+        if values.ndim != 3:
+            raise ValueError(f"{MAP_KEY}: values must be matrices over the grid, got shape {values.shape[:-1]}")
+        g0, g1 = (np.asarray(g, float) for g in grids)
+        U0, U1 = np.meshgrid(g0, g1, indexing="ij")
+        du = np.stack([U0 - model.u0[0], U1 - model.u0[1]], axis=-1)
+        linear = model.y0 + du @ model.dc_gain().T       # the model's steady output at every node
+        return cls([g0, g1], values - linear)
+
+    def error(self, U) -> np.ndarray:
+        """``e(u)`` for the rows of ``U`` (absolute inputs, shape (r, 2)): (r, p); inputs outside the grid are
+        clipped to it (the error at the nearest edge)."""
+        U = np.clip(np.asarray(U, float), self._lo, self._hi)
+        g0, g1 = self.grids
+        i = np.clip(np.searchsorted(g0, U[:, 0], side="right") - 1, 0, len(g0) - 2)
+        j = np.clip(np.searchsorted(g1, U[:, 1], side="right") - 1, 0, len(g1) - 2)
+        s = ((U[:, 0] - g0[i]) / (g0[i + 1] - g0[i]))[:, None]
+        t = ((U[:, 1] - g1[j]) / (g1[j + 1] - g1[j]))[:, None]
+        E = self.E
+        return (1 - s) * ((1 - t) * E[i, j] + t * E[i, j + 1]) + s * ((1 - t) * E[i + 1, j] + t * E[i + 1, j + 1])

@@ -1,0 +1,121 @@
+"""PSSC+ ``steady_map``: the design model corrected by the plant's steady-state map (fmu_controller/steady_map.py)."""
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fmu_controller.controller import ControllerSettings, CycleController
+from fmu_controller.linear_model import LinearModel
+from fmu_controller.psscplus_fmu import PSSC_PLUS
+from fmu_controller.steady_map import MAP_KEY, SteadyStateMap
+
+MODEL = Path(__file__).resolve().parents[1] / "models" / "rcci_linear.json"
+PLUS = ControllerSettings(**{k: v for k, v in PSSC_PLUS.items()}, FQ_min=15.0)
+
+
+def with_map(model: LinearModel, values) -> LinearModel:
+    """``model`` with a steady-state map whose outputs are ``values(SOI, FQ)`` -> (CA50, IMEP) on a grid."""
+    soi, fq = np.linspace(18, 62, 23), np.linspace(12, 26, 22)
+    S, F = np.meshgrid(soi, fq, indexing="ij")
+    ca50, imep = values(S, F)
+    meta = dict(model.meta, **{MAP_KEY: {"grid": {"SOI": soi.tolist(), "FQ": fq.tolist()},
+                                         "values": {"CA50": ca50.tolist(), "IMEP": imep.tolist()}}})
+    return replace(model, meta=meta)
+
+
+def linear_steady_state(model):
+    K, y0, u0 = model.dc_gain(), model.y0, model.u0
+    return lambda S, F: (y0[0] + K[0, 0] * (S - u0[0]) + K[0, 1] * (F - u0[1]),
+                         y0[1] + K[1, 0] * (S - u0[0]) + K[1, 1] * (F - u0[1]))
+
+
+def test_committed_model_map_is_the_plant_and_zero_error_at_the_operating_point():
+    model = LinearModel.from_json(MODEL)
+    ssm = SteadyStateMap.from_model(model)
+    assert ssm is not None
+    assert np.all(np.abs(ssm.error(model.u0[None])) < [0.02, 0.3])     # the model is exact at its own point
+    # the error the README names: the model is 0.4 CAD early at the 680 kPa inputs, right at 560 kPa
+    e680, e560 = ssm.error(np.array([[52.85, 21.59], [42.0, 17.80]]))[:, 0]
+    assert e680 < -0.3 and abs(e560) < 0.15
+
+
+def test_bilinear_at_nodes_and_clipped_outside():
+    model = LinearModel.from_json(MODEL)
+    d = model.meta[MAP_KEY]
+    ssm = SteadyStateMap.from_model(model)
+    soi, fq = d["grid"]["SOI"], d["grid"]["FQ"]
+    node = np.array([[soi[3], fq[5]]])
+    lin = model.y0 + model.dc_gain() @ (node[0] - model.u0)
+    expected = np.array([d["values"]["CA50"][3][5], d["values"]["IMEP"][3][5]]) - lin
+    np.testing.assert_allclose(ssm.error(node)[0], expected, atol=1e-12)
+    np.testing.assert_array_equal(ssm.error(np.array([[soi[0] - 30, fq[-1] + 5]])),
+                                  ssm.error(np.array([[soi[0], fq[-1]]])))
+
+
+def test_model_without_map_loads_and_steady_map_changes_nothing():
+    model = LinearModel.from_json(MODEL)
+    bare = replace(model, meta={k: v for k, v in model.meta.items() if k != MAP_KEY})
+    assert SteadyStateMap.from_model(bare) is None
+    a = CycleController(bare, PLUS)
+    b = CycleController(bare, replace(PLUS, steady_map=False))
+    for k in range(40):
+        ref = (7.0, 600.0 if k < 20 else 560.0)
+        oa = a.step(6.5 + 0.01 * k, 590.0 + k, *ref, [ref[0]] * 10, [ref[1]] * 10)
+        ob = b.step(6.5 + 0.01 * k, 590.0 + k, *ref, [ref[0]] * 10, [ref[1]] * 10)
+        assert (oa.SOI, oa.FQ, oa.CA50_adm, oa.IMEP_adm) == (ob.SOI, ob.FQ, ob.CA50_adm, ob.IMEP_adm)
+
+
+def test_a_map_equal_to_the_model_changes_nothing():
+    """e = 0 everywhere: the corrected model is the model, so the commands are the same (to rounding)."""
+    model = LinearModel.from_json(MODEL)
+    exact = with_map(model, linear_steady_state(model))
+    assert np.abs(SteadyStateMap.from_model(exact).error(np.array([[25.0, 16.0], [55.0, 23.0]]))).max() < 1e-9
+    a, b = CycleController(exact, PLUS), CycleController(exact, replace(PLUS, steady_map=False))
+    for k in range(60):
+        ref = (7.0, (600.0, 540.0, 680.0)[(k // 20) % 3])
+        oa = a.step(7.0, ref[1], *ref, [ref[0]] * 10, [ref[1]] * 10)
+        ob = b.step(7.0, ref[1], *ref, [ref[0]] * 10, [ref[1]] * 10)
+        assert oa.SOI == pytest.approx(ob.SOI, abs=1e-7) and oa.FQ == pytest.approx(ob.FQ, abs=1e-7)
+
+
+def closed_loop(model, plant_error, settings, cycles=80):
+    """The design model as the plant, its output shifted by ``plant_error(u)`` (a static nonlinearity);
+    IMEP target steps 600 -> 680 -> 560 kPa at constant CA50 = 7 CAD.  Returns the CA50 errors."""
+    ctrl = CycleController(model, settings)
+    x = np.zeros(model.n)
+    u = model.u0.copy()
+    errs = []
+    targets = [600.0] * 20 + [680.0] * 30 + [560.0] * 30
+    for k in range(cycles):
+        y = model.C @ x + model.y0 + plant_error(u)
+        errs.append(y[0] - 7.0)
+        pv = targets[k + 2:k + 12] + [targets[-1]] * 10      # targets of cycles k+2 .. k+11
+        out = ctrl.step(float(y[0]), float(y[1]), 7.0, targets[min(k + 1, cycles - 1)], [7.0] * 10, pv[:10])
+        u = np.array([out.SOI, out.FQ])
+        x = model.A @ x + model.B @ (u - model.u0)
+    return np.array(errs)
+
+
+def test_the_map_removes_the_load_dependent_model_error():
+    """A plant whose steady CA50 differs from the model's by 0.01 CAD/kPa-equivalent of fuel (known on the
+    map): with the map the CA50 error after the first cycle of each load step (the model's own dynamics,
+    0.66 CAD either way) shrinks to a fraction; steady state is exact."""
+    model = LinearModel.from_json(MODEL)
+
+    def err(S, F):
+        return 0.25 * (F - model.u0[1]) + 0.02 * (S - model.u0[0]), 0.0 * S
+
+    mapped = with_map(model, lambda S, F: tuple(a + b for a, b in zip(linear_steady_state(model)(S, F), err(S, F))))
+
+    def plant_error(u):
+        return np.array(err(u[0], u[1]))
+
+    with_ff = closed_loop(mapped, plant_error, PLUS)
+    without = closed_loop(mapped, plant_error, replace(PLUS, steady_map=False))
+    after = np.r_[21:50, 51:80]                                  # all but the first cycle of each step
+    assert np.abs(with_ff[after]).max() < 0.3 * np.abs(without[after]).max()
+    assert np.abs(with_ff[20:]).mean() < 0.5 * np.abs(without[20:]).mean()
+    assert abs(with_ff[-5:]).max() < 1e-3 and abs(without[-5:]).max() < 0.05
