@@ -208,7 +208,7 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
     else:
         y0, y = collect(side, u, u0, settle_cycles, parameters, OUTPUTS)
         model = identify_arx(y0, y, u0, u, holdout, settings)
-    model[MAP_KEY] = steady_state_map(side, u0, amplitude, parameters)
+    model[MAP_KEY] = steady_state_map(side, model, u0, amplitude, parameters, seed)
     md = side.description
     model["plant"] = {"model_name": md.modelName, "guid": md.guid, "generation_tool": md.generationTool,
                       "fmi_version": md.fmiVersion, "path": str(side.path), "sha256": sha256(side.path),
@@ -232,21 +232,30 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
 
 #: input box of a controller built on the model: u0 +- BOX_FACTOR x the excitation amplitude
 BOX_FACTOR = 3.0
+#: its output bounds: CA50 y0 +- CA50_MARGIN [CAD], IMEP IMEP_RANGE x y0 (as wide as our defaults around our y0)
+CA50_MARGIN = 20.0
+IMEP_RANGE = (0.2, 2.0)
+
+
 #: steady-state map (:func:`steady_state_map`): grid u0 +- MAP_FACTOR x the amplitude (FQ >= 0), MAP_STEPS
 #: intervals per input, each node held MAP_HOLD cycles, the mean of its last MAP_AVERAGE cycles recorded
 MAP_FACTOR, MAP_STEPS, MAP_HOLD, MAP_AVERAGE = 3.5, 21, 30, 5
+#: ... and its lag weights (:func:`map_lag_weights`): MAP_LAG_CYCLES cycles of random levels over the grid's box
+MAP_LAG_CYCLES = 600
 
 
-def steady_state_map(side, u0: np.ndarray, amplitude: np.ndarray, parameters=None) -> dict:
+def steady_state_map(side, model: dict, u0: np.ndarray, amplitude: np.ndarray, parameters=None, seed=0) -> dict:
     """The plant's steady outputs on an input grid (model key ``steady_state_map``,
     :mod:`fmu_controller.steady_map`): u0 +- MAP_FACTOR x the excitation amplitude (FQ >= 0, a little
     wider than the design box), every node held MAP_HOLD cycles in one run (snake order, so each move
     is one grid step), the mean of the last MAP_AVERAGE cycles recorded, and how much the output still
     moved over those cycles (``settled``: the largest change, per output).  A plant that misfires or
     gives a non-finite output at a node gets no map (``None``, the reason printed): the PSSC+ then runs
-    without the feed-forward, as on a model from before the map."""
-    grid = [np.linspace(max(0.0, u0[i] - MAP_FACTOR * amplitude[i]) if n == "FQ" else u0[i] - MAP_FACTOR * amplitude[i],
-                        u0[i] + MAP_FACTOR * amplitude[i], MAP_STEPS + 1) for i, n in enumerate(INPUTS)]
+    without the feed-forward, as on a model from before the map.  ``model`` (the identified model's
+    dictionary) and ``seed`` are for the lag weights (:func:`map_lag_weights`)."""
+    low = [u0[i] - MAP_FACTOR * amplitude[i] for i in range(len(INPUTS))]
+    low = [max(0.0, v) if n == "FQ" else v for n, v in zip(INPUTS, low)]
+    grid = [np.linspace(low[i], u0[i] + MAP_FACTOR * amplitude[i], MAP_STEPS + 1) for i in range(len(INPUTS))]
     nodes = [(i, j) for i in range(len(grid[0]))
              for j in (range(len(grid[1])) if i % 2 == 0 else reversed(range(len(grid[1]))))]
     rows = np.repeat([[grid[0][i], grid[1][j]] for i, j in nodes], MAP_HOLD, axis=0)
@@ -261,15 +270,59 @@ def steady_state_map(side, u0: np.ndarray, amplitude: np.ndarray, parameters=Non
     for (i, j), block in zip(nodes, y):
         values[i, j] = block[:, :len(OUTPUTS)].mean(axis=0)
     moved = np.abs(np.diff(y[..., :len(OUTPUTS)], axis=1)).max(axis=(0, 1))
-    return {"inputs": list(INPUTS), "outputs": list(OUTPUTS),
-            "grid": {n: g.tolist() for n, g in zip(INPUTS, grid)},
-            "values": {n: values[..., k].tolist() for k, n in enumerate(OUTPUTS)},
-            "method": f"each node held {MAP_HOLD} cycles in one run (snake order), mean of the last "
-                      f"{MAP_AVERAGE}; grid u0 +- {MAP_FACTOR:g} x the excitation amplitude, {MAP_STEPS} steps",
-            "settled": {n: float(v) for n, v in zip(OUTPUTS, moved)}}
-#: its output bounds: CA50 y0 +- CA50_MARGIN [CAD], IMEP IMEP_RANGE x y0 (as wide as our defaults around our y0)
-CA50_MARGIN = 20.0
-IMEP_RANGE = (0.2, 2.0)
+    result = {"inputs": list(INPUTS), "outputs": list(OUTPUTS),
+              "grid": {n: g.tolist() for n, g in zip(INPUTS, grid)},
+              "values": {n: values[..., k].tolist() for k, n in enumerate(OUTPUTS)},
+              "method": f"each node held {MAP_HOLD} cycles in one run (snake order), mean of the last "
+                        f"{MAP_AVERAGE}; grid u0 +- {MAP_FACTOR:g} x the excitation amplitude, {MAP_STEPS} steps",
+              "settled": {n: float(v) for n, v in zip(OUTPUTS, moved)}}
+    result.update(map_lag_weights(side, dict(model, **{MAP_KEY: result}), grid, u0, parameters, seed))
+    return result
+
+
+def map_lag_weights(side, model: dict, grid, u0: np.ndarray, parameters=None, seed=0) -> dict:
+    """How the model's steady-state error e(u) appears over time (:mod:`fmu_controller.steady_map`, "lag
+    weights"): the plant is driven by MAP_LAG_CYCLES cycles of seeded random levels over the map's box
+    (each held 1-6 cycles), the linear model is run freely on the same inputs, and its output error
+    r(k) is fitted per output as ``(1 - w) e(u(k)) + w e(u(k-1))`` (u(k): the input of the cycle that
+    gives y(k); least squares for w, kept in [0, 1], so the weights sum to 1 and the steady state stays
+    the map's).  Returns ``{"lag_weights": {output: [1 - w, w]}, "lag_fit": {...}}``."""
+    from fmu_controller.linear_model import LinearModel
+    from fmu_controller.steady_map import SteadyStateMap
+
+    lm = LinearModel.from_dict(model)
+    ssm = SteadyStateMap.from_model(lm)
+    rng = np.random.default_rng(seed)
+    u = np.empty((MAP_LAG_CYCLES, len(INPUTS)))
+    k = 0
+    while k < MAP_LAG_CYCLES:
+        hold = int(rng.integers(1, 7))
+        u[k:k + hold] = [rng.uniform(g[0], g[-1]) for g in grid]
+        k += hold
+    _, y = collect(side, u, u0, MAP_HOLD, parameters, OUTPUTS)
+    if not np.all(np.isfinite(y)):
+        print("steady-state map: lag weights not fitted (non-finite outputs): e(u(k)) alone")
+        return {"lag_weights": {n: [1.0, 0.0] for n in lm.outputs}}
+    x = np.zeros(lm.n)
+    lin = np.empty_like(y)
+    for j in range(len(u)):
+        x = lm.A @ x + lm.B @ (u[j] - lm.u0)
+        lin[j] = lm.C @ x + lm.y0
+    r = y - lin
+    e1 = ssm.error(u)
+    e2 = ssm.error(np.vstack([u0, u[:-1]]))
+    weights, fit = {}, {}
+    for o, name in enumerate(lm.outputs):
+        a, b = e2[:, o] - e1[:, o], r[:, o] - e1[:, o]
+        w = float(np.clip(a @ b / (a @ a), 0.0, 1.0)) if a @ a > 0 else 0.0
+        weights[name] = [1.0 - w, w]
+        fit[name] = {"rms_without_map": float(np.sqrt(np.mean(r[:, o] ** 2))),
+                     "rms_static": float(np.sqrt(np.mean(b ** 2))),
+                     "rms_lagged": float(np.sqrt(np.mean((b - w * a) ** 2)))}
+    return {"lag_weights": weights,
+            "lag_fit": {"method": f"{MAP_LAG_CYCLES} cycles of seeded random levels over the grid's box, held "
+                                  f"1-6 cycles; free-run error of the linear model fitted as (1 - w) e(u(k)) + "
+                                  f"w e(u(k-1)), w in [0, 1]", "seed": int(seed), "rms": fit}}
 
 
 def _held_out(A, B, test_prev, test_u, test_next):
@@ -494,4 +547,10 @@ def summary(model: dict) -> str:
     for n in f["one_step_rmse"]:
         lines.append(f"  {n:6s} one-step {f['one_step_rmse'][n]:9.4g}   free-run {f['free_run_rmse'][n]:9.4g}"
                      f"   ({f['free_run_nrmse'][n]:.3f} of std {f['held_out_std'][n]:.4g}) {UNITS[n]}")
+    ssm = model.get(MAP_KEY)
+    if ssm:
+        grid = ssm["grid"]
+        lines.append(f"steady-state map (PSSC+ steady_map): {' x '.join(str(len(g)) for g in grid.values())} nodes, "
+                     + ", ".join(f"{k} {g[0]:g}..{g[-1]:g}" for k, g in grid.items()) + "; lag weights "
+                     + ", ".join(f"{k} {w[1]:.2f}" for k, w in ssm.get("lag_weights", {}).items()))
     return "\n".join(lines)

@@ -285,9 +285,8 @@ def plus_claims(results: dict) -> List[dict]:
                          paper="PSSC+ no larger than the DSMC", holds=all(over[o][2] <= over[o][1] + 1e-9 for o in over),
                          note="" if all(over[o][2] <= over[o][1] + 1e-9 for o in over) else
                          "overshoot counts only excursions beyond the target: the PSSC+ has no steady offset, so its "
-                         "coupling transient at an IMEP step counts in full, the DSMC's starts from its offset; with "
-                         "the steady-state map what is left is the first cycle after the step (the linear model's "
-                         "residual-gas dynamics at a large load change, README \"PSSC+\")"))
+                         "coupling transient at an IMEP step (what the design model, with its steady-state map, "
+                         "misses at the new load) counts in full, the DSMC's starts from its offset"))
     for fig in ("fig2", "fig4a", "fig4b"):
         if fig in results and PLUS in results[fig]:
             segs = reachable_segments(results[fig][PLUS])

@@ -32,6 +32,20 @@ without preview: H(k) = H(k+1) = y_d(k+1) over the whole horizon.
 ``CA50_adm``/``IMEP_adm`` report y~ shifted to the command's cycle, y~ +
 y_d(k+1) - y_d(k+N).
 
+Steady-state map (``steady_map``, default False; the PSSC+ preset True)
+----------------------------------------------------------------------
+With a model that carries the plant's steady-state map (steady_map.py, from
+``rcci-cosim linearize``), its error e(u) = Y_ss(u) - y0 - K (u - u0), as the
+correction c(k) = (1 - w) e(u(k-1)) + w e(u(k-2)) (w: the map's lag weights),
+is taken off the measurement before the filter, y(k) - c(k), and off every
+target of the law's horizon, y_d(k+i) - c(k+i), with u(k-1) the last command,
+u(k-2) the one before and u(k), u(k+1), .. the previous optimal plan shifted
+by one cycle (the last command without a plan; ``_map_errors``); the targets so shifted go through
+the "Preview" machinery (projection onto the admissible set, anchor
+y_d(k+Nl) - e), also with ``preview = 0`` (then all targets are y_d(k+1)), so
+preview P and 0 still agree bit for bit at constant targets.  The reported
+``*_adm`` add e back (plant terms).  A model without a map: no effect.
+
 Filter noise (``process_std_*``, ``meas_std_*``, ``dist_std_*``) from the plant's
 ----------------------------------------------------------------------------------
 ``Q = diag(process_std^2) + C' diag(process_std_CA50^2, process_std_IMEP^2) C``
@@ -501,6 +515,7 @@ class CycleController:
         """Back to the operating point: estimate x0, command u0 (clipped), no plan."""
         self.kf.reset()
         self._u_last = np.clip(self._u0, self.u_min, self.u_max) - self._u0   # deviation
+        self._u_before = self._u_last             # the command before the last one (steady_map's lag)
         self._ref_last = self._y0.copy()
         self._plan = None
         self._plan_z = None
@@ -534,6 +549,7 @@ class CycleController:
             "sizes": [self._n, self._m, self._na],
             "kf": self.kf.get_state(),
             "u_last": self._u_last.tolist(),
+            "u_before": self._u_before.tolist(),
             "ref_last": self._ref_last.tolist(),
             "plan": None if plan is None else plan.tolist(),
             "plan_pos": int(self._plan_pos),
@@ -561,6 +577,7 @@ class CycleController:
             return a
 
         u_last = vec("u_last", state["u_last"], m)
+        u_before = vec("u_before", state.get("u_before", state["u_last"]), m)
         ref_last = vec("ref_last", state["ref_last"], self.model.p)
         plan = None if state["plan"] is None else np.array(state["plan"], dtype=float)
         if plan is not None and (plan.ndim != 2 or plan.shape[1] != m):
@@ -580,7 +597,7 @@ class CycleController:
         self.kf.set_state(state["kf"])
         if self.pssc is not None:
             self.pssc.set_state(state["pssc"])
-        self._u_last, self._ref_last = u_last, ref_last
+        self._u_last, self._ref_last, self._u_before = u_last, ref_last, u_before
         self._plan, self._plan_z, self._plan_pos = plan, None, int(state["plan_pos"])
         self._y_adm_dev = y_adm
         self._pending, self._u_applied, self._x_prev = pending, u_applied, x_prev
@@ -777,22 +794,29 @@ class CycleController:
             return self._output(u_dev, self._ref_last - self._y0, status, msg, solve_time, t0)
 
     def _map_errors(self):
-        """Steady-state map (``steady_map``): the model's error e(u) (steady_map.py) at the input that produced
-        the measurement, and E[i] at the inputs producing y(k+i), i = 0..Nl, of the law's horizon: the last
+        """Steady-state map (``steady_map``): the model's output correction (steady_map.py ``correction``) for
+        the measurement and E[i] for y(k+i), i = 0..Nl, of the law's horizon.  Inputs producing them: the last
         command for i = 0, then the previous optimal plan shifted by one cycle (its last move held; the last
-        command where there is no plan).  Returns (e_meas, E), deviation outputs."""
-        u_meas = self._u_last if self._pending is None else self._u_applied
+        command where there is no plan); each with the input before it (the command before the last one for
+        i = 0).  The measurement's: the command applied in its cycle (delay_cycles > 1: the oldest pending one,
+        with itself as the one before).  Returns (e_meas, E), deviation outputs; consumes ``_u_before``."""
         plan = self._current_plan()
         Nl = self._Nl
-        U = np.empty((Nl + 2, self._m))
-        U[0] = u_meas
+        U = np.empty((Nl + 2, self._m))          # [u(k-2), u(k-1), u(k), .., u(k+Nl-2)]
+        U[0] = self._u_before
         U[1] = self._u_last
         if plan is None:
             U[2:] = self._u_last
         else:
             rows = np.minimum(np.arange(1, Nl + 1) + self._plan_pos, plan.shape[0] - 1)
             U[2:] = plan[rows]
-        e = self._ssm.error(U + self._u0)
+        cur, before = U[1:], U[:-1]
+        if self._pending is not None:            # the measured cycle's input is the oldest pending command
+            cur, before = np.vstack([self._u_applied, cur]), np.vstack([self._u_applied, before])
+        else:
+            cur, before = np.vstack([cur[:1], cur]), np.vstack([before[:1], before])
+        e = self._ssm.correction(cur + self._u0, before + self._u0)
+        self._u_before = self._u_last            # for the next step: the command before the one returned now
         return e[0], e[1:]
 
     def _trajectory(self, prev, ref, CA50_preview, IMEP_preview, E=None):

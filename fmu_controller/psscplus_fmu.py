@@ -18,8 +18,7 @@ PSSC_PLUS = {
     "offset_free": True,           # output-disturbance estimate: no steady-state offset
     "meas_std_CA50": 0.1,          # CAD: a noise-free plant (noise_CA50 = 0); floor of the filter
     "meas_std_IMEP": 1.0,          # kPa
-    "dist_std_CA50": 0.2,          # CAD per cycle: with the steady-state map little is left to learn; faster
-                                   # estimates chase the first cycle after a load step (fig4a overshoot 12 % at 1.0)
+    "dist_std_CA50": 1.0,          # CAD per cycle: the disturbance estimate settles in a few cycles
     "dist_std_IMEP": 10.0,         # kPa per cycle
     "steady_map": True,            # the model's error at each input from the plant's steady-state map
 }

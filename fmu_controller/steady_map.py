@@ -12,13 +12,16 @@ error before the filter sees it:
     Y_ss(u)  steady plant output at constant input u (measured through FMI on a grid,
              ``rcci-cosim linearize``; bilinear in between, inputs clipped to the grid)
     e(u)   = Y_ss(u) - y0 - K (u - u0)              the model's steady-state error at u
-    y(k)   = C x(k) + d(k) + e(u(k-1))              the output model of the controller
+    y(k)   = C x(k) + d(k) + W1 e(u(k-1)) + W2 e(u(k-2))     the output model of the controller
 
-``u(k-1)`` is the input applied in the cycle that produced ``y(k)``.  On our
-plant CA50 depends on the inputs of its own cycle far more than on the
-residual gas, so a static correction of the output is the Hammerstein part
-that matters.  The controller (controller.py "Steady-state map") subtracts
-``e`` from the measurement before the filter and from every target along the
+``u(k-1)`` is the input applied in the cycle that produced ``y(k)``, ``u(k-2)``
+the one before; ``W1 = I - W2`` and ``W2 = diag(w)`` per output, the "lag
+weights", so the steady state is the map's.  The error appears partly in the
+cycle of the new input and partly one cycle later (the residual gas of that
+cycle): ``rcci-cosim linearize`` fits ``w`` in [0, 1] from a run of random
+levels over the map's box (our plant: 0.38 for CA50, 0.25 for IMEP; a map
+without weights: w = 0).  The controller (controller.py "Steady-state map") subtracts
+the correction from the measurement before the filter and from every target along the
 horizon, with the inputs of the previous plan as the inputs ahead: the
 optimum then meets each target on the map's prediction of the output at the
 inputs it plans, and the filter's d(k) is only what the map misses.  In
@@ -30,6 +33,7 @@ JSON (key ``steady_state_map`` of the model file; files without it load as befor
     {"inputs": ["SOI", "FQ"], "outputs": ["CA50", "IMEP"],
      "grid": {"SOI": [...], "FQ": [...]},            increasing values, absolute units
      "values": {"CA50": [[...]], "IMEP": [[...]]},   values[y][i][j] at (grid[in0][i], grid[in1][j])
+     "lag_weights": {"CA50": [1 - w, w], ...},        optional (default [1, 0])
      ...}                                             (identification settings, kept as they are)
 """
 from __future__ import annotations
@@ -48,12 +52,16 @@ class SteadyStateMap:
     """Bilinear interpolant of the design model's steady-state error ``e(u)`` (two inputs).
 
     ``grids``: the grid values of each model input (increasing, absolute units); ``E``: the error
-    ``e`` at the grid nodes, shape (len(grids[0]), len(grids[1]), p), model output order.
+    ``e`` at the grid nodes, shape (len(grids[0]), len(grids[1]), p), model output order; ``lag``: the
+    lag weight w per output (default 0: the input of the cycle alone).
     """
 
-    def __init__(self, grids, E) -> None:
+    def __init__(self, grids, E, lag=None) -> None:
         self.grids = [np.asarray(g, float) for g in grids]
         self.E = np.asarray(E, float)
+        self.lag = np.zeros(self.E.shape[-1]) if lag is None else np.asarray(lag, float).reshape(-1)
+        if self.lag.shape != self.E.shape[-1:] or not np.all((self.lag >= 0) & (self.lag <= 1)):
+            raise ValueError(f"steady-state map: lag weights must be one per output in [0, 1], got {self.lag}")
         if len(self.grids) != 2 or self.E.shape[:2] != tuple(len(g) for g in self.grids):
             raise ValueError(f"steady-state map: a grid of two inputs with values at every node, got grids of "
                              f"{[len(g) for g in self.grids]} points and values of shape {self.E.shape}")
@@ -84,7 +92,12 @@ class SteadyStateMap:
         U0, U1 = np.meshgrid(g0, g1, indexing="ij")
         du = np.stack([U0 - model.u0[0], U1 - model.u0[1]], axis=-1)
         linear = model.y0 + du @ model.dc_gain().T       # the model's steady output at every node
-        return cls([g0, g1], values - linear)
+        weights = d.get("lag_weights") or {}
+        try:
+            lag = [float(weights[name][1]) if name in weights else 0.0 for name in model.outputs]
+        except (TypeError, ValueError, IndexError) as exc:
+            raise ValueError(f"{MAP_KEY}: lag_weights must be [1 - w, w] per output ({exc})") from None
+        return cls([g0, g1], values - linear, lag)
 
     def error(self, U) -> np.ndarray:
         """``e(u)`` for the rows of ``U`` (absolute inputs, shape (r, 2)): (r, p); inputs outside the grid are
@@ -97,3 +110,10 @@ class SteadyStateMap:
         t = ((U[:, 1] - g1[j]) / (g1[j + 1] - g1[j]))[:, None]
         E = self.E
         return (1 - s) * ((1 - t) * E[i, j] + t * E[i, j + 1]) + s * ((1 - t) * E[i + 1, j] + t * E[i + 1, j + 1])
+
+    def correction(self, U, U_before) -> np.ndarray:
+        """The output correction ``(1 - w) e(u) + w e(u_before)`` for the rows of ``U`` (inputs of the cycles)
+        and ``U_before`` (the inputs of the cycles before them), absolute, shape (r, 2): (r, p)."""
+        r = len(U)
+        e = self.error(np.vstack([U, U_before]))
+        return e[:r] + self.lag * (e[r:] - e[:r])

@@ -38,6 +38,9 @@ def test_linearize_writes_a_usable_model(plant_fmu, tmp_path):
     ssm = SteadyStateMap.from_model(lm)
     assert ssm is not None and max(model["steady_state_map"]["settled"].values()) < 1e-6
     assert np.all(np.abs(ssm.error(lm.u0[None])) < [0.02, 0.3])        # the map agrees with the model at u0
+    assert np.all((ssm.lag > 0.1) & (ssm.lag < 0.6))                     # measured 0.38 (CA50), 0.25 (IMEP)
+    fit = model["steady_state_map"]["lag_fit"]["rms"]["CA50"]
+    assert fit["rms_lagged"] <= fit["rms_static"] < fit["rms_without_map"]
 
 
 def test_linearize_is_reproducible_and_matches_the_committed_model(plant_fmu, tmp_path):
@@ -50,6 +53,8 @@ def test_linearize_is_reproducible_and_matches_the_committed_model(plant_fmu, tm
         np.testing.assert_allclose(first[key], committed[key], rtol=1e-8, atol=1e-10,
                                    err_msg=f"{key}: models/rcci_linear.json is stale: re-run `rcci-cosim linearize`")
     assert first["steady_state_map"] == second["steady_state_map"]
+    for name, w in committed["steady_state_map"]["lag_weights"].items():
+        np.testing.assert_allclose(first["steady_state_map"]["lag_weights"][name], w, rtol=1e-9, atol=1e-12)
     for name in ("CA50", "IMEP"):
         np.testing.assert_allclose(first["steady_state_map"]["values"][name],
                                    committed["steady_state_map"]["values"][name], rtol=1e-9, atol=1e-9)

@@ -9,8 +9,8 @@ algebra predicts and the runs show (fmu_controller/pssc.py "Preview"):
   >= 10 % below the DSMC's mean error, steady state < 0.05 CAD / 1 kPa where the target is reachable;
 * the paper's laws do not move their inputs before a reachable step (a relative-degree-one loop follows
   it in the cycle it happens); the PSSC+'s input-move cost makes it start N - 1 = 4 cycles early (a small
-  share of its input change: 0.2-1 %); with the steady-state map its fig4a overshoot falls from 30 % to
-  10 %, still above the DSMC's 7 %;
+  share of its input change: 0.2-1 %); with the steady-state map (the model's error at each load, and
+  its lag) its fig4a overshoot falls from 30 % to 5.9 %, below the DSMC's 7.1 %;
 * fig5 (variability on, noise-aware filter): mean errors within 10 % of the ideal open loop.
 """
 from __future__ import annotations
@@ -78,22 +78,23 @@ def test_pssc_plus_beats_the_dsmc_with_preview(paper_run, fig):
 
 
 def test_overshoot_pssc_plus(paper_run):
-    """fig2: no larger than the DSMC's (measured 5.0 % vs 10 %: the first cycle of the step to the
+    """fig2: no larger than the DSMC's (measured 5.2 % vs 10 %: the first cycle of the step to the
     unreachable 9 CAD). fig4a (CA50 held at 7 CAD while IMEP steps): the DSMC's coupling transients start
     from its steady offsets, the PSSC+'s from the target, so each counts in full. The steady-state map
-    (steady_map.py) removes the load-dependent model error (30 % without it): what is left is the first
-    cycle after an IMEP step (0.14 CAD at 540 -> 680 kPa, 10.0 % of the 1.4 CAD first step, DSMC 7.1 %),
-    the linear model's residual-gas dynamics at a large load change: "no larger" still fails there."""
+    (steady_map.py) removes the load-dependent model error: 29.6 % without it, 10.0 % with the map on the
+    input of the cycle alone, 5.86 % with its lag weights (DSMC 7.13 %)."""
     out, m, claims = paper_run
     for o in OUTS:
         assert m["fig2"]["PSSC+"]["outputs"][o]["max_overshoot_pct"] <= m["fig2"]["DSMC"]["outputs"][o]["max_overshoot_pct"]
-    assert m["fig2"]["PSSC+"]["outputs"]["CA50"]["max_overshoot_pct"] < 5.5              # measured 5.03
+    assert m["fig2"]["PSSC+"]["outputs"]["CA50"]["max_overshoot_pct"] < 5.5              # measured 5.19
+    for o in OUTS:
+        assert m["fig4a"]["PSSC+"]["outputs"][o]["max_overshoot_pct"] <= m["fig4a"]["DSMC"]["outputs"][o]["max_overshoot_pct"]
     plus = m["fig4a"]["PSSC+"]["outputs"]["CA50"]["max_overshoot_pct"]
     dsmc = m["fig4a"]["DSMC"]["outputs"]["CA50"]["max_overshoot_pct"]
-    assert 9.0 < plus < 11.0 and 6.5 < dsmc < 7.5                       # measured 9.97 and 7.13 %
+    assert plus < 6.5 and 6.5 < dsmc < 7.5                              # measured 5.86 and 7.13 %
     p = _col(out / "fig4a" / "PSSC+.csv", "CA50", 62, 66)                # after the 680 -> 560 kPa step at 61
     assert np.max(p) - 7.0 < 0.1                                          # 0.41 CAD without the map
-    assert not claims[("4a", "max overshoot CA50 / IMEP [%]")]["holds"]
+    assert claims[("4a", "max overshoot CA50 / IMEP [%]")]["holds"]
 
 
 @pytest.mark.parametrize("fig, reachable", [("fig2", 3), ("fig4a", 5), ("fig4b", 4)])

@@ -16,13 +16,16 @@ MODEL = Path(__file__).resolve().parents[1] / "models" / "rcci_linear.json"
 PLUS = ControllerSettings(**{k: v for k, v in PSSC_PLUS.items()}, FQ_min=15.0)
 
 
-def with_map(model: LinearModel, values) -> LinearModel:
-    """``model`` with a steady-state map whose outputs are ``values(SOI, FQ)`` -> (CA50, IMEP) on a grid."""
+def with_map(model: LinearModel, values, lag=None) -> LinearModel:
+    """``model`` with a steady-state map whose outputs are ``values(SOI, FQ)`` -> (CA50, IMEP) on a grid
+    (``lag``: the lag weight w per output, None: no weights in the file)."""
     soi, fq = np.linspace(18, 62, 23), np.linspace(12, 26, 22)
     S, F = np.meshgrid(soi, fq, indexing="ij")
     ca50, imep = values(S, F)
     meta = dict(model.meta, **{MAP_KEY: {"grid": {"SOI": soi.tolist(), "FQ": fq.tolist()},
                                          "values": {"CA50": ca50.tolist(), "IMEP": imep.tolist()}}})
+    if lag is not None:
+        meta[MAP_KEY]["lag_weights"] = {n: [1.0 - w, w] for n, w in zip(("CA50", "IMEP"), lag)}
     return replace(model, meta=meta)
 
 
@@ -82,19 +85,20 @@ def test_a_map_equal_to_the_model_changes_nothing():
 
 
 def closed_loop(model, plant_error, settings, cycles=80):
-    """The design model as the plant, its output shifted by ``plant_error(u)`` (a static nonlinearity);
-    IMEP target steps 600 -> 680 -> 560 kPa at constant CA50 = 7 CAD.  Returns the CA50 errors."""
+    """The design model as the plant, its output shifted by ``plant_error(u, u_before)`` (u: the input of
+    the cycle, u_before: the one before); IMEP target steps 600 -> 680 -> 560 kPa at constant CA50 = 7 CAD.
+    Returns the CA50 errors."""
     ctrl = CycleController(model, settings)
     x = np.zeros(model.n)
-    u = model.u0.copy()
+    u = u_before = model.u0.copy()
     errs = []
     targets = [600.0] * 20 + [680.0] * 30 + [560.0] * 30
     for k in range(cycles):
-        y = model.C @ x + model.y0 + plant_error(u)
+        y = model.C @ x + model.y0 + plant_error(u, u_before)
         errs.append(y[0] - 7.0)
         pv = targets[k + 2:k + 12] + [targets[-1]] * 10      # targets of cycles k+2 .. k+11
         out = ctrl.step(float(y[0]), float(y[1]), 7.0, targets[min(k + 1, cycles - 1)], [7.0] * 10, pv[:10])
-        u = np.array([out.SOI, out.FQ])
+        u_before, u = u, np.array([out.SOI, out.FQ])
         x = model.A @ x + model.B @ (u - model.u0)
     return np.array(errs)
 
@@ -110,7 +114,7 @@ def test_the_map_removes_the_load_dependent_model_error():
 
     mapped = with_map(model, lambda S, F: tuple(a + b for a, b in zip(linear_steady_state(model)(S, F), err(S, F))))
 
-    def plant_error(u):
+    def plant_error(u, u_before):
         return np.array(err(u[0], u[1]))
 
     with_ff = closed_loop(mapped, plant_error, PLUS)
@@ -119,3 +123,22 @@ def test_the_map_removes_the_load_dependent_model_error():
     assert np.abs(with_ff[after]).max() < 0.3 * np.abs(without[after]).max()
     assert np.abs(with_ff[20:]).mean() < 0.5 * np.abs(without[20:]).mean()
     assert abs(with_ff[-5:]).max() < 1e-3 and abs(without[-5:]).max() < 0.05
+
+
+def test_lag_weights_follow_an_error_that_appears_over_two_cycles():
+    """A plant whose model error appears half in the cycle of the input, half one cycle later: the map with
+    lag weight 0.5 (as ``rcci-cosim linearize`` fits it) leaves a smaller transient than the map without."""
+    model = LinearModel.from_json(MODEL)
+
+    def err(S, F):
+        return 0.25 * (F - model.u0[1]) + 0.02 * (S - model.u0[0]), 0.0 * S
+
+    def plant_error(u, u_before):
+        return 0.5 * np.array(err(u[0], u[1])) + 0.5 * np.array(err(u_before[0], u_before[1]))
+
+    values = lambda S, F: tuple(a + b for a, b in zip(linear_steady_state(model)(S, F), err(S, F)))  # noqa: E731
+    lagged = closed_loop(with_map(model, values, lag=(0.5, 0.5)), plant_error, PLUS)
+    static = closed_loop(with_map(model, values), plant_error, PLUS)
+    assert SteadyStateMap.from_model(with_map(model, values, lag=(0.5, 0.5))).lag.tolist() == [0.5, 0.5]
+    assert np.abs(lagged[20:]).mean() < 0.7 * np.abs(static[20:]).mean()
+    assert abs(lagged[-5:]).max() < 1e-3
