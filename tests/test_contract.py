@@ -52,6 +52,7 @@ CONTROLLER = (
     + [(f"{s}_std_{y}", "parameter", "Real", u) for s in ("process", "meas", "dist") for y, u in _BOTH]
     + [("move_weight_SOI", "parameter", "Real", None), ("move_weight_FQ", "parameter", "Real", None)]
     + [(f"{y}_ref_preview[{j}]", "input", "Real", u) for y, u in _BOTH for j in range(1, 11)]
+    + [("steady_map", "parameter", "Boolean", None)]
 )
 SPEC = {"plant": PLANT, "controller": CONTROLLER}
 REQUIRED = {"plant": {"SOI", "FQ", "CA50", "IMEP"},
