@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from fmu_controller.controller import ControllerSettings, CycleController, operating_point_output
+from fmu_controller.controller import ControllerSettings, CycleController, Status, operating_point_output
 
-from test_controller_cycle import SYN, model_from, vals
+from test_controller_cycle import SYN, independent_pssc, model_from, vals
 
 
 def test_operating_point_output_finds_the_variables_by_name():
@@ -118,3 +118,103 @@ def test_the_dsmc_fallback_aims_at_the_last_admissible_reference_not_the_target(
     u, _ = d.control(c.kf.x_post + SYN.x0, (first.CA50_adm, first.IMEP_adm))
     np.testing.assert_allclose([o.SOI, o.FQ], u, atol=1e-9)
     assert (o.CA50_adm, o.IMEP_adm) == pytest.approx((first.CA50_adm, first.IMEP_adm), abs=1e-12)
+
+
+@pytest.mark.parametrize("ahead", [((9.0, 9.0), (600.0, 600.0)), ((8.0, 8.0), (650.0, 650.0))],
+                         ids=["CA50-ahead", "IMEP-ahead"])
+def test_a_previewed_step_of_one_target_alone_reaches_the_plan(ahead):
+    """Constant target now, a step of CA50 (or IMEP) alone previewed: the PSSC plan's later moves follow
+    the previewed targets (_trajectory mutants: the constant-target shortcut taken when the preview differs)."""
+    flat, prev = (CycleController(SYN, ControllerSettings(N=3, preview=2)) for _ in range(2))
+    for _ in range(3):
+        a = flat.step(7.5, 590.0, 8.0, 600.0, [8.0, 8.0], [600.0, 600.0])
+        b = prev.step(7.5, 590.0, 8.0, 600.0, *ahead)
+        assert np.abs(prev.plan[1:] - flat.plan[1:]).max() > 0.1
+        assert b.status == a.status == 0
+
+
+def test_a_rejected_preview_target_holds_the_one_before_with_status_2():
+    """NaN, implausible or non-numeric preview values are rejected one by one (status bit 2, their
+    indices in the message) and the target before them is held; a missing one is held silently;
+    values beyond ``preview`` and, for the DSMC, all previews are not looked at (_trajectory mutants)."""
+    s = ControllerSettings(N=4, preview=3)
+    c, held, short = (CycleController(SYN, s) for _ in range(3))
+    for _ in range(2):
+        o = c.step(7.5, 590.0, 8.0, 600.0, [9.0, math.nan, 10.0], [650.0, 650.0, 1e7])
+        h = held.step(7.5, 590.0, 8.0, 600.0, [9.0, 9.0, 9.0], [650.0, 650.0, 650.0])
+        assert o.status == Status.REF_REJECTED and h.status == 0
+        assert o.message == "preview target(s) [2, 3] rejected: previous target held"
+        assert vals(o)[:6] == vals(h)[:6]
+        np.testing.assert_array_equal(c.plan, held.plan)
+        s_ = short.step(7.5, 590.0, 8.0, 600.0, [9.0], [650.0])
+        assert s_.status == 0 and s_.message == "" and vals(s_) == vals(h)
+    o = c.step(7.5, 590.0, 8.0, 600.0, [9.0, "x", 9.0], [650.0, 650.0, 650.0])
+    assert o.status == Status.REF_REJECTED and o.message == "preview target(s) [2] rejected: previous target held"
+    o = c.step(math.nan, 590.0, math.nan, 600.0, [9.0, 9.0, 9.0], [650.0, math.inf, 650.0])
+    assert o.message == ("reference rejected (CA50_ref=nan, IMEP_ref=600.0): last valid held; preview target(s) "
+                         "[2] rejected: previous target held; measurement rejected (CA50=nan, IMEP=590.0): "
+                         "filter update skipped")
+    one = CycleController(SYN, ControllerSettings(N=4, preview=1))
+    assert one.step(7.5, 590.0, 8.0, 600.0, [9.0, math.nan], [650.0, math.nan]).status == 0
+    d = CycleController(SYN, ControllerSettings(law="dsmc", preview=3))
+    assert d.step(7.5, 590.0, 8.0, 600.0, [math.nan] * 3, [math.nan] * 3).status == 0
+
+
+@pytest.mark.parametrize("law", ["pssc", "dsmc"])
+def test_solve_time_is_part_of_the_step_time(law):
+    """0 <= solve_time <= step_time on every path; 0 where nothing was solved (estimate reset, internal
+    error)."""
+    c = CycleController(SYN, ControllerSettings(law=law))
+    for step in [(7.0, 560.0, 8.0, 600.0), (math.nan, 560.0, 6.0, 1100.0), (7.0, 560.0, math.nan, 600.0)]:
+        o = c.step(*step)
+        assert 0.0 < o.solve_time <= o.step_time < 1.0, o
+    c.kf.x_prior[0] = math.nan
+    o = c.step(7.0, 560.0, 8.0, 600.0)
+    assert o.status == Status.ESTIMATE_RESET and o.solve_time == 0.0 and 0.0 < o.step_time < 1.0
+    c._fast, c.pssc, c.dsmc = False, None, None
+    o = c.step(7.0, 560.0, 8.0, 600.0)
+    assert o.status == Status.INTERNAL_ERROR and o.solve_time == 0.0 and 0.0 < o.step_time < 1.0
+
+
+def test_a_restored_diverged_estimate_publishes_the_operating_point_estimate():
+    """The filter's restored posterior may have diverged (a state is restored as it was saved): the
+    published T_soc/P_soc estimates are then the operating point's, finite (_output mutants)."""
+    c = CycleController(SYN, ControllerSettings(law="dsmc"))
+    state = c.get_state()
+    for t, p in ((math.nan, 10.0), (5.0, math.inf)):
+        c.set_state({**state, "kf": {**state["kf"], "x_post": [0.0, t, p, 0.0]}})
+        o = c.initial_output()
+        assert (o.T_soc_est, o.P_soc_est) == (900.0 if t != t else 905.0, 2500.0 if p == math.inf else 2510.0)
+        assert (o.SOI, o.FQ, o.CA50_adm, o.IMEP_adm) == (40.0, 18.0, 7.0, 560.0)
+
+
+@pytest.mark.parametrize("offset_free", [False, True])
+def test_the_previewed_law_is_the_pssc_solved_along_the_projected_trajectory(offset_free):
+    """Preview (pssc.py "Preview"): each target y_d(k) .. y_d(k+N) replaced by its admissible steady
+    output (model terms, prior disturbance estimate), the QP solved for x(k|k) towards y_d(k+N) with the
+    differences as delta, y~ reported at the command's cycle (+ d): as an independent PSSC does it."""
+    s = ControllerSettings(N=3, preview=2, offset_free=offset_free, move_weight_SOI=0.2, track_weight_IMEP=0.01)
+    c = CycleController(SYN, s)
+    ref = independent_pssc(SYN, s)
+    T = [(8.0, 600.0)] * 3 + [(9.0, 650.0)] * 2 + [(6.0, 1100.0)] * 3 + [(12.0, 300.0)] * 2 + [(8.0, 600.0)] * 6
+    x = np.zeros(4)
+    y_dk = None
+    seen_delta = 0
+    for k in range(len(T) - 3):
+        y = SYN.C @ x + SYN.y0 + [0.5, 10.0]
+        traj = np.array([T[k + 1] if y_dk is None else y_dk, T[k + 1], T[k + 2], T[k + 3]])
+        d_prior = c.kf.x_prior[4:].copy() if offset_free else np.zeros(2)
+        u_prev = c._u_last.copy()
+        o = c.step(*y, *T[k + 1], [T[k + 2][0], T[k + 3][0]], [T[k + 2][1], T[k + 3][1]])
+        adm = np.array([ref.admissible_target(t - SYN.y0 - d_prior) for t in traj])
+        delta = (adm[:3] - adm[3]).ravel()
+        d_post = c.kf.x_post[4:] if offset_free else np.zeros(2)
+        r = ref.solve(c.kf.x_post[:4], traj[3] - SYN.y0 - d_post, delta=delta if delta.any() else None,
+                      u_prev=u_prev)
+        assert r.ok and o.status == 0
+        np.testing.assert_allclose([o.SOI, o.FQ], r.u + SYN.u0, atol=1e-6)
+        np.testing.assert_allclose([o.CA50_adm, o.IMEP_adm], r.y_tilde + delta[2:4] + d_post + SYN.y0, atol=1e-6)
+        seen_delta += bool(delta.any())
+        y_dk = T[k + 1]
+        x = SYN.A @ x + SYN.B @ (np.array([o.SOI, o.FQ]) - SYN.u0)
+    assert seen_delta >= 6
