@@ -62,14 +62,15 @@ START = {"Real": "1.0", "Integer": "1", "Boolean": "false", "String": "qp"}
 OTHER_UNIT = {"CAD": "kg", "mg": "K", "kPa": "s", "K": "mg", "%": "kPa", "rpm": "bar", "s": "rpm"}
 
 
-def _xml(ports, version: str = "2.0", variable_step: bool = True, step: Optional[str] = "0.12") -> str:
-    """A co-simulation modelDescription.xml with ``ports`` [(name, causality, type, unit)] (no UnitDefinitions;
-    ``step`` None: no DefaultExperiment, "": one without a step size)."""
+def _xml(ports, version: str = "2.0", variable_step: bool = True, step: Optional[str] = "0.12",
+         units: str = "") -> str:
+    """A co-simulation modelDescription.xml with ``ports`` [(name, causality, type, unit)] (``units``: the
+    UnitDefinitions element, none by default; ``step`` None: no DefaultExperiment, "": one without a step size)."""
     fmi2 = version == "2.0"
     flag = f'canHandleVariableCommunicationStepSize="{str(variable_step).lower()}"'
     lines = [f'<fmiModelDescription fmiVersion="{version}" modelName="Candidate" '
              + ('guid="{0}">' if fmi2 else 'instantiationToken="{0}">'),
-             f'<CoSimulation modelIdentifier="Candidate" {flag}/>',
+             f'<CoSimulation modelIdentifier="Candidate" {flag}/>', units,
              "" if step is None else f'<DefaultExperiment startTime="0"{f" stepSize={step!r}" if step else ""}/>',
              "<ModelVariables>"]
     for vr, (name, causality, kind, unit) in enumerate(ports, start=1):
@@ -88,14 +89,14 @@ def _md(tmp_path, ports, name: str = "modelDescription.xml", **kwargs):
     return fmpy.read_model_description(str(path), validate=False)
 
 
-def _fmu(tmp_path, ports, binary: bool = True):
+def _fmu(tmp_path, ports, binary: bool = True, **kwargs):
     """An FMU file with this model description (the binary a stand-in: the check never loads it)."""
     from cosim.fmu_io import this_platform
 
-    md = _md(tmp_path, ports)
+    md = _md(tmp_path, ports, **kwargs)
     path = tmp_path / "Candidate.fmu"
     with zipfile.ZipFile(path, "w") as z:
-        z.writestr("modelDescription.xml", _xml(ports))
+        z.writestr("modelDescription.xml", _xml(ports, **kwargs))
         if binary:
             z.writestr(f"binaries/{this_platform(md)}/Candidate{fmpy.sharedLibraryExtension}", b"stand-in")
     return path
@@ -109,9 +110,9 @@ def mds(tmp_path_factory):
 
 
 @contextmanager
-def _changed(md, name: str, **attrs):
-    """``md`` with variable ``name``'s attributes changed (restored afterwards)."""
-    v = next(v for v in md.modelVariables if v.name == name)
+def _changed(md, variable: str, **attrs):
+    """``md`` with ``variable``'s attributes changed (restored afterwards)."""
+    v = next(v for v in md.modelVariables if v.name == variable)
     old = {k: getattr(v, k) for k in attrs}
     for k, value in attrs.items():
         setattr(v, k, value)
@@ -245,6 +246,29 @@ def test_units_through_the_map(mds):
         "cycle: type Integer, expected Real"]
 
 
+def test_units_the_fmu_defines(tmp_path):
+    """A unit in the FMU's UnitDefinitions (with a BaseUnit) is read from there, not guessed from its name."""
+    units = '<UnitDefinitions><Unit name="hbar"><BaseUnit kg="1" m="-1" s="-2" factor="1e7"/></Unit></UnitDefinitions>'
+    ports = [p if p[0] not in ("IMEP", "CA50") else (p[0], "output", "Real", "hbar") for p in PLANT]
+    md = _md(tmp_path, ports, units=units)
+    with _changed(md, "CA50", unit="CAD"):
+        assert contract.conversions(md, "plant")["IMEP"] == Conversion(10000.0, 0.0, "units", "hbar", "kPa")
+    assert contract.interface_problems(md, "plant") == [
+        "CA50: unit 'hbar' (kg m^-1 s^-2) is not compatible with 'CAD' (rad): map a variable in a CAD-compatible "
+        "unit, or write the conversion into the map, CA50 = { name = \"CA50\", scale = ..., offset = ... } with "
+        "CA50 [CAD] = scale * CA50 [hbar] + offset"]
+
+
+def test_an_unknown_unit_says_what_to_write_into_the_map(mds):
+    md = mds["plant"]
+    with _changed(md, "FQ", name="fuel_x", unit="mg_per_stroke"):
+        problems = contract.interface_problems(md, "plant", {"FQ": Link("fuel_x")})
+    assert problems == [
+        "FQ (mapped to 'fuel_x'): unit 'mg_per_stroke' is unknown (not in the FMU's UnitDefinitions with a BaseUnit, "
+        "not a common unit), expected 'mg': write the conversion into the map, FQ = { name = \"fuel_x\", scale = ..., "
+        "offset = ... } with FQ [mg] = scale * fuel_x [mg_per_stroke] + offset"]
+
+
 def test_renamed_ports_through_the_map(tmp_path):
     renamed = [("soi_deg", "input", "Real", "deg"), ("fuel", "input", "Real", "mg"),
                ("ca50", "output", "Real", "deg"), ("imep_bar", "output", "Real", "bar"),
@@ -321,6 +345,10 @@ def test_fixed_step_capability(tmp_path):
                                     "the master steps one engine cycle"]
     assert problems(None, 0.12) == ["cannot handle a variable communication step size and declares no fixed step; "
                                     "the master steps one engine cycle (0.12 s)"]
+    # the tolerance is inclusive: this step is exactly 1e-9 h from h (in floating point)
+    h = 0.02000000165480742
+    assert abs(0.02000000167480742 - h) == contract.STEP_RTOL * h
+    assert problems("0.02000000167480742", h) == [] and problems("0.02000000167480743", h) != []
     # a variable step size needs no fixed step
     assert contract.interface_problems(_md(tmp_path, PLANT, step=None), "plant", h=0.08) == []
     assert contract.interface_problems(_md(tmp_path, PLANT, step="0.5"), "plant", h=0.08) == []
@@ -352,6 +380,12 @@ def test_require_interface(tmp_path):
                         + ", ".join(sorted(p[0] for p in bad)) + " (use a connection map, --map)")
     assert isinstance(err, ValueError)
     assert contract.require_interface(_fmu(tmp_path, PLANT), "plant", h=0.12) is None
+    # the engine cycle reaches the step-size check
+    fixed = _fmu(tmp_path, PLANT, variable_step=False, step="0.12")
+    assert contract.require_interface(fixed, "plant", h=0.12) is None
+    with pytest.raises(contract.InterfaceError, match=r"fixed step is 0.12 s; the master steps one engine cycle "
+                                                       r"\(0.08 s\)"):
+        contract.require_interface(fixed, "plant", h=0.08)
     # a candidate that fulfils the contract but has no binary for this machine: one line, no mismatch list
     with pytest.raises(FMUError, match=r"no binary for this platform .*it has binaries for: none"):
         contract.require_interface(_fmu(tmp_path, PLANT, binary=False), "plant", h=0.12)

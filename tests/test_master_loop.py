@@ -17,6 +17,7 @@ import csv
 import io
 import json
 import math
+import re
 
 import pytest
 
@@ -35,19 +36,26 @@ PLANT_VARS = [
     Var("N_e", "parameter", start=1000.0, unit="rpm", variability="fixed"),
     Var("fail_at", "parameter", "Integer"), Var("fail_mode", "parameter", "Integer"),
 ]
-# v[11]: the cycle counter
+# v[11]: the cycle counter, v[12]: 1 if the next fmi2SetReal fails (fail_mode 6: the inputs of cycle fail_at)
 PLANT_OUT = """
-    v[2] = 0.5 * v[0] - 5.0 + 0.1 * v[11]; v[3] = 30.0 * v[1] + v[11]; v[4] = 400.0 + v[0];
-    v[5] = 1000.0 + v[1]; v[6] = -v[0] / 10.0; v[7] = v[1] < 17.0;
+    v[2] = 0.5 * v[0] - 5.0 + 0.1 * v[11]; v[3] = 30.0 * v[1] + v[11]; v[4] = 400.0 + v[0] + 100.0 * T;
+    v[5] = 1000.0 + v[1] + 10.0 * H; v[6] = -v[0] / 10.0; v[7] = v[1] < 17.0;
+    v[12] = v[10] == 6 && v[11] + 1.0 == v[9];
 """
-PLANT_INIT = PLANT_OUT + """
+#: an FMI 2.0 log message with status fatal (4), as in fmi2CallbackLogger
+FATAL = ('if (inst->logger) ((void (*)(void *, const char *, int, const char *, const char *, ...))inst->logger)'
+         '(inst->env, inst->name, 4, "fatal", "%s", "fail_mode 7 fatal");')
+PLANT_INIT = PLANT_OUT.replace("T", "0.0").replace("H", "0.0") + """
     if (v[10] == 4) log_error(inst, "fail_mode 4 refused");
+    if (v[10] == 7) { """ + FATAL + """ }
+    if (v[10] == 8) v[4] = NAN;
+    if (v[10] == 9) v[12] = 2.0;
     if (v[10] == 5) v[2] = NAN;
 """
 PLANT_STEP = """
     v[11] += 1.0;
     if (v[11] == v[9] && v[10] == 1) { log_error(inst, "plant refuses this cycle"); return 2; }
-""" + PLANT_OUT + """
+""" + PLANT_OUT.replace("T", "t").replace("H", "h") + """
     if (v[11] == v[9] && v[10] == 2) v[2] = NAN;
     if (v[11] == v[9] && v[10] == 3) v[3] = INFINITY;
     return 0;
@@ -63,10 +71,15 @@ CTRL_VARS = (
        Var("fail_at", "parameter", "Integer"), Var("fail_mode", "parameter", "Integer"),
        Var("SOI_min", "parameter", start=20.0, unit="CAD"), Var("FQ_max", "parameter", start=24.0, unit="mg")]
 )
-# v[0..3] CA50, IMEP, CA50_ref, IMEP_ref; v[4..6], v[7..9] the previews; v[10..17] the outputs; v[22]: counter
+# v[0..3] CA50, IMEP, CA50_ref, IMEP_ref; v[4..6], v[7..9] the previews; v[10..17] the outputs; v[22]: counter;
+# v[23]: 1 if the next fmi2SetReal fails
 CTRL_INIT = """
     v[12] = 1.5; v[13] = 500.0; v[14] = 1.0; v[15] = 2.0; v[16] = 0.0; v[17] = 0.0;
+    v[23] = v[19] == 6 && v[18] == 1.0;
     if (v[19] == 4) log_error(inst, "fail_mode 4 refused");
+    if (v[19] == 7) { """ + FATAL + """ }
+    if (v[19] == 8) v[12] = NAN;
+    if (v[19] == 9) v[23] = 2.0;
     if (v[19] == 5) v[10] = NAN;
 """
 CTRL_STEP = """
@@ -74,13 +87,34 @@ CTRL_STEP = """
     if (v[22] == v[18] && v[19] == 1) { log_error(inst, "controller refuses this cycle"); return 2; }
     v[10] = 20.0 + 0.5 * v[0] + v[2]; v[11] = v[3] / 40.0 + v[1] / 1000.0;
     v[12] = v[2] + 0.1 * v[4] + 0.01 * v[5] + 0.001 * v[6]; v[13] = v[3] + 0.1 * v[7] + 0.01 * v[8] + 0.001 * v[9];
-    v[14] = v[0] + 1000.0 * v[22]; v[15] = 2.0 * v[1]; v[16] = fmod(v[22], 7.0); v[17] = 0.25 * v[22];
+    v[14] = v[0] + 1000.0 * v[22]; v[15] = 2.0 * v[1] + 100.0 * t + h; v[16] = fmod(v[22], 7.0);
+    v[17] = 0.25 * v[22]; v[23] = v[19] == 6 && v[22] + 1.0 == v[18];
     if (v[22] == v[18] && v[19] == 2) v[10] = NAN;
     if (v[22] == v[18] && v[19] == 3) v[11] = INFINITY;
     return 0;
 """
 MIN_PLANT_STEP = "v[2] = 0.5 * v[0] - 5.0; v[3] = 30.0 * v[1]; return 0;"
+MID_PLANT_STEP = MIN_PLANT_STEP.replace("return 0;", "v[4] = 400.0 + v[0]; return 0;")  # + T_soc, no misfire
 MIN_CTRL_STEP = "v[4] = 20.0 + 0.5 * v[0] + v[2]; v[5] = v[3] / 40.0 + v[1] / 1000.0; return 0;"
+# the admissible references and solve_time, no estimates, no status: v[4], v[5] SOI, FQ; v[6], v[7] *_adm; v[8]
+MID_CTRL_VARS = CTRL_VARS[:4] + CTRL_VARS[4 + 2 * P:8 + 2 * P] + [CTRL_VARS[11 + 2 * P]]
+MID_CTRL_STEP = MIN_CTRL_STEP.replace("return 0;", "v[6] = v[2] + 0.5; v[7] = v[3] - 1.0; v[8] = 2.0 + t; return 0;")
+
+
+def _patched(source: str) -> str:
+    """cfmu's C source with an fmi2SetReal/Integer/Boolean that returns error while the last slot is set (and an
+    fmi2ExitInitializationMode that returns discard if it is 2), and an error logged at instantiation if the
+    environment variable LOOP_FMU_LOG_AT_INSTANTIATION is set."""
+    ok = "i->v[vr[k]] = (double)value[k]; } return fmi2OK; }"
+    logger = "inst->env = cb->componentEnvironment; }"
+    exit_init = "model_init(i, i->v); return fmi2OK; }"
+    assert ok in source and logger in source and exit_init in source
+    source = source.replace(exit_init, "model_init(i, i->v); return i->v[NSLOTS - 1] == 2 ? fmi2Discard : fmi2OK; }")
+    return source.replace(ok, "i->v[vr[k]] = (double)value[k]; } return i->v[NSLOTS - 1] != 0 ? fmi2Error : fmi2OK; }") \
+        .replace(logger, logger + ' if (inst && inst->logger && getenv("LOOP_FMU_LOG_AT_INSTANTIATION")) '
+                                  'log_error(inst, "logged at instantiation");')
+
+
 # targets change every cycle (so that a target of the wrong cycle shows), the last held from cycle 5
 SCENARIO = Scenario("loop", 6, {"CA50": [(1, 1.0), (2, 2.0), (3, 3.0), (4, 4.0), (5, 6.0)],
                                 "IMEP": [(1, 600.0), (2, 620.0), (3, 650.0), (4, 690.0), (5, 700.0)]})
@@ -88,10 +122,18 @@ SCENARIO = Scenario("loop", 6, {"CA50": [(1, 1.0), (2, 2.0), (3, 3.0), (4, 4.0),
 
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
+    import cfmu
+
     out = tmp_path_factory.mktemp("loop_fmus")
+    source = cfmu.c_source
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(cfmu, "c_source", lambda *args, **kwargs: _patched(source(*args, **kwargs)))
+        loop = {"plant": build_fmu(out, "LoopPlant", PLANT_VARS, init=PLANT_INIT, step=PLANT_STEP, extra_slots=2),
+                "ctrl": build_fmu(out, "LoopCtrl", CTRL_VARS, init=CTRL_INIT, step=CTRL_STEP, extra_slots=2)}
     return {
-        "plant": build_fmu(out, "LoopPlant", PLANT_VARS, init=PLANT_INIT, step=PLANT_STEP, extra_slots=1),
-        "ctrl": build_fmu(out, "LoopCtrl", CTRL_VARS, init=CTRL_INIT, step=CTRL_STEP, extra_slots=1),
+        **loop,
+        "mid_ctrl": build_fmu(out, "MidCtrl", MID_CTRL_VARS, step=MID_CTRL_STEP),
+        "mid_plant": build_fmu(out, "MidPlant", PLANT_VARS[:5], step=MID_PLANT_STEP),
         "min_plant": build_fmu(out, "MinPlant", PLANT_VARS[:4], step=MIN_PLANT_STEP),
         "min_ctrl": build_fmu(out, "MinCtrl", CTRL_VARS[:4] + CTRL_VARS[4 + 2 * P:6 + 2 * P], step=MIN_CTRL_STEP),
     }
@@ -101,7 +143,7 @@ def _identity(name):
     return Link(name)
 
 
-def _reference(order: str, cycles: int, plant_links=None, ctrl_links=None):
+def _reference(order: str, cycles: int, plant_links=None, ctrl_links=None, t0: float = 0.0, h: float = 0.12):
     """The loop of cosim/master.py's docstring written out for LoopPlant and LoopCtrl: (rows, solve times).
 
     Rows in contract units: cycle, CA50_ref, IMEP_ref, CA50_adm, IMEP_adm, CA50, IMEP, SOI, FQ, T_soc_est,
@@ -117,19 +159,19 @@ def _reference(order: str, cycles: int, plant_links=None, ctrl_links=None):
     r = {n: [SCENARIO.target(n, k) for k in range(1, cycles + P + 2)] for n in ("CA50", "IMEP")}
     k_plant = k_ctrl = 0
 
-    def plant(soi, fq):  # FMU units in and out
-        return [0.5 * soi - 5.0 + 0.1 * k_plant, 30.0 * fq + k_plant, 400.0 + soi, 1000.0 + fq, -soi / 10.0,
-                fq < 17.0]
+    def plant(soi, fq, t=0.0, h=0.0):  # FMU units in and out
+        return [0.5 * soi - 5.0 + 0.1 * k_plant, 30.0 * fq + k_plant, 400.0 + soi + 100.0 * t,
+                1000.0 + fq + 10.0 * h, -soi / 10.0, fq < 17.0]
 
     def read_plant(fmu_y):
         names = ("CA50", "IMEP", "T_soc", "P_soc", "SOC")
         return [to_contract(pl, n, v) for n, v in zip(names, fmu_y)] + [fmu_y[5]]
 
-    def ctrl(ins):  # FMU units: CA50, IMEP, CA50_ref, IMEP_ref, 3 + 3 previews
+    def ctrl(ins, t, h):  # FMU units: CA50, IMEP, CA50_ref, IMEP_ref, 3 + 3 previews
         ca, im, rca, rim, p1, p2, p3, q1, q2, q3 = ins
         return [20.0 + 0.5 * ca + rca, rim / 40.0 + im / 1000.0, rca + 0.1 * p1 + 0.01 * p2 + 0.001 * p3,
-                rim + 0.1 * q1 + 0.01 * q2 + 0.001 * q3, ca + 1000.0 * k_ctrl, 2.0 * im, math.fmod(k_ctrl, 7.0),
-                0.25 * k_ctrl]
+                rim + 0.1 * q1 + 0.01 * q2 + 0.001 * q3, ca + 1000.0 * k_ctrl, 2.0 * im + 100.0 * t + h,
+                math.fmod(k_ctrl, 7.0), 0.25 * k_ctrl]
 
     def read_ctrl(fmu_c):
         names = ("SOI", "FQ", "CA50_adm", "IMEP_adm", "T_soc_est", "P_soc_est")
@@ -148,17 +190,18 @@ def _reference(order: str, cycles: int, plant_links=None, ctrl_links=None):
     rows, solve = [], []
     for k in range(1, cycles + 1):
         u = [to_fmu(pl, "SOI", c[0]), to_fmu(pl, "FQ", c[1])]
+        t = t0 + (k - 1) * h
         if order == "jacobi":
             ins = ctrl_inputs(y, k)
             k_plant += 1
-            y = read_plant(plant(*u))
+            y = read_plant(plant(*u, t, h))
             k_ctrl += 1
-            c_next = read_ctrl(ctrl(ins))
+            c_next = read_ctrl(ctrl(ins, t, h))
         else:
             k_plant += 1
-            y = read_plant(plant(*u))
+            y = read_plant(plant(*u, t, h))
             k_ctrl += 1
-            c_next = read_ctrl(ctrl(ctrl_inputs(y, k)))
+            c_next = read_ctrl(ctrl(ctrl_inputs(y, k), t, h))
         rows.append([k, r["CA50"][k - 1], r["IMEP"][k - 1], c[2], c[3], y[0], y[1], c[0], c[1], c[4], c[5],
                      y[2], y[3], y[4], int(c[6]), bool(y[5])])
         c = c_next
@@ -176,12 +219,12 @@ def _csv(path):
     return header, rows
 
 
-def _check_rows(path, expected, h=0.12):
+def _check_rows(path, expected, h=0.12, t0=0.0):
     header, rows = _csv(path)
     assert header == COLUMNS
     assert len(rows) == len(expected)
     for k, (row, want) in enumerate(zip(rows, expected), start=1):
-        assert float(row[0]) == pytest.approx(k * h, rel=1e-15)
+        assert float(row[0]) == pytest.approx(t0 + k * h, rel=1e-15)
         assert row[1] == str(k) and row[15] == str(want[14]) and row[16] == ("1" if want[15] else "0"), row
         assert [float(x) for x in row[2:15]] == pytest.approx(want[1:14], rel=1e-12), (k, row)
 
@@ -278,12 +321,15 @@ def test_metadata(fmus, tmp_path):
 
 
 @pytest.mark.parametrize("role, mode, cycle, text", [
-    ("plant", 1, 3, "plant refuses this cycle"),
+    ("plant", 1, 3, "fmi2DoStep returned DISCARD; FMU log: [ERROR] plant refuses this cycle"),
     ("plant", 2, 2, "fmi2GetReal returned a non-finite output CA50 = nan"),
     ("plant", 3, 4, "fmi2GetReal returned a non-finite output IMEP = inf"),
-    ("controller", 1, 2, "controller refuses this cycle"),
+    ("controller", 1, 2, "fmi2DoStep returned DISCARD; FMU log: [ERROR] controller refuses this cycle"),
     ("controller", 2, 3, "fmi2GetReal returned a non-finite output SOI = nan"),
     ("controller", 3, 1, "fmi2GetReal returned a non-finite output FQ = inf"),
+    ("plant", 6, 3, "fmi2SetReal returned ERROR"),
+    ("controller", 6, 1, "fmi2SetReal returned ERROR"),
+    ("controller", 6, 4, "fmi2SetReal returned ERROR"),
 ])
 @pytest.mark.parametrize("order", ["gauss-seidel", "jacobi"])
 def test_a_failing_fmu_stops_the_run_and_keeps_the_rows(fmus, tmp_path, role, mode, cycle, text, order):
@@ -294,17 +340,24 @@ def test_a_failing_fmu_stops_the_run_and_keeps_the_rows(fmus, tmp_path, role, mo
         master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, order=order, overrides=overrides)
     err = info.value
     # a controller output read at the end of cycle k is the command of cycle k + 1
-    failed = cycle + 1 if role == "controller" and mode != 1 else cycle
+    failed = cycle + 1 if role == "controller" and mode in (2, 3) else cycle
     name = {"plant": "LoopPlant", "controller": "LoopCtrl"}[role]
     message = str(err)
-    assert message.startswith(f"{role} FMU {name}.fmu ({name}) at cycle {failed}: ") and text in message, message
-    assert message.endswith(f"; results up to cycle {failed - 1} kept in {tmp_path / 'LoopCtrl.csv'}"), message
+    assert message == (f"{role} FMU {name}.fmu ({name}) at cycle {failed}: {text}; results up to cycle "
+                       f"{failed - 1} kept in {tmp_path / 'LoopCtrl.csv'}")
     assert err.status == (2 if mode == 1 else 3)
+    assert err.result.csv == tmp_path / "LoopCtrl.csv" and err.result.meta == tmp_path / "LoopCtrl.json"
     assert err.result.cycles_done == failed - 1 and not err.result.ok
     assert err.result.error == message.split("; results up to")[0]
     _check_rows(err.result.csv, _reference(order, failed - 1)[0])
     meta = json.loads(err.result.meta.read_text())
     assert (meta["cycles_done"], meta["completed"], meta["error"]) == (failed - 1, False, err.result.error)
+
+
+def test_an_error_logged_before_initialization_is_not_an_initialization_failure(fmus, tmp_path, monkeypatch):
+    monkeypatch.setenv("LOOP_FMU_LOG_AT_INSTANTIATION", "1")
+    r = master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, cycles=2)
+    assert r.ok
 
 
 @pytest.mark.parametrize("role", ["plant", "controller"])
@@ -315,6 +368,10 @@ def test_failures_at_initialization(fmus, tmp_path, role):
         master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, overrides=overrides)
     assert not isinstance(info.value, master.CosimError)  # unusable input (exit 2), not a failing FMU
     assert str(info.value) == f"{role} FMU {name}.fmu: initialization failed: fail_mode 4 refused"
+    overrides[role] = {"fail_mode": "7"}
+    with pytest.raises(FMUError) as info:
+        master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, overrides=overrides)
+    assert str(info.value) == f"{role} FMU {name}.fmu: initialization failed: fail_mode 7 fatal"
     overrides[role] = {"fail_mode": "5"}
     with pytest.raises(master.CosimError) as info:
         master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, overrides=overrides)
@@ -323,6 +380,50 @@ def test_failures_at_initialization(fmus, tmp_path, role):
                                f"non-finite output {port} = nan")
     assert info.value.result is None and info.value.status == 3
     assert not (tmp_path / "LoopCtrl.csv").exists()
+    assert heartbeat.current.cycle == 0  # a supervisor reads: at initialization
+    overrides[role] = {"fail_mode": "9"}  # a failing FMI call keeps its status (discard: 2)
+    with pytest.raises(master.CosimError) as info:
+        master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, overrides=overrides)
+    assert str(info.value) == f"{role} FMU {name}.fmu ({name}) at initialization: fmi2ExitInitializationMode " \
+                              "returned DISCARD"
+    assert info.value.status == 2 and info.value.result is None
+    # only the coupled outputs must be finite: an initial NaN estimate or T_soc is written as it is
+    overrides[role] = {"fail_mode": "8"}
+    r = master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, overrides=overrides, cycles=1)
+    header, rows = _csv(r.csv)
+    column = {"plant": "T_soc", "controller": "CA50_adm"}[role]
+    assert r.ok and (rows[0][header.index(column)] == "nan") == (role == "controller")
+    assert math.isnan(json.loads(r.meta.read_text())["initial"]["plant_outputs"]["T_soc"]) == (role == "plant")
+
+
+@pytest.mark.parametrize("broken", ["plant", "ctrl"])
+def test_an_fmu_that_cannot_be_instantiated(fmus, tmp_path, monkeypatch, broken):
+    """Unusable input (FMUError, no status); whatever was instantiated is freed."""
+    import zipfile
+
+    closed = []
+    real_close = master.FMUInstance.close
+
+    def close(self):
+        closed.append(self.path.name)
+        real_close(self)
+
+    monkeypatch.setattr(master.FMUInstance, "close", close)
+    paths = dict(fmus)
+    paths[broken] = tmp_path / "Broken.fmu"
+    with zipfile.ZipFile(fmus[broken]) as zin, zipfile.ZipFile(paths[broken], "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = re.sub(rb'guid="[^"]*"', b'guid="{00000000-0000-0000-0000-000000000000}"', data)
+            zout.writestr(item, data)
+    with pytest.raises(FMUError, match="fmi2Instantiate failed") as info:
+        master.run(paths["plant"], paths["ctrl"], SCENARIO, tmp_path / "out")
+    assert not isinstance(info.value, master.CosimError)
+    assert closed == (["Broken.fmu"] if broken == "plant" else ["Broken.fmu", "LoopPlant.fmu"])
+    closed.clear()
+    master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path / "ok", cycles=1)
+    assert closed == ["LoopPlant.fmu", "LoopCtrl.fmu"]
 
 
 def test_stop_request_ends_the_run_between_cycles(fmus, tmp_path, monkeypatch):
@@ -372,7 +473,14 @@ def test_progress_bar():
     off.close()
     assert quiet.getvalue() == "" and not off.shown and not late.shown
     assert master.Progress(3, stream=quiet).enabled is False  # not a terminal
-    assert master.Progress(3).stream is master.sys.stdout
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    assert master.Progress(3, stream=Terminal()).enabled is True and master.Progress(3, stream=object()).enabled \
+        is False
+    assert master.Progress(3).stream is master.sys.stdout and master.Progress(3).label == ""
 
 
 def test_package_versions(monkeypatch):
@@ -389,7 +497,7 @@ def test_package_versions(monkeypatch):
 def test_small_parts(tmp_path):
     assert [master._jsonable(v) for v in (True, 2, 1.5, "s", None)] == [True, 2, 1.5, "s", None]
     assert master._jsonable(tmp_path) == str(tmp_path) and master._jsonable([1]) == "[1]"
-    path = tmp_path / "a" / "m.json"
+    path = tmp_path / "a" / "b" / "m.json"
     master._write_meta(path, {"x": [1, 2], "y": "é"})
     assert path.read_text(encoding="utf-8") == '{\n  "x": [\n    1,\n    2\n  ],\n  "y": "\\u00e9"\n}\n'
     assert sorted(p.name for p in path.parent.iterdir()) == ["m.json"]
@@ -402,3 +510,119 @@ def test_small_parts(tmp_path):
         master._require_finite([1.0, math.inf, math.nan], ["a", "b", "c"])
     assert info.value.status == 3
     master._require_finite([1.0, 2.0], ["a", "b"])
+
+
+def test_run_passes_preview_and_times_the_run(fmus, tmp_path):
+    with pytest.raises(FMUError, match=r"^controller FMU LoopCtrl.fmu: --preview 2: it has no parameter 'preview'$"):
+        master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, preview=2)
+    import time
+
+    start = time.perf_counter()
+    r = master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, cycles=2)
+    wall = time.perf_counter() - start
+    assert 0 < r.loop_seconds < r.seconds <= wall
+    assert json.loads(r.meta.read_text())["seconds"] == round(r.seconds, 3)
+
+
+def test_start_time_shifts_every_step(fmus, tmp_path):
+    """Step k covers [t0 + (k-1) h, t0 + k h]: the FMUs see t and h (T_soc and P_soc carry them)."""
+    r = master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, t0=1.5, cycles=3)
+    _check_rows(r.csv, _reference("gauss-seidel", 3, t0=1.5)[0], t0=1.5)
+    assert json.loads(r.meta.read_text())["t0"] == 1.5
+
+
+def test_some_optional_outputs(fmus, tmp_path):
+    """A controller with the admissible references and solve_time, but no estimates and no status; a plant with
+    T_soc but no P_soc, SOC, misfire."""
+    r = master.run(fmus["mid_plant"], fmus["mid_ctrl"], SCENARIO, tmp_path, cycles=3)
+    header, rows = _csv(r.csv)
+    assert header == ["time", "cycle", "CA50_ref", "IMEP_ref", "CA50_adm", "IMEP_adm", "CA50", "IMEP", "SOI",
+                      "FQ", "T_soc"]
+    assert [float(row[4]) for row in rows] == [0.0, 2.5, 3.5] and [float(row[5]) for row in rows] == [0.0, 619.0,
+                                                                                                        649.0]
+    assert [float(row[10]) - float(row[8]) for row in rows] == [400.0] * 3  # T_soc = 400 + SOI
+    header, rows = _csv(r.timing)
+    assert [float(row[2]) for row in rows] == pytest.approx([2.0, 2.12, 2.24], rel=1e-12)
+
+
+def _fake_clock(monkeypatch, step: float = 1.0):
+    """time.perf_counter as master sees it: ``step`` s later on every call."""
+    ticks = iter(range(10 ** 6))
+    monkeypatch.setattr(master, "time", type("T", (), {"perf_counter": staticmethod(lambda: step * next(ticks))}))
+
+
+@pytest.mark.parametrize("progress", [True, False, None])
+def test_progress_of_a_run(fmus, tmp_path, monkeypatch, capsys, progress):
+    _fake_clock(monkeypatch)
+    r = master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, cycles=2, progress=progress)
+    out = capsys.readouterr().out
+    if progress:
+        assert out.startswith("\rloop/LoopCtrl [" + "#" * 15 + " " * 15 + "] 1/2 cycles, ") and out.endswith("\n")
+        assert "] 2/2 cycles, " in out
+    else:
+        assert out == ""  # not a terminal (None) or off
+    assert r.seconds > r.loop_seconds > 0
+
+
+def test_progress_bar_timing(monkeypatch):
+    """Shown from ``after`` s on (inclusive), redrawn at most every 0.1 s, with the rate since the start."""
+    now = [0.0]
+    monkeypatch.setattr(master, "time", type("T", (), {"perf_counter": staticmethod(lambda: now[0])}))
+    out = io.StringIO()
+    bar = master.Progress(2000, "x", stream=out, after=2.0, enabled=True)
+    now[0] = 1.0
+    bar.update(500)
+    assert out.getvalue() == ""
+    now[0] = 2.0
+    bar.update(1000)
+    assert out.getvalue() == "\rx [" + "#" * 15 + " " * 15 + "] 1000/2000 cycles, 500/s"
+    now[0] = 2.0625
+    bar.update(1500)
+    assert "1500" not in out.getvalue()
+    now[0] = 2.0 + 0.1
+    bar.update(2000)
+    assert out.getvalue().endswith("\rx [" + "#" * 30 + "] 2000/2000 cycles, 952/s")
+    now[0] = 2.5
+    bar.update(2000)
+    assert out.getvalue().count("\r") == 3
+    # by default shown from 2 s on
+    now[0] = 0.0
+    late = io.StringIO()
+    bar = master.Progress(4, stream=late, enabled=True)
+    now[0] = 1.5
+    bar.update(1)
+    assert late.getvalue() == ""
+    now[0] = 2.0
+    bar.update(2)
+    assert late.getvalue() == "\r [" + "#" * 15 + " " * 15 + "] 2/4 cycles, 1/s"
+    # no time passed yet: rate 0 (no division by zero)
+    zero = io.StringIO()
+    now[0] = 5.0
+    master.Progress(3, "z", stream=zero, after=0.0, enabled=True).update(1)
+    assert zero.getvalue() == "\rz [" + "#" * 10 + " " * 20 + "] 1/3 cycles, 0/s"
+    half = io.StringIO()
+    bar = master.Progress(3, "z", stream=half, after=0.0, enabled=True)
+    now[0] = 5.5
+    bar.update(3)
+    assert half.getvalue().endswith("3/3 cycles, 6/s")
+
+
+def test_metadata_is_complete_before_the_first_step(fmus, tmp_path, monkeypatch):
+    """Written before the first step (so a run that dies keeps it), then completed; a scenario without a file."""
+    seen = []
+    real = master._Rows.write_seq
+
+    def write_seq(self, time_, values):
+        if self.path.name == "LoopCtrl.csv" and not seen:
+            seen.append(json.loads((tmp_path / "LoopCtrl.json").read_text()))
+        real(self, time_, values)
+
+    monkeypatch.setattr(master._Rows, "write_seq", write_seq)
+    r = master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, cycles=2)
+    first, final = seen[0], json.loads(r.meta.read_text())
+    assert (first["cycles_done"], first["completed"], first["error"], first["signal"]) == (0, False, None, None)
+    assert "seconds" not in first and list(final) == list(first) + ["seconds"]
+    assert {k: v for k, v in final.items() if k not in ("cycles_done", "completed", "seconds")} == \
+        {k: v for k, v in first.items() if k not in ("cycles_done", "completed")}
+    assert (final["cycles_done"], final["completed"]) == (2, True)
+    assert first["scenario"]["path"] is None and first["scenario"]["sha256"] is None

@@ -219,8 +219,8 @@ def test_link_conversions():
 def test_parse_overrides():
     assert S.parse_overrides(None) == {"plant": {}, "controller": {}}
     assert S.parse_overrides([" plant.cv_CA50 = 2 ", "controller.FQ_min=19", "plant.cv_CA50=3",
-                              "controller.solver=a=b"]) == {
-        "plant": {"cv_CA50": "3"}, "controller": {"FQ_min": "19", "solver": "a=b"}}
+                              "controller.solver=a=b", "plant.body.x=1"]) == {
+        "plant": {"cv_CA50": "3", "body.x": "1"}, "controller": {"FQ_min": "19", "solver": "a=b"}}
     for bad in ("plant.cv_CA50", "cv_CA50=2", "engine.x=1", "plant.=1", "=1"):
         with pytest.raises(ScenarioError) as info:
             S.parse_overrides([bad])
