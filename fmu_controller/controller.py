@@ -32,6 +32,20 @@ without preview: H(k) = H(k+1) = y_d(k+1) over the whole horizon.
 ``CA50_adm``/``IMEP_adm`` report y~ shifted to the command's cycle, y~ +
 y_d(k+1) - y_d(k+N).
 
+Steady-state map (``steady_map``, default False; the PSSC+ preset True)
+----------------------------------------------------------------------
+With a model that carries the plant's steady-state map (steady_map.py, from
+``rcci-cosim linearize``), its error e(u) = Y_ss(u) - y0 - K (u - u0), as the
+correction c(k) = (1 - w) e(u(k-1)) + w e(u(k-2)) (w: the map's lag weights),
+is taken off the measurement before the filter, y(k) - c(k), and off every
+target of the law's horizon, y_d(k+i) - c(k+i), with u(k-1) the last command,
+u(k-2) the one before and u(k), u(k+1), .. the previous optimal plan shifted
+by one cycle (the last command without a plan; ``_map_errors``); the targets so shifted go through
+the "Preview" machinery (projection onto the admissible set, anchor
+y_d(k+Nl) - e), also with ``preview = 0`` (then all targets are y_d(k+1)), so
+preview P and 0 still agree bit for bit at constant targets.  The reported
+``*_adm`` add e back (plant terms).  A model without a map: no effect.
+
 Filter noise (``process_std_*``, ``meas_std_*``, ``dist_std_*``) from the plant's
 ----------------------------------------------------------------------------------
 ``Q = diag(process_std^2) + C' diag(process_std_CA50^2, process_std_IMEP^2) C``
@@ -173,6 +187,7 @@ from .kalman import KalmanFilter
 from .linear_model import LinearModel
 from .pssc import PSSC
 from .sliding import SlidingDesign, validate_beta
+from .steady_map import SteadyStateMap
 from .terminal_set import box_rows, tracking_invariant_set
 
 __all__ = ["Status", "ControllerSettings", "ControllerOutput", "CycleController", "operating_point_output",
@@ -196,6 +211,11 @@ class Status(IntFlag):
     SATURATED = 16
     ESTIMATE_RESET = 32
     INTERNAL_ERROR = 64
+
+
+def _index(names, name, default):
+    """Position of the variable ``name`` in ``names``, else ``default`` (positional models)."""
+    return names.index(name) if name in names else default
 
 
 def _pair(name, v):
@@ -236,6 +256,7 @@ class ControllerSettings:
     move_weight_SOI: float = 0.0          # PSSC+ input-move weight [1/CAD], 0 = Eq. 20
     move_weight_FQ: float = 0.0           # [1/mg]
     preview: int = 0                      # preview targets used beyond the command's (0 = constant targets)
+    steady_map: bool = False              # PSSC+: correct the model by its steady-state map (steady_map.py)
     reg: float = 1e-8
     kf_mode: str = "steady"               # "steady" | "time_varying"
     process_std_CA50: float = 0.5         # CAD per cycle, process noise entering through the output CA50
@@ -308,6 +329,8 @@ class ControllerSettings:
                 raise ValueError(f"{nm} must be >= 0, got {nm}={getattr(self, nm)!r}")
         if float(self.reg) < 0:
             raise ValueError(f"reg must be >= 0, got reg={self.reg!r}")
+        if not isinstance(self.steady_map, (bool, np.bool_)):
+            raise ValueError(f"steady_map must be true or false, got steady_map={self.steady_map!r}")
         if self.objective not in ("qp", "socp"):
             raise ValueError(f"objective must be 'qp' or 'socp', got objective={self.objective!r}")
         if not isinstance(self.solver, str) or not self.solver:
@@ -356,17 +379,13 @@ class CycleController:
         if p != m:
             raise ValueError(f"the controller needs as many outputs as inputs, model has {p} outputs, {m} inputs")
 
-        def idx(kind, name, default):
-            names = {"state": model.states, "input": model.inputs, "output": model.outputs}[kind]
-            return names.index(name) if name in names else default
-
-        self._iy_ca50 = idx("output", "CA50", 0)
-        self._iy_imep = idx("output", "IMEP", 1)
-        self._iu_soi = idx("input", "SOI", 0)
-        self._iu_fq = idx("input", "FQ", 1)
+        self._iy_ca50 = _index(model.outputs, "CA50", 0)
+        self._iy_imep = _index(model.outputs, "IMEP", 1)
+        self._iu_soi = _index(model.inputs, "SOI", 0)
+        self._iu_fq = _index(model.inputs, "FQ", 1)
         # physical estimates only from states named so (a black-box model has none: NaN outputs)
-        self._ix_t = idx("state", "T_soc", None)
-        self._ix_p = idx("state", "P_soc", None)
+        self._ix_t = _index(model.states, "T_soc", None)
+        self._ix_p = _index(model.states, "P_soc", None)
         if len({self._iy_ca50, self._iy_imep}) != 2 or len({self._iu_soi, self._iu_fq}) != 2:
             raise ValueError("model outputs must contain CA50 and IMEP, inputs SOI and FQ (or be positional)")
 
@@ -420,6 +439,8 @@ class CycleController:
         self._npv = int(s.preview)
         self._pv_used = min(self._npv, self._Nl - 1)
         self._traj = np.zeros((self._Nl + 1, p))
+        # steady-state map (PSSC+): the model's error e(u) at the inputs producing y(k) .. y(k+Nl)
+        self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
         self._meas_lo = out_vec(s.meas_CA50_range[0], s.meas_IMEP_range[0])
         self._meas_hi = out_vec(s.meas_CA50_range[1], s.meas_IMEP_range[1])
         self._ref_lo = out_vec(s.ref_CA50_range[0], s.ref_IMEP_range[0])
@@ -495,6 +516,7 @@ class CycleController:
         """Back to the operating point: estimate x0, command u0 (clipped), no plan."""
         self.kf.reset()
         self._u_last = np.clip(self._u0, self.u_min, self.u_max) - self._u0   # deviation
+        self._u_before = self._u_last             # the command before the last one (steady_map's lag)
         self._ref_last = self._y0.copy()
         self._plan = None
         self._plan_z = None
@@ -528,6 +550,7 @@ class CycleController:
             "sizes": [self._n, self._m, self._na],
             "kf": self.kf.get_state(),
             "u_last": self._u_last.tolist(),
+            "u_before": self._u_before.tolist(),
             "ref_last": self._ref_last.tolist(),
             "plan": None if plan is None else plan.tolist(),
             "plan_pos": int(self._plan_pos),
@@ -540,7 +563,9 @@ class CycleController:
         }
 
     def set_state(self, state: dict) -> None:
-        """Restore :meth:`get_state`'s result; ValueError (nothing changed) if it does not fit."""
+        """Restore :meth:`get_state`'s result; ValueError (nothing changed) if it does not fit or holds a
+        non-finite command, reference, plan or delay entry (the filter's own state may have diverged:
+        step() then resets it, status 32)."""
         n, m, na = self._n, self._m, self._na
         if state["law"] != self.settings.law or int(state["delay_cycles"]) != self._delay:
             raise ValueError(f"controller state of law {state['law']!r}, delay_cycles {state['delay_cycles']!r}; "
@@ -548,17 +573,25 @@ class CycleController:
         if list(state["sizes"]) != [n, m, na]:
             raise ValueError(f"controller state sizes {state['sizes']!r}, expected {[n, m, na]}")
 
+        def finite(name, a):    # the outputs stay finite only if what the law starts from is
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"controller state {name}: not finite, {a.tolist()}")
+            return a
+
         def vec(name, v, size):
             a = np.array(v, dtype=float)
             if a.shape != (size,):
                 raise ValueError(f"controller state {name}: shape {a.shape}, expected ({size},)")
-            return a
+            return finite(name, a)
 
         u_last = vec("u_last", state["u_last"], m)
+        u_before = vec("u_before", state.get("u_before", state["u_last"]), m)
         ref_last = vec("ref_last", state["ref_last"], self.model.p)
         plan = None if state["plan"] is None else np.array(state["plan"], dtype=float)
         if plan is not None and (plan.ndim != 2 or plan.shape[1] != m):
             raise ValueError(f"controller state plan: shape {plan.shape}, expected (N, {m})")
+        if plan is not None:
+            finite("plan", plan)
         y_adm = None if state["y_adm_dev"] is None else vec("y_adm_dev", state["y_adm_dev"], self.model.p)
         pending = state["pending"]
         if (pending is None) != (self._pending is None) or (pending is not None and len(pending) != self._delay - 1):
@@ -574,7 +607,7 @@ class CycleController:
         self.kf.set_state(state["kf"])
         if self.pssc is not None:
             self.pssc.set_state(state["pssc"])
-        self._u_last, self._ref_last = u_last, ref_last
+        self._u_last, self._ref_last, self._u_before = u_last, ref_last, u_before
         self._plan, self._plan_z, self._plan_pos = plan, None, int(state["plan_pos"])
         self._y_adm_dev = y_adm
         self._pending, self._u_applied, self._x_prev = pending, u_applied, x_prev
@@ -660,8 +693,16 @@ class CycleController:
             kf, n, pssc = self.kf, self._n, self.pssc
             post, target = self._b_post, self._b_tgt
             anchor, delta = ref, None
-            if npv:
-                anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview)
+            E = None
+            if self._ssm is not None:
+                e_meas, E = self._map_errors()
+                if meas_ok:                        # the filter sees y - e(u(k-1)) = C x + d
+                    CA50 = CA50 - float(e_meas[self._iy_ca50])
+                    IMEP = IMEP - float(e_meas[self._iy_imep])
+                if not npv:                        # constant targets over the horizon, as without preview
+                    prev = (ref[self._iy_ca50], ref[self._iy_imep])
+            if npv or E is not None:
+                anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview, E)
                 if bad:
                     status |= 2
                     msg += f"preview target(s) {bad} rejected: previous target held; "
@@ -742,12 +783,14 @@ class CycleController:
             self.cycle += 1
             if delta is not None and not from_dsmc and self._Nl > 1:
                 y_adm = y_adm + delta[self._m:2 * self._m]   # reported for the command's cycle: y~ + delta[1]
+            if E is not None:                                # ... in plant terms: + e(u(k))
+                y_adm = y_adm + E[1 if not from_dsmc and self._Nl > 1 else self._Nl]
             if kf.offset_free:
                 y_adm = y_adm + post[n:]
             return self._output(u_dev, y_adm, status, msg, solve_time, t0)
         except Exception as exc:  # never crash: hold the last command
             status |= 64
-            msg += f"internal error {type(exc).__name__}: {exc}; command held"
+            msg += f"internal error {type(exc).__name__}: {exc}; command held; "
             u_dev = self._u_last
             try:
                 kf = self.kf
@@ -760,19 +803,47 @@ class CycleController:
                 self._reset_delay()
             return self._output(u_dev, self._ref_last - self._y0, status, msg, solve_time, t0)
 
-    def _trajectory(self, prev, ref, CA50_preview, IMEP_preview):
+    def _map_errors(self):
+        """Steady-state map (``steady_map``): the model's output correction (steady_map.py ``correction``) for
+        the measurement and E[i] for y(k+i), i = 0..Nl, of the law's horizon.  Inputs producing them: the last
+        command for i = 0, then the previous optimal plan shifted by one cycle (its last move held; the last
+        command where there is no plan); each with the input before it (the command before the last one for
+        i = 0).  The measurement's: the command applied in its cycle (delay_cycles > 1: the oldest pending one,
+        with itself as the one before).  Returns (e_meas, E), deviation outputs; consumes ``_u_before``."""
+        plan = self._current_plan()
+        Nl = self._Nl
+        U = np.empty((Nl + 2, self._m))          # [u(k-2), u(k-1), u(k), .., u(k+Nl-2)]
+        U[0] = self._u_before
+        U[1] = self._u_last
+        if plan is None:
+            U[2:] = self._u_last
+        else:
+            rows = np.minimum(np.arange(1, Nl + 1) + self._plan_pos, plan.shape[0] - 1)
+            U[2:] = plan[rows]
+        cur, before = U[1:], U[:-1]
+        if self._pending is not None:            # the measured cycle's input is the oldest pending command
+            cur, before = np.vstack([self._u_applied, cur]), np.vstack([self._u_applied, before])
+        else:
+            cur, before = np.vstack([cur[:1], cur]), np.vstack([before[:1], before])
+        e = self._ssm.correction(cur + self._u0, before + self._u0)
+        self._u_before = self._u_last            # for the next step: the command before the one returned now
+        return e[0], e[1:]
+
+    def _trajectory(self, prev, ref, CA50_preview, IMEP_preview, E=None):
         """Targets y_d(k) .. y_d(k+Nl) (absolute) -> (anchor y_d(k+Nl), delta or None, rejected indices).
 
         y_d(k) = ``prev`` (CA50, IMEP; ``ref`` at the first step), y_d(k+1) = ``ref``, y_d(k+1+j) = preview
         j for j <= min(preview, Nl - 1), then held; a missing or implausible preview value holds the target
         before it.  ``delta`` = [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if
-        all zero (constant targets: bit for bit the law without preview)."""
+        all zero (constant targets: bit for bit the law without preview).  With the steady-state map's
+        errors ``E`` (rows i = 0..Nl, ``_map_errors``) the targets are the model's, y_d(k+i) - E[i]: the
+        anchor is y_d(k+Nl) - E[Nl] and each is projected onto the admissible set as it is."""
         ic, ii = self._iy_ca50, self._iy_imep
         c1, i1 = ref[ic], ref[ii]
         c0, i0 = prev if self.cycle else (c1, i1)    # no past target before the first step
         P = self._pv_used
         pc, pi = CA50_preview[:P], IMEP_preview[:P]
-        if c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
+        if E is None and c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
                 and all(v == i1 for v in pi):
             return ref, None, []                     # constant over the horizon (the common case)
         traj = self._traj
@@ -797,6 +868,9 @@ class CycleController:
                 else:
                     bad.append(j)
         anchor = traj[self._Nl]
+        if E is not None:
+            traj = traj - E
+            anchor = traj[self._Nl]
         if self.pssc is None:
             dl = traj[:self._Nl] - anchor
         else:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
@@ -858,11 +932,11 @@ def operating_point_output(model: LinearModel, settings: ControllerSettings) -> 
     output as admissible reference and x0 as the estimate: the values
     ``CycleController(model, settings).initial_output()`` gives.
     """
-    u = dict(zip(model.inputs, model.u0))
-    y = dict(zip(model.outputs, model.y0))
-    x = {"T_soc": math.nan, "P_soc": math.nan, **dict(zip(model.states, model.x0))}
+    u, y, x = model.u0, model.y0, model.x0
+    it, ip = _index(model.states, "T_soc", None), _index(model.states, "P_soc", None)
     s = settings
-    return ControllerOutput(min(max(float(u["SOI"]), s.SOI_min), s.SOI_max),
-                            min(max(float(u["FQ"]), s.FQ_min), s.FQ_max),
-                            float(y["CA50"]), float(y["IMEP"]), float(x["T_soc"]), float(x["P_soc"]), 0, 0.0,
-                            "initial output, no step yet")
+    return ControllerOutput(min(max(float(u[_index(model.inputs, "SOI", 0)]), s.SOI_min), s.SOI_max),
+                            min(max(float(u[_index(model.inputs, "FQ", 1)]), s.FQ_min), s.FQ_max),
+                            float(y[_index(model.outputs, "CA50", 0)]), float(y[_index(model.outputs, "IMEP", 1)]),
+                            math.nan if it is None else float(x[it]), math.nan if ip is None else float(x[ip]), 0,
+                            0.0, "initial output, no step yet")

@@ -3,7 +3,8 @@
 Beyond the paper: the PSSC FMU's code with other parameter defaults
 (:data:`PSSC_PLUS`, documented in the README "PSSC+"): all the preview it is
 given, a tracking-error and an input-move cost over the horizon, the offset-free filter and
-filter noise for a noise-free plant. A master may still set every parameter.
+filter noise for a noise-free plant, and the design model corrected by the plant's steady-state map
+(``steady_map``, :mod:`fmu_controller.steady_map`). A master may still set every parameter.
 """
 from fmu_controller.fmu_adapter import ControllerSlave
 
@@ -19,6 +20,7 @@ PSSC_PLUS = {
     "meas_std_IMEP": 1.0,          # kPa
     "dist_std_CA50": 1.0,          # CAD per cycle: the disturbance estimate settles in a few cycles
     "dist_std_IMEP": 10.0,         # kPa per cycle
+    "steady_map": True,            # the model's error at each input from the plant's steady-state map
 }
 
 
