@@ -134,6 +134,8 @@ def fmus(tmp_path_factory):
         **loop,
         "mid_ctrl": build_fmu(out, "MidCtrl", MID_CTRL_VARS, step=MID_CTRL_STEP),
         "mid_plant": build_fmu(out, "MidPlant", PLANT_VARS[:5], step=MID_PLANT_STEP),
+        "int_ctrl": build_fmu(out, "IntCtrl", [CTRL_VARS[0], CTRL_VARS[1], Var("CA50_ref", "input", "Integer"),
+                                               CTRL_VARS[3], *CTRL_VARS[4 + 2 * P:6 + 2 * P]], step=MIN_CTRL_STEP),
         "min_plant": build_fmu(out, "MinPlant", PLANT_VARS[:4], step=MIN_PLANT_STEP),
         "min_ctrl": build_fmu(out, "MinCtrl", CTRL_VARS[:4] + CTRL_VARS[4 + 2 * P:6 + 2 * P], step=MIN_CTRL_STEP),
     }
@@ -352,6 +354,18 @@ def test_a_failing_fmu_stops_the_run_and_keeps_the_rows(fmus, tmp_path, role, mo
     _check_rows(err.result.csv, _reference(order, failed - 1)[0])
     meta = json.loads(err.result.meta.read_text())
     assert (meta["cycles_done"], meta["completed"], meta["error"]) == (failed - 1, False, err.result.error)
+
+
+def test_a_target_the_controller_cannot_take_stops_the_run(fmus, tmp_path):
+    """A controller with an Integer CA50_ref (not the contract's Real; master.run does not check the contract)
+    gets 1.5 at cycle 2: a failing run (status 3), the first row kept."""
+    sc = Scenario("int", 3, {"CA50": [(1, 1.0), (3, 1.5)], "IMEP": [(1, 600.0)]})
+    with pytest.raises(master.CosimError) as info:
+        master.run(fmus["min_plant"], fmus["int_ctrl"], sc, tmp_path)
+    assert str(info.value) == ("controller FMU IntCtrl.fmu (IntCtrl) at cycle 2: value 1.5 for Integer variable "
+                               "'CA50_ref': not a whole number; "
+                               f"results up to cycle 1 kept in {tmp_path / 'IntCtrl.csv'}")
+    assert info.value.status == 3 and info.value.result.cycles_done == 1
 
 
 def test_an_error_logged_before_initialization_is_not_an_initialization_failure(fmus, tmp_path, monkeypatch):
