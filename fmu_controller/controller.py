@@ -440,6 +440,8 @@ class CycleController:
         self._traj = np.zeros((self._Nl + 1, p))
         # steady-state map (PSSC+): the model's error e(u) at the inputs producing y(k) .. y(k+Nl)
         self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
+        self._map_U = np.zeros((2 * (self._Nl + 2), m))
+        self._map_rows = np.arange(1, self._Nl + 1)
         self._meas_lo = out_vec(s.meas_CA50_range[0], s.meas_IMEP_range[0])
         self._meas_hi = out_vec(s.meas_CA50_range[1], s.meas_IMEP_range[1])
         self._ref_lo = out_vec(s.ref_CA50_range[0], s.ref_IMEP_range[0])
@@ -802,20 +804,20 @@ class CycleController:
         with itself as the one before).  Returns (e_meas, E), deviation outputs; consumes ``_u_before``."""
         plan = self._current_plan()
         Nl = self._Nl
-        U = np.empty((Nl + 2, self._m))          # [u(k-2), u(k-1), u(k), .., u(k+Nl-2)]
-        U[0] = self._u_before
-        U[1] = self._u_last
+        UU = self._map_U                         # [measured cycle, y(k) .. y(k+Nl)]: inputs, then those before
+        R = Nl + 2
+        UU[1] = self._u_last                     # u(k-1), u(k), .., u(k+Nl-1)
         if plan is None:
-            U[2:] = self._u_last
+            UU[2:R] = self._u_last
         else:
-            rows = np.minimum(np.arange(1, Nl + 1) + self._plan_pos, plan.shape[0] - 1)
-            U[2:] = plan[rows]
-        cur, before = U[1:], U[:-1]
-        if self._pending is not None:            # the measured cycle's input is the oldest pending command
-            cur, before = np.vstack([self._u_applied, cur]), np.vstack([self._u_applied, before])
-        else:
-            cur, before = np.vstack([cur[:1], cur]), np.vstack([before[:1], before])
-        e = self._ssm.correction(cur + self._u0, before + self._u0)
+            UU[2:R] = plan[np.minimum(self._map_rows + self._plan_pos, plan.shape[0] - 1)]
+        UU[R + 1] = self._u_before               # u(k-2), u(k-1), ..
+        UU[R + 2:] = UU[1:R - 1]
+        if self._pending is None:
+            UU[0], UU[R] = UU[1], UU[R + 1]
+        else:                                    # the measured cycle's input is the oldest pending command
+            UU[0] = UU[R] = self._u_applied
+        e = self._ssm.correction(UU + self._u0)
         self._u_before = self._u_last            # for the next step: the command before the one returned now
         return e[0], e[1:]
 
@@ -865,6 +867,10 @@ class CycleController:
             dl = traj[:self._Nl] - anchor
         else:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
             shift = self._y0 + self.kf.x_prior[self._n:] if self.kf.offset_free else self._y0
+            if E is not None:                      # steady-state map: every row its own target
+                adm = self.pssc.admissible_targets(traj - shift)
+                dl = adm[:self._Nl] - adm[self._Nl]
+                return anchor, (dl.ravel() if dl.any() else None), bad
             proj = {}
             for i in range(self._Nl + 1):
                 key = (traj[i, 0], traj[i, 1])

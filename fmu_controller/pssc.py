@@ -689,6 +689,22 @@ class PSSC:
         cost = np.abs(C - y) @ self.offset_weight
         return C[int(np.argmin(cost))].copy()
 
+    def admissible_targets(self, Y) -> np.ndarray:
+        """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): one check of all rows, the
+        projection only for the rows outside."""
+        Y = np.asarray(Y, float)
+        if self._Y_rows is None:
+            self._admissible_polygon()
+        F, f = self._Y_rows
+        out = Y.copy()
+        done = {}
+        for i in np.flatnonzero(np.any(F @ Y.T > (f + 1e-9)[:, None], axis=0)):
+            key = tuple(Y[i])
+            if key not in done:
+                done[key] = self.admissible_target(Y[i])
+            out[i] = done[key]
+        return out
+
     def _admissible_polygon(self) -> None:
         """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""
         n = self.n

@@ -72,6 +72,13 @@ class SteadyStateMap:
             raise ValueError("steady-state map: values must be finite")
         self._lo = np.array([g[0] for g in self.grids])
         self._hi = np.array([g[-1] for g in self.grids])
+        # per cell (i, j): e = C0 + s C1 + t C2 + s t C3, s, t in [0, 1] the position inside the cell
+        E = self.E
+        self._C = np.stack([E[:-1, :-1], E[1:, :-1] - E[:-1, :-1], E[:-1, 1:] - E[:-1, :-1],
+                            E[1:, 1:] - E[1:, :-1] - E[:-1, 1:] + E[:-1, :-1]], axis=2)
+        self._inner = [g[1:-1].copy() for g in self.grids]       # searchsorted on them: the cell index
+        self._left = [g[:-1].copy() for g in self.grids]
+        self._inv_width = [1.0 / np.diff(g) for g in self.grids]
 
     @classmethod
     def from_model(cls, model) -> Optional["SteadyStateMap"]:
@@ -102,18 +109,19 @@ class SteadyStateMap:
     def error(self, U) -> np.ndarray:
         """``e(u)`` for the rows of ``U`` (absolute inputs, shape (r, 2)): (r, p); inputs outside the grid are
         clipped to it (the error at the nearest edge)."""
-        U = np.clip(np.asarray(U, float), self._lo, self._hi)
-        g0, g1 = self.grids
-        i = np.clip(np.searchsorted(g0, U[:, 0], side="right") - 1, 0, len(g0) - 2)
-        j = np.clip(np.searchsorted(g1, U[:, 1], side="right") - 1, 0, len(g1) - 2)
-        s = ((U[:, 0] - g0[i]) / (g0[i + 1] - g0[i]))[:, None]
-        t = ((U[:, 1] - g1[j]) / (g1[j + 1] - g1[j]))[:, None]
-        E = self.E
-        return (1 - s) * ((1 - t) * E[i, j] + t * E[i, j + 1]) + s * ((1 - t) * E[i + 1, j] + t * E[i + 1, j + 1])
+        U = np.asarray(U, float)
+        u = np.minimum(np.maximum(U[:, 0], self._lo[0]), self._hi[0])
+        v = np.minimum(np.maximum(U[:, 1], self._lo[1]), self._hi[1])
+        i = self._inner[0].searchsorted(u, "right")
+        j = self._inner[1].searchsorted(v, "right")
+        s = ((u - self._left[0][i]) * self._inv_width[0][i])[:, None]
+        t = ((v - self._left[1][j]) * self._inv_width[1][j])[:, None]
+        C = self._C[i, j]
+        return C[:, 0] + s * C[:, 1] + t * (C[:, 2] + s * C[:, 3])
 
-    def correction(self, U, U_before) -> np.ndarray:
-        """The output correction ``(1 - w) e(u) + w e(u_before)`` for the rows of ``U`` (inputs of the cycles)
-        and ``U_before`` (the inputs of the cycles before them), absolute, shape (r, 2): (r, p)."""
-        r = len(U)
-        e = self.error(np.vstack([U, U_before]))
+    def correction(self, UU) -> np.ndarray:
+        """The output correction ``(1 - w) e(u) + w e(u_before)``: ``UU`` (absolute, shape (2 r, 2)) holds the
+        inputs of r cycles, then the inputs of the cycles before them; returns (r, p)."""
+        r = len(UU) // 2
+        e = self.error(UU)
         return e[:r] + self.lag * (e[r:] - e[:r])

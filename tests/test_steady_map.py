@@ -142,3 +142,14 @@ def test_lag_weights_follow_an_error_that_appears_over_two_cycles():
     assert SteadyStateMap.from_model(with_map(model, values, lag=(0.5, 0.5))).lag.tolist() == [0.5, 0.5]
     assert np.abs(lagged[20:]).mean() < 0.7 * np.abs(static[20:]).mean()
     assert abs(lagged[-5:]).max() < 1e-3
+
+
+def test_admissible_targets_equals_the_projection_of_each_row():
+    """The map's per-row targets are projected at once (pssc.admissible_targets): the same as row by row."""
+    model = LinearModel.from_json(MODEL)
+    pssc = CycleController(model, PLUS).pssc
+    rng = np.random.default_rng(9)
+    Y = np.column_stack([rng.uniform(-8, 15, 40), rng.uniform(-250, 250, 40)])   # many beyond the box's reach
+    rows = np.array([pssc.admissible_target(y) for y in Y])
+    np.testing.assert_array_equal(pssc.admissible_targets(Y), rows)
+    assert 5 < int(np.sum(np.any(rows != Y, axis=1))) < 35                          # inside and outside both
