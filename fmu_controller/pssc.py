@@ -105,10 +105,11 @@ make the tracking error smaller than the one-cycle response.  In steady state
 (constant targets) ``dU = 0``: steady states and offsets are unchanged.
 PSSC+ preset (psscplus_fmu.py; chosen by measuring fig2, fig4a, fig4b, see
 the README "PSSC+"): ``Wt = (1/CAD, 0.1/kPa)`` (scaled as ``W``),
-``Wm = (0.05/CAD SOI, 0.2/mg FQ)``: the largest move weights with which every
-reachable segment's last 5 cycles stay within 0.05 CAD of the target although
-the next step has begun there (0.018 CAD on fig2; 0.07/CAD SOI gives 0.035,
-0.1/CAD 0.070).  The constraints do not contain either term: feasibility, the
+``Wm = (0.03/CAD SOI, 0.2/mg FQ)``.  Before the steady-state map (steady_map.py) the SOI weight
+was 0.05, the largest with which every reachable segment's last 5 cycles stay within 0.05 CAD of
+the target although the next step has begun there (0.018 CAD on fig2; 0.07/CAD SOI gives 0.035,
+0.1/CAD 0.070); with the map a lighter SOI cost lets SOI follow a load step sooner and lowers the
+CA50 transient (fig4a overshoot 5.49 % at 0.03, 5.86 % at 0.05; README "PSSC+").  The constraints do not contain either term: feasibility, the
 shifted plan and the fallbacks are Eq. 20's (the non-increasing cost argued
 above holds for Eq. 20's cost only).
 

@@ -13,7 +13,7 @@ PSSC_PLUS = {
     "preview": 10,                 # every preview input given (the PSSC uses N - 1 = 4 of them)
     "track_weight_CA50": 1.0,      # 1/CAD: tracking errors y - y_d over the horizon, scaled as Xi
     "track_weight_IMEP": 0.1,      # 1/kPa
-    "move_weight_SOI": 0.05,       # 1/CAD: input moves over the horizon (anticipation; README "PSSC+")
+    "move_weight_SOI": 0.03,       # 1/CAD: input moves over the horizon (anticipation; README "PSSC+")
     "move_weight_FQ": 0.2,         # 1/mg
     "offset_free": True,           # output-disturbance estimate: no steady-state offset
     "meas_std_CA50": 0.1,          # CAD: a noise-free plant (noise_CA50 = 0); floor of the filter

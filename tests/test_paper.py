@@ -8,9 +8,9 @@ algebra predicts and the runs show (fmu_controller/pssc.py "Preview"):
 * the PSSC+ (preview, tracking and input-move cost, offset-free filter) removes the steady-state offsets:
   >= 10 % below the DSMC's mean error, steady state < 0.05 CAD / 1 kPa where the target is reachable;
 * the paper's laws do not move their inputs before a reachable step (a relative-degree-one loop follows
-  it in the cycle it happens); the PSSC+'s input-move cost makes it start N - 1 = 4 cycles early (a small
-  share of its input change: 0.2-1 %); with the steady-state map (the model's error at each load, and
-  its lag) its fig4a overshoot falls from 30 % to 5.9 %, below the DSMC's 7.1 %;
+  it in the cycle it happens); the PSSC+'s input-move cost makes it start 2-3 cycles early (a small
+  share of its input change: 0.3-0.4 %); with the steady-state map (the model's error at each load, and
+  its lag) its fig4a overshoot falls from 30 % to 5.5 %, below the DSMC's 7.1 %;
 * fig5 (variability on, noise-aware filter): mean errors within 10 % of the ideal open loop.
 """
 from __future__ import annotations
@@ -78,20 +78,20 @@ def test_pssc_plus_beats_the_dsmc_with_preview(paper_run, fig):
 
 
 def test_overshoot_pssc_plus(paper_run):
-    """fig2: no larger than the DSMC's (measured 5.2 % vs 10 %: the first cycle of the step to the
+    """fig2: no larger than the DSMC's (measured 5.8 % vs 10 %: the first cycle of the step to the
     unreachable 9 CAD). fig4a (CA50 held at 7 CAD while IMEP steps): the DSMC's coupling transients start
     from its steady offsets, the PSSC+'s from the target, so each counts in full. The steady-state map
     (steady_map.py) removes the load-dependent model error: 29.6 % without it, 10.0 % with the map on the
-    input of the cycle alone, 5.86 % with its lag weights (DSMC 7.13 %)."""
+    input of the cycle alone, 5.86 % with its lag weights, 5.49 % with move_weight_SOI 0.03 (DSMC 7.13 %)."""
     out, m, claims = paper_run
     for o in OUTS:
         assert m["fig2"]["PSSC+"]["outputs"][o]["max_overshoot_pct"] <= m["fig2"]["DSMC"]["outputs"][o]["max_overshoot_pct"]
-    assert m["fig2"]["PSSC+"]["outputs"]["CA50"]["max_overshoot_pct"] < 5.5              # measured 5.19
+    assert m["fig2"]["PSSC+"]["outputs"]["CA50"]["max_overshoot_pct"] < 6.5              # measured 5.78
     for o in OUTS:
         assert m["fig4a"]["PSSC+"]["outputs"][o]["max_overshoot_pct"] <= m["fig4a"]["DSMC"]["outputs"][o]["max_overshoot_pct"]
     plus = m["fig4a"]["PSSC+"]["outputs"]["CA50"]["max_overshoot_pct"]
     dsmc = m["fig4a"]["DSMC"]["outputs"]["CA50"]["max_overshoot_pct"]
-    assert plus < 6.5 and 6.5 < dsmc < 7.5                              # measured 5.86 and 7.13 %
+    assert plus < 6.2 and 6.5 < dsmc < 7.5                              # measured 5.49 and 7.13 %
     p = _col(out / "fig4a" / "PSSC+.csv", "CA50", 62, 66)                # after the 680 -> 560 kPa step at 61
     assert np.max(p) - 7.0 < 0.1                                          # 0.41 CAD without the map
     assert claims[("4a", "max overshoot CA50 / IMEP [%]")]["holds"]
@@ -111,17 +111,18 @@ def test_pssc_plus_steady_state_in_reachable_segments(paper_run, fig, reachable)
 @pytest.mark.parametrize("fig", ["fig2", "fig4a", "fig4b"])
 def test_pssc_plus_moves_its_inputs_before_a_reachable_step(paper_run, fig):
     """Measured: the paper's PSSC and the DSMC first move their inputs in the step's own cycle (nothing in
-    Eq. 20 or Eq. 7 pays for moving earlier); the PSSC+'s move cost starts it 3-4 cycles before (the step
-    enters its preview N - 1 = 4 cycles ahead; moves above 1e-3 from 4 cycles on fig2/fig4b, 3 on fig4a)."""
+    Eq. 20 or Eq. 7 pays for moving earlier); the PSSC+'s move cost starts it 2-3 cycles before (the step
+    enters its preview N - 1 = 4 cycles ahead; moves above 1e-3 from 3 cycles on fig2/fig4b, 2 on fig4a with
+    move_weight_SOI 0.03; 4 and 3 with 0.05)."""
     _, m, claims = paper_run
     seg = paper.reachable_segments(m[fig]["PSSC"])[1]
     step = seg["cycle"]
     for c in ("PSSC", "DSMC"):
         assert paper.first_input_move(m[fig][c]["csv"], step) == step
     first = paper.first_input_move(m[fig]["PSSC+"]["csv"], step)
-    assert step - 4 <= first <= step - 3                                # the step enters the preview N - 1 = 4 ahead
+    assert step - 4 <= first <= step - 2                                # the step enters the preview N - 1 = 4 ahead
     share = paper.share_before_step(m[fig]["PSSC+"]["csv"], step, first, seg["end_cycle"])
-    assert 0.001 < share < 0.05                                         # measured 0.2 % (fig4a) .. 1 %
+    assert 0.001 < share < 0.05                                         # measured 0.3 % (fig4a) .. 0.4 %
     row = claims[(fig[3:], f"first input move before the step at cycle {step} (cycle)")]
     assert (row["PSSC"], row["DSMC"], row["PSSCplus"], row["holds"]) == (step, step, first, True)
 
