@@ -105,10 +105,11 @@ make the tracking error smaller than the one-cycle response.  In steady state
 (constant targets) ``dU = 0``: steady states and offsets are unchanged.
 PSSC+ preset (psscplus_fmu.py; chosen by measuring fig2, fig4a, fig4b, see
 the README "PSSC+"): ``Wt = (1/CAD, 0.1/kPa)`` (scaled as ``W``),
-``Wm = (0.05/CAD SOI, 0.2/mg FQ)``: the largest move weights with which every
-reachable segment's last 5 cycles stay within 0.05 CAD of the target although
-the next step has begun there (0.018 CAD on fig2; 0.07/CAD SOI gives 0.035,
-0.1/CAD 0.070).  The constraints do not contain either term: feasibility, the
+``Wm = (0.03/CAD SOI, 0.2/mg FQ)``.  Before the steady-state map (steady_map.py) the SOI weight
+was 0.05, the largest with which every reachable segment's last 5 cycles stay within 0.05 CAD of
+the target although the next step has begun there (0.018 CAD on fig2; 0.07/CAD SOI gives 0.035,
+0.1/CAD 0.070); with the map a lighter SOI cost lets SOI follow a load step sooner and lowers the
+CA50 transient (fig4a overshoot 5.49 % at 0.03, 5.86 % at 0.05; README "PSSC+").  The constraints do not contain either term: feasibility, the
 shifted plan and the fallbacks are Eq. 20's (the non-increasing cost argued
 above holds for Eq. 20's cost only).
 
@@ -688,6 +689,22 @@ class PSSC:
         C = np.vstack(cands)
         cost = np.abs(C - y) @ self.offset_weight
         return C[int(np.argmin(cost))].copy()
+
+    def admissible_targets(self, Y) -> np.ndarray:
+        """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): one check of all rows, the
+        projection only for the rows outside."""
+        Y = np.asarray(Y, float)
+        if self._Y_rows is None:
+            self._admissible_polygon()
+        F, f = self._Y_rows
+        out = Y.copy()
+        done = {}
+        for i in np.flatnonzero(np.any(F @ Y.T > (f + 1e-9)[:, None], axis=0)):
+            key = tuple(Y[i])
+            if key not in done:
+                done[key] = self.admissible_target(Y[i])
+            out[i] = done[key]
+        return out
 
     def _admissible_polygon(self) -> None:
         """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""
