@@ -318,3 +318,10 @@ def test_the_internal_error_message_adds_to_the_rejections():
     assert o.status == Status.MEAS_REJECTED | Status.INTERNAL_ERROR
     assert o.message == ("measurement rejected (CA50=nan, IMEP=560.0): filter update skipped; internal error "
                          "AttributeError: 'NoneType' object has no attribute '_vectors'; command held")
+
+
+def test_a_model_process_std_that_is_not_a_sequence_is_refused_naming_it():
+    """The model's own process_std (JSON key) is checked like the setting (__init__ mutants: its name)."""
+    from test_controller_cycle import three_state_model
+    with pytest.raises(ValueError, match=r"^process_std must be a sequence of numbers, got 5\.0$"):
+        CycleController(three_state_model({"process_std": 5.0}), law="dsmc")
