@@ -141,10 +141,6 @@ def fmus(tmp_path_factory):
     }
 
 
-def _identity(name):
-    return Link(name)
-
-
 def _reference(order: str, cycles: int, plant_links=None, ctrl_links=None, t0: float = 0.0, h: float = 0.12):
     """The loop of cosim/master.py's docstring written out for LoopPlant and LoopCtrl: (rows, solve times).
 
