@@ -454,3 +454,43 @@ def test_vectors_are_affine_in_the_parameters_and_bindable(base):
     r1 = P.solve(x, yd)
     r2 = make(N=3, track_weight=[1.0, 0.1], move_weight=[0.1, 0.1]).solve(x, yd)
     np.testing.assert_array_equal(r1.U, r2.U)
+
+
+def test_admissible_target_without_a_polygon_leaves_the_target(base, monkeypatch):
+    """No polygon of admissible steady outputs (qhull fails, or m != 2): the target is left as it is;
+    an admissible target is returned exactly, an inadmissible one moved onto the polygon's boundary."""
+    import scipy.spatial
+    model, design, T, make = base
+    P = make(N=2)
+    inside, outside = np.array([0.5, 10.0]), np.array([0.0, 900.0])
+    np.testing.assert_array_equal(P.admissible_target(inside), inside)
+    y = P.admissible_target(outside)
+    F, f = P._Y_rows
+    assert np.all(F @ y <= f + 1e-7) and np.max(F @ y - f) > -1e-7 and y[1] < outside[1]
+    assert y[0] == pytest.approx(outside[0])                    # L1 with c = (1, 0.1): IMEP moves, CA50 not
+    Q = make(N=2)
+
+    def fail(*a, **k):
+        raise RuntimeError("qhull")
+    monkeypatch.setattr(scipy.spatial, "HalfspaceIntersection", fail)
+    np.testing.assert_array_equal(Q.admissible_target(outside), outside)
+    assert Q._Y_vertices is None
+    # a single-input single-output design: no polygon, targets left
+    A, B, C = np.diag([0.5, 0.3]), np.array([[1.0], [0.5]]), np.array([[1.0, 0.0]])
+    d1 = SlidingDesign(A, B, C, [-0.5])
+    T1 = tracking_invariant_set(d1, *box_rows([-1.0], [1.0], C), *box_rows([-2.0], [2.0]))
+    P1 = PSSC(d1, T1, 2, [-2.0], [2.0], [-1.0], [1.0])
+    np.testing.assert_array_equal(P1.admissible_target([5.0]), [5.0])
+    assert P1._Y_vertices is None and P1.solve([0.0, 0.0], [0.5]).ok
+
+
+def test_cold_start_failure_is_an_error(base):
+    model, design, T, make = base
+    P = make(N=2)
+
+    class Fails:
+        def update(self, **kw):
+            return -3
+    P._daqp = Fails()
+    with pytest.raises(RuntimeError, match=r"^DAQP update \(cold start\) failed \(exitflag -3\)$"):
+        P.get_state()

@@ -379,3 +379,184 @@ def test_operating_point_on_the_boundary_contracts_to_the_chebyshev_centre(setup
     np.testing.assert_allclose(T.steady_state.f, 0.9 * sy + 0.1 * Sy @ yc, rtol=1e-9, atol=1e-9)
     assert T.steady_state.contains(yc) and not T.steady_state.contains(np.zeros(2))
     assert T.invariance_violation < 1e-7 and T.admissibility_violation < 1e-7
+
+
+def test_defaults_of_the_construction(setup, monkeypatch):
+    """Defaults that decide the result: the check (1e-6) fails a set built with a coarse termination
+    tolerance; daqp's minrep reduces by default; a slowly rotating mode hits the default cap of 100
+    Gilbert-Tan iterations; a spectral radius of exactly 1 is refused."""
+    from fmu_controller import terminal_set as ts
+    from fmu_controller.sliding import SlidingDesign as SD
+    model, design, (Fx, fx, Fu, fu), T, _ = setup
+    with pytest.raises(RuntimeError, match=r"terminal set check failed: A_eq T ⊆ T violated by 0\.1"):
+        tracking_invariant_set(design, Fx, fx, Fu, fu, tol=1e-2)    # stops early: violation 0.1 > 1e-6
+    calls = []
+    real = ts._daqp_minrep
+    monkeypatch.setattr(ts, "_daqp_minrep", lambda A, b: calls.append(len(b)) or real(A, b))
+    T1 = tracking_invariant_set(design, Fx, fx, Fu, fu)
+    assert calls and T1.n_rows == T.n_rows
+    # eta+ = 0.999 R(0.05) eta + ...: the rows keep turning, no finite determination within 100 steps
+    th = 0.05
+    A = np.zeros((3, 3))
+    A[:2, :2] = 0.999 * np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    A[:2, 2], A[2] = [0.1, 0.0], [1.0, 0.5, 0.5]
+    B, C = np.array([[0.0], [0.0], [1.0]]), np.array([[0.0, 0.0, 1.0]])
+    slow = SD(A, B, C, [-0.5])
+    with pytest.raises(RuntimeError, match=r"^Gilbert-Tan did not converge within max_iter=100 iterations"):
+        tracking_invariant_set(slow, *box_rows([-1.0], [1.0], C), *box_rows([-1.0], [1.0]))
+    # a zero of the plant at exactly 1 (A + B K has spectral radius 1.0): not finitely determined
+    unit = SD(np.diag([0.5, 0.9]), [[1.0], [1.0]], [[1.0, -0.2]], [0.0], require_stable_zero_dynamics=False)
+    assert unit.rho_cl == 1.0
+    with pytest.raises(ValueError, match=r"A \+ B K is not stable \(spectral radius 1\)"):
+        tracking_invariant_set(unit, [[1.0], [-1.0]], [1.0, 1.0], [[1.0], [-1.0]], [1.0, 1.0])
+
+
+def test_rows_are_float_and_the_boundary_is_inside():
+    """box_rows gives float rows for integer bounds and matrices; a point on a facet is contained
+    even with tol = 0 (F v <= f, not <)."""
+    from fmu_controller.terminal_set import Polytope
+    for lo, hi, M in (([0], [np.inf], None), ([-np.inf], [1], None), ([0], [1], [[2, 3]])):
+        F, f = box_rows(lo, hi, M)
+        assert F.dtype == np.float64 and f.dtype == np.float64
+    P = Polytope(*box_rows([0.0, 0.0], [1.0, 1.0]))
+    assert P.contains([1.0, 0.5], tol=0.0) and P.contains([0.0, 0.0], tol=0.0)
+    assert not P.contains([1.0 + 1e-15 * 4, 0.5], tol=0.0)
+
+
+def test_right_hand_sides_as_columns(setup):
+    """fx and fu given as column vectors are flattened: the same set."""
+    _, design, (Fx, fx, Fu, fu), T, _ = setup
+    Tc = tracking_invariant_set(design, Fx, fx[:, None], Fu, fu[:, None])
+    np.testing.assert_array_equal(Tc.F, T.F)
+    np.testing.assert_array_equal(Tc.f, T.f)
+
+
+def test_contraction_centre_is_the_operating_point_only_strictly_inside(setup):
+    """The steady-state rows contract to the operating point (y~ = 0) when it is more than 1e-9 inside
+    every bound, however asymmetric the box; otherwise to the Chebyshev centre, which may be small (a
+    radius below 1 is fine) but not flat; fewer output rows (IMEP unbounded above) work alike."""
+    from fmu_controller.terminal_set import Polytope, normalise_rows
+    model, design, (_, _, Fu, fu), _, _ = setup
+    C = model.C
+
+    def steady(lo, hi, lam=0.9):
+        Fx, fx = box_rows(lo, hi, C)
+        T = tracking_invariant_set(design, Fx, fx, Fu, fu, lam=lam)
+        Sy, sy = normalise_rows(np.vstack([Fx @ design.Mx, Fu @ design.Mu]), np.r_[fx, fu])
+        return T, Sy, sy
+    for lo, hi in (([-1.0, -100.0], [5.0, 300.0]), ([-0.5, -400.0], [0.5, 300.0]), ([-1.0, -100.0], [5.0, np.inf])):
+        T, Sy, sy = steady(lo, hi)
+        assert Polytope(Sy, sy).chebyshev_center()[1] > 0.4
+        np.testing.assert_allclose(T.steady_state.f, 0.9 * sy, rtol=1e-12)   # around y~ = 0
+        assert T.invariance_violation < 1e-7 and T.W_eq.n_rows == len(sy) and T.lam == 0.9
+    for lo, hi in (([-1.0, -100.0], [1e-9, 300.0]), ([0.2, -100.0], [0.6, 300.0])):
+        T, Sy, sy = steady(lo, hi)
+        yc, r = Polytope(Sy, sy).chebyshev_center()
+        assert 0.0 < r < 1.0
+        np.testing.assert_allclose(T.steady_state.f, 0.9 * sy + 0.1 * Sy @ yc, rtol=1e-9, atol=1e-12)
+        assert T.invariance_violation < 1e-7
+    with pytest.raises(ValueError, match="^no admissible steady state: the steady-state constraint set is "
+                                         "empty or flat$"):
+        steady([1.0, -100.0], [1.0, 300.0])                     # CA50 fixed: a flat set
+
+
+def test_max_iter_counts_the_iterations(setup):
+    """T.iterations Gilbert-Tan steps (the last one finds no violated row) are enough: max_iter =
+    T.iterations gives the same set, one fewer fails."""
+    _, design, (Fx, fx, Fu, fu), T, _ = setup
+    k = T.iterations
+    Tk = tracking_invariant_set(design, Fx, fx, Fu, fu, max_iter=k)
+    assert Tk.iterations == k
+    np.testing.assert_array_equal(Tk.F, T.F)
+    with pytest.raises(RuntimeError, match=r"^Gilbert-Tan did not converge within max_iter=%d iterations" % (k - 1)):
+        tracking_invariant_set(design, Fx, fx, Fu, fu, max_iter=k - 1)
+
+
+def test_an_invariant_first_set_takes_one_iteration(setup):
+    """Only output bounds: O_0 = W_eq ∩ S_lam is already invariant (C A_eq w is a convex combination of
+    C x and y~), so one Gilbert-Tan step finds nothing to add: iterations = 1, max_iter = 1 suffices."""
+    model, design, (Fx, fx, _, _), _, _ = setup
+    T = tracking_invariant_set(design, Fx, fx, np.zeros((0, 2)), np.zeros(0), max_iter=1)
+    assert T.iterations == 1 and T.rows_before_reduction == T.W_eq.n_rows + T.steady_state.n_rows
+    assert T.invariance_violation < 1e-9
+
+
+def test_unbounded_first_set_and_the_recorded_violations(setup, monkeypatch):
+    """SOI unbounded (only FQ boxed): W_eq is unbounded, the Gilbert-Tan LPs that are unbounded count as
+    violated rows, and T is still invariant and admissible; the recorded violations are the maxima over
+    every row of T and of W_eq (one LP each); use_daqp_minrep=False reduces without minrep."""
+    from fmu_controller import terminal_set as ts
+    model, design, (Fx, fx, Fu, fu), T, _ = setup
+    T1 = tracking_invariant_set(design, Fx, fx, Fu[2:], fu[2:])          # FQ rows only
+    assert T1.invariance_violation < 1e-7 and T1.admissibility_violation < 1e-7
+    assert T1.n_rows > T1.W_eq.n_rows and T1.iterations > 1
+    W = hit_and_run(T1.F, T1.f, 200, np.random.default_rng(9)).T
+    for _ in range(20):
+        W = design.A_eq @ W
+        assert np.max(T1.F @ W - T1.f[:, None]) <= 1e-8 * max(1.0, np.abs(W).max())
+    # a coarse tolerance leaves a set that is not invariant; the check reports the worst row
+    Tc = tracking_invariant_set(design, Fx, fx, Fu, fu, tol=1e-2, check_tol=1.0)
+    FA = Tc.F @ design.A_eq
+    inv = [ts._lp_max(FA[j], Tc.F, Tc.f)[0] - Tc.f[j] for j in range(Tc.n_rows)]
+    adm = [ts._lp_max(Tc.W_eq.F[i], Tc.F, Tc.f)[0] - Tc.W_eq.f[i] for i in range(Tc.W_eq.n_rows)]
+    assert Tc.invariance_violation == max(inv) > 0.05
+    assert Tc.admissibility_violation == max(adm)
+    for t in (T, T1):
+        adm = [ts._lp_max(t.W_eq.F[i], t.F, t.f)[0] - t.W_eq.f[i] for i in range(t.W_eq.n_rows)]
+        assert t.admissibility_violation == max(adm)
+    monkeypatch.setattr(ts, "_daqp_minrep", lambda A, b: pytest.fail("minrep called"))
+    T2 = tracking_invariant_set(design, Fx, fx, Fu, fu, use_daqp_minrep=False)
+    assert T2.n_rows == T.n_rows
+
+
+def test_cap_message_counts_the_rows(setup):
+    import re
+    _, design, (Fx, fx, Fu, fu), T, _ = setup
+    with pytest.raises(RuntimeError) as err:
+        tracking_invariant_set(design, Fx, fx, Fu, fu, max_iter=1)
+    rows = int(re.search(r"\((\d+) rows\)", str(err.value)).group(1))
+    assert rows > T.W_eq.n_rows + T.steady_state.n_rows                  # O_0 and the first added rows
+
+
+def test_check_tolerance_is_a_strict_bound(setup):
+    """The check fails only for violations strictly above check_tol (for both recorded violations)."""
+    _, design, (Fx, fx, Fu, fu), T, _ = setup
+    Tc = tracking_invariant_set(design, Fx, fx, Fu, fu, tol=1e-2, check_tol=1.0)
+    assert Tc.invariance_violation > Tc.admissibility_violation
+    tracking_invariant_set(design, Fx, fx, Fu, fu, tol=1e-2, check_tol=Tc.invariance_violation)
+    assert T.admissibility_violation > T.invariance_violation
+    tracking_invariant_set(design, Fx, fx, Fu, fu, check_tol=T.admissibility_violation)
+
+
+def test_polytope_shapes_and_the_radius_cap(monkeypatch):
+    from fmu_controller import terminal_set as ts
+    from fmu_controller.terminal_set import Polytope
+    P = Polytope(np.eye(2), [[1.0], [2.0]])                          # a column f is flattened
+    assert P.f.shape == (2,) and P.contains([1.0, 2.0]) and not P.contains([1.5, 0.0])
+    with pytest.raises(ValueError, match="^Polytope: F has 3 rows but f has 2$"):
+        Polytope(np.ones((3, 2)), [1.0, 1.0])
+    assert Polytope([[1.0, 0.0]], [0.0]).chebyshev_center()[1] == 1e6   # unbounded: the cap, exactly
+    calls = []
+    real = ts._daqp_minrep
+    monkeypatch.setattr(ts, "_daqp_minrep", lambda A, b: calls.append(1) or real(A, b))
+    remove_redundant(*box_rows([0.0, 0.0], [1.0, 1.0]))              # minrep by default
+    assert calls
+
+
+def test_normalise_rows_flattens_a_column_rhs():
+    from fmu_controller.terminal_set import normalise_rows
+    F, f = normalise_rows([[3.0, 4.0], [0.0, 2.0]], [[10.0], [1.0]])
+    assert f.shape == (2,)
+    np.testing.assert_allclose(f, [2.0, 0.5])
+
+
+def test_normalise_rows_limits():
+    """Rows of norm <= zero_tol are dropped (a norm equal to it too); a dropped row may have a
+    right-hand side down to -1e-9 (rounding), below that the set is empty."""
+    from fmu_controller.terminal_set import normalise_rows
+    F, f = normalise_rows([[0.5, 0.0], [0.0, 1.0]], [1.0, 1.0], zero_tol=0.5)
+    np.testing.assert_array_equal(F, [[0.0, 1.0]])
+    F, f = normalise_rows([[0.0, 0.0], [0.0, 1.0]], [-1e-9, 1.0])
+    assert F.shape == (1, 2)
+    with pytest.raises(ValueError, match="^constraint set is empty: a zero row has a negative right-hand side$"):
+        normalise_rows([[0.0, 0.0]], [-2e-9])
