@@ -494,3 +494,100 @@ def test_cold_start_failure_is_an_error(base):
     P._daqp = Fails()
     with pytest.raises(RuntimeError, match=r"^DAQP update \(cold start\) failed \(exitflag -3\)$"):
         P.get_state()
+
+
+def test_socp_is_quiet_and_takes_its_options(base, capfd):
+    """Clarabel prints nothing (the FMU's stdout stays clean) and receives solver_options: an iteration
+    cap of 1 makes a binding solve fail with Clarabel's verdict."""
+    model, design, T, make = base
+    sc = scenarios(model, design)
+    P = make(N=3, objective="socp", solver="clarabel")
+    assert P.solve(*sc[0]).ok
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
+    Q = make(N=3, objective="socp", solver="clarabel", solver_options={"max_iter": 1})
+    assert Q._cl_settings.max_iter == 1
+    r = Q.solve(*sc[0])
+    assert not r.ok and r.message == "clarabel: MaxIterations" and r.solver_status == -1
+
+
+def test_check_state_reads_floats(base):
+    model, design, T, make = base
+    P = make(N=2)
+    z = P.check_state({"z_prev": [0] * P.nz, "cl_update_ok": True})
+    assert z.dtype == np.float64 and z.shape == (P.nz,)
+
+
+def test_clarabel_almost_solved_is_used_with_status_2(base):
+    """Clarabel's AlmostSolved (reduced accuracy) is a usable solution: ok, status 2, a message saying so."""
+    import clarabel
+    from types import SimpleNamespace
+    model, design, T, make = base
+    x, yd = scenarios(model, design)[2]
+    P = make(N=3, objective="socp", solver="clarabel")
+    ref = P.solve(x, yd)
+    assert ref.ok and ref.solver_status == 1 and ref.message == ""
+    inner = P._cl
+
+    class Almost:
+        def update(self, **kw):
+            inner.update(**kw)
+
+        def solve(self):
+            s = inner.solve()
+            return SimpleNamespace(status=clarabel.SolverStatus.AlmostSolved, x=s.x, obj_val=s.obj_val)
+    P._cl = Almost()
+    r = P.solve(x, yd)
+    assert r.ok and r.solver_status == 2 and r.message == "clarabel: almost solved"
+    np.testing.assert_allclose(r.U, ref.U, atol=1e-9)
+    assert r.obj == pytest.approx(ref.obj)
+
+
+def test_results_of_the_qpsolvers_path(base, monkeypatch):
+    """proxqp where lower input bounds bind agrees with DAQP (the bounds reach the backend); success has
+    an empty message, a failure ok = False, status 0 and a measured solve time; OSQP gets its polishing
+    switch under the name the installed OSQP reads (no deprecation warning)."""
+    import time
+    import warnings
+    from types import SimpleNamespace
+    model, design, T, make = base
+    ulo = np.array([-2.0, -1.0])                            # narrower lower input bounds: they bind
+    uhi = U_HI - model.u0
+    kw = dict(xi_weight=W_XI, offset_weight=W_OFF)
+    D = PSSC(design, T, 3, ulo, uhi, Y_LO - model.y0, Y_HI - model.y0, **kw)
+    Q = PSSC(design, T, 3, ulo, uhi, Y_LO - model.y0, Y_HI - model.y0, solver="proxqp", **kw)
+    lows = 0
+    for x, yd in scenarios(model, design):
+        a = D.solve(x, yd)
+        t0 = time.perf_counter()
+        b = Q.solve(x, yd)
+        wall = time.perf_counter() - t0
+        assert a.ok and b.ok and b.message == "" and 0.0 < b.solve_time <= wall
+        lows += int(np.any(np.isclose(a.U, ulo, atol=1e-7)))
+        np.testing.assert_allclose(b.U, a.U, atol=1e-6)
+    assert lows >= 3
+    monkeypatch.setattr(qpsolvers, "solve_problem", lambda *a, **k: SimpleNamespace(found=False, x=None, obj=None))
+    t0 = time.perf_counter()
+    r = Q.solve(*scenarios(model, design)[0])
+    wall = time.perf_counter() - t0
+    assert r.ok is False and r.solver_status == 0 and isinstance(r.solve_time, float) and 0.0 < r.solve_time <= wall
+    monkeypatch.undo()
+    O = make(N=3, solver="osqp")
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        O.solve(*scenarios(model, design)[2])
+    assert not [w for w in seen if "deprecated" in str(w.message)]
+    y = D.admissible_target([0, 10])                       # integer targets come back as floats
+    assert y.dtype == np.float64
+
+
+def test_admissible_target_on_the_boundary_is_itself(base):
+    """A target on the edge of the admissible polygon (within 1e-9) is admissible: returned as it is."""
+    model, design, T, make = base
+    P = make(N=2)
+    P.admissible_target(np.zeros(2))
+    V = P._Y_vertices
+    for i in range(len(V)):
+        mid = 0.5 * (V[i] + V[(i + 1) % len(V)])
+        y = P.admissible_target(mid)
+        assert np.array_equal(y, mid), (i, y - mid)
