@@ -325,3 +325,22 @@ def test_a_model_process_std_that_is_not_a_sequence_is_refused_naming_it():
     from test_controller_cycle import three_state_model
     with pytest.raises(ValueError, match=r"^process_std must be a sequence of numbers, got 5\.0$"):
         CycleController(three_state_model({"process_std": 5.0}), law="dsmc")
+
+
+def test_a_non_finite_admissible_reference_is_published_as_the_last_reference():
+    """CA50_adm and IMEP_adm are finite whatever the law returns: one non-finite admissible output
+    (either of the two) publishes both of the last finite reference (_output mutants: `and` -> `or`,
+    the replacement dropped)."""
+    import time
+
+    c = CycleController(SYN, ControllerSettings(delay_cycles=1))
+    c.step(7.0, 560.0, 8.0, 600.0)
+    last = (float(c._ref_last[c._iy_ca50]), float(c._ref_last[c._iy_imep]))
+    for bad in (math.nan, math.inf):
+        for i in (c._iy_ca50, c._iy_imep):
+            y_adm_dev = np.zeros(2)
+            y_adm_dev[i] = bad
+            o = c._output(np.zeros(2), y_adm_dev, 0, "", 0.0, time.perf_counter())
+            assert (o.CA50_adm, o.IMEP_adm) == last, (bad, i)
+    o = c._output(np.zeros(2), np.zeros(2), 0, "", 0.0, time.perf_counter())
+    assert (o.CA50_adm, o.IMEP_adm) == (float(c._y0[c._iy_ca50]), float(c._y0[c._iy_imep]))
