@@ -591,3 +591,37 @@ def test_admissible_target_on_the_boundary_is_itself(base):
         mid = 0.5 * (V[i] + V[(i + 1) % len(V)])
         y = P.admissible_target(mid)
         assert np.array_equal(y, mid), (i, y - mid)
+
+
+def test_admissible_polygon_of_a_small_offset_set():
+    """The admissible polygon Y is found and ordered for any non-empty set, also a small one (inradius
+    0.25, below 1) that lies wholly at negative deviations from the operating point: its vertices
+    satisfy F y <= f with two rows active, run counter-clockwise, and the projection of a target
+    outside it is the c-weighted L1 closest point (an independent LP). (_admissible_polygon mutants:
+    the Chebyshev LP's bounds or radius threshold changed, the angle taken about another centre.)"""
+    from scipy.optimize import linprog
+
+    model = synthetic_rcci_model()
+    design = SlidingDesign(model.A, model.B, model.C, [-0.5, -0.5])
+    ylo, yhi = np.array([-1.6, -1.6]), np.array([-1.1, -1.0])
+    ulo, uhi = np.array([-20.0, -9.0]), np.array([20.0, 6.0])
+    T = tracking_invariant_set(design, *box_rows(ylo, yhi, model.C), *box_rows(ulo, uhi), lam=0.99)
+    P = PSSC(design, T, 3, ulo, uhi, ylo, yhi, xi_weight=W_XI, offset_weight=W_OFF)
+    for y_d in ([5.0, 5.0], [-1.3, 40.0], [-9.0, -1.3]):
+        y = P.admissible_target(np.array(y_d))
+        F, f = P._Y_rows
+        c = np.asarray(W_OFF)
+        # min c't s.t. -t <= y - y_d <= t, F y <= f  over (y, t)
+        A = np.block([[np.eye(2), -np.eye(2)], [-np.eye(2), -np.eye(2)], [F, np.zeros_like(F)]])
+        b = np.r_[y_d, -np.asarray(y_d), f]
+        ref = linprog(np.r_[0.0, 0.0, c], A_ub=A, b_ub=b, bounds=[(None, None)] * 4, method="highs")
+        assert ref.status == 0
+        assert np.abs(y - y_d) @ c == pytest.approx(ref.fun, abs=1e-9), y_d
+        assert np.all(F @ y <= f + 1e-9)
+    V = P._Y_vertices
+    F, f = P._Y_rows
+    assert V is not None and len(V) == 4
+    for v in V:
+        assert np.all(F @ v <= f + 1e-9) and np.sum(np.abs(F @ v - f) <= 1e-9) >= 2
+    E = np.roll(V, -1, axis=0) - V
+    assert np.all(E[:, 0] * np.roll(E, -1, axis=0)[:, 1] - E[:, 1] * np.roll(E, -1, axis=0)[:, 0] > 0)
