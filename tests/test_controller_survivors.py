@@ -344,3 +344,10 @@ def test_a_non_finite_admissible_reference_is_published_as_the_last_reference():
             assert (o.CA50_adm, o.IMEP_adm) == last, (bad, i)
     o = c._output(np.zeros(2), np.zeros(2), 0, "", 0.0, time.perf_counter())
     assert (o.CA50_adm, o.IMEP_adm) == (float(c._y0[c._iy_ca50]), float(c._y0[c._iy_imep]))
+
+
+@pytest.mark.parametrize("value", ["yes", 1, None])
+def test_steady_map_must_be_a_boolean(value):
+    """steady_map is true or false; anything else is refused naming the setting and the value."""
+    with pytest.raises(ValueError, match=rf"^steady_map must be true or false, got steady_map={value!r}$"):
+        ControllerSettings(steady_map=value).validate()
