@@ -877,16 +877,7 @@ class CycleController:
             dl = traj[:self._Nl] - anchor
         else:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
             shift = self._y0 + self.kf.x_prior[self._n:] if self.kf.offset_free else self._y0
-            if E is not None:                      # steady-state map: every row its own target
-                adm = self.pssc.admissible_targets(traj - shift)
-                dl = adm[:self._Nl] - adm[self._Nl]
-                return anchor, (dl.ravel() if dl.any() else None), bad
-            proj = {}
-            for i in range(self._Nl + 1):
-                key = (traj[i, 0], traj[i, 1])
-                if key not in proj:
-                    proj[key] = self.pssc.admissible_target(traj[i] - shift)
-            adm = np.array([proj[(traj[i, 0], traj[i, 1])] for i in range(self._Nl + 1)])
+            adm = self.pssc.admissible_targets(traj - shift)
             dl = adm[:self._Nl] - adm[self._Nl]
         return anchor, (dl.ravel() if dl.any() else None), bad
 
