@@ -135,9 +135,13 @@ def test_offset_free_default_Qd_is_1e_2(model):
     A = model.A.copy()
     A[1, :] = [0, 0.999, 0, 0]                       # an eigenvalue 1e-3 from 1 is detectable
     KalmanFilter(A, model.B, model.C, Q=Q_STD ** 2, R=R_STD ** 2, offset_free=True)
-    # the limit: eigenvalues 1 +- 1e-9 i, exactly 1e-9 from 1, still pass the check
+    # the limit: eigenvalues 1 +- 1e-9 i, exactly 1e-9 from 1, still pass the offset-free check
+    # (scipy >= 1.17's DARE may then refuse the pencil itself: that error, not the check's)
     A = np.array([[1.0, -1e-9], [1e-9, 1.0]])
-    KalmanFilter(A, np.eye(2), np.eye(2), Q=[1.0, 1.0], R=[1.0, 1.0], offset_free=True)
+    try:
+        KalmanFilter(A, np.eye(2), np.eye(2), Q=[1.0, 1.0], R=[1.0, 1.0], offset_free=True)
+    except ValueError as exc:
+        assert str(exc).startswith("Kalman filter: the DARE has no stabilising solution"), exc
     with pytest.raises(ValueError, match="P0 must be 6x6"):
         KalmanFilter(model.A, model.B, model.C, Q=Q_STD ** 2, R=R_STD ** 2, offset_free=True,
                      mode="time_varying", P0=np.eye(4))

@@ -518,14 +518,46 @@ def test_cap_message_counts_the_rows(setup):
     assert rows > T.W_eq.n_rows + T.steady_state.n_rows                  # O_0 and the first added rows
 
 
-def test_check_tolerance_is_a_strict_bound(setup):
-    """The check fails only for violations strictly above check_tol (for both recorded violations)."""
-    _, design, (Fx, fx, Fu, fu), T, _ = setup
+def test_check_tolerance_is_a_strict_bound(setup, monkeypatch):
+    """The check fails only for violations strictly above check_tol, for each recorded violation.
+
+    The constructed set's own violations are round-off (1e-14, either may be the larger), so the
+    admissibility case is made large on purpose: every check LP over a W_eq row reports 0.5 more.
+    """
+    from fmu_controller import terminal_set as ts
+    _, design, (Fx, fx, Fu, fu), _, _ = setup
     Tc = tracking_invariant_set(design, Fx, fx, Fu, fu, tol=1e-2, check_tol=1.0)
-    assert Tc.invariance_violation > Tc.admissibility_violation
+    assert Tc.invariance_violation > 1e-6 > abs(Tc.admissibility_violation)
     tracking_invariant_set(design, Fx, fx, Fu, fu, tol=1e-2, check_tol=Tc.invariance_violation)
-    assert T.admissibility_violation > T.invariance_violation
-    tracking_invariant_set(design, Fx, fx, Fu, fu, check_tol=T.admissibility_violation)
+    with pytest.raises(RuntimeError, match="^terminal set check failed"):
+        tracking_invariant_set(design, Fx, fx, Fu, fu, tol=1e-2,
+                               check_tol=np.nextafter(Tc.invariance_violation, 0.0))
+
+    real_lp, real_reduce, calls = ts._lp_max, ts.remove_redundant, {}
+
+    def reduce(F, f, **kw):                       # the construction is over: count the check's LPs
+        F, f = real_reduce(F, f, **kw)
+        calls.update(n=0, rows=F.shape[0])
+        return F, f
+
+    def lp_max(c, F, f):                          # the check: F.shape[0] invariance LPs, then W_eq's
+        val, st = real_lp(c, F, f)
+        if "n" in calls:
+            calls["n"] += 1
+            val += 0.5 if calls["n"] > calls["rows"] else 0.0
+        return val, st
+
+    monkeypatch.setattr(ts, "remove_redundant", reduce)
+    monkeypatch.setattr(ts, "_lp_max", lp_max)
+    calls.clear()
+    Ta = tracking_invariant_set(design, Fx, fx, Fu, fu, check_tol=1.0)
+    assert Ta.admissibility_violation > 0.49 and abs(Ta.invariance_violation) < 1e-6
+    calls.clear()
+    tracking_invariant_set(design, Fx, fx, Fu, fu, check_tol=Ta.admissibility_violation)
+    calls.clear()
+    with pytest.raises(RuntimeError, match="T ⊆ W_eq violated by 0.5"):
+        tracking_invariant_set(design, Fx, fx, Fu, fu,
+                               check_tol=np.nextafter(Ta.admissibility_violation, 0.0))
 
 
 def test_polytope_shapes_and_the_radius_cap(monkeypatch):
