@@ -592,3 +592,45 @@ def test_normalise_rows_limits():
     assert F.shape == (1, 2)
     with pytest.raises(ValueError, match="^constraint set is empty: a zero row has a negative right-hand side$"):
         normalise_rows([[0.0, 0.0]], [-2e-9])
+
+
+def _three_state_design():
+    """w = [x1, x2, y~]: x1 is a dead state (x1+ = 0) that drives x2+ = 0.5 x1 + 0.9 x2 + 0.6 y~,
+    u = y~; steady state x2 = 6 y~. Only the attributes the construction reads."""
+    from types import SimpleNamespace
+    A_eq = np.array([[0.0, 0.0, 0.0], [0.5, 0.9, 0.6], [0.0, 0.0, 1.0]])
+    return SimpleNamespace(n=2, m=1, rho_cl=0.9, K=np.zeros((1, 2)), L=np.eye(1), A_eq=A_eq,
+                           Mx=np.array([[0.0], [6.0]]), Mu=np.eye(1))
+
+
+THREE_STATE_FX = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])   # |x1| first
+THREE_STATE_FU = (np.array([[1.0], [-1.0]]), np.array([1.0, 1.0]))
+
+
+def test_gilbert_tan_skips_a_vanishing_row_and_adds_rows_beyond_the_tolerance():
+    """The dead state's rows vanish under A_eq: the rows after them are still examined. A candidate
+    row is added when violated by more than tol * max(1, |h|) (h of the normalised row, here 0.84):
+    its violation 0.42 lies between tol = 0.3 and 0.5, so 0.3 adds it and 0.5 does not."""
+    design, (Fu, fu) = _three_state_design(), THREE_STATE_FU
+    fx = np.ones(4)
+    w_star = np.array([1.0, 1.0, 0.16])               # in W_eq ∩ S, its successor has x2 = 1.496
+    T = tracking_invariant_set(design, THREE_STATE_FX, fx, Fu, fu)
+    assert T.iterations == 2 and T.invariance_violation < 1e-9 and not T.contains(w_star)
+    T3 = tracking_invariant_set(design, THREE_STATE_FX, fx, Fu, fu, tol=0.3, check=False)
+    assert T3.iterations == 2 and not T3.contains(w_star)
+    T5 = tracking_invariant_set(design, THREE_STATE_FX, fx, Fu, fu, tol=0.5, check=False)
+    assert T5.iterations == 1 and T5.contains(w_star)
+
+
+def test_invariance_check_covers_every_row():
+    """The recorded invariance violation is the maximum over all rows of T, found here (0.094) in a
+    row after the first F.shape[1] ones."""
+    design, (Fu, fu) = _three_state_design(), THREE_STATE_FU
+    T = tracking_invariant_set(design, THREE_STATE_FX, np.array([1.0, 1.0, 10.0, 1.0]), Fu, fu,
+                               tol=0.3, check_tol=1.0)
+    FA = T.F @ T.A_eq
+    per_row = [-linprog(-FA[j], A_ub=T.F, b_ub=T.f, bounds=(None, None), method="highs").fun - T.f[j]
+               for j in range(T.F.shape[0])]
+    assert int(np.argmax(per_row)) >= T.F.shape[1]
+    assert max(per_row[:T.F.shape[1]]) < max(per_row) - 0.05
+    assert T.invariance_violation == pytest.approx(max(per_row), abs=1e-9)
