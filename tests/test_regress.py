@@ -74,7 +74,8 @@ def test_other_beta_controller_fails_and_versions_stay_apart(ours, built, tmp_pa
     cand = read_csv(str(tmp_path / "r2" / "runs" / "fig2" / "PSSC" / "PSSC.csv"))
     ref = read_csv(str(REFERENCE / "fig2" / "PSSC" / "PSSC.csv"))
     mine = read_csv(str(own.csv))
-    assert np.array_equal(mine["CA50"], ref["CA50"])                   # v1 in this process = the baseline
+    # v1 in this process = the baseline, to round-off (other numpy/scipy builds change the last bits)
+    assert np.max(np.abs(mine["CA50"] - ref["CA50"])) < 1e-9
     assert np.max(np.abs(cand["CA50"] - ref["CA50"])) > 0.01            # v2 in its process: its own results
     # and v1 again, after v2, in the same call sequence: passes
     assert main(["regress", "--baseline", str(REFERENCE), "--fmus", str(ours), "--controller", str(built("PSSC")),

@@ -153,3 +153,5 @@ def test_admissible_targets_equals_the_projection_of_each_row():
     rows = np.array([pssc.admissible_target(y) for y in Y])
     np.testing.assert_array_equal(pssc.admissible_targets(Y), rows)
     assert 5 < int(np.sum(np.any(rows != Y, axis=1))) < 35                          # inside and outside both
+    Yi = np.array([[0, 0], [12, 200], [-7, -240]])                                 # integer targets: float results
+    np.testing.assert_array_equal(pssc.admissible_targets(Yi), [pssc.admissible_target(y) for y in Yi])
