@@ -302,6 +302,26 @@ def test_constructor_validation(base):
     np.testing.assert_array_equal(P.y_hi, Y_HI)
 
 
+def test_bounds_and_weights_as_columns_are_read_as_vectors(base):
+    """Bounds and weights are any array-like of m numbers (columns, nested lists): the same QP."""
+    model, design, T, _ = base
+    ulo, uhi, ylo, yhi = U_LO - model.u0, U_HI - model.u0, Y_LO - model.y0, Y_HI - model.y0
+    weights = dict(xi_weight=W_XI, offset_weight=W_OFF, track_weight=[0.5, 0.01], move_weight=[0.1, 0.2])
+    flat = PSSC(design, T, 3, ulo, uhi, ylo, yhi, **weights)
+    col = PSSC(design, T, 3, ulo[:, None], uhi[:, None].tolist(), ylo.reshape(2, 1), [[yhi[0]], [yhi[1]]],
+               **{k: np.reshape(v, (2, 1)) for k, v in weights.items()})
+    for name in ("u_lo", "u_hi", "y_lo", "y_hi", "xi_weight", "offset_weight", "track_weight", "move_weight"):
+        assert getattr(col, name).shape == (2,), name
+        np.testing.assert_array_equal(getattr(col, name), getattr(flat, name))
+    np.testing.assert_array_equal(col._Mall, flat._Mall)
+    np.testing.assert_array_equal(col._call, flat._call)
+    np.testing.assert_array_equal(col.Rz, flat.Rz)
+    x, yd = design.Mx @ np.array([1.0, 20.0]), np.array([2.0, 60.0])
+    for P in (flat, col):
+        P.add_last_input(np.array([1.0, -0.5]))
+    np.testing.assert_array_equal(col.solve(x, yd).U, flat.solve(x, yd).U)
+
+
 def test_backend_defaults_and_options(base):
     """Iterative backends get tolerances that make them reliable here, which user options override;
     options reach DAQP (an iteration limit of 1 fails a solve whose constraints bind)."""
@@ -593,9 +613,17 @@ def test_admissible_target_on_the_boundary_is_itself(base):
         assert np.array_equal(y, mid), (i, y - mid)
 
 
-def test_admissible_polygon_of_a_small_offset_set():
+@pytest.mark.parametrize("ylo, yhi, ulo, uhi, targets", [
+    # a box wholly at negative output deviations (inradius 0.25)
+    ([-1.6, -1.6], [-1.1, -1.0], [-20.0, -9.0], [20.0, 6.0], [[5.0, 5.0], [-1.3, 40.0], [-9.0, -1.3]]),
+    # a parallelogram cut by the inputs' box (steady u = Mu y), at negative input deviations (inradius
+    # 0.18): seen from a point outside it in a corner region, its vertices are not in angular order
+    ([-8.0, -200.0], [8.0, 200.0], [-4.0, -2.0], [-2.0, -1.0],
+     [[0.0, 0.0], [5.0, 300.0], [-5.0, -300.0], [0.5, -150.0], [0.5, -72.0]]),
+])
+def test_admissible_polygon_of_a_small_offset_set(ylo, yhi, ulo, uhi, targets):
     """The admissible polygon Y is found and ordered for any non-empty set, also a small one (inradius
-    0.25, below 1) that lies wholly at negative deviations from the operating point: its vertices
+    below 1) that lies wholly at negative deviations from the operating point: its vertices
     satisfy F y <= f with two rows active, run counter-clockwise, and the projection of a target
     outside it is the c-weighted L1 closest point (an independent LP). (_admissible_polygon mutants:
     the Chebyshev LP's bounds or radius threshold changed, the angle taken about another centre.)"""
@@ -603,11 +631,10 @@ def test_admissible_polygon_of_a_small_offset_set():
 
     model = synthetic_rcci_model()
     design = SlidingDesign(model.A, model.B, model.C, [-0.5, -0.5])
-    ylo, yhi = np.array([-1.6, -1.6]), np.array([-1.1, -1.0])
-    ulo, uhi = np.array([-20.0, -9.0]), np.array([20.0, 6.0])
+    ylo, yhi, ulo, uhi = (np.array(v) for v in (ylo, yhi, ulo, uhi))
     T = tracking_invariant_set(design, *box_rows(ylo, yhi, model.C), *box_rows(ulo, uhi), lam=0.99)
     P = PSSC(design, T, 3, ulo, uhi, ylo, yhi, xi_weight=W_XI, offset_weight=W_OFF)
-    for y_d in ([5.0, 5.0], [-1.3, 40.0], [-9.0, -1.3]):
+    for y_d in targets:
         y = P.admissible_target(np.array(y_d))
         F, f = P._Y_rows
         c = np.asarray(W_OFF)
@@ -625,3 +652,48 @@ def test_admissible_polygon_of_a_small_offset_set():
         assert np.all(F @ v <= f + 1e-9) and np.sum(np.abs(F @ v - f) <= 1e-9) >= 2
     E = np.roll(V, -1, axis=0) - V
     assert np.all(E[:, 0] * np.roll(E, -1, axis=0)[:, 1] - E[:, 1] * np.roll(E, -1, axis=0)[:, 0] > 0)
+
+
+def test_daqp_exit_flags(base):
+    """Only a positive DAQP exit flag (1 optimal, 2 soft optimal) is a solution; the others are failures
+    with DAQP's meaning, or the flag itself when DAQP documents none (0 among them)."""
+    from fmu_controller.pssc import _DAQP_FLAGS
+    model, design, T, make = base
+    x, yd = scenarios(model, design)[2]
+    P = make(N=3)
+    z = P.solve(x, yd)
+    assert z.ok and z.solver_status == 1
+
+    class FakeDAQP:
+        def __init__(self, flag):
+            self.flag = flag
+
+        def update(self, **kw):
+            pass
+
+        def solve(self):
+            return np.zeros(P.nz), 0.0, self.flag, {}
+    for flag, msg in ((0, "DAQP exitflag 0"), (-9, "DAQP exitflag -9"), (-4, "DAQP: iteration limit reached")):
+        P._daqp = FakeDAQP(flag)
+        r = P.solve(x, yd)
+        assert not r.ok and r.solver_status == flag and r.message == msg and r.u is None
+    assert _DAQP_FLAGS[-1] == "DAQP: infeasible"
+    P._daqp = FakeDAQP(2)
+    r = P.solve(x, yd)
+    assert r.ok and r.solver_status == 2
+
+
+def test_a_polygon_of_inradius_up_to_1e_9_is_no_polygon():
+    """Y = {|y1| <= 1, 0 <= y2 <= h}: up to inradius h/2 = 1e-9 the polygon is taken as flat (no
+    vertices, targets left as they are, as for an empty set); above, targets are projected onto it."""
+    from fmu_controller.terminal_set import TerminalSet
+    model = synthetic_rcci_model()
+    design = SlidingDesign(model.A, model.B, model.C, [-0.5, -0.5])
+    F = np.zeros((4, 6))
+    F[0, 4], F[1, 4], F[2, 5], F[3, 5] = 1.0, -1.0, 1.0, -1.0
+    for h, flat in ((1e-9, True), (2e-9, True), (4e-9, False)):
+        P = PSSC(design, TerminalSet(F=F, f=np.array([1.0, 1.0, h, 0.0])), 2, [-20, -9], [20, 6],
+                 [-5, -100], [5, 100])
+        y = P.admissible_target(np.array([3.0, 1.0]))
+        assert (P._Y_vertices is None) is flat, h
+        np.testing.assert_array_equal(y, [3.0, 1.0] if flat else [1.0, h])
