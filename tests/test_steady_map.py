@@ -155,3 +155,59 @@ def test_admissible_targets_equals_the_projection_of_each_row():
     assert 5 < int(np.sum(np.any(rows != Y, axis=1))) < 35                          # inside and outside both
     Yi = np.array([[0, 0], [12, 200], [-7, -240]])                                 # integer targets: float results
     np.testing.assert_array_equal(pssc.admissible_targets(Yi), [pssc.admissible_target(y) for y in Yi])
+
+
+def _map_at(ssm, u0, u, u_before):
+    """The map's correction for one cycle: input u, the input before it u_before (deviations)."""
+    return ssm.correction(np.vstack([np.asarray(u) + u0, np.asarray(u_before) + u0]))[0]
+
+
+@pytest.mark.parametrize("delay", [1, 3])
+def test_map_errors_are_the_map_at_the_documented_inputs(delay):
+    """E[i] (y(k+i), i = 0..N) is the map at u(k+i-1) with u(k+i-2) before it: u(k-1) the last command,
+    u(k-2) the one before, u(k+j) the previous plan shifted by one cycle from its position (last move
+    held; the last command without a plan); the measurement's at the command applied in its cycle
+    (delay > 1: the oldest pending one, with itself before)."""
+    model = LinearModel.from_json(MODEL)
+    ctrl = CycleController(model, replace(PLUS, delay_cycles=delay))
+    ssm, u0 = SteadyStateMap.from_model(model), model.u0
+    for _ in range(4):                                   # a plan and, for delay > 1, pending commands
+        ctrl.step(7.5, 640.0, 7.0, 650.0)
+    N = ctrl._Nl
+    rng = np.random.default_rng(5)
+    base = ctrl.get_state()
+    for plan_pos, with_plan in ((0, True), (2, True), (N - 2, True), (0, False)):
+        st = dict(base, u_last=rng.uniform(-3, 3, 2).tolist(), u_before=rng.uniform(-3, 3, 2).tolist(),
+                  plan=rng.uniform(-3, 3, (N, 2)).tolist() if with_plan else None, plan_pos=plan_pos)
+        if delay > 1:
+            st["u_applied"] = rng.uniform(-3, 3, 2).tolist()
+        ctrl.set_state(st)
+        e_meas, E = ctrl._map_errors()
+        u_last, u_before = np.array(st["u_last"]), np.array(st["u_before"])
+        if with_plan:
+            plan = np.array(st["plan"])
+            ahead = [plan[min(plan_pos + 1 + j, N - 1)] for j in range(N)]
+        else:
+            ahead = [u_last] * N
+        seq = [u_before, u_last] + ahead                 # u(k-2), u(k-1), u(k), .., u(k+N-1)
+        expected = [_map_at(ssm, u0, seq[i + 1], seq[i]) for i in range(N + 1)]
+        np.testing.assert_allclose(E, expected, rtol=0, atol=1e-12)
+        applied = (np.array(st["u_applied"]),) * 2 if delay > 1 else (u_last, u_before)
+        np.testing.assert_allclose(e_meas, _map_at(ssm, u0, *applied), rtol=0, atol=1e-12)
+        assert ctrl.get_state()["u_before"] == st["u_last"]          # consumed: the next step's u(k-2)
+
+
+def test_state_without_u_before_and_bad_u_before():
+    """A state saved before the map existed (no ``u_before``) restores it as the last command; a bad one
+    is refused naming it."""
+    model = LinearModel.from_json(MODEL)
+    ctrl = CycleController(model, PLUS)
+    ctrl.step(7.5, 640.0, 7.0, 650.0)
+    st = ctrl.get_state()
+    old = {k: v for k, v in st.items() if k != "u_before"}
+    ctrl.set_state(old)
+    assert ctrl.get_state()["u_before"] == st["u_last"]
+    with pytest.raises(ValueError, match=r"^controller state u_before: shape \(3,\), expected \(2,\)$"):
+        ctrl.set_state(dict(st, u_before=[0.0, 0.0, 0.0]))
+    with pytest.raises(ValueError, match=r"^controller state u_before: not finite, \[nan, 0.0\]$"):
+        ctrl.set_state(dict(st, u_before=[float("nan"), 0.0]))
