@@ -226,11 +226,12 @@ def test_predictions_and_constraint_rows(base):
     ylo, yhi = Y_LO - model.y0, Y_HI - model.y0
     ulo, uhi = U_LO - model.u0, U_HI - model.u0
     rng = np.random.default_rng(8)
-    for N, lo, hi in ((3, ylo, yhi), (4, [-np.inf, ylo[1]], [yhi[0], np.inf]), (2, [-np.inf, ylo[1]], [np.inf, yhi[1]])):
+    for N, lo, hi in ((3, ylo, yhi), (4, [-np.inf, ylo[1]], [yhi[0], np.inf]), (2, [-np.inf, ylo[1]], [np.inf, yhi[1]]),
+                      (3, ylo, [np.inf, yhi[1]]), (3, [ylo[0], -np.inf], yhi)):
         P = PSSC(design, T, N, ulo, uhi, lo, hi)
         n_out = (N - 1) * int(np.sum(np.isfinite(lo) | np.isfinite(hi)))
         assert P.n_output_rows == n_out and P.n_terminal_rows == T.n_rows and P.n_rows == n_out + T.n_rows + 4
-        assert P.nz == P.nU + 4 == 2 * N + 4
+        assert P.nz == P.nU + 4 == 2 * N + 4 and P.nd == 2 * N           # nd: the preview vector's length
         x, yd = rng.normal(size=4) * [1.0, 10.0, 30.0, 10.0], rng.normal(size=2) * [1.0, 30.0]
         U, yt, t = rng.normal(size=(N, 2)), rng.normal(size=2), rng.normal(size=2)
         X = [x]
