@@ -698,3 +698,39 @@ def test_a_polygon_of_inradius_up_to_1e_9_is_no_polygon():
         y = P.admissible_target(np.array([3.0, 1.0]))
         assert (P._Y_vertices is None) is flat, h
         np.testing.assert_array_equal(y, [3.0, 1.0] if flat else [1.0, h])
+
+
+def test_socp_with_the_default_solver_is_clarabel(base):
+    """objective = "socp" without a solver (default "daqp", any case) is solved with Clarabel."""
+    model, design, T, _ = base
+    ulo, uhi, ylo, yhi = U_LO - model.u0, U_HI - model.u0, Y_LO - model.y0, Y_HI - model.y0
+    x, yd = scenarios(model, design)[2]
+    ref = PSSC(design, T, 3, ulo, uhi, ylo, yhi, objective="socp", solver="clarabel").solve(x, yd)
+    for kw in ({}, {"solver": "DAQP"}):
+        r = PSSC(design, T, 3, ulo, uhi, ylo, yhi, objective="socp", **kw).solve(x, yd)
+        assert r.ok
+        np.testing.assert_array_equal(r.U, ref.U)
+
+
+def test_qpsolvers_matrices_are_converted_once_for_sparse_only_backends(base):
+    """A backend that takes only sparse matrices (OSQP, Clarabel) gets CSC matrices built once; one that
+    takes dense ones (proxqp) gets the dense arrays."""
+    import scipy.sparse as sp
+    _, _, _, make = base
+    for solver, sparse in (("osqp", True), ("clarabel", True), ("proxqp", False)):
+        if solver not in qpsolvers.available_solvers:
+            continue
+        P = make(N=3, solver=solver)
+        assert sp.issparse(P._G) is sparse and sp.issparse(P._Hq) is sparse, solver
+
+
+def test_daqp_setup_failure_is_an_error(base, monkeypatch):
+    import daqp
+    _, _, _, make = base
+
+    class Failing:
+        def setup(self, *a):
+            return -5, 0.0
+    monkeypatch.setattr(daqp, "Model", Failing)
+    with pytest.raises(RuntimeError, match=r"^DAQP setup failed \(exitflag -5\)$"):
+        make(N=3)
