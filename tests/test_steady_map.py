@@ -211,3 +211,70 @@ def test_state_without_u_before_and_bad_u_before():
         ctrl.set_state(dict(st, u_before=[0.0, 0.0, 0.0]))
     with pytest.raises(ValueError, match=r"^controller state u_before: not finite, \[nan, 0.0\]$"):
         ctrl.set_state(dict(st, u_before=[float("nan"), 0.0]))
+
+
+@pytest.mark.parametrize("N", [2, 5])
+def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
+    """With the map the filter corrects with y - e_meas, and the admissible reference is published in
+    plant terms: y~ (+ delta[1] with preview) + E[1] for the PSSC's plan (N > 1), + E[N] when the
+    DSMC's or N = 1's reference is used, + the disturbance estimate. Checked cycle by cycle through a
+    target step, with the PSSC failing on some cycles (no plan yet: the DSMC; else the shifted plan)."""
+    model = LinearModel.from_json(MODEL)
+    ctrl = CycleController(model, replace(PLUS, N=N))
+    pssc, kf, n, m = ctrl.pssc, ctrl.kf, ctrl._n, ctrl._m
+    seen = {}
+    real_map, real_solve, real_fallback = ctrl._map_errors, pssc.solve_vectors, ctrl._fallback
+    real_preview = pssc.add_preview
+
+    def map_errors():
+        seen["e_meas"], seen["E"] = out = real_map()
+        return out
+
+    def solve_vectors(x):
+        if seen["fail"]:
+            return None, -1, "forced", np.nan
+        z, st, why, obj = real_solve(x)
+        seen["y_adm"], seen["from_dsmc"] = z[pssc.nU:pssc.nU + m].copy(), False
+        return z, st, why, obj
+
+    def fallback(x, target, why):
+        r = real_fallback(x, target, why)
+        seen["y_adm"], seen["from_dsmc"] = np.array(r[1], float), r[2]
+        return r
+
+    def add_preview(delta):
+        seen["delta"] = np.array(delta, float)
+        return real_preview(delta)
+    monkeypatch.setattr(ctrl, "_map_errors", map_errors)
+    monkeypatch.setattr(pssc, "solve_vectors", solve_vectors)
+    monkeypatch.setattr(ctrl, "_fallback", fallback)
+    monkeypatch.setattr(pssc, "add_preview", add_preview)
+    y0, C = model.y0, kf.C
+    differs = from_dsmc = 0
+    for k in range(14):
+        target = (7.0, 620.0) if k < 4 else (8.5, 700.0)
+        y = np.array([7.2 + 0.05 * k, 630.0 - 2.0 * k])
+        seen.update(delta=None, fail=k in (0, 8))
+        x_prior = kf.x_prior.copy()
+        out = ctrl.step(y[0], y[1], *target, CA50_preview=[target[0]] * 10, IMEP_preview=[target[1]] * 10)
+        assert out.status & 64 == 0, out.message
+        e_meas, E = seen["e_meas"], seen["E"]
+        innovation = y - e_meas - y0 - C @ x_prior                    # the filter saw y - e_meas
+        np.testing.assert_allclose(kf.x_post, x_prior + kf.M_steady @ innovation, rtol=0, atol=1e-9)
+        use_plan = not seen["from_dsmc"] and N > 1
+        expected = seen["y_adm"] + E[1 if use_plan else N] + kf.x_post[n:] + y0
+        if use_plan and seen["delta"] is not None:
+            expected = expected + seen["delta"][m:2 * m]
+        np.testing.assert_allclose([out.CA50_adm, out.IMEP_adm], expected, rtol=0, atol=1e-9)
+        differs += bool(np.max(np.abs(E[1] - E[N])) > 1e-3 and np.max(np.abs(E[1])) > 1e-3)
+        from_dsmc += bool(seen["from_dsmc"])
+    assert differs >= 3 and from_dsmc >= 1            # E's rows differ, and the DSMC's reference was used
+
+
+def test_map_without_preview_holds_the_target_over_the_horizon():
+    """preview = 0 with the map: y_d(k) = y_d(k+1) = the target over the horizon (no error through a step)."""
+    model = LinearModel.from_json(MODEL)
+    ctrl = CycleController(model, replace(PLUS, preview=0))
+    for k in range(8):
+        out = ctrl.step(7.0 + 0.1 * k, 640.0, 7.0 if k < 3 else 8.0, 640.0 if k < 3 else 690.0)
+        assert out.status & 64 == 0, out.message
