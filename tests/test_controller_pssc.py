@@ -622,7 +622,7 @@ def test_admissible_target_on_the_boundary_is_itself(base):
     ([-8.0, -200.0], [8.0, 200.0], [-4.0, -2.0], [-2.0, -1.0],
      [[0.0, 0.0], [5.0, 300.0], [-5.0, -300.0], [0.5, -150.0], [0.5, -72.0]]),
 ])
-def test_admissible_polygon_of_a_small_offset_set(ylo, yhi, ulo, uhi, targets):
+def test_admissible_polygon_of_a_small_offset_set(base, ylo, yhi, ulo, uhi, targets):
     """The admissible polygon Y is found and ordered for any non-empty set, also a small one (inradius
     below 1) that lies wholly at negative deviations from the operating point: its vertices
     satisfy F y <= f with two rows active, run counter-clockwise, and the projection of a target
@@ -630,8 +630,7 @@ def test_admissible_polygon_of_a_small_offset_set(ylo, yhi, ulo, uhi, targets):
     the Chebyshev LP's bounds or radius threshold changed, the angle taken about another centre.)"""
     from scipy.optimize import linprog
 
-    model = synthetic_rcci_model()
-    design = SlidingDesign(model.A, model.B, model.C, [-0.5, -0.5])
+    model, design, _, _ = base
     ylo, yhi, ulo, uhi = (np.array(v) for v in (ylo, yhi, ulo, uhi))
     T = tracking_invariant_set(design, *box_rows(ylo, yhi, model.C), *box_rows(ulo, uhi), lam=0.99)
     P = PSSC(design, T, 3, ulo, uhi, ylo, yhi, xi_weight=W_XI, offset_weight=W_OFF)
@@ -684,12 +683,11 @@ def test_daqp_exit_flags(base):
     assert r.ok and r.solver_status == 2
 
 
-def test_a_polygon_of_inradius_up_to_1e_9_is_no_polygon():
+def test_a_polygon_of_inradius_up_to_1e_9_is_no_polygon(base):
     """Y = {|y1| <= 1, 0 <= y2 <= h}: up to inradius h/2 = 1e-9 the polygon is taken as flat (no
     vertices, targets left as they are, as for an empty set); above, targets are projected onto it."""
     from fmu_controller.terminal_set import TerminalSet
-    model = synthetic_rcci_model()
-    design = SlidingDesign(model.A, model.B, model.C, [-0.5, -0.5])
+    _, design, _, _ = base
     F = np.zeros((4, 6))
     F[0, 4], F[1, 4], F[2, 5], F[3, 5] = 1.0, -1.0, 1.0, -1.0
     for h, flat in ((1e-9, True), (2e-9, True), (4e-9, False)):
