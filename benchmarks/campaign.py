@@ -33,7 +33,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from cosim import campaign
+from cosim.tools import campaign
 
 
 def _campaign_file(folder: Path, seeds: int, cycles: int) -> Path:
@@ -110,6 +110,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from cosim.fmu_io import exit_process
+    from cosim.fmi.fmu_io import exit_process
 
     exit_process(main())

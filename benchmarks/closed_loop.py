@@ -3,19 +3,19 @@
     python benchmarks/closed_loop.py [--cycles 3000] [--repeats 3] [--controller PSSC|DSMC] [--fmus DIR]
 
 Measured in this one run, on this machine, on scenario fig2 (targets held
-after its last segment). FMU path: :func:`cosim.master.run` (Gauss-Seidel,
+after its last segment). FMU path: :func:`cosim.loop.master.run` (Gauss-Seidel,
 pre-resolved value references, every row streamed and flushed to the CSV),
 loop time only (instantiation and the controller's terminal-set computation
 excluded). Direct path: the same loop calling ``RCCIEngineModel.step`` and
 ``CycleController.step``, once without output and once writing the same CSV
 rows with the same writer. Isolated path: the same job through
-:func:`cosim.jobs.run_job`, i.e. in a fresh supervised worker process
-(:mod:`cosim.isolation`) with the heartbeat in shared memory; its loop time is
+:func:`cosim.runtime.jobs.run_job`, i.e. in a fresh supervised worker process
+(:mod:`cosim.runtime.isolation`) with the heartbeat in shared memory; its loop time is
 measured in the worker, its wall time from the parent (process start,
 imports and FMU loading included). Reported: medians over repeats, and the
 cost of the heartbeat stores of one cycle (timeit). Per-job overhead: 6 jobs
-of 100 cycles on one reused worker (:func:`cosim.jobs.run_jobs`) against a
-fresh worker for each (:func:`cosim.jobs.run_job`). Targets: the FMU path at
+of 100 cycles on one reused worker (:func:`cosim.runtime.jobs.run_jobs`) against a
+fresh worker for each (:func:`cosim.runtime.jobs.run_job`). Targets: the FMU path at
 most 1.2x the direct path and over 1,000 cycles per second; the isolated loop
 at most 10 % slower than the in-process loop and never below 1,000 cycles/s.
 """
@@ -29,11 +29,11 @@ import time
 import timeit
 from pathlib import Path
 
-from cosim import heartbeat
-from cosim.build import build
-from cosim.jobs import JobSpec, run_job, run_jobs
-from cosim.master import _Rows, run
-from cosim.scenario import load_scenario
+from cosim.fmi import heartbeat
+from cosim.tools.build import build
+from cosim.runtime.jobs import JobSpec, run_job, run_jobs
+from cosim.loop.master import _Rows, run
+from cosim.loop.scenario import load_scenario
 from fmu_controller.controller import ControllerSettings, CycleController
 
 from fmu_controller.linear_model import LinearModel
@@ -113,7 +113,7 @@ def main(argv=None) -> int:
     ok = f / dc <= 1.2 and n / f > 1000
     print(f"target: FMU path <= 1.2x direct (same rows) and > 1,000 cycles/s: {'meets' if ok else 'MISSES'}")
     iso, wall, iso_wall = (statistics.median(x) for x in (iso_t, wall_t, iso_wall_t))
-    print(f"  isolated worker (cosim.jobs.run_job), loop  {n / iso:8,.0f} cycles/s  {iso / n * 1e6:6.1f} us/cycle"
+    print(f"  isolated worker (cosim.runtime.jobs.run_job), loop  {n / iso:8,.0f} cycles/s  {iso / n * 1e6:6.1f} us/cycle"
           f"   isolated/in-process {iso / f:.3f}")
     print(f"  whole run, wall: in this process {wall:.2f} s, isolated {iso_wall:.2f} s "
           f"(+{iso_wall - wall:.2f} s: worker start, imports, FMU loading)")

@@ -173,8 +173,8 @@ def main(argv=None) -> int:
 
     # 1-3. Python object, FMU, bare DAQP: passes over the same sequence, interleaved so that load
     # changes on the machine hit every path alike; pass 0 is the warm-up and checks the results.
-    from cosim.build import build
-    from cosim.fmu_io import FMUInstance
+    from cosim.tools.build import build
+    from cosim.fmi.fmu_io import FMUInstance
     tmp = tempfile.TemporaryDirectory()
     fmu_path = Path(args.fmu) if args.fmu else build(["PSSC"], Path(tmp.name))[0]
     h = 120.0 / 1000.0   # one cycle at the FMU's default N_e = 1000 rpm

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.build import build
-from cosim.fmu_io import FMUInstance
+from cosim.tools.build import build
+from cosim.fmi.fmu_io import FMUInstance
 from fmu_plant.engine import FQ0, SOI0, RCCIEngineModel
 
 OUTPUTS = ["CA50", "IMEP", "T_soc", "P_soc", "SOC", "misfire", "cycle"]

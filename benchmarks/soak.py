@@ -3,11 +3,11 @@
     nice -n 15 python benchmarks/soak.py [--cycles 1000000] [--controller PSSC|DSMC] [--fmus DIR]
                                          [--out DIR] [--trace]
 
-Runs ``cosim.master.run`` on scenario fig2 (targets held after its last
+Runs ``cosim.loop.master.run`` on scenario fig2 (targets held after its last
 segment), default settings, and prints the resident set size (RSS, from
 ``/proc/self/statm``) at 10 %, 50 % and 100 % of the cycle loop, the growth
 per cycle between 10 % and 100 %, then the maximum RSS of the process after
-``cosim.metrics.compute`` has read the result CSV back (what ``rcci-cosim run``
+``cosim.loop.metrics.compute`` has read the result CSV back (what ``rcci-cosim run``
 does after the loop). Target: RSS growth between 10 % and 100 % < 5 %.
 
 ``--trace`` also runs tracemalloc (Python allocations) and prints the largest
@@ -15,7 +15,7 @@ differences between the 10 % and 100 % snapshots: growth in Python objects
 shows there, growth in native code (fmpy, pythonfmu's C++) only in the RSS.
 tracemalloc makes the loop several times slower; use fewer cycles with it.
 
-The RSS probe replaces the master's progress bar (``cosim.master.Progress``),
+The RSS probe replaces the master's progress bar (``cosim.loop.master.Progress``),
 which ``run`` calls once per completed cycle; nothing else of the run changes.
 On demand only, not in CI (1,000,000 cycles took 14 minutes here, at 1,210 cycles/s).
 """
@@ -30,10 +30,10 @@ import time
 import tracemalloc
 from pathlib import Path
 
-from cosim import master, metrics
-from cosim.build import DEFAULT_OUT, build
-from cosim.fmu_io import exit_process
-from cosim.scenario import load_scenario
+from cosim.loop import master, metrics
+from cosim.tools.build import DEFAULT_OUT, build
+from cosim.fmi.fmu_io import exit_process
+from cosim.loop.scenario import load_scenario
 
 _PAGE = os.sysconf("SC_PAGE_SIZE")
 

@@ -2,8 +2,8 @@
 import sys
 import traceback
 
-from cosim.cli import EXIT_FAIL, main
-from cosim.fmu_io import exit_process
+from cosim.cli.main import EXIT_FAIL, main
+from cosim.fmi.fmu_io import exit_process
 
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports Ctrl-C
 
@@ -19,7 +19,7 @@ def _exit_code(exc: SystemExit) -> int:
 
 
 def entry() -> None:
-    """Run the CLI and leave through exit_process (see cosim.fmu_io) on every path.
+    """Run the CLI and leave through exit_process (see cosim.fmi.fmu_io) on every path.
 
     Once FMUs were loaded, a normal interpreter exit runs pythonfmu's
     exit-time finalizer, which reads freed memory; so not only a normal return

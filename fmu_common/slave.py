@@ -31,7 +31,7 @@ Messages reach the host when it instantiates with ``loggingOn=True``.
 State contract (fmi2GetFMUstate / fmi2SetFMUstate / serialization)
 -------------------------------------------------------------------
 Our FMUs are built with ``canGetAndSetFMUstate`` and ``canSerializeFMUstate``
-(cosim/build.py). A state is one plain JSON document (a dict): the values of
+(cosim/tools/build.py). A state is one plain JSON document (a dict): the values of
 all registered variables (parameters, inputs, outputs), the slave's own part
 (start time, failure) and the subclass's internal state from
 :meth:`CycleSlave.model_state` (plant: residual gas, random generator, cycle

@@ -138,7 +138,7 @@ Default settings (``ControllerSettings``) and why
   ``process_std = (0, 5 K, 20 kPa, 0)`` on the states (CA50, T_soc, P_soc, IMEP), ``meas_std_CA50 = 1 CAD``,
   ``meas_std_IMEP = 10 kPa``; ``dist_std_CA50 = 0.05 CAD``, ``dist_std_IMEP = 1 kPa`` per-cycle random walk of
   the output disturbance (offset_free only); see "Filter noise" above.
-  A model whose states are not these four (a black-box model, ``cosim.linearize.identify_arx``)
+  A model whose states are not these four (a black-box model, ``cosim.tools.linearize.identify_arx``)
   carries its own ``process_std`` (JSON key), used when the setting's length does not fit.
 * ``T_soc_est``/``P_soc_est`` come from the states named ``T_soc``/``P_soc``; a model without them
   (black-box, no physical states) gives NaN there: no estimate, rather than a number that means nothing.

@@ -25,7 +25,7 @@ def pytest_sessionfinish(session, exitstatus):
 
 
 def pytest_unconfigure(config):
-    """Leave through cosim.fmu_io.exit_process once everything is reported.
+    """Leave through cosim.fmi.fmu_io.exit_process once everything is reported.
 
     pythonfmu 0.7's exit-time finalizer reads freed memory and sometimes aborts
     a host that loaded its FMUs, after the run is complete (see fmu_io).
@@ -33,7 +33,7 @@ def pytest_unconfigure(config):
     process (stats, clean run) and ends each forked mutant run with ``os._exit``
     itself; the selection's FMUs are C FMUs (tests/test_master_loop.py).
     """
-    from cosim import fmu_io
+    from cosim.fmi import fmu_io
 
     if fmu_io.loaded_any and "MUTANT_UNDER_TEST" not in os.environ:
         fmu_io.exit_process(_exit_status)
@@ -47,7 +47,7 @@ def fmu_dir(tmp_path_factory):
 @pytest.fixture(scope="session")
 def built(fmu_dir):
     """built(name) -> path of our FMU `name`, built on first use."""
-    from cosim.build import build
+    from cosim.tools.build import build
 
     cache = {}
 

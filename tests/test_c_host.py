@@ -23,7 +23,7 @@ import numpy
 import pytest
 from fmpy import extract, read_model_description
 
-from cosim.fmu_io import FMUInstance
+from cosim.fmi.fmu_io import FMUInstance
 
 HOST_SOURCE = Path(__file__).parent / "c_host" / "fmu_host.c"
 PERIOD = 0.12

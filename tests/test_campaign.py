@@ -1,6 +1,6 @@
 """rcci-cosim campaign as a user types it: local pool and --dask local, resume, a failing job.
 
-Every job runs in the job runner's isolated worker processes (cosim.jobs), on
+Every job runs in the job runner's isolated worker processes (cosim.runtime.jobs), on
 the local pool or inside Dask workers; this process never loads an FMU.
 Few cycles per job keep the time small.
 """
@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim import campaign
-from cosim.cli import main
+from cosim.tools import campaign
+from cosim.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 CYCLES = 5
@@ -175,7 +175,7 @@ def test_two_versions_of_one_controller_fmu_keep_their_own_results(fmus, tmp_pat
     worker: each job gets a process without the other version, and gives what a fresh `run` gives."""
     import shutil
 
-    from cosim.build import build_variant
+    from cosim.tools.build import build_variant
 
     variant = build_variant("PSSC", tmp_path / "variant", {"beta_CA50": -0.2})
     retuned = shutil.copy(variant, tmp_path / "PSSC_beta02.fmu")

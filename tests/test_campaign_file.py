@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim import campaign
+from cosim.tools import campaign
 
 FIG5 = Path(__file__).resolve().parents[1] / "models" / "campaigns" / "fig5_seeds.toml"
 
@@ -93,7 +93,7 @@ def test_stats_and_paired_differences():
 
 
 def test_unknown_parameter_is_refused_before_any_job_runs(tmp_path, built, capsys):
-    from cosim.cli import main
+    from cosim.cli.main import main
 
     fmus = built("RCCIEngine").parent
     built("DSMC")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from cosim.cli import main
+from cosim.cli.main import main
 
 REFERENCE = Path(__file__).resolve().parents[1] / "models" / "reference"
 PSSC_CSV, DSMC_CSV = REFERENCE / "fig2" / "PSSC" / "PSSC.csv", REFERENCE / "fig2" / "DSMC" / "DSMC.csv"
@@ -98,7 +98,7 @@ def test_readme_command_list_names_every_option_of_every_command():
     import argparse
     import re
 
-    from cosim.cli import parser
+    from cosim.cli.main import parser
 
     text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     block = text.split("## Command line", 1)[1].split("```", 2)[1]

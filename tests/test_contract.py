@@ -1,4 +1,4 @@
-"""The interface contracts (cosim/contract.py) port by port, on model descriptions alone (no FMU built or run).
+"""The interface contracts (cosim/loop/contract.py) port by port, on model descriptions alone (no FMU built or run).
 
 The contracts are written out here once more as the README's interface tables
 state them (name, causality, type, unit): a candidate that has exactly these
@@ -17,10 +17,10 @@ from typing import Optional
 import fmpy
 import pytest
 
-from cosim import contract
-from cosim.fmu_io import FMUError
-from cosim.scenario import Link
-from cosim.units import Conversion
+from cosim.loop import contract
+from cosim.fmi.fmu_io import FMUError
+from cosim.loop.scenario import Link
+from cosim.fmi.units import Conversion
 
 # (name, causality, type, unit): the README's tables of the engine and the controller FMUs
 PLANT = [
@@ -92,7 +92,7 @@ def _md(tmp_path, ports, name: str = "modelDescription.xml", **kwargs):
 
 def _fmu(tmp_path, ports, binary: bool = True, **kwargs):
     """An FMU file with this model description (the binary a stand-in: the check never loads it)."""
-    from cosim.fmu_io import this_platform
+    from cosim.fmi.fmu_io import this_platform
 
     md = _md(tmp_path, ports, **kwargs)
     path = tmp_path / "Candidate.fmu"

@@ -14,8 +14,8 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from cosim import contract
-from cosim.fmu_io import FMUError, FMUInstance
+from cosim.loop import contract
+from cosim.fmi.fmu_io import FMUError, FMUInstance
 
 PERIOD = 0.12
 CONTROLLER_OUT = ("SOI", "FQ", "CA50_adm", "IMEP_adm", "T_soc_est", "P_soc_est", "status", "solve_time")

@@ -1,6 +1,6 @@
 """delay_cycles (issue 5, item 4): the controllers predict through the extra loop delay of Jacobi masters.
 
-Loops mirror cosim.master: in step k the plant runs cycle k with the controller's last command; the
+Loops mirror cosim.loop.master: in step k the plant runs cycle k with the controller's last command; the
 controller is given the target of the cycle its command is for (k + 1) and the measurement y(k)
 (Gauss-Seidel, loop delay 1) or y(k - 1) (Jacobi, loop delay 2; y(0) = the plant's initial output).
 Targets: fig4a (CA50 held at 7 CAD while the IMEP target steps), 100 cycles.
@@ -94,11 +94,11 @@ def test_with_noise_delay_cycles_2_tracks_as_well_as_delay_1(model):
 
 # -- through the master: Jacobi (2 cycles of loop delay) vs Gauss-Seidel (1) on fig4a ----------------
 def master_errors(plant_fmu, pssc_fmu, order, delay_cycles, out):
-    """Mean |CA50 error| [CAD], |IMEP error| [kPa] of cosim.master.run on fig4a."""
+    """Mean |CA50 error| [CAD], |IMEP error| [kPa] of cosim.loop.master.run on fig4a."""
     from fmpy.util import read_csv
 
-    from cosim.master import run
-    from cosim.scenario import load_scenario
+    from cosim.loop.master import run
+    from cosim.loop.scenario import load_scenario
 
     result = run(plant_fmu, pssc_fmu, load_scenario("fig4a"), out, order=order,
                  overrides={"controller": {"delay_cycles": delay_cycles}}, progress=False)
@@ -125,8 +125,8 @@ def test_jacobi_master_sets_delay_cycles_2_by_default(built, tmp_path):
 
     from fmpy.util import read_csv
 
-    from cosim.master import run
-    from cosim.scenario import load_scenario
+    from cosim.loop.master import run
+    from cosim.loop.scenario import load_scenario
 
     plant_fmu, pssc_fmu = built("RCCIEngine"), built("PSSC")
     sc = load_scenario("fig4a")

@@ -1,7 +1,7 @@
-"""``rcci-cosim`` / ``python -m cosim`` leave through cosim.fmu_io.exit_process on every path.
+"""``rcci-cosim`` / ``python -m cosim`` leave through cosim.fmi.fmu_io.exit_process on every path.
 
 Once FMUs were loaded, a normal interpreter exit runs pythonfmu's exit-time
-finalizer, which reads freed memory (see cosim/fmu_io.py). The tests replace
+finalizer, which reads freed memory (see cosim/fmi/fmu_io.py). The tests replace
 exit_process by a recorder and main by what each path raises.
 """
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 
 import cosim.__main__ as entry_mod
-from cosim import cli
+from cosim.cli import main as cli
 
 
 class _Left(Exception):

@@ -5,7 +5,7 @@ and crash it later (typically at interpreter exit): a Python exception that
 reaches pythonfmu (our FMUs never raise; see fmu_common.slave), a slave
 class whose body defines no method (see fmu_controller/pssc_fmu.py). The
 host runs in a subprocess so a crash shows as its exit code; it leaves through
-cosim.fmu_io.exit_process, which skips pythonfmu's faulty exit-time finalizer.
+cosim.fmi.fmu_io.exit_process, which skips pythonfmu's faulty exit-time finalizer.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ BAD_INPUT = {"RCCIEngine": "SOI", "PSSC": "CA50", "DSMC": "IMEP_ref"}
 @pytest.mark.parametrize("name", ["RCCIEngine", "PSSC", "DSMC"])
 def test_many_instances_with_bad_input_leave_the_host_healthy(built, name):
     script = textwrap.dedent(f"""
-        from cosim.fmu_io import FMUInstance, FMUError, exit_process
+        from cosim.fmi.fmu_io import FMUInstance, FMUError, exit_process
         path, bad_parameter, bad_input = {str(built(name))!r}, {BAD_PARAMETER[name]!r}, {BAD_INPUT[name]!r}
         for i in range(8):
             with FMUInstance(path) as f:
@@ -53,7 +53,7 @@ def test_many_instances_with_bad_input_leave_the_host_healthy(built, name):
 def test_wrong_type_or_unknown_value_references_do_not_corrupt_the_host(built, name, integer_var, real_var):
     """pythonfmu's own typed getters/setters raise on such references; ours log and poison instead."""
     script = textwrap.dedent(f"""
-        from cosim.fmu_io import FMUInstance, FMUError, exit_process
+        from cosim.fmi.fmu_io import FMUInstance, FMUError, exit_process
         with FMUInstance({str(built(name))!r}) as f:
             f.initialize()
             raw, vr = f._slave, {{n: v.valueReference for n, v in f.variables.items()}}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from cosim.fmu_io import FMUError, FMUInstance
+from cosim.fmi.fmu_io import FMUError, FMUInstance
 
 PERIOD = 0.12
 PLANT_OUT = ("CA50", "IMEP", "T_soc", "P_soc", "SOC", "misfire", "cycle")

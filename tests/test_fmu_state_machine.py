@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim import fuzz
-from cosim.fmu_io import FMUError, FMUInstance
+from cosim.tools import fuzz
+from cosim.fmi.fmu_io import FMUError, FMUInstance
 
 REGRESSIONS = Path(__file__).parent / "fuzz_regressions"
 NAMES = ["RCCIEngine", "PSSC", "DSMC"]

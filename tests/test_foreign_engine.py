@@ -19,7 +19,7 @@ from fmpy.util import read_csv
 
 import foreign_engine as fe
 from cfmu import Var, build_fmu, compiler
-from cosim.cli import main
+from cosim.cli.main import main
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="no C compiler")
 
@@ -97,9 +97,9 @@ def test_linearize_identifies_a_black_box_model(designed, engines):
 def test_identified_model_reproduces_the_plant_on_fresh_excitation(designed, engines, work):
     """Fed with new excitation data (another seed), the model's free run matches the plant to the accuracy
     linearize reported on its held-out data."""
-    from cosim import linearize as lin
+    from cosim.tools import linearize as lin
     from fmu_controller.linear_model import LinearModel
-    from cosim.scenario import load_map
+    from cosim.loop.scenario import load_map
 
     lm = LinearModel.from_json(designed[0])
     side = lin.plant_side(engines["2.0"], load_map(work / "foreign_map.toml")["plant"])

@@ -1,4 +1,4 @@
-"""rcci-cosim fuzz: seeded FMI call sequences in child processes (cosim/fuzz.py).
+"""rcci-cosim fuzz: seeded FMI call sequences in child processes (cosim/tools/fuzz.py).
 
 The CI fuzz of our three FMUs is small and seeded (a larger run on demand:
 ``rcci-cosim fuzz models/fmu/PSSC.fmu --sequences 2000``). The C fault FMU of
@@ -15,8 +15,8 @@ import pytest
 from cfmu import Var, build_fmu, compiler
 from fault_fmu import build_fault_fmu
 
-from cosim import fuzz
-from cosim.fmu_io import read_description
+from cosim.tools import fuzz
+from cosim.fmi.fmu_io import read_description
 
 #: sequences per FMU in CI; PSSC initializes slowly (terminal set, ~0.3 s), so it gets fewer
 CI_SEQUENCES = {"RCCIEngine": 100, "DSMC": 100, "PSSC": 25}
@@ -140,7 +140,7 @@ def test_fuzz_refuses_an_fmi3_fmu(tmp_path):
 def test_the_worker_leaves_our_fmus_their_bundled_modules():
     """The fuzz (parent and worker) imports nothing of fmu_*: a pythonfmu FMU of an older build loaded in the
     worker would otherwise run this checkout's modules of the same name instead of its own."""
-    done = subprocess.run([sys.executable, "-c", "import sys, cosim.fuzz, cosim.cli; "
+    done = subprocess.run([sys.executable, "-c", "import sys, cosim.tools.fuzz, cosim.cli.main; "
                            "print(sorted(m for m in sys.modules if m.startswith('fmu_')))"],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and done.stdout.strip() == "[]", (done.stdout, done.stderr)

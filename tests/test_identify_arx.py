@@ -1,4 +1,4 @@
-"""Black-box identification (cosim.linearize.identify_arx): orders, realisation with CB = B_1, and a
+"""Black-box identification (cosim.tools.linearize.identify_arx): orders, realisation with CB = B_1, and a
 controller that runs on the non-physical states and says it has no T_soc/P_soc estimate."""
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from cosim import linearize as lin
+from cosim.tools import linearize as lin
 from fmu_controller.controller import ControllerSettings, CycleController
 from fmu_controller.linear_model import LinearModel
 

@@ -1,4 +1,4 @@
-"""Interface check of candidate FMUs against the contracts (cosim/contract.py), before any run.
+"""Interface check of candidate FMUs against the contracts (cosim/loop/contract.py), before any run.
 
 The candidates are copies of our engine FMU with a patched modelDescription.xml
 (the check reads the XML only; none of them is ever instantiated).
@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from cosim import contract
-from cosim.cli import main
-from cosim.scenario import Link
+from cosim.loop import contract
+from cosim.cli.main import main
+from cosim.loop.scenario import Link
 
 REFERENCE = Path(__file__).resolve().parents[1] / "models" / "reference"
 
@@ -119,7 +119,7 @@ def test_old_strict_check_is_gone():
 
 # -- the engine cycle of the interface check is the master's ----------------------------
 def _scenario(tmp_path, operating: str = "", plant: str = "") -> "object":
-    from cosim.scenario import load_scenario
+    from cosim.loop.scenario import load_scenario
 
     path = tmp_path / "sc.toml"
     path.write_text(f"cycles = 3\n[targets]\nCA50 = [[1, 6.0]]\nIMEP = [[1, 600.0]]\n[operating]\n{operating}\n"
@@ -128,7 +128,7 @@ def _scenario(tmp_path, operating: str = "", plant: str = "") -> "object":
 
 
 def test_cycle_seconds_follows_the_master(built, tmp_path):
-    from cosim.plan import cycle_seconds
+    from cosim.loop.plan import cycle_seconds
 
     fast = _patched(built("RCCIEngine"), tmp_path / "Fast.fmu", [(r'(name="N_e".*?start=)"1000"', r'\1"1500"')])
     assert cycle_seconds(fast, _scenario(tmp_path)) == pytest.approx(0.08)  # the FMU's start value

@@ -95,7 +95,7 @@ def test_a_plant_fmu_that_puts_nan_on_an_output_is_named(fault_fmus, tmp_path, b
 
 
 def test_the_reporting_process_never_loads_an_fmu_binary(fault_fmus, plant_fmu, tmp_path):
-    code = ("import sys; from cosim import jobs\n"
+    code = ("import sys; from cosim.runtime import jobs\n"
             f"r = jobs.run_job(jobs.JobSpec('fig2', {str(plant_fmu)!r}, {str(fault_fmus['segfault'])!r}, "
             f"{str(tmp_path)!r}, step_timeout=5))\n"
             "maps = open('/proc/self/maps').read()\n"
@@ -208,8 +208,8 @@ def test_regress_step_timeout_ends_a_hanging_candidate_run(fault_fmus, built, tm
 
 
 def test_the_fault_fmus_pass_fmpy_validate_and_the_interface_checks(fault_fmus, tmp_path):
-    from cosim import contract
-    from cosim.build import fmpy_problems
+    from cosim.loop import contract
+    from cosim.tools.build import fmpy_problems
 
     plant = build_fault_fmu(tmp_path, "nan", 5, role="plant")
     for fmu, role in [(fault_fmus["segfault"], "controller"), (plant, "plant")]:

@@ -1,4 +1,4 @@
-"""The job runner (cosim/jobs.py) on isolated workers (cosim/isolation.py): every job ends with a result,
+"""The job runner (cosim/runtime/jobs.py) on isolated workers (cosim/runtime/isolation.py): every job ends with a result,
 a crashing job stops no other, workers are reused only for the same FMU versions, and reuse changes
 no result byte."""
 from __future__ import annotations
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim.isolation import FMUVersion, fmu_version
-from cosim.jobs import JobSpec, run_job, run_jobs
+from cosim.runtime.isolation import FMUVersion, fmu_version
+from cosim.runtime.jobs import JobSpec, run_job, run_jobs
 from fault_fmu import build_fault_fmu
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
@@ -104,8 +104,8 @@ def test_an_unusable_job_is_exit_2_and_the_next_job_runs(plant_fmu, built, tmp_p
 
 
 def test_a_killed_worker_leaves_no_extracted_fmus_behind(plant_fmu, faults, tmp_path):
-    from cosim.isolation import Worker
-    from cosim.jobs import task_for
+    from cosim.runtime.isolation import Worker
+    from cosim.runtime.jobs import task_for
 
     worker = Worker()
     worker.submit(task_for(_spec(plant_fmu, faults["segfault"], tmp_path / "segv")))

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import linearize as lin
+from cosim.tools import linearize as lin
 from fmu_controller.linear_model import LinearModel
 
 COMMITTED = Path(__file__).resolve().parents[1] / "models" / "rcci_linear.json"

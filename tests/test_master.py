@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from fmpy.util import read_csv
 
-from cosim import master
-from cosim.cli import main
-from cosim.fmu_io import FMUError
-from cosim.scenario import Scenario, load_map, load_scenario
+from cosim.loop import master
+from cosim.cli.main import main
+from cosim.fmi.fmu_io import FMUError
+from cosim.loop.scenario import Scenario, load_map, load_scenario
 
 @pytest.fixture
 def small_scenario(tmp_path):

@@ -1,4 +1,4 @@
-"""The master's cycle loop row by row (cosim/master.py), with two small C FMUs (tests/cfmu.py, built once).
+"""The master's cycle loop row by row (cosim/loop/master.py), with two small C FMUs (tests/cfmu.py, built once).
 
 ``LoopPlant`` and ``LoopCtrl`` have every optional port of the contracts
 (plant: T_soc, P_soc, SOC, misfire; controller: the admissible references,
@@ -22,9 +22,10 @@ import re
 import pytest
 
 from cfmu import Var, build_fmu, compiler
-from cosim import heartbeat, master
-from cosim.fmu_io import FMUError
-from cosim.scenario import Link, Scenario
+from cosim.fmi import heartbeat
+from cosim.loop import master
+from cosim.fmi.fmu_io import FMUError
+from cosim.loop.scenario import Link, Scenario
 
 pytestmark = pytest.mark.skipif(compiler() is None, reason="needs a C compiler (tests/cfmu.py)")
 
@@ -142,7 +143,7 @@ def fmus(tmp_path_factory):
 
 
 def _reference(order: str, cycles: int, plant_links=None, ctrl_links=None, t0: float = 0.0, h: float = 0.12):
-    """The loop of cosim/master.py's docstring written out for LoopPlant and LoopCtrl: (rows, solve times).
+    """The loop of cosim/loop/master.py's docstring written out for LoopPlant and LoopCtrl: (rows, solve times).
 
     Rows in contract units: cycle, CA50_ref, IMEP_ref, CA50_adm, IMEP_adm, CA50, IMEP, SOI, FQ, T_soc_est,
     P_soc_est, T_soc, P_soc, SOC, status, misfire. ``*_links``: contract name -> Link (a map's scale, offset)."""
@@ -279,7 +280,7 @@ def test_metadata(fmus, tmp_path):
     sc_file.write_text('name = "loop"\ndescription = "  the loop  "\ncycles = 3\nseed = 7\n[targets]\n'
                        'CA50 = [[1, 1.0], [3, 2.0]]\nIMEP = [[1, 600.0]]\n[plant]\nno_such = 1\n'
                        '[operating]\nPR = 20.0\nN_e = 1500.0\n')
-    from cosim.scenario import load_scenario
+    from cosim.loop.scenario import load_scenario
 
     sc = load_scenario(sc_file)
     r = master.run(fmus["plant"], fmus["ctrl"], sc, tmp_path / "out", overrides={"plant": {"fail_at": "9"},
@@ -289,7 +290,7 @@ def test_metadata(fmus, tmp_path):
                           "completed", "error", "signal", "seed", "fmus", "parameters", "operating_not_applied",
                           "scenario_keys_not_applied", "initial", "bounds", "columns", "files", "versions",
                           "platform", "created", "seconds"]
-    from cosim.fmu_io import sha256
+    from cosim.fmi.fmu_io import sha256
 
     assert meta["scenario"] == {"name": "loop", "path": str(sc_file), "sha256": sha256(sc_file),
                                 "description": "the loop", "targets": {"CA50": [[1, 1.0], [3, 2.0]],
@@ -449,7 +450,7 @@ def test_stop_request_ends_the_run_between_cycles(fmus, tmp_path, monkeypatch):
                 beat.stop = 1
 
     monkeypatch.setattr(master._Rows, "write_seq", write_seq)
-    beat.cycle, beat.done = -1, 0  # as cosim.isolation's worker starts a job
+    beat.cycle, beat.done = -1, 0  # as cosim.runtime.isolation's worker starts a job
     try:
         with pytest.raises(KeyboardInterrupt):
             master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path)

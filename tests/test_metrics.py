@@ -1,4 +1,4 @@
-"""cosim.metrics on small result CSVs whose metrics are worked out by hand."""
+"""cosim.loop.metrics on small result CSVs whose metrics are worked out by hand."""
 from __future__ import annotations
 
 import json
@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from cosim import metrics
+from cosim.loop import metrics
 
 HEAD = "time,cycle,CA50_ref,IMEP_ref,CA50_adm,IMEP_adm,CA50,IMEP,SOI,FQ,status,misfire"
 

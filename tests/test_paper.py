@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 from fmpy.util import read_csv
 
-from cosim import paper
-from cosim.cli import main
+from cosim.tools import paper
+from cosim.cli.main import main
 
 OUTS = ("CA50", "IMEP")
 

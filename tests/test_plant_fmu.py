@@ -11,8 +11,8 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from cosim import contract
-from cosim.fmu_io import FMUError, FMUInstance
+from cosim.loop import contract
+from cosim.fmi.fmu_io import FMUError, FMUInstance
 
 PERIOD = 0.12  # s per cycle at the default 1000 rpm
 OUTPUTS = ("CA50", "IMEP", "T_soc", "P_soc", "SOC", "misfire", "cycle")
@@ -125,7 +125,7 @@ def test_fmu_runs_on_its_bundled_code_only(plant_fmu, tmp_path):
         print('BUNDLED', sys.modules['fmu_plant'].__file__.startswith(d))
         s.terminate(); s.freeInstance()
         sys.stdout.flush()
-        import os; os._exit(0)  # skip pythonfmu 0.7's faulty exit-time finalizer (see cosim.fmu_io)
+        import os; os._exit(0)  # skip pythonfmu 0.7's faulty exit-time finalizer (see cosim.fmi.fmu_io)
     """)
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path)
     assert done.returncode == 0, done.stdout + done.stderr

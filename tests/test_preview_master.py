@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 from fmpy.util import read_csv
 
-from cosim import master, plan
-from cosim.cli import main
-from cosim.fmu_io import FMUError
-from cosim.scenario import load_scenario
+from cosim.loop import master, plan
+from cosim.cli.main import main
+from cosim.fmi.fmu_io import FMUError
+from cosim.loop.scenario import load_scenario
 
 FMU_SOURCES = Path(__file__).parent / "fmus"
 
@@ -98,7 +98,7 @@ def test_preview_changes_a_run_with_steps_and_cli_flag(built, plant_fmu, tmp_pat
 def test_export_ssp_binds_the_preview_inputs_to_the_constant_targets(built, plant_fmu, tmp_path):
     import zipfile
 
-    from cosim import ssp
+    from cosim.tools import ssp
 
     out = ssp.export(plant_fmu, built("PSSC"), load_scenario("fig4a"), tmp_path / "loop.ssp", cycles=5)
     ssd = zipfile.ZipFile(out.path if hasattr(out, "path") else tmp_path / "loop.ssp").read("SystemStructure.ssd").decode()
@@ -136,7 +136,7 @@ def test_eq20_as_printed_is_selectable_through_the_fmu(built, plant_fmu, tmp_pat
 
     from fmu_controller.controller import ControllerSettings, CycleController
     from fmu_controller.linear_model import LinearModel
-    from cosim.results import read_results
+    from cosim.loop.results import read_results
 
     unit = {"objective": "socp", "solver": "clarabel", "xi_weight_CA50": 1.0, "xi_weight_IMEP": 1.0,
             "offset_weight_CA50": 1.0, "offset_weight_IMEP": 1.0}

@@ -1,9 +1,9 @@
-"""cosim.master.Progress: the progress bar of a long run (the quiet case: tests/test_master.py)."""
+"""cosim.loop.master.Progress: the progress bar of a long run (the quiet case: tests/test_master.py)."""
 from __future__ import annotations
 
 import io
 
-from cosim import master
+from cosim.loop import master
 
 
 def test_progress_bar_draws_when_enabled_and_ends_the_line():

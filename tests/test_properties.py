@@ -14,7 +14,7 @@ import pytest
 from hypothesis import assume, example, given, note, settings
 from hypothesis import strategies as st
 
-from cosim.scenario import Link, ScenarioError, load_map, load_scenario
+from cosim.loop.scenario import Link, ScenarioError, load_map, load_scenario
 from fmu_controller.linear_model import synthetic_rcci_model
 from fmu_controller.pssc import PSSC
 from fmu_controller.sliding import SlidingDesign
@@ -128,7 +128,7 @@ def test_pssc_equals_dsmc_where_nothing_binds(s, N, yt, dx, dy):
     np.testing.assert_allclose(r.y_tilde, yd, atol=1e-6, rtol=0)
 
 
-# -- connection map (cosim.scenario.Link) ------------------------------------------------------------
+# -- connection map (cosim.loop.scenario.Link) ------------------------------------------------------------
 finite = st.floats(allow_nan=False, allow_infinity=False, min_value=-1e12, max_value=1e12)
 scales = finite.filter(lambda v: abs(v) >= 1e-6)
 

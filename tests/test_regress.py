@@ -14,10 +14,12 @@ import numpy as np
 import pytest
 from fmpy.util import read_csv
 
-from cosim import master, regress
-from cosim.build import build_variant
-from cosim.cli import main
-from cosim.scenario import load_scenario
+from cosim.loop import master
+
+from cosim.tools import regress
+from cosim.tools.build import build_variant
+from cosim.cli.main import main
+from cosim.loop.scenario import load_scenario
 
 REFERENCE = Path(__file__).resolve().parents[1] / "models" / "reference"
 

@@ -1,4 +1,4 @@
-"""Result CSVs read back by cosim.results.read_results (metrics, plots, paper)."""
+"""Result CSVs read back by cosim.loop.results.read_results (metrics, plots, paper)."""
 from __future__ import annotations
 
 import tracemalloc
@@ -6,9 +6,9 @@ import tracemalloc
 import numpy as np
 from fmpy.util import read_csv
 
-from cosim import master
-from cosim.results import read_results
-from cosim.scenario import load_scenario
+from cosim.loop import master
+from cosim.loop.results import read_results
+from cosim.loop.scenario import load_scenario
 
 
 def test_read_results_equals_fmpy_bit_for_bit_with_less_memory(plant_fmu, built, tmp_path):

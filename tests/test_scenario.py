@@ -1,4 +1,4 @@
-"""Scenario files, connection maps, --set overrides and the cycle clock's speed (cosim/scenario.py).
+"""Scenario files, connection maps, --set overrides and the cycle clock's speed (cosim/loop/scenario.py).
 
 Each rejection is one line naming the file and what to write instead (checked
 word for word here: the message is the user interface); each accepted file
@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim import scenario as S
-from cosim.scenario import Link, Scenario, ScenarioError
+from cosim.loop import scenario as S
+from cosim.loop.scenario import Link, Scenario, ScenarioError
 
 REPO_SCENARIOS = Path(__file__).resolve().parents[1] / "models" / "scenarios"
 TARGETS = "[targets]\nCA50 = [[1, 7.0]]\nIMEP = [[1, 600.0]]\n"

@@ -1,6 +1,6 @@
 """rcci-cosim export-ssp: SSP 1.0 file of the closed loop; validates; runs in fmpy.ssp like our jacobi master.
 
-See cosim/ssp.py for what fmpy.ssp (0.3.32) does differently (zero initial
+See cosim/tools/ssp.py for what fmpy.ssp (0.3.32) does differently (zero initial
 connectors, accumulated time, row at the step's start) and how we align.
 """
 from __future__ import annotations
@@ -12,9 +12,11 @@ import numpy as np
 import pytest
 from fmpy.util import read_csv
 
-from cosim import master, ssp
-from cosim.cli import main
-from cosim.scenario import load_scenario
+from cosim.loop import master
+
+from cosim.tools import ssp
+from cosim.cli.main import main
+from cosim.loop.scenario import load_scenario
 
 CYCLES = 60
 

@@ -1,4 +1,4 @@
-"""Units by meaning (issue 8): cosim.units is the one unit check of the interface check and the master."""
+"""Units by meaning (issue 8): cosim.fmi.units is the one unit check of the interface check and the master."""
 from __future__ import annotations
 
 import math
@@ -6,11 +6,11 @@ import math
 import pytest
 
 from cfmu import Var, build_fmu, compiler
-from cosim import contract
-from cosim.cli import main
-from cosim.fmu_io import parse_description
-from cosim.scenario import Link
-from cosim.units import COMMON, UnitError, conversion, link_conversion
+from cosim.loop import contract
+from cosim.cli.main import main
+from cosim.fmi.fmu_io import parse_description
+from cosim.loop.scenario import Link
+from cosim.fmi.units import COMMON, UnitError, conversion, link_conversion
 
 
 def _var(name, unit):

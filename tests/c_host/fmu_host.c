@@ -118,6 +118,6 @@ int main(int argc, char **argv)
     fflush(stdout);
     fflush(stderr);
     /* pythonfmu 0.7's exit-time finalizer (run from the library destructor) reads freed memory;
-       leave without running it, as our Python hosts do (cosim.fmu_io.exit_process). */
+       leave without running it, as our Python hosts do (cosim.fmi.fmu_io.exit_process). */
     _exit(0);
 }

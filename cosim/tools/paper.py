@@ -1,7 +1,7 @@
 """``rcci-cosim paper``: every scenario with the PSSC, the DSMC and the PSSC+ FMU, figures and a summary.
 
 Our master gives each controller the reference preview and sets its
-``preview`` to its horizon (cosim/plan.py): the DSMC then uses Eq. 7 as
+``preview`` to its horizon (cosim/loop/plan.py): the DSMC then uses Eq. 7 as
 printed, the PSSC Eq. 20 along the previewed targets, the PSSC+ its preset
 (fmu_controller/psscplus_fmu.py). ``--preview K`` sets it for all three.
 
@@ -22,15 +22,15 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 import numpy as np
-from cosim.results import read_results
+from cosim.loop.results import read_results
 
-from cosim import metrics as met
-from cosim import isolation
-from cosim.fmu_io import read_description
-from cosim.isolation import DEFAULT_STEP_TIMEOUT, require_completed
-from cosim.jobs import JobSpec, default_workers, run_job, run_jobs
-from cosim.plotting import plot_runs
-from cosim.scenario import load_scenario
+from cosim.loop import metrics as met
+from cosim.runtime import isolation
+from cosim.fmi.fmu_io import read_description
+from cosim.runtime.isolation import DEFAULT_STEP_TIMEOUT, require_completed
+from cosim.runtime.jobs import JobSpec, default_workers, run_job, run_jobs
+from cosim.tools.plotting import plot_runs
+from cosim.loop.scenario import load_scenario
 
 SCENARIOS = ("fig2", "fig3", "fig4a", "fig4b", "fig5a", "fig5b")
 CONTROLLERS = ("PSSC", "DSMC", "PSSC+")
@@ -47,9 +47,9 @@ TITLES = {
 def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, cycles: Optional[int] = None,
             order: Optional[str] = None, workers: Optional[int] = None, echo=print,
             preview: Optional[int] = None, step_timeout: float = DEFAULT_STEP_TIMEOUT) -> dict:
-    """Run every scenario with every controller as jobs of :func:`cosim.jobs.run_jobs` (isolated workers);
+    """Run every scenario with every controller as jobs of :func:`cosim.runtime.jobs.run_jobs` (isolated workers);
     returns {scenario: {controller: metrics}}. A run that does not complete stops the command
-    (:func:`cosim.isolation.require_completed`) once every run has ended."""
+    (:func:`cosim.runtime.isolation.require_completed`) once every run has ended."""
     out_dir = Path(out_dir)
     loaded = {name: load_scenario(name) for name in scenarios}
     specs = [JobSpec(str(sc.path), str(plant), str(fmu), str(out_dir / name), order=order, cycles=cycles,
@@ -86,7 +86,7 @@ def ideal_open_loop(plant, controller, sc, out_dir, cycles=None) -> dict:
     The inputs: the mean over the last 5 cycles of each segment of a run of ``controller`` (PSSC+,
     offset-free) with the plant's variability and noise off (to < 0.05 CAD of each reachable target) and
     ``preview`` 0 (with preview its move cost starts the next step within those 5 cycles).
-    Returns the open-loop run's metrics (``cosim.metrics``) and the inputs per segment."""
+    Returns the open-loop run's metrics (``cosim.loop.metrics``) and the inputs per segment."""
     out_dir = Path(out_dir)
     quiet = [f"plant.{k}=0.0" for k in NOISE if k in sc.plant]
     r = require_completed(run_job(JobSpec(str(sc.path), str(plant), str(controller), str(out_dir / "noise_free"),
@@ -106,7 +106,7 @@ def ideal_open_loop(plant, controller, sc, out_dir, cycles=None) -> dict:
     start = {v.name: float(v.start) for v in read_description(plant).modelVariables if v.name in ("SOI", "FQ")}
     schedule = [(n, soi - start["SOI"], fq - start["FQ"]) for n, soi, fq in schedule]   # offsets, as openloop takes
     csv = out_dir / "ideal_open_loop.csv"
-    isolation.call("cosim.openloop:run_openloop", {"plant_path": plant, "csv_path": csv, "schedule": schedule,
+    isolation.call("cosim.tools.openloop:run_openloop", {"plant_path": plant, "csv_path": csv, "schedule": schedule,
                                                    "parameters": params}, {"plant": plant}, csv=csv)
     ol = read_results(csv)
     n = len(ol["CA50"])
@@ -362,7 +362,7 @@ def summary_markdown(results: dict, rows: List[dict], header: str = "") -> str:
                 f"{m['saturated_cycles']['FQ']} | {m.get('status_counts', {})} | "
                 f"{st.get('median', 0) * 1e6:.0f} / {st.get('max', 0) * 1e6:.0f} | "
                 f"[{name}.png]({name}.png) |")
-    lines += ["", "Overshoot: largest excursion beyond the new target in % of the step (cosim/metrics.py); "
+    lines += ["", "Overshoot: largest excursion beyond the new target in % of the step (cosim/loop/metrics.py); "
               "with cyclic variability (Fig. 5) it measures the noise, not the controller.", ""]
     return "\n".join(lines)
 

@@ -6,9 +6,9 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
-from cosim import build as build_mod
-from cosim.fmu_io import FMUError
-from cosim.isolation import DEFAULT_STEP_TIMEOUT
+from cosim.tools import build as build_mod
+from cosim.fmi.fmu_io import FMUError
+from cosim.runtime.isolation import DEFAULT_STEP_TIMEOUT
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
@@ -25,16 +25,16 @@ def _build(args) -> int:
 
 
 def _validate(args) -> int:
-    from cosim import contract
-    from cosim.fmu_io import binary_info, fmi_major, parse_description
-    from cosim.scenario import load_map
-    from cosim.units import undefined_common_unit
+    from cosim.loop import contract
+    from cosim.fmi.fmu_io import binary_info, fmi_major, parse_description
+    from cosim.loop.scenario import load_map
+    from cosim.fmi.units import undefined_common_unit
 
     md = parse_description(args.fmu)  # unreadable: exit 2; a wrong FMI version is a problem below
     cmap = load_map(args.map) if args.map else {}
     kind = contract.guess_contract(md, cmap) if args.contract == "auto" else args.contract
     fmpy_found = build_mod.fmpy_problems(args.fmu)
-    notes = [f"note: fmpy: {p} (read as the common unit {undefined_common_unit(p)!r}, see cosim/units.py)"
+    notes = [f"note: fmpy: {p} (read as the common unit {undefined_common_unit(p)!r}, see cosim/fmi/units.py)"
              for p in fmpy_found if undefined_common_unit(p)]
     problems = [f"fmpy: {p}" for p in fmpy_found if not undefined_common_unit(p)]
     problems += [f"{kind} contract: {p}" for p in contract.interface_problems(md, kind, cmap.get(kind))]
@@ -55,13 +55,13 @@ def _validate(args) -> int:
 
 
 def _demo(args) -> int:
-    from cosim import isolation
-    from cosim.plotting import plot_cycles
+    from cosim.runtime import isolation
+    from cosim.tools.plotting import plot_cycles
 
     plant = build_mod.plant_fmu(args.plant)
     out = Path(args.out)
     csv = out / "openloop.csv"
-    isolation.call("cosim.openloop:run_openloop", {"plant_path": plant, "csv_path": csv}, {"plant": plant}, csv=csv)
+    isolation.call("cosim.tools.openloop:run_openloop", {"plant_path": plant, "csv_path": csv}, {"plant": plant}, csv=csv)
     png = plot_cycles(csv, [("CA50",), ("IMEP",), ("T_soc",), ("P_soc",), ("SOI",), ("FQ",)], out / "openloop.png",
                       title=f"Open-loop steps around the operating point ({plant.name})")
     print(f"results: {csv}\nplot:    {png}")
@@ -69,20 +69,20 @@ def _demo(args) -> int:
 
 
 def _linearize(args) -> int:
-    from cosim import isolation
-    from cosim import linearize as lin
+    from cosim.runtime import isolation
+    from cosim.tools import linearize as lin
 
     plant = build_mod.plant_fmu(args.plant)
     u0 = None if args.soi is None and args.fq is None else [args.soi, args.fq]
     if u0 is not None and None in u0:
         raise ValueError("give both --soi and --fq, or neither")
     if args.map:
-        from cosim.scenario import load_map
+        from cosim.loop.scenario import load_map
 
         load_map(args.map)  # an unusable map: exit 2 before a worker starts
     amplitudes = {k: v for k, v in (("amplitude_SOI", args.amplitude_soi), ("amplitude_FQ", args.amplitude_fq))
                   if v is not None}
-    model = isolation.call("cosim.linearize:identify", {"plant_path": plant, "u0": u0, "cycles": args.cycles,
+    model = isolation.call("cosim.tools.linearize:identify", {"plant_path": plant, "u0": u0, "cycles": args.cycles,
                                                         "seed": args.seed, "map_file": args.map, **amplitudes},
                            {"plant": plant})
     path = lin.write_model(model, args.out)
@@ -92,9 +92,10 @@ def _linearize(args) -> int:
 
 
 def _run(args) -> int:
-    from cosim import jobs, metrics, plan
-    from cosim.plotting import plot_runs
-    from cosim.scenario import load_map, load_scenario, parse_overrides
+    from cosim.runtime import jobs
+    from cosim.loop import metrics, plan
+    from cosim.tools.plotting import plot_runs
+    from cosim.loop.scenario import load_map, load_scenario, parse_overrides
 
     scenario = load_scenario(args.scenario or "fig2")
     plant = build_mod.plant_fmu(args.plant)
@@ -142,7 +143,7 @@ def _add_step_timeout(p: argparse.ArgumentParser) -> None:
 
 
 def _paper(args) -> int:
-    from cosim import paper
+    from cosim.tools import paper
 
     out = Path(args.out)
     fmus = Path(args.fmus)
@@ -161,7 +162,7 @@ def _paper(args) -> int:
 
 
 def _plot(args) -> int:
-    from cosim.plotting import plot_runs
+    from cosim.tools.plotting import plot_runs
 
     csvs = [Path(c) for c in args.csv]
     for c in csvs:
@@ -176,7 +177,7 @@ def _plot(args) -> int:
 
 
 def _campaign(args) -> int:
-    from cosim.campaign import run_campaign
+    from cosim.tools.campaign import run_campaign
 
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers {args.workers}: must be >= 1")
@@ -186,8 +187,8 @@ def _campaign(args) -> int:
 
 
 def _regress(args) -> int:
-    from cosim import regress
-    from cosim.jobs import default_workers
+    from cosim.tools import regress
+    from cosim.runtime.jobs import default_workers
 
     tolerances = regress.parse_tolerances(args.tolerance)
     if args.jobs is not None and args.jobs < 1:
@@ -200,8 +201,8 @@ def _regress(args) -> int:
     if cmap is not None and not cmap.is_file():
         raise OSError(f"{cmap}: no such file")
     if args.record:
-        from cosim.plan import require_interfaces
-        from cosim.scenario import load_map, load_scenario
+        from cosim.loop.plan import require_interfaces
+        from cosim.loop.scenario import load_map, load_scenario
 
         fmus = Path(args.fmus) if args.fmus else Path(build_mod.DEFAULT_OUT)
         plant = build_mod.plant_fmu(args.plant, fmus)
@@ -235,9 +236,9 @@ def _regress(args) -> int:
 
 
 def _export_ssp(args) -> int:
-    from cosim import ssp
-    from cosim.plan import require_interfaces
-    from cosim.scenario import load_scenario, parse_overrides
+    from cosim.tools import ssp
+    from cosim.loop.plan import require_interfaces
+    from cosim.loop.scenario import load_scenario, parse_overrides
 
     scenario = load_scenario(args.scenario or "fig4a")
     plant = build_mod.plant_fmu(args.plant)
@@ -323,7 +324,7 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--plant", help="engine FMU (default: ours, models/fmu/RCCIEngine.fmu)")
     r.add_argument("--controller", help="controller FMU path, or PSSC / DSMC / PSSC+ for ours (default: PSSC)")
     r.add_argument("--map", metavar="FILE", help="connection map (TOML) from contract names to the FMUs' names, "
-                   "with optional scale and offset (see cosim/scenario.py)")
+                   "with optional scale and offset (see cosim/loop/scenario.py)")
     r.add_argument("--order", choices=["gauss-seidel", "jacobi"],
                    help="step order: gauss-seidel (default; 1 cycle loop delay, as the design model assumes) "
                         "or jacobi (both FMUs from one snapshot; 2 cycles loop delay)")
@@ -368,7 +369,7 @@ def parser() -> argparse.ArgumentParser:
         description="--record DIR: run the scenarios with our (or the given) FMUs and store CSV + metadata per "
                     "scenario and controller plus manifest.json. --baseline DIR: rerun them with the exchanged "
                     "FMU(s), each run in its own process, and compare every signal cycle by cycle within "
-                    "|y - y_ref| <= abs + rel*|y_ref| (defaults in cosim/regress.py); print a table per run, "
+                    "|y - y_ref| <= abs + rel*|y_ref| (defaults in cosim/tools/regress.py); print a table per run, "
                     "write <report>/report.md and a PNG per failing signal. Exit 0 pass, 1 fail, 2 unusable input.")
     rg.add_argument("--record", metavar="DIR", help="record a baseline into DIR")
     rg.add_argument("--baseline", metavar="DIR", help="compare against the baseline in DIR")
@@ -394,7 +395,7 @@ def parser() -> argparse.ArgumentParser:
 
     ca = sub.add_parser(
         "campaign", help="run scenarios x controllers x seeds x parameter grids; statistics per group",
-        description="Expand a campaign file (models/campaigns/*.toml; see cosim/campaign.py) into jobs (one "
+        description="Expand a campaign file (models/campaigns/*.toml; see cosim/tools/campaign.py) into jobs (one "
                     "`run` each), run those not done yet on a local pool of isolated worker processes or on a "
                     "Dask cluster, and write <out>/runs/<job-id>/, campaign.csv, summary.md and PNGs. A failed "
                     "job is recorded and the others go on; rerunning skips completed jobs. Exit 0 if every job "
@@ -428,7 +429,7 @@ def parser() -> argparse.ArgumentParser:
                     help="parameter override as for run (repeatable)")
     ex.set_defaults(func=_export_ssp)
 
-    from cosim import fuzz
+    from cosim.tools import fuzz
 
     fz = sub.add_parser(
         "fuzz", help="seeded random FMI 2.0 call sequences against an FMU; exit 1 on a crash, hang or NaN",

@@ -8,8 +8,8 @@ loaded, and source FMUs compiled once into a cache (:func:`binary_info`).
 Errors become :class:`FMUError` with a one-line message that names the FMU,
 the FMI call and the FMU's own log lines. Every FMI call publishes which FMU
 (by role: the instance name) and which call it is in through
-:mod:`cosim.heartbeat`, so a supervisor can name the call a crash or hang
-happened in (:mod:`cosim.isolation`).
+:mod:`cosim.fmi.heartbeat`, so a supervisor can name the call a crash or hang
+happened in (:mod:`cosim.runtime.isolation`).
 """
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi1 import calloc, free
 from fmpy.fmi3 import FMU3Slave
 
-from cosim import heartbeat
+from cosim.fmi import heartbeat
 
 STATUS_LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
@@ -478,7 +478,7 @@ class FMUInstance:
     def _ctype(self, kind: str):
         return self._api[kind][1]
 
-    # -- raw access, for tools that probe an FMU with any call in any state (cosim.fuzz)
+    # -- raw access, for tools that probe an FMU with any call in any state (cosim.tools.fuzz)
     @property
     def component(self):
         """The fmi2Component / fmi3Instance of this instance (None once freed)."""

@@ -6,12 +6,12 @@ overrides, a seed override and the step timeout. It is plain data (JSON via
 :meth:`JobSpec.to_dict`, picklable) so that it can travel to any worker.
 
 :func:`run_jobs` runs a list of jobs on a local pool of ``workers``
-:class:`cosim.isolation.Worker` processes and reports each
+:class:`cosim.runtime.isolation.Worker` processes and reports each
 :class:`JobResult` as it finishes (``on_result``). A failed, crashed or hung
 job is recorded and never stops the others; its worker is replaced. A worker
 runs jobs one after another and reuses what it loaded for jobs with the same
 FMU versions (fresh FMU instances per job); a job that needs another version
-of an FMU it loaded goes to a fresh worker (see :mod:`cosim.isolation`).
+of an FMU it loaded goes to a fresh worker (see :mod:`cosim.runtime.isolation`).
 :func:`run_job` is one job (``rcci-cosim run``). ``regress`` and ``campaign``
 share this runner: a regression is a campaign compared against a baseline.
 """
@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
-from cosim.isolation import DEFAULT_STEP_TIMEOUT, EXIT_CODES, INTERRUPT_GRACE, Outcome, Task, Worker
+from cosim.runtime.isolation import DEFAULT_STEP_TIMEOUT, EXIT_CODES, INTERRUPT_GRACE, Outcome, Task, Worker
 
 #: result statuses (see :class:`JobResult`)
 STATUSES = ("completed", "failed", "unusable", "crashed", "timeout", "interrupted")
@@ -71,7 +71,7 @@ class JobSpec:
         """The CSV and metadata paths the job writes (reads the controller's model description only)."""
         stem = self.stem
         if stem is None:
-            from cosim.fmu_io import parse_description
+            from cosim.fmi.fmu_io import parse_description
 
             stem = parse_description(self.controller).modelName
         out = Path(self.out)
@@ -114,14 +114,14 @@ class JobResult:
 
 # -- in the worker --------------------------------------------------------------------------
 def execute(**spec) -> Dict[str, Any]:
-    """Run one job (a :meth:`JobSpec.to_dict`) with :func:`cosim.master.run`; runs in a worker.
+    """Run one job (a :meth:`JobSpec.to_dict`) with :func:`cosim.loop.master.run`; runs in a worker.
 
     Returns the run's summary; a failing FMU gives ``{"failed": ...}`` with the
     error and the rows kept. Unusable input raises (the worker reports it).
     """
-    from cosim import master
-    from cosim.plan import make_plan
-    from cosim.scenario import load_map, load_scenario, parse_overrides
+    from cosim.loop import master
+    from cosim.loop.plan import make_plan
+    from cosim.loop.scenario import load_map, load_scenario, parse_overrides
 
     job = JobSpec.from_dict(spec)
     scenario = load_scenario(job.scenario)
@@ -148,12 +148,12 @@ def task_for(spec: JobSpec) -> Task:
         files = {k: str(v) for k, v in spec.files().items()}
     except Exception:  # an unreadable controller: the job reports it
         files = {"csv": None, "meta": None}
-    return Task("cosim.jobs:execute", spec.to_dict(), {"plant": spec.plant, "controller": spec.controller},
+    return Task("cosim.runtime.jobs:execute", spec.to_dict(), {"plant": spec.plant, "controller": spec.controller},
                 csv=files["csv"], meta=files["meta"], step_timeout=float(spec.step_timeout or 0))
 
 
 def result_of(spec: JobSpec, outcome: Outcome, task: Optional[Task] = None) -> JobResult:
-    """The :class:`JobResult` of a job from its worker's :class:`cosim.isolation.Outcome`."""
+    """The :class:`JobResult` of a job from its worker's :class:`cosim.runtime.isolation.Outcome`."""
     task = task or task_for(spec)
     res = JobResult(spec, outcome.status, outcome.exit_code, outcome.error, task.csv, task.meta,
                     outcome.cycles_done or 0, outcome.seconds, outcome.signal, stderr=outcome.stderr,

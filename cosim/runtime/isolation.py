@@ -2,7 +2,7 @@
 
 Every command that steps FMUs (``run``, ``paper``, ``regress``, ``campaign``,
 ``linearize``, ``demo``) hands the stepping to a :class:`Worker`: a child
-process (``python -m cosim.isolation``) that imports our code, loads the FMU
+process (``python -m cosim.runtime.isolation``) that imports our code, loads the FMU
 binaries and runs :class:`Task` s one after another. The parent never loads an
 FMU binary, so whatever an FMU does (segfault, abort, hang, heap corruption)
 ends at most the worker, and the parent reports it:
@@ -20,7 +20,7 @@ ends at most the worker, and the parent reports it:
   (a hung call, or a task without cycles) is killed. Every row written is
   kept and the command exits 130.
 
-The worker publishes where it is in a :class:`cosim.heartbeat.Heartbeat` in
+The worker publishes where it is in a :class:`cosim.fmi.heartbeat.Heartbeat` in
 shared memory (a mapped temporary file): the FMU (by role), the FMI call,
 the cycle in progress and the last cycle written; the parent reads it only
 when it has to (each ``POLL`` interval for the hang check, and after a death).
@@ -30,7 +30,7 @@ the job's metadata JSON (``completed: false``, ``error``, ``signal``,
 ``cycles_done``, ``fault``).
 
 Reuse. A worker keeps what it loaded (the extracted FMUs of
-:func:`cosim.fmu_io.extracted`, imported modules) for the next task, which
+:func:`cosim.fmi.fmu_io.extracted`, imported modules) for the next task, which
 gets fresh FMU instances. A pythonfmu FMU runs inside the worker's Python,
 and two FMUs that bundle a module of one name share the first one imported
 (``sys.modules``). So :meth:`Worker.can_run` refuses a task that needs a
@@ -65,8 +65,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, FrozenSet, Mapping, Optional, Sequence, Tuple
 
-from cosim import heartbeat
-from cosim.fmu_io import FMUError
+from cosim.fmi import heartbeat
+from cosim.fmi.fmu_io import FMUError
 
 #: seconds an FMI call may take before the worker counts as hung (``--step-timeout``); 0 = no limit
 DEFAULT_STEP_TIMEOUT = 60.0
@@ -78,8 +78,8 @@ POLL = 0.25
 EXIT_CODES = {"completed": 0, "failed": 1, "crashed": 1, "timeout": 1, "unusable": 2, "interrupted": 130}
 #: one BLAS/OpenMP thread per worker: deterministic results, no oversubscription of the cores
 CHILD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-#: modules a new worker imports while the parent prepares (the master job's, see cosim.jobs)
-PRELOAD = ("cosim.jobs",)
+#: modules a new worker imports while the parent prepares (the master job's, see cosim.runtime.jobs)
+PRELOAD = ("cosim.runtime.jobs",)
 
 
 @dataclass
@@ -133,7 +133,7 @@ class TaskError(FMUError):
 
 
 def require_completed(outcome):
-    """``outcome`` (an :class:`Outcome` or a :class:`cosim.jobs.JobResult`) if it completed; else the
+    """``outcome`` (an :class:`Outcome` or a :class:`cosim.runtime.jobs.JobResult`) if it completed; else the
     exception the CLI maps to its exit status: ValueError for unusable input (2), KeyboardInterrupt
     (130), :class:`TaskError` (1)."""
     if outcome.status == "completed":
@@ -183,7 +183,7 @@ def fmu_version(path) -> FMUVersion:
         with open(path, "rb") as f:
             for chunk in iter(lambda: f.read(1 << 20), b""):
                 digest.update(chunk)
-        from cosim.fmu_io import parse_description
+        from cosim.fmi.fmu_io import parse_description
 
         md = parse_description(path)
         ident = (md.coSimulation.modelIdentifier if md.coSimulation is not None else md.modelName) or md.modelName
@@ -217,12 +217,12 @@ class Worker:
         # the worker's temporary files (extracted FMUs) live here and go with it, even if it was killed
         self.tmp = tempfile.mkdtemp(prefix="rcci_worker_")
         self._cleanup = weakref.finalize(self, shutil.rmtree, self.tmp, True)
-        package_root = str(Path(__file__).resolve().parents[1])
+        package_root = str(Path(__file__).resolve().parents[2])
         env = dict(os.environ, **CHILD_ENV, TMPDIR=self.tmp)
         env[PARENT_ENV] = str(os.getpid())  # the worker ends when this process dies (_end_with_parent)
         env["PYTHONPATH"] = os.pathsep.join([package_root] + [p for p in [env.get("PYTHONPATH")] if p])
         fd = self._hb_file.fileno()
-        self.proc = subprocess.Popen([sys.executable, "-m", "cosim.isolation", str(fd), *preload],
+        self.proc = subprocess.Popen([sys.executable, "-m", "cosim.runtime.isolation", str(fd), *preload],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._err,
                                      pass_fds=(fd,), start_new_session=True, env=env)
         self.loaded: Dict[str, FMUVersion] = {}  # sha256 -> version
@@ -520,7 +520,7 @@ def _jsonable(v):
 # -- the worker's side ---------------------------------------------------------------------
 def _classify(exc: BaseException) -> Tuple[str, str]:
     """(status, message) of an exception a task raised, as the CLI maps exceptions to exit codes."""
-    from cosim.fmu_io import FMUError
+    from cosim.fmi.fmu_io import FMUError
 
     if isinstance(exc, FMUError):  # a failing FMI call has a status; an unusable file or name has none
         return ("failed" if getattr(exc, "status", None) is not None else "unusable"), str(exc)
@@ -554,8 +554,8 @@ def _end_with_parent(parent: int, interval: float = PARENT_WATCH) -> None:
 
 
 def _worker_main(argv: Sequence[str]) -> None:
-    """``python -m cosim.isolation HEARTBEAT_FD [MODULE ...]``: run tasks read from stdin (one JSON line each)."""
-    from cosim import fmu_io
+    """``python -m cosim.runtime.isolation HEARTBEAT_FD [MODULE ...]``: run tasks read from stdin (one JSON line each)."""
+    from cosim.fmi import fmu_io
 
     _end_with_parent(int(os.environ.get(PARENT_ENV, os.getppid())))
 

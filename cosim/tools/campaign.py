@@ -44,7 +44,7 @@ every job completed, 1 some job failed, 2 unusable input (one line), 130
 interrupted (Ctrl-C), as every command.
 
 Executors (:func:`run_campaign`): the job runner's local pool
-(:func:`cosim.jobs.run_jobs`), or Dask (:func:`_run_dask`: one task per job;
+(:func:`cosim.runtime.jobs.run_jobs`), or Dask (:func:`_run_dask`: one task per job;
 the files travel as scattered bytes and are cached on each worker by SHA-256;
 the task runs the job in the Dask worker's own isolated worker process,
 :func:`_execute_here`). Either way no job runs in the CLI's process.
@@ -63,7 +63,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
-from cosim.build import OUR_CONTROLLERS
+from cosim.tools.build import OUR_CONTROLLERS
 
 FORMAT = "rcci-cosim-campaign/1"
 ROLES = ("plant", "controller")
@@ -72,7 +72,7 @@ _KEYS = {"name", "scenarios", "controllers", "plant", "seeds", "order", "cycles"
 MAIN_METRICS = ("CA50_rms", "IMEP_rms", "CA50_mae", "IMEP_mae", "CA50_max_overshoot_pct",
                 "IMEP_max_overshoot_pct", "saturated_any", "misfires")
 KEY_COLUMNS = ("job", "scenario", "controller", "seed", "point")
-#: the job runner's status of a job that ran to its end (cosim.jobs.JobResult.status)
+#: the job runner's status of a job that ran to its end (cosim.runtime.jobs.JobResult.status)
 DONE = "completed"
 STATUS_COLUMNS = ("status", "exit_code", "cycles_done", "wall_s", "error")
 
@@ -123,7 +123,7 @@ def _param_key(key: str, where: str) -> str:
 
 def load_campaign(path) -> Campaign:
     """Parse and check a campaign file; CampaignError (one line) if it is unusable."""
-    from cosim.scenario import ScenarioError, _load_toml
+    from cosim.loop.scenario import ScenarioError, _load_toml
 
     path = Path(path)
     try:
@@ -258,9 +258,9 @@ def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
     """Every job of the campaign (scenario, controller, seed, grid point in that nesting),
     our FMUs (PSSC, DSMC, PSSC+, RCCIEngine) built into ``fmus_dir`` (default models/fmu/) if
     missing; CampaignError or ScenarioError (one line) for a missing file."""
-    from cosim import build as build_mod
-    from cosim.fmu_io import sha256
-    from cosim.scenario import find_scenario, load_scenario
+    from cosim.tools import build as build_mod
+    from cosim.fmi.fmu_io import sha256
+    from cosim.loop.scenario import find_scenario, load_scenario
 
     base = camp.path.parent
 
@@ -320,8 +320,8 @@ def check(jobs: Sequence[Job]) -> None:
     against its interface contract, and the run plan (parameter names and values of
     ``[set]``, ``[grid]`` and the scenario, map, cycle clock) of every scenario x controller x
     grid point. Model descriptions only, no FMU is loaded here; FMUError/ValueError (exit 2)."""
-    from cosim import plan
-    from cosim.scenario import load_map, load_scenario, parse_overrides
+    from cosim.loop import plan
+    from cosim.loop.scenario import load_map, load_scenario, parse_overrides
 
     seen_pairs, seen_plans = set(), set()
     for j in jobs:
@@ -380,7 +380,7 @@ def read_result(out: Path, job: Job) -> Optional[dict]:
 
 
 def flat_metrics(m: Mapping[str, object]) -> Dict[str, float]:
-    """Every number of :func:`cosim.metrics.compute` as one flat column each
+    """Every number of :func:`cosim.loop.metrics.compute` as one flat column each
     (``CA50_rms``, ``CA50_step2_settling_cycles``, ``IMEP_seg3_ss_error``,
     ``saturated_SOI``, ``status_4``, ``solve_time_p95``, ...)."""
     row: Dict[str, float] = {"cycles": m["cycles"]}
@@ -439,7 +439,7 @@ def job_row(out: Path, job: Job) -> Dict[str, object]:
 
 def job_metrics(out: Path, job: Job):
     """:func:`flat_metrics` of the job's CSV, or the one-line reason it has none."""
-    from cosim import metrics
+    from cosim.loop import metrics
 
     path = job_csv(out, job)
     if path is None:
@@ -548,7 +548,7 @@ def write_summary(out: Path, camp: Campaign, rows: Sequence[Mapping[str, object]
              f"{len(rows)} jobs ({len(camp.scenarios)} scenario(s) x {len(camp.controllers)} controller(s) x "
              f"{len(camp.seeds)} seed(s) x {max(1, math.prod(len(v) for v in camp.grid.values()))} grid point(s)): "
              f"{n_ok} completed, {len(failed)} not. Statistics over the seeds of the completed jobs; "
-             "p5/p50/p95 are percentiles (linear interpolation), std has ddof 1. Metrics: `cosim/metrics.py`; "
+             "p5/p50/p95 are percentiles (linear interpolation), std has ddof 1. Metrics: `cosim/loop/metrics.py`; "
              "every job's values are in `campaign.csv`.", ""]
     if camp.set:
         lines += ["Fixed overrides: " + ", ".join(f"`{k}={v}`" for k, v in camp.set.items()) + ".", ""]
@@ -608,7 +608,7 @@ def _safe(text: str) -> str:
 
 def plot_boxes(out: Path, rows: Sequence[Mapping[str, object]]) -> Optional[Path]:
     """DIR/boxplots.png: one panel per main metric, one box per scenario/point/controller."""
-    from cosim.plotting import plt, save_figure
+    from cosim.tools.plotting import plt, save_figure
 
     g = {k: v for k, v in groups(rows).items() if v}
     if not g:
@@ -632,9 +632,9 @@ def plot_traces(out: Path, jobs: Sequence[Job]) -> List[Path]:
     """One PNG per scenario (x grid point): CA50 and IMEP of every seed, thin; the per-cycle
     median over the seeds bold; the target dashed; one column per controller."""
     import numpy as np
-    from cosim.results import read_results
+    from cosim.loop.results import read_results
 
-    from cosim.plotting import LABELS, _finish, plt
+    from cosim.tools.plotting import LABELS, _finish, plt
 
     by: Dict[Tuple[str, str], Dict[str, List[Path]]] = {}
     for j in jobs:
@@ -755,7 +755,7 @@ def _materialize(sha: str, name: str, data: bytes) -> Path:
 
 def _dask_files(jobs: Sequence[Job]) -> Dict[Path, Tuple[str, str]]:
     """Every file the jobs need on a worker: local path -> (SHA-256, file name)."""
-    from cosim.fmu_io import sha256
+    from cosim.fmi.fmu_io import sha256
 
     files: Dict[Path, Tuple[str, str]] = {}
     for j in jobs:
@@ -768,7 +768,7 @@ def _dask_files(jobs: Sequence[Job]) -> Dict[Path, Tuple[str, str]]:
 def _dask_task(job: Job, files: Mapping[str, Tuple[str, str, bytes]],
                step_timeout: Optional[float] = None) -> Tuple[Dict[str, object], Dict[str, bytes]]:
     """Run one job on a Dask worker: the files it was sent are cached there by SHA-256, the job
-    runs in the worker's isolated child process (:mod:`cosim.jobs`) into a scratch folder, and
+    runs in the worker's isolated child process (:mod:`cosim.runtime.jobs`) into a scratch folder, and
     the record and every file the run wrote come back to the client."""
     import dataclasses
     import tempfile
@@ -791,7 +791,7 @@ def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[in
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
         raise RuntimeError("--dask needs the distributed package: pip install 'rcci-cosim[dask]'") from None
-    from cosim.jobs import default_workers
+    from cosim.runtime.jobs import default_workers
 
     cluster = None
     if address == "local":
@@ -828,8 +828,8 @@ def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[in
 
 
 def job_spec(job: Job, out_dir: Path, step_timeout: Optional[float] = None):
-    """The job as the job runner's :class:`cosim.jobs.JobSpec` (the same run as :meth:`Job.run_args`)."""
-    from cosim.jobs import JobSpec
+    """The job as the job runner's :class:`cosim.runtime.jobs.JobSpec` (the same run as :meth:`Job.run_args`)."""
+    from cosim.runtime.jobs import JobSpec
 
     spec = JobSpec(scenario=str(job.scenario_path), plant=str(job.plant_path), controller=str(job.controller_path),
                    out=str(out_dir), order=job.order, cycles=job.cycles,
@@ -840,7 +840,7 @@ def job_spec(job: Job, out_dir: Path, step_timeout: Optional[float] = None):
 
 
 def record_of(result) -> Dict[str, object]:
-    """A job's ``result.json`` from the runner's :class:`cosim.jobs.JobResult`: status, exit code,
+    """A job's ``result.json`` from the runner's :class:`cosim.runtime.jobs.JobResult`: status, exit code,
     error, signal, result CSV (file name), cycles done, wall time of the job in its worker
     [s], of the co-simulation itself (``cosim_s``: instantiation, initialization, cycles) and
     of its cycle loop alone (``loop_s``)."""
@@ -852,8 +852,8 @@ def record_of(result) -> Dict[str, object]:
 
 def _run_local(todo: Sequence[Job], out: Path, workers: Optional[int], on_result: OnResult,
                step_timeout: Optional[float] = None) -> None:
-    """The local pool of the job runner (:func:`cosim.jobs.run_jobs`), ``workers`` isolated processes."""
-    from cosim.jobs import default_workers, run_jobs
+    """The local pool of the job runner (:func:`cosim.runtime.jobs.run_jobs`), ``workers`` isolated processes."""
+    from cosim.runtime.jobs import default_workers, run_jobs
 
     specs = [job_spec(j, job_dir(out, j), step_timeout) for j in todo]
     by_out = {s.out: j for s, j in zip(specs, todo)}
@@ -866,13 +866,13 @@ _ISOLATED = threading.local()
 
 
 def _execute_here(job: Job, out_dir: Path, step_timeout: Optional[float] = None) -> Dict[str, object]:
-    """Run one job in this process's isolated worker (:class:`cosim.isolation.Worker`), reused for
+    """Run one job in this process's isolated worker (:class:`cosim.runtime.isolation.Worker`), reused for
     the next job while it is alive and holds no other version of the job's FMUs (the runner's
-    rule, :meth:`~cosim.isolation.Worker.can_run`); a fresh one otherwise. One per thread, so a
+    rule, :meth:`~cosim.runtime.isolation.Worker.can_run`); a fresh one otherwise. One per thread, so a
     Dask worker with several threads runs one job per thread. A crashing or hanging
     FMU ends only that worker and comes back as the job's record."""
-    from cosim.isolation import Worker
-    from cosim.jobs import result_of, task_for
+    from cosim.runtime.isolation import Worker
+    from cosim.runtime.jobs import result_of, task_for
 
     spec = job_spec(job, out_dir, step_timeout)
     task = task_for(spec)
@@ -911,7 +911,7 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
     todo = [j for j in jobs if not is_done(out, j)]
     for j in todo:
         write_job_file(out, j)
-    from cosim.jobs import default_workers
+    from cosim.runtime.jobs import default_workers
 
     n = workers or default_workers()
     where = f"Dask {dask}" + (f" ({n} worker processes)" if dask == "local" else "") if dask else \
@@ -951,6 +951,6 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
         print(f"interrupted: the {ran} finished job(s) are kept; rerun the same command to run the rest",
               file=stream)
     print(f"table:   {table}\nsummary: {md}", file=stream)
-    from cosim.isolation import EXIT_CODES
+    from cosim.runtime.isolation import EXIT_CODES
 
     return EXIT_CODES["interrupted"] if interrupted else 0 if failed == 0 else 1

@@ -28,7 +28,7 @@ Scenario file
 
 Connection map
 --------------
-Maps the interface contract's names (:mod:`cosim.contract`) to a
+Maps the interface contract's names (:mod:`cosim.loop.contract`) to a
 third-party FMU's variable names, with an optional linear conversion::
 
     [plant]
@@ -42,7 +42,7 @@ third-party FMU's variable names, with an optional linear conversion::
 For every entry, ``contract value = scale * FMU value + offset`` (outputs
 are converted this way; inputs and parameters the other way round). Names
 not in the map are the contract's names. A plain rename converts units by
-meaning (:mod:`cosim.units`: ``deg`` for ``CAD`` as is, ``bar`` for ``kPa``
+meaning (:mod:`cosim.fmi.units`: ``deg`` for ``CAD`` as is, ``bar`` for ``kPa``
 x100); a ``scale`` or ``offset`` written in the map overrides that, unchecked.
 """
 from __future__ import annotations
@@ -60,7 +60,7 @@ else:  # pragma: no cover - Python 3.10
 
 SCENARIO_DIR = Path("models") / "scenarios"
 #: the checkout's scenarios, used when the working folder has none
-_REPO_SCENARIOS = Path(__file__).resolve().parents[1] / "models" / "scenarios"
+_REPO_SCENARIOS = Path(__file__).resolve().parents[2] / "models" / "scenarios"
 
 
 def _scenario_dir() -> Path:

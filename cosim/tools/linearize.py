@@ -22,8 +22,8 @@ enough cycles for a fit and a meaningful error; the seed is an integer >= 0.
 :func:`write_model` refuses a model with a non-finite number (strict JSON).
 
 Any engine, through FMI only: the plant is read through a connection map
-(``links``, contract name -> :class:`cosim.scenario.Link`) with the run
-plan's unit conversion (:class:`cosim.plan.SidePlan`), so the model is in
+(``links``, contract name -> :class:`cosim.loop.scenario.Link`) with the run
+plan's unit conversion (:class:`cosim.loop.plan.SidePlan`), so the model is in
 contract units (CAD, kPa, mg) whatever the FMU's names and units. The
 operating point is the FMU's start values of SOI and FQ (converted) or the
 one given. The model records the plant FMU's path, GUID, SHA-256, FMI
@@ -55,8 +55,8 @@ from typing import Dict, Optional
 
 import numpy as np
 
-from cosim import heartbeat
-from cosim.fmu_io import sha256
+from cosim.fmi import heartbeat
+from cosim.fmi.fmu_io import sha256
 from fmu_controller.steady_map import MAP_KEY
 
 STATES = ("CA50", "T_soc", "P_soc", "IMEP")
@@ -86,15 +86,15 @@ def excitation(n: int, u0: np.ndarray, amplitude: np.ndarray, seed: int) -> np.n
 
 
 def plant_side(plant_path, links=None):
-    """The plant as the master sees it (names and unit conversions resolved once: :class:`cosim.plan.SidePlan`)."""
-    from cosim.plan import SidePlan
+    """The plant as the master sees it (names and unit conversions resolved once: :class:`cosim.loop.plan.SidePlan`)."""
+    from cosim.loop.plan import SidePlan
 
     side = SidePlan("plant", plant_path, links)
     side.require(INPUTS, "input")
     side.require(OUTPUTS, "output")
     for port, message in side.unit_errors.items():
         if port in (*INPUTS, *STATES):
-            from cosim.fmu_io import FMUError
+            from cosim.fmi.fmu_io import FMUError
 
             raise FMUError(message)
     return side
@@ -111,8 +111,8 @@ def collect(side, u: np.ndarray, u0: np.ndarray, settle_cycles: int,
 
     Returns (``names`` settled at u0, ``names`` per cycle), the rows aligned with ``u``.
     """
-    from cosim.master import _Side
-    from cosim.plan import plant_engine_speed
+    from cosim.loop.master import _Side
+    from cosim.loop.plan import plant_engine_speed
 
     fmu_params = side.parameters(dict(parameters or {}))
     period = 120.0 / plant_engine_speed(side, fmu_params, None)
@@ -180,7 +180,7 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
 
     ``links``: the plant's connection map (contract name -> Link), or ``map_file``
     a connection map file whose ``[plant]`` table is used (from the CLI, which runs
-    this in an isolated worker, :func:`cosim.isolation.call`). The
+    this in an isolated worker, :func:`cosim.runtime.isolation.call`). The
     physical 4-state model if the plant has T_soc and P_soc outputs, else
     the black-box ARX model (:func:`identify_arx`). ValueError, before the FMU
     is loaded, for fewer than :data:`MIN_CYCLES` cycles, a seed that is not an
@@ -189,7 +189,7 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
     """
     _check_settings(cycles, seed, settle_cycles, holdout, amplitude_SOI, amplitude_FQ)
     if map_file is not None:
-        from cosim.scenario import load_map
+        from cosim.loop.scenario import load_map
 
         links = load_map(map_file).get("plant", {})
     side = plant_side(plant_path, links)

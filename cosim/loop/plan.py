@@ -5,13 +5,13 @@ instance) and resolves everything a run needs from the scenario, the
 connection map and the ``--set`` overrides:
 
 * the step order and its loop delay;
-* the cycle clock ``h = 120 / N_e`` s (:func:`cosim.scenario.engine_speed` of
+* the cycle clock ``h = 120 / N_e`` s (:func:`cosim.loop.scenario.engine_speed` of
   the plant's ``N_e`` as the run sets it, else its start value, else the
   scenario's ``[operating] N_e``, else 1000 rpm; all through the map);
 * the typed parameters of each FMU, by FMU variable name, in the order
   operating (where the plant has them) < seed < scenario section < ``--set``;
   the controller's ``N_e`` and ``delay_cycles`` completed where neither the
-  scenario nor an override sets them (:func:`cosim.scenario.controller_values`);
+  scenario nor an override sets them (:func:`cosim.loop.scenario.controller_values`);
 * the per-cycle target table and the CSV columns;
 * the reference preview: the controller's inputs ``CA50_ref_preview[j]``,
   ``IMEP_ref_preview[j]`` it has (j = 1 .. P, optional in the contract), filled
@@ -19,7 +19,7 @@ connection map and the ``--set`` overrides:
   held past the end), and its ``preview`` parameter set to its horizon ``N``
   (at most P) unless the scenario or an override sets it.
 
-The master (:func:`cosim.master.execute`) only executes a plan; the interface
+The master (:func:`cosim.loop.master.execute`) only executes a plan; the interface
 check before a run (:func:`require_interfaces`) and the SSP export use the same
 plan, so all of them agree on names, units, parameters and the cycle clock.
 """
@@ -29,9 +29,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence
 
-from cosim.fmu_io import FMUError, binary_info, convert_value, parse_description, read_description, sha256
-from cosim.units import describe as describe_conversions
-from cosim.scenario import ConnectionMap, Link, Scenario, controller_values, engine_speed, merge
+from cosim.fmi.fmu_io import FMUError, binary_info, convert_value, parse_description, read_description, sha256
+from cosim.fmi.units import describe as describe_conversions
+from cosim.loop.scenario import ConnectionMap, Link, Scenario, controller_values, engine_speed, merge
 
 ORDERS = ("gauss-seidel", "jacobi")
 #: loop delay in cycles from a measurement to the first command that uses it being applied
@@ -63,14 +63,14 @@ class SidePlan:
         if missing:
             raise FMUError(f"{role} FMU {self.path}: the connection map names variable(s) {', '.join(missing)} "
                            f"it does not have; its variables: {', '.join(sorted(self.variables))}")
-        #: contract port -> :class:`cosim.units.Conversion` (the one unit check, cosim.contract.port_conversion)
+        #: contract port -> :class:`cosim.fmi.units.Conversion` (the one unit check, cosim.loop.contract.port_conversion)
         self.conversions, self.unit_errors = {}, {}
         self._effective: Dict[str, Link] = {}
         self._resolve_units()
 
     def _resolve_units(self) -> None:
-        from cosim import contract
-        from cosim.units import UnitError
+        from cosim.loop import contract
+        from cosim.fmi.units import UnitError
 
         for port in contract.CONTRACTS[self.role]:
             link = self.links.get(port.name)
@@ -205,7 +205,7 @@ class RunPlan:
 
     @property
     def columns(self) -> List[str]:
-        """CSV columns after ``time``: one row per cycle (see :mod:`cosim.master`)."""
+        """CSV columns after ``time``: one row per cycle (see :mod:`cosim.loop.master`)."""
         return (["cycle", "CA50_ref", "IMEP_ref"] + self.admissible + ["CA50", "IMEP", "SOI", "FQ"] + self.estimates
                 + self.plant_optional + (["status"] if self.has_status else [])
                 + (["misfire"] if self.has_misfire else []))
@@ -317,7 +317,7 @@ def _plant_parameters(plant: SidePlan, scenario: Scenario, overrides, strict: bo
 
 
 def plant_engine_speed(plant: SidePlan, params: Mapping[str, object], scenario: Scenario) -> float:
-    """N_e [rpm] of the cycle clock (:func:`cosim.scenario.engine_speed`), through the plant's map link."""
+    """N_e [rpm] of the cycle clock (:func:`cosim.loop.scenario.engine_speed`), through the plant's map link."""
     given = params.get(plant.link("N_e").name)
     start = plant.start("N_e") if plant.has("N_e") else None
     return engine_speed(plant.contract_value("N_e", given), plant.contract_value("N_e", start), scenario)
@@ -325,9 +325,9 @@ def plant_engine_speed(plant: SidePlan, params: Mapping[str, object], scenario: 
 
 def require_interfaces(plant_path, controller_paths: Sequence, scenario: Scenario, cmap: Optional[ConnectionMap] = None,
                        overrides=None) -> None:
-    """Refuse (:class:`cosim.contract.InterfaceError`, exit 2) a plant or controller that does not fulfil its
+    """Refuse (:class:`cosim.loop.contract.InterfaceError`, exit 2) a plant or controller that does not fulfil its
     contract, with the engine cycle the master will step (:func:`cycle_seconds`)."""
-    from cosim import contract
+    from cosim.loop import contract
 
     cmap = cmap or {}
     h = cycle_seconds(plant_path, scenario, overrides, cmap.get("plant"))

@@ -162,7 +162,7 @@ def build_for_model(model_path, out_dir: Optional[Path] = None,
 
     import numpy as np
 
-    from cosim.fmu_io import sha256
+    from cosim.fmi.fmu_io import sha256
     from fmu_controller.controller import ControllerSettings, CycleController
     from fmu_controller.linear_model import LinearModel
 
@@ -198,7 +198,7 @@ def fmpy_problems(path) -> List[str]:
 
 
 # -- variant builds (other parameter defaults) ------------------------------------
-_VARIANT_MARK = "# -- rcci-cosim variant build (cosim/build.py build_variant)"
+_VARIANT_MARK = "# -- rcci-cosim variant build (cosim/tools/build.py build_variant)"
 
 
 def build_variant(name: str, out_dir, start_values: Mapping[str, object]) -> Path:

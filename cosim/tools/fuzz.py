@@ -38,7 +38,7 @@ Sequence ``i`` of a run with seed ``S`` is generated from ``random.Random(
     deserialization of bytes that are no state (illegal). Only when the FMU
     declares ``canGetAndSetFMUstate`` (``canSerializeFMUstate``).
 
-The sequences run in a child process (``python -m cosim.fuzz --worker``), a
+The sequences run in a child process (``python -m cosim.tools.fuzz --worker``), a
 batch per child: one child runs sequences until one crashes it or hangs, and
 a new child takes the next sequence. The child reports every call over a pipe
 before and after making it, so the parent knows which call crashed or hung.
@@ -551,7 +551,7 @@ class Worker:
         self.emit = emit
 
     def run(self, calls: Sequence[list]) -> None:
-        from cosim.fmu_io import FMUInstance
+        from cosim.fmi.fmu_io import FMUInstance
 
         emit = self.emit
         emit({"i": -1, "call": ["instantiate"]})
@@ -685,7 +685,7 @@ def worker_main(fmu: str, fd: int) -> None:
     """Child process: read sequences (JSON lines) from stdin, report over ``fd``, until EOF."""
     import faulthandler
 
-    from cosim.fmu_io import exit_process
+    from cosim.fmi.fmu_io import exit_process
 
     faulthandler.enable()
     out = os.fdopen(fd, "w", buffering=1)
@@ -751,7 +751,7 @@ class _Child:
     def __init__(self, fmu: Path, log_path: Path):
         r, w = os.pipe()
         self.log = open(log_path, "ab")
-        self.proc = subprocess.Popen([sys.executable, "-m", "cosim.fuzz", "--worker", str(fmu), "--fd", str(w)],
+        self.proc = subprocess.Popen([sys.executable, "-m", "cosim.tools.fuzz", "--worker", str(fmu), "--fd", str(w)],
                                      stdin=subprocess.PIPE, stdout=self.log, stderr=self.log, pass_fds=(w,))
         os.close(w)
         self.fd = r
@@ -844,7 +844,7 @@ def read_fmi2(path):
     ``rcci-cosim run`` accepts) are refused here rather than fuzzed with the
     wrong rules.
     """
-    from cosim.fmu_io import FMUError, fmi_major, read_description
+    from cosim.fmi.fmu_io import FMUError, fmi_major, read_description
 
     md = read_description(path)
     if fmi_major(md) != "2":
@@ -1079,8 +1079,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 
 def command(args) -> int:
     """``rcci-cosim fuzz``: exit 0 no finding, 1 a crash, hang or non-finite output, 2 unusable input."""
-    from cosim.fmu_io import FMUError
-    from cosim.scenario import ScenarioError, load_map
+    from cosim.fmi.fmu_io import FMUError
+    from cosim.loop.scenario import ScenarioError, load_map
 
     try:
         read_fmi2(args.fmu)
@@ -1136,7 +1136,7 @@ def _progress_bar(label: str, stream=None):
 
 
 if __name__ == "__main__":
-    _ap = argparse.ArgumentParser(description="cosim.fuzz worker (internal; use rcci-cosim fuzz)")
+    _ap = argparse.ArgumentParser(description="cosim.tools.fuzz worker (internal; use rcci-cosim fuzz)")
     _ap.add_argument("--worker", required=True)
     _ap.add_argument("--fd", type=int, required=True)
     _a = _ap.parse_args()

@@ -9,7 +9,7 @@ definition, or a definition without ``BaseUnit``, as pythonfmu writes) from
 the conversion ``contract = scale * fmu + offset`` then follows from both
 factors and offsets (:func:`conversion`).
 
-:func:`link_conversion` is THE unit check: :func:`cosim.contract.interface_problems`
+:func:`link_conversion` is THE unit check: :func:`cosim.loop.contract.interface_problems`
 reports its error and the master's run plan applies the conversion it returns.
 An explicit ``scale``/``offset`` in the connection map overrides it (no unit
 check: the map's author knows), a variable without a unit is accepted as is,

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 import numpy as np
-from cosim.results import read_results
+from cosim.loop.results import read_results
 
 OUTPUTS = ("CA50", "IMEP")
 SETTLE_ABS = {"CA50": 0.25, "IMEP": 5.0}  # CAD, kPa

@@ -8,7 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-from cosim.results import read_results  # noqa: E402
+from cosim.loop.results import read_results  # noqa: E402
 
 #: column -> axis label with unit
 LABELS: Dict[str, str] = {

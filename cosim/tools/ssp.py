@@ -135,13 +135,13 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
            overrides: Optional[Mapping[str, Mapping[str, object]]] = None, target_cycle: int = 1,
            t0: float = 0.0) -> Export:
     """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``."""
-    from cosim.fmu_io import FMUError, fmi_major
-    from cosim.plan import make_plan
+    from cosim.fmi.fmu_io import FMUError, fmi_major
+    from cosim.loop.plan import make_plan
 
     plant, controller, out = Path(plant), Path(controller), Path(out)
     if target_cycle < 1:
         raise ValueError(f"--target-cycle {target_cycle}: must be >= 1")
-    # fmpy.ssp and cosim.ssp.simulate step Jacobi: two cycles of loop delay
+    # fmpy.ssp and cosim.tools.ssp.simulate step Jacobi: two cycles of loop delay
     plan = make_plan(plant, controller, scenario, order="jacobi", overrides=overrides, cycles=cycles, t0=t0)
     mds = {"plant": plan.plant.description, "controller": plan.controller.description}
     for role, md in mds.items():
@@ -339,7 +339,7 @@ def simulate(path, cycles: Optional[int] = None):
     from fmpy.ssp.simulation import add_path, do_step, get_value, instantiate_fmu
     from fmpy.ssp.ssd import ParameterSet, find_components, find_connectors, get_connections, read_ssd
 
-    from cosim import fmu_io
+    from cosim.fmi import fmu_io
 
     exp = experiment(path)
     t0, h = exp["startTime"], exp["stepSize"]
@@ -410,7 +410,7 @@ def simulate_fmpy(path, cycles: Optional[int] = None):
     from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import read_ssd
 
-    from cosim import fmu_io
+    from cosim.fmi import fmu_io
 
     exp = experiment(path)
     n = int(cycles if cycles is not None else exp["cycles"])

@@ -25,14 +25,14 @@ our FMU of the baseline's name, built if missing) and compares every signal
 per signal (:data:`DEFAULT_TOLERANCES`; the manifest's tolerances override
 them, ``--tolerance SIGNAL=ABS,REL`` overrides both). Before any run the
 candidates are checked against the interface contracts
-(:func:`cosim.contract.interface_problems`, through the map).
+(:func:`cosim.loop.contract.interface_problems`, through the map).
 
-Each run is a job of :func:`cosim.jobs.run_jobs` (the runner ``campaign``
+Each run is a job of :func:`cosim.runtime.jobs.run_jobs` (the runner ``campaign``
 uses too: a regression is a campaign compared against a baseline), in an
 isolated worker process: a candidate that crashes or hangs is a failing run,
 not the end of the regression. pythonfmu FMUs of one model share their Python
 modules inside a process (``sys.modules``), so a worker is reused only for the
-same FMU versions (:mod:`cosim.isolation`).
+same FMU versions (:mod:`cosim.runtime.isolation`).
 
 Exit codes: 0 every signal of every run inside its band; 1 a signal outside
 its band, a missing signal or cycle, or a failing candidate run; 2 unusable
@@ -54,8 +54,8 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from cosim.isolation import DEFAULT_STEP_TIMEOUT
-from cosim.jobs import JobResult, JobSpec, run_jobs
+from cosim.runtime.isolation import DEFAULT_STEP_TIMEOUT
+from cosim.runtime.jobs import JobResult, JobSpec, run_jobs
 
 FORMAT = "rcci-cosim-regress/1"
 MANIFEST = "manifest.json"
@@ -113,7 +113,7 @@ def tolerance_for(name: str, tolerances: Mapping[str, Tuple[float, float]]) -> T
 
 # -- the runs ------------------------------------------------------------------------------
 def _run_all(specs: List[JobSpec], workers: int) -> List[JobResult]:
-    """Run the jobs on the shared runner (:func:`cosim.jobs.run_jobs`), each into an emptied folder."""
+    """Run the jobs on the shared runner (:func:`cosim.runtime.jobs.run_jobs`), each into an emptied folder."""
     for spec in specs:
         if Path(spec.out).exists():
             shutil.rmtree(spec.out)
@@ -122,8 +122,8 @@ def _run_all(specs: List[JobSpec], workers: int) -> List[JobResult]:
 
 def controller_labels(values: Sequence[str]) -> Dict[str, str]:
     """--record --controller values -> label (our name, else the FMU's modelName); RegressError on a duplicate."""
-    from cosim.build import OUR_CONTROLLERS
-    from cosim.fmu_io import read_description
+    from cosim.tools.build import OUR_CONTROLLERS
+    from cosim.fmi.fmu_io import read_description
 
     labels: Dict[str, List[str]] = {}
     for value in values:
@@ -139,7 +139,7 @@ def controller_labels(values: Sequence[str]) -> Dict[str, str]:
 
 # -- record -----------------------------------------------------------------------------
 def _fmu_info(path: Path) -> dict:
-    from cosim.fmu_io import read_description, sha256
+    from cosim.fmi.fmu_io import read_description, sha256
 
     md = read_description(path)
     return {"path": str(path), "sha256": sha256(path), "modelName": md.modelName, "guid": md.guid,
@@ -151,8 +151,8 @@ def record(out_dir, plant: Path, controllers: Mapping[str, Path], scenarios: Seq
            tolerances: Optional[Mapping[str, Tuple[float, float]]] = None, jobs: int = 1,
            step_timeout: float = DEFAULT_STEP_TIMEOUT, echo=print) -> dict:
     """Record the baseline (see the module doc); returns the manifest. Raises RegressError on a failed run."""
-    from cosim.master import package_versions
-    from cosim.scenario import find_scenario, load_scenario
+    from cosim.loop.master import package_versions
+    from cosim.loop.scenario import find_scenario, load_scenario
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -244,7 +244,7 @@ def _column(data, name) -> np.ndarray:
 def compare_csv(ref_csv, cand_csv, tolerances: Mapping[str, Tuple[float, float]] = {},  # noqa: B006
                 ignore: Sequence[str] = ()) -> Tuple[List[SignalResult], List[str]]:
     """Per-signal comparison of two result CSVs (see the module doc); also whole-run problems."""
-    from cosim.results import read_results
+    from cosim.loop.results import read_results
 
     ref = read_results(ref_csv)
     cand = read_results(cand_csv) if cand_csv is not None and Path(cand_csv).is_file() else None
@@ -307,14 +307,14 @@ def format_table(c: RunComparison) -> str:
 
 
 def _plot_signal(c: RunComparison, s: SignalResult, png: Path) -> Optional[Path]:
-    from cosim.results import read_results
+    from cosim.loop.results import read_results
 
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cosim.plotting import LABELS
+    from cosim.tools.plotting import LABELS
 
     ref = read_results(c.ref_csv)
     cand = read_results(c.cand_csv) if c.cand_csv is not None and c.cand_csv.is_file() else None
@@ -360,7 +360,7 @@ class Report:
 
 
 def _resolve_ours(name: str, fmus=None) -> Path:
-    from cosim import build as build_mod
+    from cosim.tools import build as build_mod
 
     if name not in build_mod.SPECS:
         raise RegressError(f"the baseline's FMU {name!r} is not one of ours ({', '.join(build_mod.SPECS)}): "
@@ -392,9 +392,9 @@ def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path
             report_dir=None, compare_to: Optional[str] = None, jobs: int = 1, fmus=None,
             step_timeout: float = DEFAULT_STEP_TIMEOUT, echo=print) -> Report:
     """Rerun the baseline's runs with the exchanged FMU(s) and compare (see the module doc)."""
-    from cosim.fmu_io import read_description, sha256
-    from cosim.plan import require_interfaces
-    from cosim.scenario import load_map, load_scenario
+    from cosim.fmi.fmu_io import read_description, sha256
+    from cosim.loop.plan import require_interfaces
+    from cosim.loop.scenario import load_map, load_scenario
 
     baseline = Path(baseline)
     manifest = load_manifest(baseline)

@@ -3,7 +3,7 @@
 A third-party FMU (FMI 2.0 or 3.0 co-simulation) fulfils a contract if it
 has these variables (under these names or through a connection map) with this
 causality, variability, type family and a unit of the same meaning
-(:mod:`cosim.units`: ``deg`` for ``CAD``, ``bar`` for ``kPa`` x100, ...). :func:`interface_problems` is the one check: ``rcci-cosim validate``
+(:mod:`cosim.fmi.units`: ``deg`` for ``CAD``, ``bar`` for ``kPa`` x100, ...). :func:`interface_problems` is the one check: ``rcci-cosim validate``
 reports its list, ``run``, ``regress`` and ``export-ssp`` refuse an FMU it
 finds a mismatch in (:func:`require_interface`).
 """
@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Dict, List, Mapping, Optional, Tuple
 
-from cosim.units import Conversion, UnitError, link_conversion
+from cosim.fmi.units import Conversion, UnitError, link_conversion
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,7 @@ CONTROLLER = _ports("input", (
     ("process_std_CA50", "Real", "CAD"), ("process_std_IMEP", "Real", "kPa"), ("meas_std_CA50", "Real", "CAD"),
     ("meas_std_IMEP", "Real", "kPa"), ("dist_std_CA50", "Real", "CAD"), ("dist_std_IMEP", "Real", "kPa"),
     ("move_weight_SOI", "Real"), ("move_weight_FQ", "Real"),
-)) + _ports("input", tuple(  # optional reference preview (cosim.plan.PREVIEW_BASES), j = 1 .. 10
+)) + _ports("input", tuple(  # optional reference preview (cosim.loop.plan.PREVIEW_BASES), j = 1 .. 10
     (f"{base}[{j}]", "Real", unit) for base, unit in (("CA50_ref_preview", "CAD"), ("IMEP_ref_preview", "kPa"))
     for j in range(1, 11))) + _ports("parameter", (("steady_map", "Boolean"),))
 
@@ -61,7 +61,7 @@ CONTRACTS: Dict[str, Tuple[Port, ...]] = {"plant": PLANT, "controller": CONTROLL
 
 def guess_contract(model_description, cmap: Optional[Mapping[str, Mapping[str, object]]] = None) -> str:
     """'plant' or 'controller', whichever the FMU's inputs resemble more (through the map ``cmap``,
-    role -> contract name -> link with ``name``, as :func:`cosim.scenario.load_map` returns)."""
+    role -> contract name -> link with ``name``, as :func:`cosim.loop.scenario.load_map` returns)."""
     names = {v.name for v in model_description.modelVariables if v.causality == "input"}
     cmap = cmap or {}
 
@@ -97,7 +97,7 @@ def interface_problems(fmu, contract: str, links: Optional[Dict[str, object]] = 
     """Every mismatch of a candidate FMU (path or model description) with ``contract``.
 
     Checks, through the connection map ``links`` (contract name -> object with
-    ``name``, ``scale``, ``offset``, as :class:`cosim.scenario.Link`): FMI
+    ``name``, ``scale``, ``offset``, as :class:`cosim.loop.scenario.Link`): FMI
     version 2.0 or 3.0, co-simulation support, the step-size capability
     (variable communication step size, or a default-experiment step equal to
     one engine cycle ``h`` [s]), and per port its presence (required ports:
@@ -108,9 +108,9 @@ def interface_problems(fmu, contract: str, links: Optional[Dict[str, object]] = 
     one is a problem that says what to write into the map). A variable
     without a unit is accepted (unspecified); a port mapped with an explicit
     scale or offset is not unit-checked (the map converts). An unreadable
-    file raises :class:`cosim.fmu_io.FMUError` (one line).
+    file raises :class:`cosim.fmi.fmu_io.FMUError` (one line).
     """
-    from cosim.fmu_io import fmi_major, parse_description, type_family
+    from cosim.fmi.fmu_io import fmi_major, parse_description, type_family
 
     md = fmu if hasattr(fmu, "modelVariables") else parse_description(fmu)
     links = links or {}
@@ -177,13 +177,13 @@ def explicit_conversion(link) -> Optional[Tuple[float, float]]:
 
 
 def port_conversion(md, variable, port: Port, link=None) -> Conversion:
-    """The conversion ``contract = scale * FMU + offset`` of one port (:func:`cosim.units.link_conversion`:
-    the map's explicit scale/offset, else by unit meaning); :class:`cosim.units.UnitError` if incompatible."""
+    """The conversion ``contract = scale * FMU + offset`` of one port (:func:`cosim.fmi.units.link_conversion`:
+    the map's explicit scale/offset, else by unit meaning); :class:`cosim.fmi.units.UnitError` if incompatible."""
     return link_conversion(md, variable, port.unit, port.name, explicit_conversion(link))
 
 
 def conversions(md, contract: str, links: Optional[Mapping[str, object]] = None) -> Dict[str, Conversion]:
-    """Contract name -> :class:`cosim.units.Conversion` for every Real port of ``contract`` the FMU has
+    """Contract name -> :class:`cosim.fmi.units.Conversion` for every Real port of ``contract`` the FMU has
     (through ``links``): what the master applies. UnitError for an incompatible unit."""
     variables = {v.name: v for v in md.modelVariables}
     out: Dict[str, Conversion] = {}
@@ -197,8 +197,8 @@ def conversions(md, contract: str, links: Optional[Mapping[str, object]] = None)
 
 def require_interface(path, role: str, links=None, h: Optional[float] = None) -> None:
     """Raise :class:`InterfaceError` listing the mismatches if ``path`` does not fulfil the ``role`` contract,
-    :class:`cosim.fmu_io.FMUError` (one line) if this machine cannot run it (:func:`cosim.fmu_io.binary_info`)."""
-    from cosim.fmu_io import binary_info, read_description
+    :class:`cosim.fmi.fmu_io.FMUError` (one line) if this machine cannot run it (:func:`cosim.fmi.fmu_io.binary_info`)."""
+    from cosim.fmi.fmu_io import binary_info, read_description
 
     problems = interface_problems(path, role, links, h)
     if not problems:

@@ -1,12 +1,12 @@
 """Where a process that steps FMUs is: which FMU, which FMI call, which cycle.
 
 A process publishes this in a :class:`Heartbeat`, a small C struct. In a
-supervised worker (:mod:`cosim.isolation`) the struct lives in memory shared
+supervised worker (:mod:`cosim.runtime.isolation`) the struct lives in memory shared
 with the supervising parent, which reads it when the worker dies or stops
 answering: no per-call message crosses a pipe. Elsewhere it is a private struct
 and costs the same few stores.
 
-Writers (:class:`cosim.fmu_io.FMUInstance`, around every FMI call, and the
+Writers (:class:`cosim.fmi.fmu_io.FMUInstance`, around every FMI call, and the
 master, per cycle): before a call ``where = code(role, call)`` and
 ``seq += 1`` (odd: inside the call); after it ``seq += 1`` (even). ``cycle``
 is the master step in progress (0: initialization), ``done`` the last cycle

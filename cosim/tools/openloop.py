@@ -8,10 +8,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping, Optional, Sequence, Tuple
 
-from cosim import heartbeat
-from cosim.fmu_io import FMUInstance
-from cosim.results import ResultWriter
-from cosim.scenario import engine_speed
+from cosim.fmi import heartbeat
+from cosim.fmi.fmu_io import FMUInstance
+from cosim.loop.results import ResultWriter
+from cosim.loop.scenario import engine_speed
 
 PLANT_OUTPUTS = ("CA50", "IMEP", "T_soc", "P_soc", "SOC", "misfire", "cycle")
 
@@ -25,7 +25,7 @@ def start_value(fmu: FMUInstance, name: str) -> float:
 
 def cycle_period(fmu: FMUInstance, parameters: Mapping[str, object]) -> float:
     """Engine-cycle length [s] = 120 / N_e: the N_e given, else the FMU's start value
-    (the master's rule, :func:`cosim.scenario.engine_speed`; ValueError unless N_e > 0)."""
+    (the master's rule, :func:`cosim.loop.scenario.engine_speed`; ValueError unless N_e > 0)."""
     start = fmu.variables["N_e"].start if "N_e" in fmu.variables else None
     return 120.0 / engine_speed(parameters.get("N_e"), start)
 

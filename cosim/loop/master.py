@@ -1,14 +1,14 @@
 """Co-simulation master: one engine (plant) FMU in closed loop with one controller FMU.
 
-:func:`execute` runs a :class:`cosim.plan.RunPlan`, which :func:`cosim.plan.make_plan`
+:func:`execute` runs a :class:`cosim.loop.plan.RunPlan`, which :func:`cosim.loop.plan.make_plan`
 resolved once from the scenario, the map and the overrides; :func:`run` does both.
 The stages of a run (:class:`_Run`): open the FMUs, initialize them, write the
 metadata, step the cycles, complete the metadata.
 
-The master knows FMI only (through :class:`cosim.fmu_io.FMUInstance`); any
+The master knows FMI only (through :class:`cosim.fmi.fmu_io.FMUInstance`); any
 plant and controller that fulfil the interface contracts of
-:mod:`cosim.contract`, possibly through a connection map
-(:func:`cosim.scenario.load_map`), can be combined.
+:mod:`cosim.loop.contract`, possibly through a connection map
+(:func:`cosim.loop.scenario.load_map`), can be combined.
 
 Time
 ----
@@ -40,7 +40,7 @@ outputs (so both start at one operating point).
 Results (one row per cycle ``k``, time ``t_k``)
 ----------------------------------------------
 ``<out>/<controller model>.csv`` (FMI cross-check CSV, streamed and flushed
-row by row by :class:`cosim.results.ResultWriter`, readable by
+row by row by :class:`cosim.loop.results.ResultWriter`, readable by
 ``fmpy.util.read_csv``): ``cycle``, the targets ``CA50_ref``, ``IMEP_ref`` of
 cycle k, the controller's outputs that decided cycle k (admissible reference
 ``CA50_adm``, ``IMEP_adm``; estimates ``T_soc_est``, ``P_soc_est``;
@@ -63,7 +63,7 @@ An FMU returning discard, error or fatal (a pythonfmu FMU whose Python raises
 returns fatal) stops the run with :class:`CosimError`, whose message names the
 FMU, the FMI call, the cycle and the FMU's last log lines; the rows computed
 so far stay in the CSV. Map or parameter names an FMU lacks raise
-:class:`cosim.fmu_io.FMUError` before the run, listing the FMU's variables.
+:class:`cosim.fmi.fmu_io.FMUError` before the run, listing the FMU's variables.
 """
 from __future__ import annotations
 
@@ -77,11 +77,11 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence
 
-from cosim import heartbeat
-from cosim.fmu_io import FMUError, FMUInstance, sha256
-from cosim.plan import DELAY, ORDERS, PLANT_INPUTS, CTRL_INPUTS, RunPlan, SidePlan, make_plan
-from cosim.results import ResultWriter, _literal
-from cosim.scenario import ConnectionMap, Scenario, merge
+from cosim.fmi import heartbeat
+from cosim.fmi.fmu_io import FMUError, FMUInstance, sha256
+from cosim.loop.plan import DELAY, ORDERS, PLANT_INPUTS, CTRL_INPUTS, RunPlan, SidePlan, make_plan
+from cosim.loop.results import ResultWriter, _literal
+from cosim.loop.scenario import ConnectionMap, Scenario, merge
 
 __all__ = ["run", "execute", "CosimError", "RunResult", "DELAY", "ORDERS", "package_versions"]
 
@@ -215,7 +215,7 @@ def run(plant_path, controller_path, scenario: Scenario, out_dir, *, order: Opti
         cmap: Optional[ConnectionMap] = None, overrides: Optional[Mapping[str, Mapping[str, object]]] = None,
         cycles: Optional[int] = None, t0: float = 0.0, stem: Optional[str] = None,
         progress: Optional[bool] = None, preview: Optional[int] = None) -> RunResult:
-    """Co-simulate ``scenario``: :func:`cosim.plan.make_plan`, then :func:`execute`."""
+    """Co-simulate ``scenario``: :func:`cosim.loop.plan.make_plan`, then :func:`execute`."""
     plan = make_plan(plant_path, controller_path, scenario, order=order, cmap=cmap, overrides=overrides,
                      cycles=cycles, t0=t0, preview=preview)
     return execute(plan, out_dir, stem=stem, progress=progress)
@@ -288,7 +288,7 @@ class _Run:
 
         The coupled signals (CA50, IMEP from the plant; SOI, FQ from the
         controller) must be finite: a NaN or inf stops the run as a failing FMU.
-        The heartbeat (:mod:`cosim.heartbeat`) gets the cycle in progress and the
+        The heartbeat (:mod:`cosim.fmi.heartbeat`) gets the cycle in progress and the
         last cycle written (two stores per cycle); its ``stop`` flag, read once per
         cycle, ends the run between two cycles with KeyboardInterrupt."""
         plan, plant, ctrl, result = self.plan, self.plant, self.ctrl, self.result
@@ -393,7 +393,7 @@ def execute(plan: RunPlan, out_dir, *, stem: Optional[str] = None, progress: Opt
         r.write_metadata(c, y)
         try:
             r.step(c, y, progress)
-        except FMUError as exc:  # carries the failing FMU's own log lines (cosim.fmu_io)
+        except FMUError as exc:  # carries the failing FMU's own log lines (cosim.fmi.fmu_io)
             r.result.error = _message(exc, r.side, r.result.cycles_done + 1)
             fail_status = getattr(exc, "status", None) or 3
         finally:
