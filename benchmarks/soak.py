@@ -1,36 +1,39 @@
-"""Soak test: memory of a long closed-loop run, engine FMU + PSSC through the master.
+"""Soak test: memory of long closed-loop runs, engine FMU + PSSC.
 
-    nice -n 15 python benchmarks/soak.py [--cycles 1000000] [--controller PSSC|DSMC] [--fmus DIR]
-                                         [--out DIR] [--trace]
+    nice -n 15 python benchmarks/soak.py [--cycles 20000 200000] [--controller PSSC|DSMC] [--fmus DIR]
+    nice -n 15 python benchmarks/soak.py --probe [--cycles 1000000] [--trace]
+    python benchmarks/soak.py --smoke
 
-Runs ``cosim.loop.master.run`` on scenario fig2 (targets held after its last
-segment), default settings, and prints the resident set size (RSS, from
-``/proc/self/statm``) at 10 %, 50 % and 100 % of the cycle loop, the growth
-per cycle between 10 % and 100 %, then the maximum RSS of the process after
-``cosim.loop.metrics.compute`` has read the result CSV back (what ``rcci-cosim run``
-does after the loop). Target: RSS growth between 10 % and 100 % < 5 %.
+Default: ``rcci-cosim run fig2 --cycles N`` (targets held after the last segment) for each N, each in a
+fresh process tree, and the maximum resident set size (RSS) of the largest process of that tree
+(``ru_maxrss`` of the waited-for children of a small wrapper process): what a user's run takes,
+worker and parent together, metrics and printout included. Target: the longest run's peak at most 5 %
+above the shortest's.
 
-``--trace`` also runs tracemalloc (Python allocations) and prints the largest
-differences between the 10 % and 100 % snapshots: growth in Python objects
-shows there, growth in native code (fmpy, pythonfmu's C++) only in the RSS.
-tracemalloc makes the loop several times slower; use fewer cycles with it.
+``--probe``: one in-process ``cosim.loop.master.run`` of the last N, printing the RSS (``/proc/self/statm``)
+at 10 %, 50 % and 100 % of the cycle loop and the growth per cycle between 10 % and 100 %. The RSS probe
+replaces the master's progress bar (``cosim.loop.master.Progress``), which ``run`` calls once per
+completed cycle; nothing else of the run changes. ``--trace`` also runs tracemalloc (Python allocations)
+and prints the largest differences between the 10 % and 100 % snapshots: growth in Python objects shows
+there, growth in native code (fmpy, pythonfmu's C++) only in the RSS. tracemalloc makes the loop several
+times slower; use fewer cycles with it.
 
-The RSS probe replaces the master's progress bar (``cosim.loop.master.Progress``),
-which ``run`` calls once per completed cycle; nothing else of the run changes.
-On demand only, not in CI (1,000,000 cycles took 14 minutes here, at 1,210 cycles/s).
+``--smoke``: both modes (without tracemalloc) on a few dozen cycles (the test suite runs it so that this script keeps working).
+On demand only, not in CI.
 """
 from __future__ import annotations
 
 import argparse
 import os
 import resource
+import subprocess
 import sys
 import tempfile
 import time
 import tracemalloc
 from pathlib import Path
 
-from cosim.loop import master, metrics
+from cosim.loop import master
 from cosim.tools.build import DEFAULT_OUT, build
 from cosim.fmi.fmu_io import exit_process
 from cosim.loop.scenario import load_scenario
@@ -47,6 +50,39 @@ def rss() -> int:
 def max_rss() -> int:
     """Maximum resident set size of this process so far [bytes] (Linux: ru_maxrss in KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+WRAPPER = """import resource, subprocess, sys
+done = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL)
+print(done.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024)
+"""
+
+
+def tree_peak(args: list) -> int:
+    """Maximum RSS [bytes] of the largest process of the tree of the command ``args`` (run to its end)."""
+    out = subprocess.run([sys.executable, "-c", WRAPPER, *args], capture_output=True, text=True, check=True)
+    code, peak = out.stdout.split()
+    if code != "0":
+        raise RuntimeError(f"{' '.join(args)} ended with exit {code}: {out.stderr.strip()}")
+    return int(peak)
+
+
+def compare(cycles, controller: str, fmus: Path) -> bool:
+    """Peak RSS of ``rcci-cosim run`` per cycle count; True if the longest stays within 5 % of the shortest."""
+    peaks = {}
+    with tempfile.TemporaryDirectory(prefix="rcci_soak_") as tmp:
+        for n in cycles:
+            t = time.perf_counter()
+            peaks[n] = tree_peak([sys.executable, "-m", "cosim", "run", "fig2", "--cycles", str(n), "--plant",
+                                  str(fmus / "RCCIEngine.fmu"), "--controller", str(fmus / f"{controller}.fmu"),
+                                  "--out", str(Path(tmp) / str(n))])
+            print(f"  rcci-cosim run fig2 --cycles {n:>9,}: peak RSS {peaks[n] / 1e6:7.1f} MB "
+                  f"(largest process of the tree; {time.perf_counter() - t:,.0f} s)")
+    first, last = min(cycles), max(cycles)
+    growth = peaks[last] / peaks[first] - 1
+    ok = growth <= 0.05
+    print(f"  growth {first:,} -> {last:,} cycles: {100 * growth:+.1f} %   target <= 5 %: {'meets' if ok else 'MISSES'}")
+    return ok
 
 
 class Probe:
@@ -71,37 +107,21 @@ class Probe:
         pass
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--cycles", type=int, default=1_000_000)
-    ap.add_argument("--controller", default="PSSC", choices=["PSSC", "DSMC"])
-    ap.add_argument("--fmus", help=f"folder with RCCIEngine.fmu and the controller FMU (default {DEFAULT_OUT}, "
-                                   "built if missing)")
-    ap.add_argument("--out", help="result folder (default: a temporary folder, removed at the end)")
-    ap.add_argument("--trace", action="store_true", help="tracemalloc: top Python allocation growth 10 %% -> 100 %%")
-    args = ap.parse_args(argv)
-    if args.cycles < 10:
-        ap.error("--cycles must be >= 10")
-    fmus = Path(args.fmus) if args.fmus else DEFAULT_OUT
-    missing = [n for n in ("RCCIEngine", args.controller) if not (fmus / f"{n}.fmu").is_file()]
-    if missing:
-        build(missing, fmus)
+def probe(n: int, controller: str, fmus: Path, trace: bool, out=None) -> None:
+    """RSS during one in-process run of ``n`` cycles (and tracemalloc's growth with ``trace``)."""
     with tempfile.TemporaryDirectory(prefix="rcci_soak_") as tmp:
-        out = Path(args.out) if args.out else Path(tmp)
-        Probe.trace = args.trace
-        if args.trace:
+        Probe.trace = trace
+        if trace:
             tracemalloc.start(8)
-        master.Progress = Probe
-        rss_start = rss()
-        result = master.run(fmus / "RCCIEngine.fmu", fmus / f"{args.controller}.fmu", load_scenario("fig2"), out,
-                            cycles=args.cycles, progress=False)
+        progress, master.Progress = master.Progress, Probe
+        try:
+            rss_start = rss()
+            result = master.run(fmus / "RCCIEngine.fmu", fmus / f"{controller}.fmu", load_scenario("fig2"),
+                                Path(out) if out else Path(tmp), cycles=n, progress=False)
+        finally:
+            master.Progress = progress
         loop_max = max_rss()
-        t_metrics = time.perf_counter()
-        metrics.compute(result.csv)
-        t_metrics = time.perf_counter() - t_metrics
-        csv_bytes = result.csv.stat().st_size
-    n = args.cycles
-    print(f"soak: RCCIEngine + {args.controller}, fig2, {n:,} cycles, {n / result.loop_seconds:,.0f} cycles/s, "
+    print(f"soak: RCCIEngine + {controller}, fig2, {n:,} cycles, {n / result.loop_seconds:,.0f} cycles/s, "
           f"loop {result.loop_seconds:,.0f} s")
     print(f"  RSS before instantiation        {rss_start / 1e6:9.1f} MB")
     (k1, (r1, _)), *_, (kn, (rn, _)) = sorted(Probe.marks.items())
@@ -110,15 +130,42 @@ def main(argv=None) -> int:
     growth = (rn - r1) / (kn - k1)
     print(f"  growth 10 % -> 100 %            {(rn - r1) / 1e6:9.2f} MB = {100 * (rn - r1) / r1:.2f} % "
           f"= {growth:.3f} bytes/cycle   target < 5 %: {'meets' if rn - r1 < 0.05 * r1 else 'MISSES'}")
-    print(f"  max RSS after the loop          {loop_max / 1e6:9.1f} MB")
-    print(f"  max RSS after metrics.compute   {max_rss() / 1e6:9.1f} MB   (reads the {csv_bytes / 1e6:,.0f} MB CSV "
-          f"back in {t_metrics:.1f} s; {(max_rss() - loop_max) / n:,.0f} bytes/cycle above the loop)")
-    if args.trace:
+    print(f"  max RSS of the process          {loop_max / 1e6:9.1f} MB (metrics computed while streaming)")
+    if trace:
         first, last = Probe.snapshots[k1], Probe.snapshots[kn]
+        tracemalloc.stop()
         print("  tracemalloc, largest growth 10 % -> 100 % (Python allocations):")
         for stat in last.compare_to(first, "lineno")[:8]:
             print(f"    {stat}")
-    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cycles", type=int, nargs="+", default=[20_000, 200_000],
+                    help="cycle counts compared (--probe: the last one)")
+    ap.add_argument("--controller", default="PSSC", choices=["PSSC", "DSMC"])
+    ap.add_argument("--fmus", help=f"folder with RCCIEngine.fmu and the controller FMU (default {DEFAULT_OUT}, "
+                                   "built if missing)")
+    ap.add_argument("--probe", action="store_true", help="RSS during one in-process run instead")
+    ap.add_argument("--out", help="--probe: result folder (default: a temporary folder, removed at the end)")
+    ap.add_argument("--trace", action="store_true", help="--probe with tracemalloc: top Python allocation growth")
+    ap.add_argument("--smoke", action="store_true", help="both modes on a few dozen cycles (a check that this script works, no figures)")
+    args = ap.parse_args(argv)
+    if min(args.cycles) < 10:
+        ap.error("--cycles must be >= 10")
+    fmus = Path(args.fmus) if args.fmus else DEFAULT_OUT
+    missing = [n for n in ("RCCIEngine", args.controller) if not (fmus / f"{n}.fmu").is_file()]
+    if missing:
+        build(missing, fmus)
+    if args.smoke:
+        compare([20, 40], args.controller, fmus)
+        probe(30, args.controller, fmus, trace=False)
+        return 0
+    if args.probe:
+        probe(args.cycles[-1], args.controller, fmus, args.trace, args.out)
+        return 0
+    print(f"soak: RCCIEngine + {args.controller}, fig2, peak memory per run length")
+    return 0 if compare(args.cycles, args.controller, fmus) else 1
 
 
 if __name__ == "__main__":

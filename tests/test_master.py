@@ -133,6 +133,17 @@ def test_same_seed_byte_identical_csv(built, tmp_path):
     assert read_csv(str(a.timing))["solve_time"].size == 30
 
 
+def test_run_metrics_computed_while_streaming_equal_those_of_its_files(built, tmp_path):
+    """The master's metrics (rows fed as they are written) are the metrics of the CSV and timing CSV
+    it wrote."""
+    from cosim.loop import metrics
+
+    r = master.run(built("RCCIEngine"), built("PSSC"), load_scenario("fig2"), tmp_path, cycles=150)
+    assert r.metrics is not None and r.metrics["cycles"] == 150 and "solve_time" in r.metrics
+    assert r.metrics == metrics.compute(r.csv)
+    assert r.metrics["controller"] == "PSSC" and r.metrics["scenario"] == "fig2"
+
+
 def test_run_cli_default_writes_csv_and_plot(built, tmp_path, capsys):
     code = main(["run", "fig2", "--plant", str(built("RCCIEngine")), "--controller", str(built("PSSC")),
                  "--cycles", "20", "--out", str(tmp_path), "--plot", "--set", "controller.N=4"])

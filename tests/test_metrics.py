@@ -107,9 +107,102 @@ def test_a_step_that_never_settles_and_a_step_down(tmp_path):
     assert step["band"] == pytest.approx(5.0)
 
 
-def test_segments_of_a_target():
-    assert metrics.segments(np.array([1.0, 1.0, 2.0, 2.0, 2.0, 1.0])) == [(0, 2), (2, 5), (5, 6)]
-    assert metrics.segments(np.array([3.0])) == [(0, 1)]
+def _batch_output_metrics(data, name):
+    """The output metrics of the module docstring, computed on whole columns (the streaming's oracle)."""
+    y, r = data[name], data[f"{name}_ref"]
+    e, adm = y - r, data.get(f"{name}_adm")
+    out = {"mae": np.mean(np.abs(e)), "rms": np.sqrt(np.mean(e ** 2)), "max_abs": np.max(np.abs(e))}
+    if adm is not None:
+        out.update(mae_adm=np.mean(np.abs(y - adm)), rms_adm=np.sqrt(np.mean((y - adm) ** 2)))
+    change = np.flatnonzero(np.diff(r) != 0) + 1
+    steps, segs = [], []
+    for i, (s, t) in enumerate(zip(np.r_[0, change], np.r_[change, len(r)])):
+        n_tail = max(1, min(10, (t - s) // 3))
+        seg = {"cycle": s + 1, "end_cycle": t, "target": r[s], "ss_error": np.mean(e[t - n_tail:t]),
+               "mae": np.mean(np.abs(e[s:t]))}
+        if adm is not None:
+            seg.update(adm_end=adm[t - 1], ss_error_adm=np.mean(y[t - n_tail:t] - adm[t - n_tail:t]))
+        segs.append(seg)
+        before = r[s - 1] if i > 0 else y[0]
+        if i > 0 or abs(r[s] - before) > metrics.SETTLE_ABS[name]:
+            delta = r[s] - before
+            band = max(0.05 * abs(delta), metrics.SETTLE_ABS[name])
+            inside = np.abs(y[s:t] - r[s]) <= band
+            outside = np.flatnonzero(~inside)
+            steps.append({"cycle": s + 1, "from": before, "to": r[s],
+                          "overshoot_pct": max(0.0, np.max((y[s:t] - r[s]) * np.sign(delta))) / abs(delta) * 100,
+                          "settling_cycles": (int(outside[-1] + 1) if outside.size else 0) if inside[-1] else None,
+                          "band": band})
+    out.update(steps=steps, segments=segs, max_overshoot_pct=max((st["overshoot_pct"] for st in steps), default=0.0))
+    return out
+
+
+def _assert_close(got, want, where="metrics"):
+    """Equal structure (keys, lengths, None), numbers within 1e-12."""
+    if isinstance(want, dict):
+        assert list(got) == list(want), where
+        for k in want:
+            _assert_close(got[k], want[k], f"{where}.{k}")
+    elif isinstance(want, list):
+        assert len(got) == len(want), where
+        for i, (g, w) in enumerate(zip(got, want)):
+            _assert_close(g, w, f"{where}[{i}]")
+    elif want is None:
+        assert got is None, where
+    else:
+        assert got == pytest.approx(float(want), rel=1e-12, abs=1e-12), where
+
+
+def _noisy_run(path, n, seed=3):
+    """A result CSV of n cycles: targets that change every 1 to 60 cycles, noisy outputs that
+    overshoot and settle, an admissible reference, saturation, status codes, misfires, solve times."""
+    rng = np.random.default_rng(seed)
+    seg_len = rng.integers(1, 60, n)
+    ca_ref = np.repeat(rng.choice([5.0, 7.0, 9.0], n), seg_len)[:n]
+    im_ref = np.repeat(rng.uniform(450, 700, n).round(), seg_len[::-1])[:n]
+    cols = {"CA50_ref": ca_ref, "IMEP_ref": im_ref, "CA50_adm": np.clip(ca_ref, 5.5, 8.5),
+            "IMEP_adm": np.minimum(im_ref, 650.0), "CA50": ca_ref + rng.normal(0, 0.4, n),
+            "IMEP": im_ref + rng.normal(0, 8.0, n), "SOI": rng.choice([20.0, 35.0, 60.0], n),
+            "FQ": rng.choice([15.0, 18.0, 24.0], n), "status": rng.choice([0, 0, 0, 4, 8], n),
+            "misfire": rng.random(n) < 0.01}
+    write_columns(path, **cols)
+    (path.parent / "t.csv").write_text("cycle,solve_time\n" + "".join(
+        f"{k + 1},{float(t)!r}\n" for k, t in enumerate(rng.lognormal(np.log(2e-4), 0.3, n))))
+    path.with_suffix(".json").write_text(json.dumps({"bounds": {"SOI_min": 20.0, "SOI_max": 60.0, "FQ_min": 15.0,
+                                                                "FQ_max": 24.0}, "files": {"timing": "t.csv"}}))
+    return path
+
+
+@pytest.mark.parametrize("chunk_rows", [1, 7, 4096])
+def test_streamed_metrics_equal_the_batch_metrics_of_the_whole_columns(tmp_path, monkeypatch, chunk_rows):
+    """Chunks of any size (the segments, tails and steps cross chunk borders) give the metrics of the
+    whole columns: counts and step/segment structure exactly, sums to 1e-12, solve-time quantiles to
+    the histogram's 0.1 %."""
+    csv = _noisy_run(tmp_path / "r.csv", 3000)
+    monkeypatch.setattr(metrics, "CHUNK_ROWS", chunk_rows)
+    m = metrics.compute(csv)
+    raw = np.loadtxt(csv, delimiter=",", skiprows=1)
+    data = dict(zip(csv.read_text().splitlines()[0].split(","), raw.T))
+    for name in metrics.OUTPUTS:
+        _assert_close(m["outputs"][name], _batch_output_metrics(data, name))
+    assert len(m["outputs"]["CA50"]["steps"]) > 50 and m["cycles"] == 3000
+    soi, fq = data["SOI"], data["FQ"]
+    at_soi, at_fq = (soi == 20.0) | (soi == 60.0), (fq == 15.0) | (fq == 24.0)
+    assert m["saturated_cycles"] == {"SOI": int(at_soi.sum()), "FQ": int(at_fq.sum()), "any": int((at_soi | at_fq).sum())}
+    codes, counts = np.unique(data["status"].astype(int), return_counts=True)
+    assert m["status_counts"] == {str(c): int(n) for c, n in zip(codes, counts)}
+    assert m["misfires"] == int(data["misfire"].sum())
+    st = np.loadtxt(tmp_path / "t.csv", delimiter=",", skiprows=1)[:, 1]
+    assert (m["solve_time"]["mean"], m["solve_time"]["max"]) == pytest.approx((st.mean(), st.max()), rel=1e-12)
+    assert m["solve_time"]["median"] == pytest.approx(np.median(st), rel=1e-3)
+    assert m["solve_time"]["p95"] == pytest.approx(np.percentile(st, 95), rel=1e-3)
+
+
+def test_a_csv_without_rows_has_no_metrics(tmp_path):
+    csv = tmp_path / "empty.csv"
+    csv.write_text("time,cycle,CA50_ref,IMEP_ref,CA50,IMEP,SOI,FQ\n")
+    with pytest.raises(ValueError, match="no cycles"):
+        metrics.compute(csv)
 
 
 def test_format_table_exact_text():

@@ -120,7 +120,7 @@ def _run(args) -> int:
     r = result.run
     print(f"{scenario.name}: {r['cycles_done']} cycles of {r['plant']} + {r['controller']} "
           f"({r['order']}, loop delay {plan.DELAY[r['order']]} cycle(s)) in {r['seconds']:.1f} s")
-    print(metrics.format_table(metrics.compute(result.csv)))
+    print(metrics.format_table(r["metrics"]))
     print(f"results:  {result.csv}\nmetadata: {result.meta}")
     if args.plot:
         png = plot_runs([result.csv], Path(result.csv).with_suffix(".png"), labels=[r["controller"]],

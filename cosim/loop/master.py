@@ -56,6 +56,9 @@ and how the binary runs here (``fmus.<role>.binary``, e.g. compiled from
 sources), step order and delay, parameters, scenario keys not applied, seed,
 bounds, package versions and whether the run completed (it is written before the first step and updated at
 the end, also after a failure).
+:attr:`RunResult.metrics` holds the :mod:`cosim.loop.metrics` of the rows, computed
+while they are written (:class:`cosim.loop.metrics.MetricsStream`), so that nothing
+is read back and the memory of a run does not grow with its length.
 
 Errors
 ------
@@ -79,6 +82,7 @@ from typing import Dict, List, Mapping, Optional, Sequence
 
 from cosim.fmi import heartbeat
 from cosim.fmi.fmu_io import FMUError, FMUInstance, sha256
+from cosim.loop.metrics import MetricsStream
 from cosim.loop.plan import DELAY, ORDERS, PLANT_INPUTS, CTRL_INPUTS, RunPlan, SidePlan, make_plan
 from cosim.loop.results import ResultWriter, _literal
 from cosim.loop.scenario import ConnectionMap, Scenario, merge
@@ -113,6 +117,7 @@ class RunResult:
     order: str = "gauss-seidel"
     seconds: float = 0.0  # whole run, including instantiation and initialization
     loop_seconds: float = 0.0  # the cycle loop only
+    metrics: Optional[dict] = None  # cosim.loop.metrics of the rows written, computed while they stream
 
     @property
     def ok(self) -> bool:
@@ -238,6 +243,7 @@ class _Run:
         self.ctrl: Optional[_Side] = None
         self.side: Optional[_Side] = None  # the FMU being called (for error messages)
         self.meta: dict = {}
+        self.stream: Optional[MetricsStream] = None
 
     def open(self) -> None:
         heartbeat.current.cycle = 0  # initialization
@@ -306,6 +312,7 @@ class _Run:
         jacobi = plan.order == "jacobi"
         rows = _Rows(result.csv, plan.columns)
         timing = _Rows(result.timing, ["cycle", "solve_time"]) if plan.has_solve_time else None
+        self.stream = stream = MetricsStream(plan.columns, result.bounds)
         isfinite, beat = math.isfinite, heartbeat.current
         beat.cycle = 1
         loop_start = time.perf_counter()
@@ -349,6 +356,7 @@ class _Run:
                 if has_misfire:
                     row.append(bool(y[-1]))
                 rows.write_seq(tk, row)
+                stream.row(row)
                 result.cycles_done = beat.done = k
                 beat.cycle = k + 1  # the controller's next read is the command of cycle k + 1
                 self.side = ctrl
@@ -357,6 +365,7 @@ class _Run:
                     _require_finite(c, plan.controller_outputs[:2])
                 if timing is not None:  # the controller step at the end of cycle k
                     timing.write_seq(tk, (k, c[i_solve]))
+                    stream.solve_time(c[i_solve])
                 bar.update(k)
         finally:
             result.loop_seconds = time.perf_counter() - loop_start
@@ -369,6 +378,8 @@ class _Run:
         """Complete the metadata (also after a failure)."""
         result = self.result
         result.seconds = time.perf_counter() - self.started
+        if result.cycles_done and self.stream is not None:
+            result.metrics = self.stream.result(result.csv, self.meta)
         self.meta.update(cycles_done=result.cycles_done, completed=result.ok, error=result.error,
                          seconds=round(result.seconds, 3))
         _write_meta(result.meta, self.meta)

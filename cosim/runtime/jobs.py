@@ -139,7 +139,8 @@ def execute(**spec) -> Dict[str, Any]:
                 "csv": str(r.csv) if r else None, "meta": str(r.meta) if r else None}
     return {"csv": str(r.csv), "meta": str(r.meta), "timing": str(r.timing) if r.timing else None,
             "cycles": r.cycles, "cycles_done": r.cycles_done, "scenario": r.scenario, "plant": r.plant,
-            "controller": r.controller, "order": r.order, "seconds": r.seconds, "loop_seconds": r.loop_seconds}
+            "controller": r.controller, "order": r.order, "seconds": r.seconds, "loop_seconds": r.loop_seconds,
+            "metrics": r.metrics}
 
 
 # -- in the parent ----------------------------------------------------------------------------
