@@ -19,7 +19,10 @@ Status contract (what pythonfmu lets a Python FMU return)
 * No Python exception ever leaves our FMUs (nor do pythonfmu's own typed
   getters/setters, which raise on a value reference of the wrong type: a host
   error like that is logged and every later ``fmi2DoStep`` returns
-  ``fmi2Discard``). pythonfmu 0.7 releases the slave's
+  ``fmi2Discard``, also when it came before or during initialization: FMI 2.0
+  makes such a call an error (fmi2SetReal on an Integer parameter sets nothing,
+  so the instance must not run as if it had; the value is not converted by
+  meaning, which would hide the host's bug). pythonfmu 0.7 releases the slave's
   Python objects once in its exception handler and again in ``freeInstance``,
   which corrupts the host's heap: the host crashes later (seen at interpreter
   exit). So invalid parameters are logged as an error at
@@ -213,13 +216,13 @@ class CycleSlave(Fmi2Slave):
         if self._fmi_state != INITIALIZATION:
             return self._illegal("fmi2ExitInitializationMode")
         self._fmi_state, self._time = STEP_COMPLETE, self.start_time
-        self._failure = None
         try:
             self.initialize_model()
         except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
             kind = "invalid parameter" if isinstance(exc, ValueError) else f"initialization failed ({type(exc).__name__})"
-            self._failure = f"{self.modelName}: {kind}: {exc}"
-            self.log_error(f"{self._failure}; every fmi2DoStep will return fmi2Discard")
+            failure = f"{self.modelName}: {kind}: {exc}"
+            self.log_error(f"{failure}; every fmi2DoStep will return fmi2Discard")
+            self._failure = self._failure or failure  # a host error before it stays the reason
 
     def terminate(self):
         if self._fmi_state != STEP_COMPLETE:

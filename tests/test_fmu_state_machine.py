@@ -80,6 +80,25 @@ def test_illegal_sets_and_mode_changes_are_logged_and_ignored(built):
         assert f.get(["cycle"])["cycle"] == 3
 
 
+@pytest.mark.parametrize("name, integer_parameter", [("RCCIEngine", "seed"), ("PSSC", "delay_cycles"),
+                                                     ("DSMC", "delay_cycles")])
+def test_a_wrong_typed_set_before_initialization_keeps_every_step_discarded(built, name, integer_parameter):
+    """fmi2SetReal on an Integer parameter in initialization mode (what CoFmuPy 1.0.0 does) sets nothing:
+    the logged promise holds, initialization does not clear it and every fmi2DoStep is discarded."""
+    with FMUInstance(built(name)) as f:
+        f._call("fmi2SetupExperiment", f._slave.setupExperiment, startTime=0.0)
+        f._call("fmi2EnterInitializationMode", f._slave.enterInitializationMode)
+        vr = f.variables[integer_parameter].valueReference
+        f._slave.setReal([vr], [2.0])
+        f._call("fmi2ExitInitializationMode", f._slave.exitInitializationMode)
+        (error,) = _errors(f)
+        assert "fmi2SetReal" in error and "every fmi2DoStep will return fmi2Discard" in error
+        for _ in range(2):
+            with pytest.raises(FMUError, match="DISCARD") as info:
+                f.do_step(0.0, 0.12)
+            assert "fmi2SetReal" in str(info.value)
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_a_restored_state_carries_its_time_and_mode(built, name):
     with FMUInstance(built(name)) as f:
