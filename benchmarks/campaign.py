@@ -1,6 +1,7 @@
 """Campaign throughput: jobs/s with 1 and 2 local workers and with ``--dask local`` (2 workers).
 
     python benchmarks/campaign.py [--seeds 10] [--cycles 100] [--fmus DIR]
+    python benchmarks/campaign.py --smoke     # two jobs per local executor, 10 cycles (a check, no figures)
 
 The same jobs (fig5a, fig5b x PSSC, DSMC x SEEDS seeds, CYCLES cycles each) run
 in one invocation, each executor into a fresh folder, so nothing is skipped.
@@ -36,10 +37,11 @@ from pathlib import Path
 from cosim.tools import campaign
 
 
-def _campaign_file(folder: Path, seeds: int, cycles: int) -> Path:
+def _campaign_file(folder: Path, seeds: int, cycles: int, scenarios=("fig5a", "fig5b"),
+                   controllers=("PSSC", "DSMC")) -> Path:
     p = folder / "bench.toml"
-    p.write_text(f'name = "bench"\nscenarios = ["fig5a", "fig5b"]\ncontrollers = ["PSSC", "DSMC"]\n'
-                 f'seeds = {{ from = 1, count = {seeds} }}\ncycles = {cycles}\n')
+    p.write_text(f'name = "bench"\nscenarios = {list(scenarios)!r}\ncontrollers = {list(controllers)!r}\n'
+                 f'seeds = {{ from = 1, count = {seeds} }}\ncycles = {cycles}\n'.replace("'", '"'))
     return p
 
 
@@ -61,15 +63,22 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--cycles", type=int, default=100)
     ap.add_argument("--fmus", type=Path, help="folder of our FMUs (default models/fmu/, built if missing)")
+    ap.add_argument("--smoke", action="store_true", help="fig5a x DSMC x 2 seeds, 10 cycles, local executors, one fresh process: "
+                                                         "a check that this script works, no figures")
     args = ap.parse_args(argv)
+    grid = (("fig5a",), ("DSMC",)) if args.smoke else (("fig5a", "fig5b"), ("PSSC", "DSMC"))
+    if args.smoke:
+        args.seeds, args.cycles = 2, 10  # the first job of a worker is compared with a later one
     with tempfile.TemporaryDirectory(prefix="rcci-bench-campaign-") as tmp:
         tmp = Path(tmp)
-        path = _campaign_file(tmp, args.seeds, args.cycles)
+        path = _campaign_file(tmp, args.seeds, args.cycles, *grid)
         jobs = campaign.expand(campaign.load_campaign(path), args.fmus)
-        print(f"{len(jobs)} jobs (fig5a, fig5b x PSSC, DSMC x {args.seeds} seeds), {args.cycles} cycles each")
+        print(f"{len(jobs)} jobs ({', '.join(grid[0])} x {', '.join(grid[1])} x {args.seeds} seeds), "
+              f"{args.cycles} cycles each")
         rows = []
-        for label, kw in (("local, 1 worker", {"workers": 1}), ("local, 2 workers", {"workers": 2}),
-                          ("dask local, 2 workers", {"workers": 2, "dask": "local"})):
+        executors = (("local, 1 worker", {"workers": 1}), ("local, 2 workers", {"workers": 2}),
+                     ("dask local, 2 workers", {"workers": 2, "dask": "local"}))
+        for label, kw in executors[:2] if args.smoke else executors:  # smoke: no Dask cluster start (10 s)
             out = tmp / label.replace(" ", "_").replace(",", "")
             with open(out.with_suffix(".log"), "w") as log:
                 t = time.perf_counter()
@@ -86,7 +95,7 @@ def main(argv=None) -> int:
                 first = (job[0], cos[0], statistics.mean(job[i] for i in same), statistics.mean(cos[i] for i in same))
         # one job as a fresh process, as `rcci-cosim run` would be
         fresh = []
-        for j in jobs[:3]:
+        for j in jobs[:1 if args.smoke else 3]:
             out = tmp / "fresh" / j.id
             t = time.perf_counter()
             subprocess.run([sys.executable, "-m", "cosim"] + j.run_args(out), check=True, capture_output=True)
@@ -98,9 +107,10 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|")
     for label, wall, rate, cos, job in rows:
         print(f"| {label} | {wall:.1f} | {rate:.2f} | {rate / base:.2f}x | {cos:.3f} | {job:.3f} | {job - cos:.3f} |")
-    local2, dask2 = rows[1][2], rows[2][2]
-    print(f"\nDask overhead over the local pool (2 workers): {1 / dask2 - 1 / local2:+.3f} s per job "
-          f"({(local2 / dask2 - 1) * 100:+.0f} % wall time), including the cluster's start.")
+    if len(rows) > 2:
+        local2, dask2 = rows[1][2], rows[2][2]
+        print(f"\nDask overhead over the local pool (2 workers): {1 / dask2 - 1 / local2:+.3f} s per job "
+              f"({(local2 / dask2 - 1) * 100:+.0f} % wall time), including the cluster's start.")
     print(f"First job of a new worker (1-worker run): {first[0]:.2f} s in the worker, of which {first[1]:.2f} s "
           f"co-simulation; the later jobs of that scenario and controller {first[2]:.3f} s and {first[3]:.3f} s (means): "
           f"the worker's start, imports and the first FMU load cost {first[0] - first[2]:.2f} s once per worker.")

@@ -1,6 +1,7 @@
 """Cost of one PSSC cycle: Python object, FMU, bare DAQP, cvxpy; on the identified model.
 
     python benchmarks/controller.py [--cycles 3000] [--repeats 5] [--preview 5] [--fmu models/fmu/PSSC.fmu]
+    python benchmarks/controller.py --smoke     # every path on a few cycles (a check, no figures)
 
 Everything is measured in this one run, on this machine, with the default controller settings
 (PSSC of Eq. 20, N = 5, QP objective, persistent daqp.Model) and ``preview`` = --preview (default 5,
@@ -149,7 +150,12 @@ def main(argv=None) -> int:
                          "objective change for 1e-4 in U)")
     ap.add_argument("--obj-tol", type=float, default=1e-7, help="max relative objective gap accepted")
     ap.add_argument("--ref-cycles", type=int, default=600, help="cycles of the slow reference rows")
+    ap.add_argument("--smoke", action="store_true", help="120 cycles, 1 repeat, 60 reference and cvxpy cycles, "
+                                                         "the DSMC and PSSC+ reference rows only: a check that this "
+                                                         "script works, no figures")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.cycles, args.repeats, args.ref_cycles, args.cvxpy_cycles = 120, 1, 60, 60
     warnings.simplefilter("ignore")
     import daqp
 
@@ -291,11 +297,12 @@ def main(argv=None) -> int:
     # references: SOCP, qpsolvers backends, DSMC (replayed measurements; their own closed-loop estimates)
     import qpsolvers
     ref = meas[:args.ref_cycles]
-    for label, s in [("PSSC SOCP/clarabel step (exact ||Xi||_2)", dict(objective="socp", solver="clarabel"))] + \
-            [(f"PSSC QP/{b} step (qpsolvers)", dict(solver=b)) for b in ("proxqp", "osqp", "clarabel")
-             if b in qpsolvers.available_solvers] + [("DSMC step (filter + Eq. 7)", dict(law="dsmc")),
-             ("PSSC+ step (PSSC_PLUS preset)",
-              {k: v for k, v in PSSC_PLUS.items() if k != "preview"})]:
+    refs = [("PSSC SOCP/clarabel step (exact ||Xi||_2)", dict(objective="socp", solver="clarabel"))] + \
+        [(f"PSSC QP/{b} step (qpsolvers)", dict(solver=b)) for b in ("proxqp", "osqp", "clarabel")
+         if b in qpsolvers.available_solvers] + [("DSMC step (filter + Eq. 7)", dict(law="dsmc")),
+                                                 ("PSSC+ step (PSSC_PLUS preset)",
+                                                  {k: v for k, v in PSSC_PLUS.items() if k != "preview"})]
+    for label, s in refs[-2:] if args.smoke else refs:  # smoke: each controller built costs its terminal set
         c = CycleController(model, ControllerSettings(N=args.N, preview=args.preview, **s))
         replay(c, ref[:50])
         res = replay(c, ref)

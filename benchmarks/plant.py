@@ -1,6 +1,7 @@
 """Cost per engine cycle of the plant: Python model vs. through the FMU.
 
     python benchmarks/plant.py [--cycles 3000] [--fmu models/fmu/RCCIEngine.fmu]
+    python benchmarks/plant.py --smoke     # every path on a few cycles (a check, no figures)
 
 Everything is measured in this one run, on this machine. Reported are the
 median over repeats of: the plain Python model (`RCCIEngineModel.step`), the
@@ -48,7 +49,10 @@ def main(argv=None) -> int:
     ap.add_argument("--cycles", type=int, default=3000)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--fmu", help="engine FMU (default: build ours into a temp folder)")
+    ap.add_argument("--smoke", action="store_true", help="50 cycles, 1 repeat: a check that this script works")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.cycles, args.repeats = 50, 1
     n = args.cycles
     u = inputs(n)
     tmp = tempfile.TemporaryDirectory()
