@@ -1,0 +1,31 @@
+"""``rcci-cosim build``: build our FMUs, or PSSC and DSMC designed on another engine's model."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from cosim.cli.common import EXIT_OK
+from cosim.tools import build as build_mod
+
+
+def add_parser(sub) -> None:
+    b = sub.add_parser("build", help="build our FMUs (default into models/fmu/); --model: PSSC, DSMC and PSSC+ "
+                       "designed on another engine's model")
+    b.add_argument("--out", help=f"output folder (default: {build_mod.DEFAULT_OUT}, with --model "
+                   f"{build_mod.DEFAULT_OUT}/<model stem>)")
+    b.add_argument("--only", nargs="+", metavar="NAME", choices=list(build_mod.SPECS),
+                   help=f"build only these ({', '.join(build_mod.SPECS)}; with --model: PSSC, DSMC)")
+    b.add_argument("--model", metavar="MODEL.json",
+                   help="design model (from `rcci-cosim linearize`): build the PSSC and DSMC FMUs on it, with its "
+                        "operating point, bounds and terminal set; the FMU description names the model and engine")
+    b.set_defaults(func=command)
+
+
+def command(args) -> int:
+    if args.model:
+        paths = build_mod.build_for_model(args.model, Path(args.out) if args.out else None,
+                                          args.only or tuple(build_mod.OUR_CONTROLLERS))
+    else:
+        paths = build_mod.build(args.only, Path(args.out or build_mod.DEFAULT_OUT))
+    for path in paths:
+        print(f"built {path}")
+    return EXIT_OK

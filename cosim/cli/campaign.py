@@ -1,0 +1,38 @@
+"""``rcci-cosim campaign``: scenarios x controllers x seeds x parameter grids (cosim.tools.campaign)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from cosim.cli.common import add_step_timeout, check_step_timeout
+from cosim.tools import build as build_mod
+
+
+def add_parser(sub) -> None:
+    ca = sub.add_parser(
+        "campaign", help="run scenarios x controllers x seeds x parameter grids; statistics per group",
+        description="Expand a campaign file (models/campaigns/*.toml; see cosim/tools/campaign.py) into jobs (one "
+                    "`run` each), run those not done yet on a local pool of isolated worker processes or on a "
+                    "Dask cluster, and write <out>/runs/<job-id>/, campaign.csv, summary.md and PNGs. A failed "
+                    "job is recorded and the others go on; rerunning skips completed jobs. Exit 0 if every job "
+                    "completed, 1 otherwise, 2 for an unusable campaign file, 130 on Ctrl-C.")
+    ca.add_argument("file", help="campaign file (TOML)")
+    ca.add_argument("--out", metavar="DIR", help="results folder (default: results/campaigns/<name>)")
+    ca.add_argument("--workers", type=int, metavar="N",
+                    help="local worker processes (default: the cores, at most 4); with --dask local: Dask workers")
+    ca.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS (tcp://host:8786), or "
+                    "'local' for a LocalCluster of --workers processes (needs pip install 'rcci-cosim[dask]')")
+    ca.add_argument("--map", metavar="FILE", help="connection map (TOML), instead of the campaign file's `map`")
+    ca.add_argument("--fmus", metavar="DIR", help=f"folder of our FMUs, built there if missing "
+                    f"(default: {build_mod.DEFAULT_OUT})")
+    add_step_timeout(ca)
+    ca.set_defaults(func=command)
+
+
+def command(args) -> int:
+    from cosim.tools.campaign import run_campaign
+
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: must be >= 1")
+    return run_campaign(args.file, Path(args.out) if args.out else None, workers=args.workers, dask=args.dask,
+                        map_path=args.map, fmus_dir=Path(args.fmus) if args.fmus else None,
+                        step_timeout=check_step_timeout(args.step_timeout))

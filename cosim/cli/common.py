@@ -1,0 +1,24 @@
+"""What several subcommands share: exit statuses, the step-timeout option, the preview option's help."""
+from __future__ import annotations
+
+import argparse
+
+from cosim.runtime.isolation import DEFAULT_STEP_TIMEOUT
+
+EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
+
+PREVIEW_HELP = ("preview targets the controller uses, 0 .. 10 (its parameter 'preview'; default: its horizon N, "
+                "for a controller with preview inputs)")
+
+
+def check_step_timeout(value: float) -> float:
+    """--step-timeout: seconds >= 0 (0 = no limit), else ValueError (exit 2)."""
+    if not value >= 0 or value == float("inf"):
+        raise ValueError(f"--step-timeout {value:g}: give seconds >= 0 (0 = no limit)")
+    return value
+
+
+def add_step_timeout(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--step-timeout", type=float, default=DEFAULT_STEP_TIMEOUT, metavar="SECONDS",
+                   help="a run ends (as a failing FMU) if an FMU does not return from one FMI call within this "
+                        "time (default: %(default)g; 0 = no limit)")

@@ -1,0 +1,52 @@
+"""``rcci-cosim export-ssp``: the closed loop as an SSP 1.0 file."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from cosim.cli.common import EXIT_FAIL, EXIT_OK
+from cosim.tools import build as build_mod
+
+
+def add_parser(sub) -> None:
+    ex = sub.add_parser(
+        "export-ssp", help="write the closed loop as an SSP 1.0 file (SystemStructure.ssd + resources/*.fmu)",
+        description="Export plant + controller in closed loop as SSP 1.0: components, connectors, connections, "
+                    "the scenario's parameters as parameter bindings, the targets as bound start values of the "
+                    "controller inputs (SSP 1.0 has no time tables: the targets of one cycle), default experiment "
+                    "with step = one engine cycle. Validated against fmpy's SSP schema; runs in fmpy.ssp.")
+    ex.add_argument("scenario", nargs="?", help="scenario (default: fig4a)")
+    ex.add_argument("--plant", metavar="FMU", help="engine FMU (default: ours)")
+    ex.add_argument("--controller", metavar="FMU", help="controller FMU, or PSSC / DSMC / PSSC+ (default: PSSC)")
+    ex.add_argument("--out", default="loop.ssp", metavar="SSP", help="output file (default: %(default)s)")
+    ex.add_argument("--cycles", type=int, metavar="N", help="cycles of the default experiment (default: the scenario's)")
+    ex.add_argument("--target-cycle", type=int, default=1, metavar="K",
+                    help="take the (constant) targets of this cycle of the scenario (default: 1)")
+    ex.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[],
+                    help="parameter override as for run (repeatable)")
+    ex.set_defaults(func=command)
+
+
+def command(args) -> int:
+    from cosim.tools import ssp
+    from cosim.loop.plan import require_interfaces
+    from cosim.loop.scenario import load_scenario, parse_overrides
+
+    scenario = load_scenario(args.scenario or "fig4a")
+    plant = build_mod.plant_fmu(args.plant)
+    controller = build_mod.controller_fmu(args.controller)
+    overrides = parse_overrides(args.set)
+    require_interfaces(plant, [controller], scenario, None, overrides)
+    out = ssp.export(plant, controller, scenario, Path(args.out), cycles=args.cycles, overrides=overrides,
+                     target_cycle=args.target_cycle)
+    problems = ssp.validate(out.path)
+    for note in out.notes:
+        print(f"note: {note}")
+    if problems:
+        for p in problems:
+            print(p, file=sys.stderr)
+        return EXIT_FAIL
+    print(f"wrote {out.path} (SSP 1.0, validates against fmpy's SystemStructureDescription.xsd): "
+          f"{out.cycles} cycles of h = {out.h:g} s, targets CA50 = {out.targets['CA50']:g} CAD, "
+          f"IMEP = {out.targets['IMEP']:g} kPa")
+    return EXIT_OK

@@ -1,0 +1,45 @@
+"""``rcci-cosim paper``: every scenario with PSSC, DSMC and PSSC+, figures and the paper summary."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from cosim.cli.common import EXIT_OK, PREVIEW_HELP, add_step_timeout, check_step_timeout
+from cosim.tools import build as build_mod
+
+
+def add_parser(sub) -> None:
+    pa = sub.add_parser(
+        "paper", help="every scenario with PSSC, DSMC and PSSC+: figures and results/paper/summary.md",
+        description="Run fig2, fig3, fig4a, fig4b, fig5a, fig5b with our PSSC, DSMC and PSSC+ FMUs; write the runs, "
+                    "one PNG per scenario in the paper's layout (CA50, IMEP, SOI, FQ) and summary.md with our "
+                    "metrics beside the paper's claims.")
+    pa.add_argument("--plant", help="engine FMU (default: ours)")
+    pa.add_argument("--fmus", default=str(build_mod.DEFAULT_OUT), metavar="DIR",
+                    help="folder of our RCCIEngine, PSSC, DSMC and PSSCplus FMUs, built there if missing "
+                         "(default: %(default)s)")
+    pa.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
+    pa.add_argument("--only", nargs="+", metavar="SCENARIO", help="run only these scenarios")
+    pa.add_argument("--cycles", type=int, metavar="N", help="cycles per run (default: each scenario's)")
+    pa.add_argument("--order", choices=["gauss-seidel", "jacobi"], help="step order (default: gauss-seidel)")
+    pa.add_argument("--preview", type=int, metavar="K", help=PREVIEW_HELP)
+    add_step_timeout(pa)
+    pa.set_defaults(func=command)
+
+
+def command(args) -> int:
+    from cosim.tools import paper
+
+    out = Path(args.out)
+    fmus = Path(args.fmus)
+    plant = build_mod.plant_fmu(args.plant, fmus)
+    ctrls = dict(zip(paper.CONTROLLERS, build_mod.ensure_fmus(list(paper.CONTROLLERS), fmus)))
+    results = paper.run_all(plant, ctrls, out, scenarios=args.only or paper.SCENARIOS, cycles=args.cycles,
+                            order=args.order, preview=args.preview, step_timeout=check_step_timeout(args.step_timeout))
+    summary = paper.write_summary(results, out, header=f"Plant `{plant}`, controllers "
+                                  + ", ".join(f"`{p}`" for p in ctrls.values())
+                                  + f", step order {args.order or 'gauss-seidel'}.")
+    rows = paper.claims(results)
+    held = sum(r["holds"] for r in rows)
+    print(f"summary: {summary} ({held} of {len(rows)} paper claims hold with our plant)")
+    print(f"figures: {', '.join(str(out / f'{n}.png') for n in results)}")
+    return EXIT_OK
