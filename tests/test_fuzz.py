@@ -1,4 +1,4 @@
-"""rcci-cosim fuzz: seeded FMI call sequences in child processes (cosim/tools/fuzz.py).
+"""rcci-cosim fuzz: seeded FMI call sequences in child processes (cosim/tools/fuzz/).
 
 The CI fuzz of our three FMUs is small and seeded (a larger run on demand:
 ``rcci-cosim fuzz models/fmu/PSSC.fmu --sequences 2000``). The C fault FMU of

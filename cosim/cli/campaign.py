@@ -10,7 +10,7 @@ from cosim.tools import build as build_mod
 def add_parser(sub) -> None:
     ca = sub.add_parser(
         "campaign", help="run scenarios x controllers x seeds x parameter grids; statistics per group",
-        description="Expand a campaign file (models/campaigns/*.toml; see cosim/tools/campaign.py) into jobs (one "
+        description="Expand a campaign file (models/campaigns/*.toml; see cosim/tools/campaign/) into jobs (one "
                     "`run` each), run those not done yet on a local pool of isolated worker processes or on a "
                     "Dask cluster, and write <out>/runs/<job-id>/, campaign.csv, summary.md and PNGs. A failed "
                     "job is recorded and the others go on; rerunning skips completed jobs. Exit 0 if every job "

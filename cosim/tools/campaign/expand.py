@@ -1,0 +1,156 @@
+"""A campaign's jobs: :class:`Job`, its id (a hash of its complete specification), :func:`expand`, :func:`check`."""
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+
+from cosim.tools.build import OUR_CONTROLLERS
+from cosim.tools.campaign.file import Campaign, CampaignError
+
+FORMAT = "rcci-cosim-campaign/1"
+
+
+@dataclass(frozen=True)
+class Job:
+    """One co-simulation of a campaign: ``rcci-cosim run`` with these arguments."""
+    id: str
+    scenario: str            # the scenario's name (its file's stem)
+    controller: str          # label: PSSC, DSMC, or the FMU file's stem
+    seed: int
+    point: Tuple[Tuple[str, str], ...]   # grid point: (("controller.N", "5"), ...)
+    scenario_path: Path
+    plant_path: Path
+    controller_path: Path
+    sets: Tuple[str, ...]    # every --set item, seed first
+    order: Optional[str] = None
+    cycles: Optional[int] = None
+    map_path: Optional[Path] = None
+
+    @property
+    def point_label(self) -> str:
+        return ", ".join(f"{k}={v}" for k, v in self.point)
+
+    def run_args(self, out_dir) -> List[str]:
+        """The ``rcci-cosim`` arguments that run this job into ``out_dir``."""
+        args = ["run", str(self.scenario_path), "--plant", str(self.plant_path),
+                "--controller", str(self.controller_path)]
+        if self.order:
+            args += ["--order", self.order]
+        if self.cycles is not None:
+            args += ["--cycles", str(self.cycles)]
+        if self.map_path is not None:
+            args += ["--map", str(self.map_path)]
+        for item in self.sets:
+            args += ["--set", item]
+        return args + ["--out", str(out_dir)]
+
+    def keys(self) -> Dict[str, object]:
+        """job, scenario, controller, seed, point (label) and one column per grid key."""
+        return {"job": self.id, "scenario": self.scenario, "controller": self.controller, "seed": self.seed,
+                "point": self.point_label, **dict(self.point)}
+
+
+def job_id(spec: Mapping[str, object]) -> str:
+    """16 hex digits of the SHA-256 of the job's canonical specification."""
+    text = json.dumps(spec, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def _labels(camp: Campaign) -> List[str]:
+    """The controllers' labels: our name (PSSC, DSMC, PSSC+), else the FMU file's stem."""
+    return [c if c in OUR_CONTROLLERS else Path(c).stem for c in camp.controllers]
+
+
+def _resolve(base: Path, value: str) -> Path:
+    p = Path(value).expanduser()
+    return p if p.is_absolute() or p.exists() else (base / p)
+
+
+def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
+    """Every job of the campaign (scenario, controller, seed, grid point in that nesting),
+    our FMUs (PSSC, DSMC, PSSC+, RCCIEngine) built into ``fmus_dir`` (default models/fmu/) if
+    missing; CampaignError or ScenarioError (one line) for a missing file."""
+    from cosim.tools import build as build_mod
+    from cosim.fmi.fmu_io import sha256
+    from cosim.loop.scenario import find_scenario, load_scenario
+
+    base = camp.path.parent
+
+    def existing(value: str, what: str) -> Path:
+        p = _resolve(base, value)
+        if not p.is_file():
+            raise CampaignError(f"{camp.path}: {what} {value!r}: no such file")
+        return p
+
+    def ours(name: str) -> Path:  # built if missing; the message on stderr, with the progress
+        return build_mod.ensure_fmus([name], Path(fmus_dir or build_mod.DEFAULT_OUT),
+                                     echo=lambda text: print(text, file=sys.stderr))[0]
+
+    plant = existing(camp.plant, "plant") if camp.plant else ours("RCCIEngine")
+    controllers = {c: ours(c) if c in OUR_CONTROLLERS else existing(c, "controller") for c in camp.controllers}
+    labels = _labels(camp)
+    if len(set(labels)) != len(labels):
+        raise CampaignError(f"{camp.path}: controllers {camp.controllers!r}: two share the label (file stem)")
+    cmap = existing(camp.map, "map") if camp.map else None
+    scenarios = []
+    for s in camp.scenarios:
+        p = find_scenario(_resolve(base, s) if s.endswith(".toml") else s)
+        load_scenario(p)  # unusable: ScenarioError now, not in every job
+        scenarios.append(p)
+    if len({p.stem for p in scenarios}) != len(scenarios):
+        raise CampaignError(f"{camp.path}: scenarios {camp.scenarios!r}: two share a name")
+
+    digest: Dict[Path, str] = {}
+
+    def sha(p: Path) -> str:
+        if p not in digest:
+            digest[p] = sha256(p)
+        return digest[p]
+
+    fixed = [f"{k}={v}" for k, v in camp.set.items()]
+    grid_keys = list(camp.grid)
+    points = [tuple(zip(grid_keys, values)) for values in itertools.product(*(camp.grid[k] for k in grid_keys))]
+    jobs = []
+    for scen in scenarios:
+        text = scen.read_text(encoding="utf-8")
+        for label, (given, cpath) in zip(labels, controllers.items()):
+            for seed in camp.seeds:
+                for point in points:
+                    sets = tuple([f"plant.seed={seed}"] + fixed + [f"{k}={v}" for k, v in point])
+                    spec = {"format": FORMAT, "scenario": text, "plant": sha(plant), "controller": sha(cpath),
+                            "map": cmap.read_text(encoding="utf-8") if cmap else None, "order": camp.order,
+                            "cycles": camp.cycles, "set": list(sets)}
+                    jobs.append(Job(id=job_id(spec), scenario=scen.stem, controller=label, seed=seed, point=point,
+                                    scenario_path=scen.resolve(), plant_path=plant.resolve(),
+                                    controller_path=cpath.resolve(), sets=sets, order=camp.order,
+                                    cycles=camp.cycles, map_path=cmap.resolve() if cmap else None))
+    return jobs
+
+
+def check(jobs: Sequence[Job]) -> None:
+    """Refuse unusable input before any job runs, as ``run`` does: each plant/controller pair
+    against its interface contract, and the run plan (parameter names and values of
+    ``[set]``, ``[grid]`` and the scenario, map, cycle clock) of every scenario x controller x
+    grid point. Model descriptions only, no FMU is loaded here; FMUError/ValueError (exit 2)."""
+    from cosim.loop import plan
+    from cosim.loop.scenario import load_map, load_scenario, parse_overrides
+
+    seen_pairs, seen_plans = set(), set()
+    for j in jobs:
+        key = (j.scenario_path, j.plant_path, j.controller_path, j.map_path, j.point)
+        if key in seen_plans:
+            continue
+        seen_plans.add(key)
+        scenario = load_scenario(j.scenario_path)
+        cmap = load_map(j.map_path) if j.map_path else None
+        overrides = parse_overrides(j.sets)
+        if key[:4] not in seen_pairs:
+            seen_pairs.add(key[:4])
+            plan.require_interfaces(j.plant_path, [j.controller_path], scenario, cmap, overrides)
+        plan.make_plan(j.plant_path, j.controller_path, scenario, order=j.order, cmap=cmap, overrides=overrides,
+                       cycles=j.cycles)

@@ -1,0 +1,145 @@
+"""``run_campaign``: load, expand, run what is not done, write the tables and figures."""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple
+
+from cosim.tools.campaign.executors import _run_dask, _run_local
+from cosim.tools.campaign.expand import Job, check, expand
+from cosim.tools.campaign.file import Campaign, load_campaign
+from cosim.tools.campaign.figures import plot_boxes, plot_traces
+from cosim.tools.campaign.store import DONE, RESULT, is_done, job_dir, job_metrics, write_job_file, write_result, write_table
+from cosim.tools.campaign.summary import write_summary
+
+
+def write_reports(out: Path, camp: Campaign, jobs: Sequence[Job], figures: bool = True) -> Tuple[Path, Path, int]:
+    """campaign.csv, the figures and summary.md for what is in DIR; returns (csv, md, failed count)."""
+    table, rows = write_table(out, jobs)
+    pngs: List[Path] = []
+    if figures:
+        box = plot_boxes(out, rows)
+        pngs = ([box] if box else []) + plot_traces(out, jobs)
+    md = write_summary(out, camp, rows, pngs)
+    return table, md, sum(r["status"] != DONE for r in rows)
+
+
+# -- progress -------------------------------------------------------------------------------------
+class Bar:
+    """done/failed/remaining and an ETA on one line (a terminal) or one line per 10 % (a file)."""
+
+    def __init__(self, total: int, skipped: int, stream=None):
+        self.total, self.skipped = total, skipped
+        self.done = self.failed = 0
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.start = time.perf_counter()
+        self._last_decile = -1
+
+    @property
+    def remaining(self) -> int:
+        return self.total - self.skipped - self.done - self.failed
+
+    def line(self) -> str:
+        ran = self.done + self.failed
+        elapsed = time.perf_counter() - self.start
+        eta = elapsed / ran * self.remaining if ran else float("nan")
+        frac = (self.total - self.remaining) / max(1, self.total)
+        bar = "#" * int(30 * frac)
+        eta_s = f"{eta:.0f} s" if math.isfinite(eta) else "-"
+        skipped = f" ({self.skipped} already done)" if self.skipped else ""
+        return (f"[{bar:<30}] done {self.done + self.skipped}{skipped}, failed {self.failed}, "
+                f"remaining {self.remaining}, {elapsed:.0f} s, ETA {eta_s}")
+
+    def update(self, ok: bool) -> None:
+        if ok:
+            self.done += 1
+        else:
+            self.failed += 1
+        decile = int(10 * (self.total - self.remaining) / max(1, self.total))
+        if self.tty:
+            self.stream.write("\r" + self.line())
+        elif decile != self._last_decile or self.remaining == 0:
+            self._last_decile = decile
+            self.stream.write(self.line() + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+
+
+def _reports_current(out: Path, jobs: Sequence[Job]) -> bool:
+    """campaign.csv and summary.md exist and are newer than every job's result record."""
+    try:
+        written = min((out / "campaign.csv").stat().st_mtime, (out / "summary.md").stat().st_mtime)
+        return all((job_dir(out, j) / RESULT).stat().st_mtime <= written for j in jobs)
+    except OSError:
+        return False
+
+
+def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = None, dask: Optional[str] = None,
+                 map_path=None, fmus_dir: Optional[Path] = None, figures: bool = True,
+                 step_timeout: Optional[float] = None, stream=None) -> int:
+    """Load, expand, run what is not done, write the tables; the exit status (0 all completed, 1 not,
+    130 interrupted).
+    ``map_path`` replaces the campaign file's ``map``."""
+    camp = load_campaign(path)
+    if map_path is not None:
+        camp.map = str(Path(map_path).resolve())
+    jobs = expand(camp, fmus_dir)
+    check(jobs)
+    out = Path(out) if out else Path("results") / "campaigns" / camp.name
+    out.mkdir(parents=True, exist_ok=True)
+    stream = stream if stream is not None else sys.stderr
+    todo = [j for j in jobs if not is_done(out, j)]
+    for j in todo:
+        write_job_file(out, j)
+    from cosim.runtime.jobs import default_workers
+
+    n = workers or default_workers()
+    where = f"Dask {dask}" + (f" ({n} worker processes)" if dask == "local" else "") if dask else \
+        f"{n} local worker(s)"
+    print(f"campaign {camp.name}: {len(jobs)} jobs, {len(jobs) - len(todo)} already done, "
+          f"{len(todo)} to run on {where}; results in {out}", file=stream)
+    bar = Bar(len(jobs), len(jobs) - len(todo), stream)
+
+    def on_result(job: Job, record: Dict[str, object]) -> None:
+        if record.get("status") == DONE:  # kept in the record: a rerun's tables need not read the CSVs again
+            record = {**record, "metrics": job_metrics(out, job)}
+        write_result(out, job, record)
+        if record.get("status") != "interrupted":  # a job stopped by Ctrl-C did not fail: it runs again
+            bar.update(record.get("status") == DONE)
+
+    interrupted = False
+    started = time.perf_counter()
+    try:
+        if todo:
+            if dask:
+                _run_dask(todo, out, dask, workers, on_result, step_timeout)
+            else:
+                _run_local(todo, out, workers, on_result, step_timeout)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    ran = bar.done + bar.failed
+    if ran or not _reports_current(out, jobs):
+        table, md, failed = write_reports(out, camp, jobs, figures)
+    else:  # nothing ran and the reports are newer than every result: they stand
+        table, md = out / "campaign.csv", out / "summary.md"
+        failed = sum(not is_done(out, j) for j in jobs)
+    print(f"{ran} job(s) run in {time.perf_counter() - started:.1f} s: {bar.done} completed, {bar.failed} failed; "
+          f"{len(jobs) - failed} of {len(jobs)} complete", file=stream)
+    if interrupted:
+        print(f"interrupted: the {ran} finished job(s) are kept; rerun the same command to run the rest",
+              file=stream)
+    print(f"table:   {table}\nsummary: {md}", file=stream)
+    from cosim.runtime.isolation import EXIT_CODES
+
+    return EXIT_CODES["interrupted"] if interrupted else 0 if failed == 0 else 1
