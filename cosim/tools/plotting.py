@@ -38,11 +38,17 @@ def _finish(fig, bottom_axis, title: str, png_path) -> Path:
     return save_figure(fig, title, png_path)
 
 
+#: height [in] kept free for a figure's title, whatever the figure's height
+TITLE_MARGIN_IN = 0.4
+
+
 def save_figure(fig, title: str, png_path) -> Path:
     """Add the title, save as PNG and close the figure."""
+    top = 1.0
     if title:
-        fig.suptitle(title, fontsize="medium")
-    fig.tight_layout()
+        fig.suptitle(title, fontsize="medium", y=1.0 - TITLE_MARGIN_IN / 2 / fig.get_figheight(), va="center")
+        top = 1.0 - TITLE_MARGIN_IN / fig.get_figheight()  # the panels start below the title
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, top))
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png_path, dpi=110)

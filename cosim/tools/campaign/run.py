@@ -11,6 +11,7 @@ from cosim.tools.campaign.executors import _run_dask, _run_local
 from cosim.tools.campaign.expand import Job, check, expand
 from cosim.tools.campaign.file import Campaign, load_campaign
 from cosim.tools.campaign.figures import plot_boxes, plot_traces
+from cosim.tools.campaign.response import responses, without_noisy_overshoot
 from cosim.tools.campaign.store import DONE, RESULT, is_done, job_dir, job_metrics, write_job_file, write_result, write_table
 from cosim.tools.campaign.summary import write_summary
 
@@ -18,11 +19,13 @@ from cosim.tools.campaign.summary import write_summary
 def write_reports(out: Path, camp: Campaign, jobs: Sequence[Job], figures: bool = True) -> Tuple[Path, Path, int]:
     """campaign.csv, the figures and summary.md for what is in DIR; returns (csv, md, failed count)."""
     table, rows = write_table(out, jobs)
+    resp = responses(out, jobs)
+    shown = without_noisy_overshoot(rows, resp)
     pngs: List[Path] = []
     if figures:
-        box = plot_boxes(out, rows)
-        pngs = ([box] if box else []) + plot_traces(out, jobs)
-    md = write_summary(out, camp, rows, pngs)
+        box = plot_boxes(out, shown, resp)
+        pngs = ([box] if box else []) + plot_traces(out, resp)
+    md = write_summary(out, camp, shown, pngs, resp)
     return table, md, sum(r["status"] != DONE for r in rows)
 
 

@@ -4,11 +4,14 @@ from __future__ import annotations
 import itertools
 import math
 from pathlib import Path
-from typing import Dict, Iterable, List, Mapping, Sequence, Tuple
+from typing import TYPE_CHECKING, Dict, Iterable, List, Mapping, Sequence, Tuple
 
 from cosim.tools.campaign.expand import _labels
 from cosim.tools.campaign.file import Campaign
 from cosim.tools.campaign.store import DONE, KEY_COLUMNS, STATUS_COLUMNS
+
+if TYPE_CHECKING:
+    from cosim.tools.campaign.response import Response
 
 #: metrics of the box plots and the paired comparison (columns of campaign.csv)
 MAIN_METRICS = ("CA50_rms", "IMEP_rms", "CA50_mae", "IMEP_mae", "CA50_max_overshoot_pct",
@@ -77,9 +80,31 @@ def tally(diffs: Sequence[float]) -> str:
     return f"{smaller}/{len(diffs) - smaller - larger}/{larger}"
 
 
+def _mean_response_lines(resp: Mapping[Tuple[str, str, str], "Response"]) -> List[str]:
+    noisy = {k: r for k, r in resp.items() if r.noisy}
+    if not noisy:
+        return []
+    lines = ["## Overshoot of noisy groups: the mean response", "",
+             "The seeds of these groups differ (cyclic variability or measurement noise): one run's overshoot "
+             "is the largest of many noisy excursions and measures the noise, so the per-seed overshoots are "
+             "left out of the statistics above and the box plots. Measured instead: the overshoot of the mean "
+             "response over the seeds (per-cycle mean of every seed's output, against the common target) beyond "
+             "its noise band (3 standard deviations of the mean's noise, from the seeds' spread: it falls with the "
+             "square root of the seed count). `campaign.csv` keeps the per-seed values.",
+             "", "| scenario | grid point | controller | seeds | CA50 overshoot beyond the band [% of step] | "
+             "CA50 band [CAD] | IMEP overshoot beyond the band [% of step] | IMEP band [kPa] |",
+             "|---|---|---|---|---|---|---|---|"]
+    for (s, p, c), r in noisy.items():
+        o, band = r.mean_overshoot(), r.noise_band()
+        lines.append(f"| {s} | {p or '-'} | {c} | {r.seeds} | {o['CA50']:.1f} | {band['CA50']:.3g} | "
+                     f"{o['IMEP']:.1f} | {band['IMEP']:.3g} |")
+    return lines + [""]
+
+
 def write_summary(out: Path, camp: Campaign, rows: Sequence[Mapping[str, object]],
-                  pngs: Sequence[Path] = ()) -> Path:
-    """DIR/summary.md: per group the statistics of every metric; paired differences per seed."""
+                  pngs: Sequence[Path] = (), resp: Mapping[Tuple[str, str, str], "Response"] = {}) -> Path:  # noqa: B006
+    """DIR/summary.md: per group the statistics of every metric; paired differences per seed; the
+    mean response's overshoot of noisy groups (``resp``, cosim.tools.campaign.response)."""
     g = groups(rows)
     n_ok = sum(r["status"] == DONE for r in rows)
     failed = [r for r in rows if r["status"] != DONE]
@@ -117,7 +142,7 @@ def write_summary(out: Path, camp: Campaign, rows: Sequence[Mapping[str, object]
         for m in MAIN_METRICS:
             st = stats(r.get(m) for r in rs)
             lines.append(f"| {s} | {p or '-'} | {c} | {m} | " + " | ".join(_fmt(st.get(k, "")) for k in STATS) + " |")
-    lines += ["", "## Every metric", ""]
+    lines += [""] + _mean_response_lines(resp) + ["## Every metric", ""]
     for (s, p, c), rs in g.items():
         lines += [f"### {s} / {c}" + (f" / {p}" if p else ""), "",
                   "| metric | " + " | ".join(STATS) + " |", "|---|" + "---|" * len(STATS)]
