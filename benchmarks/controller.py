@@ -29,7 +29,7 @@ compared in a ratio are timed interleaved, so a change of machine load hits both
 * for reference: the SOCP variant (exact ||Xi||_2, Clarabel), qpsolvers backends, the DSMC and the
   PSSC+ preset (psscplus_fmu.PSSC_PLUS with --preview).
 
-Targets: PSSC step / bare cold daqp.solve < 1.5; cvxpy / PSSC step >= 10.
+Targets: PSSC step / bare cold daqp.solve < 1.5; cvxpy / PSSC step >= 10; PSSC+ step / PSSC step <= 2.
 """
 from __future__ import annotations
 
@@ -323,6 +323,9 @@ def main(argv=None) -> int:
         print(f"  {'cvxpy+' + solver + ' / PSSC step':38s} {r:7.0f}   target >= 10: "
               f"{'met' if r >= 10 else 'MISSED'} (PSSC step timed before/after it: {p:.1f} us)")
     print(f"  {'FMU step / Python step':38s} {fmu_step / py_step:7.1f}")
+    plus = next(v for label, v, _ in rows if label.startswith("PSSC+ step"))
+    r = plus / py_step
+    print(f"  {'PSSC+ step / PSSC step':38s} {r:7.2f}   target <= 2: {'met' if r <= 2 else 'MISSED'}")
     return 0
 
 

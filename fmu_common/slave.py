@@ -64,11 +64,12 @@ from __future__ import annotations
 
 import json
 import math
+from math import isfinite
 from abc import abstractmethod
 from typing import Any, ClassVar, Dict, Optional
 from xml.etree.ElementTree import Element, SubElement
 
-from pythonfmu import Fmi2Slave, Real
+from pythonfmu import Boolean, Fmi2Slave, Integer, Real, String
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 
 from fmu_common.fmi2 import INITIALIZATION, INSTANTIATED, STEP_COMPLETE, TERMINATED, may_set, same_time
@@ -91,6 +92,9 @@ UNIT_DEFINITIONS: Dict[str, Dict[str, float]] = {
 INPUT = dict(causality=Fmi2Causality.input)
 OUTPUT = dict(causality=Fmi2Causality.output, variability=Fmi2Variability.discrete, initial=Fmi2Initial.approx)
 PARAMETER = dict(causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed)
+
+#: Python type a typed FMI get returns, per pythonfmu variable type (as pythonfmu's own getters)
+_CONVERT = {Real: float, Integer: int, Boolean: bool, String: str}
 
 #: Tolerance, in cycles, when deciding whether a cycle end lies inside a step.
 CYCLE_TOLERANCE = 1e-6
@@ -161,6 +165,9 @@ class CycleSlave(Fmi2Slave):
         self._failure: Optional[str] = None  # why this instance can no longer step
         self._fmi_state = INSTANTIATED  # FMI 2.0 section 4.2.4; pythonfmu's fmi2Reset makes a new slave
         self._time: Optional[float] = None  # where the next fmi2DoStep must start [s]
+        self._checked_outputs: Optional[list] = None  # (name, getter) of the outputs that must be finite
+        self._settable: Dict[str, frozenset] = {}  # FMI state -> value references a host may set in it
+        self._typed: Dict[type, tuple] = {}  # pythonfmu variable type -> _accessors
 
     # -- variables -----------------------------------------------------------
     def add(self, variable, unit: Optional[str] = None) -> None:
@@ -248,13 +255,22 @@ class CycleSlave(Fmi2Slave):
             self._failure = f"{self.modelName}: internal error at t = {current_time!r} s: {type(exc).__name__}: {exc}"
             return self.discard(self._failure)
         self._time = current_time + step_size
-        bad = [v.name for v in self.vars.values() if isinstance(v, Real) and v.causality == Fmi2Causality.output
-               and v.name not in self.nan_outputs and not is_finite_number(v.getter())]
-        if bad:
+        if not self._outputs_finite():
+            bad = [name for name, get in self._checked_outputs if not is_finite_number(get())]
             self._failure = (f"{self.modelName}: non-finite output {', '.join(bad)} at t = {self._time!r} s "
                              "(parameters or inputs outside what the model can compute)")
             return self.discard(self._failure)
         return True
+
+    def _outputs_finite(self) -> bool:
+        """Every Real output but :attr:`nan_outputs` is a finite number (getters resolved once)."""
+        if self._checked_outputs is None:
+            self._checked_outputs = [(v.name, v.getter) for v in self.vars.values() if isinstance(v, Real)
+                                     and v.causality == Fmi2Causality.output and v.name not in self.nan_outputs]
+        try:
+            return all(isfinite(get()) for _, get in self._checked_outputs)
+        except TypeError:  # not a number
+            return False
 
     # -- typed get/set (exception-safe): pythonfmu's own versions raise on a value
     # reference of the wrong type or an unknown one, which would reach its C++
@@ -262,24 +278,47 @@ class CycleSlave(Fmi2Slave):
         self._failure = f"{self.modelName}: {call}: {type(exc).__name__}: {exc}"
         self.log_error(f"{self._failure}; every fmi2DoStep will return fmi2Discard")
 
-    def _get(self, call: str, getter, vrs, default):
+    def _accessors(self, kind):
+        """(conversion, {vr: getter}, {vr: setter}) of the variables of pythonfmu type ``kind``, built once:
+        a get or set then costs no type check per value (pythonfmu's own loop does one)."""
+        acc = self._typed.get(kind)
+        if acc is None:
+            typed = {vr: v for vr, v in self.vars.items() if isinstance(v, kind)}
+            acc = self._typed[kind] = (_CONVERT[kind], {vr: v.getter for vr, v in typed.items()},
+                                       {vr: v.setter for vr, v in typed.items() if v.setter is not None})
+        return acc
+
+    def _get(self, call: str, kind, vrs, default):
         try:
-            return getter(self, vrs)
+            conv, getters, _ = self._accessors(kind)
+            try:
+                return [conv(getters[vr]()) for vr in vrs]
+            except KeyError:  # a reference of another type or none: pythonfmu's loop raises naming it
+                return getattr(Fmi2Slave, f"get_{kind.__name__.lower()}")(self, vrs)
         except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
             self._host_error(call, exc)
             return [default] * len(vrs)
 
-    def _set(self, call: str, setter, vrs, values) -> None:
+    def _set(self, call: str, kind, vrs, values) -> None:
         try:
             vrs, values = list(vrs), list(values)
-            allowed = [self._may_set(vr) for vr in vrs]
-            if not all(allowed):
+            settable = self._settable.get(self._fmi_state)
+            if settable is None:
+                settable = self._settable[self._fmi_state] = frozenset(
+                    vr for vr in self.vars if self._may_set(vr))
+            if not settable.issuperset(vrs):
+                allowed = [self._may_set(vr) for vr in vrs]  # KeyError for an unknown reference
                 names = [self.vars[vr].name for vr, ok in zip(vrs, allowed) if not ok]
                 self.log_error(f"{self.modelName}: {call}: {', '.join(names)} may not be set in state "
                                f"{self._fmi_state} (FMI 2.0 section 4.2.4); ignored")
                 vrs = [vr for vr, ok in zip(vrs, allowed) if ok]
                 values = [x for x, ok in zip(values, allowed) if ok]
-            setter(self, vrs, values)
+            setters = self._accessors(kind)[2]
+            try:
+                for vr, value in zip(vrs, values):
+                    setters[vr](value)
+            except KeyError:  # a reference of another type: pythonfmu's loop raises naming it
+                getattr(Fmi2Slave, f"set_{kind.__name__.lower()}")(self, vrs, values)
         except Exception as exc:  # noqa: BLE001 - nothing may reach pythonfmu's C++
             self._host_error(call, exc)
 
@@ -289,28 +328,28 @@ class CycleSlave(Fmi2Slave):
                        getattr(v.initial, "name", None), self._fmi_state)
 
     def get_real(self, vrs):
-        return self._get("fmi2GetReal", Fmi2Slave.get_real, vrs, math.nan)
+        return self._get("fmi2GetReal", Real, vrs, math.nan)
 
     def get_integer(self, vrs):
-        return self._get("fmi2GetInteger", Fmi2Slave.get_integer, vrs, 0)
+        return self._get("fmi2GetInteger", Integer, vrs, 0)
 
     def get_boolean(self, vrs):
-        return self._get("fmi2GetBoolean", Fmi2Slave.get_boolean, vrs, False)
+        return self._get("fmi2GetBoolean", Boolean, vrs, False)
 
     def get_string(self, vrs):
-        return self._get("fmi2GetString", Fmi2Slave.get_string, vrs, "")
+        return self._get("fmi2GetString", String, vrs, "")
 
     def set_real(self, vrs, values):
-        self._set("fmi2SetReal", Fmi2Slave.set_real, vrs, values)
+        self._set("fmi2SetReal", Real, vrs, values)
 
     def set_integer(self, vrs, values):
-        self._set("fmi2SetInteger", Fmi2Slave.set_integer, vrs, values)
+        self._set("fmi2SetInteger", Integer, vrs, values)
 
     def set_boolean(self, vrs, values):
-        self._set("fmi2SetBoolean", Fmi2Slave.set_boolean, vrs, values)
+        self._set("fmi2SetBoolean", Boolean, vrs, values)
 
     def set_string(self, vrs, values):
-        self._set("fmi2SetString", Fmi2Slave.set_string, vrs, values)
+        self._set("fmi2SetString", String, vrs, values)
 
     # -- FMU state (exception-safe, see "State contract" in the module doc) ------
     def _get_fmu_state(self) -> Dict[str, Any]:

@@ -670,41 +670,39 @@ class PSSC:
 
         Exact and cheap: the optimum of a weighted L1 distance over a convex polygon lies at a vertex
         or where an edge crosses the horizontal or vertical line through ``y_d``; all those candidates
-        are compared.  The polygon's vertices are computed once (first call)."""
-        y = np.asarray(y_d, float)
-        if self._Y_rows is None:
-            self._admissible_polygon()
-        F, f = self._Y_rows
-        if np.all(F @ y <= f + 1e-9):
-            return y
-        V = self._Y_vertices
-        if V is None:                     # no polygon (m != 2 or an empty set): leave the target
-            return y
-        W, invW = self._Y_edges           # edges V[i] -> V[i+1] and 1/their components (nan if 0)
-        cands = [V]
-        for ax in range(2):               # edge points with coordinate ax equal to y[ax]
-            s = (y[ax] - V[:, ax]) * invW[:, ax]
-            ok = (s >= 0.0) & (s <= 1.0)  # False for nan
-            cands.append(V[ok] + s[ok, None] * W[ok])
-        C = np.vstack(cands)
-        cost = np.abs(C - y) @ self.offset_weight
-        return C[int(np.argmin(cost))].copy()
+        are compared (:meth:`_closest_points`).  The polygon's vertices are computed once (first call)."""
+        return self.admissible_targets(np.asarray(y_d, float)[None, :])[0]
 
     def admissible_targets(self, Y) -> np.ndarray:
         """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): one check of all rows, the
-        projection only for the rows outside."""
+        projection of the rows outside in one batch."""
         Y = np.asarray(Y, float)
         if self._Y_rows is None:
             self._admissible_polygon()
         F, f = self._Y_rows
         out = Y.copy()
-        done = {}
-        for i in np.flatnonzero(np.any(F @ Y.T > (f + 1e-9)[:, None], axis=0)):
-            key = tuple(Y[i])
-            if key not in done:
-                done[key] = self.admissible_target(Y[i])
-            out[i] = done[key]
+        if self._Y_vertices is None:      # no polygon (m != 2 or an empty set): leave the targets
+            return out
+        outside = np.flatnonzero((F @ Y.T > self._Y_limit).any(axis=0))
+        if outside.size:
+            out[outside] = self._closest_points(Y[outside])
         return out
+
+    def _closest_points(self, P) -> np.ndarray:
+        """Per row p of ``P`` (k x 2, outside Y): the candidate of smallest ``c'|y - p|``: the vertices,
+        then the edge points whose coordinate 0, then 1, equals p's (first minimum in that order)."""
+        V = self._Y_vertices
+        W, invW = self._Y_edges           # edges V[i] -> V[i+1] and 1/their components (nan if 0)
+        k, nv = P.shape[0], V.shape[0]
+        s = (P[:, None, :] - V) * invW    # s[r, i, ax]: edge i's point with coordinate ax equal to P[r, ax]
+        C = np.empty((k, 3, nv, 2))       # candidates: vertices, edge points of coordinate 0, of coordinate 1
+        C[:, 0] = V
+        np.add(V, s[:, :, 0, None] * W, out=C[:, 1])
+        np.add(V, s[:, :, 1, None] * W, out=C[:, 2])
+        cost = (np.abs(C - P[:, None, None, :]) @ self.offset_weight).reshape(k, 3 * nv)
+        ok = (s >= 0.0) & (s <= 1.0)      # False for nan
+        cost[:, nv:] = np.where(ok.transpose(0, 2, 1).reshape(k, 2 * nv), cost[:, nv:], np.inf)
+        return C.reshape(k, 3 * nv, 2)[np.arange(k), cost.argmin(axis=1)]
 
     def _admissible_polygon(self) -> None:
         """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""
@@ -712,6 +710,7 @@ class PSSC:
         F = self.T.F[:, :n] @ self.design.Mx + self.T.F[:, n:]
         f = self.T.f
         self._Y_rows = (F, f)
+        self._Y_limit = (f + 1e-9)[:, None]   # a target y is admissible if F y <= f + 1e-9
         self._Y_vertices = None
         if self.m != 2:
             return

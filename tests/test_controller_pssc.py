@@ -602,6 +602,37 @@ def test_results_of_the_qpsolvers_path(base, monkeypatch):
     assert y.dtype == np.float64
 
 
+def _closest_admissible_one_by_one(P, y):
+    """The weighted-L1 projection of one target as a loop over candidate lists (the batch's oracle)."""
+    F, f = P._Y_rows
+    if np.all(F @ y <= f + 1e-9):
+        return y
+    V, (W, invW) = P._Y_vertices, P._Y_edges
+    cands = [V]
+    for ax in range(2):
+        s = (y[ax] - V[:, ax]) * invW[:, ax]
+        ok = (s >= 0.0) & (s <= 1.0)
+        cands.append(V[ok] + s[ok, None] * W[ok])
+    C = np.vstack(cands)
+    return C[int(np.argmin(np.abs(C - y) @ P.offset_weight))]
+
+
+def test_admissible_targets_in_one_batch_equal_each_target_projected_alone(base):
+    """Rows inside, outside in every direction, on the lines through the vertices, repeated: the
+    batch gives, bit for bit, each row's own projection."""
+    model, design, T, make = base
+    P = make(N=3)
+    P.admissible_target(np.zeros(2))
+    rng = np.random.default_rng(5)
+    V = P._Y_vertices
+    Y = np.vstack([rng.normal(0.0, [3.0, 300.0], (400, 2)), V * 1.5, V + [0.0, 50.0], [[0.0, 0.0]] * 3,
+                   np.repeat(V[:1] * 2.0, 3, axis=0)])
+    expected = np.array([_closest_admissible_one_by_one(P, y) for y in Y])
+    assert np.array_equal(P.admissible_targets(Y), expected)
+    assert np.array_equal(P.admissible_target(Y[7]), expected[7])
+    assert (expected != Y).any(axis=1).sum() > 100     # many rows outside were moved
+
+
 def test_admissible_target_on_the_boundary_is_itself(base):
     """A target on the edge of the admissible polygon (within 1e-9) is admissible: returned as it is."""
     model, design, T, make = base

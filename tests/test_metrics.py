@@ -173,7 +173,7 @@ def _noisy_run(path, n, seed=3):
     return path
 
 
-@pytest.mark.parametrize("chunk_rows", [1, 7, 4096])
+@pytest.mark.parametrize("chunk_rows", [1, 7, 1024, 4096])
 def test_streamed_metrics_equal_the_batch_metrics_of_the_whole_columns(tmp_path, monkeypatch, chunk_rows):
     """Chunks of any size (the segments, tails and steps cross chunk borders) give the metrics of the
     whole columns: counts and step/segment structure exactly, sums to 1e-12, solve-time quantiles to

@@ -35,7 +35,7 @@ OUTPUTS = ("CA50", "IMEP")
 SETTLE_ABS = {"CA50": 0.25, "IMEP": 5.0}  # CAD, kPa
 SAT_TOL = 1e-6
 TAIL_MAX = 10  # cycles of a segment's steady-state error, at most
-CHUNK_ROWS = 4096  # rows processed at once (bounded memory)
+CHUNK_ROWS = 1024  # rows processed at once (bounded memory)
 BIN_RATIO = 1.001  # width of a solve-time histogram bin (SolveTimes)
 _LOG_BIN = float(np.log(BIN_RATIO))
 _NONPOSITIVE_BIN = -(2 ** 62)  # the bin of solve times <= 0
