@@ -159,18 +159,18 @@ Offset-free mode: the filter estimates an output disturbance d (kalman.py) and t
 apply to the model output ``C x`` (not shifted by d).  ``CA50_adm``/``IMEP_adm`` are reported in
 measured-output terms (``y~ + d``).
 
-Performance / structure of ``step()``: one flow, each stage written once.  (1) plausibility;
-(2) estimate + law vectors into one buffer ``[x(k|k); target; law vectors]`` (PSSC: the QP's f,
-bupper, blower; DSMC: u_eq of Eq. 7): with ``kf_mode="steady"`` and a valid measurement this is ONE
-fused mat-vec (``_build_buffers``; the filter prior lives in its input vector), otherwise
-``kf.correct``/``skip_correct`` followed by the law's own ``_vectors`` -- both routes fill the same
-buffer, which the law reads in place (``bind_vectors``); same results (tested: daqp, DSMC);
-(3) the law's solve from those vectors (``PSSC.solve_vectors``: persistent ``daqp.Model``
-update/solve, a qpsolvers backend or Clarabel; DSMC: the vector is the command); (4) the shared tail:
-fallbacks, clipping with Python floats, SATURATED, ``kf.predict`` with the command applied, plan
-bookkeeping, output.  Measured medians on the identified model (models/rcci_linear.json, busy 2-core
-machine): PSSC QP/daqp step ~20-23 us vs ~24 us for a bare ``daqp.solve`` of the same QP (ratio
-~0.9-1.0); DSMC step ~11 us.
+Structure of ``step()``: one flow, each stage written once.
+(1) ``_read_targets``: plausibility of measurement and targets, the steady-state map's corrections, the
+target trajectory; (2) ``_estimate``: estimate + law vectors into one buffer ``[x(k|k); target; law
+vectors]`` (PSSC: the QP's f, bupper, blower; DSMC: u_eq of Eq. 7): with ``kf_mode="steady"`` and a
+valid measurement this is ONE fused mat-vec (``_build_buffers``; the filter prior lives in its input
+vector), otherwise ``kf.correct``/``skip_correct`` followed by the law's own ``_vectors`` -- both routes
+fill the same buffer, which the law reads in place (``bind_vectors``); same results (tested: daqp, DSMC);
+(3) ``_solve``: the law's solve from those vectors (``PSSC.solve_vectors``: persistent ``daqp.Model``
+update/solve, a qpsolvers backend or Clarabel; DSMC: the vector is the command) and the fallbacks;
+(4) ``_apply``: clipping with Python floats, SATURATED, ``kf.predict`` with the command applied, plan
+bookkeeping, output.  Its cost per cycle against a bare ``daqp.solve`` of the same QP:
+``benchmarks/controller.py``.
 """
 from __future__ import annotations
 
@@ -178,6 +178,7 @@ import math
 import time
 from dataclasses import dataclass, field, fields, replace
 from enum import IntFlag
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -211,6 +212,12 @@ class Status(IntFlag):
     SATURATED = 16
     ESTIMATE_RESET = 32
     INTERNAL_ERROR = 64
+
+
+#: the Status bits as plain ints for step()'s bookkeeping (on Python 3.11 reading an IntFlag member or
+#: combining two costs several times a plain int's operation) and every bit set as a Status, by its int
+_BIT = SimpleNamespace(**{name: int(flag) for name, flag in Status.__members__.items()})
+_STATUS = tuple(Status(bits) for bits in range(2 * max(Status)))
 
 
 def _index(names, name, default):
@@ -355,7 +362,7 @@ class ControllerOutput:
     IMEP_adm: float       # kPa
     T_soc_est: float      # K (NaN: the model has no T_soc state)
     P_soc_est: float      # kPa (NaN: the model has no P_soc state)
-    status: int           # Status bits
+    status: Status        # bits, Status.OK (0) normally
     solve_time: float     # s, law computation (QP/SOCP incl. vector update; DSMC evaluation)
     message: str = ""
     step_time: float = 0.0  # s, whole step() call
@@ -375,37 +382,53 @@ class CycleController:
         s.validate()
         self.settings = s
         self.model = model
-        n, m, p = model.n, model.m, model.p
-        if p != m:
-            raise ValueError(f"the controller needs as many outputs as inputs, model has {p} outputs, {m} inputs")
+        if model.p != model.m:
+            raise ValueError(f"the controller needs as many outputs as inputs, model has {model.p} outputs, "
+                             f"{model.m} inputs")
+        self._locate_variables(model)
+        self._build_law(model, s)
+        self._build_filter(model, s)
+        self._build_horizon(model, s)
+        self._build_step_constants(model, s)
+        self._build_buffers()
+        self.reset()
 
+    def _locate_variables(self, model: LinearModel) -> None:
+        """Positions of CA50/IMEP in the outputs, SOI/FQ in the inputs (else positional: 0, 1) and
+        T_soc/P_soc in the states (physical estimates only from states named so: a black-box model
+        has none, NaN outputs)."""
         self._iy_ca50 = _index(model.outputs, "CA50", 0)
         self._iy_imep = _index(model.outputs, "IMEP", 1)
         self._iu_soi = _index(model.inputs, "SOI", 0)
         self._iu_fq = _index(model.inputs, "FQ", 1)
-        # physical estimates only from states named so (a black-box model has none: NaN outputs)
         self._ix_t = _index(model.states, "T_soc", None)
         self._ix_p = _index(model.states, "P_soc", None)
         if len({self._iy_ca50, self._iy_imep}) != 2 or len({self._iu_soi, self._iu_fq}) != 2:
             raise ValueError("model outputs must contain CA50 and IMEP, inputs SOI and FQ (or be positional)")
+        self._n, self._m = model.n, model.m
 
-        def out_vec(ca50, imep):
-            v = np.zeros(p)
-            v[self._iy_ca50], v[self._iy_imep] = ca50, imep
-            return v
+    def _output_vector(self, ca50, imep) -> np.ndarray:
+        """A vector in the model's output order from its CA50 and IMEP entries."""
+        v = np.zeros(self.model.p)
+        v[self._iy_ca50], v[self._iy_imep] = ca50, imep
+        return v
 
-        def in_vec(soi, fq):
-            v = np.zeros(m)
-            v[self._iu_soi], v[self._iu_fq] = soi, fq
-            return v
+    def _input_vector(self, soi, fq) -> np.ndarray:
+        """A vector in the model's input order from its SOI and FQ entries."""
+        v = np.zeros(self.model.m)
+        v[self._iu_soi], v[self._iu_fq] = soi, fq
+        return v
 
-        self._out_vec = out_vec
-        self.u_min = in_vec(s.SOI_min, s.FQ_min)
-        self.u_max = in_vec(s.SOI_max, s.FQ_max)
-        self.y_min = out_vec(s.CA50_min, s.IMEP_min)
-        self.y_max = out_vec(s.CA50_max, s.IMEP_max)
-        beta = np.diag(out_vec(s.beta_CA50, s.beta_IMEP))
-        validate_beta(beta, m)
+    def _build_law(self, model: LinearModel, s: ControllerSettings) -> None:
+        """Input and output boxes, the sliding design (Eq. 5-7), the DSMC and, for law "pssc", the
+        terminal set (Eq. 17) and the PSSC (Eq. 20)."""
+        out, inp = self._output_vector, self._input_vector
+        self.u_min = inp(s.SOI_min, s.FQ_min)
+        self.u_max = inp(s.SOI_max, s.FQ_max)
+        self.y_min = out(s.CA50_min, s.IMEP_min)
+        self.y_max = out(s.CA50_max, s.IMEP_max)
+        beta = np.diag(out(s.beta_CA50, s.beta_IMEP))
+        validate_beta(beta, model.m)
         self.design = SlidingDesign(model.A, model.B, model.C, beta)
         self.dsmc = DSMC(model, beta, self.u_min, self.u_max, design=self.design)
         x0, u0, y0 = model.x0, model.u0, model.y0
@@ -420,41 +443,46 @@ class CycleController:
             self.T = tracking_invariant_set(self.design, Fx, fx, Fu, fu, lam=s.lam)
             self.pssc = PSSC(self.design, self.T, int(s.N), self._u_lo, self._u_hi, self.y_min - y0,
                              self.y_max - y0, objective=s.objective, solver=s.solver,
-                             xi_weight=out_vec(s.xi_weight_CA50, s.xi_weight_IMEP),
-                             offset_weight=out_vec(s.offset_weight_CA50, s.offset_weight_IMEP),
+                             xi_weight=out(s.xi_weight_CA50, s.xi_weight_IMEP),
+                             offset_weight=out(s.offset_weight_CA50, s.offset_weight_IMEP),
                              reg=s.reg, solver_options=s.solver_options,
-                             track_weight=out_vec(s.track_weight_CA50, s.track_weight_IMEP),
-                             move_weight=in_vec(s.move_weight_SOI, s.move_weight_FQ))
+                             track_weight=out(s.track_weight_CA50, s.track_weight_IMEP),
+                             move_weight=inp(s.move_weight_SOI, s.move_weight_FQ))
+
+    def _build_filter(self, model: LinearModel, s: ControllerSettings) -> None:
+        """The Kalman filter with the noise of "Filter noise" (module docstring)."""
+        out, n = self._output_vector, model.n
         pstd = np.asarray(_pair("process_std", s.process_std))
         if pstd.size != n and "process_std" in model.meta:  # a model with other states carries its own
             pstd = np.asarray(_pair("process_std", model.meta["process_std"]))
         if pstd.size != n:
             raise ValueError(f"process_std needs {n} values (one per state {model.states}), got {s.process_std!r}")
-        self.kf = KalmanFilter(model.A, model.B, model.C, Q=process_covariance(model.C, pstd, out_vec(
-                                   s.process_std_CA50, s.process_std_IMEP)),
-                               R=out_vec(s.meas_std_CA50, s.meas_std_IMEP) ** 2, offset_free=s.offset_free,
-                               Qd=out_vec(s.dist_std_CA50, s.dist_std_IMEP) ** 2, mode=s.kf_mode)
-        # preview: the law's horizon Nl (targets y_d(k) .. y_d(k+Nl) enter), previewed cycles used
+        self.kf = KalmanFilter(model.A, model.B, model.C,
+                               Q=process_covariance(model.C, pstd, out(s.process_std_CA50, s.process_std_IMEP)),
+                               R=out(s.meas_std_CA50, s.meas_std_IMEP) ** 2, offset_free=s.offset_free,
+                               Qd=out(s.dist_std_CA50, s.dist_std_IMEP) ** 2, mode=s.kf_mode)
+        self._na = self.kf.na
+        self._y = np.zeros(model.p)
+
+    def _build_horizon(self, model: LinearModel, s: ControllerSettings) -> None:
+        """The law's horizon Nl (targets y_d(k) .. y_d(k+Nl) enter: PSSC N, DSMC 1), the previewed cycles
+        used and the steady-state map's inputs producing y(k) .. y(k+Nl) (see "Preview", "Steady-state map")."""
         self._Nl = int(s.N) if self.pssc is not None else 1
         self._npv = int(s.preview)
         self._pv_used = min(self._npv, self._Nl - 1)
-        self._traj = np.zeros((self._Nl + 1, p))
-        # steady-state map (PSSC+): the model's error e(u) at the inputs producing y(k) .. y(k+Nl)
+        self._traj = np.zeros((self._Nl + 1, model.p))
         self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
-        self._map_U = np.zeros((2 * (self._Nl + 2), m))
+        self._map_U = np.zeros((2 * (self._Nl + 2), model.m))
         self._map_rows = np.arange(1, self._Nl + 1)
-        self._meas_lo = out_vec(s.meas_CA50_range[0], s.meas_IMEP_range[0])
-        self._meas_hi = out_vec(s.meas_CA50_range[1], s.meas_IMEP_range[1])
-        self._ref_lo = out_vec(s.ref_CA50_range[0], s.ref_IMEP_range[0])
-        self._ref_hi = out_vec(s.ref_CA50_range[1], s.ref_IMEP_range[1])
-        self._y = np.zeros(p)
-        self._n = n
-        self._m = m
-        self._na = self.kf.na
+
+    def _build_step_constants(self, model: LinearModel, s: ControllerSettings) -> None:
+        """What step() reads as Python floats (plausibility windows, operating point), the loop delay
+        and the route of stage 2 (the fused product needs the steady filter and d = 1)."""
         self._meas_lims = (float(s.meas_CA50_range[0]), float(s.meas_CA50_range[1]),
                            float(s.meas_IMEP_range[0]), float(s.meas_IMEP_range[1]))
         self._ref_lims = (float(s.ref_CA50_range[0]), float(s.ref_CA50_range[1]),
                           float(s.ref_IMEP_range[0]), float(s.ref_IMEP_range[1]))
+        x0, u0, y0 = self._x0, self._u0, self._y0
         self._u0f = (float(u0[self._iu_soi]), float(u0[self._iu_fq]))
         self._y0f = (float(y0[self._iy_ca50]), float(y0[self._iy_imep]))
         self._x0t = float(x0[self._ix_t]) if self._ix_t is not None else math.nan
@@ -462,10 +490,7 @@ class CycleController:
         self._delay = int(s.delay_cycles)
         self._Ad = np.ascontiguousarray(model.A, dtype=float)   # prediction through pending commands
         self._Bd = np.ascontiguousarray(model.B, dtype=float)
-        # stage 2 may use the fused product (valid measurements; law on x(k|k), so d = 1 only)
         self._fast = s.kf_mode == "steady" and self._delay == 1
-        self._build_buffers()
-        self.reset()
 
     def _build_buffers(self) -> None:
         """Per-cycle data of step() stage 2, filled by either route:
@@ -644,7 +669,7 @@ class CycleController:
         """What to publish before the first step(): the operating-point command (clipped to the box),
         the last valid reference (operating-point output initially) and the current estimate."""
         ya = self._ref_last - self._y0
-        return self._output(self._u_last, ya, 0, "initial output, no step yet; ", 0.0, time.perf_counter())
+        return self._output(self._u_last, ya, _BIT.OK, "initial output, no step yet; ", 0.0, time.perf_counter())
 
     def _current_plan(self):
         """Last optimal plan (deviation, N x m) or None (step() stores the raw QP solution)."""
@@ -665,145 +690,171 @@ class CycleController:
         """Measurement y(k) of the cycle just completed -> command u(k) for the next cycle.
 
         ``CA50_ref``/``IMEP_ref`` are the targets of the cycle the command is for, y_d(k+1);
-        ``*_preview[j-1]`` those of cycle k+1+j (used for j <= ``preview``, see "Preview")."""
+        ``*_preview[j-1]`` those of cycle k+1+j (used for j <= ``preview``, see "Preview").
+        The stages set the step's ``Status`` bits and message in ``_status``/``_msg``."""
         t0 = time.perf_counter()
-        status = 0
-        msg = ""
+        self._status = _BIT.OK
+        self._msg = ""
         solve_time = 0.0
         try:
-            # --- 1. plausibility (chained comparisons are False for NaN; TypeError for non-numbers)
-            a, b, c, d = self._meas_lims
-            try:
-                meas_ok = bool(a <= CA50 <= b and c <= IMEP <= d)
-            except TypeError:
-                meas_ok = False
-            a, b, c, d = self._ref_lims
-            try:
-                ref_ok = bool(a <= CA50_ref <= b and c <= IMEP_ref <= d)
-            except TypeError:
-                ref_ok = False
-            ref = self._ref_last
-            npv = self._npv
-            if npv:
-                prev = (ref[self._iy_ca50], ref[self._iy_imep])   # y_d(k): the target of the cycle just measured
-            if ref_ok:
-                ref[self._iy_ca50] = CA50_ref
-                ref[self._iy_imep] = IMEP_ref
-            else:
-                status |= 2
-                msg = f"reference rejected (CA50_ref={CA50_ref!r}, IMEP_ref={IMEP_ref!r}): last valid held; "
-            kf, n, pssc = self.kf, self._n, self.pssc
-            post, target = self._b_post, self._b_tgt
-            anchor, delta = ref, None
-            E = None
-            if self._ssm is not None:
-                e_meas, E = self._map_errors()
-                if meas_ok:                        # the filter sees y - e(u(k-1)) = C x + d
-                    CA50 = CA50 - float(e_meas[self._iy_ca50])
-                    IMEP = IMEP - float(e_meas[self._iy_imep])
-                if not npv:                        # constant targets over the horizon, as without preview
-                    prev = (ref[self._iy_ca50], ref[self._iy_imep])
-            if npv or E is not None:
-                anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview, E)
-                if bad:
-                    status |= 2
-                    msg += f"preview target(s) {bad} rejected: previous target held; "
-
-            # --- 2. estimate + law vectors into buf = [x(k|k); target; law vectors]
-            if self._fast and meas_ok:    # one fused product; q[:na] is kf.x_prior (a view)
-                q = self._q
-                q[self._qy[0]] = CA50
-                q[self._qy[1]] = IMEP
-                q[self._qr[0]] = anchor[self._iy_ca50]
-                q[self._qr[1]] = anchor[self._iy_imep]
-                t1 = time.perf_counter()
-                self._Mstack.dot(q, out=self._buf)
-                x_law = post[:n]
-            else:
-                if meas_ok:
-                    y = self._y
-                    y[self._iy_ca50] = CA50
-                    y[self._iy_imep] = IMEP
-                    post[:] = kf.correct(y - self._y0)
-                else:
-                    post[:] = kf.skip_correct()
-                    status |= 1
-                    msg += f"measurement rejected (CA50={CA50!r}, IMEP={IMEP!r}): filter update skipped; "
-                np.subtract(anchor, self._y0, out=target)
-                if kf.offset_free:
-                    target -= post[n:]
-                t1 = time.perf_counter()
-                # the law acts on the state the command will meet: x(k|k) for d = 1, else x(k+d-1|k)
-                x_law = post[:n] if self._pending is None else self._predict_through_delay(post[:n])
-                (pssc if pssc is not None else self.dsmc)._vectors(x_law, target)
-            if delta is not None:
-                (pssc if pssc is not None else self.dsmc).add_preview(delta)
-            if pssc is not None and pssc.uses_last_input:
-                pssc.add_last_input(self._u_last)   # u(k-1): the last command returned (PSSC+ move cost)
-            kf.x_post = post
-            if not math.isfinite(post.dot(post)):
-                kf.reset()
-                self._plan = self._plan_z = None
-                status |= 32
-                msg += "state estimate non-finite: filter reset, command held; "
-                u_dev = self._u_last
-                self._filter_predict(u_dev)
-                return self._output(u_dev, ref - self._y0, status, msg, solve_time, t0)
-
-            # --- 3. the law's solve from those vectors (DSMC: the vector is the command)
-            if pssc is None:
-                u_dev, y_adm, from_dsmc = self.dsmc._v, target, True
-            else:
-                z, _, why, _ = pssc.solve_vectors(x_law)
-                if z is not None:
-                    self._plan_z, self._plan, self._plan_pos = z, None, 0
-                    nU = self._nU
-                    u_dev, y_adm, from_dsmc = z[:self._m], z[nU:nU + self._m], False
-                    self._y_adm_dev = y_adm
-                else:
-                    u_dev, y_adm, from_dsmc, bits, note = self._fallback(x_law, target, why)
-                    status |= bits
-                    msg += note
+            meas_ok, CA50, IMEP, anchor, delta, E = self._read_targets(CA50, IMEP, CA50_ref, IMEP_ref,
+                                                                       CA50_preview, IMEP_preview)
+            x_law, t1 = self._estimate(meas_ok, CA50, IMEP, anchor, delta)
+            if not math.isfinite(self._b_post.dot(self._b_post)):
+                return self._hold_after_reset(t0)
+            u_dev, y_adm, from_dsmc = self._solve(x_law)
             solve_time = time.perf_counter() - t1
-
-            # --- 4. shared tail: clip to the box, predict with the command returned, output
-            lo, hi = self._u_lo_l, self._u_hi_l
-            u_cl = []
-            sat = False
-            for j, v in enumerate(u_dev.tolist()):
-                if v < lo[j]:
-                    v, sat = lo[j], True
-                elif v > hi[j]:
-                    v, sat = hi[j], True
-                elif v != v:
-                    raise FloatingPointError("non-finite command")
-                u_cl.append(v)
-            if sat and from_dsmc:
-                status |= 16
-            self._u_last = u_dev = np.array(u_cl)
-            self._filter_predict(u_dev)
-            self.cycle += 1
-            if delta is not None and not from_dsmc and self._Nl > 1:
-                y_adm = y_adm + delta[self._m:2 * self._m]   # reported for the command's cycle: y~ + delta[1]
-            if E is not None:                                # ... in plant terms: + e(u(k))
-                y_adm = y_adm + E[1 if not from_dsmc and self._Nl > 1 else self._Nl]
-            if kf.offset_free:
-                y_adm = y_adm + post[n:]
-            return self._output(u_dev, y_adm, status, msg, solve_time, t0)
+            return self._apply(u_dev, y_adm, from_dsmc, delta, E, solve_time, t0)
         except Exception as exc:  # never crash: hold the last command
-            status |= 64
-            msg += f"internal error {type(exc).__name__}: {exc}; command held; "
-            u_dev = self._u_last
-            try:
-                kf = self.kf
-                if not np.all(np.isfinite(kf.x_prior)):
-                    kf.reset()
-                kf.x_post = kf.x_prior.copy()
-                self._filter_predict(u_dev)
-            except Exception:  # pragma: no cover
-                self.kf.reset()
-                self._reset_delay()
-            return self._output(u_dev, self._ref_last - self._y0, status, msg, solve_time, t0)
+            return self._hold_after_error(exc, solve_time, t0)
+
+    def _read_targets(self, CA50, IMEP, CA50_ref, IMEP_ref, CA50_preview, IMEP_preview):
+        """Stage 1: plausibility of the measurement and the targets (the last valid reference held), the
+        steady-state map's corrections and the target trajectory.  Returns (measurement valid, CA50, IMEP
+        as the filter sees them, anchor y_d(k+Nl), preview delta or None, map errors E or None)."""
+        # chained comparisons are False for NaN; TypeError for non-numbers
+        a, b, c, d = self._meas_lims
+        try:
+            meas_ok = bool(a <= CA50 <= b and c <= IMEP <= d)
+        except TypeError:
+            meas_ok = False
+        a, b, c, d = self._ref_lims
+        try:
+            ref_ok = bool(a <= CA50_ref <= b and c <= IMEP_ref <= d)
+        except TypeError:
+            ref_ok = False
+        ref = self._ref_last
+        npv = self._npv
+        if npv:
+            prev = (ref[self._iy_ca50], ref[self._iy_imep])   # y_d(k): the target of the cycle just measured
+        if ref_ok:
+            ref[self._iy_ca50] = CA50_ref
+            ref[self._iy_imep] = IMEP_ref
+        else:
+            self._status |= _BIT.REF_REJECTED
+            self._msg = f"reference rejected (CA50_ref={CA50_ref!r}, IMEP_ref={IMEP_ref!r}): last valid held; "
+        anchor, delta = ref, None
+        E = None
+        if self._ssm is not None:
+            e_meas, E = self._map_errors()
+            if meas_ok:                        # the filter sees y - e(u(k-1)) = C x + d
+                CA50 = CA50 - float(e_meas[self._iy_ca50])
+                IMEP = IMEP - float(e_meas[self._iy_imep])
+            if not npv:                        # constant targets over the horizon, as without preview
+                prev = (ref[self._iy_ca50], ref[self._iy_imep])
+        if npv or E is not None:
+            anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview, E)
+            if bad:
+                self._status |= _BIT.REF_REJECTED
+                self._msg += f"preview target(s) {bad} rejected: previous target held; "
+        return meas_ok, CA50, IMEP, anchor, delta, E
+
+    def _estimate(self, meas_ok, CA50, IMEP, anchor, delta):
+        """Stage 2: estimate and law vectors into buf = [x(k|k); target; law vectors], by the fused product
+        or by the filter's correction and the law's ``_vectors``.  Returns (state the law acts on, the time
+        the law's part began)."""
+        kf, n, pssc = self.kf, self._n, self.pssc
+        post = self._b_post
+        if self._fast and meas_ok:    # one fused product; q[:na] is kf.x_prior (a view)
+            q = self._q
+            q[self._qy[0]] = CA50
+            q[self._qy[1]] = IMEP
+            q[self._qr[0]] = anchor[self._iy_ca50]
+            q[self._qr[1]] = anchor[self._iy_imep]
+            t1 = time.perf_counter()
+            self._Mstack.dot(q, out=self._buf)
+            x_law = post[:n]
+        else:
+            if meas_ok:
+                y = self._y
+                y[self._iy_ca50] = CA50
+                y[self._iy_imep] = IMEP
+                post[:] = kf.correct(y - self._y0)
+            else:
+                post[:] = kf.skip_correct()
+                self._status |= _BIT.MEAS_REJECTED
+                self._msg += f"measurement rejected (CA50={CA50!r}, IMEP={IMEP!r}): filter update skipped; "
+            target = self._b_tgt
+            np.subtract(anchor, self._y0, out=target)
+            if kf.offset_free:
+                target -= post[n:]
+            t1 = time.perf_counter()
+            # the law acts on the state the command will meet: x(k|k) for d = 1, else x(k+d-1|k)
+            x_law = post[:n] if self._pending is None else self._predict_through_delay(post[:n])
+            (pssc if pssc is not None else self.dsmc)._vectors(x_law, target)
+        if delta is not None:
+            (pssc if pssc is not None else self.dsmc).add_preview(delta)
+        if pssc is not None and pssc.uses_last_input:
+            pssc.add_last_input(self._u_last)   # u(k-1): the last command returned (PSSC+ move cost)
+        kf.x_post = post
+        return x_law, t1
+
+    def _hold_after_reset(self, t0) -> ControllerOutput:
+        """The state estimate became non-finite: filter reset, no plan, the last command held."""
+        self.kf.reset()
+        self._plan = self._plan_z = None
+        self._status |= _BIT.ESTIMATE_RESET
+        self._msg += "state estimate non-finite: filter reset, command held; "
+        u_dev = self._u_last
+        self._filter_predict(u_dev)
+        return self._output(u_dev, self._ref_last - self._y0, self._status, self._msg, 0.0, t0)
+
+    def _solve(self, x_law):
+        """Stage 3: the law's solve from the vectors in place (DSMC: the vector is the command), the
+        fallbacks if the PSSC fails.  Returns (command, admissible reference, whether the DSMC gave it)."""
+        pssc = self.pssc
+        if pssc is None:
+            return self.dsmc._v, self._b_tgt, True
+        z, _, why, _ = pssc.solve_vectors()
+        if z is None:
+            return self._fallback(x_law, self._b_tgt, why)
+        self._plan_z, self._plan, self._plan_pos = z, None, 0
+        nU, m = self._nU, self._m
+        self._y_adm_dev = y_adm = z[nU:nU + m]
+        return z[:m], y_adm, False
+
+    def _apply(self, u_dev, y_adm, from_dsmc, delta, E, solve_time, t0) -> ControllerOutput:
+        """Stage 4: clip to the input box (Python floats; SATURATED for a DSMC command), predict with the
+        command returned, report the admissible reference for the command's cycle in plant terms."""
+        lo, hi = self._u_lo_l, self._u_hi_l
+        u_cl = []
+        sat = False
+        for j, v in enumerate(u_dev.tolist()):
+            if v < lo[j]:
+                v, sat = lo[j], True
+            elif v > hi[j]:
+                v, sat = hi[j], True
+            elif v != v:
+                raise FloatingPointError("non-finite command")
+            u_cl.append(v)
+        if sat and from_dsmc:
+            self._status |= _BIT.SATURATED
+        self._u_last = u_dev = np.array(u_cl)
+        self._filter_predict(u_dev)
+        self.cycle += 1
+        if delta is not None and not from_dsmc and self._Nl > 1:
+            y_adm = y_adm + delta[self._m:2 * self._m]   # reported for the command's cycle: y~ + delta[1]
+        if E is not None:                                # ... in plant terms: + e(u(k))
+            y_adm = y_adm + E[1 if not from_dsmc and self._Nl > 1 else self._Nl]
+        if self.kf.offset_free:
+            y_adm = y_adm + self._b_post[self._n:]
+        return self._output(u_dev, y_adm, self._status, self._msg, solve_time, t0)
+
+    def _hold_after_error(self, exc, solve_time, t0) -> ControllerOutput:
+        """An unexpected exception inside step(): the last command held, the filter kept finite."""
+        self._status |= _BIT.INTERNAL_ERROR
+        self._msg += f"internal error {type(exc).__name__}: {exc}; command held; "
+        u_dev = self._u_last
+        try:
+            kf = self.kf
+            if not np.all(np.isfinite(kf.x_prior)):
+                kf.reset()
+            kf.x_post = kf.x_prior.copy()
+            self._filter_predict(u_dev)
+        except Exception:  # pragma: no cover
+            self.kf.reset()
+            self._reset_delay()
+        return self._output(u_dev, self._ref_last - self._y0, self._status, self._msg, solve_time, t0)
 
     def _map_errors(self):
         """Steady-state map (``steady_map``): the model's output correction (steady_map.py ``correction``) for
@@ -882,18 +933,21 @@ class CycleController:
         return anchor, (dl.ravel() if dl.any() else None), bad
 
     def _fallback(self, x, target, why):
-        """PSSC failed: the next move of the previous plan, else the (saturated) DSMC towards the last
-        admissible reference (the target if none).  Returns (u, y_adm, from_dsmc, status bits, message)."""
+        """PSSC failed: the next move of the previous plan (FALLBACK_SHIFTED), else the saturated DSMC towards
+        the last admissible reference, the target if none (FALLBACK_DSMC).  Returns (u, y_adm, from_dsmc)."""
         msg = f"PSSC failed ({why}); "
         plan = self._current_plan()
         if plan is not None and self._plan_pos + 1 < plan.shape[0]:
             self._plan_pos += 1
-            msg += f"shifted previous plan, move {self._plan_pos}; "
-            return plan[self._plan_pos], self._y_adm_dev, False, 4, msg
+            self._status |= _BIT.FALLBACK_SHIFTED
+            self._msg += msg + f"shifted previous plan, move {self._plan_pos}; "
+            return plan[self._plan_pos], self._y_adm_dev, False
         self._plan = self._plan_z = None
         y_adm = self._y_adm_dev if self._y_adm_dev is not None else target
         self.dsmc._vectors(x, y_adm)
-        return self.dsmc._v, y_adm, True, 8, msg + "saturated DSMC; "
+        self._status |= _BIT.FALLBACK_DSMC
+        self._msg += msg + "saturated DSMC; "
+        return self.dsmc._v, y_adm, True
 
     def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0) -> ControllerOutput:
         iy_c, iy_i = self._iy_ca50, self._iy_imep
@@ -909,7 +963,7 @@ class CycleController:
         if not math.isfinite(p_soc):
             p_soc = self._x0p
         return ControllerOutput(float(u_dev[self._iu_soi]) + self._u0f[0], float(u_dev[self._iu_fq]) + self._u0f[1],
-                                ca, im, t_soc, p_soc, status, solve_time,
+                                ca, im, t_soc, p_soc, _STATUS[status], solve_time,
                                 msg[:-2] if msg else msg, time.perf_counter() - t0)
 
 
@@ -935,5 +989,5 @@ def operating_point_output(model: LinearModel, settings: ControllerSettings) -> 
     return ControllerOutput(min(max(float(u[_index(model.inputs, "SOI", 0)]), s.SOI_min), s.SOI_max),
                             min(max(float(u[_index(model.inputs, "FQ", 1)]), s.FQ_min), s.FQ_max),
                             float(y[_index(model.outputs, "CA50", 0)]), float(y[_index(model.outputs, "IMEP", 1)]),
-                            math.nan if it is None else float(x[it]), math.nan if ip is None else float(x[ip]), 0,
-                            0.0, "initial output, no step yet")
+                            math.nan if it is None else float(x[it]), math.nan if ip is None else float(x[ip]),
+                            Status.OK, 0.0, "initial output, no step yet")

@@ -537,11 +537,11 @@ class PSSC:
             setattr(st, k, v)
         self._cl_settings = st
         self._vectors(np.zeros(self.n), np.zeros(self.m))
-        q, b = self._clarabel_vectors(np.zeros(self.n))
+        q, b = self._clarabel_vectors()
         self._cl = clarabel.DefaultSolver(self._P_cl, q, self._A_cl, b, self._cones, st)
         self._cl_update_ok = hasattr(self._cl, "update")
 
-    def _clarabel_vectors(self, x):
+    def _clarabel_vectors(self):
         nU = self.nU
         bu = self._bu
         bl = self._bl
@@ -558,18 +558,18 @@ class PSSC:
         self._vectors(x, y_d, delta)
         if self.uses_last_input and u_prev is not None:
             self.add_last_input(u_prev)
-        z, status, msg, obj = self.solve_vectors(x)
+        z, status, msg, obj = self.solve_vectors()
         dt = time.perf_counter() - t0
         if z is None:
             return PSSCResult(False, None, None, None, status, dt, msg)
         nU, m = self.nU, self.m
         return PSSCResult(True, z[:m], z[:nU].reshape(self.N, m), z[nU:nU + m], status, dt, msg, obj)
 
-    def solve_vectors(self, x):
+    def solve_vectors(self):
         """Solve with the per-cycle vectors already in place (``_vectors`` or a product into the buffer
-        given to ``bind_vectors``) for the state ``x``.  Returns ``(z, solver_status, message, obj)``,
+        given to ``bind_vectors``).  Returns ``(z, solver_status, message, obj)``,
         ``z = [U; y~; t]`` or None if the solve failed or returned non-finite values."""
-        z, status, ok, msg, obj = self._solve_impl(x)
+        z, status, ok, msg, obj = self._solve_impl()
         if ok and not math.isfinite(z.dot(z)):
             ok, msg = False, "solver returned non-finite values"
         if not ok:
@@ -577,7 +577,7 @@ class PSSC:
         self._z_prev = z
         return z, status, msg, obj
 
-    def _solve_daqp(self, x):
+    def _solve_daqp(self):
         d = self._daqp
         d.update(f=self._f, bupper=self._bu, blower=self._bl)
         z, fval, ef, info = d.solve()
@@ -585,7 +585,7 @@ class PSSC:
             return z, ef, True, "", fval
         return None, ef, False, _DAQP_FLAGS.get(ef, f"DAQP exitflag {ef}"), np.nan
 
-    def _solve_qpsolvers(self, x):
+    def _solve_qpsolvers(self):
         import qpsolvers
         nU = self.nU
         bu, bl = self._bu, self._bl
@@ -604,8 +604,8 @@ class PSSC:
             return np.asarray(sol.x, float), 1, True, "", float(sol.obj) if sol.obj is not None else np.nan
         return None, 0, False, f"{self.solver}: no solution found", np.nan
 
-    def _solve_clarabel(self, x):
-        q, b = self._clarabel_vectors(x)
+    def _solve_clarabel(self):
+        q, b = self._clarabel_vectors()
         if self._cl_update_ok:
             try:
                 self._cl.update(q=q, b=b)

@@ -230,10 +230,10 @@ def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
         seen["e_meas"], seen["E"] = out = real_map()
         return out
 
-    def solve_vectors(x):
+    def solve_vectors():
         if seen["fail"]:
             return None, -1, "forced", np.nan
-        z, st, why, obj = real_solve(x)
+        z, st, why, obj = real_solve()
         seen["y_adm"], seen["from_dsmc"] = z[pssc.nU:pssc.nU + m].copy(), False
         return z, st, why, obj
 
