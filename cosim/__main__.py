@@ -2,16 +2,15 @@
 import sys
 import traceback
 
-from cosim.cli.main import EXIT_FAIL, main
+from cosim.cli.main import main
 from cosim.fmi.fmu_io import exit_process
-
-EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports Ctrl-C
+from cosim.runtime.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK
 
 
 def _exit_code(exc: SystemExit) -> int:
     """The status ``sys.exit(x)`` would give: None -> 0, an int as is, anything else printed -> 1."""
     if exc.code is None:
-        return 0
+        return EXIT_OK
     if isinstance(exc.code, int) and not isinstance(exc.code, bool):
         return exc.code
     print(exc.code, file=sys.stderr)
@@ -36,7 +35,7 @@ def entry() -> None:
     except BaseException:  # an internal error: show it, then leave the safe way
         traceback.print_exc()
         code = EXIT_FAIL
-    exit_process(0 if code is None else code if isinstance(code, int) else EXIT_FAIL)
+    exit_process(EXIT_OK if code is None else code if isinstance(code, int) else EXIT_FAIL)
 
 
 if __name__ == "__main__":

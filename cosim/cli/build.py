@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cosim.cli.common import EXIT_OK
+from cosim.runtime.exits import EXIT_OK
 from cosim.tools import build as build_mod
 
 

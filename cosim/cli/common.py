@@ -1,11 +1,9 @@
-"""What several subcommands share: exit statuses, the step-timeout option, the preview option's help."""
+"""What several subcommands share: the step-timeout option and the preview option's help."""
 from __future__ import annotations
 
 import argparse
 
 from cosim.runtime.isolation import DEFAULT_STEP_TIMEOUT
-
-EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
 PREVIEW_HELP = ("preview targets the controller uses, 0 .. 10 (its parameter 'preview'; default: its horizon N, "
                 "for a controller with preview inputs)")

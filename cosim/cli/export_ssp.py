@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from cosim.cli.common import EXIT_FAIL, EXIT_OK
+from cosim.runtime.exits import EXIT_FAIL, EXIT_OK
 from cosim.tools import build as build_mod
 
 

@@ -7,6 +7,8 @@ import signal
 import sys
 from pathlib import Path
 
+from cosim.runtime.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+
 
 def add_parser(sub) -> None:
     fz = sub.add_parser(
@@ -44,16 +46,16 @@ def command(args) -> int:
         cmap = load_map(args.map) if args.map else None
     except (FMUError, ScenarioError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     if args.sequences < 1 or not (args.timeout >= 0 and math.isfinite(args.timeout)):
         print(f"error: --sequences must be >= 1 and --timeout >= 0 (got {args.sequences}, {args.timeout})",
               file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     if args.replay:
         if not Path(args.replay).is_file():
             print(f"error: {args.replay}: no such file", file=sys.stderr)
-            return 2
-        return 1 if replay(args.fmu, args.replay, args.timeout) != "done" else 0
+            return EXIT_USAGE
+        return EXIT_FAIL if replay(args.fmu, args.replay, args.timeout) != "done" else EXIT_OK
     out = Path(args.out) if args.out else Path("results") / "fuzz" / Path(args.fmu).stem
     bar = _progress_bar(f"fuzz {Path(args.fmu).name}")
     previous = signal.signal(signal.SIGTERM, _interrupt)
@@ -65,7 +67,7 @@ def command(args) -> int:
     bar(None, None)
     print(format_report(r))
     print(f"summary:  {out / 'fuzz.json'}")
-    return 1 if r.failed else (130 if r.interrupted else 0)
+    return EXIT_FAIL if r.failed else (EXIT_INTERRUPTED if r.interrupted else EXIT_OK)
 
 
 def _interrupt(signum, frame):

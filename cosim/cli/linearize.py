@@ -1,7 +1,7 @@
 """``rcci-cosim linearize``: identify the linear design model from an engine FMU."""
 from __future__ import annotations
 
-from cosim.cli.common import EXIT_OK
+from cosim.runtime.exits import EXIT_OK
 from cosim.tools import build as build_mod
 
 

@@ -8,8 +8,7 @@ from typing import List, Optional
 
 from cosim.cli import (build, campaign, demo, export_ssp, fuzz, linearize, paper, plot, regress, run,
                        validate)
-from cosim.cli.common import EXIT_FAIL, EXIT_OK, EXIT_USAGE  # noqa: F401  (the statuses of every command)
-from cosim.fmi.fmu_io import FMUError
+from cosim.runtime.exits import EXIT_USAGE, REPORTED, classify, exit_code
 
 #: the subcommands in the order ``--help`` lists them
 COMMANDS = (build, validate, demo, linearize, run, paper, plot, regress, campaign, export_ssp, fuzz)
@@ -33,12 +32,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         return EXIT_USAGE
     try:
         return args.func(args)
-    except FMUError as exc:  # a failing FMI call has a status; an unusable file or name has none
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_FAIL if getattr(exc, "status", None) is not None else EXIT_USAGE
-    except (ValueError, RuntimeError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    except REPORTED as exc:  # one line; anything else is an internal error (cosim.__main__.entry)
+        print(f"error: {classify(exc)[1]}", file=sys.stderr)
+        return exit_code(exc)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cosim.cli.common import EXIT_OK, PREVIEW_HELP, add_step_timeout, check_step_timeout
+from cosim.cli.common import PREVIEW_HELP, add_step_timeout, check_step_timeout
+from cosim.runtime.exits import EXIT_OK
 from cosim.tools import build as build_mod
 
 

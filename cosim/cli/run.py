@@ -4,7 +4,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from cosim.cli.common import EXIT_OK, PREVIEW_HELP, add_step_timeout, check_step_timeout
+from cosim.cli.common import PREVIEW_HELP, add_step_timeout, check_step_timeout
+from cosim.runtime.exits import EXIT_OK
 from cosim.tools import build as build_mod
 
 

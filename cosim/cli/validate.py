@@ -1,7 +1,7 @@
 """``rcci-cosim validate``: fmpy validation plus the interface-contract check of one FMU."""
 from __future__ import annotations
 
-from cosim.cli.common import EXIT_FAIL, EXIT_OK
+from cosim.runtime.exits import EXIT_FAIL, EXIT_OK
 from cosim.tools import build as build_mod
 
 

@@ -45,7 +45,6 @@ descriptor, leads its own session and is watched with ``select`` on pipes.
 """
 from __future__ import annotations
 
-import hashlib
 import importlib
 import json
 import mmap
@@ -66,7 +65,8 @@ from pathlib import Path
 from typing import Any, Dict, FrozenSet, Mapping, Optional, Sequence, Tuple
 
 from cosim.fmi import heartbeat
-from cosim.fmi.fmu_io import FMUError
+from cosim.fmi.fmu_io import FMUError, sha256
+from cosim.runtime.exits import EXIT_CODES, EXIT_FAIL, classify
 
 #: seconds an FMI call may take before the worker counts as hung (``--step-timeout``); 0 = no limit
 DEFAULT_STEP_TIMEOUT = 60.0
@@ -74,8 +74,6 @@ DEFAULT_STEP_TIMEOUT = 60.0
 INTERRUPT_GRACE = 5.0
 #: seconds between two looks at the heartbeat of a busy worker (at most; shorter for short timeouts)
 POLL = 0.25
-#: exit status per outcome (the CLI's: 0 ok, 1 failing FMU, 2 unusable input, 130 Ctrl-C)
-EXIT_CODES = {"completed": 0, "failed": 1, "crashed": 1, "timeout": 1, "unusable": 2, "interrupted": 130}
 #: one BLAS/OpenMP thread per worker: deterministic results, no oversubscription of the cores
 CHILD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: modules a new worker imports while the parent prepares (the master job's, see cosim.runtime.jobs)
@@ -179,10 +177,6 @@ def fmu_version(path) -> FMUVersion:
     st = path.stat()
     key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
     if key not in _VERSIONS:
-        digest = hashlib.sha256()
-        with open(path, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                digest.update(chunk)
         from cosim.fmi.fmu_io import parse_description
 
         md = parse_description(path)
@@ -198,7 +192,7 @@ def fmu_version(path) -> FMUVersion:
                 if name is not None:
                     modules.setdefault(name, []).append((rest, info.CRC, info.file_size))
         py = {n: tuple(sorted(files)) for n, files in modules.items() if any(f.endswith(".py") for f, _, _ in files)}
-        _VERSIONS[key] = FMUVersion(str(path), digest.hexdigest(), ident, frozenset(py.items()))
+        _VERSIONS[key] = FMUVersion(str(path), sha256(path), ident, frozenset(py.items()))
     return _VERSIONS[key]
 
 
@@ -341,7 +335,7 @@ class Worker:
     # -- outcomes -------------------------------------------------------------------------
     def _reply(self, msg: Mapping[str, Any]) -> Outcome:
         status = msg.get("status", "failed")
-        out = Outcome(status, EXIT_CODES.get(status, 1), value=msg.get("value"), error=msg.get("error"))
+        out = Outcome(status, EXIT_CODES.get(status, EXIT_FAIL), value=msg.get("value"), error=msg.get("error"))
         if status == "interrupted":
             out.cycles_done = int(self.beat.done)
             out.error = out.error or self._interrupted_message(out.cycles_done)
@@ -518,17 +512,6 @@ def _jsonable(v):
 
 
 # -- the worker's side ---------------------------------------------------------------------
-def _classify(exc: BaseException) -> Tuple[str, str]:
-    """(status, message) of an exception a task raised, as the CLI maps exceptions to exit codes."""
-    from cosim.fmi.fmu_io import FMUError
-
-    if isinstance(exc, FMUError):  # a failing FMI call has a status; an unusable file or name has none
-        return ("failed" if getattr(exc, "status", None) is not None else "unusable"), str(exc)
-    if isinstance(exc, (ValueError, RuntimeError, OSError)):
-        return "unusable", str(exc)
-    return "failed", f"internal error: {type(exc).__name__}: {exc}"
-
-
 #: environment variable that tells a worker the process id of the process that started it
 PARENT_ENV = "RCCI_WORKER_PARENT"
 #: seconds between two looks of a worker at whether the process that started it still lives
@@ -582,7 +565,7 @@ def _worker_main(argv: Sequence[str]) -> None:
             except KeyboardInterrupt:
                 reply = {"status": "interrupted"}
             except BaseException as exc:  # reported to the parent, never raised in the worker
-                status, error = _classify(exc)
+                status, error = classify(exc)
                 reply = {"status": status, "error": error}
                 if status == "failed" and error.startswith("internal error"):
                     traceback.print_exc()

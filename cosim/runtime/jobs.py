@@ -24,7 +24,8 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
-from cosim.runtime.isolation import DEFAULT_STEP_TIMEOUT, EXIT_CODES, INTERRUPT_GRACE, Outcome, Task, Worker
+from cosim.runtime.exits import EXIT_CODES
+from cosim.runtime.isolation import DEFAULT_STEP_TIMEOUT, INTERRUPT_GRACE, Outcome, Task, Worker
 
 #: result statuses (see :class:`JobResult`)
 STATUSES = ("completed", "failed", "unusable", "crashed", "timeout", "interrupted")

@@ -1,11 +1,11 @@
 """Where a campaign's jobs run: the job runner's local pool, or Dask (each job in a Dask worker's isolated worker)."""
 from __future__ import annotations
 
-import hashlib
 import threading
 from pathlib import Path
 from typing import Callable, Dict, Mapping, Optional, Sequence, Tuple
 
+from cosim.runtime.exits import EXIT_CODES
 from cosim.tools.campaign.expand import Job
 from cosim.tools.campaign.store import job_dir
 
@@ -25,13 +25,16 @@ def _materialize(sha: str, name: str, data: bytes) -> Path:
     """``data`` as ``<cache>/<sha>/<name>`` (written once per worker machine; checked against ``sha``)."""
     import os
 
+    from cosim.fmi.fmu_io import sha256
+
     path = _worker_cache() / sha / name
     if not path.is_file():
-        if hashlib.sha256(data).hexdigest() != sha:
-            raise ValueError(f"{name}: the bytes received do not have SHA-256 {sha}")
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{name}.{os.getpid()}.tmp")
         tmp.write_bytes(data)
+        if sha256(tmp) != sha:
+            tmp.unlink()
+            raise ValueError(f"{name}: the bytes received do not have SHA-256 {sha}")
         tmp.replace(path)
     return path
 
@@ -97,7 +100,7 @@ def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[in
             try:
                 record, written = fut.result()
             except Exception as exc:  # the worker died or the task raised: recorded, never fatal
-                record, written = {"status": "failed", "exit_code": 1, "error": f"Dask task: {exc!r}",
+                record, written = {"status": "failed", "exit_code": EXIT_CODES["failed"], "error": f"Dask task: {exc!r}",
                                    "cycles_done": 0, "wall_s": None, "csv": None}, {}
             d = job_dir(out, job)
             d.mkdir(parents=True, exist_ok=True)

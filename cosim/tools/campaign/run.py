@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from cosim.runtime.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK
 from cosim.tools.campaign.executors import _run_dask, _run_local
 from cosim.tools.campaign.expand import Job, check, expand
 from cosim.tools.campaign.file import Campaign, load_campaign
@@ -140,6 +141,4 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
         print(f"interrupted: the {ran} finished job(s) are kept; rerun the same command to run the rest",
               file=stream)
     print(f"table:   {table}\nsummary: {md}", file=stream)
-    from cosim.runtime.isolation import EXIT_CODES
-
-    return EXIT_CODES["interrupted"] if interrupted else 0 if failed == 0 else 1
+    return EXIT_INTERRUPTED if interrupted else EXIT_OK if failed == 0 else EXIT_FAIL

@@ -1,7 +1,6 @@
 """The parent's side: batches of sequences in child processes, findings saved for replay, and replay."""
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import select
@@ -12,6 +11,7 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
+from cosim.fmi.fmu_io import sha256
 from cosim.tools.fuzz.generate import CLASSES, generate
 from cosim.tools.fuzz.machine import STATUS, Target, _is_number, read_fmi2
 from cosim.tools.fuzz.report import ClassStats, Finding, FuzzReport, _fmi_name, _show, write_summary
@@ -135,7 +135,7 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
     target = Target(read_fmi2(fmu), load_cycle(fmu, cmap))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    sha = hashlib.sha256(fmu.read_bytes()).hexdigest()
+    sha = sha256(fmu)
     report = FuzzReport(fmu=fmu, seed=seed, sequences=sequences, stats={c: ClassStats() for c in classes})
     started = time.perf_counter()
     log_path = out_dir / f"{fmu.stem}-worker.log"
