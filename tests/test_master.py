@@ -14,6 +14,7 @@ import pytest
 from fmpy.util import read_csv
 
 from cosim.loop import master
+from cosim.loop import progress
 from cosim.cli.main import main
 from cosim.fmi.fmu_io import FMUError
 from cosim.loop.scenario import Scenario, load_map, load_scenario
@@ -145,7 +146,7 @@ def test_run_cli_default_writes_csv_and_plot(built, tmp_path, capsys):
 
 
 def test_progress_bar_quiet_when_not_a_terminal(capsys):
-    bar = master.Progress(100, "x", after=0.0)
+    bar = progress.Progress(100, "x", after=0.0)
     bar.update(50)
     bar.close()
     assert capsys.readouterr().out == ""

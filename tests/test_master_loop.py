@@ -24,6 +24,7 @@ import pytest
 from cfmu import Var, build_fmu, compiler
 from cosim.fmi import heartbeat
 from cosim.loop import master
+from cosim.loop import progress as progress_line
 from cosim.fmi.fmu_io import FMUError
 from cosim.loop.scenario import Link, Scenario
 
@@ -465,7 +466,7 @@ def test_stop_request_ends_the_run_between_cycles(fmus, tmp_path, monkeypatch):
 
 def test_progress_bar():
     out = io.StringIO()
-    bar = master.Progress(4, "fig2/PSSC", stream=out, after=0.0, enabled=True)
+    bar = progress_line.Progress(4, "fig2/PSSC", stream=out, after=0.0, enabled=True)
     bar.update(1)
     bar.update(2)  # within 0.1 s of the last: not redrawn
     bar._next = 0.0
@@ -475,23 +476,23 @@ def test_progress_bar():
     assert text.startswith("\rfig2/PSSC [" + "#" * 7 + " " * 23 + "] 1/4 cycles, ") and text.endswith("/s\n")
     assert text.count("\r") == 2 and "] 2/4 cycles, " in text and "#" * 15 + " " * 15 + "]" in text
     quiet = io.StringIO()
-    late = master.Progress(0, "x", stream=quiet, after=60.0, enabled=True)
+    late = progress_line.Progress(0, "x", stream=quiet, after=60.0, enabled=True)
     assert late.total == 1
     late.update(1)
     late.close()
-    off = master.Progress(3, "x", stream=quiet, after=0.0, enabled=False)
+    off = progress_line.Progress(3, "x", stream=quiet, after=0.0, enabled=False)
     off.update(3)
     off.close()
     assert quiet.getvalue() == "" and not off.shown and not late.shown
-    assert master.Progress(3, stream=quiet).enabled is False  # not a terminal
+    assert progress_line.Progress(3, stream=quiet).enabled is False  # not a terminal
 
     class Terminal(io.StringIO):
         def isatty(self):
             return True
 
-    assert master.Progress(3, stream=Terminal()).enabled is True and master.Progress(3, stream=object()).enabled \
+    assert progress_line.Progress(3, stream=Terminal()).enabled is True and progress_line.Progress(3, stream=object()).enabled \
         is False
-    assert master.Progress(3).stream is master.sys.stdout and master.Progress(3).label == ""
+    assert progress_line.Progress(3).stream is progress_line.sys.stdout and progress_line.Progress(3).label == ""
 
 
 def test_package_versions(monkeypatch):
@@ -557,9 +558,11 @@ def test_some_optional_outputs(fmus, tmp_path):
 
 
 def _fake_clock(monkeypatch, step: float = 1.0):
-    """time.perf_counter as master sees it: ``step`` s later on every call."""
+    """time.perf_counter as master and its progress line see it: ``step`` s later on every call."""
     ticks = iter(range(10 ** 6))
-    monkeypatch.setattr(master, "time", type("T", (), {"perf_counter": staticmethod(lambda: step * next(ticks))}))
+    clock = type("T", (), {"perf_counter": staticmethod(lambda: step * next(ticks))})
+    monkeypatch.setattr(master, "time", clock)
+    monkeypatch.setattr(progress_line, "time", clock)
 
 
 @pytest.mark.parametrize("progress", [True, False, None])
@@ -578,9 +581,9 @@ def test_progress_of_a_run(fmus, tmp_path, monkeypatch, capsys, progress):
 def test_progress_bar_timing(monkeypatch):
     """Shown from ``after`` s on (inclusive), redrawn at most every 0.1 s, with the rate since the start."""
     now = [0.0]
-    monkeypatch.setattr(master, "time", type("T", (), {"perf_counter": staticmethod(lambda: now[0])}))
+    monkeypatch.setattr(progress_line, "time", type("T", (), {"perf_counter": staticmethod(lambda: now[0])}))
     out = io.StringIO()
-    bar = master.Progress(2000, "x", stream=out, after=2.0, enabled=True)
+    bar = progress_line.Progress(2000, "x", stream=out, after=2.0, enabled=True)
     now[0] = 1.0
     bar.update(500)
     assert out.getvalue() == ""
@@ -599,7 +602,7 @@ def test_progress_bar_timing(monkeypatch):
     # by default shown from 2 s on
     now[0] = 0.0
     late = io.StringIO()
-    bar = master.Progress(4, stream=late, enabled=True)
+    bar = progress_line.Progress(4, stream=late, enabled=True)
     now[0] = 1.5
     bar.update(1)
     assert late.getvalue() == ""
@@ -609,10 +612,10 @@ def test_progress_bar_timing(monkeypatch):
     # no time passed yet: rate 0 (no division by zero)
     zero = io.StringIO()
     now[0] = 5.0
-    master.Progress(3, "z", stream=zero, after=0.0, enabled=True).update(1)
+    progress_line.Progress(3, "z", stream=zero, after=0.0, enabled=True).update(1)
     assert zero.getvalue() == "\rz [" + "#" * 10 + " " * 20 + "] 1/3 cycles, 0/s"
     half = io.StringIO()
-    bar = master.Progress(3, "z", stream=half, after=0.0, enabled=True)
+    bar = progress_line.Progress(3, "z", stream=half, after=0.0, enabled=True)
     now[0] = 5.5
     bar.update(3)
     assert half.getvalue().endswith("3/3 cycles, 6/s")

@@ -7,6 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
+from cosim.loop.progress import Progress
 from cosim.runtime.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 
 
@@ -57,14 +58,14 @@ def command(args) -> int:
             return EXIT_USAGE
         return EXIT_FAIL if replay(args.fmu, args.replay, args.timeout) != "done" else EXIT_OK
     out = Path(args.out) if args.out else Path("results") / "fuzz" / Path(args.fmu).stem
-    bar = _progress_bar(f"fuzz {Path(args.fmu).name}")
+    bar = Progress(args.sequences, f"fuzz {Path(args.fmu).name}", after=0.0, unit="sequences")
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         r = fuzz(args.fmu, sequences=args.sequences, seed=args.seed, timeout=args.timeout, out_dir=out, cmap=cmap,
                  progress=bar)
     finally:
         signal.signal(signal.SIGTERM, previous)
-    bar(None, None)
+    bar.close()
     print(format_report(r))
     print(f"summary:  {out / 'fuzz.json'}")
     return EXIT_FAIL if r.failed else (EXIT_INTERRUPTED if r.interrupted else EXIT_OK)
@@ -72,25 +73,3 @@ def command(args) -> int:
 
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
-
-
-def _progress_bar(label: str, stream=None):
-    """A progress callback (done, total) for a terminal; (None, None) ends the line."""
-    stream = stream or sys.stdout
-    shown = [False]
-    tty = hasattr(stream, "isatty") and stream.isatty()
-
-    def update(done, total):
-        if not tty:
-            return
-        if done is None:
-            if shown[0]:
-                stream.write("\n")
-            return
-        stream.write(f"\r{label}: {done}/{total} sequences")
-        stream.flush()
-        shown[0] = True
-
-    return update
-
-

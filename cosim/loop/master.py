@@ -70,7 +70,6 @@ from __future__ import annotations
 import json
 import math
 import platform
-import sys
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -80,6 +79,7 @@ from typing import Dict, List, Mapping, Optional, Sequence
 from cosim.fmi import heartbeat
 from cosim.fmi.fmu_io import FMUError, FMUInstance, sha256
 from cosim.loop.plan import DELAY, ORDERS, PLANT_INPUTS, CTRL_INPUTS, RunPlan, SidePlan, make_plan
+from cosim.loop.progress import Progress
 from cosim.loop.results import ResultWriter, _literal
 from cosim.loop.scenario import ConnectionMap, Scenario, merge
 
@@ -125,36 +125,6 @@ class _Rows(ResultWriter):
     def write_seq(self, time_: float, values: Sequence[object]) -> None:
         self._file.write(",".join([_literal(time_)] + [_literal(v) for v in values]) + "\n")
         self._file.flush()
-
-
-class Progress:
-    """A one-line progress bar on a terminal, shown once a run takes longer than ``after`` s."""
-
-    def __init__(self, total: int, label: str = "", stream=None, after: float = 2.0, enabled: Optional[bool] = None):
-        self.total, self.label = max(1, total), label
-        self.stream = stream if stream is not None else sys.stdout
-        self.enabled = (hasattr(self.stream, "isatty") and self.stream.isatty()) if enabled is None else enabled
-        self.start = time.perf_counter()
-        self.after, self._next, self.shown = after, 0.0, False
-
-    def update(self, k: int) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter() - self.start
-        if now < self.after or now < self._next:
-            return
-        self._next = now + 0.1
-        frac = k / self.total
-        bar = "#" * int(30 * frac)
-        rate = k / now if now > 0 else 0.0
-        self.stream.write(f"\r{self.label} [{bar:<30}] {k}/{self.total} cycles, {rate:,.0f}/s")
-        self.stream.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 def package_versions() -> Dict[str, Optional[str]]:

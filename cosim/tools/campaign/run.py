@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence, Tuple
 
+from cosim.loop.progress import Progress
 from cosim.runtime.exits import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK
 from cosim.tools.campaign.executors import _run_dask, _run_local
 from cosim.tools.campaign.expand import Job, check, expand
@@ -28,16 +29,15 @@ def write_reports(out: Path, camp: Campaign, jobs: Sequence[Job], figures: bool 
 
 
 # -- progress -------------------------------------------------------------------------------------
-class Bar:
-    """done/failed/remaining and an ETA on one line (a terminal) or one line per 10 % (a file)."""
+class Tally:
+    """A campaign's jobs done, failed and remaining, with an ETA, on the progress line
+    (:class:`cosim.loop.progress.Progress`: redrawn on a terminal, one line per 10 % in a file)."""
 
     def __init__(self, total: int, skipped: int, stream=None):
         self.total, self.skipped = total, skipped
         self.done = self.failed = 0
-        self.stream = stream if stream is not None else sys.stderr
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.start = time.perf_counter()
-        self._last_decile = -1
+        self.progress = Progress(total, stream=stream if stream is not None else sys.stderr, after=0.0, every=0.0,
+                                 log=True)
 
     @property
     def remaining(self) -> int:
@@ -45,34 +45,22 @@ class Bar:
 
     def line(self) -> str:
         ran = self.done + self.failed
-        elapsed = time.perf_counter() - self.start
+        elapsed = self.progress.elapsed()
         eta = elapsed / ran * self.remaining if ran else float("nan")
-        frac = (self.total - self.remaining) / max(1, self.total)
-        bar = "#" * int(30 * frac)
         eta_s = f"{eta:.0f} s" if math.isfinite(eta) else "-"
         skipped = f" ({self.skipped} already done)" if self.skipped else ""
-        return (f"[{bar:<30}] done {self.done + self.skipped}{skipped}, failed {self.failed}, "
-                f"remaining {self.remaining}, {elapsed:.0f} s, ETA {eta_s}")
+        return (f"{self.progress.bar(self.total - self.remaining)} done {self.done + self.skipped}{skipped}, "
+                f"failed {self.failed}, remaining {self.remaining}, {elapsed:.0f} s, ETA {eta_s}")
 
     def update(self, ok: bool) -> None:
         if ok:
             self.done += 1
         else:
             self.failed += 1
-        decile = int(10 * (self.total - self.remaining) / max(1, self.total))
-        if self.tty:
-            self.stream.write("\r" + self.line())
-        elif decile != self._last_decile or self.remaining == 0:
-            self._last_decile = decile
-            self.stream.write(self.line() + "\n")
-        self.stream.flush()
+        self.progress.update(self.total - self.remaining, self.line())
 
     def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
+        self.progress.close()
 
 
 def _reports_current(out: Path, jobs: Sequence[Job]) -> bool:
@@ -108,7 +96,7 @@ def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = N
         f"{n} local worker(s)"
     print(f"campaign {camp.name}: {len(jobs)} jobs, {len(jobs) - len(todo)} already done, "
           f"{len(todo)} to run on {where}; results in {out}", file=stream)
-    bar = Bar(len(jobs), len(jobs) - len(todo), stream)
+    bar = Tally(len(jobs), len(jobs) - len(todo), stream)
 
     def on_result(job: Job, record: Dict[str, object]) -> None:
         if record.get("status") == DONE:  # kept in the record: a rerun's tables need not read the CSVs again

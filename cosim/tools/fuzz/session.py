@@ -129,7 +129,7 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
 
     ``<out_dir>/fuzz.json`` is rewritten every 20 sequences and at the end; a
     KeyboardInterrupt stops the run between sequences and returns what ran
-    (``report.interrupted``).
+    (``report.interrupted``). ``progress``: a :class:`cosim.loop.progress.Progress` of the sequences.
     """
     fmu = Path(fmu)
     target = Target(read_fmi2(fmu), load_cycle(fmu, cmap))
@@ -185,7 +185,7 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
                     f.file = _save(out_dir, fmu, sha, seed, f, calls)
             report.done = index + 1
             if progress is not None:
-                progress(index + 1, sequences)
+                progress.update(index + 1)
             if report.done % 20 == 0:
                 report.seconds = time.perf_counter() - started
                 write_summary(report, out_dir / "fuzz.json")
