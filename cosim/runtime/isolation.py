@@ -40,25 +40,18 @@ already imported from different files; such a task gets a fresh worker. A
 worker whose task did not complete is replaced too (an FMU that failed may
 have corrupted the process).
 
-POSIX only (Linux, macOS): the worker inherits the heartbeat's file
-descriptor, leads its own session and is watched with ``select`` on pipes.
+The process itself, its pipes, heartbeat, stderr capture, private temporary
+folder and end-with-parent, is a :class:`cosim.runtime.supervisor.Child`
+(POSIX only: Linux, macOS).
 """
 from __future__ import annotations
 
 import importlib
 import json
-import mmap
-import os
-import select
-import shutil
 import signal
-import subprocess
 import sys
-import tempfile
-import threading
 import time
 import traceback
-import weakref
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,6 +60,7 @@ from typing import Any, Dict, FrozenSet, Mapping, Optional, Sequence, Tuple
 from cosim.fmi import heartbeat
 from cosim.fmi.fmu_io import FMUError, sha256
 from cosim.runtime.exits import EXIT_CODES, EXIT_FAIL, classify
+from cosim.runtime.supervisor import TIMEOUT, Channel, Child, signal_name
 
 #: seconds an FMI call may take before the worker counts as hung (``--step-timeout``); 0 = no limit
 DEFAULT_STEP_TIMEOUT = 60.0
@@ -74,8 +68,6 @@ DEFAULT_STEP_TIMEOUT = 60.0
 INTERRUPT_GRACE = 5.0
 #: seconds between two looks at the heartbeat of a busy worker (at most; shorter for short timeouts)
 POLL = 0.25
-#: one BLAS/OpenMP thread per worker: deterministic results, no oversubscription of the cores
-CHILD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: modules a new worker imports while the parent prepares (the master job's, see cosim.runtime.jobs)
 PRELOAD = ("cosim.runtime.jobs",)
 
@@ -202,29 +194,20 @@ class Worker:
     (each outcome carries the task's part); else the worker writes to this process's stderr."""
 
     def __init__(self, *, capture: bool = False, preload: Sequence[str] = PRELOAD):
-        self._hb_file = tempfile.TemporaryFile(prefix="rcci_heartbeat_")
-        self._hb_file.truncate(heartbeat.SIZE)
-        self._mm = mmap.mmap(self._hb_file.fileno(), heartbeat.SIZE)
-        self.beat = heartbeat.Heartbeat.from_buffer(self._mm)
-        self._err = tempfile.TemporaryFile(prefix="rcci_worker_err_") if capture else None
-        self._err_pos = 0
-        # the worker's temporary files (extracted FMUs) live here and go with it, even if it was killed
-        self.tmp = tempfile.mkdtemp(prefix="rcci_worker_")
-        self._cleanup = weakref.finalize(self, shutil.rmtree, self.tmp, True)
-        package_root = str(Path(__file__).resolve().parents[2])
-        env = dict(os.environ, **CHILD_ENV, TMPDIR=self.tmp)
-        env[PARENT_ENV] = str(os.getpid())  # the worker ends when this process dies (_end_with_parent)
-        env["PYTHONPATH"] = os.pathsep.join([package_root] + [p for p in [env.get("PYTHONPATH")] if p])
-        fd = self._hb_file.fileno()
-        self.proc = subprocess.Popen([sys.executable, "-m", "cosim.runtime.isolation", str(fd), *preload],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._err,
-                                     pass_fds=(fd,), start_new_session=True, env=env)
+        # the worker's temporary files (extracted FMUs) live in child.tmp and go with it, even if it was killed
+        self.child = Child("cosim.runtime.isolation", preload, stderr="capture" if capture else None,
+                           heartbeat_shared=True)
+        self.beat = self.child.beat
         self.loaded: Dict[str, FMUVersion] = {}  # sha256 -> version
         self.task: Optional[Task] = None
         self._job = 0
-        self._buf = b""
         self._started = self._since = 0.0
         self._seq = 0
+
+    @property
+    def tmp(self) -> str:
+        """The worker's temporary folder (extracted FMUs); removed with it."""
+        return self.child.tmp
 
     # -- reuse ----------------------------------------------------------------------------
     def conflict(self, task: Task) -> Optional[str]:
@@ -245,7 +228,7 @@ class Worker:
 
     @property
     def alive(self) -> bool:
-        return self.proc.poll() is None
+        return self.child.alive
 
     # -- one task -------------------------------------------------------------------------
     def submit(self, task: Task) -> None:
@@ -257,38 +240,29 @@ class Worker:
         self.task = task
         self._started = self._since = time.monotonic()
         self._seq = self.beat.seq
-        line = json.dumps({"job": self._job, "function": task.function, "kwargs": task.kwargs}) + "\n"
-        try:
-            self.proc.stdin.write(line.encode())
-            self.proc.stdin.flush()
-        except (BrokenPipeError, OSError):
-            pass  # died before the task: poll() reports it
+        self.child.send({"job": self._job, "function": task.function, "kwargs": task.kwargs})  # died: poll() says
 
     def fileno(self) -> int:
         """The pipe the outcome arrives on (for select over several workers)."""
-        return self.proc.stdout.fileno()
+        return self.child.fileno()
 
     def poll(self, timeout: float = 0.0) -> Optional[Outcome]:
         """The task's outcome if it ended (waiting up to ``timeout`` s), else None; kills a hung worker."""
         if self.task is None:
             return None
-        ready, _, _ = select.select([self.proc.stdout], [], [], max(0.0, timeout))
-        if ready:
-            chunk = os.read(self.fileno(), 1 << 16)
-            self._buf += chunk
-            if b"\n" in self._buf:
-                line, _, self._buf = self._buf.partition(b"\n")
-                return self._finish(self._reply(json.loads(line)))
-            if not chunk:  # EOF: the worker died
-                return self._finish(self._death())
-        if self.proc.poll() is not None:
+        msg = self.child.read(max(0.0, timeout))
+        if msg is None:  # its output ended: the worker died
+            return self._finish(self._death())
+        if msg != TIMEOUT:
+            return self._finish(self._reply(msg))
+        if not self.child.alive:
             return self._finish(self._death())
         now = time.monotonic()
         seq = self.beat.seq
         if seq != self._seq:
             self._seq, self._since = seq, now
         elif seq & 1 and self.task.step_timeout and now - self._since > self.task.step_timeout:
-            self._kill()
+            self.child.kill()
             return self._finish(self._fault("timeout"))
         return None
 
@@ -322,7 +296,7 @@ class Worker:
             except KeyboardInterrupt:  # a second Ctrl-C: stop waiting
                 break
         if self.task is not None and outcome is None:
-            self._kill()
+            self.child.kill()
             outcome = self._finish(self._fault("interrupted"))
         self.close()
         return outcome
@@ -343,16 +317,13 @@ class Worker:
         return out
 
     def _death(self) -> Outcome:
-        try:
-            self.proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            self._kill()
+        self.child.wait(5.0)
         return self._fault("crashed")
 
     def _fault(self, status: str) -> Outcome:
         """Outcome of a task whose worker crashed, hung or was killed on Ctrl-C, read from the heartbeat."""
         task = self.task
-        rc = self.proc.returncode
+        rc = self.child.returncode
         role, call = heartbeat.decode(self.beat.where)
         in_call = bool(self.beat.seq & 1) and bool(call)
         cycle, done = int(self.beat.cycle), int(self.beat.done)
@@ -367,11 +338,7 @@ class Worker:
                           error=f"{fmu} did not return from {call} within {task.step_timeout:g} s{at} "
                                 f"(--step-timeout); the worker was killed")
         else:
-            if rc is not None and rc < 0:
-                try:
-                    sig = signal.Signals(-rc).name
-                except ValueError:
-                    sig = f"signal {-rc}"
+            sig = signal_name(rc)
             how = f"crashed ({sig})" if sig else f"ended the process (exit status {rc})"
             if in_call:
                 error = f"{fmu} {how} in {call}{at}"
@@ -422,8 +389,8 @@ class Worker:
     def _finish(self, out: Outcome) -> Outcome:
         task, self.task = self.task, None
         out.seconds = time.monotonic() - self._started
-        out.worker = self.proc.pid
-        out.stderr = self._stderr_tail()
+        out.worker = self.child.pid
+        out.stderr = self.child.stderr_tail()
         if out.status == "completed":
             for p in task.fmus.values():
                 try:
@@ -435,45 +402,11 @@ class Worker:
             self.close()
         return out
 
-    def _stderr_tail(self, limit: int = 4000) -> str:
-        if self._err is None:
-            return ""
-        self._err.seek(self._err_pos)
-        data = self._err.read()
-        self._err_pos += len(data)
-        return data[-limit:].decode("utf-8", "replace")
-
-    def _kill(self) -> None:
-        try:
-            os.killpg(self.proc.pid, signal.SIGKILL)  # the worker leads its own session
-        except OSError:
-            pass
-        try:
-            self.proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            pass
-
     def close(self) -> None:
         """End the worker (idle: it exits when its input closes; busy: killed)."""
-        if self.proc.poll() is None:
-            if self.task is not None:
-                self._kill()
-            else:
-                try:
-                    self.proc.stdin.close()
-                except OSError:
-                    pass
-                try:
-                    self.proc.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    self._kill()
-        for f in (self.proc.stdin, self.proc.stdout):
-            try:
-                f.close()
-            except OSError:
-                pass
-        if self.proc.poll() is not None:
-            self._cleanup()
+        if self.task is not None:
+            self.child.kill()
+        self.child.close()
 
     def __enter__(self):
         return self
@@ -512,50 +445,20 @@ def _jsonable(v):
 
 
 # -- the worker's side ---------------------------------------------------------------------
-#: environment variable that tells a worker the process id of the process that started it
-PARENT_ENV = "RCCI_WORKER_PARENT"
-#: seconds between two looks of a worker at whether the process that started it still lives
-PARENT_WATCH = 0.5
-
-
-def _end_with_parent(parent: int, interval: float = PARENT_WATCH) -> None:
-    """End this worker (``os._exit``) once ``parent`` has died, even while an FMU call hangs.
-
-    A killed campaign or CLI must not leave a worker behind that goes on writing
-    into a job's folder (a resumed campaign would then have two writers on one
-    CSV). A daemon thread watches ``os.getppid()``: it changes only when the
-    parent process dies (unlike Linux's parent-death signal, which follows the
-    parent *thread*, and Dask starts workers from threads). ctypes releases the
-    GIL during an FMU's C call, so the thread runs while the call hangs.
-    """
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(interval)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="end-with-parent", daemon=True).start()
-
-
 def _worker_main(argv: Sequence[str]) -> None:
-    """``python -m cosim.runtime.isolation HEARTBEAT_FD [MODULE ...]``: run tasks read from stdin (one JSON line each)."""
+    """``python -m cosim.runtime.isolation [MODULE ...]``: run tasks read from stdin (one JSON line each)."""
     from cosim.fmi import fmu_io
 
-    _end_with_parent(int(os.environ.get(PARENT_ENV, os.getppid())))
-
-    mm = mmap.mmap(int(argv[0]), heartbeat.SIZE)
-    beat = heartbeat.Heartbeat.from_buffer(mm)
-    heartbeat.install(beat)
-    replies = os.fdopen(os.dup(1), "w", encoding="utf-8")
-    os.dup2(2, 1)  # what FMUs print goes to stderr, never into the replies
+    channel = Channel()
+    beat = channel.beat
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides (heartbeat.stop)
     try:
-        for module in argv[1:]:  # only to be quicker: a task importing it reports a failure
+        for module in argv:  # only to be quicker: a task importing it reports a failure
             try:
                 importlib.import_module(module)
             except ImportError:
                 pass
-        for line in sys.stdin:
-            msg = json.loads(line)
+        for msg in channel:
             beat.cycle, beat.done = -1, 0  # cycle -1: not published (yet); stop is the parent's to reset
             beat.job = int(msg["job"])
             try:
@@ -570,8 +473,7 @@ def _worker_main(argv: Sequence[str]) -> None:
                 if status == "failed" and error.startswith("internal error"):
                     traceback.print_exc()
             beat.job = 0
-            replies.write(json.dumps(reply, default=str) + "\n")
-            replies.flush()
+            channel.send(reply)
             if reply["status"] == "interrupted":
                 break
     except KeyboardInterrupt:  # between tasks

@@ -39,10 +39,11 @@ Sequence ``i`` of a run with seed ``S`` is generated from ``random.Random(
     declares ``canGetAndSetFMUstate`` (``canSerializeFMUstate``).
 
 The sequences run in a child process (``python -m cosim.tools.fuzz --worker``,
-:mod:`cosim.tools.fuzz.executor`), a
-batch per child: one child runs sequences until one crashes it or hangs, and
-a new child takes the next sequence. The child reports every call over a pipe
-before and after making it, so the parent knows which call crashed or hung.
+:mod:`cosim.tools.fuzz.executor`, supervised as every worker is:
+:class:`cosim.runtime.supervisor.Child`), a batch per child: one child runs
+sequences until one crashes it or hangs, and a new child takes the next
+sequence. The child reports every call over a pipe before and after making
+it, so the parent knows which call crashed or hung.
 
 What counts as a finding (exit status 1)
 ----------------------------------------

@@ -1,4 +1,4 @@
-"""``python -m cosim.tools.fuzz --worker FMU --fd N``: the child process of a fuzz run (internal)."""
+"""``python -m cosim.tools.fuzz --worker FMU``: the child process of a fuzz run (internal)."""
 import argparse
 
 from cosim.tools.fuzz.executor import worker_main
@@ -6,6 +6,4 @@ from cosim.tools.fuzz.executor import worker_main
 if __name__ == "__main__":
     _ap = argparse.ArgumentParser(description="cosim.tools.fuzz worker (internal; use rcci-cosim fuzz)")
     _ap.add_argument("--worker", required=True)
-    _ap.add_argument("--fd", type=int, required=True)
-    _a = _ap.parse_args()
-    worker_main(_a.worker, _a.fd)
+    worker_main(_ap.parse_args().worker)

@@ -1,19 +1,17 @@
 """The child's side: runs sequences on one FMU in this process and reports every call before and after it."""
 from __future__ import annotations
 
-import json
 import math
-import os
-import sys
 import time
 from ctypes import byref, c_size_t, create_string_buffer
 from pathlib import Path
 from typing import List, Sequence
 
+from cosim.runtime.supervisor import Channel
 from cosim.tools.fuzz.machine import FATAL, FREED, Machine, Target, read_fmi2
 
 
-class Worker:
+class SequenceRunner:
     """Runs sequences on one FMU file in this process; reports each call to ``emit``."""
 
     def __init__(self, path, emit):
@@ -152,22 +150,17 @@ class Worker:
         raise ValueError(f"unknown call {op!r}")
 
 
-def worker_main(fmu: str, fd: int) -> None:
-    """Child process: read sequences (JSON lines) from stdin, report over ``fd``, until EOF."""
+def worker_main(fmu: str) -> None:
+    """The child process: run the sequences the parent sends on ``fmu``, reporting every call, until its
+    input ends (the messages travel as :class:`cosim.runtime.supervisor.Channel` carries them)."""
     import faulthandler
 
     from cosim.fmi.fmu_io import exit_process
 
     faulthandler.enable()
-    out = os.fdopen(fd, "w", buffering=1)
-
-    def emit(msg):
-        out.write(json.dumps(msg) + "\n")
-        out.flush()
-
-    worker = Worker(fmu, emit)
-    for line in sys.stdin:
-        if line.strip():
-            worker.run(json.loads(line)["calls"])
-    out.close()
+    channel = Channel()
+    runner = SequenceRunner(fmu, channel.send)
+    for msg in channel:
+        runner.run(msg["calls"])
+    channel.close()
     exit_process(0)

@@ -2,101 +2,54 @@
 from __future__ import annotations
 
 import json
-import os
-import select
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Optional, Sequence
 
 from cosim.fmi.fmu_io import sha256
+from cosim.runtime.supervisor import TIMEOUT, Child, signal_name
 from cosim.tools.fuzz.generate import CLASSES, generate
 from cosim.tools.fuzz.machine import STATUS, Target, _is_number, read_fmi2
 from cosim.tools.fuzz.report import ClassStats, Finding, FuzzReport, _fmi_name, _show, write_summary
 
 
-class _Child:
-    """One worker process; ``run`` feeds it a sequence and collects its reports."""
+def _child(fmu: Path, log_path: Path) -> Child:
+    """A child process that runs sequences on ``fmu`` (:mod:`cosim.tools.fuzz.executor`); its output goes to
+    ``log_path``."""
+    return Child("cosim.tools.fuzz", ["--worker", str(fmu)], stderr=log_path)
 
-    def __init__(self, fmu: Path, log_path: Path):
-        r, w = os.pipe()
-        self.log = open(log_path, "ab")
-        self.proc = subprocess.Popen([sys.executable, "-m", "cosim.tools.fuzz", "--worker", str(fmu), "--fd", str(w)],
-                                     stdin=subprocess.PIPE, stdout=self.log, stderr=self.log, pass_fds=(w,))
-        os.close(w)
-        self.fd = r
-        self.buf = b""
 
-    def send(self, calls) -> None:
-        self.proc.stdin.write((json.dumps({"calls": calls}) + "\n").encode())
-        self.proc.stdin.flush()
+def _ended(child: Child) -> Optional[int]:
+    """The exit status of a child whose output ended, once it is gone."""
+    code = child.wait(10.0)
+    child.close()
+    return code
 
-    def read(self, timeout: float):
-        """The next report, None at EOF (the child died), "timeout" if none came in time."""
-        deadline = time.monotonic() + timeout if timeout > 0 else None
-        while b"\n" not in self.buf:
-            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
-            ready, _, _ = select.select([self.fd], [], [], wait)
-            if not ready:
-                return "timeout"
-            chunk = os.read(self.fd, 65536)
-            if not chunk:
-                return None
-            self.buf += chunk
-        line, self.buf = self.buf.split(b"\n", 1)
-        return json.loads(line)
 
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.wait()
-
-    def wait(self) -> Optional[int]:
-        try:
-            code = self.proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            code = self.proc.wait()
-        for f in (self.proc.stdin,):
-            try:
-                f.close()
-            except Exception:
-                pass
-        os.close(self.fd)
-        self.log.close()
-        return code
-
-    def close(self) -> None:
-        try:
-            self.proc.stdin.close()
-        except Exception:
-            pass
-        self.wait()
+def _kill(child: Child) -> None:
+    child.kill()
+    child.close()
 
 
 def _death(code: Optional[int]) -> str:
     if code is None:
         return "died"
     if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
+        return f"killed by {signal_name(code)}"
     return f"exited with status {code}"
 
 
-def run_sequence(child: _Child, calls, timeout: float, on_report=None):
+def run_sequence(child: Child, calls, timeout: float, on_report=None):
     """Run one sequence in ``child``; returns (outcome, last call report, reports).
 
     outcome: "done", "crash" (the child died) or "hang" (a call took longer than ``timeout``).
     """
-    child.send(calls)
+    child.send({"calls": calls})
     reports, current = [], None
     while True:
-        msg = child.read(timeout)
-        if msg == "timeout":
+        msg = child.read(timeout if timeout > 0 else None)
+        if msg == TIMEOUT:
             return "hang", current, reports
         if msg is None:
             return "crash", current, reports
@@ -146,7 +99,7 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
             cls = classes[index % len(classes)]
             calls = generate(target, cls, seed, index)
             if child is None:
-                child = _Child(fmu, log_path)
+                child = _child(fmu, log_path)
                 report.children += 1
             outcome, current, reports = run_sequence(child, calls, timeout)
             st = report.stats[cls]
@@ -173,10 +126,10 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
                 call = current["call"] if current else ["start"]
                 if outcome == "crash":
                     st.crashes += 1
-                    detail = f"the host {_death(child.wait())} in {_show(call)}"
+                    detail = f"the host {_death(_ended(child))} in {_show(call)}"
                 else:
                     st.hangs += 1
-                    child.kill()
+                    _kill(child)
                     detail = f"{_fmi_name(call)} did not return within {timeout:g} s: {_show(call)}"
                 child = None
                 report.findings.append(Finding(outcome, cls, index, current["i"] if current else -1, call, detail))
@@ -195,7 +148,7 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
         # ran are the ones counted per class, so the summary's counts always add up
         report.done = sum(st.sequences for st in report.stats.values())
         if child is not None:
-            child.kill()
+            _kill(child)
             child = None
     finally:
         if child is not None:
@@ -239,7 +192,7 @@ def replay(fmu, sequence_file, timeout: float = 30.0, stream=None, log_path=None
                          "as <out>/<FMU>-<class>-<seed>-<index>.json)") from None
     fmu = Path(fmu)
     log_path = Path(log_path) if log_path else Path(sequence_file).with_suffix(".worker.log")
-    child = _Child(fmu, log_path)
+    child = _child(fmu, log_path)
 
     def show(msg):
         if "call" in msg:
@@ -256,9 +209,9 @@ def replay(fmu, sequence_file, timeout: float = 30.0, stream=None, log_path=None
 
     outcome, current, reports = run_sequence(child, calls, timeout, on_report=show)
     if outcome == "crash":
-        stream.write(f"CRASH: the host {_death(child.wait())} in {_fmi_name(current['call'])}\n")
+        stream.write(f"CRASH: the host {_death(_ended(child))} in {_fmi_name(current['call'])}\n")
     elif outcome == "hang":
-        child.kill()
+        _kill(child)
         stream.write(f"HANG: {_fmi_name(current['call'])} did not return within {timeout:g} s\n")
     else:
         child.close()
