@@ -85,7 +85,7 @@ def test_dask_local_and_a_fresh_run_give_byte_identical_csvs(grid_campaign, fmus
     # the Dask workers ran the FMUs they were sent (cached by SHA-256), not the client's files
     meta = json.loads(campaign.job_csv(dask, jobs[0]).with_suffix(".json").read_text())
     cache = campaign._worker_cache()
-    for role, path_ in (("plant", jobs[0].plant_path), ("controller", jobs[0].controller_path)):
+    for role, path_ in (("plant", Path(jobs[0].run.plant)), ("controller", Path(jobs[0].run.controller))):
         used = Path(meta["fmus"][role]["path"])
         assert used.parent.parent == cache and used.parent.name == meta["fmus"][role]["sha256"] != "", used
         assert used.read_bytes() == path_.read_bytes()

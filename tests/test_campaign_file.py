@@ -25,7 +25,7 @@ def test_fig5_campaign_expands_to_400_distinct_jobs(built):
     first = jobs[0]
     assert (first.scenario, first.controller, first.seed, first.point) == ("fig5a", "PSSC", 1, ())
     args = first.run_args("OUT")
-    assert args[:2] == ["run", str(first.scenario_path)] and args[-2:] == ["--out", "OUT"]
+    assert args[:2] == ["run", first.run.scenario] and args[-2:] == ["--out", "OUT"]
     assert args[args.index("--set") + 1] == "plant.seed=1" and "--order" in args
     # the id is a function of the specification: the same on a second expansion
     assert [j.id for j in campaign.expand(camp, fmus)] == [j.id for j in jobs]
@@ -42,7 +42,7 @@ def test_grid_and_set_enter_the_jobs_and_their_ids(tmp_path, built):
     assert [(j.seed, j.point_label) for j in jobs] == [
         (3, "controller.N=3, controller.beta_CA50=-0.5"), (3, "controller.N=5, controller.beta_CA50=-0.5"),
         (4, "controller.N=3, controller.beta_CA50=-0.5"), (4, "controller.N=5, controller.beta_CA50=-0.5")]
-    assert jobs[0].sets == ("plant.seed=3", "plant.cv_CA50=2.0", "controller.N=3", "controller.beta_CA50=-0.5")
+    assert jobs[0].run.set == ["plant.seed=3", "plant.cv_CA50=2.0", "controller.N=3", "controller.beta_CA50=-0.5"]
     assert "--cycles" in jobs[0].run_args("x") and len({j.id for j in jobs}) == 4
     # any change of the specification changes the id
     p2 = _write(tmp_path, p.read_text().replace("cycles = 5", "cycles = 6"))

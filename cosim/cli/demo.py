@@ -16,12 +16,13 @@ def add_parser(sub) -> None:
 
 def command(args) -> int:
     from cosim.runtime import isolation
+    from cosim.tools.openloop import run_openloop
     from cosim.tools.plotting import plot_cycles
 
     plant = build_mod.plant_fmu(args.plant)
     out = Path(args.out)
     csv = out / "openloop.csv"
-    isolation.call("cosim.tools.openloop:run_openloop", {"plant_path": plant, "csv_path": csv}, {"plant": plant}, csv=csv)
+    isolation.call(run_openloop, {"plant_path": plant, "csv_path": csv}, {"plant": plant}, csv=csv)
     png = plot_cycles(csv, [("CA50",), ("IMEP",), ("T_soc",), ("P_soc",), ("SOI",), ("FQ",)], out / "openloop.png",
                       title=f"Open-loop steps around the operating point ({plant.name})")
     print(f"results: {csv}\nplot:    {png}")

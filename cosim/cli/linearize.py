@@ -38,7 +38,7 @@ def command(args) -> int:
         load_map(args.map)  # an unusable map: exit 2 before a worker starts
     amplitudes = {k: v for k, v in (("amplitude_SOI", args.amplitude_soi), ("amplitude_FQ", args.amplitude_fq))
                   if v is not None}
-    model = isolation.call("cosim.tools.linearize:identify", {"plant_path": plant, "u0": u0, "cycles": args.cycles,
+    model = isolation.call(lin.identify, {"plant_path": plant, "u0": u0, "cycles": args.cycles,
                                                         "seed": args.seed, "map_file": args.map, **amplitudes},
                            {"plant": plant})
     path = lin.write_model(model, args.out)

@@ -55,11 +55,12 @@ import traceback
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, FrozenSet, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, FrozenSet, Mapping, Optional, Sequence, Tuple
 
 from cosim.fmi import heartbeat
 from cosim.fmi.fmu_io import FMUError, sha256
 from cosim.runtime.exits import EXIT_CODES, EXIT_FAIL, classify
+from cosim.runtime import tasks
 from cosim.runtime.supervisor import TIMEOUT, Channel, Child, signal_name
 
 #: seconds an FMI call may take before the worker counts as hung (``--step-timeout``); 0 = no limit
@@ -74,7 +75,8 @@ PRELOAD = ("cosim.runtime.jobs",)
 
 @dataclass
 class Task:
-    """One unit of work: ``function`` ("module:name") called in the worker with keyword arguments ``kwargs``.
+    """One unit of work: ``function``, a registered task (:func:`cosim.runtime.tasks.task`), called in the
+    worker with keyword arguments ``kwargs``.
 
     ``kwargs`` and the return value must be JSON-able. ``fmus`` (role -> FMU
     path) names the FMUs for fault messages and decides worker reuse; ``csv``
@@ -82,7 +84,7 @@ class Task:
     parent completes if the worker dies.
     """
 
-    function: str
+    function: Callable[..., Any]
     kwargs: Dict[str, Any] = field(default_factory=dict)
     fmus: Dict[str, str] = field(default_factory=dict)
     csv: Optional[str] = None
@@ -240,7 +242,8 @@ class Worker:
         self.task = task
         self._started = self._since = time.monotonic()
         self._seq = self.beat.seq
-        self.child.send({"job": self._job, "function": task.function, "kwargs": task.kwargs})  # died: poll() says
+        name, module = tasks.reference(task.function)
+        self.child.send({"job": self._job, "task": name, "module": module, "kwargs": task.kwargs})  # died: poll()
 
     def fileno(self) -> int:
         """The pipe the outcome arrives on (for select over several workers)."""
@@ -423,10 +426,11 @@ def run_task(task: Task, *, capture: bool = False) -> Outcome:
         return worker.wait()
 
 
-def call(function: str, kwargs: Mapping[str, Any], fmus: Mapping[str, object], *, csv=None,
+def call(function: Callable[..., Any], kwargs: Mapping[str, Any], fmus: Mapping[str, object], *, csv=None,
          step_timeout: float = DEFAULT_STEP_TIMEOUT) -> Any:
     """``function(**kwargs)`` in a fresh worker: its (JSON) return value, else :func:`require_completed`'s
-    exception. For commands other than closed-loop runs that step FMUs (``linearize``, ``demo``);
+    exception. ``function``: a registered task (:func:`cosim.runtime.tasks.task`). For commands other than
+    closed-loop runs that step FMUs (``linearize``, ``demo``);
     ``fmus`` (role -> path) and ``csv`` (the file it streams) as for :class:`Task`."""
     task = Task(function, {k: _jsonable(v) for k, v in kwargs.items()},
                 {role: str(p) for role, p in fmus.items()}, csv=str(csv) if csv else None,
@@ -462,8 +466,7 @@ def _worker_main(argv: Sequence[str]) -> None:
             beat.cycle, beat.done = -1, 0  # cycle -1: not published (yet); stop is the parent's to reset
             beat.job = int(msg["job"])
             try:
-                module, _, name = msg["function"].partition(":")
-                fn = getattr(importlib.import_module(module), name)
+                fn = tasks.resolve(msg["task"], msg["module"])
                 reply = {"status": "completed", "value": fn(**msg["kwargs"])}
             except KeyboardInterrupt:
                 reply = {"status": "interrupted"}

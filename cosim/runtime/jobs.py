@@ -2,8 +2,11 @@
 
 A :class:`JobSpec` is one ``rcci-cosim run``: scenario, plant and controller
 FMUs, output folder, step order, cycles, connection map, ``--set``
-overrides, a seed override and the step timeout. It is plain data (JSON via
-:meth:`JobSpec.to_dict`, picklable) so that it can travel to any worker.
+overrides, a seed override and the step timeout. It is the one description
+of a run that ``run``, ``paper``, ``regress`` and ``campaign`` share
+(:meth:`JobSpec.run_args`: the same run as command-line arguments). It is
+plain data (JSON via :meth:`JobSpec.to_dict`, picklable) so that it can
+travel to any worker.
 
 :func:`run_jobs` runs a list of jobs on a local pool of ``workers``
 :class:`cosim.runtime.isolation.Worker` processes and reports each
@@ -25,6 +28,7 @@ from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
 from cosim.runtime.exits import EXIT_CODES
+from cosim.runtime.tasks import task
 from cosim.runtime.isolation import DEFAULT_STEP_TIMEOUT, INTERRUPT_GRACE, Outcome, Task, Worker
 
 #: result statuses (see :class:`JobResult`)
@@ -38,7 +42,7 @@ class JobSpec:
     scenario: str  # name in models/scenarios/ or a .toml path
     plant: str  # FMU path
     controller: str  # FMU path
-    out: str  # output folder
+    out: Optional[str] = None  # output folder (a campaign's job: given when it runs)
     order: Optional[str] = None  # default: the scenario's, else gauss-seidel
     cycles: Optional[int] = None  # default: the scenario's
     map: Optional[str] = None  # connection map (TOML) path
@@ -67,6 +71,23 @@ class JobSpec:
         if unknown:
             raise ValueError(f"job spec: unknown key(s) {', '.join(unknown)}")
         return cls(**d)
+
+    def run_args(self, out=None) -> List[str]:
+        """The ``rcci-cosim`` arguments that make this run (into ``out``, default the spec's own folder)."""
+        if self.seed is not None:
+            raise ValueError("job spec: a seed override has no `rcci-cosim run` option (use --set plant.seed=S)")
+        args = ["run", self.scenario, "--plant", self.plant, "--controller", self.controller]
+        for option, value in (("--order", self.order), ("--cycles", self.cycles), ("--map", self.map),
+                              ("--preview", self.preview)):
+            if value is not None:
+                args += [option, str(value)]
+        for item in self.set:
+            args += ["--set", item]
+        if self.strict:
+            args.append("--strict")
+        if self.step_timeout != DEFAULT_STEP_TIMEOUT:
+            args += ["--step-timeout", f"{self.step_timeout:g}"]
+        return args + ["--out", str(out if out is not None else self.out)]
 
     def files(self) -> Dict[str, Path]:
         """The CSV and metadata paths the job writes (reads the controller's model description only)."""
@@ -114,6 +135,7 @@ class JobResult:
 
 
 # -- in the worker --------------------------------------------------------------------------
+@task("job")
 def execute(**spec) -> Dict[str, Any]:
     """Run one job (a :meth:`JobSpec.to_dict`) with :func:`cosim.loop.master.run`; runs in a worker.
 
@@ -149,7 +171,7 @@ def task_for(spec: JobSpec) -> Task:
         files = {k: str(v) for k, v in spec.files().items()}
     except Exception:  # an unreadable controller: the job reports it
         files = {"csv": None, "meta": None}
-    return Task("cosim.runtime.jobs:execute", spec.to_dict(), {"plant": spec.plant, "controller": spec.controller},
+    return Task(execute, spec.to_dict(), {"plant": spec.plant, "controller": spec.controller},
                 csv=files["csv"], meta=files["meta"], step_timeout=float(spec.step_timeout or 0))
 
 

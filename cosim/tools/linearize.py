@@ -57,6 +57,7 @@ import numpy as np
 
 from cosim.fmi import heartbeat
 from cosim.fmi.fmu_io import sha256
+from cosim.runtime.tasks import task
 from fmu_controller.steady_map import MAP_KEY
 
 STATES = ("CA50", "T_soc", "P_soc", "IMEP")
@@ -172,6 +173,7 @@ def _check_settings(cycles, seed, settle_cycles, holdout, amplitude_SOI, amplitu
             raise ValueError(f"{name} = {value!r}: need a finite number > 0")
 
 
+@task("linearize")
 def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAULTS["amplitude_SOI"],
              amplitude_FQ=DEFAULTS["amplitude_FQ"], seed=DEFAULTS["seed"],
              settle_cycles=DEFAULTS["settle_cycles"], holdout=DEFAULTS["holdout"],

@@ -12,6 +12,7 @@ from cosim.fmi import heartbeat
 from cosim.fmi.fmu_io import FMUInstance
 from cosim.loop.results import ResultWriter
 from cosim.loop.scenario import engine_speed
+from cosim.runtime.tasks import task
 
 PLANT_OUTPUTS = ("CA50", "IMEP", "T_soc", "P_soc", "SOC", "misfire", "cycle")
 
@@ -30,6 +31,7 @@ def cycle_period(fmu: FMUInstance, parameters: Mapping[str, object]) -> float:
     return 120.0 / engine_speed(parameters.get("N_e"), start)
 
 
+@task("openloop")
 def run_openloop(plant_path, csv_path, schedule: Sequence[Tuple[int, float, float]] = DEMO_SCHEDULE,
                  parameters: Optional[Mapping[str, object]] = None) -> Path:
     """Run the schedule (offsets from the FMU's operating point); write a CSV."""

@@ -29,6 +29,7 @@ from cosim.runtime import isolation
 from cosim.fmi.fmu_io import read_description
 from cosim.runtime.isolation import DEFAULT_STEP_TIMEOUT, require_completed
 from cosim.runtime.jobs import JobSpec, default_workers, run_job, run_jobs
+from cosim.tools.openloop import run_openloop
 from cosim.tools.plotting import plot_runs
 from cosim.loop.scenario import load_scenario
 
@@ -106,7 +107,7 @@ def ideal_open_loop(plant, controller, sc, out_dir, cycles=None) -> dict:
     start = {v.name: float(v.start) for v in read_description(plant).modelVariables if v.name in ("SOI", "FQ")}
     schedule = [(n, soi - start["SOI"], fq - start["FQ"]) for n, soi, fq in schedule]   # offsets, as openloop takes
     csv = out_dir / "ideal_open_loop.csv"
-    isolation.call("cosim.tools.openloop:run_openloop", {"plant_path": plant, "csv_path": csv, "schedule": schedule,
+    isolation.call(run_openloop, {"plant_path": plant, "csv_path": csv, "schedule": schedule,
                                                    "parameters": params}, {"plant": plant}, csv=csv)
     ol = read_results(csv)
     n = len(ol["CA50"])

@@ -45,9 +45,9 @@ def _dask_files(jobs: Sequence[Job]) -> Dict[Path, Tuple[str, str]]:
 
     files: Dict[Path, Tuple[str, str]] = {}
     for j in jobs:
-        for p in (j.scenario_path, j.plant_path, j.controller_path, j.map_path):
-            if p is not None and p not in files:
-                files[p] = (sha256(p), p.name)
+        for p in (j.run.scenario, j.run.plant, j.run.controller, j.run.map):
+            if p is not None and Path(p) not in files:
+                files[Path(p)] = (sha256(p), Path(p).name)
     return files
 
 
@@ -60,8 +60,10 @@ def _dask_task(job: Job, files: Mapping[str, Tuple[str, str, bytes]],
     import tempfile
 
     local = {role: _materialize(*spec) for role, spec in files.items()}
-    job = dataclasses.replace(job, scenario_path=local["scenario"], plant_path=local["plant"],
-                              controller_path=local["controller"], map_path=local.get("map"))
+    run = dataclasses.replace(job.run, scenario=str(local["scenario"]), plant=str(local["plant"]),
+                              controller=str(local["controller"]),
+                              map=str(local["map"]) if "map" in local else None)
+    job = dataclasses.replace(job, run=run)
     with tempfile.TemporaryDirectory(prefix=f"rcci-{job.id}-") as tmp:
         record = _execute_here(job, Path(tmp), step_timeout)
         written = {p.name: p.read_bytes() for p in Path(tmp).iterdir() if p.is_file()}
@@ -91,9 +93,9 @@ def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[in
                  for p, (sha, name) in _dask_files(todo).items()}
         futures = {}
         for j in todo:
-            roles = {"scenario": j.scenario_path, "plant": j.plant_path, "controller": j.controller_path,
-                     "map": j.map_path}
-            futures[client.submit(_dask_task, j, {r: blobs[p] for r, p in roles.items() if p is not None},
+            roles = {"scenario": j.run.scenario, "plant": j.run.plant, "controller": j.run.controller,
+                     "map": j.run.map}
+            futures[client.submit(_dask_task, j, {r: blobs[Path(p)] for r, p in roles.items() if p is not None},
                                   step_timeout, key=f"rcci-cosim-job-{j.id}", pure=False, retries=0)] = j
         for fut in as_completed(futures):
             job = futures[fut]
@@ -114,12 +116,10 @@ def _run_dask(todo: Sequence[Job], out: Path, address: str, workers: Optional[in
 
 
 def job_spec(job: Job, out_dir: Path, step_timeout: Optional[float] = None):
-    """The job as the job runner's :class:`cosim.runtime.jobs.JobSpec` (the same run as :meth:`Job.run_args`)."""
-    from cosim.runtime.jobs import JobSpec
+    """The job's run (a :class:`cosim.runtime.jobs.JobSpec`) into ``out_dir``, with ``step_timeout`` if given."""
+    import dataclasses
 
-    spec = JobSpec(scenario=str(job.scenario_path), plant=str(job.plant_path), controller=str(job.controller_path),
-                   out=str(out_dir), order=job.order, cycles=job.cycles,
-                   map=str(job.map_path) if job.map_path else None, set=list(job.sets), progress=False)
+    spec = dataclasses.replace(job.run, out=str(out_dir))
     if step_timeout is not None:
         spec.step_timeout = float(step_timeout)
     return spec

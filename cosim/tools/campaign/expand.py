@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
+from cosim.runtime.jobs import JobSpec
 from cosim.tools.build import OUR_CONTROLLERS
 from cosim.tools.campaign.file import Campaign, CampaignError
 
@@ -17,19 +18,13 @@ FORMAT = "rcci-cosim-campaign/1"
 
 @dataclass(frozen=True)
 class Job:
-    """One co-simulation of a campaign: ``rcci-cosim run`` with these arguments."""
+    """One co-simulation of a campaign: its keys and its run (``rcci-cosim run`` with :meth:`run_args`)."""
     id: str
     scenario: str            # the scenario's name (its file's stem)
     controller: str          # label: PSSC, DSMC, or the FMU file's stem
     seed: int
     point: Tuple[Tuple[str, str], ...]   # grid point: (("controller.N", "5"), ...)
-    scenario_path: Path
-    plant_path: Path
-    controller_path: Path
-    sets: Tuple[str, ...]    # every --set item, seed first
-    order: Optional[str] = None
-    cycles: Optional[int] = None
-    map_path: Optional[Path] = None
+    run: JobSpec             # the run without its output folder; every --set item, seed first
 
     @property
     def point_label(self) -> str:
@@ -37,17 +32,7 @@ class Job:
 
     def run_args(self, out_dir) -> List[str]:
         """The ``rcci-cosim`` arguments that run this job into ``out_dir``."""
-        args = ["run", str(self.scenario_path), "--plant", str(self.plant_path),
-                "--controller", str(self.controller_path)]
-        if self.order:
-            args += ["--order", self.order]
-        if self.cycles is not None:
-            args += ["--cycles", str(self.cycles)]
-        if self.map_path is not None:
-            args += ["--map", str(self.map_path)]
-        for item in self.sets:
-            args += ["--set", item]
-        return args + ["--out", str(out_dir)]
+        return self.run.run_args(out_dir)
 
     def keys(self) -> Dict[str, object]:
         """job, scenario, controller, seed, point (label) and one column per grid key."""
@@ -125,10 +110,11 @@ def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
                     spec = {"format": FORMAT, "scenario": text, "plant": sha(plant), "controller": sha(cpath),
                             "map": cmap.read_text(encoding="utf-8") if cmap else None, "order": camp.order,
                             "cycles": camp.cycles, "set": list(sets)}
+                    run = JobSpec(scen.resolve(), plant.resolve(), cpath.resolve(), order=camp.order,
+                                  cycles=camp.cycles, map=cmap.resolve() if cmap else None, set=list(sets),
+                                  progress=False)
                     jobs.append(Job(id=job_id(spec), scenario=scen.stem, controller=label, seed=seed, point=point,
-                                    scenario_path=scen.resolve(), plant_path=plant.resolve(),
-                                    controller_path=cpath.resolve(), sets=sets, order=camp.order,
-                                    cycles=camp.cycles, map_path=cmap.resolve() if cmap else None))
+                                    run=run))
     return jobs
 
 
@@ -142,15 +128,16 @@ def check(jobs: Sequence[Job]) -> None:
 
     seen_pairs, seen_plans = set(), set()
     for j in jobs:
-        key = (j.scenario_path, j.plant_path, j.controller_path, j.map_path, j.point)
+        r = j.run
+        key = (r.scenario, r.plant, r.controller, r.map, j.point)
         if key in seen_plans:
             continue
         seen_plans.add(key)
-        scenario = load_scenario(j.scenario_path)
-        cmap = load_map(j.map_path) if j.map_path else None
-        overrides = parse_overrides(j.sets)
+        scenario = load_scenario(Path(r.scenario))
+        cmap = load_map(r.map) if r.map else None
+        overrides = parse_overrides(r.set)
         if key[:4] not in seen_pairs:
             seen_pairs.add(key[:4])
-            plan.require_interfaces(j.plant_path, [j.controller_path], scenario, cmap, overrides)
-        plan.make_plan(j.plant_path, j.controller_path, scenario, order=j.order, cmap=cmap, overrides=overrides,
-                       cycles=j.cycles)
+            plan.require_interfaces(Path(r.plant), [Path(r.controller)], scenario, cmap, overrides)
+        plan.make_plan(Path(r.plant), Path(r.controller), scenario, order=r.order, cmap=cmap, overrides=overrides,
+                       cycles=r.cycles)
