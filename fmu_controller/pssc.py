@@ -198,17 +198,34 @@ class PSSC:
             raise ValueError(f"objective must be 'qp' or 'socp', got {objective!r}")
         self.design = design
         self.T = T
-        self.N = N = int(N)
+        self.N = int(N)
         self.objective = objective
         self.solver = str(solver).lower()
         self.solver_options = dict(solver_options or {})
-        A, B, C = design.A, design.B, design.G
         n, m = design.n, design.m
         self.n, self.m = n, m
         self.u_lo = np.asarray(u_lo, float).reshape(m)
         self.u_hi = np.asarray(u_hi, float).reshape(m)
         self.y_lo = np.asarray(y_lo, float).reshape(m)
         self.y_hi = np.asarray(y_hi, float).reshape(m)
+        self._set_weights(xi_weight, offset_weight, track_weight, move_weight, reg)
+        if T.dim != n + m:
+            raise ValueError(f"terminal set has dimension {T.dim}, expected n + m = {n + m}")
+        self._build_prediction()
+        WE, WPx, Rp, Ru = self._build_cost()
+        bounds = self._build_constraints()
+        Mf, cf, Md, Mu, Ms = self._build_objective(WE, WPx, Rp, Ru)
+        self._build_vectors(Mf, cf, Ms, bounds)
+        # preview: the vectors' delta part (f for the QP, the cone offset for the SOCP)
+        self._Md = np.ascontiguousarray(Md if Md is not None else self.Rd)
+        self._Mu = np.ascontiguousarray(Mu if Mu is not None else Ru)   # ... and their u(k-1) part
+        self._z_prev: np.ndarray | None = None
+        self._Y_rows = self._Y_vertices = None   # admissible steady outputs (admissible_target)
+        self._setup_solver()
+
+    def _set_weights(self, xi_weight, offset_weight, track_weight, move_weight, reg) -> None:
+        """Check and keep W, c (positive; default 1), Wt, Wm (>= 0; default 0) and eps (>= 0)."""
+        m = self.m
         W = np.ones(m) if xi_weight is None else np.asarray(xi_weight, float).reshape(m)
         c = np.ones(m) if offset_weight is None else np.asarray(offset_weight, float).reshape(m)
         Wt = np.zeros(m) if track_weight is None else np.asarray(track_weight, float).reshape(m)
@@ -224,10 +241,12 @@ class PSSC:
         if not (np.isfinite(reg) and reg >= 0):
             raise ValueError(f"reg must be finite and >= 0, got {reg!r}")
         self.xi_weight, self.offset_weight, self.reg = W, c, float(reg)
-        if T.dim != n + m:
-            raise ValueError(f"terminal set has dimension {T.dim}, expected n + m = {n + m}")
 
-        # ---------------------------------------------------------- predictions
+    def _build_prediction(self) -> None:
+        """Condensed predictions X = Phi x + Gamma U over x(k) .. x(k+N) and Xi = Px x + PU U + Py y~
+        (xi(k+i), i = 0..N-1); sizes of z = [U (nU); y~ (m); t (m)] and of the preview delta (nd)."""
+        design, N, n, m = self.design, self.N, self.n, self.m
+        A, B = design.A, design.B
         nU = N * m
         Phi = np.zeros(((N + 1) * n, n))
         Gam = np.zeros(((N + 1) * n, nU))
@@ -238,7 +257,6 @@ class PSSC:
                 Gam[i * n:(i + 1) * n, j * m:(j + 1) * m] = np.linalg.matrix_power(A, i - 1 - j) @ B
             Ai = A @ Ai
         self.Phi, self.Gamma = Phi, Gam
-        # Xi = Px x + PU U + Py y~   (xi(k+i), i = 0..N-1)
         S = design.GA_bG
         Px = np.zeros((nU, n))
         PU = np.zeros((nU, nU))
@@ -250,25 +268,23 @@ class PSSC:
             PU[r] = S @ Gam[i * n:(i + 1) * n]
             PU[r, i * m:(i + 1) * m] += design.GB
             Py[r] = -Ib
-        Wb = np.tile(W, N)
         self.Px, self.PU, self.Py = Px, PU, Py
+        self.nz, self.nU = nU + 2 * m, nU
+        self.nd = N * m
 
-        # decision vector z = [U (nU); y~ (m); t (m)]
-        nz = nU + 2 * m
-        self.nz, self.nU = nz, nU
-        iy, it = slice(nU, nU + m), slice(nU + m, nz)
-        self._iy = iy
-        E = np.hstack([PU, Py, np.zeros((nU, m))])  # Xi = E z + Px x
-        WE = Wb[:, None] * E
-        WPx = Wb[:, None] * Px
-        self.WE, self.WPx = WE, WPx
-
-        # parameter p = [x (n); y_d (m)]; preview delta = [y_d(k+i) - y_d, i = 0..N-1] (N m), y_d = y_d(k+N)
+    def _build_cost(self):
+        """Cost rows R = Rz z + Rp p + Rd delta + Ru u(k-1), p = [x (n); y_d (m)], y_d = y_d(k+N): the
+        weighted Xi (Eq. 18) and, with a track weight > 0, the weighted tracking errors e(k+i) =
+        C x(k+i) - r(k+i), r = y~ + delta, i = 1..N, with a move weight > 0 the weighted input moves
+        u(k+i) - u(k+i-1), i = 0..N-1 (PSSC+).  Keeps Rz, Rd; returns (W Xi's z and x parts, Rp, Ru)."""
+        design, N, n, m, nU, nz, nd = self.design, self.N, self.n, self.m, self.nU, self.nz, self.nd
+        C, Phi, Gam = design.G, self.Phi, self.Gamma
+        Wt, Wm = self.track_weight, self.move_weight
         npar = n + m
-        nd = N * m
-        self.nd = nd
-        # cost rows R = Rz z + Rp p + Rd delta: weighted Xi (Eq. 18) and, if any track weight > 0, the
-        # weighted tracking errors e(k+i) = C x(k+i) - r(k+i), r = y~ + delta, i = 1..N (PSSC+)
+        Wb = np.tile(self.xi_weight, N)
+        E = np.hstack([self.PU, self.Py, np.zeros((nU, m))])  # Xi = E z + Px x
+        WE = Wb[:, None] * E
+        WPx = Wb[:, None] * self.Px
         Rd = np.zeros((nU, nd))
         for i in range(N):
             r = slice(i * m, (i + 1) * m)
@@ -284,15 +300,14 @@ class PSSC:
             for i in range(1, N + 1):
                 r = slice((i - 1) * m, i * m)
                 Tz[r, :nU] = C @ Gam[i * n:(i + 1) * n]
-                Tz[r, iy] = -np.eye(m)
+                Tz[r, nU:nU + m] = -np.eye(m)
                 Tp[r, :n] = C @ Phi[i * n:(i + 1) * n]
                 if i < N:
                     Td[r, i * m:(i + 1) * m] = -np.eye(m)
             Rz = np.vstack([Rz, Wtb[:, None] * Tz])
             Rp = np.vstack([Rp, Wtb[:, None] * Tp])
             Rd = np.vstack([Rd, Wtb[:, None] * Td])
-        # and, if any move weight > 0, the weighted input moves u(k+i) - u(k+i-1), i = 0..N-1, with
-        # u(k-1) = the last command (``add_last_input``): rows Dz z + Du u(k-1) (PSSC+)
+        # the move rows Dz z + Du u(k-1), u(k-1) = the last command (``add_last_input``)
         Ru = np.zeros((Rz.shape[0], m))
         if np.any(Wm > 0):
             Wmb = np.tile(Wm, N)[:, None]
@@ -304,17 +319,22 @@ class PSSC:
             Rp = np.vstack([Rp, np.zeros((nU, npar))])
             Rd = np.vstack([Rd, np.zeros((nU, nd))])
             Ru = np.vstack([Ru, Wmb * Du])
-        self.Rz, self.Rp, self.Rd, self.Ru = Rz, Rp, Rd, Ru
+        self.Rz, self.Rd = Rz, Rd
         self.n_cost_rows = Rz.shape[0]
         self.uses_last_input = bool(np.any(Wm > 0))
+        return WE, WPx, Rp, Ru
 
-        # ---------------------------------------------------------- constraints
-        # general rows (two-sided bl <= Ag z <= bu), each bound affine in p: Mb p + cb
+    def _build_constraints(self):
+        """General rows bl <= Ag z <= bu, each bound affine in p = [x; y_d]: output bounds on x(k+1) ..
+        x(k+N-1), the terminal set on [x(k+N); y~] (Eq. 17) and the L1 slacks -t <= y~ - y_d <= t.
+        Keeps Ag and the row counts; returns the bounds' parts (Mu, cu, Ml, cl): bu = Mu p + cu, bl = Ml p + cl."""
+        N, n, m, nU, nz, T = self.N, self.n, self.m, self.nU, self.nz, self.T
+        C, Phi, Gam = self.design.G, self.Phi, self.Gamma
+        npar = n + m
         rows, Mu_, cu_, Ml_, cl_ = [], [], [], [], []
-        Cpad = C
         for i in range(1, N):   # output constraints on x(k+1) .. x(k+N-1)
-            CG = Cpad @ Gam[i * n:(i + 1) * n]
-            CP = Cpad @ Phi[i * n:(i + 1) * n]
+            CG = C @ Gam[i * n:(i + 1) * n]
+            CP = C @ Phi[i * n:(i + 1) * n]
             for j in range(m):
                 if not (np.isfinite(self.y_lo[j]) or np.isfinite(self.y_hi[j])):
                     continue
@@ -337,7 +357,7 @@ class PSSC:
         for j in range(T.n_rows):
             row = np.zeros(nz)
             row[:nU] = Fx[j] @ GN
-            row[iy] = Fy[j]
+            row[nU:nU + m] = Fy[j]
             rows.append(row)
             Mu_.append(np.concatenate([-(Fx[j] @ AN), np.zeros(m)]))
             cu_.append(T.f[j])
@@ -345,43 +365,39 @@ class PSSC:
             cl_.append(-INF)
         self.n_terminal_rows = T.n_rows
         # L1 slacks: y~ - t <= y_d  and  y~ + t >= y_d
-        for j in range(m):
-            row = np.zeros(nz)
-            row[nU + j] = 1.0
-            row[nU + m + j] = -1.0
-            rows.append(row)
-            e = np.zeros(npar)
-            e[n + j] = 1.0
-            Mu_.append(e)
-            cu_.append(0.0)
-            Ml_.append(np.zeros(npar))
-            cl_.append(-INF)
-        for j in range(m):
-            row = np.zeros(nz)
-            row[nU + j] = 1.0
-            row[nU + m + j] = 1.0
-            rows.append(row)
-            e = np.zeros(npar)
-            e[n + j] = 1.0
-            Mu_.append(np.zeros(npar))
-            cu_.append(INF)
-            Ml_.append(e)
-            cl_.append(0.0)
-        Ag = np.array(rows)
-        self.Ag = Ag
-        mg = Ag.shape[0]
-        self.n_rows = mg
+        for sign, upper in ((-1.0, True), (1.0, False)):
+            for j in range(m):
+                row = np.zeros(nz)
+                row[nU + j] = 1.0
+                row[nU + m + j] = sign
+                rows.append(row)
+                e = np.zeros(npar)
+                e[n + j] = 1.0
+                Mu_.append(e if upper else np.zeros(npar))
+                cu_.append(0.0 if upper else INF)
+                Ml_.append(np.zeros(npar) if upper else e)
+                cl_.append(-INF if upper else 0.0)
+        self.Ag = np.array(rows)
+        self.n_rows = self.Ag.shape[0]
+        return np.array(Mu_), np.array(cu_), np.array(Ml_), np.array(cl_)
 
-        # ---------------------------------------------------------- objective
+    def _build_objective(self, WE, WPx, Rp, Ru):
+        """The objective's constant Hessian H (QP; None for the SOCP) and the affine maps of its per-cycle
+        vectors: f = Mf p + cf (+ Md delta + Mu u(k-1), QP) and the SOCP's cone offset Ms p (+ Rd delta +
+        Ru u(k-1)).  Returns (Mf, cf, Md, Mu, Ms), Md = Mu = None for the SOCP."""
+        n, m, nU, nz = self.n, self.m, self.nU, self.nz
+        iy, it = slice(nU, nU + m), slice(nU + m, nz)
+        Rz, Rd = self.Rz, self.Rd
+        npar = n + m
         D = np.zeros(nz)
         D[iy] = 1.0
         D[it] = 1.0
         extra = Rz.shape[0] > nU          # tracking and move rows (PSSC+)
-        if objective == "qp":
+        if self.objective == "qp":
             H = 2.0 * (WE.T @ WE) + 2.0 * self.reg * np.diag(D)
             if extra:
                 H += 2.0 * (Rz[nU:].T @ Rz[nU:])
-            H = 0.5 * (H + H.T)
+            self.H = 0.5 * (H + H.T)
             # f = 2 Rz' (Rp p + Rd delta) + [0; -2 reg y_d; c]
             Mf = np.zeros((nz, npar))
             Mf[:, :n] = 2.0 * WE.T @ WPx
@@ -389,50 +405,41 @@ class PSSC:
             if extra:
                 Mf += 2.0 * Rz[nU:].T @ Rp[nU:]
             cf = np.zeros(nz)
-            cf[it] = c
-            self.H = H
-            Md = 2.0 * Rz.T @ Rd          # f's preview part
-            Mu = 2.0 * Rz.T @ Ru          # f's part in u(k-1)
-            Ms, ns = np.zeros((0, npar)), 0
-        else:
-            Mf = np.zeros((nz + 1, npar))
-            Mf[iy, n:] = -2.0 * self.reg * np.eye(m)
-            cf = np.zeros(nz + 1)
-            cf[it] = c
-            cf[nz] = 1.0  # tau
-            self.H = None
-            Md = Mu = None
-            Ms, ns = Rp, Rp.shape[0]     # the cone's affine part Rp p (+ Rd delta)
+            cf[it] = self.offset_weight
+            return Mf, cf, 2.0 * Rz.T @ Rd, 2.0 * Rz.T @ Ru, np.zeros((0, npar))
+        Mf = np.zeros((nz + 1, npar))
+        Mf[iy, n:] = -2.0 * self.reg * np.eye(m)
+        cf = np.zeros(nz + 1)
+        cf[it] = self.offset_weight
+        cf[nz] = 1.0  # tau
+        self.H = None
+        return Mf, cf, None, None, Rp     # the cone's affine part Rp p (+ Rd delta)
 
-        # One affine map for all per-cycle vectors: v = Mall p + call = [f; bu_full; bl_full]
-        # bu_full / bl_full = [simple bounds on U (nU); general rows (mg)]
-        # SOCP: [f; bupper; blower; cone offset Rp p]
+    def _build_vectors(self, Mf, cf, Ms, bounds) -> None:
+        """One affine map for all per-cycle vectors, v = Mall p + call = [f; bu_full; bl_full] (SOCP: and
+        the cone offset), bu_full / bl_full = [simple bounds on U (nU); general rows], and their storage."""
+        N, nU = self.N, self.nU
+        Mu_, cu_, Ml_, cl_ = bounds
         nf = Mf.shape[0]
-        nb = nU + mg
-        nv = nf + 2 * nb + ns
-        Mall = np.zeros((nv, npar))
+        nb = nU + self.n_rows
+        nv = nf + 2 * nb + Ms.shape[0]
+        Mall = np.zeros((nv, self.n + self.m))
         call = np.zeros(nv)
         Mall[:nf] = Mf
         call[:nf] = cf
         call[nf:nf + nU] = np.tile(self.u_hi, N)
-        Mall[nf + nU:nf + nb] = np.array(Mu_)
-        call[nf + nU:nf + nb] = np.array(cu_)
+        Mall[nf + nU:nf + nb] = Mu_
+        call[nf + nU:nf + nb] = cu_
         call[nf + nb:nf + nb + nU] = np.tile(self.u_lo, N)
-        Mall[nf + nb + nU:nf + 2 * nb] = np.array(Ml_)
-        call[nf + nb + nU:nf + 2 * nb] = np.array(cl_)
+        Mall[nf + nb + nU:nf + 2 * nb] = Ml_
+        call[nf + nb + nU:nf + 2 * nb] = cl_
         Mall[nf + 2 * nb:] = Ms
         self._Mall = np.ascontiguousarray(Mall)
         self._call = call
-        # preview: the vectors' delta part (f for the QP, the cone offset for the SOCP)
-        self._Md = np.ascontiguousarray(Md if Md is not None else Rd)
-        self._Mu = np.ascontiguousarray(Mu if Mu is not None else Ru)   # ... and their u(k-1) part
-        self._p = np.zeros(npar)
-        self._nf, self._nb, self._ns = nf, nb, ns
+        self._p = np.zeros(self.n + self.m)
+        self._nf, self._nb = nf, nb
         self._v = np.zeros(nv)
         self.bind_vectors(self._v)
-        self._z_prev: np.ndarray | None = None
-        self._Y_rows = self._Y_vertices = None   # admissible steady outputs (admissible_target)
-        self._setup_solver()
 
     # ------------------------------------------------------------------ solvers
     def _setup_solver(self) -> None:

@@ -246,7 +246,6 @@ class RCCIEngineModel:
         V = vol(th)
         Vm = vol(0.5 * (th[:-1] + th[1:]))
         self.V = V
-        self.Vm = Vm
         self.lnV = np.log(V)
         self.lnV1 = self.lnV[1:]
         self.lnVm = np.log(Vm)
@@ -271,7 +270,6 @@ class RCCIEngineModel:
         self.P_ivc = c.P_in * 1e3   # [Pa]; no ram/throttling correction [est]
         wa, wm1 = p.wiebe_a, p.wiebe_m + 1.0
         self.frac50 = (math.log(2.0) / wa) ** (1.0 / wm1)
-        self._zero = np.zeros(1)
         self._g1 = p.gamma1
         self._g300 = p.gamma0 + 300.0 * p.gamma1
         self.ln_hA = np.log(self.h_pref * 1e-3 ** 0.8 * self.Aw * self.dt)
@@ -376,17 +374,52 @@ class RCCIEngineModel:
         prm, cond = self.params, self.conditions
         dT, lnth, deta = eps
         T_ivc, m = self._ivc_state(T_res_prev, dT)
-        mR = m * R_GAS
-        V = self.V
         mf = FQ * 1e-6                                   # [kg]
         m_air = max(m * (1.0 - prm.X_r) - mf * cond.PR / 100.0, 1e-9)
         phi = mf * self.AFR_st / m_air
         th = self.theta
+        p_mot, T_mot, dQw_mot = self._motored(T_ivc)    # motored trace with wall heat
+        ignited, SOC = self._start_of_combustion(p_mot, T_mot, SOI, FQ, phi, lnth)
+        jf = int((SOC - prm.theta_ivc) / self.dth)      # combustion starts in interval jf
+        fr = (SOC - th[jf]) / self.dth
+        T_soc = float(T_mot[jf] + fr * (T_mot[jf + 1] - T_mot[jf]))
+        P_soc = float(p_mot[jf] + fr * (p_mot[jf + 1] - p_mot[jf])) * 1e-3
+        dur, CA50, eta_c = self._wiebe(SOC, T_soc, phi, deta)
+        if ignited and eta_c > 0.0:
+            Qtot = eta_c * mf * self.LHV
+            bf, W, Q_wall, p_evo, T_evo, g_e, p_max, T_max, fired = self._fired(
+                jf, SOC, dur, CA50, Qtot, m * R_GAS, T_ivc, p_mot, T_mot, dQw_mot)
+            Q_rel = Qtot * bf
+        else:
+            bf, W, Q_wall, p_evo, T_evo, g_e, p_max, T_max, fired = self._unfired(p_mot, T_mot, dQw_mot)
+            Q_rel = 0.0
+        comb_eff = eta_c * bf if ignited else 0.0
+        misfire = (not ignited) or (comb_eff < prm.misfire_bf * prm.eta_max)
+        if not ignited:
+            CA50 = CA50_MISFIRE      # no combustion: documented placeholder
+        CA50 = min(CA50, prm.theta_evo)
 
-        # ---- motored trace with wall heat -----------------------------------
-        p_mot, T_mot, dQw_mot = self._motored(T_ivc)
+        # ---- IMEP, blowdown, residual ---------------------------------------
+        IMEP = W / self.V_d * 1e-3
+        T_bd = T_evo * (self.P_exh_Pa / p_evo) ** ((g_e - 1.0) / g_e)
+        T_res = prm.T_wall + prm.kappa_exh * (T_bd - prm.T_wall)
 
-        # ---- SOC: modified Livengood-Wu knock integral ----------------------
+        res = dict(
+            CA50_true=float(CA50), IMEP_true=float(IMEP), T_soc=T_soc, P_soc=P_soc,
+            SOC=SOC, misfire=bool(misfire), burned_fraction=bf,
+            combustion_efficiency=float(comb_eff), Q_released=float(Q_rel),
+            T_res=float(T_res), T_ivc=float(T_ivc), P_ivc=self.P_ivc * 1e-3,
+            phi=float(phi), p_max=p_max * 1e-3, T_max=T_max,
+            Q_wall=Q_wall, burn_duration=float(dur), ignited=bool(ignited),
+            SOI=float(SOI), FQ=float(FQ))
+        if want_trace:
+            res["_trace"] = self._trace_arrays(jf, fired, p_mot, T_mot, dQw_mot, m)
+        return res
+
+    def _start_of_combustion(self, p_mot, T_mot, SOI, FQ, phi, lnth):
+        """SOC from the modified Livengood-Wu knock integral on the motored trace, from SOI on:
+        (ignited, SOC [CAD]); theta_soc_late if it does not ignite."""
+        prm, th = self.params, self.theta
         lnA = self.lnA_base + prm.k_SOI * (1.0 - (prm.SOI_ref + prm.SOI_off) / (SOI + prm.SOI_off)) \
             - prm.k_phi * math.log(max(phi, 1e-3) / prm.phi_ref)
         il = self.i_late + 1
@@ -411,12 +444,11 @@ class RCCIEngineModel:
             SOC = max(SOC, th_start)
         else:
             SOC = float(prm.theta_soc_late)
-        jf = int((SOC - prm.theta_ivc) / self.dth)
-        fr = (SOC - th[jf]) / self.dth
-        T_soc = float(T_mot[jf] + fr * (T_mot[jf + 1] - T_mot[jf]))
-        P_soc = float(p_mot[jf] + fr * (p_mot[jf + 1] - p_mot[jf])) * 1e-3
+        return ignited, SOC
 
-        # ---- Wiebe burn -----------------------------------------------------
+    def _wiebe(self, SOC, T_soc, phi, deta):
+        """Burn duration [CAD], CA50 [CAD aTDC] and combustion efficiency of the Wiebe burn from SOC."""
+        prm = self.params
         phil = max(phi, 1e-3)
         dur = prm.dur_ref * math.exp(prm.E_dur * (1.0 / T_soc - 1.0 / prm.T_dur_ref)
                                      - prm.k_dur_phi * math.log(phil / prm.phi_ref))
@@ -426,78 +458,63 @@ class RCCIEngineModel:
         if phi > 1.0:
             eta_c /= phi          # rich: oxygen-limited, at most 1/phi can burn
         eta_c = min(max(eta_c, 0.0), 1.0)
-        j0 = jf                                  # combustion starts in interval jf
-        if ignited and eta_c > 0.0:
-            z = np.maximum(th[j0:] - SOC, 0.0) * (1.0 / dur)
-            xb = -np.expm1(-prm.wiebe_a * z ** (prm.wiebe_m + 1.0))
-            # late-phasing quench: the burn freezes for very late phasing
-            q = 1.0 / (1.0 + math.exp(min((CA50 - prm.theta_quench) / prm.w_quench, 50.0)))
-            xb *= q
-            bf = float(xb[-1])
-            Qtot = eta_c * mf * self.LHV
-            dQc = Qtot * (xb[1:] - xb[:-1])
-            pmot_s = p_mot[j0:]
-            gam = self._gamma(0.5 * (T_mot[j0:-1] + T_mot[j0 + 1:]))
-            dQw = dQw_mot[j0:]
-            p0 = float(p_mot[j0])
-            Vs = V[j0:]
-            for it in range(self.N_PICARD_FIRE):
-                pp = self._solve_p(p0, gam, dQc - dQw, j0)
-                TT = pp * Vs / mR
-                if it < self.N_PICARD_FIRE - 1:
-                    gam = self._gamma(0.5 * (TT[:-1] + TT[1:]))
-                    dQw = self._wall_heat(pp, TT, pmot_s, T_ivc, j0)
-            Q_rel = Qtot * bf
-            # work: motored part up to node j0 + fired part from j0
-            Wm = float(np.dot(0.5 * (p_mot[:j0] + p_mot[1:j0 + 1]), self.dV[:j0]))
-            Wf = float(np.dot(0.5 * (pp[:-1] + pp[1:]), self.dV[j0:]))
-            W = Wm + Wf
-            Q_wall = float(dQw_mot[:j0].sum() + dQw.sum())
-            p_evo, T_evo, g_e = float(pp[-1]), float(TT[-1]), float(gam[-1])
-            p_max, T_max = float(pp.max()), float(TT.max())
-        else:
-            bf = 0.0
-            Q_rel = 0.0
-            W = float(np.dot(0.5 * (p_mot[:-1] + p_mot[1:]), self.dV))
-            Q_wall = float(dQw_mot.sum())
-            p_evo, T_evo = float(p_mot[-1]), float(T_mot[-1])
-            g_e = float(self._gamma(T_evo))
-            p_max, T_max = float(p_mot.max()), float(T_mot.max())
-        comb_eff = eta_c * bf if ignited else 0.0
-        misfire = (not ignited) or (comb_eff < prm.misfire_bf * prm.eta_max)
-        if not ignited:
-            CA50 = CA50_MISFIRE      # no combustion: documented placeholder
-        CA50 = min(CA50, prm.theta_evo)
+        return dur, CA50, eta_c
 
-        # ---- IMEP, blowdown, residual ---------------------------------------
-        IMEP = W / self.V_d * 1e-3
-        T_bd = T_evo * (self.P_exh_Pa / p_evo) ** ((g_e - 1.0) / g_e)
-        T_res = prm.T_wall + prm.kappa_exh * (T_bd - prm.T_wall)
+    def _fired(self, j0, SOC, dur, CA50, Qtot, mR, T_ivc, p_mot, T_mot, dQw_mot):
+        """The fired trace from node j0 (Wiebe burn releasing Qtot [J], Picard sweeps on gamma and wall
+        heat): burned fraction, work [J], wall heat [J], p [Pa], T [K] and gamma at EVO, p_max [Pa],
+        T_max [K] and the trace from node j0 (p, T, xb, dQc, dQw, gamma)."""
+        prm, th, V = self.params, self.theta, self.V
+        z = np.maximum(th[j0:] - SOC, 0.0) * (1.0 / dur)
+        xb = -np.expm1(-prm.wiebe_a * z ** (prm.wiebe_m + 1.0))
+        # late-phasing quench: the burn freezes for very late phasing
+        q = 1.0 / (1.0 + math.exp(min((CA50 - prm.theta_quench) / prm.w_quench, 50.0)))
+        xb *= q
+        bf = float(xb[-1])
+        dQc = Qtot * (xb[1:] - xb[:-1])
+        pmot_s = p_mot[j0:]
+        gam = self._gamma(0.5 * (T_mot[j0:-1] + T_mot[j0 + 1:]))
+        dQw = dQw_mot[j0:]
+        p0 = float(p_mot[j0])
+        Vs = V[j0:]
+        for it in range(self.N_PICARD_FIRE):
+            pp = self._solve_p(p0, gam, dQc - dQw, j0)
+            TT = pp * Vs / mR
+            if it < self.N_PICARD_FIRE - 1:
+                gam = self._gamma(0.5 * (TT[:-1] + TT[1:]))
+                dQw = self._wall_heat(pp, TT, pmot_s, T_ivc, j0)
+        # work: motored part up to node j0 + fired part from j0
+        Wm = float(np.dot(0.5 * (p_mot[:j0] + p_mot[1:j0 + 1]), self.dV[:j0]))
+        Wf = float(np.dot(0.5 * (pp[:-1] + pp[1:]), self.dV[j0:]))
+        Q_wall = float(dQw_mot[:j0].sum() + dQw.sum())
+        return (bf, Wm + Wf, Q_wall, float(pp[-1]), float(TT[-1]), float(gam[-1]), float(pp.max()),
+                float(TT.max()), (pp, TT, xb, dQc, dQw, gam))
 
-        res = dict(
-            CA50_true=float(CA50), IMEP_true=float(IMEP), T_soc=T_soc, P_soc=P_soc,
-            SOC=SOC, misfire=bool(misfire), burned_fraction=bf,
-            combustion_efficiency=float(comb_eff), Q_released=float(Q_rel),
-            T_res=float(T_res), T_ivc=float(T_ivc), P_ivc=self.P_ivc * 1e-3,
-            phi=float(phi), p_max=p_max * 1e-3, T_max=T_max,
-            Q_wall=Q_wall, burn_duration=float(dur), ignited=bool(ignited),
-            SOI=float(SOI), FQ=float(FQ))
-        if want_trace:
-            n = len(th)
-            P_full, T_full = p_mot.copy(), T_mot.copy()
-            xb_full = np.zeros(n)
-            dQc_full = np.zeros(n - 1)
-            dQw_full = dQw_mot.copy()
-            g_full = self._gamma(0.5 * (T_mot[:-1] + T_mot[1:]))
-            if ignited and eta_c > 0.0:
-                P_full[j0:], T_full[j0:], xb_full[j0:] = pp, TT, xb
-                dQc_full[j0:], dQw_full[j0:], g_full[j0:] = dQc, dQw, gam
-            res["_trace"] = dict(
-                theta=th.copy(), V=V.copy(), p=P_full * 1e-3, T=T_full, xb=xb_full,
-                Q_cum=np.concatenate(((0.0,), np.cumsum(dQc_full))),
-                Q_wall_cum=np.concatenate(((0.0,), np.cumsum(dQw_full))),
-                gamma=g_full, p_motored=p_mot * 1e-3, T_motored=T_mot.copy(), mass=m)
-        return res
+    def _unfired(self, p_mot, T_mot, dQw_mot):
+        """What :meth:`_fired` returns for a cycle that does not burn: the motored trace's (no fired trace)."""
+        W = float(np.dot(0.5 * (p_mot[:-1] + p_mot[1:]), self.dV))
+        T_evo = float(T_mot[-1])
+        return (0.0, W, float(dQw_mot.sum()), float(p_mot[-1]), T_evo, float(self._gamma(T_evo)),
+                float(p_mot.max()), float(T_mot.max()), None)
+
+    def _trace_arrays(self, j0, fired, p_mot, T_mot, dQw_mot, m):
+        """The crank-angle resolved cycle (``trace``): the motored trace, the fired one from node j0."""
+        th, V = self.theta, self.V
+        n = len(th)
+        P_full, T_full = p_mot.copy(), T_mot.copy()
+        xb_full = np.zeros(n)
+        dQc_full = np.zeros(n - 1)
+        dQw_full = dQw_mot.copy()
+        g_full = self._gamma(0.5 * (T_mot[:-1] + T_mot[1:]))
+        if fired is not None:
+            pp, TT, xb, dQc, dQw, gam = fired
+            P_full[j0:], T_full[j0:], xb_full[j0:] = pp, TT, xb
+            dQc_full[j0:], dQw_full[j0:], g_full[j0:] = dQc, dQw, gam
+        return dict(
+            theta=th.copy(), V=V.copy(), p=P_full * 1e-3, T=T_full, xb=xb_full,
+            Q_cum=np.concatenate(((0.0,), np.cumsum(dQc_full))),
+            Q_wall_cum=np.concatenate(((0.0,), np.cumsum(dQw_full))),
+            gamma=g_full, p_motored=p_mot * 1e-3, T_motored=T_mot.copy(), mass=m)
 
     # ------------------------------------------------------- variability
     def _draw(self):
@@ -534,9 +551,6 @@ class RCCIEngineModel:
         var_I = (sc_T[1] * self.sigma_Tivc) ** 2 + (sc_th[1] * self.sigma_lnth) ** 2
         rest = v.cv_IMEP ** 2 - var_I
         self.sigma_eta = math.sqrt(rest) / max(abs(sc_eta[1]), 1e-9) if rest > 0 else 0.0
-        self._sens = dict(dCA50_dTivc=sc_T[0], dIMEP_dTivc=sc_T[1],
-                          dCA50_dlnth=sc_th[0], dIMEP_dlnth=sc_th[1],
-                          dCA50_deta=sc_eta[0], dIMEP_deta=sc_eta[1])
 
     # ------------------------------------------------------- public API
     @staticmethod
