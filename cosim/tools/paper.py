@@ -116,14 +116,6 @@ def ideal_open_loop(plant, controller, sc, out_dir, cycles=None) -> dict:
     return out
 
 
-def _segment(m: dict, output: str, cycle: int) -> dict:
-    """The constant-target segment of ``output`` containing ``cycle``."""
-    for seg in m["outputs"][output]["segments"]:
-        if seg["cycle"] <= cycle <= seg["end_cycle"]:
-            return seg
-    raise KeyError(cycle)
-
-
 def _window(csv: str, column: str, first: int, last: int) -> np.ndarray:
     data = read_results(csv)
     sel = (data["cycle"] >= first) & (data["cycle"] <= last)
