@@ -92,37 +92,6 @@ def test_usage_errors_exit_2(argv):
     assert "usage:" in done.stdout + done.stderr and "Traceback" not in done.stderr
 
 
-def test_readme_command_list_names_every_option_of_every_command():
-    """The README's "Command line" block is the user's reference: every subcommand and each of its options
-    (as `--help` lists them) appears there, on the lines of that command."""
-    import argparse
-    import re
-
-    from cosim.cli.main import parser
-
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    block = text.split("## Command line", 1)[1].split("```", 2)[1]
-    per_command = {}  # command -> the README lines from its "rcci-cosim COMMAND" to the next command
-    for line in block.splitlines():
-        m = re.match(r"rcci-cosim (\S+)", line)
-        if m:
-            command = m.group(1)
-        if line.strip():
-            per_command.setdefault(command, []).append(line)
-    sub = next(a for a in parser()._actions if isinstance(a, argparse._SubParsersAction))
-    missing = []
-    for name, sp in sub.choices.items():
-        lines = "\n".join(per_command.get(name, []))
-        if not lines:
-            missing.append(name)
-            continue
-        for action in sp._actions:
-            long = [o for o in action.option_strings if o.startswith("--") and o != "--help"]
-            if long and not any(re.search(re.escape(o) + r"\b", lines) for o in long):
-                missing.append(f"{name} {long[0]}")
-    assert not missing, f"README's command list lacks: {', '.join(missing)}"
-
-
 @pytest.mark.parametrize("setting, text", [
     ("controller.N=abc", "value 'abc' for Integer variable 'N': not an integer"),
     ("plant.PR=abc", "value 'abc' for Real variable 'PR': not a number"),

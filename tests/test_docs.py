@@ -1,0 +1,155 @@
+"""The documentation: the site builds strictly, the generated reference covers the code, the README
+keeps CI's two commands, and every walk-through page runs.
+
+A page with ``walkthrough: true`` in its front matter is a walk-through: its ```sh blocks run in
+order, in one bash script, in a fresh folder laid out like a checkout (the repository's files linked,
+our FMUs built once per session), so a page cannot lose a step or a file it uses. ``needs: [cc]`` in
+the front matter skips the page without a C compiler.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cfmu import compiler
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+HAS_MKDOCS = importlib.util.find_spec("mkdocs") is not None and importlib.util.find_spec("material") is not None
+needs_mkdocs = pytest.mark.skipif(not HAS_MKDOCS, reason="mkdocs/mkdocs-material not installed: pip install '.[docs]'")
+OUR_FMUS = ("RCCIEngine", "PSSC", "DSMC", "PSSCplus")
+#: entries of the checkout a walk-through folder does not link (it gets its own models/fmu and results)
+NOT_LINKED = {"models", "results", "site", "mutants", ".git", ".venv"}
+REQUIREMENTS = {"cc": lambda: compiler() is not None}
+
+
+def front_matter(text: str) -> dict:
+    """The page's YAML front matter, the flat ``key: value`` and ``key: [a, b]`` lines our pages use."""
+    if not text.startswith("---\n"):
+        return {}
+    meta = {}
+    for line in text[4:text.index("\n---\n", 4)].splitlines():
+        key, _, value = line.partition(":")
+        value = value.strip()
+        meta[key.strip()] = [v.strip() for v in value[1:-1].split(",") if v.strip()] if value.startswith("[") \
+            else value
+    return meta
+
+
+def sh_blocks(text: str) -> list:
+    """The ```sh blocks of a Markdown page, in order."""
+    return re.findall(r"^```sh\n(.*?)^```$", text, flags=re.M | re.S)
+
+
+def walkthrough_pages() -> list:
+    return sorted(p for p in DOCS.rglob("*.md") if front_matter(p.read_text(encoding="utf-8")).get("walkthrough")
+                  == "true")
+
+
+def _hooks():
+    spec = importlib.util.spec_from_file_location("docs_hooks", DOCS / "hooks.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@needs_mkdocs
+def test_the_site_builds_strictly_with_the_generated_reference(tmp_path):
+    site = tmp_path / "site"
+    done = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    assert done.returncode == 0, done.stderr[-4000:]
+    fmus = (site / "reference" / "fmus" / "index.html").read_text(encoding="utf-8")
+    assert "CA50_ref_preview[10]" in fmus and "noise_IMEP" in fmus and "start (PSSCplus)" in fmus
+    assert "FALLBACK_DSMC" in (site / "reference" / "status" / "index.html").read_text(encoding="utf-8")
+    assert "class=\"doc doc-object doc-class\"" in \
+        (site / "reference" / "api" / "controller" / "index.html").read_text(encoding="utf-8")
+    assert "Geometry and grid" in (site / "design" / "plant-model" / "index.html").read_text(encoding="utf-8")
+
+
+@needs_mkdocs
+def test_the_cli_reference_lists_every_command_and_option_of_the_parser():
+    from cosim.cli.main import parser
+
+    page = _hooks().cli_page()
+    sub = next(a for a in parser()._actions if isinstance(a, argparse._SubParsersAction))
+    sections = dict(re.findall(r"^## (\S+)\n(.*?)(?=^## |\Z)", page, flags=re.M | re.S))
+    missing = []
+    for name, sp in sub.choices.items():
+        if name not in sections:
+            missing.append(name)
+            continue
+        missing += [f"{name} {o}" for action in sp._actions for o in action.option_strings
+                    if o.startswith("--") and o not in sections[name]]
+    assert not missing, f"the CLI reference lacks: {', '.join(missing)}"
+
+
+@needs_mkdocs
+def test_the_status_reference_names_every_status_bit_with_its_meaning():
+    from fmu_controller.controller import Status
+
+    page = _hooks().status_page()
+    for bit in Status.__members__.values():
+        assert re.search(rf"^\| {int(bit)} \| `{bit.name}` \| \S", page, flags=re.M), bit.name
+
+
+@needs_mkdocs
+def test_the_status_table_parser_refuses_a_docstring_without_the_table():
+    with pytest.raises(ValueError, match="no status table"):
+        _hooks().status_meanings("Status\n------\nno table here\n")
+
+
+def test_the_readme_is_short_and_starts_with_the_two_ci_commands():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 200
+    blocks = sh_blocks(text)[:2]
+    assert len(blocks) == 2 and all(len(b.strip().splitlines()) == 1 for b in blocks), blocks
+    assert "pip install ." in blocks[0] and "'.[test,docs]'" in blocks[1] and "pytest" in blocks[1], blocks
+
+
+def test_walk_through_pages_exist_and_have_commands():
+    pages = {p.relative_to(DOCS).as_posix() for p in walkthrough_pages()}
+    assert {"guide/run.md", "guide/own-engine.md", "guide/regress.md", "campaigns.md"} <= pages, pages
+    for page in walkthrough_pages():
+        assert sh_blocks(page.read_text(encoding="utf-8")), f"{page}: a walk-through without sh blocks"
+
+
+@pytest.fixture
+def checkout(tmp_path, built):
+    """A folder laid out like a checkout: the repository's files linked, models/ without the build output,
+    models/fmu/ holding our FMUs of this test session."""
+    for entry in ROOT.iterdir():
+        if entry.name not in NOT_LINKED:
+            (tmp_path / entry.name).symlink_to(entry)
+    (tmp_path / "models").mkdir()
+    for entry in (ROOT / "models").iterdir():
+        if entry.name != "fmu":
+            (tmp_path / "models" / entry.name).symlink_to(entry)
+    (tmp_path / "models" / "fmu").mkdir()
+    for name in OUR_FMUS:
+        (tmp_path / "models" / "fmu" / f"{name}.fmu").symlink_to(built(name))
+    return tmp_path
+
+
+@pytest.mark.parametrize("page", walkthrough_pages(), ids=lambda p: p.relative_to(DOCS).as_posix())
+def test_walk_through_runs_from_its_page(page, checkout):
+    text = page.read_text(encoding="utf-8")
+    for need in front_matter(text).get("needs", []):
+        if not REQUIREMENTS[need]():
+            pytest.skip(f"{page.name} needs {need}")
+    script = "\n".join(f"echo '>>> {page.name}, block {i + 1}' >&2\n{block}"
+                       for i, block in enumerate(sh_blocks(text)))
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
+           "MPLBACKEND": "Agg"}
+    done = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=checkout, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, f"{page.name} stops:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
