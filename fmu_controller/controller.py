@@ -59,8 +59,8 @@ next cycle), so it belongs in R with the sensor noise:
 then state how fast the estimate may follow a real change: small values give
 commands that do not chase the noise (the ideal open loop holds the steady
 input), large ones a fast response to model error (with ``offset_free``) on a
-quiet plant.  The defaults (0.5 CAD, 5 kPa; 1 CAD, 10 kPa; 0.05 CAD, 1 kPa)
-are the values the controllers had before these were parameters.
+quiet plant.  The defaults are 0.5 CAD, 5 kPa (process); 1 CAD, 10 kPa (measurement);
+0.05 CAD, 1 kPa (disturbance).
 
 Loop delay (``delay_cycles`` = d, default 1)
 --------------------------------------------
@@ -87,10 +87,8 @@ not the model: in steady state the direct prediction differs from x(k|k) by
 the model's one-step residual (A - I) x(k|k) + B u, which moves the
 steady-state offset of the loop (no offset-free mode, as in the paper);
 the increments vanish in steady state, so the loop settles where the
-Gauss-Seidel loop with d = 1 does.  Measured on the nonlinear plant, fig4a
-targets: mean |CA50 error| 0.171 CAD (Jacobi, d = 2) vs 0.172 (Gauss-Seidel,
-d = 1); the direct prediction gave 0.151 (steady CA50 offset -0.33 instead
-of -0.40 CAD at 680 kPa) and d = 1 under Jacobi 0.213 (tests/test_delay.py).
+Gauss-Seidel loop with d = 1 does (tests/test_delay.py: on the nonlinear plant the Jacobi loop
+with d = 2 tracks like the Gauss-Seidel loop with d = 1, and better than with d = 1).
 
 The pending commands start as d - 1 copies of the initial output's command
 (what the FMU publishes before its first step), x(-1|-1) = operating point.
@@ -168,9 +166,8 @@ buffer, which the law reads in place (``bind_vectors``); same results (tested: d
 (3) the law's solve from those vectors (``PSSC.solve_vectors``: persistent ``daqp.Model``
 update/solve, a qpsolvers backend or Clarabel; DSMC: the vector is the command); (4) the shared tail:
 fallbacks, clipping with Python floats, SATURATED, ``kf.predict`` with the command applied, plan
-bookkeeping, output.  Measured medians on the identified model (models/rcci_linear.json, busy 2-core
-machine): PSSC QP/daqp step ~20-23 us vs ~24 us for a bare ``daqp.solve`` of the same QP (ratio
-~0.9-1.0); DSMC step ~11 us.
+bookkeeping, output.  ``benchmarks/controller.py`` measures the step against a bare
+``daqp.solve`` of the same QP.
 """
 from __future__ import annotations
 

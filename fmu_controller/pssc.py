@@ -103,14 +103,11 @@ preview (N - 1 cycles ahead).  It trades tracking error for smaller moves,
 never the other way round: on a relative-degree-one loop no anticipation can
 make the tracking error smaller than the one-cycle response.  In steady state
 (constant targets) ``dU = 0``: steady states and offsets are unchanged.
-PSSC+ preset (psscplus_fmu.py; chosen by measuring fig2, fig4a, fig4b, see
-the README "PSSC+"): ``Wt = (1/CAD, 0.1/kPa)`` (scaled as ``W``),
-``Wm = (0.03/CAD SOI, 0.2/mg FQ)``.  Before the steady-state map (steady_map.py) the SOI weight
-was 0.05, the largest with which every reachable segment's last 5 cycles stay within 0.05 CAD of
-the target although the next step has begun there (0.018 CAD on fig2; 0.07/CAD SOI gives 0.035,
-0.1/CAD 0.070); with the map a lighter SOI cost lets SOI follow a load step sooner and lowers the
-CA50 transient (fig4a overshoot 5.49 % at 0.03, 5.86 % at 0.05; README "PSSC+").  The constraints do not contain either term: feasibility, the
-shifted plan and the fallbacks are Eq. 20's (the non-increasing cost argued
+PSSC+ preset (psscplus_fmu.py, chosen by measuring fig2, fig4a and fig4b with ``rcci-cosim paper``):
+``Wt = (1/CAD, 0.1/kPa)`` (scaled as ``W``), ``Wm = (0.03/CAD SOI, 0.2/mg FQ)``: the largest move
+weights that keep every reachable segment's steady state on target, the SOI weight light enough
+that SOI follows a load step with the steady-state map (steady_map.py).  The constraints do not
+contain either term: feasibility, the shifted plan and the fallbacks are Eq. 20's (the non-increasing cost argued
 above holds for Eq. 20's cost only).
 
 Condensed form: ``Xi = Px x + PU U + Py y~``; with ``z = [U; y~; t]`` the QP is
@@ -121,10 +118,9 @@ Objective default: ``"qp"`` (||Xi||^2).  Both variants have the same minimisers
 whenever the DSMC trajectory towards the chosen ``y~`` is feasible (Xi = 0)
 and the same steady states (tested: closed-loop limits agree to ~1e-8); the QP
 is solved by DAQP's dual active-set method to machine precision with warm
-start (working set kept between cycles) in ~6 us median (N = 5, 14 variables,
-10 bounds + 42 rows; whole controller step ~11 us), while the exact-norm SOCP
-needs an interior-point method (Clarabel, no warm start) at ~0.5 ms per cycle,
-~50x slower.  ``"socp"`` is kept for fidelity to Eq. 20.
+start (working set kept between cycles; N = 5: 14 variables, 10 bounds + 42 rows), while the
+exact-norm SOCP needs an interior-point method (Clarabel, no warm start), far slower
+(``benchmarks/controller.py``).  ``"socp"`` is kept for fidelity to Eq. 20.
 
 Solvers: ``solver="daqp"`` calls a persistent ``daqp.Model`` directly (only the
 vectors are updated, the working set is kept = warm start).  Any other name

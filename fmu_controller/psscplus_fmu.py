@@ -1,7 +1,7 @@
 """pythonfmu script of the ``PSSCplus`` FMU (``--controller PSSC+``): our PSSC with the PSSC+ preset.
 
 Beyond the paper: the PSSC FMU's code with other parameter defaults
-(:data:`PSSC_PLUS`, documented in the README "PSSC+"): all the preview it is
+(:data:`PSSC_PLUS`; the docs' "Our FMUs" page, "The PSSC+ preset"): all the preview it is
 given, a tracking-error and an input-move cost over the horizon, the offset-free filter and
 filter noise for a noise-free plant, and the design model corrected by the plant's steady-state map
 (``steady_map``, :mod:`fmu_controller.steady_map`). A master may still set every parameter.
@@ -13,7 +13,7 @@ PSSC_PLUS = {
     "preview": 10,                 # every preview input given (the PSSC uses N - 1 = 4 of them)
     "track_weight_CA50": 1.0,      # 1/CAD: tracking errors y - y_d over the horizon, scaled as Xi
     "track_weight_IMEP": 0.1,      # 1/kPa
-    "move_weight_SOI": 0.03,       # 1/CAD: input moves over the horizon (anticipation; README "PSSC+")
+    "move_weight_SOI": 0.03,       # 1/CAD: input moves over the horizon (anticipation, pssc.py)
     "move_weight_FQ": 0.2,         # 1/mg
     "offset_free": True,           # output-disturbance estimate: no steady-state offset
     "meas_std_CA50": 0.1,          # CAD: a noise-free plant (noise_CA50 = 0); floor of the filter

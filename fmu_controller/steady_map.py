@@ -6,7 +6,7 @@ point: its steady output for a constant input u is ``y0 + K (u - u0)``,
 (our plant: 0.5 CAD of CA50 between 560 and 680 kPa), so an offset-free
 filter that has learnt the disturbance at one load predicts the wrong
 disturbance after a load step, and CA50 moves by that much until the filter
-has learnt again (the README "PSSC+").  The map removes that part of the
+has learnt again.  The map removes that part of the
 error before the filter sees it:
 
     Y_ss(u)  steady plant output at constant input u (measured through FMI on a grid,

@@ -12,7 +12,7 @@ Interface contract (names other FMUs and masters rely on):
 Timing (see :mod:`fmu_common.slave`): the inputs of a cycle are latched at
 the first ``doStep`` that begins in it; a cycle's outputs appear at its end.
 
-Bad input (documented in the README):
+Bad input (documented in the docs, "Our FMUs"):
 
 * NaN/inf ``SOI`` or ``FQ`` -> ``fmi2Discard`` with a message naming the input;
 * ``SOI`` outside [0, 90] CAD bTDC or ``FQ`` outside [0, FQ_max] mg -> clamped

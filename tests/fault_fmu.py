@@ -1,4 +1,4 @@
-"""A C test FMU with a configurable fault, for the fault-isolation tests (issue 10) and the fuzzer.
+"""A C test FMU with a configurable fault, for the fault-isolation tests and the fuzzer.
 
 ``build_fault_fmu(out_dir, fault="segfault", cycle=30)`` builds (with
 :mod:`tests.cfmu`) a controller FMU that fulfils the controller contract

@@ -1,4 +1,4 @@
-"""The plant FMU in a non-Python host (issue 5, item 6): a small C program, compiled here with the
+"""The plant FMU in a non-Python host: a small C program, compiled here with the
 system C compiler against the FMI 2.0 headers that ship with fmpy, dlopens the FMU's binary, steps 10
 cycles and prints CA50 and IMEP; the values must equal what fmpy reads for the same cycles.
 

@@ -1,7 +1,7 @@
 """The interface contracts (cosim/loop/contract.py) port by port, on model descriptions alone (no FMU built or run).
 
-The contracts are written out here once more as the README's interface tables
-state them (name, causality, type, unit): a candidate that has exactly these
+The contracts are written out here once more as the docs' FMU variables
+reference states them (name, causality, type, unit): a candidate that has exactly these
 ports fulfils the contract, in FMI 2.0 and 3.0; breaking any one port (its
 causality, variability, type or unit, or removing it) is reported for that
 port, and only the required ports may not be missing. The candidates are
@@ -22,7 +22,7 @@ from cosim.fmi.fmu_io import FMUError
 from cosim.loop.scenario import Link
 from cosim.fmi.units import Conversion
 
-# (name, causality, type, unit): the README's tables of the engine and the controller FMUs
+# (name, causality, type, unit): the engine's and the controllers' interfaces as documented
 PLANT = [
     ("SOI", "input", "Real", "CAD"), ("FQ", "input", "Real", "mg"),
     ("CA50", "output", "Real", "CAD"), ("IMEP", "output", "Real", "kPa"), ("T_soc", "output", "Real", "K"),

@@ -1,4 +1,4 @@
-"""The built PSSC and DSMC FMUs, in closed loop with the built plant FMU (issue 3 acceptance).
+"""The built PSSC and DSMC FMUs, in closed loop with the built plant FMU.
 
 A small Gauss-Seidel loop through fmpy: the plant runs cycle k with u(k),
 then the controller reads y(k) and returns u(k+1).

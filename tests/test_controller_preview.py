@@ -1,4 +1,4 @@
-"""Preview targets (issue 9): Eq. 7 as printed, the PSSC with preview = the DSMC with preview where
+"""Preview targets: Eq. 7 as printed, the PSSC with preview = the DSMC with preview where
 nothing binds, constant targets unchanged bit for bit, recursive feasibility under random steps, and
 Eq. 20 as printed (objective socp, unit weights) against an independent Clarabel formulation."""
 import numpy as np

@@ -1,7 +1,6 @@
-"""controller.py: properties that the mutation run's survivors broke (tests/mutation/report.md).
-
-Kept apart from test_controller_cycle.py so that adding them leaves mutmut's earlier verdicts valid
-(a new test can only kill more mutants)."""
+"""CycleController without FMI, one property per test: the operating-point output, state restore,
+preview of one target, the fallbacks and their status bits, saturation on the bound, solver options,
+reset, and settings validation."""
 import json
 import math
 

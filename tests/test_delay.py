@@ -1,4 +1,4 @@
-"""delay_cycles (issue 5, item 4): the controllers predict through the extra loop delay of Jacobi masters.
+"""delay_cycles: the controllers predict through the extra loop delay of Jacobi masters.
 
 Loops mirror cosim.loop.master: in step k the plant runs cycle k with the controller's last command; the
 controller is given the target of the cycle its command is for (k + 1) and the measurement y(k)
@@ -114,7 +114,7 @@ def test_jacobi_with_delay_cycles_2_tracks_like_gauss_seidel_on_fig4a(built, tmp
     j1 = master_errors(plant_fmu, pssc_fmu, "jacobi", 1, tmp_path / "j1")
     print(f"\nfig4a through the master, mean |error| (CA50 CAD, IMEP kPa): gauss-seidel/d=1 {gs.round(4)}, "
           f"jacobi/d=2 {j2.round(4)}, jacobi/d=1 {j1.round(4)}; ratio jacobi/d=2 : gauss-seidel {(j2 / gs).round(3)}")
-    np.testing.assert_allclose(j2, gs, rtol=0.10)  # the issue's criterion: within 10 %
+    np.testing.assert_allclose(j2, gs, rtol=0.10)  # within 10 % of the Gauss-Seidel loop
     assert j1[0] > 1.1 * j2[0]  # without the prediction, Jacobi's extra cycle of delay costs CA50 accuracy
 
 

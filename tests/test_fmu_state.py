@@ -1,4 +1,4 @@
-"""FMU state save/restore (issue 5, item 5) through fmpy: fmi2GetFMUstate/SetFMUstate and serialization.
+"""FMU state save/restore through fmpy: fmi2GetFMUstate/SetFMUstate and serialization.
 
 Acceptance: save at cycle 20, run to 40, restore, rerun to 40: bit-identical outputs, for each FMU,
 directly and through fmi2SerializeFMUstate/DeSerializeFMUstate (also into fresh instances). The plant

@@ -1,4 +1,4 @@
-"""Bring your own engine (issue 8): a C engine FMU, not ours, through the CLI as a user types it.
+"""Bring your own engine: a C engine FMU, not ours, through the CLI as a user types it.
 
 The engine (tests/foreign_engine.py) has its own names, units deg and bar
 without UnitDefinitions, another operating point and gains, cycle-to-cycle
@@ -144,7 +144,7 @@ def test_build_model_pssc_tracks_the_foreign_engine(designed, engines, work, bui
     assert conv["IMEP"] == {"fmu_unit": "bar", "contract_unit": "kPa", "scale": 100.0, "offset": 0.0, "by": "units"}
     assert meta["h"] == pytest.approx(0.08) and meta["fmus"]["plant"]["binary"]["compiled_from_sources"] is False
     # our PSSC (designed on models/rcci_linear.json) on the same engine and scenario: worse. In its own
-    # process: pythonfmu FMUs sharing a script name share its first-loaded module (README, fmi-notes)
+    # process: pythonfmu FMUs sharing a script name share its first-loaded module (docs: Isolation and the job runner)
     import subprocess
     import sys
 

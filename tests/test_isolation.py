@@ -1,4 +1,4 @@
-"""Fault isolation (issue 10): `rcci-cosim run` with FMUs that segfault, hang in doStep, return fmi2Error
+"""Fault isolation: `rcci-cosim run` with FMUs that segfault, hang in doStep, return fmi2Error
 or fmi2Fatal, or put NaN on an output at a given cycle. Each run exits 1 within --step-timeout + a few
 seconds with a message naming the FMU, the call and the cycle; the rows before the fault are kept and
 the metadata holds the error. Ctrl-C keeps every row and exits 130, even with a hung FMU."""

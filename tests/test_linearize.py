@@ -63,7 +63,7 @@ def test_linearize_is_reproducible_and_matches_the_committed_model(plant_fmu, tm
 def test_linearize_rejects_a_missing_plant(tmp_path):
     done = subprocess.run([sys.executable, "-m", "cosim", "linearize", "--plant", str(tmp_path / "nope.fmu"),
                            "--out", str(tmp_path / "x.json")], capture_output=True, text=True)
-    assert done.returncode == 2, done.stderr  # README: 2 = unusable input (missing file)
+    assert done.returncode == 2, done.stderr  # 2 = unusable input (missing file)
     assert "no such file" in done.stderr and "Traceback" not in done.stderr
 
 

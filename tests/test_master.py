@@ -179,7 +179,7 @@ def test_model_exchange_only_is_refused_clearly_fmi3_is_checked(built, tmp_path,
     err = capsys.readouterr().err
     assert "no co-simulation interface (model exchange only)" in err and len(err.strip().splitlines()) <= 2 \
         and "Traceback" not in err, err
-    # FMI 3.0 is accepted (issue 8): this one is refused for what it lacks, not for its version
+    # FMI 3.0 is accepted: this one is refused for what it lacks, not for its version
     assert main(["run", "--plant", str(fmi3), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "- missing input SOI (Real, CAD)" in err and "FMI version" not in err and "Traceback" not in err, err

@@ -1,5 +1,5 @@
 """`rcci-cosim paper`: every scenario with PSSC, DSMC and PSSC+, figures, summary, the paper's claims and
-issue 9's measurements, asserted as numbers (one module-scoped run, about 30 s).
+the PSSC+'s measurements, asserted as numbers (one module-scoped run, about 30 s).
 
 All three controllers get the reference preview (our master sets ``preview`` to the horizon). What the
 algebra predicts and the runs show (fmu_controller/pssc.py "Preview"):

@@ -1,4 +1,4 @@
-"""The built RCCIEngine FMU, driven through fmpy (issue 2 acceptance)."""
+"""The built RCCIEngine FMU, driven through fmpy."""
 from __future__ import annotations
 
 import math

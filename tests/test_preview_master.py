@@ -1,4 +1,4 @@
-"""The master's side of the reference preview (issue 9): the plan finds the controller's preview inputs,
+"""The master's side of the reference preview: the plan finds the controller's preview inputs,
 fills them from the scenario's targets (the last held past the end), sets ``preview`` to the horizon
 unless the scenario, --set or --preview does; a controller without preview inputs runs unchanged;
 with constant targets preview changes nothing in the CSV."""

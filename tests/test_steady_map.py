@@ -40,7 +40,7 @@ def test_committed_model_map_is_the_plant_and_zero_error_at_the_operating_point(
     ssm = SteadyStateMap.from_model(model)
     assert ssm is not None
     assert np.all(np.abs(ssm.error(model.u0[None])) < [0.02, 0.3])     # the model is exact at its own point
-    # the error the README names: the model is 0.4 CAD early at the 680 kPa inputs, right at 560 kPa
+    # the model's error on our plant: the model is 0.4 CAD early at the 680 kPa inputs, right at 560 kPa
     e680, e560 = ssm.error(np.array([[52.85, 21.59], [42.0, 17.80]]))[:, 0]
     assert e680 < -0.3 and abs(e560) < 0.15
 

@@ -1,4 +1,4 @@
-"""Units by meaning (issue 8): cosim.fmi.units is the one unit check of the interface check and the master."""
+"""Units by meaning: cosim.fmi.units is the one unit check of the interface check and the master."""
 from __future__ import annotations
 
 import math

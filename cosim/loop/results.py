@@ -53,9 +53,8 @@ def read_results(path) -> np.ndarray:
     """A result CSV as a structured array of float64 columns (``fmpy.util.read_csv``'s layout).
 
     Bit-identical to ``fmpy.util.read_csv`` on our files (one number per
-    field), at about 1/7 of its peak memory: fmpy builds a Python tuple per
-    row (measured: 1.0 KB per row traced, 324 MB maximum RSS for 100,000
-    rows), ``numpy.loadtxt`` parses straight into the array (0.14 KB per row for 16 columns).
+    field), at a fraction of its peak memory: fmpy builds a Python tuple per
+    row, ``numpy.loadtxt`` parses straight into the array (``benchmarks/soak.py`` measures it).
     """
     path = Path(path)
     with open(path, encoding="utf-8") as f:

@@ -241,7 +241,7 @@ def share_before_step(csv, step_cycle: int, first: int, end_cycle: int) -> float
 
 def reachable_segments(m: dict) -> List[dict]:
     """Segments (of both outputs at once) of run ``m`` with the mean error over their last 5 cycles (the
-    steady state issue 9 measures); ``reachable``: the run's admissible reference equals the target
+    steady state the PSSC+ claims measure); ``reachable``: the run's admissible reference equals the target
     there (within 0.01 CAD, 0.1 kPa) and no input is at a bound."""
     data = read_results(m["csv"])
     b = met.load_meta(m["csv"]).get("bounds", {})
@@ -265,7 +265,8 @@ def reachable_segments(m: dict) -> List[dict]:
 
 
 def plus_claims(results: dict) -> List[dict]:
-    """Issue 9's measurements of the PSSC+ (beyond the paper), as claim rows."""
+    """The PSSC+'s measurements beyond the paper (against the DSMC with preview, steady state, anticipation,
+    fig5 against the ideal open loop), as claim rows."""
     rows: List[dict] = []
     figs = [f for f in ("fig2", "fig4a") if f in results and PLUS in results[f]]
     for fig in figs:
@@ -340,7 +341,7 @@ def summary_markdown(results: dict, rows: List[dict], header: str = "") -> str:
         lines += [header, ""]
     lines += ["## Claims", "", "PSSC and DSMC: the paper's laws, both with the reference preview (Eq. 7's H(k+1); "
               "Eq. 20 along the previewed targets). PSSC+: beyond the paper (preview, tracking and input-move "
-              "cost, offset-free filter; README \"PSSC+\"). " + EQUAL + ".", "",
+              "cost, offset-free filter, steady-state map; docs: Our FMUs, \"The PSSC+ preset\"). " + EQUAL + ".", "",
               "| Fig. | quantity | PSSC | DSMC | PSSC+ | paper | holds | note |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['figure']} | {r['quantity']} | {_fmt(r['PSSC'])} | {_fmt(r['DSMC'])} | "
