@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .controller import CycleController
+from .controller import ControllerSettings, CycleController
+from .linear_model import LinearModel
 from .steady_map import SteadyStateMap
 
 __all__ = ["check_native", "design_source", "write_design", "DAQP_SETTINGS"]
@@ -36,16 +37,15 @@ DAQP_SETTINGS = ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_to
                  "sing_tol", "refactor_tol", "time_limit", "eq_reduction", "presolve")
 
 
-def check_native(controller: CycleController) -> None:
-    """ValueError naming the setting if the native law does not implement ``controller``'s configuration."""
-    s = controller.settings
-    model = controller.model
+def check_native(settings: ControllerSettings, model: LinearModel) -> None:
+    """ValueError naming the setting if the native law does not implement ``settings`` on ``model``."""
+    s = settings
     if model.m != 2 or model.p != 2:
         raise ValueError(f"the native law needs a model with 2 inputs and 2 outputs, got {model.m} inputs and "
                          f"{model.p} outputs")
     if s.kf_mode != "steady":
         raise ValueError(f"the native law has the steady Kalman filter only, got kf_mode={s.kf_mode!r}")
-    if controller.pssc is not None:
+    if s.law == "pssc":
         if s.objective != "qp":
             raise ValueError(f"the native PSSC solves the QP with DAQP; objective={s.objective!r} (Clarabel's "
                              "SOCP) is Python only")
@@ -130,7 +130,7 @@ def _map_fields(c: CycleController) -> dict:
 
 def design_fields(controller: CycleController) -> dict:
     """Every constant of the native law's design (``RcciLawDesign``'s fields): ints, floats and arrays."""
-    check_native(controller)
+    check_native(controller.settings, controller.model)
     return {**_law_fields(controller), **_pssc_fields(controller), **_map_fields(controller)}
 
 

@@ -1,0 +1,203 @@
+"""The native controller law (fmu_controller/native/) against the Python CycleController, cycle for cycle.
+
+A closed loop of the Python engine model (fmu_plant/engine.py, with cyclic variability and measurement
+noise) and the Python controller is recorded; its measurements, targets and previews are replayed into
+the C law built from the same controller's generated design.  SOI, FQ, the admissible reference and the
+estimates must agree to 1e-6 and the status bits exactly, every cycle.
+
+Why 1e-6: both solve the same QP with the same DAQP 0.11.0 code, settings and warm start, so they take
+the same active sets and differ by round-off (the law's products are summed in another order than
+numpy's BLAS); the bound is DAQP's primal feasibility tolerance ``primal_tol = 1e-6``, the largest
+difference two correct solutions of the QP may show.  The measured difference is printed with ``-s``.
+
+The law is compiled once per source version into pytest's cache (``.pytest_cache/d/native_law``); without
+a C compiler the tests skip.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+
+from cosim.fmi.fmu_io import c_compiler
+from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleController, Status
+from fmu_controller.linear_model import LinearModel
+from fmu_controller.native_build import compile_objects
+from fmu_controller.native_design import check_native, design_source
+from fmu_controller.psscplus_fmu import PSSC_PLUS
+from fmu_plant.engine import RCCIEngineModel, Variability
+from tests.native_law import FIELDS, NativeLaw, build
+
+MODEL = "models/rcci_linear.json"
+CYCLES = 120
+TOL = 1e-6
+#: CA50 [CAD aTDC] and IMEP [kPa] targets from a cycle on: steps, an inadmissible load (IMEP 900 needs
+#: FQ > FQ_max) and one CA50 beyond CA50_max
+SCHEDULE = [(0, 7.0, 600.0), (15, 9.0, 540.0), (30, 7.0, 680.0), (45, 6.0, 900.0), (60, 30.0, 600.0),
+            (75, 8.0, 560.0), (95, 7.0, 640.0)]
+
+CONFIGS = {
+    "pssc": {},
+    "pssc_preview": {"preview": 4},
+    "dsmc": {"law": "dsmc"},
+    "dsmc_preview": {"law": "dsmc", "preview": 1},
+    "psscplus": dict(PSSC_PLUS),
+    "pssc_jacobi": {"delay_cycles": 2},
+    "dsmc_jacobi_offset_free": {"law": "dsmc", "delay_cycles": 3, "offset_free": True},
+    "pssc_solver_failing": {"solver_options": {"iter_limit": 3}},
+}
+
+pytestmark = pytest.mark.skipif(c_compiler() is None,
+                                reason="no C compiler (cc, gcc, clang or $CC): the native law is compiled here")
+
+
+def target(k):
+    """(CA50, IMEP) target of cycle k."""
+    return next((c, i) for start, c, i in reversed(SCHEDULE) if k >= start)
+
+
+def record(controller, cycles=CYCLES, faults=None, delay=1):
+    """Closed loop of the engine model and ``controller``: [(step arguments, ControllerOutput)].  The plant
+    applies each command ``delay`` cycles after the measurement it answers (2: a Jacobi master)."""
+    engine = RCCIEngineModel(variability=Variability(cv_CA50=0.3, cv_IMEP=3.0, noise_CA50=0.2, noise_IMEP=2.0,
+                                                     seed=7))
+    o = controller.initial_output()
+    queue = deque([(o.SOI, o.FQ)] * delay)
+    rows = []
+    faults = faults or {}
+    for k in range(cycles):
+        r = engine.step(*queue.popleft())
+        ref = target(k + 1)
+        preview = [target(k + 1 + j) for j in range(1, MAX_PREVIEW + 1)]
+        args = [r.CA50, r.IMEP, *ref, [p[0] for p in preview], [p[1] for p in preview]]
+        for i, value in faults.get(k, {}).items():
+            if i < 4:
+                args[i] = value
+            else:
+                args[i // 10][i % 10] = value
+        o = controller.step(*args)
+        queue.append((o.SOI, o.FQ))
+        rows.append((args, o))
+    return rows
+
+
+@pytest.fixture(scope="module")
+def model():
+    return LinearModel.from_json(MODEL)
+
+
+@pytest.fixture(scope="module")
+def objects(request):
+    return compile_objects(request.config.cache.mkdir("native_law"), c_compiler())
+
+
+@pytest.fixture
+def native(tmp_path, objects):
+    """native(controller) -> the C law of its design (a fresh instance at the operating point), built before
+    the controller steps (the design is what the constructor computed)."""
+    made = []
+
+    def make(controller, name="law"):
+        law = build(controller, tmp_path / name, objects, c_compiler())
+        made.append(law)
+        return law
+
+    yield make
+    for law in made:
+        law.close()
+
+
+def replay(law, rows):
+    """The largest |C - Python| of each output over the recorded cycles; asserts the status every cycle."""
+    worst = dict.fromkeys(FIELDS, 0.0)
+    for k, (args, o) in enumerate(rows):
+        c = law.step(*args)
+        assert c.status == int(o.status), f"cycle {k}: status {Status(c.status)!r} (C) vs {o.status!r} (Python)"
+        for name in FIELDS:
+            a, b = getattr(c, name), getattr(o, name)
+            if np.isnan(b):
+                assert np.isnan(a), f"cycle {k}: {name} {a} (C) vs NaN (Python)"
+                continue
+            worst[name] = max(worst[name], abs(a - b))
+    return worst
+
+
+def assert_parity(law, rows, label):
+    worst = replay(law, rows)
+    print(f"{label}: largest |C - Python| {worst}")
+    for name, value in worst.items():
+        assert value <= TOL, f"{label}: {name} differs by {value:.3g} > {TOL}"
+
+
+@pytest.mark.parametrize("config", sorted(CONFIGS))
+def test_native_law_equals_python_controller_on_a_closed_loop(model, native, config):
+    settings = ControllerSettings(**CONFIGS[config])
+    controller = CycleController(model, settings)
+    law = native(controller)
+    assert law.initial_output().SOI == controller.initial_output().SOI
+    rows = record(controller, delay=settings.delay_cycles)
+    assert_parity(law, rows, config)
+    statuses = {int(o.status) for _, o in rows}
+    if config == "pssc_solver_failing":      # the sequence exercises both fallbacks
+        assert any(s & Status.FALLBACK_SHIFTED for s in statuses) and any(s & Status.FALLBACK_DSMC for s in statuses)
+    if settings.law == "pssc":               # ... and the admissible-target projection (IMEP 900, CA50 30)
+        assert any(abs(o.IMEP_adm - 900.0) > 1.0 for args, o in rows if args[3] == 900.0)
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")   # Python's estimate overflows too
+def test_native_law_equals_python_controller_on_rejected_inputs_and_a_diverged_estimate(model, native):
+    """NaN and implausible measurements, targets and previews, and a measurement so large that the
+    estimate overflows (status ESTIMATE_RESET): the same bits and outputs."""
+    settings = ControllerSettings(preview=4, meas_CA50_range=(-1e308, 1e308))
+    faults = {20: {0: float("nan")}, 21: {2: float("nan")}, 22: {3: 1e6}, 30: {40: float("nan")},
+              31: {51: -1e4}, 40: {0: 1e300}, 41: {0: 1e300, 2: float("inf")}}
+    controller = CycleController(model, settings)
+    law = native(controller)
+    rows = record(controller, faults=faults)
+    statuses = [int(o.status) for _, o in rows]
+    for bit in (Status.MEAS_REJECTED, Status.REF_REJECTED, Status.ESTIMATE_RESET):
+        assert any(s & bit for s in statuses), f"the sequence never sets {bit!r}"
+    assert_parity(law, rows, "faults")
+
+
+def test_native_instances_are_independent(model, native):
+    """Three instances of one design in one process, two stepped alternately with different measurements,
+    give what each gives alone (no state outside the instance)."""
+    controller = CycleController(model, ControllerSettings(preview=4))
+    alone = native(controller)
+    first, second = NativeLaw(alone.library), NativeLaw(alone.library)
+    rows_a = record(controller, cycles=40)
+    rows_b = [[a[0] + 0.5, a[1] - 5.0, *a[2:]] for a, _ in rows_a]
+    expected = [alone.step(*b) for b in rows_b]
+    for (args_a, o), args_b, e in zip(rows_a, rows_b, expected):
+        ca, cb = first.step(*args_a), second.step(*args_b)
+        assert abs(ca.SOI - o.SOI) <= TOL and ca.status == int(o.status)
+        assert (cb.SOI, cb.FQ, cb.status) == (e.SOI, e.FQ, e.status)
+    assert second.cycle == 40
+    second.reset()
+    assert second.cycle == 0 and second.step(*rows_b[0]).SOI == expected[0].SOI
+    first.close()
+    second.close()
+
+
+def test_generated_design_is_deterministic(model):
+    """The same settings give the same C text, byte for byte, from two separately built controllers."""
+    s = ControllerSettings(**PSSC_PLUS, N=2)
+    a = design_source(CycleController(model, s))
+    b = design_source(CycleController(model, s))
+    assert a == b
+    assert "static const double rcci_law_design_H[" in a[1] and "rcci_law_design_map_cells" in a[1]
+
+
+@pytest.mark.parametrize("settings, words", [
+    ({"objective": "socp", "solver": "clarabel"}, "objective='socp'"),
+    ({"solver": "proxqp"}, "solver='proxqp'"),
+    ({"kf_mode": "time_varying"}, "kf_mode='time_varying'"),
+    ({"solver_options": {"max_iter": 5}}, "['max_iter'] are not DAQP settings"),
+    ({"solver_options": {"iter_limit": float("nan")}}, "solver_options['iter_limit'] must be a finite number"),
+])
+def test_design_export_refuses_what_the_native_law_does_not_implement(model, settings, words):
+    with pytest.raises(ValueError) as info:
+        check_native(ControllerSettings(**settings), model)
+    assert words in str(info.value)
