@@ -134,49 +134,11 @@ def us(v):
     return np.median(v) * 1e6
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--cycles", type=int, default=3000)
-    ap.add_argument("--N", type=int, default=5, help="horizon (also set in the FMU)")
-    ap.add_argument("--preview", type=int, default=5, help="preview targets used (also set in the FMU; the cvxpy "
-                    "rows compare against Eq. 20 without preview, so they need --preview 0)")
-    ap.add_argument("--repeats", type=int, default=5, help="replays of the sequence for the fast paths")
-    ap.add_argument("--model", default=str(MODEL_FILE), help="LinearModel JSON (the one bundled in the FMU)")
-    ap.add_argument("--fmu", help="PSSC FMU (default: build ours into a temp folder)")
-    ap.add_argument("--cvxpy-solvers", default="CLARABEL,OSQP,DAQP", help="cvxpy solvers to try, comma-separated")
-    ap.add_argument("--cvxpy-cycles", type=int, default=1000, help="first cycles of the sequence solved by cvxpy")
-    ap.add_argument("--tol", type=float, default=1e-3,
-                    help="max |U_cvxpy - U_PSSC| accepted [CAD, mg] (the cost is flat along some plans: ~1e-8 "
-                         "objective change for 1e-4 in U)")
-    ap.add_argument("--obj-tol", type=float, default=1e-7, help="max relative objective gap accepted")
-    ap.add_argument("--ref-cycles", type=int, default=600, help="cycles of the slow reference rows")
-    ap.add_argument("--smoke", action="store_true", help="120 cycles, 1 repeat, 60 reference and cvxpy cycles, "
-                                                         "the DSMC and PSSC+ reference rows only: a check that this "
-                                                         "script works, no figures")
-    args = ap.parse_args(argv)
-    if args.smoke:
-        args.cycles, args.repeats, args.ref_cycles, args.cvxpy_cycles = 120, 1, 60, 60
-    warnings.simplefilter("ignore")
+def timed_passes(args, ctrl, meas, qps, z, u_cl):
+    """Python object, FMU, bare DAQP over the same sequence: (rows, PSSC step, FMU step, bare cold, bare warm)."""
     import daqp
 
-    model = LinearModel.from_json(args.model)
-    ctrl = CycleController(model, ControllerSettings(N=args.N, preview=args.preview))
-    P, T = ctrl.pssc, ctrl.T
-    assert ctrl._fast and P.solver == "daqp", "default settings are expected to use the fused DAQP path"
-    meas, qps, z, par, u_cl = closed_loop(ctrl, model, args.cycles)
-    act = active_sets(P, z, qps)
-    n_change = sum(a != b for a, b in zip(act, act[1:]))
-    n_bind = sum(any(i < P.nU + P.n_rows - 2 * P.m for i in a) for a in act)   # not counting the L1 slack rows
-    if Path(args.model).resolve() != MODEL_FILE.resolve() and not args.fmu:
-        print(f"note: the FMU bundles {MODEL_FILE.name}, not {args.model}: its commands will differ")
-    print(f"model {Path(args.model).name}, N = {args.N}, preview = {args.preview}; terminal set {T.n_rows} rows ({T.iterations} Gilbert-Tan "
-          f"iterations, {T.compute_time * 1e3:.0f} ms); QP {P.nz} variables, {P.nU} bounds + {P.n_rows} rows")
-    print(f"sequence: {args.cycles} closed-loop cycles, target changes every 50; input/output/terminal "
-          f"constraints active in {n_bind} cycles; {len(set(act))} distinct active sets (incl. L1 slack rows), "
-          f"changing in {n_change} cycles")
-
-    rows = []   # (label, median us, note)
-
+    P = ctrl.pssc
     # 1-3. Python object, FMU, bare DAQP: passes over the same sequence, interleaved so that load
     # changes on the machine hit every path alike; pass 0 is the warm-up and checks the results.
     from cosim.tools.build import build
@@ -241,15 +203,20 @@ def main(argv=None) -> int:
     fmu.close()
     tmp.cleanup()
     py_step, fmu_step, bare_cold, bare_warm = us(t["py"]), us(t["fmu"]), us(t["cold"]), us(t["warm"])
-    rows += [("CycleController.step (filter + QP), Python", py_step, f"replay vs closed loop: max |du| {du_py:.1e}"),
+    rows = [("CycleController.step (filter + QP), Python", py_step, f"replay vs closed loop: max |du| {du_py:.1e}"),
              ("  its solve_time (QP vectors + update + solve)", us(t["py_solve"]), ""),
              ("PSSC FMU: set + doStep(1 cycle) + get, fmpy", fmu_step, f"vs Python: max |du| {du_fmu:.1e}"),
              ("  FMU-reported solve_time output", us(t["fmu_solve"]), ""),
              ("bare daqp.solve(H, f, A, bu, bl), cold", bare_cold, f"vs PSSC: max |dz| {dz_cold:.1e}"),
              ("bare daqp.Model update + solve, warm (as PSSC)", bare_warm, f"vs PSSC: max |dz| {dz_warm:.1e}")]
 
-    # 4. cvxpy
-    cvx = {}
+    return rows, py_step, fmu_step, bare_cold, bare_warm
+
+
+def cvxpy_rows(args, P, ctrl, meas, par, z, qps):
+    """Rows and {solver: (cvxpy us, PSSC us)} of Eq. 20 written in cvxpy (none without cvxpy or with preview)."""
+    H = P.H
+    rows, cvx = [], {}
     try:
         import cvxpy as cp
     except ImportError:
@@ -294,21 +261,33 @@ def main(argv=None) -> int:
                          f"{min(dj, default=np.nan):.0e}..{max(dj, default=np.nan):.0e}"
                          + (f", {fails} failed" if fails else "") + (" ok" if ok else " > tol")))
 
-    # references: SOCP, qpsolvers backends, DSMC (replayed measurements; their own closed-loop estimates)
+    return rows, cvx
+
+
+def reference_rows(args, model, meas):
+    """Rows of the reference controllers (replayed measurements; their own closed-loop estimates), the
+    PSSC with default settings on the same cycles last but one and the PSSC+ last (their ratio)."""
+    rows = []
     import qpsolvers
     ref = meas[:args.ref_cycles]
     refs = [("PSSC SOCP/clarabel step (exact ||Xi||_2)", dict(objective="socp", solver="clarabel"))] + \
         [(f"PSSC QP/{b} step (qpsolvers)", dict(solver=b)) for b in ("proxqp", "osqp", "clarabel")
          if b in qpsolvers.available_solvers] + [("DSMC step (filter + Eq. 7)", dict(law="dsmc")),
+                                                 ("PSSC step (default settings), same cycles", {}),
                                                  ("PSSC+ step (PSSC_PLUS preset)",
                                                   {k: v for k, v in PSSC_PLUS.items() if k != "preview"})]
-    for label, s in refs[-2:] if args.smoke else refs:  # smoke: each controller built costs its terminal set
+    for label, s in refs[-3:] if args.smoke else refs:  # smoke: each controller built costs its terminal set
         c = CycleController(model, ControllerSettings(N=args.N, preview=args.preview, **s))
         replay(c, ref[:50])
         res = replay(c, ref)
         note = f", status != 0 in {res[3]} (saturated or fallback)" if res[3] else ""
         rows.append((label, us(res[0]), f"{len(ref)} cycles{note}"))
 
+    return rows
+
+
+def report(rows, cvx, py_step, fmu_step, bare_cold, bare_warm) -> None:
+    """The table of medians and the ratios against their targets."""
     print(f"\nmedians per cycle, {sys.platform}")
     print(f"{'path':50s} {'us':>9s}  note")
     for label, v, note in rows:
@@ -323,9 +302,54 @@ def main(argv=None) -> int:
         print(f"  {'cvxpy+' + solver + ' / PSSC step':38s} {r:7.0f}   target >= 10: "
               f"{'met' if r >= 10 else 'MISSED'} (PSSC step timed before/after it: {p:.1f} us)")
     print(f"  {'FMU step / Python step':38s} {fmu_step / py_step:7.1f}")
-    plus = next(v for label, v, _ in rows if label.startswith("PSSC+ step"))
-    r = plus / py_step
+    same = {label.split(" step")[0]: v for label, v, _ in rows if label.endswith(("same cycles", "preset)"))}
+    r = same["PSSC+"] / same["PSSC"]
     print(f"  {'PSSC+ step / PSSC step':38s} {r:7.2f}   target <= 2: {'met' if r <= 2 else 'MISSED'}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cycles", type=int, default=3000)
+    ap.add_argument("--N", type=int, default=5, help="horizon (also set in the FMU)")
+    ap.add_argument("--preview", type=int, default=5, help="preview targets used (also set in the FMU; the cvxpy "
+                    "rows compare against Eq. 20 without preview, so they need --preview 0)")
+    ap.add_argument("--repeats", type=int, default=5, help="replays of the sequence for the fast paths")
+    ap.add_argument("--model", default=str(MODEL_FILE), help="LinearModel JSON (the one bundled in the FMU)")
+    ap.add_argument("--fmu", help="PSSC FMU (default: build ours into a temp folder)")
+    ap.add_argument("--cvxpy-solvers", default="CLARABEL,OSQP,DAQP", help="cvxpy solvers to try, comma-separated")
+    ap.add_argument("--cvxpy-cycles", type=int, default=1000, help="first cycles of the sequence solved by cvxpy")
+    ap.add_argument("--tol", type=float, default=1e-3,
+                    help="max |U_cvxpy - U_PSSC| accepted [CAD, mg] (the cost is flat along some plans: ~1e-8 "
+                         "objective change for 1e-4 in U)")
+    ap.add_argument("--obj-tol", type=float, default=1e-7, help="max relative objective gap accepted")
+    ap.add_argument("--ref-cycles", type=int, default=600, help="cycles of the slow reference rows")
+    ap.add_argument("--smoke", action="store_true", help="120 cycles, 1 repeat, 60 reference and cvxpy cycles, "
+                                                         "the DSMC, PSSC and PSSC+ reference rows only: a check that this "
+                                                         "script works, no figures")
+    args = ap.parse_args(argv)
+    if args.smoke:
+        args.cycles, args.repeats, args.ref_cycles, args.cvxpy_cycles = 120, 1, 60, 60
+    warnings.simplefilter("ignore")
+    model = LinearModel.from_json(args.model)
+    ctrl = CycleController(model, ControllerSettings(N=args.N, preview=args.preview))
+    P, T = ctrl.pssc, ctrl.T
+    assert ctrl._fast and P.solver == "daqp", "default settings are expected to use the fused DAQP path"
+    meas, qps, z, par, u_cl = closed_loop(ctrl, model, args.cycles)
+    act = active_sets(P, z, qps)
+    n_change = sum(a != b for a, b in zip(act, act[1:]))
+    n_bind = sum(any(i < P.nU + P.n_rows - 2 * P.m for i in a) for a in act)   # not counting the L1 slack rows
+    if Path(args.model).resolve() != MODEL_FILE.resolve() and not args.fmu:
+        print(f"note: the FMU bundles {MODEL_FILE.name}, not {args.model}: its commands will differ")
+    print(f"model {Path(args.model).name}, N = {args.N}, preview = {args.preview}; terminal set {T.n_rows} rows ({T.iterations} Gilbert-Tan "
+          f"iterations, {T.compute_time * 1e3:.0f} ms); QP {P.nz} variables, {P.nU} bounds + {P.n_rows} rows")
+    print(f"sequence: {args.cycles} closed-loop cycles, target changes every 50; input/output/terminal "
+          f"constraints active in {n_bind} cycles; {len(set(act))} distinct active sets (incl. L1 slack rows), "
+          f"changing in {n_change} cycles")
+
+    rows, py_step, fmu_step, bare_cold, bare_warm = timed_passes(args, ctrl, meas, qps, z, u_cl)
+    cvx_rows, cvx = cvxpy_rows(args, P, ctrl, meas, par, z, qps)
+    rows += cvx_rows + reference_rows(args, model, meas)
+    report(rows, cvx, py_step, fmu_step, bare_cold, bare_warm)
     return 0
 
 
