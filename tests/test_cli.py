@@ -32,8 +32,8 @@ def test_plot_overlays_runs_into_one_png(tmp_path):
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == f"plot: {out}" and out.is_file()
     one = tmp_path / "one.png"
-    assert main(["plot", str(PSSC_CSV), "--out", str(one)]) == 0
-    # two runs draw more than one: the second run's curves are on the figure
+    assert main(["plot", str(PSSC_CSV), "--out", str(one), "--title", "fig2"]) == 0
+    # two runs draw more than one (same title, same panel sizes): the second run's curves are on the figure
     assert ink(out) > ink(one) > 0.02
     h, w = imread(str(out)).shape[:2]
     assert h > 800 and w > 800    # the paper's layout: four panels above each other
