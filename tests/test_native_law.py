@@ -10,8 +10,8 @@ the same active sets and differ by round-off (the law's products are summed in a
 numpy's BLAS); the bound is DAQP's primal feasibility tolerance ``primal_tol = 1e-6``, the largest
 difference two correct solutions of the QP may show.  The measured difference is printed with ``-s``.
 
-The law is compiled once per source version into pytest's cache (``.pytest_cache/d/native_law``); without
-a C compiler the tests skip.
+The law is compiled once per source version into pytest's cache (``.pytest_cache/d/native_law``, or a
+session folder when the cache is off); without a C compiler the tests skip.
 """
 from __future__ import annotations
 
@@ -88,8 +88,11 @@ def model():
 
 
 @pytest.fixture(scope="module")
-def objects(request):
-    return compile_objects(request.config.cache.mkdir("native_law"), c_compiler())
+def objects(request, tmp_path_factory):
+    """Compiled into pytest's cache where it is on, else once per session (``-p no:cacheprovider``, mutmut)."""
+    cache = getattr(request.config, "cache", None)
+    folder = cache.mkdir("native_law") if cache is not None else tmp_path_factory.mktemp("native_law")
+    return compile_objects(folder, c_compiler())
 
 
 @pytest.fixture
