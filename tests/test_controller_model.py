@@ -120,8 +120,9 @@ def test_operating_point_output_is_the_fresh_controllers_initial_output():
         for law in ("pssc", "dsmc"):
             fresh = CycleController(model, settings, law=law).initial_output()
             cheap = operating_point_output(model, settings)
-            for name in ("SOI", "FQ", "CA50_adm", "IMEP_adm", "T_soc_est", "P_soc_est", "status"):
+            for name in ("SOI", "FQ", "CA50_adm", "IMEP_adm", "T_soc_est", "P_soc_est"):
                 assert getattr(cheap, name) == pytest.approx(getattr(fresh, name), abs=1e-12), (law, name)
+            assert cheap.status == fresh.status, law
 
 
 def test_beta_on_the_unit_circle_is_rejected_and_errors_name_it():
