@@ -4,7 +4,8 @@ This module knows FMI only: it treats our FMUs exactly like a third-party one.
 It is the one FMU access layer: FMI 2.0 through ``fmpy.fmi2.FMU2Slave``, FMI
 3.0 through ``fmpy.fmi3.FMU3Slave`` (Float64/Int32/Boolean/... functions,
 ``fmi3DoStep`` with its event flags), a platform check before anything is
-loaded, and source FMUs compiled once into a cache (:func:`binary_info`).
+loaded, and source FMUs compiled once into a cache (:func:`cosim.fmi.binaries.binary_info`; the model
+description, FMI version and SHA-256 of a file: :mod:`cosim.fmi.description`; both are importable from here).
 Errors become :class:`FMUError` with a one-line message that names the FMU,
 the FMI call and the FMU's own log lines. Every FMI call publishes which FMU
 (by role: the instance name) and which call it is in through
@@ -15,20 +16,17 @@ from __future__ import annotations
 
 import atexit
 import ctypes
-import hashlib
 import itertools
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
-import zipfile
 from ctypes import byref
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 import fmpy
-from fmpy import extract, read_model_description
+from fmpy import extract
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2String
@@ -37,6 +35,9 @@ from fmpy.fmi1 import calloc, free
 from fmpy.fmi3 import FMU3Slave
 
 from cosim.fmi import heartbeat
+from cosim.fmi.binaries import binary_info, binary_platforms, c_compiler, cache_dir, this_platform  # noqa: F401
+from cosim.fmi.description import (FMI_VERSIONS, FMUError, fmi_major, parse_description,  # noqa: F401
+                                   read_description, sha256)
 
 STATUS_LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
@@ -103,55 +104,6 @@ def exit_process(code: int = 0) -> None:
 loaded_any = False
 
 
-class FMUError(Exception):
-    """A failed FMU: unusable file, unknown variable, or a failing FMI call."""
-
-
-def sha256(path) -> str:
-    """SHA-256 of a file (an FMU, a scenario), hex."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def parse_description(path):
-    """Model description of any FMU file, or FMUError (one line)."""
-    path = Path(path)
-    if path.is_dir():
-        raise FMUError(f"{path}: a directory, not an FMU file (.fmu)")
-    if not path.is_file():
-        raise FMUError(f"{path}: no such file")
-    if not zipfile.is_zipfile(path):
-        raise FMUError(f"{path}: not an FMU (not a zip archive)")
-    try:
-        return read_model_description(str(path), validate=False)
-    except Exception as exc:  # fmpy raises several types for broken archives
-        raise FMUError(f"{path}: not a readable FMU: {exc}") from None
-
-
-#: FMI versions this master runs (co-simulation)
-FMI_VERSIONS = ("2.0", "3.0")
-
-
-def fmi_major(md) -> str:
-    """'2' or '3' (or the version text for anything else)."""
-    version = str(md.fmiVersion)
-    return version[0] if version[:1] in ("2", "3") else version
-
-
-def read_description(path):
-    """Model description of a co-simulation FMI 2.0 or 3.0 FMU, or FMUError (one line)."""
-    path = Path(path)
-    md = parse_description(path)
-    if fmi_major(md) not in ("2", "3"):
-        raise FMUError(f"{path}: FMI version {md.fmiVersion} is not supported (FMI 2.0 or 3.0 co-simulation)")
-    if md.coSimulation is None:
-        raise FMUError(f"{path}: model-exchange-only FMU; a co-simulation FMU is required")
-    return md
-
-
 # -- types: one family name per FMI 2.0/3.0 type ------------------------------------
 #: FMI 2.0 / 3.0 variable type -> contract type family
 FAMILY = {"Real": "Real", "Float64": "Real", "Float32": "Real",
@@ -176,118 +128,6 @@ _API = {
           "UInt64": ("UInt64", ctypes.c_uint64), "Enumeration": ("Int64", ctypes.c_int64),
           "Boolean": ("Boolean", ctypes.c_bool), "String": ("String", ctypes.c_char_p)},
 }
-
-
-# -- platforms and source FMUs ---------------------------------------------------------
-#: compiled source FMUs, one folder per FMU SHA-256 (``RCCI_COSIM_CACHE`` overrides ``~/.cache/rcci-cosim``)
-def cache_dir() -> Path:
-    root = os.environ.get("RCCI_COSIM_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "rcci-cosim")
-    return Path(root) / "compiled"
-
-
-def this_platform(md) -> str:
-    """The binaries/ folder an FMU needs for this machine (FMI 2.0 ``linux64``, FMI 3.0 ``x86_64-linux``)."""
-    return fmpy.platform if fmi_major(md) == "2" else fmpy.platform_tuple
-
-
-def binary_platforms(names: Sequence[str]) -> List[str]:
-    """Platform folders under binaries/ that hold a file."""
-    return sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2
-                   and not n.endswith("/")})
-
-
-def c_compiler() -> Optional[str]:
-    """Path of the C compiler fmpy's build would use (``$CC``, else cc/gcc/clang), or None."""
-    given = os.environ.get("CC")
-    if given:
-        return shutil.which(given)
-    return next((p for p in map(shutil.which, ("cc", "gcc", "clang")) if p), None)
-
-
-def binary_info(path, md=None) -> dict:
-    """How this machine runs the FMU, or FMUError (one line, no status: unusable input).
-
-    ``{"platform": P, "platforms": [...], "compiled_from_sources": False}`` if
-    it ships a binary for P; for an FMU with ``sources/`` and no binary for P
-    the binary is compiled once per FMU file (SHA-256) into
-    :func:`cache_dir` (:func:`_compile_sources`), and ``compiled_from_sources``
-    is True with ``cache`` (the folder) and ``compiled_now``. An FMU with neither, or with sources
-    but no compiler, is refused naming the platforms it has.
-    """
-    path = Path(path)
-    md = md if md is not None else read_description(path)
-    with zipfile.ZipFile(path) as z:
-        names = z.namelist()
-    plat = this_platform(md)
-    ident = md.coSimulation.modelIdentifier
-    platforms = binary_platforms(names)
-    info = {"platform": plat, "platforms": platforms, "compiled_from_sources": False}
-    if f"binaries/{plat}/{ident}{fmpy.sharedLibraryExtension}" in names:
-        return info
-    has = ", ".join(platforms) or "none"
-    sources = any(n.startswith("sources/") and n.endswith((".c", ".cpp", ".cc")) for n in names)
-    if not sources:
-        raise FMUError(f"{path}: no binary for this platform ({plat}); it has binaries for: {has}, and no "
-                       "sources/ to compile")
-    folder = cache_dir() / sha256(path)
-    info.update(compiled_from_sources=True, cache=str(folder), compiled_now=False)
-    if (folder / "binaries" / plat / f"{ident}{fmpy.sharedLibraryExtension}").is_file():
-        return info
-    cc = c_compiler()
-    if cc is None:
-        raise FMUError(f"{path}: no binary for this platform ({plat}); it has binaries for: {has}; it ships "
-                       "sources/, but no C compiler (cc, gcc, clang or $CC) was found to compile them")
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f"{folder.name[:12]}_", dir=folder.parent))
-    try:
-        extract(str(path), str(work))
-        _compile_sources(work, cc, plat, ident)
-        try:
-            work.rename(folder)  # atomic: another process may have finished first
-        except OSError:
-            shutil.rmtree(work, ignore_errors=True)
-    except Exception as exc:  # compiler errors, unreadable build descriptions
-        shutil.rmtree(work, ignore_errors=True)
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise FMUError(f"{path}: no binary for this platform ({plat}); compiling its sources/ failed: {first}") from None
-    info["compiled_now"] = True
-    return info
-
-
-def _compile_sources(unzipdir: Path, cc: str, plat: str, ident: str) -> None:
-    """Compile an extracted source FMU's C files into ``binaries/<plat>/<ident>.so``.
-
-    The sources, preprocessor definitions and include folders are fmpy's
-    reading of the build description (FMI 2.0 ``<SourceFiles>``, FMI 3.0
-    ``sources/buildDescription.xml``); the FMI headers are fmpy's
-    (``fmpy/c-code``), as in ``fmpy.build.build_platform_binary``. That
-    function itself is not used: it needs cmake and refuses a model
-    description that does not validate (undefined units, say), which vendor
-    FMUs often have.
-    """
-    md = read_model_description(str(unzipdir), validate=False)
-    configs = getattr(md, "buildConfigurations", None) or []
-    source_dir = unzipdir / "sources"
-    if configs and configs[0].sourceFileSets:
-        sets = configs[0].sourceFileSets
-    else:  # no build description: every C file in sources/
-        sets = [type("S", (), {"sourceFiles": sorted(p.name for p in source_dir.glob("*.c")),
-                               "preprocessorDefinitions": [], "includeDirectories": []})()]
-    args = [cc, "-shared", "-fPIC", "-O2", "-I", str(source_dir), "-I", str(Path(fmpy.__file__).parent / "c-code")]
-    files = []
-    for fs in sets:
-        args += [f"-I{source_dir / d}" for d in (fs.includeDirectories or [])]
-        args += [f"-D{d.name}" + (f"={d.value}" if d.value is not None else "") for d in fs.preprocessorDefinitions]
-        files += [str(source_dir / f) for f in fs.sourceFiles]
-    if not files:
-        raise RuntimeError("sources/ lists no C file to compile")
-    target = unzipdir / "binaries" / plat
-    target.mkdir(parents=True, exist_ok=True)
-    done = subprocess.run(args + ["-o", str(target / f"{ident}{fmpy.sharedLibraryExtension}")] + files + ["-lm"],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"{Path(cc).name} exited {done.returncode}: "
-                           + " ".join((done.stderr or done.stdout).split())[:300])
 
 
 class FMUInstance:

@@ -179,39 +179,10 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
                                    f"IMEP = {targets['IMEP']:g} kPa, step = one engine cycle ({h:g} s)"})
     system = SubElement(root, _q("ssd", "System"), {"name": "loop", "description": scenario.description or scenario.name})
     elements = SubElement(system, _q("ssd", "Elements"))
-    sources = {}
+    sources: Dict[str, str] = {}
     for role, path, ins, outs, params in (("controller", controller, CONTROLLER_IN, CONTROLLER_OUT, c_params),
                                           ("plant", plant, PLANT_IN, PLANT_OUT, p_params)):
-        name = f"{path.stem}.fmu" if f"{path.stem}.fmu" not in sources.values() else f"{role}_{path.stem}.fmu"
-        sources[role] = name
-        comp = SubElement(elements, _q("ssd", "Component"),
-                          {"name": role, "type": "application/x-fmu-sharedlibrary", "source": f"resources/{name}"})
-        conns = SubElement(comp, _q("ssd", "Connectors"))
-        for kind, names in (("input", ins), ("output", outs)):
-            for n in names:
-                v = variables[role].get(n)
-                if v is None:
-                    if kind == "input":
-                        raise FMUError(f"{role} FMU {path}: has no input {n!r}")
-                    continue
-                c = SubElement(conns, _q("ssd", "Connector"), {"name": n, "kind": kind})
-                unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None)
-                kind_ = "Integer" if v.type == "Enumeration" else v.type
-                SubElement(c, _q("ssc", kind_), {"unit": unit} if unit and kind_ == "Real" else {})
-        if params:
-            bindings = SubElement(comp, _q("ssd", "ParameterBindings"))
-            binding = SubElement(bindings, _q("ssd", "ParameterBinding"))
-            values = SubElement(binding, _q("ssd", "ParameterValues"))
-            pset = SubElement(values, _q("ssv", "ParameterSet"), {"version": "1.0", "name": f"{role}_{scenario.name}"})
-            plist = SubElement(pset, _q("ssv", "Parameters"))
-            for pname, (kind, lit) in params.items():
-                p = SubElement(plist, _q("ssv", "Parameter"), {"name": pname})
-                attrs = {"value": lit}
-                v = variables[role][pname]
-                unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None)
-                if kind == "Real" and unit:
-                    attrs["unit"] = unit
-                SubElement(p, _q("ssv", "Integer" if kind == "Enumeration" else kind), attrs)
+        _add_component(elements, role, path, ins, outs, params, variables[role], sources, scenario.name)
     connections = SubElement(system, _q("ssd", "Connections"))
     for se, sc_, ee, ec in CONNECTIONS:
         SubElement(connections, _q("ssd", "Connection"),
@@ -234,6 +205,48 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
     tmp.replace(out)
     params = {role: {n: val for n, (_, val) in ps.items()} for role, ps in (("plant", p_params), ("controller", c_params))}
     return Export(out, h, n_cycles, t0, targets, params, notes)
+
+
+def _unit(v) -> Optional[str]:
+    return v.unit or (v.declaredType.unit if v.declaredType is not None else None)
+
+
+def _add_component(elements: Element, role: str, path: Path, ins, outs, params: Mapping[str, Tuple[str, str]],
+                   variables, sources: Dict[str, str], scenario_name: str) -> None:
+    """The ssd:Component of one FMU (``role``) under ``elements``: its connectors and its parameter bindings;
+    ``sources`` (role -> file name in resources/) gets its file."""
+    from cosim.fmi.fmu_io import FMUError
+
+    name = f"{path.stem}.fmu" if f"{path.stem}.fmu" not in sources.values() else f"{role}_{path.stem}.fmu"
+    sources[role] = name
+    comp = SubElement(elements, _q("ssd", "Component"),
+                      {"name": role, "type": "application/x-fmu-sharedlibrary", "source": f"resources/{name}"})
+    conns = SubElement(comp, _q("ssd", "Connectors"))
+    for kind, names in (("input", ins), ("output", outs)):
+        for n in names:
+            v = variables.get(n)
+            if v is None:
+                if kind == "input":
+                    raise FMUError(f"{role} FMU {path}: has no input {n!r}")
+                continue
+            c = SubElement(conns, _q("ssd", "Connector"), {"name": n, "kind": kind})
+            unit = _unit(v)
+            kind_ = "Integer" if v.type == "Enumeration" else v.type
+            SubElement(c, _q("ssc", kind_), {"unit": unit} if unit and kind_ == "Real" else {})
+    if params:
+        bindings = SubElement(comp, _q("ssd", "ParameterBindings"))
+        binding = SubElement(bindings, _q("ssd", "ParameterBinding"))
+        values = SubElement(binding, _q("ssd", "ParameterValues"))
+        pset = SubElement(values, _q("ssv", "ParameterSet"), {"version": "1.0", "name": f"{role}_{scenario_name}"})
+        plist = SubElement(pset, _q("ssv", "Parameters"))
+        for pname, (kind, lit) in params.items():
+            p = SubElement(plist, _q("ssv", "Parameter"), {"name": pname})
+            attrs = {"value": lit}
+            v = variables[pname]
+            unit = _unit(v)
+            if kind == "Real" and unit:
+                attrs["unit"] = unit
+            SubElement(p, _q("ssv", "Integer" if kind == "Enumeration" else kind), attrs)
 
 
 def _units(mds) -> Optional[Element]:
