@@ -54,19 +54,8 @@ def command(args) -> int:
     if cmap is not None and not cmap.is_file():
         raise OSError(f"{cmap}: no such file")
     if args.record:
-        from cosim.loop.plan import require_interfaces
-        from cosim.loop.scenario import load_map, load_scenario
-
-        fmus = Path(args.fmus) if args.fmus else Path(build_mod.DEFAULT_OUT)
-        plant = build_mod.plant_fmu(args.plant, fmus)
-        if args.controller:
-            ctrls = {label: build_mod.controller_fmu(c) for c, label in regress.controller_labels(args.controller).items()}
-        else:
-            ctrls = dict(zip(regress.DEFAULT_CONTROLLERS, build_mod.ensure_fmus(list(regress.DEFAULT_CONTROLLERS), fmus)))
-        scenarios = args.scenarios or list(regress.DEFAULT_SCENARIOS)
-        links = load_map(cmap) if cmap else {}
-        for sc in scenarios:
-            require_interfaces(plant, list(ctrls.values()), load_scenario(sc), links)
+        plant, ctrls, scenarios = regress.record_inputs(args.plant, args.controller, args.scenarios, fmus=args.fmus,
+                                                        cmap=cmap)
         manifest = regress.record(args.record, plant, ctrls, scenarios, cycles=args.cycles, order=args.order,
                                   cmap=cmap, tolerances=tolerances, jobs=jobs, step_timeout=step_timeout)
         print(f"baseline: {Path(args.record) / regress.MANIFEST} ({len(manifest['entries'])} runs)")

@@ -138,6 +138,29 @@ def controller_labels(values: Sequence[str]) -> Dict[str, str]:
 
 
 # -- record -----------------------------------------------------------------------------
+def record_inputs(plant=None, controllers: Optional[Sequence[str]] = None, scenarios: Optional[Sequence[str]] = None,
+                  *, fmus=None, cmap: Optional[Path] = None) -> Tuple[Path, Dict[str, Path], List[str]]:
+    """What a recording runs: the plant FMU (default ours), the controllers by label (PSSC, DSMC, PSSC+ or
+    paths; default :data:`DEFAULT_CONTROLLERS`), the scenarios (default :data:`DEFAULT_SCENARIOS`); our FMUs
+    built into ``fmus`` (default models/fmu/) if missing. Every scenario's FMUs are checked against their
+    interface contracts through ``cmap`` before anything runs (FMUError/ValueError: unusable input)."""
+    from cosim.loop.plan import require_interfaces
+    from cosim.loop.scenario import load_map, load_scenario
+    from cosim.tools import build as build_mod
+
+    fmus = Path(fmus) if fmus else Path(build_mod.DEFAULT_OUT)
+    plant = build_mod.plant_fmu(plant, fmus)
+    if controllers:
+        ctrls = {label: build_mod.controller_fmu(c) for c, label in controller_labels(controllers).items()}
+    else:
+        ctrls = dict(zip(DEFAULT_CONTROLLERS, build_mod.ensure_fmus(list(DEFAULT_CONTROLLERS), fmus)))
+    scenarios = list(scenarios or DEFAULT_SCENARIOS)
+    links = load_map(cmap) if cmap else {}
+    for sc in scenarios:
+        require_interfaces(plant, list(ctrls.values()), load_scenario(sc), links)
+    return plant, ctrls, scenarios
+
+
 def _fmu_info(path: Path) -> dict:
     from cosim.fmi.fmu_io import read_description, sha256
 
