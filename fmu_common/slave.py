@@ -69,18 +69,7 @@ from pythonfmu import Fmi2Slave, Real
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 
 from fmu_common.fmi2 import INITIALIZATION, INSTANTIATED, STEP_COMPLETE, TERMINATED, may_set, same_time
-
-#: FMI 2.0 unit definitions (SI base-unit exponents and factor) of every unit
-#: our FMUs use. CAD = crank-angle degree.
-UNIT_DEFINITIONS: Dict[str, Dict[str, float]] = {
-    "CAD": {"rad": 1, "factor": math.pi / 180.0},
-    "kPa": {"kg": 1, "m": -1, "s": -2, "factor": 1000.0},
-    "K": {"K": 1},
-    "mg": {"kg": 1, "factor": 1e-6},
-    "rpm": {"rad": 1, "s": -1, "factor": 2.0 * math.pi / 60.0},
-    "%": {"factor": 0.01},
-    "s": {"s": 1},
-}
+from fmu_common.variables import UNIT_DEFINITIONS
 
 #: keyword arguments of pythonfmu variables by role: our FMUs' outputs change
 #: only at cycle ends (discrete) and are recomputed at initialization (approx);

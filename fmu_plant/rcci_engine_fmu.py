@@ -31,52 +31,37 @@ latched for the cycle in progress and the clamping-warning bookkeeping.
 """
 from __future__ import annotations
 
-from pythonfmu import Boolean, DefaultExperiment, Integer, Real
-from pythonfmu.enums import Fmi2Initial
+from pythonfmu import DefaultExperiment
 
-from fmu_common import INPUT, OUTPUT, PARAMETER, CycleClock, CycleSlave, is_finite_number
+from fmu_common import CycleClock, CycleSlave, is_finite_number
+from fmu_common.variables import pythonfmu_variable
+from fmu_plant import engine_variables
 from fmu_plant.engine import (
-    FQ0,
     FQ_LIMITS,
-    SOI0,
     SOI_LIMITS,
     OperatingConditions,
     RCCIEngineModel,
     Variability,
     cycle_period,
 )
-
-#: output name -> CycleResult field, description, unit
-OUTPUTS = {
-    "CA50": ("crank angle of 50 % mass fraction burned (measured) [CAD aTDC]", "CAD"),
-    "IMEP": ("indicated mean effective pressure (measured) [kPa]", "kPa"),
-    "T_soc": ("in-cylinder temperature at start of combustion [K]", "K"),
-    "P_soc": ("in-cylinder pressure at start of combustion [kPa]", "kPa"),
-    "SOC": ("start of combustion [CAD aTDC]", "CAD"),
-}
+from fmu_plant.engine_variables import CYCLE_OUTPUTS, VARIABLES
 
 
 class RCCIEngine(CycleSlave):
     """Cycle-by-cycle RCCI engine (GM 2.0 L, iso-octane/n-heptane), see MODEL.md."""
 
-    description = "Physics-based cycle-by-cycle RCCI engine model (CA50, IMEP, T_soc, P_soc from SOI, FQ)"
-    author = "rcci-cosim"
-    version = "0.1.0"
-    initial_dependencies = ("SOI", "FQ")
+    description = engine_variables.DESCRIPTION
+    author = engine_variables.AUTHOR
+    version = engine_variables.VERSION
+    initial_dependencies = engine_variables.INITIAL_DEPENDENCIES
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         conditions, variability = OperatingConditions(), Variability()
-        self.default_experiment = DefaultExperiment(
-            start_time=0.0, stop_time=100 * cycle_period(conditions.N_e), step_size=cycle_period(conditions.N_e)
-        )
-        self.SOI, self.FQ = float(SOI0), float(FQ0)
-        for name in ("PR", "T_in", "P_in", "N_e"):
-            setattr(self, name, float(getattr(conditions, name)))
-        for name in ("cv_CA50", "cv_IMEP", "noise_CA50", "noise_IMEP"):
-            setattr(self, name, float(getattr(variability, name)))
-        self.seed = int(variability.seed)
-        self.cycle = 0
+        self.default_experiment = DefaultExperiment(**engine_variables.default_experiment())
+        for variable in VARIABLES:  # inputs and parameters at the table's start values
+            if variable.start is not None:
+                setattr(self, variable.name, (int if variable.type == "Integer" else float)(variable.start))
         self.misfire = False
         self._model = RCCIEngineModel(conditions, variability)
         self._publish(self._model.reset(self.SOI, self.FQ))
@@ -84,21 +69,8 @@ class RCCIEngine(CycleSlave):
         self._latched = None
         self._clamping = set()
 
-        self.add(Real("SOI", description="start of injection of the direct-injected fuel [CAD bTDC]", **INPUT), "CAD")
-        self.add(Real("FQ", description="total injected fuel quantity per cycle [mg/cycle]", **INPUT), "mg")
-        for name, (text, unit) in OUTPUTS.items():
-            self.add(Real(name, description=text, **OUTPUT), unit)
-        self.add(Boolean("misfire", description="true if the last completed cycle misfired or burned partially", **OUTPUT))
-        self.add(Integer("cycle", description="number of completed engine cycles", **{**OUTPUT, "initial": Fmi2Initial.exact}))
-        self.add(Real("PR", description="premixed ratio: port-injected (iso-octane) share of the fuel mass [%]", **PARAMETER), "%")
-        self.add(Real("T_in", description="intake manifold temperature [K]", **PARAMETER), "K")
-        self.add(Real("P_in", description="intake manifold pressure [kPa]", **PARAMETER), "kPa")
-        self.add(Real("N_e", description="engine speed [rpm]; one cycle lasts 120/N_e s", **PARAMETER), "rpm")
-        self.add(Real("cv_CA50", description="cyclic variability: open-loop std. dev. of CA50 at the operating point [CAD]", **PARAMETER), "CAD")
-        self.add(Real("cv_IMEP", description="cyclic variability: open-loop std. dev. of IMEP at the operating point [kPa]", **PARAMETER), "kPa")
-        self.add(Real("noise_CA50", description="measurement noise std. dev. added to CA50 [CAD]", **PARAMETER), "CAD")
-        self.add(Real("noise_IMEP", description="measurement noise std. dev. added to IMEP [kPa]", **PARAMETER), "kPa")
-        self.add(Integer("seed", description="seed of cyclic variability and measurement noise", **PARAMETER))
+        for variable in VARIABLES:  # fmu_plant/engine_variables.py: value reference = position
+            self.add(pythonfmu_variable(variable), variable.unit)
 
     # -- CycleSlave ---------------------------------------------------------------
     def initialize_model(self) -> None:
@@ -184,6 +156,6 @@ class RCCIEngine(CycleSlave):
         return tuple(values)
 
     def _publish(self, result) -> None:
-        for name in OUTPUTS:
+        for name in CYCLE_OUTPUTS:
             setattr(self, name, float(getattr(result, name)))
         self.misfire = bool(result.misfire)
