@@ -8,7 +8,7 @@
 #define FMU(c) ((FmuInstance *)(c))
 
 /* The host's logger takes a printf format: '%' in our text is written as "%%". */
-static void log2(FmuInstance *fmu, FmuStatus status, const char *category, const char *text)
+static void log_fmi2(FmuInstance *fmu, FmuStatus status, const char *category, const char *text)
 {
     char escaped[2048];
     size_t i = 0;
@@ -51,7 +51,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (fmuType != fmi2CoSimulation) {
         memset(&probe, 0, sizeof probe);
         probe.fmi_version = 2;
-        probe.log = log2;
+        probe.log = log_fmi2;
         probe.host_logger = (void *)functions->logger;
         probe.host_environment = functions->componentEnvironment;
         strncpy(probe.instance_name, instanceName ? instanceName : "", sizeof probe.instance_name - 1);
@@ -59,7 +59,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                 (int)fmuType);
         return NULL;
     }
-    return fmu_instantiate(2, instanceName, fmuGUID, log2, (void *)functions->logger,
+    return fmu_instantiate(2, instanceName, fmuGUID, log_fmi2, (void *)functions->logger,
                            functions->componentEnvironment, loggingOn != fmi2False);
 }
 

@@ -8,7 +8,7 @@
 #define FMU(instance) ((FmuInstance *)(instance))
 #define UNSUPPORTED(instance, call) ((fmi3Status)fmu_unsupported(FMU(instance), call))
 
-static void log3(FmuInstance *fmu, FmuStatus status, const char *category, const char *text)
+static void log_fmi3(FmuInstance *fmu, FmuStatus status, const char *category, const char *text)
 {
     fmi3LogMessageCallback logger = (fmi3LogMessageCallback)fmu->host_logger;
     if (logger != NULL)
@@ -38,7 +38,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
 {
     (void)resourcePath; (void)visible; (void)eventModeUsed; (void)earlyReturnAllowed;
     (void)requiredIntermediateVariables; (void)nRequiredIntermediateVariables; (void)intermediateUpdate;
-    return fmu_instantiate(3, instanceName, instantiationToken, log3, (void *)logMessage, instanceEnvironment,
+    return fmu_instantiate(3, instanceName, instantiationToken, log_fmi3, (void *)logMessage, instanceEnvironment,
                            loggingOn);
 }
 

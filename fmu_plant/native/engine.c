@@ -1,0 +1,483 @@
+/*
+ * RCCI engine cycle model: fmu_plant/engine.py in C (see engine.h). Each function names the
+ * engine.py method it implements; expressions keep engine.py's order of operations.
+ */
+#include "engine.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#define N_INT ENGINE_N_INTERVALS
+#define N_NODES ENGINE_N_NODES
+#define DEG ENGINE_MOT_DEG
+#define PI 3.141592653589793
+
+/* EngineParameters (engine.py; sources in MODEL.md) */
+static const double BORE = 0.086, STROKE = 0.086, ROD = 0.1455, CR = 9.2; /* [m], [-] */
+static const double THETA_IVC = -132.0, THETA_EVO = 132.0, DTHETA = 1.0;  /* [CAD aTDC] */
+static const double X_R = 0.04, P_EXH = 101.3, KAPPA_EXH = 0.75;         /* [-], [kPa], [-] */
+static const double GAMMA0 = 1.38, GAMMA1 = 7.0e-5;                       /* gamma(T) = g0 - g1 (T - 300) */
+static const double T_WALL = 420.0, C_WHT = 1.3;                          /* [K], Woschni multiplier */
+static const double A0 = 3.4e-8, N_P = 1.0, E_IGN = 10000.0;              /* [s], [-], [K] */
+static const double PR_REF = 20.0, PHI_REF = 0.65, SOI_REF = 40.0;        /* [%], [-], [CAD bTDC] */
+static const double K_PR = 0.02, K_PHI = 0.2, K_SOI = 1.3, SOI_OFF = 5.0;
+static const double THETA_SOC_LATE = 20.0;                                /* [CAD aTDC] */
+static const double WIEBE_A = 6.908, WIEBE_M = 2.0;
+static const double DUR_REF = 18.0, T_DUR_REF = 740.0, E_DUR = 6000.0, K_DUR_PHI = 0.3; /* [CAD], [K], [K] */
+static const double ETA_MAX = 0.86, PHI_ETA = 0.15;
+static const double THETA_QUENCH = 35.0, W_QUENCH = 3.0, MISFIRE_BF = 0.5; /* [CAD aTDC], [CAD], [-] */
+static const double CV_SHARE_TIVC = 0.5;
+static const double CA50_MISFIRE = 30.0; /* [CAD aTDC] reported for a cycle without SOC */
+static const double R_GAS = 287.0;       /* [J/(kg K)] */
+static const double AFR_ST_ISO = 15.05, AFR_ST_HEP = 15.13, LHV_ISO = 44.3e6, LHV_HEP = 44.6e6; /* [J/kg] */
+static const double C1 = 2.28, C2 = 3.24e-3 / 6.0; /* Woschni */
+
+/* engine.py _gamma: specific-heat ratio at T [K], floored at 1.2 */
+static double gamma_of(double T)
+{
+    return fmax((GAMMA0 + 300.0 * GAMMA1) - GAMMA1 * T, 1.2);
+}
+
+/* engine.py vol(): cylinder volume [m^3] at crank angle t [CAD] */
+static double volume(double t, double A_p, double V_c)
+{
+    double a = STROKE / 2.0, r = t * (PI / 180.0), as = a * sin(r);
+    double s = a * cos(r) + sqrt(pow(ROD, 2.0) - as * as);
+    return V_c + A_p * (ROD + a - s);
+}
+
+/* engine.py _precompute */
+static void precompute(EngineModel *m)
+{
+    const EngineSettings *c = &m->settings;
+    double A_p = PI * pow(BORE, 2.0) / 4.0, V_c, lnV[N_NODES], x_p = c->PR / 100.0;
+    double dt = DTHETA / (6.0 * c->N_e), h_pref = C_WHT * 3.26 * pow(BORE, -0.2);
+    int j;
+    m->V_d = A_p * STROKE;
+    V_c = m->V_d / (CR - 1.0);
+    for (j = 0; j < N_NODES; j++) {
+        m->theta[j] = THETA_IVC + DTHETA * (double)j;
+        m->V[j] = volume(m->theta[j], A_p, V_c);
+        lnV[j] = log(m->V[j]);
+    }
+    for (j = 0; j < N_INT; j++) {
+        double Vm = volume(0.5 * (m->theta[j] + m->theta[j + 1]), A_p, V_c);
+        double Aw = 2.0 * A_p + 4.0 * Vm / BORE;
+        m->lnVm[j] = log(Vm);
+        m->dlnV[j] = lnV[j] - lnV[j + 1];
+        m->dlnVm1[j] = m->lnVm[j] - lnV[j + 1];
+        m->dV[j] = m->V[j + 1] - m->V[j];
+        m->ln_hA[j] = log(h_pref * pow(1e-3, 0.8) * Aw * dt);
+    }
+    m->Sp = 2.0 * STROKE * c->N_e / 60.0;
+    m->V_ivc = m->V[0];
+    for (m->i_late = 0; m->i_late < N_NODES && m->theta[m->i_late] < THETA_SOC_LATE; m->i_late++)
+        ;
+    m->LHV = x_p * LHV_ISO + (1.0 - x_p) * LHV_HEP;
+    m->AFR_st = x_p * AFR_ST_ISO + (1.0 - x_p) * AFR_ST_HEP;
+    m->P_ivc = c->P_in * 1e3;
+    m->frac50 = pow(log(2.0) / WIEBE_A, 1.0 / (WIEBE_M + 1.0));
+    m->P_exh_Pa = P_EXH * 1e3;
+    m->lnA_base = log(A0) + K_PR * (c->PR - PR_REF);
+    m->ln6N_patm = log(6.0 * c->N_e) + N_P * log(101325.0);
+}
+
+/* engine.py _solve_p: p [Pa] at nodes j0..n (p[0] = p0) for interval gamma and heat input dQ [J]
+   (arrays over intervals j0..n-1, index 0 = interval j0) */
+static void solve_p(const EngineModel *m, double p0, const double *gam, const double *dQ, int j0, double *p)
+{
+    double lnP = 0.0, s = 0.0, lnPs[N_INT];
+    int i, n = N_INT - j0;
+    for (i = 0; i < n; i++) {
+        lnP += gam[i] * m->dlnV[j0 + i];
+        lnPs[i] = lnP;
+        s += (gam[i] - 1.0) * dQ[i] * exp(gam[i] * m->dlnVm1[j0 + i] - m->lnVm[j0 + i] - lnP);
+        p[i + 1] = s;
+    }
+    p[0] = p0;
+    for (i = 0; i < n; i++)
+        p[i + 1] = (p[i + 1] + p0) * exp(lnPs[i]);
+}
+
+/* engine.py _wall_heat: Woschni heat loss [J] per interval j0..n-1 on the trace (pp [Pa], TT [K]),
+   p_mot the motored pressure on the same nodes */
+static void wall_heat(const EngineModel *m, const double *pp, const double *TT, const double *p_mot, double T_ivc,
+                      int j0, double *dQw)
+{
+    double scale = C2 * m->V_d * T_ivc / (m->P_ivc * m->V_ivc), base = C1 * m->Sp;
+    int i, n = N_INT - j0;
+    for (i = 0; i < n; i++) {
+        double pm = 0.5 * (pp[i] + pp[i + 1]), Tm = 0.5 * (TT[i] + TT[i + 1]);
+        double pmm = 0.5 * (p_mot[i] + p_mot[i + 1]);
+        double w = base + scale * fmax(pm - pmm, 0.0);
+        double lnh = 0.8 * log(pm * w) - 0.55 * log(Tm);
+        dQw[i] = exp(lnh + m->ln_hA[j0 + i]) * (Tm - T_WALL);
+    }
+}
+
+/* engine.py _motored_direct: motored cycle with wall heat (Picard sweeps) */
+static void motored_direct(const EngineModel *m, double T_ivc, double *pm, double *Tm, double *dQw)
+{
+    double mR = m->P_ivc * m->V_ivc / T_ivc, gam[N_INT], negQ[N_INT];
+    int i, j, sweep;
+    for (i = 0; i < N_INT; i++) {
+        gam[i] = gamma_of(T_ivc) - 0.02;
+        negQ[i] = 0.0;
+    }
+    solve_p(m, m->P_ivc, gam, negQ, 0, pm);
+    for (j = 0; j < N_NODES; j++)
+        Tm[j] = pm[j] * m->V[j] / mR;
+    for (sweep = 0; sweep < 2; sweep++) {
+        for (i = 0; i < N_INT; i++)
+            gam[i] = gamma_of(0.5 * (Tm[i] + Tm[i + 1]));
+        wall_heat(m, pm, Tm, pm, T_ivc, 0, dQw);
+        for (i = 0; i < N_INT; i++)
+            negQ[i] = -dQw[i];
+        solve_p(m, m->P_ivc, gam, negQ, 0, pm);
+        for (j = 0; j < N_NODES; j++)
+            Tm[j] = pm[j] * m->V[j] / mR;
+    }
+}
+
+/* Invert the (DEG+1) x (DEG+1) matrix a (Gauss-Jordan, partial pivoting) into inv. */
+static void invert(double a[DEG + 1][DEG + 1], double inv[DEG + 1][DEG + 1])
+{
+    int i, j, k, n = DEG + 1;
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++)
+            inv[i][j] = i == j ? 1.0 : 0.0;
+    for (k = 0; k < n; k++) {
+        int pivot = k;
+        double f;
+        for (i = k + 1; i < n; i++)
+            if (fabs(a[i][k]) > fabs(a[pivot][k]))
+                pivot = i;
+        for (j = 0; j < n; j++) {
+            double t = a[k][j], u = inv[k][j];
+            a[k][j] = a[pivot][j], inv[k][j] = inv[pivot][j];
+            a[pivot][j] = t, inv[pivot][j] = u;
+        }
+        f = a[k][k];
+        for (j = 0; j < n; j++)
+            a[k][j] /= f, inv[k][j] /= f;
+        for (i = 0; i < n; i++) {
+            if (i == k)
+                continue;
+            f = a[i][k];
+            for (j = 0; j < n; j++)
+                a[i][j] -= f * a[k][j], inv[i][j] -= f * inv[k][j];
+        }
+    }
+}
+
+/* engine.py _build_motored_table: Chebyshev table of the motored trace in T_ivc (the samples are
+   stored in the coefficient arrays, then replaced by the coefficients) */
+static void build_motored_table(EngineModel *m)
+{
+    double T_in = m->settings.T_in, lo, hi, xk[DEG + 1], vander[DEG + 1][DEG + 1], vinv[DEG + 1][DEG + 1];
+    int i, k, j;
+    lo = (1.0 - X_R) * T_in + X_R * 250.0 - 80.0;
+    hi = (1.0 - X_R) * T_in + X_R * 2600.0 + 80.0;
+    lo = fmax(lo, 150.0);
+    m->mot_lo = lo, m->mot_hi = hi;
+    for (k = 0; k <= DEG; k++) {
+        double pm[N_NODES], Tm[N_NODES], dQw[N_INT];
+        xk[k] = cos(PI * (double)(2 * k + 1) / (double)(2 * (DEG + 1)));
+        motored_direct(m, 0.5 * (lo + hi) + 0.5 * (hi - lo) * xk[k], pm, Tm, dQw);
+        for (j = 0; j < N_NODES; j++)
+            m->cLP[k][j] = log(pm[j]), m->cLT[k][j] = log(Tm[j]);
+        for (j = 0; j < N_INT; j++)
+            m->cQW[k][j] = dQw[j];
+        vander[k][0] = 1.0, vander[k][1] = xk[k];
+        for (i = 2; i <= DEG; i++)
+            vander[k][i] = vander[k][i - 1] * (2.0 * xk[k]) - vander[k][i - 2];
+    }
+    invert(vander, vinv);
+    /* coefficients = vinv @ samples, in place column by column */
+    for (j = 0; j < N_NODES; j++) {
+        double lp[DEG + 1], lt[DEG + 1], qw[DEG + 1];
+        for (i = 0; i <= DEG; i++) {
+            lp[i] = lt[i] = qw[i] = 0.0;
+            for (k = 0; k <= DEG; k++) {
+                lp[i] += vinv[i][k] * m->cLP[k][j];
+                lt[i] += vinv[i][k] * m->cLT[k][j];
+                if (j < N_INT)
+                    qw[i] += vinv[i][k] * m->cQW[k][j];
+            }
+        }
+        for (i = 0; i <= DEG; i++) {
+            m->cLP[i][j] = lp[i], m->cLT[i][j] = lt[i];
+            if (j < N_INT)
+                m->cQW[i][j] = qw[i];
+        }
+    }
+}
+
+/* engine.py _motored: motored trace at T_ivc [K] from the table (direct outside its range) */
+static void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, double *dQw)
+{
+    double x, t[DEG + 1];
+    int k, j;
+    if (!(m->mot_lo <= T_ivc && T_ivc <= m->mot_hi)) {
+        motored_direct(m, T_ivc, pm, Tm, dQw);
+        return;
+    }
+    x = (2.0 * T_ivc - m->mot_lo - m->mot_hi) / (m->mot_hi - m->mot_lo);
+    t[0] = 1.0, t[1] = x;
+    for (k = 2; k <= DEG; k++)
+        t[k] = 2.0 * x * t[k - 1] - t[k - 2];
+    for (j = 0; j < N_NODES; j++) {
+        double lp = 0.0, lt = 0.0, qw = 0.0;
+        for (k = 0; k <= DEG; k++) {
+            lp += t[k] * m->cLP[k][j];
+            lt += t[k] * m->cLT[k][j];
+            if (j < N_INT)
+                qw += t[k] * m->cQW[k][j];
+        }
+        pm[j] = exp(lp), Tm[j] = exp(lt);
+        if (j < N_INT)
+            dQw[j] = qw;
+    }
+}
+
+/* A cycle in progress (engine.py _cycle's locals). */
+typedef struct {
+    double T_ivc, mR, mf, phi, SOI, FQ, th_start;
+    double p_mot[N_NODES], T_mot[N_NODES], dQw_mot[N_INT];
+    int ignited;
+} Cycle;
+
+/* engine.py _cycle, SOC part: modified Livengood-Wu knock integral on the motored trace */
+static void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, EngineCycle *out)
+{
+    double lnA, rate0 = 0.0, cum = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
+    int il = m->i_late + 1, i, js, jf;
+    lnA = m->lnA_base + K_SOI * (1.0 - (SOI_REF + SOI_OFF) / (cy->SOI + SOI_OFF)) -
+          K_PHI * log(fmax(cy->phi, 1e-3) / PHI_REF);
+    for (i = 0; i < il; i++) {
+        double lnrate = N_P * log(cy->p_mot[i]) - E_IGN / cy->T_mot[i] - (lnA + m->ln6N_patm);
+        double rate = exp(fmin(lnrate, 50.0));
+        if (i == 0)
+            rate0 = rate;
+        cum += rate;
+        KI[i] = (cum - 0.5 * (rate + rate0)) * DTHETA;
+    }
+    cy->th_start = fmax(THETA_IVC, -cy->SOI);
+    js = (int)((cy->th_start - THETA_IVC) / DTHETA);
+    if (js > il - 2)
+        js = il - 2;
+    fs = (cy->th_start - m->theta[js]) / DTHETA;
+    KI_start = KI[js] + fs * (KI[js + 1] - KI[js]);
+    target = KI_start + exp(lnth);
+    cy->ignited = cy->FQ > 0.0 && KI[il - 1] >= target;
+    if (cy->ignited) {
+        int j = 0;
+        double f;
+        while (j < il && KI[j] < target) /* numpy searchsorted, side left */
+            j++;
+        j = j < 1 ? 1 : (j > il - 1 ? il - 1 : j);
+        f = (target - KI[j - 1]) / fmax(KI[j] - KI[j - 1], 1e-300);
+        SOC = fmax(m->theta[j - 1] + f * DTHETA, cy->th_start);
+    } else {
+        SOC = THETA_SOC_LATE;
+    }
+    jf = (int)((SOC - THETA_IVC) / DTHETA);
+    fr = (SOC - m->theta[jf]) / DTHETA;
+    out->SOC = SOC;
+    out->T_soc = cy->T_mot[jf] + fr * (cy->T_mot[jf + 1] - cy->T_mot[jf]);
+    out->P_soc = (cy->p_mot[jf] + fr * (cy->p_mot[jf + 1] - cy->p_mot[jf])) * 1e-3;
+}
+
+/* Work [J] of the trace p (nodes j0..n) over intervals j0..n-1 (trapezoids). */
+static double work(const EngineModel *m, const double *p, int j0, int j1)
+{
+    double W = 0.0;
+    int i;
+    for (i = j0; i < j1; i++)
+        W += 0.5 * (p[i - j0] + p[i - j0 + 1]) * m->dV[i];
+    return W;
+}
+
+/* engine.py _cycle, fired part from interval j0: Wiebe burn and Picard sweeps; returns work [J] and
+   (p, T, gamma) at EVO */
+static double fired(const EngineModel *m, const Cycle *cy, int j0, double SOC, double dur, double eta_c,
+                    double CA50, double *bf, double evo[3])
+{
+    double xb[N_NODES] = {0.0}, dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], net[N_INT], q, Qtot;
+    int i, it, n = N_INT - j0;
+    q = 1.0 / (1.0 + exp(fmin((CA50 - THETA_QUENCH) / W_QUENCH, 50.0)));
+    for (i = 0; i <= n; i++) {
+        double z = fmax(m->theta[j0 + i] - SOC, 0.0) * (1.0 / dur);
+        xb[i] = -expm1(-WIEBE_A * pow(z, WIEBE_M + 1.0)) * q;
+    }
+    *bf = xb[n];
+    Qtot = eta_c * cy->mf * m->LHV;
+    for (i = 0; i < n; i++) {
+        dQc[i] = Qtot * (xb[i + 1] - xb[i]);
+        gam[i] = gamma_of(0.5 * (cy->T_mot[j0 + i] + cy->T_mot[j0 + i + 1]));
+        dQw[i] = cy->dQw_mot[j0 + i];
+    }
+    for (it = 0; it < 3; it++) {
+        for (i = 0; i < n; i++)
+            net[i] = dQc[i] - dQw[i];
+        solve_p(m, cy->p_mot[j0], gam, net, j0, pp);
+        for (i = 0; i <= n; i++)
+            TT[i] = pp[i] * m->V[j0 + i] / cy->mR;
+        if (it < 2) {
+            for (i = 0; i < n; i++)
+                gam[i] = gamma_of(0.5 * (TT[i] + TT[i + 1]));
+            wall_heat(m, pp, TT, cy->p_mot + j0, cy->T_ivc, j0, dQw);
+        }
+    }
+    evo[0] = pp[n], evo[1] = TT[n], evo[2] = gam[n - 1];
+    return work(m, cy->p_mot, 0, j0) + work(m, pp, j0, N_INT);
+}
+
+/* engine.py _cycle: one closed cycle from the residual temperature T_res_prev [K];
+   eps = (dT_ivc [K], ln knock threshold, relative efficiency) */
+static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ, const double eps[3],
+                  EngineCycle *out)
+{
+    Cycle cy;
+    double m_cyl, m_air, phil, dur, CA50, eta_c, bf = 0.0, W, evo[3], comb_eff, T_bd;
+    const EngineSettings *c = &m->settings;
+    int jf;
+    cy.SOI = SOI, cy.FQ = FQ;
+    cy.T_ivc = fmax((1.0 - X_R) * c->T_in + X_R * T_res_prev + eps[0], 150.0); /* _ivc_state */
+    m_cyl = m->P_ivc * m->V_ivc / (R_GAS * cy.T_ivc);
+    cy.mR = m_cyl * R_GAS;
+    cy.mf = FQ * 1e-6;
+    m_air = fmax(m_cyl * (1.0 - X_R) - cy.mf * c->PR / 100.0, 1e-9);
+    cy.phi = cy.mf * m->AFR_st / m_air;
+    motored(m, cy.T_ivc, cy.p_mot, cy.T_mot, cy.dQw_mot);
+    start_of_combustion(m, &cy, eps[1], out);
+    phil = fmax(cy.phi, 1e-3);
+    dur = DUR_REF * exp(E_DUR * (1.0 / out->T_soc - 1.0 / T_DUR_REF) - K_DUR_PHI * log(phil / PHI_REF));
+    dur = fmin(dur, 1000.0);
+    CA50 = out->SOC + m->frac50 * dur;
+    eta_c = ETA_MAX * pow(cy.phi, 2.0) / (pow(cy.phi, 2.0) + pow(PHI_ETA, 2.0)) * (1.0 + eps[2]);
+    if (cy.phi > 1.0)
+        eta_c /= cy.phi;
+    eta_c = fmin(fmax(eta_c, 0.0), 1.0);
+    jf = (int)((out->SOC - THETA_IVC) / DTHETA);
+    if (cy.ignited && eta_c > 0.0) {
+        W = fired(m, &cy, jf, out->SOC, dur, eta_c, CA50, &bf, evo);
+    } else {
+        W = work(m, cy.p_mot, 0, N_INT);
+        evo[0] = cy.p_mot[N_INT], evo[1] = cy.T_mot[N_INT], evo[2] = gamma_of(evo[1]);
+    }
+    comb_eff = cy.ignited ? eta_c * bf : 0.0;
+    out->misfire = !cy.ignited || comb_eff < MISFIRE_BF * ETA_MAX;
+    if (!cy.ignited)
+        CA50 = CA50_MISFIRE;
+    out->CA50_true = out->CA50 = fmin(CA50, THETA_EVO);
+    out->IMEP_true = out->IMEP = W / m->V_d * 1e-3;
+    T_bd = evo[1] * pow(m->P_exh_Pa / evo[0], (evo[2] - 1.0) / evo[2]);
+    out->T_res = T_WALL + KAPPA_EXH * (T_bd - T_WALL);
+}
+
+/* engine.py _fixed_point: iterate the noise-free cycle map from T_res = 1150 K */
+static void fixed_point(const EngineModel *m, double SOI, double FQ, EngineCycle *r)
+{
+    static const double no_eps[3] = {0.0, 0.0, 0.0};
+    double Tr = 1150.0;
+    int it;
+    for (it = 0; it < 200; it++) {
+        cycle(m, Tr, SOI, FQ, no_eps, r);
+        if (fabs(r->T_res - Tr) < 1e-7)
+            break;
+        Tr = r->T_res;
+    }
+}
+
+/* engine.py _calibrate_variability: perturbation amplitudes from the requested std. devs */
+static void calibrate_variability(EngineModel *m)
+{
+    static const double d[3] = {1.0, 0.02, 0.01};
+    const EngineSettings *v = &m->settings;
+    double S[3][2], var_I, rest, share = CV_SHARE_TIVC;
+    EngineCycle ss, rp, rm;
+    int i;
+    if (v->cv_CA50 == 0.0 && v->cv_IMEP == 0.0)
+        return;
+    fixed_point(m, SOI0, FQ0, &ss);
+    for (i = 0; i < 3; i++) {
+        double e_p[3] = {0.0, 0.0, 0.0}, e_m[3] = {0.0, 0.0, 0.0};
+        e_p[i] = d[i], e_m[i] = -d[i];
+        cycle(m, ss.T_res, SOI0, FQ0, e_p, &rp);
+        cycle(m, ss.T_res, SOI0, FQ0, e_m, &rm);
+        S[i][0] = (rp.CA50_true - rm.CA50_true) / (2 * d[i]);
+        S[i][1] = (rp.IMEP_true - rm.IMEP_true) / (2 * d[i]);
+    }
+    if (ss.misfire || fabs(S[0][0]) < 0.05 || fabs(S[1][0]) < 1.0 || fabs(S[2][1]) < 50.0) {
+        /* the nominal point misfires here: the default-condition sensitivities (MODEL.md) */
+        static const double fallback[3][2] = {{-0.53, -0.23}, {10.2, 1.05}, {0.0, 552.0}};
+        memcpy(S, fallback, sizeof S);
+    }
+    m->sigma_Tivc = sqrt(share) * v->cv_CA50 / fmax(fabs(S[0][0]), 1e-9);
+    m->sigma_lnth = sqrt(1.0 - share) * v->cv_CA50 / fmax(fabs(S[1][0]), 1e-9);
+    var_I = pow(S[0][1] * m->sigma_Tivc, 2.0) + pow(S[1][1] * m->sigma_lnth, 2.0);
+    rest = pow(v->cv_IMEP, 2.0) - var_I;
+    m->sigma_eta = rest > 0 ? sqrt(rest) / fmax(fabs(S[2][1]), 1e-9) : 0.0;
+}
+
+/* One check of engine.py's validate: finite, and within [lo, hi] (or >= lo if hi is NaN). */
+static int check(const char *name, double value, const char *unit, double lo, double hi, char *message,
+                 size_t size)
+{
+    if (isfinite(value) && value >= lo && (isnan(hi) || value <= hi))
+        return 1;
+    if (isnan(hi))
+        snprintf(message, size, "%s = %.17g %s: must be a finite number >= %g %s", name, value, unit, lo, unit);
+    else
+        snprintf(message, size, "%s = %.17g %s: must be a finite number within [%g, %g] %s", name, value, unit, lo,
+                 hi, unit);
+    return 0;
+}
+
+const char *engine_check_settings(const EngineSettings *s, char *message, size_t size)
+{
+    int ok = check("PR", s->PR, "%", 0.0, 100.0, message, size) &&
+             check("T_in", s->T_in, "K", 200.0, 600.0, message, size) &&
+             check("P_in", s->P_in, "kPa", 20.0, 400.0, message, size) &&
+             check("N_e", s->N_e, "rpm", 300.0, 6000.0, message, size) &&
+             check("cv_CA50", s->cv_CA50, "CAD", 0.0, NAN, message, size) &&
+             check("cv_IMEP", s->cv_IMEP, "kPa", 0.0, NAN, message, size) &&
+             check("noise_CA50", s->noise_CA50, "CAD", 0.0, NAN, message, size) &&
+             check("noise_IMEP", s->noise_IMEP, "kPa", 0.0, NAN, message, size) &&
+             check("seed", s->seed, "", 0.0, NAN, message, size);
+    return ok ? NULL : message;
+}
+
+void engine_reset(EngineModel *m, double SOI, double FQ, EngineCycle *steady)
+{
+    fixed_point(m, SOI, FQ, steady);
+    m->T_res = steady->T_res;
+    pcg64_seed(&m->rng, (uint64_t)m->settings.seed);
+    m->cycle = 0;
+}
+
+void engine_init(EngineModel *m, const EngineSettings *s, double SOI, double FQ, EngineCycle *steady)
+{
+    memset(m, 0, sizeof *m);
+    m->settings = *s;
+    precompute(m);
+    build_motored_table(m);
+    calibrate_variability(m);
+    engine_reset(m, SOI, FQ, steady);
+}
+
+void engine_step(EngineModel *m, double SOI, double FQ, EngineCycle *out)
+{
+    double z[5], eps[3];
+    int i;
+    for (i = 0; i < 5; i++) /* engine.py _draw */
+        z[i] = random_standard_normal(&m->rng);
+    eps[0] = m->sigma_Tivc * z[0], eps[1] = m->sigma_lnth * z[1], eps[2] = m->sigma_eta * z[2];
+    cycle(m, m->T_res, SOI, FQ, eps, out);
+    m->T_res = out->T_res;
+    m->cycle++;
+    out->CA50 = out->CA50_true + m->settings.noise_CA50 * z[3];
+    out->IMEP = out->IMEP_true + m->settings.noise_IMEP * z[4];
+}
