@@ -14,7 +14,12 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
 
 def _build(args) -> int:
-    if args.model:
+    if args.native:
+        from cosim.tools import native_build
+
+        out = Path(args.out) if args.out else native_build.DEFAULT_OUT
+        paths = native_build.build_all(out, args.only)
+    elif args.model:
         paths = build_mod.build_for_model(args.model, Path(args.out) if args.out else None,
                                           args.only or tuple(build_mod.OUR_CONTROLLERS))
     else:
@@ -280,6 +285,10 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--model", metavar="MODEL.json",
                    help="design model (from `rcci-cosim linearize`): build the PSSC and DSMC FMUs on it, with its "
                         "operating point, bounds and terminal set; the FMU description names the model and engine")
+    b.add_argument("--native", action="store_true",
+                   help="build our native (C) FMUs instead: FMI 2.0 into <out>/ and FMI 3.0 into <out>/fmi3/ "
+                        "(default out: models/fmu/native), linux64 and win64 binaries and their sources; "
+                        "see docs/native-fmus.md")
     b.set_defaults(func=_build)
 
     v = sub.add_parser("validate", help="fmpy validation plus the interface-contract check; exit 1 on any problem")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -66,9 +67,40 @@ def ensure_fmus(names, out_dir: Path = DEFAULT_OUT, echo=print) -> List[Path]:
     return [out_dir / f"{n}.fmu" for n in names]
 
 
-def plant_fmu(value: Optional[str] = None, fmus: Optional[Path] = None) -> Path:
-    """--plant: a path, or (None) our engine FMU in ``fmus`` (default models/fmu/), built if missing."""
-    return Path(value) if value else ensure_fmus(["RCCIEngine"], Path(fmus or DEFAULT_OUT))[0]
+#: environment switch of our engine FMU: "native" (the C FMU, default where a C compiler is present)
+#: or "python" (the pythonfmu FMU)
+ENGINE_ENV = "RCCI_FMUS"
+
+
+def engine_kind() -> str:
+    """Which of our engine FMUs the tools use: ``RCCI_FMUS`` ("native" or "python"), by default native
+    where a C compiler can build it, else python."""
+    from cosim.tools.native_build import compilers
+
+    kind = os.environ.get(ENGINE_ENV, "").strip().lower()
+    if kind not in ("", "native", "python"):
+        raise ValueError(f"{ENGINE_ENV}={kind!r}: must be 'native' or 'python'")
+    if kind == "native" or (kind == "" and compilers()["linux"] is not None):
+        return "native"
+    return "python"
+
+
+def plant_fmu(value: Optional[str] = None, fmus: Optional[Path] = None, echo=print) -> Path:
+    """--plant: a path, or (None) our engine FMU in ``fmus`` (default models/fmu/), built if missing:
+    the native one (``<fmus>/native/RCCIEngine.fmu``, FMI 2.0) or, with RCCI_FMUS=python, the
+    pythonfmu one (``<fmus>/RCCIEngine.fmu``); see :func:`engine_kind`."""
+    if value:
+        return Path(value)
+    fmus = Path(fmus or DEFAULT_OUT)
+    if engine_kind() == "python":
+        return ensure_fmus(["RCCIEngine"], fmus)[0]
+    from cosim.tools import native_build
+
+    path = native_build.native_paths(fmus / "native")["2"]
+    if not path.is_file():
+        echo(f"building the native RCCIEngine into {path.parent} ...")
+        native_build.build_all(fmus / "native", ["RCCIEngine"], echo=echo)
+    return path
 
 
 def controller_fmu(value: Optional[str] = None, fmus: Optional[Path] = None) -> Path:
@@ -106,7 +138,7 @@ def build_fmu(spec: FMUSpec, out_dir: Path = DEFAULT_OUT, start_values: Optional
         for package in spec.bundled:
             target = stage / "bundle" / package
             shutil.copytree(package_dir(package), target,
-                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", spec.script))
+                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", spec.script, "native"))
             if model is not None and package == "fmu_controller":
                 from fmu_controller.fmu_adapter import MODEL_IN_RESOURCES
 

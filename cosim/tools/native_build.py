@@ -23,12 +23,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
+import fmu_common
+import fmu_plant
 from fmu_common import native_description as nd
 
-ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = Path("models") / "fmu" / "native"
-LAYER = ROOT / "fmu_common" / "native"
-ENGINE = ROOT / "fmu_plant" / "native"
+LAYER = Path(fmu_common.__file__).parent / "native"
+ENGINE = Path(fmu_plant.__file__).parent / "native"
 VENDOR = ENGINE / "vendor" / "numpy_random"
 MINGW = "x86_64-w64-mingw32-gcc"
 #: FMI version -> (layer file, fmpy headers, platform folder per target)
@@ -65,7 +66,7 @@ SPECS: Dict[str, NativeSpec] = {
         (ENGINE / "engine.h", ENGINE / "engine.c", ENGINE / "engine_fmu.c", VENDOR / "numpy_random.h",
          VENDOR / "numpy_random.c", VENDOR / "ziggurat_constants.h", VENDOR / "LICENSE.txt",
          VENDOR / "LICENSE-PCG64.md", VENDOR / "README.md"),
-        (ROOT / "fmu_plant" / "MODEL.md",)),
+        (Path(fmu_plant.__file__).parent / "MODEL.md",)),
 }
 
 
@@ -108,8 +109,9 @@ def compile_binary(sources: Path, c_files: Sequence[str], target: str, compiler:
         if sanitize:
             flags += SANITIZE_FLAGS
         libs = ["-lm"]
-    else:  # mingw: static C runtime and libgcc, no link timestamp (reproducible)
-        flags += ["-shared", "-static", "-static-libgcc", "-Wl,--no-insert-timestamp"]
+    else:  # mingw: static runtime; stripped, no link timestamp, fixed image base (reproducible)
+        flags += ["-shared", "-static", "-static-libgcc", "-s", "-Wl,--no-insert-timestamp",
+                  "-Wl,--disable-auto-image-base"]
         libs = []
     out.parent.mkdir(parents=True, exist_ok=True)
     done = subprocess.run([compiler, *flags, "-I.", "-o", str(out.resolve()), *c_files, *libs], cwd=sources,
@@ -164,8 +166,11 @@ def native_paths(out_dir: Path = DEFAULT_OUT, name: str = "RCCIEngine") -> Dict[
 
 def build_all(out_dir: Path = DEFAULT_OUT, names: Optional[Sequence[str]] = None, echo=print) -> List[Path]:
     """Every native FMU (default: all of SPECS), FMI 2.0 and 3.0, into ``out_dir``; each is validated."""
-    from cosim.build import fmpy_problems
+    from cosim.tools.build import fmpy_problems
 
+    unknown = [n for n in names or () if n not in SPECS]
+    if unknown:
+        raise ValueError(f"no native FMU {', '.join(unknown)}; native FMUs: {', '.join(SPECS)}")
     built = []
     for name in names or list(SPECS):
         for version, path in native_paths(out_dir, name).items():
