@@ -69,11 +69,18 @@ type of the function).
   the value is unusable (a NaN input the FMU accepts with OK and passes on
   counts: the FMU should have said fmi2Discard or fmi2Error).
 
+After an fmi2SetFMUstate the master's state machine is the one the FMU state
+was taken in (the FMU restores its calling-sequence state with the rest, as
+ours and the Modelica Reference FMUs do).
+
 Reported but not findings (exit status 0):
 
 * **illegal calls answered with OK**: the standard leaves the behaviour
   undefined, and a silent OK is the most common answer; we count them per
   class because a master cannot rely on the FMU to catch its mistakes.
+  Illegal calls answered with fmi2Error (or fmi2Fatal), the answer of an FMU
+  that checks the calling sequence (a native FMU can; a pythonfmu one cannot),
+  are counted too (``illegal->Error``).
 
 Never generated, because they are the master's undefined behaviour and no FMU
 can defend itself against them: any call after fmi2FreeInstance or after
@@ -653,6 +660,8 @@ class Worker:
             status = fn("fmi2SetFMUstate")(c, state)
             if taken_in != m.state:
                 m.clean = False  # the standard does not say which FMI state a restored state is in
+                if status <= 1:  # ours and the Modelica Reference FMUs restore the one the state was taken in
+                    m.state = taken_in
             m.time = None
             return status, None
         if op == "freestate":
@@ -713,6 +722,7 @@ class ClassStats:
     illegal: int = 0
     illegal_ok: int = 0
     illegal_ok_logged: int = 0  # of those, the FMU logged an error (pythonfmu FMUs cannot return one)
+    illegal_error: int = 0  # illegal calls answered fmi2Error or fmi2Fatal (the standard's answer)
     slowest: float = 0.0  # [s] the longest call that returned
 
 
@@ -900,6 +910,7 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
                     st.slowest = max(st.slowest, r.get("s", 0.0))
                     if not r["legal"]:
                         st.illegal += 1
+                        st.illegal_error += r["status"] >= 3
                         if r["status"] == 0:
                             st.illegal_ok += 1
                             st.illegal_ok_logged += bool(r.get("logged_error"))
@@ -1038,10 +1049,11 @@ def format_report(r: FuzzReport) -> str:
     ran = f"{r.done} of {r.sequences} sequences (interrupted)" if r.interrupted else f"{r.done} sequences"
     lines = [f"fuzz {r.fmu.name}: {ran}, seed {r.seed}, {r.seconds:.0f} s, {r.children} child process(es)",
              f"  {'class':<10} {'sequences':>9} {'calls':>7} {'crashes':>7} {'hangs':>5} {'non-finite':>10} "
-             f"{'illegal':>7} {'illegal->OK':>11} {'(error logged)':>14} {'slowest':>8}"]
+             f"{'illegal':>7} {'illegal->OK':>11} {'(error logged)':>14} {'illegal->Error':>14} {'slowest':>8}"]
     for cls, s in r.stats.items():
         lines.append(f"  {cls:<10} {s.sequences:>9} {s.calls:>7} {s.crashes:>7} {s.hangs:>5} {s.nonfinite:>10} "
-                     f"{s.illegal:>7} {s.illegal_ok:>11} {s.illegal_ok_logged:>14} {s.slowest:>7.2f}s")
+                     f"{s.illegal:>7} {s.illegal_ok:>11} {s.illegal_ok_logged:>14} {s.illegal_error:>14} "
+                     f"{s.slowest:>7.2f}s")
     for cls, example in r.illegal_ok_examples.items():
         lines.append(f"  illegal call answered OK, no error logged ({cls}), e.g. {example}")
     for f in r.findings:
