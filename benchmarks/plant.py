@@ -1,19 +1,25 @@
-"""Cost per engine cycle of the plant: Python model vs. through the FMU.
+"""Cost per engine cycle of the plant: Python model vs. through the FMU, pythonfmu and native (C).
 
-    python benchmarks/plant.py [--cycles 3000] [--fmu models/fmu/RCCIEngine.fmu]
+    python benchmarks/plant.py [--cycles 3000] [--fmu models/fmu/RCCIEngine.fmu] [--native FMU]
 
 Everything is measured in this one run, on this machine. Reported are the
 median over repeats of: the plain Python model (`RCCIEngineModel.step`), the
 FMU stepped one cycle at a time with inputs set and outputs read every cycle
 (what a master does), the FMU with 10-cycle steps (doStep only), and the bare
-FMI round trip, a zero-length doStep plus set/get with no cycle computed, as
-the baseline of the fmpy/pythonfmu overhead. Target: under 1 ms per cycle
-through the FMU.
+FMI round trip, a 1 us doStep plus set/get with no cycle computed, as
+the baseline of the fmpy/pythonfmu overhead (steps of 1 us). Target: under 1 ms per cycle
+through the FMU. Then the native FMU (built from the sources into a temp
+folder unless --native is given) the same way through fmpy, its ratio to the
+pythonfmu FMU (target: at least 20x faster), and its C-only cost per cycle:
+set, doStep and get timed inside a C host (tests/c_host/native_host.c,
+target: at most 5 us).
 """
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -22,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.tools.build import build
+from cosim.tools.native_build import build_native
 from cosim.fmi.fmu_io import FMUInstance
 from fmu_plant.engine import FQ0, SOI0, RCCIEngineModel
 
@@ -43,27 +50,12 @@ def inputs(cycles: int):
     return np.column_stack([SOI0 + rng.uniform(-10, 10, cycles), FQ0 + rng.uniform(-3, 3, cycles)])
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--cycles", type=int, default=3000)
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--fmu", help="engine FMU (default: build ours into a temp folder)")
-    args = ap.parse_args(argv)
-    n = args.cycles
-    u = inputs(n)
-    tmp = tempfile.TemporaryDirectory()
-    fmu_path = Path(args.fmu) if args.fmu else build(["RCCIEngine"], Path(tmp.name))[0]
-
-    model = RCCIEngineModel()
-
-    def python_model(cycles):
-        for soi, fq in u[:cycles]:
-            model.step(soi, fq)
-
-    with FMUInstance(fmu_path, logging_on=False) as fmu:
+def fmu_costs(path: Path, u, n: int, repeats: int):
+    """Seconds per cycle through fmpy: one cycle per doStep with set/get, 10-cycle steps, bare round trip."""
+    with FMUInstance(path, logging_on=False) as fmu:
         fmu.initialize()
         h = 0.12
-        clock = {"k": 0}
+        clock = {"k": 0, "us": 0}
 
         def fmu_cycle(cycles):
             for soi, fq in u[:cycles]:
@@ -77,16 +69,62 @@ def main(argv=None) -> int:
                 fmu.do_step(clock["k"] * h, 10 * h)
                 clock["k"] += 10
 
-        def fmi_round_trip(cycles):
+        def fmi_round_trip(cycles):  # steps of 1 us (measured last): no cycle end is reached
             for soi, fq in u[:cycles]:
                 fmu.set({"SOI": soi, "FQ": fq})
-                fmu.do_step(clock["k"] * h, 0.0)
+                fmu.do_step(clock["k"] * h + clock["us"] * 1e-6, 1e-6)
+                clock["us"] += 1
                 fmu.get(OUTPUTS)
 
-        t_py = per_cycle(python_model, n, args.repeats)
-        t_fmu = per_cycle(fmu_cycle, n, args.repeats)
-        t_ten = per_cycle(fmu_ten, n, args.repeats)
-        t_fmi = per_cycle(fmi_round_trip, n, args.repeats)
+        return (per_cycle(fmu_cycle, n, repeats), per_cycle(fmu_ten, n, repeats),
+                per_cycle(fmi_round_trip, n, repeats))
+
+
+def c_cost_per_cycle(fmu: Path, folder: Path, n: int) -> float:
+    """Microseconds per cycle (set, doStep, get) timed in the C host, at the nominal inputs."""
+    import fmpy
+    from fmpy import extract, read_model_description
+
+    exe = folder / "native_host"
+    if not exe.is_file():
+        host = Path(__file__).resolve().parents[1] / "tests" / "c_host" / "native_host.c"
+        headers = Path(fmpy.__file__).parent / "c-code"
+        subprocess.run(["gcc", "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O2", f"-I{headers}", "-o", str(exe),
+                        str(host), "-ldl"], check=True)
+    unzipped = folder / f"{fmu.stem}_unzipped"
+    if not unzipped.is_dir():
+        extract(str(fmu), str(unzipped))
+    guid = read_model_description(str(fmu)).guid
+    done = subprocess.run([str(exe), str(unzipped / "binaries" / "linux64" / "RCCIEngine.so"), guid, "0.12", "0,1",
+                           "2,3,4,5,6", "-", "-"], input=f"{SOI0} {FQ0}\n", capture_output=True, text=True,
+                          env={**os.environ, "NATIVE_HOST_TIME": str(n)}, check=True)
+    return float(done.stdout.split()[1])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cycles", type=int, default=3000)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--fmu", help="engine FMU (default: build ours into a temp folder)")
+    ap.add_argument("--native", help="native engine FMU, FMI 2.0 (default: build ours into a temp folder)")
+    args = ap.parse_args(argv)
+    n = args.cycles
+    u = inputs(n)
+    tmp = tempfile.TemporaryDirectory()
+    fmu_path = Path(args.fmu) if args.fmu else build(["RCCIEngine"], Path(tmp.name))[0]
+
+    model = RCCIEngineModel()
+
+    def python_model(cycles):
+        for soi, fq in u[:cycles]:
+            model.step(soi, fq)
+
+    t_py = per_cycle(python_model, n, args.repeats)
+    t_fmu, t_ten, t_fmi = fmu_costs(fmu_path, u, n, args.repeats)
+    native_path = Path(args.native) if args.native else build_native("RCCIEngine", "2", Path(tmp.name) / "native.fmu",
+                                                                   targets=("linux",), echo=lambda _: None)
+    n_fmu, n_ten, n_fmi = fmu_costs(native_path, u, n, args.repeats)
+    c_only = statistics.median(c_cost_per_cycle(native_path, Path(tmp.name), n) for _ in range(args.repeats))
 
     print(f"plant cost per engine cycle ({n} cycles x {args.repeats} repeats, medians), {sys.platform}")
     print(f"  Python model (RCCIEngineModel.step)           {t_py * 1e6:8.1f} us")
@@ -95,6 +133,17 @@ def main(argv=None) -> int:
     print(f"  baseline: FMI round trip, no cycle computed   {t_fmi * 1e6:8.1f} us")
     verdict = "meets" if t_fmu < 1e-3 else "MISSES"
     print(f"target < 1000 us per cycle through the FMU: {verdict} ({t_fmu * 1e6:.0f} us)")
+    print(f"native FMU ({native_path.name}, through fmpy)")
+    print(f"  FMU, 1 cycle per doStep, set + get each cycle {n_fmu * 1e6:8.1f} us   pythonfmu FMU / native "
+          f"{t_fmu / n_fmu:6.1f}")
+    print(f"  FMU, 10 cycles per doStep                     {n_ten * 1e6:8.1f} us   pythonfmu FMU / native "
+          f"{t_ten / n_ten:6.1f}")
+    print(f"  baseline: FMI round trip, no cycle computed   {n_fmi * 1e6:8.1f} us")
+    print(f"  C only: set + doStep + get in a C host        {c_only:8.1f} us")
+    verdict = "meets" if t_fmu / n_fmu >= 20 else "MISSES"
+    print(f"target native >= 20x faster than the pythonfmu FMU through fmpy: {verdict} ({t_fmu / n_fmu:.1f}x)")
+    verdict = "meets" if c_only <= 5 else "MISSES"
+    print(f"target C-only cost <= 5 us per cycle: {verdict} ({c_only:.1f} us)")
     tmp.cleanup()
     return 0
 
