@@ -24,6 +24,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Tuple
 
 import numpy as np
 
@@ -35,14 +36,16 @@ from fmu_plant.engine import FQ0, SOI0, RCCIEngineModel
 OUTPUTS = ["CA50", "IMEP", "T_soc", "P_soc", "SOC", "misfire", "cycle"]
 
 
-def per_cycle(fn, cycles: int, repeats: int) -> float:
-    """Median seconds per cycle of ``fn(cycles)`` over ``repeats`` runs."""
-    samples = []
+def per_cycle(fn, cycles: int, repeats: int) -> Tuple[float, float]:
+    """Median seconds per cycle of ``fn(cycles)`` over ``repeats`` runs: wall clock and this process's CPU time
+    (on a shared machine the CPU time is the one that does not count other processes' load)."""
+    walls, cpus = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn(cycles)
-        samples.append((time.perf_counter() - t0) / cycles)
-    return statistics.median(samples)
+        walls.append((time.perf_counter() - t0) / cycles)
+        cpus.append((time.process_time() - c0) / cycles)
+    return statistics.median(walls), statistics.median(cpus)
 
 
 def inputs(cycles: int):
@@ -51,37 +54,39 @@ def inputs(cycles: int):
 
 
 def fmu_costs(path: Path, u, n: int, repeats: int):
-    """Seconds per cycle through fmpy: one cycle per doStep with set/get, 10-cycle steps, bare round trip."""
+    """Per cycle through fmpy, as our master calls an FMU (precomputed ctypes readers, writers and doStep):
+    one cycle per doStep with set/get, 10-cycle steps, bare round trip; each (wall, CPU) seconds."""
     with FMUInstance(path, logging_on=False) as fmu:
         fmu.initialize()
+        write, read, step = fmu.writer(["SOI", "FQ"]), fmu.reader(OUTPUTS), fmu.stepper()
         h = 0.12
         clock = {"k": 0, "us": 0}
 
         def fmu_cycle(cycles):
             for soi, fq in u[:cycles]:
-                fmu.set({"SOI": soi, "FQ": fq})
-                fmu.do_step(clock["k"] * h, h)
+                write((soi, fq))
+                step(clock["k"] * h, h)
                 clock["k"] += 1
-                fmu.get(OUTPUTS)
+                read()
 
         def fmu_ten(cycles):
             for _ in range(cycles // 10):
-                fmu.do_step(clock["k"] * h, 10 * h)
+                step(clock["k"] * h, 10 * h)
                 clock["k"] += 10
 
         def fmi_round_trip(cycles):  # steps of 1 us (measured last): no cycle end is reached
             for soi, fq in u[:cycles]:
-                fmu.set({"SOI": soi, "FQ": fq})
-                fmu.do_step(clock["k"] * h + clock["us"] * 1e-6, 1e-6)
+                write((soi, fq))
+                step(clock["k"] * h + clock["us"] * 1e-6, 1e-6)
                 clock["us"] += 1
-                fmu.get(OUTPUTS)
+                read()
 
         return (per_cycle(fmu_cycle, n, repeats), per_cycle(fmu_ten, n, repeats),
                 per_cycle(fmi_round_trip, n, repeats))
 
 
-def c_cost_per_cycle(fmu: Path, folder: Path, n: int) -> float:
-    """Microseconds per cycle (set, doStep, get) timed in the C host, at the nominal inputs."""
+def c_cost_per_cycle(fmu: Path, folder: Path, n: int) -> Tuple[float, float]:
+    """Seconds per cycle (set, doStep, get) timed in the C host at the nominal inputs: wall clock, CPU time."""
     import fmpy
     from fmpy import extract, read_model_description
 
@@ -98,7 +103,8 @@ def c_cost_per_cycle(fmu: Path, folder: Path, n: int) -> float:
     done = subprocess.run([str(exe), str(unzipped / "binaries" / "linux64" / "RCCIEngine.so"), guid, "0.12", "0,1",
                            "2,3,4,5,6", "-", "-"], input=f"{SOI0} {FQ0}\n", capture_output=True, text=True,
                           env={**os.environ, "NATIVE_HOST_TIME": str(n)}, check=True)
-    return float(done.stdout.split()[1])
+    words = done.stdout.split()  # us_per_step WALL cpu CPU
+    return float(words[1]) * 1e-6, float(words[3]) * 1e-6
 
 
 def main(argv=None) -> int:
@@ -124,26 +130,32 @@ def main(argv=None) -> int:
     native_path = Path(args.native) if args.native else build_native("RCCIEngine", "2", Path(tmp.name) / "native.fmu",
                                                                    targets=("linux",), echo=lambda _: None)
     n_fmu, n_ten, n_fmi = fmu_costs(native_path, u, n, args.repeats)
-    c_only = statistics.median(c_cost_per_cycle(native_path, Path(tmp.name), n) for _ in range(args.repeats))
+    samples = [c_cost_per_cycle(native_path, Path(tmp.name), n) for _ in range(args.repeats)]
+    c_only = tuple(statistics.median(s[i] for s in samples) for i in range(2))
 
-    print(f"plant cost per engine cycle ({n} cycles x {args.repeats} repeats, medians), {sys.platform}")
-    print(f"  Python model (RCCIEngineModel.step)           {t_py * 1e6:8.1f} us")
-    print(f"  FMU, 1 cycle per doStep, set + get each cycle {t_fmu * 1e6:8.1f} us   ratio to Python {t_fmu / t_py:5.2f}")
-    print(f"  FMU, 10 cycles per doStep                     {t_ten * 1e6:8.1f} us   ratio to Python {t_ten / t_py:5.2f}")
-    print(f"  baseline: FMI round trip, no cycle computed   {t_fmi * 1e6:8.1f} us")
-    verdict = "meets" if t_fmu < 1e-3 else "MISSES"
-    print(f"target < 1000 us per cycle through the FMU: {verdict} ({t_fmu * 1e6:.0f} us)")
+    def us(t):
+        return f"{t[0] * 1e6:8.1f} us {t[1] * 1e6:8.1f} us"
+
+    print(f"plant cost per engine cycle ({n} cycles x {args.repeats} repeats, medians), {sys.platform}, "
+          f"load average {os.getloadavg()[0]:.1f}; wall clock, CPU time")
+    print(f"  Python model (RCCIEngineModel.step)           {us(t_py)}")
+    print(f"  FMU, 1 cycle per doStep, set + get each cycle {us(t_fmu)}   CPU ratio to Python {t_fmu[1] / t_py[1]:5.2f}")
+    print(f"  FMU, 10 cycles per doStep                     {us(t_ten)}   CPU ratio to Python {t_ten[1] / t_py[1]:5.2f}")
+    print(f"  baseline: FMI round trip, no cycle computed   {us(t_fmi)}")
+    verdict = "meets" if t_fmu[1] < 1e-3 else "MISSES"
+    print(f"target < 1000 us (CPU) per cycle through the FMU: {verdict} ({t_fmu[1] * 1e6:.0f} us)")
     print(f"native FMU ({native_path.name}, through fmpy)")
-    print(f"  FMU, 1 cycle per doStep, set + get each cycle {n_fmu * 1e6:8.1f} us   pythonfmu FMU / native "
-          f"{t_fmu / n_fmu:6.1f}")
-    print(f"  FMU, 10 cycles per doStep                     {n_ten * 1e6:8.1f} us   pythonfmu FMU / native "
-          f"{t_ten / n_ten:6.1f}")
-    print(f"  baseline: FMI round trip, no cycle computed   {n_fmi * 1e6:8.1f} us")
-    print(f"  C only: set + doStep + get in a C host        {c_only:8.1f} us")
-    verdict = "meets" if t_fmu / n_fmu >= 20 else "MISSES"
-    print(f"target native >= 20x faster than the pythonfmu FMU through fmpy: {verdict} ({t_fmu / n_fmu:.1f}x)")
-    verdict = "meets" if c_only <= 5 else "MISSES"
-    print(f"target C-only cost <= 5 us per cycle: {verdict} ({c_only:.1f} us)")
+    print(f"  FMU, 1 cycle per doStep, set + get each cycle {us(n_fmu)}   pythonfmu FMU / native "
+          f"{t_fmu[0] / n_fmu[0]:6.1f} (wall) {t_fmu[1] / n_fmu[1]:6.1f} (CPU)")
+    print(f"  FMU, 10 cycles per doStep                     {us(n_ten)}   pythonfmu FMU / native "
+          f"{t_ten[0] / n_ten[0]:6.1f} (wall) {t_ten[1] / n_ten[1]:6.1f} (CPU)")
+    print(f"  baseline: FMI round trip, no cycle computed   {us(n_fmi)}")
+    print(f"  C only: set + doStep + get in a C host        {us(c_only)}")
+    ratio = t_fmu[1] / n_fmu[1]
+    print(f"target native >= 20x faster than the pythonfmu FMU through fmpy (CPU): "
+          f"{'meets' if ratio >= 20 else 'MISSES'} ({ratio:.1f}x)")
+    print(f"target C-only cost <= 5 us per cycle (CPU): {'meets' if c_only[1] <= 5e-6 else 'MISSES'} "
+          f"({c_only[1] * 1e6:.1f} us)")
     tmp.cleanup()
     return 0
 

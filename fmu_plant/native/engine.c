@@ -23,7 +23,7 @@ static const double A0 = 3.4e-8, N_P = 1.0, E_IGN = 10000.0;              /* [s]
 static const double PR_REF = 20.0, PHI_REF = 0.65, SOI_REF = 40.0;        /* [%], [-], [CAD bTDC] */
 static const double K_PR = 0.02, K_PHI = 0.2, K_SOI = 1.3, SOI_OFF = 5.0;
 static const double THETA_SOC_LATE = 20.0;                                /* [CAD aTDC] */
-static const double WIEBE_A = 6.908, WIEBE_M = 2.0;
+static const double WIEBE_A = 6.908, WIEBE_M = 2.0; /* fired() writes z^(WIEBE_M + 1) as z * z * z */
 static const double DUR_REF = 18.0, T_DUR_REF = 740.0, E_DUR = 6000.0, K_DUR_PHI = 0.3; /* [CAD], [K], [K] */
 static const double ETA_MAX = 0.86, PHI_ETA = 0.15;
 static const double THETA_QUENCH = 35.0, W_QUENCH = 3.0, MISFIRE_BF = 0.5; /* [CAD aTDC], [CAD], [-] */
@@ -33,10 +33,14 @@ static const double R_GAS = 287.0;       /* [J/(kg K)] */
 static const double AFR_ST_ISO = 15.05, AFR_ST_HEP = 15.13, LHV_ISO = 44.3e6, LHV_HEP = 44.6e6; /* [J/kg] */
 static const double C1 = 2.28, C2 = 3.24e-3 / 6.0; /* Woschni */
 
+/* max/min of finite numbers (inlined, unlike fmax/fmin) */
+static double max_of(double a, double b) { return a > b ? a : b; }
+static double min_of(double a, double b) { return a < b ? a : b; }
+
 /* engine.py _gamma: specific-heat ratio at T [K], floored at 1.2 */
 static double gamma_of(double T)
 {
-    return fmax((GAMMA0 + 300.0 * GAMMA1) - GAMMA1 * T, 1.2);
+    return max_of((GAMMA0 + 300.0 * GAMMA1) - GAMMA1 * T, 1.2);
 }
 
 /* engine.py vol(): cylinder volume [m^3] at crank angle t [CAD] */
@@ -110,7 +114,7 @@ static void wall_heat(const EngineModel *m, const double *pp, const double *TT, 
     for (i = 0; i < n; i++) {
         double pm = 0.5 * (pp[i] + pp[i + 1]), Tm = 0.5 * (TT[i] + TT[i + 1]);
         double pmm = 0.5 * (p_mot[i] + p_mot[i + 1]);
-        double w = base + scale * fmax(pm - pmm, 0.0);
+        double w = base + scale * max_of(pm - pmm, 0.0);
         double lnh = 0.8 * log(pm * w) - 0.55 * log(Tm);
         dQw[i] = exp(lnh + m->ln_hA[j0 + i]) * (Tm - T_WALL);
     }
@@ -179,7 +183,7 @@ static void build_motored_table(EngineModel *m)
     int i, k, j;
     lo = (1.0 - X_R) * T_in + X_R * 250.0 - 80.0;
     hi = (1.0 - X_R) * T_in + X_R * 2600.0 + 80.0;
-    lo = fmax(lo, 150.0);
+    lo = max_of(lo, 150.0);
     m->mot_lo = lo, m->mot_hi = hi;
     for (k = 0; k <= DEG; k++) {
         double pm[N_NODES], Tm[N_NODES], dQw[N_INT];
@@ -254,16 +258,16 @@ static void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, En
     double lnA, rate0 = 0.0, cum = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
     int il = m->i_late + 1, i, js, jf;
     lnA = m->lnA_base + K_SOI * (1.0 - (SOI_REF + SOI_OFF) / (cy->SOI + SOI_OFF)) -
-          K_PHI * log(fmax(cy->phi, 1e-3) / PHI_REF);
+          K_PHI * log(max_of(cy->phi, 1e-3) / PHI_REF);
     for (i = 0; i < il; i++) {
         double lnrate = N_P * log(cy->p_mot[i]) - E_IGN / cy->T_mot[i] - (lnA + m->ln6N_patm);
-        double rate = exp(fmin(lnrate, 50.0));
+        double rate = exp(min_of(lnrate, 50.0));
         if (i == 0)
             rate0 = rate;
         cum += rate;
         KI[i] = (cum - 0.5 * (rate + rate0)) * DTHETA;
     }
-    cy->th_start = fmax(THETA_IVC, -cy->SOI);
+    cy->th_start = max_of(THETA_IVC, -cy->SOI);
     js = (int)((cy->th_start - THETA_IVC) / DTHETA);
     if (js > il - 2)
         js = il - 2;
@@ -277,8 +281,8 @@ static void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, En
         while (j < il && KI[j] < target) /* numpy searchsorted, side left */
             j++;
         j = j < 1 ? 1 : (j > il - 1 ? il - 1 : j);
-        f = (target - KI[j - 1]) / fmax(KI[j] - KI[j - 1], 1e-300);
-        SOC = fmax(m->theta[j - 1] + f * DTHETA, cy->th_start);
+        f = (target - KI[j - 1]) / max_of(KI[j] - KI[j - 1], 1e-300);
+        SOC = max_of(m->theta[j - 1] + f * DTHETA, cy->th_start);
     } else {
         SOC = THETA_SOC_LATE;
     }
@@ -306,10 +310,10 @@ static double fired(const EngineModel *m, const Cycle *cy, int j0, double SOC, d
 {
     double xb[N_NODES] = {0.0}, dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], net[N_INT], q, Qtot;
     int i, it, n = N_INT - j0;
-    q = 1.0 / (1.0 + exp(fmin((CA50 - THETA_QUENCH) / W_QUENCH, 50.0)));
+    q = 1.0 / (1.0 + exp(min_of((CA50 - THETA_QUENCH) / W_QUENCH, 50.0)));
     for (i = 0; i <= n; i++) {
-        double z = fmax(m->theta[j0 + i] - SOC, 0.0) * (1.0 / dur);
-        xb[i] = -expm1(-WIEBE_A * pow(z, WIEBE_M + 1.0)) * q;
+        double z = max_of(m->theta[j0 + i] - SOC, 0.0) * (1.0 / dur);
+        xb[i] = -expm1(-WIEBE_A * (z * z * z)) * q; /* z^(wiebe_m + 1), wiebe_m = 2 */
     }
     *bf = xb[n];
     Qtot = eta_c * cy->mf * m->LHV;
@@ -344,22 +348,22 @@ static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ
     const EngineSettings *c = &m->settings;
     int jf;
     cy.SOI = SOI, cy.FQ = FQ;
-    cy.T_ivc = fmax((1.0 - X_R) * c->T_in + X_R * T_res_prev + eps[0], 150.0); /* _ivc_state */
+    cy.T_ivc = max_of((1.0 - X_R) * c->T_in + X_R * T_res_prev + eps[0], 150.0); /* _ivc_state */
     m_cyl = m->P_ivc * m->V_ivc / (R_GAS * cy.T_ivc);
     cy.mR = m_cyl * R_GAS;
     cy.mf = FQ * 1e-6;
-    m_air = fmax(m_cyl * (1.0 - X_R) - cy.mf * c->PR / 100.0, 1e-9);
+    m_air = max_of(m_cyl * (1.0 - X_R) - cy.mf * c->PR / 100.0, 1e-9);
     cy.phi = cy.mf * m->AFR_st / m_air;
     motored(m, cy.T_ivc, cy.p_mot, cy.T_mot, cy.dQw_mot);
     start_of_combustion(m, &cy, eps[1], out);
-    phil = fmax(cy.phi, 1e-3);
+    phil = max_of(cy.phi, 1e-3);
     dur = DUR_REF * exp(E_DUR * (1.0 / out->T_soc - 1.0 / T_DUR_REF) - K_DUR_PHI * log(phil / PHI_REF));
-    dur = fmin(dur, 1000.0);
+    dur = min_of(dur, 1000.0);
     CA50 = out->SOC + m->frac50 * dur;
     eta_c = ETA_MAX * pow(cy.phi, 2.0) / (pow(cy.phi, 2.0) + pow(PHI_ETA, 2.0)) * (1.0 + eps[2]);
     if (cy.phi > 1.0)
         eta_c /= cy.phi;
-    eta_c = fmin(fmax(eta_c, 0.0), 1.0);
+    eta_c = min_of(max_of(eta_c, 0.0), 1.0);
     jf = (int)((out->SOC - THETA_IVC) / DTHETA);
     if (cy.ignited && eta_c > 0.0) {
         W = fired(m, &cy, jf, out->SOC, dur, eta_c, CA50, &bf, evo);
@@ -371,7 +375,7 @@ static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ
     out->misfire = !cy.ignited || comb_eff < MISFIRE_BF * ETA_MAX;
     if (!cy.ignited)
         CA50 = CA50_MISFIRE;
-    out->CA50_true = out->CA50 = fmin(CA50, THETA_EVO);
+    out->CA50_true = out->CA50 = min_of(CA50, THETA_EVO);
     out->IMEP_true = out->IMEP = W / m->V_d * 1e-3;
     T_bd = evo[1] * pow(m->P_exh_Pa / evo[0], (evo[2] - 1.0) / evo[2]);
     out->T_res = T_WALL + KAPPA_EXH * (T_bd - T_WALL);
@@ -415,11 +419,11 @@ static void calibrate_variability(EngineModel *m)
         static const double fallback[3][2] = {{-0.53, -0.23}, {10.2, 1.05}, {0.0, 552.0}};
         memcpy(S, fallback, sizeof S);
     }
-    m->sigma_Tivc = sqrt(share) * v->cv_CA50 / fmax(fabs(S[0][0]), 1e-9);
-    m->sigma_lnth = sqrt(1.0 - share) * v->cv_CA50 / fmax(fabs(S[1][0]), 1e-9);
+    m->sigma_Tivc = sqrt(share) * v->cv_CA50 / max_of(fabs(S[0][0]), 1e-9);
+    m->sigma_lnth = sqrt(1.0 - share) * v->cv_CA50 / max_of(fabs(S[1][0]), 1e-9);
     var_I = pow(S[0][1] * m->sigma_Tivc, 2.0) + pow(S[1][1] * m->sigma_lnth, 2.0);
     rest = pow(v->cv_IMEP, 2.0) - var_I;
-    m->sigma_eta = rest > 0 ? sqrt(rest) / fmax(fabs(S[2][1]), 1e-9) : 0.0;
+    m->sigma_eta = rest > 0 ? sqrt(rest) / max_of(fabs(S[2][1]), 1e-9) : 0.0;
 }
 
 /* One check of engine.py's validate: finite, and within [lo, hi] (or >= lo if hi is NaN). */

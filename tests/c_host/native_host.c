@@ -7,7 +7,8 @@
  * usage: native_host BINARY GUID PERIOD VR_IN VR_REAL VR_BOOL VR_INT [r:VR=VALUE | i:VR=VALUE ...]
  *   VR_* are comma-separated value references ("-" for none).
  *   With NATIVE_HOST_TIME=N in the environment, it runs N periods at the first input line instead
- *   and prints "us_per_step <microseconds>" (the FMU's cost per doStep with its set and get, in C).
+ *   and prints "us_per_step <wall> cpu <cpu>": the FMU's cost per doStep with its set and get, in C,
+ *   in microseconds of wall-clock and of this process's CPU time.
  * Exit code 0 on success, 2 on a usage or load error, 3 on a failing FMI call.
  */
 #include <stdarg.h>
@@ -73,16 +74,23 @@ static size_t parse_vrs(const char *text, fmi2ValueReference vr[MAX_VR])
         }                                                                              \
     } while (0)
 
-static double now_seconds(void)
+/* wall-clock seconds, or (cpu = 1) this process's CPU seconds */
+static double now_seconds(int cpu)
 {
 #ifdef _WIN32
-    LARGE_INTEGER f, c;
-    QueryPerformanceFrequency(&f);
-    QueryPerformanceCounter(&c);
-    return (double)c.QuadPart / (double)f.QuadPart;
+    if (cpu) {
+        FILETIME created, exited, kernel, user;
+        GetProcessTimes(GetCurrentProcess(), &created, &exited, &kernel, &user);
+        return 1e-7 * (double)(((unsigned long long)user.dwHighDateTime << 32) | user.dwLowDateTime);
+    } else {
+        LARGE_INTEGER f, c;
+        QueryPerformanceFrequency(&f);
+        QueryPerformanceCounter(&c);
+        return (double)c.QuadPart / (double)f.QuadPart;
+    }
 #else
     struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
+    clock_gettime(cpu ? CLOCK_PROCESS_CPUTIME_ID : CLOCK_MONOTONIC, &ts);
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 #endif
 }
@@ -146,17 +154,18 @@ typedef struct {
     double period; /* [s] */
 } Io;
 
-/* Time n steps at the inputs `in`; prints the cost per step [us]. */
+/* Time n steps at the inputs `in`; prints the cost per step [us], wall clock and CPU time. */
 static void time_steps(const Fmi2 *f, fmi2Component c, const Io *io, const double *in, long n)
 {
-    double real[MAX_VR], t0 = now_seconds();
+    double real[MAX_VR], t0 = now_seconds(0), cpu0 = now_seconds(1);
     long k;
     for (k = 0; k < n; k++) {
         CHECK(f->set_real(c, io->in, io->n_in, in));
         CHECK(f->do_step(c, (double)k * io->period, io->period, fmi2True));
         CHECK(f->get_real(c, io->real, io->n_real, real));
     }
-    printf("us_per_step %.6f\n", 1e6 * (now_seconds() - t0) / (double)n);
+    printf("us_per_step %.6f cpu %.6f\n", 1e6 * (now_seconds(0) - t0) / (double)n,
+           1e6 * (now_seconds(1) - cpu0) / (double)n);
 }
 
 /* One step per line of inputs on stdin; prints the outputs after each. */
