@@ -93,7 +93,7 @@ def plant_fmu(value: Optional[str] = None, fmus: Optional[Path] = None, echo=pri
         return Path(value)
     fmus = Path(fmus or DEFAULT_OUT)
     if engine_kind() == "python":
-        return ensure_fmus(["RCCIEngine"], fmus)[0]
+        return ensure_fmus(["RCCIEngine"], fmus, echo=echo)[0]
     from cosim.tools import native_build
 
     path = native_build.native_paths(fmus / "native")["2"]

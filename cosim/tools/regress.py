@@ -365,6 +365,8 @@ def _resolve_ours(name: str, fmus=None) -> Path:
     if name not in build_mod.SPECS:
         raise RegressError(f"the baseline's FMU {name!r} is not one of ours ({', '.join(build_mod.SPECS)}): "
                            f"give it with --plant/--controller")
+    if name == "RCCIEngine":  # the native or the pythonfmu engine (build_mod.engine_kind)
+        return build_mod.plant_fmu(None, fmus)
     return build_mod.ensure_fmus([name], Path(fmus) if fmus else Path(build_mod.DEFAULT_OUT))[0]
 
 

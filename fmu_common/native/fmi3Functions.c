@@ -72,12 +72,23 @@ static fmi3Status value_count(fmi3Instance instance, const char *call, size_t nv
     return fmi3OK;
 }
 
+/* Float64 values; value reference FMU_N_VARIABLES is the independent variable time [s] */
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                           size_t nValueReferences, fmi3Float64 values[], size_t nValues)
 {
-    if (value_count(instance, "fmi3GetFloat64", nValueReferences, nValues) != fmi3OK)
+    size_t i;
+    if (value_count(instance, "fmi3GetFloat64", nValueReferences, nValues) != fmi3OK ||
+        fmu_get(FMU(instance), "fmi3GetFloat64", FMU_REAL, NULL, 0, NULL) != FMU_OK) /* the state allows it */
         return fmi3Error;
-    return (fmi3Status)fmu_get(FMU(instance), "fmi3GetFloat64", FMU_REAL, valueReferences, nValueReferences, values);
+    if (nValueReferences > 0 && (valueReferences == NULL || values == NULL))
+        return (fmi3Status)fmu_refuse(FMU(instance), "fmi3GetFloat64: null value-reference or value array");
+    for (i = 0; i < nValueReferences; i++) {
+        if (valueReferences[i] == FMU_N_VARIABLES)
+            values[i] = FMU(instance)->time;
+        else if (fmu_get(FMU(instance), "fmi3GetFloat64", FMU_REAL, &valueReferences[i], 1, &values[i]) != FMU_OK)
+            return fmi3Error;
+    }
+    return fmi3OK;
 }
 
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[],

@@ -76,7 +76,8 @@ def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
         return build_mod.ensure_fmus([name], Path(fmus_dir or build_mod.DEFAULT_OUT),
                                      echo=lambda text: print(text, file=sys.stderr))[0]
 
-    plant = existing(camp.plant, "plant") if camp.plant else ours("RCCIEngine")
+    plant = existing(camp.plant, "plant") if camp.plant else build_mod.plant_fmu(
+        None, fmus_dir, echo=lambda text: print(text, file=sys.stderr))  # native or pythonfmu: engine_kind()
     controllers = {c: ours(c) if c in OUR_CONTROLLERS else existing(c, "controller") for c in camp.controllers}
     labels = _labels(camp)
     if len(set(labels)) != len(labels):
