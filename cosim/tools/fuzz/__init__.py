@@ -76,6 +76,13 @@ Reported but not findings (exit status 0):
 * **illegal calls answered with OK**: the standard leaves the behaviour
   undefined, and a silent OK is the most common answer; we count them per
   class because a master cannot rely on the FMU to catch its mistakes.
+  Illegal calls answered with fmi2Error (or fmi2Fatal), the answer of an FMU
+  that checks the calling sequence (a native FMU can, a pythonfmu one cannot),
+  are counted too (``illegal->Error``).
+
+After an fmi2SetFMUstate the master's state machine is the one the FMU state
+was taken in: the FMU restores its calling-sequence state with the rest, as
+ours and the Modelica Reference FMUs do.
 
 Never generated, because they are the master's undefined behaviour and no FMU
 can defend itself against them: any call after fmi2FreeInstance or after
