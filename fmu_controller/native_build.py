@@ -38,32 +38,41 @@ def _run(cmd: Sequence[str]) -> None:
         raise RuntimeError(f"compiling the native law failed ({' '.join(map(str, cmd))}):\n{proc.stderr}")
 
 
-def objects_key(cc: str) -> str:
-    """SHA-256 over the compiler's path, the flags and every source and header: the objects' cache key."""
-    h = hashlib.sha256(repr((cc, DAQP_FLAGS, LAW_FLAGS)).encode())
-    for path in (*DAQP_SOURCES, *LAW_SOURCES, *sorted((DAQP / "include").glob("*.h")), NATIVE / "rcci_law.h"):
+def _key(cc: str, flags: Sequence[str], files: Sequence[Path]) -> str:
+    """SHA-256 over the compiler's path, the flags and the files (sources and headers): a cache key."""
+    h = hashlib.sha256(repr((cc, tuple(flags))).encode())
+    for path in files:
         h.update(path.name.encode() + b"\0" + path.read_bytes())
-    return h.hexdigest()
+    return h.hexdigest()[:16]
 
 
-def compile_objects(cache_dir, cc: str) -> list[Path]:
-    """Object files of DAQP and the law in ``cache_dir/<objects_key>/``: compiled there unless present (the
-    compilers run in parallel, one per core)."""
-    out = Path(cache_dir) / objects_key(cc)[:16]
-    jobs = [(s, DAQP_FLAGS) for s in DAQP_SOURCES] + [(s, LAW_FLAGS) for s in LAW_SOURCES]
-    objects = [out / (src.stem + ".o") for src, _ in jobs]
+def _compile_group(out: Path, sources: Sequence[Path], flags: Sequence[str], cc: str) -> list[Path]:
+    """``sources`` compiled into the folder ``out`` unless it is there (the compilers run in parallel)."""
+    objects = [out / (src.stem + ".o") for src in sources]
     if all(o.is_file() for o in objects):
         return objects
-    Path(cache_dir).mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix="objects-", dir=Path(cache_dir)))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix="objects-", dir=out.parent))
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        list(pool.map(lambda job: _run([cc, *job[1], *INCLUDES, "-c", str(job[0]), "-o",
-                                        str(tmp / (job[0].stem + ".o"))]), jobs))
+        list(pool.map(lambda src: _run([cc, *flags, *INCLUDES, "-c", str(src), "-o", str(tmp / (src.stem + ".o"))]),
+                      sources))
     try:
         tmp.rename(out)               # atomic: a concurrent build leaves the first complete folder
     except OSError:
         shutil.rmtree(tmp, ignore_errors=True)
     return objects
+
+
+def compile_objects(cache_dir, cc: str) -> list[Path]:
+    """Object files of DAQP and of the law, each group in ``cache_dir/<group>-<key>/`` (key: compiler, flags,
+    sources and headers), compiled unless present."""
+    cache = Path(cache_dir)
+    headers = sorted((DAQP / "include").glob("*.h"))
+    daqp = _compile_group(cache / f"daqp-{_key(cc, DAQP_FLAGS, [*DAQP_SOURCES, *headers])}", DAQP_SOURCES,
+                          DAQP_FLAGS, cc)
+    law_files = [*LAW_SOURCES, NATIVE / "rcci_law.h", *headers]
+    law = _compile_group(cache / f"law-{_key(cc, LAW_FLAGS, law_files)}", LAW_SOURCES, LAW_FLAGS, cc)
+    return daqp + law
 
 
 def link_law(design_c, objects: Sequence[Path], out, cc: str, main: Sequence[Path] = ()) -> Path:

@@ -45,7 +45,9 @@ CONFIGS = {
     "psscplus": dict(PSSC_PLUS),
     "pssc_jacobi": {"delay_cycles": 2},
     "dsmc_jacobi_offset_free": {"law": "dsmc", "delay_cycles": 3, "offset_free": True},
-    "pssc_solver_failing": {"solver_options": {"iter_limit": 3}},
+    "pssc_steady_map_no_preview": {"steady_map": True, "offset_free": True},
+    "pssc_solver_failing": {"solver_options": {"iter_limit": 2}},   # DAQP's iteration limit: fallbacks
+    "psscplus_solver_failing": {**PSSC_PLUS, "solver_options": {"iter_limit": 2}},   # the map on a shifted plan
 }
 
 pytestmark = pytest.mark.skipif(c_compiler() is None,
@@ -138,9 +140,10 @@ def test_native_law_equals_python_controller_on_a_closed_loop(model, native, con
     assert law.initial_output().SOI == controller.initial_output().SOI
     rows = record(controller, delay=settings.delay_cycles)
     assert_parity(law, rows, config)
-    statuses = {int(o.status) for _, o in rows}
-    if config == "pssc_solver_failing":      # the sequence exercises both fallbacks
-        assert any(s & Status.FALLBACK_SHIFTED for s in statuses) and any(s & Status.FALLBACK_DSMC for s in statuses)
+    if config.endswith("solver_failing"):    # the plan shifted to its last move, then the DSMC
+        shifted = [Status.FALLBACK_SHIFTED] * (settings.N - 1)
+        statuses = [o.status for _, o in rows]
+        assert any(statuses[k:k + settings.N] == shifted + [Status.FALLBACK_DSMC] for k in range(len(rows)))
     if settings.law == "pssc":               # ... and the admissible-target projection (IMEP 900, CA50 30)
         assert any(abs(o.IMEP_adm - 900.0) > 1.0 for args, o in rows if args[3] == 900.0)
 
