@@ -29,7 +29,7 @@ LAW_SOURCES = (NATIVE / "rcci_law.c",)
 INCLUDES = (f"-I{NATIVE}", f"-I{DAQP / 'include'}")
 DAQP_FLAGS = ("-O3", "-DPROFILING", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math",
               "-D_POSIX_C_SOURCE=199309L", "-fPIC")
-LAW_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-ffp-contract=off", "-fno-math-errno", "-fPIC")
+LAW_FLAGS = ("-std=c99", "-O3", "-Wall", "-Wextra", "-ffp-contract=off", "-fno-math-errno", "-fPIC")
 
 
 def _run(cmd: Sequence[str]) -> None:
@@ -76,10 +76,12 @@ def compile_objects(cache_dir, cc: str) -> list[Path]:
 
 
 def link_law(design_c, objects: Sequence[Path], out, cc: str, main: Sequence[Path] = ()) -> Path:
-    """Link ``design_c`` (with its header beside it) and ``objects`` into ``out``: a shared library, or a
-    program if ``main`` names C sources with a ``main`` function."""
-    design_c = Path(design_c)
+    """Link ``design_c`` (one generated design source, or several with distinct symbols; each with its header
+    beside it) and ``objects`` into ``out``: a shared library, or a program if ``main`` names C sources with
+    a ``main`` function."""
+    designs = [Path(design_c)] if isinstance(design_c, (str, Path)) else [Path(p) for p in design_c]
     kind = [] if main else ["-shared"]
-    _run([cc, *LAW_FLAGS, *INCLUDES, f"-I{design_c.parent}", *kind, str(design_c), *map(str, main),
+    includes = sorted({f"-I{p.parent}" for p in designs})
+    _run([cc, *LAW_FLAGS, *INCLUDES, *includes, *kind, *map(str, designs), *map(str, main),
           *map(str, objects), "-lm", "-o", str(out)])
     return Path(out)

@@ -23,6 +23,20 @@
 
 #define M 2   /* inputs = outputs (checked against the design) */
 
+/* A design matrix without its zeros (compressed rows): the same sums in the same order as the dense
+ * product, fewer terms (the preview map Md is half zeros) */
+typedef struct {
+    int rows, *start, *col;
+    double *val;
+} Sparse;
+
+/* The QP's vector map v = Mall p + call by columns over its non-zero rows only (half of them at N = 5; the
+ * others are constant): per row the dense product's sum in its order, and vectorizable */
+typedef struct {
+    int rows, cols, *row;         /* non-zero rows, columns, their indices */
+    double *AT, *t;               /* the rows' columns (cols x rows), their products */
+} Columns;
+
 struct RcciLaw {
     const RcciLawDesign *d;
     double *x_prior, *x_post;       /* filter prior x(k+1|k) and posterior x(k|k) (na) */
@@ -44,6 +58,8 @@ struct RcciLaw {
     DAQPResult res;
     double *H, *Ag, *z, *lam;
     int *sense;
+    Columns Mall;
+    Sparse Md, Mu;
 };
 
 static double clock_seconds(void)
@@ -69,6 +85,79 @@ static void matvec(const double *A, const double *x, double *y, int rows, int co
         for (j = 0; j < cols; j++) s += A[i * cols + j] * x[j];
         y[i] = accumulate ? y[i] + s : s;
     }
+}
+
+/* y = A x (+ y if accumulate) */
+static void sparse_matvec(const Sparse *A, const double *x, double *y, int accumulate)
+{
+    int i, k;
+    for (i = 0; i < A->rows; i++) {
+        double s = 0.0;
+        for (k = A->start[i]; k < A->start[i + 1]; k++) s += A->val[k] * x[A->col[k]];
+        y[i] = accumulate ? y[i] + s : s;
+    }
+}
+
+static int columns_init(Columns *C, const double *A, int rows, int cols)
+{
+    int i, j, r = 0;
+    C->cols = cols;
+    C->row = (int *)calloc((size_t)rows + 1, sizeof(int));
+    C->AT = (double *)calloc((size_t)rows * cols + 1, sizeof(double));
+    C->t = (double *)calloc((size_t)rows + 1, sizeof(double));
+    if (C->row == NULL || C->AT == NULL || C->t == NULL) return 0;
+    for (i = 0; i < rows; i++) {
+        int nonzero = 0;
+        for (j = 0; j < cols; j++) nonzero = nonzero || A[i * cols + j] != 0.0;
+        if (nonzero) C->row[r++] = i;
+    }
+    C->rows = r;
+    for (r = 0; r < C->rows; r++)
+        for (j = 0; j < cols; j++) C->AT[j * C->rows + r] = A[C->row[r] * cols + j];
+    return 1;
+}
+
+static void columns_free(Columns *C)
+{
+    free(C->row), free(C->AT), free(C->t);
+}
+
+/* y = A x + c (y has A's full row count) */
+static void columns_matvec(const Columns *C, const double *restrict x, const double *c, double *y, int rows)
+{
+    double *restrict t = C->t;
+    int r, j;
+    memcpy(y, c, (size_t)rows * sizeof(double));
+    for (r = 0; r < C->rows; r++) t[r] = 0.0;
+    for (j = 0; j < C->cols; j++) {
+        const double *restrict a = C->AT + (size_t)j * C->rows;
+        double xj = x[j];
+        for (r = 0; r < C->rows; r++) t[r] += a[r] * xj;
+    }
+    for (r = 0; r < C->rows; r++) y[C->row[r]] = t[r] + c[C->row[r]];
+}
+
+/* the non-zeros of the dense rows x cols matrix A (NULL: none); 0 if out of memory */
+static int sparse_init(Sparse *S, const double *A, int rows, int cols)
+{
+    int i, j, nnz = 0;
+    S->rows = A != NULL ? rows : 0;
+    for (i = 0; i < S->rows * cols; i++) nnz += A[i] != 0.0;
+    S->start = (int *)calloc((size_t)S->rows + 1, sizeof(int));
+    S->col = (int *)calloc((size_t)nnz + 1, sizeof(int));
+    S->val = (double *)calloc((size_t)nnz + 1, sizeof(double));
+    if (S->start == NULL || S->col == NULL || S->val == NULL) return 0;
+    for (i = 0, nnz = 0; i < S->rows; i++) {
+        for (j = 0; j < cols; j++)
+            if (A[i * cols + j] != 0.0) S->col[nnz] = j, S->val[nnz++] = A[i * cols + j];
+        S->start[i + 1] = nnz;
+    }
+    return 1;
+}
+
+static void sparse_free(Sparse *S)
+{
+    free(S->start), free(S->col), free(S->val);
 }
 
 static int all_finite(const double *x, int n)
@@ -398,7 +487,7 @@ static int fallback(RcciLaw *L, const double *x, const double *target, double *u
 static void law_vectors(RcciLaw *L, const double *x, const double *target, int have_delta)
 {
     const RcciLawDesign *d = L->d;
-    int n = d->n, i;
+    int n = d->n;
     if (d->law == 1) {
         dsmc_vector(L, x, target, L->v);
         if (have_delta) matvec(d->dsmc_Md, L->delta, L->v, M, M, 1);
@@ -407,10 +496,9 @@ static void law_vectors(RcciLaw *L, const double *x, const double *target, int h
     memcpy(L->p, x, (size_t)n * sizeof(double));
     L->p[n] = target[0];
     L->p[n + 1] = target[1];
-    matvec(d->Mall, L->p, L->v, d->nv, n + M, 0);
-    for (i = 0; i < d->nv; i++) L->v[i] += d->call[i];
-    if (have_delta) matvec(d->Md, L->delta, L->v, d->nf, d->Nl * M, 1);
-    if (d->uses_last_input) matvec(d->Mu, L->u_last, L->v, d->nf, M, 1);
+    columns_matvec(&L->Mall, L->p, d->call, L->v, d->nv);
+    if (have_delta) sparse_matvec(&L->Md, L->delta, L->v, 1);
+    if (d->uses_last_input) sparse_matvec(&L->Mu, L->u_last, L->v, 1);
 }
 
 /* the internal-error path of step(): hold the last command */
@@ -595,6 +683,7 @@ void rcci_law_free(RcciLaw *L)
     free(L->p), free(L->v), free(L->x_law), free(L->dx), free(L->traj), free(L->adm), free(L->delta);
     free(L->UU), free(L->corr), free(L->err), free(L->E);
     free(L->H), free(L->Ag), free(L->z), free(L->lam), free(L->sense);
+    columns_free(&L->Mall), sparse_free(&L->Md), sparse_free(&L->Mu);
     free(L);
 }
 
@@ -651,6 +740,9 @@ RcciLaw *rcci_law_new(const RcciLawDesign *d, const char **error)
         ALLOC(L->z, d->nz, double);
         ALLOC(L->lam, d->nb, double);
         ALLOC(L->sense, d->nb, int);
+        if (!columns_init(&L->Mall, d->Mall, d->nv, d->n + M) || !sparse_init(&L->Md, d->Md, d->nf, d->Nl * M)
+            || !sparse_init(&L->Mu, d->uses_last_input ? d->Mu : NULL, d->nf, M))
+            goto oom;
         why = setup_daqp_workspace(L);
         if (why != NULL) {
             if (error) *error = why;
