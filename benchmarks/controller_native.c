@@ -59,146 +59,160 @@ static double command_error(const RcciLawDesign *d, const double *z, const doubl
     return fmax(fabs(z[d->iu_soi] + d->u0[d->iu_soi] - a[24]), fabs(z[d->iu_fq] + d->u0[d->iu_fq] - a[25]));
 }
 
-int main(int argc, char **argv)
-{
-    const RcciLawDesign *d = &rcci_law_design;
-    int head[2], cycles, nvec, row, repeats, r, k, nb = d->nb, nz = d->nz;
-    double *data, *t_law, *t_plus, *t_solve, *pass_law, *pass_warm, *t_warm, *t_cold, du[3] = {0.0, 0.0, 0.0};
-    FILE *fp;
-    const char *err = NULL;
-    RcciLaw *law, *plus;
+/* The recorded sequence and the bare DAQP workspace, set up as the law's (PSSC._setup_solver) */
+typedef struct {
+    const RcciLawDesign *d;
+    int cycles, nvec, row;
+    double *data, *v, *H, *A, *z, *lam;
+    int *sense;
     DAQPWorkspace work;
     DAQPProblem qp;
-    DAQPResult res;
     DAQPSettings settings;
-    double *v, *H, *A, *z, *lam, *z_warm, setup_time;
-    int *sense;
-    if (argc != 3 || (fp = fopen(argv[1], "rb")) == NULL || fread(head, sizeof(int), 2, fp) != 2) {
+} Bench;
+
+static int bench_open(Bench *b, const char *path)
+{
+    const RcciLawDesign *d = &rcci_law_design;
+    int head[2], nz = d->nz, nb = d->nb;
+    double setup_time;
+    FILE *fp = fopen(path, "rb");
+    memset(b, 0, sizeof *b);
+    b->d = d;
+    if (fp == NULL || fread(head, sizeof(int), 2, fp) != 2) return 0;
+    b->cycles = head[0], b->nvec = head[1], b->row = 4 + 2 * RCCI_LAW_MAX_PREVIEW + 2 + b->nvec;
+    if (d->law != 0 || b->nvec != d->nf + 2 * nb) {
+        fprintf(stderr, "the data does not fit the design (a PSSC with %d QP vector entries)\n", d->nf + 2 * nb);
+        return 0;
+    }
+    b->data = malloc(sizeof(double) * (size_t)b->cycles * b->row);
+    if (fread(b->data, sizeof(double), (size_t)b->cycles * b->row, fp) != (size_t)b->cycles * b->row) return 0;
+    fclose(fp);
+    b->v = calloc((size_t)b->nvec, sizeof(double));
+    b->H = malloc(sizeof(double) * (size_t)nz * nz);
+    b->A = malloc(sizeof(double) * (size_t)d->mg * nz);
+    b->z = calloc((size_t)nz, sizeof(double));
+    b->lam = calloc((size_t)nb, sizeof(double));
+    b->sense = calloc((size_t)nb, sizeof(int));
+    memcpy(b->H, d->H, sizeof(double) * (size_t)nz * nz);
+    memcpy(b->A, d->Ag, sizeof(double) * (size_t)d->mg * nz);
+    memcpy(b->v, d->call, sizeof(double) * (size_t)b->nvec);
+    b->qp.n = nz, b->qp.m = nb, b->qp.ms = d->nU, b->qp.H = b->H, b->qp.f = b->v, b->qp.A = b->A;
+    b->qp.bupper = b->v + d->nf, b->qp.blower = b->v + d->nf + nb, b->qp.sense = b->sense;
+    b->qp.break_points = NULL, b->qp.nh = 0, b->qp.problem_type = 0;
+    allocate_daqp_settings(&b->work);
+    daqp_default_settings(&b->settings);
+    return setup_daqp_main(&b->qp, &b->work, &setup_time, 0) >= 0;
+}
+
+static void bench_close(Bench *b)
+{
+    free_daqp_workspace(&b->work);
+    free_daqp_ldp(&b->work);
+    free(b->data), free(b->v), free(b->H), free(b->A), free(b->z), free(b->lam), free(b->sense);
+}
+
+/* One pass of rcci_law_step from a reset instance: per-call times into t (NULL: none), the solve_time
+ * outputs into st (NULL: none); returns the largest |command - Python's|.  *mean: the pass's time / cycles. */
+static double pass_law(const Bench *b, RcciLaw *law, double *t, double *st, double *mean)
+{
+    double du = 0.0, t_pass;
+    int k;
+    rcci_law_reset(law);
+    t_pass = now();
+    for (k = 0; k < b->cycles; k++) {
+        const double *a = b->data + (size_t)k * b->row;
+        RcciLawOutput o;
+        double t0 = t != NULL ? now() : 0.0;
+        rcci_law_step(law, a[0], a[1], a[2], a[3], a + 4, a + 4 + RCCI_LAW_MAX_PREVIEW, RCCI_LAW_MAX_PREVIEW, &o);
+        if (t != NULL) t[k] = now() - t0;
+        if (st != NULL) st[k] = o.solve_time;
+        du = fmax(du, fmax(fabs(o.SOI - a[24]), fabs(o.FQ - a[25])));
+    }
+    *mean = (now() - t_pass) / b->cycles;
+    return du;
+}
+
+/* One pass of bare DAQP on the recorded vectors: warm (the persistent workspace: update + solve) or cold
+ * (daqp_quadprog: setup + solve); times as pass_law's */
+static double pass_bare(Bench *b, int warm, double *t, double *mean)
+{
+    double du = 0.0, t_pass = now();
+    DAQPResult res;
+    int k, i;
+    memset(&res, 0, sizeof res);
+    res.x = b->z, res.lam = b->lam;
+    for (k = 0; k < b->cycles; k++) {
+        const double *a = b->data + (size_t)k * b->row;
+        DAQPProblem q = b->qp;
+        double t0 = t != NULL ? now() : 0.0;
+        memcpy(b->v, a + 26, sizeof(double) * (size_t)b->nvec);
+        if (warm) {
+            daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, &b->work, &b->qp);
+            daqp_solve(&res, &b->work);
+        } else {
+            for (i = 0; i < b->d->nb; i++) b->sense[i] = 0;
+            daqp_quadprog(&res, &q, &b->settings);
+        }
+        if (t != NULL) t[k] = now() - t0;
+        du = fmax(du, command_error(b->d, b->z, a));
+    }
+    *mean = (now() - t_pass) / b->cycles;
+    return du;
+}
+
+int main(int argc, char **argv)
+{
+    Bench b;
+    const char *err = NULL;
+    RcciLaw *law, *plus;
+    double *t[5], *mean[2], du[3], ignore;   /* per call: law, solve_time, plus, warm, cold; per pass: law, warm */
+    int repeats, r, i, n;
+    if (argc != 3 || !bench_open(&b, argv[1])) {
         fprintf(stderr, "usage: %s DATA REPEATS\n", argv[0]);
         return 2;
     }
-    cycles = head[0];
-    nvec = head[1];
     repeats = atoi(argv[2]);
-    row = 4 + 2 * RCCI_LAW_MAX_PREVIEW + 2 + nvec;
-    if (d->law != 0 || nvec != d->nf + 2 * nb) {
-        fprintf(stderr, "the data does not fit the design (a PSSC with %d QP vector entries)\n", d->nf + 2 * nb);
-        return 2;
-    }
-    data = malloc(sizeof(double) * (size_t)cycles * row);
-    if (fread(data, sizeof(double), (size_t)cycles * row, fp) != (size_t)cycles * row) return 2;
-    fclose(fp);
-    t_law = malloc(sizeof(double) * (size_t)cycles * repeats);
-    t_solve = malloc(sizeof(double) * (size_t)cycles * repeats);
-    t_plus = malloc(sizeof(double) * (size_t)cycles * repeats);
-    pass_law = malloc(sizeof(double) * (size_t)repeats);
-    pass_warm = malloc(sizeof(double) * (size_t)repeats);
-    t_warm = malloc(sizeof(double) * (size_t)cycles * repeats);
-    t_cold = malloc(sizeof(double) * (size_t)cycles * repeats);
-    law = rcci_law_new(d, &err);
+    n = b.cycles * repeats;
+    for (i = 0; i < 5; i++) t[i] = malloc(sizeof(double) * (size_t)n);
+    for (i = 0; i < 2; i++) mean[i] = malloc(sizeof(double) * (size_t)repeats);
+    law = rcci_law_new(&rcci_law_design, &err);
     plus = law != NULL ? rcci_law_new(&rcci_law_design_plus, &err) : NULL;
     if (plus == NULL) {
         fprintf(stderr, "rcci_law_new: %s\n", err);
         return 1;
     }
-    /* the bare workspace, set up as the law's (PSSC._setup_solver) */
-    v = calloc((size_t)nvec, sizeof(double));
-    H = malloc(sizeof(double) * (size_t)nz * nz);
-    A = malloc(sizeof(double) * (size_t)d->mg * nz);
-    z = calloc((size_t)nz, sizeof(double));
-    z_warm = calloc((size_t)nz, sizeof(double));
-    lam = calloc((size_t)nb, sizeof(double));
-    sense = calloc((size_t)nb, sizeof(int));
-    memcpy(H, d->H, sizeof(double) * (size_t)nz * nz);
-    memcpy(A, d->Ag, sizeof(double) * (size_t)d->mg * nz);
-    memcpy(v, d->call, sizeof(double) * (size_t)nvec);
-    qp.n = nz, qp.m = nb, qp.ms = d->nU, qp.H = H, qp.f = v, qp.A = A, qp.bupper = v + d->nf;
-    qp.blower = v + d->nf + nb, qp.sense = sense, qp.break_points = NULL, qp.nh = 0, qp.problem_type = 0;
-    memset(&work, 0, sizeof work);
-    allocate_daqp_settings(&work);
-    if (setup_daqp_main(&qp, &work, &setup_time, 0) < 0) return 1;
-    daqp_default_settings(&settings);
-    memset(&res, 0, sizeof res);
-    for (r = 0; r <= repeats; r++) {
-        double t_pass;
-        rcci_law_reset(law);
-        t_pass = now();
-        for (k = 0; k < cycles; k++) {          /* law, whole pass (no clock per call) */
-            const double *a = data + (size_t)k * row;
-            RcciLawOutput o;
-            rcci_law_step(law, a[0], a[1], a[2], a[3], a + 4, a + 4 + RCCI_LAW_MAX_PREVIEW, RCCI_LAW_MAX_PREVIEW, &o);
-        }
-        if (r) pass_law[r - 1] = (now() - t_pass) / cycles;
-        t_pass = now();
-        for (k = 0; k < cycles; k++) {          /* warm, whole pass */
-            const double *a = data + (size_t)k * row;
-            memcpy(v, a + 26, sizeof(double) * (size_t)nvec);
-            daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, &work, &qp);
-            res.x = z_warm, res.lam = lam;
-            daqp_solve(&res, &work);
-        }
-        if (r) pass_warm[r - 1] = (now() - t_pass) / cycles;
-        rcci_law_reset(law);
-        for (k = 0; k < cycles; k++) {          /* law */
-            const double *a = data + (size_t)k * row;
-            RcciLawOutput o;
-            double t0 = now();
-            rcci_law_step(law, a[0], a[1], a[2], a[3], a + 4, a + 4 + RCCI_LAW_MAX_PREVIEW, RCCI_LAW_MAX_PREVIEW, &o);
-            if (r) t_law[(r - 1) * cycles + k] = now() - t0, t_solve[(r - 1) * cycles + k] = o.solve_time;
-            else du[0] = fmax(du[0], fmax(fabs(o.SOI - a[24]), fabs(o.FQ - a[25])));
-        }
-        for (k = 0; k < cycles; k++) {          /* warm */
-            const double *a = data + (size_t)k * row;
-            double t0 = now();
-            memcpy(v, a + 26, sizeof(double) * (size_t)nvec);
-            daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, &work, &qp);
-            res.x = z_warm, res.lam = lam;
-            daqp_solve(&res, &work);
-            if (r) t_warm[(r - 1) * cycles + k] = now() - t0;
-            else du[1] = fmax(du[1], command_error(d, z_warm, a));
-        }
-        rcci_law_reset(plus);
-        for (k = 0; k < cycles; k++) {          /* plus */
-            const double *a = data + (size_t)k * row;
-            RcciLawOutput o;
-            double t0 = now();
-            rcci_law_step(plus, a[0], a[1], a[2], a[3], a + 4, a + 4 + RCCI_LAW_MAX_PREVIEW, RCCI_LAW_MAX_PREVIEW, &o);
-            if (r) t_plus[(r - 1) * cycles + k] = now() - t0;
-        }
-        for (k = 0; k < cycles; k++) {          /* cold */
-            const double *a = data + (size_t)k * row;
-            DAQPProblem q = qp;
-            double t0;
-            int i;
-            memcpy(v, a + 26, sizeof(double) * (size_t)nvec);
-            for (i = 0; i < nb; i++) sense[i] = 0;
-            q.sense = sense;
-            t0 = now();
-            res.x = z, res.lam = lam;
-            daqp_quadprog(&res, &q, &settings);
-            if (r) t_cold[(r - 1) * cycles + k] = now() - t0;
-            if (!r) du[2] = fmax(du[2], command_error(d, z, a));
-        }
+    du[0] = pass_law(&b, law, NULL, NULL, &ignore);          /* pass 0: warm-up and the commands' check */
+    du[1] = pass_bare(&b, 1, NULL, &ignore);
+    du[2] = pass_bare(&b, 0, NULL, &ignore);
+    pass_law(&b, plus, NULL, NULL, &ignore);
+    for (r = 0; r < repeats; r++) {
+        double *at[5];
+        for (i = 0; i < 5; i++) at[i] = t[i] + (size_t)r * b.cycles;
+        pass_law(&b, law, NULL, NULL, mean[0] + r);             /* whole passes, no clock per call */
+        pass_bare(&b, 1, NULL, mean[1] + r);
+        pass_law(&b, law, at[0], at[1], &ignore);               /* per call */
+        pass_bare(&b, 1, at[3], &ignore);
+        pass_law(&b, plus, at[2], NULL, &ignore);
+        pass_bare(&b, 0, at[4], &ignore);
     }
-    printf("cycles %d, repeats %d\n", cycles, repeats);
-    printf("law_solve_time_us %.3f\n", median_us(t_solve, cycles * repeats));
-    printf("law_pass_mean_us %.3f\nbare_warm_pass_mean_us %.3f\n", median_us(pass_law, repeats),
-           median_us(pass_warm, repeats));
-    {
-        double t0 = now(), t = 0.0;
-        for (k = 0; k < 100000; k++) t += now();
-        printf("clock_read_ns %.1f\n", (now() - t0) / 100000 * 1e9 + 0.0 * t);
-    }
-    printf("law_step_us %.3f\nbare_warm_us %.3f\nbare_cold_us %.3f\n", median_us(t_law, cycles * repeats),
-           median_us(t_warm, cycles * repeats), median_us(t_cold, cycles * repeats));
-    printf("plus_step_us %.3f\n", median_us(t_plus, cycles * repeats));
+    printf("cycles %d, repeats %d\n", b.cycles, repeats);
+    printf("law_step_us %.3f\nlaw_solve_time_us %.3f\nplus_step_us %.3f\nbare_warm_us %.3f\nbare_cold_us %.3f\n",
+           median_us(t[0], n), median_us(t[1], n), median_us(t[2], n), median_us(t[3], n), median_us(t[4], n));
     printf("law_step_p90_us %.3f\nlaw_step_p99_us %.3f\nbare_warm_p90_us %.3f\nbare_warm_p99_us %.3f\n",
-           quantile_us(t_law, cycles * repeats, 0.9), quantile_us(t_law, cycles * repeats, 0.99),
-           quantile_us(t_warm, cycles * repeats, 0.9), quantile_us(t_warm, cycles * repeats, 0.99));
+           quantile_us(t[0], n, 0.9), quantile_us(t[0], n, 0.99), quantile_us(t[3], n, 0.9), quantile_us(t[3], n, 0.99));
+    printf("law_pass_mean_us %.3f\nbare_warm_pass_mean_us %.3f\n", median_us(mean[0], repeats),
+           median_us(mean[1], repeats));
     printf("max_du_law_vs_python %.3g\nmax_du_warm_vs_python %.3g\nmax_du_cold_vs_python %.3g\n", du[0], du[1], du[2]);
+    {
+        double t0 = now(), sum = 0.0;
+        int k;
+        for (k = 0; k < 100000; k++) sum += now();
+        printf("clock_read_ns %.1f\n", (now() - t0) / 100000 * 1e9 + 0.0 * sum);
+    }
     rcci_law_free(law);
     rcci_law_free(plus);
-    free_daqp_workspace(&work);
-    free_daqp_ldp(&work);
+    bench_close(&b);
+    for (i = 0; i < 5; i++) free(t[i]);
+    for (i = 0; i < 2; i++) free(mean[i]);
     return 0;
 }
