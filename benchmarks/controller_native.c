@@ -1,0 +1,218 @@
+/* Timed in C: the native PSSC step (rcci_law_step) against a bare DAQP solve of the same QPs.
+ *
+ *   controller_native DATA REPEATS
+ *
+ * DATA (written by benchmarks/controller_native.py, little-endian doubles after two ints): per cycle the
+ * step's arguments (CA50, IMEP, CA50_ref, IMEP_ref, 10 + 10 previews), the Python controller's command
+ * (SOI, FQ) and the QP vectors DAQP was given (f, bupper, blower).  Passes over the sequence, interleaved
+ * so that machine load hits every path alike (pass 0 is a warm-up and checks the commands):
+ *   law   rcci_law_step from a reset instance (filter, trajectory, QP vectors, DAQP, output, and the two
+ *         clock reads of its solve_time output);
+ *   warm  a persistent DAQP workspace on the design's H and A: copy the recorded vectors, update, solve
+ *         (what the law's solve does: the working set kept from cycle to cycle);
+ *   cold  daqp_quadprog on the same QP (setup + solve, a new workspace every cycle);
+ *   plus  rcci_law_step of the PSSC+ preset (rcci_law_design_plus: tracking and move costs, offset-free
+ *         filter, steady-state map) on the same measurements and targets.
+ * Each of law and warm is timed twice: per call (median) and per pass (the pass's time / cycles, the median
+ * over the passes: no clock read per call).  Also the cost of one clock read.
+ * Prints the times [us] and each path's largest |command - the Python controller's| (pass 0). */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <math.h>
+#include <time.h>
+
+#include "api.h"
+#include "utils.h"
+#include "design.h"
+#include "design_plus.h"
+
+static double now(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+static int by_value(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+static double median_us(double *v, int n)
+{
+    qsort(v, (size_t)n, sizeof(double), by_value);
+    return 1e6 * (n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]));
+}
+
+/* the q-quantile [us] of v (sorted by median_us) */
+static double quantile_us(const double *v, int n, double q)
+{
+    return 1e6 * v[(int)(q * (n - 1))];
+}
+
+/* |first move of z - the Python controller's command| (SOI, FQ; the commands are inside the box) */
+static double command_error(const RcciLawDesign *d, const double *z, const double *a)
+{
+    return fmax(fabs(z[d->iu_soi] + d->u0[d->iu_soi] - a[24]), fabs(z[d->iu_fq] + d->u0[d->iu_fq] - a[25]));
+}
+
+/* The recorded sequence and the bare DAQP workspace, set up as the law's (PSSC._setup_solver) */
+typedef struct {
+    const RcciLawDesign *d;
+    int cycles, nvec, row;
+    double *data, *v, *H, *A, *z, *lam;
+    int *sense;
+    DAQPWorkspace work;
+    DAQPProblem qp;
+    DAQPSettings settings;
+} Bench;
+
+static int bench_open(Bench *b, const char *path)
+{
+    const RcciLawDesign *d = &rcci_law_design;
+    int head[2], nz = d->nz, nb = d->nb;
+    double setup_time;
+    FILE *fp = fopen(path, "rb");
+    memset(b, 0, sizeof *b);
+    b->d = d;
+    if (fp == NULL || fread(head, sizeof(int), 2, fp) != 2) return 0;
+    b->cycles = head[0], b->nvec = head[1], b->row = 4 + 2 * RCCI_LAW_MAX_PREVIEW + 2 + b->nvec;
+    if (d->law != 0 || b->nvec != d->nf + 2 * nb) {
+        fprintf(stderr, "the data does not fit the design (a PSSC with %d QP vector entries)\n", d->nf + 2 * nb);
+        return 0;
+    }
+    b->data = malloc(sizeof(double) * (size_t)b->cycles * b->row);
+    if (fread(b->data, sizeof(double), (size_t)b->cycles * b->row, fp) != (size_t)b->cycles * b->row) return 0;
+    fclose(fp);
+    b->v = calloc((size_t)b->nvec, sizeof(double));
+    b->H = malloc(sizeof(double) * (size_t)nz * nz);
+    b->A = malloc(sizeof(double) * (size_t)d->mg * nz);
+    b->z = calloc((size_t)nz, sizeof(double));
+    b->lam = calloc((size_t)nb, sizeof(double));
+    b->sense = calloc((size_t)nb, sizeof(int));
+    memcpy(b->H, d->H, sizeof(double) * (size_t)nz * nz);
+    memcpy(b->A, d->Ag, sizeof(double) * (size_t)d->mg * nz);
+    memcpy(b->v, d->call, sizeof(double) * (size_t)b->nvec);
+    b->qp.n = nz, b->qp.m = nb, b->qp.ms = d->nU, b->qp.H = b->H, b->qp.f = b->v, b->qp.A = b->A;
+    b->qp.bupper = b->v + d->nf, b->qp.blower = b->v + d->nf + nb, b->qp.sense = b->sense;
+    b->qp.break_points = NULL, b->qp.nh = 0, b->qp.problem_type = 0;
+    allocate_daqp_settings(&b->work);
+    daqp_default_settings(&b->settings);
+    return setup_daqp_main(&b->qp, &b->work, &setup_time, 0) >= 0;
+}
+
+static void bench_close(Bench *b)
+{
+    free_daqp_workspace(&b->work);
+    free_daqp_ldp(&b->work);
+    free(b->data), free(b->v), free(b->H), free(b->A), free(b->z), free(b->lam), free(b->sense);
+}
+
+/* One pass of rcci_law_step from a reset instance: per-call times into t (NULL: none), the solve_time
+ * outputs into st (NULL: none); returns the largest |command - Python's|.  *mean: the pass's time / cycles. */
+static double pass_law(const Bench *b, RcciLaw *law, double *t, double *st, double *mean)
+{
+    double du = 0.0, t_pass;
+    int k;
+    rcci_law_reset(law);
+    t_pass = now();
+    for (k = 0; k < b->cycles; k++) {
+        const double *a = b->data + (size_t)k * b->row;
+        RcciLawOutput o;
+        double t0 = t != NULL ? now() : 0.0;
+        rcci_law_step(law, a[0], a[1], a[2], a[3], a + 4, a + 4 + RCCI_LAW_MAX_PREVIEW, RCCI_LAW_MAX_PREVIEW, &o);
+        if (t != NULL) t[k] = now() - t0;
+        if (st != NULL) st[k] = o.solve_time;
+        du = fmax(du, fmax(fabs(o.SOI - a[24]), fabs(o.FQ - a[25])));
+    }
+    *mean = (now() - t_pass) / b->cycles;
+    return du;
+}
+
+/* One pass of bare DAQP on the recorded vectors: warm (the persistent workspace: update + solve) or cold
+ * (daqp_quadprog: setup + solve); times as pass_law's */
+static double pass_bare(Bench *b, int warm, double *t, double *mean)
+{
+    double du = 0.0, t_pass = now();
+    DAQPResult res;
+    int k, i;
+    memset(&res, 0, sizeof res);
+    res.x = b->z, res.lam = b->lam;
+    for (k = 0; k < b->cycles; k++) {
+        const double *a = b->data + (size_t)k * b->row;
+        DAQPProblem q = b->qp;
+        double t0 = t != NULL ? now() : 0.0;
+        memcpy(b->v, a + 26, sizeof(double) * (size_t)b->nvec);
+        if (warm) {
+            daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, &b->work, &b->qp);
+            daqp_solve(&res, &b->work);
+        } else {
+            for (i = 0; i < b->d->nb; i++) b->sense[i] = 0;
+            daqp_quadprog(&res, &q, &b->settings);
+        }
+        if (t != NULL) t[k] = now() - t0;
+        du = fmax(du, command_error(b->d, b->z, a));
+    }
+    *mean = (now() - t_pass) / b->cycles;
+    return du;
+}
+
+int main(int argc, char **argv)
+{
+    Bench b;
+    const char *err = NULL;
+    RcciLaw *law, *plus;
+    double *t[5], *mean[2], du[3], ignore;   /* per call: law, solve_time, plus, warm, cold; per pass: law, warm */
+    int repeats, r, i, n;
+    if (argc != 3 || !bench_open(&b, argv[1])) {
+        fprintf(stderr, "usage: %s DATA REPEATS\n", argv[0]);
+        return 2;
+    }
+    repeats = atoi(argv[2]);
+    n = b.cycles * repeats;
+    for (i = 0; i < 5; i++) t[i] = malloc(sizeof(double) * (size_t)n);
+    for (i = 0; i < 2; i++) mean[i] = malloc(sizeof(double) * (size_t)repeats);
+    law = rcci_law_new(&rcci_law_design, &err);
+    plus = law != NULL ? rcci_law_new(&rcci_law_design_plus, &err) : NULL;
+    if (plus == NULL) {
+        fprintf(stderr, "rcci_law_new: %s\n", err);
+        return 1;
+    }
+    du[0] = pass_law(&b, law, NULL, NULL, &ignore);          /* pass 0: warm-up and the commands' check */
+    du[1] = pass_bare(&b, 1, NULL, &ignore);
+    du[2] = pass_bare(&b, 0, NULL, &ignore);
+    pass_law(&b, plus, NULL, NULL, &ignore);
+    for (r = 0; r < repeats; r++) {
+        double *at[5];
+        for (i = 0; i < 5; i++) at[i] = t[i] + (size_t)r * b.cycles;
+        pass_law(&b, law, NULL, NULL, mean[0] + r);             /* whole passes, no clock per call */
+        pass_bare(&b, 1, NULL, mean[1] + r);
+        pass_law(&b, law, at[0], at[1], &ignore);               /* per call */
+        pass_bare(&b, 1, at[3], &ignore);
+        pass_law(&b, plus, at[2], NULL, &ignore);
+        pass_bare(&b, 0, at[4], &ignore);
+    }
+    printf("cycles %d, repeats %d\n", b.cycles, repeats);
+    printf("law_step_us %.3f\nlaw_solve_time_us %.3f\nplus_step_us %.3f\nbare_warm_us %.3f\nbare_cold_us %.3f\n",
+           median_us(t[0], n), median_us(t[1], n), median_us(t[2], n), median_us(t[3], n), median_us(t[4], n));
+    printf("law_step_p90_us %.3f\nlaw_step_p99_us %.3f\nbare_warm_p90_us %.3f\nbare_warm_p99_us %.3f\n",
+           quantile_us(t[0], n, 0.9), quantile_us(t[0], n, 0.99), quantile_us(t[3], n, 0.9), quantile_us(t[3], n, 0.99));
+    printf("law_pass_mean_us %.3f\nbare_warm_pass_mean_us %.3f\n", median_us(mean[0], repeats),
+           median_us(mean[1], repeats));
+    printf("max_du_law_vs_python %.3g\nmax_du_warm_vs_python %.3g\nmax_du_cold_vs_python %.3g\n", du[0], du[1], du[2]);
+    {
+        double t0 = now(), sum = 0.0;
+        int k;
+        for (k = 0; k < 100000; k++) sum += now();
+        printf("clock_read_ns %.1f\n", (now() - t0) / 100000 * 1e9 + 0.0 * sum);
+    }
+    rcci_law_free(law);
+    rcci_law_free(plus);
+    bench_close(&b);
+    for (i = 0; i < 5; i++) free(t[i]);
+    for (i = 0; i < 2; i++) free(mean[i]);
+    return 0;
+}
