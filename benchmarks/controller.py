@@ -73,8 +73,8 @@ def closed_loop(ctrl, model, cycles, seed=0):
         o = ctrl.step(*meas[-1])
         if o.status != 0:
             raise RuntimeError(f"cycle {k}: status {o.status}: {o.message}")
-        qps.append((ctrl._b_f.copy(), ctrl._b_bu.copy(), ctrl._b_bl.copy()))   # what DAQP was given
-        z.append(ctrl._plan_z.copy())
+        qps.append(tuple(v.copy() for v in ctrl.pssc.qp_vectors))          # what DAQP was given
+        z.append(ctrl.pssc.last_solution.copy())
         p.append((ctrl.kf.x_post[:model.n].copy(), ref - y0))                 # PSSC parameters x, y_d (preview 0)
         u_out.append((o.SOI, o.FQ))
         x = model.A @ x + model.B @ (np.array([o.SOI, o.FQ]) - model.u0) + rng.normal(size=model.n) * [
@@ -156,7 +156,7 @@ def main(argv=None) -> int:
     model = LinearModel.from_json(args.model)
     ctrl = CycleController(model, ControllerSettings(N=args.N, preview=args.preview))
     P, T = ctrl.pssc, ctrl.T
-    assert ctrl._fast and P.solver == "daqp", "default settings are expected to use the fused DAQP path"
+    assert ctrl.fused and P.solver == "daqp", "default settings are expected to use the fused DAQP path"
     meas, qps, z, par, u_cl = closed_loop(ctrl, model, args.cycles)
     act = active_sets(P, z, qps)
     n_change = sum(a != b for a, b in zip(act, act[1:]))
@@ -179,7 +179,7 @@ def main(argv=None) -> int:
     fmu_path = Path(args.fmu) if args.fmu else build(["PSSC"], Path(tmp.name))[0]
     h = 120.0 / 1000.0   # one cycle at the FMU's default N_e = 1000 rpm
     H, A = P.H, P.Ag
-    sense = np.zeros(P._nb, dtype=np.intc)
+    sense = np.zeros(P.nU + P.n_rows, dtype=np.intc)
 
     # ONE FMU instance for all passes (a second pythonfmu instance in this process crashes fmpy), so
     # passes > 0 start from the end state of the previous one instead of a reset: only the first

@@ -526,8 +526,6 @@ class CycleController:
         self._b_post = self._buf[:na]
         self._b_tgt = self._buf[na:na + p]
         law.bind_vectors(self._buf[na + p:])
-        if self.pssc is not None:      # the QP's vectors, as DAQP gets them (read by the benchmarks)
-            self._b_f, self._b_bu, self._b_bl = self.pssc._f, self.pssc._bu, self.pssc._bl
         self._q = np.zeros(nq)
         self._q[-1] = 1.0
         self._q[:na] = kf.x_prior
@@ -677,6 +675,12 @@ class CycleController:
             self._plan = self._plan_z[:self._nU].reshape(-1, self._m).copy()
             self._plan_z = None
         return self._plan
+
+    @property
+    def fused(self) -> bool:
+        """Whether step()'s stage 2 is the one fused product (steady filter, delay_cycles 1, a valid
+        measurement; see "Structure of step()")."""
+        return self._fast
 
     @property
     def plan(self):

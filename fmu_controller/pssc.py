@@ -484,6 +484,17 @@ class PSSC:
             self._build_clarabel()
             self._solve_impl = self._solve_clarabel
 
+    @property
+    def qp_vectors(self):
+        """The per-cycle vectors (f, bupper, blower) as the solver is handed them (views into the bound
+        buffer: the next cycle's overwrite them)."""
+        return self._f, self._bu, self._bl
+
+    @property
+    def last_solution(self):
+        """The last accepted solution z = [U; y~; t] (deviation; the warm start of the next solve), or None."""
+        return self._z_prev
+
     def bind_vectors(self, v) -> None:
         """Keep the per-cycle vectors [f; bupper; blower] in ``v`` from now on (e.g. a slice of the
         controller's fused buffer, which one product fills); the current contents are copied."""

@@ -1,11 +1,20 @@
-"""Shared fixtures: our FMUs and the small test FMUs of tests/fmus/, built once per test session."""
+"""Shared fixtures: our FMUs and the small test FMUs of tests/fmus/, built once per test session, and the
+PSSC's parts on the synthetic model."""
 from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any, NamedTuple
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
+
+from fmu_controller.controller import ControllerSettings
+from fmu_controller.linear_model import synthetic_rcci_model
+from fmu_controller.pssc import PSSC
+from fmu_controller.sliding import SlidingDesign
+from fmu_controller.terminal_set import box_rows, tracking_invariant_set
 
 # Property-based tests (tests/test_properties.py): "ci" is the default, small and derandomized (the same
 # examples on every run, so CI is reproducible and fast); HYPOTHESIS_PROFILE=thorough draws many more.
@@ -76,3 +85,38 @@ def test_fmus(tmp_path_factory):
     out = tmp_path_factory.mktemp("test_fmus")
     src = Path(__file__).parent / "fmus"
     return {key: Path(FmuBuilder.build_FMU(src / script, dest=out)) for key, script in TEST_FMU_SCRIPTS.items()}
+
+
+# ------------------------------------------------------------------ controller algorithms (FMI-free)
+class PSSCBase(NamedTuple):
+    """The synthetic model, its sliding design (beta = -0.5 on both outputs), the terminal set of the
+    controller's default boxes (lambda 0.99) and ``make(N=5, objective="qp", solver="daqp", **kw)``,
+    a PSSC on them with the default weights.  The boxes and weights are absolute, as the settings'."""
+
+    model: Any
+    design: Any
+    T: Any
+    make: Any
+    y_lo = np.array([ControllerSettings.CA50_min, ControllerSettings.IMEP_min])
+    y_hi = np.array([ControllerSettings.CA50_max, ControllerSettings.IMEP_max])
+    u_lo = np.array([ControllerSettings.SOI_min, ControllerSettings.FQ_min])
+    u_hi = np.array([ControllerSettings.SOI_max, ControllerSettings.FQ_max])
+    xi_weight = [ControllerSettings.xi_weight_CA50, ControllerSettings.xi_weight_IMEP]
+    offset_weight = [ControllerSettings.offset_weight_CA50, ControllerSettings.offset_weight_IMEP]
+
+
+@pytest.fixture(scope="session")
+def pssc_base():
+    """:class:`PSSCBase` (unpacks as model, design, T, make)."""
+    model = synthetic_rcci_model()
+    design = SlidingDesign(model.A, model.B, model.C, [-0.5, -0.5])
+    ylo, yhi = PSSCBase.y_lo - model.y0, PSSCBase.y_hi - model.y0
+    ulo, uhi = PSSCBase.u_lo - model.u0, PSSCBase.u_hi - model.u0
+    Fx, fx = box_rows(ylo, yhi, model.C)
+    Fu, fu = box_rows(ulo, uhi)
+    T = tracking_invariant_set(design, Fx, fx, Fu, fu, lam=0.99)
+
+    def make(N=5, objective="qp", solver="daqp", **kw):
+        return PSSC(design, T, N, ulo, uhi, ylo, yhi, objective=objective, solver=solver,
+                    xi_weight=PSSCBase.xi_weight, offset_weight=PSSCBase.offset_weight, **kw)
+    return PSSCBase(model, design, T, make)

@@ -145,7 +145,7 @@ def test_fused_route_matches_separate_route(model, law, seed, cycles, offset_fre
     fast = CycleController(model, ControllerSettings(offset_free=offset_free, law=law))
     slow = CycleController(model, ControllerSettings(offset_free=offset_free, law=law))
     slow._fast = False
-    assert fast._fast
+    assert fast.fused and not slow.fused
     rng = np.random.default_rng(seed)
     x = np.zeros(4)
     worst = 0.0

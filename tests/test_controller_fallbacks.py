@@ -110,7 +110,6 @@ def test_internal_error_is_caught(model):
     ctrl = CycleController(model)
     ctrl.step(7.0, 560.0, 8.0, 600.0)
     ctrl.pssc = None            # sabotage: the next law evaluation raises inside step()
-    ctrl._fast = False
     ctrl.dsmc = None
     o = ctrl.step(7.0, 560.0, 8.0, 600.0)
     check_output(o)

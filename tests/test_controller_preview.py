@@ -1,4 +1,4 @@
-"""Preview targets (issue 9): Eq. 7 as printed, the PSSC with preview = the DSMC with preview where
+"""Preview targets: Eq. 7 as printed, the PSSC with preview = the DSMC with preview where
 nothing binds, constant targets unchanged bit for bit, recursive feasibility under random steps, and
 Eq. 20 as printed (objective socp, unit weights) against an independent Clarabel formulation."""
 import numpy as np
@@ -9,8 +9,6 @@ from fmu_controller.controller import ControllerSettings, CycleController, Statu
 from fmu_controller.dsmc import DSMC
 from fmu_controller.pssc import PSSC
 from fmu_controller.psscplus_fmu import PSSC_PLUS
-
-from test_controller_pssc import U_HI, U_LO, Y_HI, Y_LO, base  # noqa: F401 (the shared fixture)
 
 
 def dsmc_rollout(model, design, x, traj):
@@ -25,10 +23,10 @@ def dsmc_rollout(model, design, x, traj):
 
 @pytest.mark.parametrize("N", [1, 3, 5])
 @pytest.mark.parametrize("objective,solver", [("qp", "daqp"), ("socp", "clarabel")])
-def test_pssc_with_preview_is_the_dsmc_with_preview_where_nothing_binds(base, N, objective, solver):
+def test_pssc_with_preview_is_the_dsmc_with_preview_where_nothing_binds(pssc_base, N, objective, solver):
     """Xi = 0 along previewed admissible targets has cost 0 with y~ = y_d(k+N): the optimum's plan is
     the DSMC trajectory, its first move Eq. 7 with H(k), H(k+1) from the two cycles' targets."""
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     P = make(N=N, objective=objective, solver=solver)
     rng = np.random.default_rng(7)
     checked = 0
@@ -37,8 +35,8 @@ def test_pssc_with_preview_is_the_dsmc_with_preview_where_nothing_binds(base, N,
         x = design.Mx @ (y_end + rng.uniform([-1, -20], [1, 20])) + rng.normal(size=4) * [0.2, 2.0, 8.0, 2.0]
         traj = [y_end + rng.uniform([-1.0, -25.0], [1.0, 25.0]) for _ in range(N)] + [y_end]
         U, xN = dsmc_rollout(model, design, x, traj)
-        if not (T.contains(np.r_[xN, y_end], tol=-1e-6) and np.all(U > U_LO - model.u0)
-                and np.all(U < U_HI - model.u0)):
+        if not (T.contains(np.r_[xN, y_end], tol=-1e-6) and np.all(U > pssc_base.u_lo - model.u0)
+                and np.all(U < pssc_base.u_hi - model.u0)):
             continue                                   # something binds: the equality does not apply
         delta = np.concatenate([t - y_end for t in traj[:N]])
         r = P.solve(x, y_end, delta)
@@ -51,9 +49,9 @@ def test_pssc_with_preview_is_the_dsmc_with_preview_where_nothing_binds(base, N,
     assert checked >= 10
 
 
-def test_dsmc_preview_is_eq7_as_printed(base):
-    model, design, T, make = base
-    d = DSMC(model, np.diag([-0.5, -0.5]), U_LO, U_HI, design=design)
+def test_dsmc_preview_is_eq7_as_printed(pssc_base):
+    model, design, T, make = pssc_base
+    d = DSMC(model, np.diag([-0.5, -0.5]), pssc_base.u_lo, pssc_base.u_hi, design=design)
     rng = np.random.default_rng(3)
     for _ in range(10):
         x, hk, hk1 = rng.normal(size=4), rng.normal(size=2), rng.normal(size=2)
@@ -78,19 +76,19 @@ def _settled_run(model, settings, targets, preview_list):
 
 
 @pytest.mark.parametrize("law", ["pssc", "dsmc"])
-def test_constant_targets_preview_changes_nothing(base, law):
-    model = base[0]
+def test_constant_targets_preview_changes_nothing(pssc_base, law):
+    model = pssc_base[0]
     targets = [(8.0, 640.0)] * 60
     a = _settled_run(model, ControllerSettings(law=law, preview=0), targets, False)
     b = _settled_run(model, ControllerSettings(law=law, preview=10), targets, True)
     assert a == b                                       # bit for bit
 
 
-def test_preview_at_a_step_pssc_equals_dsmc_and_does_not_anticipate(base):
+def test_preview_at_a_step_pssc_equals_dsmc_and_does_not_anticipate(pssc_base):
     """A reachable target step (nothing binds): preview changes the commands from the step on (Eq. 7's
     H(k) = y_d(k)), the paper PSSC with preview moves no earlier than the DSMC with preview and equals it
     every cycle (Eq. 20's cost is zero on the DSMC trajectory), so the step is not anticipated."""
-    model = base[0]
+    model = pssc_base[0]
     targets = [(6.0, 600.0)] * 10 + [(7.0, 640.0)] * 10
     runs = {(law, pv): np.array(_settled_run(model, ControllerSettings(law=law, preview=pv), targets, True))
             for law in ("pssc", "dsmc") for pv in (0, 5)}
@@ -106,10 +104,10 @@ PLUS = dict(PSSC_PLUS)      # the PSSC+ preset: preview, tracking and move cost,
 
 
 @pytest.mark.parametrize("extra", [{}, PLUS], ids=["pssc", "pssc+"])
-def test_1000_cycles_random_steps_with_preview_feasible_and_in_the_box(base, extra):
+def test_1000_cycles_random_steps_with_preview_feasible_and_in_the_box(pssc_base, extra):
     """Random targets inside and outside the admissible set, previewed: the QP is feasible every
     cycle (no fallback), every command inside the box to 1e-7."""
-    model = base[0]
+    model = pssc_base[0]
     s = ControllerSettings(**{"preview": 5, **extra})
     c = CycleController(model, s)
     rng = np.random.default_rng(2018)
@@ -126,7 +124,7 @@ def test_1000_cycles_random_steps_with_preview_feasible_and_in_the_box(base, ext
         flagged |= o.status & (Status.FALLBACK_SHIFTED | Status.FALLBACK_DSMC | Status.INTERNAL_ERROR)
         u = np.array([o.SOI, o.FQ])
         assert np.all(np.isfinite(u))
-        worst = max(worst, float(np.max(np.r_[U_LO - u, u - U_HI])))
+        worst = max(worst, float(np.max(np.r_[pssc_base.u_lo - u, u - pssc_base.u_hi])))
         x = model.A @ x + model.B @ (u - model.u0) + rng.normal(size=model.n) * [0.05, 0.5, 2.0, 0.5]
     assert flagged == 0
     assert worst <= 1e-7
@@ -205,11 +203,11 @@ def _eq20_clarabel(model, design, T, N, x, yd, ylo, yhi, ulo, uhi):
     return z[iU:iU + m], z[iy:iy + m], sol.obj_val
 
 
-def test_eq20_as_printed_with_unit_weights_matches_an_independent_formulation(base):
+def test_eq20_as_printed_with_unit_weights_matches_an_independent_formulation(pssc_base):
     """objective = socp, xi_weight = offset_weight = 1 (the paper's W = I, c = 1) is Eq. 20."""
-    model, design, T, make = base
-    ylo, yhi = Y_LO - model.y0, Y_HI - model.y0
-    ulo, uhi = U_LO - model.u0, U_HI - model.u0
+    model, design, T, make = pssc_base
+    ylo, yhi = pssc_base.y_lo - model.y0, pssc_base.y_hi - model.y0
+    ulo, uhi = pssc_base.u_lo - model.u0, pssc_base.u_hi - model.u0
     P = PSSC(design, T, 5, ulo, uhi, ylo, yhi, objective="socp", solver="clarabel", xi_weight=(1.0, 1.0),
              offset_weight=(1.0, 1.0))
     rng = np.random.default_rng(20)
@@ -226,10 +224,10 @@ def test_eq20_as_printed_with_unit_weights_matches_an_independent_formulation(ba
         np.testing.assert_allclose(r.u, u_ref, atol=1e-3)
 
 
-def test_admissible_target_is_the_weighted_l1_projection_onto_the_steady_states_of_T(base):
+def test_admissible_target_is_the_weighted_l1_projection_onto_the_steady_states_of_T(pssc_base):
     """Against an LP over the steady states: min c'|y - y_d| s.t. [Mx y; y] in T."""
     from scipy.optimize import linprog
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     P = make(N=5)
     F = T.F[:, :4] @ design.Mx + T.F[:, 4:]
     c = P.offset_weight
@@ -250,8 +248,8 @@ def test_admissible_target_is_the_weighted_l1_projection_onto_the_steady_states_
     assert 8 <= outside <= 32
 
 
-def test_filter_noise_parameters_set_q_and_r(base):
-    model = base[0]
+def test_filter_noise_parameters_set_q_and_r(pssc_base):
+    model = pssc_base[0]
     c = CycleController(model, ControllerSettings(process_std_CA50=0.3, meas_std_IMEP=25.0))
     Q = np.diag([0.0, 5.0, 20.0, 0.0]) ** 2 + model.C.T @ np.diag([0.3 ** 2, 5.0 ** 2]) @ model.C
     np.testing.assert_array_equal(c.kf.Q, Q)
@@ -286,11 +284,11 @@ def _cost_rows_by_simulation(model, design, x, u_prev, traj, W, Wt, Wm):
 
 
 @pytest.mark.parametrize("objective,solver", [("qp", "daqp"), ("socp", "clarabel")])
-def test_move_cost_optimum_is_the_least_squares_plan_where_nothing_binds(base, objective, solver):
+def test_move_cost_optimum_is_the_least_squares_plan_where_nothing_binds(pssc_base, objective, solver):
     """PSSC+ cost ||W Xi||^2 + ||Wt E||^2 + ||Wm dU||^2 (socp: its norm) along a previewed step, with
     u(k-1) given: where nothing binds and y~ = y_d(k+N), the plan is the least-squares minimiser of
     those rows (an independent simulation), and it moves u(k) although the step comes at k+2."""
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     W, Wt, Wm = np.array([1.0, 0.1]), np.array([1.0, 0.1]), np.array([0.05, 0.5])
     P = make(N=5, objective=objective, solver=solver, track_weight=Wt, move_weight=Wm)
     assert P.uses_last_input and not make(N=5).uses_last_input
@@ -305,7 +303,7 @@ def test_move_cost_optimum_is_the_least_squares_plan_where_nothing_binds(base, o
         A, b = _cost_rows_by_simulation(model, design, x, u_prev, traj, W, Wt, Wm)
         U = np.linalg.lstsq(A, b, rcond=None)[0].reshape(5, 2)
         xN = P.predict(x, U)[-1]
-        if not (T.contains(np.r_[xN, y1], tol=-1e-6) and np.all(U > U_LO - model.u0) and np.all(U < U_HI - model.u0)):
+        if not (T.contains(np.r_[xN, y1], tol=-1e-6) and np.all(U > pssc_base.u_lo - model.u0) and np.all(U < pssc_base.u_hi - model.u0)):
             continue
         delta = np.concatenate([t - y1 for t in traj[:5]])
         r = P.solve(x, y1, delta, u_prev)
@@ -317,9 +315,9 @@ def test_move_cost_optimum_is_the_least_squares_plan_where_nothing_binds(base, o
     assert checked >= 10
 
 
-def test_move_weight_zero_is_eq20_bit_for_bit(base):
+def test_move_weight_zero_is_eq20_bit_for_bit(pssc_base):
     """move_weight 0 adds no cost rows: the PSSC and its closed loop are Eq. 20's, bit for bit."""
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     a, b = make(N=5, move_weight=[0.0, 0.0]), make(N=5)
     assert a.n_cost_rows == b.n_cost_rows and np.array_equal(a.H, b.H) and np.array_equal(a._Mall, b._Mall)
     targets = [(6.0, 600.0)] * 10 + [(7.0, 640.0)] * 10
@@ -328,10 +326,10 @@ def test_move_weight_zero_is_eq20_bit_for_bit(base):
         _settled_run(model, ControllerSettings(**s, move_weight_SOI=0.0, move_weight_FQ=0.0), targets, True)
 
 
-def test_move_weight_moves_the_inputs_before_a_previewed_step(base):
+def test_move_weight_moves_the_inputs_before_a_previewed_step(pssc_base):
     """Closed loop on the model, PSSC+ weights (psscplus_fmu.PSSC_PLUS): with a move weight the inputs
     start moving before a reachable step (preview), without one they move in the step's cycle."""
-    model = base[0]
+    model = pssc_base[0]
     targets = [(6.0, 600.0)] * 30 + [(7.0, 640.0)] * 12     # out[k]: the command with target targets[k]
     plus = {k: v for k, v in PSSC_PLUS.items() if not k.startswith(("meas_", "dist_", "offset_free"))}
     assert plus["move_weight_SOI"] > 0 and plus["move_weight_FQ"] > 0

@@ -3,30 +3,9 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from fmu_controller.linear_model import synthetic_rcci_model
 from fmu_controller.pssc import PSSC
 from fmu_controller.sliding import SlidingDesign
 from fmu_controller.terminal_set import box_rows, tracking_invariant_set
-
-Y_LO, Y_HI = np.array([-5.0, 100.0]), np.array([25.0, 1200.0])
-U_LO, U_HI = np.array([20.0, 15.0]), np.array([60.0, 24.0])
-W_XI, W_OFF = [1.0, 0.1], [1.0, 0.1]
-
-
-@pytest.fixture(scope="module")
-def base():
-    model = synthetic_rcci_model()
-    design = SlidingDesign(model.A, model.B, model.C, [-0.5, -0.5])
-    ylo, yhi = Y_LO - model.y0, Y_HI - model.y0
-    ulo, uhi = U_LO - model.u0, U_HI - model.u0
-    Fx, fx = box_rows(ylo, yhi, model.C)
-    Fu, fu = box_rows(ulo, uhi)
-    T = tracking_invariant_set(design, Fx, fx, Fu, fu, lam=0.99)
-
-    def make(N=5, objective="qp", solver="daqp", **kw):
-        return PSSC(design, T, N, ulo, uhi, ylo, yhi, objective=objective, solver=solver,
-                    xi_weight=W_XI, offset_weight=W_OFF, **kw)
-    return model, design, T, make
 
 
 def near_steady_states(model, design, rng, k):
@@ -41,8 +20,8 @@ def near_steady_states(model, design, rng, k):
 
 
 @pytest.mark.parametrize("objective,solver", [("qp", "daqp"), ("socp", "clarabel"), ("qp", "clarabel")])
-def test_N1_inactive_constraints_equals_dsmc(base, objective, solver):
-    model, design, T, make = base
+def test_N1_inactive_constraints_equals_dsmc(pssc_base, objective, solver):
+    model, design, T, make = pssc_base
     P = make(N=1, objective=objective, solver=solver)
     rng = np.random.default_rng(0)
     for x, yd in near_steady_states(model, design, rng, 25):
@@ -52,16 +31,16 @@ def test_N1_inactive_constraints_equals_dsmc(base, objective, solver):
         # constraints must be inactive for the comparison to apply
         x1 = model.A @ x + model.B @ u_dsmc
         assert T.contains(np.r_[x1, yd], tol=-1e-6)
-        assert np.all(u_dsmc > U_LO - model.u0) and np.all(u_dsmc < U_HI - model.u0)
+        assert np.all(u_dsmc > pssc_base.u_lo - model.u0) and np.all(u_dsmc < pssc_base.u_hi - model.u0)
         np.testing.assert_allclose(r.u, u_dsmc, atol=1e-6, rtol=0)
         np.testing.assert_allclose(r.y_tilde, yd, atol=1e-6)
         np.testing.assert_allclose(P.xi_sequence(x, r.U, r.y_tilde), 0.0, atol=1e-6)
 
 
-def test_paper_indexing_is_ill_posed_for_N1(base):
+def test_paper_indexing_is_ill_posed_for_N1(pssc_base):
     """With the paper's Xi(k+1) (closed by the terminal law) the N = 1 cost has no u(k) term:
     every u(k) keeping [x(k+1); y~] in T is optimal, so 'PSSC = DSMC' cannot follow from it."""
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     x, yd = np.zeros(4), np.array([1.0, 20.0])
     u_dsmc = design.u_eq(x, yd)
     for du in ([0.5, 0.0], [0.0, 0.05]):
@@ -99,14 +78,14 @@ OPTS = {"osqp": dict(eps_abs=1e-7, eps_rel=1e-7, max_iter=200000, polishing=True
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning", "ignore::PendingDeprecationWarning")
-def test_qp_backends_agree(base):
+def test_qp_backends_agree(pssc_base):
     """daqp (direct) vs qpsolvers backends on the same QP, scenarios with active constraints.
 
     OSQP (ADMM) is not reliable on this QP: the Hessian has condition ~1e11 (the y~ direction is
     only regularised by reg = 1e-8) and OSQP hits its iteration limit on a few scenarios; when it
     does return a solution (polished) it agrees.  The others must solve all scenarios.
     """
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     backends = installed_backends()
     assert [b for b in backends if b != "osqp"], "need a qpsolvers backend besides daqp (proxqp/clarabel/...)"
     ref = make(solver="daqp")
@@ -119,7 +98,7 @@ def test_qp_backends_agree(base):
         r0 = ref.solve(x, yd)
         assert r0.ok
         X0 = ref.predict(x, r0.U)
-        at_bound = np.any(np.isclose(r0.U, U_LO - model.u0) | np.isclose(r0.U, U_HI - model.u0))
+        at_bound = np.any(np.isclose(r0.U, pssc_base.u_lo - model.u0) | np.isclose(r0.U, pssc_base.u_hi - model.u0))
         off_sliding = np.max(np.abs(ref.xi_sequence(x, r0.U, r0.y_tilde))) > 1e-6
         term_active = np.max(T.F @ np.r_[X0[-1], r0.y_tilde] - T.f) > -1e-6
         n_active += int(at_bound or off_sliding or term_active)
@@ -143,9 +122,9 @@ def test_qp_backends_agree(base):
         assert solved["osqp"] >= len(sc) // 2
 
 
-def test_socp_and_qp_agree_when_sliding_plan_feasible(base):
+def test_socp_and_qp_agree_when_sliding_plan_feasible(pssc_base):
     """Both objectives are minimised by Xi = 0 when the DSMC trajectory to y~ is feasible."""
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     Pq, Ps = make(objective="qp"), make(objective="socp", solver="clarabel")
     for x, yd in near_steady_states(model, design, np.random.default_rng(7), 10):
         rq, rs = Pq.solve(x, yd), Ps.solve(x, yd)
@@ -153,8 +132,8 @@ def test_socp_and_qp_agree_when_sliding_plan_feasible(base):
         np.testing.assert_allclose(Pq.predict(x, rq.U), Ps.predict(x, rs.U), atol=1e-5)
 
 
-def test_bad_arguments(base):
-    _, _, _, make = base
+def test_bad_arguments(pssc_base):
+    _, _, _, make = pssc_base
     with pytest.raises(ValueError, match="N must be an integer >= 1"):
         make(N=0)
     with pytest.raises(ValueError, match="objective"):
@@ -162,7 +141,7 @@ def test_bad_arguments(base):
     with pytest.raises(ValueError, match="not installed"):
         make(solver="no_such_solver")
     with pytest.raises(ValueError, match="xi_weight"):
-        PSSC(base[1], base[2], 5, U_LO, U_HI, Y_LO, Y_HI, xi_weight=[1.0, -1.0])
+        PSSC(pssc_base[1], pssc_base[2], 5, pssc_base.u_lo, pssc_base.u_hi, pssc_base.y_lo, pssc_base.y_hi, xi_weight=[1.0, -1.0])
 
 
 # -- the condensed problem, stated independently (fast unit checks; they also kill pssc.py's mutants) --
@@ -183,12 +162,12 @@ def simulate_rows(model, design, x, U, y_tilde, delta, u_prev, W, Wt, Wm):
 
 @pytest.mark.parametrize("objective,solver", [("qp", "daqp"), ("socp", "clarabel")])
 @pytest.mark.parametrize("plus", [False, True], ids=["eq20", "pssc+"])
-def test_objective_value_is_the_cost_of_the_returned_plan(base, objective, solver, plus):
+def test_objective_value_is_the_cost_of_the_returned_plan(pssc_base, objective, solver, plus):
     """The solver's objective at the returned (U, y~) is Eq. 20's cost of that plan computed by simulation
     (qp: squared norm; socp: the norm) + c'|y~ - y_d| + reg (|y~ - y_d|^2 + |t|^2), less the cost's
     constant (qp) - whether or not constraints bind; with preview and, for PSSC+, tracking and move rows."""
-    model, design, T, make = base
-    W, c = np.array(W_XI), np.array(W_OFF)
+    model, design, T, make = pssc_base
+    W, c = np.array(pssc_base.xi_weight), np.array(pssc_base.offset_weight)
     Wt, Wm = (np.array([1.0, 0.1]), np.array([0.05, 0.2])) if plus else (np.zeros(2), np.zeros(2))
     reg = 1e-3                                              # large enough to be seen in the objective
     P = make(N=4, objective=objective, solver=solver, reg=reg, track_weight=Wt if plus else None,
@@ -218,13 +197,13 @@ def test_objective_value_is_the_cost_of_the_returned_plan(base, objective, solve
         assert r.solver_status == 1 and r.message == ""
 
 
-def test_predictions_and_constraint_rows(base):
+def test_predictions_and_constraint_rows(pssc_base):
     """predict is the model's rollout; the general rows are C x(k+i) for i = 1..N-1 between the output
     bounds (a side that is infinite: no bound, both: no row), [x(k+N); y~] in T and -t <= y~ - y_d <= t."""
     from fmu_controller.pssc import INF
-    model, design, T, make = base
-    ylo, yhi = Y_LO - model.y0, Y_HI - model.y0
-    ulo, uhi = U_LO - model.u0, U_HI - model.u0
+    model, design, T, make = pssc_base
+    ylo, yhi = pssc_base.y_lo - model.y0, pssc_base.y_hi - model.y0
+    ulo, uhi = pssc_base.u_lo - model.u0, pssc_base.u_hi - model.u0
     rng = np.random.default_rng(8)
     for N, lo, hi in ((3, ylo, yhi), (4, [-np.inf, ylo[1]], [yhi[0], np.inf]), (2, [-np.inf, ylo[1]], [np.inf, yhi[1]]),
                       (3, ylo, [np.inf, yhi[1]]), (3, [ylo[0], -np.inf], yhi)):
@@ -241,9 +220,10 @@ def test_predictions_and_constraint_rows(base):
         P._vectors(x, yd)
         z = np.r_[U.ravel(), yt, t]
         Az = P.Ag @ z
-        bu, bl = P._bu[P.nU:], P._bl[P.nU:]
-        np.testing.assert_array_equal(P._bu[:P.nU], np.tile(uhi, N))
-        np.testing.assert_array_equal(P._bl[:P.nU], np.tile(ulo, N))
+        _, bu_all, bl_all = P.qp_vectors
+        bu, bl = bu_all[P.nU:], bl_all[P.nU:]
+        np.testing.assert_array_equal(bu_all[:P.nU], np.tile(uhi, N))
+        np.testing.assert_array_equal(bl_all[:P.nU], np.tile(ulo, N))
         j = 0
         for i in range(1, N):
             for o in range(2):
@@ -262,9 +242,9 @@ def test_predictions_and_constraint_rows(base):
         assert np.all(bl[j:j + 2] == -INF) and np.all(bu[j + 2:] == INF)
 
 
-def test_constructor_validation(base):
+def test_constructor_validation(pssc_base):
     from fmu_controller.terminal_set import TerminalSet
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     for N in (0, -1, True, 2.0):
         with pytest.raises(ValueError, match=r"^N must be an integer >= 1, got %s$" % repr(N)):
             make(N=N)
@@ -274,7 +254,7 @@ def test_constructor_validation(base):
     for name in ("xi_weight", "offset_weight"):
         for bad in ([1.0, 0.0], [1.0, -1.0], [np.nan, 1.0], [np.inf, 1.0]):
             with pytest.raises(ValueError, match=r"^%s must be positive and finite, got \[" % name):
-                PSSC(design, T, 2, U_LO, U_HI, Y_LO, Y_HI, **{name: bad})
+                PSSC(design, T, 2, pssc_base.u_lo, pssc_base.u_hi, pssc_base.y_lo, pssc_base.y_hi, **{name: bad})
     for name in ("track_weight", "move_weight"):
         for bad in ([-1e-3, 0.0], [np.inf, 0.0], [0.0, np.nan]):
             with pytest.raises(ValueError, match=r"^%s must be finite and >= 0, got \[" % name):
@@ -286,28 +266,28 @@ def test_constructor_validation(base):
             make(N=2, reg=bad)
     assert make(N=2, objective="socp", solver="clarabel", reg=0.0).reg == 0.0
     with pytest.raises(ValueError, match=r"^terminal set has dimension 5, expected n \+ m = 6$"):
-        PSSC(design, TerminalSet(F=np.eye(5), f=np.ones(5)), 2, U_LO, U_HI, Y_LO, Y_HI)
+        PSSC(design, TerminalSet(F=np.eye(5), f=np.ones(5)), 2, pssc_base.u_lo, pssc_base.u_hi, pssc_base.y_lo, pssc_base.y_hi)
     with pytest.raises(ValueError, match=r"^objective 'socp' is solved with Clarabel only, got solver='proxqp'$"):
         make(objective="socp", solver="proxqp")
     with pytest.raises(ValueError, match=r"^solver 'no_such_solver' is not installed; available qpsolvers "
                                          r"backends: \[.*'proxqp'"):
         make(solver="No_Such_Solver")
     # defaults: unit weights, no PSSC+ rows; the solver name is case-insensitive
-    P = PSSC(design, T, 2, U_LO, U_HI, Y_LO, Y_HI, solver="DAQP")
+    P = PSSC(design, T, 2, pssc_base.u_lo, pssc_base.u_hi, pssc_base.y_lo, pssc_base.y_hi, solver="DAQP")
     assert P.solver == "daqp" and P.objective == "qp" and P.reg == 1e-8
     for v in (P.xi_weight, P.offset_weight):
         np.testing.assert_array_equal(v, [1.0, 1.0])
     for v in (P.track_weight, P.move_weight):
         np.testing.assert_array_equal(v, [0.0, 0.0])
-    np.testing.assert_array_equal(P.u_lo, U_LO)
-    np.testing.assert_array_equal(P.y_hi, Y_HI)
+    np.testing.assert_array_equal(P.u_lo, pssc_base.u_lo)
+    np.testing.assert_array_equal(P.y_hi, pssc_base.y_hi)
 
 
-def test_bounds_and_weights_as_columns_are_read_as_vectors(base):
+def test_bounds_and_weights_as_columns_are_read_as_vectors(pssc_base):
     """Bounds and weights are any array-like of m numbers (columns, nested lists): the same QP."""
-    model, design, T, _ = base
-    ulo, uhi, ylo, yhi = U_LO - model.u0, U_HI - model.u0, Y_LO - model.y0, Y_HI - model.y0
-    weights = dict(xi_weight=W_XI, offset_weight=W_OFF, track_weight=[0.5, 0.01], move_weight=[0.1, 0.2])
+    model, design, T, _ = pssc_base
+    ulo, uhi, ylo, yhi = pssc_base.u_lo - model.u0, pssc_base.u_hi - model.u0, pssc_base.y_lo - model.y0, pssc_base.y_hi - model.y0
+    weights = dict(xi_weight=pssc_base.xi_weight, offset_weight=pssc_base.offset_weight, track_weight=[0.5, 0.01], move_weight=[0.1, 0.2])
     flat = PSSC(design, T, 3, ulo, uhi, ylo, yhi, **weights)
     col = PSSC(design, T, 3, ulo[:, None], uhi[:, None].tolist(), ylo.reshape(2, 1), [[yhi[0]], [yhi[1]]],
                **{k: np.reshape(v, (2, 1)) for k, v in weights.items()})
@@ -323,10 +303,10 @@ def test_bounds_and_weights_as_columns_are_read_as_vectors(base):
     np.testing.assert_array_equal(col.solve(x, yd).U, flat.solve(x, yd).U)
 
 
-def test_backend_defaults_and_options(base):
+def test_backend_defaults_and_options(pssc_base):
     """Iterative backends get tolerances that make them reliable here, which user options override;
     options reach DAQP (an iteration limit of 1 fails a solve whose constraints bind)."""
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     assert make(solver="proxqp").solver_options == {"eps_abs": 1e-9}
     assert make(solver="proxqp", solver_options={"eps_abs": 1e-6}).solver_options == {"eps_abs": 1e-6}
     osqp = make(solver="osqp").solver_options
@@ -345,9 +325,9 @@ def test_backend_defaults_and_options(base):
 
 
 @pytest.mark.parametrize("objective,solver", [("qp", "daqp"), ("qp", "proxqp"), ("socp", "clarabel")])
-def test_infeasible_state_is_reported(base, objective, solver):
+def test_infeasible_state_is_reported(pssc_base, objective, solver):
     """A state no input can bring into T in N steps: not ok, a message naming the solver's verdict."""
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     P = make(N=2, objective=objective, solver=solver)
     r = P.solve(np.array([0.0, 50000.0, 0.0, 0.0]), np.zeros(2))      # T_soc 50,000 K off
     assert not r.ok and r.u is None
@@ -358,8 +338,8 @@ def test_infeasible_state_is_reported(base, objective, solver):
 
 
 @pytest.mark.parametrize("objective,solver", [("qp", "daqp"), ("qp", "clarabel"), ("socp", "clarabel")])
-def test_state_round_trip_restores_exactly(base, objective, solver):
-    model, design, T, make = base
+def test_state_round_trip_restores_exactly(pssc_base, objective, solver):
+    model, design, T, make = pssc_base
     P = make(N=3, objective=objective, solver=solver)
     assert P.get_state() == {"z_prev": None, "cl_update_ok": True}
     sc = scenarios(model, design)
@@ -370,7 +350,7 @@ def test_state_round_trip_restores_exactly(base, objective, solver):
     assert P.check_state({"z_prev": None, "cl_update_ok": 1}) is None
     Q = make(N=3, objective=objective, solver=solver)
     Q.set_state(st)
-    np.testing.assert_array_equal(Q._z_prev, st["z_prev"])
+    np.testing.assert_array_equal(Q.last_solution, st["z_prev"])
     for x, yd in sc[1:5]:
         a, b = P.solve(x, yd), Q.solve(x, yd)
         np.testing.assert_array_equal(a.U, b.U)
@@ -387,11 +367,11 @@ def test_state_round_trip_restores_exactly(base, objective, solver):
         np.testing.assert_allclose(a.U, b.U, atol=1e-7)
 
 
-def test_solver_failures_are_results_not_exceptions(base, monkeypatch):
+def test_solver_failures_are_results_not_exceptions(pssc_base, monkeypatch):
     """A backend that raises, finds nothing, or returns non-finite values gives ok = False with a message
     (the controller then falls back); Clarabel that cannot update is rebuilt, with the same solution."""
     from types import SimpleNamespace
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     x, yd = scenarios(model, design)[2]
     P = make(N=3, solver="proxqp")
     ref = P.solve(x, yd)
@@ -446,10 +426,10 @@ def test_solver_failures_are_results_not_exceptions(base, monkeypatch):
     assert c.ok
 
 
-def test_vectors_are_affine_in_the_parameters_and_bindable(base):
+def test_vectors_are_affine_in_the_parameters_and_bindable(pssc_base):
     """The per-cycle vectors are one affine map of p = [x; y_d] (+ the preview and u(k-1) parts);
     a zero preview leaves them bit for bit; bind_vectors moves them into the caller's buffer."""
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     P = make(N=3, track_weight=[1.0, 0.1], move_weight=[0.1, 0.1])
     rng = np.random.default_rng(2)
     x, yd = rng.normal(size=4), rng.normal(size=2)
@@ -477,11 +457,11 @@ def test_vectors_are_affine_in_the_parameters_and_bindable(base):
     np.testing.assert_array_equal(r1.U, r2.U)
 
 
-def test_admissible_target_without_a_polygon_leaves_the_target(base, monkeypatch):
+def test_admissible_target_without_a_polygon_leaves_the_target(pssc_base, monkeypatch):
     """No polygon of admissible steady outputs (qhull fails, or m != 2): the target is left as it is;
     an admissible target is returned exactly, an inadmissible one moved onto the polygon's boundary."""
     import scipy.spatial
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     P = make(N=2)
     inside, outside = np.array([0.5, 10.0]), np.array([0.0, 900.0])
     np.testing.assert_array_equal(P.admissible_target(inside), inside)
@@ -505,8 +485,8 @@ def test_admissible_target_without_a_polygon_leaves_the_target(base, monkeypatch
     assert P1._Y_vertices is None and P1.solve([0.0, 0.0], [0.5]).ok
 
 
-def test_cold_start_failure_is_an_error(base):
-    model, design, T, make = base
+def test_cold_start_failure_is_an_error(pssc_base):
+    model, design, T, make = pssc_base
     P = make(N=2)
 
     class Fails:
@@ -517,10 +497,10 @@ def test_cold_start_failure_is_an_error(base):
         P.get_state()
 
 
-def test_socp_is_quiet_and_takes_its_options(base, capfd):
+def test_socp_is_quiet_and_takes_its_options(pssc_base, capfd):
     """Clarabel prints nothing (the FMU's stdout stays clean) and receives solver_options: an iteration
     cap of 1 makes a binding solve fail with Clarabel's verdict."""
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     sc = scenarios(model, design)
     P = make(N=3, objective="socp", solver="clarabel")
     assert P.solve(*sc[0]).ok
@@ -532,18 +512,18 @@ def test_socp_is_quiet_and_takes_its_options(base, capfd):
     assert not r.ok and r.message == "clarabel: MaxIterations" and r.solver_status == -1
 
 
-def test_check_state_reads_floats(base):
-    model, design, T, make = base
+def test_check_state_reads_floats(pssc_base):
+    model, design, T, make = pssc_base
     P = make(N=2)
     z = P.check_state({"z_prev": [0] * P.nz, "cl_update_ok": True})
     assert z.dtype == np.float64 and z.shape == (P.nz,)
 
 
-def test_clarabel_almost_solved_is_used_with_status_2(base):
+def test_clarabel_almost_solved_is_used_with_status_2(pssc_base):
     """Clarabel's AlmostSolved (reduced accuracy) is a usable solution: ok, status 2, a message saying so."""
     import clarabel
     from types import SimpleNamespace
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     x, yd = scenarios(model, design)[2]
     P = make(N=3, objective="socp", solver="clarabel")
     ref = P.solve(x, yd)
@@ -564,19 +544,19 @@ def test_clarabel_almost_solved_is_used_with_status_2(base):
     assert r.obj == pytest.approx(ref.obj)
 
 
-def test_results_of_the_qpsolvers_path(base, monkeypatch):
+def test_results_of_the_qpsolvers_path(pssc_base, monkeypatch):
     """proxqp where lower input bounds bind agrees with DAQP (the bounds reach the backend); success has
     an empty message, a failure ok = False, status 0 and a measured solve time; OSQP gets its polishing
     switch under the name the installed OSQP reads (no deprecation warning)."""
     import time
     import warnings
     from types import SimpleNamespace
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     ulo = np.array([-2.0, -1.0])                            # narrower lower input bounds: they bind
-    uhi = U_HI - model.u0
-    kw = dict(xi_weight=W_XI, offset_weight=W_OFF)
-    D = PSSC(design, T, 3, ulo, uhi, Y_LO - model.y0, Y_HI - model.y0, **kw)
-    Q = PSSC(design, T, 3, ulo, uhi, Y_LO - model.y0, Y_HI - model.y0, solver="proxqp", **kw)
+    uhi = pssc_base.u_hi - model.u0
+    kw = dict(xi_weight=pssc_base.xi_weight, offset_weight=pssc_base.offset_weight)
+    D = PSSC(design, T, 3, ulo, uhi, pssc_base.y_lo - model.y0, pssc_base.y_hi - model.y0, **kw)
+    Q = PSSC(design, T, 3, ulo, uhi, pssc_base.y_lo - model.y0, pssc_base.y_hi - model.y0, solver="proxqp", **kw)
     lows = 0
     for x, yd in scenarios(model, design):
         a = D.solve(x, yd)
@@ -602,9 +582,9 @@ def test_results_of_the_qpsolvers_path(base, monkeypatch):
     assert y.dtype == np.float64
 
 
-def test_admissible_target_on_the_boundary_is_itself(base):
+def test_admissible_target_on_the_boundary_is_itself(pssc_base):
     """A target on the edge of the admissible polygon (within 1e-9) is admissible: returned as it is."""
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     P = make(N=2)
     P.admissible_target(np.zeros(2))
     V = P._Y_vertices
@@ -622,7 +602,7 @@ def test_admissible_target_on_the_boundary_is_itself(base):
     ([-8.0, -200.0], [8.0, 200.0], [-4.0, -2.0], [-2.0, -1.0],
      [[0.0, 0.0], [5.0, 300.0], [-5.0, -300.0], [0.5, -150.0], [0.5, -72.0]]),
 ])
-def test_admissible_polygon_of_a_small_offset_set(base, ylo, yhi, ulo, uhi, targets):
+def test_admissible_polygon_of_a_small_offset_set(pssc_base, ylo, yhi, ulo, uhi, targets):
     """The admissible polygon Y is found and ordered for any non-empty set, also a small one (inradius
     below 1) that lies wholly at negative deviations from the operating point: its vertices
     satisfy F y <= f with two rows active, run counter-clockwise, and the projection of a target
@@ -630,14 +610,14 @@ def test_admissible_polygon_of_a_small_offset_set(base, ylo, yhi, ulo, uhi, targ
     the Chebyshev LP's bounds or radius threshold changed, the angle taken about another centre.)"""
     from scipy.optimize import linprog
 
-    model, design, _, _ = base
+    model, design, _, _ = pssc_base
     ylo, yhi, ulo, uhi = (np.array(v) for v in (ylo, yhi, ulo, uhi))
     T = tracking_invariant_set(design, *box_rows(ylo, yhi, model.C), *box_rows(ulo, uhi), lam=0.99)
-    P = PSSC(design, T, 3, ulo, uhi, ylo, yhi, xi_weight=W_XI, offset_weight=W_OFF)
+    P = PSSC(design, T, 3, ulo, uhi, ylo, yhi, xi_weight=pssc_base.xi_weight, offset_weight=pssc_base.offset_weight)
     for y_d in targets:
         y = P.admissible_target(np.array(y_d))
         F, f = P._Y_rows
-        c = np.asarray(W_OFF)
+        c = np.asarray(pssc_base.offset_weight)
         # min c't s.t. -t <= y - y_d <= t, F y <= f  over (y, t)
         A = np.block([[np.eye(2), -np.eye(2)], [-np.eye(2), -np.eye(2)], [F, np.zeros_like(F)]])
         b = np.r_[y_d, -np.asarray(y_d), f]
@@ -654,11 +634,11 @@ def test_admissible_polygon_of_a_small_offset_set(base, ylo, yhi, ulo, uhi, targ
     assert np.all(E[:, 0] * np.roll(E, -1, axis=0)[:, 1] - E[:, 1] * np.roll(E, -1, axis=0)[:, 0] > 0)
 
 
-def test_daqp_exit_flags(base):
+def test_daqp_exit_flags(pssc_base):
     """Only a positive DAQP exit flag (1 optimal, 2 soft optimal) is a solution; the others are failures
     with DAQP's meaning, or the flag itself when DAQP documents none (0 among them)."""
     from fmu_controller.pssc import _DAQP_FLAGS
-    model, design, T, make = base
+    model, design, T, make = pssc_base
     x, yd = scenarios(model, design)[2]
     P = make(N=3)
     z = P.solve(x, yd)
@@ -683,11 +663,11 @@ def test_daqp_exit_flags(base):
     assert r.ok and r.solver_status == 2
 
 
-def test_a_polygon_of_inradius_up_to_1e_9_is_no_polygon(base):
+def test_a_polygon_of_inradius_up_to_1e_9_is_no_polygon(pssc_base):
     """Y = {|y1| <= 1, 0 <= y2 <= h}: up to inradius h/2 = 1e-9 the polygon is taken as flat (no
     vertices, targets left as they are, as for an empty set); above, targets are projected onto it."""
     from fmu_controller.terminal_set import TerminalSet
-    _, design, _, _ = base
+    _, design, _, _ = pssc_base
     F = np.zeros((4, 6))
     F[0, 4], F[1, 4], F[2, 5], F[3, 5] = 1.0, -1.0, 1.0, -1.0
     for h, flat in ((1e-9, True), (2e-9, True), (4e-9, False)):
@@ -698,10 +678,10 @@ def test_a_polygon_of_inradius_up_to_1e_9_is_no_polygon(base):
         np.testing.assert_array_equal(y, [3.0, 1.0] if flat else [1.0, h])
 
 
-def test_socp_with_the_default_solver_is_clarabel(base):
+def test_socp_with_the_default_solver_is_clarabel(pssc_base):
     """objective = "socp" without a solver (default "daqp", any case) is solved with Clarabel."""
-    model, design, T, _ = base
-    ulo, uhi, ylo, yhi = U_LO - model.u0, U_HI - model.u0, Y_LO - model.y0, Y_HI - model.y0
+    model, design, T, _ = pssc_base
+    ulo, uhi, ylo, yhi = pssc_base.u_lo - model.u0, pssc_base.u_hi - model.u0, pssc_base.y_lo - model.y0, pssc_base.y_hi - model.y0
     x, yd = scenarios(model, design)[2]
     ref = PSSC(design, T, 3, ulo, uhi, ylo, yhi, objective="socp", solver="clarabel").solve(x, yd)
     for kw in ({}, {"solver": "DAQP"}):
@@ -710,11 +690,11 @@ def test_socp_with_the_default_solver_is_clarabel(base):
         np.testing.assert_array_equal(r.U, ref.U)
 
 
-def test_qpsolvers_matrices_are_converted_once_for_sparse_only_backends(base):
+def test_qpsolvers_matrices_are_converted_once_for_sparse_only_backends(pssc_base):
     """A backend that takes only sparse matrices (OSQP, Clarabel) gets CSC matrices built once; one that
     takes dense ones (proxqp) gets the dense arrays."""
     import scipy.sparse as sp
-    _, _, _, make = base
+    _, _, _, make = pssc_base
     for solver, sparse in (("osqp", True), ("clarabel", True), ("proxqp", False)):
         if solver not in qpsolvers.available_solvers:
             continue
@@ -722,9 +702,9 @@ def test_qpsolvers_matrices_are_converted_once_for_sparse_only_backends(base):
         assert sp.issparse(P._G) is sparse and sp.issparse(P._Hq) is sparse, solver
 
 
-def test_daqp_setup_failure_is_an_error(base, monkeypatch):
+def test_daqp_setup_failure_is_an_error(pssc_base, monkeypatch):
     import daqp
-    _, _, _, make = base
+    _, _, _, make = pssc_base
 
     class Failing:
         def setup(self, *a):

@@ -5,20 +5,15 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from fmu_controller.linear_model import synthetic_rcci_model
-from fmu_controller.sliding import SlidingDesign
 from fmu_controller.terminal_set import box_rows, remove_redundant, tracking_invariant_set
-
-Y_LO, Y_HI = np.array([-5.0, 100.0]), np.array([25.0, 1200.0])
-U_LO, U_HI = np.array([20.0, 15.0]), np.array([60.0, 24.0])
 
 
 @pytest.fixture(scope="module")
-def setup():
-    model = synthetic_rcci_model()
-    design = SlidingDesign(model.A, model.B, model.C, [-0.5, -0.5])
-    Fx, fx = box_rows(Y_LO - model.y0, Y_HI - model.y0, model.C)
-    Fu, fu = box_rows(U_LO - model.u0, U_HI - model.u0)
+def setup(pssc_base):
+    """The terminal set of the default boxes built here (timed), with the model, design and rows."""
+    model, design = pssc_base.model, pssc_base.design
+    Fx, fx = box_rows(pssc_base.y_lo - model.y0, pssc_base.y_hi - model.y0, model.C)
+    Fu, fu = box_rows(pssc_base.u_lo - model.u0, pssc_base.u_hi - model.u0)
     t0 = time.perf_counter()
     T = tracking_invariant_set(design, Fx, fx, Fu, fu, lam=0.99)
     dt = time.perf_counter() - t0
@@ -60,7 +55,7 @@ def test_time_and_size(setup):
     assert T.invariance_violation < 1e-7 and T.admissibility_violation < 1e-7
 
 
-def test_invariance_on_10000_random_points(setup):
+def test_invariance_on_10000_random_points(setup, pssc_base):
     model, design, _, T, _ = setup
     W = hit_and_run(T.F, T.f, 10_000, np.random.default_rng(1))
     assert np.all(T.F @ W.T <= T.f[:, None] + 1e-9)              # samples are in T
@@ -74,8 +69,8 @@ def test_invariance_on_10000_random_points(setup):
     x, yt = W[:, :4], W[:, 4:]
     y = x @ model.C.T + model.y0
     u = x @ design.K.T + yt @ design.L.T + model.u0
-    assert np.all(y >= Y_LO - 1e-9) and np.all(y <= Y_HI + 1e-9)
-    assert np.all(u >= U_LO - 1e-9) and np.all(u <= U_HI + 1e-9)
+    assert np.all(y >= pssc_base.y_lo - 1e-9) and np.all(y <= pssc_base.y_hi + 1e-9)
+    assert np.all(u >= pssc_base.u_lo - 1e-9) and np.all(u <= pssc_base.u_hi + 1e-9)
 
 
 def test_many_steps_stay_inside(setup):
@@ -364,13 +359,13 @@ def test_statistics_and_steady_state_rows(setup):
     np.testing.assert_allclose(T1.f, T.f, rtol=1e-12)
 
 
-def test_operating_point_on_the_boundary_contracts_to_the_chebyshev_centre(setup):
+def test_operating_point_on_the_boundary_contracts_to_the_chebyshev_centre(setup, pssc_base):
     """CA50 >= its operating-point value (deviation 0 on the boundary): the steady-state rows are
     contracted around the Chebyshev centre y_c of the steady-state set, not the origin:
     S_lam = {y : S y <= lam s + (1 - lam) S y_c}, and T is still invariant and admissible."""
     from fmu_controller.terminal_set import Polytope, normalise_rows
     model, design, (_, _, Fu, fu), _, _ = setup
-    Fx, fx = box_rows(np.array([0.0, Y_LO[1]]) - [0.0, model.y0[1]], Y_HI - model.y0, model.C)
+    Fx, fx = box_rows(np.array([0.0, pssc_base.y_lo[1]]) - [0.0, model.y0[1]], pssc_base.y_hi - model.y0, model.C)
     T = tracking_invariant_set(design, Fx, fx, Fu, fu, lam=0.9)
     Sy, sy = normalise_rows(np.vstack([Fx @ design.Mx, Fu @ design.Mu]), np.r_[fx, fu])
     yc, r = Polytope(Sy, sy).chebyshev_center()

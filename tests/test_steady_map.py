@@ -173,7 +173,7 @@ def test_map_errors_are_the_map_at_the_documented_inputs(delay):
     ssm, u0 = SteadyStateMap.from_model(model), model.u0
     for _ in range(4):                                   # a plan and, for delay > 1, pending commands
         ctrl.step(7.5, 640.0, 7.0, 650.0)
-    N = ctrl._Nl
+    N = ctrl.settings.N
     rng = np.random.default_rng(5)
     base = ctrl.get_state()
     for plan_pos, with_plan in ((0, True), (2, True), (N - 2, True), (0, False)):
@@ -221,7 +221,7 @@ def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
     target step, with the PSSC failing on some cycles (no plan yet: the DSMC; else the shifted plan)."""
     model = LinearModel.from_json(MODEL)
     ctrl = CycleController(model, replace(PLUS, N=N))
-    pssc, kf, n, m = ctrl.pssc, ctrl.kf, ctrl._n, ctrl._m
+    pssc, kf, n, m = ctrl.pssc, ctrl.kf, model.n, model.m
     seen = {}
     real_map, real_solve, real_fallback = ctrl._map_errors, pssc.solve_vectors, ctrl._fallback
     real_preview = pssc.add_preview
