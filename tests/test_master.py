@@ -14,6 +14,7 @@ import pytest
 from fmpy.util import read_csv
 
 from cosim.loop import master
+from cosim.loop import progress
 from cosim.cli.main import main
 from cosim.fmi.fmu_io import FMUError
 from cosim.loop.scenario import Scenario, load_map, load_scenario
@@ -145,7 +146,7 @@ def test_run_cli_default_writes_csv_and_plot(built, tmp_path, capsys):
 
 
 def test_progress_bar_quiet_when_not_a_terminal(capsys):
-    bar = master.Progress(100, "x", after=0.0)
+    bar = progress.Progress(100, "x", after=0.0)
     bar.update(50)
     bar.close()
     assert capsys.readouterr().out == ""
@@ -179,7 +180,7 @@ def test_model_exchange_only_is_refused_clearly_fmi3_is_checked(built, tmp_path,
     err = capsys.readouterr().err
     assert "no co-simulation interface (model exchange only)" in err and len(err.strip().splitlines()) <= 2 \
         and "Traceback" not in err, err
-    # FMI 3.0 is accepted (issue 8): this one is refused for what it lacks, not for its version
+    # FMI 3.0 is accepted: this one is refused for what it lacks, not for its version
     assert main(["run", "--plant", str(fmi3), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "- missing input SOI (Real, CAD)" in err and "FMI version" not in err and "Traceback" not in err, err
