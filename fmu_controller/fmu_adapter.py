@@ -55,7 +55,7 @@ from typing import ClassVar
 from pythonfmu import Boolean, DefaultExperiment, Integer, Real, String
 
 from fmu_common import INPUT, OUTPUT, PARAMETER, CycleClock, CycleSlave, is_finite_number
-from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleController, operating_point_output
+from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleController, Status, operating_point_output
 from fmu_controller.linear_model import LinearModel
 
 #: the bundled linear model, relative to the FMU's resources folder (at build
@@ -146,6 +146,11 @@ def preview_names(base: str) -> list:
 _TYPES = {bool: Boolean, int: Integer, float: Real, str: String}
 
 
+#: the ``status`` output's description: its bits by value and ``Status`` name (a master reads them here)
+STATUS_DESCRIPTION = "bit set, 0 = normal: " + ", ".join(
+    f"{int(flag)} {name}" for name, flag in Status.__members__.items() if flag)
+
+
 class ControllerSlave(CycleSlave):
     """Adapter over :class:`CycleController`; subclasses set :attr:`law`."""
 
@@ -186,7 +191,7 @@ class ControllerSlave(CycleSlave):
             self.add(Real(name, description=text, **INPUT), unit)
         for name, (text, unit) in OUTPUTS.items():
             self.add(Real(name, description=text, **OUTPUT), unit)
-        self.add(Integer("status", description="0 = optimal; other codes: see the FMU documentation", **OUTPUT))
+        self.add(Integer("status", description=STATUS_DESCRIPTION, **OUTPUT))
         for name, (text, unit) in PARAMETERS.items():
             kind = _TYPES[type(getattr(defaults, _field(name)))]
             self.add(kind(name, description=text, **PARAMETER), unit)

@@ -16,6 +16,7 @@ from fmpy.validation import validate_fmu
 
 from cosim.loop import contract
 from cosim.fmi.fmu_io import FMUError, FMUInstance
+from fmu_controller.controller import Status
 
 PERIOD = 0.12
 CONTROLLER_OUT = ("SOI", "FQ", "CA50_adm", "IMEP_adm", "T_soc_est", "P_soc_est", "status", "solve_time")
@@ -65,6 +66,10 @@ def test_controller_fmus_validate(controller_fmu):
     assert validate_fmu(str(controller_fmu)) == []
     md = read_model_description(str(controller_fmu))
     assert contract.interface_problems(md, "controller") == []
+    status = next(v for v in md.modelVariables if v.name == "status").description   # every bit by name
+    assert status == "bit set, 0 = normal: " + ", ".join(f"{int(Status[n])} {n}" for n in (
+        "MEAS_REJECTED", "REF_REJECTED", "FALLBACK_SHIFTED", "FALLBACK_DSMC", "SATURATED", "ESTIMATE_RESET",
+        "INTERNAL_ERROR"))
     done = subprocess.run([sys.executable, "-m", "cosim", "validate", str(controller_fmu)], capture_output=True, text=True)
     assert done.returncode == 0 and "0 problem(s)" in done.stdout, done.stdout + done.stderr
 
@@ -147,7 +152,7 @@ def test_nan_measurement_is_reported_not_fatal(plant_fmu, controller_fmu):
         ctrl.set({"CA50": float("nan"), "IMEP": 600.0, "CA50_ref": 6.0, "IMEP_ref": 600.0})
         ctrl.do_step(0.0, PERIOD)
         out = ctrl.get(CONTROLLER_OUT)
-    assert int(out["status"]) & 1  # MEAS_REJECTED
+    assert int(out["status"]) & Status.MEAS_REJECTED
     assert all(math.isfinite(out[n]) for n in ("SOI", "FQ", "CA50_adm", "IMEP_adm", "T_soc_est", "P_soc_est"))
     assert 20.0 <= out["SOI"] <= 60.0 and 15.0 <= out["FQ"] <= 24.0
     assert any("measurement rejected" in text for _, text in ctrl.log)
@@ -169,9 +174,9 @@ def test_invalid_parameter_is_logged_and_steps_discarded(controller_fmu, name, v
 
 
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
-def test_diverged_estimate_in_a_restored_state_gives_status_32(controller_fmu):
+def test_diverged_estimate_in_a_restored_state_resets_the_estimate(controller_fmu):
     """Through FMI: a serialized FMU state whose filter prior is 1e200 K (a diverged estimate) is
-    restored; the next doStep reports status 32 (filter reset) with a finite command inside the box,
+    restored; the next doStep reports ESTIMATE_RESET (filter reset) with a finite command inside the box,
     publishes the operating-point estimate, and the cycle after it is normal again."""
     import json
 
@@ -189,11 +194,11 @@ def test_diverged_estimate_in_a_restored_state_gives_status_32(controller_fmu):
         ctrl.set(ref)
         ctrl.do_step(3 * PERIOD, PERIOD)
         out = ctrl.get(CONTROLLER_OUT)
-        assert out["status"] & 32 and not out["status"] & 64, out
+        assert out["status"] & Status.ESTIMATE_RESET and not out["status"] & Status.INTERNAL_ERROR, out
         assert (out["SOI"], out["FQ"]) == (held["SOI"], held["FQ"])       # command held
         op = read_model_description(str(controller_fmu))
         start = {v.name: float(v.start) for v in op.modelVariables if v.name in ("T_soc_est", "P_soc_est")}
         assert out["T_soc_est"] == pytest.approx(start["T_soc_est"]) != x0["T_soc_est"]
         ctrl.set(ref)
         ctrl.do_step(4 * PERIOD, PERIOD)
-        assert not ctrl.get(["status"])["status"] & 32
+        assert not ctrl.get(["status"])["status"] & Status.ESTIMATE_RESET

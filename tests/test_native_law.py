@@ -201,3 +201,19 @@ def test_design_export_refuses_what_the_native_law_does_not_implement(model, set
     with pytest.raises(ValueError) as info:
         check_native(ControllerSettings(**settings), model)
     assert words in str(info.value)
+
+
+def test_the_native_status_bits_and_limits_are_the_controllers():
+    """rcci_law.h's RCCI_LAW_* status bits are :class:`Status`'s, name for name, and its delay and
+    preview limits are controller.py's."""
+    import re
+    from pathlib import Path
+
+    import fmu_controller
+    from fmu_controller.controller import MAX_DELAY_CYCLES
+
+    header = (Path(fmu_controller.__file__).parent / "native" / "rcci_law.h").read_text()
+    defined = {m[1]: int(m[2]) for m in re.finditer(r"(?m)^#define RCCI_LAW_(\w+) (\d+)$", header)}
+    bits = {name: int(flag) for name, flag in Status.__members__.items() if flag}
+    assert {name: defined.get(name) for name in bits} == bits
+    assert (defined["MAX_DELAY_CYCLES"], defined["MAX_PREVIEW"]) == (MAX_DELAY_CYCLES, MAX_PREVIEW)

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_controller.controller import ControllerSettings, CycleController
+from fmu_controller.controller import ControllerSettings, CycleController, Status
 from fmu_controller.linear_model import LinearModel
 from fmu_controller.psscplus_fmu import PSSC_PLUS
 from fmu_controller.steady_map import MAP_KEY, SteadyStateMap
@@ -257,7 +257,7 @@ def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
         seen.update(delta=None, fail=k in (0, 8))
         x_prior = kf.x_prior.copy()
         out = ctrl.step(y[0], y[1], *target, CA50_preview=[target[0]] * 10, IMEP_preview=[target[1]] * 10)
-        assert out.status & 64 == 0, out.message
+        assert not out.status & Status.INTERNAL_ERROR, out.message
         e_meas, E = seen["e_meas"], seen["E"]
         innovation = y - e_meas - y0 - C @ x_prior                    # the filter saw y - e_meas
         np.testing.assert_allclose(kf.x_post, x_prior + kf.M_steady @ innovation, rtol=0, atol=1e-9)
@@ -277,4 +277,4 @@ def test_map_without_preview_holds_the_target_over_the_horizon():
     ctrl = CycleController(model, replace(PLUS, preview=0))
     for k in range(8):
         out = ctrl.step(7.0 + 0.1 * k, 640.0, 7.0 if k < 3 else 8.0, 640.0 if k < 3 else 690.0)
-        assert out.status & 64 == 0, out.message
+        assert not out.status & Status.INTERNAL_ERROR, out.message
