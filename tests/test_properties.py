@@ -15,14 +15,9 @@ from hypothesis import assume, example, given, note, settings
 from hypothesis import strategies as st
 
 from cosim.loop.scenario import Link, ScenarioError, load_map, load_scenario
-from fmu_controller.linear_model import synthetic_rcci_model
 from fmu_controller.pssc import PSSC
-from fmu_controller.sliding import SlidingDesign
-from fmu_controller.terminal_set import box_rows, tracking_invariant_set
 from fmu_plant.engine import FQ_LIMITS, SOI_LIMITS, OperatingConditions, RCCIEngineModel
 
-Y_LO, Y_HI = np.array([-5.0, 100.0]), np.array([25.0, 1200.0])
-U_LO, U_HI = np.array([20.0, 15.0]), np.array([60.0, 24.0])
 TOL = 1e-7
 
 
@@ -32,16 +27,14 @@ def budget(n: int):
 
 
 class Setup:
-    """The synthetic RCCI model with the default bounds, beta and lam, deviation variables."""
+    """The synthetic RCCI model with the default bounds, beta and lam (conftest's ``pssc_base``),
+    deviation variables; PSSCs with unit weights."""
 
-    def __init__(self):
-        self.model = m = synthetic_rcci_model()
-        self.design = SlidingDesign(m.A, m.B, m.C, [-0.5, -0.5])
-        self.ylo, self.yhi = Y_LO - m.y0, Y_HI - m.y0
-        self.ulo, self.uhi = U_LO - m.u0, U_HI - m.u0
-        Fx, fx = box_rows(self.ylo, self.yhi, m.C)
-        Fu, fu = box_rows(self.ulo, self.uhi)
-        self.T = tracking_invariant_set(self.design, Fx, fx, Fu, fu, lam=0.99)
+    def __init__(self, base):
+        self.model = m = base.model
+        self.design, self.T = base.design, base.T
+        self.ylo, self.yhi = base.y_lo - m.y0, base.y_hi - m.y0
+        self.ulo, self.uhi = base.u_lo - m.u0, base.u_hi - m.u0
         self.centre, _ = self.T.chebyshev_center()
         self._pssc = {}
 
@@ -60,8 +53,8 @@ class Setup:
 
 
 @pytest.fixture(scope="module")
-def s():
-    return Setup()
+def s(pssc_base):
+    return Setup(pssc_base)
 
 
 directions = st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6).filter(
