@@ -101,4 +101,6 @@ nav:
       - Test suite time: results/2026-12-21-test-suite-time.md
       - Bring your own engine: results/2026-12-22-own-engine.md
       - The paper's claims: results/2026-12-22-paper-claims.md
+      - "Mutation testing: the split controller": results/2026-12-22-mutation.md
+      - "Controller step: cost of the split": results/2026-12-22-controller-split-cost.md
   - Changelog: changelog.md
