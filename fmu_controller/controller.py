@@ -24,7 +24,7 @@ P >= 1 the law gets the target trajectory::
     y_d(k+1+j)  = preview j for j <= min(P, Nl - 1), then held     (Nl: PSSC N, DSMC 1)
 
 (a preview value NaN or outside ``ref_*_range`` holds the target before it,
-status bit 2).  The DSMC uses Eq. 7 as printed (H(k) = y_d(k), H(k+1) =
+REF_REJECTED).  The DSMC uses Eq. 7 as printed (H(k) = y_d(k), H(k+1) =
 y_d(k+1), dsmc.py), the PSSC the sliding variables along the trajectory and
 the offset against y_d(k+N) (pssc.py "Preview"; where nothing binds its
 command is the DSMC's).  P = 0, or constant targets, is bit for bit the law
@@ -213,9 +213,8 @@ class Status(IntFlag):
 
 
 #: the Status bits as plain ints for step()'s bookkeeping (on Python 3.11 reading an IntFlag member or
-#: combining two costs several times a plain int's operation) and every bit set as a Status, by its int
+#: combining two costs several times a plain int's operation)
 _BIT = SimpleNamespace(**{name: int(flag) for name, flag in Status.__members__.items()})
-_STATUS = tuple(Status(bits) for bits in range(2 * max(Status)))
 
 
 def _index(names, name, default):
@@ -360,7 +359,7 @@ class ControllerOutput:
     IMEP_adm: float       # kPa
     T_soc_est: float      # K (NaN: the model has no T_soc state)
     P_soc_est: float      # kPa (NaN: the model has no P_soc state)
-    status: Status        # bits, Status.OK (0) normally
+    status: int           # Status bits (``Status(status)`` names them), 0 normally
     solve_time: float     # s, law computation (QP/SOCP incl. vector update; DSMC evaluation)
     message: str = ""
     step_time: float = 0.0  # s, whole step() call
@@ -588,7 +587,7 @@ class CycleController:
     def set_state(self, state: dict) -> None:
         """Restore :meth:`get_state`'s result; ValueError (nothing changed) if it does not fit or holds a
         non-finite command, reference, plan or delay entry (the filter's own state may have diverged:
-        step() then resets it, status 32)."""
+        step() then resets it, ESTIMATE_RESET)."""
         n, m, na = self._n, self._m, self._na
         if state["law"] != self.settings.law or int(state["delay_cycles"]) != self._delay:
             raise ValueError(f"controller state of law {state['law']!r}, delay_cycles {state['delay_cycles']!r}; "
@@ -965,7 +964,7 @@ class CycleController:
         if not math.isfinite(p_soc):
             p_soc = self._x0p
         return ControllerOutput(float(u_dev[self._iu_soi]) + self._u0f[0], float(u_dev[self._iu_fq]) + self._u0f[1],
-                                ca, im, t_soc, p_soc, _STATUS[status], solve_time,
+                                ca, im, t_soc, p_soc, status, solve_time,
                                 msg[:-2] if msg else msg, time.perf_counter() - t0)
 
 
@@ -992,4 +991,4 @@ def operating_point_output(model: LinearModel, settings: ControllerSettings) -> 
                             min(max(float(u[_index(model.inputs, "FQ", 1)]), s.FQ_min), s.FQ_max),
                             float(y[_index(model.outputs, "CA50", 0)]), float(y[_index(model.outputs, "IMEP", 1)]),
                             math.nan if it is None else float(x[it]), math.nan if ip is None else float(x[ip]),
-                            Status.OK, 0.0, "initial output, no step yet")
+                            _BIT.OK, 0.0, "initial output, no step yet")

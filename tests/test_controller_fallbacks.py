@@ -162,7 +162,7 @@ def test_law_keyword_and_initial_output(model):
 @pytest.mark.parametrize("measured", [(7.0, 560.0), (float("nan"), 560.0)], ids=["fused-route", "skip-correct"])
 def test_non_finite_estimate_resets_the_filter_with_status_32(model, law, prior, measured):
     """A diverged estimate (1e200 K: x'x overflows to inf; or NaN) is caught after the filter update,
-    on the fused route (plausible measurement) and on the skip-correct one: status bit 32, the last
+    on the fused route (plausible measurement) and on the skip-correct one: ESTIMATE_RESET, the last
     command held, the filter back at the operating point; the next cycle is normal again."""
     ctrl = CycleController(model, ControllerSettings(law=law))
     for _ in range(5):
