@@ -145,6 +145,7 @@ from typing import Any
 
 import numpy as np
 
+from .polygon import Polygon
 from .sliding import SlidingDesign
 from .terminal_set import TerminalSet
 
@@ -668,27 +669,18 @@ class PSSC:
         itself if ``[Mx y_d; y_d]`` is in T, else the minimiser of ``c'|y - y_d|`` over the polygon
         Y = {y : [Mx y; y] in T} (m = 2), the L1 analogue of the offset cost's choice of y~.
 
-        Exact and cheap: the optimum of a weighted L1 distance over a convex polygon lies at a vertex
-        or where an edge crosses the horizontal or vertical line through ``y_d``; all those candidates
-        are compared.  The polygon's vertices are computed once (first call)."""
+        Exact and cheap (polygon.py ``closest_on_boundary``: the vertices and the edges' crossings of the
+        horizontal and vertical lines through ``y_d`` are compared).  The polygon's vertices are computed
+        once (first call)."""
         y = np.asarray(y_d, float)
         if self._Y_rows is None:
             self._admissible_polygon()
         F, f = self._Y_rows
         if np.all(F @ y <= f + 1e-9):
             return y
-        V = self._Y_vertices
-        if V is None:                     # no polygon (m != 2 or an empty set): leave the target
+        if self._Y_vertices is None:      # no polygon (m != 2 or an empty set): leave the target
             return y
-        W, invW = self._Y_edges           # edges V[i] -> V[i+1] and 1/their components (nan if 0)
-        cands = [V]
-        for ax in range(2):               # edge points with coordinate ax equal to y[ax]
-            s = (y[ax] - V[:, ax]) * invW[:, ax]
-            ok = (s >= 0.0) & (s <= 1.0)  # False for nan
-            cands.append(V[ok] + s[ok, None] * W[ok])
-        C = np.vstack(cands)
-        cost = np.abs(C - y) @ self.offset_weight
-        return C[int(np.argmin(cost))].copy()
+        return self._Y_polygon.closest_on_boundary(y, self.offset_weight)
 
     def admissible_targets(self, Y) -> np.ndarray:
         """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): one check of all rows, the
@@ -727,14 +719,8 @@ class PSSC:
             hs = HalfspaceIntersection(np.hstack([F, -f[:, None]]), res.x[:2])
             V = hs.intersections
             ang = np.arctan2(V[:, 1] - res.x[1], V[:, 0] - res.x[0])
-            V = V[np.argsort(ang)]
-            keep = np.r_[True, np.linalg.norm(np.diff(V, axis=0), axis=1) > 1e-9]
-            V = V[keep]
-            W = np.roll(V, -1, axis=0) - V
-            invW = np.full_like(W, np.nan)
-            nz_ = np.abs(W) > 1e-12
-            invW[nz_] = 1.0 / W[nz_]
-            self._Y_vertices, self._Y_edges = V, (W, invW)
+            self._Y_polygon = Polygon(V[np.argsort(ang)])
+            self._Y_vertices = self._Y_polygon.vertices
         except Exception:                 # scipy's qhull failing leaves the targets as they are
             self._Y_vertices = None
 

@@ -42,6 +42,8 @@ from typing import Any, Optional
 
 import numpy as np
 
+from .polygon import Polygon
+
 __all__ = ["SteadyStateMap", "MAP_KEY"]
 
 #: the model file's key holding the map
@@ -118,6 +120,25 @@ class SteadyStateMap:
         t = ((v - self._left[1][j]) * self._inv_width[1][j])[:, None]
         C = self._C[i, j]
         return C[:, 0] + s * C[:, 1] + t * (C[:, 2] + s * C[:, 3])
+
+    def reachable_polygon(self, model, u_lo, u_hi) -> Polygon:
+        """The plant's steady outputs over the input box ``[u_lo, u_hi]`` (absolute, ``model``'s input order),
+        as a Polygon of absolute outputs (``model``'s output order): the image of the box's boundary under
+        ``Y_ss(u) = y0 + K (u - u0) + e(u)``.  Exact for the bilinear map: along a box edge one input is
+        fixed, so ``Y_ss`` is linear between the grid lines, and the vertices are the box's corners and the
+        grid lines' crossings of its edges.  The image of the boundary bounds the image of the box where the
+        map is one-to-one on the box (each input moving mainly its own output, as on our plant)."""
+        lo, hi = np.asarray(u_lo, float), np.asarray(u_hi, float)
+
+        def knots(i):                       # the edge's breakpoints along input i, from lo to hi
+            g = self.grids[i]
+            return np.r_[lo[i], g[(g > lo[i]) & (g < hi[i])], hi[i]]
+
+        a, b = knots(0), knots(1)
+        U = np.vstack([np.c_[a, np.full_like(a, lo[1])], np.c_[np.full_like(b, hi[0]), b][1:],
+                       np.c_[a[::-1], np.full_like(a, hi[1])][1:], np.c_[np.full_like(b, lo[0]), b[::-1]][1:-1]])
+        Y = model.y0 + (U - model.u0) @ model.dc_gain().T + self.error(U)
+        return Polygon(Y)
 
     def correction(self, UU) -> np.ndarray:
         """The output correction ``(1 - w) e(u) + w e(u_before)``: ``UU`` (absolute, shape (2 r, 2)) holds the

@@ -278,3 +278,39 @@ def test_map_without_preview_holds_the_target_over_the_horizon():
     for k in range(8):
         out = ctrl.step(7.0 + 0.1 * k, 640.0, 7.0 if k < 3 else 8.0, 640.0 if k < 3 else 690.0)
         assert out.status & 64 == 0, out.message
+
+
+def test_reachable_polygon_of_a_linear_map_is_the_image_of_the_box():
+    """A map equal to the model: the reachable outputs are the linear image of the input box, a point is
+    inside exactly when the model's steady input for it lies in the box."""
+    model = LinearModel.from_json(MODEL)
+    model = with_map(model, linear_steady_state(model))
+    lo, hi = np.array([20.0, 19.0]), np.array([60.0, 24.0])
+    P = SteadyStateMap.from_model(model).reachable_polygon(model, lo, hi)
+    Kinv = np.linalg.inv(model.dc_gain())
+    rng = np.random.default_rng(3)
+    for y in rng.uniform([-4.0, 560.0], [14.0, 760.0], (2000, 2)):
+        u = model.u0 + Kinv @ (y - model.y0)
+        margin = float(np.min(np.r_[u - lo, hi - u]))     # > 0 inside the box, < 0 outside
+        if abs(margin) > 1e-6:
+            assert P.contains(y) == (margin > 0), (y, u)
+
+
+def test_reachable_polygon_of_the_committed_map_is_the_plant_at_the_box_edge():
+    """FQ_min = 19 (Fig. 3): 9 CAD at 690 kPa needs SOI beyond 60 on the plant; the closest reachable
+    output (weights 1/CAD, 0.1/kPa) is the plant's CA50 at SOI = 60 and 690 kPa, 8.21 CAD. The plant's
+    steady outputs inside the box are inside."""
+    from scipy.optimize import brentq
+
+    from fmu_plant.engine import RCCIEngineModel
+    model = LinearModel.from_json(MODEL)
+    P = SteadyStateMap.from_model(model).reachable_polygon(model, [20.0, 19.0], [60.0, 24.0])
+    assert not P.contains((9.0, 690.0))
+    plant = RCCIEngineModel()
+    fq = brentq(lambda f: plant.steady_state(60.0, f).IMEP - 690.0, 19.0, 24.0)
+    edge = plant.steady_state(60.0, fq).CA50
+    np.testing.assert_allclose(P.closest_on_boundary((9.0, 690.0), (1.0, 0.1)), (edge, 690.0), atol=0.01)
+    assert 8.1 < edge < 8.3
+    for soi, fq in ((25.0, 20.0), (40.0, 21.0), (55.0, 23.5), (37.8, 19.2)):
+        r = plant.steady_state(soi, fq)
+        assert P.contains((r.CA50, r.IMEP)), (soi, fq)
