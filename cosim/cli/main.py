@@ -155,8 +155,9 @@ def _paper(args) -> int:
                                   + ", ".join(f"`{p}`" for p in ctrls.values())
                                   + f", step order {args.order or 'gauss-seidel'}.")
     rows = paper.claims(results)
-    held = sum(r["holds"] for r in rows)
-    print(f"summary: {summary} ({held} of {len(rows)} paper claims hold with our plant)")
+    held = sum(r["verdict"] == "yes" for r in rows)
+    partly = sum(r["verdict"] == "partly" for r in rows)
+    print(f"summary: {summary} ({held} of {len(rows)} paper claims hold with our plant, {partly} partly)")
     print(f"figures: {', '.join(str(out / f'{n}.png') for n in results)}")
     return EXIT_OK
 

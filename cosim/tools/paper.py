@@ -55,10 +55,14 @@ def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, c
     specs = [JobSpec(str(sc.path), str(plant), str(fmu), str(out_dir / name), order=order, cycles=cycles,
                      stem=label, preview=preview, step_timeout=step_timeout)
              for name, sc in loaded.items() for label, fmu in controllers.items()]
+    unpreviewed = [name for name in loaded if name in NO_OVERSHOOT_FIGS and "PSSC" in controllers and preview != 0]
+    specs += [JobSpec(str(loaded[name].path), str(plant), str(controllers["PSSC"]), str(out_dir / name), order=order,
+                      cycles=cycles, stem=UNPREVIEWED, preview=0, step_timeout=step_timeout) for name in unpreviewed]
     done = run_jobs(specs, workers=workers or default_workers())
     for r in done:
         require_completed(r)
     runs = iter(done)
+    extra = {name: met.compute(r.csv) for name, r in zip(unpreviewed, done[len(done) - len(unpreviewed):])}
     results: Dict[str, Dict[str, dict]] = {}
     for name, sc in loaded.items():
         csvs = []
@@ -73,10 +77,18 @@ def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, c
         results[name]["_png"] = str(png)
         if sc.plant and PLUS in controllers:
             results[name]["_ideal"] = ideal_open_loop(plant, controllers[PLUS], sc, out_dir / name, cycles)
+        if name in extra:
+            results[name]["_" + UNPREVIEWED] = extra[name]
     return results
 
 
 PLUS = "PSSC+"
+#: a claim of no overshoot holds where the overshoot stays below this share of the step [%]; "overshoots": at least it
+NO_OVERSHOOT_PCT = 1.0
+#: the figures whose text claims no overshoot for the PSSC (Fig. 2: "PSSC 0"; Fig. 3: "overshoot-free performance for
+#: both desired trajectories"); ``run_all`` also runs their PSSC without preview, the stem below, to tell its share
+NO_OVERSHOOT_FIGS = ("fig2", "fig3")
+UNPREVIEWED = "PSSC_preview0"
 NOISE = ("cv_CA50", "cv_IMEP", "noise_CA50", "noise_IMEP")
 
 
@@ -138,70 +150,123 @@ EQUAL = ("PSSC = DSMC: with preview, where nothing binds, Eq. 20's optimum is th
          "(cost 0 on its trajectory; fmu_controller/pssc.py), so Eq. 20's cost alone cannot react earlier")
 
 
+def verdict(parts) -> str:
+    """A claim of one or more parts (bools): "yes" if every part holds, "partly" if some do, else "no"."""
+    parts = [bool(x) for x in (parts if isinstance(parts, (list, tuple)) else [parts])]
+    return "yes" if all(parts) else "partly" if any(parts) else "no"
+
+
+def overshoot_note(per: dict, output: str) -> str:
+    """Why the PSSC's largest overshoot of ``output`` in one scenario's runs ``per`` is there, from the runs: the
+    step, the output's offset from the old target over the 5 cycles before it, the old target's admissible
+    reference, the same PSSC without preview (``run_all``'s extra run). Empty below :data:`NO_OVERSHOOT_PCT`."""
+    p = per["PSSC"]
+    po = p["outputs"][output]["max_overshoot_pct"]
+    equal = EQUAL if abs(po - per["DSMC"]["outputs"][output]["max_overshoot_pct"]) < 0.5 else ""
+    if po < NO_OVERSHOOT_PCT:
+        return equal
+    unit = "CAD" if output == "CA50" else "kPa"
+    st = max(p["outputs"][output]["steps"], key=lambda x: x["overshoot_pct"])
+    c, old, new = st["cycle"], st["from"], st["to"]
+    sign = 1.0 if new > old else -1.0
+    offset = float(_window(p["csv"], output, c - 5, c - 1).mean()) - old
+    reached = new + sign * st["overshoot_pct"] / 100.0 * abs(new - old)
+    parts = [f"PSSC {po:.1f} % at the step of cycle {c} ({old:g} -> {new:g} {unit}): {output} reached "
+             f"{reached:.2f}, from {offset:+.2f} {unit} off the old target over the 5 cycles before"]
+    adm = _segment(p, output, c - 1).get("adm_end")
+    if adm is not None and abs(adm - old) > (0.01 if output == "CA50" else 0.1):
+        parts.append(f"the old target was beyond the plant ({output}_adm {adm:.2f} {unit}, its steady-state map)")
+    q = per.get("_" + UNPREVIEWED)
+    if q is not None:
+        p0 = next((x["overshoot_pct"] for x in q["outputs"][output]["steps"] if x["cycle"] == c), 0.0)
+        parts.append(f"the PSSC without preview {p0:.1f} % there")
+        if p0 < NO_OVERSHOOT_PCT and offset * sign > 0:
+            parts.append("so preview adds it: Eq. 7 as printed (H(k) = y_d(k)), the PSSC's optimum where nothing "
+                         "binds, keeps e(k+1) = -beta e(k) across the step and carries the loop's steady offset at the "
+                         "old target (the paper's laws have no offset-free filter) beyond the new target; without "
+                         "preview the error is taken against the new target")
+    return "; ".join(parts + ([equal] if equal else []))
+
+
 def claims(results: dict) -> List[dict]:
     """The paper's claims with our numbers: rows of figure, quantity, PSSC, DSMC, PSSC+ (None if not run),
-    paper, holds, note."""
+    paper (with the threshold each is checked against), holds (every part of the claim), verdict (:func:`verdict`),
+    note."""
     rows: List[dict] = []
 
     def add(fig, quantity, pssc, dsmc, paper, holds, note="", plus=None):
+        v = verdict(holds)
         rows.append(dict(figure=fig, quantity=quantity, PSSC=pssc, DSMC=dsmc, PSSCplus=plus, paper=paper,
-                         holds=bool(holds), note=note))
+                         holds=v == "yes", verdict=v, note=note))
 
     def plus_of(fig, key=None):
         m = results[fig].get(PLUS)
         return None if m is None else (m if key is None else key(m))
 
+    def no_overshoot(fig, output, when=""):
+        po, do = (results[fig][c]["outputs"][output]["max_overshoot_pct"] for c in ("PSSC", "DSMC"))
+        add(fig[3:], f"max overshoot of {output} [% of step]", po, do,
+            f"PSSC none (< {NO_OVERSHOOT_PCT:g} % of the step), DSMC overshoots (>= {NO_OVERSHOOT_PCT:g} %{when})",
+            [po < NO_OVERSHOOT_PCT, do >= NO_OVERSHOOT_PCT], overshoot_note(results[fig], output),
+            plus_of(fig, lambda m: m["outputs"][output]["max_overshoot_pct"]))
+
     if "fig2" in results:
-        p, d = results["fig2"]["PSSC"], results["fig2"]["DSMC"]
         for o in ("CA50", "IMEP"):
-            po, do = p["outputs"][o]["max_overshoot_pct"], d["outputs"][o]["max_overshoot_pct"]
-            add("2", f"max overshoot of {o} [% of step]", po, do, "PSSC 0, DSMC > 0 (first 10 cycles)",
-                po <= 1.0 and po < do, EQUAL if abs(po - do) < 0.5 else "",
-                plus_of("fig2", lambda m: m["outputs"][o]["max_overshoot_pct"]))
+            no_overshoot("fig2", o, "; the paper: in the first 10 cycles")
     if "fig3" in results:
         p, d = results["fig3"]["PSSC"], results["fig3"]["DSMC"]
+        q = results["fig3"].get(PLUS)
         low = _low_imep_segments(d)
         reach = [float(_window(d["csv"], "IMEP", s["end_cycle"] - 4, s["end_cycle"]).mean()) for s in low]
         add("3", "DSMC cycles with FQ at FQ_min", p["saturated_cycles"]["FQ"], d["saturated_cycles"]["FQ"],
-            "DSMC saturates FQ", d["saturated_cycles"]["FQ"] >= 10)
+            "DSMC saturates FQ (>= 10 cycles)", d["saturated_cycles"]["FQ"] >= 10,
+            plus=plus_of("fig3", lambda m: m["saturated_cycles"]["FQ"]))
         add("3", "IMEP steady-state error in the unreachable segments [kPa]",
             [round(s["ss_error"], 1) for s in _low_imep_segments(p)], [round(s["ss_error"], 1) for s in low],
-            "DSMC keeps an IMEP error", all(abs(s["ss_error"]) > 10 for s in low))
+            "DSMC keeps an IMEP error (> 10 kPa in each)", all(abs(s["ss_error"]) > 10 for s in low),
+            plus=None if q is None else [round(s["ss_error"], 1) for s in _low_imep_segments(q)])
         adm = [s["adm_end"] for s in _low_imep_segments(p)]
         add("3", "PSSC IMEP_adm at segment end vs lowest reachable IMEP (FQ = FQ_min) [kPa]",
-            [round(a, 1) for a in adm], [round(r, 1) for r in reach], "IMEP_adm = lowest reachable IMEP",
-            all(abs(a - r) < 15.0 for a, r in zip(adm, reach)))
+            [round(a, 1) for a in adm], [round(r, 1) for r in reach], "IMEP_adm = lowest reachable IMEP (within 15 kPa)",
+            all(abs(a - r) < 15.0 for a, r in zip(adm, reach)),
+            plus=None if q is None else [round(s["adm_end"], 1) for s in _low_imep_segments(q)])
         follow = [s["ss_error_adm"] for s in _low_imep_segments(p)]
         add("3", "PSSC IMEP - IMEP_adm at segment end [kPa]", [round(f, 1) for f in follow], None,
-            "IMEP follows IMEP_adm", all(abs(f) < 10.0 for f in follow))
-        add("3", "max overshoot of CA50 [% of step]", p["outputs"]["CA50"]["max_overshoot_pct"],
-            d["outputs"]["CA50"]["max_overshoot_pct"], "PSSC none, DSMC overshoots",
-            p["outputs"]["CA50"]["max_overshoot_pct"] < d["outputs"]["CA50"]["max_overshoot_pct"])
+            "IMEP follows IMEP_adm (within 10 kPa)", all(abs(f) < 10.0 for f in follow),
+            plus=None if q is None else [round(s["ss_error_adm"], 1) for s in _low_imep_segments(q)])
+        for o in ("CA50", "IMEP"):           # "overshoot-free performance for both desired trajectories"
+            no_overshoot("fig3", o)
     if "fig4a" in results:
         p, d = results["fig4a"]["PSSC"], results["fig4a"]["DSMC"]
         pm, dm = p["outputs"]["CA50"]["mae"], d["outputs"]["CA50"]["mae"]
-        add("4a", "mean |CA50 error| [CAD]", pm, dm, "PSSC 0.5, DSMC 2", pm < dm,
+        add("4a", "mean |CA50 error| [CAD]", pm, dm, "PSSC 0.5, DSMC 2 (PSSC < DSMC)", pm < dm,
             EQUAL if abs(pm - dm) < 0.01 else "", plus_of("fig4a", lambda m: m["outputs"]["CA50"]["mae"]))
     if "fig4b" in results:
         p, d = results["fig4b"]["PSSC"], results["fig4b"]["DSMC"]
         pw = _window(p["csv"], "IMEP", 41, 60)
         dw = _window(d["csv"], "IMEP", 41, 60)
+        qw = plus_of("fig4b", lambda m: _window(m["csv"], "IMEP", 41, 60))
         pe, de = float(np.mean(np.abs(pw - 600.0))), float(np.mean(np.abs(dw - 600.0)))
-        add("4b", "mean |IMEP - 600| over cycles 41-60 [kPa]", pe, de, "DSMC loses IMEP, PSSC holds 600",
-            pe < de and de > 10.0, "our plant's IMEP hardly depends on SOI (0.024 kPa/CAD): the CA50 drop does "
-            "not disturb IMEP" if de < 10.0 else "")
-        add("4b", "min IMEP over cycles 41-60 [kPa]", float(pw.min()), float(dw.min()), "DSMC drops, PSSC ~600",
-            pw.min() > 590.0)
+        add("4b", "mean |IMEP - 600| over cycles 41-60 [kPa]", pe, de,
+            "DSMC loses IMEP (> 10 kPa), PSSC holds 600 (closer than the DSMC)", [de > 10.0, pe < de],
+            "our plant's IMEP hardly depends on SOI (0.024 kPa/CAD): the CA50 drop does not disturb IMEP"
+            if de < 10.0 else "", None if qw is None else float(np.mean(np.abs(qw - 600.0))))
+        add("4b", "min IMEP over cycles 41-60 [kPa]", float(pw.min()), float(dw.min()),
+            "DSMC drops (to <= 590 kPa), PSSC ~600 (> 590 kPa)", [dw.min() <= 590.0, pw.min() > 590.0],
+            "" if dw.min() <= 590.0 else "the DSMC does not drop: our plant's IMEP hardly depends on SOI",
+            None if qw is None else float(qw.min()))
     rows += plus_claims(results)
     for fig in ("fig5a", "fig5b"):
         if fig in results:
             p, d = results[fig]["PSSC"], results[fig]["DSMC"]
             add(fig[3:], "mean |IMEP error| [kPa]", p["outputs"]["IMEP"]["mae"], d["outputs"]["IMEP"]["mae"],
-                "PSSC 11.4" if fig == "fig5b" else "-", fig != "fig5b" or p["outputs"]["IMEP"]["mae"] <= 11.4 * 1.5,
+                "PSSC 11.4 (within 1.5x)" if fig == "fig5b" else "-",
+                fig != "fig5b" or p["outputs"]["IMEP"]["mae"] <= 11.4 * 1.5,
                 "our cyclic variability is 25 kPa open loop (as the paper's) plus 5 kPa sensor noise; a "
                 "per-cycle feedback cannot remove it", plus_of(fig, lambda m: m["outputs"]["IMEP"]["mae"]))
             add(fig[3:], "mean |CA50 error| [CAD]", p["outputs"]["CA50"]["mae"], d["outputs"]["CA50"]["mae"],
-                "PSSC 0.4" if fig == "fig5b" else "-", fig != "fig5b" or p["outputs"]["CA50"]["mae"] <= 0.4 * 1.5,
+                "PSSC 0.4 (within 1.5x)" if fig == "fig5b" else "-",
+                fig != "fig5b" or p["outputs"]["CA50"]["mae"] <= 0.4 * 1.5,
                 "our CA50 varies by 2 CAD from cycle to cycle at constant inputs (the paper's value) plus 0.5 CAD "
                 "sensor noise: the ideal open loop's mean |error| is about 2 CAD, a per-cycle feedback cannot "
                 "predict white variability", plus_of(fig, lambda m: m["outputs"]["CA50"]["mae"]))
@@ -265,7 +330,7 @@ def reachable_segments(m: dict) -> List[dict]:
 
 
 def plus_claims(results: dict) -> List[dict]:
-    """Issue 9's measurements of the PSSC+ (beyond the paper), as claim rows."""
+    """The PSSC+'s measurements beyond the paper, as claim rows (each with ``verdict`` as in :func:`claims`)."""
     rows: List[dict] = []
     figs = [f for f in ("fig2", "fig4a") if f in results and PLUS in results[f]]
     for fig in figs:
@@ -321,6 +386,8 @@ def plus_claims(results: dict) -> List[dict]:
                          DSMC=r["DSMC"], PSSCplus=r[PLUS], paper="PSSC+ <= 1.1", holds=max(r[PLUS]) <= 1.1,
                          note=f"ideal open loop: {ideal['CA50']['mae']:.3g} CAD, {ideal['IMEP']['mae']:.3g} kPa "
                               "(steady inputs of each target, same seed)"))
+    for r in rows:
+        r["verdict"] = verdict(r["holds"])
     return rows
 
 
@@ -334,17 +401,23 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _verdict_cell(v: str) -> str:
+    return v if v == "yes" else f"**{v}**"
+
+
 def summary_markdown(results: dict, rows: List[dict], header: str = "") -> str:
     lines = ["# rcci-cosim paper: our runs beside the paper's claims", ""]
     if header:
         lines += [header, ""]
     lines += ["## Claims", "", "PSSC and DSMC: the paper's laws, both with the reference preview (Eq. 7's H(k+1); "
               "Eq. 20 along the previewed targets). PSSC+: beyond the paper (preview, tracking and input-move "
-              "cost, offset-free filter; README \"PSSC+\"). " + EQUAL + ".", "",
+              "cost, offset-free filter; README \"PSSC+\"). " + EQUAL + ". Each claim is checked against the "
+              f"threshold its paper column states (no overshoot: below {NO_OVERSHOOT_PCT:g} % of the step, for every "
+              "such claim); partly: some of its parts hold, the note says which and why.", "",
               "| Fig. | quantity | PSSC | DSMC | PSSC+ | paper | holds | note |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['figure']} | {r['quantity']} | {_fmt(r['PSSC'])} | {_fmt(r['DSMC'])} | "
-                     f"{_fmt(r.get('PSSCplus'))} | {r['paper']} | {'yes' if r['holds'] else '**no**'} | {r['note']} |")
+                     f"{_fmt(r.get('PSSCplus'))} | {r['paper']} | {_verdict_cell(r['verdict'])} | {r['note']} |")
     lines += ["", "## Metrics per run", "",
               "| scenario | controller | CA50 MAE [CAD] | CA50 RMS | CA50 max overshoot [%] | IMEP MAE [kPa] | "
               "IMEP RMS | IMEP max overshoot [%] | saturated SOI / FQ [cycles] | status counts | "
