@@ -46,6 +46,16 @@ y_d(k+Nl) - e), also with ``preview = 0`` (then all targets are y_d(k+1)), so
 preview P and 0 still agree bit for bit at constant targets.  The reported
 ``*_adm`` add e back (plant terms).  A model without a map: no effect.
 
+Published admissible reference (``CA50_adm``/``IMEP_adm``, every PSSC: also without ``steady_map``)
+------------------------------------------------------------------------------------------------
+With a model that carries the plant's steady-state map, the reference the law reports (y~, shifted as
+above) is published only as far as the plant reaches it: inside the map's image of the input box
+(steady_map.py ``reachable_polygon``) as it is, outside as the closest reachable output in the offset
+cost's weighted L1 norm (polygon.py).  The law is unchanged: Eq. 20 decides on the linear model, which
+may hold a target admissible that the plant cannot reach (Fig. 3's 9 CAD at 690 kPa needs SOI beyond
+SOI_max on our plant); the published value then says what the plant gives at the bound.  The DSMC
+publishes its target; a model without a map publishes y~ as it is.
+
 Filter noise (``process_std_*``, ``meas_std_*``, ``dist_std_*``) from the plant's
 ----------------------------------------------------------------------------------
 ``Q = diag(process_std^2) + C' diag(process_std_CA50^2, process_std_IMEP^2) C``
@@ -351,7 +361,7 @@ class ControllerOutput:
 
     SOI: float            # CAD bTDC, command for the next cycle
     FQ: float             # mg/cycle
-    CA50_adm: float       # admissible reference y~_d (PSSC) / target (DSMC), CAD aTDC
+    CA50_adm: float       # admissible reference y~_d (PSSC, within the map's reachable outputs) / target (DSMC), CAD aTDC
     IMEP_adm: float       # kPa
     T_soc_est: float      # K (NaN: the model has no T_soc state)
     P_soc_est: float      # kPa (NaN: the model has no P_soc state)
@@ -441,6 +451,11 @@ class CycleController:
         self._traj = np.zeros((self._Nl + 1, p))
         # steady-state map (PSSC+): the model's error e(u) at the inputs producing y(k) .. y(k+Nl)
         self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
+        # the PSSC's published admissible reference: within the plant's reachable outputs on the model's map
+        ssm = self._ssm if self._ssm is not None or self.pssc is None else SteadyStateMap.from_model(model)
+        self._reach = None if ssm is None or self.pssc is None else ssm.reachable_polygon(model, self.u_min, self.u_max)
+        self._reach_w = out_vec(s.offset_weight_CA50, s.offset_weight_IMEP)
+        self._reach_last = None                   # (point, result) of the last _reachable call
         self._map_U = np.zeros((2 * (self._Nl + 2), m))
         self._map_rows = np.arange(1, self._Nl + 1)
         self._meas_lo = out_vec(s.meas_CA50_range[0], s.meas_IMEP_range[0])
@@ -895,8 +910,26 @@ class CycleController:
         self.dsmc._vectors(x, y_adm)
         return self.dsmc._v, y_adm, True, 8, msg + "saturated DSMC; "
 
+    def _reachable(self, y_dev):
+        """The admissible reference to publish (deviation): ``y_dev`` where the plant reaches it on the model's map,
+        else the closest reachable output in the offset cost's weighted L1 norm ("Published admissible
+        reference"); the last point's result is reused for the same point."""
+        y = y_dev + self._y0
+        key = tuple(y.tolist())
+        last = self._reach_last
+        if last is not None and last[0] == key:
+            return last[1]
+        if not math.isfinite(sum(key)) or self._reach.contains(y):
+            out = np.array(y_dev, float)
+        else:
+            out = self._reach.closest_on_boundary(y, self._reach_w) - self._y0
+        self._reach_last = (key, out)
+        return out
+
     def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0) -> ControllerOutput:
         iy_c, iy_i = self._iy_ca50, self._iy_imep
+        if self._reach is not None:
+            y_adm_dev = self._reachable(y_adm_dev)
         ca = float(y_adm_dev[iy_c]) + self._y0f[0]
         im = float(y_adm_dev[iy_i]) + self._y0f[1]
         if not (math.isfinite(ca) and math.isfinite(im)):

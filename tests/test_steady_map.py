@@ -217,8 +217,10 @@ def test_state_without_u_before_and_bad_u_before():
 def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
     """With the map the filter corrects with y - e_meas, and the admissible reference is published in
     plant terms: y~ (+ delta[1] with preview) + E[1] for the PSSC's plan (N > 1), + E[N] when the
-    DSMC's or N = 1's reference is used, + the disturbance estimate. Checked cycle by cycle through a
-    target step, with the PSSC failing on some cycles (no plan yet: the DSMC; else the shifted plan)."""
+    DSMC's or N = 1's reference is used, + the disturbance estimate, and only as far as the map reaches
+    (the closest reachable output where it does not: 8.5 CAD at 700 kPa is beyond the plant). Checked cycle
+    by cycle through a target step, with the PSSC failing on some cycles (no plan yet: the DSMC; else the
+    shifted plan)."""
     model = LinearModel.from_json(MODEL)
     ctrl = CycleController(model, replace(PLUS, N=N))
     pssc, kf, n, m = ctrl.pssc, ctrl.kf, ctrl._n, ctrl._m
@@ -250,7 +252,8 @@ def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
     monkeypatch.setattr(ctrl, "_fallback", fallback)
     monkeypatch.setattr(pssc, "add_preview", add_preview)
     y0, C = model.y0, kf.C
-    differs = from_dsmc = 0
+    reach = SteadyStateMap.from_model(model).reachable_polygon(model, ctrl.u_min, ctrl.u_max)
+    differs = from_dsmc = projected = 0
     for k in range(14):
         target = (7.0, 620.0) if k < 4 else (8.5, 700.0)
         y = np.array([7.2 + 0.05 * k, 630.0 - 2.0 * k])
@@ -265,10 +268,14 @@ def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
         expected = seen["y_adm"] + E[1 if use_plan else N] + kf.x_post[n:] + y0
         if use_plan and seen["delta"] is not None:
             expected = expected + seen["delta"][m:2 * m]
+        if not reach.contains(expected):
+            expected = reach.closest_on_boundary(expected, (PLUS.offset_weight_CA50, PLUS.offset_weight_IMEP))
+            projected += 1
         np.testing.assert_allclose([out.CA50_adm, out.IMEP_adm], expected, rtol=0, atol=1e-9)
         differs += bool(np.max(np.abs(E[1] - E[N])) > 1e-3 and np.max(np.abs(E[1])) > 1e-3)
         from_dsmc += bool(seen["from_dsmc"])
     assert differs >= 3 and from_dsmc >= 1            # E's rows differ, and the DSMC's reference was used
+    assert projected >= 1                             # 8.5 CAD at 700 kPa: beyond the plant
 
 
 def test_map_without_preview_holds_the_target_over_the_horizon():
@@ -314,3 +321,26 @@ def test_reachable_polygon_of_the_committed_map_is_the_plant_at_the_box_edge():
     for soi, fq in ((25.0, 20.0), (40.0, 21.0), (55.0, 23.5), (37.8, 19.2)):
         r = plant.steady_state(soi, fq)
         assert P.contains((r.CA50, r.IMEP)), (soi, fq)
+
+
+def test_the_published_admissible_reference_is_what_the_plant_reaches_on_the_map():
+    """The paper PSSC (no steady_map) with FQ_min = 19 and the target 9 CAD / 690 kPa: admissible on the linear
+    model, beyond the plant (SOI_max). The law is the one without the map, command for command; the published
+    CA50_adm is the map's closest reachable output (the plant's 8.21 CAD at SOI_max), not 9. A reachable
+    target is published as it is; the DSMC publishes its target; a model without a map publishes y~."""
+    model = LinearModel.from_json(MODEL)
+    bare = replace(model, meta={k: v for k, v in model.meta.items() if k != MAP_KEY})
+    s = ControllerSettings(FQ_min=19.0)
+    with_m, without = CycleController(model, s), CycleController(bare, s)
+    dsmc = CycleController(model, replace(s, law="dsmc"))
+    for k in range(12):
+        target = (7.0, 640.0) if k < 4 else (9.0, 690.0)
+        y = (6.0 + 0.1 * k, 630.0 + 2.0 * k)
+        a, b, d = with_m.step(*y, *target), without.step(*y, *target), dsmc.step(*y, *target)
+        assert (a.SOI, a.FQ) == (b.SOI, b.FQ)                                   # the same law
+        assert (d.CA50_adm, d.IMEP_adm) == target
+        if k < 4:
+            assert (a.CA50_adm, a.IMEP_adm) == (b.CA50_adm, b.IMEP_adm) == target
+        else:
+            assert (b.CA50_adm, b.IMEP_adm) == pytest.approx(target, abs=1e-6)  # the model's y~: 9 CAD
+            assert a.CA50_adm == pytest.approx(8.208, abs=0.005) and a.IMEP_adm == pytest.approx(690.0, abs=1e-6)
