@@ -1,5 +1,5 @@
 """`rcci-cosim paper`: every scenario with PSSC, DSMC and PSSC+, figures, summary, the paper's claims and
-issue 9's measurements, asserted as numbers (one module-scoped run, about 30 s).
+the PSSC+'s measurements, asserted as numbers (one module-scoped run, about 30 s).
 
 All three controllers get the reference preview (our master sets ``preview`` to the horizon). What the
 algebra predicts and the runs show (fmu_controller/pssc.py "Preview"):
@@ -141,7 +141,30 @@ def test_fig3_unreachable_imep(paper_run):
         assert abs(s["ss_error_adm"]) < 5.0                               # IMEP follows IMEP_adm
         assert s["adm_end"] > s["target"] + 15.0                          # the admissible ref is not the target
     assert p["outputs"]["CA50"]["max_overshoot_pct"] < d["outputs"]["CA50"]["max_overshoot_pct"]
-    assert all(c["holds"] for k, c in claims.items() if k[0] == "3")
+    assert all(c["holds"] for k, c in claims.items() if k[0] == "3" and "overshoot" not in k[1])
+    assert all(c["PSSCplus"] is not None for k, c in claims.items() if k[0] == "3")
+
+
+def test_fig3_overshoot_claim_is_partly_with_its_cause(paper_run):
+    """The paper: the PSSC is overshoot-free for both outputs, the DSMC overshoots. Ours: IMEP holds; CA50 only
+    partly: the DSMC overshoots, but so does the PSSC, 10.8 % at the step of cycle 76 (9 -> 6 CAD), and the same
+    PSSC without preview 0.1 %: preview carries the loop's steady offset at 9 CAD (the plant reaches 8.21 there,
+    its published CA50_adm) beyond 6 CAD (tests/test_preview_overshoot.py measures the mechanism)."""
+    out, m, claims = paper_run
+    imep, ca50 = claims[("3", "max overshoot of IMEP [% of step]")], claims[("3", "max overshoot of CA50 [% of step]")]
+    assert imep["verdict"] == "yes" and imep["PSSC"] < paper.NO_OVERSHOOT_PCT <= imep["DSMC"]
+    assert ca50["verdict"] == "partly" and not ca50["holds"]
+    assert ca50["PSSC"] == pytest.approx(10.76, abs=0.05) and ca50["DSMC"] > ca50["PSSC"] and ca50["PSSCplus"] < 3.0
+    assert "< 1 % of the step" in ca50["paper"]
+    unpreviewed = m["fig3"]["_" + paper.UNPREVIEWED]["outputs"]["CA50"]
+    assert unpreviewed["max_overshoot_pct"] < paper.NO_OVERSHOOT_PCT                  # measured 0.11 %
+    assert (out / "fig3" / f"{paper.UNPREVIEWED}.csv").is_file()
+    for text in ("at the step of cycle 76 (9 -> 6 CAD)", "without preview 0.1 %", "so preview adds it",
+                 "CA50_adm 8.21 CAD"):
+        assert text in ca50["note"], (text, ca50["note"])
+    seg = next(s for s in m["fig3"]["PSSC"]["outputs"]["CA50"]["segments"] if s["cycle"] == 51)
+    assert seg["adm_end"] == pytest.approx(8.21, abs=0.01)       # published: what the plant reaches, not 9
+    assert (out / "summary.md").read_text().count("| **partly** |") >= 2
 
 
 def test_fig4a_constant_ca50(paper_run):
