@@ -361,7 +361,7 @@ class ControllerOutput:
 
     SOI: float            # CAD bTDC, command for the next cycle
     FQ: float             # mg/cycle
-    CA50_adm: float       # admissible reference y~_d (PSSC, within the map's reachable outputs) / target (DSMC), CAD aTDC
+    CA50_adm: float       # admissible reference y~_d (PSSC; as far as the map reaches) / target (DSMC), CAD aTDC
     IMEP_adm: float       # kPa
     T_soc_est: float      # K (NaN: the model has no T_soc state)
     P_soc_est: float      # kPa (NaN: the model has no P_soc state)
@@ -451,11 +451,7 @@ class CycleController:
         self._traj = np.zeros((self._Nl + 1, p))
         # steady-state map (PSSC+): the model's error e(u) at the inputs producing y(k) .. y(k+Nl)
         self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
-        # the PSSC's published admissible reference: within the plant's reachable outputs on the model's map
-        ssm = self._ssm if self._ssm is not None or self.pssc is None else SteadyStateMap.from_model(model)
-        self._reach = None if ssm is None or self.pssc is None else ssm.reachable_polygon(model, self.u_min, self.u_max)
-        self._reach_w = out_vec(s.offset_weight_CA50, s.offset_weight_IMEP)
-        self._reach_last = None                   # (point, result) of the last _reachable call
+        self._reach, self._reach_last = self._reachable_outputs(model), None   # "Published admissible reference"
         self._map_U = np.zeros((2 * (self._Nl + 2), m))
         self._map_rows = np.arange(1, self._Nl + 1)
         self._meas_lo = out_vec(s.meas_CA50_range[0], s.meas_IMEP_range[0])
@@ -910,6 +906,14 @@ class CycleController:
         self.dsmc._vectors(x, y_adm)
         return self.dsmc._v, y_adm, True, 8, msg + "saturated DSMC; "
 
+    def _reachable_outputs(self, model):
+        """The plant's steady outputs over the input box on the model's map (a Polygon, absolute), where the PSSC
+        publishes its admissible reference; None for the DSMC or a model without a map."""
+        if self.pssc is None:
+            return None
+        ssm = self._ssm if self._ssm is not None else SteadyStateMap.from_model(model)
+        return None if ssm is None else ssm.reachable_polygon(model, self.u_min, self.u_max)
+
     def _reachable(self, y_dev):
         """The admissible reference to publish (deviation): ``y_dev`` where the plant reaches it on the model's map,
         else the closest reachable output in the offset cost's weighted L1 norm ("Published admissible
@@ -922,7 +926,7 @@ class CycleController:
         if not math.isfinite(sum(key)) or self._reach.contains(y):
             out = np.array(y_dev, float)
         else:
-            out = self._reach.closest_on_boundary(y, self._reach_w) - self._y0
+            out = self._reach.closest_on_boundary(y, self.pssc.offset_weight) - self._y0
         self._reach_last = (key, out)
         return out
 

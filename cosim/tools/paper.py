@@ -9,8 +9,10 @@ Writes ``<out>/<scenario>/<controller>.csv`` (+ ``.json``, ``_timing.csv``),
 ``<out>/<scenario>.png`` (the paper's layout: CA50, IMEP, SOI, FQ over the
 engine cycle with target, admissible reference and input bounds) and
 ``<out>/summary.md``: our metrics per run and the paper's claims beside our
-numbers (:func:`claims`). FMI only: the "lowest reachable IMEP" of Fig. 3 is
-the IMEP the plant gives with FQ held at FQ_min (the DSMC run, saturated);
+numbers (:func:`claims`: each against the threshold its paper column states, a verdict yes, partly or
+no; for the figures whose text claims no overshoot, :data:`NO_OVERSHOOT_FIGS`, also the PSSC without
+preview, ``PSSC_preview0.csv``, so the note can tell what the preview adds). FMI only: the "lowest
+reachable IMEP" of Fig. 3 is the IMEP the plant gives with FQ held at FQ_min (the DSMC run, saturated);
 the "ideal open loop" of Fig. 5 holds, in each segment, the steady inputs that
 give its target (the noise-free PSSC+ run's inputs at the segment's end) on
 the plant with the same variability and seed (:func:`ideal_open_loop`).
@@ -227,7 +229,8 @@ def claims(results: dict) -> List[dict]:
             plus=None if q is None else [round(s["ss_error"], 1) for s in _low_imep_segments(q)])
         adm = [s["adm_end"] for s in _low_imep_segments(p)]
         add("3", "PSSC IMEP_adm at segment end vs lowest reachable IMEP (FQ = FQ_min) [kPa]",
-            [round(a, 1) for a in adm], [round(r, 1) for r in reach], "IMEP_adm = lowest reachable IMEP (within 15 kPa)",
+            [round(a, 1) for a in adm], [round(r, 1) for r in reach],
+            "IMEP_adm = lowest reachable IMEP (within 15 kPa)",
             all(abs(a - r) < 15.0 for a, r in zip(adm, reach)),
             plus=None if q is None else [round(s["adm_end"], 1) for s in _low_imep_segments(q)])
         follow = [s["ss_error_adm"] for s in _low_imep_segments(p)]
