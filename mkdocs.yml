@@ -101,4 +101,5 @@ nav:
       - Test suite time: results/2026-12-21-test-suite-time.md
       - Bring your own engine: results/2026-12-22-own-engine.md
       - The paper's claims: results/2026-12-22-paper-claims.md
+      - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
   - Changelog: changelog.md

@@ -168,7 +168,7 @@ def overshoot_note(per: dict, output: str) -> str:
     reached = new + sign * st["overshoot_pct"] / 100.0 * abs(new - old)
     parts = [f"PSSC {po:.1f} % at the step of cycle {c} ({old:g} -> {new:g} {unit}): {output} reached "
              f"{reached:.2f}, from {offset:+.2f} {unit} off the old target over the 5 cycles before"]
-    adm = _segment(p, output, c - 1).get("adm_end")
+    adm = next(x for x in p["outputs"][output]["segments"] if x["end_cycle"] == c - 1).get("adm_end")
     if adm is not None and abs(adm - old) > (0.01 if output == "CA50" else 0.1):
         parts.append(f"the old target was beyond the plant ({output}_adm {adm:.2f} {unit}, its steady-state map)")
     q = per.get("_" + UNPREVIEWED)
