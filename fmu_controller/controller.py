@@ -194,6 +194,7 @@ import numpy as np
 from .dsmc import DSMC
 from .kalman import KalmanFilter
 from .linear_model import LinearModel
+from .polygon import Polygon
 from .pssc import PSSC
 from .sliding import SlidingDesign, validate_beta
 from .steady_map import SteadyStateMap
@@ -481,7 +482,8 @@ class CycleController:
         self._pv_used = min(self._npv, self._Nl - 1)
         self._traj = np.zeros((self._Nl + 1, model.p))
         self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
-        self._reach, self._reach_last = self._reachable_outputs(model), None   # "Published admissible reference"
+        self._reach = self._reachable_outputs(model)          # "Published admissible reference"
+        self._reach_last = (math.nan,) * 4                     # (CA50, IMEP) -> published, of the last new point
         self._map_U = np.zeros((2 * (self._Nl + 2), model.m))
         self._map_rows = np.arange(1, self._Nl + 1)
 
@@ -960,37 +962,36 @@ class CycleController:
         return self.dsmc._v, y_adm, True
 
     def _reachable_outputs(self, model):
-        """The plant's steady outputs over the input box on the model's map (a Polygon, absolute), where the PSSC
-        publishes its admissible reference; None for the DSMC or a model without a map."""
+        """The plant's steady outputs over the input box on the model's map, as a Polygon in (CA50, IMEP)
+        (absolute), where the PSSC publishes its admissible reference; None for the DSMC or a model without a
+        map.  Also the offset cost's weights in that order."""
         if self.pssc is None:
             return None
         ssm = self._ssm if self._ssm is not None else SteadyStateMap.from_model(model)
-        return None if ssm is None else ssm.reachable_polygon(model, self.u_min, self.u_max)
+        if ssm is None:
+            return None
+        order = [self._iy_ca50, self._iy_imep]
+        self._reach_w = self.pssc.offset_weight[order]
+        return Polygon(ssm.reachable_polygon(model, self.u_min, self.u_max).vertices[:, order])
 
-    def _reachable(self, y_dev):
-        """The admissible reference to publish (deviation): ``y_dev`` where the plant reaches it on the model's map,
-        else the closest reachable output in the offset cost's weighted L1 norm ("Published admissible
-        reference"); the last point's result is reused for the same point."""
-        y = y_dev + self._y0
-        key = tuple(y.tolist())
-        last = self._reach_last
-        if last is not None and last[0] == key:
-            return last[1]
-        if not math.isfinite(sum(key)) or self._reach.contains(y):
-            out = np.array(y_dev, float)
-        else:
-            out = self._reach.closest_on_boundary(y, self.pssc.offset_weight) - self._y0
-        self._reach_last = (key, out)
+    def _reachable(self, ca: float, im: float) -> tuple:
+        """The admissible reference (CA50, IMEP) to publish: as given where the plant reaches it on the model's
+        map, else the closest reachable output in the offset cost's weighted L1 norm ("Published admissible
+        reference"); kept in ``_reach_last``, which ``_output`` reuses for the same point."""
+        out = (ca, im) if self._reach.contains((ca, im)) else \
+            tuple(self._reach.closest_on_boundary((ca, im), self._reach_w).tolist())
+        self._reach_last = (ca, im, *out)
         return out
 
     def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0) -> ControllerOutput:
         iy_c, iy_i = self._iy_ca50, self._iy_imep
-        if self._reach is not None:
-            y_adm_dev = self._reachable(y_adm_dev)
         ca = float(y_adm_dev[iy_c]) + self._y0f[0]
         im = float(y_adm_dev[iy_i]) + self._y0f[1]
         if not (math.isfinite(ca) and math.isfinite(im)):
             ca, im = float(self._ref_last[iy_c]), float(self._ref_last[iy_i])
+        elif self._reach is not None:
+            last = self._reach_last
+            ca, im = (last[2], last[3]) if ca == last[0] and im == last[1] else self._reachable(ca, im)
         xp = self.kf.x_post
         t_soc = float(xp[self._ix_t]) + self._x0t if self._ix_t is not None else math.nan
         p_soc = float(xp[self._ix_p]) + self._x0p if self._ix_p is not None else math.nan
