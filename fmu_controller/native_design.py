@@ -2,7 +2,8 @@
 
 What is computed once stays Python: the identified model, the sliding gains (Eq. 7, 11), the Kalman gain,
 the terminal set (Eq. 17), the condensed QP of Eq. 20 (H, A and the affine maps of its vectors), the
-admissible-output polygon and the steady-state map with its lag weights.  :func:`write_design` takes
+admissible-output polygon, the plant's reachable outputs on the map (the published admissible reference,
+controller.py) and the steady-state map with its lag weights.  :func:`write_design` takes
 them from a built :class:`~fmu_controller.controller.CycleController` and writes
 
 * ``<name>.h``: ``extern const RcciLawDesign <symbol>;``
@@ -95,11 +96,12 @@ def _law_fields(c: CycleController) -> dict:
 
 
 def _pssc_fields(c: CycleController) -> dict:
-    """The condensed QP (Eq. 20), its per-cycle affine maps and the admissible-output polygon."""
+    """The condensed QP (Eq. 20), its per-cycle affine maps, the admissible-output polygon and the polygon of
+    the plant's reachable outputs the published admissible reference stays in."""
     q = c.pssc
     if q is None:
         return {"nz": 0, "nU": 0, "nf": 0, "nb": 0, "mg": 0, "nv": 0, "uses_last_input": 0,
-                "n_Y_rows": 0, "n_Y_vertices": 0}
+                "n_Y_rows": 0, "n_Y_vertices": 0, "n_R_vertices": 0}
     if q._Y_rows is None:
         q._admissible_polygon()
     F, f = q._Y_rows
@@ -112,8 +114,12 @@ def _pssc_fields(c: CycleController) -> dict:
     if q.uses_last_input:
         out["Mu"] = q._Mu
     if V is not None:
-        W, invW = q._Y_edges
+        W, invW = q._Y_polygon.edges
         out.update({"Y_V": V, "Y_W": W, "Y_invW": invW})
+    R = c._reach
+    out["n_R_vertices"] = 0 if R is None else R.vertices.shape[0]
+    if R is not None:
+        out.update({"R_V": R.vertices, "R_W": R.edges[0], "R_invW": R.edges[1], "R_weight": c._reach_w})
     return out
 
 

@@ -56,6 +56,11 @@ class Polygon:
                 bands[b].append((x0[i], y0[i], slope))
         self._bands = bands
 
+    @property
+    def edges(self) -> tuple:
+        """(W, invW): the edges V[i] -> V[i+1] and the reciprocals of their components (NaN where 0)."""
+        return self._W, self._invW
+
     def contains(self, y) -> bool:
         """Whether the point ``y`` lies inside (even-odd rule; a point on the boundary may fall either way)."""
         a, b = float(y[0]), float(y[1])

@@ -219,16 +219,14 @@ static int outside_Y(const RcciLawDesign *d, const double *y)
     return 0;
 }
 
-/* PSSC.admissible_target: y itself if admissible, else the c-weighted L1 nearest point of the polygon */
-static void admissible_target(const RcciLawDesign *d, const double *y, double *out)
+/* Polygon.closest_on_boundary (polygon.py): the c-weighted L1 nearest boundary point of the polygon of nv
+ * vertices V (edges W, 1/edges iW, NaN where 0) to y, into out */
+static void closest_on_boundary(const double *V, const double *W, const double *iW, int nv, const double *c,
+                                const double *y, double *out)
 {
-    const double *V = d->Y_V, *W = d->Y_W, *iW = d->Y_invW, *c = d->offset_weight;
-    int nv = d->n_Y_vertices, i, ax;
+    int i, ax;
     double best = 0.0;
     int have = 0;
-    out[0] = y[0];
-    out[1] = y[1];
-    if (!outside_Y(d, y) || nv == 0) return;
     for (i = 0; i < nv; i++) {
         double cost = fabs(V[i * M] - y[0]) * c[0] + fabs(V[i * M + 1] - y[1]) * c[1];
         if (!have || cost < best) {
@@ -248,6 +246,28 @@ static void admissible_target(const RcciLawDesign *d, const double *y, double *o
                 out[0] = p0, out[1] = p1;
             }
         }
+}
+
+/* PSSC.admissible_target: y itself if admissible, else the c-weighted L1 nearest point of the polygon */
+static void admissible_target(const RcciLawDesign *d, const double *y, double *out)
+{
+    out[0] = y[0];
+    out[1] = y[1];
+    if (!outside_Y(d, y) || d->n_Y_vertices == 0) return;
+    closest_on_boundary(d->Y_V, d->Y_W, d->Y_invW, d->n_Y_vertices, d->offset_weight, y, out);
+}
+
+/* Polygon.contains (polygon.py): even-odd rule, an edge crossed where min(y0, y1) <= b < max(y0, y1) */
+static int polygon_contains(const double *V, int nv, double a, double b)
+{
+    int i, n = 0;
+    for (i = 0; i < nv; i++) {
+        int j = i + 1 < nv ? i + 1 : 0;
+        double x0 = V[i * M], y0 = V[i * M + 1], x1 = V[j * M], y1 = V[j * M + 1];
+        if (y0 == y1 || b < (y0 < y1 ? y0 : y1) || b >= (y0 < y1 ? y1 : y0)) continue;
+        if (x0 + (b - y0) * ((x1 - x0) / (y1 - y0)) > a) n++;
+    }
+    return n & 1;
 }
 
 /* _trajectory: targets y_d(k) .. y_d(k+Nl) -> anchor y_d(k+Nl) (absolute, into anchor), delta (returns 1 if
@@ -311,6 +331,11 @@ static void output(const RcciLaw *L, const double *u_dev, const double *y_adm_de
     int ic = d->iy_ca50, ii = d->iy_imep;
     double ca = y_adm_dev[ic] + d->y0[ic], im = y_adm_dev[ii] + d->y0[ii], t, p;
     if (!(isfinite(ca) && isfinite(im))) ca = L->ref_last[ic], im = L->ref_last[ii];
+    else if (d->n_R_vertices > 0 && !polygon_contains(d->R_V, d->n_R_vertices, ca, im)) {
+        double y[M] = {ca, im}, r[M];   /* _reachable: the published reference, (CA50, IMEP) */
+        closest_on_boundary(d->R_V, d->R_W, d->R_invW, d->n_R_vertices, d->R_weight, y, r);
+        ca = r[0], im = r[1];
+    }
     t = d->ix_t >= 0 ? L->x_post[d->ix_t] + d->x0_T_soc : NAN;
     p = d->ix_p >= 0 ? L->x_post[d->ix_p] + d->x0_P_soc : NAN;
     if (!isfinite(t)) t = d->x0_T_soc;

@@ -60,6 +60,9 @@ typedef struct {
     const double *offset_weight;      /* c (m) */
     int n_Y_rows, n_Y_vertices;       /* admissible steady outputs Y = {y : F y <= f}, its polygon */
     const double *Y_F, *Y_f, *Y_V, *Y_W, *Y_invW;   /* (rows x 2), rows, vertices, edges, 1/edges (NaN) */
+    /* the published admissible reference: the plant's reachable outputs on the map, a (CA50, IMEP) polygon */
+    int n_R_vertices;                 /* 0: published as it is (DSMC, a model without a map) */
+    const double *R_V, *R_W, *R_invW, *R_weight;   /* vertices, edges, 1/edges (NaN), weights (CA50, IMEP) */
     /* steady-state map: e(u) bilinear on the grid, clipped to it */
     int map_n0, map_n1;
     const double *map_grid0, *map_grid1, *map_inv_width0, *map_inv_width1;
