@@ -164,13 +164,16 @@ def overshoot_note(per: dict, output: str) -> str:
     st = max(p["outputs"][output]["steps"], key=lambda x: x["overshoot_pct"])
     c, old, new = st["cycle"], st["from"], st["to"]
     sign = 1.0 if new > old else -1.0
-    offset = float(_window(p["csv"], output, c - 5, c - 1).mean()) - old
     reached = new + sign * st["overshoot_pct"] / 100.0 * abs(new - old)
-    parts = [f"PSSC {po:.1f} % at the step of cycle {c} ({old:g} -> {new:g} {unit}): {output} reached "
-             f"{reached:.2f}, from {offset:+.2f} {unit} off the old target over the 5 cycles before"]
-    adm = next(x for x in p["outputs"][output]["segments"] if x["end_cycle"] == c - 1).get("adm_end")
-    if adm is not None and abs(adm - old) > (0.01 if output == "CA50" else 0.1):
-        parts.append(f"the old target was beyond the plant ({output}_adm {adm:.2f} {unit}, its steady-state map)")
+    parts = [f"PSSC {po:.1f} % at the step of cycle {c} ({old:g} -> {new:g} {unit}): {output} reached {reached:.2f}"]
+    before = next((x for x in p["outputs"][output]["segments"] if x["end_cycle"] == c - 1), None)
+    offset = 0.0                                 # the first segment's step starts from the first measurement
+    if before is not None:
+        offset = float(_window(p["csv"], output, max(before["cycle"], c - 5), c - 1).mean()) - old
+        parts[0] += f", from {offset:+.2f} {unit} off the old target over the 5 cycles before"
+        adm = before.get("adm_end")
+        if adm is not None and abs(adm - old) > (0.01 if output == "CA50" else 0.1):
+            parts.append(f"the old target was beyond the plant ({output}_adm {adm:.2f} {unit}, its steady-state map)")
     q = per.get("_" + UNPREVIEWED)
     if q is not None:
         p0 = next((x["overshoot_pct"] for x in q["outputs"][output]["steps"] if x["cycle"] == c), 0.0)
