@@ -105,4 +105,5 @@ nav:
       - Native engine FMU: results/2026-12-22-native-engine.md
       - "Mutation testing: the split controller": results/2026-12-22-mutation.md
       - "Controller step: cost of the split": results/2026-12-22-controller-split-cost.md
+      - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
   - Changelog: changelog.md

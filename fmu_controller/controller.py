@@ -46,6 +46,16 @@ y_d(k+Nl) - e), also with ``preview = 0`` (then all targets are y_d(k+1)), so
 preview P and 0 still agree bit for bit at constant targets.  The reported
 ``*_adm`` add e back (plant terms).  A model without a map: no effect.
 
+Published admissible reference (``CA50_adm``/``IMEP_adm``, every PSSC: also without ``steady_map``)
+------------------------------------------------------------------------------------------------
+With a model that carries the plant's steady-state map, the reference the law reports (y~, shifted as
+above) is published only as far as the plant reaches it: inside the map's image of the input box
+(steady_map.py ``reachable_polygon``) as it is, outside as the closest reachable output in the offset
+cost's weighted L1 norm (polygon.py).  The law is unchanged: Eq. 20 decides on the linear model, which
+may hold a target admissible that the plant cannot reach (Fig. 3's 9 CAD at 690 kPa needs SOI beyond
+SOI_max on our plant); the published value then says what the plant gives at the bound.  The DSMC
+publishes its target; a model without a map publishes y~ as it is.
+
 Filter noise (``process_std_*``, ``meas_std_*``, ``dist_std_*``) from the plant's
 ----------------------------------------------------------------------------------
 ``Q = diag(process_std^2) + C' diag(process_std_CA50^2, process_std_IMEP^2) C``
@@ -184,6 +194,7 @@ import numpy as np
 from .dsmc import DSMC
 from .kalman import KalmanFilter
 from .linear_model import LinearModel
+from .polygon import Polygon
 from .pssc import PSSC
 from .sliding import SlidingDesign, validate_beta
 from .steady_map import SteadyStateMap
@@ -355,7 +366,7 @@ class ControllerOutput:
 
     SOI: float            # CAD bTDC, command for the next cycle
     FQ: float             # mg/cycle
-    CA50_adm: float       # admissible reference y~_d (PSSC) / target (DSMC), CAD aTDC
+    CA50_adm: float       # admissible reference y~_d (PSSC; as far as the map reaches) / target (DSMC), CAD aTDC
     IMEP_adm: float       # kPa
     T_soc_est: float      # K (NaN: the model has no T_soc state)
     P_soc_est: float      # kPa (NaN: the model has no P_soc state)
@@ -463,12 +474,15 @@ class CycleController:
 
     def _build_horizon(self, model: LinearModel, s: ControllerSettings) -> None:
         """The law's horizon Nl (targets y_d(k) .. y_d(k+Nl) enter: PSSC N, DSMC 1), the previewed cycles
-        used and the steady-state map's inputs producing y(k) .. y(k+Nl) (see "Preview", "Steady-state map")."""
+        used, the steady-state map's inputs producing y(k) .. y(k+Nl) and the plant's reachable outputs on the map
+        (see "Preview", "Steady-state map", "Published admissible reference")."""
         self._Nl = int(s.N) if self.pssc is not None else 1
         self._npv = int(s.preview)
         self._pv_used = min(self._npv, self._Nl - 1)
         self._traj = np.zeros((self._Nl + 1, model.p))
         self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
+        self._reach = self._reachable_outputs(model)          # "Published admissible reference"
+        self._reach_last = (math.nan,) * 4                     # (CA50, IMEP) -> published, of the last new point
         self._map_U = np.zeros((2 * (self._Nl + 2), model.m))
         self._map_rows = np.arange(1, self._Nl + 1)
 
@@ -950,12 +964,37 @@ class CycleController:
         self._msg += msg + "saturated DSMC; "
         return self.dsmc._v, y_adm, True
 
+    def _reachable_outputs(self, model):
+        """The plant's steady outputs over the input box on the model's map, as a Polygon in (CA50, IMEP)
+        (absolute), where the PSSC publishes its admissible reference; None for the DSMC or a model without a
+        map.  Also the offset cost's weights in that order."""
+        if self.pssc is None:
+            return None
+        ssm = self._ssm if self._ssm is not None else SteadyStateMap.from_model(model)
+        if ssm is None:
+            return None
+        order = [self._iy_ca50, self._iy_imep]
+        self._reach_w = self.pssc.offset_weight[order]
+        return Polygon(ssm.reachable_polygon(model, self.u_min, self.u_max).vertices[:, order])
+
+    def _reachable(self, ca: float, im: float) -> tuple:
+        """The admissible reference (CA50, IMEP) to publish: as given where the plant reaches it on the model's
+        map, else the closest reachable output in the offset cost's weighted L1 norm ("Published admissible
+        reference"); kept in ``_reach_last``, which ``_output`` reuses for the same point."""
+        out = (ca, im) if self._reach.contains((ca, im)) else \
+            tuple(self._reach.closest_on_boundary((ca, im), self._reach_w).tolist())
+        self._reach_last = (ca, im, *out)
+        return out
+
     def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0) -> ControllerOutput:
         iy_c, iy_i = self._iy_ca50, self._iy_imep
         ca = float(y_adm_dev[iy_c]) + self._y0f[0]
         im = float(y_adm_dev[iy_i]) + self._y0f[1]
         if not (math.isfinite(ca) and math.isfinite(im)):
             ca, im = float(self._ref_last[iy_c]), float(self._ref_last[iy_i])
+        elif self._reach is not None:
+            last = self._reach_last
+            ca, im = (last[2], last[3]) if ca == last[0] and im == last[1] else self._reachable(ca, im)
         xp = self.kf.x_post
         t_soc = float(xp[self._ix_t]) + self._x0t if self._ix_t is not None else math.nan
         p_soc = float(xp[self._ix_p]) + self._x0p if self._ix_p is not None else math.nan
