@@ -141,6 +141,7 @@ from typing import Any
 
 import numpy as np
 
+from .polygon import Polygon
 from .sliding import SlidingDesign
 from .terminal_set import TerminalSet
 
@@ -480,6 +481,17 @@ class PSSC:
             self._build_clarabel()
             self._solve_impl = self._solve_clarabel
 
+    @property
+    def qp_vectors(self):
+        """The per-cycle vectors (f, bupper, blower) as the solver is handed them (views into the bound
+        buffer: the next cycle's overwrite them)."""
+        return self._f, self._bu, self._bl
+
+    @property
+    def last_solution(self):
+        """The last accepted solution z = [U; y~; t] (deviation; the warm start of the next solve), or None."""
+        return self._z_prev
+
     def bind_vectors(self, v) -> None:
         """Keep the per-cycle vectors [f; bupper; blower] in ``v`` from now on (e.g. a slice of the
         controller's fused buffer, which one product fills); the current contents are copied."""
@@ -671,10 +683,18 @@ class PSSC:
         itself if ``[Mx y_d; y_d]`` is in T, else the minimiser of ``c'|y - y_d|`` over the polygon
         Y = {y : [Mx y; y] in T} (m = 2), the L1 analogue of the offset cost's choice of y~.
 
-        Exact and cheap: the optimum of a weighted L1 distance over a convex polygon lies at a vertex
-        or where an edge crosses the horizontal or vertical line through ``y_d``; all those candidates
-        are compared (:meth:`_closest_points`).  The polygon's vertices are computed once (first call)."""
-        return self.admissible_targets(np.asarray(y_d, float)[None, :])[0]
+        Exact and cheap (polygon.py ``closest_on_boundary``: the vertices and the edges' crossings of the
+        horizontal and vertical lines through ``y_d`` are compared).  The polygon's vertices are computed
+        once (first call)."""
+        y = np.asarray(y_d, float)
+        if self._Y_rows is None:
+            self._admissible_polygon()
+        F, f = self._Y_rows
+        if np.all(F @ y <= f + 1e-9):
+            return y
+        if self._Y_vertices is None:      # no polygon (m != 2 or an empty set): leave the target
+            return y
+        return self._Y_polygon.closest_on_boundary(y, self.offset_weight)
 
     def admissible_targets(self, Y) -> np.ndarray:
         """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): one check of all rows, the
@@ -688,24 +708,8 @@ class PSSC:
             return out
         outside = np.flatnonzero((F @ Y.T > self._Y_limit).any(axis=0))
         if outside.size:
-            out[outside] = self._closest_points(Y[outside])
+            out[outside] = self._Y_polygon.closest_points_on_boundary(Y[outside], self.offset_weight)
         return out
-
-    def _closest_points(self, P) -> np.ndarray:
-        """Per row p of ``P`` (k x 2, outside Y): the candidate of smallest ``c'|y - p|``: the vertices,
-        then the edge points whose coordinate 0, then 1, equals p's (first minimum in that order)."""
-        V = self._Y_vertices
-        W, invW = self._Y_edges           # edges V[i] -> V[i+1] and 1/their components (nan if 0)
-        k, nv = P.shape[0], V.shape[0]
-        s = (P[:, None, :] - V) * invW    # s[r, i, ax]: edge i's point with coordinate ax equal to P[r, ax]
-        C = np.empty((k, 3, nv, 2))       # candidates: vertices, edge points of coordinate 0, of coordinate 1
-        C[:, 0] = V
-        np.add(V, s[:, :, 0, None] * W, out=C[:, 1])
-        np.add(V, s[:, :, 1, None] * W, out=C[:, 2])
-        cost = (np.abs(C - P[:, None, None, :]) @ self.offset_weight).reshape(k, 3 * nv)
-        ok = (s >= 0.0) & (s <= 1.0)      # False for nan
-        cost[:, nv:] = np.where(ok.transpose(0, 2, 1).reshape(k, 2 * nv), cost[:, nv:], np.inf)
-        return C.reshape(k, 3 * nv, 2)[np.arange(k), cost.argmin(axis=1)]
 
     def _admissible_polygon(self) -> None:
         """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""
@@ -729,14 +733,8 @@ class PSSC:
             hs = HalfspaceIntersection(np.hstack([F, -f[:, None]]), res.x[:2])
             V = hs.intersections
             ang = np.arctan2(V[:, 1] - res.x[1], V[:, 0] - res.x[0])
-            V = V[np.argsort(ang)]
-            keep = np.r_[True, np.linalg.norm(np.diff(V, axis=0), axis=1) > 1e-9]
-            V = V[keep]
-            W = np.roll(V, -1, axis=0) - V
-            invW = np.full_like(W, np.nan)
-            nz_ = np.abs(W) > 1e-12
-            invW[nz_] = 1.0 / W[nz_]
-            self._Y_vertices, self._Y_edges = V, (W, invW)
+            self._Y_polygon = Polygon(V[np.argsort(ang)])
+            self._Y_vertices = self._Y_polygon.vertices
         except Exception:                 # scipy's qhull failing leaves the targets as they are
             self._Y_vertices = None
 

@@ -122,6 +122,8 @@ class SequenceRunner:
             status = fn("fmi2SetFMUstate")(c, state)
             if taken_in != m.state:
                 m.clean = False  # the standard does not say which FMI state a restored state is in
+                if status <= 1:  # ours and the Modelica Reference FMUs restore the one the state was taken in
+                    m.state = taken_in
             m.time = None
             return status, None
         if op == "freestate":

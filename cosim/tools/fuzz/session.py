@@ -110,6 +110,7 @@ def fuzz(fmu, *, sequences: int = 2000, seed: int = 0, timeout: float = 30.0, ou
                     st.slowest = max(st.slowest, r.get("s", 0.0))
                     if not r["legal"]:
                         st.illegal += 1
+                        st.illegal_error += r["status"] >= 3
                         if r["status"] == 0:
                             st.illegal_ok += 1
                             st.illegal_ok_logged += bool(r.get("logged_error"))
