@@ -18,7 +18,7 @@ def test_campaign_page_names_the_job_statuses_result_json_holds():
 
 def test_other_tools_page_names_every_fmu_build_makes():
     text = (DOCS / "other-tools.md").read_text()
-    intro = text.split("\n\n")[1]
-    missing = [name for name in SPECS if f"`{name}`" not in intro]
-    assert not missing, f"docs/other-tools.md's introduction leaves out {missing}"
+    (listing,) = [par for par in text.split("\n\n") if "built by `rcci-cosim build`" in par]
+    missing = [name for name in SPECS if f"`{name}`" not in listing]
+    assert not missing, f"docs/other-tools.md's list of our FMUs leaves out {missing}"
     assert "three FMUs" not in text
