@@ -89,6 +89,7 @@ nav:
       - results/index.md
       - Loop delay: results/2026-12-13-loop-delay.md
       - C host exit: results/2026-12-13-c-host-exit.md
+      - Engine model step time: results/2026-12-13-plant-step-time.md
       - Controller step time: results/2026-12-15-controller-step-time.md
       - PSSC+ tuning: results/2026-12-15-psscplus-tuning.md
       - Fault isolation cost: results/2026-12-15-isolation-cost.md
