@@ -55,7 +55,7 @@ from typing import ClassVar
 from pythonfmu import Boolean, DefaultExperiment, Integer, Real, String
 
 from fmu_common import INPUT, OUTPUT, PARAMETER, CycleClock, CycleSlave, is_finite_number
-from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleController, operating_point_output
+from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleController, Status, operating_point_output
 from fmu_controller.linear_model import LinearModel
 
 #: the bundled linear model, relative to the FMU's resources folder (at build
@@ -125,6 +125,9 @@ LATER_PARAMETERS = {
     "move_weight_FQ": ("PSSC+: weight of the FQ moves u(k+i) - u(k+i-1) over the horizon [1/mg] "
                        "(0 = Eq. 20)", None),
 }
+#: the status output's description: its bits, from Status
+STATUS_DESCRIPTION = "bit set, 0 = normal: " + ", ".join(
+    f"{int(bit)} {bit.name}" for bit in Status.__members__.values() if bit)
 #: preview inputs, registered last: name pattern -> (description, unit); j = 1 .. MAX_PREVIEW
 PREVIEW_INPUTS = {
     "CA50_ref_preview": ("CA50 target {j} cycle(s) after CA50_ref's cycle [CAD aTDC]", "CAD"),
@@ -186,7 +189,7 @@ class ControllerSlave(CycleSlave):
             self.add(Real(name, description=text, **INPUT), unit)
         for name, (text, unit) in OUTPUTS.items():
             self.add(Real(name, description=text, **OUTPUT), unit)
-        self.add(Integer("status", description="0 = optimal; other codes: see the FMU documentation", **OUTPUT))
+        self.add(Integer("status", description=STATUS_DESCRIPTION, **OUTPUT))
         for name, (text, unit) in PARAMETERS.items():
             kind = _TYPES[type(getattr(defaults, _field(name)))]
             self.add(kind(name, description=text, **PARAMETER), unit)

@@ -102,6 +102,18 @@ def test_the_status_reference_names_every_status_bit_with_its_meaning():
 
 
 @needs_mkdocs
+def test_the_status_output_of_every_controller_fmu_names_every_status_bit():
+    from fmu_controller.controller import Status
+
+    hooks = _hooks()
+    for name in ("PSSC", "DSMC", "PSSCplus"):
+        status = next(sv for sv in hooks.model_description(name).find("ModelVariables") if sv.get("name") == "status")
+        for bit in Status.__members__.values():
+            if bit:
+                assert f"{int(bit)} {bit.name}" in status.get("description"), (name, bit.name)
+
+
+@needs_mkdocs
 def test_the_status_table_parser_refuses_a_docstring_without_the_table():
     with pytest.raises(ValueError, match="no status table"):
         _hooks().status_meanings("Status\n------\nno table here\n")
