@@ -149,6 +149,11 @@ def preview_names(base: str) -> list:
 _TYPES = {bool: Boolean, int: Integer, float: Real, str: String}
 
 
+#: the ``status`` output's description: its bits by value and ``Status`` name (a master reads them here)
+STATUS_DESCRIPTION = "bit set, 0 = normal: " + ", ".join(
+    f"{int(flag)} {name}" for name, flag in Status.__members__.items() if flag)
+
+
 class ControllerSlave(CycleSlave):
     """Adapter over :class:`CycleController`; subclasses set :attr:`law`."""
 

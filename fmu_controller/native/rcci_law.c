@@ -23,6 +23,20 @@
 
 #define M 2   /* inputs = outputs (checked against the design) */
 
+/* A design matrix without its zeros (compressed rows): the same sums in the same order as the dense
+ * product, fewer terms (the preview map Md is half zeros) */
+typedef struct {
+    int rows, *start, *col;
+    double *val;
+} Sparse;
+
+/* The QP's vector map v = Mall p + call by columns over its non-zero rows only (half of them at N = 5; the
+ * others are constant): per row the dense product's sum in its order, and vectorizable */
+typedef struct {
+    int rows, cols, *row;         /* non-zero rows, columns, their indices */
+    double *AT, *t;               /* the rows' columns (cols x rows), their products */
+} Columns;
+
 struct RcciLaw {
     const RcciLawDesign *d;
     double *x_prior, *x_post;       /* filter prior x(k+1|k) and posterior x(k|k) (na) */
@@ -44,6 +58,8 @@ struct RcciLaw {
     DAQPResult res;
     double *H, *Ag, *z, *lam;
     int *sense;
+    Columns Mall;
+    Sparse Md, Mu;
 };
 
 static double clock_seconds(void)
@@ -69,6 +85,79 @@ static void matvec(const double *A, const double *x, double *y, int rows, int co
         for (j = 0; j < cols; j++) s += A[i * cols + j] * x[j];
         y[i] = accumulate ? y[i] + s : s;
     }
+}
+
+/* y = A x (+ y if accumulate) */
+static void sparse_matvec(const Sparse *A, const double *x, double *y, int accumulate)
+{
+    int i, k;
+    for (i = 0; i < A->rows; i++) {
+        double s = 0.0;
+        for (k = A->start[i]; k < A->start[i + 1]; k++) s += A->val[k] * x[A->col[k]];
+        y[i] = accumulate ? y[i] + s : s;
+    }
+}
+
+static int columns_init(Columns *C, const double *A, int rows, int cols)
+{
+    int i, j, r = 0;
+    C->cols = cols;
+    C->row = (int *)calloc((size_t)rows + 1, sizeof(int));
+    C->AT = (double *)calloc((size_t)rows * cols + 1, sizeof(double));
+    C->t = (double *)calloc((size_t)rows + 1, sizeof(double));
+    if (C->row == NULL || C->AT == NULL || C->t == NULL) return 0;
+    for (i = 0; i < rows; i++) {
+        int nonzero = 0;
+        for (j = 0; j < cols; j++) nonzero = nonzero || A[i * cols + j] != 0.0;
+        if (nonzero) C->row[r++] = i;
+    }
+    C->rows = r;
+    for (r = 0; r < C->rows; r++)
+        for (j = 0; j < cols; j++) C->AT[j * C->rows + r] = A[C->row[r] * cols + j];
+    return 1;
+}
+
+static void columns_free(Columns *C)
+{
+    free(C->row), free(C->AT), free(C->t);
+}
+
+/* y = A x + c (y has A's full row count) */
+static void columns_matvec(const Columns *C, const double *restrict x, const double *c, double *y, int rows)
+{
+    double *restrict t = C->t;
+    int r, j;
+    memcpy(y, c, (size_t)rows * sizeof(double));
+    for (r = 0; r < C->rows; r++) t[r] = 0.0;
+    for (j = 0; j < C->cols; j++) {
+        const double *restrict a = C->AT + (size_t)j * C->rows;
+        double xj = x[j];
+        for (r = 0; r < C->rows; r++) t[r] += a[r] * xj;
+    }
+    for (r = 0; r < C->rows; r++) y[C->row[r]] = t[r] + c[C->row[r]];
+}
+
+/* the non-zeros of the dense rows x cols matrix A (NULL: none); 0 if out of memory */
+static int sparse_init(Sparse *S, const double *A, int rows, int cols)
+{
+    int i, j, nnz = 0;
+    S->rows = A != NULL ? rows : 0;
+    for (i = 0; i < S->rows * cols; i++) nnz += A[i] != 0.0;
+    S->start = (int *)calloc((size_t)S->rows + 1, sizeof(int));
+    S->col = (int *)calloc((size_t)nnz + 1, sizeof(int));
+    S->val = (double *)calloc((size_t)nnz + 1, sizeof(double));
+    if (S->start == NULL || S->col == NULL || S->val == NULL) return 0;
+    for (i = 0, nnz = 0; i < S->rows; i++) {
+        for (j = 0; j < cols; j++)
+            if (A[i * cols + j] != 0.0) S->col[nnz] = j, S->val[nnz++] = A[i * cols + j];
+        S->start[i + 1] = nnz;
+    }
+    return 1;
+}
+
+static void sparse_free(Sparse *S)
+{
+    free(S->start), free(S->col), free(S->val);
 }
 
 static int all_finite(const double *x, int n)
@@ -219,16 +308,14 @@ static int outside_Y(const RcciLawDesign *d, const double *y)
     return 0;
 }
 
-/* PSSC.admissible_target: y itself if admissible, else the c-weighted L1 nearest point of the polygon */
-static void admissible_target(const RcciLawDesign *d, const double *y, double *out)
+/* Polygon.closest_on_boundary (polygon.py): the c-weighted L1 nearest boundary point of the polygon of nv
+ * vertices V (edges W, 1/edges iW, NaN where 0) to y, into out */
+static void closest_on_boundary(const double *V, const double *W, const double *iW, int nv, const double *c,
+                                const double *y, double *out)
 {
-    const double *V = d->Y_V, *W = d->Y_W, *iW = d->Y_invW, *c = d->offset_weight;
-    int nv = d->n_Y_vertices, i, ax;
+    int i, ax;
     double best = 0.0;
     int have = 0;
-    out[0] = y[0];
-    out[1] = y[1];
-    if (!outside_Y(d, y) || nv == 0) return;
     for (i = 0; i < nv; i++) {
         double cost = fabs(V[i * M] - y[0]) * c[0] + fabs(V[i * M + 1] - y[1]) * c[1];
         if (!have || cost < best) {
@@ -248,6 +335,28 @@ static void admissible_target(const RcciLawDesign *d, const double *y, double *o
                 out[0] = p0, out[1] = p1;
             }
         }
+}
+
+/* PSSC.admissible_target: y itself if admissible, else the c-weighted L1 nearest point of the polygon */
+static void admissible_target(const RcciLawDesign *d, const double *y, double *out)
+{
+    out[0] = y[0];
+    out[1] = y[1];
+    if (!outside_Y(d, y) || d->n_Y_vertices == 0) return;
+    closest_on_boundary(d->Y_V, d->Y_W, d->Y_invW, d->n_Y_vertices, d->offset_weight, y, out);
+}
+
+/* Polygon.contains (polygon.py): even-odd rule, an edge crossed where min(y0, y1) <= b < max(y0, y1) */
+static int polygon_contains(const double *V, int nv, double a, double b)
+{
+    int i, n = 0;
+    for (i = 0; i < nv; i++) {
+        int j = i + 1 < nv ? i + 1 : 0;
+        double x0 = V[i * M], y0 = V[i * M + 1], x1 = V[j * M], y1 = V[j * M + 1];
+        if (y0 == y1 || b < (y0 < y1 ? y0 : y1) || b >= (y0 < y1 ? y1 : y0)) continue;
+        if (x0 + (b - y0) * ((x1 - x0) / (y1 - y0)) > a) n++;
+    }
+    return n & 1;
 }
 
 /* _trajectory: targets y_d(k) .. y_d(k+Nl) -> anchor y_d(k+Nl) (absolute, into anchor), delta (returns 1 if
@@ -311,6 +420,11 @@ static void output(const RcciLaw *L, const double *u_dev, const double *y_adm_de
     int ic = d->iy_ca50, ii = d->iy_imep;
     double ca = y_adm_dev[ic] + d->y0[ic], im = y_adm_dev[ii] + d->y0[ii], t, p;
     if (!(isfinite(ca) && isfinite(im))) ca = L->ref_last[ic], im = L->ref_last[ii];
+    else if (d->n_R_vertices > 0 && !polygon_contains(d->R_V, d->n_R_vertices, ca, im)) {
+        double y[M] = {ca, im}, r[M];   /* _reachable: the published reference, (CA50, IMEP) */
+        closest_on_boundary(d->R_V, d->R_W, d->R_invW, d->n_R_vertices, d->R_weight, y, r);
+        ca = r[0], im = r[1];
+    }
     t = d->ix_t >= 0 ? L->x_post[d->ix_t] + d->x0_T_soc : NAN;
     p = d->ix_p >= 0 ? L->x_post[d->ix_p] + d->x0_P_soc : NAN;
     if (!isfinite(t)) t = d->x0_T_soc;
@@ -398,7 +512,7 @@ static int fallback(RcciLaw *L, const double *x, const double *target, double *u
 static void law_vectors(RcciLaw *L, const double *x, const double *target, int have_delta)
 {
     const RcciLawDesign *d = L->d;
-    int n = d->n, i;
+    int n = d->n;
     if (d->law == 1) {
         dsmc_vector(L, x, target, L->v);
         if (have_delta) matvec(d->dsmc_Md, L->delta, L->v, M, M, 1);
@@ -407,10 +521,9 @@ static void law_vectors(RcciLaw *L, const double *x, const double *target, int h
     memcpy(L->p, x, (size_t)n * sizeof(double));
     L->p[n] = target[0];
     L->p[n + 1] = target[1];
-    matvec(d->Mall, L->p, L->v, d->nv, n + M, 0);
-    for (i = 0; i < d->nv; i++) L->v[i] += d->call[i];
-    if (have_delta) matvec(d->Md, L->delta, L->v, d->nf, d->Nl * M, 1);
-    if (d->uses_last_input) matvec(d->Mu, L->u_last, L->v, d->nf, M, 1);
+    columns_matvec(&L->Mall, L->p, d->call, L->v, d->nv);
+    if (have_delta) sparse_matvec(&L->Md, L->delta, L->v, 1);
+    if (d->uses_last_input) sparse_matvec(&L->Mu, L->u_last, L->v, 1);
 }
 
 /* the internal-error path of step(): hold the last command */
@@ -595,6 +708,7 @@ void rcci_law_free(RcciLaw *L)
     free(L->p), free(L->v), free(L->x_law), free(L->dx), free(L->traj), free(L->adm), free(L->delta);
     free(L->UU), free(L->corr), free(L->err), free(L->E);
     free(L->H), free(L->Ag), free(L->z), free(L->lam), free(L->sense);
+    columns_free(&L->Mall), sparse_free(&L->Md), sparse_free(&L->Mu);
     free(L);
 }
 
@@ -651,6 +765,9 @@ RcciLaw *rcci_law_new(const RcciLawDesign *d, const char **error)
         ALLOC(L->z, d->nz, double);
         ALLOC(L->lam, d->nb, double);
         ALLOC(L->sense, d->nb, int);
+        if (!columns_init(&L->Mall, d->Mall, d->nv, d->n + M) || !sparse_init(&L->Md, d->Md, d->nf, d->Nl * M)
+            || !sparse_init(&L->Mu, d->uses_last_input ? d->Mu : NULL, d->nf, M))
+            goto oom;
         why = setup_daqp_workspace(L);
         if (why != NULL) {
             if (error) *error = why;
