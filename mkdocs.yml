@@ -84,6 +84,7 @@ nav:
   - Design:
       - Plant model: design/plant-model.md
       - Controllers: design/controllers.md
+      - The controller law in C: design/native-controller.md
       - Master: design/master.md
       - Isolation and the job runner: design/isolation.md
   - Results:
