@@ -83,6 +83,7 @@ nav:
   - Design:
       - Plant model: design/plant-model.md
       - Controllers: design/controllers.md
+      - The controller law in C: design/native-controller.md
       - Master: design/master.md
       - Isolation and the job runner: design/isolation.md
   - Results:
@@ -101,4 +102,5 @@ nav:
       - Test suite time: results/2026-12-21-test-suite-time.md
       - Bring your own engine: results/2026-12-22-own-engine.md
       - The paper's claims: results/2026-12-22-paper-claims.md
+      - Native controller law: results/2026-12-22-native-controller-law.md
   - Changelog: changelog.md
