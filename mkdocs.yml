@@ -61,6 +61,7 @@ nav:
       - Run a scenario: guide/run.md
       - Scenarios and maps: guide/scenarios.md
       - Our FMUs: guide/fmus.md
+      - Native FMUs: native-fmus.md
       - Bring your own engine: guide/own-engine.md
       - Simulink and other tools: other-tools.md
       - SSP export: guide/ssp.md
@@ -102,5 +103,9 @@ nav:
       - Test suite time: results/2026-12-21-test-suite-time.md
       - Bring your own engine: results/2026-12-22-own-engine.md
       - The paper's claims: results/2026-12-22-paper-claims.md
+      - Native engine FMU: results/2026-12-22-native-engine.md
+      - "Mutation testing: the split controller": results/2026-12-22-mutation.md
+      - "Controller step: cost of the split": results/2026-12-22-controller-split-cost.md
+      - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
       - Native controller law: results/2026-12-22-native-controller-law.md
   - Changelog: changelog.md

@@ -10,8 +10,8 @@ the same active sets and differ by round-off (the law's products are summed in a
 numpy's BLAS); the bound is DAQP's primal feasibility tolerance ``primal_tol = 1e-6``, the largest
 difference two correct solutions of the QP may show.  The measured difference is printed with ``-s``.
 
-The law is compiled once per source version into pytest's cache (``.pytest_cache/d/native_law``); without
-a C compiler the tests skip.
+The law is compiled once per source version into pytest's cache (``.pytest_cache/d/native_law``, or a
+session folder when the cache is off); without a C compiler the tests skip.
 """
 from __future__ import annotations
 
@@ -90,8 +90,11 @@ def model():
 
 
 @pytest.fixture(scope="module")
-def objects(request):
-    return compile_objects(request.config.cache.mkdir("native_law"), c_compiler())
+def objects(request, tmp_path_factory):
+    """Compiled into pytest's cache where it is on, else once per session (``-p no:cacheprovider``, mutmut)."""
+    cache = getattr(request.config, "cache", None)
+    folder = cache.mkdir("native_law") if cache is not None else tmp_path_factory.mktemp("native_law")
+    return compile_objects(folder, c_compiler())
 
 
 @pytest.fixture
@@ -204,3 +207,19 @@ def test_design_export_refuses_what_the_native_law_does_not_implement(model, set
     with pytest.raises(ValueError) as info:
         check_native(ControllerSettings(**settings), model)
     assert words in str(info.value)
+
+
+def test_the_native_status_bits_and_limits_are_the_controllers():
+    """rcci_law.h's RCCI_LAW_* status bits are :class:`Status`'s, name for name, and its delay and
+    preview limits are controller.py's."""
+    import re
+    from pathlib import Path
+
+    import fmu_controller
+    from fmu_controller.controller import MAX_DELAY_CYCLES
+
+    header = (Path(fmu_controller.__file__).parent / "native" / "rcci_law.h").read_text()
+    defined = {m[1]: int(m[2]) for m in re.finditer(r"(?m)^#define RCCI_LAW_(\w+) (\d+)$", header)}
+    bits = {name: int(flag) for name, flag in Status.__members__.items() if flag}
+    assert {name: defined.get(name) for name in bits} == bits
+    assert (defined["MAX_DELAY_CYCLES"], defined["MAX_PREVIEW"]) == (MAX_DELAY_CYCLES, MAX_PREVIEW)
