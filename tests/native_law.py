@@ -39,6 +39,10 @@ class NativeLaw:
                                                                                   ctypes.POINTER(Output)]
         lib.rcci_law_cycle.restype = ctypes.c_long
         lib.rcci_law_cycle.argtypes = [ctypes.c_void_p]
+        lib.rcci_law_state_size.restype = ctypes.c_size_t
+        lib.rcci_law_state_size.argtypes = [ctypes.c_void_p]
+        lib.rcci_law_get_state.argtypes = [ctypes.c_void_p, ctypes.c_char_p]
+        lib.rcci_law_set_state.argtypes = [ctypes.c_void_p, ctypes.c_char_p]
         self._lib = lib
         design = ctypes.c_char.in_dll(lib, "rcci_law_design")
         error = ctypes.c_char_p()
@@ -58,6 +62,14 @@ class NativeLaw:
         out = Output()
         self._lib.rcci_law_initial_output(self._law, ctypes.byref(out))
         return out
+
+    def get_state(self) -> bytes:
+        buf = ctypes.create_string_buffer(int(self._lib.rcci_law_state_size(self._law)))
+        self._lib.rcci_law_get_state(self._law, buf)
+        return buf.raw
+
+    def set_state(self, state: bytes) -> bool:
+        return bool(self._lib.rcci_law_set_state(self._law, state))
 
     def reset(self) -> None:
         self._lib.rcci_law_reset(self._law)

@@ -59,9 +59,10 @@ def target(k):
     return next((c, i) for start, c, i in reversed(SCHEDULE) if k >= start)
 
 
-def record(controller, cycles=CYCLES, faults=None, delay=1):
+def record(controller, cycles=CYCLES, faults=None, delay=1, save_after=None):
     """Closed loop of the engine model and ``controller``: [(step arguments, ControllerOutput)].  The plant
-    applies each command ``delay`` cycles after the measurement it answers (2: a Jacobi master)."""
+    applies each command ``delay`` cycles after the measurement it answers (2: a Jacobi master).  After the
+    step of cycle ``save_after`` the controller's state is saved (which cold-starts its DAQP)."""
     engine = RCCIEngineModel(variability=Variability(cv_CA50=0.3, cv_IMEP=3.0, noise_CA50=0.2, noise_IMEP=2.0,
                                                      seed=7))
     o = controller.initial_output()
@@ -81,6 +82,8 @@ def record(controller, cycles=CYCLES, faults=None, delay=1):
         o = controller.step(*args)
         queue.append((o.SOI, o.FQ))
         rows.append((args, o))
+        if k == save_after:
+            controller.get_state()
     return rows
 
 
@@ -223,3 +226,33 @@ def test_the_native_status_bits_and_limits_are_the_controllers():
     bits = {name: int(flag) for name, flag in Status.__members__.items() if flag}
     assert {name: defined.get(name) for name in bits} == bits
     assert (defined["MAX_DELAY_CYCLES"], defined["MAX_PREVIEW"]) == (MAX_DELAY_CYCLES, MAX_PREVIEW)
+
+
+def test_native_state_round_trip_continues_as_the_python_controller(model, native):
+    """Saving the state cold-starts DAQP in both implementations (the Python controller's get_state): the
+    law stays at parity after it, an instance restored from the saved bytes continues bit for bit as the
+    live one, and bytes of another design or with a non-finite command are refused."""
+    controller = CycleController(model, ControllerSettings(**PSSC_PLUS))
+    law = native(controller)
+    save = 45                                     # inside the inadmissible IMEP step: constraints active
+    rows = record(controller, cycles=80, save_after=save)
+    live = []
+    for k, (args, o) in enumerate(rows):
+        c = law.step(*args)
+        assert c.status == int(o.status) and abs(c.SOI - o.SOI) <= TOL and abs(c.FQ - o.FQ) <= TOL, k
+        if k == save:
+            state = law.get_state()
+        elif k > save:
+            live.append((c.SOI, c.FQ, c.CA50_adm, c.IMEP_adm, c.status))
+    restored = NativeLaw(law.library)
+    assert restored.set_state(state) and restored.cycle == save + 1
+    assert [(c.SOI, c.FQ, c.CA50_adm, c.IMEP_adm, c.status)
+            for c in (restored.step(*args) for args, _ in rows[save + 1:])] == live
+    other = native(CycleController(model, ControllerSettings(law="dsmc")), "dsmc")
+    assert not other.set_state(state)             # another design's bytes
+    header = 6 * 8                                # longs, then x_prior, x_post, u_last, ...
+    na = 6                                        # 4 states + the offset-free disturbance
+    bad = bytearray(state)
+    bad[header + 2 * na * 8:header + (2 * na + 1) * 8] = np.float64(np.nan).tobytes()   # u_last[0]
+    assert not restored.set_state(bytes(bad)) and restored.cycle == len(rows)
+    restored.close()

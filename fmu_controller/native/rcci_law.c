@@ -466,6 +466,97 @@ void rcci_law_initial_output(const RcciLaw *L, RcciLawOutput *out)
 
 long rcci_law_cycle(const RcciLaw *L) { return L->cycle; }
 
+/* ------------------------------------------------------------------ state (CycleController.get_state) */
+
+/* the state's layout: a header of longs, then the doubles, each field (pointer, count) in this order */
+#define STATE_HEADER 6   /* magic (the design's sizes), cycle, has_plan, plan_pos, has_y_adm, spare */
+
+static int state_fields(RcciLaw *L, double **ptr, int *count)
+{
+    const RcciLawDesign *d = L->d;
+    int k = 0;
+#define FIELD(p, n) (ptr[k] = (p), count[k++] = (n))
+    FIELD(L->x_prior, d->na), FIELD(L->x_post, d->na), FIELD(L->u_last, M), FIELD(L->u_before, M);
+    FIELD(L->ref_last, M), FIELD(L->plan, d->nU), FIELD(L->y_adm_dev, M);
+    FIELD(L->pending, (d->delay_cycles - 1) * M), FIELD(L->u_applied, M), FIELD(L->x_prev, d->n);
+#undef FIELD
+    return k;
+}
+
+static long state_magic(const RcciLawDesign *d)
+{
+    return 1000000L * d->law + 10000L * d->na + 100L * d->nU + d->delay_cycles;
+}
+
+/* PSSC._cold_start: DAQP's working set emptied */
+static void cold_start(RcciLaw *L)
+{
+    if (L->work == NULL) return;
+    memset(L->sense, 0, (size_t)L->d->nb * sizeof(int));
+    L->qp.sense = L->sense;
+    daqp_update_ldp(DAQP_UPDATE_sense, L->work, &L->qp);
+}
+
+size_t rcci_law_state_size(const RcciLaw *L)
+{
+    double *ptr[16];
+    int count[16], k, nf = state_fields((RcciLaw *)L, ptr, count);
+    size_t n = 0;
+    for (k = 0; k < nf; k++) n += (size_t)count[k];
+    return STATE_HEADER * sizeof(long) + n * sizeof(double);
+}
+
+void rcci_law_get_state(RcciLaw *L, void *bytes)
+{
+    double *ptr[16];
+    int count[16], k, nf = state_fields(L, ptr, count);
+    long head[STATE_HEADER] = {0};
+    unsigned char *out = (unsigned char *)bytes;
+    cold_start(L);
+    head[0] = state_magic(L->d), head[1] = L->cycle, head[2] = L->has_plan, head[3] = L->plan_pos;
+    head[4] = L->has_y_adm;
+    memcpy(out, head, sizeof head);
+    out += sizeof head;
+    for (k = 0; k < nf; k++) {
+        memcpy(out, ptr[k], (size_t)count[k] * sizeof(double));
+        out += (size_t)count[k] * sizeof(double);
+    }
+}
+
+int rcci_law_set_state(RcciLaw *L, const void *bytes)
+{
+    double *ptr[16];
+    int count[16], k, nf = state_fields(L, ptr, count);
+    long head[STATE_HEADER];
+    const unsigned char *in = (const unsigned char *)bytes, *p;
+    const RcciLawDesign *d = L->d;
+    memcpy(head, in, sizeof head);
+    if (head[0] != state_magic(d) || head[1] < 0 || head[3] < 0 || head[3] >= (d->N > 0 ? d->N : 1)) return 0;
+    for (k = 0, p = in + sizeof head; k < nf; k++) {   /* the outputs stay finite only if these are */
+        double v[64];
+        int i, n = count[k];
+        if (ptr[k] == L->x_prior || ptr[k] == L->x_post) {   /* a diverged filter is step()'s to reset */
+            p += (size_t)n * sizeof(double);
+            continue;
+        }
+        for (i = 0; i < n; i += 64) {
+            int j, m = n - i < 64 ? n - i : 64;
+            memcpy(v, p + (size_t)i * sizeof(double), (size_t)m * sizeof(double));
+            for (j = 0; j < m; j++)
+                if (!isfinite(v[j])) return 0;
+        }
+        p += (size_t)n * sizeof(double);
+    }
+    L->cycle = head[1], L->has_plan = (int)head[2] != 0, L->plan_pos = (int)head[3];
+    L->has_y_adm = (int)head[4] != 0;
+    for (k = 0, p = in + sizeof head; k < nf; k++) {
+        memcpy(ptr[k], p, (size_t)count[k] * sizeof(double));
+        p += (size_t)count[k] * sizeof(double);
+    }
+    cold_start(L);
+    return 1;
+}
+
 /* ------------------------------------------------------------------ the law's solve (pssc.py, dsmc.py) */
 
 /* DSMC Eq. 7 towards y_d (deviation) from x into u: u = Mall [x; y_d] */

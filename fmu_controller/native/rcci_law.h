@@ -10,6 +10,8 @@
 #ifndef RCCI_LAW_H
 #define RCCI_LAW_H
 
+#include <stddef.h>
+
 #ifdef __cplusplus
 extern "C" {
 #endif
@@ -97,6 +99,15 @@ void rcci_law_step(RcciLaw *law, double CA50, double IMEP, double CA50_ref, doub
                    const double *CA50_preview, const double *IMEP_preview, int n_preview, RcciLawOutput *out);
 /* Steps taken since the reset. */
 long rcci_law_cycle(const RcciLaw *law);
+/* Everything step() carries from cycle to cycle (CycleController.get_state): filter prior and posterior, last
+ * command and the one before, last valid reference, plan and its position, admissible reference, pending
+ * commands, cycle count, as rcci_law_state_size(law) bytes without pointers.  Both calls reset DAQP's
+ * working set to a cold start (as PSSC.get_state/set_state: DAQP's factorization is not part of the state),
+ * so the live instance and every restored one continue alike.  rcci_law_set_state returns 0 (nothing
+ * changed) if the bytes are not a state of this design or hold a non-finite command, reference or plan. */
+size_t rcci_law_state_size(const RcciLaw *law);
+void rcci_law_get_state(RcciLaw *law, void *bytes);
+int rcci_law_set_state(RcciLaw *law, const void *bytes);
 
 #ifdef __cplusplus
 }
