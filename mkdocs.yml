@@ -108,4 +108,5 @@ nav:
       - "Mutation testing: the split controller": results/2026-12-22-mutation.md
       - "Controller step: cost of the split": results/2026-12-22-controller-split-cost.md
       - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
+      - Native controller law: results/2026-12-22-native-controller-law.md
   - Changelog: changelog.md
