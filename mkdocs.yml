@@ -109,4 +109,5 @@ nav:
       - "Controller step: cost of the split": results/2026-12-22-controller-split-cost.md
       - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
       - Native controller law: results/2026-12-22-native-controller-law.md
+      - Python FMU speed and run memory: results/2026-12-22-python-fmu-speed-memory.md
   - Changelog: changelog.md

@@ -698,18 +698,17 @@ class PSSC:
 
     def admissible_targets(self, Y) -> np.ndarray:
         """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): one check of all rows, the
-        projection only for the rows outside."""
+        projection of the rows outside in one batch."""
         Y = np.asarray(Y, float)
         if self._Y_rows is None:
             self._admissible_polygon()
         F, f = self._Y_rows
         out = Y.copy()
-        done = {}
-        for i in np.flatnonzero(np.any(F @ Y.T > (f + 1e-9)[:, None], axis=0)):
-            key = tuple(Y[i])
-            if key not in done:
-                done[key] = self.admissible_target(Y[i])
-            out[i] = done[key]
+        if self._Y_vertices is None:      # no polygon (m != 2 or an empty set): leave the targets
+            return out
+        outside = np.flatnonzero((F @ Y.T > self._Y_limit).any(axis=0))
+        if outside.size:
+            out[outside] = self._Y_polygon.closest_points_on_boundary(Y[outside], self.offset_weight)
         return out
 
     def _admissible_polygon(self) -> None:
@@ -718,6 +717,7 @@ class PSSC:
         F = self.T.F[:, :n] @ self.design.Mx + self.T.F[:, n:]
         f = self.T.f
         self._Y_rows = (F, f)
+        self._Y_limit = (f + 1e-9)[:, None]   # a target y is admissible if F y <= f + 1e-9
         self._Y_vertices = None
         if self.m != 2:
             return
