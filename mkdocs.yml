@@ -84,12 +84,14 @@ nav:
   - Design:
       - Plant model: design/plant-model.md
       - Controllers: design/controllers.md
+      - The controller law in C: design/native-controller.md
       - Master: design/master.md
       - Isolation and the job runner: design/isolation.md
   - Results:
       - results/index.md
       - Loop delay: results/2026-12-13-loop-delay.md
       - C host exit: results/2026-12-13-c-host-exit.md
+      - Engine model step time: results/2026-12-13-plant-step-time.md
       - Controller step time: results/2026-12-15-controller-step-time.md
       - PSSC+ tuning: results/2026-12-15-psscplus-tuning.md
       - Fault isolation cost: results/2026-12-15-isolation-cost.md
@@ -106,5 +108,6 @@ nav:
       - "Mutation testing: the split controller": results/2026-12-22-mutation.md
       - "Controller step: cost of the split": results/2026-12-22-controller-split-cost.md
       - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
+      - Native controller law: results/2026-12-22-native-controller-law.md
       - Python FMU speed and run memory: results/2026-12-22-python-fmu-speed-memory.md
   - Changelog: changelog.md

@@ -125,6 +125,9 @@ LATER_PARAMETERS = {
     "move_weight_FQ": ("PSSC+: weight of the FQ moves u(k+i) - u(k+i-1) over the horizon [1/mg] "
                        "(0 = Eq. 20)", None),
 }
+#: the status output's description: its bits, from Status
+STATUS_DESCRIPTION = "bit set, 0 = normal: " + ", ".join(
+    f"{int(bit)} {bit.name}" for bit in Status.__members__.values() if bit)
 #: preview inputs, registered last: name pattern -> (description, unit); j = 1 .. MAX_PREVIEW
 PREVIEW_INPUTS = {
     "CA50_ref_preview": ("CA50 target {j} cycle(s) after CA50_ref's cycle [CAD aTDC]", "CAD"),
