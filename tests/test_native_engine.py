@@ -91,6 +91,7 @@ def native_fmus(tmp_path_factory) -> dict:
     messages: list = []
     built = nb.build_all(out, ["RCCIEngine"], echo=messages.append)
     print("\n".join(messages))
+    assert not [m for m in messages if "warning" in m], messages  # gcc and mingw compile it without a warning
     return {"2": built[0], "3": built[1]}
 
 
@@ -320,6 +321,12 @@ def test_illegal_calls_and_bad_values_are_errors_naming_them(native_fmus):
     fmu.initialize(0.0, {})
     assert status(fmu, "fmi2GetReal", (c_uint * 1)(999), 1, (c_double * 1)()) == 3
     assert "value reference 999: no such variable" in last_log(fmu)
+    fmu.close()
+
+    fmu = FMUInstance(native_fmus["2"])
+    fmu.initialize(0.0, {})
+    assert status(fmu, "fmi2DoStep", 0.0, 1e9, 1) == 3  # 8.3e9 cycles: past the Integer output cycle
+    assert "more than 2^31 - 1 cycles" in last_log(fmu)
     fmu.close()
 
 

@@ -99,7 +99,13 @@ def plant_fmu(value: Optional[str] = None, fmus: Optional[Path] = None, echo=pri
     path = native_build.native_paths(fmus / "native")["2"]
     if not path.is_file():
         echo(f"building the native RCCIEngine into {path.parent} ...")
-        native_build.build_all(fmus / "native", ["RCCIEngine"], echo=echo)
+        try:
+            native_build.build_all(fmus / "native", ["RCCIEngine"], echo=echo)
+        except RuntimeError as exc:
+            if os.environ.get(ENGINE_ENV, "").strip().lower() == "native":
+                raise
+            echo(f"the native RCCIEngine could not be built ({exc}); using the pythonfmu one")
+            return ensure_fmus(["RCCIEngine"], fmus, echo=echo)[0]
     return path
 
 

@@ -15,6 +15,7 @@ timestamps, permissions and a sorted order.
 from __future__ import annotations
 
 import hashlib
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -37,7 +38,7 @@ FMI = {
     "2": ("fmi2Functions.c", ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
           {"linux": "linux64", "windows": "win64"}),
     "3": ("fmi3Functions.c", ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h"),
-          {"linux": "x86_64-linux", "windows": "x86_64-windows"}),
+          {"linux": f"{platform.machine().lower().replace('amd64', 'x86_64')}-linux", "windows": "x86_64-windows"}),
 }
 COMMON_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-fno-math-errno")
 SANITIZE_FLAGS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g")
@@ -101,8 +102,9 @@ def stage_sources(name: str, fmi_version: str, folder: Path) -> Tuple[nd.NativeM
 
 
 def compile_binary(sources: Path, c_files: Sequence[str], target: str, compiler: str, out: Path,
-                   sanitize: bool = False) -> None:
-    """Compile the staged sources into one shared library ``out`` (RuntimeError with the compiler's output)."""
+                   sanitize: bool = False) -> str:
+    """Compile the staged sources into one shared library ``out``; returns the compiler's warnings ("" if
+    none), RuntimeError with its output if it fails."""
     flags = list(COMMON_FLAGS)
     if target == "linux":
         flags += ["-shared", "-fPIC", "-fvisibility=hidden"]
@@ -116,8 +118,9 @@ def compile_binary(sources: Path, c_files: Sequence[str], target: str, compiler:
     out.parent.mkdir(parents=True, exist_ok=True)
     done = subprocess.run([compiler, *flags, "-I.", "-o", str(out.resolve()), *c_files, *libs], cwd=sources,
                           capture_output=True, text=True)
-    if done.returncode != 0 or done.stderr.strip():
-        raise RuntimeError(f"{compiler} ({target}) {'failed' if done.returncode else 'warned'}:\n{done.stderr}")
+    if done.returncode != 0:
+        raise RuntimeError(f"{compiler} ({target}) failed:\n{done.stderr}")
+    return done.stderr.strip()
 
 
 def write_zip(folder: Path, fmu: Path) -> None:
@@ -152,8 +155,10 @@ def build_native(name: str, fmi_version: str, out: Path, targets: Sequence[str] 
                      "(Debian: apt-get install gcc-mingw-w64-x86-64)")
                 continue
             suffix = ".so" if target == "linux" else ".dll"
-            compile_binary(root / "sources", c_files, target, cc[target],
-                           root / "binaries" / platforms[target] / f"{name}{suffix}", sanitize)
+            warnings = compile_binary(root / "sources", c_files, target, cc[target],
+                                      root / "binaries" / platforms[target] / f"{name}{suffix}", sanitize)
+            if warnings:
+                echo(f"{name} (FMI {fmi_version}.0, {target}): compiler warnings:\n{warnings}")
         write_zip(root, Path(out))
     return Path(out)
 

@@ -100,10 +100,11 @@ static FmuStatus initialize(FmuInstance *fmu)
     return e->warned ? FMU_WARNING : FMU_OK;
 }
 
-static long cycles_due(const EngineFmu *e, double t_end)
+/* cycles completed at t_end [s]: a whole number >= 0 */
+static double cycles_due(const EngineFmu *e, double t_end)
 {
     double k = floor((t_end - e->t0) / e->period + CYCLE_TOLERANCE);
-    return k > 0.0 ? (long)k : 0;
+    return k > 0.0 ? k : 0.0;
 }
 
 /* rcci_engine_fmu.py advance: run the cycles that end in [t, t + h] */
@@ -111,12 +112,15 @@ static FmuStatus step(FmuInstance *fmu, double t, double h)
 {
     EngineFmu *e = engine_of(fmu);
     double t_end = t + h;
-    long due = cycles_due(e, t_end);
+    double due = cycles_due(e, t_end);
     int i;
     e->warned = 0;
+    if (due > 2147483647.0)
+        return fmu_refuse(fmu, "fmi%dDoStep to t = %.17g s: more than 2^31 - 1 cycles (the Integer output cycle)",
+                          fmu->fmi_version, t_end);
     if (!e->latched) /* the cycle in progress starts with this step */
         e->latched = read_inputs(fmu, e->latched_in);
-    while ((long)fmu->values[VR_cycle] < due) {
+    while (fmu->values[VR_cycle] < due) {
         EngineCycle r;
         if (!e->latched)
             return FMU_DISCARD; /* read_inputs logged which input is bad */
