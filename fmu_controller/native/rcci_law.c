@@ -200,6 +200,21 @@ static void filter_predict(RcciLaw *L, const double *u_new)
     matvec(d->kf_AB, xu, L->x_prior, na, na + M, 0);
 }
 
+/* kf.correct: x(k|k) = x(k|k-1) + M (y(k) - y0 - C x(k|k-1)) for the measurement (absolute) */
+static void filter_correct(RcciLaw *L, double CA50, double IMEP)
+{
+    const RcciLawDesign *d = L->d;
+    double r[M], Cx[M];
+    int j;
+    r[d->iy_ca50] = CA50 - d->y0[d->iy_ca50];
+    r[d->iy_imep] = IMEP - d->y0[d->iy_imep];
+    matvec(d->kf_C, L->x_prior, Cx, M, d->na, 0);
+    r[0] -= Cx[0];
+    r[1] -= Cx[1];
+    matvec(d->kf_M, r, L->x_post, d->na, M, 0);
+    for (j = 0; j < d->na; j++) L->x_post[j] += L->x_prior[j];
+}
+
 static void filter_reset(RcciLaw *L)
 {
     memset(L->x_prior, 0, (size_t)L->d->na * sizeof(double));
@@ -663,16 +678,9 @@ void rcci_law_step(RcciLaw *L, double CA50, double IMEP, double CA50_ref, double
         if (bad) status |= RCCI_LAW_REF_REJECTED;
     }
     /* 2. estimate x(k|k) and the law vectors */
-    if (meas_ok) {
-        double r[M];
-        r[ic] = CA50 - d->y0[ic];
-        r[ii] = IMEP - d->y0[ii];
-        matvec(d->kf_C, L->x_prior, L->p, M, na, 0);
-        r[0] -= L->p[0];
-        r[1] -= L->p[1];
-        matvec(d->kf_M, r, L->x_post, na, M, 0);
-        for (j = 0; j < na; j++) L->x_post[j] += L->x_prior[j];
-    } else {
+    if (meas_ok)
+        filter_correct(L, CA50, IMEP);
+    else {
         memcpy(L->x_post, L->x_prior, (size_t)na * sizeof(double));
         status |= RCCI_LAW_MEAS_REJECTED;
     }
