@@ -256,3 +256,29 @@ def test_native_state_round_trip_continues_as_the_python_controller(model, nativ
     bad[header + 2 * na * 8:header + (2 * na + 1) * 8] = np.float64(np.nan).tobytes()   # u_last[0]
     assert not restored.set_state(bytes(bad)) and restored.cycle == len(rows)
     restored.close()
+
+
+def test_native_law_equals_python_controller_on_a_black_box_arx_model(native):
+    """A model of non-physical states (``identify_arx``, with its own process noise and no T_soc/P_soc):
+    the same commands and statuses on a closed loop of the ARX plant it was identified on, and NaN
+    estimates from both."""
+    from tests.test_identify_arx import _identify, _simulate
+
+    model = LinearModel.from_dict(_identify())
+    settings = ControllerSettings(SOI_min=13, SOI_max=37, FQ_min=26, FQ_max=34, IMEP_min=160, IMEP_max=1600,
+                                  CA50_min=-8, CA50_max=32, preview=4)
+    for law_name in ("pssc", "dsmc"):
+        controller = CycleController(model, settings, law=law_name)
+        law = native(controller, law_name)
+        o = controller.initial_output()
+        u = [np.array([o.SOI, o.FQ])]
+        rows = []
+        for k in range(60):
+            y = _simulate(np.array(u), noise=0.2, seed=1)[-1]     # the plant's output for the inputs so far
+            ref = (10.0 + (k // 20), 850.0 + 40.0 * (k // 20 % 2))
+            args = [float(y[0]), float(y[1]), *ref, [ref[0]] * MAX_PREVIEW, [ref[1]] * MAX_PREVIEW]
+            o = controller.step(*args)
+            rows.append((args, o))
+            u.append(np.array([o.SOI, o.FQ]))
+        assert_parity(law, rows, f"arx {law_name}")
+        assert np.isnan(rows[-1][1].T_soc_est) and np.isnan(law.initial_output().P_soc_est)
