@@ -37,6 +37,13 @@ typedef struct {
     double *AT, *t;               /* the rows' columns (cols x rows), their products */
 } Columns;
 
+/* A polygon's edges for Polygon.contains (polygon.py), prepared once: the non-horizontal edges, each with
+ * its y range [lo, hi), start (x0, y0) and dx/dy, the very division contains() makes */
+typedef struct {
+    int n;
+    double *lo, *hi, *x0, *y0, *slope;
+} Edges;
+
 struct RcciLaw {
     const RcciLawDesign *d;
     double *x_prior, *x_post;       /* filter prior x(k+1|k) and posterior x(k|k) (na) */
@@ -60,6 +67,7 @@ struct RcciLaw {
     int *sense;
     Columns Mall;
     Sparse Md, Mu;
+    Edges reach;                    /* the reachable outputs' polygon (R_V) for the published reference */
 };
 
 static double clock_seconds(void)
@@ -361,16 +369,37 @@ static void admissible_target(const RcciLawDesign *d, const double *y, double *o
     closest_on_boundary(d->Y_V, d->Y_W, d->Y_invW, d->n_Y_vertices, d->offset_weight, y, out);
 }
 
-/* Polygon.contains (polygon.py): even-odd rule, an edge crossed where min(y0, y1) <= b < max(y0, y1) */
-static int polygon_contains(const double *V, int nv, double a, double b)
+static int edges_init(Edges *E, const double *V, int nv)
 {
-    int i, n = 0;
+    int i;
+    E->n = 0;
+    E->lo = (double *)calloc((size_t)nv + 1, sizeof(double));
+    E->hi = (double *)calloc((size_t)nv + 1, sizeof(double));
+    E->x0 = (double *)calloc((size_t)nv + 1, sizeof(double));
+    E->y0 = (double *)calloc((size_t)nv + 1, sizeof(double));
+    E->slope = (double *)calloc((size_t)nv + 1, sizeof(double));
+    if (E->lo == NULL || E->hi == NULL || E->x0 == NULL || E->y0 == NULL || E->slope == NULL) return 0;
     for (i = 0; i < nv; i++) {
         int j = i + 1 < nv ? i + 1 : 0;
         double x0 = V[i * M], y0 = V[i * M + 1], x1 = V[j * M], y1 = V[j * M + 1];
-        if (y0 == y1 || b < (y0 < y1 ? y0 : y1) || b >= (y0 < y1 ? y1 : y0)) continue;
-        if (x0 + (b - y0) * ((x1 - x0) / (y1 - y0)) > a) n++;
+        if (y0 == y1) continue;
+        E->lo[E->n] = y0 < y1 ? y0 : y1, E->hi[E->n] = y0 < y1 ? y1 : y0;
+        E->x0[E->n] = x0, E->y0[E->n] = y0, E->slope[E->n++] = (x1 - x0) / (y1 - y0);
     }
+    return 1;
+}
+
+static void edges_free(Edges *E)
+{
+    free(E->lo), free(E->hi), free(E->x0), free(E->y0), free(E->slope);
+}
+
+/* Polygon.contains: even-odd rule, an edge crossed where min(y0, y1) <= b < max(y0, y1) */
+static int polygon_contains(const Edges *E, double a, double b)
+{
+    int i, n = 0;
+    for (i = 0; i < E->n; i++)
+        if (!(b < E->lo[i] || b >= E->hi[i]) && E->x0[i] + (b - E->y0[i]) * E->slope[i] > a) n++;
     return n & 1;
 }
 
@@ -435,7 +464,7 @@ static void output(const RcciLaw *L, const double *u_dev, const double *y_adm_de
     int ic = d->iy_ca50, ii = d->iy_imep;
     double ca = y_adm_dev[ic] + d->y0[ic], im = y_adm_dev[ii] + d->y0[ii], t, p;
     if (!(isfinite(ca) && isfinite(im))) ca = L->ref_last[ic], im = L->ref_last[ii];
-    else if (d->n_R_vertices > 0 && !polygon_contains(d->R_V, d->n_R_vertices, ca, im)) {
+    else if (d->n_R_vertices > 0 && !polygon_contains(&L->reach, ca, im)) {
         double y[M] = {ca, im}, r[M];   /* _reachable: the published reference, (CA50, IMEP) */
         closest_on_boundary(d->R_V, d->R_W, d->R_invW, d->n_R_vertices, d->R_weight, y, r);
         ca = r[0], im = r[1];
@@ -807,7 +836,7 @@ void rcci_law_free(RcciLaw *L)
     free(L->p), free(L->v), free(L->x_law), free(L->dx), free(L->traj), free(L->adm), free(L->delta);
     free(L->UU), free(L->corr), free(L->err), free(L->E);
     free(L->H), free(L->Ag), free(L->z), free(L->lam), free(L->sense);
-    columns_free(&L->Mall), sparse_free(&L->Md), sparse_free(&L->Mu);
+    columns_free(&L->Mall), sparse_free(&L->Md), sparse_free(&L->Mu), edges_free(&L->reach);
     free(L);
 }
 
@@ -865,6 +894,7 @@ RcciLaw *rcci_law_new(const RcciLawDesign *d, const char **error)
         ALLOC(L->lam, d->nb, double);
         ALLOC(L->sense, d->nb, int);
         if (!columns_init(&L->Mall, d->Mall, d->nv, d->n + M) || !sparse_init(&L->Md, d->Md, d->nf, d->Nl * M)
+            || !edges_init(&L->reach, d->R_V, d->n_R_vertices)
             || !sparse_init(&L->Mu, d->uses_last_input ? d->Mu : NULL, d->nf, M))
             goto oom;
         why = setup_daqp_workspace(L);
