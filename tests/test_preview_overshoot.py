@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.loop.metrics import output_metrics
+from cosim.loop.metrics import MetricsStream
 from cosim.loop.scenario import load_scenario
 from fmu_controller.controller import ControllerSettings, CycleController
 from fmu_controller.linear_model import LinearModel
@@ -24,10 +24,11 @@ from fmu_plant.engine import OperatingConditions, RCCIEngineModel
 
 MODEL = Path(__file__).resolve().parents[1] / "models" / "rcci_linear.json"
 BETA = -0.5                                   # the default beta_CA50: e(k+1) = 0.5 e(k)
+COLUMNS = ["CA50_ref", "CA50", "CA50_adm", "IMEP_ref", "IMEP", "SOI", "FQ"]
 
 
 def closed_loop(preview, cycles=80, targets=None, watch=(), **settings):
-    """Fig. 3 (FQ_min = 19) on the plant; returns the CA50 metrics, the rows and, for each cycle k in ``watch``,
+    """Fig. 3 (FQ_min = 19) on the plant; returns the CA50 metrics, the columns and, for each cycle k in ``watch``,
     the estimate's CA50 C x(k|k), the model's prediction of CA50(k+1) for the command returned, the output
     and x(k|k) (deviation)."""
     sc = load_scenario("fig3")
@@ -44,15 +45,16 @@ def closed_loop(preview, cycles=80, targets=None, watch=(), **settings):
     rows, seen = [], {}
     for k in range(1, cycles + 1):
         y = plant.step(out.SOI, out.FQ)
-        rows.append((r_ca[k - 1], y.CA50, out.CA50_adm, out.FQ))
+        rows.append((r_ca[k - 1], y.CA50, out.CA50_adm, r_im[k - 1], y.IMEP, out.SOI, out.FQ))
         out = ctrl.step(y.CA50, y.IMEP, r_ca[k], r_im[k], r_ca[k + 1:k + 1 + preview], r_im[k + 1:k + 1 + preview])
         if k in watch:
             x = ctrl.kf.x_post[:model.n]
             u = np.array([out.SOI, out.FQ]) - model.u0
             seen[k] = (float(model.C[0] @ x + model.y0[0]),
                        float(model.C[0] @ (model.A @ x + model.B @ u) + model.y0[0]), out, x.copy())
-    arr = np.array(rows, dtype=[("CA50_ref", float), ("CA50", float), ("CA50_adm", float), ("FQ", float)])
-    return output_metrics(arr, "CA50"), arr, seen
+    stream = MetricsStream(COLUMNS)
+    stream.add_rows(np.array(rows, float))
+    return stream.result("fig3", {})["outputs"]["CA50"], dict(zip(COLUMNS, np.array(rows, float).T)), seen
 
 
 def step_at(metrics, cycle):
