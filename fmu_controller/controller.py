@@ -853,7 +853,7 @@ class CycleController:
             y_adm = y_adm + E[1 if not from_dsmc and self._Nl > 1 else self._Nl]
         if self.kf.offset_free:
             y_adm = y_adm + self._b_post[self._n:]
-        return self._output(u_dev, y_adm, self._status, self._msg, solve_time, t0)
+        return self._output(u_dev, y_adm, self._status, self._msg, solve_time, t0, law_reference=True)
 
     def _hold_after_error(self, exc, solve_time, t0) -> ControllerOutput:
         """An unexpected exception inside step(): the last command held, the filter kept finite."""
@@ -986,13 +986,16 @@ class CycleController:
         self._reach_last = (ca, im, *out)
         return out
 
-    def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0) -> ControllerOutput:
+    def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0, law_reference=False) -> ControllerOutput:
+        """The published output; ``law_reference``: ``y_adm_dev`` is the law's admissible reference, published
+        as far as the plant reaches it ("Published admissible reference"; the initial output and the held
+        commands publish the last valid target as it is)."""
         iy_c, iy_i = self._iy_ca50, self._iy_imep
         ca = float(y_adm_dev[iy_c]) + self._y0f[0]
         im = float(y_adm_dev[iy_i]) + self._y0f[1]
         if not (math.isfinite(ca) and math.isfinite(im)):
             ca, im = float(self._ref_last[iy_c]), float(self._ref_last[iy_i])
-        elif self._reach is not None:
+        elif law_reference and self._reach is not None:
             last = self._reach_last
             ca, im = (last[2], last[3]) if ca == last[0] and im == last[1] else self._reachable(ca, im)
         xp = self.kf.x_post

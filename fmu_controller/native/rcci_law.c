@@ -427,15 +427,15 @@ static int trajectory(RcciLaw *L, const double *prev, const double *pc, const do
 
 /* ------------------------------------------------------------------ output and reset */
 
-/* _output */
+/* _output; law_reference: y_adm_dev is the law's admissible reference, published within the reachable outputs */
 static void output(const RcciLaw *L, const double *u_dev, const double *y_adm_dev, int status, double solve_time,
-                   RcciLawOutput *out)
+                   int law_reference, RcciLawOutput *out)
 {
     const RcciLawDesign *d = L->d;
     int ic = d->iy_ca50, ii = d->iy_imep;
     double ca = y_adm_dev[ic] + d->y0[ic], im = y_adm_dev[ii] + d->y0[ii], t, p;
     if (!(isfinite(ca) && isfinite(im))) ca = L->ref_last[ic], im = L->ref_last[ii];
-    else if (d->n_R_vertices > 0 && !polygon_contains(d->R_V, d->n_R_vertices, ca, im)) {
+    else if (law_reference && d->n_R_vertices > 0 && !polygon_contains(d->R_V, d->n_R_vertices, ca, im)) {
         double y[M] = {ca, im}, r[M];   /* _reachable: the published reference, (CA50, IMEP) */
         closest_on_boundary(d->R_V, d->R_W, d->R_invW, d->n_R_vertices, d->R_weight, y, r);
         ca = r[0], im = r[1];
@@ -476,7 +476,7 @@ void rcci_law_initial_output(const RcciLaw *L, RcciLawOutput *out)
     double ya[M];
     ya[0] = L->ref_last[0] - L->d->y0[0];
     ya[1] = L->ref_last[1] - L->d->y0[1];
-    output(L, L->u_last, ya, 0, 0.0, out);
+    output(L, L->u_last, ya, 0, 0.0, 0, out);
 }
 
 long rcci_law_cycle(const RcciLaw *L) { return L->cycle; }
@@ -642,7 +642,7 @@ static void hold(RcciLaw *L, int status, double solve_time, RcciLawOutput *out)
     filter_predict(L, L->u_last);
     ya[0] = L->ref_last[0] - d->y0[0];
     ya[1] = L->ref_last[1] - d->y0[1];
-    output(L, L->u_last, ya, status | RCCI_LAW_INTERNAL_ERROR, solve_time, out);
+    output(L, L->u_last, ya, status | RCCI_LAW_INTERNAL_ERROR, solve_time, 0, out);
 }
 
 /* ------------------------------------------------------------------ step */
@@ -699,7 +699,7 @@ void rcci_law_step(RcciLaw *L, double CA50, double IMEP, double CA50_ref, double
         filter_predict(L, u_dev);
         ya[0] = L->ref_last[0] - d->y0[0];
         ya[1] = L->ref_last[1] - d->y0[1];
-        output(L, u_dev, ya, status | RCCI_LAW_ESTIMATE_RESET, 0.0, out);
+        output(L, u_dev, ya, status | RCCI_LAW_ESTIMATE_RESET, 0.0, 0, out);
         return;
     }
     /* 3. the law's solve */
@@ -742,7 +742,7 @@ void rcci_law_step(RcciLaw *L, double CA50, double IMEP, double CA50_ref, double
         for (j = 0; j < M; j++) y_adm[j] += E[(!from_dsmc && Nl > 1 ? 1 : Nl) * M + j];
     if (d->offset_free)
         for (j = 0; j < M; j++) y_adm[j] += L->x_post[n + j];
-    output(L, u_dev, y_adm, status, solve_time, out);
+    output(L, u_dev, y_adm, status, solve_time, 1, out);
 }
 
 /* ------------------------------------------------------------------ instances */
