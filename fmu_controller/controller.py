@@ -54,7 +54,8 @@ above) is published only as far as the plant reaches it: inside the map's image 
 cost's weighted L1 norm (polygon.py).  The law is unchanged: Eq. 20 decides on the linear model, which
 may hold a target admissible that the plant cannot reach (Fig. 3's 9 CAD at 690 kPa needs SOI beyond
 SOI_max on our plant); the published value then says what the plant gives at the bound.  The DSMC
-publishes its target; a model without a map publishes y~ as it is.
+publishes its target; a model without a map publishes y~ as it is; the initial output and the held commands
+(status 32, 64) publish the last valid target as it is.
 
 Filter noise (``process_std_*``, ``meas_std_*``, ``dist_std_*``) from the plant's
 ----------------------------------------------------------------------------------
