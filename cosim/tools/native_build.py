@@ -40,7 +40,7 @@ FMI = {
     "3": ("fmi3Functions.c", ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h"),
           {"linux": f"{platform.machine().lower().replace('amd64', 'x86_64')}-linux", "windows": "x86_64-windows"}),
 }
-COMMON_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-fno-math-errno")
+COMMON_FLAGS = ("-std=c99", "-O3", "-Wall", "-Wextra", "-fno-math-errno", "-fno-trapping-math")
 SANITIZE_FLAGS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g")
 ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
@@ -64,7 +64,7 @@ def _engine_model() -> nd.NativeModel:
 SPECS: Dict[str, NativeSpec] = {
     "RCCIEngine": NativeSpec(
         _engine_model,
-        (ENGINE / "engine.h", ENGINE / "engine.c", ENGINE / "engine_fmu.c", VENDOR / "numpy_random.h",
+        (ENGINE / "engine.h", ENGINE / "vec_math.h", ENGINE / "engine.c", ENGINE / "engine_fmu.c", VENDOR / "numpy_random.h",
          VENDOR / "numpy_random.c", VENDOR / "ziggurat_constants.h", VENDOR / "LICENSE.txt",
          VENDOR / "LICENSE-PCG64.md", VENDOR / "README.md"),
         (Path(fmu_plant.__file__).parent / "MODEL.md",)),

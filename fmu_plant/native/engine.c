@@ -3,6 +3,7 @@
  * engine.py method it implements; expressions keep engine.py's order of operations.
  */
 #include "engine.h"
+#include "vec_math.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -91,17 +92,23 @@ static void precompute(EngineModel *m)
    (arrays over intervals j0..n-1, index 0 = interval j0) */
 static void solve_p(const EngineModel *m, double p0, const double *gam, const double *dQ, int j0, double *p)
 {
-    double lnP = 0.0, s = 0.0, lnPs[N_INT];
+    double lnP = 0.0, s = 0.0, lnPs[N_INT], arg[N_INT], e[N_INT], P[N_INT];
     int i, n = N_INT - j0;
     for (i = 0; i < n; i++) {
         lnP += gam[i] * m->dlnV[j0 + i];
         lnPs[i] = lnP;
-        s += (gam[i] - 1.0) * dQ[i] * exp(gam[i] * m->dlnVm1[j0 + i] - m->lnVm[j0 + i] - lnP);
+    }
+    for (i = 0; i < n; i++)
+        arg[i] = gam[i] * m->dlnVm1[j0 + i] - m->lnVm[j0 + i] - lnPs[i];
+    vec_exp(arg, e, n);
+    vec_exp(lnPs, P, n);
+    for (i = 0; i < n; i++) {
+        s += (gam[i] - 1.0) * dQ[i] * e[i];
         p[i + 1] = s;
     }
     p[0] = p0;
     for (i = 0; i < n; i++)
-        p[i + 1] = (p[i + 1] + p0) * exp(lnPs[i]);
+        p[i + 1] = (p[i + 1] + p0) * P[i];
 }
 
 /* engine.py _wall_heat: Woschni heat loss [J] per interval j0..n-1 on the trace (pp [Pa], TT [K]),
@@ -110,14 +117,21 @@ static void wall_heat(const EngineModel *m, const double *pp, const double *TT, 
                       int j0, double *dQw)
 {
     double scale = C2 * m->V_d * T_ivc / (m->P_ivc * m->V_ivc), base = C1 * m->Sp;
+    double pw[N_INT], Tm[N_INT], ln_pw[N_INT], ln_Tm[N_INT], arg[N_INT], h[N_INT];
     int i, n = N_INT - j0;
     for (i = 0; i < n; i++) {
-        double pm = 0.5 * (pp[i] + pp[i + 1]), Tm = 0.5 * (TT[i] + TT[i + 1]);
-        double pmm = 0.5 * (p_mot[i] + p_mot[i + 1]);
+        double pm = 0.5 * (pp[i] + pp[i + 1]), pmm = 0.5 * (p_mot[i] + p_mot[i + 1]);
         double w = base + scale * max_of(pm - pmm, 0.0);
-        double lnh = 0.8 * log(pm * w) - 0.55 * log(Tm);
-        dQw[i] = exp(lnh + m->ln_hA[j0 + i]) * (Tm - T_WALL);
+        pw[i] = pm * w;
+        Tm[i] = 0.5 * (TT[i] + TT[i + 1]);
     }
+    vec_log(pw, ln_pw, n);
+    vec_log(Tm, ln_Tm, n);
+    for (i = 0; i < n; i++)
+        arg[i] = (0.8 * ln_pw[i] - 0.55 * ln_Tm[i]) + m->ln_hA[j0 + i];
+    vec_exp(arg, h, n);
+    for (i = 0; i < n; i++)
+        dQw[i] = h[i] * (Tm[i] - T_WALL);
 }
 
 /* engine.py _motored_direct: motored cycle with wall heat (Picard sweeps) */
@@ -221,7 +235,7 @@ static void build_motored_table(EngineModel *m)
 /* engine.py _motored: motored trace at T_ivc [K] from the table (direct outside its range) */
 static void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, double *dQw)
 {
-    double x, t[DEG + 1];
+    double x, t[DEG + 1], lp[N_NODES], lt[N_NODES];
     int k, j;
     if (!(m->mot_lo <= T_ivc && T_ivc <= m->mot_hi)) {
         motored_direct(m, T_ivc, pm, Tm, dQw);
@@ -231,18 +245,20 @@ static void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, 
     t[0] = 1.0, t[1] = x;
     for (k = 2; k <= DEG; k++)
         t[k] = 2.0 * x * t[k - 1] - t[k - 2];
-    for (j = 0; j < N_NODES; j++) {
-        double lp = 0.0, lt = 0.0, qw = 0.0;
-        for (k = 0; k <= DEG; k++) {
-            lp += t[k] * m->cLP[k][j];
-            lt += t[k] * m->cLT[k][j];
-            if (j < N_INT)
-                qw += t[k] * m->cQW[k][j];
+    for (j = 0; j < N_NODES; j++)
+        lp[j] = lt[j] = 0.0;
+    for (j = 0; j < N_INT; j++)
+        dQw[j] = 0.0;
+    for (k = 0; k <= DEG; k++) {
+        for (j = 0; j < N_NODES; j++) {
+            lp[j] += t[k] * m->cLP[k][j];
+            lt[j] += t[k] * m->cLT[k][j];
         }
-        pm[j] = exp(lp), Tm[j] = exp(lt);
-        if (j < N_INT)
-            dQw[j] = qw;
+        for (j = 0; j < N_INT; j++)
+            dQw[j] += t[k] * m->cQW[k][j];
     }
+    vec_exp(lp, pm, N_NODES);
+    vec_exp(lt, Tm, N_NODES);
 }
 
 /* A cycle in progress (engine.py _cycle's locals). */
@@ -255,17 +271,19 @@ typedef struct {
 /* engine.py _cycle, SOC part: modified Livengood-Wu knock integral on the motored trace */
 static void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, EngineCycle *out)
 {
-    double lnA, rate0 = 0.0, cum = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
+    double lnA, rate0, cum = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
+    double lnp[N_NODES], lnrate[N_NODES] = {0.0}, rate[N_NODES];
     int il = m->i_late + 1, i, js, jf;
     lnA = m->lnA_base + K_SOI * (1.0 - (SOI_REF + SOI_OFF) / (cy->SOI + SOI_OFF)) -
           K_PHI * log(max_of(cy->phi, 1e-3) / PHI_REF);
+    vec_log(cy->p_mot, lnp, il);
+    for (i = 0; i < il; i++)
+        lnrate[i] = min_of(N_P * lnp[i] - E_IGN / cy->T_mot[i] - (lnA + m->ln6N_patm), 50.0);
+    vec_exp(lnrate, rate, il);
+    rate0 = rate[0];
     for (i = 0; i < il; i++) {
-        double lnrate = N_P * log(cy->p_mot[i]) - E_IGN / cy->T_mot[i] - (lnA + m->ln6N_patm);
-        double rate = exp(min_of(lnrate, 50.0));
-        if (i == 0)
-            rate0 = rate;
-        cum += rate;
-        KI[i] = (cum - 0.5 * (rate + rate0)) * DTHETA;
+        cum += rate[i];
+        KI[i] = (cum - 0.5 * (rate[i] + rate0)) * DTHETA;
     }
     cy->th_start = max_of(THETA_IVC, -cy->SOI);
     js = (int)((cy->th_start - THETA_IVC) / DTHETA);

@@ -1,0 +1,120 @@
+/*
+ * exp and log over arrays, written so that compilers vectorize the loops (no -ffast-math; on x86_64
+ * with gcc or clang an AVX2 variant is chosen at run time where the CPU has it, SSE2 otherwise). Both are within about 1 ulp of a correctly rounded result; elements outside the
+ * range the polynomials cover (exp: [-708, 709]; log: positive normal numbers), NaN included, are
+ * recomputed with libm, so every input gets libm's answer there.
+ */
+#ifndef VEC_MATH_H
+#define VEC_MATH_H
+
+#include <float.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+static const double VM_LN2_HI = 6.93147180369123816490e-01; /* trailing 32 bits zero: k * LN2_HI is exact */
+static const double VM_LN2_LO = 1.90821492927058770002e-10;
+
+static uint64_t vm_bits(double d)
+{
+    uint64_t u;
+    memcpy(&u, &d, sizeof u);
+    return u;
+}
+
+static double vm_double(uint64_t u)
+{
+    double d;
+    memcpy(&d, &u, sizeof d);
+    return d;
+}
+
+/* exp over an array: x = k ln2 + r, |r| <= ln2 / 2, exp(r) by its Taylor series to r^13 (NAME and ATTR
+   name the variant and its function attributes) */
+#define VM_EXP_BODY(NAME, ATTR) \
+static ATTR void NAME(const double *x, double *y, int n)                                      \
+{                                                                                             \
+    const double shift = 6755399441055744.0; /* 1.5 * 2^52: adding it rounds to an integer */ \
+    const uint64_t shift_bits = vm_bits(shift);                                               \
+    int i;                                                                                    \
+    for (i = 0; i < n; i++) {                                                                 \
+        double xi = x[i] > -708.0 ? x[i] : -708.0;                                            \
+        xi = xi < 709.0 ? xi : 709.0;                                                         \
+        double t = xi * 1.4426950408889634 + shift, kd = t - shift;                           \
+        double r = (xi - kd * VM_LN2_HI) - kd * VM_LN2_LO, p;                                 \
+        uint64_t k = vm_bits(t) - shift_bits; /* k as a two's-complement integer */           \
+        p = 1.0 / 6227020800.0;                                                               \
+        p = p * r + 1.0 / 479001600.0;                                                        \
+        p = p * r + 1.0 / 39916800.0;                                                         \
+        p = p * r + 1.0 / 3628800.0;                                                          \
+        p = p * r + 1.0 / 362880.0;                                                           \
+        p = p * r + 1.0 / 40320.0;                                                            \
+        p = p * r + 1.0 / 5040.0;                                                             \
+        p = p * r + 1.0 / 720.0;                                                              \
+        p = p * r + 1.0 / 120.0;                                                              \
+        p = p * r + 1.0 / 24.0;                                                               \
+        p = p * r + 1.0 / 6.0;                                                                \
+        p = p * r + 0.5;                                                                      \
+        p = 1.0 + (r + r * r * p);                                                            \
+        y[i] = p * vm_double((k + 1023u) << 52);                                              \
+    }                                                                                         \
+    for (i = 0; i < n; i++)                                                                   \
+        if (!(x[i] >= -708.0 && x[i] <= 709.0))                                               \
+            y[i] = exp(x[i]);                                                                 \
+}
+
+/* log over an array: x = 2^k m, sqrt(1/2) <= m < sqrt(2), log(m) as in fdlibm's e_log.c */
+#define VM_LOG_BODY(NAME, ATTR) \
+static ATTR void NAME(const double *x, double *y, int n)                                                    \
+{                                                                                                           \
+    static const double Lg1 = 6.666666666666735130e-01, Lg2 = 3.999999999940941908e-01,                     \
+                        Lg3 = 2.857142874366239149e-01, Lg4 = 2.222219843214978396e-01,                     \
+                        Lg5 = 1.818357216161805012e-01, Lg6 = 1.531383769920937332e-01,                     \
+                        Lg7 = 1.479819860511658591e-01;                                                     \
+    const uint64_t one = 0x3ff0000000000000u, sqrt_half = 0x3fe6a09e667f3bcdu, magic = 0x4330000000000000u; \
+    int i;                                                                                                  \
+    for (i = 0; i < n; i++) {                                                                               \
+        double xi = x[i] > DBL_MIN ? x[i] : 1.0;                                                            \
+        uint64_t b = vm_bits(xi), kb = (b + (one - sqrt_half)) >> 52; /* k + 1023 */                        \
+        double m = vm_double(b - (kb << 52) + one);                                                         \
+        double k = vm_double(magic | kb) - 4503599627370496.0 - 1023.0;                                     \
+        double f = m - 1.0, s = f / (2.0 + f), z = s * s, w = z * z, hfsq = 0.5 * f * f;                    \
+        double t1 = w * (Lg2 + w * (Lg4 + w * Lg6)), t2 = z * (Lg1 + w * (Lg3 + w * (Lg5 + w * Lg7)));      \
+        y[i] = k * VM_LN2_HI - ((hfsq - (s * (hfsq + (t1 + t2)) + k * VM_LN2_LO)) - f);                     \
+    }                                                                                                       \
+    for (i = 0; i < n; i++)                                                                                 \
+        if (!(x[i] >= DBL_MIN && x[i] <= DBL_MAX))                                                          \
+            y[i] = log(x[i]);                                                                               \
+}
+
+#if defined(__GNUC__) && defined(__x86_64__)
+/* SSE2 (every x86_64) and AVX2, chosen at run time. Without FMA contraction (ISO C mode) both
+   variants do the same IEEE operations, so they give the same bits. */
+VM_EXP_BODY(vec_exp_sse2, )
+VM_EXP_BODY(vec_exp_avx2, __attribute__((target("avx2"))))
+VM_LOG_BODY(vec_log_sse2, )
+VM_LOG_BODY(vec_log_avx2, __attribute__((target("avx2"))))
+
+/* y[i] = exp(x[i]), i < n */
+static void vec_exp(const double *x, double *y, int n)
+{
+    if (__builtin_cpu_supports("avx2"))
+        vec_exp_avx2(x, y, n);
+    else
+        vec_exp_sse2(x, y, n);
+}
+
+/* y[i] = log(x[i]), i < n */
+static void vec_log(const double *x, double *y, int n)
+{
+    if (__builtin_cpu_supports("avx2"))
+        vec_log_avx2(x, y, n);
+    else
+        vec_log_sse2(x, y, n);
+}
+#else
+VM_EXP_BODY(vec_exp, )
+VM_LOG_BODY(vec_log, )
+#endif
+
+#endif
