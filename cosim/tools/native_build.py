@@ -64,7 +64,8 @@ def _engine_model() -> nd.NativeModel:
 SPECS: Dict[str, NativeSpec] = {
     "RCCIEngine": NativeSpec(
         _engine_model,
-        (ENGINE / "engine.h", ENGINE / "vec_math.h", ENGINE / "engine.c", ENGINE / "engine_fmu.c", VENDOR / "numpy_random.h",
+        (ENGINE / "engine.h", ENGINE / "vec_math.h", ENGINE / "engine.c", ENGINE / "engine_fmu.c",
+         VENDOR / "numpy_random.h",
          VENDOR / "numpy_random.c", VENDOR / "ziggurat_constants.h", VENDOR / "LICENSE.txt",
          VENDOR / "LICENSE-PCG64.md", VENDOR / "README.md"),
         (Path(fmu_plant.__file__).parent / "MODEL.md",)),
