@@ -138,8 +138,10 @@ Default settings (``ControllerSettings``) and why
   ``process_std = (0, 5 K, 20 kPa, 0)`` on the states (CA50, T_soc, P_soc, IMEP), ``meas_std_CA50 = 1 CAD``,
   ``meas_std_IMEP = 10 kPa``; ``dist_std_CA50 = 0.05 CAD``, ``dist_std_IMEP = 1 kPa`` per-cycle random walk of
   the output disturbance (offset_free only); see "Filter noise" above.
-  A model whose states are not these four (a black-box model, ``cosim.tools.linearize.identify_arx``)
-  carries its own ``process_std`` (JSON key), used when the setting's length does not fit.
+  ``process_std = None`` (the default) takes the model's own ``process_std`` (JSON key) if it carries
+  one, else these values for the physical four states; a model whose states are not these four (a
+  black-box model, ``cosim.tools.linearize.identify_arx``) must carry its own or be given one
+  (:func:`model_process_std`).
 * ``T_soc_est``/``P_soc_est`` come from the states named ``T_soc``/``P_soc``; a model without them
   (black-box, no physical states) gives NaN there: no estimate, rather than a number that means nothing.
 * ``preview = 0``, ``track_weight_CA50 = track_weight_IMEP = 0``, ``move_weight_SOI = move_weight_FQ = 0``
@@ -265,7 +267,8 @@ class ControllerSettings:
     meas_std_IMEP: float = 10.0           # kPa
     dist_std_CA50: float = 0.05           # CAD per cycle, random walk of the output disturbance (offset_free)
     dist_std_IMEP: float = 1.0            # kPa per cycle
-    process_std: tuple = (0.0, 5.0, 20.0, 0.0)   # per model state (state order), added to the output part
+    process_std: tuple | None = None      # per model state (state order), added to the output part;
+                                          # None: model_process_std(model)
     meas_CA50_range: tuple = (-60.0, 90.0)
     meas_IMEP_range: tuple = (-500.0, 5000.0)
     ref_CA50_range: tuple = (-60.0, 90.0)
@@ -337,7 +340,8 @@ class ControllerSettings:
             raise ValueError(f"solver must be a solver name, got solver={self.solver!r}")
         if self.kf_mode not in ("steady", "time_varying"):
             raise ValueError(f"kf_mode must be 'steady' or 'time_varying', got kf_mode={self.kf_mode!r}")
-        if not all(math.isfinite(x) and x >= 0 for x in _pair("process_std", self.process_std)):
+        if self.process_std is not None and not all(math.isfinite(x) and x >= 0
+                                                    for x in _pair("process_std", self.process_std)):
             raise ValueError(f"process_std must be finite and >= 0, got process_std={self.process_std!r}")
         for nm in ("meas_CA50_range", "meas_IMEP_range", "ref_CA50_range", "ref_IMEP_range"):
             v = _pair(nm, getattr(self, nm))
@@ -425,9 +429,7 @@ class CycleController:
                              reg=s.reg, solver_options=s.solver_options,
                              track_weight=out_vec(s.track_weight_CA50, s.track_weight_IMEP),
                              move_weight=in_vec(s.move_weight_SOI, s.move_weight_FQ))
-        pstd = np.asarray(_pair("process_std", s.process_std))
-        if pstd.size != n and "process_std" in model.meta:  # a model with other states carries its own
-            pstd = np.asarray(_pair("process_std", model.meta["process_std"]))
+        pstd = np.asarray(model_process_std(model) if s.process_std is None else _pair("process_std", s.process_std))
         if pstd.size != n:
             raise ValueError(f"process_std needs {n} values (one per state {model.states}), got {s.process_std!r}")
         self.kf = KalmanFilter(model.A, model.B, model.C, Q=process_covariance(model.C, pstd, out_vec(
@@ -912,6 +914,29 @@ class CycleController:
                                 ca, im, t_soc, p_soc, status, solve_time,
                                 msg[:-2] if msg else msg, time.perf_counter() - t0)
 
+
+
+#: the physical states of our design model and their default process noise per cycle [CAD, K, kPa, kPa]
+PHYSICAL_STATES = ("CA50", "T_soc", "P_soc", "IMEP")
+PHYSICAL_PROCESS_STD = (0.0, 5.0, 20.0, 0.0)
+
+
+def model_process_std(model: LinearModel) -> tuple:
+    """The filter's default process noise per state: the model's own ``process_std`` if it carries one,
+    else :data:`PHYSICAL_PROCESS_STD` for a model of the :data:`PHYSICAL_STATES` (a positional model, none
+    of its states named so and not ``physical_states: false``, is taken in that order); ValueError otherwise
+    (defaults by position would be another state's)."""
+    if "process_std" in model.meta:
+        pstd = _pair("process_std", model.meta["process_std"])
+        if len(pstd) != model.n or not all(math.isfinite(x) and x >= 0 for x in pstd):
+            raise ValueError(f"the model's process_std needs {model.n} finite values >= 0 (one per state "
+                             f"{model.states}), got {model.meta['process_std']!r}")
+        return pstd
+    positional = not set(model.states) & set(PHYSICAL_STATES) and model.meta.get("physical_states") is not False
+    if tuple(model.states) == PHYSICAL_STATES or (positional and model.n == len(PHYSICAL_STATES)):
+        return PHYSICAL_PROCESS_STD
+    raise ValueError(f"the model's states {model.states} are not {list(PHYSICAL_STATES)} and it carries no "
+                     "process_std: give process_std (one value per state)")
 
 
 def process_covariance(C, state_std, output_std) -> np.ndarray:

@@ -19,7 +19,9 @@ One interface contract for both controllers:
   fmpy.ssp, most FMI tools), see :mod:`fmu_controller.controller`;
   ``preview`` (Integer, default 0), the weights ``xi_weight_*``,
   ``offset_weight_*`` (Eq. 20's W, c) and ``track_weight_*`` (PSSC+), the
-  filter's ``process_std_*``, ``meas_std_*``, ``dist_std_*`` per output.
+  filter's ``process_std_*``, ``meas_std_*``, ``dist_std_*`` per output and
+  ``process_std[j]`` per state j = 1 .. n of the design model (start: the
+  model's own, :func:`fmu_controller.controller.model_process_std`).
 
 The linear design model is bundled as ``fmu_controller/data/rcci_linear.json``
 in the FMU's resources and read from this instance's resources folder
@@ -55,7 +57,8 @@ from typing import ClassVar
 from pythonfmu import Boolean, DefaultExperiment, Integer, Real, String
 
 from fmu_common import INPUT, OUTPUT, PARAMETER, CycleClock, CycleSlave, is_finite_number
-from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleController, operating_point_output
+from fmu_controller.controller import (MAX_PREVIEW, ControllerSettings, CycleController, model_process_std,
+                                       operating_point_output)
 from fmu_controller.linear_model import LinearModel
 
 #: the bundled linear model, relative to the FMU's resources folder (at build
@@ -140,6 +143,10 @@ LAST_PARAMETERS = {
 }
 
 
+#: unit of a design-model state by its base name (``SOI[k-1]``: SOI's); other states: none
+STATE_UNITS = {"CA50": "CAD", "SOI": "CAD", "IMEP": "kPa", "P_soc": "kPa", "T_soc": "K", "FQ": "mg"}
+
+
 def preview_names(base: str) -> list:
     """Structured names of one target's preview inputs: ``base[1]`` .. ``base[MAX_PREVIEW]``."""
     return [f"{base}[{j}]" for j in range(1, MAX_PREVIEW + 1)]
@@ -202,10 +209,18 @@ class ControllerSlave(CycleSlave):
         for name, (text, unit) in LAST_PARAMETERS.items():
             kind = _TYPES[type(getattr(defaults, _field(name)))]
             self.add(kind(name, description=text, **PARAMETER), unit)
+        # the filter's process noise per model state, process_std[1] .. process_std[n] (the model's defaults)
+        self._process_std = list(model_process_std(self._model))
+        for j, state in enumerate(self._model.states):
+            self.add(Real(f"process_std[{j + 1}]", getter=_item_getter(self._process_std, j),
+                          setter=_item_setter(self._process_std, j), **PARAMETER,
+                          description=f"Kalman filter: process noise std. dev. of the design model's state "
+                                      f"{state} per cycle (default: the model's)"),
+                     STATE_UNITS.get(state.split("[")[0]))
 
     def _settings(self) -> ControllerSettings:
-        return ControllerSettings(**{_field(name): getattr(self, name)
-                                     for name in (*PARAMETERS, *LATER_PARAMETERS, *LAST_PARAMETERS)})
+        return ControllerSettings(process_std=tuple(self._process_std), **{
+            _field(name): getattr(self, name) for name in (*PARAMETERS, *LATER_PARAMETERS, *LAST_PARAMETERS)})
 
     # -- CycleSlave ---------------------------------------------------------------
     def initialize_model(self) -> None:

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LinearModel", "synthetic_rcci_model"]
+__all__ = ["LinearModel", "synthetic_rcci_model", "transmission_zeros"]
 
 _CORE_KEYS = ("states", "inputs", "outputs", "units", "A", "B", "C", "x0", "u0")
 
@@ -222,6 +222,22 @@ class LinearModel:
         with path.open("w", encoding="utf-8") as fh:
             json.dump(self.to_dict(), fh, indent=2)
             fh.write("\n")
+
+
+def transmission_zeros(A, B, C) -> np.ndarray | None:
+    """The n - m transmission zeros of a square model of relative degree one (``C B`` invertible), None
+    otherwise: the eigenvalues of its zero dynamics ``N' (I - B (CB)^-1 C) A N`` on ``ker C`` (``N`` an
+    orthonormal basis), the eigenvalues of ``A + B K`` the sliding law leaves besides ``-beta``
+    (sliding.py). The model is minimum phase when all lie inside the unit circle."""
+    A, B, C = (np.asarray(M, float) for M in (A, B, C))
+    n, m = B.shape
+    CB = C @ B
+    if C.shape[0] != m or np.linalg.matrix_rank(CB) < m:
+        return None
+    _, _, vt = np.linalg.svd(C)
+    N = vt[m:].T  # ker C
+    P = np.eye(n) - B @ np.linalg.solve(CB, C)
+    return np.linalg.eigvals(N.T @ P @ A @ N) if n > m else np.zeros(0)
 
 
 def synthetic_rcci_model() -> LinearModel:

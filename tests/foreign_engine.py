@@ -56,11 +56,14 @@ N_e = "speed"
 CONTRACT_NAMES = {"soi_deg": "SOI", "fuel_mg": "FQ", "ca50_deg": "CA50", "imep_bar": "IMEP", "speed": "N_e"}
 
 
-def build(out_dir, fmi_version: str = "2.0", contract_names: bool = False, **kwargs) -> Path:
+def build(out_dir, fmi_version: str = "2.0", contract_names: bool = False, units: bool = True, **kwargs) -> Path:
     """``out_dir/ForeignEngine.fmu`` (pass ``binaries=()`` and ``sources=True`` for a source-only FMU);
-    ``contract_names``: the same engine under the contract's names (units still deg, bar, 1/min)."""
+    ``contract_names``: the same engine under the contract's names (units still deg, bar, 1/min);
+    ``units=False``: no variable declares a unit (as pythonfmu3 writes them)."""
     variables = [replace(v, name=CONTRACT_NAMES.get(v.name, v.name)) for v in VARIABLES] if contract_names \
         else VARIABLES
+    if not units:
+        variables = [replace(v, unit=None) for v in variables]
     return build_fmu(out_dir, NAME, variables, init=INIT, step=STEP, fmi_version=fmi_version, extra_slots=2,
                      step_size=120.0 / 1500.0, **kwargs)
 

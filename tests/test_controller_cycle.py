@@ -2,6 +2,7 @@
 messages, the mapping of named/positional/permuted model variables, the law and filter it builds,
 status bits and messages of each path of step(), clipping, the loop-delay prediction, state save and
 restore, reset and the initial output.  FMI-free and fast (the mutation selection runs it first)."""
+import dataclasses
 import json
 import math
 import re
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 
 from fmu_controller.controller import (MAX_DELAY_CYCLES, MAX_PREVIEW, ControllerSettings, CycleController,
-                                       Status, operating_point_output, process_covariance)
+                                       PHYSICAL_PROCESS_STD, Status, operating_point_output, process_covariance)
 from fmu_controller.dsmc import DSMC
 from fmu_controller.kalman import KalmanFilter
 from fmu_controller.linear_model import LinearModel, synthetic_rcci_model
@@ -197,7 +198,7 @@ def test_positional_and_permuted_models_give_the_same_commands(law):
 
 def replace_std(s, px):
     from dataclasses import replace
-    return replace(s, process_std=tuple(s.process_std[i] for i in px))
+    return replace(s, process_std=tuple(PHYSICAL_PROCESS_STD[i] for i in px))
 
 
 def three_state_model(meta):
@@ -216,9 +217,26 @@ def test_a_model_with_other_states_brings_its_process_std():
     assert math.isnan(operating_point_output(m, c.settings).P_soc_est)
     c2 = CycleController(m, ControllerSettings(law="dsmc", process_std=(1.0, 2.0, 3.0)))
     np.testing.assert_array_equal(np.diag(c2.kf.Q - m.C.T @ np.diag([0.25, 25.0]) @ m.C), [1.0, 4.0, 9.0])
+    with pytest.raises(ValueError, match=exact("the model's states ['CA50', 'T_soc', 'IMEP'] are not ['CA50', "
+                                               "'T_soc', 'P_soc', 'IMEP'] and it carries no process_std: give "
+                                               "process_std (one value per state)")):
+        CycleController(three_state_model({}), law="dsmc")
     with pytest.raises(ValueError, match=exact("process_std needs 3 values (one per state ['CA50', 'T_soc', "
                                                "'IMEP']), got (0.0, 5.0, 20.0, 0.0)")):
-        CycleController(three_state_model({}), law="dsmc")
+        CycleController(m, ControllerSettings(law="dsmc", process_std=(0.0, 5.0, 20.0, 0.0)))
+
+
+def test_a_four_state_model_of_other_states_gets_its_own_process_std_not_the_physical_defaults():
+    """An ARX model with na = 1, nb = 2 has four states, [CA50, IMEP, SOI(k-1), FQ(k-1)]: the physical
+    defaults (0, 5 K, 20 kPa, 0) by position would be IMEP's and SOI's noise."""
+    arx = LinearModel(A=np.diag([0.5, 0.5, 0.0, 0.0]), B=np.array([[-0.3, 0.1], [2.0, 25.0], [1.0, 0.0], [0.0, 1.0]]),
+                      C=np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]]), x0=np.array([12.0, 800.0, 25.0, 30.0]),
+                      u0=np.array([25.0, 30.0]), states=["CA50", "IMEP", "SOI[k-1]", "FQ[k-1]"],
+                      inputs=["SOI", "FQ"], outputs=["CA50", "IMEP"], meta={"process_std": [0.5, 5.0, 1e-3, 1e-3]})
+    c = CycleController(arx, law="dsmc")
+    np.testing.assert_allclose(np.diag(c.kf.Q), [0.5, 50.0, 1e-6, 1e-6])
+    with pytest.raises(ValueError, match="are not .* and it carries no process_std"):
+        CycleController(dataclasses.replace(arx, meta={}), law="dsmc")
 
 
 def test_process_covariance_is_state_noise_plus_output_noise_through_C():

@@ -197,3 +197,16 @@ def test_diverged_estimate_in_a_restored_state_gives_status_32(controller_fmu):
         ctrl.set(ref)
         ctrl.do_step(4 * PERIOD, PERIOD)
         assert not ctrl.get(["status"])["status"] & 32
+
+
+def test_process_noise_per_state_is_a_parameter_starting_at_the_model_defaults(plant_fmu, pssc_fmu):
+    from fmpy import read_model_description
+
+    variables = {v.name: v for v in read_model_description(str(pssc_fmu)).modelVariables}
+    params = [variables[f"process_std[{j}]"] for j in range(1, 5)]
+    assert [float(v.start) for v in params] == [0.0, 5.0, 20.0, 0.0]
+    assert [v.causality for v in params] == ["parameter"] * 4 and [v.unit for v in params] == ["CAD", "K", "kPa", "kPa"]
+    refs = [(5.6, 600.0)] * 3 + [(7.5, 650.0)] * 5
+    default, _ = closed_loop(plant_fmu, pssc_fmu, refs)
+    quiet, _ = closed_loop(plant_fmu, pssc_fmu, refs, controller_par={"process_std[2]": 0.5, "process_std[3]": 2.0})
+    assert column(quiet, "T_soc_est")[-1] != column(default, "T_soc_est")[-1]

@@ -253,3 +253,57 @@ def test_fmi3_twin_linearizes_and_regresses_like_the_fmi2_engine(designed, engin
     assert main(["regress", "--baseline", str(base), "--plant", str(engines["3.0"]), "--controller",
                  str(designed[1]), "--map", str(work / "foreign_map.toml"), "--report", str(work / "report")]) == 0
     assert "PASS: 1 of 1 runs" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def unitless(work):
+    """The engine with no unit on any variable (FMI 3.0, as pythonfmu3 writes it), its maps: plain renames
+    and one that declares the units the FMU leaves blank."""
+    fmu = fe.build(work / "unitless", "3.0", units=False)
+    declared = work / "unitless" / "declared_map.toml"
+    declared.write_text('[plant]\nSOI = { name = "soi_deg", unit = "deg" }\nFQ = { name = "fuel_mg", unit = "mg" }\n'
+                        'CA50 = { name = "ca50_deg", unit = "deg" }\nIMEP = { name = "imep_bar", unit = "bar" }\n'
+                        'N_e = { name = "speed", unit = "1/min" }\n')
+    return fmu, work / "foreign_map.toml", declared
+
+
+def test_validate_warns_for_each_unitless_mapped_variable(unitless, capsys):
+    fmu, renames, declared = unitless
+    assert main(["validate", str(fmu), "--map", str(renames)]) == 0
+    out = capsys.readouterr().out
+    assert "warning: plant contract: IMEP (mapped to 'imep_bar') declares no unit: taken as 'kPa'" in out, out
+    assert "SOI (mapped to 'soi_deg') declares no unit: taken as 'CAD'" in out
+    assert main(["validate", str(fmu), "--map", str(declared)]) == 0
+    out = capsys.readouterr().out
+    assert "IMEP (mapped to 'imep_bar') declares no unit" not in out
+    assert "unit conversion: IMEP [kPa] = 100 * FMU [bar] (by unit meaning)" in out, out
+
+
+def test_run_warns_records_and_strict_refuses_a_unitless_variable(unitless, work, built, capfd):
+    fmu, renames, declared = unitless
+    base = ["run", str(work / "step.toml"), "--plant", str(fmu), "--controller", str(built("PSSC")),
+            "--cycles", "3"]
+    assert main(base + ["--map", str(renames), "--out", str(work / "unitless" / "run")]) == 0
+    err = capfd.readouterr().err
+    assert err.count("IMEP (mapped to 'imep_bar') declares no unit: taken as 'kPa'") == 1, err
+    meta = json.loads((work / "unitless" / "run" / "PSSC.json").read_text())
+    assert meta["plant"]["unit_conversions"]["IMEP"] == {"fmu_unit": None, "contract_unit": "kPa", "scale": 1.0,
+                                                        "offset": 0.0, "by": "assumed"}
+    assert main(base + ["--map", str(renames), "--strict", "--out", str(work / "unitless" / "strict")]) == 2
+    assert "declares no unit" in capfd.readouterr().err
+    assert main(base + ["--map", str(declared), "--strict", "--out", str(work / "unitless" / "declared")]) == 0
+    meta = json.loads((work / "unitless" / "declared" / "PSSC.json").read_text())
+    assert meta["plant"]["unit_conversions"]["IMEP"]["scale"] == 100.0
+    assert meta["plant"]["map"]["IMEP"]["unit"] == "bar"
+
+
+def test_a_unit_declared_in_the_map_feeds_the_pssc_in_kpa(unitless, work, built):
+    """The map's unit converts the run's values: 8 bar in the FMU is 800 kPa at the controller."""
+    from cosim.loop.plan import make_plan
+    from cosim.loop.scenario import load_map, load_scenario
+
+    fmu, _, declared = unitless
+    p = make_plan(fmu, built("PSSC"), load_scenario(work / "step.toml"), cmap=load_map(declared))
+    assert p.plant.contract_value("IMEP", 8.0) == 800.0 and p.warnings == []
+    assert p.h == pytest.approx(120.0 / 1500.0)
+

@@ -181,19 +181,20 @@ def test_a_map_file(tmp_path):
 @pytest.mark.parametrize("text, message", [
     ("[plant]\n[other]\n[zz]\n", "unknown table(s) other, zz; use [plant] and [controller]"),
     ("plant = 3\n", "plant = 3: must be a table [plant] of contract name = FMU name"),
-    ("[plant]\nCA50 = 3\n", "plant.CA50 = 3: must be a variable name or { name = \"...\", scale = 1.0, offset = 0.0 }"),
+    ("[plant]\nCA50 = 3\n", "plant.CA50 = 3: must be a variable name or { name = \"...\", scale = 1.0, offset = 0.0 } or { name = \"...\", unit = \"...\" }"),
     ("[plant]\nCA50 = { scale = 2.0 }\n",
-     "plant.CA50 = {'scale': 2.0}: must be a variable name or { name = \"...\", scale = 1.0, offset = 0.0 }"),
+     "plant.CA50 = {'scale': 2.0}: must be a variable name or { name = \"...\", scale = 1.0, offset = 0.0 } or { name = \"...\", unit = \"...\" }"),
     ("[controller]\nCA50 = { name = \"a\", gain = 2.0 }\n",
      "controller.CA50 = {'name': 'a', 'gain': 2.0}: must be a variable name or "
-     "{ name = \"...\", scale = 1.0, offset = 0.0 }"),
+     "{ name = \"...\", scale = 1.0, offset = 0.0 } or { name = \"...\", unit = \"...\" }"),
     ("[plant]\nCA50 = { name = \"a\", scale = \"x\" }\n", "plant.CA50: scale and offset must be numbers"),
     ("[plant]\nCA50 = { name = \"a\", offset = [1] }\n", "plant.CA50: scale and offset must be numbers"),
     ("[plant]\nCA50 = { name = \"a\", scale = 0.0 }\n", "plant.CA50: scale must be finite and non-zero, offset finite"),
     ("[plant]\nCA50 = { name = \"a\", scale = inf }\n", "plant.CA50: scale must be finite and non-zero, offset finite"),
     ("[plant]\nCA50 = { name = \"a\", offset = nan }\n", "plant.CA50: scale must be finite and non-zero, offset finite"),
+    ("[plant]\nIMEP = { name = \"a\", unit = 3 }\n", "plant.IMEP: unit = 3: must be a unit name, e.g. \"bar\""),
     ('[plant]\n"a\\tb" = 3\n', "plant.'a\\tb' = 3: must be a variable name or "
-                               "{ name = \"...\", scale = 1.0, offset = 0.0 }"),
+                               "{ name = \"...\", scale = 1.0, offset = 0.0 } or { name = \"...\", unit = \"...\" }"),
 ])
 def test_each_map_mistake_is_one_line(tmp_path, text, message):
     path = _file(tmp_path, text, "map.toml")

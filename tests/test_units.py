@@ -41,9 +41,33 @@ def test_incompatible_and_unknown_units_name_the_fix():
     assert 'CA50 = { name = "fuel_kg", scale = ..., offset = ... }' in text
     with pytest.raises(UnitError, match="unit 'furlong' is unknown"):
         link_conversion(NO_DEFINITIONS, _var("x", "furlong"), "kPa", "IMEP")
-    # an explicit scale/offset in the map wins, unchecked; no unit stays accepted
+    # an explicit scale/offset in the map wins, unchecked
     assert link_conversion(NO_DEFINITIONS, _var("x", "kg"), "CAD", "CA50", explicit=(2.0, 1.0)).source == "map"
-    assert link_conversion(NO_DEFINITIONS, _var("x", None), "CAD", "CA50").source == "identity"
+
+
+def test_a_variable_without_a_unit_is_taken_in_the_contract_unit_and_says_so():
+    c = link_conversion(NO_DEFINITIONS, _var("imep_bar", None), "kPa", "IMEP")
+    assert (c.scale, c.offset, c.source, c.fmu_unit, c.contract_unit) == (1.0, 0.0, "assumed", None, "kPa")
+    assert c.record()["by"] == "assumed"
+    [line] = contract.unit_assumptions({"IMEP": c}, {"IMEP": Link("imep_bar")})
+    assert "IMEP (mapped to 'imep_bar') declares no unit: taken as 'kPa'" in line
+    assert 'IMEP = { name = "imep_bar", unit = "..." }' in line
+    # a contract port without a unit (a weight, say) assumes nothing
+    assert link_conversion(NO_DEFINITIONS, _var("w", None), None, "beta_CA50").source == "identity"
+
+
+def test_a_unit_declared_in_the_map_converts_by_meaning_and_scale_still_wins():
+    c = link_conversion(NO_DEFINITIONS, _var("imep_bar", None), "kPa", "IMEP", map_unit="bar")
+    assert (c.scale, c.offset, c.source, c.fmu_unit) == (100.0, 0.0, "units", "bar")
+    c = link_conversion(NO_DEFINITIONS, _var("t", None), "K", "T_in", map_unit="degC")
+    assert (c.scale, c.offset) == (1.0, 273.15)
+    explicit = link_conversion(NO_DEFINITIONS, _var("imep_bar", None), "kPa", "IMEP", explicit=(99.0, 0.0),
+                               map_unit="bar")
+    assert (explicit.scale, explicit.source) == (99.0, "map")
+    with pytest.raises(UnitError, match="is not compatible with 'kPa'"):
+        link_conversion(NO_DEFINITIONS, _var("imep_bar", None), "kPa", "IMEP", map_unit="mg")
+    with pytest.raises(UnitError, match="the map declares unit 'bar' for 'p', the FMU declares 'kPa'"):
+        link_conversion(NO_DEFINITIONS, _var("p", "kPa"), "kPa", "IMEP", map_unit="bar")
 
 
 pytestmark_cc = pytest.mark.skipif(compiler() is None, reason="no C compiler")

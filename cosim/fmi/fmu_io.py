@@ -222,9 +222,14 @@ def binary_info(path, md=None) -> dict:
     ident = md.coSimulation.modelIdentifier
     platforms = binary_platforms(names)
     info = {"platform": plat, "platforms": platforms, "compiled_from_sources": False}
-    if f"binaries/{plat}/{ident}{fmpy.sharedLibraryExtension}" in names:
+    wanted = f"binaries/{plat}/{ident}{fmpy.sharedLibraryExtension}"
+    if wanted in names:
         return info
-    has = ", ".join(platforms) or "none"
+    others = [n for n in names if n.startswith(f"binaries/{plat}/") and n.endswith(fmpy.sharedLibraryExtension)]
+    looked = f"; looked for {wanted} (its model identifier {ident!r})" + (
+        f", but binaries/{plat}/ holds {', '.join(others)}: the file name must be the model identifier"
+        if others else "")
+    has = (", ".join(platforms) or "none") + looked
     sources = any(n.startswith("sources/") and n.endswith((".c", ".cpp", ".cc")) for n in names)
     if not sources:
         raise FMUError(f"{path}: no binary for this platform ({plat}); it has binaries for: {has}, and no "

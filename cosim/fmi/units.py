@@ -12,9 +12,12 @@ factors and offsets (:func:`conversion`).
 :func:`link_conversion` is THE unit check: :func:`cosim.loop.contract.interface_problems`
 reports its error and the master's run plan applies the conversion it returns.
 An explicit ``scale``/``offset`` in the connection map overrides it (no unit
-check: the map's author knows), a variable without a unit is accepted as is,
-and a unit string that neither the FMU defines nor :data:`COMMON` knows only
-matches the same string.
+check: the map's author knows). The map may declare the unit of a variable
+the FMU leaves blank (``unit = "bar"``): it is then converted by meaning like
+a declared one. A variable without a unit that the map does not declare is
+taken in the contract's unit (``by = "assumed"``: the master warns, run
+``--strict`` refuses it). A unit string that neither the FMU defines nor
+:data:`COMMON` knows only matches the same string.
 
 Common engine units used for undefined units (angles in ``rad`` exponents,
 ``deg`` = pi/180 rad; revolutions per minute as 1/60 s^-1). Crank-angle
@@ -89,8 +92,12 @@ def fmu_unit(model_description, variable) -> Optional[UnitDef | str]:
     declared = getattr(variable, "declaredType", None)
     if not name and declared is not None:
         name = getattr(declared, "unit", None)
-    if not name:
-        return None
+    return unit_named(model_description, name) if name else None
+
+
+def unit_named(model_description, name: str) -> UnitDef | str:
+    """The unit ``name`` as the FMU's ``UnitDefinitions`` (with a ``BaseUnit``) or :data:`COMMON` define it,
+    else the bare string."""
     for unit in getattr(model_description, "unitDefinitions", None) or ():
         if unit.name == name and unit.baseUnit is not None:
             b = unit.baseUnit
@@ -115,7 +122,7 @@ class Conversion:
 
     scale: float
     offset: float
-    source: str  # 'identity' | 'units' | 'map'
+    source: str  # 'identity' | 'units' | 'map' | 'assumed' (no unit: taken in the contract's)
     fmu_unit: Optional[str] = None
     contract_unit: Optional[str] = None
 
@@ -132,17 +139,27 @@ def _clean(x: float) -> float:
 
 
 def link_conversion(model_description, variable, contract_unit: Optional[str], port: str,
-                    explicit: Optional[Tuple[float, float]] = None) -> Conversion:
+                    explicit: Optional[Tuple[float, float]] = None, map_unit: Optional[str] = None) -> Conversion:
     """THE unit check of one port: the conversion of ``variable`` to ``contract_unit``.
 
     ``explicit`` is the map's ``(scale, offset)`` if the map gives one (it wins,
-    unchecked). Raises :class:`UnitError` for an incompatible or unknown unit,
-    naming the port, both units and the line to write into the map.
+    unchecked); ``map_unit`` the unit the map declares for a variable the FMU
+    leaves without one. A variable without a unit either way is taken in
+    ``contract_unit`` (source ``assumed``). Raises :class:`UnitError` for an
+    incompatible or unknown unit, or a map unit other than the FMU's, naming
+    the port, both units and the line to write into the map.
     """
     unit = fmu_unit(model_description, variable)
     unit_name = unit.name if isinstance(unit, UnitDef) else unit
     if explicit is not None:
-        return Conversion(float(explicit[0]), float(explicit[1]), "map", unit_name, contract_unit)
+        return Conversion(float(explicit[0]), float(explicit[1]), "map", unit_name or map_unit, contract_unit)
+    if map_unit is not None:
+        if unit is not None and unit_name != map_unit:
+            raise UnitError(f"the map declares unit {map_unit!r} for {variable.name!r}, the FMU declares "
+                            f"{unit_name!r}: leave the map's unit out (the FMU's is converted by meaning)")
+        unit, unit_name = unit_named(model_description, map_unit), map_unit
+    if unit is None and contract_unit is not None:
+        return Conversion(1.0, 0.0, "assumed", None, contract_unit)
     if unit is None or contract_unit is None or unit_name == contract_unit:
         return Conversion(1.0, 0.0, "identity", unit_name, contract_unit)
     target = COMMON[contract_unit]

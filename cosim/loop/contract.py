@@ -106,7 +106,8 @@ def interface_problems(fmu, contract: str, links: Optional[Dict[str, object]] = 
     (FMI 3.0 Float64/Float32 are Real, Int32 etc. Integer) and unit by meaning
     (:func:`port_conversion`: a compatible unit is converted, an incompatible
     one is a problem that says what to write into the map). A variable
-    without a unit is accepted (unspecified); a port mapped with an explicit
+    without a unit is accepted, taken in the contract's unit
+    (:func:`unit_assumptions` lists them); a port mapped with an explicit
     scale or offset is not unit-checked (the map converts). An unreadable
     file raises :class:`cosim.fmi.fmu_io.FMUError` (one line).
     """
@@ -179,7 +180,31 @@ def explicit_conversion(link) -> Optional[Tuple[float, float]]:
 def port_conversion(md, variable, port: Port, link=None) -> Conversion:
     """The conversion ``contract = scale * FMU + offset`` of one port (:func:`cosim.fmi.units.link_conversion`:
     the map's explicit scale/offset, else by unit meaning); :class:`cosim.fmi.units.UnitError` if incompatible."""
-    return link_conversion(md, variable, port.unit, port.name, explicit_conversion(link))
+    return link_conversion(md, variable, port.unit, port.name, explicit_conversion(link),
+                           getattr(link, "unit", None))
+
+
+def unit_assumptions(conversions: Mapping[str, Conversion], links: Optional[Mapping[str, object]] = None) -> List[str]:
+    """One line per port whose FMU variable declares no unit and the map declares none either: the master
+    takes it in the contract's unit, unchecked (run ``--strict`` refuses it)."""
+    lines = []
+    for port, c in conversions.items():
+        if c.source == "assumed":
+            name = getattr((links or {}).get(port), "name", None) or port
+            label = port if name == port else f"{port} (mapped to {name!r})"
+            lines.append(f"{label} declares no unit: taken as {c.contract_unit!r}, the contract's unit; if it is "
+                         f"another, declare it in the map: {port} = {{ name = \"{name}\", unit = \"...\" }}")
+    return lines
+
+
+def map_key_warnings(contract: str, links: Optional[Mapping[str, object]] = None) -> List[str]:
+    """One line per map key that is not a name of ``contract`` (it can only rename a scenario or ``--set``
+    parameter of that name)."""
+    names = {p.name for p in CONTRACTS[contract]}
+    unknown = sorted(set(links or {}) - names)
+    return [f"map key {key!r} is not a {contract} contract name (is it misspelt?); it only renames a scenario or "
+            f"--set parameter {key!r}; contract names: {', '.join(p.name for p in CONTRACTS[contract] if '[' not in p.name)}"
+            for key in unknown]
 
 
 def conversions(md, contract: str, links: Optional[Mapping[str, object]] = None) -> Dict[str, Conversion]:
@@ -195,13 +220,15 @@ def conversions(md, contract: str, links: Optional[Mapping[str, object]] = None)
     return out
 
 
-def require_interface(path, role: str, links=None, h: Optional[float] = None) -> None:
+def require_interface(path, role: str, links=None, h: Optional[float] = None, description=None) -> None:
     """Raise :class:`InterfaceError` listing the mismatches if ``path`` does not fulfil the ``role`` contract,
-    :class:`cosim.fmi.fmu_io.FMUError` (one line) if this machine cannot run it (:func:`cosim.fmi.fmu_io.binary_info`)."""
-    from cosim.fmi.fmu_io import binary_info, read_description
+    :class:`cosim.fmi.fmu_io.FMUError` (one line) if this machine cannot run it (:func:`cosim.fmi.fmu_io.binary_info`).
+    ``description``: its model description if already read."""
+    from cosim.fmi.fmu_io import binary_info, parse_description
 
-    problems = interface_problems(path, role, links, h)
+    md = description if description is not None else parse_description(path)
+    problems = interface_problems(md, role, links, h)
     if not problems:
-        binary_info(path, read_description(path))
+        binary_info(path, md)
     if problems:
         raise InterfaceError(role, path, problems)

@@ -67,6 +67,14 @@ class SidePlan:
         self.conversions, self.unit_errors = {}, {}
         self._effective: Dict[str, Link] = {}
         self._resolve_units()
+        from cosim.loop import contract
+
+        where = f"{role} FMU {self.path.name}"
+        #: ports whose variable has no unit, taken in the contract's (run --strict: an error)
+        self.unit_assumptions = [f"{where}: {line}" for line in contract.unit_assumptions(self.conversions, self.links)]
+        #: one line per unit assumption and per map key that is not a contract name (for the user)
+        self.warnings = [f"warning: {line}" for line in self.unit_assumptions] + [
+            f"warning: {where}: {line}" for line in contract.map_key_warnings(role, self.links)]
 
     def _resolve_units(self) -> None:
         from cosim.loop import contract
@@ -154,9 +162,14 @@ class SidePlan:
         md = self.description
         return {"path": str(self.path), "sha256": sha256(self.path), "guid": md.guid, "modelName": md.modelName,
                 "generationTool": md.generationTool, "fmiVersion": md.fmiVersion,
-                "map": {k: {"name": v.name, "scale": v.scale, "offset": v.offset} for k, v in self.links.items()},
-                "unit_conversions": describe_conversions(self.conversions),
+                "map": map_record(self.links), "unit_conversions": describe_conversions(self.conversions),
                 "binary": binary_info(self.path, md)}
+
+
+def map_record(links: Mapping[str, Link]) -> Dict[str, dict]:
+    """The map's links, JSON-ready (for the run metadata and the identified model)."""
+    return {k: {"name": v.name, "scale": v.scale, "offset": v.offset, **({"unit": v.unit} if v.unit else {})}
+            for k, v in links.items()}
 
 
 @dataclass
@@ -199,7 +212,7 @@ class RunPlan:
     def warnings(self) -> List[str]:
         """One line per scenario key not applied (for the user; also in the run metadata)."""
         sides = {"plant": self.plant, "controller": self.controller}
-        return [f"warning: scenario {self.scenario.name}: [{role}] {key} not applied: {role} FMU "
+        return self.plant.warnings + self.controller.warnings + [f"warning: scenario {self.scenario.name}: [{role}] {key} not applied: {role} FMU "
                 f"{sides[role].path.name} ({sides[role].model_name}) has no such variable (--strict: an error)"
                 for role, keys in self.not_applied.items() for key in keys]
 
@@ -258,9 +271,13 @@ def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optiona
                                  controller_has_delay=ctrl.has("delay_cycles"), loop_delay=DELAY[order])
     c_params = merge(ctrl.parameters(c_values, strict, not_applied["controller"]),
                      ctrl.parameters(overrides.get("controller", {})))
+    h = 120.0 / n_e
     for side in (plant, ctrl):
         if side.unit_errors:
             raise FMUError(next(iter(side.unit_errors.values())))
+        require_side(side, h)
+        if strict and side.unit_assumptions:
+            raise FMUError(f"{side.unit_assumptions[0]} (--strict: declare the unit in the FMU or the map)")
     n_preview = _preview_cycles(ctrl)
     name = ctrl.link("preview").name
     if preview is not None:
@@ -275,7 +292,7 @@ def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optiona
         c_params[name] = convert_value(ctrl.kind(name), value, name, f"controller FMU {ctrl.path.name}")
     return RunPlan(
         scenario=scenario, plant=plant, controller=ctrl, order=order, cycles=n_cycles, t0=float(t0), n_e=n_e,
-        h=120.0 / n_e, plant_parameters=p_params, controller_parameters=c_params, operating_not_applied=ignored,
+        h=h, plant_parameters=p_params, controller_parameters=c_params, operating_not_applied=ignored,
         targets=scenario.target_table(n_cycles + n_preview), preview_cycles=n_preview,
         not_applied={k: v for k, v in not_applied.items() if v},
         plant_optional=[n for n in PLANT_OPTIONAL if plant.has(n)],
@@ -321,6 +338,13 @@ def plant_engine_speed(plant: SidePlan, params: Mapping[str, object], scenario: 
     given = params.get(plant.link("N_e").name)
     start = plant.start("N_e") if plant.has("N_e") else None
     return engine_speed(plant.contract_value("N_e", given), plant.contract_value("N_e", start), scenario)
+
+
+def require_side(side: SidePlan, h: float) -> None:
+    """:func:`cosim.loop.contract.require_interface` of one side of a plan, on the description it has read."""
+    from cosim.loop import contract
+
+    contract.require_interface(side.path, side.role, side.links, h, description=side.description)
 
 
 def require_interfaces(plant_path, controller_paths: Sequence, scenario: Scenario, cmap: Optional[ConnectionMap] = None,

@@ -34,6 +34,7 @@ third-party FMU's variable names, with an optional linear conversion::
     [plant]
     CA50 = "ca50_deg"                               # plain rename
     IMEP = { name = "imep_bar", scale = 100.0 }     # IMEP [kPa] = 100 * imep_bar
+    P_soc = { name = "p_soc", unit = "bar" }        # the FMU declares no unit: bar, converted by meaning
     FQ   = { name = "fuel", scale = 1.0, offset = 0.0 }
 
     [controller]
@@ -43,7 +44,10 @@ For every entry, ``contract value = scale * FMU value + offset`` (outputs
 are converted this way; inputs and parameters the other way round). Names
 not in the map are the contract's names. A plain rename converts units by
 meaning (:mod:`cosim.fmi.units`: ``deg`` for ``CAD`` as is, ``bar`` for ``kPa``
-x100); a ``scale`` or ``offset`` written in the map overrides that, unchecked.
+x100); a ``unit`` written in the map declares the unit of a variable the FMU
+leaves without one (converted by meaning likewise); a ``scale`` or ``offset``
+written in the map overrides both, unchecked. A key that is not a contract
+name only renames a scenario or ``--set`` parameter of that name (a warning).
 """
 from __future__ import annotations
 
@@ -189,6 +193,8 @@ class Link:
     #: True if the map writes scale or offset (it then overrides the unit conversion, unchecked); None:
     #: explicit iff not the identity (links built in code)
     explicit: Optional[bool] = field(default=None, compare=False)
+    #: the unit the map declares for a variable the FMU leaves without one (converted by meaning)
+    unit: Optional[str] = None
 
     @property
     def identity(self) -> bool:
@@ -220,9 +226,12 @@ def load_map(path) -> ConnectionMap:
             if isinstance(spec, str):
                 links[contract_name] = Link(spec)
                 continue
-            if not isinstance(spec, dict) or "name" not in spec or set(spec) - {"name", "scale", "offset"}:
+            if not isinstance(spec, dict) or "name" not in spec or set(spec) - {"name", "scale", "offset", "unit"}:
                 raise ScenarioError(f"{where} = {spec!r}: must be a variable name or "
-                                    "{ name = \"...\", scale = 1.0, offset = 0.0 }")
+                                    "{ name = \"...\", scale = 1.0, offset = 0.0 } or { name = \"...\", unit = \"...\" }")
+            unit = spec.get("unit")
+            if unit is not None and not (isinstance(unit, str) and unit.strip()):
+                raise ScenarioError(f"{where}: unit = {unit!r}: must be a unit name, e.g. \"bar\"")
             try:
                 scale, offset = float(spec.get("scale", 1.0)), float(spec.get("offset", 0.0))
             except (TypeError, ValueError):
@@ -230,7 +239,8 @@ def load_map(path) -> ConnectionMap:
             if not (math.isfinite(scale) and math.isfinite(offset)) or scale == 0.0:
                 raise ScenarioError(f"{where}: scale must be finite and non-zero, "
                                     "offset finite")
-            links[contract_name] = Link(str(spec["name"]), scale, offset, explicit=bool({"scale", "offset"} & set(spec)))
+            links[contract_name] = Link(str(spec["name"]), scale, offset, explicit=bool({"scale", "offset"} & set(spec)),
+                                        unit=unit)
         out[role] = links
     return out
 

@@ -18,6 +18,7 @@ share this runner: a regression is a campaign compared against a baseline.
 from __future__ import annotations
 
 import os
+import sys
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, field, fields
@@ -131,6 +132,8 @@ def execute(**spec) -> Dict[str, Any]:
     run_plan = make_plan(job.plant, job.controller, scenario, order=job.order, cmap=cmap,
                          overrides=parse_overrides(job.set), cycles=job.cycles, strict=job.strict,
                          preview=job.preview)
+    for line in run_plan.warnings:
+        print(line, file=sys.stderr)
     try:
         r = master.execute(run_plan, job.out, stem=job.stem, progress=job.progress)
     except master.CosimError as exc:

@@ -41,7 +41,9 @@ best), realised in the
 state x(k) = [y(k), ..., y(k-na+1), u(k-1), ..., u(k-nb+1)] with C = [I 0].
 Then CB = B_1, the one-cycle input gain: relative degree one exactly when
 B_1 is invertible (checked: ``analysis.rank_CB``), as the sliding design
-needs. The states are lagged outputs and inputs, not T_soc and P_soc
+needs; so is minimum phase (every transmission zero inside the unit
+circle: ``analysis.transmission_zeros``), the screen of the order
+selection (open-loop stability is recorded, not required). The states are lagged outputs and inputs, not T_soc and P_soc
 (``physical_states`` false): the controller's T_soc_est/P_soc_est outputs
 are NaN then. Its Kalman filter gets ``process_std`` from the model: the
 RCCI model's defaults for the CA50/IMEP blocks (0.5 CAD, 5 kPa), 1e-3
@@ -57,6 +59,7 @@ import numpy as np
 
 from cosim.fmi import heartbeat
 from cosim.fmi.fmu_io import sha256
+from fmu_controller.linear_model import transmission_zeros
 from fmu_controller.steady_map import MAP_KEY
 
 STATES = ("CA50", "T_soc", "P_soc", "IMEP")
@@ -337,11 +340,16 @@ def _held_out(A, B, test_prev, test_u, test_next):
 
 
 def _analysis(A, B, C) -> dict:
+    """Open-loop eigenvalues, relative degree one (rank CB), the transmission zeros and minimum phase
+    (what the sliding design needs: :func:`fmu_controller.linear_model.transmission_zeros`), observability."""
     eig = np.linalg.eigvals(A)
     CB = C @ B
     obs = np.vstack([C @ np.linalg.matrix_power(A, i) for i in range(A.shape[0])])
+    zeros = transmission_zeros(A, B, C)
     return {"eig_A": [[float(e.real), float(e.imag)] for e in eig], "spectral_radius": float(max(abs(eig))),
             "rank_CB": int(np.linalg.matrix_rank(CB)), "cond_CB": float(np.linalg.cond(CB)),
+            "transmission_zeros": None if zeros is None else [[float(z.real), float(z.imag)] for z in zeros],
+            "minimum_phase": bool(zeros is not None and np.all(np.abs(zeros) < 1.0)),
             "observability_rank": int(np.linalg.matrix_rank(obs))}
 
 
@@ -470,14 +478,16 @@ def identify_arx(y0, y, u0, u, holdout, settings) -> dict:
             sim = _free_run(A, B, C, xp[0], uk)
             spread = (xn @ C.T).std(axis=0)
             err = float(np.mean(rms(xn @ C.T - sim) / np.where(spread > 0, spread, 1.0)))
-            stable = max(abs(np.linalg.eigvals(A))) < 1.0
-            rank = int(np.linalg.matrix_rank(C @ B))
-            candidates.append({"na": na, "nb": nb, "validation_free_run_nrmse": err, "stable": bool(stable),
-                               "rank_CB": rank})
-    usable = [c for c in candidates if c["stable"] and c["rank_CB"] == C.shape[0] and np.isfinite(c["validation_free_run_nrmse"])]
+            zeros = transmission_zeros(A, B, C)
+            candidates.append({"na": na, "nb": nb, "validation_free_run_nrmse": err,
+                               "stable": bool(max(abs(np.linalg.eigvals(A))) < 1.0),
+                               "rank_CB": int(np.linalg.matrix_rank(C @ B)),
+                               "minimum_phase": bool(zeros is not None and np.all(np.abs(zeros) < 1.0))})
+    usable = [c for c in candidates if c["minimum_phase"] and np.isfinite(c["validation_free_run_nrmse"])]
     if not usable:
-        raise ValueError("no ARX order (na, nb in 1..3) gives a stable model with an invertible one-cycle gain CB; "
-                         "the engine may not respond to SOI and FQ within one cycle around this operating point")
+        raise ValueError("no ARX order (na, nb in 1..3) gives a minimum-phase model with an invertible one-cycle "
+                         "gain CB, as the sliding design needs; the engine may not respond to SOI and FQ within "
+                         "one cycle around this operating point")
     best = min(c["validation_free_run_nrmse"] for c in usable)
     chosen = min((c for c in usable if c["validation_free_run_nrmse"] <= ORDER_TOLERANCE * best + ORDER_FLOOR),
                  key=lambda c: (c["na"] + c["nb"], c["validation_free_run_nrmse"]))
@@ -529,6 +539,18 @@ def write_model(model: dict, path) -> Path:
     return path
 
 
+def _zeros_line(analysis: dict) -> str:
+    """The transmission zeros and whether the sliding design (minimum phase) can use the model."""
+    zeros = analysis.get("transmission_zeros")
+    if zeros is None:
+        return "transmission zeros: none defined (CB singular): no PSSC or DSMC can be designed on this model"
+    text = ", ".join(f"{re:.3f}{im:+.3f}j" if im else f"{re:.3f}" for re, im in zeros) or "none"
+    if analysis["minimum_phase"]:
+        return f"transmission zeros: {text} (minimum phase, as the sliding design needs)"
+    return (f"transmission zeros: {text}: NOT minimum phase (a zero on or outside the unit circle): no PSSC or "
+            "DSMC can be designed on this model (rcci-cosim build --model refuses it)")
+
+
 def summary(model: dict) -> str:
     a, f = model["analysis"], model["fit"]
     eig = ", ".join(f"{re:.3f}{im:+.3f}j" if im else f"{re:.3f}" for re, im in a["eig_A"])
@@ -541,6 +563,7 @@ def summary(model: dict) -> str:
     lines += [
         f"eig(A): {eig}  (spectral radius {a['spectral_radius']:.3f})",
         f"rank(CB) = {a['rank_CB']} (relative degree one: {a['rank_CB'] == p}), cond(CB) = {a['cond_CB']:.1f}",
+        _zeros_line(a),
         f"observability rank of (A, C) = {a['observability_rank']} of {len(model['states'])}",
         "held-out prediction error (RMSE; free run also as fraction of the signal std):",
     ]
