@@ -335,6 +335,10 @@ class RCCIEngineModel:
             Tm = pm * self.V / mR
         return pm, Tm, dQw
 
+    # far outside the calibrated range (fuzzed parameters) the exact pressure solution and the wall heat
+    # overflow or take the log of a negative pressure: the result is then non-finite, which the FMU
+    # refuses; numpy's RuntimeWarnings about it would only be noise
+    @np.errstate(over="ignore", invalid="ignore", divide="ignore")
     def _build_motored_table(self) -> None:
         """The motored trace depends (for fixed operating conditions) only on
         T_ivc.  Tabulate it once per model instance as a Chebyshev polynomial
@@ -371,6 +375,7 @@ class RCCIEngineModel:
         tv = np.array(t)
         return np.exp(tv @ self._cLP), np.exp(tv @ self._cLT), tv @ self._cQW
 
+    @np.errstate(over="ignore", invalid="ignore", divide="ignore")  # see _build_motored_table
     def _cycle(self, T_res_prev, SOI, FQ, eps=(0.0, 0.0, 0.0), want_trace=False):
         """Simulate one closed cycle. eps = (dT_ivc [K], ln threshold, rel. eta)."""
         prm, cond = self.params, self.conditions

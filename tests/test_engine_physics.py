@@ -462,3 +462,18 @@ def test_check_finite_without_a_unit():
     with pytest.raises(ValueError) as err:
         _check_finite("x", 3.0, "", lo=0.0, hi=1.0)
     assert str(err.value) == "x = 3.0: must be within [0.0, 1.0]"
+
+
+def test_corner_parameters_raise_no_numpy_runtime_warning():
+    """At the corners of the parameter ranges (as the fuzzer sets them) the pressure solution and the wall
+    heat may overflow; the result is then non-finite and refused by the FMU, without numpy warnings."""
+    import warnings
+
+    from fmu_plant.engine import OperatingConditions, RCCIEngineModel, Variability
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for conditions in (OperatingConditions(0.0, 600.0, 20.0, 300.0), OperatingConditions(0.0, 600.0, 20.0, 6000.0)):
+            model = RCCIEngineModel(conditions, Variability())
+            for soi, fq in ((0.0, 0.0), (0.0, 60.0), (90.0, 0.0), (90.0, 60.0), (40.0, 18.0)):
+                model.step(soi, fq)

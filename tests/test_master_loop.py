@@ -353,16 +353,16 @@ def test_a_failing_fmu_stops_the_run_and_keeps_the_rows(fmus, tmp_path, role, mo
     assert (meta["cycles_done"], meta["completed"], meta["error"]) == (failed - 1, False, err.result.error)
 
 
-def test_a_target_the_controller_cannot_take_stops_the_run(fmus, tmp_path):
-    """A controller with an Integer CA50_ref (not the contract's Real; master.run does not check the contract)
-    gets 1.5 at cycle 2: a failing run (status 3), the first row kept."""
+def test_master_run_checks_the_contract_itself(fmus, tmp_path):
+    """A controller with an Integer CA50_ref (not the contract's Real) is refused by master.run before any
+    FMU is instantiated, naming the mismatch (unusable input, no results written)."""
+    from cosim.loop.contract import InterfaceError
+
     sc = Scenario("int", 3, {"CA50": [(1, 1.0), (3, 1.5)], "IMEP": [(1, 600.0)]})
-    with pytest.raises(master.CosimError) as info:
+    with pytest.raises(InterfaceError) as info:
         master.run(fmus["min_plant"], fmus["int_ctrl"], sc, tmp_path)
-    assert str(info.value) == ("controller FMU IntCtrl.fmu (IntCtrl) at cycle 2: value 1.5 for Integer variable "
-                               "'CA50_ref': not a whole number; "
-                               f"results up to cycle 1 kept in {tmp_path / 'IntCtrl.csv'}")
-    assert info.value.status == 3 and info.value.result.cycles_done == 1
+    assert info.value.problems == ["CA50_ref: type Integer, expected Real"]
+    assert not (tmp_path / "IntCtrl.csv").exists()
 
 
 def test_an_error_logged_before_initialization_is_not_an_initialization_failure(fmus, tmp_path, monkeypatch):

@@ -22,6 +22,7 @@ import pytest
 from fmpy.util import read_csv
 
 from cosim.tools import paper
+from cosim.tools.build import OUR_CONTROLLERS
 from cosim.cli.main import main
 
 OUTS = ("CA50", "IMEP")
@@ -48,9 +49,11 @@ def test_every_figure_and_run(paper_run):
         png = out / f"{name}.png"
         assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         for c in paper.CONTROLLERS:
-            assert (out / name / f"{c}.csv").is_file() and (out / name / f"{c}.json").is_file()
+            stem = OUR_CONTROLLERS[c]                                         # the model's name, as `run` writes it
+            assert (out / name / f"{stem}.csv").is_file() and (out / name / f"{stem}.json").is_file()
+            assert not (out / name / f"{c}.csv").exists() or c == stem
             assert metrics[name][c]["cycles"] == 100
-            meta = json.loads((out / name / f"{c}.json").read_text())
+            meta = json.loads((out / name / f"{stem}.json").read_text())
             assert meta["parameters"]["controller"]["preview"] == 5          # the horizon, set by the plan
     # the summary's claim rows carry the runs' numbers
     c = claims[("5b", "mean |IMEP error| [kPa]")]
@@ -92,7 +95,7 @@ def test_overshoot_pssc_plus(paper_run):
     plus = m["fig4a"]["PSSC+"]["outputs"]["CA50"]["max_overshoot_pct"]
     dsmc = m["fig4a"]["DSMC"]["outputs"]["CA50"]["max_overshoot_pct"]
     assert plus < 6.2 and 6.5 < dsmc < 7.5                              # measured 5.49 and 7.13 %
-    p = _col(out / "fig4a" / "PSSC+.csv", "CA50", 62, 66)                # after the 680 -> 560 kPa step at 61
+    p = _col(out / "fig4a" / "PSSCplus.csv", "CA50", 62, 66)                # after the 680 -> 560 kPa step at 61
     assert np.max(p) - 7.0 < 0.1                                          # 0.41 CAD without the map
     assert claims[("4a", "max overshoot CA50 / IMEP [%]")]["holds"]
 

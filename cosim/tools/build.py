@@ -127,12 +127,58 @@ def build_fmu(spec: FMUSpec, out_dir: Path = DEFAULT_OUT, start_values: Optional
         fmu = FmuBuilder.build_FMU(script, dest=out_dir / f"{spec.name}.fmu",
                                    project_files=project_files, documentation_folder=documentation,
                                    **STATE_OPTIONS)
+    reproducible_fmu(fmu)
     problems = fmpy_problems(fmu)
     if start_values:
         problems += _start_value_problems(fmu, start_values)
     if problems:
         raise RuntimeError(f"{fmu} does not validate:\n  " + "\n  ".join(problems))
     return Path(fmu)
+
+
+#: the time stamp of every zip entry of a reproducible FMU (the earliest a zip can hold)
+ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+def write_reproducible_zip(path, entries: Mapping[str, bytes]) -> Path:
+    """Write ``entries`` (archive name -> bytes) as a zip whose bytes follow from them alone: sorted by name,
+    every entry stamped :data:`ZIP_EPOCH`, mode 0755 under ``binaries/`` and 0644 elsewhere, deflated."""
+    import zipfile
+
+    path = Path(path)
+    with zipfile.ZipFile(path, "w") as z:
+        for name in sorted(entries):
+            info = zipfile.ZipInfo(name, ZIP_EPOCH)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.create_system = 3  # unix: the mode below is read as such
+            info.external_attr = (0o100755 if name.startswith("binaries/") else 0o100644) << 16
+            z.writestr(info, entries[name])
+    return path
+
+
+def reproducible_fmu(path) -> Path:
+    """Rewrite an FMU so that the same content gives the same file (and SHA-256, hence the same campaign
+    job ids): its GUID becomes a UUID of the content's SHA-256 (the GUID and the build time left out), the
+    build time (``generationDateAndTime``, optional) is dropped, and the zip is
+    :func:`write_reproducible_zip`'s."""
+    import hashlib
+    import re
+    import uuid
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        entries = {i.filename: z.read(i) for i in z.infolist() if not i.is_dir()}
+    xml = entries["modelDescription.xml"].decode("utf-8")
+    xml = re.sub(r'\s+generationDateAndTime="[^"]*"', "", xml, count=1)
+    blank = re.sub(r'(\sguid=")[^"]*(")', r"\1\2", xml, count=1)
+    digest = hashlib.sha256()
+    for name in sorted(entries):
+        digest.update(name.encode() + b"\0")
+        digest.update(blank.encode("utf-8") if name == "modelDescription.xml" else entries[name])
+    guid = str(uuid.UUID(bytes=digest.digest()[:16], version=5))
+    entries["modelDescription.xml"] = re.sub(r'(\sguid=")[^"]*(")', lambda m: m.group(1) + guid + m.group(2),
+                                             xml, count=1).encode("utf-8")
+    return write_reproducible_zip(path, entries)
 
 
 def build(names: Optional[Iterable[str]] = None, out_dir: Path = DEFAULT_OUT) -> List[Path]:

@@ -53,8 +53,8 @@ def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, c
     out_dir = Path(out_dir)
     loaded = {name: load_scenario(name) for name in scenarios}
     specs = [JobSpec(str(sc.path), str(plant), str(fmu), str(out_dir / name), order=order, cycles=cycles,
-                     stem=label, preview=preview, step_timeout=step_timeout)
-             for name, sc in loaded.items() for label, fmu in controllers.items()]
+                     preview=preview, step_timeout=step_timeout)  # files named by the model, as `run` names them
+             for name, sc in loaded.items() for fmu in controllers.values()]
     done = run_jobs(specs, workers=workers or default_workers())
     for r in done:
         require_completed(r)
@@ -90,7 +90,7 @@ def ideal_open_loop(plant, controller, sc, out_dir, cycles=None) -> dict:
     out_dir = Path(out_dir)
     quiet = [f"plant.{k}=0.0" for k in NOISE if k in sc.plant]
     r = require_completed(run_job(JobSpec(str(sc.path), str(plant), str(controller), str(out_dir / "noise_free"),
-                                          cycles=cycles, stem=PLUS, set=quiet, preview=0, progress=False)))
+                                          cycles=cycles, set=quiet, preview=0, progress=False)))
     data = read_results(r.csv)
     ref = {o: np.asarray(data[f"{o}_ref"], float) for o in ("CA50", "IMEP")}
     change = np.flatnonzero((np.diff(ref["CA50"]) != 0) | (np.diff(ref["IMEP"]) != 0)) + 1
