@@ -67,7 +67,6 @@ def test_plot_refuses_what_is_not_a_result_csv_with_exit_2(tmp_path, capsys, con
 @pytest.mark.parametrize("argv, text", [
     (["plot", str(PSSC_CSV), "--labels", "a", "b"], "2 label(s) for 1 CSV"),
     (["run", "nosuch_scenario"], "nosuch_scenario"),
-    (["run", "--set", "cv_CA50=2"], "expected plant.NAME=VALUE"),
     (["run", "--controller", "PSSc"], "PSSc: no such file; a controller is an FMU path or one of ours: PSSC, DSMC, PSSC+"),
     (["demo", "--plant", "/no/such.fmu"], "no such file"),
     (["validate", "/no/such.fmu"], "no such file"),
@@ -81,6 +80,19 @@ def test_unusable_input_exits_2_with_one_line(argv, text, capsys, tmp_path, monk
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert text in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("argv", [["run", "--set", "cv_CA50=2"], ["run", "--set", "plant.cv_CA50", "2"],
+                                  ["run", "fig2", "--set", "plant.cv_CA50", "2"],
+                                  ["export-ssp", "--set", "controller.N", "4"]])
+def test_a_set_without_its_value_names_the_name_value_syntax(argv, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "expected plant.NAME=VALUE or controller.NAME=VALUE" in err, err
+    assert "unrecognized arguments" not in err and "no scenario" not in err
+    if "." in argv[argv.index("--set") + 1]:
+        assert f"one word: {argv[argv.index('--set') + 1]}=VALUE" in err
 
 
 @pytest.mark.parametrize("argv", [[], ["run", "--no-such-option"], ["run", "--order", "sideways"],

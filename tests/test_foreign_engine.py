@@ -287,14 +287,14 @@ def test_run_warns_records_and_strict_refuses_a_unitless_variable(unitless, work
     err = capfd.readouterr().err
     assert err.count("IMEP (mapped to 'imep_bar') declares no unit: taken as 'kPa'") == 1, err
     meta = json.loads((work / "unitless" / "run" / "PSSC.json").read_text())
-    assert meta["plant"]["unit_conversions"]["IMEP"] == {"fmu_unit": None, "contract_unit": "kPa", "scale": 1.0,
+    assert meta["fmus"]["plant"]["unit_conversions"]["IMEP"] == {"fmu_unit": None, "contract_unit": "kPa", "scale": 1.0,
                                                         "offset": 0.0, "by": "assumed"}
     assert main(base + ["--map", str(renames), "--strict", "--out", str(work / "unitless" / "strict")]) == 2
     assert "declares no unit" in capfd.readouterr().err
     assert main(base + ["--map", str(declared), "--strict", "--out", str(work / "unitless" / "declared")]) == 0
     meta = json.loads((work / "unitless" / "declared" / "PSSC.json").read_text())
-    assert meta["plant"]["unit_conversions"]["IMEP"]["scale"] == 100.0
-    assert meta["plant"]["map"]["IMEP"]["unit"] == "bar"
+    assert meta["fmus"]["plant"]["unit_conversions"]["IMEP"]["scale"] == 100.0
+    assert meta["fmus"]["plant"]["map"]["IMEP"]["unit"] == "bar"
 
 
 def test_a_unit_declared_in_the_map_feeds_the_pssc_in_kpa(unitless, work, built):

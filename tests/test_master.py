@@ -218,3 +218,17 @@ def test_malformed_input_files_are_unusable_input(built, tmp_path, capsys, kind,
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert text in err and "Traceback" not in err, err
+
+
+def test_an_unknown_operating_key_and_a_map_key_outside_the_contract_are_warned(plant_fmu, built, tmp_path):
+    from cosim.loop.plan import make_plan
+    from cosim.loop.scenario import Link
+
+    sc = Scenario("typo", 2, {"CA50": [(1, 6.0)], "IMEP": [(1, 600.0)]}, operating={"T_inn": 340.0, "PR": 20.0})
+    p = make_plan(plant_fmu, built("PSSC"), sc, cmap={"plant": {"IMEPx": Link("IMEP")}})
+    [operating] = [w for w in p.warnings if "[operating]" in w]
+    assert "[operating] T_inn is not an operating parameter of the plant contract (PR, T_in," in operating
+    [key] = [w for w in p.warnings if "map key" in w]
+    assert "plant FMU RCCIEngine.fmu: map key 'IMEPx' is not a plant contract name" in key
+    r = master.execute(p, tmp_path)
+    assert json.loads(r.meta.read_text())["warnings"] == p.warnings

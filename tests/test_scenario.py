@@ -282,3 +282,25 @@ def test_names_for_one_line_messages():
     assert S._names(["b", "a", "c"]) == "a, b, c"
     assert S._names({"x\ny", "a"}) == "a, 'x\\ny'"
     assert S._names([]) == ""
+
+
+def test_fig2_description_names_the_segment_the_plant_cannot_reach():
+    """fig2's 9 CAD at 690 kPa (cycles 51-75) is out of reach inside the input box (SOI 20-60 CAD, FQ 15-24
+    mg): at the FQ that gives 690 kPa, CA50 rises with SOI and stays below 9 CAD up to SOI 60."""
+    from fmu_plant.engine import RCCIEngineModel
+
+    sc = S.load_scenario("fig2")
+    assert "all targets admissible" not in sc.description
+    assert "9 CAD at 690 kPa, cycles 51-75, is not reachable" in sc.description
+    assert (sc.target("CA50", 51), sc.target("IMEP", 51), sc.target("CA50", 76)) == (9.0, 690.0, 6.0)
+    engine = RCCIEngineModel()
+
+    def ca50_at_690(soi):
+        lo, hi = 15.0, 24.0
+        for _ in range(25):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if engine.steady_state(soi, mid).IMEP < 690.0 else (lo, mid)
+        return engine.steady_state(soi, 0.5 * (lo + hi)).CA50
+
+    ca50 = [ca50_at_690(soi) for soi in (20.0, 40.0, 60.0)]
+    assert ca50 == sorted(ca50) and ca50[-1] < 9.0 - 0.5, ca50

@@ -22,3 +22,19 @@ def add_step_timeout(p: argparse.ArgumentParser) -> None:
     p.add_argument("--step-timeout", type=float, default=DEFAULT_STEP_TIMEOUT, metavar="SECONDS",
                    help="a run ends (as a failing FMU) if an FMU does not return from one FMI call within this "
                         "time (default: %(default)g; 0 = no limit)")
+
+
+def set_item(text: str) -> str:
+    """argparse type of ``--set``: ``FMU.NAME=VALUE`` as one word, checked as it is read (so that
+    ``--set plant.cv_CA50 2`` names the syntax instead of taking ``2`` for a scenario)."""
+    from cosim.loop.scenario import ScenarioError, parse_override
+
+    try:
+        parse_override(text)
+    except ScenarioError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def add_set(p: argparse.ArgumentParser, help: str) -> None:
+    p.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[], type=set_item, help=help)

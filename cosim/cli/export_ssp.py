@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from cosim.cli.common import EXIT_FAIL, EXIT_OK
+from cosim.cli.common import EXIT_FAIL, EXIT_OK, add_set
 from cosim.tools import build as build_mod
 
 
@@ -22,8 +22,7 @@ def add_parser(sub) -> None:
     ex.add_argument("--cycles", type=int, metavar="N", help="cycles of the default experiment (default: the scenario's)")
     ex.add_argument("--target-cycle", type=int, default=1, metavar="K",
                     help="take the (constant) targets of this cycle of the scenario (default: 1)")
-    ex.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[],
-                    help="parameter override as for run (repeatable)")
+    add_set(ex, "parameter override as for run (repeatable)")
     ex.set_defaults(func=command)
 
 

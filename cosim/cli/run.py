@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from cosim.cli.common import EXIT_OK, PREVIEW_HELP, add_step_timeout, check_step_timeout
+from cosim.cli.common import EXIT_OK, PREVIEW_HELP, add_set, add_step_timeout, check_step_timeout
 from cosim.tools import build as build_mod
 
 
@@ -26,8 +26,7 @@ def add_parser(sub) -> None:
                    help="step order: gauss-seidel (default; 1 cycle loop delay, as the design model assumes) "
                         "or jacobi (both FMUs from one snapshot; 2 cycles loop delay)")
     r.add_argument("--cycles", type=int, metavar="N", help="cycles to run (default: the scenario's)")
-    r.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[],
-                   help="parameter override, e.g. --set plant.cv_CA50=2 --set controller.FQ_min=19 (repeatable)")
+    add_set(r, "parameter override, e.g. --set plant.cv_CA50=2 --set controller.FQ_min=19 (repeatable)")
     r.add_argument("--strict", action="store_true",
                    help="a scenario [plant]/[controller] key the FMU lacks is an error (exit 2), not a warning")
     r.add_argument("--preview", type=int, metavar="K", help=PREVIEW_HELP)
@@ -50,12 +49,8 @@ def command(args) -> int:
     out = Path(args.out) if args.out else Path("results") / scenario.name
     overrides = parse_overrides(args.set)
     check_step_timeout(args.step_timeout)
+    # a mismatch refused before a worker starts; the worker resolves the plan (once) and prints its warnings
     plan.require_interfaces(plant, [controller], scenario, cmap, overrides)
-    # resolved here too, so that unusable input is refused before a worker starts
-    run_plan = plan.make_plan(plant, controller, scenario, order=args.order, cmap=cmap, overrides=overrides,
-                              cycles=args.cycles, strict=args.strict, preview=args.preview)
-    for line in run_plan.warnings:
-        print(line, file=sys.stderr)
     spec = jobs.JobSpec(str(scenario.path), str(plant), str(controller), str(out), order=args.order,
                         cycles=args.cycles, map=args.map, set=args.set, step_timeout=args.step_timeout,
                         strict=args.strict, preview=args.preview)
@@ -66,10 +61,39 @@ def command(args) -> int:
     r = result.run
     print(f"{scenario.name}: {r['cycles_done']} cycles of {r['plant']} + {r['controller']} "
           f"({r['order']}, loop delay {plan.DELAY[r['order']]} cycle(s)) in {r['seconds']:.1f} s")
-    print(metrics.format_table(metrics.compute(result.csv)))
+    m = metrics.compute(result.csv)
+    print(metrics.format_table(m))
+    note = offset_note(m, controller, result.meta)
+    if note:
+        print(note)
     print(f"results:  {result.csv}\nmetadata: {result.meta}")
     if args.plot:
         png = plot_runs([result.csv], Path(result.csv).with_suffix(".png"), labels=[r["controller"]],
                         title=f"{scenario.name}: {scenario.description or ''}".strip(": "))
         print(f"plot:     {png}")
     return EXIT_OK
+
+
+def offset_note(m: dict, controller, meta_path) -> str:
+    """Why a run of a controller without a disturbance estimate (``offset_free`` off: the paper's PSSC and
+    DSMC) ends with steady offsets on targets it deems reachable, and what removes them ('' if none)."""
+    import json
+
+    from cosim.fmi.fmu_io import read_description
+    from cosim.loop import metrics
+
+    offsets = metrics.steady_offsets(m)
+    start = {v.name: v.start for v in read_description(controller).modelVariables}
+    offset_free = json.loads(Path(meta_path).read_text())["parameters"]["controller"].get(
+        "offset_free", start.get("offset_free"))
+    if not offsets or offset_free is None or str(offset_free).lower() in ("true", "1"):
+        return ""
+    units = {"CA50": "CAD", "IMEP": "kPa"}
+    found = "; ".join(f"{name} " + ", ".join(f"{s['ss_error']:+.2f} (cycles {s['cycle']}-{s['end_cycle']})"
+                                             for s in segs) + f" {units[name]}" for name, segs in offsets.items())
+    return (f"note: steady offsets on targets the controller deems reachable: {found}. This controller "
+            "has no disturbance estimate (offset_free off, as the paper's PSSC), so the error of its linear "
+            "design model on the nonlinear plant stays as a steady offset (the paper's Fig. 2 shows it too). "
+            "The PSSC+ (--controller PSSC+: offset-free filter and the plant's steady-state map) removes it on "
+            "every reachable target; a target the plant cannot reach stays out of reach (see the scenario's "
+            "description).")

@@ -33,9 +33,12 @@ def command(args) -> int:
         info = binary_info(args.fmu, md)  # no binary for this platform and no way to compile one: exit 2
         if info["compiled_from_sources"]:
             notes.append(f"note: no {info['platform']} binary shipped; compiled from its sources/ into {info['cache']}")
+    notes += [f"warning: {kind} contract: {w}" for w in contract.map_key_warnings(kind, cmap.get(kind))]
     if not problems:
-        for port, c in contract.conversions(md, kind, cmap.get(kind)).items():
-            if c.source != "identity":
+        found = contract.conversions(md, kind, cmap.get(kind))
+        notes += [f"warning: {kind} contract: {w}" for w in contract.unit_assumptions(found, cmap.get(kind))]
+        for port, c in found.items():
+            if c.source in ("units", "map"):
                 notes.append(f"unit conversion: {port} [{c.contract_unit}] = {c.scale:g} * FMU [{c.fmu_unit}]"
                              + (f" + {c.offset:g}" if c.offset else "") + f" ({'from the map' if c.source == 'map' else 'by unit meaning'})")
     for line in notes + problems:

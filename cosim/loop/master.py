@@ -273,7 +273,7 @@ class _Run:
             "parameters": {"plant": {k: _jsonable(v) for k, v in plan.plant_parameters.items()},
                            "controller": {k: _jsonable(v) for k, v in plan.controller_parameters.items()}},
             "operating_not_applied": plan.operating_not_applied,
-            "scenario_keys_not_applied": plan.not_applied,
+            "scenario_keys_not_applied": plan.not_applied, "warnings": plan.warnings,
             "initial": {"plant_inputs": dict(zip(PLANT_INPUTS, c[:2])),
                         "plant_outputs": dict(zip(plan.plant_outputs, y))},
             "bounds": self.result.bounds, "columns": ["time"] + plan.columns,

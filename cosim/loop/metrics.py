@@ -143,3 +143,21 @@ def format_table(m: dict) -> str:
         lines.append(f"  solve time: median {st['median'] * 1e6:.0f} us, p95 {st['p95'] * 1e6:.0f} us, "
                      f"max {st['max'] * 1e6:.0f} us")
     return "\n".join(lines)
+
+
+#: a steady error at least this large [CAD, kPa] on a segment the controller deems reachable is an offset
+OFFSET_BAND = {"CA50": 0.1, "IMEP": 2.0}
+
+
+def steady_offsets(m: dict) -> Dict[str, List[dict]]:
+    """Per output, the segments (of :func:`compute`'s) whose steady error ``ss_error`` reaches
+    :data:`OFFSET_BAND` although their admissible reference ends at the target (the controller deems it
+    reachable, so the error is its own, not a limit it chose); a controller that reports no admissible
+    reference: every segment. Outputs without such a segment are left out."""
+    out = {}
+    for name in OUTPUTS:
+        segs = [s for s in m["outputs"][name]["segments"] if abs(s["ss_error"]) >= OFFSET_BAND[name]
+                and abs(s.get("adm_end", s["target"]) - s["target"]) <= 1e-6 * max(1.0, abs(s["target"]))]
+        if segs:
+            out[name] = segs
+    return out

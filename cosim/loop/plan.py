@@ -211,8 +211,15 @@ class RunPlan:
     @property
     def warnings(self) -> List[str]:
         """One line per scenario key not applied (for the user; also in the run metadata)."""
+        from cosim.loop.contract import PLANT
+
         sides = {"plant": self.plant, "controller": self.controller}
-        return self.plant.warnings + self.controller.warnings + [f"warning: scenario {self.scenario.name}: [{role}] {key} not applied: {role} FMU "
+        known = [p.name for p in PLANT if p.causality == "parameter" and p.name != "seed"]
+        where = f"warning: scenario {self.scenario.path or self.scenario.name}"
+        unknown = [f"{where}: [operating] {key} is not an operating parameter of the plant contract ("
+                   f"{', '.join(known)}) and the plant has no such variable: not applied"
+                   for key in self.scenario.operating if key not in known and key in self.operating_not_applied]
+        return self.plant.warnings + self.controller.warnings + unknown + [f"warning: scenario {self.scenario.name}: [{role}] {key} not applied: {role} FMU "
                 f"{sides[role].path.name} ({sides[role].model_name}) has no such variable (--strict: an error)"
                 for role, keys in self.not_applied.items() for key in keys]
 

@@ -245,15 +245,22 @@ def load_map(path) -> ConnectionMap:
     return out
 
 
+def parse_override(item: str) -> Tuple[str, str, str]:
+    """``"plant.cv_CA50=2"`` -> ("plant", "cv_CA50", "2"); ScenarioError naming the NAME=VALUE syntax."""
+    target, sep, value = item.partition("=")
+    role, dot, name = target.strip().partition(".")
+    if not sep or not dot or role not in ("plant", "controller") or not name:
+        hint = f" (one word: {item.strip()}=VALUE, no space before the value)" if not sep and dot else ""
+        raise ScenarioError(f"--set {item!r}: expected plant.NAME=VALUE or controller.NAME=VALUE{hint}")
+    return role, name, value.strip()
+
+
 def parse_overrides(items) -> Dict[str, Dict[str, str]]:
     """``["plant.cv_CA50=2", ...]`` -> {"plant": {"cv_CA50": "2"}} (values converted by the FMU's type)."""
     out: Dict[str, Dict[str, str]] = {"plant": {}, "controller": {}}
     for item in items or ():
-        target, sep, value = item.partition("=")
-        role, dot, name = target.strip().partition(".")
-        if not sep or not dot or role not in out or not name:
-            raise ScenarioError(f"--set {item!r}: expected plant.NAME=VALUE or controller.NAME=VALUE")
-        out[role][name] = value.strip()
+        role, name, value = parse_override(item)
+        out[role][name] = value
     return out
 
 
