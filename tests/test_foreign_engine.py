@@ -307,3 +307,16 @@ def test_a_unit_declared_in_the_map_feeds_the_pssc_in_kpa(unitless, work, built)
     assert p.plant.contract_value("IMEP", 8.0) == 800.0 and p.warnings == []
     assert p.h == pytest.approx(120.0 / 1500.0)
 
+
+
+def test_linearize_warns_for_a_unitless_variable_and_strict_refuses_it(unitless, work, capsys):
+    fmu, renames, _ = unitless
+    argv = ["linearize", "--plant", str(fmu), "--map", str(renames), "--cycles", "100"]
+    assert main(argv + ["--strict", "--out", str(work / "unitless" / "strict.json")]) == 2
+    assert "declares no unit" in capsys.readouterr().err and not (work / "unitless" / "strict.json").exists()
+    assert main(argv + ["--out", str(work / "unitless" / "assumed.json")]) == 0
+    assert "warning: plant FMU ForeignEngine.fmu: IMEP (mapped to 'imep_bar') declares no unit" in \
+        capsys.readouterr().err
+    model = json.loads((work / "unitless" / "assumed.json").read_text())
+    assert model["plant"]["unit_conversions"]["IMEP"]["by"] == "assumed"
+    assert any("IMEP (mapped to 'imep_bar') declares no unit" in w for w in model["plant"]["unit_warnings"])

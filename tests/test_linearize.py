@@ -120,3 +120,26 @@ def test_build_model_with_bounds_that_need_17_digits(tmp_path):
     assert done.returncode == 0, done.stdout + done.stderr
     starts = {v.name: v.start for v in read_model_description(str(tmp_path / "fmus" / "DSMC.fmu")).modelVariables}
     assert float(starts["IMEP_min"]) == imep[0] and float(starts["IMEP_max"]) == imep[1]
+
+
+def test_linearize_without_out_writes_beside_the_user_never_over_a_file_and_warns_of_clamping(
+        plant_fmu, tmp_path, monkeypatch, capsys):
+    """No --out: <plant stem>_linear.json in the current folder (never models/rcci_linear.json); an existing
+    file stays unless --force; an operating point the plant clamps (SOI 200 CAD) is reported."""
+    from cosim.cli.main import main
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["linearize", "--plant", str(plant_fmu), "--cycles", "100", "--soi", "200", "--fq", "19"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    written = tmp_path / f"{plant_fmu.stem}_linear.json"
+    assert f"wrote {written}" in out and not (tmp_path / "models").exists()
+    assert "warning: the plant FMU logged 1 warning(s) while it was excited" in out and "clamped to 90" in out
+    assert json.loads(written.read_text())["identification"]["plant_warnings"]
+    before = written.read_bytes()
+    assert main(argv) == 2
+    assert "exists: not overwritten (give --force to overwrite it" in capsys.readouterr().err
+    assert written.read_bytes() == before
+    assert lin.check_out(written, force=True) == written
+    with pytest.raises(FileExistsError):
+        lin.write_model({"a": 1}, written)

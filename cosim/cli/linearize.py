@@ -1,6 +1,8 @@
 """``rcci-cosim linearize``: identify the linear design model from an engine FMU."""
 from __future__ import annotations
 
+import sys
+
 from cosim.cli.common import EXIT_OK
 from cosim.tools import build as build_mod
 
@@ -8,7 +10,11 @@ from cosim.tools import build as build_mod
 def add_parser(sub) -> None:
     li = sub.add_parser("linearize", help="identify the linear design model x(k+1) = A x(k) + B u(k) from an engine FMU")
     li.add_argument("--plant", help="engine FMU (default: ours, built if missing)")
-    li.add_argument("--out", default="models/rcci_linear.json", help="output JSON (default: %(default)s)")
+    li.add_argument("--out", metavar="FILE", help="output JSON (default: <plant file stem>_linear.json in the current "
+                    "folder); an existing file is not overwritten without --force")
+    li.add_argument("--force", action="store_true", help="overwrite the output file if it exists")
+    li.add_argument("--strict", action="store_true", help="a mapped variable without a unit is an error (exit 2), "
+                    "not a warning that it is taken in the contract's unit")
     li.add_argument("--map", metavar="FILE", help="connection map (TOML, its [plant] table) from contract names to "
                     "the engine FMU's names, as for run; units are converted by meaning")
     li.add_argument("--soi", type=float, help="operating-point SOI [CAD bTDC] (default: the FMU's start value)")
@@ -32,16 +38,18 @@ def command(args) -> int:
     u0 = None if args.soi is None and args.fq is None else [args.soi, args.fq]
     if u0 is not None and None in u0:
         raise ValueError("give both --soi and --fq, or neither")
-    if args.map:
-        from cosim.loop.scenario import load_map
+    from cosim.loop.scenario import load_map
 
-        load_map(args.map)  # an unusable map: exit 2 before a worker starts
+    out = lin.check_out(args.out or lin.default_out(plant), args.force)  # before the long identification
+    # an unusable map or plant: exit 2 before a worker starts; its warnings (a variable without a unit) first
+    for line in lin.plant_side(plant, load_map(args.map).get("plant", {}) if args.map else None, args.strict).warnings:
+        print(line, file=sys.stderr)
     amplitudes = {k: v for k, v in (("amplitude_SOI", args.amplitude_soi), ("amplitude_FQ", args.amplitude_fq))
                   if v is not None}
     model = isolation.call("cosim.tools.linearize:identify", {"plant_path": plant, "u0": u0, "cycles": args.cycles,
                                                         "seed": args.seed, "map_file": args.map, **amplitudes},
                            {"plant": plant})
-    path = lin.write_model(model, args.out)
+    path = lin.write_model(model, out, args.force)
     print(lin.summary(model))
     print(f"wrote {path}")
     return EXIT_OK

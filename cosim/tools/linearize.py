@@ -59,6 +59,7 @@ import numpy as np
 
 from cosim.fmi import heartbeat
 from cosim.fmi.fmu_io import sha256
+from cosim.fmi.units import describe as describe_conversions
 from fmu_controller.linear_model import transmission_zeros
 from fmu_controller.steady_map import MAP_KEY
 
@@ -88,8 +89,10 @@ def excitation(n: int, u0: np.ndarray, amplitude: np.ndarray, seed: int) -> np.n
     return u
 
 
-def plant_side(plant_path, links=None):
-    """The plant as the master sees it (names and unit conversions resolved once: :class:`cosim.loop.plan.SidePlan`)."""
+def plant_side(plant_path, links=None, strict: bool = False):
+    """The plant as the master sees it (names and unit conversions resolved once: :class:`cosim.loop.plan.SidePlan`);
+    ``strict``: a variable without a unit (taken in the contract's) is an FMUError, as for ``run --strict``."""
+    from cosim.fmi.fmu_io import FMUError
     from cosim.loop.plan import SidePlan
 
     side = SidePlan("plant", plant_path, links)
@@ -97,10 +100,15 @@ def plant_side(plant_path, links=None):
     side.require(OUTPUTS, "output")
     for port, message in side.unit_errors.items():
         if port in (*INPUTS, *STATES):
-            from cosim.fmi.fmu_io import FMUError
-
             raise FMUError(message)
+    if strict and side.unit_assumptions:
+        raise FMUError(f"{side.unit_assumptions[0]} (--strict: declare the unit in the FMU or the map)")
     return side
+
+
+def default_out(plant_path) -> Path:
+    """Where ``linearize`` writes without ``--out``: ``<plant stem>_linear.json`` in the current folder."""
+    return Path.cwd() / f"{Path(plant_path).stem}_linear.json"
 
 
 def physical(side) -> bool:
@@ -109,10 +117,11 @@ def physical(side) -> bool:
 
 
 def collect(side, u: np.ndarray, u0: np.ndarray, settle_cycles: int,
-            parameters: Optional[Dict[str, object]] = None, names=STATES):
+            parameters: Optional[Dict[str, object]] = None, names=STATES, warnings: Optional[list] = None):
     """Run the FMU: settle at u0, then apply ``u`` row by row (one row a cycle); contract names and units.
 
-    Returns (``names`` settled at u0, ``names`` per cycle), the rows aligned with ``u``.
+    Returns (``names`` settled at u0, ``names`` per cycle), the rows aligned with ``u``. The FMU's log
+    lines of status warning or worse are appended to ``warnings`` if given (an input it clamps, say).
     """
     from cosim.loop.master import _Side
     from cosim.loop.plan import plant_engine_speed
@@ -140,6 +149,9 @@ def collect(side, u: np.ndarray, u0: np.ndarray, settle_cycles: int,
         x = np.array([cycle(row) for row in u], dtype=float)
         return np.array(x_ss, dtype=float), x
     finally:
+        if warnings is not None:
+            warnings.extend(text.strip() for label, text in plant.fmu.log
+                            if label not in ("OK", "PENDING") and text.strip() not in warnings)
         plant.fmu.close()
 
 
@@ -191,6 +203,8 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
     (0, 1) or an amplitude that is not a number > 0.
     """
     _check_settings(cycles, seed, settle_cycles, holdout, amplitude_SOI, amplitude_FQ)
+    from cosim.loop.plan import map_record
+
     if map_file is not None:
         from cosim.loop.scenario import load_map
 
@@ -205,20 +219,22 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
     u = excitation(cycles, u0, amplitude, seed)
     settings = {"cycles": cycles, "settle_cycles": settle_cycles, "seed": seed,
                 "amplitude": {"SOI": amplitude_SOI, "FQ": amplitude_FQ}}
+    logged: list = []
     if physical(side):
-        x0, x = collect(side, u, u0, settle_cycles, parameters, STATES)
+        x0, x = collect(side, u, u0, settle_cycles, parameters, STATES, logged)
         model = _identify_physical(x0, x, u0, u, holdout, settings)
     else:
-        y0, y = collect(side, u, u0, settle_cycles, parameters, OUTPUTS)
+        y0, y = collect(side, u, u0, settle_cycles, parameters, OUTPUTS, logged)
         model = identify_arx(y0, y, u0, u, holdout, settings)
+    #: what the plant FMU logged at warning level or worse while it was excited (a clamped input, say)
+    model["identification"]["plant_warnings"] = logged
     model[MAP_KEY] = steady_state_map(side, model, u0, amplitude, parameters, seed)
     md = side.description
     model["plant"] = {"model_name": md.modelName, "guid": md.guid, "generation_tool": md.generationTool,
                       "fmi_version": md.fmiVersion, "path": str(side.path), "sha256": sha256(side.path),
                       "parameters": dict(parameters or {}),
-                      "map": {k: {"name": v.name, "scale": v.scale, "offset": v.offset} for k, v in side.links.items()},
-                      "unit_conversions": {k: c.record() for k, c in side.conversions.items()
-                                           if c.source != "identity"}}
+                      "map": map_record(side.links), "unit_conversions": describe_conversions(side.conversions),
+                      "unit_warnings": side.warnings}
     box = {n: [float(max(0.0, u0[i] - BOX_FACTOR * amplitude[i])) if n == "FQ" else
                float(u0[i] - BOX_FACTOR * amplitude[i]), float(u0[i] + BOX_FACTOR * amplitude[i])]
            for i, n in enumerate(INPUTS)}
@@ -526,16 +542,26 @@ def identify_arx(y0, y, u0, u, holdout, settings) -> dict:
     }
 
 
-def write_model(model: dict, path) -> Path:
-    """Write ``model`` as strict JSON; ValueError (nothing written) if it holds NaN or inf."""
+def check_out(path, force: bool = False) -> Path:
+    """``path`` if the model may be written there: FileExistsError for an existing file unless ``force``."""
     path = Path(path)
+    if path.exists() and not force:
+        raise FileExistsError(f"{path} exists: not overwritten (give --force to overwrite it, or --out another file)")
+    return path
+
+
+def write_model(model: dict, path, force: bool = False) -> Path:
+    """Write ``model`` as strict JSON; ValueError (nothing written) if it holds NaN or inf, FileExistsError
+    if ``path`` exists and not ``force`` (:func:`check_out`)."""
+    path = check_out(path, force)
     try:
         text = json.dumps(model, indent=2, allow_nan=False) + "\n"
     except ValueError as exc:
         raise ValueError(f"{path}: not written: the model holds a non-finite number, which strict JSON cannot "
                          f"represent ({exc})") from None
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
+    with open(path, "w" if force else "x") as f:
+        f.write(text)
     return path
 
 
@@ -570,6 +596,11 @@ def summary(model: dict) -> str:
     for n in f["one_step_rmse"]:
         lines.append(f"  {n:6s} one-step {f['one_step_rmse'][n]:9.4g}   free-run {f['free_run_rmse'][n]:9.4g}"
                      f"   ({f['free_run_nrmse'][n]:.3f} of std {f['held_out_std'][n]:.4g}) {UNITS[n]}")
+    logged = ident.get("plant_warnings") or []
+    if logged:
+        lines.append(f"warning: the plant FMU logged {len(logged)} warning(s) while it was excited (the model "
+                     f"may not describe the operating point asked for): " + " | ".join(logged[:3])
+                     + (" | ..." if len(logged) > 3 else ""))
     ssm = model.get(MAP_KEY)
     if ssm:
         grid = ssm["grid"]
