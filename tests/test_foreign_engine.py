@@ -320,3 +320,23 @@ def test_linearize_warns_for_a_unitless_variable_and_strict_refuses_it(unitless,
     model = json.loads((work / "unitless" / "assumed.json").read_text())
     assert model["plant"]["unit_conversions"]["IMEP"]["by"] == "assumed"
     assert any("IMEP (mapped to 'imep_bar') declares no unit" in w for w in model["plant"]["unit_warnings"])
+
+
+def test_demo_and_export_ssp_take_the_map(designed, engines, work, built, capsys):
+    from fmpy.util import read_csv as read
+
+    renames = str(work / "foreign_map.toml")
+    assert main(["demo", "--plant", str(engines["2.0"]), "--map", renames, "--out", str(work / "demo")]) == 0
+    rows = read(str(work / "demo" / "openloop.csv"))
+    assert rows.dtype.names[1:] == ("SOI", "FQ", "CA50", "IMEP")
+    assert rows["IMEP"][0] == pytest.approx(800.0, abs=1e-6) and rows["SOI"][0] == 25.0   # kPa, by unit meaning
+    assert main(["demo", "--plant", str(built("PSSC")), "--out", str(work / "demo_ctrl")]) == 2
+    assert "does not fulfil the plant interface contract" in capsys.readouterr().err
+    out = work / "loop.ssp"
+    assert main(["export-ssp", str(work / "step.toml"), "--plant", str(engines["2.0"]), "--controller",
+                 str(designed[1]), "--map", renames, "--out", str(out)]) == 0
+    assert "LinearTransformation (factor 100, offset 0), which fmpy.ssp 0.3.32 does not apply" in capsys.readouterr().out
+    ssd = zipfile.ZipFile(out).read("SystemStructure.ssd").decode()
+    assert 'startConnector="imep_bar"' in ssd and 'endConnector="soi_deg"' in ssd
+    assert '<ssc:LinearTransformation factor="100.0" offset="0.0"' in ssd
+    assert 'name="speed"' in ssd                                # the operating N_e under the FMU's name

@@ -22,6 +22,9 @@ def add_parser(sub) -> None:
     ex.add_argument("--cycles", type=int, metavar="N", help="cycles of the default experiment (default: the scenario's)")
     ex.add_argument("--target-cycle", type=int, default=1, metavar="K",
                     help="take the (constant) targets of this cycle of the scenario (default: 1)")
+    ex.add_argument("--map", metavar="FILE", help="connection map (TOML) from contract names to the FMUs' names, "
+                    "as for run: connectors and parameters take the FMUs' names, unit conversions become "
+                    "LinearTransformations")
     add_set(ex, "parameter override as for run (repeatable)")
     ex.set_defaults(func=command)
 
@@ -29,15 +32,16 @@ def add_parser(sub) -> None:
 def command(args) -> int:
     from cosim.tools import ssp
     from cosim.loop.plan import require_interfaces
-    from cosim.loop.scenario import load_scenario, parse_overrides
+    from cosim.loop.scenario import load_map, load_scenario, parse_overrides
 
     scenario = load_scenario(args.scenario or "fig4a")
     plant = build_mod.plant_fmu(args.plant)
     controller = build_mod.controller_fmu(args.controller)
+    cmap = load_map(args.map) if args.map else None
     overrides = parse_overrides(args.set)
-    require_interfaces(plant, [controller], scenario, None, overrides)
+    require_interfaces(plant, [controller], scenario, cmap, overrides)
     out = ssp.export(plant, controller, scenario, Path(args.out), cycles=args.cycles, overrides=overrides,
-                     target_cycle=args.target_cycle)
+                     target_cycle=args.target_cycle, cmap=cmap)
     problems = ssp.validate(out.path)
     for note in out.notes:
         print(f"note: {note}")

@@ -133,8 +133,13 @@ class Export:
 
 def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
            overrides: Optional[Mapping[str, Mapping[str, object]]] = None, target_cycle: int = 1,
-           t0: float = 0.0) -> Export:
-    """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``."""
+           t0: float = 0.0, cmap=None) -> Export:
+    """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``.
+
+    ``cmap``: the connection map (:func:`cosim.loop.scenario.load_map`): connectors, parameters and targets
+    take the FMUs' own names, and a connection whose two ends convert differently (a unit, or the map's
+    scale/offset) carries the conversion as an ``ssc:LinearTransformation`` (noted: fmpy.ssp 0.3.32
+    does not apply it)."""
     from cosim.fmi.fmu_io import FMUError, fmi_major
     from cosim.loop.plan import make_plan
 
@@ -142,7 +147,9 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
     if target_cycle < 1:
         raise ValueError(f"--target-cycle {target_cycle}: must be >= 1")
     # fmpy.ssp and cosim.tools.ssp.simulate step Jacobi: two cycles of loop delay
-    plan = make_plan(plant, controller, scenario, order="jacobi", overrides=overrides, cycles=cycles, t0=t0)
+    plan = make_plan(plant, controller, scenario, order="jacobi", cmap=cmap, overrides=overrides, cycles=cycles,
+                     t0=t0)
+    sides = {"plant": plan.plant, "controller": plan.controller}
     mds = {"plant": plan.plant.description, "controller": plan.controller.description}
     for role, md in mds.items():
         if fmi_major(md) != "2":
@@ -189,12 +196,12 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
         conns = SubElement(comp, _q("ssd", "Connectors"))
         for kind, names in (("input", ins), ("output", outs)):
             for n in names:
-                v = variables[role].get(n)
+                v = variables[role].get(sides[role].link(n).name)
                 if v is None:
                     if kind == "input":
                         raise FMUError(f"{role} FMU {path}: has no input {n!r}")
                     continue
-                c = SubElement(conns, _q("ssd", "Connector"), {"name": n, "kind": kind})
+                c = SubElement(conns, _q("ssd", "Connector"), {"name": v.name, "kind": kind})
                 unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None)
                 kind_ = "Integer" if v.type == "Enumeration" else v.type
                 SubElement(c, _q("ssc", kind_), {"unit": unit} if unit and kind_ == "Real" else {})
@@ -214,8 +221,15 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
                 SubElement(p, _q("ssv", "Integer" if kind == "Enumeration" else kind), attrs)
     connections = SubElement(system, _q("ssd", "Connections"))
     for se, sc_, ee, ec in CONNECTIONS:
-        SubElement(connections, _q("ssd", "Connection"),
-                   {"startElement": se, "startConnector": sc_, "endElement": ee, "endConnector": ec})
+        start, end = sides[se].link(sc_), sides[ee].link(ec)
+        conn = SubElement(connections, _q("ssd", "Connection"),
+                          {"startElement": se, "startConnector": start.name, "endElement": ee, "endConnector": end.name})
+        # end FMU value = (start.scale * v + start.offset - end.offset) / end.scale
+        factor, offset = start.scale / end.scale, (start.offset - end.offset) / end.scale
+        if (factor, offset) != (1.0, 0.0):
+            SubElement(conn, _q("ssc", "LinearTransformation"), {"factor": repr(factor), "offset": repr(offset)})
+            notes.append(f"{se}.{start.name} -> {ee}.{end.name}: converted by an ssc:LinearTransformation (factor "
+                         f"{factor:g}, offset {offset:g}), which fmpy.ssp 0.3.32 does not apply")
     units = _units(mds)
     if units is not None:
         root.append(units)
