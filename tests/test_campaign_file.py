@@ -103,3 +103,30 @@ def test_unknown_parameter_is_refused_before_any_job_runs(tmp_path, built, capsy
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "horizon" in err[0] and not (tmp_path / "out" / "runs").exists(), err
     assert main(["campaign", str(p), "--fmus", str(fmus), "--step-timeout", "-1"]) == 2
+
+
+def test_a_set_the_fmu_refuses_names_the_campaign_file(tmp_path, built, capsys):
+    from cosim.cli.main import main
+
+    fmus = built("RCCIEngine").parent
+    built("DSMC")
+    p = _write(tmp_path, 'scenarios = ["fig2"]\ncontrollers = ["DSMC"]\nseeds = [1]\n[set]\n"plant.cv_CA5O" = 2.0\n')
+    assert main(["campaign", str(p), "--out", str(tmp_path / "out"), "--fmus", str(fmus)]) == 2
+    [err] = capsys.readouterr().err.strip().splitlines()
+    assert err.startswith(f"error: {p}: scenario fig2 x controller DSMC ([set], [grid], map): ") and "cv_CA5O" in err
+
+
+def test_seeds_keeps_the_first_seeds_with_the_whole_campaigns_job_ids(tmp_path, built, capsys):
+    from cosim.cli.main import main
+
+    fmus = built("RCCIEngine").parent
+    built("DSMC")
+    p = _write(tmp_path, 'scenarios = ["fig2"]\ncontrollers = ["DSMC"]\nseeds = { from = 7, count = 5 }\ncycles = 3\n')
+    whole = campaign.expand(campaign.load_campaign(p), fmus)
+    assert main(["campaign", str(p), "--out", str(tmp_path / "out"), "--fmus", str(fmus), "--seeds", "2"]) == 0
+    done = sorted(d.name for d in (tmp_path / "out" / "runs").iterdir())
+    assert done == sorted(j.id for j in whole[:2])
+    assert "campaign c: 2 jobs" in capsys.readouterr().err
+    for bad in ("0", "6"):
+        assert main(["campaign", str(p), "--fmus", str(fmus), "--seeds", bad]) == 2
+        assert f"--seeds {bad}: {p} has 5 seed(s); keep 1 .. 5 of them" in capsys.readouterr().err

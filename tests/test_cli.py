@@ -164,3 +164,12 @@ def test_a_bad_order_in_a_scenario_file_names_the_file(plant_fmu, built, tmp_pat
     done = cosim("run", scenario, "--plant", plant_fmu, "--controller", built("DSMC"), "--out", tmp_path)
     assert done.returncode == 2, done.stderr
     assert done.stderr.strip() == f"error: {scenario}: order = 'sideways': use one of gauss-seidel, jacobi"
+
+
+def test_build_help_names_every_controller_it_builds_on_a_model(capsys):
+    with pytest.raises(SystemExit):
+        main(["build", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "with --model: PSSC, DSMC, PSSCplus)" in text and "controller FMUs (PSSC, DSMC, PSSCplus) on it" in text
+    assert main(["build", "--model", "m.json", "--only", "RCCIEngine"]) == 2
+    assert "--only RCCIEngine with --model: a design model makes controllers only" in capsys.readouterr().err

@@ -12,16 +12,22 @@ def add_parser(sub) -> None:
                        "designed on another engine's model")
     b.add_argument("--out", help=f"output folder (default: {build_mod.DEFAULT_OUT}, with --model "
                    f"{build_mod.DEFAULT_OUT}/<model stem>)")
+    controllers = ", ".join(build_mod.OUR_CONTROLLERS.values())
     b.add_argument("--only", nargs="+", metavar="NAME", choices=list(build_mod.SPECS),
-                   help=f"build only these ({', '.join(build_mod.SPECS)}; with --model: PSSC, DSMC)")
+                   help=f"build only these ({', '.join(build_mod.SPECS)}; with --model: {controllers})")
     b.add_argument("--model", metavar="MODEL.json",
-                   help="design model (from `rcci-cosim linearize`): build the PSSC and DSMC FMUs on it, with its "
-                        "operating point, bounds and terminal set; the FMU description names the model and engine")
+                   help=f"design model (from `rcci-cosim linearize`): build the controller FMUs ({controllers}) on it, "
+                        "with its operating point, bounds and terminal set; the FMU description names the model "
+                        "and engine")
     b.set_defaults(func=command)
 
 
 def command(args) -> int:
     if args.model:
+        others = [n for n in args.only or () if n not in build_mod.OUR_CONTROLLERS.values()]
+        if others:
+            raise ValueError(f"--only {' '.join(others)} with --model: a design model makes controllers only "
+                             f"({', '.join(build_mod.OUR_CONTROLLERS.values())})")
         paths = build_mod.build_for_model(args.model, Path(args.out) if args.out else None,
                                           args.only or tuple(build_mod.OUR_CONTROLLERS))
     else:

@@ -22,6 +22,8 @@ def add_parser(sub) -> None:
     ca.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS (tcp://host:8786), or "
                     "'local' for a LocalCluster of --workers processes (needs pip install 'rcci-cosim[dask]')")
     ca.add_argument("--map", metavar="FILE", help="connection map (TOML), instead of the campaign file's `map`")
+    ca.add_argument("--seeds", type=int, metavar="N", help="run only the file's first N seeds (a quick look at a "
+                    "large campaign; the jobs are those of the whole campaign, so a later full run reuses them)")
     ca.add_argument("--fmus", metavar="DIR", help=f"folder of our FMUs, built there if missing "
                     f"(default: {build_mod.DEFAULT_OUT})")
     add_step_timeout(ca)
@@ -35,4 +37,4 @@ def command(args) -> int:
         raise ValueError(f"--workers {args.workers}: must be >= 1")
     return run_campaign(args.file, Path(args.out) if args.out else None, workers=args.workers, dask=args.dask,
                         map_path=args.map, fmus_dir=Path(args.fmus) if args.fmus else None,
-                        step_timeout=check_step_timeout(args.step_timeout))
+                        step_timeout=check_step_timeout(args.step_timeout), seeds=args.seeds)

@@ -132,11 +132,13 @@ def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
     return jobs
 
 
-def check(jobs: Sequence[Job]) -> None:
+def check(jobs: Sequence[Job], where="campaign") -> None:
     """Refuse unusable input before any job runs, as ``run`` does: each plant/controller pair
     against its interface contract, and the run plan (parameter names and values of
     ``[set]``, ``[grid]`` and the scenario, map, cycle clock) of every scenario x controller x
-    grid point. Model descriptions only, no FMU is loaded here; FMUError/ValueError (exit 2)."""
+    grid point. Model descriptions only, no FMU is loaded here; CampaignError (exit 2) naming
+    ``where`` (the campaign file), the scenario, controller and grid point, then the reason."""
+    from cosim.fmi.fmu_io import FMUError
     from cosim.loop import plan
     from cosim.loop.scenario import load_map, load_scenario, parse_overrides
 
@@ -146,11 +148,16 @@ def check(jobs: Sequence[Job]) -> None:
         if key in seen_plans:
             continue
         seen_plans.add(key)
-        scenario = load_scenario(j.scenario_path)
-        cmap = load_map(j.map_path) if j.map_path else None
-        overrides = parse_overrides(j.sets)
-        if key[:4] not in seen_pairs:
-            seen_pairs.add(key[:4])
-            plan.require_interfaces(j.plant_path, [j.controller_path], scenario, cmap, overrides)
-        plan.make_plan(j.plant_path, j.controller_path, scenario, order=j.order, cmap=cmap, overrides=overrides,
-                       cycles=j.cycles)
+        try:
+            scenario = load_scenario(j.scenario_path)
+            cmap = load_map(j.map_path) if j.map_path else None
+            overrides = parse_overrides(j.sets)
+            if key[:4] not in seen_pairs:
+                seen_pairs.add(key[:4])
+                plan.require_interfaces(j.plant_path, [j.controller_path], scenario, cmap, overrides)
+            plan.make_plan(j.plant_path, j.controller_path, scenario, order=j.order, cmap=cmap, overrides=overrides,
+                           cycles=j.cycles)
+        except (FMUError, ValueError) as exc:
+            point = f", grid point {j.point_label}" if j.point else ""
+            raise CampaignError(f"{where}: scenario {j.scenario} x controller {j.controller}{point} ([set], "
+                                f"[grid], map): {exc}") from None

@@ -85,15 +85,23 @@ def _reports_current(out: Path, jobs: Sequence[Job]) -> bool:
 
 def run_campaign(path, out: Optional[Path] = None, *, workers: Optional[int] = None, dask: Optional[str] = None,
                  map_path=None, fmus_dir: Optional[Path] = None, figures: bool = True,
-                 step_timeout: Optional[float] = None, stream=None) -> int:
+                 step_timeout: Optional[float] = None, stream=None, seeds: Optional[int] = None) -> int:
     """Load, expand, run what is not done, write the tables; the exit status (0 all completed, 1 not,
     130 interrupted).
-    ``map_path`` replaces the campaign file's ``map``."""
+    ``map_path`` replaces the campaign file's ``map``; ``seeds`` keeps the file's first that many seeds
+    (the same jobs, ids and folders as theirs in the whole campaign)."""
+    from cosim.tools.campaign.file import CampaignError
+
     camp = load_campaign(path)
     if map_path is not None:
         camp.map = str(Path(map_path).resolve())
+    if seeds is not None:
+        if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= len(camp.seeds):
+            raise CampaignError(f"--seeds {seeds}: {path} has {len(camp.seeds)} seed(s); keep 1 .. "
+                                f"{len(camp.seeds)} of them")
+        camp.seeds = camp.seeds[:seeds]
     jobs = expand(camp, fmus_dir)
-    check(jobs)
+    check(jobs, path)
     out = Path(out) if out else Path("results") / "campaigns" / camp.name
     out.mkdir(parents=True, exist_ok=True)
     stream = stream if stream is not None else sys.stderr
