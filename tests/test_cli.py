@@ -173,3 +173,22 @@ def test_build_help_names_every_controller_it_builds_on_a_model(capsys):
     assert "with --model: PSSC, DSMC, PSSCplus)" in text and "controller FMUs (PSSC, DSMC, PSSCplus) on it" in text
     assert main(["build", "--model", "m.json", "--only", "RCCIEngine"]) == 2
     assert "--only RCCIEngine with --model: a design model makes controllers only" in capsys.readouterr().err
+
+
+def test_run_resolves_its_plan_once_and_explains_the_paper_pssc_offset(plant_fmu, built, tmp_path, monkeypatch,
+                                                                       capsys):
+    """The default job (fig2, the paper's PSSC): the plan is resolved in the worker only, and the output says
+    why the steady offsets are there and what removes them; the PSSC+ (offset-free) gets no such note."""
+    from cosim.loop import plan
+
+    calls = []
+    real = plan.make_plan
+    monkeypatch.setattr(plan, "make_plan", lambda *a, **k: calls.append(a) or real(*a, **k))
+    assert main(["run", "--plant", str(plant_fmu), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 0
+    assert calls == []
+    out = capsys.readouterr().out
+    assert "note: steady offsets on targets the controller deems reachable: CA50 -0.36 (cycles 1-25)" in out, out
+    assert "no disturbance estimate (offset_free off, as the paper's PSSC)" in out and "--controller PSSC+" in out
+    assert main(["run", "--plant", str(plant_fmu), "--controller", str(built("PSSCplus")), "--out",
+                 str(tmp_path / "plus")]) == 0
+    assert "note: steady offsets" not in capsys.readouterr().out

@@ -340,3 +340,15 @@ def test_demo_and_export_ssp_take_the_map(designed, engines, work, built, capsys
     assert 'startConnector="imep_bar"' in ssd and 'endConnector="soi_deg"' in ssd
     assert '<ssc:LinearTransformation factor="100.0" offset="0.0"' in ssd
     assert 'name="speed"' in ssd                                # the operating N_e under the FMU's name
+
+
+def test_a_binary_named_otherwise_than_the_model_identifier_is_named(engines, work, capsys):
+    fmu = work / "misnamed.fmu"
+    with zipfile.ZipFile(engines["2.0"]) as src, zipfile.ZipFile(fmu, "w") as dst:
+        for info in src.infolist():
+            dst.writestr(info.filename.replace("linux64/ForeignEngine.so", "linux64/foreign_engine.so"), src.read(info))
+    assert main(["validate", str(fmu)]) == 2
+    [err] = capsys.readouterr().err.strip().splitlines()
+    assert "no binary for this platform (linux64); it has binaries for: linux64; looked for " \
+           "binaries/linux64/ForeignEngine.so (its model identifier 'ForeignEngine'), but binaries/linux64/ holds " \
+           "binaries/linux64/foreign_engine.so: the file name must be the model identifier" in err, err
