@@ -134,13 +134,9 @@ class Export:
 def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
            overrides: Optional[Mapping[str, Mapping[str, object]]] = None, target_cycle: int = 1,
            t0: float = 0.0, cmap=None) -> Export:
-    """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``.
-
-    ``cmap``: the connection map (:func:`cosim.loop.scenario.load_map`): connectors, parameters and targets
-    take the FMUs' own names, and a connection whose two ends convert differently (a unit, or the map's
-    scale/offset) carries the conversion as an ``ssc:LinearTransformation`` (noted: fmpy.ssp 0.3.32
-    does not apply it)."""
-    from cosim.fmi.fmu_io import FMUError, fmi_major
+    """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``;
+    through the connection map ``cmap`` the FMUs' own names and conversions (:func:`_connections`)."""
+    from cosim.fmi.fmu_io import FMUError
     from cosim.loop.plan import make_plan
 
     plant, controller, out = Path(plant), Path(controller), Path(out)
@@ -151,12 +147,7 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
                      t0=t0)
     sides = {"plant": plan.plant, "controller": plan.controller}
     mds = {"plant": plan.plant.description, "controller": plan.controller.description}
-    for role, md in mds.items():
-        if fmi_major(md) != "2":
-            raise ValueError(f"{role} FMU {getattr(plan, role).path}: FMI {md.fmiVersion}: the SSP 1.0 export takes "
-                             "FMI 2.0 components only (SSP 1.0 is of the FMI 2.0 era, and fmpy.ssp 0.3.32, which "
-                             "runs and checks the exported file, instantiates FMI 1.0/2.0 components only); "
-                             "co-simulate it with `rcci-cosim run` instead")
+    _require_fmi2(sides)
     variables = {"plant": plan.plant.variables, "controller": plan.controller.variables}
     h, n_cycles = plan.h, plan.cycles
     notes: List[str] = []
@@ -219,17 +210,7 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
                 if kind == "Real" and unit:
                     attrs["unit"] = unit
                 SubElement(p, _q("ssv", "Integer" if kind == "Enumeration" else kind), attrs)
-    connections = SubElement(system, _q("ssd", "Connections"))
-    for se, sc_, ee, ec in CONNECTIONS:
-        start, end = sides[se].link(sc_), sides[ee].link(ec)
-        conn = SubElement(connections, _q("ssd", "Connection"),
-                          {"startElement": se, "startConnector": start.name, "endElement": ee, "endConnector": end.name})
-        # end FMU value = (start.scale * v + start.offset - end.offset) / end.scale
-        factor, offset = start.scale / end.scale, (start.offset - end.offset) / end.scale
-        if (factor, offset) != (1.0, 0.0):
-            SubElement(conn, _q("ssc", "LinearTransformation"), {"factor": repr(factor), "offset": repr(offset)})
-            notes.append(f"{se}.{start.name} -> {ee}.{end.name}: converted by an ssc:LinearTransformation (factor "
-                         f"{factor:g}, offset {offset:g}), which fmpy.ssp 0.3.32 does not apply")
+    _connections(SubElement(system, _q("ssd", "Connections")), sides, notes)
     units = _units(mds)
     if units is not None:
         root.append(units)
@@ -248,6 +229,34 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
     tmp.replace(out)
     params = {role: {n: val for n, (_, val) in ps.items()} for role, ps in (("plant", p_params), ("controller", c_params))}
     return Export(out, h, n_cycles, t0, targets, params, notes)
+
+
+def _require_fmi2(sides) -> None:
+    """ValueError (exit 2) for an FMI 3.0 side (module doc)."""
+    from cosim.fmi.fmu_io import fmi_major
+
+    for role, side in sides.items():
+        md = side.description
+        if fmi_major(md) != "2":
+            raise ValueError(f"{role} FMU {side.path}: FMI {md.fmiVersion}: the SSP 1.0 export takes "
+                             "FMI 2.0 components only (SSP 1.0 is of the FMI 2.0 era, and fmpy.ssp 0.3.32, which "
+                             "runs and checks the exported file, instantiates FMI 1.0/2.0 components only); "
+                             "co-simulate it with `rcci-cosim run` instead")
+
+
+def _connections(parent: Element, sides, notes: List[str]) -> None:
+    """The loop's :data:`CONNECTIONS` under the FMUs' own names; where the two ends convert differently
+    (a unit, the map's scale/offset) with the conversion as an ``ssc:LinearTransformation`` (noted)."""
+    for se, sc_, ee, ec in CONNECTIONS:
+        start, end = sides[se].link(sc_), sides[ee].link(ec)
+        conn = SubElement(parent, _q("ssd", "Connection"),
+                          {"startElement": se, "startConnector": start.name, "endElement": ee, "endConnector": end.name})
+        # end FMU value = (start.scale * v + start.offset - end.offset) / end.scale
+        factor, offset = start.scale / end.scale, (start.offset - end.offset) / end.scale
+        if (factor, offset) != (1.0, 0.0):
+            SubElement(conn, _q("ssc", "LinearTransformation"), {"factor": repr(factor), "offset": repr(offset)})
+            notes.append(f"{se}.{start.name} -> {ee}.{end.name}: converted by an ssc:LinearTransformation (factor "
+                         f"{factor:g}, offset {offset:g}), which fmpy.ssp 0.3.32 does not apply")
 
 
 def _units(mds) -> Optional[Element]:
