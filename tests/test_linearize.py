@@ -51,7 +51,8 @@ def test_linearize_is_reproducible_and_matches_the_committed_model(plant_fmu, tm
     committed = json.loads(COMMITTED.read_text())
     for key in ("A", "B", "C", "x0", "u0"):
         np.testing.assert_allclose(first[key], committed[key], rtol=1e-8, atol=1e-10,
-                                   err_msg=f"{key}: models/rcci_linear.json is stale: re-run `rcci-cosim linearize`")
+                                   err_msg=f"{key}: models/rcci_linear.json is stale: re-run `rcci-cosim linearize --out "
+                                           "models/rcci_linear.json --force`")
     assert first["steady_state_map"] == second["steady_state_map"]
     for name, w in committed["steady_state_map"]["lag_weights"].items():
         np.testing.assert_allclose(first["steady_state_map"]["lag_weights"][name], w, rtol=1e-9, atol=1e-12)
