@@ -217,7 +217,7 @@ def test_source_fmu_compiles_once_or_is_refused_without_a_compiler(work, capsys,
 
 
 @pytest.mark.parametrize("version", ["2.0", "3.0"])
-def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path, capsys, version):
+def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path, capfd, version):
     """fig2's [controller] FQ_min with a C controller (FMI 2.0 and 3.0) without that parameter: one warning,
     recorded; --strict: 2."""
     variables = [Var("CA50", "input", start=5.6, unit="CAD"), Var("IMEP", "input", start=599.0, unit="kPa"),
@@ -229,12 +229,12 @@ def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path
     argv = ["run", "fig2", "--plant", str(built("RCCIEngine")), "--controller", str(ctrl), "--cycles", "5",
             "--out", str(tmp_path / "run")]
     assert main(argv) == 0
-    err = capsys.readouterr().err
+    err = capfd.readouterr().err
     assert "warning: scenario fig2: [controller] FQ_min not applied: controller FMU IntegralCtrl.fmu" in err
     meta = json.loads((tmp_path / "run" / "IntegralCtrl.json").read_text())
     assert meta["scenario_keys_not_applied"] == {"controller": ["FQ_min"]} and meta["completed"]
     assert meta["fmus"]["controller"]["fmiVersion"] == version
-    _one_line_exit_2(argv + ["--strict"], capsys, "IntegralCtrl.fmu: has no variable 'FQ_min'")
+    _one_line_exit_2(argv + ["--strict"], capfd, "IntegralCtrl.fmu: has no variable 'FQ_min'")
 
 
 def test_fmi3_twin_linearizes_and_regresses_like_the_fmi2_engine(designed, engines, work, capsys):

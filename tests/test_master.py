@@ -107,7 +107,6 @@ def test_raising_fmu_in_subprocess(test_fmus, small_scenario, tmp_path):
     (["run", "--plant", "/no/such.fmu"], "no such file"),
     (["run", "--plant", __file__], "not an FMU"),
     (["run", "nosuch_scenario"], "no scenario 'nosuch_scenario'"),
-    (["run", "--set", "plant.cv_CA50"], "expected plant.NAME=VALUE"),
 ])
 def test_unusable_input_one_line(argv, text, capsys, built, tmp_path):
     argv = argv + ["--controller", str(built("PSSC")), "--out", str(tmp_path)]

@@ -288,7 +288,7 @@ def test_metadata(fmus, tmp_path):
     meta = json.loads(r.meta.read_text())
     assert list(meta) == ["scenario", "order", "loop_delay_cycles", "t0", "h", "N_e", "cycles", "cycles_done",
                           "completed", "error", "signal", "seed", "fmus", "parameters", "operating_not_applied",
-                          "scenario_keys_not_applied", "initial", "bounds", "columns", "files", "versions",
+                          "scenario_keys_not_applied", "warnings", "initial", "bounds", "columns", "files", "versions",
                           "platform", "created", "seconds"]
     from cosim.fmi.fmu_io import sha256
 

@@ -222,10 +222,14 @@ def test_parse_overrides():
     assert S.parse_overrides([" plant.cv_CA50 = 2 ", "controller.FQ_min=19", "plant.cv_CA50=3",
                               "controller.solver=a=b", "plant.body.x=1"]) == {
         "plant": {"cv_CA50": "3", "body.x": "1"}, "controller": {"FQ_min": "19", "solver": "a=b"}}
-    for bad in ("plant.cv_CA50", "cv_CA50=2", "engine.x=1", "plant.=1", "=1"):
+    for bad in ("cv_CA50=2", "engine.x=1", "plant.=1", "=1"):
         with pytest.raises(ScenarioError) as info:
             S.parse_overrides([bad])
         assert str(info.value) == f"--set {bad!r}: expected plant.NAME=VALUE or controller.NAME=VALUE"
+    with pytest.raises(ScenarioError) as info:  # `--set plant.cv_CA50 2`: the value went elsewhere
+        S.parse_overrides(["plant.cv_CA50"])
+    assert str(info.value) == ("--set 'plant.cv_CA50': expected plant.NAME=VALUE or controller.NAME=VALUE "
+                               "(one word: plant.cv_CA50=VALUE, no space before the value)")
 
 
 def test_merge_later_wins():
