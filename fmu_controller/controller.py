@@ -24,7 +24,7 @@ P >= 1 the law gets the target trajectory::
     y_d(k+1+j)  = preview j for j <= min(P, Nl - 1), then held     (Nl: PSSC N, DSMC 1)
 
 (a preview value NaN or outside ``ref_*_range`` holds the target before it,
-status bit 2).  The DSMC uses Eq. 7 as printed (H(k) = y_d(k), H(k+1) =
+REF_REJECTED).  The DSMC uses Eq. 7 as printed (H(k) = y_d(k), H(k+1) =
 y_d(k+1), dsmc.py), the PSSC the sliding variables along the trajectory and
 the offset against y_d(k+N) (pssc.py "Preview"; where nothing binds its
 command is the DSMC's).  P = 0, or constant targets, is bit for bit the law
@@ -46,6 +46,16 @@ y_d(k+Nl) - e), also with ``preview = 0`` (then all targets are y_d(k+1)), so
 preview P and 0 still agree bit for bit at constant targets.  The reported
 ``*_adm`` add e back (plant terms).  A model without a map: no effect.
 
+Published admissible reference (``CA50_adm``/``IMEP_adm``, every PSSC: also without ``steady_map``)
+------------------------------------------------------------------------------------------------
+With a model that carries the plant's steady-state map, the reference the law reports (y~, shifted as
+above) is published only as far as the plant reaches it: inside the map's image of the input box
+(steady_map.py ``reachable_polygon``) as it is, outside as the closest reachable output in the offset
+cost's weighted L1 norm (polygon.py).  The law is unchanged: Eq. 20 decides on the linear model, which
+may hold a target admissible that the plant cannot reach (Fig. 3's 9 CAD at 690 kPa needs SOI beyond
+SOI_max on our plant); the published value then says what the plant gives at the bound.  The DSMC
+publishes its target; a model without a map publishes y~ as it is.
+
 Filter noise (``process_std_*``, ``meas_std_*``, ``dist_std_*``) from the plant's
 ----------------------------------------------------------------------------------
 ``Q = diag(process_std^2) + C' diag(process_std_CA50^2, process_std_IMEP^2) C``
@@ -59,8 +69,8 @@ next cycle), so it belongs in R with the sensor noise:
 then state how fast the estimate may follow a real change: small values give
 commands that do not chase the noise (the ideal open loop holds the steady
 input), large ones a fast response to model error (with ``offset_free``) on a
-quiet plant.  The defaults (0.5 CAD, 5 kPa; 1 CAD, 10 kPa; 0.05 CAD, 1 kPa)
-are the values the controllers had before these were parameters.
+quiet plant.  The defaults are 0.5 CAD, 5 kPa (process); 1 CAD, 10 kPa (measurement);
+0.05 CAD, 1 kPa (disturbance).
 
 Loop delay (``delay_cycles`` = d, default 1)
 --------------------------------------------
@@ -87,10 +97,8 @@ not the model: in steady state the direct prediction differs from x(k|k) by
 the model's one-step residual (A - I) x(k|k) + B u, which moves the
 steady-state offset of the loop (no offset-free mode, as in the paper);
 the increments vanish in steady state, so the loop settles where the
-Gauss-Seidel loop with d = 1 does.  Measured on the nonlinear plant, fig4a
-targets: mean |CA50 error| 0.171 CAD (Jacobi, d = 2) vs 0.172 (Gauss-Seidel,
-d = 1); the direct prediction gave 0.151 (steady CA50 offset -0.33 instead
-of -0.40 CAD at 680 kPa) and d = 1 under Jacobi 0.213 (tests/test_delay.py).
+Gauss-Seidel loop with d = 1 does (tests/test_delay.py: on the nonlinear plant the Jacobi loop
+with d = 2 tracks like the Gauss-Seidel loop with d = 1, and better than with d = 1).
 
 The pending commands start as d - 1 copies of the initial output's command
 (what the FMU publishes before its first step), x(-1|-1) = operating point.
@@ -188,6 +196,7 @@ import numpy as np
 from .dsmc import DSMC
 from .kalman import KalmanFilter
 from .linear_model import LinearModel
+from .polygon import Polygon
 from .pssc import PSSC
 from .sliding import SlidingDesign, validate_beta
 from .steady_map import SteadyStateMap
@@ -217,9 +226,8 @@ class Status(IntFlag):
 
 
 #: the Status bits as plain ints for step()'s bookkeeping (on Python 3.11 reading an IntFlag member or
-#: combining two costs several times a plain int's operation) and every bit set as a Status, by its int
+#: combining two costs several times a plain int's operation)
 _BIT = SimpleNamespace(**{name: int(flag) for name, flag in Status.__members__.items()})
-_STATUS = tuple(Status(bits) for bits in range(2 * max(Status)))
 
 
 def _index(names, name, default):
@@ -362,11 +370,11 @@ class ControllerOutput:
 
     SOI: float            # CAD bTDC, command for the next cycle
     FQ: float             # mg/cycle
-    CA50_adm: float       # admissible reference y~_d (PSSC) / target (DSMC), CAD aTDC
+    CA50_adm: float       # admissible reference y~_d (PSSC; as far as the map reaches) / target (DSMC), CAD aTDC
     IMEP_adm: float       # kPa
     T_soc_est: float      # K (NaN: the model has no T_soc state)
     P_soc_est: float      # kPa (NaN: the model has no P_soc state)
-    status: Status        # bits, Status.OK (0) normally
+    status: int           # Status bits (``Status(status)`` names them), 0 normally
     solve_time: float     # s, law computation (QP/SOCP incl. vector update; DSMC evaluation)
     message: str = ""
     step_time: float = 0.0  # s, whole step() call
@@ -468,12 +476,15 @@ class CycleController:
 
     def _build_horizon(self, model: LinearModel, s: ControllerSettings) -> None:
         """The law's horizon Nl (targets y_d(k) .. y_d(k+Nl) enter: PSSC N, DSMC 1), the previewed cycles
-        used and the steady-state map's inputs producing y(k) .. y(k+Nl) (see "Preview", "Steady-state map")."""
+        used, the steady-state map's inputs producing y(k) .. y(k+Nl) and the plant's reachable outputs on the map
+        (see "Preview", "Steady-state map", "Published admissible reference")."""
         self._Nl = int(s.N) if self.pssc is not None else 1
         self._npv = int(s.preview)
         self._pv_used = min(self._npv, self._Nl - 1)
         self._traj = np.zeros((self._Nl + 1, model.p))
         self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
+        self._reach = self._reachable_outputs(model)          # "Published admissible reference"
+        self._reach_last = (math.nan,) * 4                     # (CA50, IMEP) -> published, of the last new point
         self._map_U = np.zeros((2 * (self._Nl + 2), model.m))
         self._map_rows = np.arange(1, self._Nl + 1)
 
@@ -528,8 +539,6 @@ class CycleController:
         self._b_post = self._buf[:na]
         self._b_tgt = self._buf[na:na + p]
         law.bind_vectors(self._buf[na + p:])
-        if self.pssc is not None:      # the QP's vectors, as DAQP gets them (read by the benchmarks)
-            self._b_f, self._b_bu, self._b_bl = self.pssc._f, self.pssc._bu, self.pssc._bl
         self._q = np.zeros(nq)
         self._q[-1] = 1.0
         self._q[:na] = kf.x_prior
@@ -594,7 +603,7 @@ class CycleController:
     def set_state(self, state: dict) -> None:
         """Restore :meth:`get_state`'s result; ValueError (nothing changed) if it does not fit or holds a
         non-finite command, reference, plan or delay entry (the filter's own state may have diverged:
-        step() then resets it, status 32)."""
+        step() then resets it, ESTIMATE_RESET)."""
         n, m, na = self._n, self._m, self._na
         if state["law"] != self.settings.law or int(state["delay_cycles"]) != self._delay:
             raise ValueError(f"controller state of law {state['law']!r}, delay_cycles {state['delay_cycles']!r}; "
@@ -679,6 +688,12 @@ class CycleController:
             self._plan = self._plan_z[:self._nU].reshape(-1, self._m).copy()
             self._plan_z = None
         return self._plan
+
+    @property
+    def fused(self) -> bool:
+        """Whether step()'s stage 2 is the one fused product (steady filter, delay_cycles 1, a valid
+        measurement; see "Structure of step()")."""
+        return self._fast
 
     @property
     def plan(self):
@@ -951,12 +966,37 @@ class CycleController:
         self._msg += msg + "saturated DSMC; "
         return self.dsmc._v, y_adm, True
 
+    def _reachable_outputs(self, model):
+        """The plant's steady outputs over the input box on the model's map, as a Polygon in (CA50, IMEP)
+        (absolute), where the PSSC publishes its admissible reference; None for the DSMC or a model without a
+        map.  Also the offset cost's weights in that order."""
+        if self.pssc is None:
+            return None
+        ssm = self._ssm if self._ssm is not None else SteadyStateMap.from_model(model)
+        if ssm is None:
+            return None
+        order = [self._iy_ca50, self._iy_imep]
+        self._reach_w = self.pssc.offset_weight[order]
+        return Polygon(ssm.reachable_polygon(model, self.u_min, self.u_max).vertices[:, order])
+
+    def _reachable(self, ca: float, im: float) -> tuple:
+        """The admissible reference (CA50, IMEP) to publish: as given where the plant reaches it on the model's
+        map, else the closest reachable output in the offset cost's weighted L1 norm ("Published admissible
+        reference"); kept in ``_reach_last``, which ``_output`` reuses for the same point."""
+        out = (ca, im) if self._reach.contains((ca, im)) else \
+            tuple(self._reach.closest_on_boundary((ca, im), self._reach_w).tolist())
+        self._reach_last = (ca, im, *out)
+        return out
+
     def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0) -> ControllerOutput:
         iy_c, iy_i = self._iy_ca50, self._iy_imep
         ca = float(y_adm_dev[iy_c]) + self._y0f[0]
         im = float(y_adm_dev[iy_i]) + self._y0f[1]
         if not (math.isfinite(ca) and math.isfinite(im)):
             ca, im = float(self._ref_last[iy_c]), float(self._ref_last[iy_i])
+        elif self._reach is not None:
+            last = self._reach_last
+            ca, im = (last[2], last[3]) if ca == last[0] and im == last[1] else self._reachable(ca, im)
         xp = self.kf.x_post
         t_soc = float(xp[self._ix_t]) + self._x0t if self._ix_t is not None else math.nan
         p_soc = float(xp[self._ix_p]) + self._x0p if self._ix_p is not None else math.nan
@@ -965,7 +1005,7 @@ class CycleController:
         if not math.isfinite(p_soc):
             p_soc = self._x0p
         return ControllerOutput(float(u_dev[self._iu_soi]) + self._u0f[0], float(u_dev[self._iu_fq]) + self._u0f[1],
-                                ca, im, t_soc, p_soc, _STATUS[status], solve_time,
+                                ca, im, t_soc, p_soc, status, solve_time,
                                 msg[:-2] if msg else msg, time.perf_counter() - t0)
 
 
@@ -1015,4 +1055,4 @@ def operating_point_output(model: LinearModel, settings: ControllerSettings) -> 
                             min(max(float(u[_index(model.inputs, "FQ", 1)]), s.FQ_min), s.FQ_max),
                             float(y[_index(model.outputs, "CA50", 0)]), float(y[_index(model.outputs, "IMEP", 1)]),
                             math.nan if it is None else float(x[it]), math.nan if ip is None else float(x[ip]),
-                            Status.OK, 0.0, "initial output, no step yet")
+                            _BIT.OK, 0.0, "initial output, no step yet")

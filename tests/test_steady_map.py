@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fmu_controller.controller import ControllerSettings, CycleController
+from fmu_controller.controller import ControllerSettings, CycleController, Status
 from fmu_controller.linear_model import LinearModel
 from fmu_controller.psscplus_fmu import PSSC_PLUS
 from fmu_controller.steady_map import MAP_KEY, SteadyStateMap
@@ -40,7 +40,7 @@ def test_committed_model_map_is_the_plant_and_zero_error_at_the_operating_point(
     ssm = SteadyStateMap.from_model(model)
     assert ssm is not None
     assert np.all(np.abs(ssm.error(model.u0[None])) < [0.02, 0.3])     # the model is exact at its own point
-    # the error the README names: the model is 0.4 CAD early at the 680 kPa inputs, right at 560 kPa
+    # the model's error on our plant: the model is 0.4 CAD early at the 680 kPa inputs, right at 560 kPa
     e680, e560 = ssm.error(np.array([[52.85, 21.59], [42.0, 17.80]]))[:, 0]
     assert e680 < -0.3 and abs(e560) < 0.15
 
@@ -173,7 +173,7 @@ def test_map_errors_are_the_map_at_the_documented_inputs(delay):
     ssm, u0 = SteadyStateMap.from_model(model), model.u0
     for _ in range(4):                                   # a plan and, for delay > 1, pending commands
         ctrl.step(7.5, 640.0, 7.0, 650.0)
-    N = ctrl._Nl
+    N = ctrl.settings.N
     rng = np.random.default_rng(5)
     base = ctrl.get_state()
     for plan_pos, with_plan in ((0, True), (2, True), (N - 2, True), (0, False)):
@@ -217,11 +217,13 @@ def test_state_without_u_before_and_bad_u_before():
 def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
     """With the map the filter corrects with y - e_meas, and the admissible reference is published in
     plant terms: y~ (+ delta[1] with preview) + E[1] for the PSSC's plan (N > 1), + E[N] when the
-    DSMC's or N = 1's reference is used, + the disturbance estimate. Checked cycle by cycle through a
-    target step, with the PSSC failing on some cycles (no plan yet: the DSMC; else the shifted plan)."""
+    DSMC's or N = 1's reference is used, + the disturbance estimate, and only as far as the map reaches
+    (the closest reachable output where it does not: 8.5 CAD at 700 kPa is beyond the plant). Checked cycle
+    by cycle through a target step, with the PSSC failing on some cycles (no plan yet: the DSMC; else the
+    shifted plan)."""
     model = LinearModel.from_json(MODEL)
     ctrl = CycleController(model, replace(PLUS, N=N))
-    pssc, kf, n, m = ctrl.pssc, ctrl.kf, ctrl._n, ctrl._m
+    pssc, kf, n, m = ctrl.pssc, ctrl.kf, model.n, model.m
     seen = {}
     real_map, real_solve, real_fallback = ctrl._map_errors, pssc.solve_vectors, ctrl._fallback
     real_preview = pssc.add_preview
@@ -250,14 +252,15 @@ def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
     monkeypatch.setattr(ctrl, "_fallback", fallback)
     monkeypatch.setattr(pssc, "add_preview", add_preview)
     y0, C = model.y0, kf.C
-    differs = from_dsmc = 0
+    reach = SteadyStateMap.from_model(model).reachable_polygon(model, ctrl.u_min, ctrl.u_max)
+    differs = from_dsmc = projected = 0
     for k in range(14):
         target = (7.0, 620.0) if k < 4 else (8.5, 700.0)
         y = np.array([7.2 + 0.05 * k, 630.0 - 2.0 * k])
         seen.update(delta=None, fail=k in (0, 8))
         x_prior = kf.x_prior.copy()
         out = ctrl.step(y[0], y[1], *target, CA50_preview=[target[0]] * 10, IMEP_preview=[target[1]] * 10)
-        assert out.status & 64 == 0, out.message
+        assert not out.status & Status.INTERNAL_ERROR, out.message
         e_meas, E = seen["e_meas"], seen["E"]
         innovation = y - e_meas - y0 - C @ x_prior                    # the filter saw y - e_meas
         np.testing.assert_allclose(kf.x_post, x_prior + kf.M_steady @ innovation, rtol=0, atol=1e-9)
@@ -265,10 +268,14 @@ def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
         expected = seen["y_adm"] + E[1 if use_plan else N] + kf.x_post[n:] + y0
         if use_plan and seen["delta"] is not None:
             expected = expected + seen["delta"][m:2 * m]
+        if not reach.contains(expected):
+            expected = reach.closest_on_boundary(expected, (PLUS.offset_weight_CA50, PLUS.offset_weight_IMEP))
+            projected += 1
         np.testing.assert_allclose([out.CA50_adm, out.IMEP_adm], expected, rtol=0, atol=1e-9)
         differs += bool(np.max(np.abs(E[1] - E[N])) > 1e-3 and np.max(np.abs(E[1])) > 1e-3)
         from_dsmc += bool(seen["from_dsmc"])
     assert differs >= 3 and from_dsmc >= 1            # E's rows differ, and the DSMC's reference was used
+    assert projected >= 1                             # 8.5 CAD at 700 kPa: beyond the plant
 
 
 def test_map_without_preview_holds_the_target_over_the_horizon():
@@ -277,4 +284,63 @@ def test_map_without_preview_holds_the_target_over_the_horizon():
     ctrl = CycleController(model, replace(PLUS, preview=0))
     for k in range(8):
         out = ctrl.step(7.0 + 0.1 * k, 640.0, 7.0 if k < 3 else 8.0, 640.0 if k < 3 else 690.0)
-        assert out.status & 64 == 0, out.message
+        assert not out.status & Status.INTERNAL_ERROR, out.message
+
+
+def test_reachable_polygon_of_a_linear_map_is_the_image_of_the_box():
+    """A map equal to the model: the reachable outputs are the linear image of the input box, a point is
+    inside exactly when the model's steady input for it lies in the box."""
+    model = LinearModel.from_json(MODEL)
+    model = with_map(model, linear_steady_state(model))
+    lo, hi = np.array([20.0, 19.0]), np.array([60.0, 24.0])
+    P = SteadyStateMap.from_model(model).reachable_polygon(model, lo, hi)
+    Kinv = np.linalg.inv(model.dc_gain())
+    rng = np.random.default_rng(3)
+    for y in rng.uniform([-4.0, 560.0], [14.0, 760.0], (2000, 2)):
+        u = model.u0 + Kinv @ (y - model.y0)
+        margin = float(np.min(np.r_[u - lo, hi - u]))     # > 0 inside the box, < 0 outside
+        if abs(margin) > 1e-6:
+            assert P.contains(y) == (margin > 0), (y, u)
+
+
+def test_reachable_polygon_of_the_committed_map_is_the_plant_at_the_box_edge():
+    """FQ_min = 19 (Fig. 3): 9 CAD at 690 kPa needs SOI beyond 60 on the plant; the closest reachable
+    output (weights 1/CAD, 0.1/kPa) is the plant's CA50 at SOI = 60 and 690 kPa, 8.21 CAD. The plant's
+    steady outputs inside the box are inside."""
+    from scipy.optimize import brentq
+
+    from fmu_plant.engine import RCCIEngineModel
+    model = LinearModel.from_json(MODEL)
+    P = SteadyStateMap.from_model(model).reachable_polygon(model, [20.0, 19.0], [60.0, 24.0])
+    assert not P.contains((9.0, 690.0))
+    plant = RCCIEngineModel()
+    fq = brentq(lambda f: plant.steady_state(60.0, f).IMEP - 690.0, 19.0, 24.0)
+    edge = plant.steady_state(60.0, fq).CA50
+    np.testing.assert_allclose(P.closest_on_boundary((9.0, 690.0), (1.0, 0.1)), (edge, 690.0), atol=0.01)
+    assert 8.1 < edge < 8.3
+    for soi, fq in ((25.0, 20.0), (40.0, 21.0), (55.0, 23.5), (37.8, 19.2)):
+        r = plant.steady_state(soi, fq)
+        assert P.contains((r.CA50, r.IMEP)), (soi, fq)
+
+
+def test_the_published_admissible_reference_is_what_the_plant_reaches_on_the_map():
+    """The paper PSSC (no steady_map) with FQ_min = 19 and the target 9 CAD / 690 kPa: admissible on the linear
+    model, beyond the plant (SOI_max). The law is the one without the map, command for command; the published
+    CA50_adm is the map's closest reachable output (the plant's 8.21 CAD at SOI_max), not 9. A reachable
+    target is published as it is; the DSMC publishes its target; a model without a map publishes y~."""
+    model = LinearModel.from_json(MODEL)
+    bare = replace(model, meta={k: v for k, v in model.meta.items() if k != MAP_KEY})
+    s = ControllerSettings(FQ_min=19.0)
+    with_m, without = CycleController(model, s), CycleController(bare, s)
+    dsmc = CycleController(model, replace(s, law="dsmc"))
+    for k in range(12):
+        target = (7.0, 640.0) if k < 4 else (9.0, 690.0)
+        y = (6.0 + 0.1 * k, 630.0 + 2.0 * k)
+        a, b, d = with_m.step(*y, *target), without.step(*y, *target), dsmc.step(*y, *target)
+        assert (a.SOI, a.FQ) == (b.SOI, b.FQ)                                   # the same law
+        assert (d.CA50_adm, d.IMEP_adm) == target
+        if k < 4:
+            assert (a.CA50_adm, a.IMEP_adm) == (b.CA50_adm, b.IMEP_adm) == target
+        else:
+            assert (b.CA50_adm, b.IMEP_adm) == pytest.approx(target, abs=1e-6)  # the model's y~: 9 CAD
+            assert a.CA50_adm == pytest.approx(8.208, abs=0.005) and a.IMEP_adm == pytest.approx(690.0, abs=1e-6)

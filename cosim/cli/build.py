@@ -1,9 +1,9 @@
-"""``rcci-cosim build``: build our FMUs, or PSSC and DSMC designed on another engine's model."""
+"""``rcci-cosim build``: build our FMUs, PSSC and DSMC designed on another engine's model, or our native FMUs."""
 from __future__ import annotations
 
 from pathlib import Path
 
-from cosim.cli.common import EXIT_OK
+from cosim.runtime.exits import EXIT_OK
 from cosim.tools import build as build_mod
 
 
@@ -19,11 +19,18 @@ def add_parser(sub) -> None:
                    help=f"design model (from `rcci-cosim linearize`): build the controller FMUs ({controllers}) on it, "
                         "with its operating point, bounds and terminal set; the FMU description names the model "
                         "and engine")
+    b.add_argument("--native", action="store_true",
+                   help="build our native (C) engine FMU instead: FMI 2.0 into <out>/ and FMI 3.0 into <out>/fmi3/ "
+                        "(default out: models/fmu/native), with linux64 and win64 binaries and their sources")
     b.set_defaults(func=command)
 
 
 def command(args) -> int:
-    if args.model:
+    if args.native:
+        from cosim.tools import native_build
+
+        paths = native_build.build_all(Path(args.out) if args.out else native_build.DEFAULT_OUT, args.only)
+    elif args.model:
         others = [n for n in args.only or () if n not in build_mod.OUR_CONTROLLERS.values()]
         if others:
             raise ValueError(f"--only {' '.join(others)} with --model: a design model makes controllers only "

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from cosim.cli.common import EXIT_OK
+from cosim.runtime.exits import EXIT_OK
 from cosim.tools import build as build_mod
 
 
@@ -30,7 +30,7 @@ def command(args) -> int:
         print(line, file=sys.stderr)
     out = Path(args.out)
     csv = out / "openloop.csv"
-    isolation.call("cosim.tools.openloop:run_openloop", {"plant_path": plant, "csv_path": csv, "map_file": args.map},
+    isolation.call(openloop.run_openloop, {"plant_path": plant, "csv_path": csv, "map_file": args.map},
                    {"plant": plant}, csv=csv)
     shown = [(n,) for n in ("CA50", "IMEP", "T_soc", "P_soc") if side.has(n)] + [("SOI",), ("FQ",)]
     png = plot_cycles(csv, shown, out / "openloop.png",

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cosim.cli.common import EXIT_OK, PREVIEW_HELP, add_step_timeout, check_step_timeout
+from cosim.cli.common import PREVIEW_HELP, add_step_timeout, check_step_timeout
+from cosim.runtime.exits import EXIT_OK
 from cosim.tools import build as build_mod
 
 
@@ -39,7 +40,8 @@ def command(args) -> int:
                                   + ", ".join(f"`{p}`" for p in ctrls.values())
                                   + f", step order {args.order or 'gauss-seidel'}.")
     rows = paper.claims(results)
-    held = sum(r["holds"] for r in rows)
-    print(f"summary: {summary} ({held} of {len(rows)} paper claims hold with our plant)")
+    held = sum(r["verdict"] == "yes" for r in rows)
+    partly = sum(r["verdict"] == "partly" for r in rows)
+    print(f"summary: {summary} ({held} of {len(rows)} paper claims hold with our plant, {partly} partly)")
     print(f"figures: {', '.join(str(out / f'{n}.png') for n in results)}")
     return EXIT_OK

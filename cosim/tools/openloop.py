@@ -13,6 +13,7 @@ from typing import Mapping, Optional, Sequence, Tuple
 
 from cosim.fmi import heartbeat
 from cosim.loop.results import ResultWriter
+from cosim.runtime.tasks import task
 
 INPUTS = ("SOI", "FQ")
 #: the plant outputs recorded, those the plant has (CA50 and IMEP it must have)
@@ -34,6 +35,7 @@ def plant_side(plant_path, links=None, parameters: Optional[Mapping[str, object]
     return side, params, h
 
 
+@task("openloop")
 def run_openloop(plant_path, csv_path, schedule: Sequence[Tuple[int, float, float]] = DEMO_SCHEDULE,
                  parameters: Optional[Mapping[str, object]] = None, map_file=None) -> Path:
     """Run the schedule (offsets from the FMU's operating point, contract units); write a CSV of the

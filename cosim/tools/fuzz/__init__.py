@@ -39,10 +39,11 @@ Sequence ``i`` of a run with seed ``S`` is generated from ``random.Random(
     declares ``canGetAndSetFMUstate`` (``canSerializeFMUstate``).
 
 The sequences run in a child process (``python -m cosim.tools.fuzz --worker``,
-:mod:`cosim.tools.fuzz.executor`), a
-batch per child: one child runs sequences until one crashes it or hangs, and
-a new child takes the next sequence. The child reports every call over a pipe
-before and after making it, so the parent knows which call crashed or hung.
+:mod:`cosim.tools.fuzz.executor`, supervised as every worker is:
+:class:`cosim.runtime.supervisor.Child`), a batch per child: one child runs
+sequences until one crashes it or hangs, and a new child takes the next
+sequence. The child reports every call over a pipe before and after making
+it, so the parent knows which call crashed or hung.
 
 What counts as a finding (exit status 1)
 ----------------------------------------
@@ -75,6 +76,13 @@ Reported but not findings (exit status 0):
 * **illegal calls answered with OK**: the standard leaves the behaviour
   undefined, and a silent OK is the most common answer; we count them per
   class because a master cannot rely on the FMU to catch its mistakes.
+  Illegal calls answered with fmi2Error (or fmi2Fatal), the answer of an FMU
+  that checks the calling sequence (a native FMU can, a pythonfmu one cannot),
+  are counted too (``illegal->Error``).
+
+After an fmi2SetFMUstate the master's state machine is the one the FMU state
+was taken in: the FMU restores its calling-sequence state with the rest, as
+ours and the Modelica Reference FMUs do.
 
 Never generated, because they are the master's undefined behaviour and no FMU
 can defend itself against them: any call after fmi2FreeInstance or after

@@ -17,6 +17,7 @@ class ClassStats:
     illegal: int = 0
     illegal_ok: int = 0
     illegal_ok_logged: int = 0  # of those, the FMU logged an error (pythonfmu FMUs cannot return one)
+    illegal_error: int = 0  # illegal calls answered fmi2Error or fmi2Fatal (the standard's answer)
     slowest: float = 0.0  # [s] the longest call that returned
 
 
@@ -77,10 +78,11 @@ def format_report(r: FuzzReport) -> str:
     ran = f"{r.done} of {r.sequences} sequences (interrupted)" if r.interrupted else f"{r.done} sequences"
     lines = [f"fuzz {r.fmu.name}: {ran}, seed {r.seed}, {r.seconds:.0f} s, {r.children} child process(es)",
              f"  {'class':<10} {'sequences':>9} {'calls':>7} {'crashes':>7} {'hangs':>5} {'non-finite':>10} "
-             f"{'illegal':>7} {'illegal->OK':>11} {'(error logged)':>14} {'slowest':>8}"]
+             f"{'illegal':>7} {'illegal->OK':>11} {'(error logged)':>14} {'illegal->Error':>14} {'slowest':>8}"]
     for cls, s in r.stats.items():
         lines.append(f"  {cls:<10} {s.sequences:>9} {s.calls:>7} {s.crashes:>7} {s.hangs:>5} {s.nonfinite:>10} "
-                     f"{s.illegal:>7} {s.illegal_ok:>11} {s.illegal_ok_logged:>14} {s.slowest:>7.2f}s")
+                     f"{s.illegal:>7} {s.illegal_ok:>11} {s.illegal_ok_logged:>14} {s.illegal_error:>14} "
+                     f"{s.slowest:>7.2f}s")
     for cls, example in r.illegal_ok_examples.items():
         lines.append(f"  illegal call answered OK, no error logged ({cls}), e.g. {example}")
     for f in r.findings:
