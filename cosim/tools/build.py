@@ -174,17 +174,18 @@ ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
 def write_reproducible_zip(path, entries: Mapping[str, bytes]) -> Path:
     """Write ``entries`` (archive name -> bytes) as a zip whose bytes follow from them alone: sorted by name,
-    every entry stamped :data:`ZIP_EPOCH`, mode 0755 under ``binaries/`` and 0644 elsewhere, deflated."""
+    every entry stamped :data:`ZIP_EPOCH` with mode 0644, deflated at level 9."""
     import zipfile
 
     path = Path(path)
-    with zipfile.ZipFile(path, "w") as z:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=9) as z:
         for name in sorted(entries):
             info = zipfile.ZipInfo(name, ZIP_EPOCH)
             info.compress_type = zipfile.ZIP_DEFLATED
             info.create_system = 3  # unix: the mode below is read as such
-            info.external_attr = (0o100755 if name.startswith("binaries/") else 0o100644) << 16
-            z.writestr(info, entries[name])
+            info.external_attr = 0o644 << 16
+            z.writestr(info, entries[name], compresslevel=9)
     return path
 
 

@@ -18,7 +18,6 @@ import hashlib
 import shutil
 import subprocess
 import tempfile
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
@@ -41,7 +40,6 @@ FMI = {
 }
 COMMON_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-fno-math-errno")
 SANITIZE_FLAGS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g")
-ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 
 @dataclass(frozen=True)
@@ -121,14 +119,11 @@ def compile_binary(sources: Path, c_files: Sequence[str], target: str, compiler:
 
 
 def write_zip(folder: Path, fmu: Path) -> None:
-    """Zip ``folder`` into ``fmu``: sorted names, fixed timestamps and permissions (reproducible)."""
-    fmu.parent.mkdir(parents=True, exist_ok=True)
-    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED, compresslevel=9) as z:
-        for path in sorted(p for p in folder.rglob("*") if p.is_file()):
-            info = zipfile.ZipInfo(path.relative_to(folder).as_posix(), ZIP_TIME)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            z.writestr(info, path.read_bytes(), compresslevel=9)
+    """Zip ``folder`` into ``fmu`` reproducibly (:func:`cosim.tools.build.write_reproducible_zip`)."""
+    from cosim.tools.build import write_reproducible_zip
+
+    write_reproducible_zip(fmu, {p.relative_to(folder).as_posix(): p.read_bytes()
+                                 for p in sorted(folder.rglob("*")) if p.is_file()})
 
 
 def build_native(name: str, fmi_version: str, out: Path, targets: Sequence[str] = ("linux", "windows"),

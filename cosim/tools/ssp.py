@@ -136,7 +136,6 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
            t0: float = 0.0, cmap=None) -> Export:
     """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``;
     through the connection map ``cmap`` the FMUs' own names and conversions (:func:`_connections`)."""
-    from cosim.fmi.fmu_io import FMUError
     from cosim.loop.plan import make_plan
 
     plant, controller, out = Path(plant), Path(controller), Path(out)
