@@ -72,13 +72,21 @@ class Polygon:
 
     def closest_on_boundary(self, y, weights) -> np.ndarray:
         """The boundary point minimising ``weights' |p - y|`` (module docstring)."""
-        y = np.asarray(y, float)
+        return self.closest_points_on_boundary(np.asarray(y, float)[None, :], weights)[0]
+
+    def closest_points_on_boundary(self, Y, weights) -> np.ndarray:
+        """:meth:`closest_on_boundary` of every row of ``Y`` (k x 2) in one batch: per row, the first
+        candidate of smallest cost in the order vertices, crossings of the vertical line (coordinate 0
+        equal), crossings of the horizontal line (coordinate 1 equal)."""
+        Y = np.asarray(Y, float)
         V, W, invW = self.vertices, self._W, self._invW
-        cands = [V]
-        for ax in range(2):               # edge points with coordinate ax equal to y[ax]
-            s = (y[ax] - V[:, ax]) * invW[:, ax]
-            ok = (s >= 0.0) & (s <= 1.0)  # False for nan
-            cands.append(V[ok] + s[ok, None] * W[ok])
-        C = np.vstack(cands)
-        cost = np.abs(C - y) @ np.asarray(weights, float)
-        return C[int(np.argmin(cost))].copy()
+        k, nv = Y.shape[0], V.shape[0]
+        s = (Y[:, None, :] - V) * invW    # s[r, i, ax]: edge i's point whose coordinate ax equals Y[r, ax]
+        C = np.empty((k, 3, nv, 2))
+        C[:, 0] = V
+        np.add(V, s[:, :, 0, None] * W, out=C[:, 1])
+        np.add(V, s[:, :, 1, None] * W, out=C[:, 2])
+        cost = (np.abs(C - Y[:, None, None, :]) @ np.asarray(weights, float)).reshape(k, 3 * nv)
+        ok = (s >= 0.0) & (s <= 1.0)      # False for nan: on the edge only
+        cost[:, nv:] = np.where(ok.transpose(0, 2, 1).reshape(k, 2 * nv), cost[:, nv:], np.inf)
+        return C.reshape(k, 3 * nv, 2)[np.arange(k), cost.argmin(axis=1)]

@@ -62,7 +62,7 @@ def command(args) -> int:
     r = result.run
     print(f"{scenario.name}: {r['cycles_done']} cycles of {r['plant']} + {r['controller']} "
           f"({r['order']}, loop delay {plan.DELAY[r['order']]} cycle(s)) in {r['seconds']:.1f} s")
-    m = metrics.compute(result.csv)
+    m = r["metrics"]
     print(metrics.format_table(m))
     note = offset_note(m, controller, result.meta)
     if note:
