@@ -1,4 +1,5 @@
-"""What several subcommands share: the step-timeout option and the preview option's help."""
+"""What several subcommands share: the step-timeout and --set options, the preview option's help, and the
+resolution of a closed loop's scenario, FMUs, map and overrides from the arguments."""
 from __future__ import annotations
 
 import argparse
@@ -36,3 +37,16 @@ def set_item(text: str) -> str:
 
 def add_set(p: argparse.ArgumentParser, help: str) -> None:
     p.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[], type=set_item, help=help)
+
+
+def loop_inputs(args, default_scenario: str):
+    """(scenario, plant FMU, controller FMU, map or None, overrides) of a closed-loop subcommand's arguments
+    (``scenario``, ``--plant``, ``--controller``, ``--map``, ``--set``); our FMUs are built if missing."""
+    from cosim.loop.scenario import load_map, load_scenario, parse_overrides
+    from cosim.tools import build as build_mod
+
+    scenario = load_scenario(args.scenario or default_scenario)
+    plant = build_mod.plant_fmu(args.plant)
+    controller = build_mod.controller_fmu(args.controller)
+    cmap = load_map(args.map) if args.map else None
+    return scenario, plant, controller, cmap, parse_overrides(args.set)

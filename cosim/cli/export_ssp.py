@@ -4,9 +4,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from cosim.cli.common import add_set
+from cosim.cli.common import add_set, loop_inputs
 from cosim.runtime.exits import EXIT_FAIL, EXIT_OK
-from cosim.tools import build as build_mod
 
 
 def add_parser(sub) -> None:
@@ -33,13 +32,8 @@ def add_parser(sub) -> None:
 def command(args) -> int:
     from cosim.tools import ssp
     from cosim.loop.plan import require_interfaces
-    from cosim.loop.scenario import load_map, load_scenario, parse_overrides
 
-    scenario = load_scenario(args.scenario or "fig4a")
-    plant = build_mod.plant_fmu(args.plant)
-    controller = build_mod.controller_fmu(args.controller)
-    cmap = load_map(args.map) if args.map else None
-    overrides = parse_overrides(args.set)
+    scenario, plant, controller, cmap, overrides = loop_inputs(args, "fig4a")
     require_interfaces(plant, [controller], scenario, cmap, overrides)
     out = ssp.export(plant, controller, scenario, Path(args.out), cycles=args.cycles, overrides=overrides,
                      target_cycle=args.target_cycle, cmap=cmap)

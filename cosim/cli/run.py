@@ -4,9 +4,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from cosim.cli.common import PREVIEW_HELP, add_set, add_step_timeout, check_step_timeout
+from cosim.cli.common import PREVIEW_HELP, add_set, add_step_timeout, check_step_timeout, loop_inputs
 from cosim.runtime.exits import EXIT_OK
-from cosim.tools import build as build_mod
 
 
 def add_parser(sub) -> None:
@@ -41,14 +40,9 @@ def command(args) -> int:
     from cosim.runtime import jobs
     from cosim.loop import metrics, plan
     from cosim.tools.plotting import plot_runs
-    from cosim.loop.scenario import load_map, load_scenario, parse_overrides
 
-    scenario = load_scenario(args.scenario or "fig2")
-    plant = build_mod.plant_fmu(args.plant)
-    controller = build_mod.controller_fmu(args.controller)
-    cmap = load_map(args.map) if args.map else None
+    scenario, plant, controller, cmap, overrides = loop_inputs(args, "fig2")
     out = Path(args.out) if args.out else Path("results") / scenario.name
-    overrides = parse_overrides(args.set)
     check_step_timeout(args.step_timeout)
     # a mismatch refused before a worker starts; the worker resolves the plan (once) and prints its warnings
     plan.require_interfaces(plant, [controller], scenario, cmap, overrides)
