@@ -60,6 +60,7 @@ nav:
       - Commands: guide/commands.md
       - Run a scenario: guide/run.md
       - Scenarios and maps: guide/scenarios.md
+      - Connection maps and units: connection-maps.md
       - Our FMUs: guide/fmus.md
       - Native FMUs: native-fmus.md
       - Bring your own engine: guide/own-engine.md

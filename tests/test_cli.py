@@ -67,7 +67,6 @@ def test_plot_refuses_what_is_not_a_result_csv_with_exit_2(tmp_path, capsys, con
 @pytest.mark.parametrize("argv, text", [
     (["plot", str(PSSC_CSV), "--labels", "a", "b"], "2 label(s) for 1 CSV"),
     (["run", "nosuch_scenario"], "nosuch_scenario"),
-    (["run", "--set", "cv_CA50=2"], "expected plant.NAME=VALUE"),
     (["run", "--controller", "PSSc"], "PSSc: no such file; a controller is an FMU path or one of ours: PSSC, DSMC, PSSC+"),
     (["demo", "--plant", "/no/such.fmu"], "no such file"),
     (["validate", "/no/such.fmu"], "no such file"),
@@ -81,6 +80,19 @@ def test_unusable_input_exits_2_with_one_line(argv, text, capsys, tmp_path, monk
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert text in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("argv", [["run", "--set", "cv_CA50=2"], ["run", "--set", "plant.cv_CA50", "2"],
+                                  ["run", "fig2", "--set", "plant.cv_CA50", "2"],
+                                  ["export-ssp", "--set", "controller.N", "4"]])
+def test_a_set_without_its_value_names_the_name_value_syntax(argv, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "expected plant.NAME=VALUE or controller.NAME=VALUE" in err, err
+    assert "unrecognized arguments" not in err and "no scenario" not in err
+    if "." in argv[argv.index("--set") + 1]:
+        assert f"one word: {argv[argv.index('--set') + 1]}=VALUE" in err
 
 
 @pytest.mark.parametrize("argv", [[], ["run", "--no-such-option"], ["run", "--order", "sideways"],
@@ -121,3 +133,31 @@ def test_a_bad_order_in_a_scenario_file_names_the_file(plant_fmu, built, tmp_pat
     done = cosim("run", scenario, "--plant", plant_fmu, "--controller", built("DSMC"), "--out", tmp_path)
     assert done.returncode == 2, done.stderr
     assert done.stderr.strip() == f"error: {scenario}: order = 'sideways': use one of gauss-seidel, jacobi"
+
+
+def test_build_help_names_every_controller_it_builds_on_a_model(capsys):
+    with pytest.raises(SystemExit):
+        main(["build", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "with --model: PSSC, DSMC, PSSCplus)" in text and "controller FMUs (PSSC, DSMC, PSSCplus) on it" in text
+    assert main(["build", "--model", "m.json", "--only", "RCCIEngine"]) == 2
+    assert "--only RCCIEngine with --model: a design model makes controllers only" in capsys.readouterr().err
+
+
+def test_run_resolves_its_plan_once_and_explains_the_paper_pssc_offset(plant_fmu, built, tmp_path, monkeypatch,
+                                                                       capsys):
+    """The default job (fig2, the paper's PSSC): the plan is resolved in the worker only, and the output says
+    why the steady offsets are there and what removes them; the PSSC+ (offset-free) gets no such note."""
+    from cosim.loop import plan
+
+    calls = []
+    real = plan.make_plan
+    monkeypatch.setattr(plan, "make_plan", lambda *a, **k: calls.append(a) or real(*a, **k))
+    assert main(["run", "--plant", str(plant_fmu), "--controller", str(built("PSSC")), "--out", str(tmp_path)]) == 0
+    assert calls == []
+    out = capsys.readouterr().out
+    assert "note: steady offsets on targets the controller deems reachable: CA50 -0.36 (cycles 1-25)" in out, out
+    assert "no disturbance estimate (offset_free off, as the paper's PSSC)" in out and "--controller PSSC+" in out
+    assert main(["run", "--plant", str(plant_fmu), "--controller", str(built("PSSCplus")), "--out",
+                 str(tmp_path / "plus")]) == 0
+    assert "note: steady offsets" not in capsys.readouterr().out

@@ -217,7 +217,7 @@ def test_source_fmu_compiles_once_or_is_refused_without_a_compiler(work, capsys,
 
 
 @pytest.mark.parametrize("version", ["2.0", "3.0"])
-def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path, capsys, version):
+def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path, capfd, version):
     """fig2's [controller] FQ_min with a C controller (FMI 2.0 and 3.0) without that parameter: one warning,
     recorded; --strict: 2."""
     variables = [Var("CA50", "input", start=5.6, unit="CAD"), Var("IMEP", "input", start=599.0, unit="kPa"),
@@ -229,12 +229,12 @@ def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path
     argv = ["run", "fig2", "--plant", str(built("RCCIEngine")), "--controller", str(ctrl), "--cycles", "5",
             "--out", str(tmp_path / "run")]
     assert main(argv) == 0
-    err = capsys.readouterr().err
+    err = capfd.readouterr().err
     assert "warning: scenario fig2: [controller] FQ_min not applied: controller FMU IntegralCtrl.fmu" in err
     meta = json.loads((tmp_path / "run" / "IntegralCtrl.json").read_text())
     assert meta["scenario_keys_not_applied"] == {"controller": ["FQ_min"]} and meta["completed"]
     assert meta["fmus"]["controller"]["fmiVersion"] == version
-    _one_line_exit_2(argv + ["--strict"], capsys, "IntegralCtrl.fmu: has no variable 'FQ_min'")
+    _one_line_exit_2(argv + ["--strict"], capfd, "IntegralCtrl.fmu: has no variable 'FQ_min'")
 
 
 def test_fmi3_twin_linearizes_and_regresses_like_the_fmi2_engine(designed, engines, work, capsys):
@@ -253,3 +253,102 @@ def test_fmi3_twin_linearizes_and_regresses_like_the_fmi2_engine(designed, engin
     assert main(["regress", "--baseline", str(base), "--plant", str(engines["3.0"]), "--controller",
                  str(designed[1]), "--map", str(work / "foreign_map.toml"), "--report", str(work / "report")]) == 0
     assert "PASS: 1 of 1 runs" in capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def unitless(work):
+    """The engine with no unit on any variable (FMI 3.0, as pythonfmu3 writes it), its maps: plain renames
+    and one that declares the units the FMU leaves blank."""
+    fmu = fe.build(work / "unitless", "3.0", units=False)
+    declared = work / "unitless" / "declared_map.toml"
+    declared.write_text('[plant]\nSOI = { name = "soi_deg", unit = "deg" }\nFQ = { name = "fuel_mg", unit = "mg" }\n'
+                        'CA50 = { name = "ca50_deg", unit = "deg" }\nIMEP = { name = "imep_bar", unit = "bar" }\n'
+                        'N_e = { name = "speed", unit = "1/min" }\n')
+    return fmu, work / "foreign_map.toml", declared
+
+
+def test_validate_warns_for_each_unitless_mapped_variable(unitless, capsys):
+    fmu, renames, declared = unitless
+    assert main(["validate", str(fmu), "--map", str(renames)]) == 0
+    out = capsys.readouterr().out
+    assert "warning: plant contract: IMEP (mapped to 'imep_bar') declares no unit: taken as 'kPa'" in out, out
+    assert "SOI (mapped to 'soi_deg') declares no unit: taken as 'CAD'" in out
+    assert main(["validate", str(fmu), "--map", str(declared)]) == 0
+    out = capsys.readouterr().out
+    assert "IMEP (mapped to 'imep_bar') declares no unit" not in out
+    assert "unit conversion: IMEP [kPa] = 100 * FMU [bar] (by unit meaning)" in out, out
+
+
+def test_run_warns_records_and_strict_refuses_a_unitless_variable(unitless, work, built, capfd):
+    fmu, renames, declared = unitless
+    base = ["run", str(work / "step.toml"), "--plant", str(fmu), "--controller", str(built("PSSC")),
+            "--cycles", "3"]
+    assert main(base + ["--map", str(renames), "--out", str(work / "unitless" / "run")]) == 0
+    err = capfd.readouterr().err
+    assert err.count("IMEP (mapped to 'imep_bar') declares no unit: taken as 'kPa'") == 1, err
+    meta = json.loads((work / "unitless" / "run" / "PSSC.json").read_text())
+    assert meta["fmus"]["plant"]["unit_conversions"]["IMEP"] == {"fmu_unit": None, "contract_unit": "kPa", "scale": 1.0,
+                                                        "offset": 0.0, "by": "assumed"}
+    assert main(base + ["--map", str(renames), "--strict", "--out", str(work / "unitless" / "strict")]) == 2
+    assert "declares no unit" in capfd.readouterr().err
+    assert main(base + ["--map", str(declared), "--strict", "--out", str(work / "unitless" / "declared")]) == 0
+    meta = json.loads((work / "unitless" / "declared" / "PSSC.json").read_text())
+    assert meta["fmus"]["plant"]["unit_conversions"]["IMEP"]["scale"] == 100.0
+    assert meta["fmus"]["plant"]["map"]["IMEP"]["unit"] == "bar"
+
+
+def test_a_unit_declared_in_the_map_feeds_the_pssc_in_kpa(unitless, work, built):
+    """The map's unit converts the run's values: 8 bar in the FMU is 800 kPa at the controller."""
+    from cosim.loop.plan import make_plan
+    from cosim.loop.scenario import load_map, load_scenario
+
+    fmu, _, declared = unitless
+    p = make_plan(fmu, built("PSSC"), load_scenario(work / "step.toml"), cmap=load_map(declared))
+    assert p.plant.contract_value("IMEP", 8.0) == 800.0 and p.warnings == []
+    assert p.h == pytest.approx(120.0 / 1500.0)
+
+
+
+def test_linearize_warns_for_a_unitless_variable_and_strict_refuses_it(unitless, work, capsys):
+    fmu, renames, _ = unitless
+    argv = ["linearize", "--plant", str(fmu), "--map", str(renames), "--cycles", "100"]
+    assert main(argv + ["--strict", "--out", str(work / "unitless" / "strict.json")]) == 2
+    assert "declares no unit" in capsys.readouterr().err and not (work / "unitless" / "strict.json").exists()
+    assert main(argv + ["--out", str(work / "unitless" / "assumed.json")]) == 0
+    assert "warning: plant FMU ForeignEngine.fmu: IMEP (mapped to 'imep_bar') declares no unit" in \
+        capsys.readouterr().err
+    model = json.loads((work / "unitless" / "assumed.json").read_text())
+    assert model["plant"]["unit_conversions"]["IMEP"]["by"] == "assumed"
+    assert any("IMEP (mapped to 'imep_bar') declares no unit" in w for w in model["plant"]["unit_warnings"])
+
+
+def test_demo_and_export_ssp_take_the_map(designed, engines, work, built, capsys):
+    from fmpy.util import read_csv as read
+
+    renames = str(work / "foreign_map.toml")
+    assert main(["demo", "--plant", str(engines["2.0"]), "--map", renames, "--out", str(work / "demo")]) == 0
+    rows = read(str(work / "demo" / "openloop.csv"))
+    assert rows.dtype.names[1:] == ("SOI", "FQ", "CA50", "IMEP")
+    assert rows["IMEP"][0] == pytest.approx(800.0, abs=1e-6) and rows["SOI"][0] == 25.0   # kPa, by unit meaning
+    assert main(["demo", "--plant", str(built("PSSC")), "--out", str(work / "demo_ctrl")]) == 2
+    assert "does not fulfil the plant interface contract" in capsys.readouterr().err
+    out = work / "loop.ssp"
+    assert main(["export-ssp", str(work / "step.toml"), "--plant", str(engines["2.0"]), "--controller",
+                 str(designed[1]), "--map", renames, "--out", str(out)]) == 0
+    assert "LinearTransformation (factor 100, offset 0), which fmpy.ssp 0.3.32 does not apply" in capsys.readouterr().out
+    ssd = zipfile.ZipFile(out).read("SystemStructure.ssd").decode()
+    assert 'startConnector="imep_bar"' in ssd and 'endConnector="soi_deg"' in ssd
+    assert '<ssc:LinearTransformation factor="100.0" offset="0.0"' in ssd
+    assert 'name="speed"' in ssd                                # the operating N_e under the FMU's name
+
+
+def test_a_binary_named_otherwise_than_the_model_identifier_is_named(engines, work, capsys):
+    fmu = work / "misnamed.fmu"
+    with zipfile.ZipFile(engines["2.0"]) as src, zipfile.ZipFile(fmu, "w") as dst:
+        for info in src.infolist():
+            dst.writestr(info.filename.replace("linux64/ForeignEngine.so", "linux64/foreign_engine.so"), src.read(info))
+    assert main(["validate", str(fmu)]) == 2
+    [err] = capsys.readouterr().err.strip().splitlines()
+    assert "no binary for this platform (linux64); it has binaries for: linux64; looked for " \
+           "binaries/linux64/ForeignEngine.so (its model identifier 'ForeignEngine'), but binaries/linux64/ holds " \
+           "binaries/linux64/foreign_engine.so: the file name must be the model identifier" in err, err

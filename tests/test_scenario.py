@@ -181,19 +181,20 @@ def test_a_map_file(tmp_path):
 @pytest.mark.parametrize("text, message", [
     ("[plant]\n[other]\n[zz]\n", "unknown table(s) other, zz; use [plant] and [controller]"),
     ("plant = 3\n", "plant = 3: must be a table [plant] of contract name = FMU name"),
-    ("[plant]\nCA50 = 3\n", "plant.CA50 = 3: must be a variable name or { name = \"...\", scale = 1.0, offset = 0.0 }"),
+    ("[plant]\nCA50 = 3\n", "plant.CA50 = 3: must be a variable name or { name = \"...\", scale = 1.0, offset = 0.0 } or { name = \"...\", unit = \"...\" }"),
     ("[plant]\nCA50 = { scale = 2.0 }\n",
-     "plant.CA50 = {'scale': 2.0}: must be a variable name or { name = \"...\", scale = 1.0, offset = 0.0 }"),
+     "plant.CA50 = {'scale': 2.0}: must be a variable name or { name = \"...\", scale = 1.0, offset = 0.0 } or { name = \"...\", unit = \"...\" }"),
     ("[controller]\nCA50 = { name = \"a\", gain = 2.0 }\n",
      "controller.CA50 = {'name': 'a', 'gain': 2.0}: must be a variable name or "
-     "{ name = \"...\", scale = 1.0, offset = 0.0 }"),
+     "{ name = \"...\", scale = 1.0, offset = 0.0 } or { name = \"...\", unit = \"...\" }"),
     ("[plant]\nCA50 = { name = \"a\", scale = \"x\" }\n", "plant.CA50: scale and offset must be numbers"),
     ("[plant]\nCA50 = { name = \"a\", offset = [1] }\n", "plant.CA50: scale and offset must be numbers"),
     ("[plant]\nCA50 = { name = \"a\", scale = 0.0 }\n", "plant.CA50: scale must be finite and non-zero, offset finite"),
     ("[plant]\nCA50 = { name = \"a\", scale = inf }\n", "plant.CA50: scale must be finite and non-zero, offset finite"),
     ("[plant]\nCA50 = { name = \"a\", offset = nan }\n", "plant.CA50: scale must be finite and non-zero, offset finite"),
+    ("[plant]\nIMEP = { name = \"a\", unit = 3 }\n", "plant.IMEP: unit = 3: must be a unit name, e.g. \"bar\""),
     ('[plant]\n"a\\tb" = 3\n', "plant.'a\\tb' = 3: must be a variable name or "
-                               "{ name = \"...\", scale = 1.0, offset = 0.0 }"),
+                               "{ name = \"...\", scale = 1.0, offset = 0.0 } or { name = \"...\", unit = \"...\" }"),
 ])
 def test_each_map_mistake_is_one_line(tmp_path, text, message):
     path = _file(tmp_path, text, "map.toml")
@@ -221,10 +222,14 @@ def test_parse_overrides():
     assert S.parse_overrides([" plant.cv_CA50 = 2 ", "controller.FQ_min=19", "plant.cv_CA50=3",
                               "controller.solver=a=b", "plant.body.x=1"]) == {
         "plant": {"cv_CA50": "3", "body.x": "1"}, "controller": {"FQ_min": "19", "solver": "a=b"}}
-    for bad in ("plant.cv_CA50", "cv_CA50=2", "engine.x=1", "plant.=1", "=1"):
+    for bad in ("cv_CA50=2", "engine.x=1", "plant.=1", "=1"):
         with pytest.raises(ScenarioError) as info:
             S.parse_overrides([bad])
         assert str(info.value) == f"--set {bad!r}: expected plant.NAME=VALUE or controller.NAME=VALUE"
+    with pytest.raises(ScenarioError) as info:  # `--set plant.cv_CA50 2`: the value went elsewhere
+        S.parse_overrides(["plant.cv_CA50"])
+    assert str(info.value) == ("--set 'plant.cv_CA50': expected plant.NAME=VALUE or controller.NAME=VALUE "
+                               "(one word: plant.cv_CA50=VALUE, no space before the value)")
 
 
 def test_merge_later_wins():
@@ -281,3 +286,25 @@ def test_names_for_one_line_messages():
     assert S._names(["b", "a", "c"]) == "a, b, c"
     assert S._names({"x\ny", "a"}) == "a, 'x\\ny'"
     assert S._names([]) == ""
+
+
+def test_fig2_description_names_the_segment_the_plant_cannot_reach():
+    """fig2's 9 CAD at 690 kPa (cycles 51-75) is out of reach inside the input box (SOI 20-60 CAD, FQ 15-24
+    mg): at the FQ that gives 690 kPa, CA50 rises with SOI and stays below 9 CAD up to SOI 60."""
+    from fmu_plant.engine import RCCIEngineModel
+
+    sc = S.load_scenario("fig2")
+    assert "all targets admissible" not in sc.description
+    assert "9 CAD at 690 kPa, cycles 51-75, is not reachable" in sc.description
+    assert (sc.target("CA50", 51), sc.target("IMEP", 51), sc.target("CA50", 76)) == (9.0, 690.0, 6.0)
+    engine = RCCIEngineModel()
+
+    def ca50_at_690(soi):
+        lo, hi = 15.0, 24.0
+        for _ in range(25):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if engine.steady_state(soi, mid).IMEP < 690.0 else (lo, mid)
+        return engine.steady_state(soi, 0.5 * (lo + hi)).CA50
+
+    ca50 = [ca50_at_690(soi) for soi in (20.0, 40.0, 60.0)]
+    assert ca50 == sorted(ca50) and ca50[-1] < 9.0 - 0.5, ca50

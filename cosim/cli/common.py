@@ -1,4 +1,5 @@
-"""What several subcommands share: the step-timeout option and the preview option's help."""
+"""What several subcommands share: the step-timeout and --set options, the preview option's help, and the
+resolution of a closed loop's scenario, FMUs, map and overrides from the arguments."""
 from __future__ import annotations
 
 import argparse
@@ -20,3 +21,32 @@ def add_step_timeout(p: argparse.ArgumentParser) -> None:
     p.add_argument("--step-timeout", type=float, default=DEFAULT_STEP_TIMEOUT, metavar="SECONDS",
                    help="a run ends (as a failing FMU) if an FMU does not return from one FMI call within this "
                         "time (default: %(default)g; 0 = no limit)")
+
+
+def set_item(text: str) -> str:
+    """argparse type of ``--set``: ``FMU.NAME=VALUE`` as one word, checked as it is read (so that
+    ``--set plant.cv_CA50 2`` names the syntax instead of taking ``2`` for a scenario)."""
+    from cosim.loop.scenario import ScenarioError, parse_override
+
+    try:
+        parse_override(text)
+    except ScenarioError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def add_set(p: argparse.ArgumentParser, help: str) -> None:
+    p.add_argument("--set", action="append", metavar="FMU.NAME=VALUE", default=[], type=set_item, help=help)
+
+
+def loop_inputs(args, default_scenario: str):
+    """(scenario, plant FMU, controller FMU, map or None, overrides) of a closed-loop subcommand's arguments
+    (``scenario``, ``--plant``, ``--controller``, ``--map``, ``--set``); our FMUs are built if missing."""
+    from cosim.loop.scenario import load_map, load_scenario, parse_overrides
+    from cosim.tools import build as build_mod
+
+    scenario = load_scenario(args.scenario or default_scenario)
+    plant = build_mod.plant_fmu(args.plant)
+    controller = build_mod.controller_fmu(args.controller)
+    cmap = load_map(args.map) if args.map else None
+    return scenario, plant, controller, cmap, parse_overrides(args.set)

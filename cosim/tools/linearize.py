@@ -41,7 +41,9 @@ best), realised in the
 state x(k) = [y(k), ..., y(k-na+1), u(k-1), ..., u(k-nb+1)] with C = [I 0].
 Then CB = B_1, the one-cycle input gain: relative degree one exactly when
 B_1 is invertible (checked: ``analysis.rank_CB``), as the sliding design
-needs. The states are lagged outputs and inputs, not T_soc and P_soc
+needs; so is minimum phase (every transmission zero inside the unit
+circle: ``analysis.transmission_zeros``), the screen of the order
+selection (open-loop stability is recorded, not required). The states are lagged outputs and inputs, not T_soc and P_soc
 (``physical_states`` false): the controller's T_soc_est/P_soc_est outputs
 are NaN then. Its Kalman filter gets ``process_std`` from the model: the
 RCCI model's defaults for the CA50/IMEP blocks (0.5 CAD, 5 kPa), 1e-3
@@ -57,7 +59,9 @@ import numpy as np
 
 from cosim.fmi import heartbeat
 from cosim.fmi.fmu_io import sha256
+from cosim.fmi.units import describe as describe_conversions
 from cosim.runtime.tasks import task
+from fmu_controller.linear_model import transmission_zeros
 from fmu_controller.steady_map import MAP_KEY
 
 STATES = ("CA50", "T_soc", "P_soc", "IMEP")
@@ -86,8 +90,10 @@ def excitation(n: int, u0: np.ndarray, amplitude: np.ndarray, seed: int) -> np.n
     return u
 
 
-def plant_side(plant_path, links=None):
-    """The plant as the master sees it (names and unit conversions resolved once: :class:`cosim.loop.plan.SidePlan`)."""
+def plant_side(plant_path, links=None, strict: bool = False):
+    """The plant as the master sees it (names and unit conversions resolved once: :class:`cosim.loop.plan.SidePlan`);
+    ``strict``: a variable without a unit (taken in the contract's) is an FMUError, as for ``run --strict``."""
+    from cosim.fmi.fmu_io import FMUError
     from cosim.loop.plan import SidePlan
 
     side = SidePlan("plant", plant_path, links)
@@ -95,10 +101,15 @@ def plant_side(plant_path, links=None):
     side.require(OUTPUTS, "output")
     for port, message in side.unit_errors.items():
         if port in (*INPUTS, *STATES):
-            from cosim.fmi.fmu_io import FMUError
-
             raise FMUError(message)
+    if strict and side.unit_assumptions:
+        raise FMUError(f"{side.unit_assumptions[0]} (--strict: declare the unit in the FMU or the map)")
     return side
+
+
+def default_out(plant_path) -> Path:
+    """Where ``linearize`` writes without ``--out``: ``<plant stem>_linear.json`` in the current folder."""
+    return Path.cwd() / f"{Path(plant_path).stem}_linear.json"
 
 
 def physical(side) -> bool:
@@ -107,10 +118,11 @@ def physical(side) -> bool:
 
 
 def collect(side, u: np.ndarray, u0: np.ndarray, settle_cycles: int,
-            parameters: Optional[Dict[str, object]] = None, names=STATES):
+            parameters: Optional[Dict[str, object]] = None, names=STATES, warnings: Optional[list] = None):
     """Run the FMU: settle at u0, then apply ``u`` row by row (one row a cycle); contract names and units.
 
-    Returns (``names`` settled at u0, ``names`` per cycle), the rows aligned with ``u``.
+    Returns (``names`` settled at u0, ``names`` per cycle), the rows aligned with ``u``. The FMU's log
+    lines of status warning or worse are appended to ``warnings`` if given (an input it clamps, say).
     """
     from cosim.loop.master import _Side
     from cosim.loop.plan import plant_engine_speed
@@ -138,6 +150,9 @@ def collect(side, u: np.ndarray, u0: np.ndarray, settle_cycles: int,
         x = np.array([cycle(row) for row in u], dtype=float)
         return np.array(x_ss, dtype=float), x
     finally:
+        if warnings is not None:
+            warnings.extend(text.strip() for label, text in plant.fmu.log
+                            if label not in ("OK", "PENDING") and text.strip() not in warnings)
         plant.fmu.close()
 
 
@@ -190,6 +205,8 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
     (0, 1) or an amplitude that is not a number > 0.
     """
     _check_settings(cycles, seed, settle_cycles, holdout, amplitude_SOI, amplitude_FQ)
+    from cosim.loop.plan import map_record
+
     if map_file is not None:
         from cosim.loop.scenario import load_map
 
@@ -204,20 +221,22 @@ def identify(plant_path, u0=None, cycles=DEFAULTS["cycles"], amplitude_SOI=DEFAU
     u = excitation(cycles, u0, amplitude, seed)
     settings = {"cycles": cycles, "settle_cycles": settle_cycles, "seed": seed,
                 "amplitude": {"SOI": amplitude_SOI, "FQ": amplitude_FQ}}
+    logged: list = []
     if physical(side):
-        x0, x = collect(side, u, u0, settle_cycles, parameters, STATES)
+        x0, x = collect(side, u, u0, settle_cycles, parameters, STATES, logged)
         model = _identify_physical(x0, x, u0, u, holdout, settings)
     else:
-        y0, y = collect(side, u, u0, settle_cycles, parameters, OUTPUTS)
+        y0, y = collect(side, u, u0, settle_cycles, parameters, OUTPUTS, logged)
         model = identify_arx(y0, y, u0, u, holdout, settings)
+    #: what the plant FMU logged at warning level or worse while it was excited (a clamped input, say)
+    model["identification"]["plant_warnings"] = logged
     model[MAP_KEY] = steady_state_map(side, model, u0, amplitude, parameters, seed)
     md = side.description
     model["plant"] = {"model_name": md.modelName, "guid": md.guid, "generation_tool": md.generationTool,
                       "fmi_version": md.fmiVersion, "path": str(side.path), "sha256": sha256(side.path),
                       "parameters": dict(parameters or {}),
-                      "map": {k: {"name": v.name, "scale": v.scale, "offset": v.offset} for k, v in side.links.items()},
-                      "unit_conversions": {k: c.record() for k, c in side.conversions.items()
-                                           if c.source != "identity"}}
+                      "map": map_record(side.links), "unit_conversions": describe_conversions(side.conversions),
+                      "unit_warnings": side.warnings}
     box = {n: [float(max(0.0, u0[i] - BOX_FACTOR * amplitude[i])) if n == "FQ" else
                float(u0[i] - BOX_FACTOR * amplitude[i]), float(u0[i] + BOX_FACTOR * amplitude[i])]
            for i, n in enumerate(INPUTS)}
@@ -339,11 +358,16 @@ def _held_out(A, B, test_prev, test_u, test_next):
 
 
 def _analysis(A, B, C) -> dict:
+    """Open-loop eigenvalues, relative degree one (rank CB), the transmission zeros and minimum phase
+    (what the sliding design needs: :func:`fmu_controller.linear_model.transmission_zeros`), observability."""
     eig = np.linalg.eigvals(A)
     CB = C @ B
     obs = np.vstack([C @ np.linalg.matrix_power(A, i) for i in range(A.shape[0])])
+    zeros = transmission_zeros(A, B, C)
     return {"eig_A": [[float(e.real), float(e.imag)] for e in eig], "spectral_radius": float(max(abs(eig))),
             "rank_CB": int(np.linalg.matrix_rank(CB)), "cond_CB": float(np.linalg.cond(CB)),
+            "transmission_zeros": None if zeros is None else [[float(z.real), float(z.imag)] for z in zeros],
+            "minimum_phase": bool(zeros is not None and np.all(np.abs(zeros) < 1.0)),
             "observability_rank": int(np.linalg.matrix_rank(obs))}
 
 
@@ -472,14 +496,16 @@ def identify_arx(y0, y, u0, u, holdout, settings) -> dict:
             sim = _free_run(A, B, C, xp[0], uk)
             spread = (xn @ C.T).std(axis=0)
             err = float(np.mean(rms(xn @ C.T - sim) / np.where(spread > 0, spread, 1.0)))
-            stable = max(abs(np.linalg.eigvals(A))) < 1.0
-            rank = int(np.linalg.matrix_rank(C @ B))
-            candidates.append({"na": na, "nb": nb, "validation_free_run_nrmse": err, "stable": bool(stable),
-                               "rank_CB": rank})
-    usable = [c for c in candidates if c["stable"] and c["rank_CB"] == C.shape[0] and np.isfinite(c["validation_free_run_nrmse"])]
+            zeros = transmission_zeros(A, B, C)
+            candidates.append({"na": na, "nb": nb, "validation_free_run_nrmse": err,
+                               "stable": bool(max(abs(np.linalg.eigvals(A))) < 1.0),
+                               "rank_CB": int(np.linalg.matrix_rank(C @ B)),
+                               "minimum_phase": bool(zeros is not None and np.all(np.abs(zeros) < 1.0))})
+    usable = [c for c in candidates if c["minimum_phase"] and np.isfinite(c["validation_free_run_nrmse"])]
     if not usable:
-        raise ValueError("no ARX order (na, nb in 1..3) gives a stable model with an invertible one-cycle gain CB; "
-                         "the engine may not respond to SOI and FQ within one cycle around this operating point")
+        raise ValueError("no ARX order (na, nb in 1..3) gives a minimum-phase model with an invertible one-cycle "
+                         "gain CB, as the sliding design needs; the engine may not respond to SOI and FQ within "
+                         "one cycle around this operating point")
     best = min(c["validation_free_run_nrmse"] for c in usable)
     chosen = min((c for c in usable if c["validation_free_run_nrmse"] <= ORDER_TOLERANCE * best + ORDER_FLOOR),
                  key=lambda c: (c["na"] + c["nb"], c["validation_free_run_nrmse"]))
@@ -518,17 +544,39 @@ def identify_arx(y0, y, u0, u, holdout, settings) -> dict:
     }
 
 
-def write_model(model: dict, path) -> Path:
-    """Write ``model`` as strict JSON; ValueError (nothing written) if it holds NaN or inf."""
+def check_out(path, force: bool = False) -> Path:
+    """``path`` if the model may be written there: FileExistsError for an existing file unless ``force``."""
     path = Path(path)
+    if path.exists() and not force:
+        raise FileExistsError(f"{path} exists: not overwritten (give --force to overwrite it, or --out another file)")
+    return path
+
+
+def write_model(model: dict, path, force: bool = False) -> Path:
+    """Write ``model`` as strict JSON; ValueError (nothing written) if it holds NaN or inf, FileExistsError
+    if ``path`` exists and not ``force`` (:func:`check_out`)."""
+    path = check_out(path, force)
     try:
         text = json.dumps(model, indent=2, allow_nan=False) + "\n"
     except ValueError as exc:
         raise ValueError(f"{path}: not written: the model holds a non-finite number, which strict JSON cannot "
                          f"represent ({exc})") from None
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
+    with open(path, "w" if force else "x") as f:
+        f.write(text)
     return path
+
+
+def _zeros_line(analysis: dict) -> str:
+    """The transmission zeros and whether the sliding design (minimum phase) can use the model."""
+    zeros = analysis.get("transmission_zeros")
+    if zeros is None:
+        return "transmission zeros: none defined (CB singular): no PSSC or DSMC can be designed on this model"
+    text = ", ".join(f"{re:.3f}{im:+.3f}j" if im else f"{re:.3f}" for re, im in zeros) or "none"
+    if analysis["minimum_phase"]:
+        return f"transmission zeros: {text} (minimum phase, as the sliding design needs)"
+    return (f"transmission zeros: {text}: NOT minimum phase (a zero on or outside the unit circle): no PSSC or "
+            "DSMC can be designed on this model (rcci-cosim build --model refuses it)")
 
 
 def summary(model: dict) -> str:
@@ -543,12 +591,18 @@ def summary(model: dict) -> str:
     lines += [
         f"eig(A): {eig}  (spectral radius {a['spectral_radius']:.3f})",
         f"rank(CB) = {a['rank_CB']} (relative degree one: {a['rank_CB'] == p}), cond(CB) = {a['cond_CB']:.1f}",
+        _zeros_line(a),
         f"observability rank of (A, C) = {a['observability_rank']} of {len(model['states'])}",
         "held-out prediction error (RMSE; free run also as fraction of the signal std):",
     ]
     for n in f["one_step_rmse"]:
         lines.append(f"  {n:6s} one-step {f['one_step_rmse'][n]:9.4g}   free-run {f['free_run_rmse'][n]:9.4g}"
                      f"   ({f['free_run_nrmse'][n]:.3f} of std {f['held_out_std'][n]:.4g}) {UNITS[n]}")
+    logged = ident.get("plant_warnings") or []
+    if logged:
+        lines.append(f"warning: the plant FMU logged {len(logged)} warning(s) while it was excited (the model "
+                     f"may not describe the operating point asked for): " + " | ".join(logged[:3])
+                     + (" | ..." if len(logged) > 3 else ""))
     ssm = model.get(MAP_KEY)
     if ssm:
         grid = ssm["grid"]

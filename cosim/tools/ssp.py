@@ -133,23 +133,20 @@ class Export:
 
 def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
            overrides: Optional[Mapping[str, Mapping[str, object]]] = None, target_cycle: int = 1,
-           t0: float = 0.0) -> Export:
-    """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``."""
-    from cosim.fmi.fmu_io import FMUError, fmi_major
+           t0: float = 0.0, cmap=None) -> Export:
+    """Write the closed loop of ``plant`` and ``controller`` over ``scenario`` as an SSP 1.0 file ``out``;
+    through the connection map ``cmap`` the FMUs' own names and conversions (:func:`_connections`)."""
     from cosim.loop.plan import make_plan
 
     plant, controller, out = Path(plant), Path(controller), Path(out)
     if target_cycle < 1:
         raise ValueError(f"--target-cycle {target_cycle}: must be >= 1")
     # fmpy.ssp and cosim.tools.ssp.simulate step Jacobi: two cycles of loop delay
-    plan = make_plan(plant, controller, scenario, order="jacobi", overrides=overrides, cycles=cycles, t0=t0)
+    plan = make_plan(plant, controller, scenario, order="jacobi", cmap=cmap, overrides=overrides, cycles=cycles,
+                     t0=t0)
+    sides = {"plant": plan.plant, "controller": plan.controller}
     mds = {"plant": plan.plant.description, "controller": plan.controller.description}
-    for role, md in mds.items():
-        if fmi_major(md) != "2":
-            raise ValueError(f"{role} FMU {getattr(plan, role).path}: FMI {md.fmiVersion}: the SSP 1.0 export takes "
-                             "FMI 2.0 components only (SSP 1.0 is of the FMI 2.0 era, and fmpy.ssp 0.3.32, which "
-                             "runs and checks the exported file, instantiates FMI 1.0/2.0 components only); "
-                             "co-simulate it with `rcci-cosim run` instead")
+    _require_fmi2(sides)
     variables = {"plant": plan.plant.variables, "controller": plan.controller.variables}
     h, n_cycles = plan.h, plan.cycles
     notes: List[str] = []
@@ -182,11 +179,8 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
     sources: Dict[str, str] = {}
     for role, path, ins, outs, params in (("controller", controller, CONTROLLER_IN, CONTROLLER_OUT, c_params),
                                           ("plant", plant, PLANT_IN, PLANT_OUT, p_params)):
-        _add_component(elements, role, path, ins, outs, params, variables[role], sources, scenario.name)
-    connections = SubElement(system, _q("ssd", "Connections"))
-    for se, sc_, ee, ec in CONNECTIONS:
-        SubElement(connections, _q("ssd", "Connection"),
-                   {"startElement": se, "startConnector": sc_, "endElement": ee, "endConnector": ec})
+        _add_component(elements, role, path, ins, outs, params, sides[role], sources, scenario.name)
+    _connections(SubElement(system, _q("ssd", "Connections")), sides, notes)
     units = _units(mds)
     if units is not None:
         root.append(units)
@@ -207,29 +201,59 @@ def export(plant, controller, scenario, out, *, cycles: Optional[int] = None,
     return Export(out, h, n_cycles, t0, targets, params, notes)
 
 
+def _require_fmi2(sides) -> None:
+    """ValueError (exit 2) for an FMI 3.0 side (module doc)."""
+    from cosim.fmi.fmu_io import fmi_major
+
+    for role, side in sides.items():
+        md = side.description
+        if fmi_major(md) != "2":
+            raise ValueError(f"{role} FMU {side.path}: FMI {md.fmiVersion}: the SSP 1.0 export takes "
+                             "FMI 2.0 components only (SSP 1.0 is of the FMI 2.0 era, and fmpy.ssp 0.3.32, which "
+                             "runs and checks the exported file, instantiates FMI 1.0/2.0 components only); "
+                             "co-simulate it with `rcci-cosim run` instead")
+
+
+def _connections(parent: Element, sides, notes: List[str]) -> None:
+    """The loop's :data:`CONNECTIONS` under the FMUs' own names; where the two ends convert differently
+    (a unit, the map's scale/offset) with the conversion as an ``ssc:LinearTransformation`` (noted)."""
+    for se, sc_, ee, ec in CONNECTIONS:
+        start, end = sides[se].link(sc_), sides[ee].link(ec)
+        conn = SubElement(parent, _q("ssd", "Connection"),
+                          {"startElement": se, "startConnector": start.name, "endElement": ee, "endConnector": end.name})
+        # end FMU value = (start.scale * v + start.offset - end.offset) / end.scale
+        factor, offset = start.scale / end.scale, (start.offset - end.offset) / end.scale
+        if (factor, offset) != (1.0, 0.0):
+            SubElement(conn, _q("ssc", "LinearTransformation"), {"factor": repr(factor), "offset": repr(offset)})
+            notes.append(f"{se}.{start.name} -> {ee}.{end.name}: converted by an ssc:LinearTransformation (factor "
+                         f"{factor:g}, offset {offset:g}), which fmpy.ssp 0.3.32 does not apply")
+
+
 def _unit(v) -> Optional[str]:
     return v.unit or (v.declaredType.unit if v.declaredType is not None else None)
 
 
 def _add_component(elements: Element, role: str, path: Path, ins, outs, params: Mapping[str, Tuple[str, str]],
-                   variables, sources: Dict[str, str], scenario_name: str) -> None:
-    """The ssd:Component of one FMU (``role``) under ``elements``: its connectors and its parameter bindings;
-    ``sources`` (role -> file name in resources/) gets its file."""
+                   side, sources: Dict[str, str], scenario_name: str) -> None:
+    """The ssd:Component of one FMU (``role``, its :class:`cosim.loop.plan.SidePlan` ``side``) under ``elements``:
+    its connectors under the FMU's own names and its parameter bindings; ``sources`` (role -> file name in
+    resources/) gets its file."""
     from cosim.fmi.fmu_io import FMUError
 
     name = f"{path.stem}.fmu" if f"{path.stem}.fmu" not in sources.values() else f"{role}_{path.stem}.fmu"
     sources[role] = name
     comp = SubElement(elements, _q("ssd", "Component"),
                       {"name": role, "type": "application/x-fmu-sharedlibrary", "source": f"resources/{name}"})
+    variables = side.variables
     conns = SubElement(comp, _q("ssd", "Connectors"))
     for kind, names in (("input", ins), ("output", outs)):
         for n in names:
-            v = variables.get(n)
+            v = variables.get(side.link(n).name)
             if v is None:
                 if kind == "input":
                     raise FMUError(f"{role} FMU {path}: has no input {n!r}")
                 continue
-            c = SubElement(conns, _q("ssd", "Connector"), {"name": n, "kind": kind})
+            c = SubElement(conns, _q("ssd", "Connector"), {"name": v.name, "kind": kind})
             unit = _unit(v)
             kind_ = "Integer" if v.type == "Enumeration" else v.type
             SubElement(c, _q("ssc", kind_), {"unit": unit} if unit and kind_ == "Real" else {})
