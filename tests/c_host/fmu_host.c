@@ -22,18 +22,8 @@
 #include <unistd.h>
 
 #include "fmi2Functions.h"
+#include "host_logger.h"
 
-static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
-                   fmi2String category, fmi2String message, ...)
-{
-    va_list args;
-    (void)env;
-    fprintf(stderr, "[%s] status %d %s: ", instance ? instance : "?", (int)status, category ? category : "");
-    va_start(args, message);
-    vfprintf(stderr, message, args);
-    va_end(args);
-    fputc('\n', stderr);
-}
 
 static void *symbol(void *lib, const char *name)
 {
