@@ -68,7 +68,7 @@ def direct(scenario, law: str, cycles: int, csv=None) -> float:
         nxt = ctl.step(y.CA50, y.IMEP, r_ca[k], r_im[k])
         if rows is not None:
             row = [k, r_ca[k - 1], r_im[k - 1], out.CA50_adm, out.IMEP_adm, y.CA50, y.IMEP, out.SOI, out.FQ,
-                   out.T_soc_est, out.P_soc_est, y.T_soc, y.P_soc, y.SOC, int(out.status), bool(y.misfire)]
+                   out.T_soc_est, out.P_soc_est, y.T_soc, y.P_soc, y.SOC, int(out.status), int(y.misfire)]
             rows.write_seq(k * 0.12, row)
             stream.row(row)
             timing.write_seq(k * 0.12, (k, out.solve_time))

@@ -207,41 +207,53 @@ class FMUInstance:
 
     # -- fast path: value references resolved once ------------------------------
     def _plan(self, names: List[str], op: str):
-        """Per FMI type: (raw function, its name, vr array, value buffer, positions, type, names)."""
+        """Per FMI type: (C function, its name, argument tuple, value buffer, positions, type, names, heartbeat
+        code). The function is the FMU's own at the same address, called without ctypes' per-argument
+        conversion: the arguments are ctypes objects made once (instance pointer, value references, their
+        count, the buffer; FMI 3.0 also the buffer's length)."""
         plan = []
+        component = ctypes.c_void_p(self._slave.component)
         for kind, group in self._by_type(names).items():
             fname = f"{self._pre}{op}{kind}"
             vrs = (ctypes.c_uint * len(group))(*[self.variables[n].valueReference for n in group])
             buf = (self._ctype(kind) * len(group))()
-            plan.append((self._raw(fname), fname, vrs, buf, [names.index(n) for n in group], kind, group))
+            count = ctypes.c_size_t(len(group))
+            args = (component, vrs, count, buf, count) if self.fmi == "3" else (component, vrs, count, buf)
+            plan.append((self._unconverted(fname), fname, args, buf, [names.index(n) for n in group], kind, group,
+                         heartbeat.code(self.name, fname)))
         return plan
 
     def reader(self, names: Sequence[str]) -> Callable[[], List[object]]:
-        """A function returning the current values of ``names`` (in that order).
+        """A function returning the current values of ``names`` (in that order) as a new list.
 
         Value references and ctypes buffers are prepared once, so a call costs
         one FMI get per variable type and no name lookups (for per-cycle use).
+        Where each type's names are consecutive in ``names`` (as in
+        ``["CA50", "IMEP", "misfire"]``), the list is the buffers one after another.
         """
         names = list(names)
-        plan = [(fn, fname, vrs, buf, pos, _READ[type_family(kind)])
-                for fn, fname, vrs, buf, pos, kind, _ in self._plan(names, "Get")]
-        n_total = len(names)
-        component = self._slave.component
+        plan = sorted(((pos, fn, fname, args, buf, _READ_CONVERT.get(type_family(kind)), where)
+                       for fn, fname, args, buf, pos, kind, _, where in self._plan(names, "Get")),
+                      key=lambda p: p[0][0])
         check, beat = self._check, self._beat
-        fmi3 = self.fmi == "3"
-        plan = [p + (heartbeat.code(self.name, p[1]),) for p in plan]
+        runs = [i for p in plan for i in p[0]] == list(range(len(names)))  # each type's names in one run
+        n_total = len(names)
 
         def read() -> List[object]:
-            out = [None] * n_total
-            for fn, fname, vrs, buf, positions, conv, where in plan:
+            out: List[object] = [] if runs else [None] * n_total
+            for positions, fn, fname, args, buf, conv, where in plan:
                 beat.where = where
                 beat.seq += 1
-                status = fn(component, vrs, len(vrs), buf, len(buf)) if fmi3 else fn(component, vrs, len(vrs), buf)
+                status = fn(*args)
                 beat.seq += 1
                 if status > 1:
                     check(fname, status)
-                for i, v in zip(positions, buf):
-                    out[i] = conv(v)
+                values = buf if conv is None else map(conv, buf)
+                if runs:
+                    out += values
+                else:
+                    for i, v in zip(positions, values):
+                        out[i] = v
             return out
 
         return read
@@ -249,19 +261,15 @@ class FMUInstance:
     def writer(self, names: Sequence[str]) -> Callable[[Sequence[object]], None]:
         """A function setting ``names`` (in that order) from a sequence of values (see :meth:`reader`)."""
         names = list(names)
-        plan = [(fn, fname, vrs, buf, pos, type_family(kind), group)
-                for fn, fname, vrs, buf, pos, kind, group in self._plan(names, "Set")]
-        component = self._slave.component
+        plan = [(fn, fname, args, buf, _span(pos), pos, type_family(kind), group, where)
+                for fn, fname, args, buf, pos, kind, group, where in self._plan(names, "Set")]
         check, fmu, beat = self._check, self.name, self._beat
-        fmi3 = self.fmi == "3"
-        plan = [p + (heartbeat.code(self.name, p[1]),) for p in plan]
 
         def write(values: Sequence[object]) -> None:
-            for fn, fname, vrs, buf, positions, family, group, where in plan:
+            for fn, fname, args, buf, span, positions, family, group, where in plan:
                 if family == "Real":
                     try:
-                        for j, i in enumerate(positions):
-                            buf[j] = values[i]
+                        buf[:] = values[span[0]:span[1]] if span is not None else [values[i] for i in positions]
                     except TypeError:
                         for j, i in enumerate(positions):
                             buf[j] = convert_value(family, values[i], group[j], fmu)
@@ -270,7 +278,7 @@ class FMUInstance:
                         buf[j] = _to_c(family, convert_value(family, values[i], group[j], fmu))
                 beat.where = where
                 beat.seq += 1
-                status = fn(component, vrs, len(vrs), buf, len(buf)) if fmi3 else fn(component, vrs, len(vrs), buf)
+                status = fn(*args)
                 beat.seq += 1
                 if status > 1:
                     check(fname, status)
@@ -314,6 +322,11 @@ class FMUInstance:
     def _raw(self, fname: str):
         """The shared library's FMI function (ctypes), bypassing fmpy's wrapper."""
         return self._slave._functions[fname]
+
+    def _unconverted(self, fname: str):
+        """The FMI function ``fname`` at the same address with no argument types declared: ctypes passes
+        ctypes objects as they are instead of checking and converting each argument (status as int)."""
+        return ctypes.CFUNCTYPE(ctypes.c_int)(ctypes.cast(self._raw(fname), ctypes.c_void_p).value)
 
     def _ctype(self, kind: str):
         return self._api[kind][1]
@@ -433,6 +446,14 @@ class FMUInstance:
 
 _READ = {"Real": float, "Integer": int, "Boolean": bool,
          "String": lambda v: v.decode("utf-8", "replace") if isinstance(v, bytes) else (v or "")}
+#: type family -> conversion of a buffer's values (None: a slice of the buffer already holds float or int)
+_READ_CONVERT = {"Boolean": bool, "String": _READ["String"]}
+
+
+def _span(positions: Sequence[int]) -> Optional[Tuple[int, int]]:
+    """(start, stop) if ``positions`` are consecutive, increasing indices, else None."""
+    start = positions[0]
+    return (start, start + len(positions)) if list(positions) == list(range(start, start + len(positions))) else None
 
 
 def _to_c(kind: str, value):

@@ -84,7 +84,7 @@ from cosim.fmi.fmu_io import FMUError, FMUInstance, sha256
 from cosim.loop.metrics import MetricsStream
 from cosim.loop.plan import DELAY, ORDERS, PLANT_INPUTS, CTRL_INPUTS, RunPlan, SidePlan, make_plan
 from cosim.loop.progress import Progress
-from cosim.loop.results import ResultWriter, _literal
+from cosim.loop.results import ResultWriter
 from cosim.loop.scenario import ConnectionMap, Scenario, merge
 
 __all__ = ["run", "execute", "CosimError", "RunResult", "DELAY", "ORDERS", "package_versions"]
@@ -125,11 +125,11 @@ class RunResult:
 
 
 class _Rows(ResultWriter):
-    """ResultWriter with a sequence fast path (columns in order, no dict per row)."""
+    """ResultWriter with a sequence fast path: the values of the columns in order, each an ``int`` or a
+    ``float`` (Booleans as 0/1), so that ``repr`` gives :func:`cosim.loop.results._literal`'s text."""
 
     def write_seq(self, time_: float, values: Sequence[object]) -> None:
-        self._file.write(",".join([_literal(time_)] + [_literal(v) for v in values]) + "\n")
-        self._file.flush()
+        self.write_line(f"{time_!r},{','.join(map(repr, values))}")
 
 
 def package_versions() -> Dict[str, Optional[str]]:
@@ -275,10 +275,12 @@ class _Run:
         n_pv = plan.preview_cycles
         p_step, c_step = plant.fmu.stepper(), ctrl.fmu.stepper()
         i_est = 2 + len(plan.admissible)
-        i_status = i_est + len(plan.estimates)
-        i_solve = i_status + (1 if plan.has_status else 0)
-        n_popt, has_status, has_misfire = len(plan.plant_optional), plan.has_status, plan.has_misfire
+        i_solve = i_est + len(plan.estimates)
+        i_status = i_solve + (1 if plan.has_solve_time else 0)
+        i_popt = 2 + len(plan.plant_optional)
+        has_status, has_misfire = plan.has_status, plan.has_misfire
         bar = Progress(n_cycles, f"{plan.scenario.name}/{ctrl.model_name}", enabled=progress)
+        show = bar.enabled or bar.log
         jacobi = plan.order == "jacobi"
         rows = _Rows(result.csv, plan.columns)
         timing = _Rows(result.timing, ["cycle", "solve_time"]) if plan.has_solve_time else None
@@ -291,11 +293,12 @@ class _Run:
                 if beat.stop:
                     raise KeyboardInterrupt
                 t = t0 + (k - 1) * h
+                targets = [r_ca[k], r_im[k], *r_ca[k + 1:k + 1 + n_pv], *r_im[k + 1:k + 1 + n_pv]]
                 if jacobi:
                     self.side = plant
                     p_write(c[:2])
                     self.side = ctrl
-                    c_write([y[0], y[1], r_ca[k], r_im[k], *r_ca[k + 1:k + 1 + n_pv], *r_im[k + 1:k + 1 + n_pv]])
+                    c_write([y[0], y[1], *targets])
                     self.side = plant
                     p_step(t, h)
                     self.side = ctrl
@@ -312,19 +315,15 @@ class _Run:
                     if not (isfinite(y[0]) and isfinite(y[1])):
                         _require_finite(y, plan.plant_outputs[:2])
                     self.side = ctrl
-                    c_write([y[0], y[1], r_ca[k], r_im[k], *r_ca[k + 1:k + 1 + n_pv], *r_im[k + 1:k + 1 + n_pv]])
+                    c_write([y[0], y[1], *targets])
                     c_step(t, h)
                 tk = t0 + k * h
-                row = [k, r_ca[k - 1], r_im[k - 1]]
-                row += c[2:i_est]
-                row += y[:2]
-                row += c[:2]
-                row += c[i_est:i_status]
-                row += y[2:2 + n_popt]
+                row = [k, r_ca[k - 1], r_im[k - 1], *c[2:i_est], y[0], y[1], c[0], c[1], *c[i_est:i_solve],
+                       *y[2:i_popt]]
                 if has_status:
                     row.append(int(c[i_status]))
                 if has_misfire:
-                    row.append(bool(y[-1]))
+                    row.append(1 if y[-1] else 0)
                 rows.write_seq(tk, row)
                 stream.row(row)
                 result.cycles_done = beat.done = k
@@ -336,7 +335,8 @@ class _Run:
                 if timing is not None:  # the controller step at the end of cycle k
                     timing.write_seq(tk, (k, c[i_solve]))
                     stream.solve_time(c[i_solve])
-                bar.update(k)
+                if show:
+                    bar.update(k)
         finally:
             result.loop_seconds = time.perf_counter() - loop_start
             bar.close()

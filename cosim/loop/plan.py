@@ -232,9 +232,10 @@ class RunPlan:
 
     @property
     def controller_outputs(self) -> List[str]:
-        """What the master reads from the controller each cycle, in this order."""
-        return (list(CTRL_OUTPUTS) + self.admissible + self.estimates + (["status"] if self.has_status else [])
-                + (["solve_time"] if self.has_solve_time else []))
+        """What the master reads from the controller each cycle, in this order (the Real outputs first, so
+        that one FMI get per type fills the list: :meth:`cosim.fmi.fmu_io.FMUInstance.reader`)."""
+        return (list(CTRL_OUTPUTS) + self.admissible + self.estimates
+                + (["solve_time"] if self.has_solve_time else []) + (["status"] if self.has_status else []))
 
     @property
     def plant_outputs(self) -> List[str]:

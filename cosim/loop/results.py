@@ -3,7 +3,8 @@
 The first column is ``time`` [s]; Booleans are written as 0/1 so that
 ``fmpy.util.read_csv`` reads every column back. Floats are written with
 ``repr`` (shortest exact round trip), so equal runs give byte-identical files.
-:func:`read_results` reads them back.
+Each row reaches the file in one unbuffered write, so a crash of the process
+loses nothing already written. :func:`read_results` reads them back.
 """
 from __future__ import annotations
 
@@ -29,14 +30,19 @@ class ResultWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
-        self._file = open(self.path, "w", encoding="utf-8", newline="\n")
-        self._file.write(",".join(f'"{c}"' for c in ["time"] + self.columns) + "\n")
-        self._file.flush()
+        self._file = open(self.path, "wb", buffering=0)
+        self.write_line(",".join(f'"{c}"' for c in ["time"] + self.columns))
 
     def write(self, time: float, values: Mapping[str, object]) -> None:
-        row = [_literal(time)] + [_literal(values[c]) for c in self.columns]
-        self._file.write(",".join(row) + "\n")
-        self._file.flush()
+        self.write_line(",".join([_literal(time)] + [_literal(values[c]) for c in self.columns]))
+
+    def write_line(self, line: str) -> None:
+        """Write ``line`` and a newline to the file (one system call, repeated only if the system writes
+        part of it)."""
+        data = (line + "\n").encode("utf-8")
+        done = self._file.write(data)
+        while done < len(data):
+            done += self._file.write(data[done:])
 
     def close(self) -> None:
         if not self._file.closed:
