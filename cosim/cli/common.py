@@ -40,13 +40,15 @@ def add_set(p: argparse.ArgumentParser, help: str) -> None:
 
 
 def loop_inputs(args, default_scenario: str):
-    """(scenario, plant FMU, controller FMU, map or None, overrides) of a closed-loop subcommand's arguments
-    (``scenario``, ``--plant``, ``--controller``, ``--map``, ``--set``); our FMUs are built if missing."""
+    """(scenario, plant FMU, controller (:class:`cosim.tools.build.ControllerFMU`), map or None, overrides) of a
+    closed-loop subcommand's arguments (``scenario``, ``--plant``, ``--controller``, ``--map``, ``--set``); our
+    FMUs are built if missing (a native controller's variant for the scenario and ``--set``)."""
     from cosim.loop.scenario import load_map, load_scenario, parse_overrides
     from cosim.tools import build as build_mod
 
     scenario = load_scenario(args.scenario or default_scenario)
+    overrides = parse_overrides(args.set)
     plant = build_mod.plant_fmu(args.plant)
-    controller = build_mod.controller_fmu(args.controller)
+    controller = build_mod.controller_for(args.controller, scenario, overrides)
     cmap = load_map(args.map) if args.map else None
-    return scenario, plant, controller, cmap, parse_overrides(args.set)
+    return scenario, plant, controller, cmap, overrides

@@ -33,7 +33,8 @@ def command(args) -> int:
     from cosim.tools import ssp
     from cosim.loop.plan import require_interfaces
 
-    scenario, plant, controller, cmap, overrides = loop_inputs(args, "fig4a")
+    scenario, plant, chosen, cmap, overrides = loop_inputs(args, "fig4a")
+    controller = chosen.path
     require_interfaces(plant, [controller], scenario, cmap, overrides)
     out = ssp.export(plant, controller, scenario, Path(args.out), cycles=args.cycles, overrides=overrides,
                      target_cycle=args.target_cycle, cmap=cmap)

@@ -33,11 +33,11 @@ def command(args) -> int:
     out = Path(args.out)
     fmus = Path(args.fmus)
     plant = build_mod.plant_fmu(args.plant, fmus)
-    ctrls = dict(zip(paper.CONTROLLERS, build_mod.ensure_fmus(list(paper.CONTROLLERS), fmus)))
-    results = paper.run_all(plant, ctrls, out, scenarios=args.only or paper.SCENARIOS, cycles=args.cycles,
-                            order=args.order, preview=args.preview, step_timeout=check_step_timeout(args.step_timeout))
+    results = paper.run_all(plant, {c: c for c in paper.CONTROLLERS}, out, scenarios=args.only or paper.SCENARIOS,
+                            cycles=args.cycles, order=args.order, preview=args.preview,
+                            step_timeout=check_step_timeout(args.step_timeout), fmus=fmus)
     summary = paper.write_summary(results, out, header=f"Plant `{plant}`, controllers "
-                                  + ", ".join(f"`{p}`" for p in ctrls.values())
+                                  + ", ".join(f"`{p}`" for p in paper.controller_files(results))
                                   + f", step order {args.order or 'gauss-seidel'}.")
     rows = paper.claims(results)
     held = sum(r["verdict"] == "yes" for r in rows)

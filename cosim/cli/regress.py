@@ -64,9 +64,7 @@ def command(args) -> int:
         raise ValueError("--cycles and --order belong to --record (a comparison reruns the baseline's)")
     if args.controller and len(args.controller) > 1:
         raise ValueError("--controller: one candidate controller FMU per comparison")
-    controller = None
-    if args.controller:
-        controller = build_mod.controller_fmu(args.controller[0])
+    controller = args.controller[0] if args.controller else None
     report = regress.compare(args.baseline, plant=Path(args.plant) if args.plant else None, controller=controller,
                              cmap=cmap, scenarios=args.scenarios, tolerances=tolerances, ignore=args.ignore or (),
                              report_dir=args.report, compare_to=args.compare_to, jobs=jobs, fmus=args.fmus,

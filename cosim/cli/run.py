@@ -41,14 +41,15 @@ def command(args) -> int:
     from cosim.loop import metrics, plan
     from cosim.tools.plotting import plot_runs
 
-    scenario, plant, controller, cmap, overrides = loop_inputs(args, "fig2")
+    scenario, plant, chosen, cmap, overrides = loop_inputs(args, "fig2")
+    controller = chosen.path
     out = Path(args.out) if args.out else Path("results") / scenario.name
     check_step_timeout(args.step_timeout)
     # a mismatch refused before a worker starts; the worker resolves the plan (once) and prints its warnings
     plan.require_interfaces(plant, [controller], scenario, cmap, overrides)
     spec = jobs.JobSpec(str(scenario.path), str(plant), str(controller), str(out), order=args.order,
                         cycles=args.cycles, map=args.map, set=args.set, step_timeout=args.step_timeout,
-                        strict=args.strict, preview=args.preview)
+                        strict=args.strict, preview=args.preview, controller_variant=chosen.variant)
     result = jobs.run_job(spec)
     if not result.ok:
         print(f"error: {result.error}", file=sys.stderr)

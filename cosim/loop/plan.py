@@ -59,6 +59,8 @@ class SidePlan:
         self.description = description if description is not None else read_description(self.path)
         self.variables = {v.name: v for v in self.description.modelVariables}
         self.model_name = self.description.modelName
+        #: how the tools chose this FMU, JSON-ready (our native controller's variant), recorded as given
+        self.variant: Optional[Dict[str, object]] = None
         missing = sorted({link.name for link in self.links.values()} - set(self.variables))
         if missing:
             raise FMUError(f"{role} FMU {self.path}: the connection map names variable(s) {', '.join(missing)} "
@@ -163,7 +165,7 @@ class SidePlan:
         return {"path": str(self.path), "sha256": sha256(self.path), "guid": md.guid, "modelName": md.modelName,
                 "generationTool": md.generationTool, "fmiVersion": md.fmiVersion,
                 "map": map_record(self.links), "unit_conversions": describe_conversions(self.conversions),
-                "binary": binary_info(self.path, md)}
+                "binary": binary_info(self.path, md), **({"variant": self.variant} if self.variant else {})}
 
 
 def map_record(links: Mapping[str, Link]) -> Dict[str, dict]:
@@ -246,7 +248,7 @@ class RunPlan:
 def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optional[str] = None,
               cmap: Optional[ConnectionMap] = None, overrides: Optional[Mapping[str, Mapping[str, object]]] = None,
               cycles: Optional[int] = None, t0: float = 0.0, strict: bool = False,
-              preview: Optional[int] = None) -> RunPlan:
+              preview: Optional[int] = None, controller_variant: Optional[Mapping[str, object]] = None) -> RunPlan:
     """Resolve one run (see the module doc); FMUError/ValueError for unusable input.
 
     A scenario ``[plant]``/``[controller]`` key the FMU lacks (a third-party
@@ -255,7 +257,8 @@ def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optiona
     an FMUError (exit 2). ``--set`` names are always strict.
 
     ``preview`` (``--preview K``) sets the controller's ``preview`` parameter, before the scenario's
-    and ``--set``'s (both at once is an error); the controller must have it."""
+    and ``--set``'s (both at once is an error); the controller must have it. ``controller_variant``: how the
+    tools chose the controller FMU (:class:`cosim.tools.build.ControllerFMU`), recorded in the metadata."""
     where = "step order " if order else f"{scenario.path or scenario.name}: order = "  # the scenario file's
     order = order or scenario.order or "gauss-seidel"
     if order not in ORDERS:
@@ -267,6 +270,7 @@ def make_plan(plant_path, controller_path, scenario: Scenario, *, order: Optiona
     overrides = overrides or {}
     plant = SidePlan("plant", plant_path, cmap.get("plant", {}))
     ctrl = SidePlan("controller", controller_path, cmap.get("controller", {}))
+    ctrl.variant = dict(controller_variant) if controller_variant else None
     plant.require(PLANT_INPUTS, "input")
     plant.require(PLANT_OUTPUTS, "output")
     ctrl.require(CTRL_INPUTS, "input")

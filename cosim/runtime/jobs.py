@@ -54,6 +54,8 @@ class JobSpec:
     preview: Optional[int] = None  # --preview K: the controller's preview cycles (default: its horizon)
     stem: Optional[str] = None  # file stem of the results (default: the controller's model name)
     progress: Optional[bool] = None  # progress bar (default: on a terminal, after 2 s)
+    #: our native controller's variant (cosim.tools.build.ControllerFMU.variant), recorded in the metadata
+    controller_variant: Optional[Dict[str, Any]] = None
 
     def __post_init__(self):
         for name in ("scenario", "plant", "controller", "out", "map"):
@@ -154,7 +156,7 @@ def execute(**spec) -> Dict[str, Any]:
     cmap = load_map(job.map) if job.map else None
     run_plan = make_plan(job.plant, job.controller, scenario, order=job.order, cmap=cmap,
                          overrides=parse_overrides(job.set), cycles=job.cycles, strict=job.strict,
-                         preview=job.preview)
+                         preview=job.preview, controller_variant=job.controller_variant)
     for line in run_plan.warnings:
         print(line, file=sys.stderr)
     try:

@@ -11,6 +11,7 @@ whole internal state (see "State contract" in :mod:`fmu_common.slave`).
 """
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 import os
@@ -18,7 +19,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, List, Mapping, Optional, Sequence
+from typing import Dict, Iterable, List, Mapping, Optional, Sequence
 
 DEFAULT_OUT = Path("models") / "fmu"
 
@@ -67,57 +68,192 @@ def ensure_fmus(names, out_dir: Path = DEFAULT_OUT, echo=print) -> List[Path]:
     return [out_dir / f"{n}.fmu" for n in names]
 
 
-#: environment switch of our engine FMU: "native" (the C FMU, default where a C compiler is present)
-#: or "python" (the pythonfmu FMU)
-ENGINE_ENV = "RCCI_FMUS"
+#: environment switch of our FMUs (engine and controllers): "native" (the C FMUs, default where a C compiler
+#: is present) or "python" (the pythonfmu FMUs)
+FMUS_ENV = "RCCI_FMUS"
 
 
-def engine_kind() -> str:
-    """Which of our engine FMUs the tools use: ``RCCI_FMUS`` ("native" or "python"), by default native
-    where a C compiler can build it, else python."""
+def fmu_kind() -> str:
+    """Which of our FMUs the tools use: ``RCCI_FMUS`` ("native" or "python"), by default native where a C
+    compiler can build them, else python."""
     from cosim.tools.native_build import compilers
 
-    kind = os.environ.get(ENGINE_ENV, "").strip().lower()
+    kind = os.environ.get(FMUS_ENV, "").strip().lower()
     if kind not in ("", "native", "python"):
-        raise ValueError(f"{ENGINE_ENV}={kind!r}: must be 'native' or 'python'")
+        raise ValueError(f"{FMUS_ENV}={kind!r}: must be 'native' or 'python'")
     if kind == "native" or (kind == "" and compilers()["linux"] is not None):
         return "native"
     return "python"
 
 
+def _native_or_python(name: str, fmus: Path, build_native, echo) -> Path:
+    """``build_native()``'s FMU path; if that build fails, our pythonfmu FMU ``name`` (said through ``echo``),
+    unless ``RCCI_FMUS=native`` asks for the native one (then the failure is raised)."""
+    try:
+        return build_native()
+    except RuntimeError as exc:
+        if os.environ.get(FMUS_ENV, "").strip().lower() == "native":
+            raise
+        echo(f"the native {name} could not be built ({exc}); using the pythonfmu one")
+        return ensure_fmus([name], fmus, echo=echo)[0]
+
+
 def plant_fmu(value: Optional[str] = None, fmus: Optional[Path] = None, echo=print) -> Path:
     """--plant: a path, or (None) our engine FMU in ``fmus`` (default models/fmu/), built if missing:
     the native one (``<fmus>/native/RCCIEngine.fmu``, FMI 2.0) or, with RCCI_FMUS=python, the
-    pythonfmu one (``<fmus>/RCCIEngine.fmu``); see :func:`engine_kind`."""
+    pythonfmu one (``<fmus>/RCCIEngine.fmu``); see :func:`fmu_kind`."""
     if value:
         return Path(value)
     fmus = Path(fmus or DEFAULT_OUT)
-    if engine_kind() == "python":
+    if fmu_kind() == "python":
         return ensure_fmus(["RCCIEngine"], fmus, echo=echo)[0]
+    return _native_or_python("RCCIEngine", fmus, lambda: _native_fmu("RCCIEngine", fmus / "native", {}, echo), echo)
+
+
+@dataclass(frozen=True)
+class ControllerFMU:
+    """The controller FMU of a run, and (our native controllers) the variant the run's settings asked for."""
+
+    path: Path
+    #: None, or (a native controller built with parameters other than its defaults) ``controller``, ``key``,
+    #: ``parameters`` (those fixed at build, by FMU name), ``build_command``, ``built_now``
+    variant: Optional[Dict[str, object]] = None
+
+
+#: subfolder of ``<fmus>/native`` holding the native controller variants, one folder per variant key
+VARIANTS = "variants"
+
+
+def controller_for(value: Optional[str] = None, scenario=None, overrides: Optional[Mapping[str, Mapping]] = None,
+                   fmus: Optional[Path] = None, echo=print) -> ControllerFMU:
+    """The controller FMU of a run of ``scenario`` with ``overrides`` (``--set``; role -> name -> value).
+
+    ``value``: a path (taken as it is), or the name of one of our controllers (PSSC, DSMC, PSSC+ or its FMU
+    name PSSCplus; default PSSC), built into ``fmus`` (default models/fmu/) if missing. Which one
+    :func:`fmu_kind` says: the pythonfmu FMU (its parameters are set at run time), or the native one, whose
+    design parameters are fixed at build: then the scenario's ``[controller]`` and the overrides' controller
+    values are looked at, and if one of those parameters differs from the native default the variant with
+    them is used (:func:`native_controller`)."""
+    if value is not None and value not in OUR_CONTROLLERS and value not in OUR_CONTROLLERS.values():
+        if not Path(value).exists() and Path(value).suffix.lower() != ".fmu":  # a misspelt name, say "PSSc"
+            raise OSError(f"{value}: no such file; a controller is an FMU path or one of ours: "
+                          f"{', '.join(OUR_CONTROLLERS)}")
+        return ControllerFMU(Path(value))
+    name = OUR_CONTROLLERS.get(value or "PSSC", value or "PSSC")
+    fmus = Path(fmus or DEFAULT_OUT)
+    if fmu_kind() == "python":
+        return ControllerFMU(ensure_fmus([name], fmus, echo=echo)[0])
+    settings = {**(scenario.controller if scenario is not None else {}), **(overrides or {}).get("controller", {})}
+    chosen: List[ControllerFMU] = []
+
+    def native() -> Path:
+        chosen.append(native_controller(name, settings, fmus, echo))
+        return chosen[0].path
+
+    path = _native_or_python(name, fmus, native, echo)
+    return chosen[0] if chosen else ControllerFMU(path)
+
+
+def native_controller(name: str, settings: Mapping[str, object], fmus: Path, echo=print) -> ControllerFMU:
+    """Our native controller ``name`` (PSSC, DSMC, PSSCplus) for a run whose controller parameters are
+    ``settings`` (FMU names; those not fixed at build are set at run time and ignored here).
+
+    Without a fixed parameter other than the default: ``<fmus>/native/<name>.fmu``. Otherwise the variant
+    with those parameters: ``<fmus>/native/variants/<key>/<name>.fmu`` (FMI 2.0, this platform's binary),
+    where ``key`` (:func:`variant_key`) follows from the name, the parameters and the sources of the native
+    build, so a variant is built once (said through ``echo``) and found again by later runs. Both are built if
+    missing (RuntimeError if that fails); ValueError naming a parameter value the native law does not take."""
     from cosim.tools import native_build
 
-    path = native_build.native_paths(fmus / "native")["2"]
-    if not path.is_file():
-        echo(f"building the native RCCIEngine into {path.parent} ...")
+    parameters = variant_parameters(name, json.dumps(dict(settings), sort_keys=True, default=str))
+    if not parameters:
+        return ControllerFMU(_native_fmu(name, Path(fmus) / "native", {}, echo))
+    key = variant_key(name, parameters)
+    folder = Path(fmus) / "native" / VARIANTS / key
+    built_now = not native_build.native_paths(folder, name)["2"].is_file()
+    listed = ", ".join(f"{k} = {v}" for k, v in parameters.items())
+    echo(f"{name}: variant {key} ({listed}) {'building into' if built_now else 'found in'} {folder}")
+    path = _native_fmu(name, folder, parameters, echo)
+    return ControllerFMU(path, {"controller": name, "key": key, "parameters": parameters,
+                                "build_command": native_build.build_command(parameters), "built_now": built_now})
+
+
+@functools.lru_cache(maxsize=256)
+def variant_parameters(name: str, settings: str) -> Dict[str, object]:
+    """The parameters of ``settings`` (a JSON object: FMU name -> value) fixed at build in the native
+    controller ``name`` whose values (as the FMU types them) differ from its defaults, sorted by name."""
+    from cosim.tools import native_build
+
+    fixed = native_build.fixed_parameters(name)
+    asked = {k: v for k, v in json.loads(settings).items() if k in fixed}
+    if not asked:
+        return {}
+    defaults = native_build.controller_design(name)[2]
+    wanted = native_build.controller_design(name, asked)[2]
+    return {k: wanted[k] for k in sorted(asked) if wanted[k] != defaults[k]}
+
+
+def variant_key(name: str, parameters: Mapping[str, object]) -> str:
+    """16 hex digits of the SHA-256 of the controller's name, its parameters and :func:`native_sources_digest`."""
+    import hashlib
+
+    text = json.dumps({"controller": name, "parameters": dict(parameters), "sources": native_sources_digest()},
+                      sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=1)
+def native_sources_digest() -> str:
+    """SHA-256 over every file a native controller build reads: the packages fmu_common and fmu_controller
+    (the design in Python, the law, the FMI layer, vendored DAQP) and cosim/tools/native_build.py."""
+    import hashlib
+
+    from cosim.tools import native_build
+
+    files = [native_build.__file__]
+    for package in ("fmu_common", "fmu_controller"):
+        root = package_dir(package)
+        files += [p for p in sorted(root.rglob("*")) if p.is_file() and "__pycache__" not in p.parts
+                  and p.suffix != ".pyc"]
+    digest = hashlib.sha256()
+    for path in files:
+        path = Path(path)
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def _native_fmu(name: str, folder: Path, parameters: Mapping[str, object], echo) -> Path:
+    """``<folder>/<name>.fmu`` (FMI 2.0), built there if missing: our engine or controllers (every native FMU,
+    FMI 2.0 and 3.0, into ``<fmus>/native``), a variant (FMI 2.0 for this platform, staged in a sibling folder
+    and moved into place, so that a concurrent build of the same variant leaves one whole FMU)."""
+    from cosim.tools import native_build
+
+    path = native_build.native_paths(folder, name)["2"]
+    if path.is_file():
+        return path
+    if not parameters:
+        echo(f"building the native {name} into {folder} ...")
+        native_build.build_all(folder, [name], echo=echo)
+        return path
+    stage = Path(tempfile.mkdtemp(prefix=f".{folder.name}-", dir=_mkdir(folder.parent)))
+    try:
+        fmu = native_build.build_native(name, "2", native_build.native_paths(stage, name)["2"], targets=("linux",),
+                                        echo=echo, settings=parameters)
+        problems = fmpy_problems(fmu)
+        if problems:
+            raise RuntimeError(f"{fmu} does not validate:\n  " + "\n  ".join(problems))
         try:
-            native_build.build_all(fmus / "native", ["RCCIEngine"], echo=echo)
-        except RuntimeError as exc:
-            if os.environ.get(ENGINE_ENV, "").strip().lower() == "native":
-                raise
-            echo(f"the native RCCIEngine could not be built ({exc}); using the pythonfmu one")
-            return ensure_fmus(["RCCIEngine"], fmus, echo=echo)[0]
+            stage.rename(folder)
+        except OSError:  # built meanwhile by another process
+            pass
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
     return path
 
 
-def controller_fmu(value: Optional[str] = None, fmus: Optional[Path] = None) -> Path:
-    """--controller: a path, or the name of one of our controller FMUs (PSSC, DSMC, PSSC+; default PSSC),
-    built if missing."""
-    if value is None or value in OUR_CONTROLLERS:
-        return ensure_fmus([value or "PSSC"], Path(fmus or DEFAULT_OUT))[0]
-    if not Path(value).exists() and Path(value).suffix.lower() != ".fmu":  # a misspelt name, say "PSSc"
-        raise OSError(f"{value}: no such file; a controller is an FMU path or one of ours: "
-                      f"{', '.join(OUR_CONTROLLERS)}")
-    return Path(value)
+def _mkdir(folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
 
 
 def package_dir(package: str) -> Path:

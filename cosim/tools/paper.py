@@ -47,20 +47,29 @@ TITLES = {
 }
 
 
-def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, cycles: Optional[int] = None,
+def run_all(plant, controllers: Dict[str, object], out_dir, scenarios=SCENARIOS, cycles: Optional[int] = None,
             order: Optional[str] = None, workers: Optional[int] = None, echo=print,
-            preview: Optional[int] = None, step_timeout: float = DEFAULT_STEP_TIMEOUT) -> dict:
+            preview: Optional[int] = None, step_timeout: float = DEFAULT_STEP_TIMEOUT, fmus=None) -> dict:
     """Run every scenario with every controller as jobs of :func:`cosim.runtime.jobs.run_jobs` (isolated workers);
-    returns {scenario: {controller: metrics}}. A run that does not complete stops the command
+    returns {scenario: {controller: metrics}}. ``controllers``: label -> FMU path or our controller's name, whose
+    FMU (:func:`cosim.tools.build.controller_for`: a native controller's variant for each scenario) is built into
+    ``fmus`` if missing. A run that does not complete stops the command
     (:func:`cosim.runtime.isolation.require_completed`) once every run has ended."""
+    from cosim.tools.build import controller_for
+
     out_dir = Path(out_dir)
     loaded = {name: load_scenario(name) for name in scenarios}
-    specs = [JobSpec(str(sc.path), str(plant), str(fmu), str(out_dir / name), order=order, cycles=cycles,
-                     preview=preview, step_timeout=step_timeout)  # files named by the model, as `run` names them
-             for name, sc in loaded.items() for fmu in controllers.values()]
+    chosen = {(name, label): controller_for(value, sc, None, fmus, echo) for name, sc in loaded.items()
+              for label, value in controllers.items()}
+
+    def job(name: str, label: str, **kwargs) -> JobSpec:  # files named by the model, as `run` names them
+        c = chosen[(name, label)]
+        return JobSpec(str(loaded[name].path), str(plant), str(c.path), str(out_dir / name), order=order,
+                       cycles=cycles, step_timeout=step_timeout, controller_variant=c.variant, **kwargs)
+
+    specs = [job(name, label, preview=preview) for name in loaded for label in controllers]
     unpreviewed = [name for name in loaded if name in NO_OVERSHOOT_FIGS and "PSSC" in controllers and preview != 0]
-    specs += [JobSpec(str(loaded[name].path), str(plant), str(controllers["PSSC"]), str(out_dir / name), order=order,
-                      cycles=cycles, stem=UNPREVIEWED, preview=0, step_timeout=step_timeout) for name in unpreviewed]
+    specs += [job(name, "PSSC", stem=UNPREVIEWED, preview=0) for name in unpreviewed]
     done = run_jobs(specs, workers=workers or default_workers())
     for r in done:
         require_completed(r)
@@ -78,11 +87,17 @@ def run_all(plant, controllers: Dict[str, Path], out_dir, scenarios=SCENARIOS, c
         png = plot_runs(csvs, out_dir / f"{name}.png", title=f"{TITLES.get(name, name)}\n({sc.description})"
                         if name not in TITLES else TITLES[name], labels=list(controllers))
         results[name]["_png"] = str(png)
+        results[name]["_fmus"] = {label: str(chosen[(name, label)].path) for label in controllers}
         if sc.plant and PLUS in controllers:
-            results[name]["_ideal"] = ideal_open_loop(plant, controllers[PLUS], sc, out_dir / name, cycles)
+            results[name]["_ideal"] = ideal_open_loop(plant, chosen[(name, PLUS)], sc, out_dir / name, cycles)
         if name in extra:
             results[name]["_" + UNPREVIEWED] = extra[name]
     return results
+
+
+def controller_files(results: dict) -> List[str]:
+    """The controller FMUs :func:`run_all` ran (a native controller's variants included), each once."""
+    return list(dict.fromkeys(path for per in results.values() for path in per.get("_fmus", {}).values()))
 
 
 PLUS = "PSSC+"
@@ -101,11 +116,13 @@ def ideal_open_loop(plant, controller, sc, out_dir, cycles=None) -> dict:
     The inputs: the mean over the last 5 cycles of each segment of a run of ``controller`` (PSSC+,
     offset-free) with the plant's variability and noise off (to < 0.05 CAD of each reachable target) and
     ``preview`` 0 (with preview its move cost starts the next step within those 5 cycles).
-    Returns the open-loop run's metrics (``cosim.loop.metrics``) and the inputs per segment."""
+    ``controller``: a :class:`cosim.tools.build.ControllerFMU`. Returns the open-loop run's metrics
+    (``cosim.loop.metrics``) and the inputs per segment."""
     out_dir = Path(out_dir)
     quiet = [f"plant.{k}=0.0" for k in NOISE if k in sc.plant]
-    r = require_completed(run_job(JobSpec(str(sc.path), str(plant), str(controller), str(out_dir / "noise_free"),
-                                          cycles=cycles, set=quiet, preview=0, progress=False)))
+    r = require_completed(run_job(JobSpec(str(sc.path), str(plant), str(controller.path), str(out_dir / "noise_free"),
+                                          cycles=cycles, set=quiet, preview=0, progress=False,
+                                          controller_variant=controller.variant)))
     data = read_results(r.csv)
     ref = {o: np.asarray(data[f"{o}_ref"], float) for o in ("CA50", "IMEP")}
     change = np.flatnonzero((np.diff(ref["CA50"]) != 0) | (np.diff(ref["IMEP"]) != 0)) + 1

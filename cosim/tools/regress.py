@@ -139,25 +139,29 @@ def controller_labels(values: Sequence[str]) -> Dict[str, str]:
 
 # -- record -----------------------------------------------------------------------------
 def record_inputs(plant=None, controllers: Optional[Sequence[str]] = None, scenarios: Optional[Sequence[str]] = None,
-                  *, fmus=None, cmap: Optional[Path] = None) -> Tuple[Path, Dict[str, Path], List[str]]:
+                  *, fmus=None, cmap: Optional[Path] = None) -> Tuple[Path, Dict[str, object], List[str]]:
     """What a recording runs: the plant FMU (default ours), the controllers by label (PSSC, DSMC, PSSC+ or
     paths; default :data:`DEFAULT_CONTROLLERS`), the scenarios (default :data:`DEFAULT_SCENARIOS`); our FMUs
-    built into ``fmus`` (default models/fmu/) if missing. Every scenario's FMUs are checked against their
-    interface contracts through ``cmap`` before anything runs (FMUError/ValueError: unusable input)."""
+    built into ``fmus`` (default models/fmu/) if missing, our controllers for each scenario
+    (:func:`cosim.tools.build.controller_for`: a native controller's variant). Every scenario's FMUs are
+    checked against their interface contracts through ``cmap`` before anything runs (FMUError/ValueError:
+    unusable input). The controllers come back by label: a :class:`cosim.tools.build.ControllerFMU` per
+    scenario."""
     from cosim.loop.plan import require_interfaces
     from cosim.loop.scenario import load_map, load_scenario
     from cosim.tools import build as build_mod
 
     fmus = Path(fmus) if fmus else Path(build_mod.DEFAULT_OUT)
     plant = build_mod.plant_fmu(plant, fmus)
-    if controllers:
-        ctrls = {label: build_mod.controller_fmu(c) for c, label in controller_labels(controllers).items()}
-    else:
-        ctrls = dict(zip(DEFAULT_CONTROLLERS, build_mod.ensure_fmus(list(DEFAULT_CONTROLLERS), fmus)))
+    given = controller_labels(controllers) if controllers else {c: c for c in DEFAULT_CONTROLLERS}
     scenarios = list(scenarios or DEFAULT_SCENARIOS)
     links = load_map(cmap) if cmap else {}
+    ctrls: Dict[str, Dict[str, object]] = {label: {} for label in given.values()}
     for sc in scenarios:
-        require_interfaces(plant, list(ctrls.values()), load_scenario(sc), links)
+        loaded = load_scenario(sc)
+        for value, label in given.items():
+            ctrls[label][sc] = build_mod.controller_for(value, loaded, None, fmus)
+        require_interfaces(plant, [ctrls[label][sc].path for label in ctrls], loaded, links)
     return plant, ctrls, scenarios
 
 
@@ -169,11 +173,13 @@ def _fmu_info(path: Path) -> dict:
             "generationTool": md.generationTool}
 
 
-def record(out_dir, plant: Path, controllers: Mapping[str, Path], scenarios: Sequence[str], *,
+def record(out_dir, plant: Path, controllers: Mapping[str, object], scenarios: Sequence[str], *,
            cycles: Optional[int] = None, order: Optional[str] = None, cmap: Optional[Path] = None,
            tolerances: Optional[Mapping[str, Tuple[float, float]]] = None, jobs: int = 1,
            step_timeout: float = DEFAULT_STEP_TIMEOUT, echo=print) -> dict:
-    """Record the baseline (see the module doc); returns the manifest. Raises RegressError on a failed run."""
+    """Record the baseline (see the module doc); returns the manifest. Raises RegressError on a failed run.
+    ``controllers``: label -> FMU path, or scenario -> :class:`cosim.tools.build.ControllerFMU`
+    (:func:`record_inputs`); the manifest names the label's first FMU, an entry whose FMU differs its own."""
     from cosim.loop.master import package_versions
     from cosim.loop.scenario import find_scenario, load_scenario
 
@@ -188,10 +194,14 @@ def record(out_dir, plant: Path, controllers: Mapping[str, Path], scenarios: Seq
         shutil.copyfile(src, copy)
         for label, ctrl in controllers.items():
             rel = f"{sc.name}/{label}"
-            entries.append({"scenario": sc.name, "controller": label, "dir": rel,
-                            "scenario_file": f"scenarios/{sc.name}.toml"})
-            jobs_list.append(JobSpec(str(copy), str(plant), str(ctrl), str(out_dir / rel), order=order, cycles=cycles,
-                                     map=str(cmap) if cmap else None, step_timeout=step_timeout))
+            chosen = _chosen(ctrl, name)
+            entry = {"scenario": sc.name, "controller": label, "dir": rel, "scenario_file": f"scenarios/{sc.name}.toml"}
+            if chosen.path != _chosen(ctrl, scenarios[0]).path:
+                entry["controller_fmu"] = {**_fmu_info(chosen.path), "variant": chosen.variant}
+            entries.append(entry)
+            jobs_list.append(JobSpec(str(copy), str(plant), str(chosen.path), str(out_dir / rel), order=order,
+                                     cycles=cycles, map=str(cmap) if cmap else None, step_timeout=step_timeout,
+                                     controller_variant=chosen.variant))
     for entry, outcome in zip(entries, _run_all(jobs_list, jobs)):
         if not outcome.ok:
             raise RegressError(f"recording {entry['dir']} failed: {outcome.error}")
@@ -207,7 +217,7 @@ def record(out_dir, plant: Path, controllers: Mapping[str, Path], scenarios: Seq
         "format": FORMAT,
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "plant": _fmu_info(plant),
-        "controllers": {label: _fmu_info(p) for label, p in controllers.items()},
+        "controllers": {label: _fmu_info(_chosen(c, scenarios[0]).path) for label, c in controllers.items()},
         "map": str(cmap) if cmap else None,
         "scenarios": [e["scenario"] for e in entries[::max(1, len(controllers))]],
         "cycles": cycles, "order": order or "gauss-seidel",
@@ -218,6 +228,14 @@ def record(out_dir, plant: Path, controllers: Mapping[str, Path], scenarios: Seq
     }
     (out_dir / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
     return manifest
+
+
+def _chosen(controller, scenario: str):
+    """The :class:`cosim.tools.build.ControllerFMU` of ``scenario``: ``controller`` is one per scenario
+    (:func:`record_inputs`) or a path for every scenario."""
+    from cosim.tools.build import ControllerFMU
+
+    return controller[scenario] if isinstance(controller, Mapping) else ControllerFMU(Path(controller))
 
 
 def load_manifest(baseline) -> dict:
@@ -382,15 +400,17 @@ class Report:
         return all(c.ok for c in self.comparisons)
 
 
-def _resolve_ours(name: str, fmus=None) -> Path:
+def _resolve_ours(name: str, fmus=None, scenario=None):
+    """Our FMU the baseline names by model: the engine's path (native or pythonfmu, build_mod.fmu_kind), or a
+    controller's :class:`cosim.tools.build.ControllerFMU` for ``scenario`` (a native controller's variant)."""
     from cosim.tools import build as build_mod
 
     if name not in build_mod.SPECS:
         raise RegressError(f"the baseline's FMU {name!r} is not one of ours ({', '.join(build_mod.SPECS)}): "
                            f"give it with --plant/--controller")
-    if name == "RCCIEngine":  # the native or the pythonfmu engine (build_mod.engine_kind)
+    if name == "RCCIEngine":
         return build_mod.plant_fmu(None, fmus)
-    return build_mod.ensure_fmus([name], Path(fmus) if fmus else Path(build_mod.DEFAULT_OUT))[0]
+    return build_mod.controller_for(name, scenario, None, fmus)
 
 
 def _require_signals(baseline: Path, entries, names: Sequence[str]) -> None:
@@ -411,15 +431,18 @@ def _require_signals(baseline: Path, entries, names: Sequence[str]) -> None:
                            f"(its signals: {', '.join(columns)})")
 
 
-def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path] = None,
+def compare(baseline, *, plant: Optional[Path] = None, controller=None,
             cmap: Optional[Path] = None, scenarios: Optional[Sequence[str]] = None,
             tolerances: Optional[Mapping[str, Tuple[float, float]]] = None, ignore: Sequence[str] = (),
             report_dir=None, compare_to: Optional[str] = None, jobs: int = 1, fmus=None,
             step_timeout: float = DEFAULT_STEP_TIMEOUT, echo=print) -> Report:
-    """Rerun the baseline's runs with the exchanged FMU(s) and compare (see the module doc)."""
+    """Rerun the baseline's runs with the exchanged FMU(s) and compare (see the module doc). ``controller``:
+    the candidate, an FMU path or our controller's name (then, as for the baseline's own controllers, each
+    scenario's FMU is :func:`cosim.tools.build.controller_for`'s)."""
     from cosim.fmi.fmu_io import read_description, sha256
     from cosim.loop.plan import require_interfaces
     from cosim.loop.scenario import load_map, load_scenario
+    from cosim.tools.build import OUR_CONTROLLERS, controller_for
 
     baseline = Path(baseline)
     manifest = load_manifest(baseline)
@@ -438,23 +461,29 @@ def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path
     links = load_map(cmap) if cmap else {}
     notes: List[str] = []
     if controller is not None:
-        md = read_description(controller)  # one-line error for a missing or unreadable file
-        label = compare_to or (md.modelName if md.modelName in labels else labels[0] if len(labels) == 1 else None)
+        ours = str(controller) in OUR_CONTROLLERS or str(controller) in OUR_CONTROLLERS.values()
+        model = OUR_CONTROLLERS.get(str(controller), str(controller)) if ours else None
+        model = model or read_description(controller).modelName  # one-line error for a missing or unreadable file
+        label = compare_to or (model if model in labels else labels[0] if len(labels) == 1 else None)
         if label is None or label not in labels:
-            raise RegressError(f"candidate controller {controller} (model {md.modelName!r}) has no runs in the "
+            raise RegressError(f"candidate controller {controller} (model {model!r}) has no runs in the "
                                f"baseline (controllers {', '.join(labels)}): choose one with --compare-to")
         entries = [e for e in entries if e["controller"] == label]
         labels = [label]
     if not entries:
         raise RegressError(f"{baseline}: no runs to compare")
     plant_path = Path(plant) if plant is not None else _resolve_ours(manifest["plant"]["modelName"], fmus)
-    ctrl_paths = {lab: Path(controller) if controller is not None
-                  else _resolve_ours(manifest["controllers"][lab]["modelName"], fmus) for lab in labels}
+    loaded = {f: load_scenario(baseline / f) for f in dict.fromkeys(e["scenario_file"] for e in entries)}
+    chosen = {(e["scenario_file"], e["controller"]): _resolve_ours(
+        manifest["controllers"][e["controller"]]["modelName"], fmus, loaded[e["scenario_file"]])
+        if controller is None else controller_for(str(controller), loaded[e["scenario_file"]], None, fmus)
+        for e in entries}
     # interface check of the candidates before any run, with each scenario's engine cycle as the master steps it
-    for scenario_file in dict.fromkeys(e["scenario_file"] for e in entries):
-        require_interfaces(plant_path, list(ctrl_paths.values()), load_scenario(baseline / scenario_file), links)
+    for scenario_file, sc in loaded.items():
+        require_interfaces(plant_path, [c.path for (f, _), c in chosen.items() if f == scenario_file], sc, links)
+    used = dict.fromkeys((lab, c.path) for (_, lab), c in chosen.items())
     for role, path, ref in [("plant", plant_path, manifest["plant"])] + \
-            [("controller", ctrl_paths[lab], manifest["controllers"][lab]) for lab in labels]:
+            [("controller", path, manifest["controllers"][lab]) for lab, path in used]:
         digest = sha256(path)
         same = "the baseline's FMU" if digest == ref.get("sha256") else f"baseline had sha256 {ref.get('sha256', '?')[:12]}"
         notes.append(f"{role}: {path} (sha256 {digest[:12]}; {same})")
@@ -465,9 +494,12 @@ def compare(baseline, *, plant: Optional[Path] = None, controller: Optional[Path
     report_dir.mkdir(parents=True, exist_ok=True)
     runs = report_dir / "runs"
     order = manifest.get("order")
-    specs = [JobSpec(str(baseline / e["scenario_file"]), str(plant_path), str(ctrl_paths[e["controller"]]),
-                     str(runs / e["scenario"] / e["controller"]), order=order, cycles=manifest.get("cycles"),
-                     map=str(cmap) if cmap else None, step_timeout=step_timeout) for e in entries]
+    specs = []
+    for e in entries:
+        c = chosen[(e["scenario_file"], e["controller"])]
+        specs.append(JobSpec(str(baseline / e["scenario_file"]), str(plant_path), str(c.path),
+                             str(runs / e["scenario"] / e["controller"]), order=order, cycles=manifest.get("cycles"),
+                             map=str(cmap) if cmap else None, step_timeout=step_timeout, controller_variant=c.variant))
     comparisons = []
     for e, outcome in zip(entries, _run_all(specs, jobs)):
         if outcome.status == "unusable":

@@ -59,10 +59,11 @@ def _resolve(base: Path, value: str) -> Path:
 def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
     """Every job of the campaign (scenario, controller, seed, grid point in that nesting),
     our FMUs (PSSC, DSMC, PSSC+, RCCIEngine) built into ``fmus_dir`` (default models/fmu/) if
-    missing; CampaignError or ScenarioError (one line) for a missing file."""
+    missing, our controllers for each scenario and grid point (:func:`cosim.tools.build.controller_for`:
+    a native controller's variant); CampaignError or ScenarioError (one line) for a missing file."""
     from cosim.tools import build as build_mod
     from cosim.fmi.fmu_io import sha256
-    from cosim.loop.scenario import find_scenario, load_scenario
+    from cosim.loop.scenario import find_scenario, load_scenario, parse_overrides
 
     base = camp.path.parent
 
@@ -72,13 +73,12 @@ def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
             raise CampaignError(f"{camp.path}: {what} {value!r}: no such file")
         return p
 
-    def ours(name: str) -> Path:  # built if missing; the message on stderr, with the progress
-        return build_mod.ensure_fmus([name], Path(fmus_dir or build_mod.DEFAULT_OUT),
-                                     echo=lambda text: print(text, file=sys.stderr))[0]
+    def to_stderr(text: str) -> None:  # build messages go to stderr, with the progress
+        print(text, file=sys.stderr)
 
     plant = existing(camp.plant, "plant") if camp.plant else build_mod.plant_fmu(
-        None, fmus_dir, echo=lambda text: print(text, file=sys.stderr))  # native or pythonfmu: engine_kind()
-    controllers = {c: ours(c) if c in OUR_CONTROLLERS else existing(c, "controller") for c in camp.controllers}
+        None, fmus_dir, echo=to_stderr)  # native or pythonfmu: fmu_kind()
+    controllers = {c: c if c in OUR_CONTROLLERS else existing(c, "controller") for c in camp.controllers}
     labels = _labels(camp)
     if len(set(labels)) != len(labels):
         raise CampaignError(f"{camp.path}: controllers {camp.controllers!r}: two share the label (file stem)")
@@ -101,19 +101,23 @@ def expand(camp: Campaign, fmus_dir: Optional[Path] = None) -> List[Job]:
     fixed = [f"{k}={v}" for k, v in camp.set.items()]
     grid_keys = list(camp.grid)
     points = [tuple(zip(grid_keys, values)) for values in itertools.product(*(camp.grid[k] for k in grid_keys))]
+    chosen = {(scen, given, point): build_mod.controller_for(
+        given, load_scenario(scen), parse_overrides(fixed + [f"{k}={v}" for k, v in point]), fmus_dir, to_stderr)
+        for scen in scenarios for given in controllers.values() for point in points}
     jobs = []
     for scen in scenarios:
         text = scen.read_text(encoding="utf-8")
-        for label, (given, cpath) in zip(labels, controllers.items()):
+        for label, given in zip(labels, controllers.values()):
             for seed in camp.seeds:
                 for point in points:
                     sets = tuple([f"plant.seed={seed}"] + fixed + [f"{k}={v}" for k, v in point])
-                    spec = {"format": FORMAT, "scenario": text, "plant": sha(plant), "controller": sha(cpath),
+                    ctrl = chosen[(scen, given, point)]
+                    spec = {"format": FORMAT, "scenario": text, "plant": sha(plant), "controller": sha(ctrl.path),
                             "map": cmap.read_text(encoding="utf-8") if cmap else None, "order": camp.order,
                             "cycles": camp.cycles, "set": list(sets)}
-                    run = JobSpec(scen.resolve(), plant.resolve(), cpath.resolve(), order=camp.order,
+                    run = JobSpec(scen.resolve(), plant.resolve(), ctrl.path.resolve(), order=camp.order,
                                   cycles=camp.cycles, map=cmap.resolve() if cmap else None, set=list(sets),
-                                  progress=False)
+                                  progress=False, controller_variant=ctrl.variant)
                     jobs.append(Job(id=job_id(spec), scenario=scen.stem, controller=label, seed=seed, point=point,
                                     run=run))
     return jobs
