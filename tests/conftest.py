@@ -73,6 +73,22 @@ def plant_fmu(built):
     return built("RCCIEngine")
 
 
+@pytest.fixture(scope="session")
+def native_fmu_dir(fmu_dir):
+    """``fmu_dir`` (where ``built`` puts our Python FMUs) with ``native/``: our native engine and controllers,
+    FMI 2.0 and 3.0, this platform's binary, built from this checkout's sources: a folder as ``rcci-cosim
+    build`` and ``build --native`` leave models/fmu (give it as ``--fmus``)."""
+    from cosim.tools import native_build as nb
+
+    if nb.compilers()["linux"] is None:
+        pytest.skip("no C compiler (gcc or cc) on PATH")
+    for name in ("RCCIEngine", "PSSC", "DSMC", "PSSCplus"):
+        for version, path in nb.native_paths(fmu_dir / "native", name).items():
+            if not path.is_file():
+                nb.build_native(name, version, path, targets=("linux",), echo=lambda _: None)
+    return fmu_dir
+
+
 TEST_FMU_SCRIPTS = {"identity": "cosimtest_identity_plant.py", "bar": "cosimtest_bar_plant.py",
                     "counter": "cosimtest_counter_ctrl.py"}
 

@@ -24,16 +24,23 @@ def smoke(script: str, *args: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def fmus(built):
+def fmus(built, native_fmu_dir):
+    """Our Python FMUs, and native/ beside them: a folder as `build` and `build --native` leave models/fmu."""
     for name in ("RCCIEngine", "PSSC", "DSMC"):
-        path = built(name)
-    return path.parent
+        built(name)
+    return native_fmu_dir
 
 
 def test_closed_loop_benchmark_builds_its_fmus_and_measures_every_path():
-    """Without --fmus: the FMUs it builds serve the per-job part too."""
+    """Without --fmus: the FMUs it builds serve the per-job part and the native loop too."""
     out = smoke("closed_loop.py")
     assert "FMU/direct" in out and "isolated worker" in out and "1 job(s) of 20 cycles" in out
+    assert "native RCCIEngine + native PSSC (master)" in out and "native/Python speed-up" in out
+
+
+def test_native_controller_benchmark_smoke():
+    out = smoke("controller_native.py")
+    assert "native step / bare warm DAQP" in out and "native PSSC+ step / native PSSC step" in out
 
 
 def test_plant_benchmark_smoke(fmus):
@@ -53,3 +60,8 @@ def test_soak_benchmark_smoke(fmus):
 def test_campaign_benchmark_smoke(fmus):
     out = smoke("campaign.py", "--fmus", str(fmus))
     assert "| local, 2 workers |" in out and "A fresh process per job" in out
+
+
+def test_campaign_benchmark_compares_the_native_and_the_python_fmus(fmus):
+    out = smoke("campaign.py", "--kinds", "--fmus", str(fmus))
+    assert "fig5_seeds.toml (4 jobs)" in out and "| native | 4 |" in out and "| python | 4 |" in out

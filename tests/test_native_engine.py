@@ -26,6 +26,7 @@ import pytest
 from fmpy import extract, read_model_description
 
 from cosim.fmi.fmu_io import FMUInstance, sha256
+from native_fuzz import asan_environment, fuzz_native, sanitized_build, sanitizer_reports
 from cosim.tools import native_build as nb
 from fmu_common.variables import value_references
 from fmu_plant import engine_variables
@@ -398,38 +399,10 @@ def test_a_saved_restored_or_serialized_state_gives_the_same_next_100_cycles(nat
 
 
 # -- fuzzing, also under AddressSanitizer + UBSan ---------------------------------------------------
-def fuzz_native(fmu: Path, sequences: int, out_dir: Path):
-    from cosim.tools.fuzz import format_report, fuzz
-
-    report = fuzz(fmu, sequences=sequences, seed=0, out_dir=out_dir)
-    print("\n" + format_report(report))
-    assert not report.findings, format_report(report)
-    stats = report.stats.values()
-    assert sum(s.illegal_ok for s in stats) == 0, "an illegal call was answered with OK"
-    assert sum(s.illegal_error for s in stats) > 0.9 * sum(s.illegal for s in stats)
-    return report
-
-
 @pytest.fixture(scope="module")
 def sanitized_fmu(native_fmus, tmp_path_factory) -> Path:
     """The same sources built with -fsanitize=address,undefined (errors abort the host)."""
-    fmu = nb.build_native("RCCIEngine", "2", tmp_path_factory.mktemp("asan") / "RCCIEngine.fmu",
-                          targets=("linux",), sanitize=True, echo=lambda _: None)
-    folder = tmp_path_factory.mktemp("asan_unzipped")
-    extract(str(fmu), str(folder))
-    ldd = subprocess.run(["ldd", str(folder / "binaries" / "linux64" / "RCCIEngine.so")], capture_output=True,
-                         text=True).stdout
-    assert "libasan" in ldd and "libubsan" in ldd, ldd
-    return fmu
-
-
-def asan_environment(monkeypatch) -> None:
-    """The fuzz workers (Python) load the sanitizer runtimes first; Python's own leaks are not ours."""
-    libs = [subprocess.run(["gcc", f"-print-file-name={n}"], capture_output=True, text=True).stdout.strip()
-            for n in ("libasan.so", "libubsan.so")]
-    monkeypatch.setenv("LD_PRELOAD", " ".join(libs))
-    monkeypatch.setenv("ASAN_OPTIONS", "detect_leaks=0:abort_on_error=1")
-    monkeypatch.setenv("UBSAN_OPTIONS", "halt_on_error=1:print_stacktrace=1")
+    return sanitized_build("RCCIEngine", tmp_path_factory.mktemp("asan"))
 
 
 def test_fuzz_finds_nothing_and_illegal_calls_are_errors(native_fmus, tmp_path):
@@ -439,8 +412,7 @@ def test_fuzz_finds_nothing_and_illegal_calls_are_errors(native_fmus, tmp_path):
 def test_fuzz_under_sanitizers_finds_nothing(sanitized_fmu, tmp_path, monkeypatch):
     asan_environment(monkeypatch)
     fuzz_native(sanitized_fmu, 100, tmp_path)
-    log = (tmp_path / "RCCIEngine-worker.log").read_text()
-    assert "AddressSanitizer" not in log and "runtime error" not in log, log[-3000:]
+    assert not sanitizer_reports(tmp_path / "RCCIEngine-worker.log")
 
 
 @pytest.mark.slow
@@ -452,5 +424,4 @@ def test_fuzz_2000_sequences(native_fmus, tmp_path):
 def test_fuzz_2000_sequences_under_sanitizers(sanitized_fmu, tmp_path, monkeypatch):
     asan_environment(monkeypatch)
     fuzz_native(sanitized_fmu, 2000, tmp_path)
-    log = (tmp_path / "RCCIEngine-worker.log").read_text()
-    assert "AddressSanitizer" not in log and "runtime error" not in log, log[-3000:]
+    assert not sanitizer_reports(tmp_path / "RCCIEngine-worker.log")
