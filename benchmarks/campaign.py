@@ -20,6 +20,11 @@ DSMC's, so a median would jump between the two). The per-job overhead is split i
   time of the command minus its co-simulation time) = interpreter start,
   imports and the first FMU load, which a reusing worker pays once, not per job.
 
+``--kinds FILE`` (default models/campaigns/fig5_seeds.toml, its 400 jobs) runs that campaign file instead,
+twice on 2 local workers: with our native FMUs and with the pythonfmu ones (``RCCI_FMUS``, see
+:func:`cosim.tools.build.fmu_kind`; the FMUs are built into ``--fmus`` if missing), and reports the wall time
+and jobs/s of each and their ratio; ``--seeds N`` keeps its first N seeds.
+
 Measured on this machine in this run; on a shared machine the numbers move
 with the load of other processes.
 """
@@ -27,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -35,6 +41,9 @@ import time
 from pathlib import Path
 
 from cosim.tools import campaign
+from cosim.tools.build import FMUS_ENV
+
+FIG5_SEEDS = Path(__file__).resolve().parents[1] / "models" / "campaigns" / "fig5_seeds.toml"
 
 
 def _campaign_file(folder: Path, seeds: int, cycles: int, scenarios=("fig5a", "fig5b"),
@@ -58,15 +67,52 @@ def _job_seconds(out: Path, jobs) -> list:
     return [r["wall_s"] for r in (campaign.read_result(out, j) for j in jobs) if r and r.get("wall_s") is not None]
 
 
+def fmu_kinds(path: Path, seeds, fmus, tmp: Path) -> int:
+    """The campaign ``path`` with the native FMUs, then the pythonfmu ones, on 2 local workers; the table."""
+    rows = []
+    before = os.environ.get(FMUS_ENV)
+    try:
+        for kind in ("native", "python"):
+            os.environ[FMUS_ENV] = kind
+            camp = campaign.load_campaign(path)
+            camp.seeds = camp.seeds[:seeds] if seeds else camp.seeds
+            n = len(campaign.expand(camp, fmus))  # builds what is missing, outside the timing
+            with open(tmp / f"{kind}.log", "w") as log:
+                t = time.perf_counter()
+                code = campaign.run_campaign(path, tmp / kind, workers=2, figures=False, fmus_dir=fmus, stream=log,
+                                             seeds=seeds)
+                wall = time.perf_counter() - t
+            if code != 0:
+                print(f"{kind} FMUs: exit {code}; see {tmp / kind}.log")
+                return 1
+            rows.append((kind, n, wall))
+    finally:
+        os.environ.pop(FMUS_ENV, None) if before is None else os.environ.__setitem__(FMUS_ENV, before)
+    print(f"\n{path.name} ({rows[0][1]} jobs), 2 local workers\n")
+    print("| FMUs | jobs | wall [s] | jobs/s |\n|---|---|---|---|")
+    for kind, n, wall in rows:
+        print(f"| {kind} | {n} | {wall:.1f} | {n / wall:.2f} |")
+    print(f"\nnative / Python jobs/s: {rows[1][2] / rows[0][2]:.2f}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--seeds", type=int, help="seeds per scenario and controller (default 10; with --kinds: all of "
+                                              "the file's)")
+    ap.add_argument("--kinds", nargs="?", const=str(FIG5_SEEDS), metavar="FILE",
+                    help="a campaign file with the native and the pythonfmu FMUs (default: "
+                         "models/campaigns/fig5_seeds.toml)")
     ap.add_argument("--cycles", type=int, default=100)
     ap.add_argument("--fmus", type=Path, help="folder of our FMUs (default models/fmu/, built if missing)")
     ap.add_argument("--smoke", action="store_true", help="fig5a x DSMC x 2 seeds, 10 cycles, local executors, one fresh process: "
                                                          "a check that this script works, no figures")
     args = ap.parse_args(argv)
+    if args.kinds:
+        with tempfile.TemporaryDirectory(prefix="rcci-bench-campaign-") as tmp:
+            return fmu_kinds(Path(args.kinds), 1 if args.smoke else args.seeds, args.fmus, Path(tmp))
     grid = (("fig5a",), ("DSMC",)) if args.smoke else (("fig5a", "fig5b"), ("PSSC", "DSMC"))
+    args.seeds = args.seeds or 10
     if args.smoke:
         args.seeds, args.cycles = 2, 10  # the first job of a worker is compared with a later one
     with tempfile.TemporaryDirectory(prefix="rcci-bench-campaign-") as tmp:

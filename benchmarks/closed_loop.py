@@ -1,4 +1,5 @@
-"""Closed-loop cycles per second: through the FMUs (the master) vs. the Python classes directly.
+"""Closed-loop cycles per second: through the FMUs (the master) vs. the Python classes directly, and the native
+engine with the native controller through the same master.
 
     python benchmarks/closed_loop.py [--cycles 3000] [--repeats 3] [--jobs 6] [--controller PSSC|DSMC] [--fmus DIR]
     python benchmarks/closed_loop.py --smoke     # every path on a few cycles (a check, no figures)
@@ -20,6 +21,13 @@ of 100 cycles on one reused worker (:func:`cosim.runtime.jobs.run_jobs`) against
 fresh worker for each (:func:`cosim.runtime.jobs.run_job`). Targets: the FMU path at
 most 1.2x the direct path and over 1,000 cycles per second; the isolated loop
 at most 10 % slower than the in-process loop and never below 1,000 cycles/s.
+
+Native path: the native RCCIEngine and the native controller (FMI 2.0, ``<fmus>/native/``, built for this
+platform if missing) through :func:`cosim.loop.master.run`, the same loop and rows as the FMU path, over
+``--native-cycles`` cycles (default 10 x ``--cycles``: a run of the default length lasts a few
+milliseconds); reported with its CPU time per cycle (the process's, which other jobs on a shared machine
+move less than the wall time) and beside the Python FMUs' loop. Target: at least 20,000 cycles/s
+(stretch 50,000).
 """
 from __future__ import annotations
 
@@ -32,6 +40,7 @@ import timeit
 from pathlib import Path
 
 from cosim.fmi import heartbeat
+from cosim.tools import native_build
 from cosim.tools.build import build
 from cosim.runtime.jobs import JobSpec, run_job, run_jobs
 from cosim.loop.master import _Rows, run
@@ -88,18 +97,26 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--controller", default="PSSC", choices=["PSSC", "DSMC"])
     ap.add_argument("--jobs", type=int, default=6, help="jobs of the per-job overhead (one reused worker vs fresh ones)")
-    ap.add_argument("--fmus", help="folder with RCCIEngine.fmu and the controller FMU (default: build into a temp folder)")
+    ap.add_argument("--native-cycles", type=int, help="cycles of the native loop (default: 10 x --cycles)")
+    ap.add_argument("--fmus", help="folder with RCCIEngine.fmu and the controller FMU, and native/ with their native "
+                                   "ones (default: build into a temp folder; missing native ones are built)")
     ap.add_argument("--smoke", action="store_true", help="30 cycles, 1 repeat, 1 job of 20 cycles: a check that "
                                                          "this script works, no figures")
     args = ap.parse_args(argv)
     if args.smoke:
         args.cycles, args.repeats, args.jobs = 30, 1, 1
+    args.native_cycles = args.native_cycles or 10 * args.cycles
     with tempfile.TemporaryDirectory(prefix="rcci_bench_") as tmp:  # the FMUs built here serve every part
         tmp = Path(tmp)
         fmus = Path(args.fmus) if args.fmus else tmp / "fmu"
         if not args.fmus:
             build(["RCCIEngine", args.controller], fmus)
-        return measure(args, fmus, tmp, 20 if args.smoke else 100)
+        for name in ("RCCIEngine", args.controller):
+            path = native_build.native_paths(fmus / "native", name)["2"]
+            if not path.is_file():
+                native_build.build_native(name, "2", path, targets=("linux",), echo=lambda _: None)
+        status = measure(args, fmus, tmp, 20 if args.smoke else 100)
+        return status or native_loop(args, fmus, tmp)
 
 
 def measure(args, fmus: Path, tmp: Path, job_cycles: int) -> int:
@@ -144,6 +161,33 @@ def measure(args, fmus: Path, tmp: Path, job_cycles: int) -> int:
     ok = iso / f <= 1.10 and n / iso >= 1000
     print(f"target: isolated loop <= 1.10x in-process and >= 1,000 cycles/s: {'meets' if ok else 'MISSES'}")
     return job_overhead(sc, plant, ctrl, tmp / "jobs", args.jobs, job_cycles)
+
+
+def native_loop(args, fmus: Path, tmp: Path) -> int:
+    """The native engine and controller through the master, beside the Python FMUs' loop (module docstring)."""
+    sc = load_scenario("fig2")
+    paths = {kind: (folder / "RCCIEngine.fmu", folder / f"{args.controller}.fmu")
+             for kind, folder in (("python", fmus), ("native", fmus / "native"))}
+    loop, cpu = {"python": [], "native": []}, []
+    n = {"python": args.cycles, "native": args.native_cycles}
+    for i in range(args.repeats):
+        for kind, (plant, ctrl) in paths.items():
+            start = time.process_time()
+            r = run(plant, ctrl, sc, tmp / f"{kind}{i}", cycles=n[kind], progress=False)
+            loop[kind].append(r.loop_seconds)
+            if kind == "native":
+                cpu.append(time.process_time() - start)
+    py, nat, c = statistics.median(loop["python"]), statistics.median(loop["native"]), statistics.median(cpu)
+    rate = n["native"] / nat
+    print(f"  native RCCIEngine + native {args.controller} (master)  {rate:8,.0f} cycles/s  "
+          f"{nat / n['native'] * 1e6:6.1f} us/cycle   {n['native']} cycles; CPU of the whole run "
+          f"{c / n['native'] * 1e6:.1f} us/cycle")
+    print(f"  the Python FMUs' loop (same master)        {n['python'] / py:8,.0f} cycles/s  "
+          f"{py / n['python'] * 1e6:6.1f} us/cycle   native/Python speed-up {py / n['python'] / (nat / n['native']):.1f}x")
+    verdict = "meets" if rate >= 20_000 else "MISSES"
+    print(f"target: native loop >= 20,000 cycles/s (stretch 50,000): {verdict}"
+          f"{', stretch met' if rate >= 50_000 else ''}")
+    return 0
 
 
 def job_overhead(sc, plant: Path, ctrl: Path, out: Path, n_jobs: int, cycles: int) -> int:

@@ -1,6 +1,7 @@
 """Cost of one native PSSC cycle, timed in C: rcci_law_step against a bare DAQP solve of the same QPs.
 
     python benchmarks/controller_native.py [--cycles 3000] [--repeats 5] [--preview 5] [--N 5] [--build-dir DIR]
+    python benchmarks/controller_native.py --smoke     # 60 cycles, 1 pass (a check, no figures)
 
 The sequence is benchmarks/controller.py's (``closed_loop``: the linear design model with process and
 measurement noise, targets changing every 50 cycles between admissible and inadmissible set points, so
@@ -58,7 +59,11 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default=str(MODEL_FILE))
     ap.add_argument("--build-dir", help="folder for the design, the objects (cached) and the program "
                     "(default: a temporary one)")
+    ap.add_argument("--smoke", action="store_true", help="60 cycles, 1 timed pass: a check that this script "
+                                                         "works, no figures")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.cycles, args.repeats = 60, 1
     cc = c_compiler()
     if cc is None:
         print("no C compiler (cc, gcc, clang or $CC): nothing to time")
