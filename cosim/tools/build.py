@@ -159,7 +159,7 @@ def native_controller(name: str, settings: Mapping[str, object], fmus: Path, ech
     ``settings`` (FMU names; those not fixed at build are set at run time and ignored here).
 
     Without a fixed parameter other than the default: ``<fmus>/native/<name>.fmu``. Otherwise the variant
-    with those parameters: ``<fmus>/native/variants/<key>/<name>.fmu`` (FMI 2.0, this platform's binary),
+    with those parameters: ``<fmus>/native/variants/<key>/<name>.fmu`` (FMI 2.0; 3.0 in ``fmi3/``),
     where ``key`` (:func:`variant_key`) follows from the name, the parameters and the sources of the native
     build, so a variant is built once (said through ``echo``) and found again by later runs. Both are built if
     missing (RuntimeError if that fails); ValueError naming a parameter value the native law does not take."""
@@ -223,9 +223,10 @@ def native_sources_digest() -> str:
 
 
 def _native_fmu(name: str, folder: Path, parameters: Mapping[str, object], echo) -> Path:
-    """``<folder>/<name>.fmu`` (FMI 2.0), built there if missing: our engine or controllers (every native FMU,
-    FMI 2.0 and 3.0, into ``<fmus>/native``), a variant (FMI 2.0 for this platform, staged in a sibling folder
-    and moved into place, so that a concurrent build of the same variant leaves one whole FMU)."""
+    """``<folder>/<name>.fmu`` (FMI 2.0), built there if missing with FMI 3.0 in ``fmi3/``: our engine or
+    controller (with the win64 binary where the cross compiler is), or a variant (this platform's binary,
+    staged in a sibling folder and moved into place, so that a concurrent build of the same variant leaves
+    whole FMUs)."""
     from cosim.tools import native_build
 
     path = native_build.native_paths(folder, name)["2"]
@@ -237,11 +238,11 @@ def _native_fmu(name: str, folder: Path, parameters: Mapping[str, object], echo)
         return path
     stage = Path(tempfile.mkdtemp(prefix=f".{folder.name}-", dir=_mkdir(folder.parent)))
     try:
-        fmu = native_build.build_native(name, "2", native_build.native_paths(stage, name)["2"], targets=("linux",),
-                                        echo=echo, settings=parameters)
-        problems = fmpy_problems(fmu)
-        if problems:
-            raise RuntimeError(f"{fmu} does not validate:\n  " + "\n  ".join(problems))
+        for version, staged in native_build.native_paths(stage, name).items():
+            fmu = native_build.build_native(name, version, staged, targets=("linux",), echo=echo, settings=parameters)
+            problems = fmpy_problems(fmu)
+            if problems:
+                raise RuntimeError(f"{fmu} does not validate:\n  " + "\n  ".join(problems))
         try:
             stage.rename(folder)
         except OSError:  # built meanwhile by another process
