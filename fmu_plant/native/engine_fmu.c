@@ -141,4 +141,4 @@ static FmuStatus step(FmuInstance *fmu, double t, double h)
     return e->warned ? FMU_WARNING : FMU_OK;
 }
 
-const FmuModel fmu_model = {sizeof(EngineFmu), initialize, step};
+const FmuModel fmu_model = {.size = sizeof(EngineFmu), .initialize = initialize, .step = step};
