@@ -8,6 +8,7 @@ content, and no generation time is written.
 from __future__ import annotations
 
 import hashlib
+import math
 import uuid
 from dataclasses import dataclass
 from typing import Mapping, Sequence
@@ -23,7 +24,7 @@ LOG_CATEGORIES = (
     ("logStatusFatal", "Log messages with status Fatal."),
     ("logAll", "Log all messages."),
 )
-FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
+FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
 
 
 @dataclass(frozen=True)
@@ -42,7 +43,9 @@ class NativeModel:
 
 
 def _number(value) -> str:
-    """A start value as XML text that reads back as the same float (shortest round trip)."""
+    """A start value as XML text that reads back as the same float (shortest round trip); a string as it is."""
+    if isinstance(value, str):
+        return value
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, int):
@@ -75,14 +78,33 @@ def _experiment(model: NativeModel, indent: str) -> str:
             f'stopTime="{_number(e["stop_time"])}" stepSize="{_number(e["step_size"])}"/>')
 
 
-def _attributes(v: Variable, vr: int) -> str:
+def _no_start(v: Variable, start) -> bool:
+    """An output starting at NaN (no value: e.g. a black-box model's estimate) is written without a start
+    value, ``initial="calculated"`` (XML has no NaN; FMI allows no start there)."""
+    return v.causality == "output" and isinstance(start, float) and math.isnan(start)
+
+
+def _initial(v: Variable, start) -> str:
+    return "calculated" if _no_start(v, start) else v.initial
+
+
+def _attributes(v: Variable, vr: int, start) -> str:
     attrs = [f"name={quoteattr(v.name)}", f'valueReference="{vr}"', f"description={quoteattr(v.description)}",
-             f'causality="{v.causality}"']
+             f'causality="{v.fmi_causality}"']
     if v.variability:
         attrs.append(f'variability="{v.variability}"')
-    if v.initial:
-        attrs.append(f'initial="{v.initial}"')
+    if _initial(v, start):
+        attrs.append(f'initial="{_initial(v, start)}"')
     return " ".join(attrs)
+
+
+def _start_attribute(v: Variable, start) -> str:
+    return "" if _no_start(v, start) else f" start={quoteattr(_number(start))}"
+
+
+def _initial_unknowns(model: NativeModel):
+    """Outputs recomputed at initialization (approx or calculated)."""
+    return [v for v in model.variables if v.causality == "output" and _initial(v, model.starts[v.name]) != "exact"]
 
 
 def token(model: NativeModel, fmi_version: str) -> str:
@@ -95,16 +117,16 @@ def _fmi2_body(model: NativeModel, guid: str) -> str:
     rows = []
     for vr, v in enumerate(model.variables):
         unit = f" unit={quoteattr(v.unit)}" if v.unit else ""
-        rows += [f"    <ScalarVariable {_attributes(v, vr)}>",
-                 f"      <{v.type} start={quoteattr(_number(model.starts[v.name]))}{unit}/>",
+        start = model.starts[v.name]
+        rows += [f"    <ScalarVariable {_attributes(v, vr, start)}>",
+                 f"      <{v.type}{_start_attribute(v, start)}{unit}/>",
                  "    </ScalarVariable>"]
     index = {v.name: i for i, v in enumerate(model.variables, start=1)}
     outputs = [v for v in model.variables if v.causality == "output"]
     deps = " ".join(str(index[n]) for n in model.initial_dependencies)
     structure = ["    <Outputs>", *(f'      <Unknown index="{index[v.name]}" dependencies=""/>' for v in outputs),
                  "    </Outputs>", "    <InitialUnknowns>",
-                 *(f'      <Unknown index="{index[v.name]}" dependencies="{deps}"/>' for v in outputs
-                   if v.initial == "approx"),
+                 *(f'      <Unknown index="{index[v.name]}" dependencies="{deps}"/>' for v in _initial_unknowns(model)),
                  "    </InitialUnknowns>"]
     sources = "\n".join(f"      <File name={quoteattr(f)}/>" for f in model.sources)
     return "\n".join([
@@ -134,14 +156,17 @@ def _fmi3_body(model: NativeModel, instantiation_token: str) -> str:
             'description="simulation time [s]" unit="s"/>'.format(len(model.variables))]
     for vr, v in enumerate(model.variables):
         unit = f" unit={quoteattr(v.unit)}" if v.unit else ""
-        rows.append(f"    <{FMI3_TYPES[v.type]} {_attributes(v, vr)} start={quoteattr(_number(model.starts[v.name]))}"
-                    f"{unit}/>")
+        start = model.starts[v.name]
+        if v.type == "String":  # FMI 3.0: the start value is a child element
+            rows.append(f"    <String {_attributes(v, vr, start)}><Start value={quoteattr(start)}/></String>")
+            continue
+        rows.append(f"    <{FMI3_TYPES[v.type]} {_attributes(v, vr, start)}{_start_attribute(v, start)}{unit}/>")
     vrs = {v.name: i for i, v in enumerate(model.variables)}
     deps = " ".join(str(vrs[n]) for n in model.initial_dependencies)
     outputs = [v for v in model.variables if v.causality == "output"]
     structure = [*(f'    <Output valueReference="{vrs[v.name]}" dependencies=""/>' for v in outputs),
-                 *(f'    <InitialUnknown valueReference="{vrs[v.name]}" dependencies="{deps}"/>' for v in outputs
-                   if v.initial == "approx")]
+                 *(f'    <InitialUnknown valueReference="{vrs[v.name]}" dependencies="{deps}"/>'
+                   for v in _initial_unknowns(model))]
     return "\n".join([
         '<?xml version="1.0" encoding="UTF-8"?>',
         f'<fmiModelDescription fmiVersion="3.0" modelName={quoteattr(model.name)} '
@@ -179,24 +204,43 @@ def build_description(model: NativeModel, sources: Sequence[str], defines: Mappi
         "</fmiBuildDescription>", ""])
 
 
-_C_TYPES = {"Real": "FMU_REAL", "Integer": "FMU_INTEGER", "Boolean": "FMU_BOOLEAN"}
-_C_CAUSALITIES = {"input": "FMU_INPUT", "output": "FMU_OUTPUT", "parameter": "FMU_PARAMETER"}
-_C_VARIABILITIES = {None: "FMU_CONTINUOUS", "discrete": "FMU_DISCRETE", "fixed": "FMU_FIXED", "tunable": "FMU_TUNABLE"}
+_C_TYPES = {"Real": "FMU_REAL", "Integer": "FMU_INTEGER", "Boolean": "FMU_BOOLEAN", "String": "FMU_STRING"}
+_C_CAUSALITIES = {"input": "FMU_INPUT", "output": "FMU_OUTPUT", "parameter": "FMU_PARAMETER", "local": "FMU_LOCAL"}
+_C_VARIABILITIES = {None: "FMU_CONTINUOUS", "discrete": "FMU_DISCRETE", "fixed": "FMU_FIXED", "tunable": "FMU_TUNABLE",
+                    "constant": "FMU_CONSTANT"}
 
 
-def _c_initial(v: Variable) -> str:
+def _c_initial(v: Variable, start) -> str:
     if v.causality == "parameter":
         return "FMU_EXACT"
-    return {None: "FMU_INITIAL_NONE", "exact": "FMU_EXACT", "approx": "FMU_APPROX"}[v.initial]
+    return {None: "FMU_INITIAL_NONE", "exact": "FMU_EXACT", "approx": "FMU_APPROX",
+            "calculated": "FMU_CALCULATED"}[_initial(v, start)]
 
 
 def _c_double(value) -> str:
+    if isinstance(value, str):
+        return "0.0"  # a String's value is its text
+    if isinstance(value, float) and math.isnan(value):
+        return "NAN"
     return repr(float(value)) if not isinstance(value, bool) else ("1.0" if value else "0.0")
 
 
+def _c_text(value) -> str:
+    """A C string literal of a String's value (NULL for numbers)."""
+    if not isinstance(value, str):
+        return "NULL"
+    return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def c_name(name: str) -> str:
+    """The C identifier of a variable name: other characters than letters, digits and _ become _
+    (``CA50_ref_preview[1]`` -> ``CA50_ref_preview_1_``)."""
+    return "".join(ch if ch.isalnum() or ch == "_" else "_" for ch in name)
+
+
 def config_h(model: NativeModel, fmi_version: str) -> str:
-    """The C constants of the table: model name, token, value references (VR_<name>)."""
-    vrs = "\n".join(f"#define VR_{v.name} {i}" for i, v in enumerate(model.variables))
+    """The C constants of the table: model name, token, value references (VR_<name>, :func:`c_name`)."""
+    vrs = "\n".join(f"#define VR_{c_name(v.name)} {i}" for i, v in enumerate(model.variables))
     return "\n".join([
         f"/* {model.name}: generated from its variable table by fmu_common/native_description.py */",
         "#ifndef CONFIG_H", "#define CONFIG_H", "",
@@ -207,11 +251,12 @@ def config_h(model: NativeModel, fmi_version: str) -> str:
 
 def variables_c(model: NativeModel) -> str:
     """fmu_variables[]: name, type, causality, variability, initial, start, unit of each variable."""
-    rows = [f'    {{"{v.name}", {_C_TYPES[v.type]}, {_C_CAUSALITIES[v.causality]}, '
-            f'{_C_VARIABILITIES[v.variability]}, {_c_initial(v)}, {_c_double(model.starts[v.name])}, '
-            f'"{v.unit or ""}"}},' for v in model.variables]
+    rows = [f'    {{"{v.name}", {_C_TYPES[v.type]}, {_C_CAUSALITIES[v.fmi_causality]}, '
+            f'{_C_VARIABILITIES[v.variability]}, {_c_initial(v, model.starts[v.name])}, '
+            f'{_c_double(model.starts[v.name])}, "{v.unit or ""}", {_c_text(model.starts[v.name])}}},'
+            for v in model.variables]
     return "\n".join([
         f"/* {model.name}: generated from its variable table by fmu_common/native_description.py */",
-        '#include "fmu_model.h"', "",
+        "#include <math.h>", "#include <stddef.h>", "", '#include "fmu_model.h"', "",
         "const FmuVariable fmu_variables[FMU_N_VARIABLES] = {", *rows, "};", ""])
 

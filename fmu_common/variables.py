@@ -13,7 +13,9 @@ Roles (the FMI attributes every FMU of ours gives a causality):
 * ``output``: ``variability="discrete"`` (outputs change only at cycle ends),
   ``initial="approx"`` (recomputed at initialization) unless the table says
   ``initial="exact"`` (e.g. a cycle counter);
-* ``parameter``: ``variability="fixed"`` (set before initialization), initial exact.
+* ``parameter``: ``variability="fixed"`` (set before initialization), initial exact;
+  a parameter with ``constant=True`` is fixed when the FMU is built (a native controller's design):
+  written ``causality="local" variability="constant"`` with its value, never settable.
 """
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ UNIT_DEFINITIONS: Dict[str, Dict[str, float]] = {
     "s": {"s": 1},
 }
 
-TYPES = ("Real", "Integer", "Boolean")
+TYPES = ("Real", "Integer", "Boolean", "String")
 CAUSALITIES = ("input", "output", "parameter")
 
 
@@ -41,22 +43,32 @@ class Variable:
     """One scalar variable of an FMU's table."""
 
     name: str
-    type: str  # Real, Integer, Boolean (FMI 3.0: Float64, Int32, Boolean)
+    type: str  # Real, Integer, Boolean, String (FMI 3.0: Float64, Int32, Boolean, String)
     causality: str  # input, output, parameter
     description: str
     unit: Optional[str] = None  # a key of UNIT_DEFINITIONS
     start: Optional[float] = None  # None: the model computes it (an output's steady operating point)
     initial_exact: bool = False  # an output that starts exactly at ``start`` (not recomputed)
+    constant: bool = False  # a parameter fixed when the FMU is built (see the module docstring)
 
     def __post_init__(self):
         if self.type not in TYPES or self.causality not in CAUSALITIES:
             raise ValueError(f"{self.name}: type {self.type!r} / causality {self.causality!r} unknown")
         if self.unit is not None and self.unit not in UNIT_DEFINITIONS:
             raise KeyError(f"unit {self.unit!r} of {self.name} has no definition")
+        if self.constant and self.causality != "parameter":
+            raise ValueError(f"{self.name}: only a parameter can be fixed at build (constant), not an {self.causality}")
+
+    @property
+    def fmi_causality(self) -> str:
+        """FMI causality as written: a parameter fixed at build is a local constant."""
+        return "local" if self.constant else self.causality
 
     @property
     def variability(self) -> Optional[str]:
         """FMI variability as written (None: not written, continuous)."""
+        if self.constant:
+            return "constant"
         return {"input": None, "output": "discrete", "parameter": "fixed"}[self.causality]
 
     @property

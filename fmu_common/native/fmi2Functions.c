@@ -122,16 +122,12 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
 {
-    double none;
-    (void)value;
-    return (fmi2Status)fmu_get(FMU(c), "fmi2GetString", FMU_STRING, vr, nvr > 0 ? 1 : 0, &none);
+    return (fmi2Status)fmu_get_string(FMU(c), "fmi2GetString", vr, nvr, value);
 }
 
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[])
 {
-    double none = 0.0;
-    (void)value;
-    return (fmi2Status)fmu_set(FMU(c), "fmi2SetString", FMU_STRING, vr, nvr > 0 ? 1 : 0, &none);
+    return (fmi2Status)fmu_set_string(FMU(c), "fmi2SetString", vr, nvr, value);
 }
 
 /* -- FMU states --------------------------------------------------------------------------- */

@@ -282,8 +282,9 @@ fmi3Status fmi3GetUInt64(fmi3Instance instance, const fmi3ValueReference valueRe
 fmi3Status fmi3GetString(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                          fmi3String values[], size_t nValues)
 {
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3GetString");
+    if (value_count(instance, "fmi3GetString", nValueReferences, nValues) != fmi3OK)
+        return fmi3Error;
+    return (fmi3Status)fmu_get_string(FMU(instance), "fmi3GetString", valueReferences, nValueReferences, values);
 }
 
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
@@ -359,8 +360,9 @@ fmi3Status fmi3SetUInt64(fmi3Instance instance, const fmi3ValueReference valueRe
 fmi3Status fmi3SetString(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                          const fmi3String values[], size_t nValues)
 {
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3SetString");
+    if (value_count(instance, "fmi3SetString", nValueReferences, nValues) != fmi3OK)
+        return fmi3Error;
+    return (fmi3Status)fmu_set_string(FMU(instance), "fmi3SetString", valueReferences, nValueReferences, values);
 }
 
 fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,

@@ -24,12 +24,14 @@
 #define MAX_BATCH 64 /* values converted per chunk by fmu_get_as / fmu_set_as */
 #define STATE_MAGIC 0x52434349464d5531ULL /* "RCCIFMU1" */
 
-/* An FMU state: this header, then the model block. */
+/* An FMU state: this header, then the model block, then model_state_size bytes of the model's
+   get_state hook. */
 typedef struct {
     uint64_t magic;
     uint64_t token_hash;
     int32_t state;
     int32_t reserved;
+    uint64_t model_state_size;
     double start_time, time;
     double values[FMU_N_VARIABLES];
 } StateHeader;
@@ -144,6 +146,11 @@ FmuInstance *fmu_instantiate(int fmi_version, const char *name, const char *toke
         return NULL;
     }
     start_values(fmu);
+    if (fmu_model.instantiate != NULL && fmu_model.instantiate(fmu) != FMU_OK) {
+        free(fmu->model);
+        free(fmu);
+        return NULL;
+    }
     return fmu;
 }
 
@@ -151,6 +158,8 @@ void fmu_free(FmuInstance *fmu)
 {
     if (fmu == NULL)
         return;
+    if (fmu_model.free != NULL)
+        fmu_model.free(fmu);
     free(fmu->model);
     free(fmu);
 }
@@ -160,6 +169,8 @@ FmuStatus fmu_reset(FmuInstance *fmu, const char *call)
     if (allowed(fmu, call, ANY_STATE) != FMU_OK)
         return FMU_ERROR;
     start_values(fmu);
+    if (fmu_model.reset != NULL)
+        fmu_model.reset(fmu);
     return FMU_OK;
 }
 
@@ -275,6 +286,27 @@ static int may_set(const FmuInstance *fmu, const FmuVariable *v)
     }
 }
 
+/* Refuse setting the constant v to value (its text), with the model's hint. */
+static FmuStatus refuse_constant(FmuInstance *fmu, const char *call, const FmuVariable *v, const char *value)
+{
+    char hint[600] = "";
+    if (fmu_model.constant_hint != NULL)
+        fmu_model.constant_hint(v, value, hint, sizeof hint);
+    return fmu_refuse(fmu, "%s: %s = %s: %s is a constant of this FMU, fixed when it was built%s%s", call, v->name,
+                      value, v->name, hint[0] ? "; " : "", hint);
+}
+
+/* a number as the text a user writes for it (17 digits for a Real, "true"/"false" for a Boolean) */
+static void value_text(const FmuVariable *v, double value, char *text, size_t size)
+{
+    if (v->type == FMU_BOOLEAN)
+        snprintf(text, size, "%s", value != 0.0 ? "true" : "false");
+    else if (v->type == FMU_INTEGER)
+        snprintf(text, size, "%.0f", value);
+    else
+        snprintf(text, size, "%.17g", value);
+}
+
 FmuStatus fmu_set(FmuInstance *fmu, const char *call, FmuType type, const uint32_t vr[], size_t n,
                   const double in[])
 {
@@ -287,6 +319,11 @@ FmuStatus fmu_set(FmuInstance *fmu, const char *call, FmuType type, const uint32
         const FmuVariable *v = variable(fmu, call, type, vr[i]);
         if (v == NULL)
             return FMU_ERROR;
+        if (v->variability == FMU_CONSTANT) {
+            char text[40];
+            value_text(v, in[i], text, sizeof text);
+            return refuse_constant(fmu, call, v, text);
+        }
         if (!may_set(fmu, v))
             return fmu_refuse(fmu, "%s: %s = %.17g: %s may not be set in state %s", call, v->name, in[i], v->name,
                           fmu_state_name(fmu));
@@ -295,6 +332,38 @@ FmuStatus fmu_set(FmuInstance *fmu, const char *call, FmuType type, const uint32
     }
     for (i = 0; i < n; i++)
         fmu->values[vr[i]] = in[i];
+    return FMU_OK;
+}
+
+FmuStatus fmu_get_string(FmuInstance *fmu, const char *call, const uint32_t vr[], size_t n, const char *out[])
+{
+    size_t i;
+    if (allowed(fmu, call, READABLE) != FMU_OK)
+        return FMU_ERROR;
+    if (n > 0 && (vr == NULL || out == NULL))
+        return fmu_refuse(fmu, "%s: null value-reference or value array", call);
+    for (i = 0; i < n; i++) {
+        const FmuVariable *v = variable(fmu, call, FMU_STRING, vr[i]);
+        if (v == NULL)
+            return FMU_ERROR;
+        out[i] = v->text;
+    }
+    return FMU_OK;
+}
+
+FmuStatus fmu_set_string(FmuInstance *fmu, const char *call, const uint32_t vr[], size_t n, const char *const in[])
+{
+    size_t i;
+    if (allowed(fmu, call, WRITABLE) != FMU_OK)
+        return FMU_ERROR;
+    if (n > 0 && (vr == NULL || in == NULL))
+        return fmu_refuse(fmu, "%s: null value-reference or value array", call);
+    for (i = 0; i < n; i++) {
+        const FmuVariable *v = variable(fmu, call, FMU_STRING, vr[i]);
+        if (v == NULL)
+            return FMU_ERROR;
+        return refuse_constant(fmu, call, v, in[i] ? in[i] : "(null)");
+    }
     return FMU_OK;
 }
 
@@ -331,26 +400,46 @@ FmuStatus fmu_set_as(FmuInstance *fmu, const char *call, FmuType type, const uin
 }
 
 /* -- FMU states ------------------------------------------------------------------------------ */
-static size_t state_size(void) { return sizeof(StateHeader) + fmu_model.size; }
+static size_t model_state_size(FmuInstance *fmu)
+{
+    return fmu_model.state_size != NULL ? fmu_model.state_size(fmu) : 0;
+}
+
+static size_t state_size(const StateHeader *s)
+{
+    return sizeof(StateHeader) + fmu_model.size + (size_t)s->model_state_size;
+}
 
 FmuStatus fmu_get_state(FmuInstance *fmu, const char *call, void **state)
 {
     StateHeader *s;
+    size_t extra, size;
     if (allowed(fmu, call, ANY_STATE) != FMU_OK)
         return FMU_ERROR;
     if (state == NULL)
         return fmu_refuse(fmu, "%s: null FMU-state pointer", call);
-    s = (StateHeader *)(*state != NULL ? *state : malloc(state_size()));
+    extra = model_state_size(fmu);
+    size = sizeof(StateHeader) + fmu_model.size + extra;
+    s = (StateHeader *)*state;
+    if (s != NULL && state_size(s) != size) { /* a state of other parameters: not the same size */
+        free(s);
+        s = *state = NULL;
+    }
     if (s == NULL)
-        return fmu_refuse(fmu, "%s: out of memory (%lu bytes)", call, (unsigned long)state_size());
+        s = (StateHeader *)malloc(size);
+    if (s == NULL)
+        return fmu_refuse(fmu, "%s: out of memory (%lu bytes)", call, (unsigned long)size);
     s->magic = STATE_MAGIC;
     s->token_hash = token_hash();
     s->state = (int32_t)fmu->state;
     s->reserved = 0;
+    s->model_state_size = (uint64_t)extra;
     s->start_time = fmu->start_time;
     s->time = fmu->time;
     memcpy(s->values, fmu->values, sizeof s->values);
     memcpy((unsigned char *)(s + 1), fmu->model, fmu_model.size);
+    if (extra > 0)
+        fmu_model.get_state(fmu, (unsigned char *)(s + 1) + fmu_model.size);
     *state = s;
     return FMU_OK;
 }
@@ -364,6 +453,8 @@ static const char *invalid_state(const StateHeader *s)
         return "not an FMU state of this FMU";
     if (!(s->state & ANY_STATE) || (s->state & (s->state - 1)))
         return "corrupt FMU state (unknown calling-sequence state)";
+    if (s->model_state_size > (uint64_t)1 << 30 || (s->model_state_size > 0 && fmu_model.set_state == NULL))
+        return "corrupt FMU state (model state size)";
     return NULL;
 }
 
@@ -374,6 +465,9 @@ FmuStatus fmu_set_state(FmuInstance *fmu, const char *call, const void *state)
     if (allowed(fmu, call, ANY_STATE) != FMU_OK)
         return FMU_ERROR;
     why = invalid_state(s);
+    if (why == NULL && fmu_model.set_state != NULL)
+        why = fmu_model.set_state(fmu, s->values, (const unsigned char *)(s + 1) + fmu_model.size,
+                                  (size_t)s->model_state_size);
     if (why != NULL)
         return fmu_refuse(fmu, "%s: %s", call, why);
     fmu->state = (FmuState)s->state;
@@ -404,25 +498,27 @@ FmuStatus fmu_serialized_size(FmuInstance *fmu, const char *call, const void *st
     why = invalid_state((const StateHeader *)state);
     if (why != NULL || size == NULL)
         return fmu_refuse(fmu, "%s: %s", call, why ? why : "null size pointer");
-    *size = state_size() + sizeof(uint64_t);
+    *size = state_size((const StateHeader *)state) + sizeof(uint64_t);
     return FMU_OK;
 }
 
 FmuStatus fmu_serialize(FmuInstance *fmu, const char *call, const void *state, unsigned char *bytes, size_t size)
 {
     uint64_t sum;
+    size_t n;
     const char *why;
     if (allowed(fmu, call, ANY_STATE) != FMU_OK)
         return FMU_ERROR;
     why = invalid_state((const StateHeader *)state);
     if (why != NULL)
         return fmu_refuse(fmu, "%s: %s", call, why);
-    if (bytes == NULL || size < state_size() + sizeof sum)
+    n = state_size((const StateHeader *)state);
+    if (bytes == NULL || size < n + sizeof sum)
         return fmu_refuse(fmu, "%s: buffer of %lu bytes, %lu needed", call, (unsigned long)size,
-                      (unsigned long)(state_size() + sizeof sum));
-    memcpy(bytes, state, state_size());
-    sum = fnv1a(bytes, state_size(), 0xcbf29ce484222325ULL);
-    memcpy(bytes + state_size(), &sum, sizeof sum);
+                      (unsigned long)(n + sizeof sum));
+    memcpy(bytes, state, n);
+    sum = fnv1a(bytes, n, 0xcbf29ce484222325ULL);
+    memcpy(bytes + n, &sum, sizeof sum);
     return FMU_OK;
 }
 
@@ -430,24 +526,30 @@ FmuStatus fmu_deserialize(FmuInstance *fmu, const char *call, const unsigned cha
 {
     uint64_t sum;
     StateHeader header;
+    size_t n = 0;
     const char *why;
     if (allowed(fmu, call, ANY_STATE) != FMU_OK)
         return FMU_ERROR;
-    if (bytes == NULL || state == NULL || size != state_size() + sizeof sum)
-        return fmu_refuse(fmu, "%s: %lu bytes are not a serialized state of this FMU (%lu bytes)", call,
-                      (unsigned long)size, (unsigned long)(state_size() + sizeof sum));
-    memcpy(&sum, bytes + state_size(), sizeof sum);
-    if (sum != fnv1a(bytes, state_size(), 0xcbf29ce484222325ULL))
+    if (bytes != NULL && size >= sizeof header + sizeof sum) {
+        memcpy(&header, bytes, sizeof header);
+        why = invalid_state(&header);
+        if (why == NULL)
+            n = state_size(&header);
+    }
+    if (bytes == NULL || state == NULL || n == 0 || size != n + sizeof sum)
+        return fmu_refuse(fmu, "%s: %lu bytes are not a serialized state of this FMU", call, (unsigned long)size);
+    memcpy(&sum, bytes + n, sizeof sum);
+    if (sum != fnv1a(bytes, n, 0xcbf29ce484222325ULL))
         return fmu_refuse(fmu, "%s: checksum mismatch: not a serialized state of this FMU, or corrupted", call);
-    memcpy(&header, bytes, sizeof header);
-    why = invalid_state(&header);
-    if (why != NULL)
-        return fmu_refuse(fmu, "%s: %s", call, why);
+    if (*state != NULL && state_size((const StateHeader *)*state) != n) {
+        free(*state);
+        *state = NULL;
+    }
     if (*state == NULL)
-        *state = malloc(state_size());
+        *state = malloc(n);
     if (*state == NULL)
-        return fmu_refuse(fmu, "%s: out of memory (%lu bytes)", call, (unsigned long)state_size());
-    memcpy(*state, bytes, state_size());
+        return fmu_refuse(fmu, "%s: out of memory (%lu bytes)", call, (unsigned long)n);
+    memcpy(*state, bytes, n);
     return FMU_OK;
 }
 

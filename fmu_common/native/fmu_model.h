@@ -5,11 +5,16 @@
  *   - config.h (generated from its variable table): FMU_MODEL_NAME, FMU_INSTANTIATION_TOKEN,
  *     FMU_N_VARIABLES and one VR_<name> constant per variable;
  *   - variables.c (generated): the table fmu_variables[FMU_N_VARIABLES];
- *   - fmu_model: its size and its initialize/step functions.
+ *   - fmu_model: its size and its initialize/step functions, and optional hooks for a model that owns
+ *     heap data (fmu->model_data: instantiate/free/reset) and saves more than its block in FMU states
+ *     (state_size/get_state/set_state), and the hint that says how to get another value of a constant.
  * The FMI layer (fmu_instance.c, fmi2Functions.c, fmi3Functions.c) owns the instance: every
  * variable's value (a double per value reference, Integer and Boolean included), the FMI state
  * machine, logging and FMU states. A model keeps its own data in one plain block of
- * fmu_model.size bytes (no pointers), which FMU states copy and serialize as it is.
+ * fmu_model.size bytes (no pointers), which FMU states copy and serialize as it is, followed by the bytes
+ * of its get_state hook, if any. String variables are constants (their text in the table); a constant
+ * (FMU_CONSTANT: a parameter fixed when the FMU was built) is never set: the call is refused with the
+ * model's constant_hint.
  */
 #ifndef FMU_MODEL_H
 #define FMU_MODEL_H
@@ -22,9 +27,9 @@
 /* Status codes, numerically equal in FMI 2.0 and 3.0. */
 typedef enum { FMU_OK = 0, FMU_WARNING = 1, FMU_DISCARD = 2, FMU_ERROR = 3, FMU_FATAL = 4 } FmuStatus;
 
-typedef enum { FMU_REAL, FMU_INTEGER, FMU_BOOLEAN, FMU_STRING } FmuType; /* no String variables: calls refuse them */
+typedef enum { FMU_REAL, FMU_INTEGER, FMU_BOOLEAN, FMU_STRING } FmuType; /* String: constants only */
 typedef enum { FMU_PARAMETER, FMU_INPUT, FMU_OUTPUT, FMU_LOCAL } FmuCausality;
-typedef enum { FMU_CONTINUOUS, FMU_DISCRETE, FMU_FIXED, FMU_TUNABLE } FmuVariability;
+typedef enum { FMU_CONTINUOUS, FMU_DISCRETE, FMU_FIXED, FMU_TUNABLE, FMU_CONSTANT } FmuVariability;
 typedef enum { FMU_INITIAL_NONE, FMU_EXACT, FMU_APPROX, FMU_CALCULATED } FmuInitial;
 
 /* One variable; its value reference is its index in fmu_variables. */
@@ -36,6 +41,7 @@ typedef struct {
     FmuInitial initial;
     double start;
     const char *unit; /* "" if none */
+    const char *text; /* a String's value; NULL for the other types */
 } FmuVariable;
 
 extern const FmuVariable fmu_variables[FMU_N_VARIABLES];
@@ -67,6 +73,7 @@ struct FmuInstance {
     double time;       /* [s] where the next doStep must start */
     double values[FMU_N_VARIABLES];
     unsigned char *model; /* fmu_model.size bytes, zeroed at instantiation and reset */
+    void *model_data;     /* the model's own heap data (its instantiate hook), not part of FMU states */
 };
 
 typedef struct {
@@ -76,6 +83,23 @@ typedef struct {
     FmuStatus (*initialize)(FmuInstance *fmu);
     /* fmiDoStep over [t, t + h] [s] (already checked: t is the FMU's time, h > 0, finite). */
     FmuStatus (*step)(FmuInstance *fmu, double t, double h);
+    /* Optional hooks (NULL: none). */
+    /* fmiInstantiate, after the layer set the start values: allocate fmu->model_data (FMU_ERROR: out of
+       memory, logged) */
+    FmuStatus (*instantiate)(FmuInstance *fmu);
+    /* fmiFreeInstance: free fmu->model_data */
+    void (*free)(FmuInstance *fmu);
+    /* fmiReset, after the layer reset the values and the block */
+    void (*reset)(FmuInstance *fmu);
+    /* FMU states: bytes the model saves beyond its block (may depend on its parameters), their writer,
+       and their reader, given the values the state restores; the reader returns NULL if it restored
+       them, else why not (then nothing changed) */
+    size_t (*state_size)(FmuInstance *fmu);
+    void (*get_state)(FmuInstance *fmu, unsigned char *bytes);
+    const char *(*set_state)(FmuInstance *fmu, const double values[], const unsigned char *bytes, size_t size);
+    /* Why a constant cannot be set to `value` (its text) and how to get an FMU with that value: appended
+       to the refusal message */
+    void (*constant_hint)(const FmuVariable *v, const char *value, char *text, size_t size);
 } FmuModel;
 
 extern const FmuModel fmu_model;
@@ -112,6 +136,9 @@ FmuStatus fmu_free_state(FmuInstance *fmu, const char *call, void **state);
 FmuStatus fmu_serialized_size(FmuInstance *fmu, const char *call, const void *state, size_t *size);
 FmuStatus fmu_serialize(FmuInstance *fmu, const char *call, const void *state, unsigned char *bytes, size_t size);
 FmuStatus fmu_deserialize(FmuInstance *fmu, const char *call, const unsigned char *bytes, size_t size, void **state);
+/* String variables (constants): get their text, set is refused */
+FmuStatus fmu_get_string(FmuInstance *fmu, const char *call, const uint32_t vr[], size_t n, const char *out[]);
+FmuStatus fmu_set_string(FmuInstance *fmu, const char *call, const uint32_t vr[], size_t n, const char *const in[]);
 /* values of another C type (int, int32_t, bool): store(out, i, value) / load(in, i) convert one value */
 typedef void (*FmuStore)(void *out, size_t i, double value);
 typedef double (*FmuLoad)(const void *in, size_t i);
