@@ -12,6 +12,8 @@ One interface contract for both controllers:
   ``CA50_adm``, ``IMEP_adm`` (admissible reference; the DSMC reports its
   target), ``T_soc_est`` [K], ``P_soc_est`` [kPa], ``status`` (see
   :class:`fmu_controller.controller.Status`), ``solve_time`` [s]
+* the variables, their order, units and start values are the table of
+  :mod:`fmu_controller.controller_variables` (shared with the native FMUs);
 * parameters as :class:`fmu_controller.controller.ControllerSettings`, plus
   ``N_e`` [rpm] for the cycle clock; ``delay_cycles`` (Integer, default 1)
   is the loop delay the controller predicts through: 1 under a Gauss-Seidel
@@ -54,119 +56,29 @@ import dataclasses
 from pathlib import Path
 from typing import ClassVar
 
-from pythonfmu import Boolean, DefaultExperiment, Integer, Real, String
+from pythonfmu import DefaultExperiment
 
-from fmu_common import INPUT, OUTPUT, PARAMETER, CycleClock, CycleSlave, is_finite_number
-from fmu_controller.controller import (MAX_PREVIEW, ControllerSettings, CycleController, Status, model_process_std,
-                                       operating_point_output)
+from fmu_common import CycleClock, CycleSlave, is_finite_number
+from fmu_common.variables import pythonfmu_variable
+from fmu_controller.controller import CycleController
+from fmu_controller.controller_variables import (AUTHOR, DESIGN_MODEL_FILE, N_E_DEFAULT, OUTPUTS, PREVIEW_INPUTS,
+                                                 SETTINGS_PARAMETERS, VERSION, default_settings, design_description,
+                                                 preview_names, process_std_names, settings_field, start_values,
+                                                 variables)
 from fmu_controller.linear_model import LinearModel
+from fmu_controller.settings import ControllerSettings
 
 #: the bundled linear model, relative to the FMU's resources folder (at build
 #: time and at run time alike: pythonfmu passes that folder to the slave)
-MODEL_IN_RESOURCES = Path("fmu_controller") / "data" / "rcci_linear.json"
-N_E_DEFAULT = 1000.0  # rpm, the paper's operating point
-
-INPUTS = {
-    "CA50": ("measured CA50 of the cycle just completed [CAD aTDC]", "CAD"),
-    "IMEP": ("measured IMEP of the cycle just completed [kPa]", "kPa"),
-    "CA50_ref": ("CA50 target [CAD aTDC]", "CAD"),
-    "IMEP_ref": ("IMEP target [kPa]", "kPa"),
-}
-OUTPUTS = {
-    "SOI": ("start of injection command for the next cycle [CAD bTDC]", "CAD"),
-    "FQ": ("fuel quantity command for the next cycle [mg/cycle]", "mg"),
-    "CA50_adm": ("admissible CA50 reference y~_d (Eq. 20) [CAD aTDC]", "CAD"),
-    "IMEP_adm": ("admissible IMEP reference y~_d (Eq. 20) [kPa]", "kPa"),
-    "T_soc_est": ("Kalman estimate of T_soc [K]; NaN if the design model has no T_soc state", "K"),
-    "P_soc_est": ("Kalman estimate of P_soc [kPa]; NaN if the design model has no P_soc state", "kPa"),
-    "solve_time": ("wall-clock time of the last control computation [s]", "s"),
-}
-#: parameter -> (description, unit); types follow ControllerSettings' defaults
-PARAMETERS = {
-    "N": ("prediction horizon [cycles]", None),
-    "beta_CA50": ("beta of the CA50 sliding variable (Eq. 5), |beta| < 1", None),
-    "beta_IMEP": ("beta of the IMEP sliding variable (Eq. 5), |beta| < 1", None),
-    "SOI_min": ("lower SOI bound [CAD bTDC]", "CAD"),
-    "SOI_max": ("upper SOI bound [CAD bTDC]", "CAD"),
-    "FQ_min": ("lower FQ bound [mg/cycle]", "mg"),
-    "FQ_max": ("upper FQ bound [mg/cycle]", "mg"),
-    "CA50_min": ("lower CA50 bound [CAD aTDC]", "CAD"),
-    "CA50_max": ("upper CA50 bound [CAD aTDC]", "CAD"),
-    "IMEP_min": ("lower IMEP bound [kPa]", "kPa"),
-    "IMEP_max": ("upper IMEP bound [kPa]", "kPa"),
-    "lambda": ("contraction of the steady-state constraints of the terminal set (0 < lambda < 1)", None),
-    "objective": ("PSSC objective: 'socp' (exact ||Xi||_2, clarabel) or 'qp' (||Xi||_2^2)", None),
-    "solver": ("QP solver (a qpsolvers backend name, e.g. daqp)", None),
-    "offset_free": ("disturbance estimate in the filter (off = as in the paper)", None),
-}
-#: parameters registered after N_e (keeps the value references of the older ones)
-LATER_PARAMETERS = {
-    "delay_cycles": ("loop delay assumed [cycles] from a measurement to the application of the command "
-                     "computed from it: 1 = Gauss-Seidel master (plant first), 2 = Jacobi masters "
-                     "(Simulink, fmpy.ssp); the controller predicts through the extra cycles", None),
-    "preview": (f"preview targets used beyond the command's target (0 .. {MAX_PREVIEW}; 0 = constant targets, "
-                "as without preview inputs): the PSSC uses min(preview, N - 1), the DSMC takes Eq. 7's "
-                "H(k) from the previous target if preview >= 1", None),
-    "xi_weight_CA50": ("weight W of the CA50 sliding variables in Eq. 20's ||W Xi|| [1/CAD] (paper: 1)", None),
-    "xi_weight_IMEP": ("weight W of the IMEP sliding variables in Eq. 20's ||W Xi|| [1/kPa] (paper: 1)", None),
-    "offset_weight_CA50": ("weight c of |CA50~ - CA50_ref| in Eq. 20's offset cost [1/CAD] (paper: 1)", None),
-    "offset_weight_IMEP": ("weight c of |IMEP~ - IMEP_ref| in Eq. 20's offset cost [1/kPa] (paper: 1)", None),
-    "track_weight_CA50": ("PSSC+: weight of the CA50 tracking errors y - y_d over the horizon [1/CAD] "
-                          "(0 = Eq. 20)", None),
-    "track_weight_IMEP": ("PSSC+: weight of the IMEP tracking errors y - y_d over the horizon [1/kPa] "
-                          "(0 = Eq. 20)", None),
-    "process_std_CA50": ("Kalman filter: process noise std. dev. entering through CA50 per cycle [CAD]", "CAD"),
-    "process_std_IMEP": ("Kalman filter: process noise std. dev. entering through IMEP per cycle [kPa]", "kPa"),
-    "meas_std_CA50": ("Kalman filter: CA50 measurement noise std. dev. [CAD]", "CAD"),
-    "meas_std_IMEP": ("Kalman filter: IMEP measurement noise std. dev. [kPa]", "kPa"),
-    "dist_std_CA50": ("Kalman filter: per-cycle random walk of the CA50 output disturbance [CAD] "
-                      "(offset_free only)", "CAD"),
-    "dist_std_IMEP": ("Kalman filter: per-cycle random walk of the IMEP output disturbance [kPa] "
-                      "(offset_free only)", "kPa"),
-    "move_weight_SOI": ("PSSC+: weight of the SOI moves u(k+i) - u(k+i-1) over the horizon [1/CAD] "
-                        "(0 = Eq. 20)", None),
-    "move_weight_FQ": ("PSSC+: weight of the FQ moves u(k+i) - u(k+i-1) over the horizon [1/mg] "
-                       "(0 = Eq. 20)", None),
-}
-#: the status output's description: its bits, from Status
-STATUS_DESCRIPTION = "bit set, 0 = normal: " + ", ".join(
-    f"{int(bit)} {bit.name}" for bit in Status.__members__.values() if bit)
-#: preview inputs, registered last: name pattern -> (description, unit); j = 1 .. MAX_PREVIEW
-PREVIEW_INPUTS = {
-    "CA50_ref_preview": ("CA50 target {j} cycle(s) after CA50_ref's cycle [CAD aTDC]", "CAD"),
-    "IMEP_ref_preview": ("IMEP target {j} cycle(s) after IMEP_ref's cycle [kPa]", "kPa"),
-}
-
-#: parameters registered after the preview inputs (keeps the value references of everything before)
-LAST_PARAMETERS = {
-    "steady_map": ("PSSC+: correct the design model's output by the plant's steady-state map in the model "
-                   "(key steady_state_map, from rcci-cosim linearize): the filter and the targets along the "
-                   "horizon allow for the model's error at each input (off = the model alone; no effect with a "
-                   "model without a map)", None),
-}
-
-
-#: unit of a design-model state by its base name (``SOI[k-1]``: SOI's); other states: none
-STATE_UNITS = {"CA50": "CAD", "SOI": "CAD", "IMEP": "kPa", "P_soc": "kPa", "T_soc": "K", "FQ": "mg"}
-
-
-def preview_names(base: str) -> list:
-    """Structured names of one target's preview inputs: ``base[1]`` .. ``base[MAX_PREVIEW]``."""
-    return [f"{base}[{j}]" for j in range(1, MAX_PREVIEW + 1)]
-_TYPES = {bool: Boolean, int: Integer, float: Real, str: String}
-
-
-#: the ``status`` output's description: its bits by value and ``Status`` name (a master reads them here)
-STATUS_DESCRIPTION = "bit set, 0 = normal: " + ", ".join(
-    f"{int(flag)} {name}" for name, flag in Status.__members__.items() if flag)
+MODEL_IN_RESOURCES = Path("fmu_controller") / "data" / DESIGN_MODEL_FILE
 
 
 class ControllerSlave(CycleSlave):
     """Adapter over :class:`CycleController`; subclasses set :attr:`law`."""
 
     law: ClassVar[str] = ""
-    author = "rcci-cosim"
-    version = "0.1.0"
+    author = AUTHOR
+    version = VERSION
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -180,55 +92,31 @@ class ControllerSlave(CycleSlave):
             cls._law_description = cls.description
         cls.description = design_description(cls._law_description, self._model)
         # bounds follow the model's design box (a model from `linearize`; ours has none: the defaults)
-        defaults = dataclasses.replace(ControllerSettings(), **self._model.design_bounds())
-        for name in (*PARAMETERS, *LATER_PARAMETERS, *LAST_PARAMETERS):
-            setattr(self, name, getattr(defaults, _field(name)))
-        self.N_e = N_E_DEFAULT
+        defaults = default_settings(self._model)
+        starts = start_values(self._model, defaults)
         period = 120.0 / N_E_DEFAULT
         self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=100 * period, step_size=period)
         self._controller = None  # built from the parameters in initialize_model
-        y0 = dict(zip(self._model.outputs, self._model.y0))
-        self.CA50 = self.CA50_ref = float(y0["CA50"])
-        self.IMEP = self.IMEP_ref = float(y0["IMEP"])
-        self._preview = {"CA50_ref_preview": [self.CA50_ref] * MAX_PREVIEW,
-                         "IMEP_ref_preview": [self.IMEP_ref] * MAX_PREVIEW}
-        self._publish(operating_point_output(self._model, defaults))
+        self._preview = {base: [starts[name] for name in preview_names(base)] for base in PREVIEW_INPUTS}
+        self._process_std = [starts[name] for name in process_std_names(self._model)]
         self._clock = CycleClock(0.0, period)
         self._cycle = 0
         self._warned_multi = False
-
-        for name, (text, unit) in INPUTS.items():
-            self.add(Real(name, description=text, **INPUT), unit)
-        for name, (text, unit) in OUTPUTS.items():
-            self.add(Real(name, description=text, **OUTPUT), unit)
-        self.add(Integer("status", description=STATUS_DESCRIPTION, **OUTPUT))
-        for name, (text, unit) in PARAMETERS.items():
-            kind = _TYPES[type(getattr(defaults, _field(name)))]
-            self.add(kind(name, description=text, **PARAMETER), unit)
-        self.add(Real("N_e", description="engine speed [rpm]; one cycle lasts 120/N_e s", **PARAMETER), "rpm")
-        for name, (text, unit) in LATER_PARAMETERS.items():
-            kind = _TYPES[type(getattr(defaults, _field(name)))]
-            self.add(kind(name, description=text, **PARAMETER), unit)
-        for base, (text, unit) in PREVIEW_INPUTS.items():
-            values = self._preview[base]
-            for j, name in enumerate(preview_names(base)):
-                self.add(Real(name, description=text.format(j=j + 1), getter=_item_getter(values, j),
-                              setter=_item_setter(values, j), **INPUT), unit)
-        for name, (text, unit) in LAST_PARAMETERS.items():
-            kind = _TYPES[type(getattr(defaults, _field(name)))]
-            self.add(kind(name, description=text, **PARAMETER), unit)
-        # the filter's process noise per model state, process_std[1] .. process_std[n] (the model's defaults)
-        self._process_std = list(model_process_std(self._model))
-        for j, state in enumerate(self._model.states):
-            self.add(Real(f"process_std[{j + 1}]", getter=_item_getter(self._process_std, j),
-                          setter=_item_setter(self._process_std, j), **PARAMETER,
-                          description=f"Kalman filter: process noise std. dev. of the design model's state "
-                                      f"{state} per cycle (default: the model's)"),
-                     STATE_UNITS.get(state.split("[")[0]))
+        # the variable table (fmu_controller.controller_variables), in value-reference order
+        items = {name: (values, j) for values, names in
+                 [*((self._preview[b], preview_names(b)) for b in PREVIEW_INPUTS),
+                  (self._process_std, process_std_names(self._model))] for j, name in enumerate(names)}
+        for v in variables(self._model):
+            variable = pythonfmu_variable(v)
+            if v.name in items:
+                variable.getter, variable.setter = _item_getter(*items[v.name]), _item_setter(*items[v.name])
+            else:
+                setattr(self, v.name, starts[v.name])
+            self.add(variable, v.unit)
 
     def _settings(self) -> ControllerSettings:
         return ControllerSettings(process_std=tuple(self._process_std), **{
-            _field(name): getattr(self, name) for name in (*PARAMETERS, *LATER_PARAMETERS, *LAST_PARAMETERS)})
+            settings_field(name): getattr(self, name) for name in SETTINGS_PARAMETERS})
 
     # -- CycleSlave ---------------------------------------------------------------
     def initialize_model(self) -> None:
@@ -305,22 +193,3 @@ def _item_setter(values: list, j: int):
     def set_item(v):
         values[j] = v
     return set_item
-
-
-def design_description(law: str, model: LinearModel) -> str:
-    """The FMU's description: the law, the bundled design model and the engine it was identified from."""
-    source = model.meta.get("design_source") or {}
-    plant = model.meta.get("plant") or {}
-    text = f"{law}; design model {source.get('file', MODEL_IN_RESOURCES.name)}"
-    if plant.get("model_name"):
-        text += f" identified from the engine FMU {plant['model_name']}"
-        if plant.get("guid"):
-            text += f" (GUID {plant['guid']})"
-    if model.meta.get("physical_states") is False:
-        text += "; black-box states: T_soc_est and P_soc_est are NaN"
-    return text
-
-
-def _field(parameter: str) -> str:
-    """ControllerSettings field of an FMU parameter ('lambda' is a Python keyword)."""
-    return "lam" if parameter == "lambda" else parameter
