@@ -3,7 +3,9 @@
 A third-party FMU (FMI 2.0 or 3.0 co-simulation) fulfils a contract if it
 has these variables (under these names or through a connection map) with this
 causality, variability, type family and a unit of the same meaning
-(:mod:`cosim.fmi.units`: ``deg`` for ``CAD``, ``bar`` for ``kPa`` x100, ...). :func:`interface_problems` is the one check: ``rcci-cosim validate``
+(:mod:`cosim.fmi.units`: ``deg`` for ``CAD``, ``bar`` for ``kPa`` x100, ...). A parameter may be
+fixed when the FMU was built (:func:`fixed_at_build`: a constant with its value, as in our native
+controllers): it fulfils its port, and setting it is refused. :func:`interface_problems` is the one check: ``rcci-cosim validate``
 reports its list, ``run``, ``regress`` and ``export-ssp`` refuse an FMU it
 finds a mismatch in (:func:`require_interface`).
 """
@@ -146,7 +148,9 @@ def interface_problems(fmu, contract: str, links: Optional[Dict[str, object]] = 
                                 f"{', ' + port.unit if port.unit else ''})")
                 missing_names = True
             continue
-        if v.causality != port.causality:
+        if fixed_at_build(v) and port.causality == "parameter":
+            pass  # a constant: the parameter's value, fixed when the FMU was built
+        elif v.causality != port.causality:
             problems.append(f"{label}: causality {v.causality!r}, expected {port.causality!r}")
         variability = v.variability or ("continuous" if v.type == "Real" else "discrete")
         if v.causality == port.causality and variability not in VARIABILITY[port.causality]:
@@ -164,6 +168,11 @@ def interface_problems(fmu, contract: str, links: Optional[Dict[str, object]] = 
     if missing_names:
         problems.append(f"its variables: {', '.join(sorted(variables))} (use a connection map, --map)")
     return problems
+
+
+def fixed_at_build(variable) -> bool:
+    """A parameter fixed when the FMU was built: a local constant (FMI allows no parameter constant)."""
+    return variable.causality == "local" and variable.variability == "constant"
 
 
 def explicit_conversion(link) -> Optional[Tuple[float, float]]:

@@ -31,6 +31,7 @@ from typing import Dict, List, Mapping, Optional, Sequence
 
 from cosim.fmi.fmu_io import FMUError, binary_info, convert_value, parse_description, read_description, sha256
 from cosim.fmi.units import describe as describe_conversions
+from cosim.loop.contract import fixed_at_build
 from cosim.loop.scenario import ConnectionMap, Link, Scenario, controller_values, engine_speed, merge
 
 ORDERS = ("gauss-seidel", "jacobi")
@@ -134,16 +135,29 @@ class SidePlan:
                 if skipped is not None:
                     skipped.append(name)
                 continue
-            if v.causality not in ("parameter", "input"):
+            if v.causality not in ("parameter", "input") and not fixed_at_build(v):
                 raise FMUError(f"{self.role} FMU {self.path}: {link.name!r} is an {v.causality}, not a parameter")
             if not link.identity:
                 try:
                     value = link.to_fmu(value)
                 except (TypeError, ValueError):
                     raise FMUError(f"{self.role}: {name} = {value!r}: a mapped parameter needs a number") from None
-            out[link.name] = convert_value(self.kind(link.name), value, link.name,
-                                           f"{self.role} FMU {self.path.name}")
+            typed = convert_value(self.kind(link.name), value, link.name, f"{self.role} FMU {self.path.name}")
+            if fixed_at_build(v):
+                self._check_constant(v, typed)
+                continue  # its own value: nothing to set
+            out[link.name] = typed
         return out
+
+    def _check_constant(self, v, value) -> None:
+        """A parameter fixed at build takes only its own value; FMUError naming how to get another."""
+        own = convert_value(self.kind(v.name), v.start, v.name, f"{self.role} FMU {self.path.name}")
+        if value != own:
+            text = ("true" if value else "false") if isinstance(value, bool) else str(value)
+            raise FMUError(f"{self.role} FMU {self.path.name}: {v.name} = {text}: {v.name} is fixed in this FMU (a "
+                           f"constant, {v.start}, set when it was built); build one with that value (our native "
+                           f"controllers: rcci-cosim build --native --set {self.role}.{v.name}={text}) or use an FMU "
+                           "that takes it as a parameter")
 
     def kind(self, fmu_name: str) -> str:
         """FMI type of an FMU variable (Enumeration as Integer)."""
