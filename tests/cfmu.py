@@ -60,6 +60,16 @@ def compiler() -> Optional[str]:
     return shutil.which("cc") or shutil.which("gcc")
 
 
+def compile_host(cc: str, source: Path, exe: Path, extra: Sequence[str] = (), includes: Sequence[Path] = ()) -> Path:
+    """A C host program (tests/c_host) compiled against fmpy's FMI headers, without a warning (asserted)."""
+    headers = Path(fmpy.__file__).parent / "c-code"
+    done = subprocess.run([cc, "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-Wall", "-Wextra", "-O2", f"-I{headers}",
+                           *(f"-I{i}" for i in includes), "-o", str(exe), str(source), *extra],
+                          capture_output=True, text=True)
+    assert done.returncode == 0 and not done.stderr.strip(), f"compiling {Path(source).name}:\n{done.stderr}"
+    return Path(exe)
+
+
 def native_platform(fmi_version: str) -> str:
     machine = platform.machine().lower()
     system = platform.system().lower()

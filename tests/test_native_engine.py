@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description
 
+import cfmu
 from cosim.fmi.fmu_io import FMUInstance, sha256
 from cosim.tools import native_build as nb
 from fmu_common.variables import value_references
@@ -111,14 +112,7 @@ def c_compiler():
 
 
 def compile_host(compiler: str, source: Path, exe: Path, extra=()) -> Path:
-    import fmpy
-
-    headers = Path(fmpy.__file__).parent / "c-code"
-    done = subprocess.run([compiler, "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-Wall", "-Wextra", "-O2",
-                           f"-I{headers}", f"-I{nb.VENDOR}", "-o", str(exe), str(source), *extra],
-                          capture_output=True, text=True)
-    assert done.returncode == 0 and not done.stderr.strip(), f"compiling {source.name}:\n{done.stderr}"
-    return exe
+    return cfmu.compile_host(compiler, source, exe, extra, includes=[nb.VENDOR])
 
 
 # -- the vectorized exp and log ----------------------------------------------------------------------
