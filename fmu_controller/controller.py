@@ -13,49 +13,10 @@ returns ``u(k)`` = (SOI, FQ) to apply to the NEXT cycle; in the model
 
 The first call uses the prior x(0|-1) = operating point.
 
-Preview (``preview`` = P, default 0; ``MAX_PREVIEW`` = 10)
-----------------------------------------------------------
-``step(..., CA50_preview, IMEP_preview)``: element j-1 is the target of cycle
-k+1+j (j cycles after the command's target ``*_ref`` = y_d(k+1)).  With
-P >= 1 the law gets the target trajectory::
-
-    y_d(k)      = the target of the previous step (the cycle just measured; y_d(k+1) at the first step)
-    y_d(k+1)    = CA50_ref/IMEP_ref
-    y_d(k+1+j)  = preview j for j <= min(P, Nl - 1), then held     (Nl: PSSC N, DSMC 1)
-
-(a preview value NaN or outside ``ref_*_range`` holds the target before it,
-REF_REJECTED).  The DSMC uses Eq. 7 as printed (H(k) = y_d(k), H(k+1) =
-y_d(k+1), dsmc.py), the PSSC the sliding variables along the trajectory and
-the offset against y_d(k+N) (pssc.py "Preview"; where nothing binds its
-command is the DSMC's).  P = 0, or constant targets, is bit for bit the law
-without preview: H(k) = H(k+1) = y_d(k+1) over the whole horizon.
-``CA50_adm``/``IMEP_adm`` report y~ shifted to the command's cycle, y~ +
-y_d(k+1) - y_d(k+N).
-
-Steady-state map (``steady_map``, default False; the PSSC+ preset True)
-----------------------------------------------------------------------
-With a model that carries the plant's steady-state map (steady_map.py, from
-``rcci-cosim linearize``), its error e(u) = Y_ss(u) - y0 - K (u - u0), as the
-correction c(k) = (1 - w) e(u(k-1)) + w e(u(k-2)) (w: the map's lag weights),
-is taken off the measurement before the filter, y(k) - c(k), and off every
-target of the law's horizon, y_d(k+i) - c(k+i), with u(k-1) the last command,
-u(k-2) the one before and u(k), u(k+1), .. the previous optimal plan shifted
-by one cycle (the last command without a plan; ``_map_errors``); the targets so shifted go through
-the "Preview" machinery (projection onto the admissible set, anchor
-y_d(k+Nl) - e), also with ``preview = 0`` (then all targets are y_d(k+1)), so
-preview P and 0 still agree bit for bit at constant targets.  The reported
-``*_adm`` add e back (plant terms).  A model without a map: no effect.
-
-Published admissible reference (``CA50_adm``/``IMEP_adm``, every PSSC: also without ``steady_map``)
-------------------------------------------------------------------------------------------------
-With a model that carries the plant's steady-state map, the reference the law reports (y~, shifted as
-above) is published only as far as the plant reaches it: inside the map's image of the input box
-(steady_map.py ``reachable_polygon``) as it is, outside as the closest reachable output in the offset
-cost's weighted L1 norm (polygon.py).  The law is unchanged: Eq. 20 decides on the linear model, which
-may hold a target admissible that the plant cannot reach (Fig. 3's 9 CAD at 690 kPa needs SOI beyond
-SOI_max on our plant); the published value then says what the plant gives at the bound.  The DSMC
-publishes its target; a model without a map publishes y~ as it is; the initial output and the held commands
-(status 32, 64) publish the last valid target as it is.
+Preview, steady-state map and the published admissible reference
+-----------------------------------------------------------------
+The targets the law tracks, y_d(k) .. y_d(k+Nl) (``preview``, ``steady_map``, ``CA50_adm``/``IMEP_adm``):
+:mod:`fmu_controller.targets` ("Preview", "Steady-state map", "Published admissible reference").
 
 Filter noise (``process_std_*``, ``meas_std_*``, ``dist_std_*``) from the plant's
 ----------------------------------------------------------------------------------
@@ -75,39 +36,8 @@ quiet plant.  The defaults are 0.5 CAD, 5 kPa (process); 1 CAD, 10 kPa (measurem
 
 Loop delay (``delay_cycles`` = d, default 1)
 --------------------------------------------
-The sequence above assumes that the command returned with y(k) is applied in
-the very next cycle (one cycle of loop delay: a Gauss-Seidel master, plant
-first).  A Jacobi master (Simulink, fmpy.ssp and most FMI tools: every FMU
-steps from one snapshot of the outputs) applies it one cycle later: two
-cycles of loop delay.  With ``delay_cycles = d`` the controller assumes that
-the command returned now is applied d - 1 cycles later than the next cycle,
-i.e. that the d - 1 commands it returned last are still pending (sent, not
-yet applied), and the law acts on the state predicted through them::
-
-    x(k|k)      = x(k|k-1) + M (y(k) - C x(k|k-1))          correction, as above
-    dx(0)       = x(k|k) - x(k-1|k-1)
-    dx(j)       = A dx(j-1) + B (u(k+j-1) - u(k+j-2))        j = 1 .. d-1, u(k) .. u(k+d-2) pending,
-    x(k+d-1|k)  = x(k|k) + dx(1) + ... + dx(d-1)             u(k-1) = the command applied before them
-    u(k+d-1)    = law(x(k+d-1|k), y_d(k))
-    x(k+1|k)    = A x(k|k) + B u(k)                          filter prediction with the command applied
-                                                             in the cycle now running (oldest pending)
-
-On the design model this incremental prediction equals the direct one,
-``A^(d-1) x(k|k) + sum A^(d-2-j) B u(k+j)``.  It is used because the plant is
-not the model: in steady state the direct prediction differs from x(k|k) by
-the model's one-step residual (A - I) x(k|k) + B u, which moves the
-steady-state offset of the loop (no offset-free mode, as in the paper);
-the increments vanish in steady state, so the loop settles where the
-Gauss-Seidel loop with d = 1 does (tests/test_delay.py: on the nonlinear plant the Jacobi loop
-with d = 2 tracks like the Gauss-Seidel loop with d = 1, and better than with d = 1).
-
-The pending commands start as d - 1 copies of the initial output's command
-(what the FMU publishes before its first step), x(-1|-1) = operating point.
-``d = 1`` is the sequence above, bit for bit (no queue; the fused fast route
-of stage 2 below is used only with d = 1).  Use ``d = 2`` under Jacobi
-masters and ``d = 1`` under our Gauss-Seidel master: a loop delay longer
-than assumed makes the law act on stale information (overshoot, slower
-settling, more coupling error).
+The command returned with y(k) applied d - 1 cycles later than the next cycle (d = 2 under Jacobi
+masters): :mod:`fmu_controller.delay` ("Loop delay").
 
 Status codes (``Status``, a bit set; ``status == 0`` is the normal case)
 ------------------------------------------------------------------------
@@ -159,7 +89,7 @@ Default settings (``ControllerSettings``) and why
 * ``offset_free = False`` (as in the paper); True adds the output-disturbance estimate.
 * ``delay_cycles = 1``: loop delay assumed by the controller, in cycles from a measurement to the
   application of the command computed from it (1: Gauss-Seidel master; 2: Jacobi masters); an integer
-  from 1 to ``MAX_DELAY_CYCLES`` (see "Loop delay" above).
+  from 1 to ``MAX_DELAY_CYCLES`` (see "Loop delay").
 * plausibility windows: measurements and references with CA50 outside -60..90 CAD aTDC or IMEP outside
   -500..5000 kPa are rejected.
 * all bounds must be finite (NaN/inf bounds raise ValueError); ``lam`` is the paper's lambda
@@ -171,16 +101,17 @@ apply to the model output ``C x`` (not shifted by d).  ``CA50_adm``/``IMEP_adm``
 measured-output terms (``y~ + d``).
 
 Structure of ``step()``: one flow, each stage written once.
-(1) ``_read_targets``: plausibility of measurement and targets, the steady-state map's corrections, the
+(1) ``_read_targets`` (targets.py): plausibility of measurement and targets, the steady-state map's corrections, the
 target trajectory; (2) ``_estimate``: estimate + law vectors into one buffer ``[x(k|k); target; law
 vectors]`` (PSSC: the QP's f, bupper, blower; DSMC: u_eq of Eq. 7): with ``kf_mode="steady"`` and a
 valid measurement this is ONE fused mat-vec (``_build_buffers``; the filter prior lives in its input
 vector), otherwise ``kf.correct``/``skip_correct`` followed by the law's own ``_vectors`` -- both routes
 fill the same buffer, which the law reads in place (``bind_vectors``); same results (tested: daqp, DSMC);
 (3) ``_solve``: the law's solve from those vectors (``PSSC.solve_vectors``: persistent ``daqp.Model``
-update/solve, a qpsolvers backend or Clarabel; DSMC: the vector is the command) and the fallbacks;
-(4) ``_apply``: clipping with Python floats, SATURATED, ``kf.predict`` with the command applied, plan
-bookkeeping, output.  Its cost per cycle against a bare ``daqp.solve`` of the same QP:
+update/solve, a qpsolvers backend or Clarabel; DSMC: the vector is the command) and the fallbacks
+(fallback.py);
+(4) ``_apply``: clipping with Python floats, SATURATED, ``kf.predict`` with the command applied (the
+delay queue's ``_filter_predict``, delay.py), plan bookkeeping, output.  Its cost per cycle against a bare ``daqp.solve`` of the same QP:
 ``benchmarks/controller.py``.
 """
 from __future__ import annotations
@@ -188,40 +119,28 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
-from enum import IntFlag
-from types import SimpleNamespace
 
 import numpy as np
 
+from .delay import LoopDelay
 from .dsmc import DSMC
-from .kalman import KalmanFilter
+from .fallback import PlanFallback
+from .kalman import (PHYSICAL_PROCESS_STD, PHYSICAL_STATES, KalmanFilter, model_process_std,
+                     process_covariance)
 from .linear_model import LinearModel
-from .polygon import Polygon
 from .pssc import PSSC
 from .settings import MAX_DELAY_CYCLES, MAX_PREVIEW, ControllerOutput, ControllerSettings, as_numbers
 from .sliding import SlidingDesign, validate_beta
+from .status import BIT as _BIT
+from .status import Status
 from .steady_map import SteadyStateMap
+from .targets import TargetStage
 from .terminal_set import box_rows, tracking_invariant_set
 
 __all__ = ["Status", "ControllerSettings", "ControllerOutput", "CycleController", "operating_point_output",
            "MAX_DELAY_CYCLES", "MAX_PREVIEW"]
-
-class Status(IntFlag):
-    """Controller status bits (see the module docstring for the table)."""
-
-    OK = 0
-    MEAS_REJECTED = 1
-    REF_REJECTED = 2
-    FALLBACK_SHIFTED = 4
-    FALLBACK_DSMC = 8
-    SATURATED = 16
-    ESTIMATE_RESET = 32
-    INTERNAL_ERROR = 64
-
-
-#: the Status bits as plain ints for step()'s bookkeeping (on Python 3.11 reading an IntFlag member or
-#: combining two costs several times a plain int's operation)
-_BIT = SimpleNamespace(**{name: int(flag) for name, flag in Status.__members__.items()})
+# also importable from here: the filter's noise defaults (kalman.py) model_process_std, process_covariance,
+# PHYSICAL_STATES, PHYSICAL_PROCESS_STD
 
 
 def _index(names, name, default):
@@ -229,8 +148,9 @@ def _index(names, name, default):
     return names.index(name) if name in names else default
 
 
-class CycleController:
-    """Kalman filter + PSSC/DSMC, one ``step()`` per engine cycle (see module docstring)."""
+class CycleController(TargetStage, PlanFallback, LoopDelay):
+    """Kalman filter + PSSC/DSMC, one ``step()`` per engine cycle (see module docstring; the target stage,
+    the fallbacks and the loop delay are the mixins of targets.py, fallback.py and delay.py)."""
 
     def __init__(self, model: LinearModel, settings: ControllerSettings | None = None,
                  law: str | None = None) -> None:
@@ -412,17 +332,6 @@ class CycleController:
         self.cycle = 0
         self._reset_delay()
 
-    def _reset_delay(self) -> None:
-        """Delay bookkeeping (delay_cycles = d > 1; all None for d = 1): the d - 1 commands returned but
-        not yet applied (deviation, oldest first), the command applied in the cycle that produced the
-        last measurement and the posterior before the last correction (state part)."""
-        if self._delay == 1:
-            self._pending = self._u_applied = self._x_prev = None
-            return
-        self._pending = [self._u_last.copy() for _ in range(self._delay - 1)]
-        self._u_applied = self._u_last.copy()
-        self._x_prev = np.zeros(self._n)
-
     def get_state(self) -> dict:
         """Everything step() carries from cycle to cycle, as plain JSON data: filter prior,
         posterior and covariance, last command, last valid reference, previous plan and
@@ -500,43 +409,11 @@ class CycleController:
         self._pending, self._u_applied, self._x_prev = pending, u_applied, x_prev
         self.cycle = int(state["cycle"])
 
-    def _predict_through_delay(self, x):
-        """x(k+d-1|k) from x(k|k) (deviation, n) through the pending commands, in increments
-        (delay_cycles = d > 1; see "Loop delay" in the module docstring)."""
-        A, B = self._Ad, self._Bd
-        dx = x - self._x_prev
-        x_pred = x.copy()
-        u_before = self._u_applied
-        for u in self._pending:
-            dx = A @ dx + B @ (u - u_before)
-            x_pred += dx
-            u_before = u
-        return x_pred
-
-    def _filter_predict(self, u_new) -> None:
-        """kf.predict with the command applied in the cycle now running: ``u_new`` itself for
-        delay_cycles = 1, else the oldest pending command (``u_new`` joins the queue)."""
-        pending = self._pending
-        if pending is None:
-            self.kf.predict(u_new)
-            return
-        pending.append(np.array(u_new, dtype=float))
-        self._u_applied = pending.pop(0)
-        self._x_prev = self.kf.x_post[:self._n].copy()
-        self.kf.predict(self._u_applied)
-
     def initial_output(self) -> ControllerOutput:
         """What to publish before the first step(): the operating-point command (clipped to the box),
         the last valid reference (operating-point output initially) and the current estimate."""
         ya = self._ref_last - self._y0
         return self._output(self._u_last, ya, _BIT.OK, "initial output, no step yet; ", 0.0, time.perf_counter())
-
-    def _current_plan(self):
-        """Last optimal plan (deviation, N x m) or None (step() stores the raw QP solution)."""
-        if self._plan is None and self._plan_z is not None:
-            self._plan = self._plan_z[:self._nU].reshape(-1, self._m).copy()
-            self._plan_z = None
-        return self._plan
 
     @property
     def fused(self) -> bool:
@@ -573,47 +450,6 @@ class CycleController:
             return self._apply(u_dev, y_adm, from_dsmc, delta, E, solve_time, t0)
         except Exception as exc:  # never crash: hold the last command
             return self._hold_after_error(exc, solve_time, t0)
-
-    def _read_targets(self, CA50, IMEP, CA50_ref, IMEP_ref, CA50_preview, IMEP_preview):
-        """Stage 1: plausibility of the measurement and the targets (the last valid reference held), the
-        steady-state map's corrections and the target trajectory.  Returns (measurement valid, CA50, IMEP
-        as the filter sees them, anchor y_d(k+Nl), preview delta or None, map errors E or None)."""
-        # chained comparisons are False for NaN; TypeError for non-numbers
-        a, b, c, d = self._meas_lims
-        try:
-            meas_ok = bool(a <= CA50 <= b and c <= IMEP <= d)
-        except TypeError:
-            meas_ok = False
-        a, b, c, d = self._ref_lims
-        try:
-            ref_ok = bool(a <= CA50_ref <= b and c <= IMEP_ref <= d)
-        except TypeError:
-            ref_ok = False
-        ref = self._ref_last
-        npv = self._npv
-        if npv:
-            prev = (ref[self._iy_ca50], ref[self._iy_imep])   # y_d(k): the target of the cycle just measured
-        if ref_ok:
-            ref[self._iy_ca50] = CA50_ref
-            ref[self._iy_imep] = IMEP_ref
-        else:
-            self._status |= _BIT.REF_REJECTED
-            self._msg = f"reference rejected (CA50_ref={CA50_ref!r}, IMEP_ref={IMEP_ref!r}): last valid held; "
-        anchor, delta = ref, None
-        E = None
-        if self._ssm is not None:
-            e_meas, E = self._map_errors()
-            if meas_ok:                        # the filter sees y - e(u(k-1)) = C x + d
-                CA50 = CA50 - float(e_meas[self._iy_ca50])
-                IMEP = IMEP - float(e_meas[self._iy_imep])
-            if not npv:                        # constant targets over the horizon, as without preview
-                prev = (ref[self._iy_ca50], ref[self._iy_imep])
-        if npv or E is not None:
-            anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview, E)
-            if bad:
-                self._status |= _BIT.REF_REJECTED
-                self._msg += f"preview target(s) {bad} rejected: previous target held; "
-        return meas_ok, CA50, IMEP, anchor, delta, E
 
     def _estimate(self, meas_ok, CA50, IMEP, anchor, delta):
         """Stage 2: estimate and law vectors into buf = [x(k|k); target; law vectors], by the fused product
@@ -654,16 +490,6 @@ class CycleController:
             pssc.add_last_input(self._u_last)   # u(k-1): the last command returned (PSSC+ move cost)
         kf.x_post = post
         return x_law, t1
-
-    def _hold_after_reset(self, t0) -> ControllerOutput:
-        """The state estimate became non-finite: filter reset, no plan, the last command held."""
-        self.kf.reset()
-        self._plan = self._plan_z = None
-        self._status |= _BIT.ESTIMATE_RESET
-        self._msg += "state estimate non-finite: filter reset, command held; "
-        u_dev = self._u_last
-        self._filter_predict(u_dev)
-        return self._output(u_dev, self._ref_last - self._y0, self._status, self._msg, 0.0, t0)
 
     def _solve(self, x_law):
         """Stage 3: the law's solve from the vectors in place (DSMC: the vector is the command), the
@@ -706,137 +532,6 @@ class CycleController:
             y_adm = y_adm + self._b_post[self._n:]
         return self._output(u_dev, y_adm, self._status, self._msg, solve_time, t0, law_reference=True)
 
-    def _hold_after_error(self, exc, solve_time, t0) -> ControllerOutput:
-        """An unexpected exception inside step(): the last command held, the filter kept finite."""
-        self._status |= _BIT.INTERNAL_ERROR
-        self._msg += f"internal error {type(exc).__name__}: {exc}; command held; "
-        u_dev = self._u_last
-        try:
-            kf = self.kf
-            if not np.all(np.isfinite(kf.x_prior)):
-                kf.reset()
-            kf.x_post = kf.x_prior.copy()
-            self._filter_predict(u_dev)
-        except Exception:  # pragma: no cover
-            self.kf.reset()
-            self._reset_delay()
-        return self._output(u_dev, self._ref_last - self._y0, self._status, self._msg, solve_time, t0)
-
-    def _map_errors(self):
-        """Steady-state map (``steady_map``): the model's output correction (steady_map.py ``correction``) for
-        the measurement and E[i] for y(k+i), i = 0..Nl, of the law's horizon.  Inputs producing them: the last
-        command for i = 0, then the previous optimal plan shifted by one cycle (its last move held; the last
-        command where there is no plan); each with the input before it (the command before the last one for
-        i = 0).  The measurement's: the command applied in its cycle (delay_cycles > 1: the oldest pending one,
-        with itself as the one before).  Returns (e_meas, E), deviation outputs; consumes ``_u_before``."""
-        plan = self._current_plan()
-        Nl = self._Nl
-        UU = self._map_U                         # [measured cycle, y(k) .. y(k+Nl)]: inputs, then those before
-        R = Nl + 2
-        UU[1] = self._u_last                     # u(k-1), u(k), .., u(k+Nl-1)
-        if plan is None:
-            UU[2:R] = self._u_last
-        else:
-            UU[2:R] = plan[np.minimum(self._map_rows + self._plan_pos, plan.shape[0] - 1)]
-        UU[R + 1] = self._u_before               # u(k-2), u(k-1), ..
-        UU[R + 2:] = UU[1:R - 1]
-        if self._pending is None:
-            UU[0], UU[R] = UU[1], UU[R + 1]
-        else:                                    # the measured cycle's input is the oldest pending command
-            UU[0] = UU[R] = self._u_applied
-        e = self._ssm.correction(UU + self._u0)
-        self._u_before = self._u_last            # for the next step: the command before the one returned now
-        return e[0], e[1:]
-
-    def _trajectory(self, prev, ref, CA50_preview, IMEP_preview, E=None):
-        """Targets y_d(k) .. y_d(k+Nl) (absolute) -> (anchor y_d(k+Nl), delta or None, rejected indices).
-
-        y_d(k) = ``prev`` (CA50, IMEP; ``ref`` at the first step), y_d(k+1) = ``ref``, y_d(k+1+j) = preview
-        j for j <= min(preview, Nl - 1), then held; a missing or implausible preview value holds the target
-        before it.  ``delta`` = [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if
-        all zero (constant targets: bit for bit the law without preview).  With the steady-state map's
-        errors ``E`` (rows i = 0..Nl, ``_map_errors``) the targets are the model's, y_d(k+i) - E[i]: the
-        anchor is y_d(k+Nl) - E[Nl] and each is projected onto the admissible set as it is."""
-        ic, ii = self._iy_ca50, self._iy_imep
-        c1, i1 = ref[ic], ref[ii]
-        c0, i0 = prev if self.cycle else (c1, i1)    # no past target before the first step
-        P = self._pv_used
-        pc, pi = CA50_preview[:P], IMEP_preview[:P]
-        if E is None and c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
-                and all(v == i1 for v in pi):
-            return ref, None, []                     # constant over the horizon (the common case)
-        traj = self._traj
-        traj[0, ic], traj[0, ii] = c0, i0
-        traj[1] = ref
-        a, b, c, d = self._ref_lims
-        bad = []
-        for j in range(1, self._Nl):
-            row = traj[j + 1]
-            row[:] = traj[j]
-            if j <= P:
-                try:
-                    ca, im = pc[j - 1], pi[j - 1]
-                except (IndexError, TypeError):
-                    continue
-                try:
-                    ok = bool(a <= ca <= b and c <= im <= d)
-                except TypeError:
-                    ok = False
-                if ok:
-                    row[ic], row[ii] = ca, im
-                else:
-                    bad.append(j)
-        anchor = traj[self._Nl]
-        if E is not None:
-            traj = traj - E
-            anchor = traj[self._Nl]
-        if self.pssc is None:
-            dl = traj[:self._Nl] - anchor
-        else:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
-            shift = self._y0 + self.kf.x_prior[self._n:] if self.kf.offset_free else self._y0
-            adm = self.pssc.admissible_targets(traj - shift)
-            dl = adm[:self._Nl] - adm[self._Nl]
-        return anchor, (dl.ravel() if dl.any() else None), bad
-
-    def _fallback(self, x, target, why):
-        """PSSC failed: the next move of the previous plan (FALLBACK_SHIFTED), else the saturated DSMC towards
-        the last admissible reference, the target if none (FALLBACK_DSMC).  Returns (u, y_adm, from_dsmc)."""
-        msg = f"PSSC failed ({why}); "
-        plan = self._current_plan()
-        if plan is not None and self._plan_pos + 1 < plan.shape[0]:
-            self._plan_pos += 1
-            self._status |= _BIT.FALLBACK_SHIFTED
-            self._msg += msg + f"shifted previous plan, move {self._plan_pos}; "
-            return plan[self._plan_pos], self._y_adm_dev, False
-        self._plan = self._plan_z = None
-        y_adm = self._y_adm_dev if self._y_adm_dev is not None else target
-        self.dsmc._vectors(x, y_adm)
-        self._status |= _BIT.FALLBACK_DSMC
-        self._msg += msg + "saturated DSMC; "
-        return self.dsmc._v, y_adm, True
-
-    def _reachable_outputs(self, model):
-        """The plant's steady outputs over the input box on the model's map, as a Polygon in (CA50, IMEP)
-        (absolute), where the PSSC publishes its admissible reference; None for the DSMC or a model without a
-        map.  Also the offset cost's weights in that order."""
-        if self.pssc is None:
-            return None
-        ssm = self._ssm if self._ssm is not None else SteadyStateMap.from_model(model)
-        if ssm is None:
-            return None
-        order = [self._iy_ca50, self._iy_imep]
-        self._reach_w = self.pssc.offset_weight[order]
-        return Polygon(ssm.reachable_polygon(model, self.u_min, self.u_max).vertices[:, order])
-
-    def _reachable(self, ca: float, im: float) -> tuple:
-        """The admissible reference (CA50, IMEP) to publish: as given where the plant reaches it on the model's
-        map, else the closest reachable output in the offset cost's weighted L1 norm ("Published admissible
-        reference"); kept in ``_reach_last``, which ``_output`` reuses for the same point."""
-        out = (ca, im) if self._reach.contains((ca, im)) else \
-            tuple(self._reach.closest_on_boundary((ca, im), self._reach_w).tolist())
-        self._reach_last = (ca, im, *out)
-        return out
-
     def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0, law_reference=False) -> ControllerOutput:
         """The published output; ``law_reference``: ``y_adm_dev`` is the law's admissible reference, published
         as far as the plant reaches it ("Published admissible reference"; the initial output and the held
@@ -860,37 +555,6 @@ class CycleController:
                                 ca, im, t_soc, p_soc, status, solve_time,
                                 msg[:-2] if msg else msg, time.perf_counter() - t0)
 
-
-
-#: the physical states of our design model and their default process noise per cycle [CAD, K, kPa, kPa]
-PHYSICAL_STATES = ("CA50", "T_soc", "P_soc", "IMEP")
-PHYSICAL_PROCESS_STD = (0.0, 5.0, 20.0, 0.0)
-
-
-def model_process_std(model: LinearModel) -> tuple:
-    """The filter's default process noise per state: the model's own ``process_std`` if it carries one,
-    else :data:`PHYSICAL_PROCESS_STD` for a model of the :data:`PHYSICAL_STATES` (a positional model, none
-    of its states named so and not ``physical_states: false``, is taken in that order); ValueError otherwise
-    (defaults by position would be another state's)."""
-    if "process_std" in model.meta:
-        pstd = as_numbers("process_std", model.meta["process_std"])
-        if len(pstd) != model.n or not all(math.isfinite(x) and x >= 0 for x in pstd):
-            raise ValueError(f"the model's process_std needs {model.n} finite values >= 0 (one per state "
-                             f"{model.states}), got {model.meta['process_std']!r}")
-        return pstd
-    positional = not set(model.states) & set(PHYSICAL_STATES) and model.meta.get("physical_states") is not False
-    if tuple(model.states) == PHYSICAL_STATES or (positional and model.n == len(PHYSICAL_STATES)):
-        return PHYSICAL_PROCESS_STD
-    raise ValueError(f"the model's states {model.states} are not {list(PHYSICAL_STATES)} and it carries no "
-                     "process_std: give process_std (one value per state)")
-
-
-def process_covariance(C, state_std, output_std) -> np.ndarray:
-    """Q = diag(state_std^2) + C' diag(output_std^2) C: process noise per state plus noise entering
-    through each output (cyclic variability of CA50 and IMEP; with C a state selection this is
-    the variance of those states)."""
-    C = np.asarray(C, float)
-    return np.diag(np.asarray(state_std, float) ** 2) + C.T @ np.diag(np.asarray(output_std, float) ** 2) @ C
 
 
 def operating_point_output(model: LinearModel, settings: ControllerSettings) -> ControllerOutput:

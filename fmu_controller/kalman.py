@@ -26,12 +26,15 @@ Sequence per cycle (predictor/corrector, see controller.py for the timing)::
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from .linear_model import square_matrix
+from .linear_model import LinearModel, square_matrix
+from .settings import as_numbers
 
-__all__ = ["KalmanFilter"]
+__all__ = ["KalmanFilter", "model_process_std", "process_covariance", "PHYSICAL_STATES", "PHYSICAL_PROCESS_STD"]
 
 
 def _cov(name, v, size):
@@ -171,3 +174,34 @@ class KalmanFilter:
     def d(self) -> np.ndarray:
         """Output-disturbance estimate (zeros when offset_free is off)."""
         return self.x_post[self.n:] if self.offset_free else np.zeros(self.p)
+
+
+#: the physical states of our design model and their default process noise per cycle [CAD, K, kPa, kPa]
+PHYSICAL_STATES = ("CA50", "T_soc", "P_soc", "IMEP")
+PHYSICAL_PROCESS_STD = (0.0, 5.0, 20.0, 0.0)
+
+
+def model_process_std(model: LinearModel) -> tuple:
+    """The filter's default process noise per state: the model's own ``process_std`` if it carries one,
+    else :data:`PHYSICAL_PROCESS_STD` for a model of the :data:`PHYSICAL_STATES` (a positional model, none
+    of its states named so and not ``physical_states: false``, is taken in that order); ValueError otherwise
+    (defaults by position would be another state's)."""
+    if "process_std" in model.meta:
+        pstd = as_numbers("process_std", model.meta["process_std"])
+        if len(pstd) != model.n or not all(math.isfinite(x) and x >= 0 for x in pstd):
+            raise ValueError(f"the model's process_std needs {model.n} finite values >= 0 (one per state "
+                             f"{model.states}), got {model.meta['process_std']!r}")
+        return pstd
+    positional = not set(model.states) & set(PHYSICAL_STATES) and model.meta.get("physical_states") is not False
+    if tuple(model.states) == PHYSICAL_STATES or (positional and model.n == len(PHYSICAL_STATES)):
+        return PHYSICAL_PROCESS_STD
+    raise ValueError(f"the model's states {model.states} are not {list(PHYSICAL_STATES)} and it carries no "
+                     "process_std: give process_std (one value per state)")
+
+
+def process_covariance(C, state_std, output_std) -> np.ndarray:
+    """Q = diag(state_std^2) + C' diag(output_std^2) C: process noise per state plus noise entering
+    through each output (cyclic variability of CA50 and IMEP; with C a state selection this is
+    the variance of those states)."""
+    C = np.asarray(C, float)
+    return np.diag(np.asarray(state_std, float) ** 2) + C.T @ np.diag(np.asarray(output_std, float) ** 2) @ C

@@ -1,0 +1,199 @@
+"""Stage 1 of :meth:`CycleController.step <fmu_controller.controller.CycleController.step>`: the
+targets the law tracks (plausibility, preview trajectory, steady-state map corrections, the admissible
+reference the PSSC publishes), as the mixin :class:`TargetStage`.
+
+Preview (``preview`` = P, default 0; ``MAX_PREVIEW`` = 10)
+----------------------------------------------------------
+``step(..., CA50_preview, IMEP_preview)``: element j-1 is the target of cycle
+k+1+j (j cycles after the command's target ``*_ref`` = y_d(k+1)).  With
+P >= 1 the law gets the target trajectory::
+
+    y_d(k)      = the target of the previous step (the cycle just measured; y_d(k+1) at the first step)
+    y_d(k+1)    = CA50_ref/IMEP_ref
+    y_d(k+1+j)  = preview j for j <= min(P, Nl - 1), then held     (Nl: PSSC N, DSMC 1)
+
+(a preview value NaN or outside ``ref_*_range`` holds the target before it,
+REF_REJECTED).  The DSMC uses Eq. 7 as printed (H(k) = y_d(k), H(k+1) =
+y_d(k+1), dsmc.py), the PSSC the sliding variables along the trajectory and
+the offset against y_d(k+N) (pssc.py "Preview"; where nothing binds its
+command is the DSMC's).  P = 0, or constant targets, is bit for bit the law
+without preview: H(k) = H(k+1) = y_d(k+1) over the whole horizon.
+``CA50_adm``/``IMEP_adm`` report y~ shifted to the command's cycle, y~ +
+y_d(k+1) - y_d(k+N).
+
+Steady-state map (``steady_map``, default False; the PSSC+ preset True)
+----------------------------------------------------------------------
+With a model that carries the plant's steady-state map (steady_map.py, from
+``rcci-cosim linearize``), its error e(u) = Y_ss(u) - y0 - K (u - u0), as the
+correction c(k) = (1 - w) e(u(k-1)) + w e(u(k-2)) (w: the map's lag weights),
+is taken off the measurement before the filter, y(k) - c(k), and off every
+target of the law's horizon, y_d(k+i) - c(k+i), with u(k-1) the last command,
+u(k-2) the one before and u(k), u(k+1), .. the previous optimal plan shifted
+by one cycle (the last command without a plan; ``_map_errors``); the targets so shifted go through
+the "Preview" machinery (projection onto the admissible set, anchor
+y_d(k+Nl) - e), also with ``preview = 0`` (then all targets are y_d(k+1)), so
+preview P and 0 still agree bit for bit at constant targets.  The reported
+``*_adm`` add e back (plant terms).  A model without a map: no effect.
+
+Published admissible reference (``CA50_adm``/``IMEP_adm``, every PSSC: also without ``steady_map``)
+------------------------------------------------------------------------------------------------
+With a model that carries the plant's steady-state map, the reference the law reports (y~, shifted as
+above) is published only as far as the plant reaches it: inside the map's image of the input box
+(steady_map.py ``reachable_polygon``) as it is, outside as the closest reachable output in the offset
+cost's weighted L1 norm (polygon.py).  The law is unchanged: Eq. 20 decides on the linear model, which
+may hold a target admissible that the plant cannot reach (Fig. 3's 9 CAD at 690 kPa needs SOI beyond
+SOI_max on our plant); the published value then says what the plant gives at the bound.  The DSMC
+publishes its target; a model without a map publishes y~ as it is; the initial output and the held commands
+(status 32, 64) publish the last valid target as it is.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .polygon import Polygon
+from .status import BIT as _BIT
+from .steady_map import SteadyStateMap
+
+
+class TargetStage:
+    """The target stage of :class:`~fmu_controller.controller.CycleController` (its attributes, set up by
+    its ``__init__``): y_d(k) .. y_d(k+Nl), the map's errors and the published admissible reference."""
+
+    def _read_targets(self, CA50, IMEP, CA50_ref, IMEP_ref, CA50_preview, IMEP_preview):
+        """Stage 1: plausibility of the measurement and the targets (the last valid reference held), the
+        steady-state map's corrections and the target trajectory.  Returns (measurement valid, CA50, IMEP
+        as the filter sees them, anchor y_d(k+Nl), preview delta or None, map errors E or None)."""
+        # chained comparisons are False for NaN; TypeError for non-numbers
+        a, b, c, d = self._meas_lims
+        try:
+            meas_ok = bool(a <= CA50 <= b and c <= IMEP <= d)
+        except TypeError:
+            meas_ok = False
+        a, b, c, d = self._ref_lims
+        try:
+            ref_ok = bool(a <= CA50_ref <= b and c <= IMEP_ref <= d)
+        except TypeError:
+            ref_ok = False
+        ref = self._ref_last
+        npv = self._npv
+        if npv:
+            prev = (ref[self._iy_ca50], ref[self._iy_imep])   # y_d(k): the target of the cycle just measured
+        if ref_ok:
+            ref[self._iy_ca50] = CA50_ref
+            ref[self._iy_imep] = IMEP_ref
+        else:
+            self._status |= _BIT.REF_REJECTED
+            self._msg = f"reference rejected (CA50_ref={CA50_ref!r}, IMEP_ref={IMEP_ref!r}): last valid held; "
+        anchor, delta = ref, None
+        E = None
+        if self._ssm is not None:
+            e_meas, E = self._map_errors()
+            if meas_ok:                        # the filter sees y - e(u(k-1)) = C x + d
+                CA50 = CA50 - float(e_meas[self._iy_ca50])
+                IMEP = IMEP - float(e_meas[self._iy_imep])
+            if not npv:                        # constant targets over the horizon, as without preview
+                prev = (ref[self._iy_ca50], ref[self._iy_imep])
+        if npv or E is not None:
+            anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview, E)
+            if bad:
+                self._status |= _BIT.REF_REJECTED
+                self._msg += f"preview target(s) {bad} rejected: previous target held; "
+        return meas_ok, CA50, IMEP, anchor, delta, E
+
+    def _map_errors(self):
+        """Steady-state map (``steady_map``): the model's output correction (steady_map.py ``correction``) for
+        the measurement and E[i] for y(k+i), i = 0..Nl, of the law's horizon.  Inputs producing them: the last
+        command for i = 0, then the previous optimal plan shifted by one cycle (its last move held; the last
+        command where there is no plan); each with the input before it (the command before the last one for
+        i = 0).  The measurement's: the command applied in its cycle (delay_cycles > 1: the oldest pending one,
+        with itself as the one before).  Returns (e_meas, E), deviation outputs; consumes ``_u_before``."""
+        plan = self._current_plan()
+        Nl = self._Nl
+        UU = self._map_U                         # [measured cycle, y(k) .. y(k+Nl)]: inputs, then those before
+        R = Nl + 2
+        UU[1] = self._u_last                     # u(k-1), u(k), .., u(k+Nl-1)
+        if plan is None:
+            UU[2:R] = self._u_last
+        else:
+            UU[2:R] = plan[np.minimum(self._map_rows + self._plan_pos, plan.shape[0] - 1)]
+        UU[R + 1] = self._u_before               # u(k-2), u(k-1), ..
+        UU[R + 2:] = UU[1:R - 1]
+        if self._pending is None:
+            UU[0], UU[R] = UU[1], UU[R + 1]
+        else:                                    # the measured cycle's input is the oldest pending command
+            UU[0] = UU[R] = self._u_applied
+        e = self._ssm.correction(UU + self._u0)
+        self._u_before = self._u_last            # for the next step: the command before the one returned now
+        return e[0], e[1:]
+
+    def _trajectory(self, prev, ref, CA50_preview, IMEP_preview, E=None):
+        """Targets y_d(k) .. y_d(k+Nl) (absolute) -> (anchor y_d(k+Nl), delta or None, rejected indices).
+
+        y_d(k) = ``prev`` (CA50, IMEP; ``ref`` at the first step), y_d(k+1) = ``ref``, y_d(k+1+j) = preview
+        j for j <= min(preview, Nl - 1), then held; a missing or implausible preview value holds the target
+        before it.  ``delta`` = [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if
+        all zero (constant targets: bit for bit the law without preview).  With the steady-state map's
+        errors ``E`` (rows i = 0..Nl, ``_map_errors``) the targets are the model's, y_d(k+i) - E[i]: the
+        anchor is y_d(k+Nl) - E[Nl] and each is projected onto the admissible set as it is."""
+        ic, ii = self._iy_ca50, self._iy_imep
+        c1, i1 = ref[ic], ref[ii]
+        c0, i0 = prev if self.cycle else (c1, i1)    # no past target before the first step
+        P = self._pv_used
+        pc, pi = CA50_preview[:P], IMEP_preview[:P]
+        if E is None and c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
+                and all(v == i1 for v in pi):
+            return ref, None, []                     # constant over the horizon (the common case)
+        traj = self._traj
+        traj[0, ic], traj[0, ii] = c0, i0
+        traj[1] = ref
+        a, b, c, d = self._ref_lims
+        bad = []
+        for j in range(1, self._Nl):
+            row = traj[j + 1]
+            row[:] = traj[j]
+            if j <= P:
+                try:
+                    ca, im = pc[j - 1], pi[j - 1]
+                except (IndexError, TypeError):
+                    continue
+                try:
+                    ok = bool(a <= ca <= b and c <= im <= d)
+                except TypeError:
+                    ok = False
+                if ok:
+                    row[ic], row[ii] = ca, im
+                else:
+                    bad.append(j)
+        anchor = traj[self._Nl]
+        if E is not None:
+            traj = traj - E
+            anchor = traj[self._Nl]
+        if self.pssc is None:
+            dl = traj[:self._Nl] - anchor
+        else:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
+            shift = self._y0 + self.kf.x_prior[self._n:] if self.kf.offset_free else self._y0
+            adm = self.pssc.admissible_targets(traj - shift)
+            dl = adm[:self._Nl] - adm[self._Nl]
+        return anchor, (dl.ravel() if dl.any() else None), bad
+
+    def _reachable_outputs(self, model):
+        """The plant's steady outputs over the input box on the model's map, as a Polygon in (CA50, IMEP)
+        (absolute), where the PSSC publishes its admissible reference; None for the DSMC or a model without a
+        map.  Also the offset cost's weights in that order."""
+        if self.pssc is None:
+            return None
+        ssm = self._ssm if self._ssm is not None else SteadyStateMap.from_model(model)
+        if ssm is None:
+            return None
+        order = [self._iy_ca50, self._iy_imep]
+        self._reach_w = self.pssc.offset_weight[order]
+        return Polygon(ssm.reachable_polygon(model, self.u_min, self.u_max).vertices[:, order])
+
+    def _reachable(self, ca: float, im: float) -> tuple:
+        """The admissible reference (CA50, IMEP) to publish: as given where the plant reaches it on the model's
+        map, else the closest reachable output in the offset cost's weighted L1 norm ("Published admissible
+        reference"); kept in ``_reach_last``, which ``_output`` reuses for the same point."""
+        out = (ca, im) if self._reach.contains((ca, im)) else \
+            tuple(self._reach.closest_on_boundary((ca, im), self._reach_w).tolist())
+        self._reach_last = (ca, im, *out)
+        return out
