@@ -15,7 +15,9 @@ One call of :meth:`RCCIEngineModel.step` simulates one closed engine cycle
 6. IMEP from the closed-cycle p-dV integral; CA50 from the Wiebe profile.
 
 Every equation and parameter value is documented in ``fmu_plant/MODEL.md``.
-Plain Python + numpy, no FMI code here.
+Plain Python + numpy, no FMI code here.  The model's inputs, parameters and result record are in
+:mod:`fmu_plant.parameters`, the combustion (steps 3-4) in :mod:`fmu_plant.combustion`, the cyclic
+variability in :mod:`fmu_plant.variability`; all public names are importable from here.
 
 Numerical method (speed): on a fixed grid with per-interval constant gamma the
 first law  dp = (gamma-1)/V dQ - gamma p/V dV  is integrated exactly over each
@@ -28,10 +30,13 @@ fixed number of sweeps, so the cycle map is a smooth function of its inputs).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
+
+from .combustion import Combustion
+from .parameters import (AFR_ST_HEP, AFR_ST_ISO, CA50_MISFIRE, FQ0, FQ_LIMITS, LHV_HEP, LHV_ISO, R_GAS, SOI0,
+                         SOI_LIMITS, CycleResult, EngineParameters, OperatingConditions, check_finite, cycle_period)
+from .variability import CyclicVariability, Variability
 
 __all__ = [
     "SOI0", "FQ0", "SOI_LIMITS", "FQ_LIMITS", "CA50_MISFIRE",
@@ -39,166 +44,12 @@ __all__ = [
     "RCCIEngineModel", "cycle_period",
 ]
 
-# ---------------------------------------------------------------------------
-# Public constants
-# ---------------------------------------------------------------------------
-SOI0: float = 40.0          # [CAD bTDC] nominal start of injection (mid-box)
-FQ0: float = 19.0           # [mg/cycle] nominal total fuel quantity
-SOI_LIMITS = (0.0, 90.0)    # [CAD bTDC] validity range of SOI
-FQ_LIMITS = (0.0, 60.0)     # [mg/cycle]; 60 mg ~ phi 2 at PR 20 (physical cap)
-CA50_MISFIRE = 30.0         # [CAD aTDC] CA50 reported for a cycle without SOC
 
-R_GAS = 287.0               # [J/(kg K)] gas constant of the (lean) charge
-AFR_ST_ISO = 15.05          # stoichiometric AFR iso-octane [lit]
-AFR_ST_HEP = 15.13          # stoichiometric AFR n-heptane [lit]
-LHV_ISO = 44.3e6            # [J/kg]
-LHV_HEP = 44.6e6            # [J/kg]
-
-
-def cycle_period(N_e: float) -> float:
-    """Duration of one engine cycle (720 CAD) [s] at engine speed N_e [rpm]."""
-    return 120.0 / N_e
-
-
-def _check_finite(name: str, value: Any, unit: str, *, positive: bool = False,
-                  nonneg: bool = False, lo: float | None = None,
-                  hi: float | None = None) -> None:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r}: must be a finite number") from None
-    u = f" {unit}" if unit else ""
-    if not math.isfinite(v):
-        raise ValueError(f"{name} = {value!r}{u}: must be a finite number")
-    if positive and v <= 0.0:
-        raise ValueError(f"{name} = {value!r}{u}: must be a finite number > 0")
-    if nonneg and v < 0.0:
-        raise ValueError(f"{name} = {value!r}{u}: must be a finite number >= 0")
-    if lo is not None and hi is not None and not (lo <= v <= hi):
-        raise ValueError(f"{name} = {value!r}{u}: must be within [{lo}, {hi}]{u}")
-
-
-# ---------------------------------------------------------------------------
-# Configuration dataclasses
-# ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class OperatingConditions:
-    """Slowly varying engine operating conditions."""
-    PR: float = 20.0        # [%] premixed ratio (port iso-octane mass fraction)
-    T_in: float = 333.1     # [K] intake manifold temperature
-    P_in: float = 95.0      # [kPa] intake manifold pressure
-    N_e: float = 1000.0     # [rpm] engine speed
-
-    def validate(self) -> None:
-        _check_finite("PR", self.PR, "%", lo=0.0, hi=100.0)
-        _check_finite("T_in", self.T_in, "K", positive=True)
-        _check_finite("T_in", self.T_in, "K", lo=200.0, hi=600.0)
-        _check_finite("P_in", self.P_in, "kPa", positive=True)
-        _check_finite("P_in", self.P_in, "kPa", lo=20.0, hi=400.0)
-        _check_finite("N_e", self.N_e, "rpm", positive=True)
-        _check_finite("N_e", self.N_e, "rpm", lo=300.0, hi=6000.0)
-
-
-@dataclass(frozen=True)
-class Variability:
-    """Cyclic variability (inside the physics) and measurement noise."""
-    cv_CA50: float = 0.0     # [CAD] target open-loop std dev of CA50_true
-    cv_IMEP: float = 0.0     # [kPa] target open-loop std dev of IMEP_true
-    noise_CA50: float = 0.0  # [CAD] additive measurement-noise std dev
-    noise_IMEP: float = 0.0  # [kPa] additive measurement-noise std dev
-    seed: int = 0
-
-    def validate(self) -> None:
-        _check_finite("cv_CA50", self.cv_CA50, "CAD", nonneg=True)
-        _check_finite("cv_IMEP", self.cv_IMEP, "kPa", nonneg=True)
-        _check_finite("noise_CA50", self.noise_CA50, "CAD", nonneg=True)
-        _check_finite("noise_IMEP", self.noise_IMEP, "kPa", nonneg=True)
-        s = self.seed
-        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
-            raise ValueError(f"seed = {s!r}: must be an integer >= 0")
-
-
-@dataclass(frozen=True)
-class EngineParameters:
-    """Geometry and sub-model parameters (see MODEL.md for sources)."""
-    # geometry (GM 2.0 L Ecotec LHU-type) [lit] / valve timing [est]
-    bore: float = 0.086          # [m]
-    stroke: float = 0.086        # [m]
-    rod: float = 0.1455          # [m]
-    CR: float = 9.2              # [-] geometric compression ratio
-    theta_ivc: float = -132.0    # [CAD aTDC]
-    theta_evo: float = 132.0     # [CAD aTDC]
-    dtheta: float = 1.0          # [CAD] grid step
-    # gas exchange / residual [est]
-    X_r: float = 0.04            # [-] residual mass fraction
-    P_exh: float = 101.3         # [kPa] exhaust back pressure
-    kappa_exh: float = 0.75      # [-] residual cooling in exhaust stroke:
-    #                              T_res = T_wall + kappa (T_blowdown - T_wall)
-    # gas properties: gamma(T) = g0 - g1 (T - 300)  [lit fit]
-    gamma0: float = 1.38
-    gamma1: float = 7.0e-5       # [1/K]
-    # heat transfer: Woschni (1967) with Chang et al. (2004) C2/6 [lit]
-    T_wall: float = 420.0        # [K]
-    C_wht: float = 1.3           # [-] Woschni multiplier (calibration)
-    # ignition: tau = A P[atm]^-n exp(E/T), A = A0 * f(PR, phi, SOI)
-    A0: float = 3.4e-8           # [s] at PR_ref, phi_ref, SOI_ref
-    n_p: float = 1.0
-    E_ign: float = 10000.0       # [K]
-    PR_ref: float = 20.0         # [%]
-    phi_ref: float = 0.65
-    SOI_ref: float = 40.0        # [CAD bTDC]
-    k_PR: float = 0.02           # [1/%]  d ln A / d PR (more iso-octane, slower)
-    k_phi: float = 0.2           # [-]    A ~ (phi/phi_ref)^-k_phi
-    k_SOI: float = 1.3           # [-] ln A += k_SOI (1 - (SOI_ref+SOI_off)/(SOI+SOI_off))
-    SOI_off: float = 5.0         # [CAD]  (more premixing time -> less reactive)
-    theta_soc_late: float = 20.0  # [CAD aTDC] misfire if no SOC before this
-    # Wiebe combustion
-    wiebe_a: float = 6.908
-    wiebe_m: float = 2.0
-    dur_ref: float = 18.0        # [CAD] total burn duration at T_ref, phi_ref
-    T_dur_ref: float = 740.0     # [K]
-    E_dur: float = 6000.0        # [K]   duration ~ exp(E_dur (1/T_soc - 1/T_ref))
-    k_dur_phi: float = 0.3       # [-]   duration ~ (phi/phi_ref)^-k_dur_phi
-    eta_max: float = 0.86        # [-]   max chemical combustion efficiency
-    phi_eta: float = 0.15        # [-]   eta_c = eta_max phi^2/(phi^2+phi_eta^2)
-    theta_quench: float = 35.0   # [CAD aTDC] CA50 at which half the charge quenches
-    w_quench: float = 3.0        # [CAD] width of the quench transition
-    misfire_bf: float = 0.5      # [-]   misfire if eta_c * bf < misfire_bf * eta_max
-    # variability split: share of CA50 variance caused by T_ivc fluctuations
-    cv_share_Tivc: float = 0.5
-
-
-@dataclass(frozen=True)
-class CycleResult:
-    CA50: float              # [CAD aTDC] reported (with measurement noise)
-    IMEP: float              # [kPa] reported (with measurement noise)
-    CA50_true: float         # [CAD aTDC]
-    IMEP_true: float         # [kPa] gross closed-cycle IMEP (IVC->EVO)
-    T_soc: float             # [K]
-    P_soc: float             # [kPa]
-    SOC: float               # [CAD aTDC]
-    misfire: bool
-    burned_fraction: float   # [-] Wiebe burned fraction at EVO
-    combustion_efficiency: float  # [-] fraction of fuel LHV released
-    Q_released: float        # [J]
-    T_res: float             # [K] residual temperature passed to next cycle
-    T_ivc: float             # [K]
-    P_ivc: float             # [kPa]
-    phi: float               # [-] global equivalence ratio
-    p_max: float             # [kPa]
-    T_max: float             # [K]
-    Q_wall: float            # [J] wall heat loss IVC->EVO
-    burn_duration: float     # [CAD] Wiebe total duration
-    ignited: bool            # SOC reached before theta_soc_late
-    SOI: float               # [CAD bTDC] input used
-    FQ: float                # [mg/cycle] input used
-
-
-# ---------------------------------------------------------------------------
-# Model
-# ---------------------------------------------------------------------------
-class RCCIEngineModel:
-    """Cycle-by-cycle RCCI engine (one representative cylinder)."""
+class RCCIEngineModel(Combustion, CyclicVariability):
+    """Cycle-by-cycle RCCI engine (one representative cylinder): geometry, thermodynamics (exact per-interval
+    first law, Woschni wall heat, the motored trace), the cycle map and the public API; the combustion is
+    the mixin of combustion.py, the cyclic variability that of variability.py.  Inputs, parameters and the
+    result record: parameters.py."""
 
     N_PICARD_MOT = 2   # Picard sweeps for the motored (compression) trace
     N_PICARD_FIRE = 3  # Picard sweeps for the fired trace
@@ -421,87 +272,6 @@ class RCCIEngineModel:
             res["_trace"] = self._trace_arrays(jf, fired, p_mot, T_mot, dQw_mot, m)
         return res
 
-    def _start_of_combustion(self, p_mot, T_mot, SOI, FQ, phi, lnth):
-        """SOC from the modified Livengood-Wu knock integral on the motored trace, from SOI on:
-        (ignited, SOC [CAD]); theta_soc_late if it does not ignite."""
-        prm, th = self.params, self.theta
-        lnA = self.lnA_base + prm.k_SOI * (1.0 - (prm.SOI_ref + prm.SOI_off) / (SOI + prm.SOI_off)) \
-            - prm.k_phi * math.log(max(phi, 1e-3) / prm.phi_ref)
-        il = self.i_late + 1
-        # integrand 1/(6 N tau) per CAD, evaluated in log form (no overflow)
-        lnrate = self.n_p_lnp_fac * np.log(p_mot[:il]) - prm.E_ign / T_mot[:il] \
-            - (lnA + self.ln6N_patm)
-        rate = np.exp(np.minimum(lnrate, 50.0))
-        KI = rate.cumsum()
-        KI -= 0.5 * (rate + rate[0])          # trapezoidal cumulative integral
-        KI *= self.dth
-        th_start = max(prm.theta_ivc, -SOI)
-        js = min(int((th_start - prm.theta_ivc) / self.dth), il - 2)
-        fs = (th_start - th[js]) / self.dth
-        KI_start = KI[js] + fs * (KI[js + 1] - KI[js])
-        target = KI_start + math.exp(lnth)
-        ignited = (FQ > 0.0) and (KI[-1] >= target)
-        if ignited:
-            j = int(np.searchsorted(KI, target))
-            j = min(max(j, 1), il - 1)
-            f = (target - KI[j - 1]) / max(KI[j] - KI[j - 1], 1e-300)
-            SOC = float(th[j - 1] + f * self.dth)
-            SOC = max(SOC, th_start)
-        else:
-            SOC = float(prm.theta_soc_late)
-        return ignited, SOC
-
-    def _wiebe(self, SOC, T_soc, phi, deta):
-        """Burn duration [CAD], CA50 [CAD aTDC] and combustion efficiency of the Wiebe burn from SOC."""
-        prm = self.params
-        phil = max(phi, 1e-3)
-        dur = prm.dur_ref * math.exp(prm.E_dur * (1.0 / T_soc - 1.0 / prm.T_dur_ref)
-                                     - prm.k_dur_phi * math.log(phil / prm.phi_ref))
-        dur = min(dur, 1000.0)
-        CA50 = SOC + self.frac50 * dur
-        eta_c = prm.eta_max * phi ** 2 / (phi ** 2 + prm.phi_eta ** 2) * (1.0 + deta)
-        if phi > 1.0:
-            eta_c /= phi          # rich: oxygen-limited, at most 1/phi can burn
-        eta_c = min(max(eta_c, 0.0), 1.0)
-        return dur, CA50, eta_c
-
-    def _fired(self, j0, SOC, dur, CA50, Qtot, mR, T_ivc, p_mot, T_mot, dQw_mot):
-        """The fired trace from node j0 (Wiebe burn releasing Qtot [J], Picard sweeps on gamma and wall
-        heat): burned fraction, work [J], wall heat [J], p [Pa], T [K] and gamma at EVO, p_max [Pa],
-        T_max [K] and the trace from node j0 (p, T, xb, dQc, dQw, gamma)."""
-        prm, th, V = self.params, self.theta, self.V
-        z = np.maximum(th[j0:] - SOC, 0.0) * (1.0 / dur)
-        xb = -np.expm1(-prm.wiebe_a * z ** (prm.wiebe_m + 1.0))
-        # late-phasing quench: the burn freezes for very late phasing
-        q = 1.0 / (1.0 + math.exp(min((CA50 - prm.theta_quench) / prm.w_quench, 50.0)))
-        xb *= q
-        bf = float(xb[-1])
-        dQc = Qtot * (xb[1:] - xb[:-1])
-        pmot_s = p_mot[j0:]
-        gam = self._gamma(0.5 * (T_mot[j0:-1] + T_mot[j0 + 1:]))
-        dQw = dQw_mot[j0:]
-        p0 = float(p_mot[j0])
-        Vs = V[j0:]
-        for it in range(self.N_PICARD_FIRE):
-            pp = self._solve_p(p0, gam, dQc - dQw, j0)
-            TT = pp * Vs / mR
-            if it < self.N_PICARD_FIRE - 1:
-                gam = self._gamma(0.5 * (TT[:-1] + TT[1:]))
-                dQw = self._wall_heat(pp, TT, pmot_s, T_ivc, j0)
-        # work: motored part up to node j0 + fired part from j0
-        Wm = float(np.dot(0.5 * (p_mot[:j0] + p_mot[1:j0 + 1]), self.dV[:j0]))
-        Wf = float(np.dot(0.5 * (pp[:-1] + pp[1:]), self.dV[j0:]))
-        Q_wall = float(dQw_mot[:j0].sum() + dQw.sum())
-        return (bf, Wm + Wf, Q_wall, float(pp[-1]), float(TT[-1]), float(gam[-1]), float(pp.max()),
-                float(TT.max()), (pp, TT, xb, dQc, dQw, gam))
-
-    def _unfired(self, p_mot, T_mot, dQw_mot):
-        """What :meth:`_fired` returns for a cycle that does not burn: the motored trace's (no fired trace)."""
-        W = float(np.dot(0.5 * (p_mot[:-1] + p_mot[1:]), self.dV))
-        T_evo = float(T_mot[-1])
-        return (0.0, W, float(dQw_mot.sum()), float(p_mot[-1]), T_evo, float(self._gamma(T_evo)),
-                float(p_mot.max()), float(T_mot.max()), None)
-
     def _trace_arrays(self, j0, fired, p_mot, T_mot, dQw_mot, m):
         """The crank-angle resolved cycle (``trace``): the motored trace, the fired one from node j0."""
         th, V = self.theta, self.V
@@ -521,47 +291,10 @@ class RCCIEngineModel:
             Q_wall_cum=np.concatenate(((0.0,), np.cumsum(dQw_full))),
             gamma=g_full, p_motored=p_mot * 1e-3, T_motored=T_mot.copy(), mass=m)
 
-    # ------------------------------------------------------- variability
-    def _draw(self):
-        z = self._rng.standard_normal(5)
-        eps = (self.sigma_Tivc * float(z[0]), self.sigma_lnth * float(z[1]),
-               self.sigma_eta * float(z[2]))
-        return eps, float(z[3]), float(z[4])
-
-    def _calibrate_variability(self) -> None:
-        """Set the physical perturbation amplitudes from the requested open-loop
-        std devs using linearised sensitivities at the nominal point."""
-        v = self.variability
-        if v.cv_CA50 == 0.0 and v.cv_IMEP == 0.0:
-            return
-        ss = self._fixed_point(SOI0, FQ0)
-        Tr = ss["T_res"]
-        d = (1.0, 0.02, 0.01)
-        S = []
-        for i in range(3):
-            e_p = [0.0, 0.0, 0.0]
-            e_m = [0.0, 0.0, 0.0]
-            e_p[i], e_m[i] = d[i], -d[i]
-            rp, rm = self._cycle(Tr, SOI0, FQ0, tuple(e_p)), self._cycle(Tr, SOI0, FQ0, tuple(e_m))
-            S.append(((rp["CA50_true"] - rm["CA50_true"]) / (2 * d[i]),
-                      (rp["IMEP_true"] - rm["IMEP_true"]) / (2 * d[i])))
-        if ss["misfire"] or abs(S[0][0]) < 0.05 or abs(S[1][0]) < 1.0 or abs(S[2][1]) < 50.0:
-            # nominal point misfires under these conditions: use the default-
-            # condition sensitivities (documented in MODEL.md)
-            S = [(-0.53, -0.23), (10.2, 1.05), (0.0, 552.0)]
-        share = self.params.cv_share_Tivc
-        sc_T, sc_th, sc_eta = S
-        self.sigma_Tivc = math.sqrt(share) * v.cv_CA50 / max(abs(sc_T[0]), 1e-9)
-        self.sigma_lnth = math.sqrt(1.0 - share) * v.cv_CA50 / max(abs(sc_th[0]), 1e-9)
-        var_I = (sc_T[1] * self.sigma_Tivc) ** 2 + (sc_th[1] * self.sigma_lnth) ** 2
-        rest = v.cv_IMEP ** 2 - var_I
-        self.sigma_eta = math.sqrt(rest) / max(abs(sc_eta[1]), 1e-9) if rest > 0 else 0.0
-
-    # ------------------------------------------------------- public API
     @staticmethod
     def _check_inputs(SOI, FQ) -> tuple[float, float]:
-        _check_finite("SOI", SOI, "CAD bTDC", lo=SOI_LIMITS[0], hi=SOI_LIMITS[1])
-        _check_finite("FQ", FQ, "mg/cycle", lo=FQ_LIMITS[0], hi=FQ_LIMITS[1])
+        check_finite("SOI", SOI, "CAD bTDC", lo=SOI_LIMITS[0], hi=SOI_LIMITS[1])
+        check_finite("FQ", FQ, "mg/cycle", lo=FQ_LIMITS[0], hi=FQ_LIMITS[1])
         return float(SOI), float(FQ)
 
     def _fixed_point(self, SOI, FQ, T_res0=1150.0, tol=1e-7, maxit=200):
@@ -629,7 +362,7 @@ class RCCIEngineModel:
 
     def set_state(self, state: dict) -> None:
         T = state["T_res"]
-        _check_finite("T_res", T, "K", positive=True)
+        check_finite("T_res", T, "K", positive=True)
         self.T_res = float(T)
         self.cycle = int(state.get("cycle", 0))
         if "rng" in state:

@@ -454,13 +454,13 @@ def test_set_state_messages_are_exact():
 
 
 def test_check_finite_without_a_unit():
-    from fmu_plant.engine import _check_finite
+    from fmu_plant.parameters import check_finite
 
     with pytest.raises(ValueError) as err:
-        _check_finite("x", -2.0, "", positive=True)
+        check_finite("x", -2.0, "", positive=True)
     assert str(err.value) == "x = -2.0: must be a finite number > 0"
     with pytest.raises(ValueError) as err:
-        _check_finite("x", 3.0, "", lo=0.0, hi=1.0)
+        check_finite("x", 3.0, "", lo=0.0, hi=1.0)
     assert str(err.value) == "x = 3.0: must be within [0.0, 1.0]"
 
 
