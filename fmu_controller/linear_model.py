@@ -80,8 +80,23 @@ def _as_vector(name: str, value: Any, size: int) -> np.ndarray:
     return arr
 
 
+class StateSpaceSizes:
+    """The sizes of a model with matrices ``A`` (n x n) and ``B`` (n x m): :class:`LinearModel` and
+    :class:`~fmu_controller.sliding.SlidingDesign`."""
+
+    @property
+    def n(self) -> int:
+        """Number of states, the rows of ``A``."""
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        """Number of inputs, the columns of ``B``."""
+        return self.B.shape[1]
+
+
 @dataclass
-class LinearModel:
+class LinearModel(StateSpaceSizes):
     """Discrete-time LTI model ``x+ = A x + B u, y = C x`` in deviation variables.
 
     Attributes
@@ -132,14 +147,6 @@ class LinearModel:
         self.meta = dict(self.meta or {})
 
     # ------------------------------------------------------------------ sizes
-    @property
-    def n(self) -> int:
-        return self.A.shape[0]
-
-    @property
-    def m(self) -> int:
-        return self.B.shape[1]
-
     @property
     def p(self) -> int:
         return self.C.shape[0]

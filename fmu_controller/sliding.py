@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .linear_model import square_matrix
+from .linear_model import StateSpaceSizes, square_matrix
 
 __all__ = ["SlidingDesign", "validate_beta", "u_eq"]
 
@@ -52,7 +52,7 @@ def validate_beta(beta, m: int, name: str = "beta") -> np.ndarray:
 
 
 @dataclass
-class SlidingDesign:
+class SlidingDesign(StateSpaceSizes):
     """G, H~, beta, K, L, A_eq of the second-order DSMC for a relative-degree-one model.
 
     Parameters
@@ -101,14 +101,6 @@ class SlidingDesign:
         # steady state reached by the terminal law for a constant y~: x_s = Mx y~, u_s = Mu y~
         self.Mx = np.linalg.solve(np.eye(n) - self.A_cl, self.B @ self.L)
         self.Mu = self.K @ self.Mx + self.L
-
-    @property
-    def n(self) -> int:
-        return self.A.shape[0]
-
-    @property
-    def m(self) -> int:
-        return self.B.shape[1]
 
     def s(self, x, y_tilde) -> np.ndarray:
         """First-order sliding variable s = G x - H~ y~ (Eq. 8)."""
