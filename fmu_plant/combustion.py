@@ -11,7 +11,7 @@ import numpy as np
 
 class Combustion:
     """SOC, Wiebe burn and fired trace of :class:`~fmu_plant.engine.RCCIEngineModel` (its geometry,
-    ``params`` and the thermodynamics ``_gamma``, ``_solve_p``, ``_wall_heat``)."""
+    ``params`` and the thermodynamics ``gamma``, ``_solve_p``, ``_wall_heat``)."""
 
     def _start_of_combustion(self, p_mot, T_mot, SOI, FQ, phi, lnth):
         """SOC from the modified Livengood-Wu knock integral on the motored trace, from SOI on:
@@ -70,7 +70,7 @@ class Combustion:
         bf = float(xb[-1])
         dQc = Qtot * (xb[1:] - xb[:-1])
         pmot_s = p_mot[j0:]
-        gam = self._gamma(0.5 * (T_mot[j0:-1] + T_mot[j0 + 1:]))
+        gam = self.gamma(0.5 * (T_mot[j0:-1] + T_mot[j0 + 1:]))
         dQw = dQw_mot[j0:]
         p0 = float(p_mot[j0])
         Vs = V[j0:]
@@ -78,7 +78,7 @@ class Combustion:
             pp = self._solve_p(p0, gam, dQc - dQw, j0)
             TT = pp * Vs / mR
             if it < self.N_PICARD_FIRE - 1:
-                gam = self._gamma(0.5 * (TT[:-1] + TT[1:]))
+                gam = self.gamma(0.5 * (TT[:-1] + TT[1:]))
                 dQw = self._wall_heat(pp, TT, pmot_s, T_ivc, j0)
         # work: motored part up to node j0 + fired part from j0
         Wm = float(np.dot(0.5 * (p_mot[:j0] + p_mot[1:j0 + 1]), self.dV[:j0]))
@@ -91,5 +91,5 @@ class Combustion:
         """What :meth:`_fired` returns for a cycle that does not burn: the motored trace's (no fired trace)."""
         W = float(np.dot(0.5 * (p_mot[:-1] + p_mot[1:]), self.dV))
         T_evo = float(T_mot[-1])
-        return (0.0, W, float(dQw_mot.sum()), float(p_mot[-1]), T_evo, float(self._gamma(T_evo)),
+        return (0.0, W, float(dQw_mot.sum()), float(p_mot[-1]), T_evo, float(self.gamma(T_evo)),
                 float(p_mot.max()), float(T_mot.max()), None)

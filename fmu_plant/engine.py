@@ -132,8 +132,9 @@ class RCCIEngineModel(Combustion, CyclicVariability):
         self._build_motored_table()
 
     # --------------------------------------------------------------- physics
-    def _gamma(self, T):
-        # linear fit, floored at 1.2 (reached only above ~2900 K)
+    def gamma(self, T):
+        """Specific-heat ratio of the charge at temperature ``T`` [K] (scalar or array): the linear fit
+        gamma0 - gamma1 (T - 300 K) of MODEL.md, floored at 1.2 (reached only above ~2900 K)."""
         return np.maximum(self._g300 - self._g1 * T, 1.2)
 
     def _solve_p(self, p0, gam, dQ, j0=0):
@@ -174,11 +175,11 @@ class RCCIEngineModel(Combustion, CyclicVariability):
         mR = self.P_ivc * self.V_ivc / T_ivc
         n_int = len(self.dV)
         p0 = self.P_ivc
-        gam = np.full(n_int, self._gamma(T_ivc) - 0.02)
+        gam = np.full(n_int, self.gamma(T_ivc) - 0.02)
         pm = self._solve_p(p0, gam, np.zeros(n_int))
         Tm = pm * self.V / mR
         for _ in range(self.N_PICARD_MOT):
-            gam = self._gamma(0.5 * (Tm[:-1] + Tm[1:]))
+            gam = self.gamma(0.5 * (Tm[:-1] + Tm[1:]))
             dQw = self._wall_heat(pm, Tm, pm, T_ivc)
             pm = self._solve_p(p0, gam, -dQw)
             Tm = pm * self.V / mR
@@ -280,7 +281,7 @@ class RCCIEngineModel(Combustion, CyclicVariability):
         xb_full = np.zeros(n)
         dQc_full = np.zeros(n - 1)
         dQw_full = dQw_mot.copy()
-        g_full = self._gamma(0.5 * (T_mot[:-1] + T_mot[1:]))
+        g_full = self.gamma(0.5 * (T_mot[:-1] + T_mot[1:]))
         if fired is not None:
             pp, TT, xb, dQc, dQw, gam = fired
             P_full[j0:], T_full[j0:], xb_full[j0:] = pp, TT, xb

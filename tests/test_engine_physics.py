@@ -123,7 +123,7 @@ def test_motored_cycle_vs_polytropic():
     n = 1.35
     for _ in range(20):                       # T_mean consistent with n
         T_tdc = r.T_ivc * rc ** (n - 1.0)
-        n = float(m._gamma(0.5 * (r.T_ivc + T_tdc)))
+        n = float(m.gamma(0.5 * (r.T_ivc + T_tdc)))
     p_est = r.P_ivc * rc ** n
     T_est = r.T_ivc * rc ** (n - 1.0)
     assert r.p_max == pytest.approx(p_est, rel=0.03)
@@ -161,12 +161,12 @@ def test_heat_release_balance(SOI, FQ):
 
 def test_picard_converged():
     m = RCCIEngineModel()
-    r3 = m._cycle(m.T_res, SOI0, FQ0)
+    r3 = m.trace(SOI0, FQ0)["result"]
     m.N_PICARD_FIRE = 8
     m.N_PICARD_MOT = 8
-    r8 = m._cycle(m.T_res, SOI0, FQ0)
-    assert r3["IMEP_true"] == pytest.approx(r8["IMEP_true"], rel=3e-3)
-    assert r3["CA50_true"] == pytest.approx(r8["CA50_true"], abs=0.05)
+    r8 = m.trace(SOI0, FQ0)["result"]
+    assert r3.IMEP_true == pytest.approx(r8.IMEP_true, rel=3e-3)
+    assert r3.CA50_true == pytest.approx(r8.CA50_true, abs=0.05)
 
 
 def test_trace_does_not_change_state_and_predicts_step():
