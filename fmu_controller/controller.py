@@ -153,8 +153,10 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
     the fallbacks and the loop delay are the mixins of targets.py, fallback.py and delay.py)."""
 
     def __init__(self, model: LinearModel, settings: ControllerSettings | None = None,
-                 law: str | None = None) -> None:
-        """``law`` ("pssc" | "dsmc"), if given, overrides ``settings.law``."""
+                 law: str | None = None, *, fused: bool = True) -> None:
+        """``law`` ("pssc" | "dsmc"), if given, overrides ``settings.law``.  ``fused=False`` computes
+        step()'s stage 2 always by the filter's correction and the law's own vectors, never by the one
+        fused product (the same outputs; see :attr:`fused` and "Structure of step()")."""
         s = settings if settings is not None else ControllerSettings()
         if isinstance(s, dict):
             s = ControllerSettings.from_dict(s)
@@ -170,7 +172,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         self._build_law(model, s)
         self._build_filter(model, s)
         self._build_horizon(model, s)
-        self._build_step_constants(model, s)
+        self._build_step_constants(model, s, fused)
         self._build_buffers()
         self.reset()
 
@@ -257,7 +259,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         self._map_U = np.zeros((2 * (self._Nl + 2), model.m))
         self._map_rows = np.arange(1, self._Nl + 1)
 
-    def _build_step_constants(self, model: LinearModel, s: ControllerSettings) -> None:
+    def _build_step_constants(self, model: LinearModel, s: ControllerSettings, fused: bool) -> None:
         """What step() reads as Python floats (plausibility windows, operating point), the loop delay
         and the route of stage 2 (the fused product needs the steady filter and d = 1)."""
         self._meas_lims = (float(s.meas_CA50_range[0]), float(s.meas_CA50_range[1]),
@@ -272,7 +274,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         self._delay = int(s.delay_cycles)
         self._Ad = np.ascontiguousarray(model.A, dtype=float)   # prediction through pending commands
         self._Bd = np.ascontiguousarray(model.B, dtype=float)
-        self._fast = s.kf_mode == "steady" and self._delay == 1
+        self._fast = bool(fused) and s.kf_mode == "steady" and self._delay == 1
 
     def _build_buffers(self) -> None:
         """Per-cycle data of step() stage 2, filled by either route:
@@ -418,7 +420,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
     @property
     def fused(self) -> bool:
         """Whether step()'s stage 2 is the one fused product (steady filter, delay_cycles 1, a valid
-        measurement; see "Structure of step()")."""
+        measurement, not built with ``fused=False``; see "Structure of step()")."""
         return self._fast
 
     @property

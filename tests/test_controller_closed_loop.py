@@ -143,8 +143,7 @@ def test_fused_route_matches_separate_route(model, law, seed, cycles, offset_fre
     """step() stage 2: the fused filter + law-vector product (steady filter) gives the same outputs as
     kf.correct followed by the law's own vector computation (PSSC with daqp, DSMC)."""
     fast = CycleController(model, ControllerSettings(offset_free=offset_free, law=law))
-    slow = CycleController(model, ControllerSettings(offset_free=offset_free, law=law))
-    slow._fast = False
+    slow = CycleController(model, ControllerSettings(offset_free=offset_free, law=law), fused=False)
     assert fast.fused and not slow.fused
     rng = np.random.default_rng(seed)
     x = np.zeros(4)
