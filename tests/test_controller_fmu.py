@@ -188,9 +188,9 @@ def test_diverged_estimate_in_a_restored_state_resets_the_estimate(controller_fm
             ctrl.do_step(k * PERIOD, PERIOD)
         held = ctrl.get(["SOI", "FQ"])
         x0 = ctrl.get(["T_soc_est", "P_soc_est"])
-        state = json.loads(bytes(ctrl._slave.serializeFMUstate(ctrl._slave.getFMUstate())).decode())
+        state = json.loads(bytes(ctrl.slave.serializeFMUstate(ctrl.slave.getFMUstate())).decode())
         state["internal"]["controller"]["kf"]["x_prior"][1] = 1e200
-        ctrl._slave.setFMUstate(ctrl._slave.deSerializeFMUstate(json.dumps(state).encode()))
+        ctrl.slave.setFMUstate(ctrl.slave.deSerializeFMUstate(json.dumps(state).encode()))
         ctrl.set(ref)
         ctrl.do_step(3 * PERIOD, PERIOD)
         out = ctrl.get(CONTROLLER_OUT)

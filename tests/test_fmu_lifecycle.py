@@ -56,7 +56,7 @@ def test_wrong_type_or_unknown_value_references_do_not_corrupt_the_host(built, n
         from cosim.fmi.fmu_io import FMUInstance, FMUError, exit_process
         with FMUInstance({str(built(name))!r}) as f:
             f.initialize()
-            raw, vr = f._slave, {{n: v.valueReference for n, v in f.variables.items()}}
+            raw, vr = f.slave, {{n: v.valueReference for n, v in f.variables.items()}}
             bad = [raw.getReal([vr[{integer_var!r}]]), raw.getInteger([vr[{real_var!r}]]),
                    raw.getReal([99999]), raw.getBoolean([vr[{real_var!r}]])]
             raw.setReal([vr[{integer_var!r}]], [1.0])

@@ -50,11 +50,11 @@ class Loop:
         return np.array(rows)
 
     def save(self):
-        return self.plant._slave.getFMUstate(), self.ctrl._slave.getFMUstate(), dict(self.u)
+        return self.plant.slave.getFMUstate(), self.ctrl.slave.getFMUstate(), dict(self.u)
 
     def restore(self, saved):
-        self.plant._slave.setFMUstate(saved[0])
-        self.ctrl._slave.setFMUstate(saved[1])
+        self.plant.slave.setFMUstate(saved[0])
+        self.ctrl.slave.setFMUstate(saved[1])
         self.u = dict(saved[2])
 
     def close(self):
@@ -92,25 +92,25 @@ def test_save_20_run_40_restore_rerun_is_bit_identical(fmus, controller, ctrl_pa
         assert np.array_equal(again, first)
 
         # through serialization, into the same instances
-        blobs = loop.plant._slave.serializeFMUstate(saved[0]), loop.ctrl._slave.serializeFMUstate(saved[1])
-        loop.restore((loop.plant._slave.deSerializeFMUstate(blobs[0]),
-                      loop.ctrl._slave.deSerializeFMUstate(blobs[1]), saved[2]))
+        blobs = loop.plant.slave.serializeFMUstate(saved[0]), loop.ctrl.slave.serializeFMUstate(saved[1])
+        loop.restore((loop.plant.slave.deSerializeFMUstate(blobs[0]),
+                      loop.ctrl.slave.deSerializeFMUstate(blobs[1]), saved[2]))
         serialized = loop.run(20, 40)
         print(f"[{controller} {ctrl_par}] serialized ({len(blobs[0])} + {len(blobs[1])} bytes): "
               f"max |deviation| = {np.abs(serialized - first).max():.3g}")
         assert np.array_equal(serialized, first)
         for log in (loop.plant.log, loop.ctrl.log):
             assert not [line for line in log if line[0] in ("ERROR", "FATAL")], log
-        loop.plant._slave.freeFMUstate(saved[0])
-        loop.ctrl._slave.freeFMUstate(saved[1])
+        loop.plant.slave.freeFMUstate(saved[0])
+        loop.ctrl.slave.freeFMUstate(saved[1])
     finally:
         loop.close()
 
     # into fresh instances initialized with other parameters: the state brings its own (model rebuilt)
     fresh = Loop(fmus["RCCIEngine"], fmus[controller], {"N": 3, "delay_cycles": 3}, plant_par={"seed": 5})
     try:
-        fresh.restore((fresh.plant._slave.deSerializeFMUstate(blobs[0]),
-                       fresh.ctrl._slave.deSerializeFMUstate(blobs[1]), saved[2]))
+        fresh.restore((fresh.plant.slave.deSerializeFMUstate(blobs[0]),
+                       fresh.ctrl.slave.deSerializeFMUstate(blobs[1]), saved[2]))
         elsewhere = fresh.run(20, 40)
         print(f"[{controller} {ctrl_par}] fresh instances: max |deviation| = {np.abs(elsewhere - first).max():.3g}")
         assert np.array_equal(elsewhere, first)
@@ -135,9 +135,9 @@ def test_plant_state_inside_a_cycle_keeps_the_latched_inputs(fmus):
             return np.array(rows)
 
         run(0, 82, lambda j: 40.0)             # 20.5 cycles: mid-cycle
-        saved = plant._slave.getFMUstate()
+        saved = plant.slave.getFMUstate()
         first = run(82, 160, lambda j: 40.0 + (j % 7))
-        plant._slave.setFMUstate(saved)
+        plant.slave.setFMUstate(saved)
         again = run(82, 160, lambda j: 40.0 + (j % 7))
         assert first[-1][PLANT_OUT.index("cycle")] == 40
         assert np.array_equal(again, first)
@@ -154,25 +154,25 @@ def test_an_unusable_state_is_reported_and_every_later_step_discards(fmus, how):
     process, so with several instances alive every FMU's messages reach the last one's callback."""
     with FMUInstance(fmus["RCCIEngine"], "donor") as donor:
         donor.initialize(0.0)
-        good = donor._slave.serializeFMUstate(donor._slave.getFMUstate())
+        good = donor.slave.serializeFMUstate(donor.slave.getFMUstate())
     blob = None
     if how == "state of another FMU":
         with FMUInstance(fmus["PSSC"], "controller") as ctrl:
             ctrl.initialize(0.0)
-            blob = ctrl._slave.serializeFMUstate(ctrl._slave.getFMUstate())
+            blob = ctrl.slave.serializeFMUstate(ctrl.slave.getFMUstate())
     with FMUInstance(fmus["RCCIEngine"], "plant") as plant:
         plant.initialize(0.0)
         plant.do_step(0.0, PERIOD)
         if blob is None:
-            blob = plant._slave.serializeFMUstate(plant._slave.getFMUstate())
+            blob = plant.slave.serializeFMUstate(plant.slave.getFMUstate())
             blob = blob[: len(blob) // 2]
-        plant._slave.setFMUstate(plant._slave.deSerializeFMUstate(blob))
+        plant.slave.setFMUstate(plant.slave.deSerializeFMUstate(blob))
         assert any(label == "ERROR" and "fmi2SetFMUstate failed" in text for label, text in plant.log), plant.log
         for k in (1, 2):
             with pytest.raises(FMUError, match="DISCARD") as info:
                 plant.do_step(k * PERIOD, PERIOD)
             assert "fmi2SetFMUstate failed" in str(info.value)
         # a good state heals the instance
-        plant._slave.setFMUstate(plant._slave.deSerializeFMUstate(good))
+        plant.slave.setFMUstate(plant.slave.deSerializeFMUstate(good))
         plant.do_step(0.0, PERIOD)
         assert plant.get(["cycle"])["cycle"] == 1

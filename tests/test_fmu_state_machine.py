@@ -58,7 +58,7 @@ def test_do_step_outside_step_mode_is_discarded(built, name):
             f.do_step(0.0, 0.12)
         f.initialize()
         f.do_step(0.0, 0.12)
-        f._call("fmi2Terminate", f._slave.terminate)
+        f.slave.terminate()
         with pytest.raises(FMUError, match="not allowed in state terminated"):
             f.do_step(0.12, 0.12)
 
@@ -70,7 +70,7 @@ def test_illegal_sets_and_mode_changes_are_logged_and_ignored(built):
         f.do_step(0.12, 0.12)
         mark = len(f.log)
         f.set({"N_e": 2000.0, "CA50": 99.0})  # a fixed parameter and an output while stepping
-        f._call("fmi2ExitInitializationMode", f._slave.exitInitializationMode)  # would reinitialize the model
+        f.slave.exitInitializationMode()  # would reinitialize the model
         errors = _errors(f, mark)
         assert any("N_e, CA50 may not be set in state stepComplete" in e for e in errors), errors
         assert any("fmi2ExitInitializationMode is not allowed in state stepComplete" in e for e in errors), errors
@@ -86,11 +86,11 @@ def test_a_wrong_typed_set_before_initialization_keeps_every_step_discarded(buil
     """fmi2SetReal on an Integer parameter in initialization mode (what CoFmuPy 1.0.0 does) sets nothing:
     the logged promise holds, initialization does not clear it and every fmi2DoStep is discarded."""
     with FMUInstance(built(name)) as f:
-        f._call("fmi2SetupExperiment", f._slave.setupExperiment, startTime=0.0)
-        f._call("fmi2EnterInitializationMode", f._slave.enterInitializationMode)
+        f.slave.setupExperiment(startTime=0.0)
+        f.slave.enterInitializationMode()
         vr = f.variables[integer_parameter].valueReference
-        f._slave.setReal([vr], [2.0])
-        f._call("fmi2ExitInitializationMode", f._slave.exitInitializationMode)
+        f.slave.setReal([vr], [2.0])
+        f.slave.exitInitializationMode()
         (error,) = _errors(f)
         assert "fmi2SetReal" in error and "every fmi2DoStep will return fmi2Discard" in error
         for _ in range(2):
@@ -105,21 +105,21 @@ def test_a_restored_state_carries_its_time_and_mode(built, name):
         f.initialize()
         f.do_step(0.0, 0.12)
         f.do_step(0.12, 0.12)
-        saved = f._slave.getFMUstate()
+        saved = f.slave.getFMUstate()
         f.do_step(0.24, 0.12)
-        f._slave.setFMUstate(saved)
+        f.slave.setFMUstate(saved)
         with pytest.raises(FMUError, match="but the FMU is at t = 0.24 s"):
             f.do_step(0.36, 0.12)
         f.do_step(0.24, 0.12)
-        f._slave.freeFMUstate(saved)
+        f.slave.freeFMUstate(saved)
     with FMUInstance(built(name)) as fresh, FMUInstance(built(name)) as donor:
-        before_init = donor._slave.serializeFMUstate(donor._slave.getFMUstate())
+        before_init = donor.slave.serializeFMUstate(donor.slave.getFMUstate())
         donor.initialize()
         donor.do_step(0.0, 0.12)
-        stepping = donor._slave.serializeFMUstate(donor._slave.getFMUstate())
-        fresh._slave.setFMUstate(fresh._slave.deSerializeFMUstate(stepping))  # a fresh instance steps on
+        stepping = donor.slave.serializeFMUstate(donor.slave.getFMUstate())
+        fresh.slave.setFMUstate(fresh.slave.deSerializeFMUstate(stepping))  # a fresh instance steps on
         fresh.do_step(0.12, 0.12)
-        fresh._slave.setFMUstate(fresh._slave.deSerializeFMUstate(before_init))  # back before initialization
+        fresh.slave.setFMUstate(fresh.slave.deSerializeFMUstate(before_init))  # back before initialization
         with pytest.raises(FMUError, match="not allowed in state instantiated"):
             fresh.do_step(0.24, 0.12)
         fresh.initialize()

@@ -367,7 +367,7 @@ def test_instances_share_nothing(native_fmus):
 def test_a_saved_restored_or_serialized_state_gives_the_same_next_100_cycles(native_fmus, fmi):
     inputs = random_inputs(150, seed=9)
     fmu = FMUInstance(native_fmus[fmi])
-    slave = fmu._slave
+    slave = fmu.slave
     fmu.initialize(0.0, VARIABILITY)
 
     def cycles(k0):

@@ -320,6 +320,13 @@ class FMUInstance:
 
     # -- raw access, for tools that probe an FMU with any call in any state (cosim.tools.fuzz)
     @property
+    def slave(self):
+        """The fmpy ``FMU2Slave``/``FMU3Slave`` of this instance (None once freed), for the FMI calls this
+        class does not wrap (FMU state get/set/serialize, a mode change in any state); its calls raise
+        fmpy's ``FMICallException`` on an error status and bypass the heartbeat."""
+        return self._slave
+
+    @property
     def component(self):
         """The fmi2Component / fmi3Instance of this instance (None once freed)."""
         return self._slave.component if self._slave is not None else None
