@@ -51,7 +51,7 @@ except Exception:  # pragma: no cover
     _daqp_minrep = None
 
 __all__ = ["Polytope", "TerminalSet", "box_rows", "tracking_invariant_set",
-           "remove_redundant", "normalise_rows"]
+           "remove_redundant", "normalise_rows", "lp_max"]
 
 
 @dataclass
@@ -141,8 +141,9 @@ def normalise_rows(F, f, zero_tol: float = 1e-12):
     return F[keep] / norms[keep, None], f[keep] / norms[keep]
 
 
-def _lp_max(c, F, f):
-    """max c.w s.t. F w <= f. Returns (value, status): status 0 ok, 2 infeasible, 3 unbounded."""
+def lp_max(c, F, f):
+    """max c.w s.t. F w <= f (HiGHS). Returns (value, status): status 0 ok, 2 infeasible (-inf),
+    3 unbounded (inf); RuntimeError on any other solver outcome."""
     res = linprog(-c, A_ub=F, b_ub=f, bounds=(None, None), method="highs")
     if res.status == 0:
         return -res.fun, 0
@@ -174,8 +175,8 @@ def remove_redundant(F, f, tol: float = 1e-9, use_daqp: bool = True):
         for j in range(dim):
             e = np.zeros(dim)
             e[j] = 1.0
-            hi[j], st_hi = _lp_max(e, F, f)
-            lo[j], st_lo = _lp_max(-e, F, f)
+            hi[j], st_hi = lp_max(e, F, f)
+            lo[j], st_lo = lp_max(-e, F, f)
             lo[j] = -lo[j]
             if st_hi or st_lo:
                 break
@@ -186,7 +187,7 @@ def remove_redundant(F, f, tol: float = 1e-9, use_daqp: bool = True):
             red = np.asarray(_daqp_minrep(np.ascontiguousarray(Fs), np.ascontiguousarray(fs)))
             keep = red == 0
             for i in np.flatnonzero(~keep):
-                val, st = _lp_max(F[i], F[keep], f[keep])
+                val, st = lp_max(F[i], F[keep], f[keep])
                 if st != 0 or val > f[i] + tol * max(1.0, abs(f[i])):
                     keep[i] = True
             return F[keep], f[keep]
@@ -197,7 +198,7 @@ def remove_redundant(F, f, tol: float = 1e-9, use_daqp: bool = True):
         rel_f[i] += 1.0
         idx = keep.copy()
         idx[i] = True
-        val, st = _lp_max(F[i], F[idx], np.where(idx, rel_f, f)[idx])
+        val, st = lp_max(F[i], F[idx], np.where(idx, rel_f, f)[idx])
         if st != 0 or val > f[i] + tol * max(1.0, abs(f[i])):
             keep[i] = True
     return F[keep], f[keep]
@@ -271,7 +272,7 @@ def tracking_invariant_set(design: SlidingDesign, Fx, fx, Fu, fu, lam: float = 0
             nc = np.linalg.norm(c)
             if nc <= 1e-12:
                 continue
-            val, st = _lp_max(c / nc, R, r)
+            val, st = lp_max(c / nc, R, r)
             if st == 2:
                 raise RuntimeError("Gilbert-Tan: the current set became empty (LP infeasible)")
             hi = h0[i] / nc
@@ -293,8 +294,8 @@ def tracking_invariant_set(design: SlidingDesign, Fx, fx, Fu, fu, lam: float = 0
                     W_eq=W_eq, steady_state=steady, A_eq=A_eq)
     if check:
         FA = F @ A_eq
-        inv = max(_lp_max(FA[j], F, f)[0] - f[j] for j in range(F.shape[0]))
-        adm = max(_lp_max(H0[i], F, f)[0] - h0[i] for i in range(H0.shape[0]))
+        inv = max(lp_max(FA[j], F, f)[0] - f[j] for j in range(F.shape[0]))
+        adm = max(lp_max(H0[i], F, f)[0] - h0[i] for i in range(H0.shape[0]))
         T.invariance_violation = float(inv)
         T.admissibility_violation = float(adm)
         if inv > check_tol or adm > check_tol:

@@ -233,14 +233,14 @@ def test_lp_max_statuses(monkeypatch):
     from types import SimpleNamespace
 
     from fmu_controller import terminal_set as ts
-    val, st = ts._lp_max(np.array([1.0, 1.0]), np.eye(2), np.array([1.0, 2.0]))
+    val, st = ts.lp_max(np.array([1.0, 1.0]), np.eye(2), np.array([1.0, 2.0]))
     assert st == 0 and val == pytest.approx(3.0)
-    assert ts._lp_max(np.array([1.0, 0.0]), np.array([[0.0, 1.0]]), np.array([1.0])) == (np.inf, 3)
-    assert ts._lp_max(np.array([1.0, 0.0]), np.array([[1.0, 0.0], [-1.0, 0.0]]),
+    assert ts.lp_max(np.array([1.0, 0.0]), np.array([[0.0, 1.0]]), np.array([1.0])) == (np.inf, 3)
+    assert ts.lp_max(np.array([1.0, 0.0]), np.array([[1.0, 0.0], [-1.0, 0.0]]),
                       np.array([0.0, -1.0])) == (-np.inf, 2)
     monkeypatch.setattr(ts, "linprog", lambda *a, **k: SimpleNamespace(status=1, message="iteration limit"))
     with pytest.raises(RuntimeError, match="HiGHS LP failed: iteration limit"):
-        ts._lp_max(np.array([1.0, 0.0]), np.eye(2), np.ones(2))
+        ts.lp_max(np.array([1.0, 0.0]), np.eye(2), np.ones(2))
 
 
 def lp_redundant_rows(F, f):
@@ -492,12 +492,12 @@ def test_unbounded_first_set_and_the_recorded_violations(setup, monkeypatch):
     # a coarse tolerance leaves a set that is not invariant; the check reports the worst row
     Tc = tracking_invariant_set(design, Fx, fx, Fu, fu, tol=1e-2, check_tol=1.0)
     FA = Tc.F @ design.A_eq
-    inv = [ts._lp_max(FA[j], Tc.F, Tc.f)[0] - Tc.f[j] for j in range(Tc.n_rows)]
-    adm = [ts._lp_max(Tc.W_eq.F[i], Tc.F, Tc.f)[0] - Tc.W_eq.f[i] for i in range(Tc.W_eq.n_rows)]
+    inv = [ts.lp_max(FA[j], Tc.F, Tc.f)[0] - Tc.f[j] for j in range(Tc.n_rows)]
+    adm = [ts.lp_max(Tc.W_eq.F[i], Tc.F, Tc.f)[0] - Tc.W_eq.f[i] for i in range(Tc.W_eq.n_rows)]
     assert Tc.invariance_violation == max(inv) > 0.05
     assert Tc.admissibility_violation == max(adm)
     for t in (T, T1):
-        adm = [ts._lp_max(t.W_eq.F[i], t.F, t.f)[0] - t.W_eq.f[i] for i in range(t.W_eq.n_rows)]
+        adm = [ts.lp_max(t.W_eq.F[i], t.F, t.f)[0] - t.W_eq.f[i] for i in range(t.W_eq.n_rows)]
         assert t.admissibility_violation == max(adm)
     monkeypatch.setattr(ts, "_daqp_minrep", lambda A, b: pytest.fail("minrep called"))
     T2 = tracking_invariant_set(design, Fx, fx, Fu, fu, use_daqp_minrep=False)
@@ -528,7 +528,7 @@ def test_check_tolerance_is_a_strict_bound(setup, monkeypatch):
         tracking_invariant_set(design, Fx, fx, Fu, fu, tol=1e-2,
                                check_tol=np.nextafter(Tc.invariance_violation, 0.0))
 
-    real_lp, real_reduce, calls = ts._lp_max, ts.remove_redundant, {}
+    real_lp, real_reduce, calls = ts.lp_max, ts.remove_redundant, {}
 
     def reduce(F, f, **kw):                       # the construction is over: count the check's LPs
         F, f = real_reduce(F, f, **kw)
@@ -543,7 +543,7 @@ def test_check_tolerance_is_a_strict_bound(setup, monkeypatch):
         return val, st
 
     monkeypatch.setattr(ts, "remove_redundant", reduce)
-    monkeypatch.setattr(ts, "_lp_max", lp_max)
+    monkeypatch.setattr(ts, "lp_max", lp_max)
     calls.clear()
     Ta = tracking_invariant_set(design, Fx, fx, Fu, fu, check_tol=1.0)
     assert Ta.admissibility_violation > 0.49 and abs(Ta.invariance_violation) < 1e-6
