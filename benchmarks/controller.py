@@ -45,7 +45,7 @@ import numpy as np
 import fmu_controller
 from fmu_controller.controller import ControllerSettings, CycleController
 from fmu_controller.linear_model import LinearModel
-from fmu_controller.pssc import _backend_defaults
+from fmu_controller.pssc_solvers import _backend_defaults
 from fmu_controller.psscplus_fmu import PSSC_PLUS
 
 #: target offsets from the operating point (CA50 [CAD], IMEP [kPa]); some outside the reachable set

@@ -141,13 +141,14 @@ from typing import Any
 
 import numpy as np
 
+from . import pssc_condensing as condensing
 from .polygon import Polygon
+from .pssc_condensing import INF
+from .pssc_solvers import SolverBackends
 from .sliding import SlidingDesign
 from .terminal_set import TerminalSet
 
 __all__ = ["PSSC", "PSSCResult", "INF"]
-
-INF = 1e30  # DAQP's infinity
 
 
 class PSSCResult:
@@ -166,7 +167,7 @@ class PSSCResult:
         self.obj = obj
 
 
-class PSSC:
+class PSSC(SolverBackends):
     """Condensed PSSC (Eq. 20) with constant matrices built once.
 
     Parameters
@@ -208,14 +209,7 @@ class PSSC:
         self._set_weights(xi_weight, offset_weight, track_weight, move_weight, reg)
         if T.dim != n + m:
             raise ValueError(f"terminal set has dimension {T.dim}, expected n + m = {n + m}")
-        self._build_prediction()
-        WE, WPx, Rp, Ru = self._build_cost()
-        bounds = self._build_constraints()
-        Mf, cf, Md, Mu, Ms = self._build_objective(WE, WPx, Rp, Ru)
-        self._build_vectors(Mf, cf, Ms, bounds)
-        # preview: the vectors' delta part (f for the QP, the cone offset for the SOCP)
-        self._Md = np.ascontiguousarray(Md if Md is not None else self.Rd)
-        self._Mu = np.ascontiguousarray(Mu if Mu is not None else Ru)   # ... and their u(k-1) part
+        self._build_problem()
         self._z_prev: np.ndarray | None = None
         self._Y_rows = self._Y_vertices = None   # admissible steady outputs (admissible_target)
         self._setup_solver()
@@ -239,247 +233,30 @@ class PSSC:
             raise ValueError(f"reg must be finite and >= 0, got {reg!r}")
         self.xi_weight, self.offset_weight, self.reg = W, c, float(reg)
 
-    def _build_prediction(self) -> None:
-        """Condensed predictions X = Phi x + Gamma U over x(k) .. x(k+N) and Xi = Px x + PU U + Py y~
-        (xi(k+i), i = 0..N-1); sizes of z = [U (nU); y~ (m); t (m)] and of the preview delta (nd)."""
-        design, N, n, m = self.design, self.N, self.n, self.m
-        A, B = design.A, design.B
-        nU = N * m
-        Phi = np.zeros(((N + 1) * n, n))
-        Gam = np.zeros(((N + 1) * n, nU))
-        Ai = np.eye(n)
-        for i in range(N + 1):
-            Phi[i * n:(i + 1) * n] = Ai
-            for j in range(i):
-                Gam[i * n:(i + 1) * n, j * m:(j + 1) * m] = np.linalg.matrix_power(A, i - 1 - j) @ B
-            Ai = A @ Ai
-        self.Phi, self.Gamma = Phi, Gam
-        S = design.GA_bG
-        Px = np.zeros((nU, n))
-        PU = np.zeros((nU, nU))
-        Py = np.zeros((nU, m))
-        Ib = np.eye(m) + design.beta
-        for i in range(N):
-            r = slice(i * m, (i + 1) * m)
-            Px[r] = S @ Phi[i * n:(i + 1) * n]
-            PU[r] = S @ Gam[i * n:(i + 1) * n]
-            PU[r, i * m:(i + 1) * m] += design.GB
-            Py[r] = -Ib
-        self.Px, self.PU, self.Py = Px, PU, Py
-        self.nz, self.nU = nU + 2 * m, nU
-        self.nd = N * m
-
-    def _build_cost(self):
-        """Cost rows R = Rz z + Rp p + Rd delta + Ru u(k-1), p = [x (n); y_d (m)], y_d = y_d(k+N): the
-        weighted Xi (Eq. 18) and, with a track weight > 0, the weighted tracking errors e(k+i) =
-        C x(k+i) - r(k+i), r = y~ + delta, i = 1..N, with a move weight > 0 the weighted input moves
-        u(k+i) - u(k+i-1), i = 0..N-1 (PSSC+).  Keeps Rz, Rd; returns (W Xi's z and x parts, Rp, Ru)."""
-        design, N, n, m, nU, nz, nd = self.design, self.N, self.n, self.m, self.nU, self.nz, self.nd
-        C, Phi, Gam = design.G, self.Phi, self.Gamma
-        Wt, Wm = self.track_weight, self.move_weight
-        npar = n + m
-        Wb = np.tile(self.xi_weight, N)
-        E = np.hstack([self.PU, self.Py, np.zeros((nU, m))])  # Xi = E z + Px x
-        WE = Wb[:, None] * E
-        WPx = Wb[:, None] * self.Px
-        Rd = np.zeros((nU, nd))
-        for i in range(N):
-            r = slice(i * m, (i + 1) * m)
-            Rd[r, i * m:(i + 1) * m] = -design.beta      # -(r(i+1) + beta r(i)), r = y~ + delta
-            if i + 1 < N:
-                Rd[r, (i + 1) * m:(i + 2) * m] = -np.eye(m)
-        Rz, Rp, Rd = WE, np.hstack([WPx, np.zeros((nU, m))]), Wb[:, None] * Rd
-        if np.any(Wt > 0):
-            Wtb = np.tile(Wt, N)
-            Tz = np.zeros((nU, nz))
-            Tp = np.zeros((nU, npar))
-            Td = np.zeros((nU, nd))
-            for i in range(1, N + 1):
-                r = slice((i - 1) * m, i * m)
-                Tz[r, :nU] = C @ Gam[i * n:(i + 1) * n]
-                Tz[r, nU:nU + m] = -np.eye(m)
-                Tp[r, :n] = C @ Phi[i * n:(i + 1) * n]
-                if i < N:
-                    Td[r, i * m:(i + 1) * m] = -np.eye(m)
-            Rz = np.vstack([Rz, Wtb[:, None] * Tz])
-            Rp = np.vstack([Rp, Wtb[:, None] * Tp])
-            Rd = np.vstack([Rd, Wtb[:, None] * Td])
-        # the move rows Dz z + Du u(k-1), u(k-1) = the last command (``add_last_input``)
-        Ru = np.zeros((Rz.shape[0], m))
-        if np.any(Wm > 0):
-            Wmb = np.tile(Wm, N)[:, None]
-            Dz = np.zeros((nU, nz))
-            Dz[:, :nU] = np.eye(nU) - np.eye(nU, k=-m)
-            Du = np.zeros((nU, m))
-            Du[:m] = -np.eye(m)
-            Rz = np.vstack([Rz, Wmb * Dz])
-            Rp = np.vstack([Rp, np.zeros((nU, npar))])
-            Rd = np.vstack([Rd, np.zeros((nU, nd))])
-            Ru = np.vstack([Ru, Wmb * Du])
-        self.Rz, self.Rd = Rz, Rd
-        self.n_cost_rows = Rz.shape[0]
-        self.uses_last_input = bool(np.any(Wm > 0))
-        return WE, WPx, Rp, Ru
-
-    def _build_constraints(self):
-        """General rows bl <= Ag z <= bu, each bound affine in p = [x; y_d]: output bounds on x(k+1) ..
-        x(k+N-1), the terminal set on [x(k+N); y~] (Eq. 17) and the L1 slacks -t <= y~ - y_d <= t.
-        Keeps Ag and the row counts; returns the bounds' parts (Mu, cu, Ml, cl): bu = Mu p + cu, bl = Ml p + cl."""
-        N, n, m, nU, nz, T = self.N, self.n, self.m, self.nU, self.nz, self.T
-        C, Phi, Gam = self.design.G, self.Phi, self.Gamma
-        npar = n + m
-        rows, Mu_, cu_, Ml_, cl_ = [], [], [], [], []
-        for i in range(1, N):   # output constraints on x(k+1) .. x(k+N-1)
-            CG = C @ Gam[i * n:(i + 1) * n]
-            CP = C @ Phi[i * n:(i + 1) * n]
-            for j in range(m):
-                if not (np.isfinite(self.y_lo[j]) or np.isfinite(self.y_hi[j])):
-                    continue
-                row = np.zeros(nz)
-                row[:nU] = CG[j]
-                rows.append(row)
-                Mu_.append(np.concatenate([-CP[j], np.zeros(m)]))
-                Ml_.append(np.concatenate([-CP[j], np.zeros(m)]))
-                cu_.append(self.y_hi[j] if np.isfinite(self.y_hi[j]) else INF)
-                cl_.append(self.y_lo[j] if np.isfinite(self.y_lo[j]) else -INF)
-                if not np.isfinite(self.y_hi[j]):
-                    Mu_[-1] = np.zeros(npar)
-                if not np.isfinite(self.y_lo[j]):
-                    Ml_[-1] = np.zeros(npar)
-        self.n_output_rows = len(rows)
-        # terminal set: Fx (A^N x + Gamma_N U) + Fy y~ <= f
-        Fx, Fy = T.F[:, :n], T.F[:, n:]
-        GN = Gam[N * n:]
-        AN = Phi[N * n:]
-        for j in range(T.n_rows):
-            row = np.zeros(nz)
-            row[:nU] = Fx[j] @ GN
-            row[nU:nU + m] = Fy[j]
-            rows.append(row)
-            Mu_.append(np.concatenate([-(Fx[j] @ AN), np.zeros(m)]))
-            cu_.append(T.f[j])
-            Ml_.append(np.zeros(npar))
-            cl_.append(-INF)
-        self.n_terminal_rows = T.n_rows
-        # L1 slacks: y~ - t <= y_d  and  y~ + t >= y_d
-        for sign, upper in ((-1.0, True), (1.0, False)):
-            for j in range(m):
-                row = np.zeros(nz)
-                row[nU + j] = 1.0
-                row[nU + m + j] = sign
-                rows.append(row)
-                e = np.zeros(npar)
-                e[n + j] = 1.0
-                Mu_.append(e if upper else np.zeros(npar))
-                cu_.append(0.0 if upper else INF)
-                Ml_.append(np.zeros(npar) if upper else e)
-                cl_.append(-INF if upper else 0.0)
-        self.Ag = np.array(rows)
-        self.n_rows = self.Ag.shape[0]
-        return np.array(Mu_), np.array(cu_), np.array(Ml_), np.array(cl_)
-
-    def _build_objective(self, WE, WPx, Rp, Ru):
-        """The objective's constant Hessian H (QP; None for the SOCP) and the affine maps of its per-cycle
-        vectors: f = Mf p + cf (+ Md delta + Mu u(k-1), QP) and the SOCP's cone offset Ms p (+ Rd delta +
-        Ru u(k-1)).  Returns (Mf, cf, Md, Mu, Ms), Md = Mu = None for the SOCP."""
-        n, m, nU, nz = self.n, self.m, self.nU, self.nz
-        iy, it = slice(nU, nU + m), slice(nU + m, nz)
-        Rz, Rd = self.Rz, self.Rd
-        npar = n + m
-        D = np.zeros(nz)
-        D[iy] = 1.0
-        D[it] = 1.0
-        extra = Rz.shape[0] > nU          # tracking and move rows (PSSC+)
-        if self.objective == "qp":
-            H = 2.0 * (WE.T @ WE) + 2.0 * self.reg * np.diag(D)
-            if extra:
-                H += 2.0 * (Rz[nU:].T @ Rz[nU:])
-            self.H = 0.5 * (H + H.T)
-            # f = 2 Rz' (Rp p + Rd delta) + [0; -2 reg y_d; c]
-            Mf = np.zeros((nz, npar))
-            Mf[:, :n] = 2.0 * WE.T @ WPx
-            Mf[iy, n:] = -2.0 * self.reg * np.eye(m)
-            if extra:
-                Mf += 2.0 * Rz[nU:].T @ Rp[nU:]
-            cf = np.zeros(nz)
-            cf[it] = self.offset_weight
-            return Mf, cf, 2.0 * Rz.T @ Rd, 2.0 * Rz.T @ Ru, np.zeros((0, npar))
-        Mf = np.zeros((nz + 1, npar))
-        Mf[iy, n:] = -2.0 * self.reg * np.eye(m)
-        cf = np.zeros(nz + 1)
-        cf[it] = self.offset_weight
-        cf[nz] = 1.0  # tau
-        self.H = None
-        return Mf, cf, None, None, Rp     # the cone's affine part Rp p (+ Rd delta)
-
-    def _build_vectors(self, Mf, cf, Ms, bounds) -> None:
-        """One affine map for all per-cycle vectors, v = Mall p + call = [f; bu_full; bl_full] (SOCP: and
-        the cone offset), bu_full / bl_full = [simple bounds on U (nU); general rows], and their storage."""
-        N, nU = self.N, self.nU
-        Mu_, cu_, Ml_, cl_ = bounds
-        nf = Mf.shape[0]
-        nb = nU + self.n_rows
-        nv = nf + 2 * nb + Ms.shape[0]
-        Mall = np.zeros((nv, self.n + self.m))
-        call = np.zeros(nv)
-        Mall[:nf] = Mf
-        call[:nf] = cf
-        call[nf:nf + nU] = np.tile(self.u_hi, N)
-        Mall[nf + nU:nf + nb] = Mu_
-        call[nf + nU:nf + nb] = cu_
-        call[nf + nb:nf + nb + nU] = np.tile(self.u_lo, N)
-        Mall[nf + nb + nU:nf + 2 * nb] = Ml_
-        call[nf + nb + nU:nf + 2 * nb] = cl_
-        Mall[nf + 2 * nb:] = Ms
-        self._Mall = np.ascontiguousarray(Mall)
-        self._call = call
-        self._p = np.zeros(self.n + self.m)
-        self._nf, self._nb = nf, nb
-        self._v = np.zeros(nv)
+    def _build_problem(self) -> None:
+        """The condensed problem (pssc_condensing.py): predictions, cost rows, constraints, objective and the
+        one affine map of the per-cycle vectors with their storage."""
+        N, n, m = self.N, self.n, self.m
+        pred = condensing.prediction(self.design, N)
+        self.Phi, self.Gamma, self.Px, self.PU, self.Py = pred
+        self.nU = nU = N * m
+        self.nz, self.nd = nU + 2 * m, N * m
+        cost = condensing.cost_rows(self.design, N, pred, self.xi_weight, self.track_weight, self.move_weight)
+        self.Rz, self.Rd = cost.Rz, cost.Rd
+        self.n_cost_rows = cost.Rz.shape[0]
+        self.uses_last_input = bool(np.any(self.move_weight > 0))
+        cons = condensing.constraints(self.design, self.T, N, pred, self.y_lo, self.y_hi)
+        self.Ag = cons.Ag
+        self.n_rows, self.n_output_rows, self.n_terminal_rows = cons.Ag.shape[0], cons.n_output_rows, self.T.n_rows
+        obj = condensing.objective(self.objective, n, m, nU, cost, self.reg, self.offset_weight)
+        self.H = obj.H
+        self._Mall, self._call, self._nf, self._nb = condensing.vector_map(obj, cons, self.u_lo, self.u_hi, N)
+        self._p = np.zeros(n + m)
+        self._v = np.zeros(self._Mall.shape[0])
         self.bind_vectors(self._v)
-
-    # ------------------------------------------------------------------ solvers
-    def _setup_solver(self) -> None:
-        nU = self.nU
-        if self.objective == "qp":
-            if self.solver == "daqp":
-                import daqp
-                self._daqp = daqp.Model()
-                self._vectors(np.zeros(self.n), np.zeros(self.m))
-                ef, _ = self._daqp.setup(self.H, self._f.copy(), self.Ag, self._bu.copy(), self._bl.copy(),
-                                         np.zeros(self._nb, dtype=np.intc))
-                if ef < 0:
-                    raise RuntimeError(f"DAQP setup failed (exitflag {ef})")
-                if self.solver_options:
-                    self._daqp.settings = dict(self.solver_options)
-                self._solve_impl = self._solve_daqp
-            else:
-                import qpsolvers
-                if self.solver not in qpsolvers.available_solvers:
-                    raise ValueError(f"solver {self.solver!r} is not installed; available qpsolvers backends: "
-                                     f"{qpsolvers.available_solvers}")
-                # one-sided stacking of the two-sided general rows (pattern is constant)
-                bu_g = self._call[self._nf + nU:self._nf + self._nb]
-                bl_g = self._call[self._nf + self._nb + nU:self._nf + 2 * self._nb]
-                self._up_idx = np.flatnonzero(bu_g < INF / 2)
-                self._lo_idx = np.flatnonzero(bl_g > -INF / 2)
-                self._G = np.vstack([self.Ag[self._up_idx], -self.Ag[self._lo_idx]])
-                self._Hq = self.H
-                self.solver_options = {**_backend_defaults(self.solver), **self.solver_options}
-                if self.solver in qpsolvers.sparse_solvers and self.solver not in qpsolvers.dense_solvers:
-                    import scipy.sparse as sp   # convert once, not on every call
-                    self._G = sp.csc_matrix(self._G)
-                    self._Hq = sp.csc_matrix(self.H)
-                self._solve_impl = self._solve_qpsolvers
-        else:
-            import clarabel
-            import scipy.sparse as sp
-            self._clarabel = clarabel
-            self._sp = sp
-            if self.solver not in ("clarabel", "daqp"):
-                raise ValueError(f"objective 'socp' is solved with Clarabel only, got solver={self.solver!r}")
-            self._build_clarabel()
-            self._solve_impl = self._solve_clarabel
+        # preview: the vectors' delta part (f for the QP, the cone offset for the SOCP) and their u(k-1) part
+        self._Md = np.ascontiguousarray(obj.Md if obj.Md is not None else cost.Rd)
+        self._Mu = np.ascontiguousarray(obj.Mu if obj.Mu is not None else cost.Ru)
 
     @property
     def qp_vectors(self):
@@ -522,49 +299,6 @@ class PSSC:
         (a move weight > 0); the vectors are otherwise independent of it."""
         self._dv += self._Mu @ u_prev
 
-    def _build_clarabel(self) -> None:
-        sp, clarabel = self._sp, self._clarabel
-        nz, nU, m = self.nz, self.nU, self.m
-        nzt = nz + 1
-        # nonnegative rows: U <= u_hi, -U <= -u_lo, general rows (finite sides only)
-        bu_g = self._call[self._nf + nU:self._nf + self._nb]
-        bl_g = self._call[self._nf + self._nb + nU:self._nf + 2 * self._nb]
-        self._up_idx = np.flatnonzero(bu_g < INF / 2)
-        self._lo_idx = np.flatnonzero(bl_g > -INF / 2)
-        IU = np.hstack([np.eye(nU), np.zeros((nU, nzt - nU))])
-        Agt = np.hstack([self.Ag, np.zeros((self.Ag.shape[0], 1))])
-        A_lin = np.vstack([IU, -IU, Agt[self._up_idx], -Agt[self._lo_idx]])
-        # SOC: s = b - A z = [tau; R] with R = Rz z + Rp p + Rd delta + Ru u(k-1) (W Xi, tracking, move rows)
-        nr = self.n_cost_rows
-        A_soc = np.zeros((1 + nr, nzt))
-        A_soc[0, nz] = -1.0
-        A_soc[1:, :nz] = -self.Rz
-        self._A_cl = sp.csc_matrix(np.vstack([A_lin, A_soc]))
-        self._n_lin = A_lin.shape[0]
-        P = np.zeros((nzt, nzt))
-        P[nU:nz, nU:nz] = 2.0 * self.reg * np.eye(2 * m)
-        self._P_cl = sp.csc_matrix(np.triu(P))
-        self._cones = [clarabel.NonnegativeConeT(self._n_lin), clarabel.SecondOrderConeT(1 + nr)]
-        st = clarabel.DefaultSettings()
-        st.verbose = False
-        st.presolve_enable = False
-        for k, v in self.solver_options.items():
-            setattr(st, k, v)
-        self._cl_settings = st
-        self._vectors(np.zeros(self.n), np.zeros(self.m))
-        q, b = self._clarabel_vectors()
-        self._cl = clarabel.DefaultSolver(self._P_cl, q, self._A_cl, b, self._cones, st)
-        self._cl_update_ok = hasattr(self._cl, "update")
-
-    def _clarabel_vectors(self):
-        nU = self.nU
-        bu = self._bu
-        bl = self._bl
-        b = np.concatenate([bu[:nU], -bl[:nU], bu[nU:][self._up_idx], -bl[nU:][self._lo_idx],
-                            [0.0], self._sb])
-        return self._f.copy(), b
-
-    # ------------------------------------------------------------------ solve
     def solve(self, x, y_d, delta=None, u_prev=None) -> PSSCResult:
         """Solve Eq. 20 for the state estimate ``x`` and the target ``y_d`` = y_d(k+N) (deviation), with
         the previewed targets ``y_d(k+i) = y_d + delta[i]`` (i = 0..N-1; None: constant targets) and the
@@ -592,51 +326,6 @@ class PSSC:
         self._z_prev = z
         return z, status, msg, obj
 
-    def _solve_daqp(self):
-        d = self._daqp
-        d.update(f=self._f, bupper=self._bu, blower=self._bl)
-        z, fval, ef, info = d.solve()
-        if ef > 0:
-            return z, ef, True, "", fval
-        return None, ef, False, _DAQP_FLAGS.get(ef, f"DAQP exitflag {ef}"), np.nan
-
-    def _solve_qpsolvers(self):
-        import qpsolvers
-        nU = self.nU
-        bu, bl = self._bu, self._bl
-        h = np.concatenate([bu[nU:][self._up_idx], -bl[nU:][self._lo_idx]])
-        lb = np.full(self.nz, -np.inf)
-        ub = np.full(self.nz, np.inf)
-        lb[:nU] = bl[:nU]
-        ub[:nU] = bu[:nU]
-        try:
-            sol = qpsolvers.solve_problem(
-                qpsolvers.Problem(self._Hq, self._f.copy(), self._G, h, None, None, lb, ub),
-                solver=self.solver, initvals=self._z_prev, **self.solver_options)
-        except Exception as exc:  # solver-specific failures
-            return None, -1, False, f"{self.solver} raised {type(exc).__name__}: {exc}", np.nan
-        if sol.found and sol.x is not None:
-            return np.asarray(sol.x, float), 1, True, "", float(sol.obj) if sol.obj is not None else np.nan
-        return None, 0, False, f"{self.solver}: no solution found", np.nan
-
-    def _solve_clarabel(self):
-        q, b = self._clarabel_vectors()
-        if self._cl_update_ok:
-            try:
-                self._cl.update(q=q, b=b)
-            except Exception:
-                self._cl_update_ok = False
-        if not self._cl_update_ok:
-            self._cl = self._clarabel.DefaultSolver(self._P_cl, q, self._A_cl, b, self._cones, self._cl_settings)
-        sol = self._cl.solve()
-        st = sol.status
-        name = str(st).split(".")[-1]
-        if name in ("Solved", "AlmostSolved"):
-            return np.asarray(sol.x, float)[:self.nz], (1 if name == "Solved" else 2), True, \
-                ("" if name == "Solved" else "clarabel: almost solved"), float(sol.obj_val)
-        return None, -1, False, f"clarabel: {name}", np.nan
-
-    # ------------------------------------------------------------------ state
     def get_state(self) -> dict:
         """Solver warm start as plain data: the previous solution (initial values of the
         qpsolvers backends) and Clarabel's update flag.
@@ -671,13 +360,6 @@ class PSSC:
         bool(state["cl_update_ok"])
         return z
 
-    def _cold_start(self) -> None:
-        if getattr(self, "_daqp", None) is not None:
-            ef = self._daqp.update(sense=np.zeros(self._nb, dtype=np.intc))
-            if ef is not None and ef < 0:
-                raise RuntimeError(f"DAQP update (cold start) failed (exitflag {ef})")
-
-    # ------------------------------------------------------------------ admissible targets
     def admissible_target(self, y_d) -> np.ndarray:
         """The admissible steady output closest to ``y_d`` (deviation) in ``c``-weighted L1: ``y_d``
         itself if ``[Mx y_d; y_d]`` is in T, else the minimiser of ``c'|y - y_d|`` over the polygon
@@ -753,26 +435,3 @@ class PSSC:
             Xi = Xi + (self.Rd[:self.nU] / np.tile(self.xi_weight, self.N)[:, None]) @ np.asarray(delta, float)
         return Xi.reshape(self.N, self.m)
 
-
-def _backend_defaults(solver: str) -> dict[str, Any]:
-    """Tolerances that make the iterative backends reliable on this QP (user options override)."""
-    if solver == "proxqp":
-        return {"eps_abs": 1e-9}          # default 1e-5 fails on some inadmissible targets
-    if solver == "osqp":
-        try:
-            import osqp
-            polish = "polishing" if int(str(osqp.__version__).split(".")[0]) >= 1 else "polish"
-        except Exception:  # pragma: no cover
-            polish = "polish"
-        return {"eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 20000, polish: True}
-    return {}
-
-
-_DAQP_FLAGS = {
-    -1: "DAQP: infeasible",
-    -2: "DAQP: cycling detected",
-    -3: "DAQP: unbounded",
-    -4: "DAQP: iteration limit reached",
-    -5: "DAQP: nonconvex problem",
-    -6: "DAQP: initial working set overdetermined",
-}

@@ -668,7 +668,7 @@ def test_admissible_polygon_of_a_small_offset_set(pssc_base, ylo, yhi, ulo, uhi,
 def test_daqp_exit_flags(pssc_base):
     """Only a positive DAQP exit flag (1 optimal, 2 soft optimal) is a solution; the others are failures
     with DAQP's meaning, or the flag itself when DAQP documents none (0 among them)."""
-    from fmu_controller.pssc import _DAQP_FLAGS
+    from fmu_controller.pssc_solvers import _DAQP_FLAGS
     model, design, T, make = pssc_base
     x, yd = scenarios(model, design)[2]
     P = make(N=3)
