@@ -42,6 +42,12 @@ class Polygon:
         nz = np.abs(W) > 1e-12
         invW[nz] = 1.0 / W[nz]
         self._W, self._invW = W, invW
+        # closest point, as Python floats: the vertices, and per axis the edges whose crossing of the line
+        # through y along that axis exists (a NaN reciprocal never gives 0 <= s <= 1: left out)
+        self._vertex_list = [tuple(v) for v in V.tolist()]
+        self._crossing_edges = [[(v[ax], iw[ax], v[0], v[1], w[0], w[1])
+                                 for v, w, iw in zip(V.tolist(), W.tolist(), invW.tolist()) if iw[ax] == iw[ax]]
+                                for ax in (0, 1)]
         # membership: for each band between consecutive vertex heights, the edges spanning it
         x0, y0 = V[:, 0].tolist(), V[:, 1].tolist()
         x1, y1 = np.roll(V[:, 0], -1).tolist(), np.roll(V[:, 1], -1).tolist()
@@ -71,22 +77,30 @@ class Polygon:
         return bool(n & 1)
 
     def closest_on_boundary(self, y, weights) -> np.ndarray:
-        """The boundary point minimising ``weights' |p - y|`` (module docstring)."""
-        return self.closest_points_on_boundary(np.asarray(y, float)[None, :], weights)[0]
+        """The boundary point minimising ``weights' |p - y|`` (module docstring): the first candidate of
+        smallest cost in the order vertices, crossings of the vertical line through ``y`` (coordinate 0
+        equal), crossings of the horizontal line (coordinate 1 equal); each crossing is ``V[i] + s W[i]``,
+        ``s = (y - V[i]) / W[i]`` along its axis, on the edge (``0 <= s <= 1``)."""
+        w0, w1 = (float(v) for v in np.asarray(weights, float).reshape(2))
+        return np.array(self.closest_point(float(y[0]), float(y[1]), w0, w1))
 
-    def closest_points_on_boundary(self, Y, weights) -> np.ndarray:
-        """:meth:`closest_on_boundary` of every row of ``Y`` (k x 2) in one batch: per row, the first
-        candidate of smallest cost in the order vertices, crossings of the vertical line (coordinate 0
-        equal), crossings of the horizontal line (coordinate 1 equal)."""
-        Y = np.asarray(Y, float)
-        V, W, invW = self.vertices, self._W, self._invW
-        k, nv = Y.shape[0], V.shape[0]
-        s = (Y[:, None, :] - V) * invW    # s[r, i, ax]: edge i's point whose coordinate ax equals Y[r, ax]
-        C = np.empty((k, 3, nv, 2))
-        C[:, 0] = V
-        np.add(V, s[:, :, 0, None] * W, out=C[:, 1])
-        np.add(V, s[:, :, 1, None] * W, out=C[:, 2])
-        cost = (np.abs(C - Y[:, None, None, :]) @ np.asarray(weights, float)).reshape(k, 3 * nv)
-        ok = (s >= 0.0) & (s <= 1.0)      # False for nan: on the edge only
-        cost[:, nv:] = np.where(ok.transpose(0, 2, 1).reshape(k, 2 * nv), cost[:, nv:], np.inf)
-        return C.reshape(k, 3 * nv, 2)[np.arange(k), cost.argmin(axis=1)]
+    def closest_point(self, y0: float, y1: float, w0: float, w1: float) -> tuple:
+        """:meth:`closest_on_boundary` of the point (y0, y1) with the weights (w0, w1), as Python floats: the
+        boundary point (p0, p1) minimising ``w0 |p0 - y0| + w1 |p1 - y1|`` (the first of equal cost)."""
+        vertices = self._vertex_list
+        b0, b1 = vertices[0]
+        best = abs(b0 - y0) * w0 + abs(b1 - y1) * w1
+        for v0, v1 in vertices:
+            cost = abs(v0 - y0) * w0 + abs(v1 - y1) * w1
+            if cost < best:
+                best, b0, b1 = cost, v0, v1
+        for y, edges in ((y0, self._crossing_edges[0]), (y1, self._crossing_edges[1])):
+            for v, iw, v0, v1, e0, e1 in edges:
+                s = (y - v) * iw
+                if 0.0 <= s <= 1.0:
+                    p0 = v0 + s * e0
+                    p1 = v1 + s * e1
+                    cost = abs(p0 - y0) * w0 + abs(p1 - y1) * w1
+                    if cost < best:
+                        best, b0, b1 = cost, p0, p1
+        return b0, b1

@@ -379,19 +379,19 @@ class PSSC(SolverBackends):
         return self._Y_polygon.closest_on_boundary(y, self.offset_weight)
 
     def admissible_targets(self, Y) -> np.ndarray:
-        """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): one check of all rows, the
-        projection of the rows outside in one batch."""
+        """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): one check of all rows, then
+        the projection of each row outside."""
         Y = np.asarray(Y, float)
         if self._Y_rows is None:
             self._admissible_polygon()
-        F, f = self._Y_rows
-        out = Y.copy()
         if self._Y_vertices is None:      # no polygon (m != 2 or an empty set): leave the targets
-            return out
-        outside = np.flatnonzero((F @ Y.T > self._Y_limit).any(axis=0))
-        if outside.size:
-            out[outside] = self._Y_polygon.closest_points_on_boundary(Y[outside], self.offset_weight)
-        return out
+            return Y.copy()
+        outside = (self._Y_rows[0] @ Y.T > self._Y_limit).any(axis=0).tolist()
+        if not any(outside):
+            return Y.copy()
+        closest = self._Y_polygon.closest_point
+        w0, w1 = self._offset_weight_pair
+        return np.array([closest(a, b, w0, w1) if out else (a, b) for (a, b), out in zip(Y.tolist(), outside)])
 
     def _admissible_polygon(self) -> None:
         """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""
@@ -416,6 +416,7 @@ class PSSC(SolverBackends):
             V = hs.intersections
             ang = np.arctan2(V[:, 1] - res.x[1], V[:, 0] - res.x[0])
             self._Y_polygon = Polygon(V[np.argsort(ang)])
+            self._offset_weight_pair = tuple(self.offset_weight.tolist())
             self._Y_vertices = self._Y_polygon.vertices
         except Exception:                 # scipy's qhull failing leaves the targets as they are
             self._Y_vertices = None

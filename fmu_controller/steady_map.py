@@ -38,6 +38,7 @@ JSON (key ``steady_state_map`` of the model file; files without it load as befor
 """
 from __future__ import annotations
 
+from bisect import bisect_right
 from typing import Any, Optional
 
 import numpy as np
@@ -78,9 +79,16 @@ class SteadyStateMap:
         E = self.E
         self._C = np.stack([E[:-1, :-1], E[1:, :-1] - E[:-1, :-1], E[:-1, 1:] - E[:-1, :-1],
                             E[1:, 1:] - E[1:, :-1] - E[:-1, 1:] + E[:-1, :-1]], axis=2)
-        self._inner = [g[1:-1].copy() for g in self.grids]       # searchsorted on them: the cell index
+        self._inner = [g[1:-1].copy() for g in self.grids]       # bisected: the cell index
         self._left = [g[:-1].copy() for g in self.grids]
         self._inv_width = [1.0 / np.diff(g) for g in self.grids]
+        # the same as Python floats and lists: a cycle evaluates a handful of inputs, cheaper without arrays
+        self._bounds = (float(self._lo[0]), float(self._hi[0]), float(self._lo[1]), float(self._hi[1]))
+        self._cells = [[list(zip(*cell)) for cell in row] for row in self._C.tolist()]   # [i][j][output] = (c0..c3)
+        self._grid_lists = tuple((g.tolist(), left.tolist(), iw.tolist())
+                                 for g, left, iw in zip(self._inner, self._left, self._inv_width))
+        self._lag_list = self.lag.tolist()
+        self._recent: dict = {}                 # input (u, v) -> e(u, v) of the last correction's inputs
 
     @classmethod
     def from_model(cls, model) -> Optional["SteadyStateMap"]:
@@ -111,15 +119,21 @@ class SteadyStateMap:
     def error(self, U) -> np.ndarray:
         """``e(u)`` for the rows of ``U`` (absolute inputs, shape (r, 2)): (r, p); inputs outside the grid are
         clipped to it (the error at the nearest edge)."""
-        U = np.asarray(U, float)
-        u = np.minimum(np.maximum(U[:, 0], self._lo[0]), self._hi[0])
-        v = np.minimum(np.maximum(U[:, 1], self._lo[1]), self._hi[1])
-        i = self._inner[0].searchsorted(u, "right")
-        j = self._inner[1].searchsorted(v, "right")
-        s = ((u - self._left[0][i]) * self._inv_width[0][i])[:, None]
-        t = ((v - self._left[1][j]) * self._inv_width[1][j])[:, None]
-        C = self._C[i, j]
-        return C[:, 0] + s * C[:, 1] + t * (C[:, 2] + s * C[:, 3])
+        rows = np.asarray(U, float).reshape(-1, 2).tolist()
+        return np.array([self._error_at(u, v) for u, v in rows], dtype=float).reshape(len(rows), self.E.shape[-1])
+
+    def _error_at(self, u: float, v: float) -> tuple:
+        """``e`` at the absolute input (u, v), clipped to the grid: ``C0 + s C1 + t (C2 + s C3)`` of its cell,
+        s and t its position inside the cell."""
+        lo0, hi0, lo1, hi1 = self._bounds
+        (inner0, left0, iw0), (inner1, left1, iw1) = self._grid_lists
+        u = min(max(u, lo0), hi0)
+        v = min(max(v, lo1), hi1)
+        i = bisect_right(inner0, u)
+        j = bisect_right(inner1, v)
+        s = (u - left0[i]) * iw0[i]
+        t = (v - left1[j]) * iw1[j]
+        return tuple(c0 + s * c1 + t * (c2 + s * c3) for c0, c1, c2, c3 in self._cells[i][j])
 
     def reachable_polygon(self, model, u_lo, u_hi) -> Polygon:
         """The plant's steady outputs over the input box ``[u_lo, u_hi]`` (absolute, ``model``'s input order),
@@ -143,6 +157,20 @@ class SteadyStateMap:
     def correction(self, UU) -> np.ndarray:
         """The output correction ``(1 - w) e(u) + w e(u_before)``: ``UU`` (absolute, shape (2 r, 2)) holds the
         inputs of r cycles, then the inputs of the cycles before them; returns (r, p)."""
-        r = len(UU) // 2
-        e = self.error(UU)
-        return e[:r] + self.lag * (e[r:] - e[:r])
+        rows = np.asarray(UU, float).reshape(-1, 2).tolist()
+        r = len(rows) // 2
+        recent, seen = self._recent, {}
+        errors = []
+        for u, v in rows:                # a cycle's inputs repeat (the plan's held move, the last commands)
+            key = (u, v)
+            e = seen.get(key)
+            if e is None:
+                e = recent.get(key)
+                if e is None:
+                    e = self._error_at(u, v)
+                seen[key] = e
+            errors.append(e)
+        self._recent = seen
+        lag = self._lag_list
+        return np.array([[a + w * (b - a) for a, b, w in zip(ea, eb, lag)]
+                         for ea, eb in zip(errors[:r], errors[r:])], dtype=float).reshape(r, len(lag))

@@ -68,3 +68,36 @@ def test_duplicate_and_closing_vertices_are_dropped_and_bad_input_named():
         Polygon([(0, 0), (1, 1), (1, 1)])
     with pytest.raises(ValueError, match="finite points in the plane"):
         Polygon([(0, 0), (1, np.nan), (1, 1)])
+
+
+def candidate_projection(V, Y, w):
+    """Reference: every candidate of every row as arrays (vertices, vertical-line crossings, horizontal-line
+    crossings, in that order), the first of smallest cost."""
+    V, Y, w = np.asarray(V, float), np.asarray(Y, float), np.asarray(w, float)
+    W = np.roll(V, -1, axis=0) - V
+    invW = np.full_like(W, np.nan)
+    invW[np.abs(W) > 1e-12] = 1.0 / W[np.abs(W) > 1e-12]
+    out = []
+    for y in Y:
+        s = (y - V) * invW
+        cand = np.vstack([V, V + s[:, :1] * W, V + s[:, 1:] * W])
+        cost = np.abs(cand[:, 0] - y[0]) * w[0] + np.abs(cand[:, 1] - y[1]) * w[1]
+        ok = np.r_[np.ones(len(V), bool), (s[:, 0] >= 0) & (s[:, 0] <= 1), (s[:, 1] >= 0) & (s[:, 1] <= 1)]
+        cost[~ok] = np.inf
+        out.append(cand[np.argmin(cost)])
+    return np.array(out)
+
+
+@pytest.mark.parametrize("V", [L_SHAPE, SQUARE, [(0.3, -1.0), (2.7, 0.2), (1.9, 2.4), (-0.8, 1.1)]])
+@pytest.mark.parametrize("w", [(1.0, 1.0), (1.0, 0.1)])
+def test_closest_on_boundary_is_the_first_cheapest_candidate_bit_for_bit(V, w):
+    """The same candidates, costs and first minimum as the array formulation, to the last bit: random
+    points, the vertices, the edges' midpoints, points level with a vertex and the centre of the vertices
+    (ties and end points)."""
+    rng = np.random.default_rng(3)
+    A = np.asarray(V, float)
+    Y = np.vstack([rng.uniform(-2.0, 5.0, (300, 2)), A, (A + np.roll(A, -1, axis=0)) / 2,
+                   np.c_[A[:, 0], rng.uniform(-2.0, 5.0, len(A))], np.c_[rng.uniform(-2.0, 5.0, len(A)), A[:, 1]], A.mean(axis=0)])
+    P = Polygon(V)
+    got = np.array([P.closest_on_boundary(y, w) for y in Y])
+    np.testing.assert_array_equal(got, candidate_projection(V, Y, w))

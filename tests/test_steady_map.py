@@ -157,6 +157,20 @@ def test_admissible_targets_equals_the_projection_of_each_row():
     np.testing.assert_array_equal(pssc.admissible_targets(Yi), [pssc.admissible_target(y) for y in Yi])
 
 
+def test_correction_reuses_an_error_only_for_the_same_input():
+    """A cycle's inputs repeat (the held last move, the last commands) and a map evaluates each input once
+    per call, keeping those of the last call: every correction equals the map's errors evaluated afresh."""
+    model = LinearModel.from_json(MODEL)
+    ssm, fresh = SteadyStateMap.from_model(model), SteadyStateMap.from_model(model)
+    rng = np.random.default_rng(4)
+    points = model.u0 + rng.uniform(-4, 4, (5, 2))
+    for _ in range(30):                                  # overlapping inputs within and between calls
+        UU = points[rng.integers(0, len(points), 8)]
+        UU[3] += rng.choice([0.0, 1e-9])                 # a near repeat is a new input
+        e = fresh.error(UU)
+        np.testing.assert_array_equal(ssm.correction(UU), e[:4] + ssm.lag * (e[4:] - e[:4]))
+
+
 def _map_at(ssm, u0, u, u_before):
     """The map's correction for one cycle: input u, the input before it u_before (deviations)."""
     return ssm.correction(np.vstack([np.asarray(u) + u0, np.asarray(u_before) + u0]))[0]
