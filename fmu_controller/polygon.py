@@ -15,7 +15,8 @@ once, so one query bisects the band and tests only those edges (a handful, not a
 """
 from __future__ import annotations
 
-from bisect import bisect_right
+import math
+from bisect import bisect_left, bisect_right
 
 import numpy as np
 
@@ -42,12 +43,13 @@ class Polygon:
         nz = np.abs(W) > 1e-12
         invW[nz] = 1.0 / W[nz]
         self._W, self._invW = W, invW
-        # closest point, as Python floats: the vertices, and per axis the edges whose crossing of the line
-        # through y along that axis exists (a NaN reciprocal never gives 0 <= s <= 1: left out)
-        self._vertex_list = [tuple(v) for v in V.tolist()]
-        self._crossing_edges = [[(v[ax], iw[ax], v[0], v[1], w[0], w[1])
-                                 for v, w, iw in zip(V.tolist(), W.tolist(), invW.tolist()) if iw[ax] == iw[ax]]
-                                for ax in (0, 1)]
+        # closest point, as Python floats: the vertices sorted by coordinate 0 (with their index), and per
+        # axis the edges crossing each band between their (widened) end points along it
+        Vl, Wl, iWl = V.tolist(), W.tolist(), invW.tolist()
+        order = sorted(range(len(Vl)), key=lambda i: (Vl[i][0], i))
+        self._vertex_x = [Vl[i][0] for i in order]
+        self._vertex_sorted = [(Vl[i][0], Vl[i][1], i) for i in order]
+        self._crossing_bands = [_crossing_bands(Vl, Wl, iWl, ax) for ax in (0, 1)]
         # membership: for each band between consecutive vertex heights, the edges spanning it
         x0, y0 = V[:, 0].tolist(), V[:, 1].tolist()
         x1, y1 = np.roll(V[:, 0], -1).tolist(), np.roll(V[:, 1], -1).tolist()
@@ -86,16 +88,32 @@ class Polygon:
 
     def closest_point(self, y0: float, y1: float, w0: float, w1: float) -> tuple:
         """:meth:`closest_on_boundary` of the point (y0, y1) with the weights (w0, w1), as Python floats: the
-        boundary point (p0, p1) minimising ``w0 |p0 - y0| + w1 |p1 - y1|`` (the first of equal cost)."""
-        vertices = self._vertex_list
-        b0, b1 = vertices[0]
-        best = abs(b0 - y0) * w0 + abs(b1 - y1) * w1
-        for v0, v1 in vertices:
-            cost = abs(v0 - y0) * w0 + abs(v1 - y1) * w1
-            if cost < best:
-                best, b0, b1 = cost, v0, v1
-        for y, edges in ((y0, self._crossing_edges[0]), (y1, self._crossing_edges[1])):
-            for v, iw, v0, v1, e0, e1 in edges:
+        boundary point (p0, p1) minimising ``w0 |p0 - y0| + w1 |p1 - y1|`` (the first of equal cost).
+
+        The vertices are visited outwards from ``y0`` along coordinate 0 until ``w0 |v0 - y0|``, a lower
+        bound of the cost, exceeds the best; the crossings only on the edges of the band holding ``y``."""
+        xs, vs = self._vertex_x, self._vertex_sorted
+        n = len(xs)
+        right = bisect_left(xs, y0)
+        left = right - 1
+        best, first, b0, b1 = math.inf, n, None, None
+        while left >= 0 or right < n:
+            if right < n and (left < 0 or xs[right] - y0 <= y0 - xs[left]):
+                v0, v1, i = vs[right]
+                right += 1
+            else:
+                v0, v1, i = vs[left]
+                left -= 1
+            bound = abs(v0 - y0) * w0
+            if bound > best:            # every vertex left is at least as far along coordinate 0
+                break
+            cost = bound + abs(v1 - y1) * w1
+            if cost < best or (cost == best and i < first):
+                best, first, b0, b1 = cost, i, v0, v1
+        if b0 is None:                  # non-finite point: the first vertex
+            b0, b1 = self.vertices[0].tolist()
+        for y, (ends, bands) in ((y0, self._crossing_bands[0]), (y1, self._crossing_bands[1])):
+            for v, iw, v0, v1, e0, e1 in bands[bisect_right(ends, y)]:
                 s = (y - v) * iw
                 if 0.0 <= s <= 1.0:
                     p0 = v0 + s * e0
@@ -104,3 +122,25 @@ class Polygon:
                     if cost < best:
                         best, b0, b1 = cost, p0, p1
         return b0, b1
+
+
+def _crossing_bands(V, W, invW, ax) -> tuple:
+    """(ends, bands): the sorted end points along axis ``ax`` of the edges V[i] -> V[i] + W[i] (those with a
+    reciprocal 1 / W[i, ax]), each widened by 1e-9 of its magnitude, and for each band between consecutive
+    ends (``bisect_right(ends, y)``) the edges spanning it, in edge order, as (V[i, ax], 1 / W[i, ax], V[i],
+    W[i]).  Widened, the bands hold every edge whose rounded ``s = (y - V[i, ax]) / W[i, ax]`` can lie in
+    [0, 1] (its rounding is far below 1e-9 of the end points)."""
+    spans = []
+    for v, w, iw in zip(V, W, invW):
+        if iw[ax] != iw[ax]:            # NaN: parallel to the line, never crossed at one point
+            continue
+        a, b = v[ax], v[ax] + w[ax]
+        lo, hi = min(a, b), max(a, b)
+        tol = 1e-9 * (abs(lo) + abs(hi) + (hi - lo))
+        spans.append((lo - tol, hi + tol, (v[ax], iw[ax], v[0], v[1], w[0], w[1])))
+    ends = sorted({e for lo, hi, _ in spans for e in (lo, hi)})
+    bands = [[] for _ in range(len(ends) + 1)]
+    for lo, hi, edge in spans:
+        for k in range(bisect_right(ends, lo), bisect_right(ends, hi)):
+            bands[k].append(edge)
+    return ends, bands

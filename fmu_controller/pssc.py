@@ -386,7 +386,7 @@ class PSSC(SolverBackends):
             self._admissible_polygon()
         if self._Y_vertices is None:      # no polygon (m != 2 or an empty set): leave the targets
             return Y.copy()
-        outside = (self._Y_rows[0] @ Y.T > self._Y_limit).any(axis=0).tolist()
+        outside = (self._Y_rows[0].dot(Y.T) > self._Y_limit).any(axis=0).tolist()
         if not any(outside):
             return Y.copy()
         closest = self._Y_polygon.closest_point
