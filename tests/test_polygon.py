@@ -10,6 +10,9 @@ from fmu_controller.polygon import Polygon
 #: an L-shaped (non-convex) polygon and a square, both counter-clockwise
 L_SHAPE = [(0, 0), (4, 0), (4, 1), (1, 1), (1, 3), (0, 3)]
 SQUARE = [(0, 0), (2, 0), (2, 2), (0, 2)]
+#: a non-convex star of 40 vertices around (1.5, 1.5), with equal x of several vertices (ties in the search)
+STAR = [(1.5 + r * np.cos(a), 1.5 + r * np.sin(a))
+        for a, r in zip(np.linspace(0, 2 * np.pi, 40, endpoint=False), [2.0, 0.8] * 20)]
 
 
 def reference_contains(V, y):
@@ -88,7 +91,7 @@ def candidate_projection(V, Y, w):
     return np.array(out)
 
 
-@pytest.mark.parametrize("V", [L_SHAPE, SQUARE, [(0.3, -1.0), (2.7, 0.2), (1.9, 2.4), (-0.8, 1.1)]])
+@pytest.mark.parametrize("V", [L_SHAPE, SQUARE, STAR, [(0.3, -1.0), (2.7, 0.2), (1.9, 2.4), (-0.8, 1.1)]])
 @pytest.mark.parametrize("w", [(1.0, 1.0), (1.0, 0.1)])
 def test_closest_on_boundary_is_the_first_cheapest_candidate_bit_for_bit(V, w):
     """The same candidates, costs and first minimum as the array formulation, to the last bit: random
