@@ -11,7 +11,7 @@ import hashlib
 import math
 import uuid
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Mapping, Sequence, Tuple
 from xml.sax.saxutils import quoteattr
 
 from fmu_common.variables import UNIT_DEFINITIONS, Variable
@@ -188,17 +188,24 @@ def fmi3_model_description(model: NativeModel) -> str:
     return _fmi3_body(model, token(model, "3"))
 
 
-def build_description(model: NativeModel, sources: Sequence[str], defines: Mapping[str, str]) -> str:
-    """FMI 3.0 ``sources/buildDescription.xml``: one source-file set of the model's C files."""
-    files = "\n".join(f"      <SourceFile name={quoteattr(f)}/>" for f in sources)
-    define = "\n".join(f"      <PreprocessorDefinition name={quoteattr(k)} value={quoteattr(v)}/>"
-                       for k, v in defines.items())
+def build_description(model: NativeModel, sets: Sequence[Tuple[Sequence[str], str]],
+                      include_dirs: Sequence[str] = (".",)) -> str:
+    """FMI 3.0 ``sources/buildDescription.xml``: one source-file set per ``(C files, compiler options)`` of
+    ``sets`` (the files of one set take the same flags), each with ``include_dirs`` (inside sources/)."""
+    rows = []
+    for files, options in sets:
+        if not files:
+            continue
+        attrs = f' compilerOptions={quoteattr(options)}' if options else ""
+        rows += [f'    <SourceFileSet language="C99"{attrs}>',
+                 *(f"      <SourceFile name={quoteattr(f)}/>" for f in files),
+                 *(f"      <IncludeDirectory name={quoteattr(d)}/>" for d in include_dirs),
+                 "    </SourceFileSet>"]
     return "\n".join([
         '<?xml version="1.0" encoding="UTF-8"?>',
         '<fmiBuildDescription fmiVersion="3.0">',
         f'  <BuildConfiguration modelIdentifier={quoteattr(model.name)}>',
-        '    <SourceFileSet language="C99">', files, define, "      <IncludeDirectory name=\".\"/>",
-        "    </SourceFileSet>",
+        *rows,
         '    <Library name="m"/>',
         "  </BuildConfiguration>",
         "</fmiBuildDescription>", ""])
