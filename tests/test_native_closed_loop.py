@@ -140,6 +140,33 @@ def test_regress_against_the_reference_passes_with_the_native_controllers(native
     assert meta["fmus"]["controller"]["generationTool"] == "rcci-cosim native build"
 
 
+def test_run_uses_the_variant_of_its_scenario_and_records_it(native_fmu_dir, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(build_mod.FMUS_ENV, "native")
+    monkeypatch.setattr(build_mod, "DEFAULT_OUT", native_fmu_dir)
+    assert main(["run", "fig3", "--cycles", "5", "--out", str(tmp_path)]) == 0
+    assert "PSSC: variant " in capsys.readouterr().out
+    meta = json.loads((tmp_path / "PSSC.json").read_text())
+    variant = meta["fmus"]["controller"]["variant"]
+    assert variant["parameters"] == {"FQ_min": 19.0} and variant["key"] in meta["fmus"]["controller"]["path"]
+    assert meta["fmus"]["plant"]["generationTool"] == "rcci-cosim native build"
+
+
+def test_a_campaign_grid_over_a_design_parameter_runs_one_variant_per_value(native_fmu_dir, tmp_path, monkeypatch):
+    from cosim.tools import campaign
+
+    monkeypatch.setenv(build_mod.FMUS_ENV, "native")
+    path = tmp_path / "grid.toml"
+    path.write_text('name = "fq"\nscenarios = ["fig2"]\ncontrollers = ["PSSC"]\nseeds = { from = 1, count = 1 }\n'
+                    'cycles = 5\n[grid]\n"controller.FQ_min" = [15.0, 19.0]\n')
+    out = tmp_path / "out"
+    assert campaign.run_campaign(path, out, workers=1, figures=False, fmus_dir=native_fmu_dir) == 0
+    jobs = campaign.expand(campaign.load_campaign(path), native_fmu_dir)
+    metas = [json.loads(campaign.job_csv(out, j).with_suffix(".json").read_text()) for j in jobs]
+    assert [m["fmus"]["controller"].get("variant", {}).get("parameters") for m in metas] == [None, {"FQ_min": 19.0}]
+    assert metas[0]["fmus"]["controller"]["path"] == str(nb.native_paths(native_fmu_dir / "native", "PSSC")["2"])
+    assert metas[1]["fmus"]["controller"]["path"] != metas[0]["fmus"]["controller"]["path"]
+
+
 # -- the foreign engine, with controllers built on its identified model ---------------------------------------
 FOREIGN_STEP = Scenario("foreign_step", 60, {"CA50": [(1, 12.0), (16, 10.0), (31, 13.0), (46, 11.0)],
                                              "IMEP": [(1, 800.0), (16, 850.0), (31, 760.0), (46, 820.0)]},

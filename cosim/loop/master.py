@@ -53,7 +53,8 @@ cycle, solve_time) so that the same scenario and seed give a byte-identical main
 CSV. ``<controller>.json`` records FMU paths and SHA-256, GUIDs, generation
 tools, FMI versions, each unit conversion (``fmus.<role>.unit_conversions``)
 and how the binary runs here (``fmus.<role>.binary``, e.g. compiled from
-sources), step order and delay, parameters, scenario keys not applied, seed,
+sources), the variant the tools chose (``fmus.controller.variant``, our native
+controller built with other design parameters), step order and delay, parameters, scenario keys not applied, seed,
 bounds, package versions and whether the run completed (it is written before the first step and updated at
 the end, also after a failure).
 :attr:`RunResult.metrics` holds the :mod:`cosim.loop.metrics` of the rows, computed
