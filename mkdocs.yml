@@ -111,4 +111,5 @@ nav:
       - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
       - Native controller law: results/2026-12-22-native-controller-law.md
       - Python FMU speed and run memory: results/2026-12-22-python-fmu-speed-memory.md
+      - Native controllers in the tools: results/2026-12-22-native-controllers.md
   - Changelog: changelog.md

@@ -88,6 +88,8 @@ def compare(cycles, controller: str, fmus: Path) -> bool:
 class Probe:
     """Stands in for master.Progress: samples RSS (and a tracemalloc snapshot) at chosen cycles."""
 
+    enabled, log = True, False  # shown: the master calls update() after every cycle
+
     marks: dict = {}
     snapshots: dict = {}
     trace = False

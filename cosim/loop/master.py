@@ -170,12 +170,20 @@ class _Side:
 
     def initialize(self, t0: float, parameters) -> None:
         """Initialize; an error the FMU logs while doing so stops the run before it starts, as unusable
-        input (our FMUs report invalid parameters that way)."""
+        input, whether the call then returns OK (our pythonfmu FMUs) or fmi2Error (our native FMUs): both
+        report invalid parameters that way. A fatal status stays a failing FMU."""
         mark = len(self.fmu.log)
-        self.fmu.initialize(t0, parameters)
-        errors = [text.strip() for label, text in self.fmu.log[mark:] if label in ("ERROR", "FATAL")]
+        try:
+            self.fmu.initialize(t0, parameters)
+        except FMUError as exc:
+            if getattr(exc, "status", None) == 4 or not self._logged_errors(mark):
+                raise
+        errors = self._logged_errors(mark)
         if errors:
             raise FMUError(f"{self.role} FMU {self.path.name}: initialization failed: {errors[-1]}")
+
+    def _logged_errors(self, mark: int) -> List[str]:
+        return [text.strip() for label, text in self.fmu.log[mark:] if label in ("ERROR", "FATAL")]
 
 
 def _message(exc: Exception, side: _Side, k: int) -> str:

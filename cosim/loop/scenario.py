@@ -295,12 +295,14 @@ def engine_speed(given: Optional[float], fmu_start: Optional[float], scenario: O
 
 def controller_values(scenario: "Scenario", overrides: Mapping[str, Mapping[str, object]], controller_has_n_e: bool,
                       n_e: float, *, controller_has_delay: bool = False, loop_delay: int = 1) -> Dict[str, object]:
-    """The scenario's controller parameters, completed where neither the scenario
-    nor an override sets them: ``N_e`` = the plant's (one cycle clock for both
-    FMUs) and ``delay_cycles`` = the master's loop delay in cycles (1 for
-    Gauss-Seidel, 2 for Jacobi), for a controller that has those parameters."""
-    values = dict(scenario.controller)
+    """The scenario's controller parameters that no override replaces (so that a
+    parameter fixed at build is checked against the value the run asks for),
+    completed where neither the scenario nor an override sets them: ``N_e`` =
+    the plant's (one cycle clock for both FMUs) and ``delay_cycles`` = the
+    master's loop delay in cycles (1 for Gauss-Seidel, 2 for Jacobi), for a
+    controller that has those parameters."""
     given = overrides.get("controller", {})
+    values = {k: v for k, v in scenario.controller.items() if k not in given}
     if controller_has_n_e and "N_e" not in values and "N_e" not in given:
         values["N_e"] = n_e
     if controller_has_delay and "delay_cycles" not in values and "delay_cycles" not in given:
