@@ -100,6 +100,12 @@ def test_a_scenario_asking_for_a_design_parameter_gets_its_variant_once(native_f
     assert default.variant is None and default.path == nb.native_paths(native_fmu_dir / "native", "PSSC")["2"]
 
 
+def test_a_setting_the_native_law_lacks_is_refused_naming_the_python_fmus(tmp_path):
+    with pytest.raises(ValueError, match=r"native PSSC: .*socp.*Python only.*RCCI_FMUS=python"):
+        build_mod.native_controller("PSSC", {"objective": "socp"}, tmp_path)
+    assert not (tmp_path / "native").exists()  # refused before anything is built
+
+
 # -- feasibility --------------------------------------------------------------------------------------------
 def random_inadmissible(cycles: int, seed: int = 5) -> Scenario:
     """Targets that change every 7 cycles to random points, most far outside what the engine can reach."""

@@ -165,7 +165,11 @@ def native_controller(name: str, settings: Mapping[str, object], fmus: Path, ech
     missing (RuntimeError if that fails); ValueError naming a parameter value the native law does not take."""
     from cosim.tools import native_build
 
-    parameters = variant_parameters(name, json.dumps(dict(settings), sort_keys=True, default=str))
+    try:
+        parameters = dict(variant_parameters(name, json.dumps(dict(settings), sort_keys=True, default=str)))
+    except ValueError as exc:
+        raise ValueError(f"native {name}: {exc} ({FMUS_ENV}=python runs the pythonfmu {name}, which takes "
+                         "every setting at run time)") from None
     if not parameters:
         return ControllerFMU(_native_fmu(name, Path(fmus) / "native", {}, echo))
     key = variant_key(name, parameters)
