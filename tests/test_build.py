@@ -29,3 +29,25 @@ def test_a_rebuild_gives_the_same_bytes_and_guid(built, tmp_path):
 def test_other_content_gives_another_guid(built, tmp_path):
     variant = build_variant("DSMC", tmp_path, {"N": 7})
     assert _guid(variant) != _guid(built("DSMC")) and sha256(variant) != sha256(built("DSMC"))
+
+
+def test_every_file_a_native_build_reads_is_package_data():
+    """An installed rcci-cosim (`pip install .`, the README's first command) builds our native FMUs: every
+    source file their build copies is matched by pyproject's package-data (setuptools' globs: '*' within
+    one folder)."""
+    import tomllib
+    from pathlib import Path, PurePosixPath
+
+    from cosim.tools import native_build as nb
+
+    root = Path(__file__).resolve().parents[1]
+    patterns = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    files = [p for spec in nb.SPECS.values() for p in spec.files.values()]
+    files += [nb.LAYER / name for name in ("fmu_model.h", "fmu_instance.c", "fmi2Functions.c", "fmi3Functions.c")]
+    missing = []
+    for path in files:
+        package, *rest = Path(path).resolve().relative_to(root).parts
+        rel = PurePosixPath(*rest)
+        if not any(len(rel.parts) == len(PurePosixPath(p).parts) and rel.match(p) for p in patterns.get(package, ())):
+            missing.append(f"{package}/{rel}")
+    assert not missing, missing
