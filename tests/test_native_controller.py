@@ -96,16 +96,23 @@ def win64_unavailable(reason: str):
     pytest.skip(reason)
 
 
+#: the one FMU built with its win64 DLL too (the others: linux64 only, to keep the suite short)
+WITH_WIN64 = ("PSSC", "2")
+
+
 @pytest.fixture(scope="session")
 def native_controllers(tmp_path_factory) -> dict:
     """(name, FMI version) -> the native controller built from this checkout's sources."""
     if nb.compilers()["linux"] is None:
         pytest.skip("no C compiler (gcc or cc) on PATH")
-    messages: list = []
-    built = nb.build_all(tmp_path_factory.mktemp("native_controllers"), list(NAMES), echo=messages.append)
+    out, messages, built = tmp_path_factory.mktemp("native_controllers"), [], {}
+    for name in NAMES:
+        for version, path in nb.native_paths(out, name).items():
+            targets = ("linux", "windows") if (name, version) == WITH_WIN64 else ("linux",)
+            built[name, version] = nb.build_native(name, version, path, targets, echo=messages.append)
     print("\n".join(messages))
     assert not [m for m in messages if "warning" in m], messages  # gcc and mingw compile them without a warning
-    return {(path.stem, "3" if path.parent.name == "fmi3" else "2"): path for path in built}
+    return built
 
 
 @pytest.fixture(scope="session")
@@ -125,6 +132,16 @@ def test_the_native_controller_commands_what_the_python_fmu_commands(native_cont
     if scenario != "steps":  # the scenario reaches the fallbacks and the rejections
         statuses = np.bitwise_or.reduce(native[:, 6].astype(int))
         assert statuses & 1 and statuses & 2, statuses
+
+
+def test_status_bits_are_logged_naming_the_cycle_and_each_bit(native_controllers):
+    fmu = FMUInstance(native_controllers["PSSC", "2"])
+    fmu.initialize(0.0, {})
+    fmu.set({"CA50": math.nan, "CA50_ref": 500.0})
+    fmu.do_step(0.0, PERIOD)
+    assert fmu.get(["status"]) == {"status": 3}
+    assert "cycle 1: status 3: MEAS_REJECTED | REF_REJECTED" in fmu.log[-1][1]
+    fmu.close()
 
 
 def test_a_variant_built_with_a_setting_equals_the_python_fmu_set_so(built, tmp_path):
@@ -204,10 +221,10 @@ def test_fmpy_finds_no_problem_and_the_variables_are_the_python_fmus(native_cont
 
 
 def test_the_build_is_byte_reproducible(native_controllers, tmp_path):
-    again = nb.build_native("DSMC", "2", tmp_path / "DSMC.fmu", echo=lambda _: None)
-    assert sha256(again) == sha256(native_controllers["DSMC", "2"])
+    again = nb.build_native(*WITH_WIN64, tmp_path / "PSSC.fmu", echo=lambda _: None)
+    assert sha256(again) == sha256(native_controllers[WITH_WIN64])
     names = zipfile.ZipFile(again).namelist()
-    assert {"sources/design.c", "sources/daqp/LICENSE", "sources/rcci_law.c", "binaries/linux64/DSMC.so"} <= set(names)
+    assert {"sources/design.c", "sources/daqp/LICENSE", "sources/rcci_law.c", "binaries/linux64/PSSC.so"} <= set(names)
 
 
 def test_the_fmi3_build_description_gives_each_group_its_flags(native_controllers):
@@ -227,7 +244,11 @@ def test_a_black_box_model_gives_nan_estimates(tmp_path):
     model = tmp_path / "blackbox.json"
     model.write_text(json.dumps(data))
     LinearModel.from_json(model)
-    paths = nb.build_all(tmp_path / "out", ["PSSC"], echo=lambda _: None, model=model)
+    paths = [nb.build_native("PSSC", v, p, ("linux",), echo=lambda _: None, model=model)
+             for v, p in nb.native_paths(tmp_path / "out", "PSSC").items()]
+    from fmpy.validation import validate_fmu
+
+    assert [p for path in paths for p in validate_fmu(str(path))] == []
     md = read_model_description(str(paths[0]))
     assert "design model blackbox.json" in md.description
     variables = {v.name: v for v in md.modelVariables}
