@@ -392,3 +392,31 @@ def test_native_variables_fix_every_parameter_but_the_run_time_ones():
     vrs = value_references(table)
     assert vrs["CA50"] == 0 and [v.name for v in table if v.causality == "parameter" and not v.constant] == \
         list(RUNTIME_PARAMETERS)
+
+
+# -- in our master -----------------------------------------------------------------------------------
+def test_the_contract_takes_the_constants_and_run_refuses_another_value_naming_the_build(native_controllers,
+                                                                                       plant_fmu, tmp_path, capsys):
+    """validate finds no contract problem; a scenario that sets a fixed parameter to its own value runs (fig4a,
+    FQ_min = 15), one that sets another (fig3, FQ_min = 19) is refused naming the variant's build command."""
+    from cosim.cli.main import main
+    from cosim.loop.contract import interface_problems
+
+    path = native_controllers["PSSC", "2"]
+    assert interface_problems(path, "controller") == []
+    assert main(["run", "fig4a", "--plant", str(plant_fmu), "--controller", str(path), "--cycles", "5",
+                 "--out", str(tmp_path / "own")]) == 0
+    capsys.readouterr()
+    assert main(["run", "fig3", "--plant", str(plant_fmu), "--controller", str(path), "--cycles", "5",
+                 "--out", str(tmp_path / "other")]) == 2
+    assert "rcci-cosim build --native --set controller.FQ_min=19.0" in capsys.readouterr().err
+
+
+def test_build_native_set_refuses_socp_and_set_without_native(tmp_path, capsys):
+    from cosim.cli.main import main
+
+    assert main(["build", "--native", "--set", "controller.objective=socp", "--out", str(tmp_path)]) == 2
+    assert "Python only" in capsys.readouterr().err
+    assert main(["build", "--set", "controller.FQ_min=19", "--out", str(tmp_path)]) == 2
+    assert "only with --native" in capsys.readouterr().err
+    assert not list(tmp_path.rglob("*.fmu"))
