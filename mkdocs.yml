@@ -110,5 +110,6 @@ nav:
       - "Controller step: cost of the split": results/2026-12-22-controller-split-cost.md
       - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
       - Native controller law: results/2026-12-22-native-controller-law.md
+      - Native controller FMUs: results/2026-12-22-native-controller-fmus.md
       - Python FMU speed and run memory: results/2026-12-22-python-fmu-speed-memory.md
   - Changelog: changelog.md

@@ -3,7 +3,7 @@
 Parity: SOI and FQ within 1e-6 and the same status every cycle. Both FMUs solve the same QP with DAQP at its
 default tolerances (primal_tol 1e-6, dual_tol 1e-12) and the same floating-point flags, so they take the same
 iterations: 1e-6 is the QP's primal tolerance, the bound a different active set could reach; the measured
-differences are rounding (about 1e-13, printed).
+differences are rounding (printed; docs/results/2026-12-22-native-controller-fmus.md).
 """
 from __future__ import annotations
 
