@@ -76,11 +76,15 @@ def _xml(ports, version: str = "2.0", variable_step: bool = True, step: Optional
              "<ModelVariables>"]
     for vr, (name, causality, kind, unit) in enumerate(ports, start=1):
         variability = "fixed" if causality == "parameter" else "continuous" if kind == "Real" else "discrete"
-        attrs = f'name="{name}" valueReference="{vr}" causality="{causality}" variability="{variability}"'
+        attrs = f'name="{name}" valueReference="{vr}" causality="{causality}" variability="{variability}"' \
+            + (' initial="exact"' if causality == "output" else "")
         value = f'start="{START[kind]}"' + (f' unit="{unit}"' if unit else "")
         lines.append(f'<ScalarVariable {attrs}><{kind} {value}/></ScalarVariable>' if fmi2
                      else f'<{FMI3_TYPE[kind]} {attrs} {value}/>')
-    lines += ["</ModelVariables>", "<ModelStructure/>", "</fmiModelDescription>"]
+    outputs = [vr for vr, port in enumerate(ports, start=1) if port[1] == "output"]
+    structure = ("<Outputs>" + "".join(f'<Unknown index="{i}"/>' for i in outputs) + "</Outputs>" if fmi2
+                 else "".join(f'<Output valueReference="{vr}"/>' for vr in outputs))
+    lines += ["</ModelVariables>", f"<ModelStructure>{structure}</ModelStructure>", "</fmiModelDescription>"]
     return "\n".join(lines)
 
 
@@ -111,17 +115,17 @@ def mds(tmp_path_factory):
 
 
 @contextmanager
-def _changed(md, variable: str, **attrs):
-    """``md`` with ``variable``'s attributes changed (restored afterwards)."""
-    v = next(v for v in md.modelVariables if v.name == variable)
-    old = {k: getattr(v, k) for k in attrs}
+def _changed(md, variable: Optional[str] = None, **attrs):
+    """``md`` with its own attributes, or those of its ``variable``, changed (restored afterwards)."""
+    obj = md if variable is None else next(v for v in md.modelVariables if v.name == variable)
+    old = {k: getattr(obj, k) for k in attrs}
     for k, value in attrs.items():
-        setattr(v, k, value)
+        setattr(obj, k, value)
     try:
         yield md
     finally:
         for k, value in old.items():
-            setattr(v, k, value)
+            setattr(obj, k, value)
 
 
 @contextmanager
@@ -308,26 +312,14 @@ def test_explicit_conversion():
 def test_fmi_version_and_co_simulation_come_first(mds, tmp_path):
     md = mds["plant"]
     with _changed(md, "SOI", causality="output"):
-        with _changed_md(md, fmiVersion="1.0"):
+        with _changed(md, fmiVersion="1.0"):
             assert contract.interface_problems(md, "plant") == ["FMI version 1.0, expected 2.0 or 3.0"]
-        with _changed_md(md, coSimulation=None):
+        with _changed(md, coSimulation=None):
             assert contract.interface_problems(md, "plant") == [
                 "no co-simulation interface (model exchange only); co-simulation is required"]
-        with _changed_md(md, fmiVersion="4.0", coSimulation=None):
+        with _changed(md, fmiVersion="4.0", coSimulation=None):
             assert len(contract.interface_problems(md, "plant")) == 2
     assert contract.interface_problems(_md(tmp_path, PLANT, version="3.0"), "plant") == []
-
-
-@contextmanager
-def _changed_md(md, **attrs):
-    old = {k: getattr(md, k) for k in attrs}
-    for k, v in attrs.items():
-        setattr(md, k, v)
-    try:
-        yield md
-    finally:
-        for k, v in old.items():
-            setattr(md, k, v)
 
 
 def test_fixed_step_capability(tmp_path):
@@ -393,3 +385,27 @@ def test_require_interface(tmp_path):
     # the mismatches come first: no platform check of a candidate that does not fulfil its contract
     with pytest.raises(contract.InterfaceError, match=r"\(2 mismatch\(es\)\):\n  - missing output T_soc \(mapped to 'x'\)"):
         contract.require_interface(_fmu(tmp_path, PLANT, binary=False), "plant", {"T_soc": Link("x")}, h=0.12)
+
+
+def test_check_fmu_reports_fmpy_the_contract_and_each_unit_conversion(tmp_path):
+    """validate's report of one FMU file: the contract guessed from its ports, fmpy's "unit not defined" for
+    a unit read by meaning as a note, a conversion by meaning per port, and a mismatch as a problem."""
+    ports = [(n, c, t, {"CAD": "deg", "kPa": "bar"}.get(u, u)) for n, c, t, u in PLANT]
+    check = contract.check_fmu(_fmu(tmp_path, ports))
+    assert check.contract == "plant" and check.ok, check.problems
+    assert "unit conversion: IMEP [kPa] = 100 * FMU [bar] (by unit meaning)" in check.notes
+    assert any(n.startswith("note: fmpy: ") and "'deg'" in n for n in check.notes), check.notes
+    bad = [(n, c, t, "s" if n == "FQ" else u) for n, c, t, u in PLANT]
+    check = contract.check_fmu(_fmu(tmp_path, bad), "plant")
+    assert not check.ok and [p for p in check.problems if p.startswith("plant contract: FQ: ")], check.problems
+    assert not [n for n in check.notes if n.startswith("unit conversion:")]   # no conversions of a failed check
+
+
+def test_check_fmu_warns_of_an_unknown_map_key_and_a_mapped_variable_without_a_unit(tmp_path):
+    renamed = [("ca50" if n == "CA50" else n, c, t, None if n == "CA50" else u) for n, c, t, u in PLANT]
+    cmap = {"plant": {"CA50": Link("ca50"), "CA5O": Link("x")}}
+    check = contract.check_fmu(_fmu(tmp_path, renamed), "auto", cmap)
+    assert check.ok, check.problems
+    warnings = [n for n in check.notes if n.startswith("warning: plant contract: ")]
+    assert any("map key 'CA5O' is not a plant contract name" in w for w in warnings), warnings
+    assert any("CA50 (mapped to 'ca50') declares no unit: taken as 'CAD'" in w for w in warnings), warnings
