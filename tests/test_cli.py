@@ -161,3 +161,25 @@ def test_run_resolves_its_plan_once_and_explains_the_paper_pssc_offset(plant_fmu
     assert main(["run", "--plant", str(plant_fmu), "--controller", str(built("PSSCplus")), "--out",
                  str(tmp_path / "plus")]) == 0
     assert "note: steady offsets" not in capsys.readouterr().out
+
+
+def test_every_subcommand_declares_a_loop_option_with_the_one_shared_help():
+    """--plant, --controller, --map, ... mean the same in every subcommand that takes them: the help of each
+    starts with the one text of cosim.cli.common.LOOP_OPTIONS (a subcommand may only add what it means there)."""
+    import argparse
+
+    from cosim.cli import main as cli
+    from cosim.cli.common import LOOP_OPTIONS
+
+    subs = next(a for a in cli.parser()._actions if isinstance(a, argparse._SubParsersAction)).choices
+    shared = {flag: kwargs["help"] for flag, kwargs in LOOP_OPTIONS.values()}
+    found = {}
+    for name, sub in subs.items():
+        for action in sub._actions:
+            flag = action.option_strings[0] if action.option_strings else None
+            if flag in shared and name not in ("fuzz", "linearize" if flag == "--cycles" else ""):
+                found.setdefault(flag, []).append(name)
+                if name != "regress" or flag != "--controller":   # regress: one or more controllers
+                    assert action.help.startswith(shared[flag]), (name, flag, action.help)
+    assert {"run", "export-ssp", "regress", "demo", "linearize", "paper"} <= set(found["--plant"])
+    assert {"run", "export-ssp", "regress", "demo", "linearize", "validate", "campaign"} <= set(found["--map"])

@@ -302,3 +302,25 @@ def test_csv_path_saturation_at_the_tolerance_and_misfire_count(tmp_path):
     assert m["csv"] == str(csv) and m["cycles"] == 4
     assert m["saturated_cycles"] == {"SOI": 1, "FQ": 0, "any": 1}   # |SOI - 0| = 1e-6 is at the bound
     assert m["status_counts"] == {"0": 2, "8": 2} and m["misfires"] == 2
+
+
+def test_offset_note_explains_the_steady_offsets_of_a_controller_without_a_disturbance_estimate():
+    """The reference fig2 run of the paper's PSSC: its steady offsets named per output and segment, the cause
+    and the PSSC+ as the remedy; no note for an offset-free controller or one without that parameter."""
+    from pathlib import Path
+
+    m = metrics.compute(Path(__file__).resolve().parents[1] / "models" / "reference" / "fig2" / "PSSC" / "PSSC.csv")
+    note = metrics.offset_note(m, False)
+    assert note.startswith("note: steady offsets on targets the controller deems reachable: CA50 -0.36 (cycles "
+                           "1-25), -0.13 (cycles 26-50) CAD; IMEP -4.30 (cycles 51-75) kPa."), note
+    assert "no disturbance estimate" in note and "--controller PSSC+" in note
+    assert metrics.offset_note(m, True) == "" and metrics.offset_note(m, None) == ""
+
+
+def test_run_offset_free_is_the_value_set_for_the_run_else_the_fmus_start_value(tmp_path, built):
+    meta = tmp_path / "run.json"
+    for recorded, expected in (({"offset_free": True}, True), ({"offset_free": "false"}, False), ({}, False)):
+        meta.write_text(json.dumps({"parameters": {"controller": recorded}}))
+        assert metrics.run_offset_free(meta, built("PSSC")) is expected            # PSSC's start: false
+    meta.write_text(json.dumps({"parameters": {"controller": {}}}))
+    assert metrics.run_offset_free(meta, built("PSSCplus")) is True

@@ -3,8 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cosim.cli.common import add_step_timeout, check_step_timeout
-from cosim.tools import build as build_mod
+from cosim.cli.common import add_loop_options, check_step_timeout
 
 
 def add_parser(sub) -> None:
@@ -21,12 +20,10 @@ def add_parser(sub) -> None:
                     help="local worker processes (default: the cores, at most 4); with --dask local: Dask workers")
     ca.add_argument("--dask", metavar="ADDRESS", help="run on the Dask scheduler at ADDRESS (tcp://host:8786), or "
                     "'local' for a LocalCluster of --workers processes (needs pip install 'rcci-cosim[dask]')")
-    ca.add_argument("--map", metavar="FILE", help="connection map (TOML), instead of the campaign file's `map`")
+    add_loop_options(ca, "map", notes={"map": "instead of the campaign file's `map`"})
     ca.add_argument("--seeds", type=int, metavar="N", help="run only the file's first N seeds (a quick look at a "
                     "large campaign; the jobs are those of the whole campaign, so a later full run reuses them)")
-    ca.add_argument("--fmus", metavar="DIR", help=f"folder of our FMUs, built there if missing "
-                    f"(default: {build_mod.DEFAULT_OUT})")
-    add_step_timeout(ca)
+    add_loop_options(ca, "fmus", "step_timeout")
     ca.set_defaults(func=command)
 
 

@@ -4,15 +4,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from cosim.cli.common import add_loop_options
 from cosim.runtime.exits import EXIT_OK
 from cosim.tools import build as build_mod
 
 
 def add_parser(sub) -> None:
     d = sub.add_parser("demo", help="open-loop input steps on the engine FMU: writes a CSV and a plot")
-    d.add_argument("--plant", help="engine FMU (default: ours, built if missing)")
-    d.add_argument("--map", metavar="FILE", help="connection map (TOML, its [plant] table) from contract names to "
-                   "the engine FMU's names, as for run")
+    add_loop_options(d, "plant", "map", notes={"map": "its [plant] table"})
     d.add_argument("--out", default="results/demo", help="output folder (default: %(default)s)")
     d.set_defaults(func=command)
 

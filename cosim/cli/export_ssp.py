@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from cosim.cli.common import add_set, loop_inputs
+from cosim.cli.common import add_loop_options, loop_inputs
 from cosim.runtime.exits import EXIT_FAIL, EXIT_OK
 
 
@@ -15,17 +15,13 @@ def add_parser(sub) -> None:
                     "the scenario's parameters as parameter bindings, the targets as bound start values of the "
                     "controller inputs (SSP 1.0 has no time tables: the targets of one cycle), default experiment "
                     "with step = one engine cycle. Validated against fmpy's SSP schema; runs in fmpy.ssp.")
-    ex.add_argument("scenario", nargs="?", help="scenario (default: fig4a)")
-    ex.add_argument("--plant", metavar="FMU", help="engine FMU (default: ours)")
-    ex.add_argument("--controller", metavar="FMU", help="controller FMU, or PSSC / DSMC / PSSC+ (default: PSSC)")
+    add_loop_options(ex, "plant", "controller", scenario="fig4a")
     ex.add_argument("--out", default="loop.ssp", metavar="SSP", help="output file (default: %(default)s)")
-    ex.add_argument("--cycles", type=int, metavar="N", help="cycles of the default experiment (default: the scenario's)")
     ex.add_argument("--target-cycle", type=int, default=1, metavar="K",
                     help="take the (constant) targets of this cycle of the scenario (default: 1)")
-    ex.add_argument("--map", metavar="FILE", help="connection map (TOML) from contract names to the FMUs' names, "
-                    "as for run: connectors and parameters take the FMUs' names, unit conversions become "
-                    "LinearTransformations")
-    add_set(ex, "parameter override as for run (repeatable)")
+    add_loop_options(ex, "cycles", "map", "set", notes={
+        "cycles": "the default experiment's",
+        "map": "connectors and parameters take the FMUs' names, unit conversions become LinearTransformations"})
     ex.set_defaults(func=command)
 
 
@@ -33,7 +29,7 @@ def command(args) -> int:
     from cosim.tools import ssp
     from cosim.loop.plan import require_interfaces
 
-    scenario, plant, controller, cmap, overrides = loop_inputs(args, "fig4a")
+    scenario, plant, controller, cmap, overrides = loop_inputs(args)
     require_interfaces(plant, [controller], scenario, cmap, overrides)
     out = ssp.export(plant, controller, scenario, Path(args.out), cycles=args.cycles, overrides=overrides,
                      target_cycle=args.target_cycle, cmap=cmap)

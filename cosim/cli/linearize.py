@@ -3,20 +3,18 @@ from __future__ import annotations
 
 import sys
 
+from cosim.cli.common import add_loop_options
 from cosim.runtime.exits import EXIT_OK
 from cosim.tools import build as build_mod
 
 
 def add_parser(sub) -> None:
     li = sub.add_parser("linearize", help="identify the linear design model x(k+1) = A x(k) + B u(k) from an engine FMU")
-    li.add_argument("--plant", help="engine FMU (default: ours, built if missing)")
+    add_loop_options(li, "plant")
     li.add_argument("--out", metavar="FILE", help="output JSON (default: <plant file stem>_linear.json in the current "
                     "folder); an existing file is not overwritten without --force")
     li.add_argument("--force", action="store_true", help="overwrite the output file if it exists")
-    li.add_argument("--strict", action="store_true", help="a mapped variable without a unit is an error (exit 2), "
-                    "not a warning that it is taken in the contract's unit")
-    li.add_argument("--map", metavar="FILE", help="connection map (TOML, its [plant] table) from contract names to "
-                    "the engine FMU's names, as for run; units are converted by meaning")
+    add_loop_options(li, "strict", "map", notes={"map": "its [plant] table"})
     li.add_argument("--soi", type=float, help="operating-point SOI [CAD bTDC] (default: the FMU's start value)")
     li.add_argument("--fq", type=float, help="operating-point FQ [mg/cycle] (default: the FMU's start value)")
     li.add_argument("--cycles", type=int, default=1500,

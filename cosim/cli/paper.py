@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cosim.cli.common import PREVIEW_HELP, add_step_timeout, check_step_timeout
+from cosim.cli.common import DEFAULT_FMUS, add_loop_options, check_step_timeout
 from cosim.runtime.exits import EXIT_OK
 from cosim.tools import build as build_mod
 
@@ -14,16 +14,10 @@ def add_parser(sub) -> None:
         description="Run fig2, fig3, fig4a, fig4b, fig5a, fig5b with our PSSC, DSMC and PSSC+ FMUs; write the runs, "
                     "one PNG per scenario in the paper's layout (CA50, IMEP, SOI, FQ) and summary.md with our "
                     "metrics beside the paper's claims.")
-    pa.add_argument("--plant", help="engine FMU (default: ours)")
-    pa.add_argument("--fmus", default=str(build_mod.DEFAULT_OUT), metavar="DIR",
-                    help="folder of our RCCIEngine, PSSC, DSMC and PSSCplus FMUs, built there if missing "
-                         "(default: %(default)s)")
+    add_loop_options(pa, "plant", "fmus", notes={"fmus": "RCCIEngine, PSSC, DSMC and PSSCplus"})
     pa.add_argument("--out", default="results/paper", help="output folder (default: %(default)s)")
     pa.add_argument("--only", nargs="+", metavar="SCENARIO", help="run only these scenarios")
-    pa.add_argument("--cycles", type=int, metavar="N", help="cycles per run (default: each scenario's)")
-    pa.add_argument("--order", choices=["gauss-seidel", "jacobi"], help="step order (default: gauss-seidel)")
-    pa.add_argument("--preview", type=int, metavar="K", help=PREVIEW_HELP)
-    add_step_timeout(pa)
+    add_loop_options(pa, "cycles", "order", "preview", "step_timeout")
     pa.set_defaults(func=command)
 
 
@@ -31,7 +25,7 @@ def command(args) -> int:
     from cosim.tools import paper
 
     out = Path(args.out)
-    fmus = Path(args.fmus)
+    fmus = Path(args.fmus or DEFAULT_FMUS)
     plant = build_mod.plant_fmu(args.plant, fmus)
     ctrls = dict(zip(paper.CONTROLLERS, build_mod.ensure_fmus(list(paper.CONTROLLERS), fmus)))
     results = paper.run_all(plant, ctrls, out, scenarios=args.only or paper.SCENARIOS, cycles=args.cycles,

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cosim.cli.common import add_step_timeout, check_step_timeout
+from cosim.cli.common import add_loop_options, check_step_timeout
 from cosim.runtime.exits import EXIT_FAIL, EXIT_OK
 from cosim.tools import build as build_mod
 
@@ -18,24 +18,21 @@ def add_parser(sub) -> None:
                     "write <report>/report.md and a PNG per failing signal. Exit 0 pass, 1 fail, 2 unusable input.")
     rg.add_argument("--record", metavar="DIR", help="record a baseline into DIR")
     rg.add_argument("--baseline", metavar="DIR", help="compare against the baseline in DIR")
-    rg.add_argument("--plant", metavar="FMU", help="(exchanged) engine FMU (default: ours)")
-    rg.add_argument("--controller", metavar="FMU", nargs="+",
-                    help="(exchanged) controller FMU; with --record one or more (PSSC, DSMC, PSSC+ or paths; "
-                         "default: PSSC DSMC)")
+    add_loop_options(rg, "plant", "controller", "map", notes={"plant": "the exchanged one",
+                                                              "map": "for the exchanged FMU(s)"},
+                     controller=dict(nargs="+", help="(exchanged) controller FMU; with --record one or more "
+                                                     "(PSSC, DSMC, PSSC+ or paths; default: PSSC DSMC)"))
     rg.add_argument("--compare-to", metavar="LABEL",
                     help="baseline controller the candidate controller replaces (default: the one of its model name)")
-    rg.add_argument("--map", metavar="FILE", help="connection map (TOML) for the exchanged FMU(s)")
     rg.add_argument("--scenarios", nargs="+", metavar="SCENARIO", help="only these scenarios (default: all)")
     rg.add_argument("--tolerance", action="append", metavar="SIGNAL=ABS,REL", default=[],
                     help="tolerance band of a signal, e.g. CA50=0.01,1e-4 (repeatable)")
     rg.add_argument("--ignore", nargs="+", metavar="SIGNAL", help="signals not compared")
     rg.add_argument("--report", metavar="DIR", help="report folder (default: results/regress)")
-    rg.add_argument("--cycles", type=int, metavar="N", help="--record: cycles per run (default: each scenario's)")
-    rg.add_argument("--order", choices=["gauss-seidel", "jacobi"], help="--record: step order (default: gauss-seidel)")
-    rg.add_argument("--fmus", metavar="DIR", help="folder of our FMUs for the side not exchanged, built there if "
-                    f"missing (default: {build_mod.DEFAULT_OUT})")
+    add_loop_options(rg, "cycles", "order", "fmus", notes={
+        "cycles": "--record only", "order": "--record only", "fmus": "for the side not exchanged"})
     rg.add_argument("--jobs", type=int, metavar="N", help="runs in parallel (default: CPUs, at most 4)")
-    add_step_timeout(rg)
+    add_loop_options(rg, "step_timeout")
     rg.set_defaults(func=command)
 
 

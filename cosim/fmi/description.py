@@ -55,3 +55,10 @@ def read_description(path):
     if md.coSimulation is None:
         raise FMUError(f"{path}: model-exchange-only FMU; a co-simulation FMU is required")
     return md
+
+
+def fmpy_problems(path) -> list:
+    """fmpy's validation of an FMU file (empty list = valid)."""
+    from fmpy.validation import validate_fmu
+
+    return list(validate_fmu(str(path)))

@@ -5,11 +5,12 @@ has these variables (under these names or through a connection map) with this
 causality, variability, type family and a unit of the same meaning
 (:mod:`cosim.fmi.units`: ``deg`` for ``CAD``, ``bar`` for ``kPa`` x100, ...). :func:`interface_problems` is the one check: ``rcci-cosim validate``
 reports its list, ``run``, ``regress`` and ``export-ssp`` refuse an FMU it
-finds a mismatch in (:func:`require_interface`).
+finds a mismatch in (:func:`require_interface`). :func:`check_fmu` is ``validate``'s whole report of one
+FMU: fmpy's validation, this contract, the binary and the unit conversions.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Dict, List, Mapping, Optional, Tuple
 
 from cosim.fmi.units import Conversion, UnitError, link_conversion
@@ -232,3 +233,62 @@ def require_interface(path, role: str, links=None, h: Optional[float] = None, de
         binary_info(path, md)
     if problems:
         raise InterfaceError(role, path, problems)
+
+
+@dataclass
+class FMUCheck:
+    """The report of :func:`check_fmu`: the ``contract`` checked, the ``problems`` (each one fails the check)
+    and the ``notes`` (lines ``note: ...``, ``warning: ...`` and ``unit conversion: ...``, which do not)."""
+    contract: str
+    problems: List[str] = field(default_factory=list)
+    notes: List[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def check_fmu(path, contract: str = "auto", cmap: Optional[Mapping[str, Mapping[str, object]]] = None) -> FMUCheck:
+    """fmpy's validation plus the ``contract`` check (``"auto"``: :func:`guess_contract`) of the FMU file ``path``,
+    through the connection map ``cmap`` (as :func:`cosim.loop.scenario.load_map` reads it).
+
+    fmpy's "unit not defined" for a unit the master reads by meaning (:func:`cosim.fmi.units.undefined_common_unit`)
+    is a note, not a problem. Notes also name a binary compiled from the FMU's sources, each map key that is not
+    a contract name (:func:`map_key_warnings`), each unitless mapped variable (:func:`unit_assumptions`) and each
+    unit conversion the master applies. An unreadable file raises :class:`cosim.fmi.fmu_io.FMUError`, as does
+    an FMU without a binary for this platform that cannot be compiled (exit 2).
+    """
+    from cosim.fmi.description import fmpy_problems
+    from cosim.fmi.fmu_io import binary_info, fmi_major, parse_description
+    from cosim.fmi.units import undefined_common_unit
+
+    md = parse_description(path)  # unreadable: FMUError; a wrong FMI version is a problem below
+    cmap = cmap or {}
+    kind = guess_contract(md, cmap) if contract == "auto" else contract
+    links = cmap.get(kind)
+    check = FMUCheck(kind)
+    for p in fmpy_problems(path):
+        common = undefined_common_unit(p)
+        if common:
+            check.notes.append(f"note: fmpy: {p} (read as the common unit {common!r}, see cosim/fmi/units.py)")
+        else:
+            check.problems.append(f"fmpy: {p}")
+    check.problems += [f"{kind} contract: {p}" for p in interface_problems(md, kind, links)]
+    if md.coSimulation is not None and fmi_major(md) in ("2", "3"):
+        info = binary_info(path, md)
+        if info["compiled_from_sources"]:
+            check.notes.append(f"note: no {info['platform']} binary shipped; compiled from its sources/ into "
+                               f"{info['cache']}")
+    check.notes += [f"warning: {kind} contract: {w}" for w in map_key_warnings(kind, links)]
+    if check.ok:
+        found = conversions(md, kind, links)
+        check.notes += [f"warning: {kind} contract: {w}" for w in unit_assumptions(found, links)]
+        check.notes += [conversion_line(port, c) for port, c in found.items() if c.source in ("units", "map")]
+    return check
+
+
+def conversion_line(port: str, c: Conversion) -> str:
+    """``unit conversion: IMEP [kPa] = 100 * FMU [bar] (by unit meaning)``."""
+    return (f"unit conversion: {port} [{c.contract_unit}] = {c.scale:g} * FMU [{c.fmu_unit}]"
+            + (f" + {c.offset:g}" if c.offset else "")
+            + f" ({'from the map' if c.source == 'map' else 'by unit meaning'})")

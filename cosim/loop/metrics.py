@@ -27,7 +27,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 from itertools import islice
-from typing import Dict, Mapping, Optional, Sequence
+from typing import Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -360,3 +360,32 @@ def steady_offsets(m: dict) -> Dict[str, List[dict]]:
         if segs:
             out[name] = segs
     return out
+
+
+def run_offset_free(meta_path, controller) -> Optional[bool]:
+    """The controller parameter ``offset_free`` of a run: the value its metadata ``meta_path`` records as set,
+    else the start value of the ``controller`` FMU; None for a controller without that parameter."""
+    from cosim.fmi.fmu_io import read_description
+
+    value = json.loads(Path(meta_path).read_text())["parameters"]["controller"].get("offset_free")
+    if value is None:
+        value = {v.name: v.start for v in read_description(controller).modelVariables}.get("offset_free")
+    return None if value is None else str(value).lower() in ("true", "1")
+
+
+def offset_note(m: dict, offset_free: Optional[bool]) -> str:
+    """Why a run of a controller without a disturbance estimate (``offset_free`` False: the paper's PSSC and
+    DSMC) ends with steady offsets on targets it deems reachable (:func:`steady_offsets` of the metrics ``m``),
+    and what removes them; '' if there are none or ``offset_free`` is not False."""
+    offsets = steady_offsets(m)
+    if not offsets or offset_free is not False:
+        return ""
+    units = {"CA50": "CAD", "IMEP": "kPa"}
+    found = "; ".join(f"{name} " + ", ".join(f"{s['ss_error']:+.2f} (cycles {s['cycle']}-{s['end_cycle']})"
+                                             for s in segs) + f" {units[name]}" for name, segs in offsets.items())
+    return (f"note: steady offsets on targets the controller deems reachable: {found}. This controller "
+            "has no disturbance estimate (offset_free off, as the paper's PSSC), so the error of its linear "
+            "design model on the nonlinear plant stays as a steady offset (the paper's Fig. 2 shows it too). "
+            "The PSSC+ (--controller PSSC+: offset-free filter and the plant's steady-state map) removes it on "
+            "every reachable target; a target the plant cannot reach stays out of reach (see the scenario's "
+            "description).")

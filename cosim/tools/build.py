@@ -20,6 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, List, Mapping, Optional, Sequence
 
+from cosim.fmi.description import fmpy_problems
+
 DEFAULT_OUT = Path("models") / "fmu"
 
 
@@ -273,13 +275,6 @@ def build_for_model(model_path, out_dir: Optional[Path] = None,
     if problems:
         raise RuntimeError("the built FMUs do not start at the model's design bounds:\n  " + "\n  ".join(problems))
     return paths
-
-
-def fmpy_problems(path) -> List[str]:
-    """fmpy's validation of an FMU file (empty list = valid)."""
-    from fmpy.validation import validate_fmu
-
-    return list(validate_fmu(str(path)))
 
 
 # -- variant builds (other parameter defaults) ------------------------------------
