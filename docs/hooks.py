@@ -6,7 +6,11 @@
 * ``reference/cli.md``: every command and option, from the argument parser ``cosim.cli.main.parser()``;
 * ``design/plant-model.md``: ``fmu_plant/MODEL.md`` (the file the build also copies into the engine
   FMU's ``documentation/``);
-* ``changelog.md``: ``CHANGELOG.md``.
+* ``changelog.md``: ``CHANGELOG.md``;
+
+and the tables a hand-written page marks with ``<!-- generated: NAME -->`` (:data:`TABLES`): the exit codes
+from ``cosim.runtime.exits.EXIT_MEANINGS``, the regression tolerance bands from
+``cosim.tools.regress.DEFAULT_TOLERANCES``.
 
 A generator that fails (a renamed module, a Status bit without a meaning) fails the build.
 """
@@ -170,6 +174,56 @@ def changelog_page() -> str:
     return (ROOT / "CHANGELOG.md").read_text(encoding="utf-8")
 
 
+def exit_codes_table() -> str:
+    from cosim.runtime.exits import EXIT_MEANINGS
+
+    return "\n".join(["| code | meaning |", "|---|---|",
+                      *(f"| {code} | {_cell(meaning)} |" for code, meaning in sorted(EXIT_MEANINGS.items()))])
+
+
+def _band(value: float) -> str:
+    return f"{value:g}"
+
+
+def regress_tolerances_table() -> str:
+    """The default tolerance bands, one row per band (abs, rel) with its signals and their units (the
+    contracts' units; ``time`` in s), the exact ones as ``exact``, and the band of any other column."""
+    from cosim.loop.contract import CONTRACTS
+    from cosim.tools.regress import DEFAULT_TOLERANCES, FALLBACK_TOLERANCE
+
+    units = {"time": "s", **{p.name: p.unit for ports in CONTRACTS.values() for p in ports if p.unit}}
+    bands: dict = {}
+    for signal, band in DEFAULT_TOLERANCES.items():
+        bands.setdefault(tuple(band), []).append(signal)
+    lines = ["| signals | abs | rel |", "|---|---|---|"]
+    for (abs_, rel), signals in sorted(bands.items(), key=lambda item: (item[0] == (0.0, 0.0), -item[0][0])):
+        names = ", ".join(f"`{s}`" + (f" [{units[s]}]" if s in units else "") for s in signals)
+        cells = ("exact", "exact") if (abs_, rel) == (0.0, 0.0) else (_band(abs_), _band(rel))
+        lines.append(f"| {names} | {cells[0]} | {cells[1]} |")
+    lines.append(f"| any other column | {_band(FALLBACK_TOLERANCE[0])} | {_band(FALLBACK_TOLERANCE[1])} |")
+    return "\n".join(lines)
+
+
+#: table name -> its generator, for the ``<!-- generated: NAME -->`` marks of hand-written pages
+TABLES = {
+    "exit-codes": exit_codes_table,
+    "regress-tolerances": regress_tolerances_table,
+}
+GENERATED_MARK = re.compile(r"^<!-- generated: ([\w-]+) -->$", flags=re.M)
+
+
+def fill_tables(markdown: str, where: str = "") -> str:
+    """``markdown`` with each ``<!-- generated: NAME -->`` line replaced by the table :data:`TABLES` makes;
+    ValueError for a name it does not know."""
+    def table(match) -> str:
+        name = match.group(1)
+        if name not in TABLES:
+            raise ValueError(f"{where}: <!-- generated: {name} -->: no such table (known: {', '.join(TABLES)})")
+        return TABLES[name]()
+
+    return GENERATED_MARK.sub(table, markdown)
+
+
 #: generated page -> its generator
 PAGES = {
     "reference/fmus.md": fmus_page,
@@ -187,3 +241,6 @@ def on_files(files, config):
         files.append(File.generated(config, path, content=generate()))
     return files
 
+
+def on_page_markdown(markdown, page, config, files):
+    return fill_tables(markdown, page.file.src_uri)

@@ -119,6 +119,39 @@ def test_the_status_table_parser_refuses_a_docstring_without_the_table():
         _hooks().status_meanings("Status\n------\nno table here\n")
 
 
+@needs_mkdocs
+def test_the_exit_code_table_is_generated_and_lists_every_exit_code():
+    from cosim.runtime import exits
+
+    codes = {v for k, v in vars(exits).items() if k.startswith("EXIT_") and isinstance(v, int)}
+    codes |= set(exits.EXIT_CODES.values())
+    text = (DOCS / "guide" / "commands.md").read_text(encoding="utf-8")
+    assert "<!-- generated: exit-codes -->" in text and "| 130 |" not in text     # not written by hand
+    page = _hooks().fill_tables(text)
+    listed = {int(c) for c in re.findall(r"^\| (\d+) \| \S", page, flags=re.M)}
+    assert listed == codes, (listed, codes)
+
+
+@needs_mkdocs
+def test_the_regress_tolerance_table_is_generated_with_every_default_band():
+    from cosim.tools.regress import DEFAULT_TOLERANCES
+
+    text = (DOCS / "guide" / "regress.md").read_text(encoding="utf-8")
+    assert "<!-- generated: regress-tolerances -->" in text and "| any other column |" not in text
+    page = _hooks().fill_tables(text)
+    rows = {signal: (a, r) for names, a, r in re.findall(r"^\| (`.*?) \| (\S+) \| (\S+) \|$", page, flags=re.M)
+            for signal in re.findall(r"`(\w+)`", names)}
+    assert set(rows) == set(DEFAULT_TOLERANCES), set(rows) ^ set(DEFAULT_TOLERANCES)
+    for signal, (a, r) in DEFAULT_TOLERANCES.items():
+        assert rows[signal] == (("exact", "exact") if a == r == 0 else (f"{a:g}", f"{r:g}")), signal
+
+
+@needs_mkdocs
+def test_a_generated_table_mark_of_an_unknown_table_fails_the_build():
+    with pytest.raises(ValueError, match="no such table"):
+        _hooks().fill_tables("text\n<!-- generated: no-such-table -->\n", "page.md")
+
+
 def test_the_readme_is_short_and_starts_with_the_two_ci_commands():
     text = (ROOT / "README.md").read_text(encoding="utf-8")
     assert len(text.splitlines()) <= 200

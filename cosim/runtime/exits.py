@@ -14,6 +14,15 @@ from cosim.fmi.fmu_io import FMUError
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
+#: what each exit status means, for every command (the docs' table of exit codes is generated from it)
+EXIT_MEANINGS = {
+    EXIT_OK: "success",
+    EXIT_FAIL: "a failed check (validation, regression, fuzz finding), or a failing FMU: an error status, a NaN "
+               "on a coupled output, a crash or a hang",
+    EXIT_USAGE: "unusable input: bad arguments, a missing file, an FMU that does not fulfil its interface contract",
+    EXIT_INTERRUPTED: "interrupted (Ctrl-C); every row computed so far is kept",
+}
+
 #: exit status per outcome of a task or job (see :class:`cosim.runtime.isolation.Outcome`)
 EXIT_CODES = {"completed": EXIT_OK, "failed": EXIT_FAIL, "crashed": EXIT_FAIL, "timeout": EXIT_FAIL,
               "unusable": EXIT_USAGE, "interrupted": EXIT_INTERRUPTED}
