@@ -15,7 +15,8 @@ a constant-target scenario per case:
   (``fmu_controller.controller.PHYSICAL_PROCESS_STD``) given by position.
 
 Prints the standard deviation of CA50 and IMEP over the cycles after the first 50 (and per quarter of them) and
-the ratio physical / model. ``--smoke``: a few dozen cycles, so that the test suite keeps this script working.
+the ratio physical / model. ``--smoke``: a few dozen cycles (and a short identification), so that the test
+suite keeps this script working.
 On demand only, not in CI.
 """
 from __future__ import annotations
@@ -58,13 +59,13 @@ def spread(csv_path: Path, signal: str, parts: int = 4) -> tuple:
     return statistics.pstdev(values), [statistics.pstdev(values[i * size:(i + 1) * size]) for i in range(parts)]
 
 
-def measure(cycles: int, noise: float, work: Path) -> dict:
+def measure(cycles: int, noise: float, work: Path, excitation: int = 1500) -> dict:
     sys.path.insert(0, str(ROOT / "tests"))
     import foreign_engine
 
     fmu = foreign_engine.build(work / "fmi2", "2.0")
     cmap = foreign_engine.write_map(work)
-    cosim("linearize", "--plant", fmu, "--map", cmap, "--out", work / "foreign.json", cwd=work)
+    cosim("linearize", "--plant", fmu, "--map", cmap, "--cycles", excitation, "--out", work / "foreign.json", cwd=work)
     cosim("build", "--model", work / "foreign.json", "--out", work / "fmus", cwd=work)
     (work / "hold.toml").write_text(SCENARIO.format(cycles=cycles))
     physical = [f"controller.process_std[{j + 1}]={v:g}" for j, v in enumerate(PHYSICAL_PROCESS_STD)]
@@ -100,7 +101,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(a.out or tmp).resolve()
         work.mkdir(parents=True, exist_ok=True)
-        report(measure(cycles, a.noise, work), cycles, a.noise)
+        report(measure(cycles, a.noise, work, excitation=150 if a.smoke else 1500), cycles, a.noise)
     return 0
 
 

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from cfmu import compiler
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -53,3 +55,9 @@ def test_soak_benchmark_smoke(fmus):
 def test_campaign_benchmark_smoke(fmus):
     out = smoke("campaign.py", "--fmus", str(fmus))
     assert "| local, 2 workers |" in out and "A fresh process per job" in out
+
+
+@pytest.mark.skipif(compiler() is None, reason="the foreign engine FMU needs a C compiler")
+def test_arx_process_noise_benchmark_smoke():
+    out = smoke("arx_process_noise.py")
+    assert "model     CA50  std" in out and "physical  CA50  std" in out and "CA50 std physical / model" in out
