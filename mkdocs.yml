@@ -5,6 +5,7 @@ site_dir: site
 strict: true
 exclude_docs: |
   hooks.py
+  griffe_rest.py
 
 theme:
   name: material
@@ -35,7 +36,10 @@ plugins:
         python:
           paths: [.]
           options:
+            # numpy: our few Parameters/Returns sections; the reST markup around them: docs/griffe_rest.py
             docstring_style: numpy
+            extensions:
+              - docs/griffe_rest.py:RestToMarkdown
             docstring_options:
               warn_unknown_params: false
               warn_missing_types: false

@@ -73,6 +73,38 @@ def test_the_site_builds_strictly_with_the_generated_reference(tmp_path):
     assert "class=\"doc doc-object doc-class\"" in \
         (site / "reference" / "api" / "controller" / "index.html").read_text(encoding="utf-8")
     assert "Geometry and grid" in (site / "design" / "plant-model" / "index.html").read_text(encoding="utf-8")
+    for page in (site / "reference" / "api").rglob("index.html"):   # docstrings' reST markup rendered
+        html = page.read_text(encoding="utf-8")
+        assert not re.search(r"``|:(func|class|data|mod|meth|attr):`|^=====", html, flags=re.M), page
+    loop = (site / "reference" / "api" / "loop" / "index.html").read_text(encoding="utf-8")
+    assert 'href="#cosim.loop.contract.guess_contract"><code>guess_contract</code></a>' in loop
+
+
+def _griffe_rest():
+    spec = importlib.util.spec_from_file_location("docs_griffe_rest", DOCS / "griffe_rest.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@needs_mkdocs
+def test_docstring_rest_markup_becomes_markdown_code_references_tables_and_titles():
+    import griffe
+
+    module = griffe.Module("pkg")
+    module.set_member("helper", griffe.Function("helper"))
+    module.set_member("other", griffe.Alias("other", "elsewhere.other"))
+    text = ("Uses ``x = 1`` and :func:`helper`, :func:`~pkg.helper`, :class:`other`, :data:`a.b <pkg.B>`.\n"
+            "Timing\n------\nIn one call::\n\n    y = f(x)\n\nParameters\n----------\n"
+            "====  =======\nbit   name\n====  =======\n0     OK\n1     MEAS\n      rejected\n====  =======\n")
+    out = _griffe_rest().to_markdown(text, module)
+    assert "`x = 1`" in out and "``" not in out
+    assert '<autoref identifier="pkg.helper" optional>`helper`</autoref>' in out
+    assert out.count('identifier="pkg.helper"') == 2 and '<autoref identifier="elsewhere.other" optional>' in out
+    assert '<autoref identifier="pkg.B" optional>`a.b`</autoref>' in out
+    assert "**Timing**\n" in out and "In one call:\n" in out and "    y = f(x)" in out
+    assert "Parameters\n----------" in out                                       # numpy's own section
+    assert "| bit | name |\n|---|---|\n| 0 | OK |\n| 1 | MEAS rejected |" in out
 
 
 @needs_mkdocs
