@@ -115,4 +115,5 @@ nav:
       - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
       - Native controller law: results/2026-12-22-native-controller-law.md
       - Python FMU speed and run memory: results/2026-12-22-python-fmu-speed-memory.md
+      - "ARX model: process noise": results/2026-12-22-arx-process-noise.md
   - Changelog: changelog.md
