@@ -178,13 +178,16 @@ def test_fig4a_constant_ca50(paper_run):
 
 
 def test_fig4b_pssc_holds_600_kpa(paper_run):
-    out, m, _ = paper_run
+    out, m, claims = paper_run
     p = _col(out / "fig4b" / "PSSC.csv", "IMEP", 41, 60)
     d = _col(out / "fig4b" / "DSMC.csv", "IMEP", 41, 60)
     assert np.max(np.abs(p - 600.0)) < 10.0                              # the PSSC holds 600 kPa
     # the paper's DSMC loses IMEP here; ours does not (IMEP hardly depends on SOI in our plant)
     assert np.mean(np.abs(p - 600.0)) <= np.mean(np.abs(d - 600.0)) + 0.5
     assert m["fig4b"]["DSMC"]["saturated_cycles"]["SOI"] > 0             # 12 CAD drives SOI to its bound
+    note = claims[("4b", "mean |IMEP - 600| over cycles 41-60 [kPa]")]["note"]
+    soi = _col(out / "fig4b" / "DSMC.csv", "SOI", 40, 60)
+    assert f"the DSMC moves SOI by {np.ptp(soi):.1f} CAD over cycles 40-60" in note, note   # the run's numbers
 
 
 @pytest.mark.parametrize("fig", ["fig5a", "fig5b"])
@@ -204,3 +207,16 @@ def _col(csv, column, first, last):
     data = read_csv(str(csv))
     sel = (data["cycle"] >= first) & (data["cycle"] <= last)
     return np.asarray(data[column], float)[sel]
+
+
+def test_variability_notes_name_the_runs_own_variability_and_the_ideal_open_loop(tmp_path):
+    (tmp_path / "PSSC.json").write_text(json.dumps({"parameters": {"plant": {
+        "cv_CA50": 3.0, "noise_CA50": 0.25, "cv_IMEP": 10.0, "noise_IMEP": 2.0}}}))
+    run = {"csv": str(tmp_path / "PSSC.csv")}
+    notes = paper.variability_notes(run, {"CA50": {"mae": 2.345}, "IMEP": {"mae": 11.0}})
+    assert notes["CA50"].startswith("our CA50 varies by 3 CAD from cycle to cycle at constant inputs plus 0.25 CAD "
+                                    "sensor noise: the ideal open loop's mean |error| is 2.35 CAD;"), notes
+    assert "by 10 kPa" in notes["IMEP"] and "plus 2 kPa" in notes["IMEP"] and "11 kPa" in notes["IMEP"]
+    assert "ideal open loop" not in paper.variability_notes(run)["CA50"]
+    (tmp_path / "PSSC.json").write_text(json.dumps({"parameters": {"plant": {}}}))
+    assert paper.variability_notes(run) == {"CA50": "", "IMEP": ""}

@@ -99,7 +99,7 @@ def ideal_open_loop(plant, controller, sc, out_dir, cycles=None) -> dict:
     """Fig. 5's reference: the steady inputs that give each target, held open loop with the same seed.
 
     The inputs: the mean over the last 5 cycles of each segment of a run of ``controller`` (PSSC+,
-    offset-free) with the plant's variability and noise off (to < 0.05 CAD of each reachable target) and
+    offset-free) with the plant's variability and noise off (settled on each reachable target) and
     ``preview`` 0 (with preview its move cost starts the next step within those 5 cycles).
     Returns the open-loop run's metrics (``cosim.loop.metrics``) and the inputs per segment."""
     out_dir = Path(out_dir)
@@ -248,7 +248,9 @@ def claims(results: dict) -> List[dict]:
         pe, de = float(np.mean(np.abs(pw - 600.0))), float(np.mean(np.abs(dw - 600.0)))
         add("4b", "mean |IMEP - 600| over cycles 41-60 [kPa]", pe, de,
             "DSMC loses IMEP (> 10 kPa), PSSC holds 600 (closer than the DSMC)", [de > 10.0, pe < de],
-            "our plant's IMEP hardly depends on SOI (0.024 kPa/CAD): the CA50 drop does not disturb IMEP"
+            f"our plant's IMEP hardly depends on SOI: the DSMC moves SOI by "
+            f"{float(np.ptp(_window(d['csv'], 'SOI', 40, 60))):.1f} CAD over cycles 40-60 and IMEP stays within "
+            f"{de:.2g} kPa of 600 on average: the CA50 drop does not disturb IMEP"
             if de < 10.0 else "", None if qw is None else float(np.mean(np.abs(qw - 600.0))))
         add("4b", "min IMEP over cycles 41-60 [kPa]", float(pw.min()), float(dw.min()),
             "DSMC drops (to <= 590 kPa), PSSC ~600 (> 590 kPa)", [dw.min() <= 590.0, pw.min() > 590.0],
@@ -258,18 +260,34 @@ def claims(results: dict) -> List[dict]:
     for fig in ("fig5a", "fig5b"):
         if fig in results:
             p, d = results[fig]["PSSC"], results[fig]["DSMC"]
+            noise = variability_notes(p, results[fig].get("_ideal"))
             add(fig[3:], "mean |IMEP error| [kPa]", p["outputs"]["IMEP"]["mae"], d["outputs"]["IMEP"]["mae"],
                 "PSSC 11.4 (within 1.5x)" if fig == "fig5b" else "-",
-                fig != "fig5b" or p["outputs"]["IMEP"]["mae"] <= 11.4 * 1.5,
-                "our cyclic variability is 25 kPa open loop (as the paper's) plus 5 kPa sensor noise; a "
-                "per-cycle feedback cannot remove it", plus_of(fig, lambda m: m["outputs"]["IMEP"]["mae"]))
+                fig != "fig5b" or p["outputs"]["IMEP"]["mae"] <= 11.4 * 1.5, noise["IMEP"],
+                plus_of(fig, lambda m: m["outputs"]["IMEP"]["mae"]))
             add(fig[3:], "mean |CA50 error| [CAD]", p["outputs"]["CA50"]["mae"], d["outputs"]["CA50"]["mae"],
                 "PSSC 0.4 (within 1.5x)" if fig == "fig5b" else "-",
-                fig != "fig5b" or p["outputs"]["CA50"]["mae"] <= 0.4 * 1.5,
-                "our CA50 varies by 2 CAD from cycle to cycle at constant inputs (the paper's value) plus 0.5 CAD "
-                "sensor noise: the ideal open loop's mean |error| is about 2 CAD, a per-cycle feedback cannot "
-                "predict white variability", plus_of(fig, lambda m: m["outputs"]["CA50"]["mae"]))
+                fig != "fig5b" or p["outputs"]["CA50"]["mae"] <= 0.4 * 1.5, noise["CA50"],
+                plus_of(fig, lambda m: m["outputs"]["CA50"]["mae"]))
     return rows
+
+
+def variability_notes(m: dict, ideal: Optional[dict] = None) -> Dict[str, str]:
+    """Per output, why a per-cycle feedback keeps a mean error under cyclic variability: the plant's
+    ``cv_*`` and ``noise_*`` of the run ``m`` (its metadata) and, given, the ideal open loop's mean |error|
+    (:func:`ideal_open_loop`)."""
+    plant = met.load_meta(m["csv"]).get("parameters", {}).get("plant", {})
+    notes = {}
+    for output, unit in (("CA50", "CAD"), ("IMEP", "kPa")):
+        cv, noise = plant.get(f"cv_{output}"), plant.get(f"noise_{output}")
+        if cv is None and noise is None:
+            notes[output] = ""
+            continue
+        ol = f": the ideal open loop's mean |error| is {ideal[output]['mae']:.3g} {unit}" if ideal else ""
+        notes[output] = (f"our {output} varies by {float(cv or 0):g} {unit} from cycle to cycle at constant inputs "
+                         f"plus {float(noise or 0):g} {unit} sensor noise{ol}; a per-cycle feedback cannot predict "
+                         "white variability")
+    return notes
 
 
 def first_input_move(csv, step_cycle: int, tol: float = 1e-3) -> int:
