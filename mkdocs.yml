@@ -116,4 +116,5 @@ nav:
       - Native controller law: results/2026-12-22-native-controller-law.md
       - Python FMU speed and run memory: results/2026-12-22-python-fmu-speed-memory.md
       - "ARX model: process noise": results/2026-12-22-arx-process-noise.md
+      - Scenario levels: results/2026-12-22-scenario-levels.md
   - Changelog: changelog.md
