@@ -1,10 +1,10 @@
 """Our FMUs follow the FMI 2.0 calling sequence (fmu_common/slave.py), found by rcci-cosim fuzz.
 
-Each test is a fix of a fuzz finding or of an illegal call our FMUs used to
-answer silently; tests/fuzz_regressions/ holds saved sequences that found them
-(a hang from a time jump, one from a state restored into initialization mode,
-NaN outputs from huge cv_CA50 and noise_CA50), replayed here against the FMUs
-as built now.
+Each test checks the answer to a fuzz finding or to an illegal call our FMUs
+must refuse with a message; tests/fuzz_regressions/ holds saved sequences that
+found them (a hang from a time jump, one from a state restored into
+initialization mode, NaN outputs from huge cv_CA50 and noise_CA50), replayed
+here against the FMUs as built.
 """
 from __future__ import annotations
 
@@ -133,6 +133,6 @@ def test_saved_fuzz_findings_no_longer_fail(built, sequence, capsys, tmp_path):
     outcome = fuzz.replay(fmu, REGRESSIONS / sequence, timeout=30, log_path=tmp_path / "worker.log")
     out = capsys.readouterr().out
     assert outcome == "done", out
-    # the former hangs computed thousands of cycles in one doStep; now every call after fmi2Instantiate is quick
+    # a time jump must not compute thousands of cycles in one doStep: every call after fmi2Instantiate is quick
     ms = [float(x) for x in re.findall(r"-> \w+ \(([0-9.]+) ms\)", out)[1:]]
     assert ms and max(ms) < 1000.0, max(ms)
