@@ -53,11 +53,16 @@ def walkthrough_pages() -> list:
                   == "true")
 
 
-def _hooks():
-    spec = importlib.util.spec_from_file_location("docs_hooks", DOCS / "hooks.py")
+def _docs_module(name: str):
+    """The module docs/<name>.py (the site's hook or griffe extension), loaded from its file."""
+    spec = importlib.util.spec_from_file_location(f"docs_{name}", DOCS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _hooks():
+    return _docs_module("hooks")
 
 
 @needs_mkdocs
@@ -80,13 +85,6 @@ def test_the_site_builds_strictly_with_the_generated_reference(tmp_path):
     assert 'href="#cosim.loop.contract.guess_contract"><code>guess_contract</code></a>' in loop
 
 
-def _griffe_rest():
-    spec = importlib.util.spec_from_file_location("docs_griffe_rest", DOCS / "griffe_rest.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @needs_mkdocs
 def test_docstring_rest_markup_becomes_markdown_code_references_tables_and_titles():
     import griffe
@@ -97,7 +95,7 @@ def test_docstring_rest_markup_becomes_markdown_code_references_tables_and_title
     text = ("Uses ``x = 1`` and :func:`helper`, :func:`~pkg.helper`, :class:`other`, :data:`a.b <pkg.B>`.\n"
             "Timing\n------\nIn one call::\n\n    y = f(x)\n\nParameters\n----------\n"
             "====  =======\nbit   name\n====  =======\n0     OK\n1     MEAS\n      rejected\n====  =======\n")
-    out = _griffe_rest().to_markdown(text, module)
+    out = _docs_module("griffe_rest").to_markdown(text, module)
     assert "`x = 1`" in out and "``" not in out
     assert '<autoref identifier="pkg.helper" optional>`helper`</autoref>' in out
     assert out.count('identifier="pkg.helper"') == 2 and '<autoref identifier="elsewhere.other" optional>' in out
