@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description
 
+import cfmu
 from cosim.fmi.fmu_io import FMUInstance, sha256
 from cosim.tools import native_build as nb
 from fmu_common.variables import value_references
@@ -111,14 +112,7 @@ def c_compiler():
 
 
 def compile_host(compiler: str, source: Path, exe: Path, extra=()) -> Path:
-    import fmpy
-
-    headers = Path(fmpy.__file__).parent / "c-code"
-    done = subprocess.run([compiler, "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-Wall", "-Wextra", "-O2",
-                           f"-I{headers}", f"-I{nb.VENDOR}", "-o", str(exe), str(source), *extra],
-                          capture_output=True, text=True)
-    assert done.returncode == 0 and not done.stderr.strip(), f"compiling {source.name}:\n{done.stderr}"
-    return exe
+    return cfmu.compile_host(compiler, source, exe, extra, includes=[nb.VENDOR])
 
 
 # -- the vectorized exp and log ----------------------------------------------------------------------
@@ -367,7 +361,7 @@ def test_instances_share_nothing(native_fmus):
 def test_a_saved_restored_or_serialized_state_gives_the_same_next_100_cycles(native_fmus, fmi):
     inputs = random_inputs(150, seed=9)
     fmu = FMUInstance(native_fmus[fmi])
-    slave = fmu._slave
+    slave = fmu.slave
     fmu.initialize(0.0, VARIABILITY)
 
     def cycles(k0):
