@@ -179,7 +179,7 @@ def test_every_subcommand_declares_a_loop_option_with_the_one_shared_help():
             flag = action.option_strings[0] if action.option_strings else None
             if flag in shared and name not in ("fuzz", "linearize" if flag == "--cycles" else ""):
                 found.setdefault(flag, []).append(name)
-                if name != "regress" or flag != "--controller":   # regress: one or more controllers
+                if (name, flag) not in (("regress", "--controller"), ("build", "--set")):  # other meanings there
                     assert action.help.startswith(shared[flag]), (name, flag, action.help)
     assert {"run", "export-ssp", "regress", "demo", "linearize", "paper"} <= set(found["--plant"])
     assert {"run", "export-ssp", "regress", "demo", "linearize", "validate", "campaign"} <= set(found["--map"])

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cosim.cli.common import add_set
+from cosim.cli.common import add_loop_options
 from cosim.runtime.exits import EXIT_OK
 from cosim.tools import build as build_mod
 
@@ -24,8 +24,9 @@ def add_parser(sub) -> None:
                    help="build our native (C) FMUs instead (RCCIEngine, PSSC, DSMC, PSSCplus): FMI 2.0 into <out>/ "
                         "and FMI 3.0 into <out>/fmi3/ (default out: models/fmu/native), with linux64 and win64 "
                         "binaries and their sources; with --model or --set the controllers only")
-    add_set(b, "with --native: a native controller variant, its parameter NAME (fixed at build: a constant in "
-               "the FMU) at VALUE, e.g. --set controller.FQ_min=19 (repeatable)")
+    add_loop_options(b, "set", set=dict(help="with --native: a native controller variant, its parameter NAME "
+                                             "(fixed at build: a constant in the FMU) at VALUE, e.g. --set "
+                                             "controller.FQ_min=19 (repeatable)"))
     b.set_defaults(func=command)
 
 
