@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from cfmu import compiler
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -65,3 +67,9 @@ def test_campaign_benchmark_smoke(fmus):
 def test_campaign_benchmark_compares_the_native_and_the_python_fmus(fmus):
     out = smoke("campaign.py", "--kinds", "--fmus", str(fmus))
     assert "fig5_seeds.toml (4 jobs)" in out and "| native | 4 |" in out and "| python | 4 |" in out
+
+
+@pytest.mark.skipif(compiler() is None, reason="the foreign engine FMU needs a C compiler")
+def test_arx_process_noise_benchmark_smoke():
+    out = smoke("arx_process_noise.py")
+    assert "model     CA50  std" in out and "physical  CA50  std" in out and "CA50 std physical / model" in out
