@@ -174,14 +174,16 @@ def test_the_cycle_clock_matches_the_python_fmu(native_fmus, plant_fmu, fmi, h, 
 
 def test_every_scenario_matches_the_python_reference(native_fmus, built, fmu_dir, tmp_path):
     """``rcci-cosim regress --baseline models/reference --plant <native>`` with every plant-driven signal
-    within 1e-9 relative of the Python FMU's recorded runs (our PSSC and DSMC, every scenario)."""
+    within 1e-9 relative of the Python FMU's recorded runs (our pythonfmu PSSC and DSMC, as recorded:
+    ``RCCI_FMUS=python`` for the controllers; every scenario)."""
     built("PSSC"), built("DSMC")
     tight = [f"{s}=0,{RTOL}" for s in ("CA50", "IMEP", "T_soc", "P_soc", "SOC", "CA50_adm", "IMEP_adm", "SOI", "FQ",
                                           "T_soc_est", "P_soc_est")]
     done = subprocess.run([sys.executable, "-m", "cosim", "regress", "--baseline", str(ROOT / "models" / "reference"),
                            "--plant", str(native_fmus["2"]), "--fmus", str(fmu_dir), "--report", str(tmp_path),
                            *(a for t in tight for a in ("--tolerance", t))],
-                          capture_output=True, text=True, cwd=ROOT, timeout=600)
+                          capture_output=True, text=True, cwd=ROOT, timeout=600,
+                          env={**os.environ, "RCCI_FMUS": "python"})
     print(done.stdout[-3000:])
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
     assert "PASS: 12 of 12 runs" in done.stdout
