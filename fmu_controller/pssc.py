@@ -379,19 +379,25 @@ class PSSC(SolverBackends):
         return self._Y_polygon.closest_on_boundary(y, self.offset_weight)
 
     def admissible_targets(self, Y) -> np.ndarray:
-        """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): one check of all rows, then
-        the projection of each row outside."""
+        """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): :meth:`admissible_rows` as an
+        array."""
         Y = np.asarray(Y, float)
+        return np.array(self.admissible_rows(Y.tolist()), dtype=float).reshape(Y.shape)
+
+    def admissible_rows(self, rows) -> list:
+        """:meth:`admissible_target` of each of ``rows`` (deviation outputs, lists of m floats), as lists of
+        floats: one check of all rows, then the projection of each row outside (Python floats: a cycle has a
+        handful of targets)."""
         if self._Y_rows is None:
             self._admissible_polygon()
-        if self._Y_vertices is None:      # no polygon (m != 2 or an empty set): leave the targets
-            return Y.copy()
-        outside = (self._Y_rows[0].dot(Y.T) > self._Y_limit).any(axis=0).tolist()
+        if self._Y_vertices is None or not rows:    # no polygon (m != 2 or an empty set): leave the targets
+            return [list(r) for r in rows]
+        outside = (self._Y_rows[0].dot(np.array(rows, dtype=float).T) > self._Y_limit).any(axis=0).tolist()
         if not any(outside):
-            return Y.copy()
+            return [list(r) for r in rows]
         closest = self._Y_polygon.closest_point
         w0, w1 = self._offset_weight_pair
-        return np.array([closest(a, b, w0, w1) if out else (a, b) for (a, b), out in zip(Y.tolist(), outside)])
+        return [list(closest(a, b, w0, w1)) if out else [a, b] for (a, b), out in zip(rows, outside)]
 
     def _admissible_polygon(self) -> None:
         """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""
