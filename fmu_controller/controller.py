@@ -247,17 +247,14 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
 
     def _build_horizon(self, model: LinearModel, s: ControllerSettings) -> None:
         """The law's horizon Nl (targets y_d(k) .. y_d(k+Nl) enter: PSSC N, DSMC 1), the previewed cycles
-        used, the steady-state map's inputs producing y(k) .. y(k+Nl) and the plant's reachable outputs on the map
-        (see "Preview", "Steady-state map", "Published admissible reference")."""
+        used, the steady-state map and the plant's reachable outputs on it (see "Preview", "Steady-state map",
+        "Published admissible reference")."""
         self._Nl = int(s.N) if self.pssc is not None else 1
         self._npv = int(s.preview)
         self._pv_used = min(self._npv, self._Nl - 1)
-        self._traj = np.zeros((self._Nl + 1, model.p))
         self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
         self._reach = self._reachable_outputs(model)          # "Published admissible reference"
         self._reach_last = (math.nan,) * 4                     # (CA50, IMEP) -> published, of the last new point
-        self._map_U = np.zeros((2 * (self._Nl + 2), model.m))
-        self._map_rows = np.arange(1, self._Nl + 1)
 
     def _build_step_constants(self, model: LinearModel, s: ControllerSettings, fused: bool) -> None:
         """What step() reads as Python floats (plausibility windows, operating point), the loop delay

@@ -122,7 +122,7 @@ class SteadyStateMap:
         rows = np.asarray(U, float).reshape(-1, 2).tolist()
         return np.array([self._error_at(u, v) for u, v in rows], dtype=float).reshape(len(rows), self.E.shape[-1])
 
-    def _error_at(self, u: float, v: float) -> tuple:
+    def _error_at(self, u: float, v: float) -> list:
         """``e`` at the absolute input (u, v), clipped to the grid: ``C0 + s C1 + t (C2 + s C3)`` of its cell,
         s and t its position inside the cell."""
         lo0, hi0, lo1, hi1 = self._bounds
@@ -133,7 +133,7 @@ class SteadyStateMap:
         j = bisect_right(inner1, v)
         s = (u - left0[i]) * iw0[i]
         t = (v - left1[j]) * iw1[j]
-        return tuple(c0 + s * c1 + t * (c2 + s * c3) for c0, c1, c2, c3 in self._cells[i][j])
+        return [c0 + s * c1 + t * (c2 + s * c3) for c0, c1, c2, c3 in self._cells[i][j]]
 
     def reachable_polygon(self, model, u_lo, u_hi) -> Polygon:
         """The plant's steady outputs over the input box ``[u_lo, u_hi]`` (absolute, ``model``'s input order),
@@ -154,14 +154,14 @@ class SteadyStateMap:
         Y = model.y0 + (U - model.u0) @ model.dc_gain().T + self.error(U)
         return Polygon(Y)
 
-    def correction(self, UU) -> np.ndarray:
-        """The output correction ``(1 - w) e(u) + w e(u_before)``: ``UU`` (absolute, shape (2 r, 2)) holds the
-        inputs of r cycles, then the inputs of the cycles before them; returns (r, p)."""
-        rows = np.asarray(UU, float).reshape(-1, 2).tolist()
-        r = len(rows) // 2
+    def corrections(self, inputs) -> list:
+        """The output corrections ``(1 - w) e(u_i) + w e(u_(i-1))`` of consecutive cycles: ``inputs`` = the
+        absolute inputs u_0, u_1, .. of cycles in order (pairs of floats); returns one list of p floats (model
+        output order) per cycle after the first.  Each distinct input is evaluated once per call; those of
+        the last call are kept (a cycle's inputs repeat: the last commands, the plan's held move)."""
         recent, seen = self._recent, {}
         errors = []
-        for u, v in rows:                # a cycle's inputs repeat (the plan's held move, the last commands)
+        for u, v in inputs:
             key = (u, v)
             e = seen.get(key)
             if e is None:
@@ -172,5 +172,4 @@ class SteadyStateMap:
             errors.append(e)
         self._recent = seen
         lag = self._lag_list
-        return np.array([[a + w * (b - a) for a, b, w in zip(ea, eb, lag)]
-                         for ea, eb in zip(errors[:r], errors[r:])], dtype=float).reshape(r, len(lag))
+        return [[a + w * (b - a) for a, b, w in zip(ea, eb, lag)] for ea, eb in zip(errors[1:], errors)]

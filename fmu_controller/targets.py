@@ -101,7 +101,7 @@ class TargetStage:
         return meas_ok, CA50, IMEP, anchor, delta, E
 
     def _map_errors(self):
-        """Steady-state map (``steady_map``): the model's output correction (steady_map.py ``correction``) for
+        """Steady-state map (``steady_map``): the model's output correction (steady_map.py ``corrections``) for
         the measurement and E[i] for y(k+i), i = 0..Nl, of the law's horizon.  Inputs producing them: the last
         command for i = 0, then the previous optimal plan shifted by one cycle (its last move held; the last
         command where there is no plan); each with the input before it (the command before the last one for
@@ -109,22 +109,22 @@ class TargetStage:
         with itself as the one before).  Returns (e_meas, E), deviation outputs; consumes ``_u_before``."""
         plan = self._current_plan()
         Nl = self._Nl
-        UU = self._map_U                         # [measured cycle, y(k) .. y(k+Nl)]: inputs, then those before
-        R = Nl + 2
-        UU[1] = self._u_last                     # u(k-1), u(k), .., u(k+Nl-1)
+        u_last = self._u_last.tolist()
         if plan is None:
-            UU[2:R] = self._u_last
+            ahead = [u_last] * Nl                # u(k), .., u(k+Nl-1)
         else:
-            UU[2:R] = plan[np.minimum(self._map_rows + self._plan_pos, plan.shape[0] - 1)]
-        UU[R + 1] = self._u_before               # u(k-2), u(k-1), ..
-        UU[R + 2:] = UU[1:R - 1]
+            rows, last = plan.tolist(), plan.shape[0] - 1
+            ahead = [rows[min(i + self._plan_pos, last)] for i in range(1, Nl + 1)]
+        u0 = self._u0.tolist()
+        inputs = [[u + o for u, o in zip(v, u0)] for v in (self._u_before.tolist(), u_last, *ahead)]
+        E = self._ssm.corrections(inputs)        # E[i]: input u(k+i-1), the one before it u(k+i-2)
         if self._pending is None:
-            UU[0], UU[R] = UU[1], UU[R + 1]
+            e_meas = E[0]
         else:                                    # the measured cycle's input is the oldest pending command
-            UU[0] = UU[R] = self._u_applied
-        e = self._ssm.correction(UU + self._u0)
+            applied = [u + o for u, o in zip(self._u_applied.tolist(), u0)]
+            e_meas = self._ssm.corrections([applied, applied])[0]
         self._u_before = self._u_last            # for the next step: the command before the one returned now
-        return e[0], e[1:]
+        return e_meas, E
 
     def _trajectory(self, prev, ref, CA50_preview, IMEP_preview, E=None):
         """Targets y_d(k) .. y_d(k+Nl) (absolute) -> (anchor y_d(k+Nl), delta or None, rejected indices).
@@ -143,14 +143,15 @@ class TargetStage:
         if E is None and c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
                 and all(v == i1 for v in pi):
             return ref, None, []                     # constant over the horizon (the common case)
-        traj = self._traj
-        traj[0, ic], traj[0, ii] = c0, i0
-        traj[1] = ref
+        ref_row = ref.tolist()
+        first = list(ref_row)
+        first[ic], first[ii] = c0, i0
+        traj = [first, ref_row]
         a, b, c, d = self._ref_lims
         bad = []
         for j in range(1, self._Nl):
-            row = traj[j + 1]
-            row[:] = traj[j]
+            row = list(traj[j])
+            traj.append(row)
             if j <= P:
                 try:
                     ca, im = pc[j - 1], pi[j - 1]
@@ -161,20 +162,18 @@ class TargetStage:
                 except TypeError:
                     ok = False
                 if ok:
-                    row[ic], row[ii] = ca, im
+                    row[ic], row[ii] = float(ca), float(im)
                 else:
                     bad.append(j)
-        anchor = traj[self._Nl]
         if E is not None:
-            traj = traj - E
-            anchor = traj[self._Nl]
-        if self.pssc is None:
-            dl = traj[:self._Nl] - anchor
-        else:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
-            shift = self._y0 + self.kf.x_prior[self._n:] if self.kf.offset_free else self._y0
-            adm = self.pssc.admissible_targets(traj - shift)
-            dl = adm[:self._Nl] - adm[self._Nl]
-        return anchor, (dl.ravel() if dl.any() else None), bad
+            traj = [[t - e for t, e in zip(row, err)] for row, err in zip(traj, E)]
+        anchor = traj[self._Nl]
+        if self.pssc is not None:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
+            shift = (self._y0 + self.kf.x_prior[self._n:] if self.kf.offset_free else self._y0).tolist()
+            traj = self.pssc.admissible_rows([[t - o for t, o in zip(row, shift)] for row in traj])
+        end = traj[self._Nl]
+        dl = [t - e for row in traj[:self._Nl] for t, e in zip(row, end)]
+        return anchor, (np.array(dl) if any(dl) else None), bad
 
     def _reachable_outputs(self, model):
         """The plant's steady outputs over the input box on the model's map, as a Polygon in (CA50, IMEP)

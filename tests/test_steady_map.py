@@ -157,7 +157,7 @@ def test_admissible_targets_equals_the_projection_of_each_row():
     np.testing.assert_array_equal(pssc.admissible_targets(Yi), [pssc.admissible_target(y) for y in Yi])
 
 
-def test_correction_reuses_an_error_only_for_the_same_input():
+def test_corrections_reuse_an_error_only_for_the_same_input():
     """A cycle's inputs repeat (the held last move, the last commands) and a map evaluates each input once
     per call, keeping those of the last call: every correction equals the map's errors evaluated afresh."""
     model = LinearModel.from_json(MODEL)
@@ -165,15 +165,15 @@ def test_correction_reuses_an_error_only_for_the_same_input():
     rng = np.random.default_rng(4)
     points = model.u0 + rng.uniform(-4, 4, (5, 2))
     for _ in range(30):                                  # overlapping inputs within and between calls
-        UU = points[rng.integers(0, len(points), 8)]
-        UU[3] += rng.choice([0.0, 1e-9])                 # a near repeat is a new input
-        e = fresh.error(UU)
-        np.testing.assert_array_equal(ssm.correction(UU), e[:4] + ssm.lag * (e[4:] - e[:4]))
+        U = points[rng.integers(0, len(points), 7)]
+        U[3] += rng.choice([0.0, 1e-9])                  # a near repeat is a new input
+        e = fresh.error(U)
+        np.testing.assert_array_equal(ssm.corrections(U.tolist()), e[1:] + ssm.lag * (e[:-1] - e[1:]))
 
 
 def _map_at(ssm, u0, u, u_before):
     """The map's correction for one cycle: input u, the input before it u_before (deviations)."""
-    return ssm.correction(np.vstack([np.asarray(u) + u0, np.asarray(u_before) + u0]))[0]
+    return ssm.corrections([(np.asarray(u_before) + u0).tolist(), (np.asarray(u) + u0).tolist()])[0]
 
 
 @pytest.mark.parametrize("delay", [1, 3])
@@ -275,7 +275,7 @@ def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
         x_prior = kf.x_prior.copy()
         out = ctrl.step(y[0], y[1], *target, CA50_preview=[target[0]] * 10, IMEP_preview=[target[1]] * 10)
         assert not out.status & Status.INTERNAL_ERROR, out.message
-        e_meas, E = seen["e_meas"], seen["E"]
+        e_meas, E = np.asarray(seen["e_meas"]), np.asarray(seen["E"])
         innovation = y - e_meas - y0 - C @ x_prior                    # the filter saw y - e_meas
         np.testing.assert_allclose(kf.x_post, x_prior + kf.M_steady @ innovation, rtol=0, atol=1e-9)
         use_plan = not seen["from_dsmc"] and N > 1
