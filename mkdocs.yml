@@ -111,4 +111,5 @@ nav:
       - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
       - Native controller law: results/2026-12-22-native-controller-law.md
       - Python FMU speed and run memory: results/2026-12-22-python-fmu-speed-memory.md
+      - "Python path speed: PSSC+ step, FMU overhead": results/2026-12-22-python-path-speed.md
   - Changelog: changelog.md
