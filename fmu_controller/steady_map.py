@@ -88,7 +88,7 @@ class SteadyStateMap:
         self._grid_lists = tuple((g.tolist(), left.tolist(), iw.tolist())
                                  for g, left, iw in zip(self._inner, self._left, self._inv_width))
         self._lag_list = self.lag.tolist()
-        self._recent: dict = {}                 # input (u, v) -> e(u, v) of the last correction's inputs
+        self._recent: dict = {}                 # input (u, v) -> e(u, v), the inputs of the last corrections() call
 
     @classmethod
     def from_model(cls, model) -> Optional["SteadyStateMap"]:

@@ -100,7 +100,8 @@ def test_closest_on_boundary_is_the_first_cheapest_candidate_bit_for_bit(V, w):
     rng = np.random.default_rng(3)
     A = np.asarray(V, float)
     Y = np.vstack([rng.uniform(-2.0, 5.0, (300, 2)), A, (A + np.roll(A, -1, axis=0)) / 2,
-                   np.c_[A[:, 0], rng.uniform(-2.0, 5.0, len(A))], np.c_[rng.uniform(-2.0, 5.0, len(A)), A[:, 1]], A.mean(axis=0)])
+                   np.c_[A[:, 0], rng.uniform(-2.0, 5.0, len(A))], np.c_[rng.uniform(-2.0, 5.0, len(A)), A[:, 1]],
+                   A.mean(axis=0)])
     P = Polygon(V)
     got = np.array([P.closest_on_boundary(y, w) for y in Y])
     np.testing.assert_array_equal(got, candidate_projection(V, Y, w))
