@@ -3,7 +3,7 @@
 Parity: SOI and FQ within 1e-6 and the same status every cycle. Both FMUs solve the same QP with DAQP at its
 default tolerances (primal_tol 1e-6, dual_tol 1e-12) and the same floating-point flags, so they take the same
 iterations: 1e-6 is the QP's primal tolerance, the bound a different active set could reach; the measured
-differences are rounding (about 1e-13, printed).
+differences are rounding (printed; docs/results/2026-12-22-native-controller-fmus.md).
 """
 from __future__ import annotations
 
@@ -96,16 +96,23 @@ def win64_unavailable(reason: str):
     pytest.skip(reason)
 
 
+#: the one FMU built with its win64 DLL too (the others: linux64 only, to keep the suite short)
+WITH_WIN64 = ("PSSC", "2")
+
+
 @pytest.fixture(scope="session")
 def native_controllers(tmp_path_factory) -> dict:
     """(name, FMI version) -> the native controller built from this checkout's sources."""
     if nb.compilers()["linux"] is None:
         pytest.skip("no C compiler (gcc or cc) on PATH")
-    messages: list = []
-    built = nb.build_all(tmp_path_factory.mktemp("native_controllers"), list(NAMES), echo=messages.append)
+    out, messages, built = tmp_path_factory.mktemp("native_controllers"), [], {}
+    for name in NAMES:
+        for version, path in nb.native_paths(out, name).items():
+            targets = ("linux", "windows") if (name, version) == WITH_WIN64 else ("linux",)
+            built[name, version] = nb.build_native(name, version, path, targets, echo=messages.append)
     print("\n".join(messages))
     assert not [m for m in messages if "warning" in m], messages  # gcc and mingw compile them without a warning
-    return {(path.stem, "3" if path.parent.name == "fmi3" else "2"): path for path in built}
+    return built
 
 
 @pytest.fixture(scope="session")
@@ -125,6 +132,16 @@ def test_the_native_controller_commands_what_the_python_fmu_commands(native_cont
     if scenario != "steps":  # the scenario reaches the fallbacks and the rejections
         statuses = np.bitwise_or.reduce(native[:, 6].astype(int))
         assert statuses & 1 and statuses & 2, statuses
+
+
+def test_status_bits_are_logged_naming_the_cycle_and_each_bit(native_controllers):
+    fmu = FMUInstance(native_controllers["PSSC", "2"])
+    fmu.initialize(0.0, {})
+    fmu.set({"CA50": math.nan, "CA50_ref": 500.0})
+    fmu.do_step(0.0, PERIOD)
+    assert fmu.get(["status"]) == {"status": 3}
+    assert "cycle 1: status 3: MEAS_REJECTED | REF_REJECTED" in fmu.log[-1][1]
+    fmu.close()
 
 
 def test_a_variant_built_with_a_setting_equals_the_python_fmu_set_so(built, tmp_path):
@@ -204,10 +221,10 @@ def test_fmpy_finds_no_problem_and_the_variables_are_the_python_fmus(native_cont
 
 
 def test_the_build_is_byte_reproducible(native_controllers, tmp_path):
-    again = nb.build_native("DSMC", "2", tmp_path / "DSMC.fmu", echo=lambda _: None)
-    assert sha256(again) == sha256(native_controllers["DSMC", "2"])
+    again = nb.build_native(*WITH_WIN64, tmp_path / "PSSC.fmu", echo=lambda _: None)
+    assert sha256(again) == sha256(native_controllers[WITH_WIN64])
     names = zipfile.ZipFile(again).namelist()
-    assert {"sources/design.c", "sources/daqp/LICENSE", "sources/rcci_law.c", "binaries/linux64/DSMC.so"} <= set(names)
+    assert {"sources/design.c", "sources/daqp/LICENSE", "sources/rcci_law.c", "binaries/linux64/PSSC.so"} <= set(names)
 
 
 def test_the_fmi3_build_description_gives_each_group_its_flags(native_controllers):
@@ -227,7 +244,11 @@ def test_a_black_box_model_gives_nan_estimates(tmp_path):
     model = tmp_path / "blackbox.json"
     model.write_text(json.dumps(data))
     LinearModel.from_json(model)
-    paths = nb.build_all(tmp_path / "out", ["PSSC"], echo=lambda _: None, model=model)
+    paths = [nb.build_native("PSSC", v, p, ("linux",), echo=lambda _: None, model=model)
+             for v, p in nb.native_paths(tmp_path / "out", "PSSC").items()]
+    from fmpy.validation import validate_fmu
+
+    assert [p for path in paths for p in validate_fmu(str(path))] == []
     md = read_model_description(str(paths[0]))
     assert "design model blackbox.json" in md.description
     variables = {v.name: v for v in md.modelVariables}
@@ -371,3 +392,31 @@ def test_native_variables_fix_every_parameter_but_the_run_time_ones():
     vrs = value_references(table)
     assert vrs["CA50"] == 0 and [v.name for v in table if v.causality == "parameter" and not v.constant] == \
         list(RUNTIME_PARAMETERS)
+
+
+# -- in our master -----------------------------------------------------------------------------------
+def test_the_contract_takes_the_constants_and_run_refuses_another_value_naming_the_build(native_controllers,
+                                                                                       plant_fmu, tmp_path, capsys):
+    """validate finds no contract problem; a scenario that sets a fixed parameter to its own value runs (fig4a,
+    FQ_min = 15), one that sets another (fig3, FQ_min = 19) is refused naming the variant's build command."""
+    from cosim.cli.main import main
+    from cosim.loop.contract import interface_problems
+
+    path = native_controllers["PSSC", "2"]
+    assert interface_problems(path, "controller") == []
+    assert main(["run", "fig4a", "--plant", str(plant_fmu), "--controller", str(path), "--cycles", "5",
+                 "--out", str(tmp_path / "own")]) == 0
+    capsys.readouterr()
+    assert main(["run", "fig3", "--plant", str(plant_fmu), "--controller", str(path), "--cycles", "5",
+                 "--out", str(tmp_path / "other")]) == 2
+    assert "rcci-cosim build --native --set controller.FQ_min=19.0" in capsys.readouterr().err
+
+
+def test_build_native_set_refuses_socp_and_set_without_native(tmp_path, capsys):
+    from cosim.cli.main import main
+
+    assert main(["build", "--native", "--set", "controller.objective=socp", "--out", str(tmp_path)]) == 2
+    assert "Python only" in capsys.readouterr().err
+    assert main(["build", "--set", "controller.FQ_min=19", "--out", str(tmp_path)]) == 2
+    assert "only with --native" in capsys.readouterr().err
+    assert not list(tmp_path.rglob("*.fmu"))
