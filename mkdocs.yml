@@ -118,5 +118,6 @@ nav:
       - Python FMU speed and run memory: results/2026-12-22-python-fmu-speed-memory.md
       - "ARX model: process noise": results/2026-12-22-arx-process-noise.md
       - Scenario levels: results/2026-12-22-scenario-levels.md
+      - "Python path speed: PSSC+ step, FMU overhead": results/2026-12-22-python-path-speed.md
       - Native controllers in the tools: results/2026-12-22-native-controllers.md
   - Changelog: changelog.md
