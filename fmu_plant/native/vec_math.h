@@ -36,9 +36,12 @@ static ATTR void NAME(const double *x, double *y, int n)                        
 {                                                                                             \
     const double shift = 6755399441055744.0; /* 1.5 * 2^52: adding it rounds to an integer */ \
     const uint64_t shift_bits = vm_bits(shift);                                               \
+    const uint64_t sign = (uint64_t)1 << 63, abs_708 = vm_bits(708.0);                        \
+    uint64_t outside = 0; /* 1 if the last loop is needed (integer tests: they vectorize) */   \
     int i;                                                                                    \
     for (i = 0; i < n; i++) {                                                                 \
         double xi = x[i] > -708.0 ? x[i] : -708.0;                                            \
+        outside |= (abs_708 - (vm_bits(x[i]) & ~sign)) >> 63; /* |x| > 708 or NaN */          \
         xi = xi < 709.0 ? xi : 709.0;                                                         \
         double t = xi * 1.4426950408889634 + shift, kd = t - shift;                           \
         double r = (xi - kd * VM_LN2_HI) - kd * VM_LN2_LO, p;                                 \
@@ -58,7 +61,7 @@ static ATTR void NAME(const double *x, double *y, int n)                        
         p = 1.0 + (r + r * r * p);                                                            \
         y[i] = p * vm_double((k + 1023u) << 52);                                              \
     }                                                                                         \
-    for (i = 0; i < n; i++)                                                                   \
+    for (i = 0; outside && i < n; i++)                                                        \
         if (!(x[i] >= -708.0 && x[i] <= 709.0))                                               \
             y[i] = exp(x[i]);                                                                 \
 }
@@ -72,9 +75,13 @@ static ATTR void NAME(const double *x, double *y, int n)                        
                         Lg5 = 1.818357216161805012e-01, Lg6 = 1.531383769920937332e-01,                     \
                         Lg7 = 1.479819860511658591e-01;                                                     \
     const uint64_t one = 0x3ff0000000000000u, sqrt_half = 0x3fe6a09e667f3bcdu, magic = 0x4330000000000000u; \
+    const uint64_t min_bits = vm_bits(DBL_MIN), span = vm_bits(DBL_MAX) - vm_bits(DBL_MIN);                \
+    uint64_t outside = 0; /* 1 if the last loop is needed (integer tests: they vectorize) */                 \
     int i;                                                                                                  \
     for (i = 0; i < n; i++) {                                                                               \
         double xi = x[i] > DBL_MIN ? x[i] : 1.0;                                                            \
+        uint64_t u = vm_bits(x[i]) - min_bits; /* x not in [DBL_MIN, DBL_MAX]: u > span as unsigned */     \
+        outside |= ((span - u) | u) >> 63;                                                                  \
         uint64_t b = vm_bits(xi), kb = (b + (one - sqrt_half)) >> 52; /* k + 1023 */                        \
         double m = vm_double(b - (kb << 52) + one);                                                         \
         double k = vm_double(magic | kb) - 4503599627370496.0 - 1023.0;                                     \
@@ -82,7 +89,7 @@ static ATTR void NAME(const double *x, double *y, int n)                        
         double t1 = w * (Lg2 + w * (Lg4 + w * Lg6)), t2 = z * (Lg1 + w * (Lg3 + w * (Lg5 + w * Lg7)));      \
         y[i] = k * VM_LN2_HI - ((hfsq - (s * (hfsq + (t1 + t2)) + k * VM_LN2_LO)) - f);                     \
     }                                                                                                       \
-    for (i = 0; i < n; i++)                                                                                 \
+    for (i = 0; outside && i < n; i++)                                                                      \
         if (!(x[i] >= DBL_MIN && x[i] <= DBL_MAX))                                                          \
             y[i] = log(x[i]);                                                                               \
 }
