@@ -232,13 +232,15 @@ static void build_motored_table(EngineModel *m)
     }
 }
 
-/* engine.py _motored: motored trace at T_ivc [K] from the table (direct outside its range) */
-static void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, double *dQw)
+/* engine.py _motored: motored trace at T_ivc [K] from the table (direct outside its range), and ln p
+   (the table's value, which engine.py's knock integral recovers as log(exp(.))) */
+static void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, double *dQw, double *lp)
 {
-    double x, t[DEG + 1], lp[N_NODES], lt[N_NODES];
+    double x, t[DEG + 1], lt[N_NODES];
     int k, j;
     if (!(m->mot_lo <= T_ivc && T_ivc <= m->mot_hi)) {
         motored_direct(m, T_ivc, pm, Tm, dQw);
+        vec_log(pm, lp, N_NODES);
         return;
     }
     x = (2.0 * T_ivc - m->mot_lo - m->mot_hi) / (m->mot_hi - m->mot_lo);
@@ -264,7 +266,7 @@ static void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, 
 /* A cycle in progress (engine.py _cycle's locals). */
 typedef struct {
     double T_ivc, mR, mf, phi, SOI, FQ, th_start;
-    double p_mot[N_NODES], T_mot[N_NODES], dQw_mot[N_INT];
+    double p_mot[N_NODES], T_mot[N_NODES], dQw_mot[N_INT], lnp_mot[N_NODES];
     int ignited;
 } Cycle;
 
@@ -272,13 +274,12 @@ typedef struct {
 static void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, EngineCycle *out)
 {
     double lnA, rate0, cum = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
-    double lnp[N_NODES], lnrate[N_NODES] = {0.0}, rate[N_NODES];
+    double lnrate[N_NODES], rate[N_NODES];
     int il = m->i_late + 1, i, js, jf;
     lnA = m->lnA_base + K_SOI * (1.0 - (SOI_REF + SOI_OFF) / (cy->SOI + SOI_OFF)) -
           K_PHI * log(max_of(cy->phi, 1e-3) / PHI_REF);
-    vec_log(cy->p_mot, lnp, il);
     for (i = 0; i < il; i++)
-        lnrate[i] = min_of(N_P * lnp[i] - E_IGN / cy->T_mot[i] - (lnA + m->ln6N_patm), 50.0);
+        lnrate[i] = min_of(N_P * cy->lnp_mot[i] - E_IGN / cy->T_mot[i] - (lnA + m->ln6N_patm), 50.0);
     vec_exp(lnrate, rate, il);
     rate0 = rate[0];
     for (i = 0; i < il; i++) {
@@ -372,7 +373,7 @@ static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ
     cy.mf = FQ * 1e-6;
     m_air = max_of(m_cyl * (1.0 - X_R) - cy.mf * c->PR / 100.0, 1e-9);
     cy.phi = cy.mf * m->AFR_st / m_air;
-    motored(m, cy.T_ivc, cy.p_mot, cy.T_mot, cy.dQw_mot);
+    motored(m, cy.T_ivc, cy.p_mot, cy.T_mot, cy.dQw_mot, cy.lnp_mot);
     start_of_combustion(m, &cy, eps[1], out);
     phil = max_of(cy.phi, 1e-3);
     dur = DUR_REF * exp(E_DUR * (1.0 / out->T_soc - 1.0 / T_DUR_REF) - K_DUR_PHI * log(phil / PHI_REF));
