@@ -237,7 +237,7 @@ static void build_motored_table(EngineModel *m)
 static void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, double *dQw, double *lp)
 {
     double x, t[DEG + 1], lt[N_NODES];
-    int k, j;
+    int k;
     if (!(m->mot_lo <= T_ivc && T_ivc <= m->mot_hi)) {
         motored_direct(m, T_ivc, pm, Tm, dQw);
         vec_log(pm, lp, N_NODES);
@@ -247,18 +247,9 @@ static void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, 
     t[0] = 1.0, t[1] = x;
     for (k = 2; k <= DEG; k++)
         t[k] = 2.0 * x * t[k - 1] - t[k - 2];
-    for (j = 0; j < N_NODES; j++)
-        lp[j] = lt[j] = 0.0;
-    for (j = 0; j < N_INT; j++)
-        dQw[j] = 0.0;
-    for (k = 0; k <= DEG; k++) {
-        for (j = 0; j < N_NODES; j++) {
-            lp[j] += t[k] * m->cLP[k][j];
-            lt[j] += t[k] * m->cLT[k][j];
-        }
-        for (j = 0; j < N_INT; j++)
-            dQw[j] += t[k] * m->cQW[k][j];
-    }
+    vec_rows(t, DEG + 1, &m->cLP[0][0], N_NODES, lp, N_NODES);
+    vec_rows(t, DEG + 1, &m->cLT[0][0], N_NODES, lt, N_NODES);
+    vec_rows(t, DEG + 1, &m->cQW[0][0], N_INT, dQw, N_INT);
     vec_exp(lp, pm, N_NODES);
     vec_exp(lt, Tm, N_NODES);
 }
@@ -327,13 +318,17 @@ static double work(const EngineModel *m, const double *p, int j0, int j1)
 static double fired(const EngineModel *m, const Cycle *cy, int j0, double SOC, double dur, double eta_c,
                     double CA50, double *bf, double evo[3])
 {
-    double xb[N_NODES] = {0.0}, dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], net[N_INT], q, Qtot;
+    double arg[N_NODES], xb[N_NODES], dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], net[N_INT], q;
+    double Qtot;
     int i, it, n = N_INT - j0;
     q = 1.0 / (1.0 + exp(min_of((CA50 - THETA_QUENCH) / W_QUENCH, 50.0)));
     for (i = 0; i <= n; i++) {
         double z = max_of(m->theta[j0 + i] - SOC, 0.0) * (1.0 / dur);
-        xb[i] = -expm1(-WIEBE_A * (z * z * z)) * q; /* z^(wiebe_m + 1), wiebe_m = 2 */
+        arg[i] = -WIEBE_A * (z * z * z); /* z^(wiebe_m + 1), wiebe_m = 2 */
     }
+    vec_expm1(arg, xb, n + 1);
+    for (i = 0; i <= n; i++)
+        xb[i] = -xb[i] * q;
     *bf = xb[n];
     Qtot = eta_c * cy->mf * m->LHV;
     for (i = 0; i < n; i++) {

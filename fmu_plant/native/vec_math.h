@@ -1,8 +1,9 @@
 /*
- * exp and log over arrays, written so that compilers vectorize the loops (no -ffast-math; on x86_64
- * with gcc or clang an AVX2 variant is chosen at run time where the CPU has it, SSE2 otherwise). Both are within about 1 ulp of a correctly rounded result; elements outside the
- * range the polynomials cover (exp: [-708, 709]; log: positive normal numbers), NaN included, are
- * recomputed with libm, so every input gets libm's answer there.
+ * exp, expm1 and log over arrays, and weighted sums of matrix rows, written so that compilers vectorize
+ * the loops (no -ffast-math; on x86_64 with gcc or clang an AVX2 variant is chosen at run time where the
+ * CPU has it, SSE2 otherwise). exp and log are within 1 ulp of libm, expm1 within 2 ulp; elements outside
+ * the range the polynomials cover (exp, expm1: [-708, 709]; log: positive normal numbers), NaN included,
+ * are recomputed with libm, so every input gets libm's answer there.
  */
 #ifndef VEC_MATH_H
 #define VEC_MATH_H
@@ -29,9 +30,11 @@ static double vm_double(uint64_t u)
     return d;
 }
 
-/* exp over an array: x = k ln2 + r, |r| <= ln2 / 2, exp(r) by its Taylor series to r^13 (NAME and ATTR
-   name the variant and its function attributes) */
-#define VM_EXP_BODY(NAME, ATTR) \
+/* exp (MINUS 0, LIBM exp) or expm1 (MINUS 1, LIBM expm1) over an array: x = k ln2 + r, |r| <= ln2 / 2,
+   q = exp(r) - 1 by its Taylor series to r^13, the result 2^k - MINUS + 2^k q (for exp the same bits as
+   2^k (1 + q), since 2^k is an exact scale; for expm1 2^k - 1 is exact, so only the sum rounds). NAME and
+   ATTR name the variant and its function attributes. */
+#define VM_EXP_BODY(NAME, ATTR, MINUS, LIBM) \
 static ATTR void NAME(const double *x, double *y, int n)                                      \
 {                                                                                             \
     const double shift = 6755399441055744.0; /* 1.5 * 2^52: adding it rounds to an integer */ \
@@ -58,12 +61,13 @@ static ATTR void NAME(const double *x, double *y, int n)                        
         p = p * r + 1.0 / 24.0;                                                               \
         p = p * r + 1.0 / 6.0;                                                                \
         p = p * r + 0.5;                                                                      \
-        p = 1.0 + (r + r * r * p);                                                            \
-        y[i] = p * vm_double((k + 1023u) << 52);                                              \
+        p = r + r * r * p;                                                                    \
+        double scale = vm_double((k + 1023u) << 52);                                          \
+        y[i] = (scale - MINUS) + scale * p;                                                   \
     }                                                                                         \
     for (i = 0; outside && i < n; i++)                                                        \
         if (!(x[i] >= -708.0 && x[i] <= 709.0))                                               \
-            y[i] = exp(x[i]);                                                                 \
+            y[i] = LIBM(x[i]);                                                                \
 }
 
 /* log over an array: x = 2^k m, sqrt(1/2) <= m < sqrt(2), log(m) as in fdlibm's e_log.c */
@@ -94,13 +98,30 @@ static ATTR void NAME(const double *x, double *y, int n)                        
             y[i] = log(x[i]);                                                                               \
 }
 
+/* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n, summed in the order k = 0, 1, ... from 0.0 */
+#define VM_ROWS_BODY(NAME, ATTR) \
+static ATTR void NAME(const double *w, int nk, const double *rows, int stride, double *y, int n) \
+{                                                                                          \
+    int i, k;                                                                              \
+    for (i = 0; i < n; i++) {                                                              \
+        double s = 0.0;                                                                    \
+        for (k = 0; k < nk; k++)                                                           \
+            s += w[k] * rows[k * stride + i];                                              \
+        y[i] = s;                                                                          \
+    }                                                                                      \
+}
+
 #if defined(__GNUC__) && defined(__x86_64__)
 /* SSE2 (every x86_64) and AVX2, chosen at run time. Without FMA contraction (ISO C mode) both
    variants do the same IEEE operations, so they give the same bits. */
-VM_EXP_BODY(vec_exp_sse2, )
-VM_EXP_BODY(vec_exp_avx2, __attribute__((target("avx2"))))
+VM_EXP_BODY(vec_exp_sse2, , 0.0, exp)
+VM_EXP_BODY(vec_exp_avx2, __attribute__((target("avx2"))), 0.0, exp)
+VM_EXP_BODY(vec_expm1_sse2, , 1.0, expm1)
+VM_EXP_BODY(vec_expm1_avx2, __attribute__((target("avx2"))), 1.0, expm1)
 VM_LOG_BODY(vec_log_sse2, )
 VM_LOG_BODY(vec_log_avx2, __attribute__((target("avx2"))))
+VM_ROWS_BODY(vec_rows_sse2, )
+VM_ROWS_BODY(vec_rows_avx2, __attribute__((target("avx2"))))
 
 /* y[i] = exp(x[i]), i < n */
 static void vec_exp(const double *x, double *y, int n)
@@ -111,6 +132,15 @@ static void vec_exp(const double *x, double *y, int n)
         vec_exp_sse2(x, y, n);
 }
 
+/* y[i] = exp(x[i]) - 1, i < n */
+static void vec_expm1(const double *x, double *y, int n)
+{
+    if (__builtin_cpu_supports("avx2"))
+        vec_expm1_avx2(x, y, n);
+    else
+        vec_expm1_sse2(x, y, n);
+}
+
 /* y[i] = log(x[i]), i < n */
 static void vec_log(const double *x, double *y, int n)
 {
@@ -119,9 +149,20 @@ static void vec_log(const double *x, double *y, int n)
     else
         vec_log_sse2(x, y, n);
 }
+
+/* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n (a weighted sum of nk rows of a matrix) */
+static void vec_rows(const double *w, int nk, const double *rows, int stride, double *y, int n)
+{
+    if (__builtin_cpu_supports("avx2"))
+        vec_rows_avx2(w, nk, rows, stride, y, n);
+    else
+        vec_rows_sse2(w, nk, rows, stride, y, n);
+}
 #else
-VM_EXP_BODY(vec_exp, )
+VM_EXP_BODY(vec_exp, , 0.0, exp)
+VM_EXP_BODY(vec_expm1, , 1.0, expm1)
 VM_LOG_BODY(vec_log, )
+VM_ROWS_BODY(vec_rows, )
 #endif
 
 #endif
