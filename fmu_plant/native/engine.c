@@ -265,7 +265,7 @@ typedef struct {
 static void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, EngineCycle *out)
 {
     double lnA, rate0, cum = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
-    double lnrate[N_NODES], rate[N_NODES];
+    double lnrate[N_NODES] = {0.0}, rate[N_NODES]; /* zeroed for gcc: only il are read */
     int il = m->i_late + 1, i, js, jf;
     lnA = m->lnA_base + K_SOI * (1.0 - (SOI_REF + SOI_OFF) / (cy->SOI + SOI_OFF)) -
           K_PHI * log(max_of(cy->phi, 1e-3) / PHI_REF);
