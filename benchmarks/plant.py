@@ -6,19 +6,24 @@
 Everything is measured in this one run, on this machine. Reported are the
 median over repeats of: the plain Python model (`RCCIEngineModel.step`), the
 FMU stepped one cycle at a time with inputs set and outputs read every cycle
-(what a master does), the FMU with 10-cycle steps (doStep only), and the bare
-FMI round trip, a 1 us doStep plus set/get with no cycle computed, as
-the baseline of the fmpy/pythonfmu overhead (steps of 1 us). Target: under 1 ms per cycle
-through the FMU. Then the native FMU (built from the sources into a temp
-folder unless --native is given) the same way through fmpy, its ratio to the
-pythonfmu FMU (target: at least 20x faster), and its C-only cost per cycle:
-set, doStep and get timed inside a C host (tests/c_host/native_host.c,
-target: at most 5 us).
+as our master calls it (fmpy's ctypes functions with value references and
+value buffers prepared once, `cosim.fmi.fmu_io`), the same through fmpy's
+list API (`FMU2Slave.setReal`/`doStep`/`getReal`/`getBoolean`/`getInteger`,
+as a plain fmpy script calls it), the FMU with 10-cycle steps (doStep only),
+and the bare FMI round trip, a 1 us doStep plus set/get with no cycle
+computed, as the baseline of the fmpy/pythonfmu overhead (steps of 1 us).
+Target: under 1 ms per cycle through the FMU. Then the native FMU (built
+from the sources into a temp folder unless --native is given) the same ways
+through fmpy, its ratio to the pythonfmu FMU on each path (target: at least
+20x faster, read on the master's path), and its C-only cost per cycle: set,
+doStep and get timed inside a C host (tests/c_host/native_host.c, target: at
+most 5 us).
 """
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -86,6 +91,42 @@ def fmu_costs(path: Path, u, n: int, repeats: int):
                 per_cycle(fmi_round_trip, n, repeats))
 
 
+def fmpy_api_cost(path: Path, u, n: int, repeats: int):
+    """(wall, CPU) seconds per cycle through fmpy's own list API, one cycle per doStep with set/get, on an
+    instance of fmpy's FMU2Slave set up as a plain fmpy script does."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(path))
+    refs = {v.name: v.valueReference for v in md.modelVariables}
+    kinds = {v.name: v.type for v in md.modelVariables}
+    inputs = [refs["SOI"], refs["FQ"]]
+    by_kind = {kind: [refs[name] for name in OUTPUTS if kinds[name] == kind] for kind in ("Real", "Boolean", "Integer")}
+    folder = extract(str(path))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="bench")
+    try:
+        fmu.instantiate(loggingOn=False)
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        h, clock = 0.12, {"k": 0}
+
+        def fmpy_cycle(cycles):
+            for soi, fq in u[:cycles]:
+                fmu.setReal(inputs, [soi, fq])
+                fmu.doStep(clock["k"] * h, h)
+                clock["k"] += 1
+                fmu.getReal(by_kind["Real"]), fmu.getBoolean(by_kind["Boolean"]), fmu.getInteger(by_kind["Integer"])
+
+        cost = per_cycle(fmpy_cycle, n, repeats)
+        fmu.terminate()
+        fmu.freeInstance()
+        return cost
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def c_cost_per_cycle(fmu: Path, folder: Path, n: int) -> Tuple[float, float]:
     """Seconds per cycle (set, doStep, get) timed in the C host at the nominal inputs: wall clock, CPU time."""
     import fmpy
@@ -131,33 +172,41 @@ def main(argv=None) -> int:
 
     t_py = per_cycle(python_model, n, args.repeats)
     t_fmu, t_ten, t_fmi = fmu_costs(fmu_path, u, n, args.repeats)
+    t_api = fmpy_api_cost(fmu_path, u, n, args.repeats)
     native_path = Path(args.native) if args.native else build_native("RCCIEngine", "2", Path(tmp.name) / "native.fmu",
                                                                    targets=("linux",), echo=lambda _: None)
     n_fmu, n_ten, n_fmi = fmu_costs(native_path, u, n, args.repeats)
+    n_api = fmpy_api_cost(native_path, u, n, args.repeats)
     samples = [c_cost_per_cycle(native_path, Path(tmp.name), n) for _ in range(args.repeats)]
     c_only = tuple(statistics.median(s[i] for s in samples) for i in range(2))
 
     def us(t):
         return f"{t[0] * 1e6:8.1f} us {t[1] * 1e6:8.1f} us"
 
+    def vs_python(t):
+        return f"CPU ratio to Python {t[1] / t_py[1]:5.2f}"
+
+    def vs_pythonfmu(native, pythonfmu):
+        return f"pythonfmu FMU / native {pythonfmu[0] / native[0]:6.1f} (wall) {pythonfmu[1] / native[1]:6.1f} (CPU)"
+
     print(f"plant cost per engine cycle ({n} cycles x {args.repeats} repeats, medians), {sys.platform}, "
           f"load average {os.getloadavg()[0]:.1f}; wall clock, CPU time")
     print(f"  Python model (RCCIEngineModel.step)           {us(t_py)}")
-    print(f"  FMU, 1 cycle per doStep, set + get each cycle {us(t_fmu)}   CPU ratio to Python {t_fmu[1] / t_py[1]:5.2f}")
-    print(f"  FMU, 10 cycles per doStep                     {us(t_ten)}   CPU ratio to Python {t_ten[1] / t_py[1]:5.2f}")
+    print(f"  FMU, 1 cycle per doStep, set + get each cycle {us(t_fmu)}   {vs_python(t_fmu)}")
+    print(f"  the same through fmpy's list API              {us(t_api)}   {vs_python(t_api)}")
+    print(f"  FMU, 10 cycles per doStep                     {us(t_ten)}   {vs_python(t_ten)}")
     print(f"  baseline: FMI round trip, no cycle computed   {us(t_fmi)}")
     verdict = "meets" if t_fmu[1] < 1e-3 else "MISSES"
     print(f"target < 1000 us (CPU) per cycle through the FMU: {verdict} ({t_fmu[1] * 1e6:.0f} us)")
     print(f"native FMU ({native_path.name}, through fmpy)")
-    print(f"  FMU, 1 cycle per doStep, set + get each cycle {us(n_fmu)}   pythonfmu FMU / native "
-          f"{t_fmu[0] / n_fmu[0]:6.1f} (wall) {t_fmu[1] / n_fmu[1]:6.1f} (CPU)")
-    print(f"  FMU, 10 cycles per doStep                     {us(n_ten)}   pythonfmu FMU / native "
-          f"{t_ten[0] / n_ten[0]:6.1f} (wall) {t_ten[1] / n_ten[1]:6.1f} (CPU)")
+    print(f"  FMU, 1 cycle per doStep, set + get each cycle {us(n_fmu)}   {vs_pythonfmu(n_fmu, t_fmu)}")
+    print(f"  the same through fmpy's list API              {us(n_api)}   {vs_pythonfmu(n_api, t_api)}")
+    print(f"  FMU, 10 cycles per doStep                     {us(n_ten)}   {vs_pythonfmu(n_ten, t_ten)}")
     print(f"  baseline: FMI round trip, no cycle computed   {us(n_fmi)}")
     print(f"  C only: set + doStep + get in a C host        {us(c_only)}")
     ratio = t_fmu[1] / n_fmu[1]
-    print(f"target native >= 20x faster than the pythonfmu FMU through fmpy (CPU): "
-          f"{'meets' if ratio >= 20 else 'MISSES'} ({ratio:.1f}x)")
+    print(f"target native >= 20x faster than the pythonfmu FMU through fmpy as our master calls it (CPU): "
+          f"{'meets' if ratio >= 20 else 'MISSES'} ({ratio:.1f}x; through fmpy's list API {t_api[1] / n_api[1]:.1f}x)")
     print(f"target C-only cost <= 5 us per cycle (CPU): {'meets' if c_only[1] <= 5e-6 else 'MISSES'} "
           f"({c_only[1] * 1e6:.1f} us)")
     tmp.cleanup()

@@ -30,21 +30,23 @@ static double vm_double(uint64_t u)
     return d;
 }
 
-/* exp (MINUS 0, LIBM exp) or expm1 (MINUS 1, LIBM expm1) over an array: x = k ln2 + r, |r| <= ln2 / 2,
-   q = exp(r) - 1 by its Taylor series to r^13, the result 2^k - MINUS + 2^k q (for exp the same bits as
-   2^k (1 + q), since 2^k is an exact scale; for expm1 2^k - 1 is exact, so only the sum rounds). NAME and
-   ATTR name the variant and its function attributes. */
-#define VM_EXP_BODY(NAME, ATTR, MINUS, LIBM) \
+/* exp (MINUS 0, LIBM exp, LOW -708) or expm1 (MINUS 1, LIBM expm1, LOW -inf) over an array: x = k ln2 + r,
+   |r| <= ln2 / 2, q = exp(r) - 1 by its Taylor series to r^13, the result 2^k - MINUS + 2^k q (for exp the
+   same bits as 2^k (1 + q), since 2^k is an exact scale; for expm1 2^k - 1 is exact, so only the sum
+   rounds). Arguments in [LOW, 709] are computed here (expm1 of anything below -708 is -1, libm's result
+   too), the others by libm. NAME and ATTR name the variant and its function attributes. */
+#define VM_EXP_BODY(NAME, ATTR, MINUS, LIBM, LOW) \
 static ATTR void NAME(const double *x, double *y, int n)                                      \
 {                                                                                             \
     const double shift = 6755399441055744.0; /* 1.5 * 2^52: adding it rounds to an integer */ \
     const uint64_t shift_bits = vm_bits(shift);                                               \
-    const uint64_t sign = (uint64_t)1 << 63, abs_708 = vm_bits(708.0);                        \
+    const uint64_t sign = (uint64_t)1 << 63, abs_708 = vm_bits(708.0), neg_inf = vm_bits(-INFINITY); \
     uint64_t outside = 0; /* 1 if the last loop is needed (integer tests: they vectorize) */   \
     int i;                                                                                    \
     for (i = 0; i < n; i++) {                                                                 \
         double xi = x[i] > -708.0 ? x[i] : -708.0;                                            \
-        outside |= (abs_708 - (vm_bits(x[i]) & ~sign)) >> 63; /* |x| > 708 or NaN */          \
+        uint64_t b = vm_bits(x[i]), beyond = (abs_708 - (b & ~sign)) >> 63; /* |x| > 708, NaN */ \
+        outside |= LOW < -708.0 ? (beyond & ~(b >> 63)) | ((neg_inf - b) >> 63) : beyond;       \
         xi = xi < 709.0 ? xi : 709.0;                                                         \
         double t = xi * 1.4426950408889634 + shift, kd = t - shift;                           \
         double r = (xi - kd * VM_LN2_HI) - kd * VM_LN2_LO, p;                                 \
@@ -66,7 +68,7 @@ static ATTR void NAME(const double *x, double *y, int n)                        
         y[i] = (scale - MINUS) + scale * p;                                                   \
     }                                                                                         \
     for (i = 0; outside && i < n; i++)                                                        \
-        if (!(x[i] >= -708.0 && x[i] <= 709.0))                                               \
+        if (!(x[i] >= LOW && x[i] <= 709.0))                                                  \
             y[i] = LIBM(x[i]);                                                                \
 }
 
@@ -114,10 +116,10 @@ static ATTR void NAME(const double *w, int nk, const double *rows, int stride, d
 #if defined(__GNUC__) && defined(__x86_64__)
 /* SSE2 (every x86_64) and AVX2, chosen at run time. Without FMA contraction (ISO C mode) both
    variants do the same IEEE operations, so they give the same bits. */
-VM_EXP_BODY(vec_exp_sse2, , 0.0, exp)
-VM_EXP_BODY(vec_exp_avx2, __attribute__((target("avx2"))), 0.0, exp)
-VM_EXP_BODY(vec_expm1_sse2, , 1.0, expm1)
-VM_EXP_BODY(vec_expm1_avx2, __attribute__((target("avx2"))), 1.0, expm1)
+VM_EXP_BODY(vec_exp_sse2, , 0.0, exp, -708.0)
+VM_EXP_BODY(vec_exp_avx2, __attribute__((target("avx2"))), 0.0, exp, -708.0)
+VM_EXP_BODY(vec_expm1_sse2, , 1.0, expm1, -INFINITY)
+VM_EXP_BODY(vec_expm1_avx2, __attribute__((target("avx2"))), 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log_sse2, )
 VM_LOG_BODY(vec_log_avx2, __attribute__((target("avx2"))))
 VM_ROWS_BODY(vec_rows_sse2, )
@@ -159,8 +161,8 @@ static void vec_rows(const double *w, int nk, const double *rows, int stride, do
         vec_rows_sse2(w, nk, rows, stride, y, n);
 }
 #else
-VM_EXP_BODY(vec_exp, , 0.0, exp)
-VM_EXP_BODY(vec_expm1, , 1.0, expm1)
+VM_EXP_BODY(vec_exp, , 0.0, exp, -708.0)
+VM_EXP_BODY(vec_expm1, , 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log, )
 VM_ROWS_BODY(vec_rows, )
 #endif
