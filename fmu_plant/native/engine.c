@@ -38,10 +38,12 @@ static const double C1 = 2.28, C2 = 3.24e-3 / 6.0; /* Woschni */
 static double max_of(double a, double b) { return a > b ? a : b; }
 static double min_of(double a, double b) { return a < b ? a : b; }
 
+#define G300 (GAMMA0 + 300.0 * GAMMA1) /* gamma of the linear fit at 0 K */
+
 /* engine.py _gamma: specific-heat ratio at T [K], floored at 1.2 */
 static double gamma_of(double T)
 {
-    return max_of((GAMMA0 + 300.0 * GAMMA1) - GAMMA1 * T, 1.2);
+    return max_of(G300 - GAMMA1 * T, 1.2);
 }
 
 /* engine.py vol(): cylinder volume [m^3] at crank angle t [CAD] */
@@ -74,6 +76,7 @@ static void precompute(EngineModel *m)
         m->dlnVm1[j] = m->lnVm[j] - lnV[j + 1];
         m->dV[j] = m->V[j + 1] - m->V[j];
         m->ln_hA[j] = log(h_pref * pow(1e-3, 0.8) * Aw * dt);
+        m->b300[j] = exp(G300 * m->dlnVm1[j] - m->lnVm[j]);
     }
     m->Sp = 2.0 * STROKE * c->N_e / 60.0;
     m->V_ivc = m->V[0];
@@ -89,7 +92,9 @@ static void precompute(EngineModel *m)
 }
 
 /* engine.py _solve_p: p [Pa] at nodes j0..n (p[0] = p0) for interval gamma and heat input dQ [J]
-   (arrays over intervals j0..n-1, index 0 = interval j0) */
+   (arrays over intervals j0..n-1, index 0 = interval j0). engine.py's exp(g dlnVm1 - lnVm - lnP) is
+   exp(G300 dlnVm1 - lnVm) (precompute) times exp((g - G300) dlnVm1), whose argument is below 0.003 in
+   magnitude (vec_exp_small), divided by P = exp(lnP). */
 static void solve_p(const EngineModel *m, double p0, const double *gam, const double *dQ, int j0, double *p)
 {
     double lnP = 0.0, s = 0.0, lnPs[N_INT], arg[N_INT], e[N_INT], P[N_INT];
@@ -97,13 +102,14 @@ static void solve_p(const EngineModel *m, double p0, const double *gam, const do
     for (i = 0; i < n; i++) {
         lnP += gam[i] * m->dlnV[j0 + i];
         lnPs[i] = lnP;
+        arg[i] = (gam[i] - G300) * m->dlnVm1[j0 + i];
     }
-    for (i = 0; i < n; i++)
-        arg[i] = gam[i] * m->dlnVm1[j0 + i] - m->lnVm[j0 + i] - lnPs[i];
-    vec_exp(arg, e, n);
+    vec_exp_small(arg, e, n);
     vec_exp(lnPs, P, n);
+    for (i = 0; i < n; i++)
+        e[i] = (gam[i] - 1.0) * dQ[i] * (m->b300[j0 + i] * e[i] / P[i]);
     for (i = 0; i < n; i++) {
-        s += (gam[i] - 1.0) * dQ[i] * e[i];
+        s += e[i];
         p[i + 1] = s;
     }
     p[0] = p0;

@@ -48,6 +48,7 @@ typedef struct {
     double theta[ENGINE_N_NODES], V[ENGINE_N_NODES];
     double lnVm[ENGINE_N_INTERVALS], dlnV[ENGINE_N_INTERVALS], dlnVm1[ENGINE_N_INTERVALS];
     double dV[ENGINE_N_INTERVALS], ln_hA[ENGINE_N_INTERVALS];
+    double b300[ENGINE_N_INTERVALS]; /* Vm^(G300 - 1) / V_j+1^G300, G300 the gamma fit at 0 K (engine.c) */
     double V_d, V_ivc, P_ivc, Sp, LHV, AFR_st, frac50, lnA_base, ln6N_patm, P_exh_Pa;
     int i_late;
     /* motored trace: Chebyshev coefficients in T_ivc of ln p, ln T (nodes) and wall heat (intervals) */

@@ -100,6 +100,25 @@ static ATTR void NAME(const double *x, double *y, int n)                        
             y[i] = log(x[i]);                                                                               \
 }
 
+/* exp of small arguments over an array: Taylor series to x^6 for |x| <= 0.01 (truncation below 2e-18
+   relative), libm's exp elsewhere */
+#define VM_EXP_SMALL_BODY(NAME, ATTR) \
+static ATTR void NAME(const double *x, double *y, int n)                                         \
+{                                                                                                \
+    const uint64_t sign = (uint64_t)1 << 63, abs_max = vm_bits(0.01);                            \
+    uint64_t outside = 0;                                                                        \
+    int i;                                                                                       \
+    for (i = 0; i < n; i++) {                                                                    \
+        double r = x[i];                                                                         \
+        outside |= (abs_max - (vm_bits(r) & ~sign)) >> 63;                                       \
+        y[i] = 1.0 + r * (1.0 + r * (1.0 / 2.0 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + \
+               r * (1.0 / 720.0))))));                                                           \
+    }                                                                                            \
+    for (i = 0; outside && i < n; i++)                                                           \
+        if (!(fabs(x[i]) <= 0.01))                                                               \
+            y[i] = exp(x[i]);                                                                    \
+}
+
 /* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n, summed in the order k = 0, 1, ... from 0.0 */
 #define VM_ROWS_BODY(NAME, ATTR) \
 static ATTR void NAME(const double *w, int nk, const double *rows, int stride, double *y, int n) \
@@ -122,6 +141,8 @@ VM_EXP_BODY(vec_expm1_sse2, , 1.0, expm1, -INFINITY)
 VM_EXP_BODY(vec_expm1_avx2, __attribute__((target("avx2"))), 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log_sse2, )
 VM_LOG_BODY(vec_log_avx2, __attribute__((target("avx2"))))
+VM_EXP_SMALL_BODY(vec_exp_small_sse2, )
+VM_EXP_SMALL_BODY(vec_exp_small_avx2, __attribute__((target("avx2"))))
 VM_ROWS_BODY(vec_rows_sse2, )
 VM_ROWS_BODY(vec_rows_avx2, __attribute__((target("avx2"))))
 
@@ -152,6 +173,34 @@ static void vec_log(const double *x, double *y, int n)
         vec_log_sse2(x, y, n);
 }
 
+/* exp of small arguments over an array: Taylor series to x^6 for |x| <= 0.01 (truncation below 2e-18
+   relative), libm's exp elsewhere */
+#define VM_EXP_SMALL_BODY(NAME, ATTR) \
+static ATTR void NAME(const double *x, double *y, int n)                                         \
+{                                                                                                \
+    const uint64_t sign = (uint64_t)1 << 63, abs_max = vm_bits(0.01);                            \
+    uint64_t outside = 0;                                                                        \
+    int i;                                                                                       \
+    for (i = 0; i < n; i++) {                                                                    \
+        double r = x[i];                                                                         \
+        outside |= (abs_max - (vm_bits(r) & ~sign)) >> 63;                                       \
+        y[i] = 1.0 + r * (1.0 + r * (1.0 / 2.0 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + \
+               r * (1.0 / 720.0))))));                                                           \
+    }                                                                                            \
+    for (i = 0; outside && i < n; i++)                                                           \
+        if (!(fabs(x[i]) <= 0.01))                                                               \
+            y[i] = exp(x[i]);                                                                    \
+}
+
+/* y[i] = exp(x[i]) for small x[i] (cheaper than vec_exp within 0.01 of 0), i < n */
+static void vec_exp_small(const double *x, double *y, int n)
+{
+    if (__builtin_cpu_supports("avx2"))
+        vec_exp_small_avx2(x, y, n);
+    else
+        vec_exp_small_sse2(x, y, n);
+}
+
 /* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n (a weighted sum of nk rows of a matrix) */
 static void vec_rows(const double *w, int nk, const double *rows, int stride, double *y, int n)
 {
@@ -164,6 +213,7 @@ static void vec_rows(const double *w, int nk, const double *rows, int stride, do
 VM_EXP_BODY(vec_exp, , 0.0, exp, -708.0)
 VM_EXP_BODY(vec_expm1, , 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log, )
+VM_EXP_SMALL_BODY(vec_exp_small, )
 VM_ROWS_BODY(vec_rows, )
 #endif
 

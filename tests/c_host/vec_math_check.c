@@ -1,9 +1,9 @@
 /*
  * vec_math.h against libm: the largest error in ulps of libm's result over the arguments the engine
- * passes (exp and expm1: -745 to 710, dense in -60 to 60 and in -2 to 2; log: positive normal and
- * subnormal numbers, dense in 1e2 to 1e9), libm's answer on the values outside the polynomials' range,
+ * passes (exp and expm1: -745 to 710, dense in -60 to 60 and in -2 to 2; exp_small: -0.012 to 0.012; log:
+ * positive normal and subnormal numbers, dense in 1e2 to 1e9), libm's answer on the values outside the polynomials' range,
  * vec_rows against the plain sum in the same order (bit for bit), and (x86_64) the same bits from the
- * SSE2 and AVX2 variants. Prints "exp <ulps> expm1 <ulps> log <ulps> rows <mismatches> special
+ * SSE2 and AVX2 variants. Prints "exp <ulps> expm1 <ulps> exp_small <ulps> log <ulps> rows <mismatches> special
  * <mismatches> variants <mismatches>".
  */
 #include "vec_math.h"
@@ -99,7 +99,7 @@ int main(void)
     static double x[N];
     static const double exp_special[] = {-800.0, -745.5, -720.0, 709.5, 800.0, NAN, INFINITY, -INFINITY};
     static const double log_special[] = {0.0, -0.0, -1.0, 4.9e-324, 1e-310, DBL_MAX, NAN, INFINITY, -INFINITY};
-    double worst_exp = 0.0, worst_expm1 = 0.0, worst_log = 0.0;
+    double worst_exp = 0.0, worst_expm1 = 0.0, worst_small = 0.0, worst_log = 0.0;
     int round, i, special = 0, variants = 0, rows;
     for (round = 0; round < 300; round++) {
         double lo = round % 3 == 0 ? -745.0 : round % 3 == 1 ? -60.0 : -2.0;
@@ -113,6 +113,13 @@ int main(void)
                         variants_differ(vec_expm1_sse2, vec_expm1_avx2, x, N);
 #endif
         for (i = 0; i < N; i++)
+            x[i] = uniform(-0.012, 0.012);
+        worst_small = fmax(worst_small, worst_ulps(vec_exp_small, exp, x, N));
+#if defined(__GNUC__) && defined(__x86_64__)
+        if (__builtin_cpu_supports("avx2"))
+            variants += variants_differ(vec_exp_small_sse2, vec_exp_small_avx2, x, N);
+#endif
+        for (i = 0; i < N; i++)
             x[i] = round % 2 ? exp(uniform(log(1e2), log(1e9))) : exp(uniform(-744.0, 709.0));
         worst_log = fmax(worst_log, worst_ulps(vec_log, log, x, N));
 #if defined(__GNUC__) && defined(__x86_64__)
@@ -121,9 +128,10 @@ int main(void)
 #endif
     }
     special = special_mismatches(vec_exp, exp, exp_special, 8) + special_mismatches(vec_expm1, expm1, exp_special, 8) +
+              special_mismatches(vec_exp_small, exp, exp_special, 8) +
               special_mismatches(vec_log, log, log_special, 9);
     rows = rows_mismatches(&variants);
-    printf("exp %.3f expm1 %.3f log %.3f rows %d special %d variants %d\n", worst_exp, worst_expm1, worst_log, rows,
-           special, variants);
+    printf("exp %.3f expm1 %.3f exp_small %.3f log %.3f rows %d special %d variants %d\n", worst_exp, worst_expm1,
+           worst_small, worst_log, rows, special, variants);
     return 0;
 }
