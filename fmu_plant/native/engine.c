@@ -34,14 +34,23 @@ static const double R_GAS = 287.0;       /* [J/(kg K)] */
 static const double AFR_ST_ISO = 15.05, AFR_ST_HEP = 15.13, LHV_ISO = 44.3e6, LHV_HEP = 44.6e6; /* [J/kg] */
 static const double C1 = 2.28, C2 = 3.24e-3 / 6.0; /* Woschni */
 
+/* The functions of one cycle are inlined into cycle(), which is compiled twice on x86_64 with gcc or
+   clang: for SSE2 and for AVX2, chosen at run time. Without FMA contraction (ISO C mode) both do the
+   same IEEE operations, so they give the same bits. */
+#if defined(__GNUC__) && defined(__x86_64__)
+#define CYCLE_PART static inline __attribute__((always_inline))
+#else
+#define CYCLE_PART static
+#endif
+
 /* max/min of finite numbers (inlined, unlike fmax/fmin) */
-static double max_of(double a, double b) { return a > b ? a : b; }
-static double min_of(double a, double b) { return a < b ? a : b; }
+CYCLE_PART double max_of(double a, double b) { return a > b ? a : b; }
+CYCLE_PART double min_of(double a, double b) { return a < b ? a : b; }
 
 #define G300 (GAMMA0 + 300.0 * GAMMA1) /* gamma of the linear fit at 0 K */
 
 /* engine.py _gamma: specific-heat ratio at T [K], floored at 1.2 */
-static double gamma_of(double T)
+CYCLE_PART double gamma_of(double T)
 {
     return max_of(G300 - GAMMA1 * T, 1.2);
 }
@@ -95,7 +104,7 @@ static void precompute(EngineModel *m)
    (arrays over intervals j0..n-1, index 0 = interval j0). engine.py's exp(g dlnVm1 - lnVm - lnP) is
    exp(G300 dlnVm1 - lnVm) (precompute) times exp((g - G300) dlnVm1), whose argument is below 0.003 in
    magnitude (vec_exp_small), divided by P = exp(lnP). */
-static void solve_p(const EngineModel *m, double p0, const double *gam, const double *dQ, int j0, double *p)
+CYCLE_PART void solve_p(const EngineModel *m, double p0, const double *gam, const double *dQ, int j0, double *p)
 {
     double lnP = 0.0, s = 0.0, lnPs[N_INT], arg[N_INT], e[N_INT], P[N_INT];
     int i, n = N_INT - j0;
@@ -119,7 +128,7 @@ static void solve_p(const EngineModel *m, double p0, const double *gam, const do
 
 /* engine.py _wall_heat: Woschni heat loss [J] per interval j0..n-1 on the trace (pp [Pa], TT [K]),
    p_mot the motored pressure on the same nodes */
-static void wall_heat(const EngineModel *m, const double *pp, const double *TT, const double *p_mot, double T_ivc,
+CYCLE_PART void wall_heat(const EngineModel *m, const double *pp, const double *TT, const double *p_mot, double T_ivc,
                       int j0, double *dQw)
 {
     double scale = C2 * m->V_d * T_ivc / (m->P_ivc * m->V_ivc), base = C1 * m->Sp;
@@ -240,7 +249,7 @@ static void build_motored_table(EngineModel *m)
 
 /* engine.py _motored: motored trace at T_ivc [K] from the table (direct outside its range), and ln p
    (the table's value, which engine.py's knock integral recovers as log(exp(.))) */
-static void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, double *dQw, double *lp)
+CYCLE_PART void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, double *dQw, double *lp)
 {
     double x, t[DEG + 1], lt[N_NODES];
     int k;
@@ -268,7 +277,7 @@ typedef struct {
 } Cycle;
 
 /* engine.py _cycle, SOC part: modified Livengood-Wu knock integral on the motored trace */
-static void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, EngineCycle *out)
+CYCLE_PART void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, EngineCycle *out)
 {
     double lnA, rate0, cum = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
     double lnrate[N_NODES] = {0.0}, rate[N_NODES]; /* zeroed for gcc: only il are read */
@@ -310,7 +319,7 @@ static void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, En
 }
 
 /* Work [J] of the trace p (nodes j0..n) over intervals j0..n-1 (trapezoids). */
-static double work(const EngineModel *m, const double *p, int j0, int j1)
+CYCLE_PART double work(const EngineModel *m, const double *p, int j0, int j1)
 {
     double W = 0.0;
     int i;
@@ -321,7 +330,7 @@ static double work(const EngineModel *m, const double *p, int j0, int j1)
 
 /* engine.py _cycle, fired part from interval j0: Wiebe burn and Picard sweeps; returns work [J] and
    (p, T, gamma) at EVO */
-static double fired(const EngineModel *m, const Cycle *cy, int j0, double SOC, double dur, double eta_c,
+CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SOC, double dur, double eta_c,
                     double CA50, double *bf, double evo[3])
 {
     double arg[N_NODES], xb[N_NODES], dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], net[N_INT], q;
@@ -360,8 +369,8 @@ static double fired(const EngineModel *m, const Cycle *cy, int j0, double SOC, d
 
 /* engine.py _cycle: one closed cycle from the residual temperature T_res_prev [K];
    eps = (dT_ivc [K], ln knock threshold, relative efficiency) */
-static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ, const double eps[3],
-                  EngineCycle *out)
+CYCLE_PART void cycle_body(const EngineModel *m, double T_res_prev, double SOI, double FQ, const double eps[3],
+                           EngineCycle *out)
 {
     Cycle cy;
     double m_cyl, m_air, phil, dur, CA50, eta_c, bf = 0.0, W, evo[3], comb_eff, T_bd;
@@ -400,6 +409,31 @@ static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ
     T_bd = evo[1] * pow(m->P_exh_Pa / evo[0], (evo[2] - 1.0) / evo[2]);
     out->T_res = T_WALL + KAPPA_EXH * (T_bd - T_WALL);
 }
+
+#if defined(__GNUC__) && defined(__x86_64__)
+static void cycle_sse2(const EngineModel *m, double T_res_prev, double SOI, double FQ, const double eps[3],
+                       EngineCycle *out)
+{
+    cycle_body(m, T_res_prev, SOI, FQ, eps, out);
+}
+
+__attribute__((target("avx2"))) static void cycle_avx2(const EngineModel *m, double T_res_prev, double SOI,
+                                                      double FQ, const double eps[3], EngineCycle *out)
+{
+    cycle_body(m, T_res_prev, SOI, FQ, eps, out);
+}
+
+static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ, const double eps[3],
+                  EngineCycle *out)
+{
+    if (__builtin_cpu_supports("avx2"))
+        cycle_avx2(m, T_res_prev, SOI, FQ, eps, out);
+    else
+        cycle_sse2(m, T_res_prev, SOI, FQ, eps, out);
+}
+#else
+#define cycle cycle_body
+#endif
 
 /* engine.py _fixed_point: iterate the noise-free cycle map from T_res = 1150 K */
 static void fixed_point(const EngineModel *m, double SOI, double FQ, EngineCycle *r)
