@@ -273,13 +273,15 @@ CYCLE_PART void motored(const EngineModel *m, double T_ivc, double *pm, double *
 typedef struct {
     double T_ivc, mR, mf, phi, SOI, FQ, th_start;
     double p_mot[N_NODES], T_mot[N_NODES], dQw_mot[N_INT], lnp_mot[N_NODES];
+    double W_mot[N_NODES]; /* [J] motored work over the intervals before node j, j <= i_late + 1 */
     int ignited;
 } Cycle;
 
-/* engine.py _cycle, SOC part: modified Livengood-Wu knock integral on the motored trace */
+/* engine.py _cycle, SOC part: modified Livengood-Wu knock integral on the motored trace; also the motored
+   work up to each node before the late limit (W_mot) */
 CYCLE_PART void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, EngineCycle *out)
 {
-    double lnA, rate0, cum = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
+    double lnA, rate0, cum = 0.0, W = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
     double lnrate[N_NODES] = {0.0}, rate[N_NODES]; /* zeroed for gcc: only il are read */
     int il = m->i_late + 1, i, js, jf;
     lnA = m->lnA_base + K_SOI * (1.0 - (SOI_REF + SOI_OFF) / (cy->SOI + SOI_OFF)) -
@@ -288,9 +290,12 @@ CYCLE_PART void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth
         lnrate[i] = min_of(N_P * cy->lnp_mot[i] - E_IGN / cy->T_mot[i] - (lnA + m->ln6N_patm), 50.0);
     vec_exp(lnrate, rate, il);
     rate0 = rate[0];
-    for (i = 0; i < il; i++) {
+    cy->W_mot[0] = 0.0;
+    for (i = 0; i < il; i++) { /* two running sums in one loop: their latencies overlap */
         cum += rate[i];
         KI[i] = (cum - 0.5 * (rate[i] + rate0)) * DTHETA;
+        W += 0.5 * (cy->p_mot[i] + cy->p_mot[i + 1]) * m->dV[i];
+        cy->W_mot[i + 1] = W;
     }
     cy->th_start = max_of(THETA_IVC, -cy->SOI);
     js = (int)((cy->th_start - THETA_IVC) / DTHETA);
@@ -318,10 +323,10 @@ CYCLE_PART void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth
     out->P_soc = (cy->p_mot[jf] + fr * (cy->p_mot[jf + 1] - cy->p_mot[jf])) * 1e-3;
 }
 
-/* Work [J] of the trace p (nodes j0..n) over intervals j0..n-1 (trapezoids). */
-CYCLE_PART double work(const EngineModel *m, const double *p, int j0, int j1)
+/* W0 plus the work [J] of the trace p (nodes j0..j1) over intervals j0..j1-1 (trapezoids, summed in order) */
+CYCLE_PART double work(const EngineModel *m, const double *p, int j0, int j1, double W0)
 {
-    double W = 0.0;
+    double W = W0;
     int i;
     for (i = j0; i < j1; i++)
         W += 0.5 * (p[i - j0] + p[i - j0 + 1]) * m->dV[i];
@@ -364,7 +369,7 @@ CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SO
         }
     }
     evo[0] = pp[n], evo[1] = TT[n], evo[2] = gam[n - 1];
-    return work(m, cy->p_mot, 0, j0) + work(m, pp, j0, N_INT);
+    return cy->W_mot[j0] + work(m, pp, j0, N_INT, 0.0); /* j0 <= i_late */
 }
 
 /* engine.py _cycle: one closed cycle from the residual temperature T_res_prev [K];
@@ -397,7 +402,7 @@ CYCLE_PART void cycle_body(const EngineModel *m, double T_res_prev, double SOI, 
     if (cy.ignited && eta_c > 0.0) {
         W = fired(m, &cy, jf, out->SOC, dur, eta_c, CA50, &bf, evo);
     } else {
-        W = work(m, cy.p_mot, 0, N_INT);
+        W = work(m, cy.p_mot + m->i_late + 1, m->i_late + 1, N_INT, cy.W_mot[m->i_late + 1]);
         evo[0] = cy.p_mot[N_INT], evo[1] = cy.T_mot[N_INT], evo[2] = gamma_of(evo[1]);
     }
     comb_eff = cy.ignited ? eta_c * bf : 0.0;
