@@ -106,6 +106,7 @@ nav:
       - Bring your own engine: results/2026-12-22-own-engine.md
       - The paper's claims: results/2026-12-22-paper-claims.md
       - Native engine FMU: results/2026-12-22-native-engine.md
+      - Native engine FMU speed: results/2026-12-22-native-engine-speed.md
       - "Mutation testing: the split controller": results/2026-12-22-mutation.md
       - "Controller step: cost of the split": results/2026-12-22-controller-split-cost.md
       - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
