@@ -128,8 +128,8 @@ CYCLE_PART void solve_p(const EngineModel *m, double p0, const double *gam, cons
 
 /* engine.py _wall_heat: Woschni heat loss [J] per interval j0..n-1 on the trace (pp [Pa], TT [K]),
    p_mot the motored pressure on the same nodes */
-CYCLE_PART void wall_heat(const EngineModel *m, const double *pp, const double *TT, const double *p_mot, double T_ivc,
-                      int j0, double *dQw)
+CYCLE_PART void wall_heat(const EngineModel *m, const double *pp, const double *TT, const double *p_mot,
+                          double T_ivc, int j0, double *dQw)
 {
     double scale = C2 * m->V_d * T_ivc / (m->P_ivc * m->V_ivc), base = C1 * m->Sp;
     double pw[N_INT], Tm[N_INT], ln_pw[N_INT], ln_Tm[N_INT], arg[N_INT], h[N_INT];
@@ -336,7 +336,7 @@ CYCLE_PART double work(const EngineModel *m, const double *p, int j0, int j1, do
 /* engine.py _cycle, fired part from interval j0: Wiebe burn and Picard sweeps; returns work [J] and
    (p, T, gamma) at EVO */
 CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SOC, double dur, double eta_c,
-                    double CA50, double *bf, double evo[3])
+                        double CA50, double *bf, double evo[3])
 {
     double arg[N_NODES], xb[N_NODES], dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], net[N_INT], q;
     double Qtot;

@@ -1,10 +1,10 @@
 /*
  * vec_math.h against libm: the largest error in ulps of libm's result over the arguments the engine
- * passes (exp and expm1: -745 to 710, dense in -60 to 60 and in -2 to 2; exp_small: -0.012 to 0.012; log:
- * positive normal and subnormal numbers, dense in 1e2 to 1e9), libm's answer on the values outside the polynomials' range,
- * vec_rows against the plain sum in the same order (bit for bit), and (x86_64) the same bits from the
- * SSE2 and AVX2 variants. Prints "exp <ulps> expm1 <ulps> exp_small <ulps> log <ulps> rows <mismatches> special
- * <mismatches> variants <mismatches>".
+ * passes (exp and expm1: -745 to 710, dense in -60 to 60 and in -2 to 2; exp_small: -0.012 to 0.012;
+ * log: positive normal and subnormal numbers, dense in 1e2 to 1e9), libm's answer on the values outside
+ * the polynomials' range, vec_rows against the plain sum in the same order (bit for bit), and (x86_64)
+ * the same bits from the SSE2 and AVX2 variants. Prints "exp <ulps> expm1 <ulps> exp_small <ulps>
+ * log <ulps> rows <mismatches> special <mismatches> variants <mismatches>".
  */
 #include "vec_math.h"
 
