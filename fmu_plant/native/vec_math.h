@@ -173,25 +173,6 @@ static void vec_log(const double *x, double *y, int n)
         vec_log_sse2(x, y, n);
 }
 
-/* exp of small arguments over an array: Taylor series to x^6 for |x| <= 0.01 (truncation below 2e-18
-   relative), libm's exp elsewhere */
-#define VM_EXP_SMALL_BODY(NAME, ATTR) \
-static ATTR void NAME(const double *x, double *y, int n)                                         \
-{                                                                                                \
-    const uint64_t sign = (uint64_t)1 << 63, abs_max = vm_bits(0.01);                            \
-    uint64_t outside = 0;                                                                        \
-    int i;                                                                                       \
-    for (i = 0; i < n; i++) {                                                                    \
-        double r = x[i];                                                                         \
-        outside |= (abs_max - (vm_bits(r) & ~sign)) >> 63;                                       \
-        y[i] = 1.0 + r * (1.0 + r * (1.0 / 2.0 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + \
-               r * (1.0 / 720.0))))));                                                           \
-    }                                                                                            \
-    for (i = 0; outside && i < n; i++)                                                           \
-        if (!(fabs(x[i]) <= 0.01))                                                               \
-            y[i] = exp(x[i]);                                                                    \
-}
-
 /* y[i] = exp(x[i]) for small x[i] (cheaper than vec_exp within 0.01 of 0), i < n */
 static void vec_exp_small(const double *x, double *y, int n)
 {
