@@ -4,20 +4,21 @@
     python benchmarks/plant.py --smoke     # every path on a few cycles (a check, no figures)
 
 Everything is measured in this one run, on this machine. Reported are the
-median over repeats of: the plain Python model (`RCCIEngineModel.step`), the
-FMU stepped one cycle at a time with inputs set and outputs read every cycle
-as our master calls it (fmpy's ctypes functions with value references and
-value buffers prepared once, `cosim.fmi.fmu_io`), the same through fmpy's
-list API (`FMU2Slave.setReal`/`doStep`/`getReal`/`getBoolean`/`getInteger`,
-as a plain fmpy script calls it), the FMU with 10-cycle steps (doStep only),
-and the bare FMI round trip, a 1 us doStep plus set/get with no cycle
-computed, as the baseline of the fmpy/pythonfmu overhead (steps of 1 us).
-Target: under 1 ms per cycle through the FMU. Then the native FMU (built
-from the sources into a temp folder unless --native is given) the same ways
-through fmpy, its ratio to the pythonfmu FMU on each path (target: at least
-20x faster, read on the master's path), and its C-only cost per cycle: set,
-doStep and get timed inside a C host (tests/c_host/native_host.c, target: at
-most 5 us).
+median over repeats of: the plain Python model (`RCCIEngineModel.step`); the
+FMU stepped one cycle at a time with inputs set and outputs read every cycle,
+three ways: fmpy's ctypes functions called with value-reference and value
+arrays prepared once (the least a Python host pays), our master's readers and
+writers (`cosim.fmi.fmu_io`: the same calls plus the supervisor's heartbeat
+and value conversion), and fmpy's list API (`FMU2Slave.setReal`/`doStep`/
+`getReal`/`getBoolean`/`getInteger`, as a plain fmpy script calls it); the FMU
+with 10-cycle steps (doStep only); and the bare FMI round trip through our
+master's readers, a 1 us doStep plus set/get with no cycle computed, as the
+baseline of the per-call overhead. Target: under 1 ms per cycle through the
+FMU. Then the native FMU (built from the sources into a temp folder unless
+--native is given) the same ways, its ratio to the pythonfmu FMU on each path
+(target: at least 20x faster, read on the prepared ctypes calls), and its
+C-only cost per cycle: set, doStep and get timed inside a C host
+(tests/c_host/native_host.c, target: at most 5 us).
 """
 from __future__ import annotations
 
