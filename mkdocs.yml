@@ -5,6 +5,7 @@ site_dir: site
 strict: true
 exclude_docs: |
   hooks.py
+  griffe_rest.py
 
 theme:
   name: material
@@ -35,7 +36,10 @@ plugins:
         python:
           paths: [.]
           options:
+            # numpy: our few Parameters/Returns sections; the reST markup around them: docs/griffe_rest.py
             docstring_style: numpy
+            extensions:
+              - docs/griffe_rest.py:RestToMarkdown
             docstring_options:
               warn_unknown_params: false
               warn_missing_types: false
@@ -111,5 +115,8 @@ nav:
       - "Controller step: cost of the split": results/2026-12-22-controller-split-cost.md
       - "Fig. 3 with preview": results/2026-12-22-fig3-preview.md
       - Native controller law: results/2026-12-22-native-controller-law.md
+      - Native controller FMUs: results/2026-12-22-native-controller-fmus.md
       - Python FMU speed and run memory: results/2026-12-22-python-fmu-speed-memory.md
+      - "ARX model: process noise": results/2026-12-22-arx-process-noise.md
+      - Scenario levels: results/2026-12-22-scenario-levels.md
   - Changelog: changelog.md

@@ -53,11 +53,16 @@ def walkthrough_pages() -> list:
                   == "true")
 
 
-def _hooks():
-    spec = importlib.util.spec_from_file_location("docs_hooks", DOCS / "hooks.py")
+def _docs_module(name: str):
+    """The module docs/<name>.py (the site's hook or griffe extension), loaded from its file."""
+    spec = importlib.util.spec_from_file_location(f"docs_{name}", DOCS / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _hooks():
+    return _docs_module("hooks")
 
 
 @needs_mkdocs
@@ -73,6 +78,31 @@ def test_the_site_builds_strictly_with_the_generated_reference(tmp_path):
     assert "class=\"doc doc-object doc-class\"" in \
         (site / "reference" / "api" / "controller" / "index.html").read_text(encoding="utf-8")
     assert "Geometry and grid" in (site / "design" / "plant-model" / "index.html").read_text(encoding="utf-8")
+    for page in (site / "reference" / "api").rglob("index.html"):   # docstrings' reST markup rendered
+        html = page.read_text(encoding="utf-8")
+        assert not re.search(r"``|:(func|class|data|mod|meth|attr):`|^=====", html, flags=re.M), page
+    loop = (site / "reference" / "api" / "loop" / "index.html").read_text(encoding="utf-8")
+    assert 'href="#cosim.loop.contract.guess_contract"><code>guess_contract</code></a>' in loop
+
+
+@needs_mkdocs
+def test_docstring_rest_markup_becomes_markdown_code_references_tables_and_titles():
+    import griffe
+
+    module = griffe.Module("pkg")
+    module.set_member("helper", griffe.Function("helper"))
+    module.set_member("other", griffe.Alias("other", "elsewhere.other"))
+    text = ("Uses ``x = 1`` and :func:`helper`, :func:`~pkg.helper`, :class:`other`, :data:`a.b <pkg.B>`.\n"
+            "Timing\n------\nIn one call::\n\n    y = f(x)\n\nParameters\n----------\n"
+            "====  =======\nbit   name\n====  =======\n0     OK\n1     MEAS\n      rejected\n====  =======\n")
+    out = _docs_module("griffe_rest").to_markdown(text, module)
+    assert "`x = 1`" in out and "``" not in out
+    assert '<autoref identifier="pkg.helper" optional>`helper`</autoref>' in out
+    assert out.count('identifier="pkg.helper"') == 2 and '<autoref identifier="elsewhere.other" optional>' in out
+    assert '<autoref identifier="pkg.B" optional>`a.b`</autoref>' in out
+    assert "**Timing**\n" in out and "In one call:\n" in out and "    y = f(x)" in out
+    assert "Parameters\n----------" in out                                       # numpy's own section
+    assert "| bit | name |\n|---|---|\n| 0 | OK |\n| 1 | MEAS rejected |" in out
 
 
 @needs_mkdocs
@@ -117,6 +147,39 @@ def test_the_status_output_of_every_controller_fmu_names_every_status_bit():
 def test_the_status_table_parser_refuses_a_docstring_without_the_table():
     with pytest.raises(ValueError, match="no status table"):
         _hooks().status_meanings("Status\n------\nno table here\n")
+
+
+@needs_mkdocs
+def test_the_exit_code_table_is_generated_and_lists_every_exit_code():
+    from cosim.runtime import exits
+
+    codes = {v for k, v in vars(exits).items() if k.startswith("EXIT_") and isinstance(v, int)}
+    codes |= set(exits.EXIT_CODES.values())
+    text = (DOCS / "guide" / "commands.md").read_text(encoding="utf-8")
+    assert "<!-- generated: exit-codes -->" in text and "| 130 |" not in text     # not written by hand
+    page = _hooks().fill_tables(text)
+    listed = {int(c) for c in re.findall(r"^\| (\d+) \| \S", page, flags=re.M)}
+    assert listed == codes, (listed, codes)
+
+
+@needs_mkdocs
+def test_the_regress_tolerance_table_is_generated_with_every_default_band():
+    from cosim.tools.regress import DEFAULT_TOLERANCES
+
+    text = (DOCS / "guide" / "regress.md").read_text(encoding="utf-8")
+    assert "<!-- generated: regress-tolerances -->" in text and "| any other column |" not in text
+    page = _hooks().fill_tables(text)
+    rows = {signal: (a, r) for names, a, r in re.findall(r"^\| (`.*?) \| (\S+) \| (\S+) \|$", page, flags=re.M)
+            for signal in re.findall(r"`(\w+)`", names)}
+    assert set(rows) == set(DEFAULT_TOLERANCES), set(rows) ^ set(DEFAULT_TOLERANCES)
+    for signal, (a, r) in DEFAULT_TOLERANCES.items():
+        assert rows[signal] == (("exact", "exact") if a == r == 0 else (f"{a:g}", f"{r:g}")), signal
+
+
+@needs_mkdocs
+def test_a_generated_table_mark_of_an_unknown_table_fails_the_build():
+    with pytest.raises(ValueError, match="no such table"):
+        _hooks().fill_tables("text\n<!-- generated: no-such-table -->\n", "page.md")
 
 
 def test_the_readme_is_short_and_starts_with_the_two_ci_commands():
