@@ -119,4 +119,5 @@ nav:
       - Python FMU speed and run memory: results/2026-12-22-python-fmu-speed-memory.md
       - "ARX model: process noise": results/2026-12-22-arx-process-noise.md
       - Scenario levels: results/2026-12-22-scenario-levels.md
+      - "Python path speed: PSSC+ step, FMU overhead": results/2026-12-22-python-path-speed.md
   - Changelog: changelog.md
