@@ -159,6 +159,95 @@ def test_heat_release_balance(SOI, FQ):
     assert r.IMEP_true == pytest.approx(W / m.V_d * 1e-3, rel=1e-9)
 
 
+def _blowdown_residual(m, p_evo_kPa, T_evo, g):
+    """MODEL.md section 7: T_res = T_w + kappa (T_bd - T_w), T_bd = T_evo (P_exh / p_evo)^((g - 1) / g)."""
+    prm = m.params
+    T_bd = T_evo * (prm.P_exh / p_evo_kPa) ** ((g - 1.0) / g)
+    return prm.T_wall + prm.kappa_exh * (T_bd - prm.T_wall)
+
+
+def test_a_motored_cycle_reports_the_work_heat_and_blowdown_of_its_trace():
+    """FQ = 0: no burn; IMEP is the p-V work of the trace over V_d, the wall heat its cumulative wall heat,
+    T_res the blowdown of its EVO state with gamma(T_evo); the trace is the motored one, its heat sums start
+    at zero."""
+    m = RCCIEngineModel()
+    m.reset(SOI0, 0.0)
+    tr = m.trace(SOI0, 0.0)
+    r = tr["result"]
+    p, V, T = tr["p"] * 1e3, tr["V"], tr["T"]
+    assert not r.ignited and r.burned_fraction == 0.0
+    W = np.dot(0.5 * (p[1:] + p[:-1]), np.diff(V))
+    assert r.IMEP_true == pytest.approx(W / m.V_d * 1e-3, rel=1e-12)
+    assert r.Q_wall == pytest.approx(tr["Q_wall_cum"][-1], rel=1e-12)
+    g = float(m.gamma(T[-1]))
+    assert r.T_res == pytest.approx(_blowdown_residual(m, tr["p"][-1], T[-1], g), rel=1e-12)
+    np.testing.assert_array_equal(tr["p_motored"], tr["p"])
+    np.testing.assert_array_equal(tr["T_motored"], tr["T"])
+    assert tr["Q_cum"][0] == 0.0 and tr["Q_wall_cum"][0] == 0.0 and tr["Q_cum"][-1] == 0.0
+
+
+@pytest.mark.parametrize("SOI,FQ", [(SOI0, FQ0), (60.0, 15.0)])
+def test_a_fired_cycle_follows_its_motored_trace_until_soc_and_blows_down_from_evo(SOI, FQ):
+    """Before SOC the fired trace is the motored one (pressure in kPa, temperature in K); T_res is the
+    blowdown of the trace's EVO state with the gamma of its last interval."""
+    m = RCCIEngineModel()
+    m.reset(SOI, FQ)
+    tr = m.trace(SOI, FQ)
+    r = tr["result"]
+    before = tr["theta"] < r.SOC - 1.0
+    assert r.ignited and before.sum() > 50
+    np.testing.assert_allclose(tr["p_motored"][before], tr["p"][before], rtol=1e-12)
+    np.testing.assert_allclose(tr["T_motored"][before], tr["T"][before], rtol=1e-12)
+    assert tr["p_motored"][0] == pytest.approx(r.P_ivc, rel=1e-6)   # the motored table: to 1e-6
+    assert tr["T_motored"][0] == pytest.approx(r.T_ivc, rel=1e-6)
+    assert tr["Q_cum"][0] == 0.0 and tr["Q_wall_cum"][0] == 0.0
+    assert r.T_res == pytest.approx(_blowdown_residual(m, tr["p"][-1], tr["T"][-1], tr["gamma"][-1]), rel=1e-12)
+
+
+@pytest.mark.parametrize("SOI", [SOI0, 40.5, 33.25])
+def test_the_cycle_converges_as_the_crank_angle_grid_is_refined(SOI):
+    """Halving the grid step (1 -> 0.5 CAD) moves the steady SOC and CA50 by less than 0.02 CAD and IMEP
+    by less than 0.05 %: the knock integral, its start at SOI and the burn are resolved, not gridded."""
+    from fmu_plant.parameters import EngineParameters
+
+    coarse = RCCIEngineModel().steady_state(SOI, FQ0)
+    fine = RCCIEngineModel(params=EngineParameters(dtheta=0.5)).steady_state(SOI, FQ0)
+    assert fine.SOC == pytest.approx(coarse.SOC, abs=0.02)
+    assert fine.CA50_true == pytest.approx(coarse.CA50_true, abs=0.02)
+    assert fine.IMEP_true == pytest.approx(coarse.IMEP_true, rel=5e-4)
+
+
+@pytest.mark.parametrize("dtheta", [1.0, 0.5])
+def test_soc_is_continuous_in_soi_across_the_grid_nodes(dtheta):
+    """The knock integral starts at -SOI between grid nodes (interpolated): SOI 1e-7 CAD either side of a
+    node (41, and 40.5) moves SOC by about that much times dSOC/dSOI, no jump."""
+    from fmu_plant.parameters import EngineParameters
+
+    m = RCCIEngineModel(params=EngineParameters(dtheta=dtheta))
+    m.set_state({"T_res": 724.4})
+    state = m.get_state()
+    for node in (41.0, 40.5):
+        soc = []
+        for soi in (node - 1e-7, node + 1e-7):
+            m.set_state(state)
+            soc.append(m.step(soi, FQ0).SOC)
+        assert abs(soc[1] - soc[0]) < 1e-6, (node, soc)
+
+
+def test_ignition_counts_only_up_to_theta_soc_late():
+    """From the nominal residual, the nominal cycle ignites at the same SOC with theta_soc_late half a CAD
+    after it, and misfires (SOC reported at theta_soc_late) with theta_soc_late half a CAD before it."""
+    from fmu_plant.parameters import EngineParameters
+
+    nominal = RCCIEngineModel().steady_state(SOI0, FQ0)
+    for late, ignites in ((nominal.SOC + 0.5, True), (nominal.SOC - 0.5, False)):
+        m = RCCIEngineModel(params=EngineParameters(theta_soc_late=late))
+        m.set_state({"T_res": nominal.T_res})
+        r = m.step(SOI0, FQ0)
+        assert r.ignited is ignites
+        assert r.SOC == pytest.approx(nominal.SOC if ignites else late, abs=1e-9)
+
+
 def test_picard_converged():
     m = RCCIEngineModel()
     r3 = m.trace(SOI0, FQ0)["result"]
