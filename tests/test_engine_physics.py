@@ -186,12 +186,13 @@ def test_a_motored_cycle_reports_the_work_heat_and_blowdown_of_its_trace():
     assert tr["Q_cum"][0] == 0.0 and tr["Q_wall_cum"][0] == 0.0 and tr["Q_cum"][-1] == 0.0
 
 
-@pytest.mark.parametrize("SOI,FQ", [(SOI0, FQ0), (60.0, 15.0)])
+@pytest.mark.parametrize("SOI,FQ", [(SOI0, FQ0), (60.0, 15.0), (90.0, 10.0)])   # the last burns until EVO
 def test_a_fired_cycle_follows_its_motored_trace_until_soc_and_blows_down_from_evo(SOI, FQ):
-    """Before SOC the fired trace is the motored one (pressure in kPa, temperature in K); T_res is the
-    blowdown of the trace's EVO state with the gamma of its last interval."""
+    """Before SOC the fired trace is the motored one (pressure in kPa, temperature in K); the burned fraction
+    and the wall heat are the trace's at EVO, T_res the blowdown of its EVO state with the gamma of its last
+    interval."""
     m = RCCIEngineModel()
-    m.reset(SOI, FQ)
+    m.reset()                                      # from the nominal residual
     tr = m.trace(SOI, FQ)
     r = tr["result"]
     before = tr["theta"] < r.SOC - 1.0
@@ -201,6 +202,8 @@ def test_a_fired_cycle_follows_its_motored_trace_until_soc_and_blows_down_from_e
     assert tr["p_motored"][0] == pytest.approx(r.P_ivc, rel=1e-6)   # the motored table: to 1e-6
     assert tr["T_motored"][0] == pytest.approx(r.T_ivc, rel=1e-6)
     assert tr["Q_cum"][0] == 0.0 and tr["Q_wall_cum"][0] == 0.0
+    assert r.burned_fraction == tr["burned_fraction"][-1]                  # at EVO
+    assert r.Q_wall == pytest.approx(tr["Q_wall_cum"][-1], rel=1e-12)
     assert r.T_res == pytest.approx(_blowdown_residual(m, tr["p"][-1], tr["T"][-1], tr["gamma"][-1]), rel=1e-12)
 
 
@@ -246,6 +249,29 @@ def test_ignition_counts_only_up_to_theta_soc_late():
         r = m.step(SOI0, FQ0)
         assert r.ignited is ignites
         assert r.SOC == pytest.approx(nominal.SOC if ignites else late, abs=1e-9)
+
+
+@pytest.mark.parametrize("FQ", [40.0, 55.0])
+def test_a_rich_mixture_burns_at_most_one_over_phi_of_its_fuel(FQ):
+    """phi > 1 is oxygen-limited (MODEL.md): the efficiency is the lean law eta_max phi^2/(phi^2+phi_eta^2)
+    divided by phi, times the burned fraction."""
+    m = RCCIEngineModel()
+    m.reset(SOI0, FQ0)
+    r = m.step(SOI0, FQ)
+    prm = m.params
+    assert 1.0 < r.phi < 2.0 and r.ignited
+    lean = prm.eta_max * r.phi ** 2 / (r.phi ** 2 + prm.phi_eta ** 2)
+    assert r.combustion_efficiency == pytest.approx(lean / r.phi * r.burned_fraction, rel=1e-12)
+
+
+def test_the_combustion_efficiency_stays_within_0_and_1_under_a_large_variability():
+    """The efficiency perturbation of the cyclic variability (MODEL.md) cannot burn more than the fuel:
+    with cv_IMEP = 100 kPa some cycles draw efficiency perturbations beyond +16 % (eta_max = 0.86), and the
+    efficiency (the clipped one times the burned fraction, just below 1) stays within [0, 1]."""
+    m = RCCIEngineModel(variability=Variability(cv_IMEP=100.0, seed=1))
+    assert m.sigma_eta > 0.16
+    eff = [m.step(SOI0, FQ0).combustion_efficiency for _ in range(60)]
+    assert 0.0 <= min(eff) and 0.999 < max(eff) <= 1.0
 
 
 def test_picard_converged():
