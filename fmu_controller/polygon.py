@@ -15,7 +15,8 @@ once, so one query bisects the band and tests only those edges (a handful, not a
 """
 from __future__ import annotations
 
-from bisect import bisect_right
+import math
+from bisect import bisect_left, bisect_right
 
 import numpy as np
 
@@ -42,6 +43,13 @@ class Polygon:
         nz = np.abs(W) > 1e-12
         invW[nz] = 1.0 / W[nz]
         self._W, self._invW = W, invW
+        # closest point, as Python floats: the vertices sorted by coordinate 0 (with their index), and per
+        # axis the edges crossing each band between their (widened) end points along it
+        Vl, Wl, iWl = V.tolist(), W.tolist(), invW.tolist()
+        order = sorted(range(len(Vl)), key=lambda i: (Vl[i][0], i))
+        self._vertex_x = [Vl[i][0] for i in order]
+        self._vertex_sorted = [(Vl[i][0], Vl[i][1], i) for i in order]
+        self._crossing_bands = [_crossing_bands(Vl, Wl, iWl, ax) for ax in (0, 1)]
         # membership: for each band between consecutive vertex heights, the edges spanning it
         x0, y0 = V[:, 0].tolist(), V[:, 1].tolist()
         x1, y1 = np.roll(V[:, 0], -1).tolist(), np.roll(V[:, 1], -1).tolist()
@@ -71,22 +79,68 @@ class Polygon:
         return bool(n & 1)
 
     def closest_on_boundary(self, y, weights) -> np.ndarray:
-        """The boundary point minimising ``weights' |p - y|`` (module docstring)."""
-        return self.closest_points_on_boundary(np.asarray(y, float)[None, :], weights)[0]
+        """The boundary point minimising ``weights' |p - y|`` (module docstring): the first candidate of
+        smallest cost in the order vertices, crossings of the vertical line through ``y`` (coordinate 0
+        equal), crossings of the horizontal line (coordinate 1 equal); each crossing is ``V[i] + s W[i]``,
+        ``s = (y - V[i]) / W[i]`` along its axis, on the edge (``0 <= s <= 1``)."""
+        w0, w1 = (float(v) for v in np.asarray(weights, float).reshape(2))
+        return np.array(self.closest_point(float(y[0]), float(y[1]), w0, w1))
 
-    def closest_points_on_boundary(self, Y, weights) -> np.ndarray:
-        """:meth:`closest_on_boundary` of every row of ``Y`` (k x 2) in one batch: per row, the first
-        candidate of smallest cost in the order vertices, crossings of the vertical line (coordinate 0
-        equal), crossings of the horizontal line (coordinate 1 equal)."""
-        Y = np.asarray(Y, float)
-        V, W, invW = self.vertices, self._W, self._invW
-        k, nv = Y.shape[0], V.shape[0]
-        s = (Y[:, None, :] - V) * invW    # s[r, i, ax]: edge i's point whose coordinate ax equals Y[r, ax]
-        C = np.empty((k, 3, nv, 2))
-        C[:, 0] = V
-        np.add(V, s[:, :, 0, None] * W, out=C[:, 1])
-        np.add(V, s[:, :, 1, None] * W, out=C[:, 2])
-        cost = (np.abs(C - Y[:, None, None, :]) @ np.asarray(weights, float)).reshape(k, 3 * nv)
-        ok = (s >= 0.0) & (s <= 1.0)      # False for nan: on the edge only
-        cost[:, nv:] = np.where(ok.transpose(0, 2, 1).reshape(k, 2 * nv), cost[:, nv:], np.inf)
-        return C.reshape(k, 3 * nv, 2)[np.arange(k), cost.argmin(axis=1)]
+    def closest_point(self, y0: float, y1: float, w0: float, w1: float) -> tuple:
+        """:meth:`closest_on_boundary` of the point (y0, y1) with the weights (w0, w1), as Python floats: the
+        boundary point (p0, p1) minimising ``w0 |p0 - y0| + w1 |p1 - y1|`` (the first of equal cost).
+
+        The vertices are visited outwards from ``y0`` along coordinate 0 until ``w0 |v0 - y0|``, a lower
+        bound of the cost, exceeds the best; the crossings only on the edges of the band holding ``y``."""
+        xs, vs = self._vertex_x, self._vertex_sorted
+        n = len(xs)
+        right = bisect_left(xs, y0)
+        left = right - 1
+        best, first, b0, b1 = math.inf, n, None, None
+        while left >= 0 or right < n:
+            if right < n and (left < 0 or xs[right] - y0 <= y0 - xs[left]):
+                v0, v1, i = vs[right]
+                right += 1
+            else:
+                v0, v1, i = vs[left]
+                left -= 1
+            bound = abs(v0 - y0) * w0
+            if bound > best:            # every vertex left is at least as far along coordinate 0
+                break
+            cost = bound + abs(v1 - y1) * w1
+            if cost < best or (cost == best and i < first):
+                best, first, b0, b1 = cost, i, v0, v1
+        if b0 is None:                  # non-finite point: the first vertex
+            b0, b1 = self.vertices[0].tolist()
+        for y, (ends, bands) in ((y0, self._crossing_bands[0]), (y1, self._crossing_bands[1])):
+            for v, iw, v0, v1, e0, e1 in bands[bisect_right(ends, y)]:
+                s = (y - v) * iw
+                if 0.0 <= s <= 1.0:
+                    p0 = v0 + s * e0
+                    p1 = v1 + s * e1
+                    cost = abs(p0 - y0) * w0 + abs(p1 - y1) * w1
+                    if cost < best:
+                        best, b0, b1 = cost, p0, p1
+        return b0, b1
+
+
+def _crossing_bands(V, W, invW, ax) -> tuple:
+    """(ends, bands): the sorted end points along axis ``ax`` of the edges V[i] -> V[i] + W[i] (those with a
+    reciprocal 1 / W[i, ax]), each widened by 1e-9 of its magnitude, and for each band between consecutive
+    ends (``bisect_right(ends, y)``) the edges spanning it, in edge order, as (V[i, ax], 1 / W[i, ax], V[i],
+    W[i]).  Widened, the bands hold every edge whose rounded ``s = (y - V[i, ax]) / W[i, ax]`` can lie in
+    [0, 1] (its rounding is far below 1e-9 of the end points)."""
+    spans = []
+    for v, w, iw in zip(V, W, invW):
+        if iw[ax] != iw[ax]:            # NaN: parallel to the line, never crossed at one point
+            continue
+        a, b = v[ax], v[ax] + w[ax]
+        lo, hi = min(a, b), max(a, b)
+        tol = 1e-9 * (abs(lo) + abs(hi) + (hi - lo))
+        spans.append((lo - tol, hi + tol, (v[ax], iw[ax], v[0], v[1], w[0], w[1])))
+    ends = sorted({e for lo, hi, _ in spans for e in (lo, hi)})
+    bands = [[] for _ in range(len(ends) + 1)]
+    for lo, hi, edge in spans:
+        for k in range(bisect_right(ends, lo), bisect_right(ends, hi)):
+            bands[k].append(edge)
+    return ends, bands
