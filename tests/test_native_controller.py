@@ -241,7 +241,7 @@ def test_a_black_box_model_gives_nan_estimates(tmp_path):
 def test_a_saved_restored_or_serialized_state_gives_the_same_next_100_cycles(native_controllers, fmi):
     inputs = drive_inputs(150, True, seed=9)
     fmu = FMUInstance(native_controllers["PSSCplus", fmi])
-    slave = fmu._slave
+    slave = fmu.slave
     fmu.initialize(0.0, {"delay_cycles": 2})
 
     def cycles(k0):
@@ -282,8 +282,8 @@ def test_a_state_restores_into_an_instance_of_other_run_time_parameters(native_c
     for k in range(30):
         a.set(inputs[k])
         a.do_step(k * PERIOD, PERIOD)
-    blob = a._slave.serializeFMUState(a._slave.getFMUState())
-    b._slave.setFMUState(b._slave.deSerializeFMUstate(blob))
+    blob = a.slave.serializeFMUState(a.slave.getFMUState())
+    b.slave.setFMUState(b.slave.deSerializeFMUstate(blob))
     for k in range(30, 60):
         for fmu in (a, b):
             fmu.set(inputs[k])
