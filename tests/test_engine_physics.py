@@ -237,6 +237,15 @@ def test_soc_is_continuous_in_soi_across_the_grid_nodes(dtheta):
         assert abs(soc[1] - soc[0]) < 1e-6, (node, soc)
 
 
+def test_without_fuel_nothing_ignites_even_in_a_hot_charge():
+    """FQ = 0 at T_in = 450 K (where the knock integral of the bare charge reaches its threshold): no SOC,
+    the misfire CA50 placeholder."""
+    m = RCCIEngineModel(OperatingConditions(T_in=450.0))
+    m.reset(SOI0, FQ0)
+    r = m.step(SOI0, 0.0)
+    assert not r.ignited and r.misfire and r.CA50_true == CA50_MISFIRE and r.SOC == m.params.theta_soc_late
+
+
 def test_ignition_counts_only_up_to_theta_soc_late():
     """From the nominal residual, the nominal cycle ignites at the same SOC with theta_soc_late half a CAD
     after it, and misfires (SOC reported at theta_soc_late) with theta_soc_late half a CAD before it."""
