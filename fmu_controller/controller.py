@@ -125,8 +125,8 @@ import numpy as np
 from .delay import LoopDelay
 from .dsmc import DSMC
 from .fallback import PlanFallback
-from .kalman import (PHYSICAL_PROCESS_STD, PHYSICAL_STATES, KalmanFilter, model_process_std,
-                     process_covariance)
+from .kalman import PHYSICAL_PROCESS_STD, PHYSICAL_STATES  # noqa: F401  (re-exported)
+from .kalman import KalmanFilter, model_process_std, process_covariance
 from .linear_model import LinearModel
 from .pssc import PSSC
 from .settings import MAX_DELAY_CYCLES, MAX_PREVIEW, ControllerOutput, ControllerSettings, as_numbers
