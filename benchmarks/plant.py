@@ -4,21 +4,28 @@
     python benchmarks/plant.py --smoke     # every path on a few cycles (a check, no figures)
 
 Everything is measured in this one run, on this machine. Reported are the
-median over repeats of: the plain Python model (`RCCIEngineModel.step`), the
-FMU stepped one cycle at a time with inputs set and outputs read every cycle
-(what a master does), the FMU with 10-cycle steps (doStep only), and the bare
-FMI round trip, a 1 us doStep plus set/get with no cycle computed, as
-the baseline of the fmpy/pythonfmu overhead (steps of 1 us). Target: under 1 ms per cycle
-through the FMU. Then the native FMU (built from the sources into a temp
-folder unless --native is given) the same way through fmpy, its ratio to the
-pythonfmu FMU (target: at least 20x faster), and its C-only cost per cycle:
-set, doStep and get timed inside a C host (tests/c_host/native_host.c,
-target: at most 5 us).
+median over repeats of: the plain Python model (`RCCIEngineModel.step`); the
+FMU stepped one cycle at a time with inputs set and outputs read every cycle,
+three ways: fmpy's ctypes functions called with value-reference and value
+arrays prepared once (the least a Python host pays), our master's readers and
+writers (`cosim.fmi.fmu_io`: the same calls plus the supervisor's heartbeat
+and value conversion), and fmpy's list API (`FMU2Slave.setReal`/`doStep`/
+`getReal`/`getBoolean`/`getInteger`, as a plain fmpy script calls it); the FMU
+with 10-cycle steps (doStep only); and the bare FMI round trip through our
+master's readers, a 1 us doStep plus set/get with no cycle computed, as the
+baseline of the per-call overhead. Target: under 1 ms per cycle through the
+FMU. Then the native FMU (built from the sources into a temp folder unless
+--native is given) the same ways, its ratio to the pythonfmu FMU on each path
+(target: at least 20x faster, read on the prepared ctypes calls), and its
+C-only cost per cycle: set, doStep and get timed inside a C host
+(tests/c_host/native_host.c, target: at most 5 us).
 """
 from __future__ import annotations
 
 import argparse
+import ctypes
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -86,6 +93,74 @@ def fmu_costs(path: Path, u, n: int, repeats: int):
                 per_cycle(fmi_round_trip, n, repeats))
 
 
+def ctypes_cost(path: Path, u, n: int, repeats: int):
+    """(wall, CPU) seconds per cycle, one cycle per doStep with set/get, calling the FMI 2.0 functions of
+    fmpy's loaded library (its ctypes functions) with value references and value arrays prepared once and
+    each status checked: no per-call bookkeeping beyond that (the values stay in the arrays)."""
+    with FMUInstance(path, logging_on=False) as fmu:
+        fmu.initialize()
+        lib, component = fmu.slave.dll, fmu.slave.component
+        refs = {name: fmu.variable(name).valueReference for name in ("SOI", "FQ", *OUTPUTS)}
+        kinds = {name: fmu.variable(name).type for name in OUTPUTS}
+        vr_in, values_in = (ctypes.c_uint * 2)(refs["SOI"], refs["FQ"]), (ctypes.c_double * 2)()
+        gets = []
+        for kind, ctype in (("Real", ctypes.c_double), ("Boolean", ctypes.c_int), ("Integer", ctypes.c_int)):
+            names = [name for name in OUTPUTS if kinds[name] == kind]
+            gets.append((getattr(lib, f"fmi2Get{kind}"), (ctypes.c_uint * len(names))(*[refs[m] for m in names]),
+                         len(names), (ctype * len(names))()))
+        set_real, do_step = lib.fmi2SetReal, lib.fmi2DoStep
+        h, clock = 0.12, {"k": 0}
+
+        def ctypes_cycle(cycles):
+            for soi, fq in u[:cycles]:
+                values_in[0], values_in[1] = soi, fq
+                status = set_real(component, vr_in, 2, values_in)
+                status |= do_step(component, clock["k"] * h, h, 1)
+                clock["k"] += 1
+                for get, vr, count, values in gets:
+                    status |= get(component, vr, count, values)
+                if status > 1:
+                    raise RuntimeError(f"{path.name}: an FMI call returned status {status}")
+
+        return per_cycle(ctypes_cycle, n, repeats)
+
+
+def fmpy_api_cost(path: Path, u, n: int, repeats: int):
+    """(wall, CPU) seconds per cycle through fmpy's own list API, one cycle per doStep with set/get, on an
+    instance of fmpy's FMU2Slave set up as a plain fmpy script does."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(path))
+    refs = {v.name: v.valueReference for v in md.modelVariables}
+    kinds = {v.name: v.type for v in md.modelVariables}
+    inputs = [refs["SOI"], refs["FQ"]]
+    by_kind = {kind: [refs[name] for name in OUTPUTS if kinds[name] == kind] for kind in ("Real", "Boolean", "Integer")}
+    folder = extract(str(path))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="bench")
+    try:
+        fmu.instantiate(loggingOn=False)
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        h, clock = 0.12, {"k": 0}
+
+        def fmpy_cycle(cycles):
+            for soi, fq in u[:cycles]:
+                fmu.setReal(inputs, [soi, fq])
+                fmu.doStep(clock["k"] * h, h)
+                clock["k"] += 1
+                fmu.getReal(by_kind["Real"]), fmu.getBoolean(by_kind["Boolean"]), fmu.getInteger(by_kind["Integer"])
+
+        cost = per_cycle(fmpy_cycle, n, repeats)
+        fmu.terminate()
+        fmu.freeInstance()
+        return cost
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def c_cost_per_cycle(fmu: Path, folder: Path, n: int) -> Tuple[float, float]:
     """Seconds per cycle (set, doStep, get) timed in the C host at the nominal inputs: wall clock, CPU time."""
     import fmpy
@@ -106,6 +181,44 @@ def c_cost_per_cycle(fmu: Path, folder: Path, n: int) -> Tuple[float, float]:
                           env={**os.environ, "NATIVE_HOST_TIME": str(n)}, check=True)
     words = done.stdout.split()  # us_per_step WALL cpu CPU
     return float(words[1]) * 1e-6, float(words[3]) * 1e-6
+
+
+ROWS = {"ctypes": "1 cycle per doStep, set + get, fmpy's ctypes functions, arrays prepared once",
+        "master": "the same through our master's readers and writers (cosim.fmi.fmu_io)",
+        "fmpy": "the same through fmpy's list API (setReal, getReal, ...)",
+        "ten": "10 cycles per doStep",
+        "round trip": "baseline: FMI round trip (as master), no cycle computed"}
+
+
+def report(n: int, repeats: int, t_py, costs, c_only, native_name: str) -> None:
+    """Print the figures and the targets' verdicts."""
+    def us(t):
+        return f"{t[0] * 1e6:8.1f} us {t[1] * 1e6:8.1f} us"
+
+    print(f"plant cost per engine cycle ({n} cycles x {repeats} repeats, medians), {sys.platform}, "
+          f"load average {os.getloadavg()[0]:.1f}; wall clock, CPU time")
+    print(f"  {'Python model (RCCIEngineModel.step)':78s}{us(t_py)}")
+    print("pythonfmu FMU, through fmpy")
+    for key, label in ROWS.items():
+        t = costs["pythonfmu"][key]
+        ratio = "" if key == "round trip" else f"   CPU ratio to Python {t[1] / t_py[1]:5.2f}"
+        print(f"  {label:78s}{us(t)}{ratio}")
+    t_fmu = costs["pythonfmu"]["master"]
+    verdict = "meets" if t_fmu[1] < 1e-3 else "MISSES"
+    print(f"target < 1000 us (CPU) per cycle through the FMU: {verdict} ({t_fmu[1] * 1e6:.0f} us)")
+    print(f"native FMU ({native_name}), through fmpy")
+    for key, label in ROWS.items():
+        t, p = costs["native"][key], costs["pythonfmu"][key]
+        ratio = "" if key == "round trip" else (f"   pythonfmu FMU / native {p[0] / t[0]:6.1f} (wall) "
+                                               f"{p[1] / t[1]:6.1f} (CPU)")
+        print(f"  {label:78s}{us(t)}{ratio}")
+    print(f"  {'C only: set + doStep + get in a C host':78s}{us(c_only)}")
+    ratios = {key: costs["pythonfmu"][key][1] / costs["native"][key][1] for key in ("ctypes", "master", "fmpy")}
+    print(f"target native >= 20x faster than the pythonfmu FMU through fmpy, read on the prepared ctypes calls (CPU): "
+          f"{'meets' if ratios['ctypes'] >= 20 else 'MISSES'} ({ratios['ctypes']:.1f}x; our master's readers "
+          f"{ratios['master']:.1f}x; fmpy's list API {ratios['fmpy']:.1f}x)")
+    print(f"target C-only cost <= 5 us per cycle (CPU): {'meets' if c_only[1] <= 5e-6 else 'MISSES'} "
+          f"({c_only[1] * 1e6:.1f} us)")
 
 
 def main(argv=None) -> int:
@@ -130,36 +243,16 @@ def main(argv=None) -> int:
             model.step(soi, fq)
 
     t_py = per_cycle(python_model, n, args.repeats)
-    t_fmu, t_ten, t_fmi = fmu_costs(fmu_path, u, n, args.repeats)
     native_path = Path(args.native) if args.native else build_native("RCCIEngine", "2", Path(tmp.name) / "native.fmu",
                                                                    targets=("linux",), echo=lambda _: None)
-    n_fmu, n_ten, n_fmi = fmu_costs(native_path, u, n, args.repeats)
+    costs = {}  # FMU -> path -> (wall, CPU) seconds per cycle
+    for fmu, path in (("pythonfmu", fmu_path), ("native", native_path)):
+        master, ten, round_trip = fmu_costs(path, u, n, args.repeats)
+        costs[fmu] = {"ctypes": ctypes_cost(path, u, n, args.repeats), "master": master,
+                      "fmpy": fmpy_api_cost(path, u, n, args.repeats), "ten": ten, "round trip": round_trip}
     samples = [c_cost_per_cycle(native_path, Path(tmp.name), n) for _ in range(args.repeats)]
     c_only = tuple(statistics.median(s[i] for s in samples) for i in range(2))
-
-    def us(t):
-        return f"{t[0] * 1e6:8.1f} us {t[1] * 1e6:8.1f} us"
-
-    print(f"plant cost per engine cycle ({n} cycles x {args.repeats} repeats, medians), {sys.platform}, "
-          f"load average {os.getloadavg()[0]:.1f}; wall clock, CPU time")
-    print(f"  Python model (RCCIEngineModel.step)           {us(t_py)}")
-    print(f"  FMU, 1 cycle per doStep, set + get each cycle {us(t_fmu)}   CPU ratio to Python {t_fmu[1] / t_py[1]:5.2f}")
-    print(f"  FMU, 10 cycles per doStep                     {us(t_ten)}   CPU ratio to Python {t_ten[1] / t_py[1]:5.2f}")
-    print(f"  baseline: FMI round trip, no cycle computed   {us(t_fmi)}")
-    verdict = "meets" if t_fmu[1] < 1e-3 else "MISSES"
-    print(f"target < 1000 us (CPU) per cycle through the FMU: {verdict} ({t_fmu[1] * 1e6:.0f} us)")
-    print(f"native FMU ({native_path.name}, through fmpy)")
-    print(f"  FMU, 1 cycle per doStep, set + get each cycle {us(n_fmu)}   pythonfmu FMU / native "
-          f"{t_fmu[0] / n_fmu[0]:6.1f} (wall) {t_fmu[1] / n_fmu[1]:6.1f} (CPU)")
-    print(f"  FMU, 10 cycles per doStep                     {us(n_ten)}   pythonfmu FMU / native "
-          f"{t_ten[0] / n_ten[0]:6.1f} (wall) {t_ten[1] / n_ten[1]:6.1f} (CPU)")
-    print(f"  baseline: FMI round trip, no cycle computed   {us(n_fmi)}")
-    print(f"  C only: set + doStep + get in a C host        {us(c_only)}")
-    ratio = t_fmu[1] / n_fmu[1]
-    print(f"target native >= 20x faster than the pythonfmu FMU through fmpy (CPU): "
-          f"{'meets' if ratio >= 20 else 'MISSES'} ({ratio:.1f}x)")
-    print(f"target C-only cost <= 5 us per cycle (CPU): {'meets' if c_only[1] <= 5e-6 else 'MISSES'} "
-          f"({c_only[1] * 1e6:.1f} us)")
+    report(n, args.repeats, t_py, costs, c_only, native_path.name)
     tmp.cleanup()
     return 0
 

@@ -34,14 +34,25 @@ static const double R_GAS = 287.0;       /* [J/(kg K)] */
 static const double AFR_ST_ISO = 15.05, AFR_ST_HEP = 15.13, LHV_ISO = 44.3e6, LHV_HEP = 44.6e6; /* [J/kg] */
 static const double C1 = 2.28, C2 = 3.24e-3 / 6.0; /* Woschni */
 
+/* The functions of one cycle are inlined into cycle(), which is compiled twice on x86_64 with gcc or
+   clang: for SSE2 and for AVX2, chosen at run time. Without FMA contraction (ISO C mode) both do the
+   same IEEE operations, so they give the same bits. */
+#if defined(__GNUC__) && defined(__x86_64__)
+#define CYCLE_PART static inline __attribute__((always_inline))
+#else
+#define CYCLE_PART static
+#endif
+
 /* max/min of finite numbers (inlined, unlike fmax/fmin) */
-static double max_of(double a, double b) { return a > b ? a : b; }
-static double min_of(double a, double b) { return a < b ? a : b; }
+CYCLE_PART double max_of(double a, double b) { return a > b ? a : b; }
+CYCLE_PART double min_of(double a, double b) { return a < b ? a : b; }
+
+#define G300 (GAMMA0 + 300.0 * GAMMA1) /* gamma of the linear fit at 0 K */
 
 /* engine.py _gamma: specific-heat ratio at T [K], floored at 1.2 */
-static double gamma_of(double T)
+CYCLE_PART double gamma_of(double T)
 {
-    return max_of((GAMMA0 + 300.0 * GAMMA1) - GAMMA1 * T, 1.2);
+    return max_of(G300 - GAMMA1 * T, 1.2);
 }
 
 /* engine.py vol(): cylinder volume [m^3] at crank angle t [CAD] */
@@ -74,6 +85,7 @@ static void precompute(EngineModel *m)
         m->dlnVm1[j] = m->lnVm[j] - lnV[j + 1];
         m->dV[j] = m->V[j + 1] - m->V[j];
         m->ln_hA[j] = log(h_pref * pow(1e-3, 0.8) * Aw * dt);
+        m->b300[j] = exp(G300 * m->dlnVm1[j] - m->lnVm[j]);
     }
     m->Sp = 2.0 * STROKE * c->N_e / 60.0;
     m->V_ivc = m->V[0];
@@ -89,21 +101,24 @@ static void precompute(EngineModel *m)
 }
 
 /* engine.py _solve_p: p [Pa] at nodes j0..n (p[0] = p0) for interval gamma and heat input dQ [J]
-   (arrays over intervals j0..n-1, index 0 = interval j0) */
-static void solve_p(const EngineModel *m, double p0, const double *gam, const double *dQ, int j0, double *p)
+   (arrays over intervals j0..n-1, index 0 = interval j0). engine.py's exp(g dlnVm1 - lnVm - lnP) is
+   exp(G300 dlnVm1 - lnVm) (precompute) times exp((g - G300) dlnVm1), whose argument is below 0.003 in
+   magnitude (vec_exp_small), divided by P = exp(lnP). */
+CYCLE_PART void solve_p(const EngineModel *m, double p0, const double *gam, const double *dQ, int j0, double *p)
 {
     double lnP = 0.0, s = 0.0, lnPs[N_INT], arg[N_INT], e[N_INT], P[N_INT];
     int i, n = N_INT - j0;
     for (i = 0; i < n; i++) {
         lnP += gam[i] * m->dlnV[j0 + i];
         lnPs[i] = lnP;
+        arg[i] = (gam[i] - G300) * m->dlnVm1[j0 + i];
     }
-    for (i = 0; i < n; i++)
-        arg[i] = gam[i] * m->dlnVm1[j0 + i] - m->lnVm[j0 + i] - lnPs[i];
-    vec_exp(arg, e, n);
+    vec_exp_small(arg, e, n);
     vec_exp(lnPs, P, n);
+    for (i = 0; i < n; i++)
+        e[i] = (gam[i] - 1.0) * dQ[i] * (m->b300[j0 + i] * e[i] / P[i]);
     for (i = 0; i < n; i++) {
-        s += (gam[i] - 1.0) * dQ[i] * e[i];
+        s += e[i];
         p[i + 1] = s;
     }
     p[0] = p0;
@@ -113,8 +128,8 @@ static void solve_p(const EngineModel *m, double p0, const double *gam, const do
 
 /* engine.py _wall_heat: Woschni heat loss [J] per interval j0..n-1 on the trace (pp [Pa], TT [K]),
    p_mot the motored pressure on the same nodes */
-static void wall_heat(const EngineModel *m, const double *pp, const double *TT, const double *p_mot, double T_ivc,
-                      int j0, double *dQw)
+CYCLE_PART void wall_heat(const EngineModel *m, const double *pp, const double *TT, const double *p_mot,
+                          double T_ivc, int j0, double *dQw)
 {
     double scale = C2 * m->V_d * T_ivc / (m->P_ivc * m->V_ivc), base = C1 * m->Sp;
     double pw[N_INT], Tm[N_INT], ln_pw[N_INT], ln_Tm[N_INT], arg[N_INT], h[N_INT];
@@ -232,31 +247,24 @@ static void build_motored_table(EngineModel *m)
     }
 }
 
-/* engine.py _motored: motored trace at T_ivc [K] from the table (direct outside its range) */
-static void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, double *dQw)
+/* engine.py _motored: motored trace at T_ivc [K] from the table (direct outside its range), and ln p
+   (the table's value, which engine.py's knock integral recovers as log(exp(.))) */
+CYCLE_PART void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, double *dQw, double *lp)
 {
-    double x, t[DEG + 1], lp[N_NODES], lt[N_NODES];
-    int k, j;
+    double x, t[DEG + 1], lt[N_NODES];
+    int k;
     if (!(m->mot_lo <= T_ivc && T_ivc <= m->mot_hi)) {
         motored_direct(m, T_ivc, pm, Tm, dQw);
+        vec_log(pm, lp, N_NODES);
         return;
     }
     x = (2.0 * T_ivc - m->mot_lo - m->mot_hi) / (m->mot_hi - m->mot_lo);
     t[0] = 1.0, t[1] = x;
     for (k = 2; k <= DEG; k++)
         t[k] = 2.0 * x * t[k - 1] - t[k - 2];
-    for (j = 0; j < N_NODES; j++)
-        lp[j] = lt[j] = 0.0;
-    for (j = 0; j < N_INT; j++)
-        dQw[j] = 0.0;
-    for (k = 0; k <= DEG; k++) {
-        for (j = 0; j < N_NODES; j++) {
-            lp[j] += t[k] * m->cLP[k][j];
-            lt[j] += t[k] * m->cLT[k][j];
-        }
-        for (j = 0; j < N_INT; j++)
-            dQw[j] += t[k] * m->cQW[k][j];
-    }
+    vec_rows(t, DEG + 1, &m->cLP[0][0], N_NODES, lp, N_NODES);
+    vec_rows(t, DEG + 1, &m->cLT[0][0], N_NODES, lt, N_NODES);
+    vec_rows(t, DEG + 1, &m->cQW[0][0], N_INT, dQw, N_INT);
     vec_exp(lp, pm, N_NODES);
     vec_exp(lt, Tm, N_NODES);
 }
@@ -264,26 +272,30 @@ static void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, 
 /* A cycle in progress (engine.py _cycle's locals). */
 typedef struct {
     double T_ivc, mR, mf, phi, SOI, FQ, th_start;
-    double p_mot[N_NODES], T_mot[N_NODES], dQw_mot[N_INT];
+    double p_mot[N_NODES], T_mot[N_NODES], dQw_mot[N_INT], lnp_mot[N_NODES];
+    double W_mot[N_NODES]; /* [J] motored work over the intervals before node j, j <= i_late + 1 */
     int ignited;
 } Cycle;
 
-/* engine.py _cycle, SOC part: modified Livengood-Wu knock integral on the motored trace */
-static void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, EngineCycle *out)
+/* engine.py _cycle, SOC part: modified Livengood-Wu knock integral on the motored trace; also the motored
+   work up to each node before the late limit (W_mot) */
+CYCLE_PART void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, EngineCycle *out)
 {
-    double lnA, rate0, cum = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
-    double lnp[N_NODES], lnrate[N_NODES] = {0.0}, rate[N_NODES];
+    double lnA, rate0, cum = 0.0, W = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
+    double lnrate[N_NODES] = {0.0}, rate[N_NODES]; /* zeroed for gcc: only il are read */
     int il = m->i_late + 1, i, js, jf;
     lnA = m->lnA_base + K_SOI * (1.0 - (SOI_REF + SOI_OFF) / (cy->SOI + SOI_OFF)) -
           K_PHI * log(max_of(cy->phi, 1e-3) / PHI_REF);
-    vec_log(cy->p_mot, lnp, il);
     for (i = 0; i < il; i++)
-        lnrate[i] = min_of(N_P * lnp[i] - E_IGN / cy->T_mot[i] - (lnA + m->ln6N_patm), 50.0);
+        lnrate[i] = min_of(N_P * cy->lnp_mot[i] - E_IGN / cy->T_mot[i] - (lnA + m->ln6N_patm), 50.0);
     vec_exp(lnrate, rate, il);
     rate0 = rate[0];
-    for (i = 0; i < il; i++) {
+    cy->W_mot[0] = 0.0;
+    for (i = 0; i < il; i++) { /* two running sums in one loop: their latencies overlap */
         cum += rate[i];
         KI[i] = (cum - 0.5 * (rate[i] + rate0)) * DTHETA;
+        W += 0.5 * (cy->p_mot[i] + cy->p_mot[i + 1]) * m->dV[i];
+        cy->W_mot[i + 1] = W;
     }
     cy->th_start = max_of(THETA_IVC, -cy->SOI);
     js = (int)((cy->th_start - THETA_IVC) / DTHETA);
@@ -311,10 +323,10 @@ static void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, En
     out->P_soc = (cy->p_mot[jf] + fr * (cy->p_mot[jf + 1] - cy->p_mot[jf])) * 1e-3;
 }
 
-/* Work [J] of the trace p (nodes j0..n) over intervals j0..n-1 (trapezoids). */
-static double work(const EngineModel *m, const double *p, int j0, int j1)
+/* W0 plus the work [J] of the trace p (nodes j0..j1) over intervals j0..j1-1 (trapezoids, summed in order) */
+CYCLE_PART double work(const EngineModel *m, const double *p, int j0, int j1, double W0)
 {
-    double W = 0.0;
+    double W = W0;
     int i;
     for (i = j0; i < j1; i++)
         W += 0.5 * (p[i - j0] + p[i - j0 + 1]) * m->dV[i];
@@ -323,16 +335,20 @@ static double work(const EngineModel *m, const double *p, int j0, int j1)
 
 /* engine.py _cycle, fired part from interval j0: Wiebe burn and Picard sweeps; returns work [J] and
    (p, T, gamma) at EVO */
-static double fired(const EngineModel *m, const Cycle *cy, int j0, double SOC, double dur, double eta_c,
-                    double CA50, double *bf, double evo[3])
+CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SOC, double dur, double eta_c,
+                        double CA50, double *bf, double evo[3])
 {
-    double xb[N_NODES] = {0.0}, dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], net[N_INT], q, Qtot;
+    double arg[N_NODES], xb[N_NODES], dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], net[N_INT], q;
+    double Qtot;
     int i, it, n = N_INT - j0;
     q = 1.0 / (1.0 + exp(min_of((CA50 - THETA_QUENCH) / W_QUENCH, 50.0)));
     for (i = 0; i <= n; i++) {
         double z = max_of(m->theta[j0 + i] - SOC, 0.0) * (1.0 / dur);
-        xb[i] = -expm1(-WIEBE_A * (z * z * z)) * q; /* z^(wiebe_m + 1), wiebe_m = 2 */
+        arg[i] = -WIEBE_A * (z * z * z); /* z^(wiebe_m + 1), wiebe_m = 2 */
     }
+    vec_expm1(arg, xb, n + 1);
+    for (i = 0; i <= n; i++)
+        xb[i] = -xb[i] * q;
     *bf = xb[n];
     Qtot = eta_c * cy->mf * m->LHV;
     for (i = 0; i < n; i++) {
@@ -353,13 +369,13 @@ static double fired(const EngineModel *m, const Cycle *cy, int j0, double SOC, d
         }
     }
     evo[0] = pp[n], evo[1] = TT[n], evo[2] = gam[n - 1];
-    return work(m, cy->p_mot, 0, j0) + work(m, pp, j0, N_INT);
+    return cy->W_mot[j0] + work(m, pp, j0, N_INT, 0.0); /* j0 <= i_late */
 }
 
 /* engine.py _cycle: one closed cycle from the residual temperature T_res_prev [K];
    eps = (dT_ivc [K], ln knock threshold, relative efficiency) */
-static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ, const double eps[3],
-                  EngineCycle *out)
+CYCLE_PART void cycle_body(const EngineModel *m, double T_res_prev, double SOI, double FQ, const double eps[3],
+                           EngineCycle *out)
 {
     Cycle cy;
     double m_cyl, m_air, phil, dur, CA50, eta_c, bf = 0.0, W, evo[3], comb_eff, T_bd;
@@ -372,7 +388,7 @@ static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ
     cy.mf = FQ * 1e-6;
     m_air = max_of(m_cyl * (1.0 - X_R) - cy.mf * c->PR / 100.0, 1e-9);
     cy.phi = cy.mf * m->AFR_st / m_air;
-    motored(m, cy.T_ivc, cy.p_mot, cy.T_mot, cy.dQw_mot);
+    motored(m, cy.T_ivc, cy.p_mot, cy.T_mot, cy.dQw_mot, cy.lnp_mot);
     start_of_combustion(m, &cy, eps[1], out);
     phil = max_of(cy.phi, 1e-3);
     dur = DUR_REF * exp(E_DUR * (1.0 / out->T_soc - 1.0 / T_DUR_REF) - K_DUR_PHI * log(phil / PHI_REF));
@@ -386,7 +402,7 @@ static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ
     if (cy.ignited && eta_c > 0.0) {
         W = fired(m, &cy, jf, out->SOC, dur, eta_c, CA50, &bf, evo);
     } else {
-        W = work(m, cy.p_mot, 0, N_INT);
+        W = work(m, cy.p_mot + m->i_late + 1, m->i_late + 1, N_INT, cy.W_mot[m->i_late + 1]);
         evo[0] = cy.p_mot[N_INT], evo[1] = cy.T_mot[N_INT], evo[2] = gamma_of(evo[1]);
     }
     comb_eff = cy.ignited ? eta_c * bf : 0.0;
@@ -398,6 +414,31 @@ static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ
     T_bd = evo[1] * pow(m->P_exh_Pa / evo[0], (evo[2] - 1.0) / evo[2]);
     out->T_res = T_WALL + KAPPA_EXH * (T_bd - T_WALL);
 }
+
+#if defined(__GNUC__) && defined(__x86_64__)
+static void cycle_sse2(const EngineModel *m, double T_res_prev, double SOI, double FQ, const double eps[3],
+                       EngineCycle *out)
+{
+    cycle_body(m, T_res_prev, SOI, FQ, eps, out);
+}
+
+__attribute__((target("avx2"))) static void cycle_avx2(const EngineModel *m, double T_res_prev, double SOI,
+                                                      double FQ, const double eps[3], EngineCycle *out)
+{
+    cycle_body(m, T_res_prev, SOI, FQ, eps, out);
+}
+
+static void cycle(const EngineModel *m, double T_res_prev, double SOI, double FQ, const double eps[3],
+                  EngineCycle *out)
+{
+    if (__builtin_cpu_supports("avx2"))
+        cycle_avx2(m, T_res_prev, SOI, FQ, eps, out);
+    else
+        cycle_sse2(m, T_res_prev, SOI, FQ, eps, out);
+}
+#else
+#define cycle cycle_body
+#endif
 
 /* engine.py _fixed_point: iterate the noise-free cycle map from T_res = 1150 K */
 static void fixed_point(const EngineModel *m, double SOI, double FQ, EngineCycle *r)

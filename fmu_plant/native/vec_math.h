@@ -1,8 +1,9 @@
 /*
- * exp and log over arrays, written so that compilers vectorize the loops (no -ffast-math; on x86_64
- * with gcc or clang an AVX2 variant is chosen at run time where the CPU has it, SSE2 otherwise). Both are within about 1 ulp of a correctly rounded result; elements outside the
- * range the polynomials cover (exp: [-708, 709]; log: positive normal numbers), NaN included, are
- * recomputed with libm, so every input gets libm's answer there.
+ * exp, expm1 and log over arrays, and weighted sums of matrix rows, written so that compilers vectorize
+ * the loops (no -ffast-math; on x86_64 with gcc or clang an AVX2 variant is chosen at run time where the
+ * CPU has it, SSE2 otherwise). exp and log are within 1 ulp of libm, expm1 within 2 ulp; elements outside
+ * the range the polynomials cover (exp, expm1: [-708, 709]; log: positive normal numbers), NaN included,
+ * are recomputed with libm, so every input gets libm's answer there.
  */
 #ifndef VEC_MATH_H
 #define VEC_MATH_H
@@ -29,16 +30,23 @@ static double vm_double(uint64_t u)
     return d;
 }
 
-/* exp over an array: x = k ln2 + r, |r| <= ln2 / 2, exp(r) by its Taylor series to r^13 (NAME and ATTR
-   name the variant and its function attributes) */
-#define VM_EXP_BODY(NAME, ATTR) \
+/* exp (MINUS 0, LIBM exp, LOW -708) or expm1 (MINUS 1, LIBM expm1, LOW -inf) over an array: x = k ln2 + r,
+   |r| <= ln2 / 2, q = exp(r) - 1 by its Taylor series to r^13, the result 2^k - MINUS + 2^k q (for exp the
+   same bits as 2^k (1 + q), since 2^k is an exact scale; for expm1 2^k - 1 is exact, so only the sum
+   rounds). Arguments in [LOW, 709] are computed here (expm1 of anything below -708 is -1, libm's result
+   too), the others by libm. NAME and ATTR name the variant and its function attributes. */
+#define VM_EXP_BODY(NAME, ATTR, MINUS, LIBM, LOW) \
 static ATTR void NAME(const double *x, double *y, int n)                                      \
 {                                                                                             \
     const double shift = 6755399441055744.0; /* 1.5 * 2^52: adding it rounds to an integer */ \
     const uint64_t shift_bits = vm_bits(shift);                                               \
+    const uint64_t sign = (uint64_t)1 << 63, abs_708 = vm_bits(708.0), neg_inf = vm_bits(-INFINITY); \
+    uint64_t outside = 0; /* 1 if the last loop is needed (integer tests: they vectorize) */   \
     int i;                                                                                    \
     for (i = 0; i < n; i++) {                                                                 \
         double xi = x[i] > -708.0 ? x[i] : -708.0;                                            \
+        uint64_t b = vm_bits(x[i]), beyond = (abs_708 - (b & ~sign)) >> 63; /* |x| > 708, NaN */ \
+        outside |= LOW < -708.0 ? (beyond & ~(b >> 63)) | ((neg_inf - b) >> 63) : beyond;       \
         xi = xi < 709.0 ? xi : 709.0;                                                         \
         double t = xi * 1.4426950408889634 + shift, kd = t - shift;                           \
         double r = (xi - kd * VM_LN2_HI) - kd * VM_LN2_LO, p;                                 \
@@ -55,12 +63,13 @@ static ATTR void NAME(const double *x, double *y, int n)                        
         p = p * r + 1.0 / 24.0;                                                               \
         p = p * r + 1.0 / 6.0;                                                                \
         p = p * r + 0.5;                                                                      \
-        p = 1.0 + (r + r * r * p);                                                            \
-        y[i] = p * vm_double((k + 1023u) << 52);                                              \
+        p = r + r * r * p;                                                                    \
+        double scale = vm_double((k + 1023u) << 52);                                          \
+        y[i] = (scale - MINUS) + scale * p;                                                   \
     }                                                                                         \
-    for (i = 0; i < n; i++)                                                                   \
-        if (!(x[i] >= -708.0 && x[i] <= 709.0))                                               \
-            y[i] = exp(x[i]);                                                                 \
+    for (i = 0; outside && i < n; i++)                                                        \
+        if (!(x[i] >= LOW && x[i] <= 709.0))                                                  \
+            y[i] = LIBM(x[i]);                                                                \
 }
 
 /* log over an array: x = 2^k m, sqrt(1/2) <= m < sqrt(2), log(m) as in fdlibm's e_log.c */
@@ -72,9 +81,13 @@ static ATTR void NAME(const double *x, double *y, int n)                        
                         Lg5 = 1.818357216161805012e-01, Lg6 = 1.531383769920937332e-01,                     \
                         Lg7 = 1.479819860511658591e-01;                                                     \
     const uint64_t one = 0x3ff0000000000000u, sqrt_half = 0x3fe6a09e667f3bcdu, magic = 0x4330000000000000u; \
+    const uint64_t min_bits = vm_bits(DBL_MIN), span = vm_bits(DBL_MAX) - vm_bits(DBL_MIN);                \
+    uint64_t outside = 0; /* 1 if the last loop is needed (integer tests: they vectorize) */                 \
     int i;                                                                                                  \
     for (i = 0; i < n; i++) {                                                                               \
         double xi = x[i] > DBL_MIN ? x[i] : 1.0;                                                            \
+        uint64_t u = vm_bits(x[i]) - min_bits; /* x not in [DBL_MIN, DBL_MAX]: u > span as unsigned */     \
+        outside |= ((span - u) | u) >> 63;                                                                  \
         uint64_t b = vm_bits(xi), kb = (b + (one - sqrt_half)) >> 52; /* k + 1023 */                        \
         double m = vm_double(b - (kb << 52) + one);                                                         \
         double k = vm_double(magic | kb) - 4503599627370496.0 - 1023.0;                                     \
@@ -82,18 +95,56 @@ static ATTR void NAME(const double *x, double *y, int n)                        
         double t1 = w * (Lg2 + w * (Lg4 + w * Lg6)), t2 = z * (Lg1 + w * (Lg3 + w * (Lg5 + w * Lg7)));      \
         y[i] = k * VM_LN2_HI - ((hfsq - (s * (hfsq + (t1 + t2)) + k * VM_LN2_LO)) - f);                     \
     }                                                                                                       \
-    for (i = 0; i < n; i++)                                                                                 \
+    for (i = 0; outside && i < n; i++)                                                                      \
         if (!(x[i] >= DBL_MIN && x[i] <= DBL_MAX))                                                          \
             y[i] = log(x[i]);                                                                               \
+}
+
+/* exp of small arguments over an array: Taylor series to x^6 for |x| <= 0.01 (truncation below 2e-18
+   relative), libm's exp elsewhere */
+#define VM_EXP_SMALL_BODY(NAME, ATTR) \
+static ATTR void NAME(const double *x, double *y, int n)                                         \
+{                                                                                                \
+    const uint64_t sign = (uint64_t)1 << 63, abs_max = vm_bits(0.01);                            \
+    uint64_t outside = 0;                                                                        \
+    int i;                                                                                       \
+    for (i = 0; i < n; i++) {                                                                    \
+        double r = x[i];                                                                         \
+        outside |= (abs_max - (vm_bits(r) & ~sign)) >> 63;                                       \
+        y[i] = 1.0 + r * (1.0 + r * (1.0 / 2.0 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + \
+               r * (1.0 / 720.0))))));                                                           \
+    }                                                                                            \
+    for (i = 0; outside && i < n; i++)                                                           \
+        if (!(fabs(x[i]) <= 0.01))                                                               \
+            y[i] = exp(x[i]);                                                                    \
+}
+
+/* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n, summed in the order k = 0, 1, ... from 0.0 */
+#define VM_ROWS_BODY(NAME, ATTR) \
+static ATTR void NAME(const double *w, int nk, const double *rows, int stride, double *y, int n) \
+{                                                                                          \
+    int i, k;                                                                              \
+    for (i = 0; i < n; i++) {                                                              \
+        double s = 0.0;                                                                    \
+        for (k = 0; k < nk; k++)                                                           \
+            s += w[k] * rows[k * stride + i];                                              \
+        y[i] = s;                                                                          \
+    }                                                                                      \
 }
 
 #if defined(__GNUC__) && defined(__x86_64__)
 /* SSE2 (every x86_64) and AVX2, chosen at run time. Without FMA contraction (ISO C mode) both
    variants do the same IEEE operations, so they give the same bits. */
-VM_EXP_BODY(vec_exp_sse2, )
-VM_EXP_BODY(vec_exp_avx2, __attribute__((target("avx2"))))
+VM_EXP_BODY(vec_exp_sse2, , 0.0, exp, -708.0)
+VM_EXP_BODY(vec_exp_avx2, __attribute__((target("avx2"))), 0.0, exp, -708.0)
+VM_EXP_BODY(vec_expm1_sse2, , 1.0, expm1, -INFINITY)
+VM_EXP_BODY(vec_expm1_avx2, __attribute__((target("avx2"))), 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log_sse2, )
 VM_LOG_BODY(vec_log_avx2, __attribute__((target("avx2"))))
+VM_EXP_SMALL_BODY(vec_exp_small_sse2, )
+VM_EXP_SMALL_BODY(vec_exp_small_avx2, __attribute__((target("avx2"))))
+VM_ROWS_BODY(vec_rows_sse2, )
+VM_ROWS_BODY(vec_rows_avx2, __attribute__((target("avx2"))))
 
 /* y[i] = exp(x[i]), i < n */
 static void vec_exp(const double *x, double *y, int n)
@@ -104,6 +155,15 @@ static void vec_exp(const double *x, double *y, int n)
         vec_exp_sse2(x, y, n);
 }
 
+/* y[i] = exp(x[i]) - 1, i < n */
+static void vec_expm1(const double *x, double *y, int n)
+{
+    if (__builtin_cpu_supports("avx2"))
+        vec_expm1_avx2(x, y, n);
+    else
+        vec_expm1_sse2(x, y, n);
+}
+
 /* y[i] = log(x[i]), i < n */
 static void vec_log(const double *x, double *y, int n)
 {
@@ -112,9 +172,30 @@ static void vec_log(const double *x, double *y, int n)
     else
         vec_log_sse2(x, y, n);
 }
+
+/* y[i] = exp(x[i]) for small x[i] (cheaper than vec_exp within 0.01 of 0), i < n */
+static void vec_exp_small(const double *x, double *y, int n)
+{
+    if (__builtin_cpu_supports("avx2"))
+        vec_exp_small_avx2(x, y, n);
+    else
+        vec_exp_small_sse2(x, y, n);
+}
+
+/* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n (a weighted sum of nk rows of a matrix) */
+static void vec_rows(const double *w, int nk, const double *rows, int stride, double *y, int n)
+{
+    if (__builtin_cpu_supports("avx2"))
+        vec_rows_avx2(w, nk, rows, stride, y, n);
+    else
+        vec_rows_sse2(w, nk, rows, stride, y, n);
+}
 #else
-VM_EXP_BODY(vec_exp, )
+VM_EXP_BODY(vec_exp, , 0.0, exp, -708.0)
+VM_EXP_BODY(vec_expm1, , 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log, )
+VM_EXP_SMALL_BODY(vec_exp_small, )
+VM_ROWS_BODY(vec_rows, )
 #endif
 
 #endif
