@@ -38,6 +38,18 @@ __all__ = ["LinearModel", "synthetic_rcci_model", "transmission_zeros"]
 _CORE_KEYS = ("states", "inputs", "outputs", "units", "A", "B", "C", "x0", "u0")
 
 
+def read_model_file(path) -> dict:
+    """The JSON object of a linear-model file (``rcci-cosim linearize`` writes them): OSError if ``path`` is
+    not a file, ValueError naming it if it is not valid JSON."""
+    path = Path(path)
+    if not path.is_file():
+        raise OSError(f"{path}: no such file")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON: {exc}") from None
+
+
 def _as_matrix(name: str, value: Any, shape: tuple[int, int] | None = None) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)

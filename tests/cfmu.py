@@ -381,3 +381,34 @@ def build_fmu(out_dir, name: str, variables: Sequence[Var], *, init: str = "", s
                            f'      <SourceFile name="{src_name}"/>\n    </SourceFileSet>\n'
                            '  </BuildConfiguration>\n</fmiBuildDescription>\n')
     return fmu
+
+
+def state_round_trip(fmu, fmi_version: str, advance, read, warmup: int = 50, n: int = 100):
+    """The FMU-state round trip of an initialized ``fmu`` (a :class:`cosim.fmi.fmu_io.FMUInstance`):
+    ``advance(k)`` sets cycle k's inputs and steps, ``read()`` returns the outputs to compare. After
+    ``warmup`` cycles the state is saved and serialized; the next ``n`` cycles' outputs are returned three
+    times, as arrays: run on, after restoring the saved state, after restoring the deserialized one."""
+    import numpy as np
+
+    slave = fmu.slave
+
+    def cycles(k0):
+        out = []
+        for k in range(k0, k0 + n):
+            advance(k)
+            out.append([float(x) for x in read()])
+        return np.array(out)
+
+    for k in range(warmup):
+        advance(k)
+    state = slave.getFMUState()
+    blob = slave.serializeFMUState(state)
+    first = cycles(warmup)
+    slave.setFMUState(state)
+    restored = cycles(warmup)
+    copy = slave.deserializeFMUState(blob) if fmi_version == "3" else slave.deSerializeFMUstate(blob)
+    slave.setFMUState(copy)
+    deserialized = cycles(warmup)
+    slave.freeFMUState(state)
+    slave.freeFMUState(copy)
+    return first, restored, deserialized

@@ -262,30 +262,10 @@ def test_a_black_box_model_gives_nan_estimates(tmp_path):
 def test_a_saved_restored_or_serialized_state_gives_the_same_next_100_cycles(native_controllers, fmi):
     inputs = drive_inputs(150, True, seed=9)
     fmu = FMUInstance(native_controllers["PSSCplus", fmi])
-    slave = fmu.slave
     fmu.initialize(0.0, {"delay_cycles": 2})
-
-    def cycles(k0):
-        out = []
-        for k in range(k0, k0 + 100):
-            fmu.set(inputs[k])
-            fmu.do_step(k * PERIOD, PERIOD)
-            out.append([float(x) for x in fmu.get(OUTPUTS[:-1]).values()])
-        return np.array(out)
-
-    for k in range(50):
-        fmu.set(inputs[k])
-        fmu.do_step(k * PERIOD, PERIOD)
-    state = slave.getFMUState()
-    blob = slave.serializeFMUState(state)
-    first = cycles(50)
-    slave.setFMUState(state)
-    restored = cycles(50)
-    copy = slave.deserializeFMUState(blob) if fmi == "3" else slave.deSerializeFMUstate(blob)
-    slave.setFMUState(copy)
-    deserialized = cycles(50)
-    slave.freeFMUState(state)
-    slave.freeFMUState(copy)
+    first, restored, deserialized = cfmu.state_round_trip(
+        fmu, fmi, lambda k: (fmu.set(inputs[k]), fmu.do_step(k * PERIOD, PERIOD)),
+        lambda: fmu.get(OUTPUTS[:-1]).values())
     fmu.close()
     assert first.view(np.uint64).tolist() == restored.view(np.uint64).tolist() == \
         deserialized.view(np.uint64).tolist()

@@ -366,30 +366,10 @@ def test_instances_share_nothing(native_fmus):
 def test_a_saved_restored_or_serialized_state_gives_the_same_next_100_cycles(native_fmus, fmi):
     inputs = random_inputs(150, seed=9)
     fmu = FMUInstance(native_fmus[fmi])
-    slave = fmu.slave
     fmu.initialize(0.0, VARIABILITY)
-
-    def cycles(k0):
-        out = []
-        for k in range(k0, k0 + 100):
-            fmu.set({"SOI": inputs[k][0], "FQ": inputs[k][1]})
-            fmu.do_step(k * PERIOD, PERIOD)
-            out.append([float(x) for x in fmu.get(OUTPUTS).values()])
-        return np.array(out)
-
-    for k in range(50):
-        fmu.set({"SOI": inputs[k][0], "FQ": inputs[k][1]})
-        fmu.do_step(k * PERIOD, PERIOD)
-    state = slave.getFMUState()
-    blob = slave.serializeFMUState(state)
-    first = cycles(50)
-    slave.setFMUState(state)
-    restored = cycles(50)
-    copy = slave.deserializeFMUState(blob) if fmi == "3" else slave.deSerializeFMUstate(blob)
-    slave.setFMUState(copy)
-    deserialized = cycles(50)
-    slave.freeFMUState(state)
-    slave.freeFMUState(copy)
+    first, restored, deserialized = cfmu.state_round_trip(
+        fmu, fmi, lambda k: (fmu.set({"SOI": inputs[k][0], "FQ": inputs[k][1]}), fmu.do_step(k * PERIOD, PERIOD)),
+        lambda: fmu.get(OUTPUTS).values())
     fmu.close()
     assert first.view(np.uint64).tolist() == restored.view(np.uint64).tolist() == \
         deserialized.view(np.uint64).tolist()

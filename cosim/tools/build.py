@@ -392,15 +392,10 @@ def build_for_model(model_path, out_dir: Optional[Path] = None,
 
     from cosim.fmi.fmu_io import sha256
     from fmu_controller.controller import ControllerSettings, CycleController
-    from fmu_controller.linear_model import LinearModel
+    from fmu_controller.linear_model import LinearModel, read_model_file
 
     model_path = Path(model_path)
-    if not model_path.is_file():
-        raise OSError(f"{model_path}: no such file")
-    try:
-        data = json.loads(model_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{model_path}: not valid JSON: {exc}") from None
+    data = read_model_file(model_path)
     lm = LinearModel.from_dict(data)
     start = lm.design_bounds()
     settings = dataclasses.replace(ControllerSettings(), **start)

@@ -126,18 +126,12 @@ def _design_model(model: Optional[Path]):
     """The linear design model: ours (fmu_controller/data), or the JSON file ``model`` with its source recorded
     (file name and SHA-256, as ``build --model`` records it)."""
     from fmu_controller.controller_variables import DESIGN_MODEL_FILE
-    from fmu_controller.linear_model import LinearModel
+    from fmu_controller.linear_model import LinearModel, read_model_file
 
     if model is None:
         return LinearModel.from_json(Path(fmu_controller.__file__).parent / "data" / DESIGN_MODEL_FILE)
     path = Path(model)
-    if not path.is_file():
-        raise OSError(f"{path}: no such file")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON: {exc}") from None
-    data = dict(data, design_source={"file": path.name, "sha256": sha256(path)})
+    data = dict(read_model_file(path), design_source={"file": path.name, "sha256": sha256(path)})
     return LinearModel.from_dict(data)
 
 
