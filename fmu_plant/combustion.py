@@ -75,7 +75,7 @@ class Combustion:
         p0 = float(p_mot[j0])
         Vs = V[j0:]
         for it in range(self.N_PICARD_FIRE):
-            pp = self._solve_p(p0, gam, dQc - dQw, j0)
+            pp, dQw = self._solve_fired_p(p0, gam, dQc, dQw, mR, j0)
             TT = pp * Vs / mR
             if it < self.N_PICARD_FIRE - 1:
                 gam = self.gamma(0.5 * (TT[:-1] + TT[1:]))
@@ -86,6 +86,26 @@ class Combustion:
         Q_wall = float(dQw_mot[:j0].sum() + dQw.sum())
         return (bf, Wm + Wf, Q_wall, float(pp[-1]), float(TT[-1]), float(gam[-1]), float(pp.max()),
                 float(TT.max()), (pp, TT, xb, dQc, dQw, gam))
+
+    def _solve_fired_p(self, p0, gam, dQc, dQw, mR, j0):
+        """p [Pa] at nodes j0..n of the fired trace (:meth:`_solve_p` with the net heat input dQc - dQw [J]),
+        with the wall heat of an interval unable to cool the gas below the wall temperature (MODEL.md §3):
+        where a loss dQw > 0 would take the end of its interval below T_wall, it is cut to the loss that
+        ends there (none if the expansion alone does).  Returns (p, the wall heat per interval [J])."""
+        pp = self._solve_p(p0, gam, dQc - dQw, j0)
+        p_wall = mR * self.params.T_wall / self.V[j0 + 1:]
+        if not np.any((pp[1:] < p_wall) & (dQw > 0.0)):
+            return pp, dQw
+        # p[j+1] = a p[j] + c (dQc - dQw) interval by interval (the recurrence of _solve_p)
+        a = np.exp(gam * self.dlnV[j0:])
+        c = (gam - 1.0) * np.exp(gam * self.dlnVm1[j0:] - self.lnVm[j0:])
+        dQw = dQw.copy()
+        for j in range(len(dQw)):
+            p_heat = a[j] * pp[j] + c[j] * dQc[j]
+            if dQw[j] > 0.0:
+                dQw[j] = min(dQw[j], max((p_heat - p_wall[j]) / c[j], 0.0))
+            pp[j + 1] = p_heat - c[j] * dQw[j]
+        return pp, dQw
 
     def _unfired(self, p_mot, T_mot, dQw_mot):
         """What :meth:`_fired` returns for a cycle that does not burn: the motored trace's (no fired trace)."""

@@ -601,3 +601,17 @@ def test_corner_parameters_raise_no_numpy_runtime_warning():
             model = RCCIEngineModel(conditions, Variability())
             for soi, fq in ((0.0, 0.0), (0.0, 60.0), (90.0, 0.0), (90.0, 60.0), (40.0, 18.0)):
                 model.step(soi, fq)
+
+
+def test_wall_heat_cannot_cool_the_fired_charge_below_the_wall_at_slow_speed_and_low_intake_pressure():
+    """300 rpm, 20 kPa intake: the steady state at (SOI0, FQ0) is rich and its fired trace loses much heat
+    over the long cycle; the wall heat stops at the wall temperature, so every output stays finite."""
+    m = RCCIEngineModel(OperatingConditions(PR=0.0, T_in=395.0, P_in=20.0, N_e=300.0))
+    r = m.step(0.0, 0.0)
+    for name, v in vars(r).items():
+        assert math.isfinite(float(v)), (name, v)
+    assert r.T_res > m.params.T_wall
+    m.reset(SOI0, FQ0)
+    tr = m.trace(SOI0, FQ0)
+    assert tr["result"].ignited and np.all(np.isfinite(tr["T"]))
+    assert np.all(tr["p"] > 0.0) and tr["T"][-1] >= m.params.T_wall * (1.0 - 1e-12)
