@@ -333,12 +333,38 @@ CYCLE_PART double work(const EngineModel *m, const double *p, int j0, int j1, do
     return W;
 }
 
+/* combustion.py _solve_fired_p: the fired trace pp [Pa] (nodes j0..n) for the heat input dQc - dQw [J], with
+   the wall heat of an interval unable to cool the gas below T_WALL (dQw cut in place where it would) */
+CYCLE_PART void solve_fired_p(const EngineModel *m, const Cycle *cy, const double *gam, const double *dQc,
+                              double *dQw, int j0, double *pp)
+{
+    double net[N_INT], p_wall[N_INT];
+    int i, n = N_INT - j0, below = 0;
+    for (i = 0; i < n; i++)
+        net[i] = dQc[i] - dQw[i];
+    solve_p(m, cy->p_mot[j0], gam, net, j0, pp);
+    for (i = 0; i < n; i++) {
+        p_wall[i] = cy->mR * T_WALL / m->V[j0 + i + 1];
+        below |= pp[i + 1] < p_wall[i] && dQw[i] > 0.0;
+    }
+    if (!below)
+        return;
+    for (i = 0; i < n; i++) { /* p[j+1] = a p[j] + c (dQc - dQw), the recurrence of solve_p */
+        double a = exp(gam[i] * m->dlnV[j0 + i]);
+        double c = (gam[i] - 1.0) * exp(gam[i] * m->dlnVm1[j0 + i] - m->lnVm[j0 + i]);
+        double p_heat = a * pp[i] + c * dQc[i];
+        if (dQw[i] > 0.0)
+            dQw[i] = min_of(dQw[i], max_of((p_heat - p_wall[i]) / c, 0.0));
+        pp[i + 1] = p_heat - c * dQw[i];
+    }
+}
+
 /* engine.py _cycle, fired part from interval j0: Wiebe burn and Picard sweeps; returns work [J] and
    (p, T, gamma) at EVO */
 CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SOC, double dur, double eta_c,
                         double CA50, double *bf, double evo[3])
 {
-    double arg[N_NODES], xb[N_NODES], dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], net[N_INT], q;
+    double arg[N_NODES], xb[N_NODES], dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], q;
     double Qtot;
     int i, it, n = N_INT - j0;
     q = 1.0 / (1.0 + exp(min_of((CA50 - THETA_QUENCH) / W_QUENCH, 50.0)));
@@ -357,9 +383,7 @@ CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SO
         dQw[i] = cy->dQw_mot[j0 + i];
     }
     for (it = 0; it < 3; it++) {
-        for (i = 0; i < n; i++)
-            net[i] = dQc[i] - dQw[i];
-        solve_p(m, cy->p_mot[j0], gam, net, j0, pp);
+        solve_fired_p(m, cy, gam, dQc, dQw, j0, pp);
         for (i = 0; i <= n; i++)
             TT[i] = pp[i] * m->V[j0 + i] / cy->mR;
         if (it < 2) {
