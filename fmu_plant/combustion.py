@@ -89,22 +89,21 @@ class Combustion:
 
     def _solve_fired_p(self, p0, gam, dQc, dQw, mR, j0):
         """p [Pa] at nodes j0..n of the fired trace (:meth:`_solve_p` with the net heat input dQc - dQw [J]),
-        with the wall heat of an interval unable to cool the gas below the wall temperature (MODEL.md §3):
-        where a loss dQw > 0 would take the end of its interval below T_wall, it is cut to the loss that
-        ends there (none if the expansion alone does).  Returns (p, the wall heat per interval [J])."""
+        with the wall heat of an interval at most the gas's sensible energy above the wall temperature at the
+        interval's start, m c_v (T - T_wall) = (p V - m R T_wall) / (gamma - 1) (MODEL.md §3); none if the gas
+        is colder.  Returns (p, the wall heat per interval [J])."""
         pp = self._solve_p(p0, gam, dQc - dQw, j0)
-        p_wall = mR * self.params.T_wall / self.V[j0 + 1:]
-        if not np.any((pp[1:] < p_wall) & (dQw > 0.0)):
+        above_wall = (pp[:-1] * self.V[j0:-1] - mR * self.params.T_wall) / (gam - 1.0)
+        if not np.any(dQw > np.maximum(above_wall, 0.0)):
             return pp, dQw
         # p[j+1] = a p[j] + c (dQc - dQw) interval by interval (the recurrence of _solve_p)
         a = np.exp(gam * self.dlnV[j0:])
         c = (gam - 1.0) * np.exp(gam * self.dlnVm1[j0:] - self.lnVm[j0:])
         dQw = dQw.copy()
         for j in range(len(dQw)):
-            p_heat = a[j] * pp[j] + c[j] * dQc[j]
             if dQw[j] > 0.0:
-                dQw[j] = min(dQw[j], max((p_heat - p_wall[j]) / c[j], 0.0))
-            pp[j + 1] = p_heat - c[j] * dQw[j]
+                dQw[j] = min(dQw[j], max((pp[j] * self.V[j0 + j] - mR * self.params.T_wall) / (gam[j] - 1.0), 0.0))
+            pp[j + 1] = a[j] * pp[j] + c[j] * (dQc[j] - dQw[j])
         return pp, dQw
 
     def _unfired(self, p_mot, T_mot, dQw_mot):

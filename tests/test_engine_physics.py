@@ -603,9 +603,10 @@ def test_corner_parameters_raise_no_numpy_runtime_warning():
                 model.step(soi, fq)
 
 
-def test_wall_heat_cannot_cool_the_fired_charge_below_the_wall_at_slow_speed_and_low_intake_pressure():
+def test_wall_heat_never_exceeds_the_charges_energy_above_the_wall_at_slow_speed_and_low_intake_pressure():
     """300 rpm, 20 kPa intake: the steady state at (SOI0, FQ0) is rich and its fired trace loses much heat
-    over the long cycle; the wall heat stops at the wall temperature, so every output stays finite."""
+    over the long cycle; an interval's wall heat is at most the gas's sensible energy above the wall
+    temperature, so the pressure stays positive and every output finite."""
     m = RCCIEngineModel(OperatingConditions(PR=0.0, T_in=395.0, P_in=20.0, N_e=300.0))
     r = m.step(0.0, 0.0)
     for name, v in vars(r).items():

@@ -166,8 +166,8 @@ def test_random_inputs_match_the_python_fmu(native_fmus, python_random_runs, fmi
 @pytest.mark.parametrize("fmi", ["2", "3"])
 def test_the_wall_heat_limit_at_slow_speed_and_low_intake_pressure_matches_the_python_fmu(native_fmus, plant_fmu,
                                                                                            fmi):
-    """300 rpm, 20 kPa intake: the rich (partly burning) cycles whose wall heat stops at the wall temperature,
-    in the initialization's steady state at (SOI0, FQ0) and in every step but the unfueled one."""
+    """300 rpm, 20 kPa intake: the rich (partly burning) cycles whose wall heat is cut to the charge's energy
+    above the wall temperature, in the initialization's steady state at (SOI0, FQ0) and in the fueled steps."""
     conditions = {"PR": 0.0, "T_in": 395.0, "P_in": 20.0, "N_e": 300.0}
     inputs = [(40.0, 19.0), (40.0, 19.0), (0.0, 0.0), (20.0, 24.0), (90.0, 60.0)]
     python = run_cycles(plant_fmu, conditions, inputs, h=120.0 / 300.0)

@@ -334,28 +334,26 @@ CYCLE_PART double work(const EngineModel *m, const double *p, int j0, int j1, do
 }
 
 /* combustion.py _solve_fired_p: the fired trace pp [Pa] (nodes j0..n) for the heat input dQc - dQw [J], with
-   the wall heat of an interval unable to cool the gas below T_WALL (dQw cut in place where it would) */
+   the wall heat of an interval at most the gas's sensible energy above T_WALL at its start, none if the gas
+   is colder (dQw cut in place where it is more) */
 CYCLE_PART void solve_fired_p(const EngineModel *m, const Cycle *cy, const double *gam, const double *dQc,
                               double *dQw, int j0, double *pp)
 {
-    double net[N_INT], p_wall[N_INT];
-    int i, n = N_INT - j0, below = 0;
+    double net[N_INT];
+    int i, n = N_INT - j0, above = 0;
     for (i = 0; i < n; i++)
         net[i] = dQc[i] - dQw[i];
     solve_p(m, cy->p_mot[j0], gam, net, j0, pp);
-    for (i = 0; i < n; i++) {
-        p_wall[i] = cy->mR * T_WALL / m->V[j0 + i + 1];
-        below |= pp[i + 1] < p_wall[i] && dQw[i] > 0.0;
-    }
-    if (!below)
+    for (i = 0; i < n; i++)
+        above |= dQw[i] > max_of((pp[i] * m->V[j0 + i] - cy->mR * T_WALL) / (gam[i] - 1.0), 0.0);
+    if (!above)
         return;
     for (i = 0; i < n; i++) { /* p[j+1] = a p[j] + c (dQc - dQw), the recurrence of solve_p */
         double a = exp(gam[i] * m->dlnV[j0 + i]);
         double c = (gam[i] - 1.0) * exp(gam[i] * m->dlnVm1[j0 + i] - m->lnVm[j0 + i]);
-        double p_heat = a * pp[i] + c * dQc[i];
         if (dQw[i] > 0.0)
-            dQw[i] = min_of(dQw[i], max_of((p_heat - p_wall[i]) / c, 0.0));
-        pp[i + 1] = p_heat - c * dQw[i];
+            dQw[i] = min_of(dQw[i], max_of((pp[i] * m->V[j0 + i] - cy->mR * T_WALL) / (gam[i] - 1.0), 0.0));
+        pp[i + 1] = a * pp[i] + c * (dQc[i] - dQw[i]);
     }
 }
 
