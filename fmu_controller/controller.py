@@ -79,7 +79,7 @@ Default settings (``ControllerSettings``) and why
   the output disturbance (offset_free only); see "Filter noise" above.
   ``process_std = None`` (the default) takes the model's own ``process_std`` (JSON key) if it carries
   one, else these values for the physical four states; a model whose states are not these four (a
-  black-box model, ``cosim.tools.linearize.identify_arx``) must carry its own or be given one
+  black-box model, ``cosim.tools.identification.identify_arx``) must carry its own or be given one
   (:func:`model_process_std`).
 * ``T_soc_est``/``P_soc_est`` come from the states named ``T_soc``/``P_soc``; a model without them
   (black-box, no physical states) gives NaN there: no estimate, rather than a number that means nothing.

@@ -1,4 +1,4 @@
-"""Black-box identification (cosim.tools.linearize.identify_arx): orders, realisation with CB = B_1, and a
+"""Black-box identification (cosim.tools.identification.identify_arx): orders, realisation with CB = B_1, and a
 controller that runs on the non-physical states and says it has no T_soc/P_soc estimate."""
 from __future__ import annotations
 
