@@ -303,7 +303,7 @@ def test_metadata(fmus, tmp_path):
         (3, True, None, None, 7)
     assert meta["fmus"]["plant"]["path"] == str(fmus["plant"]) and meta["fmus"]["controller"]["modelName"] == "LoopCtrl"
     assert meta["parameters"] == {"plant": {"N_e": 1500.0, "fail_at": 9},
-                                  "controller": {"SOI_min": 21.5}}
+                                  "controller": {"SOI_min": 21.5}, "plant_fixed": {}, "controller_fixed": {}}
     assert meta["operating_not_applied"] == ["PR", "seed"]
     assert meta["scenario_keys_not_applied"] == {"plant": ["no_such"]}
     assert meta["initial"] == {"plant_inputs": {"SOI": 30.0, "FQ": 18.0},
@@ -640,3 +640,18 @@ def test_metadata_is_complete_before_the_first_step(fmus, tmp_path, monkeypatch)
         {k: v for k, v in first.items() if k not in ("cycles_done", "completed")}
     assert (final["cycles_done"], final["completed"]) == (2, True)
     assert first["scenario"]["path"] is None and first["scenario"]["sha256"] is None
+
+
+def test_metadata_records_the_parameters_a_controller_fixed_at_build(fmus, tmp_path):
+    """Local constants standing for contract parameter ports: their modelDescription start values, by FMU name
+    (through the map); a local constant that is no parameter port is not a parameter."""
+    fixed = [Var("N", "local", "Integer", start=7, variability="constant"),
+             Var("SOI_max_deg", "local", start=40.5, unit="CAD", variability="constant"),
+             Var("offset_free", "local", "Boolean", start=1, variability="constant"),
+             Var("gain", "local", start=3.0, variability="constant")]
+    ctrl = build_fmu(tmp_path, "FixedCtrl", CTRL_VARS[:4] + CTRL_VARS[4 + 2 * P:6 + 2 * P] + fixed, step=MIN_CTRL_STEP)
+    r = master.run(fmus["min_plant"], ctrl, SCENARIO, tmp_path / "out",
+                   cmap={"controller": {"SOI_max": Link("SOI_max_deg")}})
+    parameters = json.loads(r.meta.read_text())["parameters"]
+    assert parameters["controller_fixed"] == {"N": 7, "SOI_max_deg": 40.5, "offset_free": True}
+    assert parameters["plant_fixed"] == {} and not set(parameters["controller"]) & set(parameters["controller_fixed"])

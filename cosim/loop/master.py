@@ -54,7 +54,9 @@ CSV. ``<controller>.json`` records FMU paths and SHA-256, GUIDs, generation
 tools, FMI versions, each unit conversion (``fmus.<role>.unit_conversions``)
 and how the binary runs here (``fmus.<role>.binary``, e.g. compiled from
 sources), the variant the tools chose (``fmus.controller.variant``, our native
-controller built with other design parameters), step order and delay, parameters, scenario keys not applied, seed,
+controller built with other design parameters), step order and delay, the parameters set
+(``parameters.<role>``) and those the FMU fixed at build (``parameters.<role>_fixed``: the start values of
+its local constants that stand for contract parameter ports), scenario keys not applied, seed,
 bounds, package versions and whether the run completed (it is written before the first step and updated at
 the end, also after a failure).
 :attr:`RunResult.metrics` holds the :mod:`cosim.loop.metrics` of the rows, computed
@@ -256,7 +258,9 @@ class _Run:
             "seed": sc.seed,
             "fmus": {"plant": plan.plant.describe(), "controller": plan.controller.describe()},
             "parameters": {"plant": {k: _jsonable(v) for k, v in plan.plant_parameters.items()},
-                           "controller": {k: _jsonable(v) for k, v in plan.controller_parameters.items()}},
+                           "controller": {k: _jsonable(v) for k, v in plan.controller_parameters.items()},
+                           **{f"{role}_fixed": {k: _jsonable(v) for k, v in side.fixed_parameters().items()}
+                              for role, side in (("plant", plan.plant), ("controller", plan.controller))}},
             "operating_not_applied": plan.operating_not_applied,
             "scenario_keys_not_applied": plan.not_applied, "warnings": plan.warnings,
             "initial": {"plant_inputs": dict(zip(PLANT_INPUTS, c[:2])),

@@ -151,6 +151,19 @@ class SidePlan:
             out[link.name] = typed
         return out
 
+    def fixed_parameters(self) -> Dict[str, object]:
+        """FMU name -> value of the parameter ports this FMU fixed when it was built (local constants,
+        :func:`cosim.loop.contract.fixed_at_build`), their start values from the modelDescription, typed."""
+        from cosim.loop import contract
+
+        out: Dict[str, object] = {}
+        for port in contract.CONTRACTS[self.role]:
+            name = self.links.get(port.name, Link(port.name)).name
+            v = self.variables.get(name)
+            if port.causality == "parameter" and v is not None and fixed_at_build(v) and v.start is not None:
+                out[name] = convert_value(self.kind(name), v.start, name, f"{self.role} FMU {self.path.name}")
+        return out
+
     def _check_constant(self, v, value) -> None:
         """A parameter fixed at build takes only its own value; FMUError naming how to get another."""
         own = convert_value(self.kind(v.name), v.start, v.name, f"{self.role} FMU {self.path.name}")
