@@ -157,6 +157,24 @@ def test_run_uses_the_variant_of_its_scenario_and_records_it(native_fmu_dir, tmp
     assert meta["fmus"]["plant"]["generationTool"] == "rcci-cosim native build"
 
 
+def test_a_run_of_a_native_controller_file_records_the_parameters_it_fixed_at_build(native_fmu_dir, tmp_path,
+                                                                                     monkeypatch):
+    """--controller FILE: no variant to name the design, so the metadata lists the FMU's constants that stand for
+    contract parameters (every fixed parameter but the per-state process_std[j]), apart from the ones set."""
+    from cosim.loop.contract import CONTROLLER
+
+    monkeypatch.setenv(build_mod.FMUS_ENV, "native")
+    monkeypatch.setattr(build_mod, "DEFAULT_OUT", native_fmu_dir)
+    for version, path in nb.native_paths(native_fmu_dir / "native", "PSSC").items():
+        out = tmp_path / version
+        assert main(["run", "fig2", "--controller", str(path), "--cycles", "3", "--out", str(out)]) == 0
+        meta = json.loads((out / "PSSC.json").read_text())
+        fixed, ports = meta["parameters"]["controller_fixed"], {p.name for p in CONTROLLER if p.causality == "parameter"}
+        assert set(fixed) == nb.fixed_parameters("PSSC") & ports and "variant" not in meta["fmus"]["controller"]
+        assert (fixed["objective"], fixed["solver"], fixed["offset_free"]) == ("qp", "daqp", False)
+        assert not set(fixed) & set(meta["parameters"]["controller"])
+
+
 def test_a_campaign_grid_over_a_design_parameter_runs_one_variant_per_value(native_fmu_dir, tmp_path, monkeypatch):
     from cosim.tools import campaign
 
