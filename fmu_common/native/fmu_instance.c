@@ -254,13 +254,22 @@ static const FmuVariable *variable(FmuInstance *fmu, const char *call, FmuType t
     return &fmu_variables[vr];
 }
 
+/* The checks every get and set makes first: the call is allowed in this state, and its arrays exist. */
+static FmuStatus array_call(FmuInstance *fmu, const char *call, int states, const uint32_t vr[], size_t n,
+                            const void *values)
+{
+    if (allowed(fmu, call, states) != FMU_OK)
+        return FMU_ERROR;
+    if (n > 0 && (vr == NULL || values == NULL))
+        return fmu_refuse(fmu, "%s: null value-reference or value array", call);
+    return FMU_OK;
+}
+
 FmuStatus fmu_get(FmuInstance *fmu, const char *call, FmuType type, const uint32_t vr[], size_t n, double out[])
 {
     size_t i;
-    if (allowed(fmu, call, READABLE) != FMU_OK)
+    if (array_call(fmu, call, READABLE, vr, n, out) != FMU_OK)
         return FMU_ERROR;
-    if (n > 0 && (vr == NULL || out == NULL))
-        return fmu_refuse(fmu, "%s: null value-reference or value array", call);
     for (i = 0; i < n; i++) {
         if (variable(fmu, call, type, vr[i]) == NULL)
             return FMU_ERROR;
@@ -311,10 +320,8 @@ FmuStatus fmu_set(FmuInstance *fmu, const char *call, FmuType type, const uint32
                   const double in[])
 {
     size_t i;
-    if (allowed(fmu, call, WRITABLE) != FMU_OK)
+    if (array_call(fmu, call, WRITABLE, vr, n, in) != FMU_OK)
         return FMU_ERROR;
-    if (n > 0 && (vr == NULL || in == NULL))
-        return fmu_refuse(fmu, "%s: null value-reference or value array", call);
     for (i = 0; i < n; i++) { /* all checked before any is set */
         const FmuVariable *v = variable(fmu, call, type, vr[i]);
         if (v == NULL)
@@ -338,10 +345,8 @@ FmuStatus fmu_set(FmuInstance *fmu, const char *call, FmuType type, const uint32
 FmuStatus fmu_get_string(FmuInstance *fmu, const char *call, const uint32_t vr[], size_t n, const char *out[])
 {
     size_t i;
-    if (allowed(fmu, call, READABLE) != FMU_OK)
+    if (array_call(fmu, call, READABLE, vr, n, out) != FMU_OK)
         return FMU_ERROR;
-    if (n > 0 && (vr == NULL || out == NULL))
-        return fmu_refuse(fmu, "%s: null value-reference or value array", call);
     for (i = 0; i < n; i++) {
         const FmuVariable *v = variable(fmu, call, FMU_STRING, vr[i]);
         if (v == NULL)
@@ -354,10 +359,8 @@ FmuStatus fmu_get_string(FmuInstance *fmu, const char *call, const uint32_t vr[]
 FmuStatus fmu_set_string(FmuInstance *fmu, const char *call, const uint32_t vr[], size_t n, const char *const in[])
 {
     size_t i;
-    if (allowed(fmu, call, WRITABLE) != FMU_OK)
+    if (array_call(fmu, call, WRITABLE, vr, n, in) != FMU_OK)
         return FMU_ERROR;
-    if (n > 0 && (vr == NULL || in == NULL))
-        return fmu_refuse(fmu, "%s: null value-reference or value array", call);
     for (i = 0; i < n; i++) {
         const FmuVariable *v = variable(fmu, call, FMU_STRING, vr[i]);
         if (v == NULL)
