@@ -74,9 +74,10 @@ class Combustion:
         dQw = dQw_mot[j0:]
         p0 = float(p_mot[j0])
         Vs = V[j0:]
+        inv_mR = 1.0 / mR
         for it in range(self.N_PICARD_FIRE):
             pp, dQw = self._solve_fired_p(p0, gam, dQc, dQw, mR, j0)
-            TT = pp * Vs / mR
+            TT = pp * Vs * inv_mR
             if it < self.N_PICARD_FIRE - 1:
                 gam = self.gamma(0.5 * (TT[:-1] + TT[1:]))
                 dQw = self._wall_heat(pp, TT, pmot_s, T_ivc, j0)

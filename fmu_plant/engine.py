@@ -144,11 +144,11 @@ class RCCIEngineModel(Combustion, CyclicVariability):
 
         p[j+1] = p[j] (V[j]/V[j+1])^g + (g-1) Vm^(g-1) dQ / V[j+1]^g
         solved as p = P (p0 + cumsum(b/P)), P = cumprod((V[j]/V[j+1])^g)."""
-        lnP = (gam * self.dlnV[j0:]).cumsum()
-        b_over_P = (gam - 1.0) * dQ * np.exp(gam * self.dlnVm1[j0:] - self.lnVm[j0:] - lnP)
+        P = np.exp(gam * self.dlnV[j0:]).cumprod()
+        b_over_P = (gam - 1.0) * dQ * np.exp(gam * self.dlnVm1[j0:] - self.lnVm[j0:]) / P
         s = b_over_P.cumsum()
         s += p0
-        s *= np.exp(lnP)
+        s *= P
         return np.concatenate(((p0,), s))
 
     def _wall_heat(self, pp, TT, p_mot, T_ivc, j0=0):
@@ -192,7 +192,9 @@ class RCCIEngineModel(Combustion, CyclicVariability):
     def _build_motored_table(self) -> None:
         """The motored trace depends (for fixed operating conditions) only on
         T_ivc.  Tabulate it once per model instance as a Chebyshev polynomial
-        in T_ivc at every crank-angle node (ln p, ln T) / interval (Q_wall)."""
+        in T_ivc at every crank-angle node (ln p) / interval (Q_wall).  The
+        motored T = p V / (m R) at every node, so the table of ln T is that of
+        ln p plus ln V minus that of ln(m R): one polynomial, ``_c_lnmR``."""
         p = self.params
         Tin = self.conditions.T_in
         lo = (1.0 - p.X_r) * Tin + p.X_r * 250.0 - 80.0
@@ -202,16 +204,28 @@ class RCCIEngineModel(Combustion, CyclicVariability):
         k = np.arange(deg + 1)
         xk = np.cos(np.pi * (2 * k + 1) / (2 * (deg + 1)))      # Chebyshev nodes
         Tk = 0.5 * (lo + hi) + 0.5 * (hi - lo) * xk
-        LP, LT, QW = [], [], []
+        LP, QW = [], []
         for T in Tk:
             pm, Tm, dQw = self._motored_direct(float(T))
-            LP.append(np.log(pm)); LT.append(np.log(Tm)); QW.append(dQw)
+            LP.append(np.log(pm)); QW.append(dQw)
         V = np.polynomial.chebyshev.chebvander(xk, deg)        # (deg+1, deg+1)
-        Vinv = np.linalg.inv(V)
         self._mot_lo, self._mot_hi = lo, hi
-        self._cLP = Vinv @ np.array(LP)    # coefficients, shape (deg+1, n_nodes)
-        self._cLT = Vinv @ np.array(LT)
-        self._cQW = Vinv @ np.array(QW)
+        self._cLP = self._chebyshev_coefficients(V, np.array(LP))   # shape (deg+1, n_nodes)
+        self._cQW = self._chebyshev_coefficients(V, np.array(QW))
+        self._c_lnmR = self._chebyshev_coefficients(V, np.log(self.P_ivc * self.V_ivc / Tk)).tolist()
+
+    @staticmethod
+    def _chebyshev_coefficients(vander, samples):
+        """Chebyshev interpolation coefficients (rows) of the samples (rows, one per node) at the deg+1
+        Chebyshev nodes of ``vander`` (chebvander's matrix there): the inverse of ``vander`` in closed form,
+        the nodes' discrete orthogonality c_i = (2 - [i = 0]) / (deg + 1) sum_k T_i(x_k) f_k, summed over k in
+        order (as engine.c does)."""
+        n = vander.shape[0]
+        weights = np.where(np.arange(n) > 0, 2.0, 1.0)[:, None] / n * vander.T   # [i, k]
+        coefficients = np.zeros((n,) + samples.shape[1:])
+        for k in range(n):
+            coefficients += weights[:, k].reshape((n,) + (1,) * (samples.ndim - 1)) * samples[k]
+        return coefficients
 
     def _motored(self, T_ivc):
         lo, hi = self._mot_lo, self._mot_hi
@@ -223,7 +237,11 @@ class RCCIEngineModel(Combustion, CyclicVariability):
         for _ in range(self.MOT_DEG - 1):
             t.append(2.0 * x * t[-1] - t[-2])
         tv = np.array(t)
-        return np.exp(tv @ self._cLP), np.exp(tv @ self._cLT), tv @ self._cQW
+        lnmR = 0.0
+        for tk, ck in zip(t, self._c_lnmR):
+            lnmR += tk * ck
+        p_mot = np.exp(tv @ self._cLP)
+        return p_mot, p_mot * self.V * math.exp(-lnmR), tv @ self._cQW
 
     @np.errstate(over="ignore", invalid="ignore", divide="ignore")  # see _build_motored_table
     def _cycle(self, T_res_prev, SOI, FQ, eps=(0.0, 0.0, 0.0), want_trace=False):

@@ -118,7 +118,7 @@ def compile_host(compiler: str, source: Path, exe: Path, extra=()) -> Path:
 
 # -- the vectorized exp and log ----------------------------------------------------------------------
 def test_the_vectorized_functions_are_within_an_ulp_or_two_of_libm(c_compiler, tmp_path):
-    """vec_math.h compiled with the build's flags: exp, exp of small arguments and log at most 1 ulp and expm1
+    """vec_math.h compiled with the build's flags: exp, expm1 of small arguments and log at most 1 ulp and expm1
     at most 2 ulp from libm over the engine's arguments, libm's answer outside the polynomials' range, the row sums equal to
     the plain sum in the same order, the same bits from the SSE2 and AVX2 variants."""
     check = compile_host(c_compiler, HOSTS / "vec_math_check.c", tmp_path / "vec_math_check",
@@ -126,7 +126,7 @@ def test_the_vectorized_functions_are_within_an_ulp_or_two_of_libm(c_compiler, t
     words = subprocess.run([str(check)], capture_output=True, text=True, check=True).stdout.split()
     result = dict(zip(words[::2], map(float, words[1::2])))
     print("vec_math against libm:", result)
-    assert result["exp"] <= 1.0 and result["exp_small"] <= 1.0 and result["log"] <= 1.0, result
+    assert result["exp"] <= 1.0 and result["expm1_small"] <= 1.0 and result["log"] <= 1.0, result
     assert result["expm1"] <= 2.0, result
     assert result["rows"] == 0 and result["special"] == 0 and result["variants"] == 0, result
 

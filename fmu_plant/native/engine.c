@@ -69,6 +69,7 @@ static void precompute(EngineModel *m)
     const EngineSettings *c = &m->settings;
     double A_p = PI * pow(BORE, 2.0) / 4.0, V_c, lnV[N_NODES], x_p = c->PR / 100.0;
     double dt = DTHETA / (6.0 * c->N_e), h_pref = C_WHT * 3.26 * pow(BORE, -0.2);
+    long double a300; /* exp(G300 dlnV) to the extended precision's 64 bits where long double has them */
     int j;
     m->V_d = A_p * STROKE;
     V_c = m->V_d / (CR - 1.0);
@@ -86,6 +87,9 @@ static void precompute(EngineModel *m)
         m->dV[j] = m->V[j + 1] - m->V[j];
         m->ln_hA[j] = log(h_pref * pow(1e-3, 0.8) * Aw * dt);
         m->b300[j] = exp(G300 * m->dlnVm1[j] - m->lnVm[j]);
+        a300 = expl((long double)(G300 * m->dlnV[j]));
+        m->a300[j] = (double)a300;
+        m->a300_lo[j] = (double)(a300 - m->a300[j]);
     }
     m->Sp = 2.0 * STROKE * c->N_e / 60.0;
     m->V_ivc = m->V[0];
@@ -101,29 +105,31 @@ static void precompute(EngineModel *m)
 }
 
 /* engine.py _solve_p: p [Pa] at nodes j0..n (p[0] = p0) for interval gamma and heat input dQ [J]
-   (arrays over intervals j0..n-1, index 0 = interval j0). engine.py's exp(g dlnVm1 - lnVm - lnP) is
-   exp(G300 dlnVm1 - lnVm) (precompute) times exp((g - G300) dlnVm1), whose argument is below 0.003 in
-   magnitude (vec_exp_small), divided by P = exp(lnP). */
+   (arrays over intervals j0..n-1, index 0 = interval j0). engine.py's exp(g dlnV) and exp(g dlnVm1 - lnVm)
+   are exp(G300 dlnV) and exp(G300 dlnVm1 - lnVm) (precompute) times 1 + expm1((g - G300) dlnV) and
+   1 + expm1((g - G300) dlnVm1), whose arguments are below 0.006 in magnitude (vec_expm1_small); with
+   exp(G300 dlnV) in two parts (a300 + a300_lo) the factors of P come out correctly rounded but for a small
+   fraction of them, as numpy's exp gives them, so that the running product P follows engine.py's. */
 CYCLE_PART void solve_p(const EngineModel *m, double p0, const double *gam, const double *dQ, int j0, double *p)
 {
-    double lnP = 0.0, s = 0.0, lnPs[N_INT], arg[N_INT], e[N_INT], P[N_INT];
+    double P = 1.0, s = 0.0, arg_a[N_INT], arg_b[N_INT], a[N_INT], b[N_INT];
     int i, n = N_INT - j0;
     for (i = 0; i < n; i++) {
-        lnP += gam[i] * m->dlnV[j0 + i];
-        lnPs[i] = lnP;
-        arg[i] = (gam[i] - G300) * m->dlnVm1[j0 + i];
+        arg_a[i] = (gam[i] - G300) * m->dlnV[j0 + i];
+        arg_b[i] = (gam[i] - G300) * m->dlnVm1[j0 + i];
     }
-    vec_exp_small(arg, e, n);
-    vec_exp(lnPs, P, n);
-    for (i = 0; i < n; i++)
-        e[i] = (gam[i] - 1.0) * dQ[i] * (m->b300[j0 + i] * e[i] / P[i]);
+    vec_expm1_small(arg_a, a, n);
+    vec_expm1_small(arg_b, b, n);
     for (i = 0; i < n; i++) {
-        s += e[i];
-        p[i + 1] = s;
+        a[i] = m->a300[j0 + i] + (m->a300[j0 + i] * a[i] + m->a300_lo[j0 + i]);
+        b[i] = (gam[i] - 1.0) * dQ[i] * (m->b300[j0 + i] + m->b300[j0 + i] * b[i]);
     }
     p[0] = p0;
-    for (i = 0; i < n; i++)
-        p[i + 1] = (p[i + 1] + p0) * P[i];
+    for (i = 0; i < n; i++) { /* P = cumprod(exp(g dlnV)) and s = cumsum(b / P) in one loop: they overlap */
+        P *= a[i];
+        s += b[i] / P;
+        p[i + 1] = (s + p0) * P;
+    }
 }
 
 /* engine.py _wall_heat: Woschni heat loss [J] per interval j0..n-1 on the trace (pp [Pa], TT [K]),
@@ -173,109 +179,100 @@ static void motored_direct(const EngineModel *m, double T_ivc, double *pm, doubl
     }
 }
 
-/* Invert the (DEG+1) x (DEG+1) matrix a (Gauss-Jordan, partial pivoting) into inv. */
-static void invert(double a[DEG + 1][DEG + 1], double inv[DEG + 1][DEG + 1])
-{
-    int i, j, k, n = DEG + 1;
-    for (i = 0; i < n; i++)
-        for (j = 0; j < n; j++)
-            inv[i][j] = i == j ? 1.0 : 0.0;
-    for (k = 0; k < n; k++) {
-        int pivot = k;
-        double f;
-        for (i = k + 1; i < n; i++)
-            if (fabs(a[i][k]) > fabs(a[pivot][k]))
-                pivot = i;
-        for (j = 0; j < n; j++) {
-            double t = a[k][j], u = inv[k][j];
-            a[k][j] = a[pivot][j], inv[k][j] = inv[pivot][j];
-            a[pivot][j] = t, inv[pivot][j] = u;
-        }
-        f = a[k][k];
-        for (j = 0; j < n; j++)
-            a[k][j] /= f, inv[k][j] /= f;
-        for (i = 0; i < n; i++) {
-            if (i == k)
-                continue;
-            f = a[i][k];
-            for (j = 0; j < n; j++)
-                a[i][j] -= f * a[k][j], inv[i][j] -= f * inv[k][j];
-        }
-    }
-}
-
 /* engine.py _build_motored_table: Chebyshev table of the motored trace in T_ivc (the samples are
-   stored in the coefficient arrays, then replaced by the coefficients) */
+   stored in the coefficient arrays, then replaced by the coefficients, engine.py _chebyshev_coefficients:
+   c_i = sum over k in order of (w_i T_i(x_k)) f_k, w_0 = 1 / (DEG + 1), w_i = 2 / (DEG + 1)) */
 static void build_motored_table(EngineModel *m)
 {
-    double T_in = m->settings.T_in, lo, hi, xk[DEG + 1], vander[DEG + 1][DEG + 1], vinv[DEG + 1][DEG + 1];
+    double T_in = m->settings.T_in, lo, hi, xk, t[DEG + 1], w[DEG + 1][DEG + 1], lnmR[DEG + 1];
     int i, k, j;
     lo = (1.0 - X_R) * T_in + X_R * 250.0 - 80.0;
     hi = (1.0 - X_R) * T_in + X_R * 2600.0 + 80.0;
     lo = max_of(lo, 150.0);
     m->mot_lo = lo, m->mot_hi = hi;
     for (k = 0; k <= DEG; k++) {
-        double pm[N_NODES], Tm[N_NODES], dQw[N_INT];
-        xk[k] = cos(PI * (double)(2 * k + 1) / (double)(2 * (DEG + 1)));
-        motored_direct(m, 0.5 * (lo + hi) + 0.5 * (hi - lo) * xk[k], pm, Tm, dQw);
+        double pm[N_NODES], Tm[N_NODES], dQw[N_INT], T_k;
+        xk = cos(PI * (double)(2 * k + 1) / (double)(2 * (DEG + 1)));
+        T_k = 0.5 * (lo + hi) + 0.5 * (hi - lo) * xk;
+        motored_direct(m, T_k, pm, Tm, dQw);
         for (j = 0; j < N_NODES; j++)
-            m->cLP[k][j] = log(pm[j]), m->cLT[k][j] = log(Tm[j]);
+            m->cLP[k][j] = log(pm[j]);
         for (j = 0; j < N_INT; j++)
             m->cQW[k][j] = dQw[j];
-        vander[k][0] = 1.0, vander[k][1] = xk[k];
+        lnmR[k] = log(m->P_ivc * m->V_ivc / T_k);
+        t[0] = 1.0, t[1] = xk;
         for (i = 2; i <= DEG; i++)
-            vander[k][i] = vander[k][i - 1] * (2.0 * xk[k]) - vander[k][i - 2];
+            t[i] = t[i - 1] * (2.0 * xk) - t[i - 2];
+        for (i = 0; i <= DEG; i++)
+            w[i][k] = (i ? 2.0 : 1.0) / (DEG + 1) * t[i];
     }
-    invert(vander, vinv);
-    /* coefficients = vinv @ samples, in place column by column */
-    for (j = 0; j < N_NODES; j++) {
-        double lp[DEG + 1], lt[DEG + 1], qw[DEG + 1];
+    for (i = 0; i <= DEG; i++) {
+        m->c_lnmR[i] = 0.0;
+        for (k = 0; k <= DEG; k++)
+            m->c_lnmR[i] += w[i][k] * lnmR[k];
+    }
+    for (j = 0; j < N_NODES; j++) { /* in place, column by column */
+        double lp[DEG + 1], qw[DEG + 1];
         for (i = 0; i <= DEG; i++) {
-            lp[i] = lt[i] = qw[i] = 0.0;
+            lp[i] = qw[i] = 0.0;
             for (k = 0; k <= DEG; k++) {
-                lp[i] += vinv[i][k] * m->cLP[k][j];
-                lt[i] += vinv[i][k] * m->cLT[k][j];
+                lp[i] += w[i][k] * m->cLP[k][j];
                 if (j < N_INT)
-                    qw[i] += vinv[i][k] * m->cQW[k][j];
+                    qw[i] += w[i][k] * m->cQW[k][j];
             }
         }
         for (i = 0; i <= DEG; i++) {
-            m->cLP[i][j] = lp[i], m->cLT[i][j] = lt[i];
+            m->cLP[i][j] = lp[i];
             if (j < N_INT)
                 m->cQW[i][j] = qw[i];
         }
     }
 }
 
+/* A cycle in progress (engine.py _cycle's locals). */
+typedef struct {
+    double T_ivc, mR, mf, phi, SOI, FQ, th_start;
+    double p_mot[N_NODES], T_mot[N_NODES], lnp_mot[N_NODES];
+    double W_mot[N_NODES]; /* [J] motored work over the intervals before node j, j <= i_late + 1 */
+    double t[DEG + 1];     /* the Chebyshev basis at T_ivc, if tabled */
+    double dQw_mot[N_INT]; /* [J] the motored wall heat, if not tabled (motored_wall_heat) */
+    int tabled, ignited;
+} Cycle;
+
 /* engine.py _motored: motored trace at T_ivc [K] from the table (direct outside its range), and ln p
-   (the table's value, which engine.py's knock integral recovers as log(exp(.))) */
-CYCLE_PART void motored(const EngineModel *m, double T_ivc, double *pm, double *Tm, double *dQw, double *lp)
+   (the table's value, which engine.py's knock integral recovers as log(exp(.))); T = p V / (m R) with
+   ln(m R) from its own table. The wall heat: motored_wall_heat. */
+CYCLE_PART void motored(const EngineModel *m, double T_ivc, Cycle *cy)
 {
-    double x, t[DEG + 1], lt[N_NODES];
-    int k;
-    if (!(m->mot_lo <= T_ivc && T_ivc <= m->mot_hi)) {
-        motored_direct(m, T_ivc, pm, Tm, dQw);
-        vec_log(pm, lp, N_NODES);
+    double x, *t = cy->t, lnmR = 0.0, inv_mR;
+    int k, j;
+    cy->tabled = m->mot_lo <= T_ivc && T_ivc <= m->mot_hi;
+    if (!cy->tabled) {
+        motored_direct(m, T_ivc, cy->p_mot, cy->T_mot, cy->dQw_mot);
+        vec_log(cy->p_mot, cy->lnp_mot, N_NODES);
         return;
     }
     x = (2.0 * T_ivc - m->mot_lo - m->mot_hi) / (m->mot_hi - m->mot_lo);
     t[0] = 1.0, t[1] = x;
     for (k = 2; k <= DEG; k++)
         t[k] = 2.0 * x * t[k - 1] - t[k - 2];
-    vec_rows(t, DEG + 1, &m->cLP[0][0], N_NODES, lp, N_NODES);
-    vec_rows(t, DEG + 1, &m->cLT[0][0], N_NODES, lt, N_NODES);
-    vec_rows(t, DEG + 1, &m->cQW[0][0], N_INT, dQw, N_INT);
-    vec_exp(lp, pm, N_NODES);
-    vec_exp(lt, Tm, N_NODES);
+    vec_rows(t, DEG + 1, &m->cLP[0][0], N_NODES, cy->lnp_mot, N_NODES);
+    for (k = 0; k <= DEG; k++)
+        lnmR += t[k] * m->c_lnmR[k];
+    inv_mR = exp(-lnmR);
+    vec_exp(cy->lnp_mot, cy->p_mot, N_NODES);
+    for (j = 0; j < N_NODES; j++)
+        cy->T_mot[j] = cy->p_mot[j] * m->V[j] * inv_mR;
 }
 
-/* A cycle in progress (engine.py _cycle's locals). */
-typedef struct {
-    double T_ivc, mR, mf, phi, SOI, FQ, th_start;
-    double p_mot[N_NODES], T_mot[N_NODES], dQw_mot[N_INT], lnp_mot[N_NODES];
-    double W_mot[N_NODES]; /* [J] motored work over the intervals before node j, j <= i_late + 1 */
-    int ignited;
-} Cycle;
+/* engine.py _motored's wall heat [J] of the intervals j0..n-1 (only the fired trace needs it) */
+CYCLE_PART void motored_wall_heat(const EngineModel *m, const Cycle *cy, int j0, double *dQw)
+{
+    if (cy->tabled)
+        vec_rows(cy->t, DEG + 1, &m->cQW[0][j0], N_INT, dQw, N_INT - j0);
+    else
+        memcpy(dQw, cy->dQw_mot + j0, (size_t)(N_INT - j0) * sizeof *dQw);
+}
 
 /* engine.py _cycle, SOC part: modified Livengood-Wu knock integral on the motored trace; also the motored
    work up to each node before the late limit (W_mot) */
@@ -306,10 +303,15 @@ CYCLE_PART void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth
     target = KI_start + exp(lnth);
     cy->ignited = cy->FQ > 0.0 && KI[il - 1] >= target;
     if (cy->ignited) {
-        int j = 0;
+        int j = 0, hi = il;
         double f;
-        while (j < il && KI[j] < target) /* numpy searchsorted, side left */
-            j++;
+        while (j < hi) { /* numpy searchsorted, side left: its binary search */
+            int mid = j + ((hi - j) >> 1);
+            if (KI[mid] < target)
+                j = mid + 1;
+            else
+                hi = mid;
+        }
         j = j < 1 ? 1 : (j > il - 1 ? il - 1 : j);
         f = (target - KI[j - 1]) / max_of(KI[j] - KI[j - 1], 1e-300);
         SOC = max_of(m->theta[j - 1] + f * DTHETA, cy->th_start);
@@ -344,8 +346,8 @@ CYCLE_PART void solve_fired_p(const EngineModel *m, const Cycle *cy, const doubl
     for (i = 0; i < n; i++)
         net[i] = dQc[i] - dQw[i];
     solve_p(m, cy->p_mot[j0], gam, net, j0, pp);
-    for (i = 0; i < n; i++)
-        above |= dQw[i] > max_of((pp[i] * m->V[j0 + i] - cy->mR * T_WALL) / (gam[i] - 1.0), 0.0);
+    for (i = 0; i < n; i++) /* dQw > max((p V - m R T_WALL) / (gamma - 1), 0) with gamma > 1: no division */
+        above |= dQw[i] * (gam[i] - 1.0) > max_of(pp[i] * m->V[j0 + i] - cy->mR * T_WALL, 0.0);
     if (!above)
         return;
     for (i = 0; i < n; i++) { /* p[j+1] = a p[j] + c (dQc - dQw), the recurrence of solve_p */
@@ -363,7 +365,7 @@ CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SO
                         double CA50, double *bf, double evo[3])
 {
     double arg[N_NODES], xb[N_NODES], dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], q;
-    double Qtot;
+    double Qtot, inv_mR = 1.0 / cy->mR;
     int i, it, n = N_INT - j0;
     q = 1.0 / (1.0 + exp(min_of((CA50 - THETA_QUENCH) / W_QUENCH, 50.0)));
     for (i = 0; i <= n; i++) {
@@ -378,12 +380,12 @@ CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SO
     for (i = 0; i < n; i++) {
         dQc[i] = Qtot * (xb[i + 1] - xb[i]);
         gam[i] = gamma_of(0.5 * (cy->T_mot[j0 + i] + cy->T_mot[j0 + i + 1]));
-        dQw[i] = cy->dQw_mot[j0 + i];
     }
+    motored_wall_heat(m, cy, j0, dQw);
     for (it = 0; it < 3; it++) {
         solve_fired_p(m, cy, gam, dQc, dQw, j0, pp);
         for (i = 0; i <= n; i++)
-            TT[i] = pp[i] * m->V[j0 + i] / cy->mR;
+            TT[i] = pp[i] * m->V[j0 + i] * inv_mR;
         if (it < 2) {
             for (i = 0; i < n; i++)
                 gam[i] = gamma_of(0.5 * (TT[i] + TT[i + 1]));
@@ -410,7 +412,7 @@ CYCLE_PART void cycle_body(const EngineModel *m, double T_res_prev, double SOI, 
     cy.mf = FQ * 1e-6;
     m_air = max_of(m_cyl * (1.0 - X_R) - cy.mf * c->PR / 100.0, 1e-9);
     cy.phi = cy.mf * m->AFR_st / m_air;
-    motored(m, cy.T_ivc, cy.p_mot, cy.T_mot, cy.dQw_mot, cy.lnp_mot);
+    motored(m, cy.T_ivc, &cy);
     start_of_combustion(m, &cy, eps[1], out);
     phil = max_of(cy.phi, 1e-3);
     dur = DUR_REF * exp(E_DUR * (1.0 / out->T_soc - 1.0 / T_DUR_REF) - K_DUR_PHI * log(phil / PHI_REF));

@@ -48,12 +48,14 @@ typedef struct {
     double theta[ENGINE_N_NODES], V[ENGINE_N_NODES];
     double lnVm[ENGINE_N_INTERVALS], dlnV[ENGINE_N_INTERVALS], dlnVm1[ENGINE_N_INTERVALS];
     double dV[ENGINE_N_INTERVALS], ln_hA[ENGINE_N_INTERVALS];
-    double b300[ENGINE_N_INTERVALS]; /* Vm^(G300 - 1) / V_j+1^G300, G300 the gamma fit at 0 K (engine.c) */
+    /* (V_j / V_j+1)^G300 (rounded, and the rest a300_lo) and Vm^(G300 - 1) / V_j+1^G300, G300 the gamma
+       fit at 0 K (engine.c) */
+    double a300[ENGINE_N_INTERVALS], a300_lo[ENGINE_N_INTERVALS], b300[ENGINE_N_INTERVALS];
     double V_d, V_ivc, P_ivc, Sp, LHV, AFR_st, frac50, lnA_base, ln6N_patm, P_exh_Pa;
     int i_late;
-    /* motored trace: Chebyshev coefficients in T_ivc of ln p, ln T (nodes) and wall heat (intervals) */
+    /* motored trace: Chebyshev coefficients in T_ivc of ln p (nodes), wall heat (intervals) and ln(m R) */
     double mot_lo, mot_hi;
-    double cLP[ENGINE_MOT_DEG + 1][ENGINE_N_NODES], cLT[ENGINE_MOT_DEG + 1][ENGINE_N_NODES];
+    double cLP[ENGINE_MOT_DEG + 1][ENGINE_N_NODES], c_lnmR[ENGINE_MOT_DEG + 1];
     double cQW[ENGINE_MOT_DEG + 1][ENGINE_N_INTERVALS];
     /* variability amplitudes: T_ivc [K], ln knock threshold [-], relative efficiency [-] */
     double sigma_Tivc, sigma_lnth, sigma_eta;

@@ -1,5 +1,5 @@
 /*
- * exp, expm1 and log over arrays, and weighted sums of matrix rows, written so that compilers vectorize
+ * exp, expm1 (also a cheaper one for small arguments) and log over arrays, and weighted sums of matrix rows, written so that compilers vectorize
  * the loops (no -ffast-math; on x86_64 with gcc or clang an AVX2 variant is chosen at run time where the
  * CPU has it, SSE2 otherwise). exp and log are within 1 ulp of libm, expm1 within 2 ulp; elements outside
  * the range the polynomials cover (exp, expm1: [-708, 709]; log: positive normal numbers), NaN included,
@@ -31,7 +31,7 @@ static double vm_double(uint64_t u)
 }
 
 /* exp (MINUS 0, LIBM exp, LOW -708) or expm1 (MINUS 1, LIBM expm1, LOW -inf) over an array: x = k ln2 + r,
-   |r| <= ln2 / 2, q = exp(r) - 1 by its Taylor series to r^13, the result 2^k - MINUS + 2^k q (for exp the
+   |r| <= ln2 / 2, q = exp(r) - 1 by its Taylor series to r^13 (Estrin's scheme), the result 2^k - MINUS + 2^k q (for exp the
    same bits as 2^k (1 + q), since 2^k is an exact scale; for expm1 2^k - 1 is exact, so only the sum
    rounds). Arguments in [LOW, 709] are computed here (expm1 of anything below -708 is -1, libm's result
    too), the others by libm. NAME and ATTR name the variant and its function attributes. */
@@ -51,19 +51,12 @@ static ATTR void NAME(const double *x, double *y, int n)                        
         double t = xi * 1.4426950408889634 + shift, kd = t - shift;                           \
         double r = (xi - kd * VM_LN2_HI) - kd * VM_LN2_LO, p;                                 \
         uint64_t k = vm_bits(t) - shift_bits; /* k as a two's-complement integer */           \
-        p = 1.0 / 6227020800.0;                                                               \
-        p = p * r + 1.0 / 479001600.0;                                                        \
-        p = p * r + 1.0 / 39916800.0;                                                         \
-        p = p * r + 1.0 / 3628800.0;                                                          \
-        p = p * r + 1.0 / 362880.0;                                                           \
-        p = p * r + 1.0 / 40320.0;                                                            \
-        p = p * r + 1.0 / 5040.0;                                                             \
-        p = p * r + 1.0 / 720.0;                                                              \
-        p = p * r + 1.0 / 120.0;                                                              \
-        p = p * r + 1.0 / 24.0;                                                               \
-        p = p * r + 1.0 / 6.0;                                                                \
-        p = p * r + 0.5;                                                                      \
-        p = r + r * r * p;                                                                    \
+        double r2 = r * r, r4 = r2 * r2; /* Estrin's scheme: short dependency chains */       \
+        p = ((0.5 + r * (1.0 / 6.0)) + r2 * (1.0 / 24.0 + r * (1.0 / 120.0))) +                \
+            r4 * (((1.0 / 720.0 + r * (1.0 / 5040.0)) + r2 * (1.0 / 40320.0 + r * (1.0 / 362880.0))) + \
+                  r4 * ((1.0 / 3628800.0 + r * (1.0 / 39916800.0)) +                          \
+                        r2 * (1.0 / 479001600.0 + r * (1.0 / 6227020800.0))));               \
+        p = r + r2 * p;                                                                       \
         double scale = vm_double((k + 1023u) << 52);                                          \
         y[i] = (scale - MINUS) + scale * p;                                                   \
     }                                                                                         \
@@ -100,9 +93,9 @@ static ATTR void NAME(const double *x, double *y, int n)                        
             y[i] = log(x[i]);                                                                               \
 }
 
-/* exp of small arguments over an array: Taylor series to x^6 for |x| <= 0.01 (truncation below 2e-18
-   relative), libm's exp elsewhere */
-#define VM_EXP_SMALL_BODY(NAME, ATTR) \
+/* expm1 of small arguments over an array: x + x^2 (1/2 + x/6 + ...) to x^7 for |x| <= 0.01 (truncation
+   below 3e-19 relative), libm's expm1 elsewhere */
+#define VM_EXPM1_SMALL_BODY(NAME, ATTR) \
 static ATTR void NAME(const double *x, double *y, int n)                                         \
 {                                                                                                \
     const uint64_t sign = (uint64_t)1 << 63, abs_max = vm_bits(0.01);                            \
@@ -111,12 +104,13 @@ static ATTR void NAME(const double *x, double *y, int n)                        
     for (i = 0; i < n; i++) {                                                                    \
         double r = x[i];                                                                         \
         outside |= (abs_max - (vm_bits(r) & ~sign)) >> 63;                                       \
-        y[i] = 1.0 + r * (1.0 + r * (1.0 / 2.0 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + \
-               r * (1.0 / 720.0))))));                                                           \
+        double r2 = r * r; /* Estrin's scheme */                                                \
+        y[i] = r + r2 * (((1.0 / 2.0 + r * (1.0 / 6.0)) + r2 * (1.0 / 24.0 + r * (1.0 / 120.0))) + \
+                         r2 * r2 * (1.0 / 720.0 + r * (1.0 / 5040.0)));                        \
     }                                                                                            \
     for (i = 0; outside && i < n; i++)                                                           \
         if (!(fabs(x[i]) <= 0.01))                                                               \
-            y[i] = exp(x[i]);                                                                    \
+            y[i] = expm1(x[i]);                                                                  \
 }
 
 /* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n, summed in the order k = 0, 1, ... from 0.0 */
@@ -141,8 +135,8 @@ VM_EXP_BODY(vec_expm1_sse2, , 1.0, expm1, -INFINITY)
 VM_EXP_BODY(vec_expm1_avx2, __attribute__((target("avx2"))), 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log_sse2, )
 VM_LOG_BODY(vec_log_avx2, __attribute__((target("avx2"))))
-VM_EXP_SMALL_BODY(vec_exp_small_sse2, )
-VM_EXP_SMALL_BODY(vec_exp_small_avx2, __attribute__((target("avx2"))))
+VM_EXPM1_SMALL_BODY(vec_expm1_small_sse2, )
+VM_EXPM1_SMALL_BODY(vec_expm1_small_avx2, __attribute__((target("avx2"))))
 VM_ROWS_BODY(vec_rows_sse2, )
 VM_ROWS_BODY(vec_rows_avx2, __attribute__((target("avx2"))))
 
@@ -173,13 +167,13 @@ static void vec_log(const double *x, double *y, int n)
         vec_log_sse2(x, y, n);
 }
 
-/* y[i] = exp(x[i]) for small x[i] (cheaper than vec_exp within 0.01 of 0), i < n */
-static void vec_exp_small(const double *x, double *y, int n)
+/* y[i] = exp(x[i]) - 1 for small x[i] (cheaper than vec_expm1 within 0.01 of 0), i < n */
+static void vec_expm1_small(const double *x, double *y, int n)
 {
     if (__builtin_cpu_supports("avx2"))
-        vec_exp_small_avx2(x, y, n);
+        vec_expm1_small_avx2(x, y, n);
     else
-        vec_exp_small_sse2(x, y, n);
+        vec_expm1_small_sse2(x, y, n);
 }
 
 /* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n (a weighted sum of nk rows of a matrix) */
@@ -194,7 +188,7 @@ static void vec_rows(const double *w, int nk, const double *rows, int stride, do
 VM_EXP_BODY(vec_exp, , 0.0, exp, -708.0)
 VM_EXP_BODY(vec_expm1, , 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log, )
-VM_EXP_SMALL_BODY(vec_exp_small, )
+VM_EXPM1_SMALL_BODY(vec_expm1_small, )
 VM_ROWS_BODY(vec_rows, )
 #endif
 

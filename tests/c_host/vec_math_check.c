@@ -1,9 +1,9 @@
 /*
  * vec_math.h against libm: the largest error in ulps of libm's result over the arguments the engine
- * passes (exp and expm1: -745 to 710, dense in -60 to 60 and in -2 to 2; exp_small: -0.012 to 0.012;
+ * passes (exp and expm1: -745 to 710, dense in -60 to 60 and in -2 to 2; expm1_small: -0.012 to 0.012;
  * log: positive normal and subnormal numbers, dense in 1e2 to 1e9), libm's answer on the values outside
  * the polynomials' range, vec_rows against the plain sum in the same order (bit for bit), and (x86_64)
- * the same bits from the SSE2 and AVX2 variants. Prints "exp <ulps> expm1 <ulps> exp_small <ulps>
+ * the same bits from the SSE2 and AVX2 variants. Prints "exp <ulps> expm1 <ulps> expm1_small <ulps>
  * log <ulps> rows <mismatches> special <mismatches> variants <mismatches>".
  */
 #include "vec_math.h"
@@ -114,10 +114,10 @@ int main(void)
 #endif
         for (i = 0; i < N; i++)
             x[i] = uniform(-0.012, 0.012);
-        worst_small = fmax(worst_small, worst_ulps(vec_exp_small, exp, x, N));
+        worst_small = fmax(worst_small, worst_ulps(vec_expm1_small, expm1, x, N));
 #if defined(__GNUC__) && defined(__x86_64__)
         if (__builtin_cpu_supports("avx2"))
-            variants += variants_differ(vec_exp_small_sse2, vec_exp_small_avx2, x, N);
+            variants += variants_differ(vec_expm1_small_sse2, vec_expm1_small_avx2, x, N);
 #endif
         for (i = 0; i < N; i++)
             x[i] = round % 2 ? exp(uniform(log(1e2), log(1e9))) : exp(uniform(-744.0, 709.0));
@@ -128,10 +128,10 @@ int main(void)
 #endif
     }
     special = special_mismatches(vec_exp, exp, exp_special, 8) + special_mismatches(vec_expm1, expm1, exp_special, 8) +
-              special_mismatches(vec_exp_small, exp, exp_special, 8) +
+              special_mismatches(vec_expm1_small, expm1, exp_special, 8) +
               special_mismatches(vec_log, log, log_special, 9);
     rows = rows_mismatches(&variants);
-    printf("exp %.3f expm1 %.3f exp_small %.3f log %.3f rows %d special %d variants %d\n", worst_exp, worst_expm1,
+    printf("exp %.3f expm1 %.3f expm1_small %.3f log %.3f rows %d special %d variants %d\n", worst_exp, worst_expm1,
            worst_small, worst_log, rows, special, variants);
     return 0;
 }
