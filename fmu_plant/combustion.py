@@ -15,29 +15,30 @@ class Combustion:
 
     def _start_of_combustion(self, p_mot, T_mot, SOI, FQ, phi, lnth):
         """SOC from the modified Livengood-Wu knock integral on the motored trace, from SOI on:
-        (ignited, SOC [CAD]); theta_soc_late if it does not ignite."""
+        (ignited, SOC [CAD]); theta_soc_late if it does not ignite.  The integral runs from the node js
+        before theta_start (0 there), the rate interpolated linearly between nodes."""
         prm, th = self.params, self.theta
         lnA = self.lnA_base + prm.k_SOI * (1.0 - (prm.SOI_ref + prm.SOI_off) / (SOI + prm.SOI_off)) \
             - prm.k_phi * math.log(max(phi, 1e-3) / prm.phi_ref)
         il = self.i_late + 1
+        th_start = max(prm.theta_ivc, -SOI)
+        js = min(int((th_start - prm.theta_ivc) / self.dth), il - 2)
         # integrand 1/(6 N tau) per CAD, evaluated in log form (no overflow)
-        lnrate = self.n_p_lnp_fac * np.log(p_mot[:il]) - prm.E_ign / T_mot[:il] \
+        lnrate = self.n_p_lnp_fac * np.log(p_mot[js:il]) - prm.E_ign / T_mot[js:il] \
             - (lnA + self.ln6N_patm)
         rate = np.exp(np.minimum(lnrate, 50.0))
         KI = rate.cumsum()
-        KI -= 0.5 * (rate + rate[0])          # trapezoidal cumulative integral
+        KI -= 0.5 * (rate + rate[0])          # trapezoidal cumulative integral from node js
         KI *= self.dth
-        th_start = max(prm.theta_ivc, -SOI)
-        js = min(int((th_start - prm.theta_ivc) / self.dth), il - 2)
         fs = (th_start - th[js]) / self.dth
-        KI_start = KI[js] + fs * (KI[js + 1] - KI[js])
+        KI_start = KI[0] + fs * (KI[1] - KI[0])
         target = KI_start + math.exp(lnth)
         ignited = (FQ > 0.0) and (KI[-1] >= target)
         if ignited:
             j = int(np.searchsorted(KI, target))
-            j = min(max(j, 1), il - 1)
+            j = min(max(j, 1), len(KI) - 1)
             f = (target - KI[j - 1]) / max(KI[j] - KI[j - 1], 1e-300)
-            SOC = float(th[j - 1] + f * self.dth)
+            SOC = float(th[js + j - 1] + f * self.dth)
             SOC = max(SOC, th_start)
         else:
             SOC = float(prm.theta_soc_late)

@@ -274,36 +274,41 @@ CYCLE_PART void motored_wall_heat(const EngineModel *m, const Cycle *cy, int j0,
         memcpy(dQw, cy->dQw_mot + j0, (size_t)(N_INT - j0) * sizeof *dQw);
 }
 
-/* engine.py _cycle, SOC part: modified Livengood-Wu knock integral on the motored trace; also the motored
-   work up to each node before the late limit (W_mot) */
+/* engine.py _cycle, SOC part: modified Livengood-Wu knock integral on the motored trace from the node js before
+   theta_start (KI[0] = 0 there); also the motored work up to each node before the late limit (W_mot) */
 CYCLE_PART void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth, EngineCycle *out)
 {
     double lnA, rate0, cum = 0.0, W = 0.0, KI[N_NODES], KI_start, target, fs, fr, SOC;
-    double lnrate[N_NODES] = {0.0}, rate[N_NODES]; /* zeroed for gcc: only il are read */
-    int il = m->i_late + 1, i, js, jf;
+    double lnrate[N_NODES], rate[N_NODES];
+    int il = m->i_late + 1, i, js, jf, n;
     lnA = m->lnA_base + K_SOI * (1.0 - (SOI_REF + SOI_OFF) / (cy->SOI + SOI_OFF)) -
           K_PHI * log(max_of(cy->phi, 1e-3) / PHI_REF);
-    for (i = 0; i < il; i++)
-        lnrate[i] = min_of(N_P * cy->lnp_mot[i] - E_IGN / cy->T_mot[i] - (lnA + m->ln6N_patm), 50.0);
-    vec_exp(lnrate, rate, il);
-    rate0 = rate[0];
-    cy->W_mot[0] = 0.0;
-    for (i = 0; i < il; i++) { /* two running sums in one loop: their latencies overlap */
-        cum += rate[i];
-        KI[i] = (cum - 0.5 * (rate[i] + rate0)) * DTHETA;
-        W += 0.5 * (cy->p_mot[i] + cy->p_mot[i + 1]) * m->dV[i];
-        cy->W_mot[i + 1] = W;
-    }
     cy->th_start = max_of(THETA_IVC, -cy->SOI);
     js = (int)((cy->th_start - THETA_IVC) / DTHETA);
     if (js > il - 2)
         js = il - 2;
+    n = il - js; /* nodes js..il-1 */
+    for (i = 0; i < n; i++)
+        lnrate[i] = min_of(N_P * cy->lnp_mot[js + i] - E_IGN / cy->T_mot[js + i] - (lnA + m->ln6N_patm), 50.0);
+    vec_exp(lnrate, rate, n);
+    rate0 = rate[0];
+    cy->W_mot[0] = 0.0;
+    for (i = 0; i < js; i++) {
+        W += 0.5 * (cy->p_mot[i] + cy->p_mot[i + 1]) * m->dV[i];
+        cy->W_mot[i + 1] = W;
+    }
+    for (i = 0; i < n; i++) { /* two running sums in one loop: their latencies overlap */
+        cum += rate[i];
+        KI[i] = (cum - 0.5 * (rate[i] + rate0)) * DTHETA;
+        W += 0.5 * (cy->p_mot[js + i] + cy->p_mot[js + i + 1]) * m->dV[js + i];
+        cy->W_mot[js + i + 1] = W;
+    }
     fs = (cy->th_start - m->theta[js]) / DTHETA;
-    KI_start = KI[js] + fs * (KI[js + 1] - KI[js]);
+    KI_start = KI[0] + fs * (KI[1] - KI[0]);
     target = KI_start + exp(lnth);
-    cy->ignited = cy->FQ > 0.0 && KI[il - 1] >= target;
+    cy->ignited = cy->FQ > 0.0 && KI[n - 1] >= target;
     if (cy->ignited) {
-        int j = 0, hi = il;
+        int j = 0, hi = n;
         double f;
         while (j < hi) { /* numpy searchsorted, side left: its binary search */
             int mid = j + ((hi - j) >> 1);
@@ -312,9 +317,9 @@ CYCLE_PART void start_of_combustion(const EngineModel *m, Cycle *cy, double lnth
             else
                 hi = mid;
         }
-        j = j < 1 ? 1 : (j > il - 1 ? il - 1 : j);
+        j = j < 1 ? 1 : (j > n - 1 ? n - 1 : j);
         f = (target - KI[j - 1]) / max_of(KI[j] - KI[j - 1], 1e-300);
-        SOC = max_of(m->theta[j - 1] + f * DTHETA, cy->th_start);
+        SOC = max_of(m->theta[js + j - 1] + f * DTHETA, cy->th_start);
     } else {
         SOC = THETA_SOC_LATE;
     }

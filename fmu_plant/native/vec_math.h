@@ -44,10 +44,11 @@ static ATTR void NAME(const double *x, double *y, int n)                        
     uint64_t outside = 0; /* 1 if the last loop is needed (integer tests: they vectorize) */   \
     int i;                                                                                    \
     for (i = 0; i < n; i++) {                                                                 \
-        double xi = x[i] > -708.0 ? x[i] : -708.0;                                            \
+        /* expm1 computes x < -708 as -708; exp leaves it, as x > 709 and NaN, to the last loop */  \
+        double xi = LOW < -708.0 ? (x[i] > -708.0 ? x[i] : -708.0) : x[i];                    \
         uint64_t b = vm_bits(x[i]), beyond = (abs_708 - (b & ~sign)) >> 63; /* |x| > 708, NaN */ \
         outside |= LOW < -708.0 ? (beyond & ~(b >> 63)) | ((neg_inf - b) >> 63) : beyond;       \
-        xi = xi < 709.0 ? xi : 709.0;                                                         \
+        xi = LOW < -708.0 ? (xi < 709.0 ? xi : 709.0) : xi;                                   \
         double t = xi * 1.4426950408889634 + shift, kd = t - shift;                           \
         double r = (xi - kd * VM_LN2_HI) - kd * VM_LN2_LO, p;                                 \
         uint64_t k = vm_bits(t) - shift_bits; /* k as a two's-complement integer */           \
@@ -78,7 +79,7 @@ static ATTR void NAME(const double *x, double *y, int n)                        
     uint64_t outside = 0; /* 1 if the last loop is needed (integer tests: they vectorize) */                 \
     int i;                                                                                                  \
     for (i = 0; i < n; i++) {                                                                               \
-        double xi = x[i] > DBL_MIN ? x[i] : 1.0;                                                            \
+        double xi = x[i]; /* x not in [DBL_MIN, DBL_MAX] (NaN included) is left to the last loop */        \
         uint64_t u = vm_bits(x[i]) - min_bits; /* x not in [DBL_MIN, DBL_MAX]: u > span as unsigned */     \
         outside |= ((span - u) | u) >> 63;                                                                  \
         uint64_t b = vm_bits(xi), kb = (b + (one - sqrt_half)) >> 52; /* k + 1023 */                        \
