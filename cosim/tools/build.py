@@ -88,16 +88,16 @@ def fmu_kind() -> str:
     return "python"
 
 
-def _native_or_python(name: str, fmus: Path, build_native, echo) -> Path:
-    """``build_native()``'s FMU path; if that build fails, our pythonfmu FMU ``name`` (said through ``echo``),
-    unless ``RCCI_FMUS=native`` asks for the native one (then the failure is raised)."""
+def _native_or_python(name: str, fmus: Path, build_native, echo, python=lambda path: path):
+    """``build_native()``; if that build fails, ``python(path)`` of our pythonfmu FMU ``name`` (said through
+    ``echo``), unless ``RCCI_FMUS=native`` asks for the native one (then the failure is raised)."""
     try:
         return build_native()
     except RuntimeError as exc:
         if os.environ.get(FMUS_ENV, "").strip().lower() == "native":
             raise
         echo(f"the native {name} could not be built ({exc}); using the pythonfmu one")
-        return ensure_fmus([name], fmus, echo=echo)[0]
+        return python(ensure_fmus([name], fmus, echo=echo)[0])
 
 
 def plant_fmu(value: Optional[str] = None, fmus: Optional[Path] = None, echo=print) -> Path:
@@ -146,14 +146,8 @@ def controller_for(value: Optional[str] = None, scenario=None, overrides: Option
     if fmu_kind() == "python":
         return ControllerFMU(ensure_fmus([name], fmus, echo=echo)[0])
     settings = {**(scenario.controller if scenario is not None else {}), **(overrides or {}).get("controller", {})}
-    chosen: List[ControllerFMU] = []
-
-    def native() -> Path:
-        chosen.append(native_controller(name, settings, fmus, echo))
-        return chosen[0].path
-
-    path = _native_or_python(name, fmus, native, echo)
-    return chosen[0] if chosen else ControllerFMU(path)
+    return _native_or_python(name, fmus, lambda: native_controller(name, settings, fmus, echo), echo,
+                             python=ControllerFMU)
 
 
 def native_controller(name: str, settings: Mapping[str, object], fmus: Path, echo=print) -> ControllerFMU:
