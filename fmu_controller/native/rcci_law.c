@@ -30,11 +30,16 @@ typedef struct {
     double *val;
 } Sparse;
 
-/* The QP's vector map v = Mall p + call by columns over its non-zero rows only (half of them at N = 5; the
- * others are constant): per row the dense product's sum in its order, and vectorizable */
+/* The QP's vector map v = Mall p + call over the rows it writes (the non-zero rows of Mall, Md and Mu; the
+ * others hold call from the workspace's set-up on).  The products over the distinct rows, in blocks of
+ * COLUMNS_BLOCK rows summed in registers over the block's columns with a non-zero (per row the dense
+ * product's sum in its order without the columns of zeros), then v by runs of consecutive rows. */
+#define COLUMNS_BLOCK 8
 typedef struct {
-    int rows, cols, *row;         /* non-zero rows, columns, their indices */
-    double *AT, *t;               /* the rows' columns (cols x rows), their products */
+    int rows, cols, blocks;       /* distinct rows (padded to whole blocks), columns, blocks */
+    int *start, *col;             /* block b's columns col[start[b] .. start[b + 1]) */
+    double *AT, *t;               /* AT + k COLUMNS_BLOCK: column col[k] of its block; the rows' products */
+    int runs, *run_v, *run_t, *run_n;   /* v[run_v + i] = t[run_t + i] + call[run_v + i], i < run_n */
 } Columns;
 
 /* A polygon's edges for Polygon.contains (polygon.py), prepared once: the non-horizontal edges, each with
@@ -43,6 +48,12 @@ typedef struct {
     int n;
     double *lo, *hi, *x0, *y0, *slope;
 } Edges;
+
+/* The last argument and result of a function of a point alone (the projections onto the admissible and the
+ * reachable outputs): a repeated point, as under a held target, is answered without the polygon's work */
+typedef struct {
+    double in[M], out[M];         /* in: NaN until the first call */
+} Memo;
 
 struct RcciLaw {
     const RcciLawDesign *d;
@@ -68,6 +79,7 @@ struct RcciLaw {
     Columns Mall;
     Sparse Md, Mu;
     Edges reach;                    /* the reachable outputs' polygon (R_V) for the published reference */
+    Memo adm_memo, reach_memo;      /* admissible_target's, the published reference's */
 };
 
 static double clock_seconds(void)
@@ -106,43 +118,110 @@ static void sparse_matvec(const Sparse *A, const double *x, double *y, int accum
     }
 }
 
-static int columns_init(Columns *C, const double *A, int rows, int cols)
+/* index of the row a (cols) among the n distinct rows of AT (stride ld), or -1 */
+static int distinct_row(const double *AT, int ld, int n, const double *a, int cols)
 {
-    int i, j, r = 0;
-    C->cols = cols;
-    C->row = (int *)calloc((size_t)rows + 1, sizeof(int));
-    C->AT = (double *)calloc((size_t)rows * cols + 1, sizeof(double));
-    C->t = (double *)calloc((size_t)rows + 1, sizeof(double));
-    if (C->row == NULL || C->AT == NULL || C->t == NULL) return 0;
-    for (i = 0; i < rows; i++) {
-        int nonzero = 0;
-        for (j = 0; j < cols; j++) nonzero = nonzero || A[i * cols + j] != 0.0;
-        if (nonzero) C->row[r++] = i;
+    int r, j;
+    for (r = 0; r < n; r++) {
+        for (j = 0; j < cols && AT[j * ld + r] == a[j]; j++) {}
+        if (j == cols) return r;
     }
-    C->rows = r;
-    for (r = 0; r < C->rows; r++)
-        for (j = 0; j < cols; j++) C->AT[j * C->rows + r] = A[C->row[r] * cols + j];
-    return 1;
+    return -1;
+}
+
+/* C's runs from the rows of v it writes (out) and their distinct rows (src), n of them */
+static void columns_runs(Columns *C, const int *out, const int *src, int n)
+{
+    int k;
+    C->runs = 0;
+    for (k = 0; k < n; k++) {
+        int r = C->runs - 1;
+        if (r >= 0 && out[k] == C->run_v[r] + C->run_n[r] && src[k] == C->run_t[r] + C->run_n[r]) {
+            C->run_n[r]++;
+            continue;
+        }
+        C->run_v[C->runs] = out[k], C->run_t[C->runs] = src[k], C->run_n[C->runs++] = 1;
+    }
+}
+
+/* each block's columns with a non-zero in D (stride ld) into C->AT */
+static void columns_blocks(Columns *C, const double *D, int ld)
+{
+    int b, i, j, k = 0;
+    for (b = 0; b < C->blocks; b++) {
+        const double *Db = D + b * COLUMNS_BLOCK;
+        C->start[b] = k;
+        for (j = 0; j < C->cols; j++) {
+            int nonzero = 0;
+            for (i = 0; i < COLUMNS_BLOCK; i++) nonzero = nonzero || Db[(size_t)j * ld + i] != 0.0;
+            if (!nonzero) continue;
+            for (i = 0; i < COLUMNS_BLOCK; i++) C->AT[(size_t)k * COLUMNS_BLOCK + i] = Db[(size_t)j * ld + i];
+            C->col[k++] = j;
+        }
+    }
+    C->start[C->blocks] = k;
+}
+
+/* the map of A (rows x cols) onto the rows where A or written (NULL: none; rows) is non-zero; 0 if out of
+ * memory */
+static int columns_init(Columns *C, const double *A, const int *written, int rows, int cols)
+{
+    int ld = rows + COLUMNS_BLOCK, n = 0, i, j, r, ok;
+    int *out = (int *)calloc((size_t)rows + 1, sizeof(int)), *src = (int *)calloc((size_t)rows + 1, sizeof(int));
+    double *D = (double *)calloc((size_t)ld * cols + 1, sizeof(double));
+    memset(C, 0, sizeof *C);
+    C->cols = cols;
+    if (out != NULL && src != NULL && D != NULL)
+        for (i = 0; i < rows; i++) {
+            const double *a = A + (size_t)i * cols;
+            int nonzero = written != NULL && written[i];
+            for (j = 0; j < cols; j++) nonzero = nonzero || a[j] != 0.0;
+            if (!nonzero) continue;
+            r = distinct_row(D, ld, C->rows, a, cols);
+            if (r < 0)
+                for (r = C->rows++, j = 0; j < cols; j++) D[(size_t)j * ld + r] = a[j];
+            out[n] = i, src[n++] = r;
+        }
+    C->blocks = (C->rows + COLUMNS_BLOCK - 1) / COLUMNS_BLOCK;
+    C->rows = C->blocks * COLUMNS_BLOCK;
+    C->start = (int *)calloc((size_t)C->blocks + 1, sizeof(int));
+    C->col = (int *)calloc((size_t)C->blocks * cols + 1, sizeof(int));
+    C->AT = (double *)calloc((size_t)C->rows * cols + 1, sizeof(double));
+    C->t = (double *)calloc((size_t)C->rows + 1, sizeof(double));
+    C->run_v = (int *)calloc((size_t)n + 1, sizeof(int));
+    C->run_t = (int *)calloc((size_t)n + 1, sizeof(int));
+    C->run_n = (int *)calloc((size_t)n + 1, sizeof(int));
+    ok = out != NULL && src != NULL && D != NULL && C->start != NULL && C->col != NULL && C->AT != NULL
+         && C->t != NULL && C->run_v != NULL && C->run_t != NULL && C->run_n != NULL;
+    if (ok) columns_blocks(C, D, ld), columns_runs(C, out, src, n);
+    free(out), free(src), free(D);
+    return ok;
 }
 
 static void columns_free(Columns *C)
 {
-    free(C->row), free(C->AT), free(C->t);
+    free(C->start), free(C->col), free(C->AT), free(C->t), free(C->run_v), free(C->run_t), free(C->run_n);
 }
 
-/* y = A x + c (y has A's full row count) */
-static void columns_matvec(const Columns *C, const double *restrict x, const double *c, double *y, int rows)
+/* y = A x + c on the rows the map writes */
+static void columns_matvec(const Columns *C, const double *x, const double *c, double *y)
 {
-    double *restrict t = C->t;
-    int r, j;
-    memcpy(y, c, (size_t)rows * sizeof(double));
-    for (r = 0; r < C->rows; r++) t[r] = 0.0;
-    for (j = 0; j < C->cols; j++) {
-        const double *restrict a = C->AT + (size_t)j * C->rows;
-        double xj = x[j];
-        for (r = 0; r < C->rows; r++) t[r] += a[r] * xj;
+    int b, k, i;
+    for (b = 0; b < C->blocks; b++) {
+        double acc[COLUMNS_BLOCK] = {0.0};
+        for (k = C->start[b]; k < C->start[b + 1]; k++) {
+            const double *a = C->AT + (size_t)k * COLUMNS_BLOCK;
+            double xk = x[C->col[k]];
+            for (i = 0; i < COLUMNS_BLOCK; i++) acc[i] += a[i] * xk;
+        }
+        for (i = 0; i < COLUMNS_BLOCK; i++) C->t[b * COLUMNS_BLOCK + i] = acc[i];
     }
-    for (r = 0; r < C->rows; r++) y[C->row[r]] = t[r] + c[C->row[r]];
+    for (k = 0; k < C->runs; k++) {
+        const double *restrict t = C->t + C->run_t[k], *restrict cr = c + C->run_v[k];
+        double *restrict yr = y + C->run_v[k];
+        int n = C->run_n[k];
+        for (i = 0; i < n; i++) yr[i] = t[i] + cr[i];
+    }
 }
 
 /* the non-zeros of the dense rows x cols matrix A (NULL: none); 0 if out of memory */
@@ -360,13 +439,31 @@ static void closest_on_boundary(const double *V, const double *W, const double *
         }
 }
 
-/* PSSC.admissible_target: y itself if admissible, else the c-weighted L1 nearest point of the polygon */
-static void admissible_target(const RcciLawDesign *d, const double *y, double *out)
+/* 1 and m's result in out if y is m's last argument (bit for bit), else 0 and y becomes it */
+static int memo_hit(Memo *m, const double *y, double *out)
 {
+    if (memcmp(m->in, y, sizeof m->in) == 0) {
+        out[0] = m->out[0], out[1] = m->out[1];
+        return 1;
+    }
+    m->in[0] = y[0], m->in[1] = y[1];
+    return 0;
+}
+
+static void memo_init(Memo *m)
+{
+    m->in[0] = m->in[1] = m->out[0] = m->out[1] = NAN;
+}
+
+/* PSSC.admissible_target: y itself if admissible, else the c-weighted L1 nearest point of the polygon */
+static void admissible_target(const RcciLawDesign *d, Memo *m, const double *y, double *out)
+{
+    if (memo_hit(m, y, out)) return;
     out[0] = y[0];
     out[1] = y[1];
-    if (!outside_Y(d, y) || d->n_Y_vertices == 0) return;
-    closest_on_boundary(d->Y_V, d->Y_W, d->Y_invW, d->n_Y_vertices, d->offset_weight, y, out);
+    if (outside_Y(d, y) && d->n_Y_vertices > 0)
+        closest_on_boundary(d->Y_V, d->Y_W, d->Y_invW, d->n_Y_vertices, d->offset_weight, y, out);
+    m->out[0] = out[0], m->out[1] = out[1];
 }
 
 static int edges_init(Edges *E, const double *V, int nv)
@@ -446,7 +543,7 @@ static int trajectory(RcciLaw *L, const double *prev, const double *pc, const do
             double y[M];
             for (o = 0; o < M; o++)
                 y[o] = traj[j * M + o] - (d->y0[o] + (d->offset_free ? L->x_prior[d->n + o] : 0.0));
-            admissible_target(d, y, L->adm + j * M);
+            admissible_target(d, &L->adm_memo, y, L->adm + j * M);
         }
         for (j = 0; j < Nl * M; j++) L->delta[j] = L->adm[j] - L->adm[Nl * M + j % M];
     }
@@ -456,27 +553,41 @@ static int trajectory(RcciLaw *L, const double *prev, const double *pc, const do
 
 /* ------------------------------------------------------------------ output and reset */
 
-/* _output; law_reference: y_adm_dev is the law's admissible reference, published within the reachable outputs */
+/* _reachable: the published reference y (CA50, IMEP) within the reachable outputs' polygon */
+static void reachable(const RcciLaw *L, Memo *m, double *y)
+{
+    const RcciLawDesign *d = L->d;
+    double r[M];
+    if (memo_hit(m, y, r)) {
+        y[0] = r[0], y[1] = r[1];
+        return;
+    }
+    if (!polygon_contains(&L->reach, y[0], y[1])) {
+        closest_on_boundary(d->R_V, d->R_W, d->R_invW, d->n_R_vertices, d->R_weight, y, r);
+        y[0] = r[0], y[1] = r[1];
+    }
+    m->out[0] = y[0], m->out[1] = y[1];
+}
+
+/* _output; reach (NULL: published as it is): y_adm_dev is the law's admissible reference, published within
+ * the reachable outputs */
 static void output(const RcciLaw *L, const double *u_dev, const double *y_adm_dev, int status, double solve_time,
-                   int law_reference, RcciLawOutput *out)
+                   Memo *reach, RcciLawOutput *out)
 {
     const RcciLawDesign *d = L->d;
     int ic = d->iy_ca50, ii = d->iy_imep;
-    double ca = y_adm_dev[ic] + d->y0[ic], im = y_adm_dev[ii] + d->y0[ii], t, p;
-    if (!(isfinite(ca) && isfinite(im))) ca = L->ref_last[ic], im = L->ref_last[ii];
-    else if (law_reference && d->n_R_vertices > 0 && !polygon_contains(&L->reach, ca, im)) {
-        double y[M] = {ca, im}, r[M];   /* _reachable: the published reference, (CA50, IMEP) */
-        closest_on_boundary(d->R_V, d->R_W, d->R_invW, d->n_R_vertices, d->R_weight, y, r);
-        ca = r[0], im = r[1];
-    }
+    double y[M], t, p;
+    y[0] = y_adm_dev[ic] + d->y0[ic], y[1] = y_adm_dev[ii] + d->y0[ii];
+    if (!(isfinite(y[0]) && isfinite(y[1]))) y[0] = L->ref_last[ic], y[1] = L->ref_last[ii];
+    else if (reach != NULL && d->n_R_vertices > 0) reachable(L, reach, y);
     t = d->ix_t >= 0 ? L->x_post[d->ix_t] + d->x0_T_soc : NAN;
     p = d->ix_p >= 0 ? L->x_post[d->ix_p] + d->x0_P_soc : NAN;
     if (!isfinite(t)) t = d->x0_T_soc;
     if (!isfinite(p)) p = d->x0_P_soc;
     out->SOI = u_dev[d->iu_soi] + d->u0[d->iu_soi];
     out->FQ = u_dev[d->iu_fq] + d->u0[d->iu_fq];
-    out->CA50_adm = ca;
-    out->IMEP_adm = im;
+    out->CA50_adm = y[0];
+    out->IMEP_adm = y[1];
     out->T_soc_est = t;
     out->P_soc_est = p;
     out->status = status;
@@ -505,7 +616,7 @@ void rcci_law_initial_output(const RcciLaw *L, RcciLawOutput *out)
     double ya[M];
     ya[0] = L->ref_last[0] - L->d->y0[0];
     ya[1] = L->ref_last[1] - L->d->y0[1];
-    output(L, L->u_last, ya, 0, 0.0, 0, out);
+    output(L, L->u_last, ya, 0, 0.0, NULL, out);
 }
 
 long rcci_law_cycle(const RcciLaw *L) { return L->cycle; }
@@ -656,7 +767,7 @@ static void law_vectors(RcciLaw *L, const double *x, const double *target, int h
     memcpy(L->p, x, (size_t)n * sizeof(double));
     L->p[n] = target[0];
     L->p[n + 1] = target[1];
-    columns_matvec(&L->Mall, L->p, d->call, L->v, d->nv);
+    columns_matvec(&L->Mall, L->p, d->call, L->v);
     if (have_delta) sparse_matvec(&L->Md, L->delta, L->v, 1);
     if (d->uses_last_input) sparse_matvec(&L->Mu, L->u_last, L->v, 1);
 }
@@ -671,7 +782,7 @@ static void hold(RcciLaw *L, int status, double solve_time, RcciLawOutput *out)
     filter_predict(L, L->u_last);
     ya[0] = L->ref_last[0] - d->y0[0];
     ya[1] = L->ref_last[1] - d->y0[1];
-    output(L, L->u_last, ya, status | RCCI_LAW_INTERNAL_ERROR, solve_time, 0, out);
+    output(L, L->u_last, ya, status | RCCI_LAW_INTERNAL_ERROR, solve_time, NULL, out);
 }
 
 /* ------------------------------------------------------------------ step */
@@ -728,7 +839,7 @@ void rcci_law_step(RcciLaw *L, double CA50, double IMEP, double CA50_ref, double
         filter_predict(L, u_dev);
         ya[0] = L->ref_last[0] - d->y0[0];
         ya[1] = L->ref_last[1] - d->y0[1];
-        output(L, u_dev, ya, status | RCCI_LAW_ESTIMATE_RESET, 0.0, 0, out);
+        output(L, u_dev, ya, status | RCCI_LAW_ESTIMATE_RESET, 0.0, NULL, out);
         return;
     }
     /* 3. the law's solve */
@@ -771,7 +882,7 @@ void rcci_law_step(RcciLaw *L, double CA50, double IMEP, double CA50_ref, double
         for (j = 0; j < M; j++) y_adm[j] += E[(!from_dsmc && Nl > 1 ? 1 : Nl) * M + j];
     if (d->offset_free)
         for (j = 0; j < M; j++) y_adm[j] += L->x_post[n + j];
-    output(L, u_dev, y_adm, status, solve_time, 1, out);
+    output(L, u_dev, y_adm, status, solve_time, &L->reach_memo, out);
 }
 
 /* ------------------------------------------------------------------ instances */
@@ -855,6 +966,23 @@ static const char *check_design(const RcciLawDesign *d)
     return NULL;
 }
 
+/* the QP vectors' maps: Mall over the rows it, Md or Mu write, Md and Mu without their zeros; the reachable
+ * outputs' edges; 0 if out of memory */
+static int pssc_maps_init(RcciLaw *L)
+{
+    const RcciLawDesign *d = L->d;
+    int *written = (int *)calloc((size_t)d->nv + 1, sizeof(int)), i, ok;
+    if (written == NULL) return 0;
+    ok = sparse_init(&L->Md, d->Md, d->nf, d->Nl * M)
+         && sparse_init(&L->Mu, d->uses_last_input ? d->Mu : NULL, d->nf, M);
+    for (i = 0; ok && i < L->Md.rows; i++) written[i] = L->Md.start[i + 1] > L->Md.start[i];
+    for (i = 0; ok && i < L->Mu.rows; i++) written[i] = written[i] || L->Mu.start[i + 1] > L->Mu.start[i];
+    ok = ok && columns_init(&L->Mall, d->Mall, written, d->nv, d->n + M)
+         && edges_init(&L->reach, d->R_V, d->n_R_vertices);
+    free(written);
+    return ok;
+}
+
 #define ALLOC(ptr, count, type) \
     if (((ptr) = (type *)calloc((size_t)((count) > 0 ? (count) : 1), sizeof(type))) == NULL) goto oom
 
@@ -870,6 +998,7 @@ RcciLaw *rcci_law_new(const RcciLawDesign *d, const char **error)
     L = (RcciLaw *)calloc(1, sizeof(RcciLaw));
     if (L == NULL) goto oom;
     L->d = d;
+    memo_init(&L->adm_memo), memo_init(&L->reach_memo);
     R = d->Nl + 2;
     ALLOC(L->x_prior, d->na, double);
     ALLOC(L->x_post, d->na, double);
@@ -893,10 +1022,7 @@ RcciLaw *rcci_law_new(const RcciLawDesign *d, const char **error)
         ALLOC(L->z, d->nz, double);
         ALLOC(L->lam, d->nb, double);
         ALLOC(L->sense, d->nb, int);
-        if (!columns_init(&L->Mall, d->Mall, d->nv, d->n + M) || !sparse_init(&L->Md, d->Md, d->nf, d->Nl * M)
-            || !edges_init(&L->reach, d->R_V, d->n_R_vertices)
-            || !sparse_init(&L->Mu, d->uses_last_input ? d->Mu : NULL, d->nf, M))
-            goto oom;
+        if (!pssc_maps_init(L)) goto oom;
         why = setup_daqp_workspace(L);
         if (why != NULL) {
             if (error) *error = why;
