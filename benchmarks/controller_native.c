@@ -14,7 +14,10 @@
  *   plus  rcci_law_step of the PSSC+ preset (rcci_law_design_plus: tracking and move costs, offset-free
  *         filter, steady-state map) on the same measurements and targets.
  * Each of law and warm is timed twice: per call (median) and per pass (the pass's time / cycles, the median
- * over the passes: no clock read per call).  Also the cost of one clock read.
+ * over the passes: no clock read per call), the latter both in wall-clock time and in the thread's CPU time
+ * (which leaves out the time slices of other processes on a shared machine).  Each path reads its inputs
+ * from an array of its own, in cycle order (law: the step's arguments; warm and cold: the QP vectors).  Also
+ * the cost of one clock read.
  * Prints the times [us] and each path's largest |command - the Python controller's| (pass 0). */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
@@ -35,6 +38,19 @@ static double now(void)
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
+/* the thread's CPU time [s] */
+static double cpu_now(void)
+{
+    struct timespec t;
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+/* a pass's time per cycle: wall-clock and the thread's CPU time [s] */
+typedef struct {
+    double wall, cpu;
+} PassTime;
+
 static int by_value(const void *a, const void *b)
 {
     double x = *(const double *)a, y = *(const double *)b;
@@ -53,17 +69,21 @@ static double quantile_us(const double *v, int n, double q)
     return 1e6 * v[(int)(q * (n - 1))];
 }
 
+#define ARGS (4 + 2 * RCCI_LAW_MAX_PREVIEW + 2)   /* per cycle: the step's arguments, the Python command */
+
 /* |first move of z - the Python controller's command| (SOI, FQ; the commands are inside the box) */
 static double command_error(const RcciLawDesign *d, const double *z, const double *a)
 {
-    return fmax(fabs(z[d->iu_soi] + d->u0[d->iu_soi] - a[24]), fabs(z[d->iu_fq] + d->u0[d->iu_fq] - a[25]));
+    return fmax(fabs(z[d->iu_soi] + d->u0[d->iu_soi] - a[ARGS - 2]),
+                fabs(z[d->iu_fq] + d->u0[d->iu_fq] - a[ARGS - 1]));
 }
 
-/* The recorded sequence and the bare DAQP workspace, set up as the law's (PSSC._setup_solver) */
+/* The recorded sequence (args: ARGS per cycle, vecs: nvec per cycle) and the bare DAQP workspace, set up as
+ * the law's (PSSC._setup_solver) */
 typedef struct {
     const RcciLawDesign *d;
-    int cycles, nvec, row;
-    double *data, *v, *H, *A, *z, *lam;
+    int cycles, nvec;
+    double *args, *vecs, *v, *H, *A, *z, *lam;
     int *sense;
     DAQPWorkspace work;
     DAQPProblem qp;
@@ -73,19 +93,23 @@ typedef struct {
 static int bench_open(Bench *b, const char *path)
 {
     const RcciLawDesign *d = &rcci_law_design;
-    int head[2], nz = d->nz, nb = d->nb;
+    int head[2], nz = d->nz, nb = d->nb, k;
     double setup_time;
     FILE *fp = fopen(path, "rb");
     memset(b, 0, sizeof *b);
     b->d = d;
     if (fp == NULL || fread(head, sizeof(int), 2, fp) != 2) return 0;
-    b->cycles = head[0], b->nvec = head[1], b->row = 4 + 2 * RCCI_LAW_MAX_PREVIEW + 2 + b->nvec;
+    b->cycles = head[0], b->nvec = head[1];
     if (d->law != 0 || b->nvec != d->nf + 2 * nb) {
         fprintf(stderr, "the data does not fit the design (a PSSC with %d QP vector entries)\n", d->nf + 2 * nb);
         return 0;
     }
-    b->data = malloc(sizeof(double) * (size_t)b->cycles * b->row);
-    if (fread(b->data, sizeof(double), (size_t)b->cycles * b->row, fp) != (size_t)b->cycles * b->row) return 0;
+    b->args = malloc(sizeof(double) * (size_t)b->cycles * ARGS);
+    b->vecs = malloc(sizeof(double) * (size_t)b->cycles * b->nvec);
+    for (k = 0; k < b->cycles; k++)   /* a row of the file: the arguments, then the vectors */
+        if (fread(b->args + (size_t)k * ARGS, sizeof(double), ARGS, fp) != ARGS
+            || fread(b->vecs + (size_t)k * b->nvec, sizeof(double), (size_t)b->nvec, fp) != (size_t)b->nvec)
+            return 0;
     fclose(fp);
     b->v = calloc((size_t)b->nvec, sizeof(double));
     b->H = malloc(sizeof(double) * (size_t)nz * nz);
@@ -108,44 +132,44 @@ static void bench_close(Bench *b)
 {
     free_daqp_workspace(&b->work);
     free_daqp_ldp(&b->work);
-    free(b->data), free(b->v), free(b->H), free(b->A), free(b->z), free(b->lam), free(b->sense);
+    free(b->args), free(b->vecs), free(b->v), free(b->H), free(b->A), free(b->z), free(b->lam), free(b->sense);
 }
 
 /* One pass of rcci_law_step from a reset instance: per-call times into t (NULL: none), the solve_time
  * outputs into st (NULL: none); returns the largest |command - Python's|.  *mean: the pass's time / cycles. */
-static double pass_law(const Bench *b, RcciLaw *law, double *t, double *st, double *mean)
+static double pass_law(const Bench *b, RcciLaw *law, double *t, double *st, PassTime *mean)
 {
-    double du = 0.0, t_pass;
+    double du = 0.0, t_pass, c_pass;
     int k;
     rcci_law_reset(law);
-    t_pass = now();
+    t_pass = now(), c_pass = cpu_now();
     for (k = 0; k < b->cycles; k++) {
-        const double *a = b->data + (size_t)k * b->row;
+        const double *a = b->args + (size_t)k * ARGS;
         RcciLawOutput o;
         double t0 = t != NULL ? now() : 0.0;
         rcci_law_step(law, a[0], a[1], a[2], a[3], a + 4, a + 4 + RCCI_LAW_MAX_PREVIEW, RCCI_LAW_MAX_PREVIEW, &o);
         if (t != NULL) t[k] = now() - t0;
         if (st != NULL) st[k] = o.solve_time;
-        du = fmax(du, fmax(fabs(o.SOI - a[24]), fabs(o.FQ - a[25])));
+        du = fmax(du, fmax(fabs(o.SOI - a[ARGS - 2]), fabs(o.FQ - a[ARGS - 1])));
     }
-    *mean = (now() - t_pass) / b->cycles;
+    mean->cpu = (cpu_now() - c_pass) / b->cycles, mean->wall = (now() - t_pass) / b->cycles;
     return du;
 }
 
 /* One pass of bare DAQP on the recorded vectors: warm (the persistent workspace: update + solve) or cold
  * (daqp_quadprog: setup + solve); times as pass_law's */
-static double pass_bare(Bench *b, int warm, double *t, double *mean)
+static double pass_bare(Bench *b, int warm, double *t, PassTime *mean)
 {
-    double du = 0.0, t_pass = now();
+    double du = 0.0, t_pass = now(), c_pass = cpu_now();
     DAQPResult res;
     int k, i;
     memset(&res, 0, sizeof res);
     res.x = b->z, res.lam = b->lam;
     for (k = 0; k < b->cycles; k++) {
-        const double *a = b->data + (size_t)k * b->row;
+        const double *a = b->args + (size_t)k * ARGS;
         DAQPProblem q = b->qp;
         double t0 = t != NULL ? now() : 0.0;
-        memcpy(b->v, a + 26, sizeof(double) * (size_t)b->nvec);
+        memcpy(b->v, b->vecs + (size_t)k * b->nvec, sizeof(double) * (size_t)b->nvec);
         if (warm) {
             daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, &b->work, &b->qp);
             daqp_solve(&res, &b->work);
@@ -156,7 +180,7 @@ static double pass_bare(Bench *b, int warm, double *t, double *mean)
         if (t != NULL) t[k] = now() - t0;
         du = fmax(du, command_error(b->d, b->z, a));
     }
-    *mean = (now() - t_pass) / b->cycles;
+    mean->cpu = (cpu_now() - c_pass) / b->cycles, mean->wall = (now() - t_pass) / b->cycles;
     return du;
 }
 
@@ -165,7 +189,8 @@ int main(int argc, char **argv)
     Bench b;
     const char *err = NULL;
     RcciLaw *law, *plus;
-    double *t[5], *mean[2], du[3], ignore;   /* per call: law, solve_time, plus, warm, cold; per pass: law, warm */
+    double *t[5], *mean[4], du[3];   /* per call: law, solve_time, plus, warm, cold; per pass: law, warm x wall, cpu */
+    PassTime ignore, pt[2];
     int repeats, r, i, n;
     if (argc != 3 || !bench_open(&b, argv[1])) {
         fprintf(stderr, "usage: %s DATA REPEATS\n", argv[0]);
@@ -174,7 +199,7 @@ int main(int argc, char **argv)
     repeats = atoi(argv[2]);
     n = b.cycles * repeats;
     for (i = 0; i < 5; i++) t[i] = malloc(sizeof(double) * (size_t)n);
-    for (i = 0; i < 2; i++) mean[i] = malloc(sizeof(double) * (size_t)repeats);
+    for (i = 0; i < 4; i++) mean[i] = malloc(sizeof(double) * (size_t)repeats);
     law = rcci_law_new(&rcci_law_design, &err);
     plus = law != NULL ? rcci_law_new(&rcci_law_design_plus, &err) : NULL;
     if (plus == NULL) {
@@ -188,8 +213,9 @@ int main(int argc, char **argv)
     for (r = 0; r < repeats; r++) {
         double *at[5];
         for (i = 0; i < 5; i++) at[i] = t[i] + (size_t)r * b.cycles;
-        pass_law(&b, law, NULL, NULL, mean[0] + r);             /* whole passes, no clock per call */
-        pass_bare(&b, 1, NULL, mean[1] + r);
+        pass_law(&b, law, NULL, NULL, pt);                      /* whole passes, no clock per call */
+        pass_bare(&b, 1, NULL, pt + 1);
+        mean[0][r] = pt[0].wall, mean[1][r] = pt[1].wall, mean[2][r] = pt[0].cpu, mean[3][r] = pt[1].cpu;
         pass_law(&b, law, at[0], at[1], &ignore);               /* per call */
         pass_bare(&b, 1, at[3], &ignore);
         pass_law(&b, plus, at[2], NULL, &ignore);
@@ -200,8 +226,9 @@ int main(int argc, char **argv)
            median_us(t[0], n), median_us(t[1], n), median_us(t[2], n), median_us(t[3], n), median_us(t[4], n));
     printf("law_step_p90_us %.3f\nlaw_step_p99_us %.3f\nbare_warm_p90_us %.3f\nbare_warm_p99_us %.3f\n",
            quantile_us(t[0], n, 0.9), quantile_us(t[0], n, 0.99), quantile_us(t[3], n, 0.9), quantile_us(t[3], n, 0.99));
-    printf("law_pass_mean_us %.3f\nbare_warm_pass_mean_us %.3f\n", median_us(mean[0], repeats),
-           median_us(mean[1], repeats));
+    printf("law_pass_mean_us %.3f\nbare_warm_pass_mean_us %.3f\nlaw_pass_cpu_us %.3f\nbare_warm_pass_cpu_us %.3f\n",
+           median_us(mean[0], repeats), median_us(mean[1], repeats), median_us(mean[2], repeats),
+           median_us(mean[3], repeats));
     printf("max_du_law_vs_python %.3g\nmax_du_warm_vs_python %.3g\nmax_du_cold_vs_python %.3g\n", du[0], du[1], du[2]);
     {
         double t0 = now(), sum = 0.0;
@@ -213,6 +240,6 @@ int main(int argc, char **argv)
     rcci_law_free(plus);
     bench_close(&b);
     for (i = 0; i < 5; i++) free(t[i]);
-    for (i = 0; i < 2; i++) free(mean[i]);
+    for (i = 0; i < 4; i++) free(mean[i]);
     return 0;
 }

@@ -1,6 +1,6 @@
 """Cost of one native PSSC cycle, timed in C: rcci_law_step against a bare DAQP solve of the same QPs.
 
-    python benchmarks/controller_native.py [--cycles 3000] [--repeats 5] [--preview 5] [--N 5] [--build-dir DIR]
+    python benchmarks/controller_native.py [--cycles 3000] [--repeats 10] [--preview 5] [--N 5] [--build-dir DIR]
     python benchmarks/controller_native.py --smoke     # 60 cycles, 1 pass (a check, no figures)
 
 The sequence is benchmarks/controller.py's (``closed_loop``: the linear design model with process and
@@ -11,10 +11,12 @@ benchmarks/controller_native.c, linked with the controller's generated design, t
 vendored DAQP (fmu_controller/native_build.py), replays them (see its header for the three paths).
 No Python runs while the C program times.
 
-Targets: native PSSC step / bare warm DAQP solve <= 1.3 (the warm solve is what the law's solve does; the
-step adds the filter, the target trajectory with its projections, the QP vectors and the output); the
-native PSSC+ step (its preset with the steady-state map, on the same measurements and targets) <= 2 x the
-native PSSC step.
+Targets: native PSSC step / bare warm DAQP solve <= 1.3, both as medians per call and as means per pass
+in the thread's CPU time (the warm solve is what the law's solve does; the step adds the filter, the target
+trajectory with its projections, the QP vectors and the output); the native PSSC+ step (its preset with
+the steady-state map, on the same measurements and targets) <= 2 x the native PSSC step.  The means per
+pass in wall-clock time are printed beside them: on a shared machine they take in other processes' time
+slices.
 """
 from __future__ import annotations
 
@@ -53,7 +55,7 @@ def write_data(path: Path, meas, u_out, qps) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cycles", type=int, default=3000)
-    ap.add_argument("--repeats", type=int, default=5, help="timed passes over the sequence (after one warm-up)")
+    ap.add_argument("--repeats", type=int, default=10, help="timed passes over the sequence (after one warm-up)")
     ap.add_argument("--N", type=int, default=5)
     ap.add_argument("--preview", type=int, default=5)
     ap.add_argument("--model", default=str(MODEL_FILE))
@@ -97,12 +99,16 @@ def main(argv=None) -> int:
           f"{float(values['bare_warm_p99_us']):.2f}")
     plus_step = float(values["plus_step_us"])
     print(f"{'native PSSC+ step (preset, with the steady-state map)':52s} {plus_step:8.2f}")
-    law_pass, warm_pass = float(values["law_pass_mean_us"]), float(values["bare_warm_pass_mean_us"])
-    print(f"{'native PSSC step, mean over a pass (no clock per call)':52s} {law_pass:8.2f}")
-    print(f"{'bare DAQP warm, mean over a pass':52s} {warm_pass:8.2f}")
+    law_pass, warm_pass = float(values["law_pass_cpu_us"]), float(values["bare_warm_pass_cpu_us"])
+    law_wall, warm_wall = float(values["law_pass_mean_us"]), float(values["bare_warm_pass_mean_us"])
+    print(f"{'means over a pass (no clock per call), CPU time':52s} {'us':>8s}  (wall-clock)")
+    print(f"{'  native PSSC step':52s} {law_pass:8.2f}  ({law_wall:.2f})")
+    print(f"{'  bare DAQP warm':52s} {warm_pass:8.2f}  ({warm_wall:.2f})")
     print(f"one clock read (clock_gettime, CLOCK_MONOTONIC): {float(values['clock_read_ns']):.0f} ns; the step makes two "
           "for its solve_time output")
-    for label, ratio in (("medians per call", law / warm), ("means per pass", law_pass / warm_pass)):
+    print(f"native step / bare warm DAQP, means per pass in wall-clock time: {law_wall / warm_wall:.2f} (other "
+          "processes' time slices included: no target)")
+    for label, ratio in (("medians per call", law / warm), ("means per pass (CPU time)", law_pass / warm_pass)):
         print(f"native step / bare warm DAQP, {label}: {ratio:.2f} (target <= {TARGET}: "
               f"{'met' if ratio <= TARGET else 'MISSED'})")
     print(f"native step / bare cold DAQP, medians per call: {law / cold:.2f}")
