@@ -26,7 +26,7 @@ def mixed_fmu(request, tmp_path_factory):
 @pytest.mark.parametrize("inputs, values", [(["n", "a", "b"], [5, 1.5, 4.0]), (["a", "n", "b"], [1.5, 5, 4]),
                                             (["b", "a", "n"], ["4", 1.5, "5"])])
 @pytest.mark.parametrize("names", [["x", "y", "z", "i", "flag"], ["x", "i", "y", "flag", "z"],
-                                   ["flag", "z", "i", "x"], ["i"], ["y"], []])
+                                   ["flag", "z", "i", "x"], ["z", "x", "flag"], ["flag", "i"], ["i"], ["y"], []])
 def test_reader_and_writer_keep_the_order_of_the_names(mixed_fmu, inputs, values, names):
     with FMUInstance(mixed_fmu, "plant") as f:
         f.initialize()

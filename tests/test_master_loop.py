@@ -25,6 +25,7 @@ from cfmu import Var, build_fmu, compiler
 from cosim.fmi import heartbeat
 from cosim.loop import master
 from cosim.loop import progress as progress_line
+from cosim.loop.results import ResultWriter
 from cosim.fmi.fmu_io import FMUError
 from cosim.loop.scenario import Link, Scenario
 
@@ -260,6 +261,24 @@ def test_rows_through_a_map_that_scales_and_offsets(fmus, tmp_path):
         assert meta["initial"]["plant_inputs"] == {"SOI": 32.0, "FQ": 54.0}  # contract units: 30 + 2, 3 * 18
 
 
+def test_a_status_and_a_misfire_a_map_makes_numbers_are_written_as_integers(fmus, tmp_path):
+    """Through a scaling map the controller's status and the plant's misfire are Real: the row holds the status
+    truncated to an integer and the misfire as 0/1, as for the FMUs' own Integer and Boolean."""
+    as_real = {"status", "misfire"}
+    plant = build_fmu(tmp_path / "p", "RealFlagPlant", [Var(v.name, v.causality, "Real", v.start, v.unit, v.variability)
+                                                        if v.name in as_real else v for v in PLANT_VARS],
+                      init=PLANT_INIT, step=PLANT_STEP, extra_slots=2)
+    ctrl = build_fmu(tmp_path / "c", "RealStatusCtrl", [Var(v.name, v.causality, "Real") if v.name in as_real else v
+                                                        for v in CTRL_VARS], init=CTRL_INIT, step=CTRL_STEP,
+                     extra_slots=2)
+    cmap = {"plant": {"misfire": Link("misfire", 3.0)}, "controller": {"status": Link("status", 0.5)}}
+    plain = _csv(master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path / "plain", cycles=6).csv)[1]
+    mapped = _csv(master.run(plant, ctrl, SCENARIO, tmp_path / "mapped", cmap=cmap, cycles=6).csv)[1]
+    assert [row[15] for row in mapped] == [str(int(0.5 * int(row[15]))) for row in plain]
+    assert [row[16] for row in mapped] == [row[16] for row in plain] and {row[16] for row in plain} == {"0", "1"}
+    assert [row[:15] for row in mapped] == [row[:15] for row in plain]
+
+
 def test_minimal_fmus_give_the_required_columns_only(fmus, tmp_path):
     r = master.run(fmus["min_plant"], fmus["min_ctrl"], SCENARIO, tmp_path, stem="minimal")
     header, rows = _csv(tmp_path / "minimal.csv")
@@ -441,16 +460,16 @@ def test_an_fmu_that_cannot_be_instantiated(fmus, tmp_path, monkeypatch, broken)
 def test_stop_request_ends_the_run_between_cycles(fmus, tmp_path, monkeypatch):
     beat = heartbeat.current
     seen = []
-    real = master._Rows.write_seq
+    real = ResultWriter.write_row
 
-    def write_seq(self, time_, values):
-        real(self, time_, values)
+    def write_row(self, values):  # time, cycle, ...
+        real(self, values)
         if self.path.name == "LoopCtrl.csv":
             seen.append((beat.cycle, beat.done))
-            if values[0] == 2:
+            if values[1] == 2:
                 beat.stop = 1
 
-    monkeypatch.setattr(master._Rows, "write_seq", write_seq)
+    monkeypatch.setattr(ResultWriter, "write_row", write_row)
     beat.cycle, beat.done = -1, 0  # as cosim.runtime.isolation's worker starts a job
     try:
         with pytest.raises(KeyboardInterrupt):
@@ -624,14 +643,14 @@ def test_progress_bar_timing(monkeypatch):
 def test_metadata_is_complete_before_the_first_step(fmus, tmp_path, monkeypatch):
     """Written before the first step (so a run that dies keeps it), then completed; a scenario without a file."""
     seen = []
-    real = master._Rows.write_seq
+    real = ResultWriter.write_row
 
-    def write_seq(self, time_, values):
+    def write_row(self, values):
         if self.path.name == "LoopCtrl.csv" and not seen:
             seen.append(json.loads((tmp_path / "LoopCtrl.json").read_text()))
-        real(self, time_, values)
+        real(self, values)
 
-    monkeypatch.setattr(master._Rows, "write_seq", write_seq)
+    monkeypatch.setattr(ResultWriter, "write_row", write_row)
     r = master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, cycles=2)
     first, final = seen[0], json.loads(r.meta.read_text())
     assert (first["cycles_done"], first["completed"], first["error"], first["signal"]) == (0, False, None, None)

@@ -1,13 +1,16 @@
-"""Result CSVs read back by cosim.loop.results.read_results (metrics, plots, paper)."""
+"""Result CSVs: rows written as ``repr`` writes their values (cosim.loop.results.ResultWriter), read back by
+cosim.loop.results.read_results (metrics, plots, paper)."""
 from __future__ import annotations
 
+import random
+import struct
 import tracemalloc
 
 import numpy as np
 from fmpy.util import read_csv
 
 from cosim.loop import master
-from cosim.loop.results import read_results
+from cosim.loop.results import ResultWriter, read_results
 from cosim.loop.scenario import load_scenario
 
 
@@ -43,3 +46,20 @@ def test_read_results_header_only(tmp_path):
     path.write_text('"time","cycle","CA50"\n')
     data = read_results(path)
     assert data.shape == (0,) and data.dtype.names == ("time", "cycle", "CA50")
+
+
+def test_a_row_is_the_repr_of_each_value_and_integer_columns_are_integers(tmp_path):
+    """Floats as ``repr`` writes them (shortest round trip, its exponent form), including the awkward ones and
+    random bit patterns; integer columns from an int, a float (truncated, as ``int``) or a Boolean (0/1)."""
+    awkward = [0.1 + 0.2, 1e16, 9999999999999998.0, 1e-4, 9.999999999999999e-05, 1e-5, -0.0, 5e-324,
+               1.7976931348623157e308, 2.0 ** 53 + 2, 123456.0, float("nan"), float("inf"), -float("inf"), 7, -3]
+    rng = random.Random(5)
+    floats = awkward + [struct.unpack("<d", rng.getrandbits(64).to_bytes(8, "little"))[0] for _ in range(2000)]
+    rows = [(0.12 * k, k, floats[k % len(floats)], floats[-k], True if k % 2 else False, 3.7 - k)
+            for k in range(len(floats))]
+    with ResultWriter(tmp_path / "r.csv", ["cycle", "x", "y", "flag", "status"], integers=("cycle", "flag", "status")) as w:
+        for row in rows:
+            w.write_row(row)
+    lines = (tmp_path / "r.csv").read_text().splitlines()
+    assert lines[0] == '"time","cycle","x","y","flag","status"'
+    assert lines[1:] == [f"{t!r},{k},{x!r},{y!r},{1 if flag else 0},{int(status)}" for t, k, x, y, flag, status in rows]

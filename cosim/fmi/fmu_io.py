@@ -154,6 +154,7 @@ class FMUInstance:
         self._api = _API[self.fmi]
         self._pre = f"fmi{self.fmi}"
         self._beat = heartbeat.current
+        self._words = heartbeat.words(self._beat)
         self.binary = binary_info(self.path, self.description)
         global loaded_any
         loaded_any = True
@@ -206,11 +207,27 @@ class FMUInstance:
         return {n: values[n] for n in names}
 
     # -- fast path: value references resolved once ------------------------------
+    def _invoker(self, fname: str, fn, args: tuple) -> Callable[[], None]:
+        """A function making FMI call ``fname`` as ``fn(*args)``, with the heartbeat's stores around it and the
+        status check after it: the one body of every call of :meth:`reader`, :meth:`writer` and :meth:`stepper`."""
+        words, where, check = self._words, heartbeat.code(self.name, fname), self._check
+        seq, at = heartbeat.SEQ, heartbeat.WHERE
+
+        def call() -> None:
+            words[at] = where
+            words[seq] += 1
+            status = fn(*args)
+            words[seq] += 1
+            if status > 1:
+                check(fname, status)
+
+        return call
+
     def _plan(self, names: List[str], op: str):
-        """Per FMI type: (C function, its name, argument tuple, value buffer, positions, type, names, heartbeat
-        code). The function is the FMU's own at the same address, called without ctypes' per-argument
-        conversion: the arguments are ctypes objects made once (instance pointer, value references, their
-        count, the buffer; FMI 3.0 also the buffer's length)."""
+        """Per FMI type, in the order of their first name: (call, value buffer, positions in ``names``, type
+        family, names). ``call`` (:meth:`_invoker`) is the FMU's own function at the same address, called without
+        ctypes' per-argument conversion: its arguments are ctypes objects made once (instance pointer, value
+        references, their count, the buffer; FMI 3.0 also the buffer's length)."""
         plan = []
         component = ctypes.c_void_p(self._slave.component)
         for kind, group in self._by_type(names).items():
@@ -219,9 +236,9 @@ class FMUInstance:
             buf = (self._ctype(kind) * len(group))()
             count = ctypes.c_size_t(len(group))
             args = (component, vrs, count, buf, count) if self.fmi == "3" else (component, vrs, count, buf)
-            plan.append((self._unconverted(fname), fname, args, buf, [names.index(n) for n in group], kind, group,
-                         heartbeat.code(self.name, fname)))
-        return plan
+            plan.append((self._invoker(fname, self._unconverted(fname), args), buf, [names.index(n) for n in group],
+                         type_family(kind), group))
+        return sorted(plan, key=lambda part: part[2][0])
 
     def reader(self, names: Sequence[str]) -> Callable[[], List[object]]:
         """A function returning the current values of ``names`` (in that order) as a new list.
@@ -232,89 +249,103 @@ class FMUInstance:
         ``["CA50", "IMEP", "misfire"]``), the list is the buffers one after another.
         """
         names = list(names)
-        plan = sorted(((pos, fn, fname, args, buf, _READ_CONVERT.get(type_family(kind)), where)
-                       for fn, fname, args, buf, pos, kind, _, where in self._plan(names, "Get")),
-                      key=lambda p: p[0][0])
-        check, beat = self._check, self._beat
-        runs = [i for p in plan for i in p[0]] == list(range(len(names)))  # each type's names in one run
+        plan = [(call, buf, _READ_CONVERT.get(family), positions) for call, buf, positions, family, _ in
+                self._plan(names, "Get")]
+        in_runs = [i for part in plan for i in part[3]] == list(range(len(names)))  # each type's names in one run
+        if in_runs and len(plan) == 1:  # the common cases: one get, or two (below), and no loop around them
+            (call, buf, conv, _), = plan
+
+            def read_one() -> List[object]:
+                call()
+                return buf[:] if conv is None else [*map(conv, buf[:])]
+
+            return read_one
+        if in_runs and len(plan) == 2:
+            (call_a, buf_a, conv_a, _), (call_b, buf_b, conv_b, _) = plan
+
+            def read_two() -> List[object]:
+                call_a()
+                call_b()
+                out = buf_a[:] if conv_a is None else [*map(conv_a, buf_a[:])]
+                out += buf_b[:] if conv_b is None else map(conv_b, buf_b[:])
+                return out
+
+            return read_two
         n_total = len(names)
 
         def read() -> List[object]:
-            out: List[object] = [] if runs else [None] * n_total
-            for positions, fn, fname, args, buf, conv, where in plan:
-                beat.where = where
-                beat.seq += 1
-                status = fn(*args)
-                beat.seq += 1
-                if status > 1:
-                    check(fname, status)
-                values = buf if conv is None else map(conv, buf)
-                if runs:
-                    out += values
-                else:
-                    for i, v in zip(positions, values):
-                        out[i] = v
+            out: List[object] = [None] * n_total
+            for call, buf, conv, positions in plan:
+                call()
+                for i, v in zip(positions, buf[:] if conv is None else map(conv, buf[:])):
+                    out[i] = v
             return out
 
         return read
 
     def writer(self, names: Sequence[str]) -> Callable[[Sequence[object]], None]:
-        """A function setting ``names`` (in that order) from a sequence of values (see :meth:`reader`)."""
+        """A function setting ``names`` from a sequence of values, the first ``len(names)`` of it in the order
+        of ``names``: one FMI set per variable type (see :meth:`reader`)."""
         names = list(names)
-        plan = [(fn, fname, args, buf, _span(pos), pos, type_family(kind), group, where)
-                for fn, fname, args, buf, pos, kind, group, where in self._plan(names, "Set")]
-        check, fmu, beat = self._check, self.name, self._beat
+        plan = [(call, buf, _span(pos), pos, family, group) for call, buf, pos, family, group in self._plan(names, "Set")]
+        fmu = self.name
+
+        def fill(values: Sequence[object], buf, span, positions, family: str, group) -> None:
+            """``buf`` from ``values`` (their ``positions``; Real ones at ``span`` in one slice where it is one)."""
+            if family == "Real":
+                try:
+                    buf[:] = values[span[0]:span[1]] if span is not None else [values[i] for i in positions]
+                    return
+                except TypeError:
+                    pass
+            for j, i in enumerate(positions):
+                buf[j] = _to_c(family, convert_value(family, values[i], group[j], fmu))
+
+        if len(plan) == 1 and plan[0][4] == "Real" and plan[0][2] is not None:  # one slice, one set
+            call, buf, (start, stop), *_ = plan[0]
+
+            def write_reals(values: Sequence[object]) -> None:
+                try:
+                    buf[:] = values[start:stop]
+                except TypeError:
+                    fill(values, *plan[0][1:])
+                call()
+
+            return write_reals
 
         def write(values: Sequence[object]) -> None:
-            for fn, fname, args, buf, span, positions, family, group, where in plan:
-                if family == "Real":
-                    try:
-                        buf[:] = values[span[0]:span[1]] if span is not None else [values[i] for i in positions]
-                    except TypeError:
-                        for j, i in enumerate(positions):
-                            buf[j] = convert_value(family, values[i], group[j], fmu)
-                else:
-                    for j, i in enumerate(positions):
-                        buf[j] = _to_c(family, convert_value(family, values[i], group[j], fmu))
-                beat.where = where
-                beat.seq += 1
-                status = fn(*args)
-                beat.seq += 1
-                if status > 1:
-                    check(fname, status)
+            for call, *part in plan:
+                fill(values, *part)
+                call()
 
         return write
 
     def stepper(self) -> Callable[[float, float], None]:
-        """A function ``step(t, h)`` doing one doStep without per-call overhead."""
-        component = self._slave.component
-        check, beat = self._check, self._beat
-        where = heartbeat.code(self.name, f"fmi{self.fmi}DoStep")
+        """A function ``step(t, h)`` doing one doStep without per-call overhead (FMI 3.0: its
+        ``terminateSimulation`` flag ends the run like an error status)."""
+        t_c, h_c = ctypes.c_double(), ctypes.c_double()
+        fname = f"{self._pre}DoStep"
+        component = ctypes.c_void_p(self._slave.component)
         if self.fmi == "2":
-            fn = self._raw("fmi2DoStep")
+            call = self._invoker(fname, self._unconverted(fname), (component, t_c, h_c, ctypes.c_int(1)))
 
             def step(t: float, h: float) -> None:
-                beat.where = where
-                beat.seq += 1
-                status = fn(component, t, h, 1)
-                beat.seq += 1
-                if status > 1:
-                    check("fmi2DoStep", status)
+                t_c.value = t
+                h_c.value = h
+                call()
 
             return step
-        fn = self._raw("fmi3DoStep")
         flags = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool()]
         last = ctypes.c_double()
-        refs = [byref(f) for f in flags] + [byref(last)]
+        call = self._invoker(fname, self._unconverted(fname),
+                             (component, t_c, h_c, ctypes.c_bool(True), *(byref(f) for f in flags), byref(last)))
+        terminate, check = flags[1], self._check
 
         def step3(t: float, h: float) -> None:
-            beat.where = where
-            beat.seq += 1
-            status = fn(component, t, h, True, *refs)
-            beat.seq += 1
-            if status > 1:
-                check("fmi3DoStep", status)
-            if flags[1].value:  # terminateSimulation
+            t_c.value = t
+            h_c.value = h
+            call()
+            if terminate.value:
                 check("fmi3DoStep (terminateSimulation = true)", 2)
 
         return step3

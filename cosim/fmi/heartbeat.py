@@ -48,6 +48,15 @@ class Heartbeat(ctypes.Structure):
 
 
 SIZE = ctypes.sizeof(Heartbeat)
+#: positions of the fields in :func:`words`
+SEQ, WHERE, CYCLE, DONE, JOB, STOP = range(len(Heartbeat._fields_))
+
+
+def words(beat: Heartbeat) -> memoryview:
+    """The fields of ``beat`` as one memoryview of signed 64-bit integers, indexed by :data:`SEQ` ..
+    :data:`STOP`: the same memory, for the per-call stores of a hot loop (an item store costs about half
+    a ctypes field store)."""
+    return memoryview(beat).cast("B").cast("q")
 
 
 def code(role: str, call: str) -> int:

@@ -79,6 +79,7 @@ import platform
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
+from operator import itemgetter
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence
 
@@ -128,11 +129,34 @@ class RunResult:
 
 
 class _Rows(ResultWriter):
-    """ResultWriter with a sequence fast path: the values of the columns in order, each an ``int`` or a
-    ``float`` (Booleans as 0/1), so that ``repr`` gives :func:`cosim.loop.results._literal`'s text."""
+    """ResultWriter for a row whose time is held apart from its values (the timing rows): the values of the
+    columns in order, each an ``int`` or a ``float`` (Booleans as 0/1), so that ``repr`` gives
+    :func:`cosim.loop.results._literal`'s text."""
 
     def write_seq(self, time_: float, values: Sequence[object]) -> None:
-        self.write_line(f"{time_!r},{','.join(map(repr, values))}")
+        self.write_row((time_, *values))
+
+
+def _row_picker(plan: RunPlan):
+    """The CSV row (time, then :attr:`RunPlan.columns`) as a tuple, taken by one ``itemgetter`` from the values a
+    cycle gathers: ``[time, cycle, CA50_ref, IMEP_ref, *controller outputs, *plant outputs]``."""
+    gathered = ["time", "cycle", "CA50_ref", "IMEP_ref", *plan.controller_outputs, *plan.plant_outputs]
+    return itemgetter(*[gathered.index(name) for name in ["time"] + plan.columns])
+
+
+def _plant_reader(plant: "_Side", plan: RunPlan):
+    """The plant's per-cycle reader of :attr:`RunPlan.plant_outputs`; ``misfire`` as 0/1 where a map makes it a
+    number other than a Boolean (the row writes it with ``%d``, which gives a Boolean's 0/1)."""
+    read = plant.reader(plan.plant_outputs)
+    if not plan.has_misfire or plant.plan.link("misfire").identity:
+        return read
+
+    def read_misfire_as_bit():
+        y = read()
+        y[-1] = 1 if y[-1] else 0
+        return y
+
+    return read_misfire_as_bit
 
 
 def package_versions() -> Dict[str, Optional[str]]:
@@ -275,73 +299,63 @@ class _Run:
     def step(self, c, y, progress: Optional[bool]) -> None:
         """The cycle loop (pre-resolved value references, no per-cycle dicts); rows streamed as they come.
 
+        Per cycle: the FMI calls of :class:`cosim.fmi.fmu_io.FMUInstance`'s readers, writers and steppers
+        (bound once), one ``itemgetter`` that takes the row from the values gathered (:func:`_row_picker`),
+        one ``%`` that formats it (:attr:`cosim.loop.results.ResultWriter.row_format`) and one write.
+
         The coupled signals (CA50, IMEP from the plant; SOI, FQ from the
         controller) must be finite: a NaN or inf stops the run as a failing FMU.
         The heartbeat (:mod:`cosim.fmi.heartbeat`) gets the cycle in progress and the
         last cycle written (two stores per cycle); its ``stop`` flag, read once per
         cycle, ends the run between two cycles with KeyboardInterrupt."""
         plan, plant, ctrl, result = self.plan, self.plant, self.ctrl, self.result
-        t0, h, n_cycles = plan.t0, plan.h, plan.cycles
+        t0, h, n_cycles, n_pv = plan.t0, plan.h, plan.cycles, plan.preview_cycles
         r_ca, r_im = plan.targets["CA50"], plan.targets["IMEP"]
-        p_read, c_read = plant.reader(plan.plant_outputs), ctrl.reader(plan.controller_outputs)
+        p_read, c_read = _plant_reader(plant, plan), ctrl.reader(plan.controller_outputs)
         p_write, c_write = plant.writer(PLANT_INPUTS), ctrl.writer(list(CTRL_INPUTS) + plan.preview_inputs)
-        n_pv = plan.preview_cycles
         p_step, c_step = plant.fmu.stepper(), ctrl.fmu.stepper()
-        i_est = 2 + len(plan.admissible)
-        i_solve = i_est + len(plan.estimates)
-        i_status = i_solve + (1 if plan.has_solve_time else 0)
-        i_popt = 2 + len(plan.plant_optional)
-        has_status, has_misfire = plan.has_status, plan.has_misfire
+        pick = _row_picker(plan)
+        i_solve = plan.controller_outputs.index("solve_time") if plan.has_solve_time else None
         bar = Progress(n_cycles, f"{plan.scenario.name}/{ctrl.model_name}", enabled=progress)
         show = bar.enabled or bar.log
         jacobi = plan.order == "jacobi"
-        rows = _Rows(result.csv, plan.columns)
-        timing = _Rows(result.timing, ["cycle", "solve_time"]) if plan.has_solve_time else None
-        self.stream = stream = MetricsStream(plan.columns, result.bounds)
-        isfinite, beat = math.isfinite, heartbeat.current
-        beat.cycle = 1
+        rows = ResultWriter(result.csv, plan.columns, integers=("cycle", "status", "misfire"))
+        timing = _Rows(result.timing, ["cycle", "solve_time"]) if i_solve is not None else None
+        self.stream = stream = MetricsStream(["time"] + plan.columns, result.bounds)
+        write_row, stream_row = rows.write_row, stream.row
+        isfinite, words = math.isfinite, heartbeat.words(heartbeat.current)
+        stop, cycle, done = heartbeat.STOP, heartbeat.CYCLE, heartbeat.DONE
+        words[cycle] = 1
         loop_start = time.perf_counter()
         try:
             for k in range(1, n_cycles + 1):
-                if beat.stop:
+                if words[stop]:
                     raise KeyboardInterrupt
                 t = t0 + (k - 1) * h
-                targets = [r_ca[k], r_im[k], *r_ca[k + 1:k + 1 + n_pv], *r_im[k + 1:k + 1 + n_pv]]
-                if jacobi:
-                    self.side = plant
-                    p_write(c[:2])
+                self.side = plant
+                p_write(c)  # its first two values: SOI, FQ
+                if jacobi:  # both from the outputs of cycle k - 1
                     self.side = ctrl
-                    c_write([y[0], y[1], *targets])
+                    c_write([y[0], y[1], r_ca[k], r_im[k], *r_ca[k + 1:k + 1 + n_pv], *r_im[k + 1:k + 1 + n_pv]])
                     self.side = plant
-                    p_step(t, h)
+                p_step(t, h)
+                if jacobi:
                     self.side = ctrl
                     c_step(t, h)
                     self.side = plant
-                    y = p_read()
-                    if not (isfinite(y[0]) and isfinite(y[1])):
-                        _require_finite(y, plan.plant_outputs[:2])
-                else:
-                    self.side = plant
-                    p_write(c[:2])
-                    p_step(t, h)
-                    y = p_read()
-                    if not (isfinite(y[0]) and isfinite(y[1])):
-                        _require_finite(y, plan.plant_outputs[:2])
-                    self.side = ctrl
-                    c_write([y[0], y[1], *targets])
+                y = p_read()
+                if not (isfinite(y[0]) and isfinite(y[1])):
+                    _require_finite(y, plan.plant_outputs[:2])
+                self.side = ctrl
+                if not jacobi:
+                    c_write([y[0], y[1], r_ca[k], r_im[k], *r_ca[k + 1:k + 1 + n_pv], *r_im[k + 1:k + 1 + n_pv]])
                     c_step(t, h)
                 tk = t0 + k * h
-                row = [k, r_ca[k - 1], r_im[k - 1], *c[2:i_est], y[0], y[1], c[0], c[1], *c[i_est:i_solve],
-                       *y[2:i_popt]]
-                if has_status:
-                    row.append(int(c[i_status]))
-                if has_misfire:
-                    row.append(1 if y[-1] else 0)
-                rows.write_seq(tk, row)
-                stream.row(row)
-                result.cycles_done = beat.done = k
-                beat.cycle = k + 1  # the controller's next read is the command of cycle k + 1
-                self.side = ctrl
+                row = pick([tk, k, r_ca[k - 1], r_im[k - 1], *c, *y])
+                write_row(row)
+                stream_row(row)
+                result.cycles_done = words[done] = k
+                words[cycle] = k + 1  # the controller's next read is the command of cycle k + 1
                 c = c_read()
                 if not (isfinite(c[0]) and isfinite(c[1])):
                     _require_finite(c, plan.controller_outputs[:2])

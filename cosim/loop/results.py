@@ -3,8 +3,9 @@
 The first column is ``time`` [s]; Booleans are written as 0/1 so that
 ``fmpy.util.read_csv`` reads every column back. Floats are written with
 ``repr`` (shortest exact round trip), so equal runs give byte-identical files.
-Each row reaches the file in one unbuffered write, so a crash of the process
-loses nothing already written. :func:`read_results` reads them back.
+Each row reaches the file in one unbuffered write (a system call per row, no
+buffer in the process), so a crash of the process loses nothing already written.
+:func:`read_results` reads them back.
 """
 from __future__ import annotations
 
@@ -24,22 +25,34 @@ def _literal(value) -> str:
 
 
 class ResultWriter:
-    """Streams rows to ``path``; a crash loses nothing already written."""
+    """Streams rows to ``path``; a crash loses nothing already written.
 
-    def __init__(self, path, columns: Sequence[str]):
+    ``integers``: columns whose values are written as integers (``%d``: a Boolean as 0/1, a float
+    truncated as ``int`` does) by :meth:`write_row`; every other value as its ``repr``."""
+
+    def __init__(self, path, columns: Sequence[str], integers: Sequence[str] = ()):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
+        #: the bytes format of one row (time first), applied with ``%`` to a tuple: one call formats the row
+        #: (``%a`` of an int or a float is its ``repr``)
+        self.row_format = b",".join(b"%d" if c in integers else b"%a" for c in ["time"] + self.columns) + b"\n"
         self._file = open(self.path, "wb", buffering=0)
         self.write_line(",".join(f'"{c}"' for c in ["time"] + self.columns))
 
     def write(self, time: float, values: Mapping[str, object]) -> None:
         self.write_line(",".join([_literal(time)] + [_literal(values[c]) for c in self.columns]))
 
+    def write_row(self, values: tuple) -> None:
+        """One row: the time, then the value of each column in order, as ints and floats (:attr:`row_format`)."""
+        self.write_bytes(self.row_format % values)
+
     def write_line(self, line: str) -> None:
-        """Write ``line`` and a newline to the file (one system call, repeated only if the system writes
-        part of it)."""
-        data = (line + "\n").encode("utf-8")
+        """Write ``line`` and a newline to the file (:meth:`write_bytes`)."""
+        self.write_bytes((line + "\n").encode("utf-8"))
+
+    def write_bytes(self, data: bytes) -> None:
+        """Write ``data`` to the file: one system call, repeated only if the system writes part of it."""
         done = self._file.write(data)
         while done < len(data):
             done += self._file.write(data[done:])
