@@ -105,7 +105,7 @@ Structure of ``step()``: one flow, each stage written once.
 target trajectory; (2) ``_estimate``: estimate + law vectors into one buffer ``[x(k|k); target; law
 vectors]`` (PSSC: the QP's f, bupper, blower; DSMC: u_eq of Eq. 7): with ``kf_mode="steady"`` and a
 valid measurement this is ONE fused mat-vec (``_build_buffers``; the filter prior lives in its input
-vector), otherwise ``kf.correct``/``skip_correct`` followed by the law's own ``_vectors`` -- both routes
+vector), otherwise ``kf.correct``/``skip_correct`` followed by the law's own ``load_vectors`` -- both routes
 fill the same buffer, which the law reads in place (``bind_vectors``); same results (tested: daqp, DSMC);
 (3) ``_solve``: the law's solve from those vectors (``PSSC.solve_vectors``: persistent ``daqp.Model``
 update/solve, a qpsolvers backend or Clarabel; DSMC: the vector is the command) and the fallbacks
@@ -281,7 +281,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         The law vectors are the law's own storage (``bind_vectors``), so its solve reads them in place.
         Fused route (steady filter): buf = Mstack q, ONE product, q = [x(k|k-1) (na); y(k) (p); y_d (p); 1]
         (absolute y), with the filter prior living inside q.  Separate route: kf.correct/skip_correct,
-        then the law's ``_vectors``.
+        then the law's ``load_vectors``.
         """
         kf = self.kf
         law = self.pssc if self.pssc is not None else self.dsmc
@@ -452,7 +452,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
 
     def _estimate(self, meas_ok, CA50, IMEP, anchor, delta):
         """Stage 2: estimate and law vectors into buf = [x(k|k); target; law vectors], by the fused product
-        or by the filter's correction and the law's ``_vectors``.  Returns (state the law acts on, the time
+        or by the filter's correction and the law's ``load_vectors``.  Returns (state the law acts on, the time
         the law's part began)."""
         kf, n, pssc = self.kf, self._n, self.pssc
         post = self._b_post
@@ -482,7 +482,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
             t1 = time.perf_counter()
             # the law acts on the state the command will meet: x(k|k) for d = 1, else x(k+d-1|k)
             x_law = post[:n] if self._pending is None else self._predict_through_delay(post[:n])
-            (pssc if pssc is not None else self.dsmc)._vectors(x_law, target)
+            (pssc if pssc is not None else self.dsmc).load_vectors(x_law, target)
         if delta is not None:
             (pssc if pssc is not None else self.dsmc).add_preview(delta)
         if pssc is not None and pssc.uses_last_input:
@@ -495,7 +495,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         fallbacks if the PSSC fails.  Returns (command, admissible reference, whether the DSMC gave it)."""
         pssc = self.pssc
         if pssc is None:
-            return self.dsmc._v, self._b_tgt, True
+            return self.dsmc.vector, self._b_tgt, True
         z, _, why, _ = pssc.solve_vectors()
         if z is None:
             return self._fallback(x_law, self._b_tgt, why)

@@ -71,9 +71,15 @@ class DSMC:
         v[:] = self._v
         self._v = v
 
-    def _vectors(self, x_dev, y_d_dev, delta=None) -> None:
-        """Per-cycle vector (the counterpart of PSSC._vectors): unsaturated u_eq towards y_d = H(k+1)
-        into ``_v``; ``delta`` = H(k) - H(k+1) (None: H(k) = H(k+1))."""
+    @property
+    def vector(self) -> np.ndarray:
+        """The per-cycle vector u_eq (deviation; the buffer given to :meth:`bind_vectors`, a view): the
+        unsaturated command :meth:`load_vectors` and :meth:`add_preview` wrote."""
+        return self._v
+
+    def load_vectors(self, x_dev, y_d_dev, delta=None) -> None:
+        """Per-cycle vector (the counterpart of :meth:`PSSC.load_vectors <fmu_controller.pssc.PSSC.load_vectors>`):
+        unsaturated u_eq towards y_d = H(k+1) into :attr:`vector`; ``delta`` = H(k) - H(k+1) (None: H(k) = H(k+1))."""
         self._v[:] = self.u_eq_dev(x_dev, y_d_dev)
         if delta is not None:
             self.add_preview(delta)

@@ -32,10 +32,10 @@ class PlanFallback:
             return plan[self._plan_pos], self._y_adm_dev, False
         self._plan = self._plan_z = None
         y_adm = self._y_adm_dev if self._y_adm_dev is not None else target
-        self.dsmc._vectors(x, y_adm)
+        self.dsmc.load_vectors(x, y_adm)
         self._status |= _BIT.FALLBACK_DSMC
         self._msg += msg + "saturated DSMC; "
-        return self.dsmc._v, y_adm, True
+        return self.dsmc.vector, y_adm, True
 
     def _hold_after_reset(self, t0) -> ControllerOutput:
         """The state estimate became non-finite: filter reset, no plan, the last command held."""

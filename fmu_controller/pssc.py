@@ -278,7 +278,10 @@ class PSSC(SolverBackends):
         self._sb = v[nf + 2 * nb:]
         self._dv = self._f if self.objective == "qp" else self._sb   # what the preview moves
 
-    def _vectors(self, x, y_d, delta=None) -> None:
+    def load_vectors(self, x, y_d, delta=None) -> None:
+        """Write the per-cycle vectors (f, bupper, blower; :attr:`qp_vectors`) for the state ``x`` and the
+        target ``y_d`` = y_d(k+N) (deviation), with the preview ``delta`` (:meth:`add_preview`; None: none):
+        one affine map of [x; y_d]."""
         p = self._p
         p[:self.n] = x
         p[self.n:] = y_d
@@ -304,7 +307,7 @@ class PSSC(SolverBackends):
         the previewed targets ``y_d(k+i) = y_d + delta[i]`` (i = 0..N-1; None: constant targets) and the
         last command ``u_prev`` = u(k-1) (deviation; used with a move weight, None: the operating point)."""
         t0 = time.perf_counter()
-        self._vectors(x, y_d, delta)
+        self.load_vectors(x, y_d, delta)
         if self.uses_last_input and u_prev is not None:
             self.add_last_input(u_prev)
         z, status, msg, obj = self.solve_vectors()
@@ -315,7 +318,7 @@ class PSSC(SolverBackends):
         return PSSCResult(True, z[:m], z[:nU].reshape(self.N, m), z[nU:nU + m], status, dt, msg, obj)
 
     def solve_vectors(self):
-        """Solve with the per-cycle vectors already in place (``_vectors`` or a product into the buffer
+        """Solve with the per-cycle vectors already in place (:meth:`load_vectors` or a product into the buffer
         given to ``bind_vectors``).  Returns ``(z, solver_status, message, obj)``,
         ``z = [U; y~; t]`` or None if the solve failed or returned non-finite values."""
         z, status, ok, msg, obj = self._solve_impl()
@@ -359,6 +362,21 @@ class PSSC(SolverBackends):
                 raise ValueError(f"PSSC warm start has {z.shape} values, expected ({self.nz},)")
         bool(state["cl_update_ok"])
         return z
+
+    @property
+    def admissible_set(self) -> tuple:
+        """Y = {y : F y <= f} (deviation outputs), the steady outputs of T (``[Mx y; y]`` in T), as (F, f)."""
+        if self._Y_rows is None:
+            self._admissible_polygon()
+        return self._Y_rows
+
+    @property
+    def admissible_polygon(self):
+        """Y as a :class:`~fmu_controller.polygon.Polygon` (ordered vertices, edges), None where it is none
+        (m != 2, or an empty or flat set: inradius up to 1e-9)."""
+        if self._Y_rows is None:
+            self._admissible_polygon()
+        return None if self._Y_vertices is None else self._Y_polygon
 
     def admissible_target(self, y_d) -> np.ndarray:
         """The admissible steady output closest to ``y_d`` (deviation) in ``c``-weighted L1: ``y_d``

@@ -1,5 +1,5 @@
 """The PSSC's solver back-ends (pssc.py "Solvers"): set up once from the constant matrices, then per cycle
-handed the vectors f, bupper, blower (and the SOCP's cone offset) that ``PSSC._vectors`` wrote.
+handed the vectors f, bupper, blower (and the SOCP's cone offset) that ``PSSC.load_vectors`` wrote.
 
 * ``"daqp"`` (QP): a persistent ``daqp.Model``; only the vectors are updated, so its working set is kept
   between cycles (warm start);
@@ -28,7 +28,7 @@ class SolverBackends:
             if self.solver == "daqp":
                 import daqp
                 self._daqp = daqp.Model()
-                self._vectors(np.zeros(self.n), np.zeros(self.m))
+                self.load_vectors(np.zeros(self.n), np.zeros(self.m))
                 ef, _ = self._daqp.setup(self.H, self._f.copy(), self.Ag, self._bu.copy(), self._bl.copy(),
                                          np.zeros(self._nb, dtype=np.intc))
                 if ef < 0:
@@ -94,7 +94,7 @@ class SolverBackends:
         for k, v in self.solver_options.items():
             setattr(st, k, v)
         self._cl_settings = st
-        self._vectors(np.zeros(self.n), np.zeros(self.m))
+        self.load_vectors(np.zeros(self.n), np.zeros(self.m))
         q, b = self._clarabel_vectors()
         self._cl = clarabel.DefaultSolver(self._P_cl, q, self._A_cl, b, self._cones, st)
         self._cl_update_ok = hasattr(self._cl, "update")

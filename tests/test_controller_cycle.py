@@ -439,7 +439,7 @@ def test_internal_error_message_holds_the_command_and_keeps_the_filter_going():
     c.dsmc = None                                  # sabotage: the law evaluation raises
     o = c.step(7.0, 560.0, 9.0, 600.0)
     assert o.status == Status.INTERNAL_ERROR and (o.SOI, o.FQ) == (last.SOI, last.FQ)
-    assert o.message == "internal error AttributeError: 'NoneType' object has no attribute '_v'; command held"
+    assert o.message == "internal error AttributeError: 'NoneType' object has no attribute 'vector'; command held"
     assert (o.CA50_adm, o.IMEP_adm) == (9.0, 600.0)          # the reference taken this step
     u = np.array([last.SOI, last.FQ]) - SYN.u0
     np.testing.assert_allclose(c.kf.x_prior, SYN.A @ prior + SYN.B @ u)   # x_post = x_prior, predicted
@@ -907,7 +907,7 @@ def test_the_internal_error_message_adds_to_the_rejections():
     o = c.step(math.nan, 560.0, 8.0, 600.0)
     assert o.status == Status.MEAS_REJECTED | Status.INTERNAL_ERROR
     assert o.message == ("measurement rejected (CA50=nan, IMEP=560.0): filter update skipped; internal error "
-                         "AttributeError: 'NoneType' object has no attribute '_vectors'; command held")
+                         "AttributeError: 'NoneType' object has no attribute 'load_vectors'; command held")
 
 
 def test_a_model_process_std_that_is_not_a_sequence_is_refused_naming_it():

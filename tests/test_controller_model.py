@@ -201,13 +201,14 @@ def test_dsmc_control_is_eq_7_clipped_in_absolute_units(model):
     assert not sat
     np.testing.assert_allclose(d.control(x, yd)[0], model.u0 + ref.u_eq(x - model.x0, yd - model.y0), atol=1e-12)
     assert d.nd == model.m                                          # preview length: one H(k) per output
-    d._vectors(x - model.x0, yn - model.y0, delta=(yd - model.y0) - (yn - model.y0))
+    d.load_vectors(x - model.x0, yn - model.y0, delta=(yd - model.y0) - (yn - model.y0))
     v = np.full(2, np.nan)
     d.bind_vectors(v)                                               # binding copies the current vector
     np.testing.assert_allclose(v, u - model.u0, atol=1e-12)
     v[:] = 0.0
-    d._vectors(x - model.x0, yn - model.y0, delta=(yd - model.y0) - (yn - model.y0))
+    d.load_vectors(x - model.x0, yn - model.y0, delta=(yd - model.y0) - (yn - model.y0))
     np.testing.assert_allclose(v, u - model.u0, atol=1e-12)       # and later vectors go into it
+    assert d.vector is v                                            # ... which is the law's vector
     # bounds given as (1, m) rows are read as vectors; a design passed in is used as is
     u_row, _ = DSMC(model, beta, [[0.0, 0.0]], [[100.0, 100.0]]).control(x, yd, yn)
     assert u_row.shape == (2,)

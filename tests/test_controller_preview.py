@@ -55,10 +55,10 @@ def test_dsmc_preview_is_eq7_as_printed(pssc_base):
     rng = np.random.default_rng(3)
     for _ in range(10):
         x, hk, hk1 = rng.normal(size=4), rng.normal(size=2), rng.normal(size=2)
-        d._vectors(x, hk1, hk - hk1)
+        d.load_vectors(x, hk1, hk - hk1)
         expected = -np.linalg.solve(design.G @ model.B, (design.G @ model.A + design.beta @ design.G) @ x
                                     - (hk1 + design.beta @ hk))
-        np.testing.assert_allclose(d._v, expected, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(d.vector, expected, rtol=1e-12, atol=1e-12)
 
 
 def _settled_run(model, settings, targets, preview_list):
