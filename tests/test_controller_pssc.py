@@ -8,6 +8,40 @@ from fmu_controller.sliding import SlidingDesign
 from fmu_controller.terminal_set import box_rows, tracking_invariant_set
 
 
+def daqp_models(monkeypatch, update=None, solve=None):
+    """Make every ``daqp.Model`` from now on pass its calls to a real one, except ``update(**kw)`` and
+    ``solve(real model)`` where given (a solver verdict on demand)."""
+    import daqp
+
+    class Model(daqp.Model):
+        def update(self, **kw):
+            return super().update(**kw) if update is None else update(**kw)
+
+        def solve(self):
+            return super().solve() if solve is None else solve(super())
+    monkeypatch.setattr(daqp, "Model", Model)
+
+
+def clarabel_solvers(monkeypatch, update=None, solve=None):
+    """Make every ``clarabel.DefaultSolver`` from now on pass its calls to a real one, except
+    ``update(**kw)`` and ``solve(real solver)`` where given; returns the list of solvers built."""
+    import clarabel
+    real, built = clarabel.DefaultSolver, []
+
+    class Solver:
+        def __init__(self, *args):
+            self.inner = real(*args)
+            built.append(self)
+
+        def update(self, **kw):
+            return self.inner.update(**kw) if update is None else update(**kw)
+
+        def solve(self):
+            return self.inner.solve() if solve is None else solve(self.inner)
+    monkeypatch.setattr(clarabel, "DefaultSolver", Solver)
+    return built
+
+
 def near_steady_states(model, design, rng, k):
     """States near the steady states of moderate references (constraints inactive for N = 1)."""
     out = []
@@ -217,7 +251,7 @@ def test_predictions_and_constraint_rows(pssc_base):
         for i in range(N):
             X.append(model.A @ X[-1] + model.B @ U[i])
         np.testing.assert_allclose(P.predict(x, U), np.array(X), rtol=1e-12, atol=1e-9)
-        P._vectors(x, yd)
+        P.load_vectors(x, yd)
         z = np.r_[U.ravel(), yt, t]
         Az = P.Ag @ z
         _, bu_all, bl_all = P.qp_vectors
@@ -294,9 +328,12 @@ def test_bounds_and_weights_as_columns_are_read_as_vectors(pssc_base):
     for name in ("u_lo", "u_hi", "y_lo", "y_hi", "xi_weight", "offset_weight", "track_weight", "move_weight"):
         assert getattr(col, name).shape == (2,), name
         np.testing.assert_array_equal(getattr(col, name), getattr(flat, name))
-    np.testing.assert_array_equal(col._Mall, flat._Mall)
-    np.testing.assert_array_equal(col._call, flat._call)
     np.testing.assert_array_equal(col.Rz, flat.Rz)
+    rng = np.random.default_rng(4)
+    for x_, yd_ in ((np.zeros(4), np.zeros(2)), (rng.normal(size=4), rng.normal(size=2)), (rng.normal(size=4), rng.normal(size=2))):
+        col.load_vectors(x_, yd_)
+        flat.load_vectors(x_, yd_)
+        np.testing.assert_array_equal(np.concatenate(col.qp_vectors), np.concatenate(flat.qp_vectors))
     x, yd = design.Mx @ np.array([1.0, 20.0]), np.array([2.0, 60.0])
     for P in (flat, col):
         P.add_last_input(np.array([1.0, -0.5]))
@@ -314,7 +351,7 @@ def test_backend_defaults_and_options(pssc_base):
     assert osqp.get("polishing", osqp.get("polish")) is True
     assert make(solver="clarabel").solver_options == {}
     P, failed = make(solver_options={"iter_limit": 1}), 0
-    assert P._daqp.settings["iter_limit"] == 1
+    assert P.solver_options == {"iter_limit": 1}
     for x, yd in scenarios(model, design)[:6]:
         r = P.solve(x, yd)
         if not r.ok:
@@ -406,52 +443,53 @@ def test_solver_failures_are_results_not_exceptions(pssc_base, monkeypatch):
     np.testing.assert_allclose(seen[1][:P.nU], ref.U.ravel(), atol=1e-6)
     monkeypatch.undo()
     # Clarabel without a working update: rebuilt every solve, same answer
+    a = make(N=3, objective="socp", solver="clarabel").solve(x, yd)
+
+    def no_update(**kw):
+        raise AttributeError("no update")
+    built = clarabel_solvers(monkeypatch, update=no_update)
     S = make(N=3, objective="socp", solver="clarabel")
-    a = S.solve(x, yd)
-
-    class NoUpdate:
-        def __init__(self, inner):
-            self.inner = inner
-
-        def update(self, **kw):
-            raise AttributeError("no update")
-
-        def solve(self):
-            return self.inner.solve()
-    S._cl = NoUpdate(S._cl)
     b = S.solve(x, yd)
-    assert b.ok and S.get_state()["cl_update_ok"] is False and not isinstance(S._cl, NoUpdate)
+    assert b.ok and S.get_state()["cl_update_ok"] is False and len(built) == 2
     np.testing.assert_allclose(b.U, a.U, atol=1e-7)
     c = S.solve(*scenarios(model, design)[3])
-    assert c.ok
+    assert c.ok and len(built) == 3
 
 
 def test_vectors_are_affine_in_the_parameters_and_bindable(pssc_base):
-    """The per-cycle vectors are one affine map of p = [x; y_d] (+ the preview and u(k-1) parts);
-    a zero preview leaves them bit for bit; bind_vectors moves them into the caller's buffer."""
+    """The per-cycle vectors are one affine map of p = [x; y_d] (+ the preview and u(k-1) parts, linear,
+    in f only); a zero preview leaves them bit for bit; bind_vectors moves them into the caller's buffer."""
     model, design, T, make = pssc_base
     P = make(N=3, track_weight=[1.0, 0.1], move_weight=[0.1, 0.1])
     rng = np.random.default_rng(2)
     x, yd = rng.normal(size=4), rng.normal(size=2)
-    P._vectors(x, yd)
-    v0 = P._v.copy()
-    P._vectors(x, yd, np.zeros(6))
-    np.testing.assert_array_equal(P._v, v0)
-    d = rng.normal(size=6)
-    P._vectors(x, yd, d)
-    np.testing.assert_allclose(P._v - v0, np.r_[P._Md @ d, np.zeros(P._v.size - P._f.size)], atol=1e-12)
-    P._vectors(x, yd)
-    u = rng.normal(size=2)
-    P.add_last_input(u)
-    np.testing.assert_allclose(P._f - v0[:P._nf], P._Mu @ u, atol=1e-12)
-    buf = np.full(P._v.size + 3, 7.0)
+
+    def vectors(x, yd, delta=None, u_prev=None):
+        P.load_vectors(x, yd, delta)
+        if u_prev is not None:
+            P.add_last_input(u_prev)
+        return np.concatenate(P.qp_vectors)
+    v0 = vectors(x, yd)
+    np.testing.assert_array_equal(vectors(x, yd, np.zeros(6)), v0)
+    nf = P.qp_vectors[0].size
+    d1, d2 = rng.normal(size=6), rng.normal(size=6)
+    step1, step2 = vectors(x, yd, d1) - v0, vectors(x, yd, d2) - v0
+    assert np.any(step1[:nf] != 0) and np.all(step1[nf:] == 0)
+    np.testing.assert_allclose(vectors(x, yd, d1 + d2) - v0, step1 + step2, atol=1e-12)
+    u1, u2 = rng.normal(size=2), rng.normal(size=2)
+    move1, move2 = vectors(x, yd, u_prev=u1) - v0, vectors(x, yd, u_prev=u2) - v0
+    assert np.any(move1[:nf] != 0) and np.all(move1[nf:] == 0)
+    np.testing.assert_allclose(vectors(x, yd, u_prev=u1 + u2) - v0, move1 + move2, atol=1e-12)
+    c = vectors(np.zeros(4), np.zeros(2))                                # the affine map's constant
+    size = v0.size
+    buf = np.full(size + 3, 7.0)                             # the QP's vectors are f, bupper, blower only
     view = buf[1:-2]
-    P._vectors(x, yd)
+    vectors(x, yd)
     P.bind_vectors(view)
     np.testing.assert_array_equal(view, v0)
     assert buf[0] == 7.0 and np.all(buf[-2:] == 7.0)
-    P._vectors(2 * x, 2 * yd)
-    np.testing.assert_allclose(view, 2 * v0 - P._call, rtol=1e-12, atol=1e-9)   # affine: M (2p) + c
+    P.load_vectors(2 * x, 2 * yd)
+    np.testing.assert_allclose(view, 2 * v0 - c, rtol=1e-12, atol=1e-9)   # affine: M (2p) + c
     r1 = P.solve(x, yd)
     r2 = make(N=3, track_weight=[1.0, 0.1], move_weight=[0.1, 0.1]).solve(x, yd)
     np.testing.assert_array_equal(r1.U, r2.U)
@@ -466,7 +504,7 @@ def test_admissible_target_without_a_polygon_leaves_the_target(pssc_base, monkey
     inside, outside = np.array([0.5, 10.0]), np.array([0.0, 900.0])
     np.testing.assert_array_equal(P.admissible_target(inside), inside)
     y = P.admissible_target(outside)
-    F, f = P._Y_rows
+    F, f = P.admissible_set
     assert np.all(F @ y <= f + 1e-7) and np.max(F @ y - f) > -1e-7 and y[1] < outside[1]
     assert y[0] == pytest.approx(outside[0])                    # L1 with c = (1, 0.1): IMEP moves, CA50 not
     Q = make(N=2)
@@ -475,24 +513,20 @@ def test_admissible_target_without_a_polygon_leaves_the_target(pssc_base, monkey
         raise RuntimeError("qhull")
     monkeypatch.setattr(scipy.spatial, "HalfspaceIntersection", fail)
     np.testing.assert_array_equal(Q.admissible_target(outside), outside)
-    assert Q._Y_vertices is None
+    assert Q.admissible_polygon is None
     # a single-input single-output design: no polygon, targets left
     A, B, C = np.diag([0.5, 0.3]), np.array([[1.0], [0.5]]), np.array([[1.0, 0.0]])
     d1 = SlidingDesign(A, B, C, [-0.5])
     T1 = tracking_invariant_set(d1, *box_rows([-1.0], [1.0], C), *box_rows([-2.0], [2.0]))
     P1 = PSSC(d1, T1, 2, [-2.0], [2.0], [-1.0], [1.0])
     np.testing.assert_array_equal(P1.admissible_target([5.0]), [5.0])
-    assert P1._Y_vertices is None and P1.solve([0.0, 0.0], [0.5]).ok
+    assert P1.admissible_polygon is None and P1.solve([0.0, 0.0], [0.5]).ok
 
 
-def test_cold_start_failure_is_an_error(pssc_base):
+def test_cold_start_failure_is_an_error(pssc_base, monkeypatch):
     model, design, T, make = pssc_base
+    daqp_models(monkeypatch, update=lambda **kw: -3)
     P = make(N=2)
-
-    class Fails:
-        def update(self, **kw):
-            return -3
-    P._daqp = Fails()
     with pytest.raises(RuntimeError, match=r"^DAQP update \(cold start\) failed \(exitflag -3\)$"):
         P.get_state()
 
@@ -507,7 +541,6 @@ def test_socp_is_quiet_and_takes_its_options(pssc_base, capfd):
     out, err = capfd.readouterr()
     assert out == "" and err == ""
     Q = make(N=3, objective="socp", solver="clarabel", solver_options={"max_iter": 1})
-    assert Q._cl_settings.max_iter == 1
     r = Q.solve(*sc[0])
     assert not r.ok and r.message == "clarabel: MaxIterations" and r.solver_status == -1
 
@@ -519,7 +552,7 @@ def test_check_state_reads_floats(pssc_base):
     assert z.dtype == np.float64 and z.shape == (P.nz,)
 
 
-def test_clarabel_almost_solved_is_used_with_status_2(pssc_base):
+def test_clarabel_almost_solved_is_used_with_status_2(pssc_base, monkeypatch):
     """Clarabel's AlmostSolved (reduced accuracy) is a usable solution: ok, status 2, a message saying so."""
     import clarabel
     from types import SimpleNamespace
@@ -528,17 +561,12 @@ def test_clarabel_almost_solved_is_used_with_status_2(pssc_base):
     P = make(N=3, objective="socp", solver="clarabel")
     ref = P.solve(x, yd)
     assert ref.ok and ref.solver_status == 1 and ref.message == ""
-    inner = P._cl
 
-    class Almost:
-        def update(self, **kw):
-            inner.update(**kw)
-
-        def solve(self):
-            s = inner.solve()
-            return SimpleNamespace(status=clarabel.SolverStatus.AlmostSolved, x=s.x, obj_val=s.obj_val)
-    P._cl = Almost()
-    r = P.solve(x, yd)
+    def almost(inner):
+        s = inner.solve()
+        return SimpleNamespace(status=clarabel.SolverStatus.AlmostSolved, x=s.x, obj_val=s.obj_val)
+    clarabel_solvers(monkeypatch, solve=almost)
+    r = make(N=3, objective="socp", solver="clarabel").solve(x, yd)
     assert r.ok and r.solver_status == 2 and r.message == "clarabel: almost solved"
     np.testing.assert_allclose(r.U, ref.U, atol=1e-9)
     assert r.obj == pytest.approx(ref.obj)
@@ -584,10 +612,10 @@ def test_results_of_the_qpsolvers_path(pssc_base, monkeypatch):
 
 def _closest_admissible_one_by_one(P, y):
     """The weighted-L1 projection of one target as a loop over candidate lists (the batch's oracle)."""
-    F, f = P._Y_rows
+    F, f = P.admissible_set
     if np.all(F @ y <= f + 1e-9):
         return y
-    V, (W, invW) = P._Y_vertices, P._Y_polygon.edges
+    V, (W, invW) = P.admissible_polygon.vertices, P.admissible_polygon.edges
     cands = [V]
     for ax in range(2):
         s = (y[ax] - V[:, ax]) * invW[:, ax]
@@ -604,7 +632,7 @@ def test_admissible_targets_in_one_batch_equal_each_target_projected_alone(pssc_
     P = make(N=3)
     P.admissible_target(np.zeros(2))
     rng = np.random.default_rng(5)
-    V = P._Y_vertices
+    V = P.admissible_polygon.vertices
     Y = np.vstack([rng.normal(0.0, [3.0, 300.0], (400, 2)), V * 1.5, V + [0.0, 50.0], [[0.0, 0.0]] * 3,
                    np.repeat(V[:1] * 2.0, 3, axis=0)])
     expected = np.array([_closest_admissible_one_by_one(P, y) for y in Y])
@@ -618,7 +646,7 @@ def test_admissible_target_on_the_boundary_is_itself(pssc_base):
     model, design, T, make = pssc_base
     P = make(N=2)
     P.admissible_target(np.zeros(2))
-    V = P._Y_vertices
+    V = P.admissible_polygon.vertices
     for i in range(len(V)):
         mid = 0.5 * (V[i] + V[(i + 1) % len(V)])
         y = P.admissible_target(mid)
@@ -637,8 +665,7 @@ def test_admissible_polygon_of_a_small_offset_set(pssc_base, ylo, yhi, ulo, uhi,
     """The admissible polygon Y is found and ordered for any non-empty set, also a small one (inradius
     below 1) that lies wholly at negative deviations from the operating point: its vertices
     satisfy F y <= f with two rows active, run counter-clockwise, and the projection of a target
-    outside it is the c-weighted L1 closest point (an independent LP). (_admissible_polygon mutants:
-    the Chebyshev LP's bounds or radius threshold changed, the angle taken about another centre.)"""
+    outside it is the c-weighted L1 closest point (an independent LP)."""
     from scipy.optimize import linprog
 
     model, design, _, _ = pssc_base
@@ -647,7 +674,7 @@ def test_admissible_polygon_of_a_small_offset_set(pssc_base, ylo, yhi, ulo, uhi,
     P = PSSC(design, T, 3, ulo, uhi, ylo, yhi, xi_weight=pssc_base.xi_weight, offset_weight=pssc_base.offset_weight)
     for y_d in targets:
         y = P.admissible_target(np.array(y_d))
-        F, f = P._Y_rows
+        F, f = P.admissible_set
         c = np.asarray(pssc_base.offset_weight)
         # min c't s.t. -t <= y - y_d <= t, F y <= f  over (y, t)
         A = np.block([[np.eye(2), -np.eye(2)], [-np.eye(2), -np.eye(2)], [F, np.zeros_like(F)]])
@@ -656,8 +683,8 @@ def test_admissible_polygon_of_a_small_offset_set(pssc_base, ylo, yhi, ulo, uhi,
         assert ref.status == 0
         assert np.abs(y - y_d) @ c == pytest.approx(ref.fun, abs=1e-9), y_d
         assert np.all(F @ y <= f + 1e-9)
-    V = P._Y_vertices
-    F, f = P._Y_rows
+    V = P.admissible_polygon.vertices
+    F, f = P.admissible_set
     assert V is not None and len(V) == 4
     for v in V:
         assert np.all(F @ v <= f + 1e-9) and np.sum(np.abs(F @ v - f) <= 1e-9) >= 2
@@ -665,31 +692,20 @@ def test_admissible_polygon_of_a_small_offset_set(pssc_base, ylo, yhi, ulo, uhi,
     assert np.all(E[:, 0] * np.roll(E, -1, axis=0)[:, 1] - E[:, 1] * np.roll(E, -1, axis=0)[:, 0] > 0)
 
 
-def test_daqp_exit_flags(pssc_base):
+def test_daqp_exit_flags(pssc_base, monkeypatch):
     """Only a positive DAQP exit flag (1 optimal, 2 soft optimal) is a solution; the others are failures
     with DAQP's meaning, or the flag itself when DAQP documents none (0 among them)."""
-    from fmu_controller.pssc_solvers import _DAQP_FLAGS
     model, design, T, make = pssc_base
     x, yd = scenarios(model, design)[2]
+    assert make(N=3).solve(x, yd).solver_status == 1
+    flag = [1]
+    daqp_models(monkeypatch, solve=lambda inner: (*inner.solve()[:2], flag[0], {}))
     P = make(N=3)
-    z = P.solve(x, yd)
-    assert z.ok and z.solver_status == 1
-
-    class FakeDAQP:
-        def __init__(self, flag):
-            self.flag = flag
-
-        def update(self, **kw):
-            pass
-
-        def solve(self):
-            return np.zeros(P.nz), 0.0, self.flag, {}
-    for flag, msg in ((0, "DAQP exitflag 0"), (-9, "DAQP exitflag -9"), (-4, "DAQP: iteration limit reached")):
-        P._daqp = FakeDAQP(flag)
+    for flag[0], msg in ((0, "DAQP exitflag 0"), (-9, "DAQP exitflag -9"), (-4, "DAQP: iteration limit reached"),
+                         (-1, "DAQP: infeasible")):
         r = P.solve(x, yd)
-        assert not r.ok and r.solver_status == flag and r.message == msg and r.u is None
-    assert _DAQP_FLAGS[-1] == "DAQP: infeasible"
-    P._daqp = FakeDAQP(2)
+        assert not r.ok and r.solver_status == flag[0] and r.message == msg and r.u is None
+    flag[0] = 2
     r = P.solve(x, yd)
     assert r.ok and r.solver_status == 2
 
@@ -705,7 +721,7 @@ def test_a_polygon_of_inradius_up_to_1e_9_is_no_polygon(pssc_base):
         P = PSSC(design, TerminalSet(F=F, f=np.array([1.0, 1.0, h, 0.0])), 2, [-20, -9], [20, 6],
                  [-5, -100], [5, 100])
         y = P.admissible_target(np.array([3.0, 1.0]))
-        assert (P._Y_vertices is None) is flat, h
+        assert (P.admissible_polygon is None) is flat, h
         np.testing.assert_array_equal(y, [3.0, 1.0] if flat else [1.0, h])
 
 
@@ -721,16 +737,23 @@ def test_socp_with_the_default_solver_is_clarabel(pssc_base):
         np.testing.assert_array_equal(r.U, ref.U)
 
 
-def test_qpsolvers_matrices_are_converted_once_for_sparse_only_backends(pssc_base):
+def test_qpsolvers_matrices_are_converted_once_for_sparse_only_backends(pssc_base, monkeypatch):
     """A backend that takes only sparse matrices (OSQP, Clarabel) gets CSC matrices built once; one that
     takes dense ones (proxqp) gets the dense arrays."""
     import scipy.sparse as sp
     _, _, _, make = pssc_base
+    real, problems = qpsolvers.solve_problem, []
+    monkeypatch.setattr(qpsolvers, "solve_problem", lambda problem, **k: problems.append(problem) or real(problem, **k))
     for solver, sparse in (("osqp", True), ("clarabel", True), ("proxqp", False)):
         if solver not in qpsolvers.available_solvers:
             continue
         P = make(N=3, solver=solver)
-        assert sp.issparse(P._G) is sparse and sp.issparse(P._Hq) is sparse, solver
+        problems.clear()
+        for _ in range(2):
+            P.solve(np.zeros(4), np.zeros(2))                 # at the operating point
+        first, second = problems
+        assert sp.issparse(first.G) is sparse and sp.issparse(first.P) is sparse, solver
+        assert second.G is first.G and second.P is first.P, solver
 
 
 def test_daqp_setup_failure_is_an_error(pssc_base, monkeypatch):
