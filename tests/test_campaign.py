@@ -7,9 +7,11 @@ Few cycles per job keep the time small.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -82,9 +84,10 @@ def test_dask_local_and_a_fresh_run_give_byte_identical_csvs(grid_campaign, fmus
     for j in jobs:
         a, b = campaign.job_csv(local, j), campaign.job_csv(dask, j)
         assert a.name == b.name and a.read_bytes() == b.read_bytes(), j.id
-    # the Dask workers ran the FMUs they were sent (cached by SHA-256), not the client's files
+    # the Dask workers ran the FMUs they were sent, cached by SHA-256 where docs/campaigns.md says:
+    # $RCCI_COSIM_CACHE/<sha256>/<file name>, by default <temp dir>/rcci-cosim-cache-<uid>/
     meta = json.loads(campaign.job_csv(dask, jobs[0]).with_suffix(".json").read_text())
-    cache = campaign._worker_cache()
+    cache = Path(os.environ.get("RCCI_COSIM_CACHE") or Path(tempfile.gettempdir()) / f"rcci-cosim-cache-{os.getuid()}")
     for role, path_ in (("plant", Path(jobs[0].run.plant)), ("controller", Path(jobs[0].run.controller))):
         used = Path(meta["fmus"][role]["path"])
         assert used.parent.parent == cache and used.parent.name == meta["fmus"][role]["sha256"] != "", used

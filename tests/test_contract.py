@@ -138,10 +138,11 @@ def _without(md, name: str):
         md.modelVariables[:] = keep
 
 
-def test_ports_from_a_spec():
-    assert contract._ports("output", (("misfire", "Boolean"), ("x",), ("CA50", "Real", "CAD"))) == (
-        contract.Port("misfire", "output", "Boolean", None), contract.Port("x", "output", "Real", None),
-        contract.Port("CA50", "output", "Real", "CAD"))
+def test_a_port_is_a_real_without_a_unit_unless_given():
+    assert contract.Port("x", "output") == contract.Port("x", "output", "Real", None)
+    assert contract.Port("misfire", "output", "Boolean").unit is None
+    assert [p for p in contract.CONTRACTS["plant"] if p.name == "misfire"] == [
+        contract.Port("misfire", "output", "Boolean", None)]
 
 
 def test_the_contracts_are_the_readme_tables():

@@ -314,6 +314,8 @@ def test_metadata(fmus, tmp_path):
     assert meta["files"] == {"csv": "LoopCtrl.csv", "timing": "LoopCtrl_timing.csv"}
     assert meta["versions"] == master.package_versions() and meta["platform"]
     assert meta["created"].endswith("+00:00") and 0 < meta["seconds"] == round(meta["seconds"], 3)
+    # two-space indented, ASCII (non-ASCII escaped), one final newline
+    assert r.meta.read_text(encoding="utf-8") == json.dumps(meta, indent=2) + "\n"
     assert not list((tmp_path / "out").glob("*.tmp"))
     # the first rows use the scenario's targets and h of 1500 rpm
     header, rows = _csv(r.csv)
@@ -464,13 +466,17 @@ def test_stop_request_ends_the_run_between_cycles(fmus, tmp_path, monkeypatch):
     assert meta["cycles_done"] == 2 and meta["completed"] is False
 
 
-def test_progress_bar():
+def test_progress_bar(monkeypatch):
+    now = [0.0]
+    monkeypatch.setattr(progress_line, "time", type("T", (), {"perf_counter": staticmethod(lambda: now[0])}))
     out = io.StringIO()
     bar = progress_line.Progress(4, "fig2/PSSC", stream=out, after=0.0, enabled=True)
+    now[0] = 0.01
     bar.update(1)
     bar.update(2)  # within 0.1 s of the last: not redrawn
-    bar._next = 0.0
+    now[0] = 0.2
     bar.update(2)
+    monkeypatch.undo()
     bar.close()
     text = out.getvalue()
     assert text.startswith("\rfig2/PSSC [" + "#" * 7 + " " * 23 + "] 1/4 cycles, ") and text.endswith("/s\n")
@@ -506,22 +512,13 @@ def test_package_versions(monkeypatch):
     assert master.package_versions()["no-such-package-xyz"] is None
 
 
-def test_small_parts(tmp_path):
-    assert [master._jsonable(v) for v in (True, 2, 1.5, "s", None)] == [True, 2, 1.5, "s", None]
-    assert master._jsonable(tmp_path) == str(tmp_path) and master._jsonable([1]) == "[1]"
-    path = tmp_path / "a" / "b" / "m.json"
-    master._write_meta(path, {"x": [1, 2], "y": "é"})
-    assert path.read_text(encoding="utf-8") == '{\n  "x": [\n    1,\n    2\n  ],\n  "y": "\\u00e9"\n}\n'
-    assert sorted(p.name for p in path.parent.iterdir()) == ["m.json"]
+def test_a_run_result_is_ok_only_if_complete_and_without_error(tmp_path):
+    path = tmp_path / "m.json"
     ok = master.RunResult(path, path, None, cycles=3, cycles_done=3)
     assert ok.ok and not master.RunResult(path, path, None, cycles=3, cycles_done=2).ok
     assert not master.RunResult(path, path, None, cycles=3, cycles_done=3, error="x").ok
     err = master.CosimError("boom", ok, 2)
     assert str(err) == "boom" and err.result is ok and err.status == 2 and master.CosimError("b", None).status == 3
-    with pytest.raises(FMUError, match=r"^fmi2GetReal returned a non-finite output b = inf$") as info:
-        master._require_finite([1.0, math.inf, math.nan], ["a", "b", "c"])
-    assert info.value.status == 3
-    master._require_finite([1.0, 2.0], ["a", "b"])
 
 
 def test_run_passes_preview_and_times_the_run(fmus, tmp_path):

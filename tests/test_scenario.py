@@ -99,6 +99,8 @@ def test_defaults_of_a_minimal_scenario(tmp_path):
     ("cycles = 1\ncontroller = \"x\"\n" + TARGETS, "[controller] must be a table of NAME = value"),
     ('"a\\nb" = 1\ncycles = 1\n' + TARGETS, "unknown key(s) 'a\\nb'; known: controller, cycles, description, name, "
                                             "operating, order, plant, seed, targets"),
+    ('"x\\ny" = 1\nb = 2\ncycles = 1\n' + TARGETS, "unknown key(s) b, 'x\\ny'; known: controller, cycles, description, "
+                                                 "name, operating, order, plant, seed, targets"),
     ("cycles = [1\n", None),
 ])
 def test_each_mistake_is_one_line_naming_the_file(tmp_path, text, message):
@@ -133,7 +135,6 @@ def test_unreadable_files(tmp_path):
 
 def test_find_scenario_by_name_or_path(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # no models/scenarios here: the checkout's
-    assert S._scenario_dir() == S._REPO_SCENARIOS == REPO_SCENARIOS
     assert S.find_scenario("fig2") == REPO_SCENARIOS / "fig2.toml"
     assert S.load_scenario("fig3").name == "fig3"
     assert [p.name for p in S.list_scenarios()] == ["fig2.toml", "fig3.toml", "fig4a.toml", "fig4b.toml",
@@ -148,18 +149,19 @@ def test_find_scenario_by_name_or_path(tmp_path, monkeypatch):
     # a working folder with its own models/scenarios wins
     local = tmp_path / "models" / "scenarios"
     local.mkdir(parents=True)
-    assert S._scenario_dir() == S.SCENARIO_DIR
     with pytest.raises(ScenarioError) as info:
         S.find_scenario("fig2")
     assert str(info.value) == f"no scenario 'fig2' (known in {S.SCENARIO_DIR}: none)"
     _file(local, "cycles = 1\n" + TARGETS, "mine.toml")
     assert S.find_scenario("mine") == S.SCENARIO_DIR / "mine.toml" and S.list_scenarios() == [
         S.SCENARIO_DIR / "mine.toml"]
-    # the checkout's folder is used only if it exists
+    # the checkout's folder is used only if it exists (an installed package without the checkout)
     monkeypatch.setattr(S, "_REPO_SCENARIOS", tmp_path / "no_such")
     (local / "mine.toml").unlink()
     local.rmdir()
-    assert S._scenario_dir() == S.SCENARIO_DIR
+    with pytest.raises(ScenarioError) as info:
+        S.find_scenario("fig2")
+    assert str(info.value) == f"no scenario 'fig2' (known in {S.SCENARIO_DIR}: none)" and S.list_scenarios() == []
 
 
 # -- connection map ------------------------------------------------------------------------------------
@@ -280,12 +282,6 @@ def test_controller_values_complete_n_e_and_delay_cycles():
     values = S.controller_values(sc, none, True, 1500.0)
     values["x"] = 1
     assert sc.controller == {"FQ_min": 19.0}  # a copy
-
-
-def test_names_for_one_line_messages():
-    assert S._names(["b", "a", "c"]) == "a, b, c"
-    assert S._names({"x\ny", "a"}) == "a, 'x\\ny'"
-    assert S._names([]) == ""
 
 
 def test_fig2_description_names_the_segment_the_plant_cannot_reach():

@@ -54,7 +54,7 @@ their ids), :mod:`~cosim.tools.campaign.store` (the results folder), :mod:`~cosi
 (statistics), :mod:`~cosim.tools.campaign.figures`, :mod:`~cosim.tools.campaign.executors`,
 :mod:`~cosim.tools.campaign.run`.
 """
-from cosim.tools.campaign.executors import _worker_cache, job_spec, record_of  # noqa: F401
+from cosim.tools.campaign.executors import job_spec, record_of  # noqa: F401
 from cosim.tools.campaign.expand import FORMAT, Job, check, expand, job_id  # noqa: F401
 from cosim.tools.campaign.file import Campaign, CampaignError, load_campaign  # noqa: F401
 from cosim.tools.campaign.figures import plot_boxes, plot_traces  # noqa: F401
