@@ -333,21 +333,33 @@ def test_cli_reports_a_missing_fmu_in_one_line(tmp_path):
     assert "no such file" in done.stderr and "Traceback" not in done.stderr
 
 
-def test_initialization_and_state_restore_build_the_model_from_the_same_settings():
-    """One place turns the parameters into the engine model's settings (the slave class, no FMU binary)."""
-    from fmu_plant.engine import OperatingConditions, Variability
+def test_initialization_and_a_state_restore_run_the_engine_with_the_instance_parameters():
+    """The engine model runs with the instance's parameters (the slave class, no FMU binary): from
+    initialization, and after a state restore under other parameters (as if another instance's were
+    restored with their variables) rebuilt from those."""
+    from fmu_plant.engine import OperatingConditions, RCCIEngineModel, Variability
     from fmu_plant.rcci_engine_fmu import RCCIEngine
 
     slave = RCCIEngine(instance_name="t")
     slave.PR, slave.N_e, slave.cv_CA50, slave.seed = 30.0, 1500.0, 1.0, 7
-    conditions, variability = slave._settings()
-    assert conditions == OperatingConditions(PR=30.0, T_in=slave.T_in, P_in=slave.P_in, N_e=1500.0)
-    assert variability == Variability(cv_CA50=1.0, cv_IMEP=slave.cv_IMEP, noise_CA50=slave.noise_CA50,
-                                      noise_IMEP=slave.noise_IMEP, seed=7)
+
+    def model(N_e, seed):
+        return RCCIEngineModel(OperatingConditions(PR=30.0, T_in=slave.T_in, P_in=slave.P_in, N_e=N_e),
+                               Variability(cv_CA50=1.0, cv_IMEP=slave.cv_IMEP, noise_CA50=slave.noise_CA50,
+                                           noise_IMEP=slave.noise_IMEP, seed=seed))
     slave.initialize_model()
-    assert (slave._model.conditions, slave._model.variability) == (conditions, variability)
     state = slave.model_state()
-    slave.N_e, slave.seed = 2000.0, 8  # as if the parameters of another instance were restored
+    fresh = model(1500.0, 7)
+    fresh.reset(slave.SOI, slave.FQ)
+    period = 120.0 / 1500.0
+    assert slave.advance(0.0, period) and slave.cycle == 1
+    first = fresh.step(slave.SOI, slave.FQ)
+    assert (slave.CA50, slave.IMEP) == (first.CA50, first.IMEP)
+    slave.N_e, slave.seed, slave.cycle = 2000.0, 8, 0
     slave.restore_model_state(state)
-    assert (slave._model.conditions, slave._model.variability) == slave._settings()
-    assert slave._model.conditions.N_e == 2000.0 and slave._model.variability.seed == 8
+    assert slave.advance(0.0, period) and slave.cycle == 1
+    rebuilt, kept = model(2000.0, 8), model(1500.0, 7)
+    for m in (rebuilt, kept):
+        m.set_state(state["engine"])
+    again, other = rebuilt.step(slave.SOI, slave.FQ), kept.step(slave.SOI, slave.FQ)
+    assert (slave.CA50, slave.IMEP) == (again.CA50, again.IMEP) != (other.CA50, other.IMEP)
