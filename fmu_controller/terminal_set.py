@@ -46,9 +46,10 @@ from scipy.optimize import linprog
 from .sliding import SlidingDesign
 
 try:  # pragma: no cover - depends on the installed daqp
-    from daqp import minrep as _daqp_minrep
+    import daqp
+    _HAS_MINREP = hasattr(daqp, "minrep")
 except Exception:  # pragma: no cover
-    _daqp_minrep = None
+    _HAS_MINREP = False
 
 __all__ = ["Polytope", "TerminalSet", "box_rows", "tracking_invariant_set",
            "remove_redundant", "normalise_rows", "lp_max"]
@@ -166,7 +167,7 @@ def remove_redundant(F, f, tol: float = 1e-9, use_daqp: bool = True):
     first = np.ones(F.shape[0], bool)
     first[1:] = np.any(key[1:] != key[:-1], axis=1)
     F, f = F[first], f[first]
-    if use_daqp and _daqp_minrep is not None:
+    if use_daqp and _HAS_MINREP:
         # minrep is sensitive to badly scaled coordinates (K vs kPa vs CAD): run it on the
         # set mapped to its bounding box [-1, 1]^d, then confirm every removed row by an LP.
         dim = F.shape[1]
@@ -184,7 +185,7 @@ def remove_redundant(F, f, tol: float = 1e-9, use_daqp: bool = True):
             half = np.maximum((hi - lo) / 2.0, 1e-12)
             mid = (hi + lo) / 2.0
             Fs, fs = normalise_rows(F * half, f - F @ mid)
-            red = np.asarray(_daqp_minrep(np.ascontiguousarray(Fs), np.ascontiguousarray(fs)))
+            red = np.asarray(daqp.minrep(np.ascontiguousarray(Fs), np.ascontiguousarray(fs)))
             keep = red == 0
             for i in np.flatnonzero(~keep):
                 val, st = lp_max(F[i], F[keep], f[keep])

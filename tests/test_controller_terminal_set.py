@@ -1,6 +1,7 @@
 """Invariant set for tracking T (Eq. 17): invariance, admissibility, construction details."""
 import time
 
+import daqp
 import numpy as np
 import pytest
 from scipy.optimize import linprog
@@ -259,7 +260,6 @@ def test_remove_redundant_keeps_exactly_the_facets(monkeypatch):
     """A square with redundant and duplicate rows reduces to its 4 facets, on both paths; rows that
     minrep wrongly calls redundant are kept (each drop is confirmed by an LP); an unbounded set (no
     bounding box for minrep) and an empty input go through the LP path."""
-    from fmu_controller import terminal_set as ts
     F = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 1.0], [2.0, 0.0], [1.0, 0.0],
                   [0.0, 0.0], [1.0, 1e-11]])
     f = np.array([1.0, 1.0, 1.0, 1.0, 3.0, 2.0, 1.5, 0.5, 1.0])
@@ -273,7 +273,7 @@ def test_remove_redundant_keeps_exactly_the_facets(monkeypatch):
     F1, f1 = remove_redundant(F[[6, 5, 0, 1, 2, 3]], f[[6, 5, 0, 1, 2, 3]])
     assert key(F1, f1) == square
     # a faulty minrep (every row "redundant"): the LP confirmation keeps the facets (the set is the same)
-    monkeypatch.setattr(ts, "_daqp_minrep", lambda A, b: np.ones(A.shape[0], int))
+    monkeypatch.setattr(daqp, "minrep", lambda A, b: np.ones(A.shape[0], int))
     F1, f1 = remove_redundant(F, f)
     assert set(square) <= set(key(F1, f1)) and F1.shape[0] < 7
     np.testing.assert_allclose(np.linalg.norm(F1, axis=1), 1.0)
@@ -289,7 +289,6 @@ def test_tolerance_of_the_redundancy_lp(monkeypatch):
     """A row that cuts less than tol * max(1, |f_i|) (normalised rows) off the set of the others is
     dropped as redundant, one that cuts more is kept: on the LP path and in the LP that confirms a
     row minrep drops (here a minrep that drops the corner row x + y <= f)."""
-    from fmu_controller import terminal_set as ts
     F = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 1.0]])
     corner = lambda A, b: np.all(np.abs(A) > 1e-9, axis=1).astype(int)
     for scale in (0.1, 1.0, 10.0):
@@ -299,7 +298,7 @@ def test_tolerance_of_the_redundancy_lp(monkeypatch):
         for faulty in (False, True):
             with monkeypatch.context() as mp:
                 if faulty:
-                    mp.setattr(ts, "_daqp_minrep", corner)
+                    mp.setattr(daqp, "minrep", corner)
                 assert remove_redundant(F, f, use_daqp=faulty, tol=0.9 * rel)[0].shape[0] == 5
                 assert remove_redundant(F, f, use_daqp=faulty, tol=1.1 * rel)[0].shape[0] == 4
 
@@ -380,14 +379,13 @@ def test_defaults_of_the_construction(setup, monkeypatch):
     """Defaults that decide the result: the check (1e-6) fails a set built with a coarse termination
     tolerance; daqp's minrep reduces by default; a slowly rotating mode hits the default cap of 100
     Gilbert-Tan iterations; a spectral radius of exactly 1 is refused."""
-    from fmu_controller import terminal_set as ts
     from fmu_controller.sliding import SlidingDesign as SD
     model, design, (Fx, fx, Fu, fu), T, _ = setup
     with pytest.raises(RuntimeError, match=r"terminal set check failed: A_eq T ⊆ T violated by 0\.1"):
         tracking_invariant_set(design, Fx, fx, Fu, fu, tol=1e-2)    # stops early: violation 0.1 > 1e-6
     calls = []
-    real = ts._daqp_minrep
-    monkeypatch.setattr(ts, "_daqp_minrep", lambda A, b: calls.append(len(b)) or real(A, b))
+    real = daqp.minrep
+    monkeypatch.setattr(daqp, "minrep", lambda A, b: calls.append(len(b)) or real(A, b))
     T1 = tracking_invariant_set(design, Fx, fx, Fu, fu)
     assert calls and T1.n_rows == T.n_rows
     # eta+ = 0.999 R(0.05) eta + ...: the rows keep turning, no finite determination within 100 steps
@@ -499,7 +497,7 @@ def test_unbounded_first_set_and_the_recorded_violations(setup, monkeypatch):
     for t in (T, T1):
         adm = [ts.lp_max(t.W_eq.F[i], t.F, t.f)[0] - t.W_eq.f[i] for i in range(t.W_eq.n_rows)]
         assert t.admissibility_violation == max(adm)
-    monkeypatch.setattr(ts, "_daqp_minrep", lambda A, b: pytest.fail("minrep called"))
+    monkeypatch.setattr(daqp, "minrep", lambda A, b: pytest.fail("minrep called"))
     T2 = tracking_invariant_set(design, Fx, fx, Fu, fu, use_daqp_minrep=False)
     assert T2.n_rows == T.n_rows
 
@@ -556,7 +554,6 @@ def test_check_tolerance_is_a_strict_bound(setup, monkeypatch):
 
 
 def test_polytope_shapes_and_the_radius_cap(monkeypatch):
-    from fmu_controller import terminal_set as ts
     from fmu_controller.terminal_set import Polytope
     P = Polytope(np.eye(2), [[1.0], [2.0]])                          # a column f is flattened
     assert P.f.shape == (2,) and P.contains([1.0, 2.0]) and not P.contains([1.5, 0.0])
@@ -564,8 +561,8 @@ def test_polytope_shapes_and_the_radius_cap(monkeypatch):
         Polytope(np.ones((3, 2)), [1.0, 1.0])
     assert Polytope([[1.0, 0.0]], [0.0]).chebyshev_center()[1] == 1e6   # unbounded: the cap, exactly
     calls = []
-    real = ts._daqp_minrep
-    monkeypatch.setattr(ts, "_daqp_minrep", lambda A, b: calls.append(1) or real(A, b))
+    real = daqp.minrep
+    monkeypatch.setattr(daqp, "minrep", lambda A, b: calls.append(1) or real(A, b))
     remove_redundant(*box_rows([0.0, 0.0], [1.0, 1.0]))              # minrep by default
     assert calls
 
