@@ -176,6 +176,20 @@ def _map_at(ssm, u0, u, u_before):
     return ssm.corrections([(np.asarray(u_before) + u0).tolist(), (np.asarray(u) + u0).tolist()])[0]
 
 
+def _expected_map_errors(ssm, u0, state, N):
+    """E[i] for y(k+i), i = 0..N, from a controller's saved ``state``: the map at u(k+i-1) with u(k+i-2)
+    before it (u(k-2) = u_before, u(k-1) = u_last, then the plan shifted by one from plan_pos, its last
+    move held; the last command without a plan)."""
+    u_last, u_before = np.array(state["u_last"]), np.array(state["u_before"])
+    if state["plan"] is not None:
+        plan = np.array(state["plan"])
+        ahead = [plan[min(state["plan_pos"] + 1 + j, N - 1)] for j in range(N)]
+    else:
+        ahead = [u_last] * N
+    seq = [u_before, u_last] + ahead                     # u(k-2), u(k-1), u(k), .., u(k+N-1)
+    return [_map_at(ssm, u0, seq[i + 1], seq[i]) for i in range(N + 1)]
+
+
 @pytest.mark.parametrize("delay", [1, 3])
 def test_map_errors_are_the_map_at_the_documented_inputs(delay):
     """E[i] (y(k+i), i = 0..N) is the map at u(k+i-1) with u(k+i-2) before it: u(k-1) the last command,
@@ -198,14 +212,7 @@ def test_map_errors_are_the_map_at_the_documented_inputs(delay):
         ctrl.set_state(st)
         e_meas, E = ctrl._map_errors()
         u_last, u_before = np.array(st["u_last"]), np.array(st["u_before"])
-        if with_plan:
-            plan = np.array(st["plan"])
-            ahead = [plan[min(plan_pos + 1 + j, N - 1)] for j in range(N)]
-        else:
-            ahead = [u_last] * N
-        seq = [u_before, u_last] + ahead                 # u(k-2), u(k-1), u(k), .., u(k+N-1)
-        expected = [_map_at(ssm, u0, seq[i + 1], seq[i]) for i in range(N + 1)]
-        np.testing.assert_allclose(E, expected, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(E, _expected_map_errors(ssm, u0, st, N), rtol=0, atol=1e-12)
         applied = (np.array(st["u_applied"]),) * 2 if delay > 1 else (u_last, u_before)
         np.testing.assert_allclose(e_meas, _map_at(ssm, u0, *applied), rtol=0, atol=1e-12)
         assert ctrl.get_state()["u_before"] == st["u_last"]          # consumed: the next step's u(k-2)
@@ -238,32 +245,21 @@ def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
     model = LinearModel.from_json(MODEL)
     ctrl = CycleController(model, replace(PLUS, N=N))
     pssc, kf, n, m = ctrl.pssc, ctrl.kf, model.n, model.m
+    ssm = SteadyStateMap.from_model(model)
     seen = {}
-    real_map, real_solve, real_fallback = ctrl._map_errors, pssc.solve_vectors, ctrl._fallback
-    real_preview = pssc.add_preview
-
-    def map_errors():
-        seen["e_meas"], seen["E"] = out = real_map()
-        return out
+    real_solve, real_preview = pssc.solve_vectors, pssc.add_preview
 
     def solve_vectors():
         if seen["fail"]:
             return None, -1, "forced", np.nan
         z, st, why, obj = real_solve()
-        seen["y_adm"], seen["from_dsmc"] = z[pssc.nU:pssc.nU + m].copy(), False
+        seen["y_adm"] = z[pssc.nU:pssc.nU + m].copy()
         return z, st, why, obj
-
-    def fallback(x, target, why):
-        r = real_fallback(x, target, why)
-        seen["y_adm"], seen["from_dsmc"] = np.array(r[1], float), r[2]
-        return r
 
     def add_preview(delta):
         seen["delta"] = np.array(delta, float)
         return real_preview(delta)
-    monkeypatch.setattr(ctrl, "_map_errors", map_errors)
     monkeypatch.setattr(pssc, "solve_vectors", solve_vectors)
-    monkeypatch.setattr(ctrl, "_fallback", fallback)
     monkeypatch.setattr(pssc, "add_preview", add_preview)
     y0, C = model.y0, kf.C
     reach = SteadyStateMap.from_model(model).reachable_polygon(model, ctrl.u_min, ctrl.u_max)
@@ -271,13 +267,18 @@ def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
     for k in range(14):
         target = (7.0, 620.0) if k < 4 else (8.5, 700.0)
         y = np.array([7.2 + 0.05 * k, 630.0 - 2.0 * k])
-        seen.update(delta=None, fail=k in (0, 8))
-        x_prior = kf.x_prior.copy()
+        seen.update(delta=None, y_adm=None, fail=k in (0, 8))
+        x_prior, before = kf.x_prior.copy(), ctrl.get_state()
+        E = np.array(_expected_map_errors(ssm, model.u0, before, N))
         out = ctrl.step(y[0], y[1], *target, CA50_preview=[target[0]] * 10, IMEP_preview=[target[1]] * 10)
         assert not out.status & Status.INTERNAL_ERROR, out.message
-        e_meas, E = np.asarray(seen["e_meas"]), np.asarray(seen["E"])
-        innovation = y - e_meas - y0 - C @ x_prior                    # the filter saw y - e_meas
+        innovation = y - E[0] - y0 - C @ x_prior                      # the filter saw y - e_meas = y - E[0]
         np.testing.assert_allclose(kf.x_post, x_prior + kf.M_steady @ innovation, rtol=0, atol=1e-9)
+        seen["from_dsmc"] = bool(out.status & Status.FALLBACK_DSMC)
+        if out.status & (Status.FALLBACK_SHIFTED | Status.FALLBACK_DSMC) and before["y_adm_dev"] is not None:
+            seen["y_adm"] = np.array(before["y_adm_dev"])             # the previous plan's reference
+        elif seen["y_adm"] is None:                                   # the DSMC towards the law's target
+            seen["y_adm"] = np.array(target) - E[N] - y0 - kf.x_post[n:]
         use_plan = not seen["from_dsmc"] and N > 1
         expected = seen["y_adm"] + E[1 if use_plan else N] + kf.x_post[n:] + y0
         if use_plan and seen["delta"] is not None:
