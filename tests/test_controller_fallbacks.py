@@ -116,6 +116,19 @@ def test_internal_error_is_caught(model):
     assert o.status & Status.INTERNAL_ERROR and "internal error" in o.message
 
 
+@pytest.mark.parametrize("fused", [True, False])
+def test_a_non_finite_command_from_the_law_is_an_internal_error_that_holds_the_last_command(model, monkeypatch, fused):
+    """A law that returns NaN (the DSMC's Eq. 7 here, on the measurement-rejected route if fused): the
+    command is not used; INTERNAL_ERROR names it and the last command is held (the outputs stay finite)."""
+    ctrl = CycleController(model, ControllerSettings(law="dsmc"), fused=fused)
+    last = ctrl.step(7.0, 560.0, 8.0, 600.0)
+    monkeypatch.setattr(ctrl.dsmc, "u_eq_dev", lambda *a: np.array([0.0, math.nan]))
+    o = ctrl.step(float("nan") if fused else 7.0, 560.0, 8.0, 600.0)
+    check_output(o)
+    assert o.status & Status.INTERNAL_ERROR and (o.SOI, o.FQ) == (last.SOI, last.FQ)
+    assert o.message.endswith("internal error FloatingPointError: non-finite command; command held")
+
+
 @pytest.mark.parametrize("kw,name,value", [
     (dict(beta_CA50=1.2), "beta_CA50", "1.2"),
     (dict(beta_IMEP=-1.0), "beta_IMEP", "-1.0"),
