@@ -337,9 +337,15 @@ static void predict_through_delay(RcciLaw *L, const double *x, double *x_pred)
 
 static int cell(const double *grid, int n, double u)
 {
-    int i = 0;   /* searchsorted(grid[1:-1], u, "right") */
-    while (i < n - 2 && grid[i + 1] <= u) i++;
-    return i;
+    int lo = 0, hi = n - 2;   /* searchsorted(grid[1:-1], u, "right"): the first i with grid[i + 1] > u */
+    while (lo < hi) {
+        int mid = (lo + hi) / 2;
+        if (grid[mid + 1] <= u)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    return lo;
 }
 
 /* SteadyStateMap.error of one absolute input (clipped to the grid) into e (M) */
@@ -383,8 +389,13 @@ static void map_errors(RcciLaw *L, double *e_meas, double *E)
         memcpy(ROW(0), L->u_applied, M * sizeof(double));
         memcpy(ROW(R), L->u_applied, M * sizeof(double));
     }
-    for (r = 0; r < 2 * R; r++) {
+    for (r = 0; r < 2 * R; r++) {   /* each input once: rows R + 1 + i are rows i, held commands repeat */
         double ua[M];
+        int same = r > R + 1 ? r - R - 1 : r > 0 && memcmp(ROW(r), ROW(r - 1), M * sizeof(double)) == 0 ? r - 1 : -1;
+        if (same >= 0) {
+            memcpy(L->err + r * M, L->err + same * M, M * sizeof(double));
+            continue;
+        }
         ua[0] = ROW(r)[0] + d->u0[0];
         ua[1] = ROW(r)[1] + d->u0[1];
         map_error(d, ua, L->err + r * M);
