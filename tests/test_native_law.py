@@ -15,6 +15,7 @@ session folder when the cache is off); without a C compiler the tests skip.
 """
 from __future__ import annotations
 
+import re
 from collections import deque
 
 import numpy as np
@@ -23,8 +24,8 @@ import pytest
 from cosim.fmi.fmu_io import c_compiler
 from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleController, Status
 from fmu_controller.linear_model import LinearModel
-from fmu_controller.native_build import compile_objects
-from fmu_controller.native_design import check_native, design_source
+from fmu_controller.native_build import compile_objects, link_law
+from fmu_controller.native_design import check_native, design_source, write_design
 from fmu_controller.psscplus_fmu import PSSC_PLUS
 from fmu_plant.engine import RCCIEngineModel, Variability
 from tests.native_law import FIELDS, NativeLaw, build
@@ -215,7 +216,6 @@ def test_design_export_refuses_what_the_native_law_does_not_implement(model, set
 def test_the_native_status_bits_and_limits_are_the_controllers():
     """rcci_law.h's RCCI_LAW_* status bits are :class:`Status`'s, name for name, and its delay and
     preview limits are controller.py's."""
-    import re
     from pathlib import Path
 
     import fmu_controller
@@ -256,6 +256,36 @@ def test_native_state_round_trip_continues_as_the_python_controller(model, nativ
     bad[header + 2 * na * 8:header + (2 * na + 1) * 8] = np.float64(np.nan).tobytes()   # u_last[0]
     assert not restored.set_state(bytes(bad)) and restored.cycle == len(rows)
     restored.close()
+
+
+def test_native_qp_vectors_carry_nothing_from_cycle_to_cycle(model, objects, tmp_path):
+    """A row of the QP vectors that only the preview term moves (the generated design's Mall row 0 zeroed,
+    Md's kept) is rebuilt every cycle: an instance restored from the state saved between two target
+    changes continues bit for bit as the live one, which has added the preview term of the first change."""
+    controller = CycleController(model, ControllerSettings(preview=4))
+    _, design_c = write_design(controller, tmp_path)
+    text = design_c.read_text()
+    body = re.search(r"rcci_law_design_Mall\[\d+\] = \{(.*?)\};", text, re.S)
+    values = body[1].split(",")
+    cols = model.n + 2
+    assert any(float(v) != 0.0 for v in values[:cols])
+    values[:cols] = [" 0.0"] * cols
+    design_c.write_text(text[:body.start(1)] + ",".join(values) + text[body.end(1):])
+    law = NativeLaw(link_law(design_c, objects, tmp_path / "law.so", c_compiler()))
+    rows = record(controller, cycles=40)
+    save = 20                                     # after the preview of the change at 15, before the one at 30
+    live = []
+    for k, (args, _) in enumerate(rows):
+        c = law.step(*args)
+        if k == save:
+            state = law.get_state()
+        elif k > save:
+            live.append((c.SOI, c.FQ, c.status))
+    restored = NativeLaw(law.library)
+    assert restored.set_state(state)
+    assert [(c.SOI, c.FQ, c.status) for c in (restored.step(*args) for args, _ in rows[save + 1:])] == live
+    restored.close()
+    law.close()
 
 
 def test_native_law_equals_python_controller_on_a_black_box_arx_model(native):
