@@ -1,6 +1,9 @@
 /* Timed in C: the native PSSC step (rcci_law_step) against a bare DAQP solve of the same QPs.
  *
- *   controller_native DATA REPEATS
+ *   controller_native DATA REPEATS [law|plus|warm]
+ *
+ * With a path named: REPEATS passes of that path alone and nothing timed (for a profiler, e.g. valgrind's
+ * callgrind counting the instructions of rcci_law_step and of DAQP's update and solve).
  *
  * DATA (written by benchmarks/controller_native.py, little-endian doubles after two ints): per cycle the
  * step's arguments (CA50, IMEP, CA50_ref, IMEP_ref, 10 + 10 previews), the Python controller's command
@@ -184,6 +187,21 @@ static double pass_bare(Bench *b, int warm, double *t, PassTime *mean)
     return du;
 }
 
+/* REPEATS passes of the path named (law, plus or warm) after a warm-up one: 0, or 2 for another name */
+static int profile_path(Bench *b, RcciLaw *law, RcciLaw *plus, const char *path, int repeats)
+{
+    PassTime ignore;
+    int r;
+    if (strcmp(path, "law") != 0 && strcmp(path, "plus") != 0 && strcmp(path, "warm") != 0) return 2;
+    for (r = 0; r <= repeats; r++) {
+        if (strcmp(path, "warm") == 0)
+            pass_bare(b, 1, NULL, &ignore);
+        else
+            pass_law(b, strcmp(path, "law") == 0 ? law : plus, NULL, NULL, &ignore);
+    }
+    return 0;
+}
+
 int main(int argc, char **argv)
 {
     Bench b;
@@ -192,20 +210,26 @@ int main(int argc, char **argv)
     double *t[5], *mean[4], du[3];   /* per call: law, solve_time, plus, warm, cold; per pass: law, warm x wall, cpu */
     PassTime ignore, pt[2];
     int repeats, r, i, n;
-    if (argc != 3 || !bench_open(&b, argv[1])) {
-        fprintf(stderr, "usage: %s DATA REPEATS\n", argv[0]);
+    if ((argc != 3 && argc != 4) || !bench_open(&b, argv[1])) {
+        fprintf(stderr, "usage: %s DATA REPEATS [law|plus|warm]\n", argv[0]);
         return 2;
     }
     repeats = atoi(argv[2]);
     n = b.cycles * repeats;
-    for (i = 0; i < 5; i++) t[i] = malloc(sizeof(double) * (size_t)n);
-    for (i = 0; i < 4; i++) mean[i] = malloc(sizeof(double) * (size_t)repeats);
     law = rcci_law_new(&rcci_law_design, &err);
     plus = law != NULL ? rcci_law_new(&rcci_law_design_plus, &err) : NULL;
     if (plus == NULL) {
         fprintf(stderr, "rcci_law_new: %s\n", err);
         return 1;
     }
+    if (argc == 4) {
+        int status = profile_path(&b, law, plus, argv[3], repeats);
+        if (status != 0) fprintf(stderr, "usage: %s DATA REPEATS [law|plus|warm]\n", argv[0]);
+        rcci_law_free(law), rcci_law_free(plus), bench_close(&b);
+        return status;
+    }
+    for (i = 0; i < 5; i++) t[i] = malloc(sizeof(double) * (size_t)n);
+    for (i = 0; i < 4; i++) mean[i] = malloc(sizeof(double) * (size_t)repeats);
     du[0] = pass_law(&b, law, NULL, NULL, &ignore);          /* pass 0: warm-up and the commands' check */
     du[1] = pass_bare(&b, 1, NULL, &ignore);
     du[2] = pass_bare(&b, 0, NULL, &ignore);
