@@ -25,6 +25,7 @@ from cfmu import Var, build_fmu, compiler
 from cosim.fmi import heartbeat
 from cosim.loop import master
 from cosim.loop import progress as progress_line
+from cosim.loop.results import ResultWriter
 from cosim.fmi.fmu_io import FMUError
 from cosim.loop.scenario import Link, Scenario
 
@@ -260,6 +261,24 @@ def test_rows_through_a_map_that_scales_and_offsets(fmus, tmp_path):
         assert meta["initial"]["plant_inputs"] == {"SOI": 32.0, "FQ": 54.0}  # contract units: 30 + 2, 3 * 18
 
 
+def test_a_status_and_a_misfire_a_map_makes_numbers_are_written_as_integers(fmus, tmp_path):
+    """Through a scaling map the controller's status and the plant's misfire are Real: the row holds the status
+    truncated to an integer and the misfire as 0/1, as for the FMUs' own Integer and Boolean."""
+    as_real = {"status", "misfire"}
+    plant = build_fmu(tmp_path / "p", "RealFlagPlant", [Var(v.name, v.causality, "Real", v.start, v.unit, v.variability)
+                                                        if v.name in as_real else v for v in PLANT_VARS],
+                      init=PLANT_INIT, step=PLANT_STEP, extra_slots=2)
+    ctrl = build_fmu(tmp_path / "c", "RealStatusCtrl", [Var(v.name, v.causality, "Real") if v.name in as_real else v
+                                                        for v in CTRL_VARS], init=CTRL_INIT, step=CTRL_STEP,
+                     extra_slots=2)
+    cmap = {"plant": {"misfire": Link("misfire", 3.0)}, "controller": {"status": Link("status", 0.5)}}
+    plain = _csv(master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path / "plain", cycles=6).csv)[1]
+    mapped = _csv(master.run(plant, ctrl, SCENARIO, tmp_path / "mapped", cmap=cmap, cycles=6).csv)[1]
+    assert [row[15] for row in mapped] == [str(int(0.5 * int(row[15]))) for row in plain]
+    assert [row[16] for row in mapped] == [row[16] for row in plain] and {row[16] for row in plain} == {"0", "1"}
+    assert [row[:15] for row in mapped] == [row[:15] for row in plain]
+
+
 def test_minimal_fmus_give_the_required_columns_only(fmus, tmp_path):
     r = master.run(fmus["min_plant"], fmus["min_ctrl"], SCENARIO, tmp_path, stem="minimal")
     header, rows = _csv(tmp_path / "minimal.csv")
@@ -314,6 +333,8 @@ def test_metadata(fmus, tmp_path):
     assert meta["files"] == {"csv": "LoopCtrl.csv", "timing": "LoopCtrl_timing.csv"}
     assert meta["versions"] == master.package_versions() and meta["platform"]
     assert meta["created"].endswith("+00:00") and 0 < meta["seconds"] == round(meta["seconds"], 3)
+    # two-space indented, ASCII (non-ASCII escaped), one final newline
+    assert r.meta.read_text(encoding="utf-8") == json.dumps(meta, indent=2) + "\n"
     assert not list((tmp_path / "out").glob("*.tmp"))
     # the first rows use the scenario's targets and h of 1500 rpm
     header, rows = _csv(r.csv)
@@ -441,16 +462,16 @@ def test_an_fmu_that_cannot_be_instantiated(fmus, tmp_path, monkeypatch, broken)
 def test_stop_request_ends_the_run_between_cycles(fmus, tmp_path, monkeypatch):
     beat = heartbeat.current
     seen = []
-    real = master._Rows.write_seq
+    real = ResultWriter.write_row
 
-    def write_seq(self, time_, values):
-        real(self, time_, values)
+    def write_row(self, values):  # time, cycle, ...
+        real(self, values)
         if self.path.name == "LoopCtrl.csv":
             seen.append((beat.cycle, beat.done))
-            if values[0] == 2:
+            if values[1] == 2:
                 beat.stop = 1
 
-    monkeypatch.setattr(master._Rows, "write_seq", write_seq)
+    monkeypatch.setattr(ResultWriter, "write_row", write_row)
     beat.cycle, beat.done = -1, 0  # as cosim.runtime.isolation's worker starts a job
     try:
         with pytest.raises(KeyboardInterrupt):
@@ -464,13 +485,17 @@ def test_stop_request_ends_the_run_between_cycles(fmus, tmp_path, monkeypatch):
     assert meta["cycles_done"] == 2 and meta["completed"] is False
 
 
-def test_progress_bar():
+def test_progress_bar(monkeypatch):
+    now = [0.0]
+    monkeypatch.setattr(progress_line, "time", type("T", (), {"perf_counter": staticmethod(lambda: now[0])}))
     out = io.StringIO()
     bar = progress_line.Progress(4, "fig2/PSSC", stream=out, after=0.0, enabled=True)
+    now[0] = 0.01
     bar.update(1)
     bar.update(2)  # within 0.1 s of the last: not redrawn
-    bar._next = 0.0
+    now[0] = 0.2
     bar.update(2)
+    monkeypatch.undo()
     bar.close()
     text = out.getvalue()
     assert text.startswith("\rfig2/PSSC [" + "#" * 7 + " " * 23 + "] 1/4 cycles, ") and text.endswith("/s\n")
@@ -506,22 +531,13 @@ def test_package_versions(monkeypatch):
     assert master.package_versions()["no-such-package-xyz"] is None
 
 
-def test_small_parts(tmp_path):
-    assert [master._jsonable(v) for v in (True, 2, 1.5, "s", None)] == [True, 2, 1.5, "s", None]
-    assert master._jsonable(tmp_path) == str(tmp_path) and master._jsonable([1]) == "[1]"
-    path = tmp_path / "a" / "b" / "m.json"
-    master._write_meta(path, {"x": [1, 2], "y": "é"})
-    assert path.read_text(encoding="utf-8") == '{\n  "x": [\n    1,\n    2\n  ],\n  "y": "\\u00e9"\n}\n'
-    assert sorted(p.name for p in path.parent.iterdir()) == ["m.json"]
+def test_a_run_result_is_ok_only_if_complete_and_without_error(tmp_path):
+    path = tmp_path / "m.json"
     ok = master.RunResult(path, path, None, cycles=3, cycles_done=3)
     assert ok.ok and not master.RunResult(path, path, None, cycles=3, cycles_done=2).ok
     assert not master.RunResult(path, path, None, cycles=3, cycles_done=3, error="x").ok
     err = master.CosimError("boom", ok, 2)
     assert str(err) == "boom" and err.result is ok and err.status == 2 and master.CosimError("b", None).status == 3
-    with pytest.raises(FMUError, match=r"^fmi2GetReal returned a non-finite output b = inf$") as info:
-        master._require_finite([1.0, math.inf, math.nan], ["a", "b", "c"])
-    assert info.value.status == 3
-    master._require_finite([1.0, 2.0], ["a", "b"])
 
 
 def test_run_passes_preview_and_times_the_run(fmus, tmp_path):
@@ -624,14 +640,14 @@ def test_progress_bar_timing(monkeypatch):
 def test_metadata_is_complete_before_the_first_step(fmus, tmp_path, monkeypatch):
     """Written before the first step (so a run that dies keeps it), then completed; a scenario without a file."""
     seen = []
-    real = master._Rows.write_seq
+    real = ResultWriter.write_row
 
-    def write_seq(self, time_, values):
+    def write_row(self, values):
         if self.path.name == "LoopCtrl.csv" and not seen:
             seen.append(json.loads((tmp_path / "LoopCtrl.json").read_text()))
-        real(self, time_, values)
+        real(self, values)
 
-    monkeypatch.setattr(master._Rows, "write_seq", write_seq)
+    monkeypatch.setattr(ResultWriter, "write_row", write_row)
     r = master.run(fmus["plant"], fmus["ctrl"], SCENARIO, tmp_path, cycles=2)
     first, final = seen[0], json.loads(r.meta.read_text())
     assert (first["cycles_done"], first["completed"], first["error"], first["signal"]) == (0, False, None, None)
