@@ -105,31 +105,35 @@ static void precompute(EngineModel *m)
 }
 
 /* engine.py _solve_p: p [Pa] at nodes j0..n (p[0] = p0) for interval gamma and heat input dQ [J]
-   (arrays over intervals j0..n-1, index 0 = interval j0). engine.py's exp(g dlnV) and exp(g dlnVm1 - lnVm)
+   (arrays over intervals j0..n-1, index 0 = interval j0); returns the work [J] of p over them (work()). engine.py's exp(g dlnV) and exp(g dlnVm1 - lnVm)
    are exp(G300 dlnV) and exp(G300 dlnVm1 - lnVm) (precompute) times 1 + expm1((g - G300) dlnV) and
    1 + expm1((g - G300) dlnVm1), whose arguments are below 0.006 in magnitude (vec_expm1_small); with
    exp(G300 dlnV) in two parts (a300 + a300_lo) the factors of P come out correctly rounded but for a small
    fraction of them, as numpy's exp gives them, so that the running product P follows engine.py's. */
-CYCLE_PART void solve_p(const EngineModel *m, double p0, const double *gam, const double *dQ, int j0, double *p)
+CYCLE_PART double solve_p(const EngineModel *m, double p0, const double *gam, const double *dQ, int j0, double *p)
 {
-    double P = 1.0, s = 0.0, arg_a[N_INT], arg_b[N_INT], a[N_INT], b[N_INT];
+    double P = 1.0, s = 0.0, W = 0.0, a[N_INT], b[N_INT];
+    uint64_t outside = 0;
     int i, n = N_INT - j0;
     for (i = 0; i < n; i++) {
-        arg_a[i] = (gam[i] - G300) * m->dlnV[j0 + i];
-        arg_b[i] = (gam[i] - G300) * m->dlnVm1[j0 + i];
+        double ra = (gam[i] - G300) * m->dlnV[j0 + i], rb = (gam[i] - G300) * m->dlnVm1[j0 + i];
+        outside |= vm_expm1_small_outside(ra) | vm_expm1_small_outside(rb);
+        a[i] = m->a300[j0 + i] + (m->a300[j0 + i] * vm_expm1_small(ra) + m->a300_lo[j0 + i]);
+        b[i] = (gam[i] - 1.0) * dQ[i] * (m->b300[j0 + i] + m->b300[j0 + i] * vm_expm1_small(rb));
     }
-    vec_expm1_small(arg_a, a, n);
-    vec_expm1_small(arg_b, b, n);
-    for (i = 0; i < n; i++) {
-        a[i] = m->a300[j0 + i] + (m->a300[j0 + i] * a[i] + m->a300_lo[j0 + i]);
-        b[i] = (gam[i] - 1.0) * dQ[i] * (m->b300[j0 + i] + m->b300[j0 + i] * b[i]);
+    for (i = 0; outside && i < n; i++) { /* libm's expm1 where the series does not cover the argument */
+        double ra = (gam[i] - G300) * m->dlnV[j0 + i], rb = (gam[i] - G300) * m->dlnVm1[j0 + i];
+        a[i] = m->a300[j0 + i] + (m->a300[j0 + i] * expm1(ra) + m->a300_lo[j0 + i]);
+        b[i] = (gam[i] - 1.0) * dQ[i] * (m->b300[j0 + i] + m->b300[j0 + i] * expm1(rb));
     }
     p[0] = p0;
-    for (i = 0; i < n; i++) { /* P = cumprod(exp(g dlnV)) and s = cumsum(b / P) in one loop: they overlap */
+    for (i = 0; i < n; i++) { /* P = cumprod(exp(g dlnV)), s = cumsum(b / P) and W in one loop: they overlap */
         P *= a[i];
         s += b[i] / P;
         p[i + 1] = (s + p0) * P;
+        W += 0.5 * (p[i] + p[i + 1]) * m->dV[j0 + i];
     }
+    return W;
 }
 
 /* engine.py _wall_heat: Woschni heat loss [J] per interval j0..n-1 on the trace (pp [Pa], TT [K]),
@@ -342,19 +346,19 @@ CYCLE_PART double work(const EngineModel *m, const double *p, int j0, int j1, do
 
 /* combustion.py _solve_fired_p: the fired trace pp [Pa] (nodes j0..n) for the heat input dQc - dQw [J], with
    the wall heat of an interval at most the gas's sensible energy above T_WALL at its start, none if the gas
-   is colder (dQw cut in place where it is more) */
-CYCLE_PART void solve_fired_p(const EngineModel *m, const Cycle *cy, const double *gam, const double *dQc,
-                              double *dQw, int j0, double *pp)
+   is colder (dQw cut in place where it is more); returns the work [J] of pp (work()) */
+CYCLE_PART double solve_fired_p(const EngineModel *m, const Cycle *cy, const double *gam, const double *dQc,
+                                double *dQw, int j0, double *pp)
 {
-    double net[N_INT];
+    double net[N_INT], W;
     int i, n = N_INT - j0, above = 0;
     for (i = 0; i < n; i++)
         net[i] = dQc[i] - dQw[i];
-    solve_p(m, cy->p_mot[j0], gam, net, j0, pp);
+    W = solve_p(m, cy->p_mot[j0], gam, net, j0, pp);
     for (i = 0; i < n; i++) /* dQw > max((p V - m R T_WALL) / (gamma - 1), 0) with gamma > 1: no division */
         above |= dQw[i] * (gam[i] - 1.0) > max_of(pp[i] * m->V[j0 + i] - cy->mR * T_WALL, 0.0);
     if (!above)
-        return;
+        return W;
     for (i = 0; i < n; i++) { /* p[j+1] = a p[j] + c (dQc - dQw), the recurrence of solve_p */
         double a = exp(gam[i] * m->dlnV[j0 + i]);
         double c = (gam[i] - 1.0) * exp(gam[i] * m->dlnVm1[j0 + i] - m->lnVm[j0 + i]);
@@ -362,6 +366,7 @@ CYCLE_PART void solve_fired_p(const EngineModel *m, const Cycle *cy, const doubl
             dQw[i] = min_of(dQw[i], max_of((pp[i] * m->V[j0 + i] - cy->mR * T_WALL) / (gam[i] - 1.0), 0.0));
         pp[i + 1] = a * pp[i] + c * (dQc[i] - dQw[i]);
     }
+    return work(m, pp, j0, N_INT, 0.0);
 }
 
 /* engine.py _cycle, fired part from interval j0: Wiebe burn and Picard sweeps; returns work [J] and
@@ -370,7 +375,7 @@ CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SO
                         double CA50, double *bf, double evo[3])
 {
     double arg[N_NODES], xb[N_NODES], dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], q;
-    double Qtot, inv_mR = 1.0 / cy->mR;
+    double Qtot, inv_mR = 1.0 / cy->mR, W = 0.0;
     int i, it, n = N_INT - j0;
     q = 1.0 / (1.0 + exp(min_of((CA50 - THETA_QUENCH) / W_QUENCH, 50.0)));
     for (i = 0; i <= n; i++) {
@@ -388,7 +393,7 @@ CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SO
     }
     motored_wall_heat(m, cy, j0, dQw);
     for (it = 0; it < 3; it++) {
-        solve_fired_p(m, cy, gam, dQc, dQw, j0, pp);
+        W = solve_fired_p(m, cy, gam, dQc, dQw, j0, pp);
         for (i = 0; i <= n; i++)
             TT[i] = pp[i] * m->V[j0 + i] * inv_mR;
         if (it < 2) {
@@ -398,7 +403,7 @@ CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SO
         }
     }
     evo[0] = pp[n], evo[1] = TT[n], evo[2] = gam[n - 1];
-    return cy->W_mot[j0] + work(m, pp, j0, N_INT, 0.0); /* j0 <= i_late */
+    return cy->W_mot[j0] + W; /* j0 <= i_late */
 }
 
 /* engine.py _cycle: one closed cycle from the residual temperature T_res_prev [K];

@@ -1,7 +1,8 @@
 /*
- * exp, expm1 (also a cheaper one for small arguments) and log over arrays, and weighted sums of matrix rows, written so that compilers vectorize
+ * exp, expm1 and log over arrays, and weighted sums of matrix rows, written so that compilers vectorize
  * the loops (no -ffast-math; on x86_64 with gcc or clang an AVX2 variant is chosen at run time where the
- * CPU has it, SSE2 otherwise). exp and log are within 1 ulp of libm, expm1 within 2 ulp; elements outside
+ * CPU has it, SSE2 otherwise); expm1 of small arguments for the caller's own vectorized loops.
+ * exp, log and expm1 of small arguments are within 1 ulp of libm, expm1 within 2 ulp; elements outside
  * the range the polynomials cover (exp, expm1: [-708, 709]; log: positive normal numbers), NaN included,
  * are recomputed with libm, so every input gets libm's answer there.
  */
@@ -94,24 +95,18 @@ static ATTR void NAME(const double *x, double *y, int n)                        
             y[i] = log(x[i]);                                                                               \
 }
 
-/* expm1 of small arguments over an array: x + x^2 (1/2 + x/6 + ...) to x^7 for |x| <= 0.01 (truncation
-   below 3e-19 relative), libm's expm1 elsewhere */
-#define VM_EXPM1_SMALL_BODY(NAME, ATTR) \
-static ATTR void NAME(const double *x, double *y, int n)                                         \
-{                                                                                                \
-    const uint64_t sign = (uint64_t)1 << 63, abs_max = vm_bits(0.01);                            \
-    uint64_t outside = 0;                                                                        \
-    int i;                                                                                       \
-    for (i = 0; i < n; i++) {                                                                    \
-        double r = x[i];                                                                         \
-        outside |= (abs_max - (vm_bits(r) & ~sign)) >> 63;                                       \
-        double r2 = r * r; /* Estrin's scheme */                                                \
-        y[i] = r + r2 * (((1.0 / 2.0 + r * (1.0 / 6.0)) + r2 * (1.0 / 24.0 + r * (1.0 / 120.0))) + \
-                         r2 * r2 * (1.0 / 720.0 + r * (1.0 / 5040.0)));                        \
-    }                                                                                            \
-    for (i = 0; outside && i < n; i++)                                                           \
-        if (!(fabs(x[i]) <= 0.01))                                                               \
-            y[i] = expm1(x[i]);                                                                  \
+/* expm1(r) for |r| <= 0.01 (truncation below 3e-19 relative): r + r^2 (1/2 + r/6 + ...) to r^7, Estrin's scheme */
+static inline double vm_expm1_small(double r)
+{
+    double r2 = r * r;
+    return r + r2 * (((1.0 / 2.0 + r * (1.0 / 6.0)) + r2 * (1.0 / 24.0 + r * (1.0 / 120.0))) +
+                     r2 * r2 * (1.0 / 720.0 + r * (1.0 / 5040.0)));
+}
+
+/* 1 if |r| > 0.01 or r is NaN (vm_expm1_small does not cover it), as an integer test that vectorizes */
+static inline uint64_t vm_expm1_small_outside(double r)
+{
+    return (vm_bits(0.01) - (vm_bits(r) & ~((uint64_t)1 << 63))) >> 63;
 }
 
 /* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n, summed in the order k = 0, 1, ... from 0.0 */
@@ -136,8 +131,6 @@ VM_EXP_BODY(vec_expm1_sse2, , 1.0, expm1, -INFINITY)
 VM_EXP_BODY(vec_expm1_avx2, __attribute__((target("avx2"))), 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log_sse2, )
 VM_LOG_BODY(vec_log_avx2, __attribute__((target("avx2"))))
-VM_EXPM1_SMALL_BODY(vec_expm1_small_sse2, )
-VM_EXPM1_SMALL_BODY(vec_expm1_small_avx2, __attribute__((target("avx2"))))
 VM_ROWS_BODY(vec_rows_sse2, )
 VM_ROWS_BODY(vec_rows_avx2, __attribute__((target("avx2"))))
 
@@ -168,15 +161,6 @@ static void vec_log(const double *x, double *y, int n)
         vec_log_sse2(x, y, n);
 }
 
-/* y[i] = exp(x[i]) - 1 for small x[i] (cheaper than vec_expm1 within 0.01 of 0), i < n */
-static void vec_expm1_small(const double *x, double *y, int n)
-{
-    if (__builtin_cpu_supports("avx2"))
-        vec_expm1_small_avx2(x, y, n);
-    else
-        vec_expm1_small_sse2(x, y, n);
-}
-
 /* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n (a weighted sum of nk rows of a matrix) */
 static void vec_rows(const double *w, int nk, const double *rows, int stride, double *y, int n)
 {
@@ -189,7 +173,6 @@ static void vec_rows(const double *w, int nk, const double *rows, int stride, do
 VM_EXP_BODY(vec_exp, , 0.0, exp, -708.0)
 VM_EXP_BODY(vec_expm1, , 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log, )
-VM_EXPM1_SMALL_BODY(vec_expm1_small, )
 VM_ROWS_BODY(vec_rows, )
 #endif
 

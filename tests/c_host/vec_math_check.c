@@ -1,6 +1,6 @@
 /*
  * vec_math.h against libm: the largest error in ulps of libm's result over the arguments the engine
- * passes (exp and expm1: -745 to 710, dense in -60 to 60 and in -2 to 2; expm1_small: -0.012 to 0.012;
+ * passes (exp and expm1: -745 to 710, dense in -60 to 60 and in -2 to 2; vm_expm1_small: -0.01 to 0.01;
  * log: positive normal and subnormal numbers, dense in 1e2 to 1e9), libm's answer on the values outside
  * the polynomials' range, vec_rows against the plain sum in the same order (bit for bit), and (x86_64)
  * the same bits from the SSE2 and AVX2 variants. Prints "exp <ulps> expm1 <ulps> expm1_small <ulps>
@@ -67,6 +67,15 @@ static int special_mismatches(ArrayFunction *f, double (*g)(double), const doubl
     return mismatches;
 }
 
+/* the special values x (all outside |x| <= 0.01, NaN included) that vm_expm1_small_outside does not flag */
+static int small_outside_misses(const double *x, int n)
+{
+    int i, misses = 0;
+    for (i = 0; i < n; i++)
+        misses += vm_expm1_small_outside(x[i]) != 1;
+    return misses + (vm_expm1_small_outside(0.0100000000000001) != 1) + (vm_expm1_small_outside(-0.01) != 0);
+}
+
 /* vec_rows on random rows: elements differing from the plain sum in the same order, and variants differing */
 static int rows_mismatches(int *variants)
 {
@@ -112,13 +121,11 @@ int main(void)
             variants += variants_differ(vec_exp_sse2, vec_exp_avx2, x, N) +
                         variants_differ(vec_expm1_sse2, vec_expm1_avx2, x, N);
 #endif
-        for (i = 0; i < N; i++)
-            x[i] = uniform(-0.012, 0.012);
-        worst_small = fmax(worst_small, worst_ulps(vec_expm1_small, expm1, x, N));
-#if defined(__GNUC__) && defined(__x86_64__)
-        if (__builtin_cpu_supports("avx2"))
-            variants += variants_differ(vec_expm1_small_sse2, vec_expm1_small_avx2, x, N);
-#endif
+        for (i = 0; i < N; i++) {
+            double r = uniform(-0.01, 0.01);
+            worst_small = fmax(worst_small, ulps(vm_expm1_small(r), expm1(r)));
+            special += (int)vm_expm1_small_outside(r);
+        }
         for (i = 0; i < N; i++)
             x[i] = round % 2 ? exp(uniform(log(1e2), log(1e9))) : exp(uniform(-744.0, 709.0));
         worst_log = fmax(worst_log, worst_ulps(vec_log, log, x, N));
@@ -128,7 +135,7 @@ int main(void)
 #endif
     }
     special = special_mismatches(vec_exp, exp, exp_special, 8) + special_mismatches(vec_expm1, expm1, exp_special, 8) +
-              special_mismatches(vec_expm1_small, expm1, exp_special, 8) +
+              small_outside_misses(exp_special, 8) +
               special_mismatches(vec_log, log, log_special, 9);
     rows = rows_mismatches(&variants);
     printf("exp %.3f expm1 %.3f expm1_small %.3f log %.3f rows %d special %d variants %d\n", worst_exp, worst_expm1,
