@@ -107,7 +107,7 @@ static void precompute(EngineModel *m)
 /* engine.py _solve_p: p [Pa] at nodes j0..n (p[0] = p0) for interval gamma and heat input dQ [J]
    (arrays over intervals j0..n-1, index 0 = interval j0); returns the work [J] of p over them (work()). engine.py's exp(g dlnV) and exp(g dlnVm1 - lnVm)
    are exp(G300 dlnV) and exp(G300 dlnVm1 - lnVm) (precompute) times 1 + expm1((g - G300) dlnV) and
-   1 + expm1((g - G300) dlnVm1), whose arguments are below 0.006 in magnitude (vec_expm1_small); with
+   1 + expm1((g - G300) dlnVm1), whose arguments are below 0.006 in magnitude (vm_expm1_small); with
    exp(G300 dlnV) in two parts (a300 + a300_lo) the factors of P come out correctly rounded but for a small
    fraction of them, as numpy's exp gives them, so that the running product P follows engine.py's. */
 CYCLE_PART double solve_p(const EngineModel *m, double p0, const double *gam, const double *dQ, int j0, double *p)
@@ -376,13 +376,17 @@ CYCLE_PART double fired(const EngineModel *m, const Cycle *cy, int j0, double SO
 {
     double arg[N_NODES], xb[N_NODES], dQc[N_INT], dQw[N_INT], gam[N_INT], pp[N_NODES], TT[N_NODES], q;
     double Qtot, inv_mR = 1.0 / cy->mR, W = 0.0;
-    int i, it, n = N_INT - j0;
+    int i, it, n = N_INT - j0, burning;
     q = 1.0 / (1.0 + exp(min_of((CA50 - THETA_QUENCH) / W_QUENCH, 50.0)));
     for (i = 0; i <= n; i++) {
         double z = max_of(m->theta[j0 + i] - SOC, 0.0) * (1.0 / dur);
         arg[i] = -WIEBE_A * (z * z * z); /* z^(wiebe_m + 1), wiebe_m = 2 */
     }
-    vec_expm1(arg, xb, n + 1);
+    for (burning = 0; burning <= n && !(arg[burning] < -40.0); burning++) /* arg falls with the crank angle */
+        ;
+    vec_expm1(arg, xb, burning);
+    for (i = burning; i <= n; i++) /* expm1 of anything below -37.5 is -1 exactly (libm's too) */
+        xb[i] = -1.0;
     for (i = 0; i <= n; i++)
         xb[i] = -xb[i] * q;
     *bf = xb[n];
