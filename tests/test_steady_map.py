@@ -293,6 +293,30 @@ def test_published_reference_and_filter_input_in_plant_terms(N, monkeypatch):
     assert projected >= 1                             # 8.5 CAD at 700 kPa: beyond the plant
 
 
+def test_the_dsmc_fallback_publishes_its_reference_with_the_map_error_of_the_horizon_end(monkeypatch):
+    """The DSMC's reference (the fallback's, the previous plan used up) is a steady target: published in
+    plant terms with the map's error at the horizon's end, E[N], not with the plan's next cycle's E[1]
+    (here a restored state whose last command is not the plan's last move, so the two differ)."""
+    model = LinearModel.from_json(MODEL)
+    N = 3
+    ctrl = CycleController(model, replace(PLUS, N=N))
+    for _ in range(3):
+        ctrl.step(7.5, 640.0, 7.0, 650.0)
+    st = ctrl.get_state()
+    st = dict(st, plan_pos=N - 1, u_last=(np.array(st["plan"][-1]) + [2.0, -1.0]).tolist())
+    ctrl.set_state(st)
+    E = np.array(_expected_map_errors(SteadyStateMap.from_model(model), model.u0, st, N))
+    assert np.max(np.abs(E[N] - E[1])) > 1e-2
+    monkeypatch.setattr(ctrl.pssc, "solve_vectors", lambda: (None, -1, "forced", np.nan))
+    out = ctrl.step(7.5, 640.0, 7.0, 650.0)
+    assert out.status & Status.FALLBACK_DSMC
+    reach = SteadyStateMap.from_model(model).reachable_polygon(model, ctrl.u_min, ctrl.u_max)
+    expected = np.array(st["y_adm_dev"]) + E[N] + ctrl.kf.x_post[model.n:] + model.y0
+    if not reach.contains(expected):
+        expected = reach.closest_on_boundary(expected, (PLUS.offset_weight_CA50, PLUS.offset_weight_IMEP))
+    np.testing.assert_allclose([out.CA50_adm, out.IMEP_adm], expected, rtol=0, atol=1e-9)
+
+
 def test_map_without_preview_holds_the_target_over_the_horizon():
     """preview = 0 with the map: y_d(k) = y_d(k+1) = the target over the horizon (no error through a step)."""
     model = LinearModel.from_json(MODEL)
