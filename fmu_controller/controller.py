@@ -526,7 +526,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         if delta is not None and not from_dsmc and self._Nl > 1:
             y_adm = y_adm + delta[self._m:2 * self._m]   # reported for the command's cycle: y~ + delta[1]
         if E is not None:                                # ... in plant terms: + e(u(k))
-            y_adm = y_adm + E[1 if not from_dsmc and self._Nl > 1 else self._Nl]
+            y_adm = y_adm + E[self._Nl if from_dsmc else 1]   # the DSMC's: a steady target (E[1] if Nl = 1)
         if self.kf.offset_free:
             y_adm = y_adm + self._b_post[self._n:]
         return self._output(u_dev, y_adm, self._status, self._msg, solve_time, t0, law_reference=True)
