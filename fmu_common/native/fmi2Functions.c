@@ -131,38 +131,7 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 }
 
 /* -- FMU states --------------------------------------------------------------------------- */
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
-{
-    return (fmi2Status)fmu_get_state(FMU(c), "fmi2GetFMUstate", FMUstate);
-}
-
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
-{
-    return (fmi2Status)fmu_set_state(FMU(c), "fmi2SetFMUstate", FMUstate);
-}
-
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
-{
-    return (fmi2Status)fmu_free_state(FMU(c), "fmi2FreeFMUstate", FMUstate);
-}
-
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
-{
-    return (fmi2Status)fmu_serialized_size(FMU(c), "fmi2SerializedFMUstateSize", FMUstate, size);
-}
-
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
-{
-    return (fmi2Status)fmu_serialize(FMU(c), "fmi2SerializeFMUstate", FMUstate, (unsigned char *)serializedState,
-                                     size);
-}
-
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
-                                   fmi2FMUstate *FMUstate)
-{
-    return (fmi2Status)fmu_deserialize(FMU(c), "fmi2DeSerializeFMUstate", (const unsigned char *)serializedState,
-                                       size, FMUstate);
-}
+FMU_STATE_CALLS(fmi2, fmi2Component, FMUstate, DeSerialize)
 
 /* -- co-simulation ------------------------------------------------------------------------ */
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,

@@ -141,37 +141,7 @@ fmi3Status fmi3SetBoolean(fmi3Instance instance, const fmi3ValueReference valueR
 }
 
 /* -- FMU states --------------------------------------------------------------------------- */
-fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
-{
-    return (fmi3Status)fmu_get_state(FMU(instance), "fmi3GetFMUState", FMUState);
-}
-
-fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState)
-{
-    return (fmi3Status)fmu_set_state(FMU(instance), "fmi3SetFMUState", FMUState);
-}
-
-fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
-{
-    return (fmi3Status)fmu_free_state(FMU(instance), "fmi3FreeFMUState", FMUState);
-}
-
-fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size)
-{
-    return (fmi3Status)fmu_serialized_size(FMU(instance), "fmi3SerializedFMUStateSize", FMUState, size);
-}
-
-fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[],
-                                 size_t size)
-{
-    return (fmi3Status)fmu_serialize(FMU(instance), "fmi3SerializeFMUState", FMUState, serializedState, size);
-}
-
-fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size,
-                                   fmi3FMUState *FMUState)
-{
-    return (fmi3Status)fmu_deserialize(FMU(instance), "fmi3DeserializeFMUState", serializedState, size, FMUState);
-}
+FMU_STATE_CALLS(fmi3, fmi3Instance, FMUState, Deserialize)
 
 /* -- co-simulation ------------------------------------------------------------------------ */
 fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoint,
@@ -223,61 +193,29 @@ fmi3Status fmi3EnterEventMode(fmi3Instance instance)
     return UNSUPPORTED(instance, "fmi3EnterEventMode");
 }
 
-fmi3Status fmi3GetFloat32(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                          size_t nValueReferences, fmi3Float32 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3GetFloat32");
-}
+/* get and set of the types this FMU has no variable of */
+#define UNSUPPORTED_GET_SET(T)                                                                                  \
+    fmi3Status fmi3Get##T(fmi3Instance instance, const fmi3ValueReference valueReferences[],                  \
+                          size_t nValueReferences, fmi3##T values[], size_t nValues)                          \
+    {                                                                                                           \
+        (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;                             \
+        return UNSUPPORTED(instance, "fmi3Get" #T);                                                             \
+    }                                                                                                           \
+    fmi3Status fmi3Set##T(fmi3Instance instance, const fmi3ValueReference valueReferences[],                  \
+                          size_t nValueReferences, const fmi3##T values[], size_t nValues)                    \
+    {                                                                                                           \
+        (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;                             \
+        return UNSUPPORTED(instance, "fmi3Set" #T);                                                             \
+    }
 
-fmi3Status fmi3GetInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                       fmi3Int8 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3GetInt8");
-}
-
-fmi3Status fmi3GetUInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                        fmi3UInt8 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3GetUInt8");
-}
-
-fmi3Status fmi3GetInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                        fmi3Int16 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3GetInt16");
-}
-
-fmi3Status fmi3GetUInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                         fmi3UInt16 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3GetUInt16");
-}
-
-fmi3Status fmi3GetUInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                         fmi3UInt32 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3GetUInt32");
-}
-
-fmi3Status fmi3GetInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                        fmi3Int64 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3GetInt64");
-}
-
-fmi3Status fmi3GetUInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                         fmi3UInt64 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3GetUInt64");
-}
+UNSUPPORTED_GET_SET(Float32)
+UNSUPPORTED_GET_SET(Int8)
+UNSUPPORTED_GET_SET(UInt8)
+UNSUPPORTED_GET_SET(Int16)
+UNSUPPORTED_GET_SET(UInt16)
+UNSUPPORTED_GET_SET(UInt32)
+UNSUPPORTED_GET_SET(Int64)
+UNSUPPORTED_GET_SET(UInt64)
 
 fmi3Status fmi3GetString(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                          fmi3String values[], size_t nValues)
@@ -299,62 +237,6 @@ fmi3Status fmi3GetClock(fmi3Instance instance, const fmi3ValueReference valueRef
 {
     (void)valueReferences; (void)nValueReferences; (void)values;
     return UNSUPPORTED(instance, "fmi3GetClock");
-}
-
-fmi3Status fmi3SetFloat32(fmi3Instance instance, const fmi3ValueReference valueReferences[],
-                          size_t nValueReferences, const fmi3Float32 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3SetFloat32");
-}
-
-fmi3Status fmi3SetInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                       const fmi3Int8 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3SetInt8");
-}
-
-fmi3Status fmi3SetUInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                        const fmi3UInt8 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3SetUInt8");
-}
-
-fmi3Status fmi3SetInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                        const fmi3Int16 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3SetInt16");
-}
-
-fmi3Status fmi3SetUInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                         const fmi3UInt16 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3SetUInt16");
-}
-
-fmi3Status fmi3SetUInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                         const fmi3UInt32 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3SetUInt32");
-}
-
-fmi3Status fmi3SetInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                        const fmi3Int64 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3SetInt64");
-}
-
-fmi3Status fmi3SetUInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
-                         const fmi3UInt64 values[], size_t nValues)
-{
-    (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return UNSUPPORTED(instance, "fmi3SetUInt64");
 }
 
 fmi3Status fmi3SetString(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,

@@ -155,4 +155,35 @@ FmuStatus fmu_refuse(FmuInstance *fmu, const char *format, ...)
 /* a call this co-simulation FMU does not support (Model Exchange, clocks, ...) */
 FmuStatus fmu_unsupported(FmuInstance *fmu, const char *call);
 
+
+/* The six FMU-state calls of FMI version X (fmi2 or fmi3) over the functions above: C is its instance type,
+   S its spelling of "FMUstate" (the call names are X Get S, X Set S, ...), DESERIALIZE of "Deserialize". */
+#define FMU_STATE_CALLS(X, C, S, DESERIALIZE)                                                                   \
+    X##Status X##Get##S(C instance, X##S *state)                                                                \
+    {                                                                                                           \
+        return (X##Status)fmu_get_state((FmuInstance *)instance, #X "Get" #S, state);                           \
+    }                                                                                                           \
+    X##Status X##Set##S(C instance, X##S state)                                                                 \
+    {                                                                                                           \
+        return (X##Status)fmu_set_state((FmuInstance *)instance, #X "Set" #S, state);                           \
+    }                                                                                                           \
+    X##Status X##Free##S(C instance, X##S *state)                                                               \
+    {                                                                                                           \
+        return (X##Status)fmu_free_state((FmuInstance *)instance, #X "Free" #S, state);                         \
+    }                                                                                                           \
+    X##Status X##Serialized##S##Size(C instance, X##S state, size_t *size)                                      \
+    {                                                                                                           \
+        return (X##Status)fmu_serialized_size((FmuInstance *)instance, #X "Serialized" #S "Size", state, size); \
+    }                                                                                                           \
+    X##Status X##Serialize##S(C instance, X##S state, X##Byte bytes[], size_t size)                             \
+    {                                                                                                           \
+        return (X##Status)fmu_serialize((FmuInstance *)instance, #X "Serialize" #S, state,                      \
+                                        (unsigned char *)bytes, size);                                          \
+    }                                                                                                           \
+    X##Status X##DESERIALIZE##S(C instance, const X##Byte bytes[], size_t size, X##S *state)                    \
+    {                                                                                                           \
+        return (X##Status)fmu_deserialize((FmuInstance *)instance, #X #DESERIALIZE #S,                          \
+                                          (const unsigned char *)bytes, size, state);                           \
+    }
+
 #endif
