@@ -168,6 +168,15 @@ typedef struct { double v[NSLOTS]; double start[NV]; void *env; void *logger; co
 static void log_error(Inst *inst, const char *text);
 static void model_init(Inst *inst, double *v) { (void)inst; (void)v; %(init)s }
 static int model_step(Inst *inst, double *v, double t, double h) { (void)inst; (void)v; (void)t; (void)h; %(step)s }
+/* the six FMU-state calls of FMI version X (fmi2, fmi3), each an error: C its instance type, S its spelling of
+   "FMUstate", D of "Deserialize" */
+#define NO_FMU_STATES(EXPORT, X, C, S, D) \
+EXPORT X##Status X##Get##S(C c, X##S *s) { return X##Error; } \
+EXPORT X##Status X##Set##S(C c, X##S s) { return X##Error; } \
+EXPORT X##Status X##Free##S(C c, X##S *s) { return X##Error; } \
+EXPORT X##Status X##Serialized##S##Size(C c, X##S s, size_t *n) { return X##Error; } \
+EXPORT X##Status X##Serialize##S(C c, X##S s, X##Byte b[], size_t n) { return X##Error; } \
+EXPORT X##Status X##D##S(C c, const X##Byte b[], size_t n, X##S *s) { return X##Error; }
 static const double START[NV] = { %(starts)s };
 static Inst *new_inst(const char *name) {
     Inst *inst = (Inst *)calloc(1, sizeof(Inst));
@@ -212,12 +221,7 @@ GETSET(fmi2Integer, Integer, )
 GETSET(fmi2Boolean, Boolean, != 0)
 FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String value[]) { return fmi2Error; }
 FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String value[]) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) { return fmi2Error; }
+NO_FMU_STATES(FMI2_Export, fmi2, fmi2Component, FMUstate, DeSerialize)
 FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
         const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real dz[]) { return fmi2Error; }
 FMI2_Export fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
@@ -291,12 +295,7 @@ FMI3_Export fmi3Status fmi3GetClock(fmi3Instance c, const fmi3ValueReference vr[
 FMI3_Export fmi3Status fmi3SetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t n, const fmi3Clock value[]) { return fmi3Error; }
 FMI3_Export fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance c, fmi3ValueReference vr, size_t *n) { return fmi3Error; }
 FMI3_Export fmi3Status fmi3GetVariableDependencies(fmi3Instance c, fmi3ValueReference d, size_t ei[], fmi3ValueReference iv[], size_t ii[], fmi3DependencyKind k[], size_t n) { return fmi3Error; }
-FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *s) { return fmi3Error; }
-FMI3_Export fmi3Status fmi3SetFMUState(fmi3Instance c, fmi3FMUState s) { return fmi3Error; }
-FMI3_Export fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *s) { return fmi3Error; }
-FMI3_Export fmi3Status fmi3SerializedFMUStateSize(fmi3Instance c, fmi3FMUState s, size_t *n) { return fmi3Error; }
-FMI3_Export fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState s, fmi3Byte b[], size_t n) { return fmi3Error; }
-FMI3_Export fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[], size_t n, fmi3FMUState *s) { return fmi3Error; }
+NO_FMU_STATES(FMI3_Export, fmi3, fmi3Instance, FMUState, Deserialize)
 FMI3_Export fmi3Status fmi3GetDirectionalDerivative(fmi3Instance c, const fmi3ValueReference u[], size_t nu, const fmi3ValueReference k[], size_t nk, const fmi3Float64 s[], size_t ns, fmi3Float64 sens[], size_t nsens) { return fmi3Error; }
 FMI3_Export fmi3Status fmi3GetAdjointDerivative(fmi3Instance c, const fmi3ValueReference u[], size_t nu, const fmi3ValueReference k[], size_t nk, const fmi3Float64 s[], size_t ns, fmi3Float64 sens[], size_t nsens) { return fmi3Error; }
 FMI3_Export fmi3Status fmi3EnterConfigurationMode(fmi3Instance c) { return fmi3Error; }
