@@ -73,19 +73,45 @@ def plant_fmu(built):
     return built("RCCIEngine")
 
 
+#: our native FMUs (cosim.tools.native_build), each in FMI 2.0 and 3.0
+NATIVE_NAMES = ("RCCIEngine", "PSSC", "DSMC", "PSSCplus")
+#: (name, FMI version) of those the session also builds with the win64 DLL, where the cross compiler is: the ones
+#: the tests run under wine, and an FMI 3.0 one (the others: this platform's binary only, to keep the suite short)
+NATIVE_WITH_WIN64 = (("RCCIEngine", "2"), ("PSSC", "2"), ("PSSC", "3"))
+
+
+class NativeBuild(NamedTuple):
+    """The session's native FMUs: ``fmus[name, FMI version]`` -> path, and ``messages``, what their builds said."""
+
+    fmus: dict
+    messages: list
+
+    def warnings(self, name: str) -> list:
+        """The compiler warnings the builds of ``name`` reported (gcc's and mingw's)."""
+        return [m for m in self.messages if m.startswith(f"{name} (") and "warning" in m]
+
+
 @pytest.fixture(scope="session")
-def native_fmu_dir(fmu_dir):
-    """``fmu_dir`` (where ``built`` puts our Python FMUs) with ``native/``: our native engine and controllers,
-    FMI 2.0 and 3.0, this platform's binary, built from this checkout's sources: a folder as ``rcci-cosim
-    build`` and ``build --native`` leave models/fmu (give it as ``--fmus``)."""
+def native_build(fmu_dir) -> NativeBuild:
+    """Our native FMUs, built once per session from this checkout's sources into ``fmu_dir/native`` as
+    ``build --native`` leaves models/fmu/native (FMI 2.0 there, 3.0 in ``fmi3/``): this platform's binary, and
+    the win64 DLL too for NATIVE_WITH_WIN64."""
     from cosim.tools import native_build as nb
 
     if nb.compilers()["linux"] is None:
         pytest.skip("no C compiler (gcc or cc) on PATH")
-    for name in ("RCCIEngine", "PSSC", "DSMC", "PSSCplus"):
+    fmus, messages = {}, []
+    for name in NATIVE_NAMES:
         for version, path in nb.native_paths(fmu_dir / "native", name).items():
-            if not path.is_file():
-                nb.build_native(name, version, path, targets=("linux",), echo=lambda _: None)
+            targets = ("linux", "windows") if (name, version) in NATIVE_WITH_WIN64 else ("linux",)
+            fmus[name, version] = nb.build_native(name, version, path, targets, echo=messages.append)
+    return NativeBuild(fmus, messages)
+
+
+@pytest.fixture(scope="session")
+def native_fmu_dir(fmu_dir, native_build):
+    """``fmu_dir`` (where ``built`` puts our Python FMUs) with ``native/``, the session's native FMUs: a folder as
+    ``rcci-cosim build`` and ``build --native`` leave models/fmu (give it as ``--fmus``)."""
     return fmu_dir
 
 

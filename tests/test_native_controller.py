@@ -96,23 +96,16 @@ def win64_unavailable(reason: str):
     pytest.skip(reason)
 
 
-#: the one FMU built with its win64 DLL too (the others: linux64 only, to keep the suite short)
+#: the FMU the tests run under wine (built with its win64 DLL: conftest.NATIVE_WITH_WIN64)
 WITH_WIN64 = ("PSSC", "2")
 
 
 @pytest.fixture(scope="session")
-def native_controllers(tmp_path_factory) -> dict:
-    """(name, FMI version) -> the native controller built from this checkout's sources."""
-    if nb.compilers()["linux"] is None:
-        pytest.skip("no C compiler (gcc or cc) on PATH")
-    out, messages, built = tmp_path_factory.mktemp("native_controllers"), [], {}
-    for name in NAMES:
-        for version, path in nb.native_paths(out, name).items():
-            targets = ("linux", "windows") if (name, version) == WITH_WIN64 else ("linux",)
-            built[name, version] = nb.build_native(name, version, path, targets, echo=messages.append)
-    print("\n".join(messages))
-    assert not [m for m in messages if "warning" in m], messages  # gcc and mingw compile them without a warning
-    return built
+def native_controllers(native_build) -> dict:
+    """(name, FMI version) -> the native controller built from this checkout's sources (conftest.native_build)."""
+    for name in NAMES:  # gcc and mingw compile them without a warning
+        assert not native_build.warnings(name), native_build.messages
+    return {key: path for key, path in native_build.fmus.items() if key[0] in NAMES}
 
 
 @pytest.fixture(scope="session")

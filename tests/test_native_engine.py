@@ -85,16 +85,10 @@ def win64_unavailable(reason: str):
 
 
 @pytest.fixture(scope="session")
-def native_fmus(tmp_path_factory) -> dict:
-    """FMI version -> the native RCCIEngine built from this checkout's sources."""
-    if nb.compilers()["linux"] is None:
-        pytest.skip("no C compiler (gcc or cc) on PATH")
-    out = tmp_path_factory.mktemp("native")
-    messages: list = []
-    built = nb.build_all(out, ["RCCIEngine"], echo=messages.append)
-    print("\n".join(messages))
-    assert not [m for m in messages if "warning" in m], messages  # gcc and mingw compile it without a warning
-    return {"2": built[0], "3": built[1]}
+def native_fmus(native_build) -> dict:
+    """FMI version -> the native RCCIEngine built from this checkout's sources (conftest.native_build)."""
+    assert not native_build.warnings("RCCIEngine"), native_build.messages  # gcc and mingw compile it without a warning
+    return {version: path for (name, version), path in native_build.fmus.items() if name == "RCCIEngine"}
 
 
 @pytest.fixture(scope="session")
