@@ -319,8 +319,9 @@ class _Run:
         bar = Progress(n_cycles, f"{plan.scenario.name}/{ctrl.model_name}", enabled=progress)
         show = bar.enabled or bar.log
         jacobi = plan.order == "jacobi"
-        rows = ResultWriter(result.csv, plan.columns, integers=("cycle", "status", "misfire"))
-        timing = _Rows(result.timing, ["cycle", "solve_time"]) if i_solve is not None else None
+        rows = ResultWriter(result.csv, plan.columns, integers=("cycle", "status", "misfire"), floats=True)
+        timing = _Rows(result.timing, ["cycle", "solve_time"], integers=("cycle",), floats=True) \
+            if i_solve is not None else None
         self.stream = stream = MetricsStream(["time"] + plan.columns, result.bounds)
         write_row, stream_row = rows.write_row, stream.row
         isfinite, words = math.isfinite, heartbeat.words(heartbeat.current)

@@ -15,6 +15,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from cosim.loop import row_format
+
 
 def _literal(value) -> str:
     if isinstance(value, bool):
@@ -28,24 +30,38 @@ class ResultWriter:
     """Streams rows to ``path``; a crash loses nothing already written.
 
     ``integers``: columns whose values are written as integers (``%d``: a Boolean as 0/1, a float
-    truncated as ``int`` does) by :meth:`write_row`; every other value as its ``repr``."""
+    truncated as ``int`` does) by :meth:`write_row`; every other value as its ``repr``. ``floats``: every
+    other column (``time`` included) holds a float, which lets :mod:`cosim.loop.row_format` write the rows
+    (checked on the first row: one that holds anything else is formatted by Python, as are all after it)."""
 
-    def __init__(self, path, columns: Sequence[str], integers: Sequence[str] = ()):
+    def __init__(self, path, columns: Sequence[str], integers: Sequence[str] = (), floats: bool = False):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.columns = list(columns)
+        names = ["time"] + self.columns
         #: the bytes format of one row (time first), applied with ``%`` to a tuple: one call formats the row
         #: (``%a`` of an int or a float is its ``repr``)
-        self.row_format = b",".join(b"%d" if c in integers else b"%a" for c in ["time"] + self.columns) + b"\n"
+        self.row_format = b",".join(b"%d" if c in integers else b"%a" for c in names) + b"\n"
+        self._native = row_format.formatter([c in integers for c in names]) if floats else None
+        self._float_columns = [i for i, c in enumerate(names) if c not in integers]
+        self._text = self._first_text if self._native is not None else None
         self._file = open(self.path, "wb", buffering=0)
-        self.write_line(",".join(f'"{c}"' for c in ["time"] + self.columns))
+        self.write_line(",".join(f'"{c}"' for c in names))
 
     def write(self, time: float, values: Mapping[str, object]) -> None:
         self.write_line(",".join([_literal(time)] + [_literal(values[c]) for c in self.columns]))
 
     def write_row(self, values: tuple) -> None:
         """One row: the time, then the value of each column in order, as ints and floats (:attr:`row_format`)."""
-        self.write_bytes(self.row_format % values)
+        text = self._text
+        data = text(values) if text is not None else None
+        self.write_bytes(self.row_format % values if data is None else data)
+
+    def _first_text(self, values: tuple):
+        """The C formatter's text of the first row, and the formatter for the rows after it, if the row's float
+        columns hold floats; else None from now on (Python formats)."""
+        self._text = self._native if all(type(values[i]) is float for i in self._float_columns) else None
+        return self._text(values) if self._text is not None else None
 
     def write_line(self, line: str) -> None:
         """Write ``line`` and a newline to the file (:meth:`write_bytes`)."""
