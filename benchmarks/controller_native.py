@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.controller import MODEL_FILE, closed_loop
+from controller import MODEL_FILE, closed_loop  # benchmarks/controller.py, beside this script
 from cosim.fmi.fmu_io import c_compiler
 from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleController
 from fmu_controller.linear_model import LinearModel
@@ -59,8 +59,7 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default=str(MODEL_FILE))
     ap.add_argument("--build-dir", help="folder for the design, the objects (cached) and the program "
                     "(default: a temporary one)")
-    ap.add_argument("--smoke", action="store_true", help="60 cycles, 1 timed pass: a check that this script "
-                                                         "works, no figures")
+    ap.add_argument("--smoke", action="store_true", help="60 cycles, 1 timed pass: a check, no figures")
     args = ap.parse_args(argv)
     if args.smoke:
         args.cycles, args.repeats = 60, 1
