@@ -2,9 +2,10 @@
 keeps CI's two commands, and every walk-through page runs.
 
 A page with ``walkthrough: true`` in its front matter is a walk-through: its ```sh blocks run in
-order, in one bash script, in a fresh folder laid out like a checkout (the repository's files linked,
-our FMUs built once per session), so a page cannot lose a step or a file it uses. ``needs: [cc]`` in
-the front matter skips the page without a C compiler.
+order, in one bash script, in a fresh folder laid out like a checkout after the README's first command (the
+repository's files linked, our FMUs built once per session, the win64 cross compiler hidden), so a page
+cannot lose a step or a file it uses.
+``needs: [cc]`` in the front matter skips the page without a C compiler.
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import argparse
 import importlib.util
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -28,6 +30,8 @@ OUR_FMUS = ("RCCIEngine", "PSSC", "DSMC", "PSSCplus")
 #: entries of the checkout a walk-through folder does not link (it gets its own models/fmu and results)
 NOT_LINKED = {"models", "results", "site", "mutants", ".git", ".venv"}
 REQUIREMENTS = {"cc": lambda: compiler() is not None}
+#: the prefix of the win64 cross compiler's programs (cosim.tools.native_build.MINGW is its gcc)
+CROSS_COMPILER = "x86_64-w64-mingw32-"
 
 
 def front_matter(text: str) -> dict:
@@ -198,9 +202,10 @@ def test_walk_through_pages_exist_and_have_commands():
 
 
 @pytest.fixture
-def checkout(tmp_path, built):
-    """A folder laid out like a checkout: the repository's files linked, models/ without the build output,
-    models/fmu/ holding our FMUs of this test session."""
+def checkout(request, tmp_path, built, fmu_dir):
+    """A folder laid out like a checkout after the README's first command: the repository's files linked,
+    models/ without the build output, models/fmu/ holding our FMUs of this test session (the Python ones linked;
+    with a C compiler the native ones in native/, copied: a page's build may write over them)."""
     for entry in ROOT.iterdir():
         if entry.name not in NOT_LINKED:
             (tmp_path / entry.name).symlink_to(entry)
@@ -211,18 +216,41 @@ def checkout(tmp_path, built):
     (tmp_path / "models" / "fmu").mkdir()
     for name in OUR_FMUS:
         (tmp_path / "models" / "fmu" / f"{name}.fmu").symlink_to(built(name))
+    native = request.getfixturevalue("native_build").fmus.values() if compiler() is not None else ()
+    for path in native:
+        copy = tmp_path / "models" / "fmu" / path.relative_to(fmu_dir)
+        copy.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, copy)
     return tmp_path
 
 
+@pytest.fixture(scope="session")
+def path_without_cross_compiler(tmp_path_factory) -> str:
+    """PATH with this Python's folder first and the win64 cross compiler hidden (a folder holding it stands in
+    as a folder of links to its other programs): a walk-through's ``build --native`` builds this platform's
+    binaries, as on a machine without mingw. The win64 builds and their run under wine are tests of their own
+    (tests/test_native_engine.py, tests/test_native_controller.py)."""
+    folders = []
+    for folder in [str(Path(sys.executable).parent), *os.environ.get("PATH", "").split(os.pathsep)]:
+        if folder and any(Path(folder).glob(CROSS_COMPILER + "*")):
+            shadow = tmp_path_factory.mktemp("bin")
+            for program in Path(folder).iterdir():
+                if not program.name.startswith(CROSS_COMPILER):
+                    (shadow / program.name).symlink_to(program)
+            folder = str(shadow)
+        folders.append(folder)
+    return os.pathsep.join(folders)
+
+
 @pytest.mark.parametrize("page", walkthrough_pages(), ids=lambda p: p.relative_to(DOCS).as_posix())
-def test_walk_through_runs_from_its_page(page, checkout):
+def test_walk_through_runs_from_its_page(page, checkout, path_without_cross_compiler):
     text = page.read_text(encoding="utf-8")
     for need in front_matter(text).get("needs", []):
         if not REQUIREMENTS[need]():
             pytest.skip(f"{page.name} needs {need}")
     script = "\n".join(f"echo '>>> {page.name}, block {i + 1}' >&2\n{block}"
                        for i, block in enumerate(sh_blocks(text)))
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
+    env = {**os.environ, "PATH": path_without_cross_compiler,
            "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
            "MPLBACKEND": "Agg"}
     done = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=checkout, env=env,
