@@ -1,7 +1,8 @@
 /*
  * exp, expm1 and log over arrays, and weighted sums of matrix rows, written so that compilers vectorize
  * the loops (no -ffast-math; on x86_64 with gcc or clang an AVX2 variant is chosen at run time where the
- * CPU has it, SSE2 otherwise). exp and log are within 1 ulp of libm, expm1 within 2 ulp; elements outside
+ * CPU has it, SSE2 otherwise); expm1 of small arguments for the caller's own vectorized loops.
+ * exp, log and expm1 of small arguments are within 1 ulp of libm, expm1 within 2 ulp; elements outside
  * the range the polynomials cover (exp, expm1: [-708, 709]; log: positive normal numbers), NaN included,
  * are recomputed with libm, so every input gets libm's answer there.
  */
@@ -31,7 +32,7 @@ static double vm_double(uint64_t u)
 }
 
 /* exp (MINUS 0, LIBM exp, LOW -708) or expm1 (MINUS 1, LIBM expm1, LOW -inf) over an array: x = k ln2 + r,
-   |r| <= ln2 / 2, q = exp(r) - 1 by its Taylor series to r^13, the result 2^k - MINUS + 2^k q (for exp the
+   |r| <= ln2 / 2, q = exp(r) - 1 by its Taylor series to r^13 (Estrin's scheme), the result 2^k - MINUS + 2^k q (for exp the
    same bits as 2^k (1 + q), since 2^k is an exact scale; for expm1 2^k - 1 is exact, so only the sum
    rounds). Arguments in [LOW, 709] are computed here (expm1 of anything below -708 is -1, libm's result
    too), the others by libm. NAME and ATTR name the variant and its function attributes. */
@@ -44,26 +45,20 @@ static ATTR void NAME(const double *x, double *y, int n)                        
     uint64_t outside = 0; /* 1 if the last loop is needed (integer tests: they vectorize) */   \
     int i;                                                                                    \
     for (i = 0; i < n; i++) {                                                                 \
-        double xi = x[i] > -708.0 ? x[i] : -708.0;                                            \
+        /* expm1 computes x < -708 as -708; exp leaves it, as x > 709 and NaN, to the last loop */  \
+        double xi = LOW < -708.0 ? (x[i] > -708.0 ? x[i] : -708.0) : x[i];                    \
         uint64_t b = vm_bits(x[i]), beyond = (abs_708 - (b & ~sign)) >> 63; /* |x| > 708, NaN */ \
         outside |= LOW < -708.0 ? (beyond & ~(b >> 63)) | ((neg_inf - b) >> 63) : beyond;       \
-        xi = xi < 709.0 ? xi : 709.0;                                                         \
+        xi = LOW < -708.0 ? (xi < 709.0 ? xi : 709.0) : xi;                                   \
         double t = xi * 1.4426950408889634 + shift, kd = t - shift;                           \
         double r = (xi - kd * VM_LN2_HI) - kd * VM_LN2_LO, p;                                 \
         uint64_t k = vm_bits(t) - shift_bits; /* k as a two's-complement integer */           \
-        p = 1.0 / 6227020800.0;                                                               \
-        p = p * r + 1.0 / 479001600.0;                                                        \
-        p = p * r + 1.0 / 39916800.0;                                                         \
-        p = p * r + 1.0 / 3628800.0;                                                          \
-        p = p * r + 1.0 / 362880.0;                                                           \
-        p = p * r + 1.0 / 40320.0;                                                            \
-        p = p * r + 1.0 / 5040.0;                                                             \
-        p = p * r + 1.0 / 720.0;                                                              \
-        p = p * r + 1.0 / 120.0;                                                              \
-        p = p * r + 1.0 / 24.0;                                                               \
-        p = p * r + 1.0 / 6.0;                                                                \
-        p = p * r + 0.5;                                                                      \
-        p = r + r * r * p;                                                                    \
+        double r2 = r * r, r4 = r2 * r2; /* Estrin's scheme: short dependency chains */       \
+        p = ((0.5 + r * (1.0 / 6.0)) + r2 * (1.0 / 24.0 + r * (1.0 / 120.0))) +                \
+            r4 * (((1.0 / 720.0 + r * (1.0 / 5040.0)) + r2 * (1.0 / 40320.0 + r * (1.0 / 362880.0))) + \
+                  r4 * ((1.0 / 3628800.0 + r * (1.0 / 39916800.0)) +                          \
+                        r2 * (1.0 / 479001600.0 + r * (1.0 / 6227020800.0))));               \
+        p = r + r2 * p;                                                                       \
         double scale = vm_double((k + 1023u) << 52);                                          \
         y[i] = (scale - MINUS) + scale * p;                                                   \
     }                                                                                         \
@@ -85,7 +80,7 @@ static ATTR void NAME(const double *x, double *y, int n)                        
     uint64_t outside = 0; /* 1 if the last loop is needed (integer tests: they vectorize) */                 \
     int i;                                                                                                  \
     for (i = 0; i < n; i++) {                                                                               \
-        double xi = x[i] > DBL_MIN ? x[i] : 1.0;                                                            \
+        double xi = x[i]; /* x not in [DBL_MIN, DBL_MAX] (NaN included) is left to the last loop */        \
         uint64_t u = vm_bits(x[i]) - min_bits; /* x not in [DBL_MIN, DBL_MAX]: u > span as unsigned */     \
         outside |= ((span - u) | u) >> 63;                                                                  \
         uint64_t b = vm_bits(xi), kb = (b + (one - sqrt_half)) >> 52; /* k + 1023 */                        \
@@ -100,23 +95,18 @@ static ATTR void NAME(const double *x, double *y, int n)                        
             y[i] = log(x[i]);                                                                               \
 }
 
-/* exp of small arguments over an array: Taylor series to x^6 for |x| <= 0.01 (truncation below 2e-18
-   relative), libm's exp elsewhere */
-#define VM_EXP_SMALL_BODY(NAME, ATTR) \
-static ATTR void NAME(const double *x, double *y, int n)                                         \
-{                                                                                                \
-    const uint64_t sign = (uint64_t)1 << 63, abs_max = vm_bits(0.01);                            \
-    uint64_t outside = 0;                                                                        \
-    int i;                                                                                       \
-    for (i = 0; i < n; i++) {                                                                    \
-        double r = x[i];                                                                         \
-        outside |= (abs_max - (vm_bits(r) & ~sign)) >> 63;                                       \
-        y[i] = 1.0 + r * (1.0 + r * (1.0 / 2.0 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + \
-               r * (1.0 / 720.0))))));                                                           \
-    }                                                                                            \
-    for (i = 0; outside && i < n; i++)                                                           \
-        if (!(fabs(x[i]) <= 0.01))                                                               \
-            y[i] = exp(x[i]);                                                                    \
+/* expm1(r) for |r| <= 0.01 (truncation below 3e-19 relative): r + r^2 (1/2 + r/6 + ...) to r^7, Estrin's scheme */
+static inline double vm_expm1_small(double r)
+{
+    double r2 = r * r;
+    return r + r2 * (((1.0 / 2.0 + r * (1.0 / 6.0)) + r2 * (1.0 / 24.0 + r * (1.0 / 120.0))) +
+                     r2 * r2 * (1.0 / 720.0 + r * (1.0 / 5040.0)));
+}
+
+/* 1 if |r| > 0.01 or r is NaN (vm_expm1_small does not cover it), as an integer test that vectorizes */
+static inline uint64_t vm_expm1_small_outside(double r)
+{
+    return (vm_bits(0.01) - (vm_bits(r) & ~((uint64_t)1 << 63))) >> 63;
 }
 
 /* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n, summed in the order k = 0, 1, ... from 0.0 */
@@ -141,8 +131,6 @@ VM_EXP_BODY(vec_expm1_sse2, , 1.0, expm1, -INFINITY)
 VM_EXP_BODY(vec_expm1_avx2, __attribute__((target("avx2"))), 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log_sse2, )
 VM_LOG_BODY(vec_log_avx2, __attribute__((target("avx2"))))
-VM_EXP_SMALL_BODY(vec_exp_small_sse2, )
-VM_EXP_SMALL_BODY(vec_exp_small_avx2, __attribute__((target("avx2"))))
 VM_ROWS_BODY(vec_rows_sse2, )
 VM_ROWS_BODY(vec_rows_avx2, __attribute__((target("avx2"))))
 
@@ -173,15 +161,6 @@ static void vec_log(const double *x, double *y, int n)
         vec_log_sse2(x, y, n);
 }
 
-/* y[i] = exp(x[i]) for small x[i] (cheaper than vec_exp within 0.01 of 0), i < n */
-static void vec_exp_small(const double *x, double *y, int n)
-{
-    if (__builtin_cpu_supports("avx2"))
-        vec_exp_small_avx2(x, y, n);
-    else
-        vec_exp_small_sse2(x, y, n);
-}
-
 /* y[i] = sum over k < nk of w[k] rows[k stride + i], i < n (a weighted sum of nk rows of a matrix) */
 static void vec_rows(const double *w, int nk, const double *rows, int stride, double *y, int n)
 {
@@ -194,7 +173,6 @@ static void vec_rows(const double *w, int nk, const double *rows, int stride, do
 VM_EXP_BODY(vec_exp, , 0.0, exp, -708.0)
 VM_EXP_BODY(vec_expm1, , 1.0, expm1, -INFINITY)
 VM_LOG_BODY(vec_log, )
-VM_EXP_SMALL_BODY(vec_exp_small, )
 VM_ROWS_BODY(vec_rows, )
 #endif
 
