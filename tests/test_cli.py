@@ -80,6 +80,7 @@ def test_unusable_input_exits_2_with_one_line(argv, text, capsys, tmp_path, monk
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert text in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert not (tmp_path / "models").exists()  # refused before any FMU is built
 
 
 @pytest.mark.parametrize("argv", [["run", "--set", "cv_CA50=2"], ["run", "--set", "plant.cv_CA50", "2"],

@@ -87,7 +87,7 @@ def loop_inputs(args):
 
     scenario = load_scenario(args.scenario)
     overrides = parse_overrides(args.set)
+    controller = build_mod.controller_for(args.controller, scenario, overrides)  # a bad name refused before a build
     plant = build_mod.plant_fmu(args.plant)
-    controller = build_mod.controller_for(args.controller, scenario, overrides)
     cmap = load_map(args.map) if args.map else None
     return scenario, plant, controller, cmap, overrides

@@ -22,8 +22,11 @@ def add_parser(sub) -> None:
 
 
 def command(args) -> int:
+    from cosim.loop.scenario import load_scenario
     from cosim.tools import paper
 
+    for name in args.only or ():  # an unknown scenario is refused before the FMUs are built
+        load_scenario(name)
     out = Path(args.out)
     fmus = Path(args.fmus or DEFAULT_FMUS)
     plant = build_mod.plant_fmu(args.plant, fmus)
