@@ -61,9 +61,9 @@ def test_mismatch_list(bad_plant):
 
 
 @pytest.mark.parametrize("command", ["run", "regress"])
-def test_run_and_regress_refuse_with_exit_2(command, bad_plant, built, tmp_path, capsys):
+def test_run_and_regress_refuse_with_exit_2(command, bad_plant, built, native_fmu_dir, tmp_path, capsys):
     argv = (["run", "fig2", "--controller", str(built("PSSC")), "--out", str(tmp_path)] if command == "run" else
-            ["regress", "--baseline", str(REFERENCE), "--report", str(tmp_path)])
+            ["regress", "--baseline", str(REFERENCE), "--fmus", str(native_fmu_dir), "--report", str(tmp_path)])
     assert main(argv + ["--plant", str(bad_plant)]) == 2
     err = capsys.readouterr().err
     assert "does not fulfil the plant interface contract (4 mismatch(es))" in err
