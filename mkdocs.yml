@@ -121,4 +121,5 @@ nav:
       - Scenario levels: results/2026-12-22-scenario-levels.md
       - "Python path speed: PSSC+ step, FMU overhead": results/2026-12-22-python-path-speed.md
       - Native controllers in the tools: results/2026-12-22-native-controllers.md
+      - Test suite time (2026-12-22): results/2026-12-22-test-suite-time.md
   - Changelog: changelog.md
