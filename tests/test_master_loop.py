@@ -48,13 +48,21 @@ PLANT_OUT = """
 #: an FMI 2.0 log message with status fatal (4), as in fmi2CallbackLogger
 FATAL = ('if (inst->logger) ((void (*)(void *, const char *, int, const char *, const char *, ...))inst->logger)'
          '(inst->env, inst->name, 4, "fatal", "%s", "fail_mode 7 fatal");')
-PLANT_INIT = PLANT_OUT.replace("T", "0.0").replace("H", "0.0") + """
-    if (v[10] == 4) log_error(inst, "fail_mode 4 refused");
-    if (v[10] == 7) { """ + FATAL + """ }
-    if (v[10] == 8) v[4] = NAN;
-    if (v[10] == 9) v[12] = 2.0;
-    if (v[10] == 5) v[2] = NAN;
+
+
+def init_faults(mode: str, flag: str, nan_at_8: str, nan_at_5: str) -> str:
+    """The C of a test FMU's fmi2ExitInitializationMode faults: fail_mode (``mode``) 4 refuses, 7 logs fatal,
+    8 and 5 make the output ``nan_at_8`` / ``nan_at_5`` NaN, 9 sets the set-fails ``flag`` to an illegal 2."""
+    return f"""
+    if ({mode} == 4) log_error(inst, "fail_mode 4 refused");
+    if ({mode} == 7) {{ {FATAL} }}
+    if ({mode} == 8) {nan_at_8} = NAN;
+    if ({mode} == 9) {flag} = 2.0;
+    if ({mode} == 5) {nan_at_5} = NAN;
 """
+
+
+PLANT_INIT = PLANT_OUT.replace("T", "0.0").replace("H", "0.0") + init_faults("v[10]", "v[12]", "v[4]", "v[2]")
 PLANT_STEP = """
     v[11] += 1.0;
     if (v[11] == v[9] && v[10] == 1) { log_error(inst, "plant refuses this cycle"); return 2; }
@@ -79,12 +87,7 @@ CTRL_VARS = (
 CTRL_INIT = """
     v[12] = 1.5; v[13] = 500.0; v[14] = 1.0; v[15] = 2.0; v[16] = 0.0; v[17] = 0.0;
     v[23] = v[19] == 6 && v[18] == 1.0;
-    if (v[19] == 4) log_error(inst, "fail_mode 4 refused");
-    if (v[19] == 7) { """ + FATAL + """ }
-    if (v[19] == 8) v[12] = NAN;
-    if (v[19] == 9) v[23] = 2.0;
-    if (v[19] == 5) v[10] = NAN;
-"""
+""" + init_faults("v[19]", "v[23]", "v[12]", "v[10]")
 CTRL_STEP = """
     v[22] += 1.0;
     if (v[22] == v[18] && v[19] == 1) { log_error(inst, "controller refuses this cycle"); return 2; }
@@ -485,9 +488,15 @@ def test_stop_request_ends_the_run_between_cycles(fmus, tmp_path, monkeypatch):
     assert meta["cycles_done"] == 2 and meta["completed"] is False
 
 
-def test_progress_bar(monkeypatch):
-    now = [0.0]
-    monkeypatch.setattr(progress_line, "time", type("T", (), {"perf_counter": staticmethod(lambda: now[0])}))
+@pytest.fixture
+def now(monkeypatch):
+    """The progress bar's clock: its ``perf_counter`` returns ``now[0]``."""
+    reading = [0.0]
+    monkeypatch.setattr(progress_line, "time", type("T", (), {"perf_counter": staticmethod(lambda: reading[0])}))
+    return reading
+
+
+def test_progress_bar(now, monkeypatch):
     out = io.StringIO()
     bar = progress_line.Progress(4, "fig2/PSSC", stream=out, after=0.0, enabled=True)
     now[0] = 0.01
@@ -594,10 +603,8 @@ def test_progress_of_a_run(fmus, tmp_path, monkeypatch, capsys, progress):
     assert r.seconds > r.loop_seconds > 0
 
 
-def test_progress_bar_timing(monkeypatch):
+def test_progress_bar_timing(now):
     """Shown from ``after`` s on (inclusive), redrawn at most every 0.1 s, with the rate since the start."""
-    now = [0.0]
-    monkeypatch.setattr(progress_line, "time", type("T", (), {"perf_counter": staticmethod(lambda: now[0])}))
     out = io.StringIO()
     bar = progress_line.Progress(2000, "x", stream=out, after=2.0, enabled=True)
     now[0] = 1.0
@@ -619,12 +626,9 @@ def test_progress_bar_timing(monkeypatch):
     now[0] = 0.0
     late = io.StringIO()
     bar = progress_line.Progress(4, stream=late, enabled=True)
-    now[0] = 1.5
-    bar.update(1)
-    assert late.getvalue() == ""
-    now[0] = 2.0
-    bar.update(2)
-    assert late.getvalue() == "\r [" + "#" * 15 + " " * 15 + "] 2/4 cycles, 1/s"
+    for now[0], done, shown in ((1.5, 1, ""), (2.0, 2, "\r [" + "#" * 15 + " " * 15 + "] 2/4 cycles, 1/s")):
+        bar.update(done)
+        assert late.getvalue() == shown
     # no time passed yet: rate 0 (no division by zero)
     zero = io.StringIO()
     now[0] = 5.0
