@@ -9,7 +9,9 @@ after its last segment). FMU path: :func:`cosim.loop.master.run` (Gauss-Seidel,
 pre-resolved value references, every row streamed and flushed to the CSV),
 loop time only (instantiation and the controller's terminal-set computation
 excluded). Direct path: the same loop calling ``RCCIEngineModel.step`` and
-``CycleController.step``, once without output and once writing the same CSV
+``CycleController.step`` with the controller parameters and the targets the master's plan gives the
+controller FMU (:func:`cosim.loop.plan.make_plan`: e.g. ``preview`` = N and the preview targets of each
+cycle), once without output and once writing the same CSV
 rows with the same writer and computing the same metrics while they stream
 (:class:`cosim.loop.metrics.MetricsStream`), as the master does. Isolated path: the same job through
 :func:`cosim.runtime.jobs.run_job`, i.e. in a fresh supervised worker process
@@ -19,7 +21,7 @@ imports and FMU loading included). Reported: medians over repeats, and the
 cost of the heartbeat stores of one cycle (timeit). Per-job overhead: --jobs jobs
 of 100 cycles on one reused worker (:func:`cosim.runtime.jobs.run_jobs`) against a
 fresh worker for each (:func:`cosim.runtime.jobs.run_job`). Targets: the FMU path at
-most 1.2x the direct path and over 1,000 cycles per second; the isolated loop
+most 1.3x the direct path (same rows) and over 1,000 cycles per second; the isolated loop
 at most 10 % slower than the in-process loop and never below 1,000 cycles/s.
 
 Native path: the native RCCIEngine and the native controller (FMI 2.0, ``<fmus>/native/``, built for this
@@ -32,6 +34,8 @@ move less than the wall time) and beside the Python FMUs' loop. Target: at least
 from __future__ import annotations
 
 import argparse
+import csv
+import math
 import statistics
 import sys
 import tempfile
@@ -44,10 +48,11 @@ from cosim.tools import native_build
 from cosim.tools.build import build
 from cosim.runtime.jobs import JobSpec, run_job, run_jobs
 from cosim.loop.master import _Rows, run
+from cosim.loop.plan import make_plan
 from cosim.loop.metrics import MetricsStream
 from cosim.loop.scenario import load_scenario
-from fmu_controller.controller import ControllerSettings, CycleController
-
+from fmu_controller.controller import CycleController
+from fmu_controller.controller_variables import default_settings
 from fmu_controller.linear_model import LinearModel
 from fmu_plant.engine import OperatingConditions, RCCIEngineModel, Variability
 
@@ -57,14 +62,15 @@ COLUMNS = ["cycle", "CA50_ref", "IMEP_ref", "CA50_adm", "IMEP_adm", "CA50", "IME
            "P_soc_est", "T_soc", "P_soc", "SOC", "status", "misfire"]
 
 
-def direct(scenario, law: str, cycles: int, csv=None) -> float:
-    """Seconds of the loop on the Python classes (setup excluded)."""
+def direct(plan, law: str, csv=None) -> float:
+    """Seconds of the loop on the Python classes (setup excluded): the master's loop of ``plan`` (the same
+    controller parameters, e.g. the ``preview`` the master sets, the same targets and preview targets)."""
     model = LinearModel.from_json(MODEL_FILE)
-    s = scenario.controller
-    ctl = CycleController(model, ControllerSettings(FQ_min=float(s.get("FQ_min", 15.0))), law=law)
-    eng = RCCIEngineModel(OperatingConditions(), Variability(seed=scenario.seed or 0))
-    targets = scenario.target_table(cycles)
-    r_ca, r_im = targets["CA50"], targets["IMEP"]
+    params = {k: v for k, v in plan.controller_parameters.items() if k != "N_e"}   # N_e: the FMU's clock
+    ctl = CycleController(model, default_settings(model, params), law=law)
+    eng = RCCIEngineModel(OperatingConditions(), Variability(seed=plan.scenario.seed or 0))
+    cycles, n_pv = plan.cycles, plan.preview_cycles
+    r_ca, r_im = plan.targets["CA50"], plan.targets["IMEP"]
     out = ctl.initial_output()
     eng.reset(out.SOI, out.FQ)
     rows = _Rows(csv, COLUMNS) if csv else None
@@ -74,7 +80,7 @@ def direct(scenario, law: str, cycles: int, csv=None) -> float:
     t0 = time.perf_counter()
     for k in range(1, cycles + 1):
         y = eng.step(out.SOI, out.FQ)
-        nxt = ctl.step(y.CA50, y.IMEP, r_ca[k], r_im[k])
+        nxt = ctl.step(y.CA50, y.IMEP, r_ca[k], r_im[k], r_ca[k + 1:k + 1 + n_pv], r_im[k + 1:k + 1 + n_pv])
         if rows is not None:
             row = [k, r_ca[k - 1], r_im[k - 1], out.CA50_adm, out.IMEP_adm, y.CA50, y.IMEP, out.SOI, out.FQ,
                    out.T_soc_est, out.P_soc_est, y.T_soc, y.P_soc, y.SOC, int(out.status), int(y.misfire)]
@@ -123,6 +129,7 @@ def measure(args, fmus: Path, tmp: Path, job_cycles: int) -> int:
     """The measurements and the report (module docstring); FMUs in ``fmus``, scratch files in ``tmp``."""
     sc = load_scenario("fig2")
     plant, ctrl = fmus / "RCCIEngine.fmu", fmus / f"{args.controller}.fmu"
+    plan = make_plan(plant, ctrl, sc, cycles=args.cycles)   # what run() resolves: the direct path does the same
     fmu_t, direct_t, direct_csv_t, iso_t, wall_t, iso_wall_t = [], [], [], [], [], []
     for i in range(args.repeats):
         r = run(plant, ctrl, sc, tmp / f"fmu{i}", cycles=args.cycles, progress=False)
@@ -135,9 +142,14 @@ def measure(args, fmus: Path, tmp: Path, job_cycles: int) -> int:
             return 1
         iso_t.append(job.run["loop_seconds"])
         iso_wall_t.append(job.wall_seconds)
-        direct_t.append(direct(sc, args.controller.lower(), args.cycles))
-        direct_csv_t.append(direct(sc, args.controller.lower(), args.cycles, tmp / f"direct{i}.csv"))
+        direct_t.append(direct(plan, args.controller.lower()))
+        direct_csv_t.append(direct(plan, args.controller.lower(), tmp / f"direct{i}.csv"))
     n = args.cycles
+    dev = max_difference(r.csv, tmp / f"direct{args.repeats - 1}.csv")
+    print(f"same work: the direct path's rows against the FMU path's, max |difference| {dev:.1e}")
+    if not dev <= 1e-9:
+        print("the direct path does not compute what the FMU path does: no ratio", file=sys.stderr)
+        return 1
     f, d, dc = (statistics.median(x) for x in (fmu_t, direct_t, direct_csv_t))
     print(f"closed loop RCCIEngine + {args.controller}, {n} cycles x {args.repeats} repeats (medians)")
     print(f"  through the FMUs (master, CSV streamed)    {n / f:8,.0f} cycles/s  {f / n * 1e6:6.1f} us/cycle")
@@ -161,6 +173,20 @@ def measure(args, fmus: Path, tmp: Path, job_cycles: int) -> int:
     ok = iso / f <= 1.10 and n / iso >= 1000
     print(f"target: isolated loop <= 1.10x in-process and >= 1,000 cycles/s: {'meets' if ok else 'MISSES'}")
     return job_overhead(sc, plant, ctrl, tmp / "jobs", args.jobs, job_cycles)
+
+
+def max_difference(a: Path, b: Path) -> float:
+    """Largest absolute difference between the values of the columns two result CSVs share (NaN: none equal)."""
+    def columns(path):
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+        return {name: [float(v) for v in col] for name, *col in zip(*rows)}
+    ca, cb = columns(a), columns(b)
+    shared = [name for name in ca if name in cb and name != "time"]
+    if not shared or len(ca[shared[0]]) != len(cb[shared[0]]):
+        return math.nan
+    return max((abs(x - y) if x != y else 0.0 for name in shared for x, y in zip(ca[name], cb[name])),
+               default=0.0)
 
 
 def native_loop(args, fmus: Path, tmp: Path) -> int:
