@@ -65,6 +65,7 @@ from __future__ import annotations
 import json
 import math
 from math import isfinite
+from operator import getitem, setitem
 from abc import abstractmethod
 from typing import Any, ClassVar, Dict, Optional
 from xml.etree.ElementTree import Element, SubElement
@@ -157,15 +158,26 @@ class CycleSlave(Fmi2Slave):
         self._checked_outputs: Optional[list] = None  # (name, getter) of the outputs that must be finite
         self._settable: Dict[str, frozenset] = {}  # FMI state -> value references a host may set in it
         self._typed: Dict[type, tuple] = {}  # pythonfmu variable type -> _accessors
+        self._slots: Dict[int, tuple] = {}  # value reference -> (container, key) holding the value
+        self._transfers: Dict[tuple, Optional[tuple]] = {}  # (call, FMI state, references) -> (containers, keys)
 
     # -- variables -----------------------------------------------------------
-    def add(self, variable, unit: Optional[str] = None) -> None:
-        """Register ``variable``; ``unit`` must be a key of UNIT_DEFINITIONS."""
+    def add(self, variable, unit: Optional[str] = None, slot: Optional[tuple] = None) -> None:
+        """Register ``variable``; ``unit`` must be a key of UNIT_DEFINITIONS.  Its value is the slave's
+        attribute of the variable's name, or ``slot`` = (list, index): an element of a list the slave keeps.
+        Either way a typed get or set reads or writes the values of the references it is given in one pass
+        (see :meth:`_transfer`)."""
         if unit is not None:
             if unit not in UNIT_DEFINITIONS:
                 raise KeyError(f"unit {unit!r} of {variable.name} has no definition")
             self._units[variable.name] = unit
+        if slot is not None:
+            values, j = slot
+            variable.getter, variable.setter = (lambda: values[j]), (lambda v: values.__setitem__(j, v))
+        elif "." in variable.name or hasattr(getattr(type(self), variable.name, None), "__set__"):
+            raise ValueError(f"{variable.name}: an attribute variable needs a plain name and no class descriptor")
         self.register_variable(variable)
+        self._slots[variable.value_reference] = slot or (self.__dict__, variable.name)
 
     # -- what subclasses implement ------------------------------------------------
     @abstractmethod
@@ -252,12 +264,14 @@ class CycleSlave(Fmi2Slave):
         return True
 
     def _outputs_finite(self) -> bool:
-        """Every Real output but :attr:`nan_outputs` is a finite number (getters resolved once)."""
+        """Every Real output but :attr:`nan_outputs` is a finite number (their slots resolved once)."""
         if self._checked_outputs is None:
-            self._checked_outputs = [(v.name, v.getter) for v in self.vars.values() if isinstance(v, Real)
-                                     and v.causality == Fmi2Causality.output and v.name not in self.nan_outputs]
+            checked = [vr for vr, v in self.vars.items() if isinstance(v, Real)
+                       and v.causality == Fmi2Causality.output and v.name not in self.nan_outputs]
+            self._checked_outputs = [(self.vars[vr].name, self.vars[vr].getter) for vr in checked]
+            self._checked_slots = tuple(zip(*(self._slots[vr] for vr in checked))) or ((), ())
         try:
-            return all(isfinite(get()) for _, get in self._checked_outputs)
+            return all(map(isfinite, map(getitem, *self._checked_slots)))
         except TypeError:  # not a number
             return False
 
@@ -277,8 +291,27 @@ class CycleSlave(Fmi2Slave):
                                        {vr: v.setter for vr, v in typed.items() if v.setter is not None})
         return acc
 
+    def _transfer(self, call: str, kind, vrs) -> Optional[tuple]:
+        """(containers, keys) of the values of the references ``vrs`` for a typed get or set (``call``) now,
+        built once per call, FMI state and references (a host passes the same ones every cycle); None if one
+        of them is not of type ``kind`` or, for a set, may not be set now: the checking path then names it."""
+        key = (call, self._fmi_state, tuple(vrs))
+        transfer = self._transfers.get(key, False)
+        if transfer is False:
+            setting = call.startswith("fmi2Set")
+            ok = all(isinstance(self.vars.get(vr), kind) and vr in self._slots
+                     and (not setting or (self.vars[vr].setter is not None and self._may_set(vr))) for vr in key[2])
+            transfer = tuple(zip(*(self._slots[vr] for vr in key[2]))) or ((), ()) if ok else None
+            if len(self._transfers) >= 256:  # a host passing ever other references: keep it bounded
+                self._transfers.clear()
+            self._transfers[key] = transfer
+        return transfer
+
     def _get(self, call: str, kind, vrs, default):
         try:
+            transfer = self._transfer(call, kind, vrs)
+            if transfer is not None:
+                return list(map(_CONVERT[kind], map(getitem, *transfer)))
             conv, getters, _ = self._accessors(kind)
             try:
                 return [conv(getters[vr]()) for vr in vrs]
@@ -290,6 +323,11 @@ class CycleSlave(Fmi2Slave):
 
     def _set(self, call: str, kind, vrs, values) -> None:
         try:
+            transfer = self._transfer(call, kind, vrs)
+            if transfer is not None:
+                for _ in map(setitem, *transfer, values):
+                    pass
+                return
             vrs, values = list(vrs), list(values)
             settable = self._settable.get(self._fmi_state)
             if settable is None:

@@ -102,17 +102,15 @@ class ControllerSlave(CycleSlave):
         self._clock = CycleClock(0.0, period)
         self._cycle = 0
         self._warned_multi = False
-        # the variable table (fmu_controller.controller_variables), in value-reference order
+        # the variable table (fmu_controller.controller_variables), in value-reference order; the preview
+        # inputs and process_std[j] are elements of the lists above
         items = {name: (values, j) for values, names in
                  [*((self._preview[b], preview_names(b)) for b in PREVIEW_INPUTS),
                   (self._process_std, process_std_names(self._model))] for j, name in enumerate(names)}
         for v in variables(self._model):
-            variable = pythonfmu_variable(v)
-            if v.name in items:
-                variable.getter, variable.setter = _item_getter(*items[v.name]), _item_setter(*items[v.name])
-            else:
+            if v.name not in items:
                 setattr(self, v.name, starts[v.name])
-            self.add(variable, v.unit)
+            self.add(pythonfmu_variable(v), v.unit, slot=items.get(v.name))
 
     def _settings(self) -> ControllerSettings:
         return ControllerSettings(process_std=tuple(self._process_std), **{
@@ -184,12 +182,3 @@ class ControllerSlave(CycleSlave):
             setattr(self, name, float(getattr(out, name)))
         self.status = int(out.status)
 
-
-def _item_getter(values: list, j: int):
-    return lambda: values[j]
-
-
-def _item_setter(values: list, j: int):
-    def set_item(v):
-        values[j] = v
-    return set_item

@@ -88,14 +88,17 @@ class RCCIEngine(CycleSlave):
         if self._latched is None:  # the cycle in progress starts with this step
             self._latched = self._read_inputs()
         due = self._clock.cycles_due(t_end)
+        on_boundary = abs(t_end - self._clock.end_time(due)) <= 1e-9 * max(1.0, abs(t_end))
         while self.cycle < due:
             if self._latched is None:
                 return False  # _read_inputs logged which input was bad
             self._publish(self._model.step(*self._latched))
             self.cycle += 1
-            self._latched = self._read_inputs()  # the next cycle starts inside this step
-        if abs(t_end - self._clock.end_time(self.cycle)) <= 1e-9 * max(1.0, abs(t_end)):
-            self._latched = None  # the step ended on a cycle boundary: the next step latches
+            # the next cycle starts inside this step, unless the step ends where this cycle does: then the
+            # next step latches
+            self._latched = self._read_inputs() if self.cycle < due or not on_boundary else None
+        if on_boundary:
+            self._latched = None
         return True
 
     # -- FMU state ---------------------------------------------------------------
