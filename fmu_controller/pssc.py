@@ -371,10 +371,9 @@ class PSSC(SolverBackends):
         y = np.asarray(y_d, float)
         if self._Y_rows is None:
             self._admissible_polygon()
-        F, f = self._Y_rows
-        if np.all(F @ y <= f + 1e-9):
-            return y
         if self._Y_vertices is None:      # no polygon (m != 2 or an empty set): leave the target
+            return y
+        if self._is_admissible(float(y[0]), float(y[1])):
             return y
         return self._Y_polygon.closest_on_boundary(y, self.offset_weight)
 
@@ -390,14 +389,19 @@ class PSSC(SolverBackends):
         handful of targets)."""
         if self._Y_rows is None:
             self._admissible_polygon()
-        if self._Y_vertices is None or not rows:    # no polygon (m != 2 or an empty set): leave the targets
+        if self._Y_vertices is None:    # no polygon (m != 2 or an empty set): leave the targets
             return [list(r) for r in rows]
-        outside = (self._Y_rows[0].dot(np.array(rows, dtype=float).T) > self._Y_limit).any(axis=0).tolist()
-        if not any(outside):
-            return [list(r) for r in rows]
-        closest = self._Y_polygon.closest_point
+        admissible, closest = self._is_admissible, self._Y_polygon.closest_point
         w0, w1 = self._offset_weight_pair
-        return [list(closest(a, b, w0, w1)) if out else [a, b] for (a, b), out in zip(rows, outside)]
+        return [[a, b] if admissible(a, b) else list(closest(a, b, w0, w1)) for a, b in rows]
+
+    def _is_admissible(self, y0: float, y1: float) -> bool:
+        """Whether the target (y0, y1) is admissible, ``F y <= f + 1e-9``, on the rows of F that bound the
+        polygon Y (those through its vertices; the others are implied by them)."""
+        for a, b, limit in self._Y_bounds:
+            if a * y0 + b * y1 > limit:
+                return False
+        return True
 
     def _admissible_polygon(self) -> None:
         """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""
@@ -405,7 +409,6 @@ class PSSC(SolverBackends):
         F = self.T.F[:, :n] @ self.design.Mx + self.T.F[:, n:]
         f = self.T.f
         self._Y_rows = (F, f)
-        self._Y_limit = (f + 1e-9)[:, None]   # a target y is admissible if F y <= f + 1e-9
         self._Y_vertices = None
         if self.m != 2:
             return
@@ -424,6 +427,9 @@ class PSSC(SolverBackends):
             self._Y_polygon = Polygon(V[np.argsort(ang)])
             self._offset_weight_pair = tuple(self.offset_weight.tolist())
             self._Y_vertices = self._Y_polygon.vertices
+            gap = np.abs(F @ self._Y_vertices.T - f[:, None]).min(axis=1)        # each row at its nearest vertex
+            bounding = gap <= 1e-7 * (1.0 + np.abs(f))
+            self._Y_bounds = [(a, b, limit) for (a, b), limit in zip(F[bounding].tolist(), (f[bounding] + 1e-9).tolist())]
         except Exception:                 # scipy's qhull failing leaves the targets as they are
             self._Y_vertices = None
 

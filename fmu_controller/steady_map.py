@@ -52,10 +52,11 @@ MAP_KEY = "steady_state_map"
 
 
 class SteadyStateMap:
-    """Bilinear interpolant of the design model's steady-state error ``e(u)`` (two inputs).
+    """Bilinear interpolant of the design model's steady-state error ``e(u)`` (two inputs, two outputs: the
+    controller's, which has as many outputs as inputs).
 
     ``grids``: the grid values of each model input (increasing, absolute units); ``E``: the error
-    ``e`` at the grid nodes, shape (len(grids[0]), len(grids[1]), p), model output order; ``lag``: the
+    ``e`` at the grid nodes, shape (len(grids[0]), len(grids[1]), 2), model output order; ``lag``: the
     lag weight w per output (default 0: the input of the cycle alone).
     """
 
@@ -65,9 +66,10 @@ class SteadyStateMap:
         self.lag = np.zeros(self.E.shape[-1]) if lag is None else np.asarray(lag, float).reshape(-1)
         if self.lag.shape != self.E.shape[-1:] or not np.all((self.lag >= 0) & (self.lag <= 1)):
             raise ValueError(f"steady-state map: lag weights must be one per output in [0, 1], got {self.lag}")
-        if len(self.grids) != 2 or self.E.shape[:2] != tuple(len(g) for g in self.grids):
-            raise ValueError(f"steady-state map: a grid of two inputs with values at every node, got grids of "
-                             f"{[len(g) for g in self.grids]} points and values of shape {self.E.shape}")
+        if len(self.grids) != 2 or self.E.shape != (*(len(g) for g in self.grids), 2):
+            raise ValueError(f"steady-state map: a grid of two inputs with the values of two outputs at every "
+                             f"node, got grids of {[len(g) for g in self.grids]} points and values of shape "
+                             f"{self.E.shape}")
         for g in self.grids:
             if len(g) < 2 or not np.all(np.diff(g) > 0) or not np.all(np.isfinite(g)):
                 raise ValueError(f"steady-state map: grid values must be finite and increasing, got {g.tolist()}")
@@ -84,7 +86,8 @@ class SteadyStateMap:
         self._inv_width = [1.0 / np.diff(g) for g in self.grids]
         # the same as Python floats and lists: a cycle evaluates a handful of inputs, cheaper without arrays
         self._bounds = (float(self._lo[0]), float(self._hi[0]), float(self._lo[1]), float(self._hi[1]))
-        self._cells = [[list(zip(*cell)) for cell in row] for row in self._C.tolist()]   # [i][j][output] = (c0..c3)
+        # [i][j] = (c0, c1, c2, c3 of output 0, the same of output 1)
+        self._cells = [[(*c0c3[0], *c0c3[1]) for c0c3 in (list(zip(*cell)) for cell in row)] for row in self._C.tolist()]
         self._grid_lists = tuple((g.tolist(), left.tolist(), iw.tolist())
                                  for g, left, iw in zip(self._inner, self._left, self._inv_width))
         self._lag_list = self.lag.tolist()
@@ -122,18 +125,19 @@ class SteadyStateMap:
         rows = np.asarray(U, float).reshape(-1, 2).tolist()
         return np.array([self._error_at(u, v) for u, v in rows], dtype=float).reshape(len(rows), self.E.shape[-1])
 
-    def _error_at(self, u: float, v: float) -> list:
+    def _error_at(self, u: float, v: float) -> tuple:
         """``e`` at the absolute input (u, v), clipped to the grid: ``C0 + s C1 + t (C2 + s C3)`` of its cell,
-        s and t its position inside the cell."""
+        s and t its position inside the cell (a cycle evaluates a handful: written out for the two outputs)."""
         lo0, hi0, lo1, hi1 = self._bounds
         (inner0, left0, iw0), (inner1, left1, iw1) = self._grid_lists
-        u = min(max(u, lo0), hi0)
-        v = min(max(v, lo1), hi1)
+        u = lo0 if u < lo0 else hi0 if u > hi0 else u
+        v = lo1 if v < lo1 else hi1 if v > hi1 else v
         i = bisect_right(inner0, u)
         j = bisect_right(inner1, v)
         s = (u - left0[i]) * iw0[i]
         t = (v - left1[j]) * iw1[j]
-        return [c0 + s * c1 + t * (c2 + s * c3) for c0, c1, c2, c3 in self._cells[i][j]]
+        a0, a1, a2, a3, b0, b1, b2, b3 = self._cells[i][j]
+        return a0 + s * a1 + t * (a2 + s * a3), b0 + s * b1 + t * (b2 + s * b3)
 
     def reachable_polygon(self, model, u_lo, u_hi) -> Polygon:
         """The plant's steady outputs over the input box ``[u_lo, u_hi]`` (absolute, ``model``'s input order),
@@ -159,7 +163,7 @@ class SteadyStateMap:
         absolute inputs u_0, u_1, .. of cycles in order (pairs of floats); returns one list of p floats (model
         output order) per cycle after the first.  Each distinct input is evaluated once per call; those of
         the last call are kept (a cycle's inputs repeat: the last commands, the plan's held move)."""
-        recent, seen = self._recent, {}
+        recent, seen, error_at = self._recent, {}, self._error_at
         errors = []
         for u, v in inputs:
             key = (u, v)
@@ -167,9 +171,9 @@ class SteadyStateMap:
             if e is None:
                 e = recent.get(key)
                 if e is None:
-                    e = self._error_at(u, v)
+                    e = error_at(u, v)
                 seen[key] = e
             errors.append(e)
         self._recent = seen
-        lag = self._lag_list
-        return [[a + w * (b - a) for a, b, w in zip(ea, eb, lag)] for ea, eb in zip(errors[1:], errors)]
+        w0, w1 = self._lag_list
+        return [[a0 + w0 * (b0 - a0), a1 + w1 * (b1 - a1)] for (a0, a1), (b0, b1) in zip(errors[1:], errors)]
