@@ -91,7 +91,6 @@ class SteadyStateMap:
         self._grid_lists = tuple((g.tolist(), left.tolist(), iw.tolist())
                                  for g, left, iw in zip(self._inner, self._left, self._inv_width))
         self._lag_list = self.lag.tolist()
-        self._recent: dict = {}                 # input (u, v) -> e(u, v), the inputs of the last corrections() call
 
     @classmethod
     def from_model(cls, model) -> Optional["SteadyStateMap"]:
@@ -123,21 +122,31 @@ class SteadyStateMap:
         """``e(u)`` for the rows of ``U`` (absolute inputs, shape (r, 2)): (r, p); inputs outside the grid are
         clipped to it (the error at the nearest edge)."""
         rows = np.asarray(U, float).reshape(-1, 2).tolist()
-        return np.array([self._error_at(u, v) for u, v in rows], dtype=float).reshape(len(rows), self.E.shape[-1])
+        return np.array(self._errors(rows), dtype=float).reshape(len(rows), self.E.shape[-1])
 
-    def _error_at(self, u: float, v: float) -> tuple:
-        """``e`` at the absolute input (u, v), clipped to the grid: ``C0 + s C1 + t (C2 + s C3)`` of its cell,
-        s and t its position inside the cell (a cycle evaluates a handful: written out for the two outputs)."""
+    def _errors(self, inputs) -> list:
+        """``e`` at each absolute input (u, v) of ``inputs``, clipped to the grid, as a pair of floats:
+        ``C0 + s C1 + t (C2 + s C3)`` of its cell, s and t its position inside the cell (an input equal to
+        the one before it reuses its error).  A cycle evaluates a handful: Python floats, written out for the
+        two outputs."""
         lo0, hi0, lo1, hi1 = self._bounds
         (inner0, left0, iw0), (inner1, left1, iw1) = self._grid_lists
-        u = lo0 if u < lo0 else hi0 if u > hi0 else u
-        v = lo1 if v < lo1 else hi1 if v > hi1 else v
-        i = bisect_right(inner0, u)
-        j = bisect_right(inner1, v)
-        s = (u - left0[i]) * iw0[i]
-        t = (v - left1[j]) * iw1[j]
-        a0, a1, a2, a3, b0, b1, b2, b3 = self._cells[i][j]
-        return a0 + s * a1 + t * (a2 + s * a3), b0 + s * b1 + t * (b2 + s * b3)
+        cells = self._cells
+        out = []
+        before = None
+        for u, v in inputs:
+            if (u, v) != before:
+                before = (u, v)
+                u = lo0 if u < lo0 else hi0 if u > hi0 else u
+                v = lo1 if v < lo1 else hi1 if v > hi1 else v
+                i = bisect_right(inner0, u)
+                j = bisect_right(inner1, v)
+                s = (u - left0[i]) * iw0[i]
+                t = (v - left1[j]) * iw1[j]
+                a0, a1, a2, a3, b0, b1, b2, b3 = cells[i][j]
+                e = (a0 + s * a1 + t * (a2 + s * a3), b0 + s * b1 + t * (b2 + s * b3))
+            out.append(e)
+        return out
 
     def reachable_polygon(self, model, u_lo, u_hi) -> Polygon:
         """The plant's steady outputs over the input box ``[u_lo, u_hi]`` (absolute, ``model``'s input order),
@@ -161,19 +170,7 @@ class SteadyStateMap:
     def corrections(self, inputs) -> list:
         """The output corrections ``(1 - w) e(u_i) + w e(u_(i-1))`` of consecutive cycles: ``inputs`` = the
         absolute inputs u_0, u_1, .. of cycles in order (pairs of floats); returns one list of p floats (model
-        output order) per cycle after the first.  Each distinct input is evaluated once per call; those of
-        the last call are kept (a cycle's inputs repeat: the last commands, the plan's held move)."""
-        recent, seen, error_at = self._recent, {}, self._error_at
-        errors = []
-        for u, v in inputs:
-            key = (u, v)
-            e = seen.get(key)
-            if e is None:
-                e = recent.get(key)
-                if e is None:
-                    e = error_at(u, v)
-                seen[key] = e
-            errors.append(e)
-        self._recent = seen
+        output order) per cycle after the first."""
+        errors = self._errors(inputs)
         w0, w1 = self._lag_list
         return [[a0 + w0 * (b0 - a0), a1 + w1 * (b1 - a1)] for (a0, a1), (b0, b1) in zip(errors[1:], errors)]
