@@ -266,6 +266,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         x0, u0, y0 = self._x0, self._u0, self._y0
         self._u0f = (float(u0[self._iu_soi]), float(u0[self._iu_fq]))
         self._y0f = (float(y0[self._iy_ca50]), float(y0[self._iy_imep]))
+        self._y0l = y0.tolist()
         self._x0t = float(x0[self._ix_t]) if self._ix_t is not None else math.nan
         self._x0p = float(x0[self._ix_p]) if self._ix_p is not None else math.nan
         self._delay = int(s.delay_cycles)
@@ -523,12 +524,17 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         self._u_last = u_dev = np.array(u_cl)
         self._filter_predict(u_dev)
         self.cycle += 1
+        shifts = []                                      # Python floats: a handful of additions
         if delta is not None and not from_dsmc and self._Nl > 1:
-            y_adm = y_adm + delta[self._m:2 * self._m]   # reported for the command's cycle: y~ + delta[1]
+            shifts.append(delta[self._m:2 * self._m].tolist())   # reported for the command's cycle: y~ + delta[1]
         if E is not None:                                # ... in plant terms: + e(u(k))
-            y_adm = y_adm + E[1 if not from_dsmc and self._Nl > 1 else self._Nl]
+            shifts.append(E[1 if not from_dsmc and self._Nl > 1 else self._Nl])
         if self.kf.offset_free:
-            y_adm = y_adm + self._b_post[self._n:]
+            shifts.append(self._b_post[self._n:].tolist())
+        if shifts:
+            y_adm = y_adm.tolist()
+            for shift in shifts:
+                y_adm = [a + b for a, b in zip(y_adm, shift)]
         return self._output(u_dev, y_adm, self._status, self._msg, solve_time, t0, law_reference=True)
 
     def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0, law_reference=False) -> ControllerOutput:

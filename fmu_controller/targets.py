@@ -76,8 +76,8 @@ class TargetStage:
             ref_ok = False
         ref = self._ref_last
         npv = self._npv
-        if npv:
-            prev = (ref[self._iy_ca50], ref[self._iy_imep])   # y_d(k): the target of the cycle just measured
+        if npv:                                # y_d(k): the target of the cycle just measured
+            prev = (float(ref[self._iy_ca50]), float(ref[self._iy_imep]))
         if ref_ok:
             ref[self._iy_ca50] = CA50_ref
             ref[self._iy_imep] = IMEP_ref
@@ -92,7 +92,7 @@ class TargetStage:
                 CA50 = CA50 - float(e_meas[self._iy_ca50])
                 IMEP = IMEP - float(e_meas[self._iy_imep])
             if not npv:                        # constant targets over the horizon, as without preview
-                prev = (ref[self._iy_ca50], ref[self._iy_imep])
+                prev = (float(ref[self._iy_ca50]), float(ref[self._iy_imep]))
         if npv or E is not None:
             anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview, E)
             if bad:
@@ -115,13 +115,14 @@ class TargetStage:
         else:
             rows, last = plan.tolist(), plan.shape[0] - 1
             ahead = [rows[min(i + self._plan_pos, last)] for i in range(1, Nl + 1)]
-        u0 = self._u0.tolist()
-        inputs = [[u + o for u, o in zip(v, u0)] for v in (self._u_before.tolist(), u_last, *ahead)]
+        o0, o1 = self._u0.tolist()               # the map's two inputs
+        inputs = [(a + o0, b + o1) for a, b in (self._u_before.tolist(), u_last, *ahead)]
         E = self._ssm.corrections(inputs)        # E[i]: input u(k+i-1), the one before it u(k+i-2)
         if self._pending is None:
             e_meas = E[0]
         else:                                    # the measured cycle's input is the oldest pending command
-            applied = [u + o for u, o in zip(self._u_applied.tolist(), u0)]
+            a, b = self._u_applied.tolist()
+            applied = (a + o0, b + o1)
             e_meas = self._ssm.corrections([applied, applied])[0]
         self._u_before = self._u_last            # for the next step: the command before the one returned now
         return e_meas, E
@@ -169,7 +170,8 @@ class TargetStage:
             traj = [[t - e for t, e in zip(row, err)] for row, err in zip(traj, E)]
         anchor = traj[self._Nl]
         if self.pssc is not None:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
-            shift = (self._y0 + self.kf.x_prior[self._n:] if self.kf.offset_free else self._y0).tolist()
+            shift = self._y0l if not self.kf.offset_free else \
+                [a + b for a, b in zip(self._y0l, self.kf.x_prior[self._n:].tolist())]
             traj = self.pssc.admissible_rows([[t - o for t, o in zip(row, shift)] for row in traj])
         end = traj[self._Nl]
         dl = [t - e for row in traj[:self._Nl] for t, e in zip(row, end)]
