@@ -105,3 +105,35 @@ def test_closest_on_boundary_is_the_first_cheapest_candidate_bit_for_bit(V, w):
     P = Polygon(V)
     got = np.array([P.closest_on_boundary(y, w) for y in Y])
     np.testing.assert_array_equal(got, candidate_projection(V, Y, w))
+
+
+#: a thin parallelogram like the admissible steady outputs of our model (CA50 CAD, IMEP kPa); a diamond whose
+#: edges lie along the level lines of the cost with equal weights (every point of an edge of equal cost)
+THIN = [(-2.85, -126.8), (8.05, -125.2), (2.2, 158.3), (-8.7, 156.7)]
+DIAMOND = [(1.0, 0.0), (2.0, 1.0), (1.0, 2.0), (0.0, 1.0)]
+TALL_DIAMOND = [(0.1, 0.3), (1.1, 10.3), (0.1, 20.3), (-0.9, 10.3)]    # the same for the weights (1, 0.1)
+
+
+@pytest.mark.parametrize("V", [SQUARE, THIN, [(0.3, -1.0), (2.7, 0.2), (1.9, 2.4), (-0.8, 1.1)], THIN[::-1],
+                               DIAMOND, TALL_DIAMOND])
+@pytest.mark.parametrize("w", [(1.0, 1.0), (1.0, 0.1), (0.05, 1.0)])
+def test_closest_point_along_a_walk_of_nearby_points_is_the_first_cheapest_candidate(V, w):
+    """A convex polygon reuses its last answer's vertex or edge where it is provably optimal: along random
+    walks of nearby points outside (as a cycle's targets are), across the regions of every vertex and edge,
+    along the lines through the vertices and facing edges of equal cost (ties), each answer is the array
+    formulation's to the last bit."""
+    rng = np.random.default_rng(9)
+    A = np.asarray(V, float)
+    size = A.max(axis=0) - A.min(axis=0)
+    P = Polygon(V)
+    assert P.convex and not Polygon(L_SHAPE).convex and not Polygon(STAR).convex
+    Y = [A.mean(axis=0) + size * [0.0, 1.5]]
+    for step in rng.normal(0.0, 0.02, (3000, 2)) * size:
+        y = Y[-1] + step
+        far = (np.abs(y - A.mean(axis=0)) > 2.0 * size).any()
+        Y.append(A.mean(axis=0) + size * rng.uniform(-2.0, 2.0, 2) if far else y)
+    Y = np.vstack([Y, np.c_[np.repeat(A[:, 0], 20), rng.uniform(-3, 3, 20 * len(A)) * size[1]],
+                   np.c_[rng.uniform(-3, 3, 20 * len(A)) * size[0], np.repeat(A[:, 1], 20)]])
+    Y = Y[[not Polygon(V).contains(y) for y in Y]]
+    got = np.array([P.closest_point(float(a), float(b), *w) for a, b in Y])
+    np.testing.assert_array_equal(got, candidate_projection(V, Y, w))
