@@ -257,6 +257,7 @@ class PSSC(SolverBackends):
         # preview: the vectors' delta part (f for the QP, the cone offset for the SOCP) and their u(k-1) part
         self._Md = np.ascontiguousarray(obj.Md if obj.Md is not None else cost.Rd)
         self._Mu = np.ascontiguousarray(obj.Mu if obj.Mu is not None else cost.Ru)
+        self._dv_part = np.zeros(self._Md.shape[0])     # their product (np.dot into it: no new array)
 
     @property
     def qp_vectors(self):
@@ -294,13 +295,17 @@ class PSSC(SolverBackends):
         """Add the preview part to the per-cycle vectors in place: ``delta`` = [y_d(k+i) - y_d(k+N),
         i = 0..N-1] (N m, deviation differences; see "Preview" in the module docstring).  A zero
         ``delta`` leaves the vectors bit for bit as without preview."""
-        self._dv += self._Md @ delta
+        part = self._dv_part
+        np.dot(self._Md, np.asarray(delta, float), out=part)
+        self._dv += part
 
     def add_last_input(self, u_prev) -> None:
         """Add the input-move part to the per-cycle vectors in place: ``u_prev`` = u(k-1), the command
         applied before u(k) (deviation; the last one returned).  Needed only if ``uses_last_input``
         (a move weight > 0); the vectors are otherwise independent of it."""
-        self._dv += self._Mu @ u_prev
+        part = self._dv_part
+        np.dot(self._Mu, np.asarray(u_prev, float), out=part)
+        self._dv += part
 
     def solve(self, x, y_d, delta=None, u_prev=None) -> PSSCResult:
         """Solve Eq. 20 for the state estimate ``x`` and the target ``y_d`` = y_d(k+N) (deviation), with
