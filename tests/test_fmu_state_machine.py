@@ -136,3 +136,24 @@ def test_saved_fuzz_findings_no_longer_fail(built, sequence, capsys, tmp_path):
     # a time jump must not compute thousands of cycles in one doStep: every call after fmi2Instantiate is quick
     ms = [float(x) for x in re.findall(r"-> \w+ \(([0-9.]+) ms\)", out)[1:]]
     assert ms and max(ms) < 1000.0, max(ms)
+
+
+def test_the_same_references_set_before_and_after_initialization_follow_each_state(built):
+    """A host passes the same value references every time: a parameter and a preview input set together
+    before initialization both take; after it the parameter is refused (named in the log) and the input
+    still takes, read back in one get with attribute variables."""
+    with FMUInstance(built("PSSC")) as f:
+        names = ["N_e", "CA50_ref_preview[3]"]
+        vrs = [f.variables[n].valueReference for n in names]
+        f.slave.setupExperiment(startTime=0.0)
+        f.slave.enterInitializationMode()
+        f.slave.setReal(vrs, [1200.0, 7.0])
+        f.slave.exitInitializationMode()
+        assert f.get(names + ["IMEP_ref_preview[3]", "CA50"]) == {
+            "N_e": 1200.0, "CA50_ref_preview[3]": 7.0, "IMEP_ref_preview[3]": float(f.variables["IMEP_ref"].start),
+            "CA50": float(f.variables["CA50"].start)}
+        mark = len(f.log)
+        f.slave.setReal(vrs, [2000.0, 8.0])
+        assert any("N_e may not be set in state stepComplete" in e for e in _errors(f, mark)), f.log[mark:]
+        assert f.get(names) == {"N_e": 1200.0, "CA50_ref_preview[3]": 8.0}
+        f.do_step(0.0, 0.1)                                 # refused, not a failure: the instance steps
