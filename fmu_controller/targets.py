@@ -137,14 +137,14 @@ class TargetStage:
         errors ``E`` (rows i = 0..Nl, ``_map_errors``) the targets are the model's, y_d(k+i) - E[i]: the
         anchor is y_d(k+Nl) - E[Nl] and each is projected onto the admissible set as it is."""
         ic, ii = self._iy_ca50, self._iy_imep
-        c1, i1 = ref[ic], ref[ii]
+        ref_row = ref.tolist()
+        c1, i1 = ref_row[ic], ref_row[ii]
         c0, i0 = prev if self.cycle else (c1, i1)    # no past target before the first step
         P = self._pv_used
         pc, pi = CA50_preview[:P], IMEP_preview[:P]
         if E is None and c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
                 and all(v == i1 for v in pi):
             return ref, None, []                     # constant over the horizon (the common case)
-        ref_row = ref.tolist()
         first = list(ref_row)
         first[ic], first[ii] = c0, i0
         traj = [first, ref_row]
@@ -166,15 +166,18 @@ class TargetStage:
                     row[ic], row[ii] = float(ca), float(im)
                 else:
                     bad.append(j)
-        if E is not None:
-            traj = [[t - e for t, e in zip(row, err)] for row, err in zip(traj, E)]
-        anchor = traj[self._Nl]
+        Nl = self._Nl
+        anchor = traj[Nl] if E is None else [t - e for t, e in zip(traj[Nl], E[Nl])]
         if self.pssc is not None:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
             shift = self._y0l if not self.kf.offset_free else \
                 [a + b for a, b in zip(self._y0l, self.kf.x_prior[self._n:].tolist())]
-            traj = self.pssc.admissible_rows([[t - o for t, o in zip(row, shift)] for row in traj])
-        end = traj[self._Nl]
-        dl = [t - e for row in traj[:self._Nl] for t, e in zip(row, end)]
+            traj = self.pssc.admissible_rows(
+                [[t - o for t, o in zip(row, shift)] for row in traj] if E is None else
+                [[t - e - o for t, e, o in zip(row, err, shift)] for row, err in zip(traj, E)])
+        elif E is not None:
+            traj = [[t - e for t, e in zip(row, err)] for row, err in zip(traj, E)]
+        end = traj[Nl]
+        dl = [t - e for row in traj[:Nl] for t, e in zip(row, end)]
         return anchor, (np.array(dl) if any(dl) else None), bad
 
     def _reachable_outputs(self, model):
