@@ -163,21 +163,23 @@ class CycleSlave(Fmi2Slave):
 
     # -- variables -----------------------------------------------------------
     def add(self, variable, unit: Optional[str] = None, slot: Optional[tuple] = None) -> None:
-        """Register ``variable``; ``unit`` must be a key of UNIT_DEFINITIONS.  Its value is the slave's
-        attribute of the variable's name, or ``slot`` = (list, index): an element of a list the slave keeps.
-        Either way a typed get or set reads or writes the values of the references it is given in one pass
-        (see :meth:`_transfer`)."""
+        """Register ``variable``; ``unit`` must be a key of UNIT_DEFINITIONS.  Its value is ``slot`` =
+        (list, index), an element of a list the slave keeps, or else the slave's attribute of the variable's
+        name (pythonfmu's accessors) unless the variable brings its own getter and setter.  A typed get or set
+        of slot and attribute variables moves their values in one pass (:meth:`_transfer`); one of a variable
+        with its own accessors, a dotted (nested) name or a class descriptor of its name calls them."""
         if unit is not None:
             if unit not in UNIT_DEFINITIONS:
                 raise KeyError(f"unit {unit!r} of {variable.name} has no definition")
             self._units[variable.name] = unit
+        plain = variable.getter is None and variable.setter is None and "." not in variable.name and \
+            not hasattr(getattr(type(self), variable.name, None), "__set__")
         if slot is not None:
             values, j = slot
             variable.getter, variable.setter = (lambda: values[j]), (lambda v: values.__setitem__(j, v))
-        elif "." in variable.name or hasattr(getattr(type(self), variable.name, None), "__set__"):
-            raise ValueError(f"{variable.name}: an attribute variable needs a plain name and no class descriptor")
         self.register_variable(variable)
-        self._slots[variable.value_reference] = slot or (self.__dict__, variable.name)
+        if slot is not None or plain:
+            self._slots[variable.value_reference] = slot or (self.__dict__, variable.name)
 
     # -- what subclasses implement ------------------------------------------------
     @abstractmethod
@@ -269,8 +271,11 @@ class CycleSlave(Fmi2Slave):
             checked = [vr for vr, v in self.vars.items() if isinstance(v, Real)
                        and v.causality == Fmi2Causality.output and v.name not in self.nan_outputs]
             self._checked_outputs = [(self.vars[vr].name, self.vars[vr].getter) for vr in checked]
-            self._checked_slots = tuple(zip(*(self._slots[vr] for vr in checked))) or ((), ())
+            slotted = all(vr in self._slots for vr in checked)
+            self._checked_slots = (tuple(zip(*(self._slots[vr] for vr in checked))) or ((), ())) if slotted else None
         try:
+            if self._checked_slots is None:
+                return all(isfinite(get()) for _, get in self._checked_outputs)
             return all(map(isfinite, map(getitem, *self._checked_slots)))
         except TypeError:  # not a number
             return False
