@@ -154,7 +154,7 @@ def measure(args, fmus: Path, tmp: Path, job_cycles: int) -> int:
     print(f"closed loop RCCIEngine + {args.controller}, {n} cycles x {args.repeats} repeats (medians)")
     print(f"  through the FMUs (master, CSV streamed)    {n / f:8,.0f} cycles/s  {f / n * 1e6:6.1f} us/cycle")
     print(f"  Python classes directly, same CSV rows     {n / dc:8,.0f} cycles/s  {dc / n * 1e6:6.1f} us/cycle"
-          f"   FMU/direct {f / dc:.2f}")
+          f"   FMU/direct {f / dc:.2f} (per repeat: {', '.join(f'{a / b:.2f}' for a, b in zip(fmu_t, direct_csv_t))})")
     print(f"  Python classes directly, no output         {n / d:8,.0f} cycles/s  {d / n * 1e6:6.1f} us/cycle"
           f"   FMU/direct {f / d:.2f}")
     ok = f / dc <= 1.3 and n / f > 1000
