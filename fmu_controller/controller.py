@@ -528,7 +528,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         if delta is not None and not from_dsmc and self._Nl > 1:
             shifts.append(delta[self._m:2 * self._m].tolist())   # reported for the command's cycle: y~ + delta[1]
         if E is not None:                                # ... in plant terms: + e(u(k))
-            shifts.append(E[1 if not from_dsmc and self._Nl > 1 else self._Nl])
+            shifts.append(E[self._Nl if from_dsmc else 1])   # the DSMC's: a steady target (E[1] if Nl = 1)
         if self.kf.offset_free:
             shifts.append(self._b_post[self._n:].tolist())
         if shifts:
