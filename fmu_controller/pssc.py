@@ -257,6 +257,7 @@ class PSSC(SolverBackends):
         # preview: the vectors' delta part (f for the QP, the cone offset for the SOCP) and their u(k-1) part
         self._Md = np.ascontiguousarray(obj.Md if obj.Md is not None else cost.Rd)
         self._Mu = np.ascontiguousarray(obj.Mu if obj.Mu is not None else cost.Ru)
+        self._dv_part = np.zeros(self._Md.shape[0])     # their product (np.dot into it: no new array)
 
     @property
     def qp_vectors(self):
@@ -294,13 +295,17 @@ class PSSC(SolverBackends):
         """Add the preview part to the per-cycle vectors in place: ``delta`` = [y_d(k+i) - y_d(k+N),
         i = 0..N-1] (N m, deviation differences; see "Preview" in the module docstring).  A zero
         ``delta`` leaves the vectors bit for bit as without preview."""
-        self._dv += self._Md @ delta
+        part = self._dv_part
+        np.dot(self._Md, np.asarray(delta, float), out=part)
+        self._dv += part
 
     def add_last_input(self, u_prev) -> None:
         """Add the input-move part to the per-cycle vectors in place: ``u_prev`` = u(k-1), the command
         applied before u(k) (deviation; the last one returned).  Needed only if ``uses_last_input``
         (a move weight > 0); the vectors are otherwise independent of it."""
-        self._dv += self._Mu @ u_prev
+        part = self._dv_part
+        np.dot(self._Mu, np.asarray(u_prev, float), out=part)
+        self._dv += part
 
     def solve(self, x, y_d, delta=None, u_prev=None) -> PSSCResult:
         """Solve Eq. 20 for the state estimate ``x`` and the target ``y_d`` = y_d(k+N) (deviation), with
@@ -389,10 +394,9 @@ class PSSC(SolverBackends):
         y = np.asarray(y_d, float)
         if self._Y_rows is None:
             self._admissible_polygon()
-        F, f = self._Y_rows
-        if np.all(F @ y <= f + 1e-9):
-            return y
         if self._Y_vertices is None:      # no polygon (m != 2 or an empty set): leave the target
+            return y
+        if self._is_admissible(float(y[0]), float(y[1])):
             return y
         return self._Y_polygon.closest_on_boundary(y, self.offset_weight)
 
@@ -408,14 +412,19 @@ class PSSC(SolverBackends):
         handful of targets)."""
         if self._Y_rows is None:
             self._admissible_polygon()
-        if self._Y_vertices is None or not rows:    # no polygon (m != 2 or an empty set): leave the targets
+        if self._Y_vertices is None:    # no polygon (m != 2 or an empty set): leave the targets
             return [list(r) for r in rows]
-        outside = (self._Y_rows[0].dot(np.array(rows, dtype=float).T) > self._Y_limit).any(axis=0).tolist()
-        if not any(outside):
-            return [list(r) for r in rows]
-        closest = self._Y_polygon.closest_point
+        admissible, closest = self._is_admissible, self._Y_polygon.closest_point
         w0, w1 = self._offset_weight_pair
-        return [list(closest(a, b, w0, w1)) if out else [a, b] for (a, b), out in zip(rows, outside)]
+        return [[a, b] if admissible(a, b) else list(closest(a, b, w0, w1)) for a, b in rows]
+
+    def _is_admissible(self, y0: float, y1: float) -> bool:
+        """Whether the target (y0, y1) is admissible, ``F y <= f + 1e-9``, on the rows of F that bound the
+        polygon Y (those through its vertices; the others are implied by them)."""
+        for a, b, limit in self._Y_bounds:
+            if a * y0 + b * y1 > limit:
+                return False
+        return True
 
     def _admissible_polygon(self) -> None:
         """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""
@@ -423,7 +432,6 @@ class PSSC(SolverBackends):
         F = self.T.F[:, :n] @ self.design.Mx + self.T.F[:, n:]
         f = self.T.f
         self._Y_rows = (F, f)
-        self._Y_limit = (f + 1e-9)[:, None]   # a target y is admissible if F y <= f + 1e-9
         self._Y_vertices = None
         if self.m != 2:
             return
@@ -442,6 +450,9 @@ class PSSC(SolverBackends):
             self._Y_polygon = Polygon(V[np.argsort(ang)])
             self._offset_weight_pair = tuple(self.offset_weight.tolist())
             self._Y_vertices = self._Y_polygon.vertices
+            gap = np.abs(F @ self._Y_vertices.T - f[:, None]).min(axis=1)        # each row at its nearest vertex
+            bounding = gap <= 1e-7 * (1.0 + np.abs(f))
+            self._Y_bounds = [(a, b, limit) for (a, b), limit in zip(F[bounding].tolist(), (f[bounding] + 1e-9).tolist())]
         except Exception:                 # scipy's qhull failing leaves the targets as they are
             self._Y_vertices = None
 

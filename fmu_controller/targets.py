@@ -76,8 +76,8 @@ class TargetStage:
             ref_ok = False
         ref = self._ref_last
         npv = self._npv
-        if npv:
-            prev = (ref[self._iy_ca50], ref[self._iy_imep])   # y_d(k): the target of the cycle just measured
+        if npv:                                # y_d(k): the target of the cycle just measured
+            prev = (float(ref[self._iy_ca50]), float(ref[self._iy_imep]))
         if ref_ok:
             ref[self._iy_ca50] = CA50_ref
             ref[self._iy_imep] = IMEP_ref
@@ -92,7 +92,7 @@ class TargetStage:
                 CA50 = CA50 - float(e_meas[self._iy_ca50])
                 IMEP = IMEP - float(e_meas[self._iy_imep])
             if not npv:                        # constant targets over the horizon, as without preview
-                prev = (ref[self._iy_ca50], ref[self._iy_imep])
+                prev = (float(ref[self._iy_ca50]), float(ref[self._iy_imep]))
         if npv or E is not None:
             anchor, delta, bad = self._trajectory(prev, ref, CA50_preview, IMEP_preview, E)
             if bad:
@@ -115,13 +115,14 @@ class TargetStage:
         else:
             rows, last = plan.tolist(), plan.shape[0] - 1
             ahead = [rows[min(i + self._plan_pos, last)] for i in range(1, Nl + 1)]
-        u0 = self._u0.tolist()
-        inputs = [[u + o for u, o in zip(v, u0)] for v in (self._u_before.tolist(), u_last, *ahead)]
+        o0, o1 = self._u0.tolist()               # the map's two inputs
+        inputs = [(a + o0, b + o1) for a, b in (self._u_before.tolist(), u_last, *ahead)]
         E = self._ssm.corrections(inputs)        # E[i]: input u(k+i-1), the one before it u(k+i-2)
         if self._pending is None:
             e_meas = E[0]
         else:                                    # the measured cycle's input is the oldest pending command
-            applied = [u + o for u, o in zip(self._u_applied.tolist(), u0)]
+            a, b = self._u_applied.tolist()
+            applied = (a + o0, b + o1)
             e_meas = self._ssm.corrections([applied, applied])[0]
         self._u_before = self._u_last            # for the next step: the command before the one returned now
         return e_meas, E
@@ -136,14 +137,14 @@ class TargetStage:
         errors ``E`` (rows i = 0..Nl, ``_map_errors``) the targets are the model's, y_d(k+i) - E[i]: the
         anchor is y_d(k+Nl) - E[Nl] and each is projected onto the admissible set as it is."""
         ic, ii = self._iy_ca50, self._iy_imep
-        c1, i1 = ref[ic], ref[ii]
+        ref_row = ref.tolist()
+        c1, i1 = ref_row[ic], ref_row[ii]
         c0, i0 = prev if self.cycle else (c1, i1)    # no past target before the first step
         P = self._pv_used
         pc, pi = CA50_preview[:P], IMEP_preview[:P]
         if E is None and c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
                 and all(v == i1 for v in pi):
             return ref, None, []                     # constant over the horizon (the common case)
-        ref_row = ref.tolist()
         first = list(ref_row)
         first[ic], first[ii] = c0, i0
         traj = [first, ref_row]
@@ -165,14 +166,18 @@ class TargetStage:
                     row[ic], row[ii] = float(ca), float(im)
                 else:
                     bad.append(j)
-        if E is not None:
-            traj = [[t - e for t, e in zip(row, err)] for row, err in zip(traj, E)]
-        anchor = traj[self._Nl]
+        Nl = self._Nl
+        anchor = traj[Nl] if E is None else [t - e for t, e in zip(traj[Nl], E[Nl])]
         if self.pssc is not None:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
-            shift = (self._y0 + self.kf.x_prior[self._n:] if self.kf.offset_free else self._y0).tolist()
-            traj = self.pssc.admissible_rows([[t - o for t, o in zip(row, shift)] for row in traj])
-        end = traj[self._Nl]
-        dl = [t - e for row in traj[:self._Nl] for t, e in zip(row, end)]
+            shift = self._y0l if not self.kf.offset_free else \
+                [a + b for a, b in zip(self._y0l, self.kf.x_prior[self._n:].tolist())]
+            traj = self.pssc.admissible_rows(
+                [[t - o for t, o in zip(row, shift)] for row in traj] if E is None else
+                [[t - e - o for t, e, o in zip(row, err, shift)] for row, err in zip(traj, E)])
+        elif E is not None:
+            traj = [[t - e for t, e in zip(row, err)] for row, err in zip(traj, E)]
+        end = traj[Nl]
+        dl = [t - e for row in traj[:Nl] for t, e in zip(row, end)]
         return anchor, (np.array(dl) if any(dl) else None), bad
 
     def _reachable_outputs(self, model):
