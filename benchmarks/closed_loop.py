@@ -17,7 +17,8 @@ rows with the same writer and computing the same metrics while they stream
 :func:`cosim.runtime.jobs.run_job`, i.e. in a fresh supervised worker process
 (:mod:`cosim.runtime.isolation`) with the heartbeat in shared memory; its loop time is
 measured in the worker, its wall time from the parent (process start,
-imports and FMU loading included). Reported: medians over repeats, and the
+imports and FMU loading included). Reported: medians over repeats (FMU/direct also in the loops' CPU time,
+``RunResult.loop_cpu_seconds`` against the direct loop's ``time.process_time``), and the
 cost of the heartbeat stores of one cycle (timeit). Per-job overhead: --jobs jobs
 of 100 cycles on one reused worker (:func:`cosim.runtime.jobs.run_jobs`) against a
 fresh worker for each (:func:`cosim.runtime.jobs.run_job`). Targets: the FMU path at
@@ -62,8 +63,8 @@ COLUMNS = ["cycle", "CA50_ref", "IMEP_ref", "CA50_adm", "IMEP_adm", "CA50", "IME
            "P_soc_est", "T_soc", "P_soc", "SOC", "status", "misfire"]
 
 
-def direct(plan, law: str, csv=None) -> float:
-    """Seconds of the loop on the Python classes (setup excluded): the master's loop of ``plan`` (the same
+def direct(plan, law: str, csv=None) -> tuple:
+    """Seconds of the loop on the Python classes (setup excluded), wall and CPU (``time.process_time``): the master's loop of ``plan`` (the same
     controller parameters, e.g. the ``preview`` the master sets, the same targets and preview targets)."""
     model = LinearModel.from_json(MODEL_FILE)
     params = {k: v for k, v in plan.controller_parameters.items() if k != "N_e"}   # N_e: the FMU's clock
@@ -77,7 +78,7 @@ def direct(plan, law: str, csv=None) -> float:
     stream = MetricsStream(COLUMNS, {"SOI_min": ctl.settings.SOI_min, "SOI_max": ctl.settings.SOI_max,
                                      "FQ_min": ctl.settings.FQ_min, "FQ_max": ctl.settings.FQ_max})
     timing = _Rows(Path(str(csv) + ".timing"), ["cycle", "solve_time"]) if csv else None
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     for k in range(1, cycles + 1):
         y = eng.step(out.SOI, out.FQ)
         nxt = ctl.step(y.CA50, y.IMEP, r_ca[k], r_im[k], r_ca[k + 1:k + 1 + n_pv], r_im[k + 1:k + 1 + n_pv])
@@ -89,12 +90,12 @@ def direct(plan, law: str, csv=None) -> float:
             timing.write_seq(k * 0.12, (k, out.solve_time))
             stream.solve_time(out.solve_time)
         out = nxt
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     if rows is not None:
         stream.result(csv, {})  # after the loop, as in the master
         rows.close()
         timing.close()
-    return dt
+    return dt, cpu
 
 
 def main(argv=None) -> int:
@@ -130,10 +131,11 @@ def measure(args, fmus: Path, tmp: Path, job_cycles: int) -> int:
     sc = load_scenario("fig2")
     plant, ctrl = fmus / "RCCIEngine.fmu", fmus / f"{args.controller}.fmu"
     plan = make_plan(plant, ctrl, sc, cycles=args.cycles)   # what run() resolves: the direct path does the same
-    fmu_t, direct_t, direct_csv_t, iso_t, wall_t, iso_wall_t = [], [], [], [], [], []
+    fmu_t, direct_t, direct_csv_t, iso_t, wall_t, iso_wall_t, fmu_cpu, direct_cpu = [], [], [], [], [], [], [], []
     for i in range(args.repeats):
         r = run(plant, ctrl, sc, tmp / f"fmu{i}", cycles=args.cycles, progress=False)
         fmu_t.append(r.loop_seconds)
+        fmu_cpu.append(r.loop_cpu_seconds)
         wall_t.append(r.seconds)
         job = run_job(JobSpec(str(sc.path), str(plant), str(ctrl), str(tmp / f"iso{i}"), cycles=args.cycles,
                               progress=False))
@@ -142,8 +144,10 @@ def measure(args, fmus: Path, tmp: Path, job_cycles: int) -> int:
             return 1
         iso_t.append(job.run["loop_seconds"])
         iso_wall_t.append(job.wall_seconds)
-        direct_t.append(direct(plan, args.controller.lower()))
-        direct_csv_t.append(direct(plan, args.controller.lower(), tmp / f"direct{i}.csv"))
+        direct_t.append(direct(plan, args.controller.lower())[0])
+        wall, cpu = direct(plan, args.controller.lower(), tmp / f"direct{i}.csv")
+        direct_csv_t.append(wall)
+        direct_cpu.append(cpu)
     n = args.cycles
     dev = max_difference(r.csv, tmp / f"direct{args.repeats - 1}.csv")
     print(f"same work: the direct path's rows against the FMU path's, max |difference| {dev:.1e}")
@@ -157,6 +161,10 @@ def measure(args, fmus: Path, tmp: Path, job_cycles: int) -> int:
           f"   FMU/direct {f / dc:.2f} (per repeat: {', '.join(f'{a / b:.2f}' for a, b in zip(fmu_t, direct_csv_t))})")
     print(f"  Python classes directly, no output         {n / d:8,.0f} cycles/s  {d / n * 1e6:6.1f} us/cycle"
           f"   FMU/direct {f / d:.2f}")
+    fc, dcc = statistics.median(fmu_cpu), statistics.median(direct_cpu)
+    print(f"  in CPU time (the loop's, this process): through the FMUs {fc / n * 1e6:6.1f} us/cycle, directly with "
+          f"the same rows {dcc / n * 1e6:6.1f} us/cycle   FMU/direct {fc / dcc:.2f} "
+          f"(per repeat: {', '.join(f'{a / b:.2f}' for a, b in zip(fmu_cpu, direct_cpu))})")
     ok = f / dc <= 1.3 and n / f > 1000
     print(f"target: FMU path <= 1.3x direct (same rows) and > 1,000 cycles/s: {'meets' if ok else 'MISSES'}")
     iso, wall, iso_wall = (statistics.median(x) for x in (iso_t, wall_t, iso_wall_t))

@@ -246,7 +246,7 @@ def test_rows_are_the_loop_of_the_step_order(fmus, tmp_path, order):
     assert header == ["time", "cycle", "solve_time"] and [row[1] for row in rows] == ["1", "2", "3", "4", "5", "6"]
     assert [float(row[2]) for row in rows] == solve and [float(row[0]) for row in rows] == \
         pytest.approx([0.12 * k for k in range(1, 7)], rel=1e-15)
-    assert 0 < r.loop_seconds <= r.seconds
+    assert 0 < r.loop_seconds <= r.seconds and 0 < r.loop_cpu_seconds
 
 
 def test_rows_through_a_map_that_scales_and_offsets(fmus, tmp_path):
@@ -583,9 +583,11 @@ def test_some_optional_outputs(fmus, tmp_path):
 
 
 def _fake_clock(monkeypatch, step: float = 1.0):
-    """time.perf_counter as master and its progress line see it: ``step`` s later on every call."""
+    """time.perf_counter (and process_time) as master and its progress line see it: ``step`` s later on every
+    call."""
     ticks = iter(range(10 ** 6))
-    clock = type("T", (), {"perf_counter": staticmethod(lambda: step * next(ticks))})
+    tick = staticmethod(lambda: step * next(ticks))
+    clock = type("T", (), {"perf_counter": tick, "process_time": tick})
     monkeypatch.setattr(master, "time", clock)
     monkeypatch.setattr(progress_line, "time", clock)
 

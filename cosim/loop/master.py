@@ -121,6 +121,7 @@ class RunResult:
     order: str = "gauss-seidel"
     seconds: float = 0.0  # whole run, including instantiation and initialization
     loop_seconds: float = 0.0  # the cycle loop only
+    loop_cpu_seconds: float = 0.0  # the cycle loop's CPU time (time.process_time: this process, all its threads)
     metrics: Optional[dict] = None  # cosim.loop.metrics of the rows written, computed while they stream
 
     @property
@@ -327,7 +328,7 @@ class _Run:
         isfinite, words = math.isfinite, heartbeat.words(heartbeat.current)
         stop, cycle, done = heartbeat.STOP, heartbeat.CYCLE, heartbeat.DONE
         words[cycle] = 1
-        loop_start = time.perf_counter()
+        loop_start, loop_cpu_start = time.perf_counter(), time.process_time()
         try:
             for k in range(1, n_cycles + 1):
                 if words[stop]:
@@ -367,6 +368,7 @@ class _Run:
                     bar.update(k)
         finally:
             result.loop_seconds = time.perf_counter() - loop_start
+            result.loop_cpu_seconds = time.process_time() - loop_cpu_start
             bar.close()
             rows.close()
             if timing is not None:
