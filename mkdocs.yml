@@ -122,4 +122,5 @@ nav:
       - "Python path speed: PSSC+ step, FMU overhead": results/2026-12-22-python-path-speed.md
       - Native controllers in the tools: results/2026-12-22-native-controllers.md
       - Test suite time (2026-12-22): results/2026-12-22-test-suite-time.md
+      - Closed-loop speed: results/2026-12-22-closed-loop-speed.md
   - Changelog: changelog.md
