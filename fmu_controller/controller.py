@@ -253,6 +253,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         self._npv = int(s.preview)
         self._pv_used = min(self._npv, self._Nl - 1)
         self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
+        self._map_known = None                                 # (input, error) the map evaluated last step
         self._reach = self._reachable_outputs(model)          # "Published admissible reference"
         self._reach_last = (math.nan,) * 4                     # (CA50, IMEP) -> published, of the last new point
 

@@ -258,6 +258,7 @@ class PSSC(SolverBackends):
         self._Md = np.ascontiguousarray(obj.Md if obj.Md is not None else cost.Rd)
         self._Mu = np.ascontiguousarray(obj.Mu if obj.Mu is not None else cost.Ru)
         self._dv_part = np.zeros(self._Md.shape[0])     # their product (np.dot into it: no new array)
+        self._Mu_entries = _single_entries(self._Mu)
 
     @property
     def qp_vectors(self):
@@ -302,7 +303,15 @@ class PSSC(SolverBackends):
     def add_last_input(self, u_prev) -> None:
         """Add the input-move part to the per-cycle vectors in place: ``u_prev`` = u(k-1), the command
         applied before u(k) (deviation; the last one returned).  Needed only if ``uses_last_input``
-        (a move weight > 0); the vectors are otherwise independent of it."""
+        (a move weight > 0); the vectors are otherwise independent of it.  With one coefficient per row
+        (``_Mu_entries``, our move cost) the product's entries are those products ``c u_i`` (the others adding
+        0, which changes no entry but the sign of a zero), added as Python floats."""
+        entries = self._Mu_entries
+        if entries is not None:
+            u, dv = np.asarray(u_prev, float).tolist(), self._dv
+            for j, i, c in entries:
+                dv[j] += c * u[i]
+            return
         part = self._dv_part
         np.dot(self._Mu, np.asarray(u_prev, float), out=part)
         self._dv += part
@@ -471,3 +480,9 @@ class PSSC(SolverBackends):
             Xi = Xi + (self.Rd[:self.nU] / np.tile(self.xi_weight, self.N)[:, None]) @ np.asarray(delta, float)
         return Xi.reshape(self.N, self.m)
 
+
+def _single_entries(M):
+    """The non-zero entries of ``M`` as (row, column, value) if no row has two (``add_last_input``'s Python floats:
+    our move cost moves each first-move entry of f by one input), else None."""
+    entries = [(j, i, c) for j, row in enumerate(np.asarray(M, float).tolist()) for i, c in enumerate(row) if c != 0.0]
+    return entries if len({j for j, _, _ in entries}) == len(entries) else None

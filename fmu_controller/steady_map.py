@@ -124,16 +124,17 @@ class SteadyStateMap:
         rows = np.asarray(U, float).reshape(-1, 2).tolist()
         return np.array(self._errors(rows), dtype=float).reshape(len(rows), self.E.shape[-1])
 
-    def _errors(self, inputs) -> list:
+    def _errors(self, inputs, known=None) -> list:
         """``e`` at each absolute input (u, v) of ``inputs``, clipped to the grid, as a pair of floats:
-        ``C0 + s C1 + t (C2 + s C3)`` of its cell, s and t its position inside the cell (an input equal to
-        the one before it reuses its error).  A cycle evaluates a handful: Python floats, written out for the
-        two outputs."""
+        ``C0 + s C1 + t (C2 + s C3)`` of its cell, s and t its position inside the cell.  An input equal to the
+        one before it reuses its error, the first one that of ``known`` = (input, error), an input evaluated
+        before (the same input gives the same bits).  A cycle evaluates a handful: Python floats, written out
+        for the two outputs."""
         lo0, hi0, lo1, hi1 = self._bounds
         (inner0, left0, iw0), (inner1, left1, iw1) = self._grid_lists
         cells = self._cells
         out = []
-        before = None
+        before, e = known if known is not None else (None, None)
         for u, v in inputs:
             if (u, v) != before:
                 before = (u, v)
@@ -167,10 +168,18 @@ class SteadyStateMap:
         Y = model.y0 + (U - model.u0) @ model.dc_gain().T + self.error(U)
         return Polygon(Y)
 
-    def corrections(self, inputs) -> list:
+    def corrections(self, inputs, known=None) -> list:
         """The output corrections ``(1 - w) e(u_i) + w e(u_(i-1))`` of consecutive cycles: ``inputs`` = the
         absolute inputs u_0, u_1, .. of cycles in order (pairs of floats); returns one list of p floats (model
-        output order) per cycle after the first."""
-        errors = self._errors(inputs)
+        output order) per cycle after the first.  ``known`` = (input, error) of an input evaluated before,
+        reused for an equal first input (``_errors``); the error of u_1 is kept in :attr:`second_error` as
+        such a pair (the next cycle's first input is this one's second)."""
+        errors = self._errors(inputs, known)
+        self.second_error = (tuple(inputs[1]), errors[1])
         w0, w1 = self._lag_list
-        return [[a0 + w0 * (b0 - a0), a1 + w1 * (b1 - a1)] for (a0, a1), (b0, b1) in zip(errors[1:], errors)]
+        out = []
+        b0, b1 = errors[0]
+        for a0, a1 in errors[1:]:
+            out.append([a0 + w0 * (b0 - a0), a1 + w1 * (b1 - a1)])
+            b0, b1 = a0, a1
+        return out

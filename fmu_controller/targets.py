@@ -107,17 +107,21 @@ class TargetStage:
         command where there is no plan); each with the input before it (the command before the last one for
         i = 0).  The measurement's: the command applied in its cycle (delay_cycles > 1: the oldest pending one,
         with itself as the one before).  Returns (e_meas, E), deviation outputs; consumes ``_u_before``."""
-        plan = self._current_plan()
         Nl = self._Nl
         u_last = self._u_last.tolist()
-        if plan is None:
-            ahead = [u_last] * Nl                # u(k), .., u(k+Nl-1)
-        else:
-            rows, last = plan.tolist(), plan.shape[0] - 1
-            ahead = [rows[min(i + self._plan_pos, last)] for i in range(1, Nl + 1)]
         o0, o1 = self._u0.tolist()               # the map's two inputs
-        inputs = [(a + o0, b + o1) for a, b in (self._u_before.tolist(), u_last, *ahead)]
-        E = self._ssm.corrections(inputs)        # E[i]: input u(k+i-1), the one before it u(k+i-2)
+        inputs = [(a + o0, b + o1) for a, b in (self._u_before.tolist(), u_last)]
+        z, plan = self._plan_z, self._plan       # the plan: the last solution's moves, or _current_plan's copy
+        flat = z[:self._nU].tolist() if z is not None else None if plan is None else plan.ravel().tolist()
+        if flat is None:
+            inputs += [inputs[1]] * Nl           # u(k), .., u(k+Nl-1)
+        else:
+            last, pos = len(flat) // 2 - 1, self._plan_pos
+            for r in range(1 + pos, Nl + 1 + pos):
+                r = 2 * (r if r < last else last)
+                inputs.append((flat[r] + o0, flat[r + 1] + o1))
+        E = self._ssm.corrections(inputs, self._map_known)   # E[i]: input u(k+i-1), the one before it u(k+i-2)
+        self._map_known = self._ssm.second_error             # e(u(k-1)): next step's u(k-2)
         if self._pending is None:
             e_meas = E[0]
         else:                                    # the measured cycle's input is the oldest pending command

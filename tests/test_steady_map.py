@@ -171,6 +171,28 @@ def test_corrections_reuse_an_error_only_for_the_same_input():
         np.testing.assert_array_equal(ssm.corrections(U.tolist()), e[1:] + ssm.lag * (e[:-1] - e[1:]))
 
 
+def test_corrections_reuse_a_known_error_only_for_the_same_first_input():
+    """``known`` (the last cycle's second input and its error, ``second_error``) is used only for a first input
+    equal to it: a known pair of another input, or with a wrong error, changes nothing unless the input is the
+    same bits (the controller's u(k-2), evaluated as u(k-1) a cycle before)."""
+    model = LinearModel.from_json(MODEL)
+    ssm = SteadyStateMap.from_model(model)
+    rng = np.random.default_rng(6)
+    U = (model.u0 + rng.uniform(-4, 4, (7, 2))).tolist()
+    plain = ssm.corrections(U)
+    first = tuple(U[0])
+    assert ssm.second_error == (tuple(U[1]), tuple(ssm.error(np.array([U[1]]))[0].tolist()))
+    np.testing.assert_array_equal(ssm.corrections(U, ssm.second_error), plain)             # another input
+    np.testing.assert_array_equal(ssm.corrections(U, ((first[0] + 1e-9, first[1]), (9.0, 9.0))), plain)
+    wrong = ssm.corrections(U, (first, (9.0, 9.0)))                                      # the same input: used
+    assert wrong[1:] == plain[1:] and wrong[0] != plain[0]
+    ctrl = CycleController(model, PLUS)
+    for k in range(5):
+        ctrl.step(7.5, 640.0, 7.0 + k, 650.0)
+        known = ctrl._map_known
+        assert known[0] == tuple((ctrl._u_before + model.u0).tolist())                   # next step's u(k-2)
+
+
 def _map_at(ssm, u0, u, u_before):
     """The map's correction for one cycle: input u, the input before it u_before (deviations)."""
     return ssm.corrections([(np.asarray(u_before) + u0).tolist(), (np.asarray(u) + u0).tolist()])[0]
