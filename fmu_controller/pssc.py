@@ -410,22 +410,26 @@ class PSSC(SolverBackends):
         return self._Y_polygon.closest_on_boundary(y, self.offset_weight)
 
     def admissible_targets(self, Y) -> np.ndarray:
-        """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): :meth:`admissible_rows` as an
+        """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): :meth:`admissible_points` as an
         array."""
         Y = np.asarray(Y, float)
-        return np.array(self.admissible_rows(Y.tolist()), dtype=float).reshape(Y.shape)
+        return np.array(self.admissible_points(Y.ravel().tolist()), dtype=float).reshape(Y.shape)
 
-    def admissible_rows(self, rows) -> list:
-        """:meth:`admissible_target` of each of ``rows`` (deviation outputs, lists of m floats), as lists of
-        floats: one check of all rows, then the projection of each row outside (Python floats: a cycle has a
-        handful of targets)."""
+    def admissible_points(self, values) -> list:
+        """:meth:`admissible_target` of consecutive targets (deviation outputs), given and returned as one flat
+        list of Python floats, m per target: one check of each, then the projection of each outside (a cycle
+        has a handful of targets)."""
         if self._Y_rows is None:
             self._admissible_polygon()
         if self._Y_vertices is None:    # no polygon (m != 2 or an empty set): leave the targets
-            return [list(r) for r in rows]
+            return list(values)
         admissible, closest = self._is_admissible, self._Y_polygon.closest_point
         w0, w1 = self._offset_weight_pair
-        return [[a, b] if admissible(a, b) else list(closest(a, b, w0, w1)) for a, b in rows]
+        out = []
+        pairs = iter(values)
+        for a, b in zip(pairs, pairs):
+            out += (a, b) if admissible(a, b) else closest(a, b, w0, w1)
+        return out
 
     def _is_admissible(self, y0: float, y1: float) -> bool:
         """Whether the target (y0, y1) is admissible, ``F y <= f + 1e-9``, on the rows of F that bound the

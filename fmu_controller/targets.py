@@ -48,6 +48,8 @@ publishes its target; a model without a map publishes y~ as it is; the initial o
 """
 from __future__ import annotations
 
+from itertools import chain
+
 import numpy as np
 
 from .polygon import Polygon
@@ -139,7 +141,8 @@ class TargetStage:
         before it.  ``delta`` = [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if
         all zero (constant targets: bit for bit the law without preview).  With the steady-state map's
         errors ``E`` (rows i = 0..Nl, ``_map_errors``) the targets are the model's, y_d(k+i) - E[i]: the
-        anchor is y_d(k+Nl) - E[Nl] and each is projected onto the admissible set as it is."""
+        anchor is y_d(k+Nl) - E[Nl] and each is projected onto the admissible set as it is.  The targets are
+        one flat list of Python floats, y_d(k) .. y_d(k+Nl) in a row (model output order)."""
         ic, ii = self._iy_ca50, self._iy_imep
         ref_row = ref.tolist()
         c1, i1 = ref_row[ic], ref_row[ii]
@@ -149,40 +152,43 @@ class TargetStage:
         if E is None and c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
                 and all(v == i1 for v in pi):
             return ref, None, []                     # constant over the horizon (the common case)
-        first = list(ref_row)
-        first[ic], first[ii] = c0, i0
-        traj = [first, ref_row]
-        a, b, c, d = self._ref_lims
-        bad = []
-        for j in range(1, self._Nl):
-            row = list(traj[j])
-            traj.append(row)
-            if j <= P:
-                try:
-                    ca, im = pc[j - 1], pi[j - 1]
-                except (IndexError, TypeError):
-                    continue
-                try:
-                    ok = bool(a <= ca <= b and c <= im <= d)
-                except TypeError:
-                    ok = False
-                if ok:
-                    row[ic], row[ii] = float(ca), float(im)
-                else:
-                    bad.append(j)
-        Nl = self._Nl
-        anchor = traj[Nl] if E is None else [t - e for t, e in zip(traj[Nl], E[Nl])]
+        p, Nl = len(ref_row), self._Nl
+        traj = ref_row * (Nl + 1)
+        traj[ic::p], traj[ii::p], bad = self._previewed(c0, i0, c1, i1, pc, pi)
+        anchor = traj[Nl * p:] if E is None else [t - e for t, e in zip(traj[Nl * p:], E[Nl])]
         if self.pssc is not None:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
-            shift = self._y0l if not self.kf.offset_free else \
-                [a + b for a, b in zip(self._y0l, self.kf.x_prior[self._n:].tolist())]
-            traj = self.pssc.admissible_rows(
-                [[t - o for t, o in zip(row, shift)] for row in traj] if E is None else
-                [[t - e - o for t, e, o in zip(row, err, shift)] for row, err in zip(traj, E)])
+            shift = (self._y0l if not self.kf.offset_free else
+                     [a + b for a, b in zip(self._y0l, self.kf.x_prior[self._n:].tolist())]) * (Nl + 1)
+            traj = self.pssc.admissible_points([t - o for t, o in zip(traj, shift)] if E is None else
+                                               [t - e - o for t, e, o in zip(traj, chain.from_iterable(E), shift)])
         elif E is not None:
-            traj = [[t - e for t, e in zip(row, err)] for row, err in zip(traj, E)]
-        end = traj[Nl]
-        dl = [t - e for row in traj[:Nl] for t, e in zip(row, end)]
+            traj = [t - e for t, e in zip(traj, chain.from_iterable(E))]
+        dl = [t - e for t, e in zip(traj, traj[Nl * p:] * Nl)]
         return anchor, (np.array(dl) if any(dl) else None), bad
+
+    def _previewed(self, c0, i0, c1, i1, pc, pi):
+        """The CA50 and IMEP targets y_d(k) .. y_d(k+Nl) (lists) from y_d(k), y_d(k+1) and the previews ``pc``,
+        ``pi`` (j <= ``_pv_used``, then held; a missing value holds the target before it, an implausible one
+        too, its j listed as rejected).  Returns (CA50s, IMEPs, rejected j)."""
+        ca, im, bad = [c0, c1], [i0, i1], []
+        a, b, c, d = self._ref_lims
+        for j in range(1, self._pv_used + 1):
+            ca.append(ca[-1])
+            im.append(im[-1])
+            try:
+                v, w = pc[j - 1], pi[j - 1]
+            except (IndexError, TypeError):
+                continue
+            try:
+                ok = bool(a <= v <= b and c <= w <= d)
+            except TypeError:
+                ok = False
+            if ok:
+                ca[-1], im[-1] = float(v), float(w)
+            else:
+                bad.append(j)
+        held = self._Nl + 1 - len(ca)
+        return ca + [ca[-1]] * held, im + [im[-1]] * held, bad
 
     def _reachable_outputs(self, model):
         """The plant's steady outputs over the input box on the model's map, as a Polygon in (CA50, IMEP)
@@ -195,13 +201,14 @@ class TargetStage:
             return None
         order = [self._iy_ca50, self._iy_imep]
         self._reach_w = self.pssc.offset_weight[order]
+        self._reach_wf = tuple(self._reach_w.tolist())
         return Polygon(ssm.reachable_polygon(model, self.u_min, self.u_max).vertices[:, order])
 
     def _reachable(self, ca: float, im: float) -> tuple:
         """The admissible reference (CA50, IMEP) to publish: as given where the plant reaches it on the model's
         map, else the closest reachable output in the offset cost's weighted L1 norm ("Published admissible
-        reference"); kept in ``_reach_last``, which ``_output`` reuses for the same point."""
-        out = (ca, im) if self._reach.contains((ca, im)) else \
-            tuple(self._reach.closest_on_boundary((ca, im), self._reach_w).tolist())
+        reference"; ``_reach_wf``: its weights as Python floats); kept in ``_reach_last``, which ``_output`` reuses
+        for the same point."""
+        out = (ca, im) if self._reach.contains((ca, im)) else self._reach.closest_point(ca, im, *self._reach_wf)
         self._reach_last = (ca, im, *out)
         return out
