@@ -405,9 +405,7 @@ class PSSC(SolverBackends):
             self._admissible_polygon()
         if self._Y_vertices is None:      # no polygon (m != 2 or an empty set): leave the target
             return y
-        if self._is_admissible(float(y[0]), float(y[1])):
-            return y
-        return self._Y_polygon.closest_on_boundary(y, self.offset_weight)
+        return np.array(self.admissible_points([float(y[0]), float(y[1])]))
 
     def admissible_targets(self, Y) -> np.ndarray:
         """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): :meth:`admissible_points` as an
@@ -417,27 +415,25 @@ class PSSC(SolverBackends):
 
     def admissible_points(self, values) -> list:
         """:meth:`admissible_target` of consecutive targets (deviation outputs), given and returned as one flat
-        list of Python floats, m per target: one check of each, then the projection of each outside (a cycle
-        has a handful of targets)."""
+        list of Python floats, m per target.  A target (y0, y1) is admissible if ``F y <= f + 1e-9`` on the rows
+        of F that bound the polygon Y (``_Y_bounds``: those through its vertices, the others implied by them),
+        else projected (a cycle has a handful of targets)."""
         if self._Y_rows is None:
             self._admissible_polygon()
         if self._Y_vertices is None:    # no polygon (m != 2 or an empty set): leave the targets
             return list(values)
-        admissible, closest = self._is_admissible, self._Y_polygon.closest_point
+        bounds, closest = self._Y_bounds, self._Y_polygon.closest_point
         w0, w1 = self._offset_weight_pair
         out = []
         pairs = iter(values)
-        for a, b in zip(pairs, pairs):
-            out += (a, b) if admissible(a, b) else closest(a, b, w0, w1)
+        for y0, y1 in zip(pairs, pairs):
+            for a, b, limit in bounds:
+                if a * y0 + b * y1 > limit:
+                    out += closest(y0, y1, w0, w1)
+                    break
+            else:
+                out += (y0, y1)
         return out
-
-    def _is_admissible(self, y0: float, y1: float) -> bool:
-        """Whether the target (y0, y1) is admissible, ``F y <= f + 1e-9``, on the rows of F that bound the
-        polygon Y (those through its vertices; the others are implied by them)."""
-        for a, b, limit in self._Y_bounds:
-            if a * y0 + b * y1 > limit:
-                return False
-        return True
 
     def _admissible_polygon(self) -> None:
         """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""

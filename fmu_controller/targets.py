@@ -168,24 +168,21 @@ class TargetStage:
 
     def _previewed(self, c0, i0, c1, i1, pc, pi):
         """The CA50 and IMEP targets y_d(k) .. y_d(k+Nl) (lists) from y_d(k), y_d(k+1) and the previews ``pc``,
-        ``pi`` (j <= ``_pv_used``, then held; a missing value holds the target before it, an implausible one
-        too, its j listed as rejected).  Returns (CA50s, IMEPs, rejected j)."""
+        ``pi`` (then held; a missing value holds the target before it, an implausible one too, its j listed as
+        rejected).  Returns (CA50s, IMEPs, rejected j)."""
         ca, im, bad = [c0, c1], [i0, i1], []
         a, b, c, d = self._ref_lims
-        for j in range(1, self._pv_used + 1):
-            ca.append(ca[-1])
-            im.append(im[-1])
+        for j, (v, w) in enumerate(zip(pc, pi), 1):
             try:
-                v, w = pc[j - 1], pi[j - 1]
-            except (IndexError, TypeError):
-                continue
-            try:
-                ok = bool(a <= v <= b and c <= w <= d)
+                ok = a <= v <= b and c <= w <= d
             except TypeError:
                 ok = False
             if ok:
-                ca[-1], im[-1] = float(v), float(w)
+                ca.append(float(v))
+                im.append(float(w))
             else:
+                ca.append(ca[-1])
+                im.append(im[-1])
                 bad.append(j)
         held = self._Nl + 1 - len(ca)
         return ca + [ca[-1]] * held, im + [im[-1]] * held, bad
