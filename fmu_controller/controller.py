@@ -268,6 +268,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         self._u0f = (float(u0[self._iu_soi]), float(u0[self._iu_fq]))
         self._y0f = (float(y0[self._iy_ca50]), float(y0[self._iy_imep]))
         self._y0l = y0.tolist()
+        self._u0l = u0.tolist()
         self._x0t = float(x0[self._ix_t]) if self._ix_t is not None else math.nan
         self._x0p = float(x0[self._ix_p]) if self._ix_p is not None else math.nan
         self._delay = int(s.delay_cycles)

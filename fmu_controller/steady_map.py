@@ -38,6 +38,7 @@ JSON (key ``steady_state_map`` of the model file; files without it load as befor
 """
 from __future__ import annotations
 
+import math
 from bisect import bisect_right
 from typing import Any, Optional
 
@@ -127,17 +128,17 @@ class SteadyStateMap:
     def _errors(self, inputs, known=None) -> list:
         """``e`` at each absolute input (u, v) of ``inputs``, clipped to the grid, as a pair of floats:
         ``C0 + s C1 + t (C2 + s C3)`` of its cell, s and t its position inside the cell.  An input equal to the
-        one before it reuses its error, the first one that of ``known`` = (input, error), an input evaluated
+        one before it (as floats) reuses its error, the first one that of ``known`` = (input, error), an input evaluated
         before (the same input gives the same bits).  A cycle evaluates a handful: Python floats, written out
         for the two outputs."""
         lo0, hi0, lo1, hi1 = self._bounds
         (inner0, left0, iw0), (inner1, left1, iw1) = self._grid_lists
         cells = self._cells
         out = []
-        before, e = known if known is not None else (None, None)
+        (u_before, v_before), e = known if known is not None else ((math.nan, math.nan), None)
         for u, v in inputs:
-            if (u, v) != before:
-                before = (u, v)
+            if u != u_before or v != v_before:
+                u_before, v_before = u, v
                 u = lo0 if u < lo0 else hi0 if u > hi0 else u
                 v = lo1 if v < lo1 else hi1 if v > hi1 else v
                 i = bisect_right(inner0, u)

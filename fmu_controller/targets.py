@@ -111,7 +111,7 @@ class TargetStage:
         with itself as the one before).  Returns (e_meas, E), deviation outputs; consumes ``_u_before``."""
         Nl = self._Nl
         u_last = self._u_last.tolist()
-        o0, o1 = self._u0.tolist()               # the map's two inputs
+        o0, o1 = self._u0l                       # the map's two inputs
         inputs = [(a + o0, b + o1) for a, b in (self._u_before.tolist(), u_last)]
         z, plan = self._plan_z, self._plan       # the plan: the last solution's moves, or _current_plan's copy
         flat = z[:self._nU].tolist() if z is not None else None if plan is None else plan.ravel().tolist()
