@@ -533,10 +533,12 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
             shifts.append(E[self._Nl if from_dsmc else 1])   # the DSMC's: a steady target (E[1] if Nl = 1)
         if self.kf.offset_free:
             shifts.append(self._b_post[self._n:].tolist())
-        if shifts:
+        if shifts:                                       # the published entries (_output's)
             y_adm = y_adm.tolist()
+            ic, ii = self._iy_ca50, self._iy_imep
             for shift in shifts:
-                y_adm = [a + b for a, b in zip(y_adm, shift)]
+                y_adm[ic] += shift[ic]
+                y_adm[ii] += shift[ii]
         return self._output(u_dev, y_adm, self._status, self._msg, solve_time, t0, law_reference=True)
 
     def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0, law_reference=False) -> ControllerOutput:
