@@ -49,6 +49,7 @@ publishes its target; a model without a map publishes y~ as it is; the initial o
 from __future__ import annotations
 
 from itertools import chain
+from operator import add, sub
 
 import numpy as np
 
@@ -142,7 +143,8 @@ class TargetStage:
         all zero (constant targets: bit for bit the law without preview).  With the steady-state map's
         errors ``E`` (rows i = 0..Nl, ``_map_errors``) the targets are the model's, y_d(k+i) - E[i]: the
         anchor is y_d(k+Nl) - E[Nl] and each is projected onto the admissible set as it is.  The targets are
-        one flat list of Python floats, y_d(k) .. y_d(k+Nl) in a row (model output order)."""
+        one flat list of Python floats, y_d(k) .. y_d(k+Nl) in a row (model output order), each stage an
+        elementwise ``map`` over it."""
         ic, ii = self._iy_ca50, self._iy_imep
         ref_row = ref.tolist()
         c1, i1 = ref_row[ic], ref_row[ii]
@@ -155,15 +157,16 @@ class TargetStage:
         p, Nl = len(ref_row), self._Nl
         traj = ref_row * (Nl + 1)
         traj[ic::p], traj[ii::p], bad = self._previewed(c0, i0, c1, i1, pc, pi)
-        anchor = traj[Nl * p:] if E is None else [t - e for t, e in zip(traj[Nl * p:], E[Nl])]
+        anchor = traj[Nl * p:] if E is None else list(map(sub, traj[Nl * p:], E[Nl]))
+        if E is not None:                            # the model's targets
+            traj = map(sub, traj, chain.from_iterable(E))
         if self.pssc is not None:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
             shift = (self._y0l if not self.kf.offset_free else
-                     [a + b for a, b in zip(self._y0l, self.kf.x_prior[self._n:].tolist())]) * (Nl + 1)
-            traj = self.pssc.admissible_points([t - o for t, o in zip(traj, shift)] if E is None else
-                                               [t - e - o for t, e, o in zip(traj, chain.from_iterable(E), shift)])
+                     list(map(add, self._y0l, self.kf.x_prior[self._n:].tolist()))) * (Nl + 1)
+            traj = self.pssc.admissible_points(map(sub, traj, shift))
         elif E is not None:
-            traj = [t - e for t, e in zip(traj, chain.from_iterable(E))]
-        dl = [t - e for t, e in zip(traj, traj[Nl * p:] * Nl)]
+            traj = list(traj)
+        dl = list(map(sub, traj, traj[Nl * p:] * Nl))
         return anchor, (np.array(dl) if any(dl) else None), bad
 
     def _previewed(self, c0, i0, c1, i1, pc, pi):
