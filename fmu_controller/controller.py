@@ -253,6 +253,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         self._npv = int(s.preview)
         self._pv_used = min(self._npv, self._Nl - 1)
         self._ssm = SteadyStateMap.from_model(model) if s.steady_map else None
+        self._map_known = None                                 # (input, error) the map evaluated last step
         self._reach = self._reachable_outputs(model)          # "Published admissible reference"
         self._reach_last = (math.nan,) * 4                     # (CA50, IMEP) -> published, of the last new point
 
@@ -267,6 +268,7 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         self._u0f = (float(u0[self._iu_soi]), float(u0[self._iu_fq]))
         self._y0f = (float(y0[self._iy_ca50]), float(y0[self._iy_imep]))
         self._y0l = y0.tolist()
+        self._u0l = u0.tolist()
         self._x0t = float(x0[self._ix_t]) if self._ix_t is not None else math.nan
         self._x0p = float(x0[self._ix_p]) if self._ix_p is not None else math.nan
         self._delay = int(s.delay_cycles)
@@ -531,10 +533,12 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
             shifts.append(E[self._Nl if from_dsmc else 1])   # the DSMC's: a steady target (E[1] if Nl = 1)
         if self.kf.offset_free:
             shifts.append(self._b_post[self._n:].tolist())
-        if shifts:
+        if shifts:                                       # the published entries (_output's)
             y_adm = y_adm.tolist()
+            ic, ii = self._iy_ca50, self._iy_imep
             for shift in shifts:
-                y_adm = [a + b for a, b in zip(y_adm, shift)]
+                y_adm[ic] += shift[ic]
+                y_adm[ii] += shift[ii]
         return self._output(u_dev, y_adm, self._status, self._msg, solve_time, t0, law_reference=True)
 
     def _output(self, u_dev, y_adm_dev, status, msg, solve_time, t0, law_reference=False) -> ControllerOutput:

@@ -258,6 +258,7 @@ class PSSC(SolverBackends):
         self._Md = np.ascontiguousarray(obj.Md if obj.Md is not None else cost.Rd)
         self._Mu = np.ascontiguousarray(obj.Mu if obj.Mu is not None else cost.Ru)
         self._dv_part = np.zeros(self._Md.shape[0])     # their product (np.dot into it: no new array)
+        self._Mu_entries = _single_entries(self._Mu)
 
     @property
     def qp_vectors(self):
@@ -302,7 +303,15 @@ class PSSC(SolverBackends):
     def add_last_input(self, u_prev) -> None:
         """Add the input-move part to the per-cycle vectors in place: ``u_prev`` = u(k-1), the command
         applied before u(k) (deviation; the last one returned).  Needed only if ``uses_last_input``
-        (a move weight > 0); the vectors are otherwise independent of it."""
+        (a move weight > 0); the vectors are otherwise independent of it.  With one coefficient per row
+        (``_Mu_entries``, our move cost) the product's entries are those products ``c u_i`` (the others adding
+        0, which changes no entry but the sign of a zero), added as Python floats."""
+        entries = self._Mu_entries
+        if entries is not None:
+            u, dv = np.asarray(u_prev, float).tolist(), self._dv
+            for j, i, c in entries:
+                dv[j] += c * u[i]
+            return
         part = self._dv_part
         np.dot(self._Mu, np.asarray(u_prev, float), out=part)
         self._dv += part
@@ -396,35 +405,35 @@ class PSSC(SolverBackends):
             self._admissible_polygon()
         if self._Y_vertices is None:      # no polygon (m != 2 or an empty set): leave the target
             return y
-        if self._is_admissible(float(y[0]), float(y[1])):
-            return y
-        return self._Y_polygon.closest_on_boundary(y, self.offset_weight)
+        return np.array(self.admissible_points([float(y[0]), float(y[1])]))
 
     def admissible_targets(self, Y) -> np.ndarray:
-        """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): :meth:`admissible_rows` as an
+        """:meth:`admissible_target` of every row of ``Y`` (deviation outputs): :meth:`admissible_points` as an
         array."""
         Y = np.asarray(Y, float)
-        return np.array(self.admissible_rows(Y.tolist()), dtype=float).reshape(Y.shape)
+        return np.array(self.admissible_points(Y.ravel().tolist()), dtype=float).reshape(Y.shape)
 
-    def admissible_rows(self, rows) -> list:
-        """:meth:`admissible_target` of each of ``rows`` (deviation outputs, lists of m floats), as lists of
-        floats: one check of all rows, then the projection of each row outside (Python floats: a cycle has a
-        handful of targets)."""
+    def admissible_points(self, values) -> list:
+        """:meth:`admissible_target` of consecutive targets (deviation outputs), given and returned as one flat
+        list of Python floats, m per target.  A target (y0, y1) is admissible if ``F y <= f + 1e-9`` on the rows
+        of F that bound the polygon Y (``_Y_bounds``: those through its vertices, the others implied by them),
+        else projected (a cycle has a handful of targets)."""
         if self._Y_rows is None:
             self._admissible_polygon()
         if self._Y_vertices is None:    # no polygon (m != 2 or an empty set): leave the targets
-            return [list(r) for r in rows]
-        admissible, closest = self._is_admissible, self._Y_polygon.closest_point
+            return list(values)
+        bounds, closest = self._Y_bounds, self._Y_polygon.closest_point
         w0, w1 = self._offset_weight_pair
-        return [[a, b] if admissible(a, b) else list(closest(a, b, w0, w1)) for a, b in rows]
-
-    def _is_admissible(self, y0: float, y1: float) -> bool:
-        """Whether the target (y0, y1) is admissible, ``F y <= f + 1e-9``, on the rows of F that bound the
-        polygon Y (those through its vertices; the others are implied by them)."""
-        for a, b, limit in self._Y_bounds:
-            if a * y0 + b * y1 > limit:
-                return False
-        return True
+        out = []
+        pairs = iter(values)
+        for y0, y1 in zip(pairs, pairs):
+            for a, b, limit in bounds:
+                if a * y0 + b * y1 > limit:
+                    out += closest(y0, y1, w0, w1)
+                    break
+            else:
+                out += (y0, y1)
+        return out
 
     def _admissible_polygon(self) -> None:
         """Rows and ordered vertices of Y = {y : (F_x Mx + F_y) y <= f} (the steady states of T)."""
@@ -471,3 +480,9 @@ class PSSC(SolverBackends):
             Xi = Xi + (self.Rd[:self.nU] / np.tile(self.xi_weight, self.N)[:, None]) @ np.asarray(delta, float)
         return Xi.reshape(self.N, self.m)
 
+
+def _single_entries(M):
+    """The non-zero entries of ``M`` as (row, column, value) if no row has two (``add_last_input``'s Python floats:
+    our move cost moves each first-move entry of f by one input), else None."""
+    entries = [(j, i, c) for j, row in enumerate(np.asarray(M, float).tolist()) for i, c in enumerate(row) if c != 0.0]
+    return entries if len({j for j, _, _ in entries}) == len(entries) else None

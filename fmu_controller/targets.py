@@ -48,6 +48,9 @@ publishes its target; a model without a map publishes y~ as it is; the initial o
 """
 from __future__ import annotations
 
+from itertools import chain
+from operator import add, sub
+
 import numpy as np
 
 from .polygon import Polygon
@@ -107,17 +110,21 @@ class TargetStage:
         command where there is no plan); each with the input before it (the command before the last one for
         i = 0).  The measurement's: the command applied in its cycle (delay_cycles > 1: the oldest pending one,
         with itself as the one before).  Returns (e_meas, E), deviation outputs; consumes ``_u_before``."""
-        plan = self._current_plan()
         Nl = self._Nl
         u_last = self._u_last.tolist()
-        if plan is None:
-            ahead = [u_last] * Nl                # u(k), .., u(k+Nl-1)
+        o0, o1 = self._u0l                       # the map's two inputs
+        inputs = [(a + o0, b + o1) for a, b in (self._u_before.tolist(), u_last)]
+        z, plan = self._plan_z, self._plan       # the plan: the last solution's moves, or _current_plan's copy
+        flat = z[:self._nU].tolist() if z is not None else None if plan is None else plan.ravel().tolist()
+        if flat is None:
+            inputs += [inputs[1]] * Nl           # u(k), .., u(k+Nl-1)
         else:
-            rows, last = plan.tolist(), plan.shape[0] - 1
-            ahead = [rows[min(i + self._plan_pos, last)] for i in range(1, Nl + 1)]
-        o0, o1 = self._u0.tolist()               # the map's two inputs
-        inputs = [(a + o0, b + o1) for a, b in (self._u_before.tolist(), u_last, *ahead)]
-        E = self._ssm.corrections(inputs)        # E[i]: input u(k+i-1), the one before it u(k+i-2)
+            last, pos = len(flat) // 2 - 1, self._plan_pos
+            for r in range(1 + pos, Nl + 1 + pos):
+                r = 2 * (r if r < last else last)
+                inputs.append((flat[r] + o0, flat[r + 1] + o1))
+        E = self._ssm.corrections(inputs, self._map_known)   # E[i]: input u(k+i-1), the one before it u(k+i-2)
+        self._map_known = self._ssm.second_error             # e(u(k-1)): next step's u(k-2)
         if self._pending is None:
             e_meas = E[0]
         else:                                    # the measured cycle's input is the oldest pending command
@@ -135,7 +142,9 @@ class TargetStage:
         before it.  ``delta`` = [y_d(k+i) - y_d(k+Nl), i = 0..Nl-1] (the law's ``add_preview``), None if
         all zero (constant targets: bit for bit the law without preview).  With the steady-state map's
         errors ``E`` (rows i = 0..Nl, ``_map_errors``) the targets are the model's, y_d(k+i) - E[i]: the
-        anchor is y_d(k+Nl) - E[Nl] and each is projected onto the admissible set as it is."""
+        anchor is y_d(k+Nl) - E[Nl] and each is projected onto the admissible set as it is.  The targets are
+        one flat list of Python floats, y_d(k) .. y_d(k+Nl) in a row (model output order), each stage an
+        elementwise ``map`` over it."""
         ic, ii = self._iy_ca50, self._iy_imep
         ref_row = ref.tolist()
         c1, i1 = ref_row[ic], ref_row[ii]
@@ -145,40 +154,41 @@ class TargetStage:
         if E is None and c0 == c1 and i0 == i1 and len(pc) == P == len(pi) and all(v == c1 for v in pc) \
                 and all(v == i1 for v in pi):
             return ref, None, []                     # constant over the horizon (the common case)
-        first = list(ref_row)
-        first[ic], first[ii] = c0, i0
-        traj = [first, ref_row]
-        a, b, c, d = self._ref_lims
-        bad = []
-        for j in range(1, self._Nl):
-            row = list(traj[j])
-            traj.append(row)
-            if j <= P:
-                try:
-                    ca, im = pc[j - 1], pi[j - 1]
-                except (IndexError, TypeError):
-                    continue
-                try:
-                    ok = bool(a <= ca <= b and c <= im <= d)
-                except TypeError:
-                    ok = False
-                if ok:
-                    row[ic], row[ii] = float(ca), float(im)
-                else:
-                    bad.append(j)
-        Nl = self._Nl
-        anchor = traj[Nl] if E is None else [t - e for t, e in zip(traj[Nl], E[Nl])]
+        p, Nl = len(ref_row), self._Nl
+        traj = ref_row * (Nl + 1)
+        traj[ic::p], traj[ii::p], bad = self._previewed(c0, i0, c1, i1, pc, pi)
+        anchor = traj[Nl * p:] if E is None else list(map(sub, traj[Nl * p:], E[Nl]))
+        if E is not None:                            # the model's targets
+            traj = map(sub, traj, chain.from_iterable(E))
         if self.pssc is not None:   # PSSC: each target replaced by its admissible steady output (model terms, prior d)
-            shift = self._y0l if not self.kf.offset_free else \
-                [a + b for a, b in zip(self._y0l, self.kf.x_prior[self._n:].tolist())]
-            traj = self.pssc.admissible_rows(
-                [[t - o for t, o in zip(row, shift)] for row in traj] if E is None else
-                [[t - e - o for t, e, o in zip(row, err, shift)] for row, err in zip(traj, E)])
+            shift = (self._y0l if not self.kf.offset_free else
+                     list(map(add, self._y0l, self.kf.x_prior[self._n:].tolist()))) * (Nl + 1)
+            traj = self.pssc.admissible_points(map(sub, traj, shift))
         elif E is not None:
-            traj = [[t - e for t, e in zip(row, err)] for row, err in zip(traj, E)]
-        end = traj[Nl]
-        dl = [t - e for row in traj[:Nl] for t, e in zip(row, end)]
+            traj = list(traj)
+        dl = list(map(sub, traj, traj[Nl * p:] * Nl))
         return anchor, (np.array(dl) if any(dl) else None), bad
+
+    def _previewed(self, c0, i0, c1, i1, pc, pi):
+        """The CA50 and IMEP targets y_d(k) .. y_d(k+Nl) (lists) from y_d(k), y_d(k+1) and the previews ``pc``,
+        ``pi`` (then held; a missing value holds the target before it, an implausible one too, its j listed as
+        rejected).  Returns (CA50s, IMEPs, rejected j)."""
+        ca, im, bad = [c0, c1], [i0, i1], []
+        a, b, c, d = self._ref_lims
+        for j, (v, w) in enumerate(zip(pc, pi), 1):
+            try:
+                ok = a <= v <= b and c <= w <= d
+            except TypeError:
+                ok = False
+            if ok:
+                ca.append(float(v))
+                im.append(float(w))
+            else:
+                ca.append(ca[-1])
+                im.append(im[-1])
+                bad.append(j)
+        held = self._Nl + 1 - len(ca)
+        return ca + [ca[-1]] * held, im + [im[-1]] * held, bad
 
     def _reachable_outputs(self, model):
         """The plant's steady outputs over the input box on the model's map, as a Polygon in (CA50, IMEP)
@@ -191,13 +201,14 @@ class TargetStage:
             return None
         order = [self._iy_ca50, self._iy_imep]
         self._reach_w = self.pssc.offset_weight[order]
+        self._reach_wf = tuple(self._reach_w.tolist())
         return Polygon(ssm.reachable_polygon(model, self.u_min, self.u_max).vertices[:, order])
 
     def _reachable(self, ca: float, im: float) -> tuple:
         """The admissible reference (CA50, IMEP) to publish: as given where the plant reaches it on the model's
         map, else the closest reachable output in the offset cost's weighted L1 norm ("Published admissible
-        reference"); kept in ``_reach_last``, which ``_output`` reuses for the same point."""
-        out = (ca, im) if self._reach.contains((ca, im)) else \
-            tuple(self._reach.closest_on_boundary((ca, im), self._reach_w).tolist())
+        reference"; ``_reach_wf``: its weights as Python floats); kept in ``_reach_last``, which ``_output`` reuses
+        for the same point."""
+        out = (ca, im) if self._reach.contains((ca, im)) else self._reach.closest_point(ca, im, *self._reach_wf)
         self._reach_last = (ca, im, *out)
         return out
