@@ -208,17 +208,13 @@ def objective(kind: str, n: int, m: int, nU: int, cost: CostRows, reg: float, of
     D = np.zeros(nz)
     D[iy] = 1.0
     D[it] = 1.0
-    extra = Rz.shape[0] > nU          # tracking and move rows (PSSC+)
-    if kind == "qp":
-        H = 2.0 * (WE.T @ WE) + 2.0 * reg * np.diag(D)
-        if extra:
-            H += 2.0 * (Rz[nU:].T @ Rz[nU:])
+    if kind == "qp":                  # Rz[nU:]: the tracking and move rows (PSSC+; none without their weights)
+        H = 2.0 * (WE.T @ WE) + 2.0 * reg * np.diag(D) + 2.0 * (Rz[nU:].T @ Rz[nU:])
         # f = 2 Rz' (Rp p + Rd delta) + [0; -2 reg y_d; c]
         Mf = np.zeros((nz, npar))
         Mf[:, :n] = 2.0 * WE.T @ cost.WPx
         Mf[iy, n:] = -2.0 * reg * np.eye(m)
-        if extra:
-            Mf += 2.0 * Rz[nU:].T @ cost.Rp[nU:]
+        Mf += 2.0 * Rz[nU:].T @ cost.Rp[nU:]
         cf = np.zeros(nz)
         cf[it] = offset_weight
         return Objective(0.5 * (H + H.T), Mf, cf, 2.0 * Rz.T @ Rd, 2.0 * Rz.T @ cost.Ru, np.zeros((0, npar)))
