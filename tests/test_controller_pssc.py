@@ -770,7 +770,7 @@ def test_daqp_setup_failure_is_an_error(pssc_base, monkeypatch):
 
 def test_last_input_as_floats_is_the_product_bit_for_bit(pssc_base):
     """``add_last_input`` adds u(k-1)'s part entry by entry where each row of its matrix has one coefficient
-    (the move cost's): the same bits as the product; a matrix with two in a row takes the product."""
+    (the move cost's): the same bits as the product, in f (``qp_vectors``); a matrix with two in a row takes the product."""
     from fmu_controller.pssc import _single_entries
     model, design, T, make = pssc_base
     P = make(N=3, track_weight=[1.0, 0.1], move_weight=[0.1, 0.3])
@@ -779,14 +779,14 @@ def test_last_input_as_floats_is_the_product_bit_for_bit(pssc_base):
     for u in [rng.normal(size=2) * 10 ** rng.uniform(-3, 3) for _ in range(50)] + [np.zeros(2), np.array([-0.0, 1.0])]:
         x, yd = rng.normal(size=4), rng.normal(size=2)
         P.load_vectors(x, yd)
-        expected = P._dv + P._Mu @ u
+        expected = P.qp_vectors[0] + P._Mu @ u
         P.add_last_input(u)
-        np.testing.assert_array_equal(P._dv, expected)
+        np.testing.assert_array_equal(P.qp_vectors[0], expected)
     dense = P._Mu.copy()
     dense[0, 1] = 0.5
     assert _single_entries(dense) is None and _single_entries(P._Mu) == P._Mu_entries
     P._Mu, P._Mu_entries = dense, _single_entries(dense)
     P.load_vectors(x, yd)
-    expected = P._dv + dense @ u
+    expected = P.qp_vectors[0] + dense @ u
     P.add_last_input(u)
-    np.testing.assert_array_equal(P._dv, expected)
+    np.testing.assert_array_equal(P.qp_vectors[0], expected)

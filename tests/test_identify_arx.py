@@ -10,33 +10,11 @@ from cosim.tools import linearize as lin
 from fmu_controller.controller import ControllerSettings, CycleController
 from fmu_controller.linear_model import LinearModel
 
-A1 = np.array([[0.4, 0.002], [-1.0, 0.2]])
-A2 = np.array([[0.1, 0.0], [0.5, -0.1]])
-B1 = np.array([[-0.3, 0.1], [2.0, 25.0]])
-B2 = np.array([[0.05, -0.02], [1.0, 3.0]])
-Y0, U0 = np.array([12.0, 800.0]), np.array([25.0, 30.0])
-
-
-def _simulate(u, noise=0.0, seed=0):
-    """A known ARX(2, 2) plant in the module's indexing: row k of u produces y[k]."""
-    rng = np.random.default_rng(seed)
-    du = u - U0
-    dy = np.zeros((len(u), 2))
-    for k in range(len(u)):
-        prev = dy[k - 1] if k >= 1 else 0 * Y0
-        prev2 = dy[k - 2] if k >= 2 else 0 * Y0
-        uprev = du[k - 1] if k >= 1 else 0 * U0
-        dy[k] = A1 @ prev + A2 @ prev2 + B1 @ du[k] + B2 @ uprev + noise * rng.standard_normal(2)
-    return Y0 + dy
-
-
-def _identify(noise=0.0):
-    u = lin.excitation(1500, U0, np.array([6.0, 2.0]), seed=3)
-    return lin.identify_arx(Y0, _simulate(u, noise), U0, u, 1 / 3, {"cycles": 1500})
+from tests.arx_plant import A1, A2, B1, B2, U0, Y0, identify, simulate
 
 
 def test_recovers_a_known_arx_model_with_cb_equal_b1():
-    model = _identify()
+    model = identify()
     assert model["identification"]["orders"] == {"na": 2, "nb": 2}
     A, B, C = (np.array(model[k]) for k in ("A", "B", "C"))
     np.testing.assert_allclose(C @ B, B1, atol=1e-9)
@@ -50,14 +28,14 @@ def test_recovers_a_known_arx_model_with_cb_equal_b1():
 
 
 def test_noisy_data_still_gives_a_usable_model_and_reports_its_error():
-    model = _identify(noise=0.3)
+    model = identify(noise=0.3)
     assert model["analysis"]["rank_CB"] == 2 and model["analysis"]["spectral_radius"] < 1
     np.testing.assert_allclose(np.array(model["C"]) @ np.array(model["B"]), B1, rtol=0.05, atol=0.05)
     assert 0.2 < model["fit"]["one_step_rmse"]["CA50"] < 0.45  # the noise level, on held-out data
 
 
 def test_controller_runs_on_the_black_box_model_without_physical_estimates():
-    model = _identify()
+    model = identify()
     lm = LinearModel.from_dict(model)
     s = ControllerSettings(SOI_min=13, SOI_max=37, FQ_min=26, FQ_max=34, IMEP_min=160, IMEP_max=1600,
                            CA50_min=-8, CA50_max=32)
@@ -105,7 +83,7 @@ def test_the_transmission_zeros_are_those_the_sliding_law_leaves():
     from fmu_controller.linear_model import transmission_zeros
     from fmu_controller.sliding import SlidingDesign
 
-    model = _identify()
+    model = identify()
     A, B, C = (np.array(model[k]) for k in ("A", "B", "C"))
     zeros = transmission_zeros(A, B, C)
     cl = np.linalg.eigvals(SlidingDesign(A, B, C, np.diag([-0.5, -0.3])).A_cl)

@@ -26,6 +26,7 @@ from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleCont
 from fmu_controller.linear_model import LinearModel
 from fmu_controller.native_build import compile_objects, link_law
 from fmu_controller.native_design import check_native, design_source, write_design
+from tests.arx_plant import identify, simulate
 from fmu_controller.psscplus_fmu import PSSC_PLUS
 from fmu_plant.engine import RCCIEngineModel, Variability
 from tests.native_law import FIELDS, NativeLaw, build
@@ -292,9 +293,7 @@ def test_native_law_equals_python_controller_on_a_black_box_arx_model(native):
     """A model of non-physical states (``identify_arx``, with its own process noise and no T_soc/P_soc):
     the same commands and statuses on a closed loop of the ARX plant it was identified on, and NaN
     estimates from both."""
-    from tests.test_identify_arx import _identify, _simulate
-
-    model = LinearModel.from_dict(_identify())
+    model = LinearModel.from_dict(identify())
     settings = ControllerSettings(SOI_min=13, SOI_max=37, FQ_min=26, FQ_max=34, IMEP_min=160, IMEP_max=1600,
                                   CA50_min=-8, CA50_max=32, preview=4)
     for law_name in ("pssc", "dsmc"):
@@ -304,7 +303,7 @@ def test_native_law_equals_python_controller_on_a_black_box_arx_model(native):
         u = [np.array([o.SOI, o.FQ])]
         rows = []
         for k in range(60):
-            y = _simulate(np.array(u), noise=0.2, seed=1)[-1]     # the plant's output for the inputs so far
+            y = simulate(np.array(u), noise=0.2, seed=1)[-1]     # the plant's output for the inputs so far
             ref = (10.0 + (k // 20), 850.0 + 40.0 * (k // 20 % 2))
             args = [float(y[0]), float(y[1]), *ref, [ref[0]] * MAX_PREVIEW, [ref[1]] * MAX_PREVIEW]
             o = controller.step(*args)
