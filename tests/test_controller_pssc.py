@@ -496,7 +496,8 @@ def test_vectors_are_affine_in_the_parameters_and_bindable(pssc_base):
 
 
 def test_admissible_target_without_a_polygon_leaves_the_target(pssc_base, monkeypatch):
-    """No polygon of admissible steady outputs (qhull fails, or m != 2): the target is left as it is;
+    """No polygon of admissible steady outputs (qhull fails, or m != 2): the target (each of
+    ``admissible_points``' too) is left as it is;
     an admissible target is returned exactly, an inadmissible one moved onto the polygon's boundary."""
     import scipy.spatial
     model, design, T, make = pssc_base
@@ -513,6 +514,7 @@ def test_admissible_target_without_a_polygon_leaves_the_target(pssc_base, monkey
         raise RuntimeError("qhull")
     monkeypatch.setattr(scipy.spatial, "HalfspaceIntersection", fail)
     np.testing.assert_array_equal(Q.admissible_target(outside), outside)
+    assert Q.admissible_points([0.0, 900.0, 0.5, 10.0]) == [0.0, 900.0, 0.5, 10.0]    # the flat form too
     assert Q.admissible_polygon is None
     # a single-input single-output design: no polygon, targets left
     A, B, C = np.diag([0.5, 0.3]), np.array([[1.0], [0.5]]), np.array([[1.0, 0.0]])
@@ -520,6 +522,7 @@ def test_admissible_target_without_a_polygon_leaves_the_target(pssc_base, monkey
     T1 = tracking_invariant_set(d1, *box_rows([-1.0], [1.0], C), *box_rows([-2.0], [2.0]))
     P1 = PSSC(d1, T1, 2, [-2.0], [2.0], [-1.0], [1.0])
     np.testing.assert_array_equal(P1.admissible_target([5.0]), [5.0])
+    assert P1.admissible_points([5.0, -3.0]) == [5.0, -3.0]
     assert P1.admissible_polygon is None and P1.solve([0.0, 0.0], [0.5]).ok
 
 

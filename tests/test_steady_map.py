@@ -405,3 +405,29 @@ def test_the_published_admissible_reference_is_what_the_plant_reaches_on_the_map
         else:
             assert (b.CA50_adm, b.IMEP_adm) == pytest.approx(target, abs=1e-6)  # the model's y~: 9 CAD
             assert a.CA50_adm == pytest.approx(8.208, abs=0.005) and a.IMEP_adm == pytest.approx(690.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("preview", [0, 4])
+def test_the_dsmc_with_the_map_tracks_the_plant_whose_steady_state_the_map_gives(preview):
+    """The DSMC (Eq. 7) with ``steady_map``: on a plant whose steady state is the linear model's plus a
+    constant (1.5 CAD, -40 kPa), the map's error, the targets are the model's (y_d - E) and the plant's
+    outputs settle on the target; without the map they settle off it, by most of that constant."""
+    base = LinearModel.from_json(MODEL)
+    offset = (1.5, -40.0)
+    lin = linear_steady_state(base)
+    model = with_map(base, lambda S, F: tuple(v + o for v, o in zip(lin(S, F), offset)))
+    target = base.y0 + np.array([1.0, 30.0])
+    settled = {}
+    for use_map in (True, False):
+        ctrl = CycleController(model, ControllerSettings(law="dsmc", steady_map=use_map, preview=preview))
+        x, out, ys = np.zeros(base.n), ctrl.initial_output(), []
+        for _ in range(300):
+            u = np.array([out.SOI, out.FQ])
+            x = base.A @ x + base.B @ (u - base.u0)
+            y = base.C @ x + base.y0 + offset
+            out = ctrl.step(*y, *target, [target[0]] * preview, [target[1]] * preview)
+            assert out.status & ~Status.SATURATED == 0, out.message
+            ys.append(y)
+        settled[use_map] = np.mean(ys[-50:], axis=0) - target
+    np.testing.assert_allclose(settled[True], 0.0, atol=1e-6)
+    assert settled[False][0] > 1.0 and settled[False][1] < -25.0   # most of the constant (the filter's states take a part)
