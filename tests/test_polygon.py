@@ -119,7 +119,7 @@ TALL_DIAMOND = [(0.1, 0.3), (1.1, 10.3), (0.1, 20.3), (-0.9, 10.3)]    # the sam
 @pytest.mark.parametrize("w", [(1.0, 1.0), (1.0, 0.1), (0.05, 1.0)])
 def test_closest_point_along_a_walk_of_nearby_points_is_the_first_cheapest_candidate(V, w):
     """A convex polygon reuses its last answer's vertex or edge where it is provably optimal: along random
-    walks of nearby points outside (as a cycle's targets are), across the regions of every vertex and edge,
+    walks of nearby points outside (as a cycle's targets are), one starting on each side, across the regions of every vertex and edge,
     along the lines through the vertices and facing edges of equal cost (ties), each answer is the array
     formulation's to the last bit."""
     rng = np.random.default_rng(9)
@@ -127,11 +127,13 @@ def test_closest_point_along_a_walk_of_nearby_points_is_the_first_cheapest_candi
     size = A.max(axis=0) - A.min(axis=0)
     P = Polygon(V)
     assert P.convex and not Polygon(L_SHAPE).convex and not Polygon(STAR).convex
-    Y = [A.mean(axis=0) + size * [0.0, 1.5]]
-    for step in rng.normal(0.0, 0.02, (3000, 2)) * size:
-        y = Y[-1] + step
-        far = (np.abs(y - A.mean(axis=0)) > 2.0 * size).any()
-        Y.append(A.mean(axis=0) + size * rng.uniform(-2.0, 2.0, 2) if far else y)
+    Y = []
+    for start in ([0.0, 1.5], [1.5, 0.0], [0.0, -1.5], [-1.5, 0.0]):   # a walk on each side
+        Y.append(A.mean(axis=0) + size * start)
+        for step in rng.normal(0.0, 0.02, (750, 2)) * size:
+            y = Y[-1] + step
+            far = (np.abs(y - A.mean(axis=0)) > 2.0 * size).any()
+            Y.append(A.mean(axis=0) + size * rng.uniform(-2.0, 2.0, 2) if far else y)
     Y = np.vstack([Y, np.c_[np.repeat(A[:, 0], 20), rng.uniform(-3, 3, 20 * len(A)) * size[1]],
                    np.c_[rng.uniform(-3, 3, 20 * len(A)) * size[0], np.repeat(A[:, 1], 20)]])
     Y = Y[[not Polygon(V).contains(y) for y in Y]]
