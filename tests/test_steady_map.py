@@ -431,3 +431,19 @@ def test_the_dsmc_with_the_map_tracks_the_plant_whose_steady_state_the_map_gives
         settled[use_map] = np.mean(ys[-50:], axis=0) - target
     np.testing.assert_allclose(settled[True], 0.0, atol=1e-6)
     assert settled[False][0] > 1.0 and settled[False][1] < -25.0   # most of the constant (the filter's states take a part)
+
+
+def test_the_map_error_is_the_bilinear_interpolation_of_its_nodes():
+    """``e(u)`` against scipy's RegularGridInterpolator (linear) on the same nodes, both outputs: random inputs
+    inside the cells, every node, and inputs beyond the grid on each side (clipped to its edge)."""
+    from scipy.interpolate import RegularGridInterpolator
+    ssm = SteadyStateMap.from_model(LinearModel.from_json(MODEL))
+    g0, g1 = ssm.grids
+    rng = np.random.default_rng(4)
+    U = np.vstack([np.c_[rng.uniform(g0[0] - 5, g0[-1] + 5, 600), rng.uniform(g1[0] - 3, g1[-1] + 3, 600)],
+                   np.stack(np.meshgrid(g0, g1, indexing="ij"), axis=-1).reshape(-1, 2)])
+    inside = np.clip(U, [g0[0], g1[0]], [g0[-1], g1[-1]])
+    assert (U != inside).any(axis=1).sum() > 100 and (U == inside).all(axis=1).sum() > 300
+    for j in range(2):
+        expected = RegularGridInterpolator((g0, g1), ssm.E[..., j])(inside)
+        np.testing.assert_allclose(ssm.error(U)[:, j], expected, rtol=1e-12, atol=1e-12 * np.abs(ssm.E).max())
