@@ -211,8 +211,7 @@ def test_source_fmu_compiles_once_or_is_refused_without_a_compiler(work, capsys,
     assert main(argv) == 0
     binary = json.loads((work / "src" / "run" / "PSSC.json").read_text())["fmus"]["plant"]["binary"]
     assert binary["compiled_from_sources"] is True and binary["cache"].startswith(str(tmp_path / "cache"))
-    compiled = [p.name for p in (tmp_path / "cache" / "compiled").iterdir() if p.name != "row_format"]
-    assert len(compiled) == 1  # once, by SHA-256 (beside it, the master's row formatter: cosim.loop.row_format)
+    assert len(list((tmp_path / "cache" / "compiled").iterdir())) == 1  # once, by SHA-256
     monkeypatch.setenv("CC", "no-such-compiler")  # the cache needs no compiler any more
     assert main(argv) == 0
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import random
 import struct
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -58,6 +59,18 @@ def formatter(request, monkeypatch):
     elif row_format.library() is None:
         pytest.skip("no C formatter here (no C compiler)")
     return request.param
+
+
+def test_the_c_formatter_is_built_into_its_own_folder_of_the_cache(tmp_path, monkeypatch):
+    """``<cache>/row_format/``, beside the compiled source FMUs' ``<cache>/compiled/`` (one folder per FMU
+    SHA-256, nothing else)."""
+    if row_format.library() is None:
+        pytest.skip("no C formatter here (no C compiler)")
+    monkeypatch.setenv("RCCI_COSIM_CACHE", str(tmp_path))
+    monkeypatch.setattr(row_format, "_tried", False)
+    monkeypatch.setattr(row_format, "_library", None)
+    built = Path(row_format.library()._name)
+    assert built.parent == tmp_path / "row_format" and built.is_file() and not (tmp_path / "compiled").exists()
 
 
 def _random_floats(n: int, seed: int = 5):

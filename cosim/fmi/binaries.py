@@ -15,10 +15,14 @@ from fmpy import extract, read_model_description
 from cosim.fmi.description import FMUError, fmi_major, read_description, sha256
 
 
-#: compiled source FMUs, one folder per FMU SHA-256 (``RCCI_COSIM_CACHE`` overrides ``~/.cache/rcci-cosim``)
+def cache_root() -> Path:
+    """The cache of what rcci-cosim compiles on this machine (``RCCI_COSIM_CACHE``, else ``~/.cache/rcci-cosim``)."""
+    return Path(os.environ.get("RCCI_COSIM_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "rcci-cosim"))
+
+
+#: compiled source FMUs, one folder per FMU SHA-256
 def cache_dir() -> Path:
-    root = os.environ.get("RCCI_COSIM_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "rcci-cosim")
-    return Path(root) / "compiled"
+    return cache_root() / "compiled"
 
 
 def this_platform(md) -> str:

@@ -4,7 +4,7 @@ Formatting the floats of a row with ``repr`` is the largest cost of a result row
 microsecond per full-precision float); the C function writes the same bytes, each float as the shortest
 decimal that reads back to it (Ryu, ``native/vendor/ryu``, Apache 2.0 / Boost licence) laid out as
 ``repr`` lays it out, and each integer column as ``%d`` writes it. It is compiled once per source version
-with the C compiler fmpy would use, into the cache of compiled FMUs (:func:`cosim.fmi.binaries.cache_dir`).
+with the C compiler fmpy would use, into ``row_format/`` of the cache (:func:`cosim.fmi.binaries.cache_root`).
 Without a compiler, where the build fails, or with ``RCCI_ROW_FORMAT=python`` in the environment,
 :func:`formatter` returns None and the caller formats with Python (:mod:`cosim.loop.results`).
 """
@@ -40,13 +40,13 @@ def library() -> Optional[ctypes.CDLL]:
     if _tried:
         return _library
     _tried = True
-    from cosim.fmi.binaries import c_compiler, cache_dir
+    from cosim.fmi.binaries import c_compiler, cache_root
 
     cc = c_compiler()
     if cc is None or os.name == "nt":
         return None
     key = hashlib.sha256(b"".join(p.read_bytes() for p in _sources()) + cc.encode()).hexdigest()[:16]
-    target = cache_dir() / "row_format" / f"row_format_{key}.so"
+    target = cache_root() / "row_format" / f"row_format_{key}.so"
     try:
         if not target.is_file():
             target.parent.mkdir(parents=True, exist_ok=True)
