@@ -303,8 +303,8 @@ class CycleController(TargetStage, PlanFallback, LoopDelay):
         Mp[n:, -1] = -y0
         if kf.offset_free:
             Mp[n:] -= Mpost[n:]
-        Mv = law._Mall @ Mp
-        Mv[:, -1] += law._call
+        Mv = law.vector_map @ Mp
+        Mv[:, -1] += law.vector_offset
         self._Mstack = np.asfortranarray(np.vstack([Mpost, Mp[n:], Mv]))   # F order: fastest mat-vec here
         self._buf = np.zeros(self._Mstack.shape[0])
         self._b_post = self._buf[:na]

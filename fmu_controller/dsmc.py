@@ -57,11 +57,12 @@ class DSMC:
         self._x0 = model.x0
         self._u0 = model.u0
         self._y0 = model.y0
-        # per-cycle law vector v = u_eq = Mall [x_dev; y_d_dev] + call (H(k) = H(k+1) = y_d), the affine
-        # form the controller fuses with the filter correction (as PSSC._Mall/_call)
-        self._Mall = np.hstack([self._K, self._Gk + self._Gk1])
-        self._call = np.zeros(m)
-        self._Md = self._Gk                       # preview part: delta = H(k) - H(k+1)
+        #: per-cycle law vector u_eq = vector_map [x_dev; y_d_dev] + vector_offset (H(k) = H(k+1) = y_d), the
+        #: affine form the controller fuses with the filter correction (as the PSSC's)
+        self.vector_map = np.hstack([self._K, self._Gk + self._Gk1])
+        self.vector_offset = np.zeros(m)
+        #: the preview part: u_eq += preview_map delta, delta = H(k) - H(k+1)
+        self.preview_map = self._Gk
         self.nd = m
         self._v = np.zeros(m)
 
@@ -86,7 +87,7 @@ class DSMC:
 
     def add_preview(self, delta) -> None:
         """Add Eq. 7's H(k) part, ``(GB)^-1 beta (H(k) - H(k+1))``, to the vector in place."""
-        self._v += self._Md @ delta
+        self._v += self.preview_map @ delta
 
     def u_eq_dev(self, x_dev, H_k_dev, H_k1_dev=None) -> np.ndarray:
         """Unsaturated Eq. 7 in deviation variables."""

@@ -91,7 +91,7 @@ def _law_fields(c: CycleController) -> dict:
         "meas_lims": c._meas_lims, "ref_lims": c._ref_lims,
         "kf_M": kf.M_steady, "kf_C": kf.C, "kf_AB": np.hstack([kf.A, kf.B]),
         "A": model.A, "B": model.B,
-        "dsmc_Mall": c.dsmc._Mall, "dsmc_Md": c.dsmc._Md,
+        "dsmc_Mall": c.dsmc.vector_map, "dsmc_Md": c.dsmc.preview_map,
     }
 
 
@@ -106,13 +106,13 @@ def _pssc_fields(c: CycleController) -> dict:
         q._admissible_polygon()
     F, f = q._Y_rows
     V = q._Y_vertices
-    out = {"nz": q.nz, "nU": q.nU, "nf": q._nf, "nb": q._nb, "mg": q.Ag.shape[0], "nv": q._Mall.shape[0],
+    out = {"nz": q.nz, "nU": q.nU, "nf": q._nf, "nb": q._nb, "mg": q.Ag.shape[0], "nv": q.vector_map.shape[0],
            "uses_last_input": int(q.uses_last_input),
-           "H": q.H, "Ag": q.Ag, "Mall": q._Mall, "call": q._call, "Md": q._Md,
+           "H": q.H, "Ag": q.Ag, "Mall": q.vector_map, "call": q.vector_offset, "Md": q.preview_map,
            "offset_weight": q.offset_weight,
            "n_Y_rows": F.shape[0], "Y_F": F, "Y_f": f, "n_Y_vertices": 0 if V is None else V.shape[0]}
     if q.uses_last_input:
-        out["Mu"] = q._Mu
+        out["Mu"] = q.last_input_map
     if V is not None:
         W, invW = q._Y_polygon.edges
         out.update({"Y_V": V, "Y_W": W, "Y_invW": invW})

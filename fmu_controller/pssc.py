@@ -184,6 +184,14 @@ class PSSC(SolverBackends):
         None or 0: Eq. 20.  With a move weight > 0 (``uses_last_input``) call ``add_last_input``.
     reg : tie-breaking regularisation eps (>= 0; keep > 0 for DAQP).
     solver_options : extra keyword settings for the solver.
+
+    The condensed problem (read-only; pssc_condensing.py)
+    -----------------------------------------------------
+    H, Ag : the QP's Hessian (None for the SOCP) and its general constraint rows.
+    vector_map, vector_offset : the per-cycle vectors [f; bupper; blower; cone offset] = vector_map [x; y_d]
+        + vector_offset (:meth:`load_vectors`).
+    preview_map, last_input_map : what the preview delta and u(k-1) add to f (the SOCP: to the cone offset):
+        :meth:`add_preview`, :meth:`add_last_input`.
     """
 
     def __init__(self, design: SlidingDesign, T: TerminalSet, N: int, u_lo, u_hi, y_lo, y_hi,
@@ -250,15 +258,17 @@ class PSSC(SolverBackends):
         self.n_rows, self.n_output_rows, self.n_terminal_rows = cons.Ag.shape[0], cons.n_output_rows, self.T.n_rows
         obj = condensing.objective(self.objective, n, m, nU, cost, self.reg, self.offset_weight)
         self.H = obj.H
-        self._Mall, self._call, self._nf, self._nb = condensing.vector_map(obj, cons, self.u_lo, self.u_hi, N)
+        self.vector_map, self.vector_offset, self._nf, self._nb = condensing.vector_map(obj, cons, self.u_lo,
+                                                                                         self.u_hi, N)
         self._p = np.zeros(n + m)
-        self._v = np.zeros(self._Mall.shape[0])
+        self._v = np.zeros(self.vector_map.shape[0])
         self.bind_vectors(self._v)
         # preview: the vectors' delta part (f for the QP, the cone offset for the SOCP) and their u(k-1) part
-        self._Md = np.ascontiguousarray(obj.Md if obj.Md is not None else cost.Rd)
-        self._Mu = np.ascontiguousarray(obj.Mu if obj.Mu is not None else cost.Ru)
-        self._dv_part = np.zeros(self._Md.shape[0])     # their product (np.dot into it: no new array)
-        self._Mu_entries = _single_entries(self._Mu)
+        self.preview_map = np.ascontiguousarray(obj.Md if obj.Md is not None else cost.Rd)
+        self.last_input_map = np.ascontiguousarray(obj.Mu if obj.Mu is not None else cost.Ru)
+        self._dv_part = np.zeros(self.preview_map.shape[0])     # its product (np.dot into it: no new array)
+        self._last_input_entries = [(j, i, c) for j, row in enumerate(self.last_input_map.tolist())
+                                    for i, c in enumerate(row) if c != 0.0]
 
     @property
     def qp_vectors(self):
@@ -287,8 +297,8 @@ class PSSC(SolverBackends):
         p = self._p
         p[:self.n] = x
         p[self.n:] = y_d
-        np.dot(self._Mall, p, out=self._v)
-        self._v += self._call
+        np.dot(self.vector_map, p, out=self._v)
+        self._v += self.vector_offset
         if delta is not None:
             self.add_preview(delta)
 
@@ -297,24 +307,18 @@ class PSSC(SolverBackends):
         i = 0..N-1] (N m, deviation differences; see "Preview" in the module docstring).  A zero
         ``delta`` leaves the vectors bit for bit as without preview."""
         part = self._dv_part
-        np.dot(self._Md, np.asarray(delta, float), out=part)
+        np.dot(self.preview_map, np.asarray(delta, float), out=part)
         self._dv += part
 
     def add_last_input(self, u_prev) -> None:
-        """Add the input-move part to the per-cycle vectors in place: ``u_prev`` = u(k-1), the command
-        applied before u(k) (deviation; the last one returned).  Needed only if ``uses_last_input``
-        (a move weight > 0); the vectors are otherwise independent of it.  With one coefficient per row
-        (``_Mu_entries``, our move cost) the product's entries are those products ``c u_i`` (the others adding
-        0, which changes no entry but the sign of a zero), added as Python floats."""
-        entries = self._Mu_entries
-        if entries is not None:
-            u, dv = np.asarray(u_prev, float).tolist(), self._dv
-            for j, i, c in entries:
-                dv[j] += c * u[i]
-            return
-        part = self._dv_part
-        np.dot(self._Mu, np.asarray(u_prev, float), out=part)
-        self._dv += part
+        """Add the input-move part ``last_input_map @ u_prev`` to the per-cycle vectors in place: ``u_prev`` =
+        u(k-1), the command applied before u(k) (deviation; the last one returned).  Needed only if
+        ``uses_last_input`` (a move weight > 0); the vectors are otherwise independent of it.  The map's non-zero
+        entries are added one by one as Python floats: where no row has two (the move cost's map, which moves
+        each first-move entry of f by one input) the same bits as adding the product."""
+        u, dv = np.asarray(u_prev, float).tolist(), self._dv
+        for j, i, c in self._last_input_entries:
+            dv[j] += c * u[i]
 
     def solve(self, x, y_d, delta=None, u_prev=None) -> PSSCResult:
         """Solve Eq. 20 for the state estimate ``x`` and the target ``y_d`` = y_d(k+N) (deviation), with
@@ -479,10 +483,3 @@ class PSSC(SolverBackends):
         if delta is not None:
             Xi = Xi + (self.Rd[:self.nU] / np.tile(self.xi_weight, self.N)[:, None]) @ np.asarray(delta, float)
         return Xi.reshape(self.N, self.m)
-
-
-def _single_entries(M):
-    """The non-zero entries of ``M`` as (row, column, value) if no row has two (``add_last_input``'s Python floats:
-    our move cost moves each first-move entry of f by one input), else None."""
-    entries = [(j, i, c) for j, row in enumerate(np.asarray(M, float).tolist()) for i, c in enumerate(row) if c != 0.0]
-    return entries if len({j for j, _, _ in entries}) == len(entries) else None

@@ -42,8 +42,8 @@ class SolverBackends:
                     raise ValueError(f"solver {self.solver!r} is not installed; available qpsolvers backends: "
                                      f"{qpsolvers.available_solvers}")
                 # one-sided stacking of the two-sided general rows (pattern is constant)
-                bu_g = self._call[self._nf + nU:self._nf + self._nb]
-                bl_g = self._call[self._nf + self._nb + nU:self._nf + 2 * self._nb]
+                bu_g = self.vector_offset[self._nf + nU:self._nf + self._nb]
+                bl_g = self.vector_offset[self._nf + self._nb + nU:self._nf + 2 * self._nb]
                 self._up_idx = np.flatnonzero(bu_g < INF / 2)
                 self._lo_idx = np.flatnonzero(bl_g > -INF / 2)
                 self._G = np.vstack([self.Ag[self._up_idx], -self.Ag[self._lo_idx]])
@@ -70,8 +70,8 @@ class SolverBackends:
         nz, nU, m = self.nz, self.nU, self.m
         nzt = nz + 1
         # nonnegative rows: U <= u_hi, -U <= -u_lo, general rows (finite sides only)
-        bu_g = self._call[self._nf + nU:self._nf + self._nb]
-        bl_g = self._call[self._nf + self._nb + nU:self._nf + 2 * self._nb]
+        bu_g = self.vector_offset[self._nf + nU:self._nf + self._nb]
+        bl_g = self.vector_offset[self._nf + self._nb + nU:self._nf + 2 * self._nb]
         self._up_idx = np.flatnonzero(bu_g < INF / 2)
         self._lo_idx = np.flatnonzero(bl_g > -INF / 2)
         IU = np.hstack([np.eye(nU), np.zeros((nU, nzt - nU))])

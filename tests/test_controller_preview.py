@@ -319,7 +319,7 @@ def test_move_weight_zero_is_eq20_bit_for_bit(pssc_base):
     """move_weight 0 adds no cost rows: the PSSC and its closed loop are Eq. 20's, bit for bit."""
     model, design, T, make = pssc_base
     a, b = make(N=5, move_weight=[0.0, 0.0]), make(N=5)
-    assert a.n_cost_rows == b.n_cost_rows and np.array_equal(a.H, b.H) and np.array_equal(a._Mall, b._Mall)
+    assert a.n_cost_rows == b.n_cost_rows and np.array_equal(a.H, b.H) and np.array_equal(a.vector_map, b.vector_map)
     targets = [(6.0, 600.0)] * 10 + [(7.0, 640.0)] * 10
     s = dict(preview=5, track_weight_CA50=1.0, track_weight_IMEP=0.1)
     assert _settled_run(model, ControllerSettings(**s), targets, True) == \

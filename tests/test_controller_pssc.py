@@ -340,6 +340,22 @@ def test_bounds_and_weights_as_columns_are_read_as_vectors(pssc_base):
     np.testing.assert_array_equal(col.solve(x, yd).U, flat.solve(x, yd).U)
 
 
+def test_the_osqp_defaults_use_the_installed_osqps_own_setting_names(pssc_base):
+    """Polishing is named as the installed OSQP names it (``polishing`` from 1.0, ``polish`` before): set up
+    with the PSSC's defaults, OSQP warns of no deprecated or unknown setting."""
+    import warnings
+
+    import scipy.sparse as sp
+    osqp = pytest.importorskip("osqp")
+    model, design, T, make = pssc_base
+    options = make(solver="osqp").solver_options
+    solver = osqp.OSQP()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        solver.setup(P=sp.csc_matrix(np.eye(2)), q=np.ones(2), A=sp.csc_matrix(np.eye(2)), l=-np.ones(2),
+                     u=np.ones(2), verbose=False, **options)
+
+
 def test_backend_defaults_and_options(pssc_base):
     """Iterative backends get tolerances that make them reliable here, which user options override;
     options reach DAQP (an iteration limit of 1 fails a solve whose constraints bind)."""
@@ -772,24 +788,18 @@ def test_daqp_setup_failure_is_an_error(pssc_base, monkeypatch):
 
 
 def test_last_input_as_floats_is_the_product_bit_for_bit(pssc_base):
-    """``add_last_input`` adds u(k-1)'s part entry by entry where each row of its matrix has one coefficient
-    (the move cost's): the same bits as the product, in f (``qp_vectors``); a matrix with two in a row takes the product."""
-    from fmu_controller.pssc import _single_entries
+    """``add_last_input`` adds ``last_input_map @ u(k-1)`` to f (``qp_vectors``) entry by entry: the same bits as
+    the product for the move cost's map (one coefficient per row), and zero where no move is weighted."""
     model, design, T, make = pssc_base
     P = make(N=3, track_weight=[1.0, 0.1], move_weight=[0.1, 0.3])
-    assert P._Mu_entries is not None and len(P._Mu_entries) == 2
+    Mu = P.last_input_map
+    assert np.count_nonzero(Mu) == 2 and max(np.count_nonzero(Mu, axis=1)) == 1
     rng = np.random.default_rng(8)
     for u in [rng.normal(size=2) * 10 ** rng.uniform(-3, 3) for _ in range(50)] + [np.zeros(2), np.array([-0.0, 1.0])]:
         x, yd = rng.normal(size=4), rng.normal(size=2)
         P.load_vectors(x, yd)
-        expected = P.qp_vectors[0] + P._Mu @ u
+        expected = P.qp_vectors[0] + Mu @ u
         P.add_last_input(u)
         np.testing.assert_array_equal(P.qp_vectors[0], expected)
-    dense = P._Mu.copy()
-    dense[0, 1] = 0.5
-    assert _single_entries(dense) is None and _single_entries(P._Mu) == P._Mu_entries
-    P._Mu, P._Mu_entries = dense, _single_entries(dense)
-    P.load_vectors(x, yd)
-    expected = P.qp_vectors[0] + dense @ u
-    P.add_last_input(u)
-    np.testing.assert_array_equal(P.qp_vectors[0], expected)
+    unweighted = make(N=3, track_weight=[1.0, 0.1], move_weight=[0.0, 0.3])
+    assert np.count_nonzero(unweighted.last_input_map[:, 0]) == 0 and np.count_nonzero(unweighted.last_input_map) == 1
