@@ -16,7 +16,6 @@ A generator that fails (a renamed module, a Status bit without a meaning) fails 
 """
 from __future__ import annotations
 
-import argparse
 import os
 import re
 import sys
@@ -134,14 +133,6 @@ def status_page() -> str:
     return "\n".join(out)
 
 
-def _subcommands(parser: argparse.ArgumentParser):
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            helps = {a.dest: a.help for a in action._choices_actions}
-            return [(name, helps.get(name, ""), sub) for name, sub in action.choices.items()]
-    return []
-
-
 def cli_page() -> str:
     from cosim.cli import main
 
@@ -154,7 +145,7 @@ def cli_page() -> str:
                "each build of this site. `python -m cosim` is the same as `rcci-cosim`; the exit codes are in "
                "[Commands](../guide/commands.md#exit-codes).", "",
                "```text", parser.format_help().rstrip(), "```", ""]
-        for name, help_text, sub in _subcommands(parser):
+        for name, (help_text, sub) in main.subcommands(parser).items():
             out += [f"## {name}", "", _cell(help_text), "", "```text", sub.format_help().rstrip(), "```", ""]
     finally:
         if previous is None:

@@ -44,7 +44,8 @@ def test_box_plot_title_clears_the_first_panel_and_every_axis_has_a_unit(drawn, 
     figures.plot_boxes(tmp_path, rows, {})
     (fig,) = drawn
     renderer = fig.canvas.get_renderer()
-    title = fig._suptitle.get_window_extent(renderer)
+    (suptitle,) = [t for t in fig.texts if t.get_text() == fig.get_suptitle() != ""]
+    title = suptitle.get_window_extent(renderer)
     for ax in fig.axes:
         assert ax.get_tightbbox(renderer).y1 <= title.y0, ax.get_ylabel()
         assert "[" in ax.get_ylabel() and ax.get_ylabel().rstrip().endswith("]"), ax.get_ylabel()

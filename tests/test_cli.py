@@ -167,16 +167,14 @@ def test_run_resolves_its_plan_once_and_explains_the_paper_pssc_offset(plant_fmu
 def test_every_subcommand_declares_a_loop_option_with_the_one_shared_help():
     """--plant, --controller, --map, ... mean the same in every subcommand that takes them: the help of each
     starts with the one text of cosim.cli.common.LOOP_OPTIONS (a subcommand may only add what it means there)."""
-    import argparse
-
     from cosim.cli import main as cli
     from cosim.cli.common import LOOP_OPTIONS
 
-    subs = next(a for a in cli.parser()._actions if isinstance(a, argparse._SubParsersAction)).choices
+    subs = {name: sub for name, (_, sub) in cli.subcommands().items()}
     shared = {flag: kwargs["help"] for flag, kwargs in LOOP_OPTIONS.values()}
     found = {}
     for name, sub in subs.items():
-        for action in sub._actions:
+        for action in cli.options(sub):
             flag = action.option_strings[0] if action.option_strings else None
             if flag in shared and name not in ("fuzz", "linearize" if flag == "--cycles" else ""):
                 found.setdefault(flag, []).append(name)

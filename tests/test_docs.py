@@ -9,7 +9,6 @@ cannot lose a step or a file it uses.
 """
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import os
 import re
@@ -111,17 +110,16 @@ def test_docstring_rest_markup_becomes_markdown_code_references_tables_and_title
 
 @needs_mkdocs
 def test_the_cli_reference_lists_every_command_and_option_of_the_parser():
-    from cosim.cli.main import parser
+    from cosim.cli.main import options, subcommands
 
     page = _hooks().cli_page()
-    sub = next(a for a in parser()._actions if isinstance(a, argparse._SubParsersAction))
     sections = dict(re.findall(r"^## (\S+)\n(.*?)(?=^## |\Z)", page, flags=re.M | re.S))
     missing = []
-    for name, sp in sub.choices.items():
+    for name, (_, sp) in subcommands().items():
         if name not in sections:
             missing.append(name)
             continue
-        missing += [f"{name} {o}" for action in sp._actions for o in action.option_strings
+        missing += [f"{name} {o}" for action in options(sp) for o in action.option_strings
                     if o.startswith("--") and o not in sections[name]]
     assert not missing, f"the CLI reference lacks: {', '.join(missing)}"
 

@@ -44,8 +44,10 @@ def test_one_set_and_get_reach_attributes_list_elements_and_own_accessors():
     s.enter_initialization_mode()
     s.exit_initialization_mode()
     assert s.do_step(0.0, 0.1) and s.get_real([4]) == [2.5 + 12.0 + 7.0]
+    logged = []
+    s.log = lambda message, *args, **kwargs: logged.append(message)
     s.store["own"] = math.inf                         # a non-finite output fails the step, naming it
-    assert not s.do_step(0.1, 0.1) and "non-finite output out" in s._failure
+    assert not s.do_step(0.1, 0.1) and "non-finite output out" in logged[-1]
 
 
 def test_a_reference_of_another_type_in_a_batch_is_a_host_error_naming_it():

@@ -186,11 +186,21 @@ def test_corrections_reuse_a_known_error_only_for_the_same_first_input():
     np.testing.assert_array_equal(ssm.corrections(U, ((first[0] + 1e-9, first[1]), (9.0, 9.0))), plain)
     wrong = ssm.corrections(U, (first, (9.0, 9.0)))                                      # the same input: used
     assert wrong[1:] == plain[1:] and wrong[0] != plain[0]
+
+
+def test_the_controller_reusing_its_last_map_error_steps_as_one_restored_without_it():
+    """The controller passes the map its last error (``known``) for the next step's u(k-2): each step equals,
+    bit for bit, that of a new controller given the same state (which knows no error yet)."""
+    model = LinearModel.from_json(MODEL)
     ctrl = CycleController(model, PLUS)
-    for k in range(5):
-        ctrl.step(7.5, 640.0, 7.0 + k, 650.0)
-        known = ctrl._map_known
-        assert known[0] == tuple((ctrl._u_before + model.u0).tolist())                   # next step's u(k-2)
+    rng = np.random.default_rng(7)
+    for k in range(12):
+        meas = (7.5 + rng.normal(0, 0.5), 640.0 + rng.normal(0, 10.0), 7.0 + k % 4, 650.0 - 5 * (k % 3))
+        fresh = CycleController(model, PLUS)
+        fresh.set_state(ctrl.get_state())
+        a, b = ctrl.step(*meas), fresh.step(*meas)
+        assert replace(a, solve_time=0.0, step_time=0.0) == replace(b, solve_time=0.0, step_time=0.0), k
+        assert ctrl.get_state() == fresh.get_state(), k
 
 
 def _map_at(ssm, u0, u, u_before):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import List, Optional
+from typing import Dict, List, Optional, Tuple
 
 from cosim.cli import (build, campaign, demo, export_ssp, fuzz, linearize, paper, plot, regress, run,
                        validate)
@@ -23,6 +23,22 @@ def parser() -> argparse.ArgumentParser:
     for command in COMMANDS:
         command.add_parser(sub)
     return p
+
+
+def subcommands(p: Optional[argparse.ArgumentParser] = None) -> Dict[str, Tuple[str, argparse.ArgumentParser]]:
+    """The subcommands of ``p`` (default :func:`parser`) in ``--help``'s order: name -> (one-line help, parser).
+    argparse has no public way to list them; this is the one place that reads its internals."""
+    p = parser() if p is None else p
+    for action in p._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help or "" for a in action._choices_actions}
+            return {name: (helps.get(name, ""), sub) for name, sub in action.choices.items()}
+    return {}
+
+
+def options(p: argparse.ArgumentParser) -> List[argparse.Action]:
+    """The arguments ``p`` defines, as argparse actions (``option_strings``, ``help``, ...), ``-h`` included."""
+    return list(p._actions)
 
 
 def main(argv: Optional[List[str]] = None) -> int:
