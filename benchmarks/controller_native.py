@@ -8,7 +8,7 @@ measurement noise, targets changing every 50 cycles between admissible and inadm
 the active set changes), recorded with the Python CycleController, default settings with ``preview``.
 Its measurements, targets, commands and the QP vectors DAQP was given go to a data file; the C program
 benchmarks/controller_native.c, linked with the controller's generated design, the law and the
-vendored DAQP (fmu_controller/native_build.py), replays them (see its header for the three paths).
+vendored DAQP (cosim.tools.native_build.law_library), replays them (see its header for the three paths).
 No Python runs while the C program times.
 
 Targets: native PSSC step / bare warm DAQP solve <= 1.3, both as medians per call and as means per pass
@@ -30,10 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from controller import MODEL_FILE, closed_loop  # benchmarks/controller.py, beside this script
-from cosim.fmi.fmu_io import c_compiler
+from cosim.fmi.c_build import c_compiler
 from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleController
 from fmu_controller.linear_model import LinearModel
-from fmu_controller.native_build import compile_objects, link_law
+from cosim.tools.native_build import law_library
 from fmu_controller.native_design import write_design
 from fmu_controller.psscplus_fmu import PSSC_PLUS
 
@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     ap.add_argument("--N", type=int, default=5)
     ap.add_argument("--preview", type=int, default=5)
     ap.add_argument("--model", default=str(MODEL_FILE))
-    ap.add_argument("--build-dir", help="folder for the design, the objects (cached) and the program "
+    ap.add_argument("--build-dir", help="folder for the design and the program "
                     "(default: a temporary one)")
     ap.add_argument("--smoke", action="store_true", help="60 cycles, 1 timed pass: a check, no figures")
     args = ap.parse_args(argv)
@@ -79,8 +79,7 @@ def main(argv=None) -> int:
                                  "rcci_law_design_plus")
         meas, qps, _, _, u_out = closed_loop(ctrl, model, args.cycles)
         write_data(build / "sequence.bin", meas, u_out, qps)
-        exe = link_law([design_c, plus_c], compile_objects(build / "objects", cc), build / "controller_native", cc,
-                       main=[PROGRAM])
+        exe = law_library([design_c, plus_c], build / "controller_native", main=[PROGRAM], compiler=cc)
         out = subprocess.run([str(exe), str(build / "sequence.bin"), str(args.repeats)], capture_output=True,
                              text=True, check=True).stdout
     values = dict(line.split() for line in out.splitlines() if len(line.split()) == 2)

@@ -99,7 +99,7 @@ def native_build(fmu_dir) -> NativeBuild:
     from cosim.tools import native_build as nb
 
     if nb.compilers()["linux"] is None:
-        pytest.skip("no C compiler (gcc or cc) on PATH")
+        pytest.skip("no C compiler (cc, gcc, clang or $CC) on PATH")
     fmus, messages = {}, []
     for name in NATIVE_NAMES:
         for version, path in nb.native_paths(fmu_dir / "native", name).items():

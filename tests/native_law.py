@@ -1,14 +1,15 @@
 """The native controller law (fmu_controller/native/rcci_law.c) through ctypes, for the tests.
 
-:func:`build` writes a controller's design, links it with the law's objects into a shared library and
-returns a :class:`NativeLaw` over it; its ``step`` takes what ``CycleController.step`` takes.
+:func:`build` writes a controller's design, compiles it with the law into a shared library
+(:func:`cosim.tools.native_build.law_library`) and returns a :class:`NativeLaw` over it; its ``step`` takes
+what ``CycleController.step`` takes.
 """
 from __future__ import annotations
 
 import ctypes
 from pathlib import Path
 
-from fmu_controller.native_build import link_law
+from cosim.tools.native_build import law_library
 from fmu_controller.native_design import write_design
 
 FIELDS = ("SOI", "FQ", "CA50_adm", "IMEP_adm", "T_soc_est", "P_soc_est")
@@ -87,8 +88,8 @@ class NativeLaw:
         self.close()
 
 
-def build(controller, out_dir, objects, cc: str) -> NativeLaw:
+def build(controller, out_dir) -> NativeLaw:
     """The native law of ``controller``'s design, compiled into ``out_dir``."""
     out = Path(out_dir)
     _, design_c = write_design(controller, out)
-    return NativeLaw(link_law(design_c, objects, out / "law.so", cc))
+    return NativeLaw(law_library([design_c], out / "law.so"))

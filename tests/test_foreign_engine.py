@@ -216,6 +216,25 @@ def test_source_fmu_compiles_once_or_is_refused_without_a_compiler(work, capsys,
     assert main(argv) == 0
 
 
+def test_source_fmu_that_does_not_compile_is_refused_naming_the_compilers_error(work, capsys, monkeypatch, tmp_path):
+    """A C file of sources/ with an error: one line naming the file and the compiler's first message; nothing is
+    left in the cache, so a fixed FMU compiles."""
+    fmu = fe.build(work / "bad", "3.0", binaries=("x86_64-windows",), sources=True)
+    broken = tmp_path / "broken.fmu"
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(broken, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename.startswith("sources/") and item.filename.endswith(".c"):
+                data += b"\nthis is not C;\n"
+            dst.writestr(item, data)
+    monkeypatch.setenv("RCCI_COSIM_CACHE", str(tmp_path / "cache"))
+    argv = ["run", str(work / "step.toml"), "--plant", str(broken), "--map", str(work / "foreign_map.toml"),
+            "--out", str(work / "bad" / "run"), "--cycles", "5"]
+    _one_line_exit_2(argv, capsys, "no binary for this platform (x86_64-linux); compiling its sources/ failed:",
+                     ".c failed (", "error")
+    assert list((tmp_path / "cache" / "compiled").iterdir()) == []
+
+
 @pytest.mark.parametrize("version", ["2.0", "3.0"])
 def test_scenario_controller_keys_a_third_party_controller_lacks(built, tmp_path, capfd, version):
     """fig2's [controller] FQ_min with a C controller (FMI 2.0 and 3.0) without that parameter: one warning,

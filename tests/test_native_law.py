@@ -21,10 +21,10 @@ from collections import deque
 import numpy as np
 import pytest
 
-from cosim.fmi.fmu_io import c_compiler
+from cosim.fmi.c_build import c_compiler
+from cosim.tools.native_build import law_library
 from fmu_controller.controller import MAX_PREVIEW, ControllerSettings, CycleController, Status
 from fmu_controller.linear_model import LinearModel
-from fmu_controller.native_build import compile_objects, link_law
 from fmu_controller.native_design import check_native, design_source, write_design
 from tests.arx_plant import identify, simulate
 from fmu_controller.psscplus_fmu import PSSC_PLUS
@@ -94,22 +94,14 @@ def model():
     return LinearModel.from_json(MODEL)
 
 
-@pytest.fixture(scope="module")
-def objects(request, tmp_path_factory):
-    """Compiled into pytest's cache where it is on, else once per session (``-p no:cacheprovider``, mutmut)."""
-    cache = getattr(request.config, "cache", None)
-    folder = cache.mkdir("native_law") if cache is not None else tmp_path_factory.mktemp("native_law")
-    return compile_objects(folder, c_compiler())
-
-
 @pytest.fixture
-def native(tmp_path, objects):
+def native(tmp_path):
     """native(controller) -> the C law of its design (a fresh instance at the operating point), built before
     the controller steps (the design is what the constructor computed)."""
     made = []
 
     def make(controller, name="law"):
-        law = build(controller, tmp_path / name, objects, c_compiler())
+        law = build(controller, tmp_path / name)
         made.append(law)
         return law
 
@@ -259,7 +251,7 @@ def test_native_state_round_trip_continues_as_the_python_controller(model, nativ
     restored.close()
 
 
-def test_native_qp_vectors_carry_nothing_from_cycle_to_cycle(model, objects, tmp_path):
+def test_native_qp_vectors_carry_nothing_from_cycle_to_cycle(model, tmp_path):
     """A row of the QP vectors that only the preview term moves (the generated design's Mall row 0 zeroed,
     Md's kept) is rebuilt every cycle: an instance restored from the state saved between two target
     changes continues bit for bit as the live one, which has added the preview term of the first change."""
@@ -272,7 +264,7 @@ def test_native_qp_vectors_carry_nothing_from_cycle_to_cycle(model, objects, tmp
     assert any(float(v) != 0.0 for v in values[:cols])
     values[:cols] = [" 0.0"] * cols
     design_c.write_text(text[:body.start(1)] + ",".join(values) + text[body.end(1):])
-    law = NativeLaw(link_law(design_c, objects, tmp_path / "law.so", c_compiler()))
+    law = NativeLaw(law_library([design_c], tmp_path / "law.so"))
     rows = record(controller, cycles=40)
     save = 20                                     # after the preview of the change at 15, before the one at 30
     live = []

@@ -3,15 +3,15 @@ from __future__ import annotations
 
 import os
 import shutil
-import subprocess
 import tempfile
 import zipfile
 from pathlib import Path
-from typing import List, Optional, Sequence
+from typing import List, Sequence
 
 import fmpy
 from fmpy import extract, read_model_description
 
+from cosim.fmi.c_build import SourceGroup, c_compiler, compile_binary
 from cosim.fmi.description import FMUError, fmi_major, read_description, sha256
 
 
@@ -34,14 +34,6 @@ def binary_platforms(names: Sequence[str]) -> List[str]:
     """Platform folders under binaries/ that hold a file."""
     return sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2
                    and not n.endswith("/")})
-
-
-def c_compiler() -> Optional[str]:
-    """Path of the C compiler fmpy's build would use (``$CC``, else cc/gcc/clang), or None."""
-    given = os.environ.get("CC")
-    if given:
-        return shutil.which(given)
-    return next((p for p in map(shutil.which, ("cc", "gcc", "clang")) if p), None)
 
 
 def binary_info(path, md=None) -> dict:
@@ -104,7 +96,8 @@ def _compile_sources(unzipdir: Path, cc: str, plat: str, ident: str) -> None:
 
     The sources, preprocessor definitions and include folders are fmpy's
     reading of the build description (FMI 2.0 ``<SourceFiles>``, FMI 3.0
-    ``sources/buildDescription.xml``); the FMI headers are fmpy's
+    ``sources/buildDescription.xml``), one source-file set per
+    :class:`~cosim.fmi.c_build.SourceGroup`; the FMI headers are fmpy's
     (``fmpy/c-code``), as in ``fmpy.build.build_platform_binary``. That
     function itself is not used: it needs cmake and refuses a model
     description that does not validate (undefined units, say), which vendor
@@ -118,18 +111,14 @@ def _compile_sources(unzipdir: Path, cc: str, plat: str, ident: str) -> None:
     else:  # no build description: every C file in sources/
         sets = [type("S", (), {"sourceFiles": sorted(p.name for p in source_dir.glob("*.c")),
                                "preprocessorDefinitions": [], "includeDirectories": []})()]
-    args = [cc, "-shared", "-fPIC", "-O2", "-I", str(source_dir), "-I", str(Path(fmpy.__file__).parent / "c-code")]
-    files = []
+    groups = []
     for fs in sets:
-        args += [f"-I{source_dir / d}" for d in (fs.includeDirectories or [])]
-        args += [f"-D{d.name}" + (f"={d.value}" if d.value is not None else "") for d in fs.preprocessorDefinitions]
-        files += [str(source_dir / f) for f in fs.sourceFiles]
-    if not files:
+        flags = ["-O2", *(f"-I{source_dir / d}" for d in (fs.includeDirectories or []))]
+        flags += [f"-D{d.name}" + (f"={d.value}" if d.value is not None else "") for d in fs.preprocessorDefinitions]
+        if fs.sourceFiles:
+            groups.append(SourceGroup(tuple(fs.sourceFiles), tuple(flags)))
+    if not groups:
         raise RuntimeError("sources/ lists no C file to compile")
-    target = unzipdir / "binaries" / plat
-    target.mkdir(parents=True, exist_ok=True)
-    done = subprocess.run(args + ["-o", str(target / f"{ident}{fmpy.sharedLibraryExtension}")] + files + ["-lm"],
-                          capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"{Path(cc).name} exited {done.returncode}: "
-                           + " ".join((done.stderr or done.stdout).split())[:300])
+    library = unzipdir / "binaries" / plat / f"{ident}{fmpy.sharedLibraryExtension}"
+    compile_binary(source_dir, groups, "linux", cc, library, include_dirs=[str(Path(fmpy.__file__).parent / "c-code")],
+                   export_all=True)

@@ -35,7 +35,7 @@ from fmpy.fmi1 import calloc, free
 from fmpy.fmi3 import FMU3Slave
 
 from cosim.fmi import heartbeat
-from cosim.fmi.binaries import binary_info, binary_platforms, c_compiler, cache_dir, this_platform  # noqa: F401
+from cosim.fmi.binaries import binary_info, binary_platforms, cache_dir, this_platform  # noqa: F401
 from cosim.fmi.description import (FMI_VERSIONS, FMUError, fmi_major, parse_description,  # noqa: F401
                                    read_description, sha256)
 

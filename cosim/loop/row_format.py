@@ -14,7 +14,6 @@ import ctypes
 import hashlib
 import os
 import struct
-import subprocess
 import tempfile
 from pathlib import Path
 from typing import Callable, Optional, Sequence
@@ -40,7 +39,8 @@ def library() -> Optional[ctypes.CDLL]:
     if _tried:
         return _library
     _tried = True
-    from cosim.fmi.binaries import c_compiler, cache_root
+    from cosim.fmi.binaries import cache_root
+    from cosim.fmi.c_build import SourceGroup, c_compiler, compile_binary
 
     cc = c_compiler()
     if cc is None or os.name == "nt":
@@ -52,11 +52,11 @@ def library() -> Optional[ctypes.CDLL]:
             target.parent.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
                 built = Path(tmp) / target.name
-                subprocess.run([cc, "-O2", "-std=c99", "-shared", "-fPIC", f"-I{VENDOR}", str(SOURCE), "-o",
-                                str(built)], check=True, capture_output=True, timeout=120)
+                compile_binary(SOURCE.parent, [SourceGroup((SOURCE.name,), ("-O2", "-std=c99"))], "linux", cc, built,
+                               include_dirs=[str(VENDOR)], export_all=True)
                 os.replace(built, target)  # atomic: another process may build the same file at once
         _library = ctypes.CDLL(str(target))
-    except (OSError, subprocess.SubprocessError):
+    except (OSError, RuntimeError):
         _library = None
     return _library
 

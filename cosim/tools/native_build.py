@@ -20,13 +20,9 @@ no link timestamp, and the zip has fixed timestamps, permissions and a sorted or
 from __future__ import annotations
 
 import hashlib
-import json
-import os
 import platform
 import shutil
-import subprocess
 import tempfile
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
@@ -34,6 +30,7 @@ from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 import fmu_common
 import fmu_controller
 import fmu_plant
+from cosim.fmi.c_build import MINGW, SourceGroup, compile_binary, compilers
 from fmu_common import native_description as nd
 
 DEFAULT_OUT = Path("models") / "fmu" / "native"
@@ -42,7 +39,6 @@ ENGINE = Path(fmu_plant.__file__).parent / "native"
 VENDOR = ENGINE / "vendor" / "numpy_random"
 CONTROLLER = Path(fmu_controller.__file__).parent / "native"
 DAQP = CONTROLLER / "vendor" / "daqp"
-MINGW = "x86_64-w64-mingw32-gcc"
 #: FMI version -> (layer file, fmpy headers, platform folder per target)
 FMI = {
     "2": ("fmi2Functions.c", ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
@@ -51,18 +47,12 @@ FMI = {
           {"linux": f"{platform.machine().lower().replace('amd64', 'x86_64')}-linux", "windows": "x86_64-windows"}),
 }
 COMMON_FLAGS = ("-std=c99", "-O3", "-Wall", "-Wextra", "-fno-math-errno", "-fno-trapping-math")
-SANITIZE_FLAGS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g")
-
-
-@dataclass(frozen=True)
-class SourceGroup:
-    """C files of ``sources/`` compiled with the same flags (the FMI 3.0 buildDescription's source-file set)."""
-
-    files: Sequence[str]  # paths inside sources/
-    flags: Sequence[str]  # compiler flags (besides the target's -shared/-fPIC/-static)
-    #: every header its files include (inside sources/): then its objects depend on these files alone and are
-    #: reused across the builds of one process (the controllers share DAQP and the law); None: not reused
-    headers: Optional[Sequence[str]] = None
+#: the controller law's (rcci_law.c): C99, no FMA contraction (its arithmetic is numpy's operation by operation)
+LAW_FLAGS = ("-std=c99", "-O3", "-Wall", "-Wextra", "-ffp-contract=off", "-fno-math-errno")
+#: the vendored DAQP's: the floating-point flags of the ``daqp`` wheel (its ``setup.py``), so that the native and
+#: the Python PSSC take the same DAQP iterations
+DAQP_FLAGS = ("-O3", "-DPROFILING", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math",
+              "-D_POSIX_C_SOURCE=199309L")
 
 
 @dataclass(frozen=True)
@@ -95,17 +85,13 @@ def _flat(paths: Sequence[Path]) -> Dict[str, Path]:
 
 
 def _controller_spec(name: str) -> NativeSpec:
-    from fmu_controller import native_build as law_build
-
     daqp = {f"daqp/{p.relative_to(DAQP).as_posix()}": p for p in sorted(DAQP.rglob("*")) if p.is_file()}
     daqp_headers = tuple(k for k in sorted(daqp) if k.endswith(".h"))
-    law_flags = tuple(f for f in law_build.LAW_FLAGS if f != "-fPIC")
-    daqp_flags = tuple(f for f in law_build.DAQP_FLAGS if f != "-fPIC")
     return NativeSpec(
         lambda settings, model: controller_model(name, settings, model),
         {**_flat([CONTROLLER / "controller_fmu.c", CONTROLLER / "rcci_law.c", CONTROLLER / "rcci_law.h"]), **daqp},
-        groups=(SourceGroup(("rcci_law.c",), law_flags, ("rcci_law.h", *daqp_headers)),
-                SourceGroup(tuple(k for k in sorted(daqp) if k.endswith(".c")), daqp_flags, daqp_headers)),
+        groups=(SourceGroup(("rcci_law.c",), LAW_FLAGS, ("rcci_law.h", *daqp_headers)),
+                SourceGroup(tuple(k for k in sorted(daqp) if k.endswith(".c")), DAQP_FLAGS, daqp_headers)),
         generate=lambda settings, model, folder: write_controller_design(name, settings, model, folder),
         include_dirs=("daqp/include",))
 
@@ -240,11 +226,6 @@ def fmpy_headers() -> Path:
     return Path(fmpy.__file__).parent / "c-code"
 
 
-def compilers() -> Dict[str, Optional[str]]:
-    """target -> compiler on PATH (None if missing)."""
-    return {"linux": shutil.which("gcc") or shutil.which("cc"), "windows": shutil.which(MINGW)}
-
-
 def stage_sources(name: str, fmi_version: str, folder: Path, settings: Mapping[str, object] = None,
                   model: Optional[Path] = None) -> Tuple[nd.NativeModel, List[SourceGroup]]:
     """Write the FMU's sources/ into ``folder``; returns the model (with its C files) and the source groups
@@ -272,62 +253,6 @@ def stage_sources(name: str, fmi_version: str, folder: Path, settings: Mapping[s
     return model_, groups
 
 
-def _run(cmd: Sequence[str], cwd: Path, what: str) -> str:
-    done = subprocess.run(list(cmd), cwd=cwd, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"{what} failed:\n{done.stderr}")
-    return done.stderr.strip()
-
-
-#: object files of groups with declared headers, by the SHA-256 of compiler, flags, source and headers
-_OBJECTS: Dict[str, bytes] = {}
-
-
-def _compile(sources: Path, group: SourceGroup, c_file: str, cmd: Sequence[str], obj: Path, what: str) -> str:
-    """Compile one file of ``group`` into ``obj`` (reused from :data:`_OBJECTS` if its inputs are the same)."""
-    key = None
-    if group.headers is not None:
-        h = hashlib.sha256(repr(tuple(cmd)).encode())
-        for name in (c_file, *group.headers):
-            h.update(name.encode() + b"\0" + (sources / name).read_bytes())
-        key = h.hexdigest()
-        if key in _OBJECTS:
-            obj.write_bytes(_OBJECTS[key])
-            return ""
-    warnings = _run([*cmd, "-o", str(obj)], sources, what)
-    if key is not None:
-        _OBJECTS[key] = obj.read_bytes()
-    return warnings
-
-
-def compile_binary(sources: Path, groups: Sequence[SourceGroup], target: str, compiler: str, out: Path,
-                   sanitize: bool = False, include_dirs: Sequence[str] = ()) -> str:
-    """Compile the staged sources (each group with its flags) and link one shared library ``out``; returns the
-    compiler's warnings ("" if none), RuntimeError with its output if it fails."""
-    if target == "linux":
-        code = ["-fPIC", "-fvisibility=hidden", *(SANITIZE_FLAGS if sanitize else ())]
-        link = ["-shared", *(SANITIZE_FLAGS if sanitize else ())]
-        libs = ["-lm"]
-    else:  # mingw: static runtime; stripped, no link timestamp, fixed image base (reproducible)
-        code = []
-        link = ["-shared", "-static", "-static-libgcc", "-s", "-Wl,--no-insert-timestamp",
-                "-Wl,--disable-auto-image-base"]
-        libs = []
-    includes = [f"-I{d}" for d in (".", *include_dirs)]
-    with tempfile.TemporaryDirectory(prefix="objects-", dir=sources.parent) as tmp:
-        jobs = [(group, c_file, Path(tmp) / f"{i}_{j}_{Path(c_file).stem}.o")
-                for i, group in enumerate(groups) for j, c_file in enumerate(group.files)]
-        with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
-            warnings = list(pool.map(lambda job: _compile(
-                sources, job[0], job[1], [compiler, *job[0].flags, *code, *includes, "-c", job[1]], job[2],
-                f"{compiler} ({target}) on {job[1]}"), jobs))
-        objects = [str(obj) for _, _, obj in jobs]
-        out.parent.mkdir(parents=True, exist_ok=True)
-        warnings.append(_run([compiler, *link, "-o", str(out.resolve()), *objects, *libs], sources,
-                             f"{compiler} ({target}) linking {out.name}"))
-    return "\n".join(w for w in warnings if w)
-
-
 def write_zip(folder: Path, fmu: Path) -> None:
     """Zip ``folder`` into ``fmu`` reproducibly (:func:`cosim.tools.build.write_reproducible_zip`)."""
     from cosim.tools.build import write_reproducible_zip
@@ -343,7 +268,7 @@ def build_native(name: str, fmi_version: str, out: Path, targets: Sequence[str] 
     targets without a compiler are skipped (said through ``echo``)."""
     cc = compilers()
     if cc["linux"] is None and "linux" in targets:
-        raise RuntimeError("no C compiler (gcc or cc) on PATH: the native FMUs cannot be built")
+        raise RuntimeError("no C compiler (cc, gcc, clang or $CC) on PATH: the native FMUs cannot be built")
     _, _, platforms = FMI[fmi_version]
     with tempfile.TemporaryDirectory(prefix=f"rcci_native_{name}_") as tmp:
         root = Path(tmp) / "fmu"
@@ -365,6 +290,25 @@ def build_native(name: str, fmi_version: str, out: Path, targets: Sequence[str] 
             if warnings:
                 echo(f"{name} (FMI {fmi_version}.0, {target}): compiler warnings:\n{warnings}")
         write_zip(root, Path(out))
+    return Path(out)
+
+
+def law_library(designs: Sequence[Path], out: Path, main: Sequence[Path] = (), compiler: Optional[str] = None) -> Path:
+    """The controller law alone (``rcci_law.c`` on the vendored DAQP, the flags of the FMUs) linked with the
+    generated design sources ``designs`` (:func:`fmu_controller.native_design.write_design`, each with its header
+    beside it) into the shared library ``out`` (its symbols exported, for ctypes), or into a program if ``main``
+    names C sources with a ``main`` function. The law's and DAQP's objects are compiled once per process."""
+    compiler = compiler or compilers()["linux"]
+    if compiler is None:
+        raise RuntimeError("no C compiler (cc, gcc, clang or $CC) on PATH: the native law cannot be built")
+    daqp_c = sorted(str(p) for p in (DAQP / "src").glob("*.c"))
+    daqp_h = tuple(sorted(str(p) for p in (DAQP / "include").glob("*.h")))
+    own = [str(Path(p).resolve()) for p in (*designs, *main)]
+    groups = [SourceGroup((str(CONTROLLER / "rcci_law.c"),), LAW_FLAGS, (str(CONTROLLER / "rcci_law.h"), *daqp_h)),
+              SourceGroup(tuple(daqp_c), DAQP_FLAGS, daqp_h), SourceGroup(tuple(own), LAW_FLAGS)]
+    includes = [str(CONTROLLER), str(DAQP / "include"), *sorted({str(Path(p).parent) for p in own})]
+    compile_binary(CONTROLLER, groups, "linux", compiler, Path(out), include_dirs=includes, export_all=True,
+                   program=bool(main))
     return Path(out)
 
 
