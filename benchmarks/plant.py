@@ -36,6 +36,7 @@ from typing import Tuple
 
 import numpy as np
 
+from cosim.fmi.c_build import SourceGroup, compile_binary, compilers
 from cosim.tools.build import build
 from cosim.tools.native_build import build_native
 from cosim.fmi.fmu_io import FMUInstance
@@ -170,8 +171,9 @@ def c_cost_per_cycle(fmu: Path, folder: Path, n: int) -> Tuple[float, float]:
     if not exe.is_file():
         host = Path(__file__).resolve().parents[1] / "tests" / "c_host" / "native_host.c"
         headers = Path(fmpy.__file__).parent / "c-code"
-        subprocess.run(["gcc", "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O2", f"-I{headers}", "-o", str(exe),
-                        str(host), "-ldl"], check=True)
+        compile_binary(host.parent, [SourceGroup((host.name,), ("-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O2"))],
+                       "linux", compilers()["linux"], exe, include_dirs=[str(headers)], program=True,
+                       libraries=["-ldl"])
     unzipped = folder / f"{fmu.stem}_unzipped"
     if not unzipped.is_dir():
         extract(str(fmu), str(unzipped))
