@@ -21,7 +21,7 @@ def as_numbers(name, v):
     """``v`` as a tuple of floats; a ValueError naming ``name`` if it is not a sequence of numbers."""
     try:
         a = tuple(float(x) for x in v)
-    except TypeError:
+    except (TypeError, ValueError):     # not iterable, or an entry float() does not read ("a", [1])
         raise ValueError(f"{name} must be a sequence of numbers, got {v!r}") from None
     return a
 

@@ -916,6 +916,12 @@ def test_a_model_process_std_that_is_not_a_sequence_is_refused_naming_it():
         CycleController(three_state_model({"process_std": 5.0}), law="dsmc")
 
 
+@pytest.mark.parametrize("value", [5.0, ["a", 0.1, 0.2, 0.3], [[1.0], 0.1, 0.2, 0.3]])
+def test_a_process_std_setting_that_is_not_numbers_is_refused_naming_it(value):
+    with pytest.raises(ValueError, match=r"^process_std must be a sequence of numbers, got "):
+        CycleController(SYN, ControllerSettings(law="dsmc", process_std=value))
+
+
 def test_a_non_finite_admissible_reference_is_published_as_the_last_reference(monkeypatch):
     """CA50_adm and IMEP_adm are finite whatever the law returns: one non-finite admissible output
     (either of the two) publishes both of the last finite reference."""
