@@ -304,11 +304,11 @@ def law_library(designs: Sequence[Path], out: Path, main: Sequence[Path] = (), c
     daqp_c = sorted(str(p) for p in (DAQP / "src").glob("*.c"))
     daqp_h = tuple(sorted(str(p) for p in (DAQP / "include").glob("*.h")))
     own = [str(Path(p).resolve()) for p in (*designs, *main)]
+    own_includes = tuple(f"-I{d}" for d in sorted({str(Path(p).parent) for p in own}))   # the designs' headers
     groups = [SourceGroup((str(CONTROLLER / "rcci_law.c"),), LAW_FLAGS, (str(CONTROLLER / "rcci_law.h"), *daqp_h)),
-              SourceGroup(tuple(daqp_c), DAQP_FLAGS, daqp_h), SourceGroup(tuple(own), LAW_FLAGS)]
-    includes = [str(CONTROLLER), str(DAQP / "include"), *sorted({str(Path(p).parent) for p in own})]
-    compile_binary(CONTROLLER, groups, "linux", compiler, Path(out), include_dirs=includes, export_all=True,
-                   program=bool(main))
+              SourceGroup(tuple(daqp_c), DAQP_FLAGS, daqp_h), SourceGroup(tuple(own), (*LAW_FLAGS, *own_includes))]
+    compile_binary(CONTROLLER, groups, "linux", compiler, Path(out), include_dirs=[str(CONTROLLER), str(DAQP / "include")],
+                   export_all=True, program=bool(main))
     return Path(out)
 
 
