@@ -45,7 +45,7 @@ import numpy as np
 import fmu_controller
 from fmu_controller.controller import ControllerSettings, CycleController
 from fmu_controller.linear_model import LinearModel
-from fmu_controller.pssc_solvers import _backend_defaults
+from fmu_controller.pssc_solvers import backend_defaults
 from fmu_controller.psscplus_fmu import PSSC_PLUS
 
 #: target offsets from the operating point (CA50 [CAD], IMEP [kPa]); some outside the reachable set
@@ -231,7 +231,7 @@ def cvxpy_rows(args, P, ctrl, meas, par, z, qps):
             if solver not in cp.installed_solvers():
                 print(f"cvxpy solver {solver} not installed: skipped")
                 continue
-            opts = _backend_defaults(solver.lower())   # the PSSC's tolerances for the iterative backends
+            opts = backend_defaults(solver.lower())   # the PSSC's tolerances for the iterative backends
             nc = min(args.cvxpy_cycles, len(par))
             # the PSSC step again, right before and after (not cycle by cycle: cvxpy would evict its caches)
             dt_py = list(replay(ctrl, meas[:nc])[0])

@@ -15,7 +15,7 @@ import numpy as np
 
 from .pssc_condensing import INF
 
-__all__ = ["SolverBackends"]
+__all__ = ["SolverBackends", "backend_defaults"]
 
 
 class SolverBackends:
@@ -48,7 +48,7 @@ class SolverBackends:
                 self._lo_idx = np.flatnonzero(bl_g > -INF / 2)
                 self._G = np.vstack([self.Ag[self._up_idx], -self.Ag[self._lo_idx]])
                 self._Hq = self.H
-                self.solver_options = {**_backend_defaults(self.solver), **self.solver_options}
+                self.solver_options = {**backend_defaults(self.solver), **self.solver_options}
                 if self.solver in qpsolvers.sparse_solvers and self.solver not in qpsolvers.dense_solvers:
                     import scipy.sparse as sp   # convert once, not on every call
                     self._G = sp.csc_matrix(self._G)
@@ -161,8 +161,9 @@ class SolverBackends:
 
 
 
-def _backend_defaults(solver: str) -> dict[str, Any]:
-    """Tolerances that make the iterative backends reliable on this QP (user options override)."""
+def backend_defaults(solver: str) -> dict[str, Any]:
+    """The options the PSSC gives the qpsolvers back-end ``solver`` (lower case) unless the user's override them:
+    tolerances that make the iterative back-ends reliable on this QP (``{}`` for the others)."""
     if solver == "proxqp":
         return {"eps_abs": 1e-9}          # default 1e-5 fails on some inadmissible targets
     if solver == "osqp":
