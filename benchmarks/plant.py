@@ -36,7 +36,7 @@ from typing import Tuple
 
 import numpy as np
 
-from cosim.fmi.c_build import SourceGroup, compile_binary, compilers
+from cosim.fmi.c_build import SourceGroup, compile_binary, compilers, fmpy_headers
 from cosim.tools.build import build
 from cosim.tools.native_build import build_native
 from cosim.fmi.fmu_io import FMUInstance
@@ -164,15 +164,13 @@ def fmpy_api_cost(path: Path, u, n: int, repeats: int):
 
 def c_cost_per_cycle(fmu: Path, folder: Path, n: int) -> Tuple[float, float]:
     """Seconds per cycle (set, doStep, get) timed in the C host at the nominal inputs: wall clock, CPU time."""
-    import fmpy
     from fmpy import extract, read_model_description
 
     exe = folder / "native_host"
     if not exe.is_file():
         host = Path(__file__).resolve().parents[1] / "tests" / "c_host" / "native_host.c"
-        headers = Path(fmpy.__file__).parent / "c-code"
         compile_binary(host.parent, [SourceGroup((host.name,), ("-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O2"))],
-                       "linux", compilers()["linux"], exe, include_dirs=[str(headers)], program=True,
+                       "linux", compilers()["linux"], exe, include_dirs=[str(fmpy_headers())], program=True,
                        libraries=["-ldl"])
     unzipped = folder / f"{fmu.stem}_unzipped"
     if not unzipped.is_dir():

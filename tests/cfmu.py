@@ -62,8 +62,7 @@ def compiler() -> Optional[str]:
 
 def compile_host(cc: str, source: Path, exe: Path, extra: Sequence[str] = (), includes: Sequence[Path] = ()) -> Path:
     """A C host program (tests/c_host) compiled against fmpy's FMI headers, without a warning (asserted)."""
-    headers = Path(fmpy.__file__).parent / "c-code"
-    done = subprocess.run([cc, "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-Wall", "-Wextra", "-O2", f"-I{headers}",
+    done = subprocess.run([cc, "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-Wall", "-Wextra", "-O2", f"-I{HEADERS}",
                            *(f"-I{i}" for i in includes), "-o", str(exe), str(source), *extra],
                           capture_output=True, text=True)
     assert done.returncode == 0 and not done.stderr.strip(), f"compiling {Path(source).name}:\n{done.stderr}"

@@ -11,7 +11,7 @@ from typing import List, Sequence
 import fmpy
 from fmpy import extract, read_model_description
 
-from cosim.fmi.c_build import SourceGroup, c_compiler, compile_binary
+from cosim.fmi.c_build import SourceGroup, c_compiler, compile_binary, fmpy_headers
 from cosim.fmi.description import FMUError, fmi_major, read_description, sha256
 
 
@@ -120,5 +120,4 @@ def _compile_sources(unzipdir: Path, cc: str, plat: str, ident: str) -> None:
     if not groups:
         raise RuntimeError("sources/ lists no C file to compile")
     library = unzipdir / "binaries" / plat / f"{ident}{fmpy.sharedLibraryExtension}"
-    compile_binary(source_dir, groups, "linux", cc, library, include_dirs=[str(Path(fmpy.__file__).parent / "c-code")],
-                   export_all=True)
+    compile_binary(source_dir, groups, "linux", cc, library, include_dirs=[str(fmpy_headers())], export_all=True)

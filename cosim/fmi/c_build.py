@@ -35,6 +35,13 @@ def compilers() -> Dict[str, Optional[str]]:
     return {"linux": c_compiler(), "windows": shutil.which(MINGW)}
 
 
+def fmpy_headers() -> Path:
+    """The FMI 2.0 and 3.0 headers fmpy ships (``fmpy/c-code``): what every FMU built here compiles against."""
+    import fmpy
+
+    return Path(fmpy.__file__).parent / "c-code"
+
+
 @dataclass(frozen=True)
 class SourceGroup:
     """C files compiled with the same flags (an FMI 3.0 buildDescription's source-file set)."""

@@ -30,7 +30,7 @@ from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 import fmu_common
 import fmu_controller
 import fmu_plant
-from cosim.fmi.c_build import MINGW, SourceGroup, compile_binary, compilers
+from cosim.fmi.c_build import MINGW, SourceGroup, compile_binary, compilers, fmpy_headers
 from fmu_common import native_description as nd
 
 DEFAULT_OUT = Path("models") / "fmu" / "native"
@@ -220,12 +220,6 @@ def fixed_parameters(name: str, model: Optional[Path] = None) -> set:
     return {v.name for v in native_variables(_design_model(model)) if v.constant}
 
 
-def fmpy_headers() -> Path:
-    import fmpy
-
-    return Path(fmpy.__file__).parent / "c-code"
-
-
 def stage_sources(name: str, fmi_version: str, folder: Path, settings: Mapping[str, object] = None,
                   model: Optional[Path] = None) -> Tuple[nd.NativeModel, List[SourceGroup]]:
     """Write the FMU's sources/ into ``folder``; returns the model (with its C files) and the source groups
@@ -294,22 +288,28 @@ def build_native(name: str, fmi_version: str, out: Path, targets: Sequence[str] 
 
 
 def law_library(designs: Sequence[Path], out: Path, main: Sequence[Path] = (), compiler: Optional[str] = None) -> Path:
-    """The controller law alone (``rcci_law.c`` on the vendored DAQP, the flags of the FMUs) linked with the
-    generated design sources ``designs`` (:func:`fmu_controller.native_design.write_design`, each with its header
-    beside it) into the shared library ``out`` (its symbols exported, for ctypes), or into a program if ``main``
-    names C sources with a ``main`` function. The law's and DAQP's objects are compiled once per process."""
+    """The controller law alone (``rcci_law.c`` on the vendored DAQP, staged and compiled as the controller FMUs'
+    sources are: their source groups, flags and include folders) linked with the generated design sources
+    ``designs`` (:func:`fmu_controller.native_design.write_design`, each with its header beside it) into the
+    shared library ``out`` (its symbols exported, for ctypes), or into a program if ``main`` names C sources with
+    a ``main`` function. The law's and DAQP's objects are compiled once per process."""
     compiler = compiler or compilers()["linux"]
     if compiler is None:
         raise RuntimeError("no C compiler (cc, gcc, clang or $CC) on PATH: the native law cannot be built")
-    daqp_c = sorted(str(p) for p in (DAQP / "src").glob("*.c"))
-    daqp_h = tuple(sorted(str(p) for p in (DAQP / "include").glob("*.h")))
+    spec = SPECS["PSSC"]                 # every controller FMU holds the same law and DAQP
     own = [str(Path(p).resolve()) for p in (*designs, *main)]
     own_includes = tuple(f"-I{d}" for d in sorted({str(Path(p).parent) for p in own}))   # the designs' headers
-    groups = [SourceGroup((str(CONTROLLER / "rcci_law.c"),), LAW_FLAGS, (str(CONTROLLER / "rcci_law.h"), *daqp_h)),
-              SourceGroup(tuple(daqp_c), DAQP_FLAGS, daqp_h), SourceGroup(tuple(own), (*LAW_FLAGS, *own_includes))]
-    compile_binary(CONTROLLER, groups, "linux", compiler, Path(out), include_dirs=[str(CONTROLLER), str(DAQP / "include")],
-                   export_all=True, program=bool(main))
-    return Path(out)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="law-sources-", dir=out.parent) as tmp:
+        sources = Path(tmp)
+        for dest, path in spec.files.items():
+            (sources / dest).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(path, sources / dest)
+        groups = [*spec.groups, SourceGroup(tuple(own), (*LAW_FLAGS, *own_includes))]
+        compile_binary(sources, groups, "linux", compiler, out, include_dirs=spec.include_dirs, export_all=True,
+                       program=bool(main))
+    return out
 
 
 def native_paths(out_dir: Path = DEFAULT_OUT, name: str = "RCCIEngine") -> Dict[str, Path]:
