@@ -119,9 +119,9 @@ TALL_DIAMOND = [(0.1, 0.3), (1.1, 10.3), (0.1, 20.3), (-0.9, 10.3)]    # the sam
 @pytest.mark.parametrize("w", [(1.0, 1.0), (1.0, 0.1), (0.05, 1.0)])
 def test_closest_point_along_a_walk_of_nearby_points_is_the_first_cheapest_candidate(V, w):
     """A convex polygon reuses its last answer's vertex or edge where it is provably optimal: along random
-    walks of nearby points outside (as a cycle's targets are), one starting on each side, across the regions of every vertex and edge,
-    along the lines through the vertices and facing edges of equal cost (ties), each answer is the array
-    formulation's to the last bit."""
+    walks of nearby points outside (as a cycle's targets are), one starting on each side, across the regions
+    of every vertex and edge, along the lines through the vertices and facing edges of equal cost (ties),
+    each answer is the array formulation's to the last bit."""
     rng = np.random.default_rng(9)
     A = np.asarray(V, float)
     size = A.max(axis=0) - A.min(axis=0)

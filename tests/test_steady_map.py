@@ -440,7 +440,8 @@ def test_the_dsmc_with_the_map_tracks_the_plant_whose_steady_state_the_map_gives
             ys.append(y)
         settled[use_map] = np.mean(ys[-50:], axis=0) - target
     np.testing.assert_allclose(settled[True], 0.0, atol=1e-6)
-    assert settled[False][0] > 1.0 and settled[False][1] < -25.0   # most of the constant (the filter's states take a part)
+    # without the map: most of the constant (the filter's states take a part)
+    assert settled[False][0] > 1.0 and settled[False][1] < -25.0
 
 
 def test_the_map_error_is_the_bilinear_interpolation_of_its_nodes():
